@@ -1,0 +1,18 @@
+//! Camera models (pinhole, equidistant fisheye, Kannala-Brandt), the stereo rig and epipolar
+//! curves: the one truth for geometry in chi.
+//!
+//! Conventions (see `docs/conventions.md`):
+//! - Camera frame: OpenCV, x right, y down, z forward (optical axis).
+//! - Pixel coordinates: continuous, the centre of pixel (column i, row j) is at (i, j), as in
+//!   OpenCV; the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5].
+//! - glTF cameras look down -z with +y up; [`frames::GLTF_TO_OPENCV`] converts.
+
+pub mod camera;
+pub mod epipolar;
+pub mod frames;
+pub mod rig;
+
+pub use camera::{Camera, CameraError, Intrinsics, Projection};
+pub use epipolar::{epipolar_curve, epipole_in_master, inverse_depth_samples};
+pub use frames::{look_at, GLTF_TO_OPENCV};
+pub use rig::{StereoRig, View};

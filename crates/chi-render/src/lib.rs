@@ -1,0 +1,1 @@
+//! BVH ray tracer that renders stereo pairs with exact ground-truth depth.
