@@ -1,0 +1,85 @@
+//! The scene description that the kind generators fill in before tessellation and encoding.
+
+use glam::Vec3;
+use rand::Rng;
+
+use crate::shapes::{Aabb, Placed};
+use crate::textures::{Pattern, TextureSpec};
+
+/// A textured material.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Material {
+    /// Name written into the glTF.
+    pub name: String,
+    /// The procedural base colour texture.
+    pub texture: TextureSpec,
+    /// The baseColorFactor multiplied into the texture (linear RGB).
+    pub tint: Vec3,
+}
+
+/// A camera position and the point it looks at.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Viewpoint {
+    /// Camera centre, metres.
+    pub eye: Vec3,
+    /// Point on the optical axis.
+    pub target: Vec3,
+}
+
+/// A KHR_lights_punctual point light.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct PointLight {
+    /// Position, metres.
+    pub position: Vec3,
+    /// Luminous intensity, candela.
+    pub intensity: f32,
+}
+
+/// Materials, primitives, a viewpoint and the camera-safe free space of one scene.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct SceneDraft {
+    /// Materials, referenced by index from the primitives.
+    pub materials: Vec<Material>,
+    /// All primitives.
+    pub shapes: Vec<Placed>,
+    /// Where the scene's glTF camera node is placed.
+    pub camera: Viewpoint,
+    /// An optional point light.
+    pub light: Option<PointLight>,
+    /// Air in which cameras may be placed.
+    pub free_space: Aabb,
+}
+
+impl SceneDraft {
+    /// An empty scene with the given free space and viewpoint.
+    pub fn new(free_space: Aabb, camera: Viewpoint) -> Self {
+        Self {
+            materials: Vec::new(),
+            shapes: Vec::new(),
+            camera,
+            light: None,
+            free_space,
+        }
+    }
+
+    /// Adds a material with a random texture of `pattern` and returns its index.
+    pub fn material(&mut self, name: &str, pattern: Pattern, rng: &mut impl Rng) -> usize {
+        let texture = TextureSpec::random(pattern, rng);
+        let tint = Vec3::new(
+            rng.gen_range(0.85..1.0),
+            rng.gen_range(0.85..1.0),
+            rng.gen_range(0.85..1.0),
+        );
+        self.materials.push(Material {
+            name: format!("{name}-{}", self.materials.len()),
+            texture,
+            tint,
+        });
+        self.materials.len() - 1
+    }
+
+    /// Adds a primitive.
+    pub fn add(&mut self, placed: Placed) {
+        self.shapes.push(placed);
+    }
+}
