@@ -1,1 +1,160 @@
-//! glTF 2.0 scene loading into flat triangle soups with materials, textures, cameras and lights.
+//! glTF 2.0 scene loading into one world-space triangle mesh with materials, textures, cameras
+//! and lights, ready for ray tracing.
+//!
+//! [`load`] reads .gltf (external or base64 buffers) and .glb files, flattens the default scene's
+//! node hierarchy, triangulates strips and fans, skips points and lines with a warning, applies
+//! default morph weights, and checks the data: non-finite positions, out-of-range indices and
+//! missing files are errors that name the file; degenerate triangles are dropped and counted.
+
+mod error;
+mod load;
+mod material;
+mod primitive;
+mod texture;
+
+pub use error::SceneError;
+pub use load::load;
+pub use material::{Material, TextureRef, UvTransform};
+pub use texture::{Texture, WrapMode};
+
+use glam::{DMat4, Vec2, Vec3, Vec4};
+use std::path::PathBuf;
+
+/// One vertex of the world-space mesh.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Vertex {
+    /// Position in world coordinates, metres.
+    pub position: Vec3,
+    /// Unit shading normal in world coordinates (flat normal where the file has none).
+    pub normal: Vec3,
+    /// Texture coordinate sets 0 and 1 (zero where absent).
+    pub uv: [Vec2; 2],
+    /// Linear RGBA vertex colour COLOR_0 (white where absent).
+    pub color: Vec4,
+}
+
+/// A triangle of the mesh: three vertex indices and a material index.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Triangle {
+    /// Indices into [`Scene::vertices`].
+    pub indices: [u32; 3],
+    /// Index into [`Scene::materials`].
+    pub material: u32,
+}
+
+/// A perspective camera node, usable as a rig pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneCamera {
+    /// The node's name, or "node <index>".
+    pub name: String,
+    /// World matrix of the camera node in glTF's camera frame (-z forward, +y up).
+    /// Multiply by `chi_geometry::GLTF_TO_OPENCV` for an OpenCV camera-to-world pose.
+    pub node_to_world: DMat4,
+    /// Vertical field of view, radians.
+    pub yfov: f64,
+    /// Aspect ratio (width / height) if the file gives one.
+    pub aspect_ratio: Option<f64>,
+}
+
+/// What kind of punctual light (KHR_lights_punctual) and where it points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LightKind {
+    /// Infinitely far light shining along `direction` (world, unit).
+    Directional {
+        /// Direction the light travels.
+        direction: Vec3,
+    },
+    /// Omnidirectional light at `position`.
+    Point {
+        /// World position.
+        position: Vec3,
+    },
+    /// Cone light at `position` shining along `direction`.
+    Spot {
+        /// World position.
+        position: Vec3,
+        /// Direction the light travels (unit).
+        direction: Vec3,
+        /// Inner cone angle, radians (full intensity inside).
+        inner_cone: f32,
+        /// Outer cone angle, radians (zero outside).
+        outer_cone: f32,
+    },
+}
+
+/// A KHR_lights_punctual light placed in the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Light {
+    /// Type and placement.
+    pub kind: LightKind,
+    /// Linear RGB colour.
+    pub color: Vec3,
+    /// Intensity: lux for directional, candela for point and spot lights.
+    pub intensity: f32,
+    /// Range beyond which the light has no effect, metres, if given.
+    pub range: Option<f32>,
+}
+
+/// Counts of what the loader changed or skipped.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoadStats {
+    /// Triangles with zero area or repeated vertices, dropped.
+    pub degenerate_triangles: usize,
+    /// Point and line primitives, skipped.
+    pub skipped_primitives: usize,
+    /// Orthographic cameras, skipped (they cannot be a pinhole or fisheye rig pose).
+    pub skipped_cameras: usize,
+}
+
+/// An axis-aligned box in world coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    /// Smallest corner.
+    pub min: Vec3,
+    /// Largest corner.
+    pub max: Vec3,
+}
+
+impl Bounds {
+    /// The box around `points`, or `None` when there are none.
+    pub fn around(points: impl IntoIterator<Item = Vec3>) -> Option<Self> {
+        points.into_iter().fold(None, |b: Option<Bounds>, p| {
+            Some(b.map_or(Bounds { min: p, max: p }, |b| Bounds { min: b.min.min(p), max: b.max.max(p) }))
+        })
+    }
+}
+
+/// A loaded scene: one world-space triangle mesh plus materials, textures, cameras and lights.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// The file it was loaded from.
+    pub source: PathBuf,
+    /// World-space vertices.
+    pub vertices: Vec<Vertex>,
+    /// Non-degenerate triangles.
+    pub triangles: Vec<Triangle>,
+    /// Materials; the last one is the default white material for primitives without one.
+    pub materials: Vec<Material>,
+    /// Decoded textures in linear RGBA.
+    pub textures: Vec<Texture>,
+    /// Perspective camera nodes.
+    pub cameras: Vec<SceneCamera>,
+    /// Punctual lights.
+    pub lights: Vec<Light>,
+    /// The air box where cameras may go, from chi's generator (`extras.chi.free_space`), if any.
+    pub free_space: Option<Bounds>,
+    /// What was dropped or skipped.
+    pub stats: LoadStats,
+}
+
+impl Scene {
+    /// Bounds of all vertices used by triangles (`None` for an empty scene).
+    pub fn bounds(&self) -> Option<Bounds> {
+        Bounds::around(self.triangles.iter().flat_map(|t| t.indices).map(|i| self.vertices[i as usize].position))
+    }
+
+    /// The three world positions of triangle `index`.
+    pub fn triangle_positions(&self, index: usize) -> [Vec3; 3] {
+        self.triangles[index].indices.map(|i| self.vertices[i as usize].position)
+    }
+}

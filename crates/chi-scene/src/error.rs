@@ -1,0 +1,63 @@
+//! Loader errors: each names the file and what is wrong with it.
+
+use std::path::PathBuf;
+
+/// Why a scene could not be loaded. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// The file is not valid glTF / GLB (or cannot be read at all).
+    #[error("{path}: cannot parse glTF: {source}")]
+    Parse {
+        /// The scene file.
+        path: PathBuf,
+        /// The parser's error.
+        source: gltf::Error,
+    },
+    /// A buffer or image refers to a file that does not exist.
+    #[error("{path}: {what} refers to missing file {missing}")]
+    MissingFile {
+        /// The scene file.
+        path: PathBuf,
+        /// Which resource, e.g. "buffer 0".
+        what: String,
+        /// The missing file.
+        missing: PathBuf,
+    },
+    /// Buffers or images could not be read or decoded.
+    #[error("{path}: cannot load {what}: {source}")]
+    Resource {
+        /// The scene file.
+        path: PathBuf,
+        /// Which resource failed ("buffers", "images").
+        what: &'static str,
+        /// The underlying error.
+        source: gltf::Error,
+    },
+    /// The file has no scene to render.
+    #[error("{path}: the file contains no scene")]
+    NoScene {
+        /// The scene file.
+        path: PathBuf,
+    },
+    /// Mesh data that cannot be used: out-of-range indices, non-finite positions, missing
+    /// positions, mismatched attribute counts, or a node cycle.
+    #[error("{path}: mesh {mesh} primitive {primitive}: {problem}")]
+    InvalidMesh {
+        /// The scene file.
+        path: PathBuf,
+        /// Mesh index (or name).
+        mesh: String,
+        /// Primitive index inside the mesh.
+        primitive: usize,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The node hierarchy refers back to itself.
+    #[error("{path}: node {node} is its own ancestor (cycle in the node hierarchy)")]
+    NodeCycle {
+        /// The scene file.
+        path: PathBuf,
+        /// The node index.
+        node: usize,
+    },
+}
