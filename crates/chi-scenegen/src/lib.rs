@@ -6,6 +6,8 @@
 //! [`SceneParams`] always give the same bytes. The scene's `extras.chi` object records the kind,
 //! the seed, the triangle count and a `free_space` box of air where cameras may be placed.
 
+#![warn(missing_docs)]
+
 mod atomic;
 mod clutter;
 mod detail;
