@@ -1,7 +1,9 @@
 //! A cluttered field: boxes, spheres and cylinders scattered 0.5-50 m from the origin on a ground
 //! plane, growing with distance so that far ones stay visible.
 
-use glam::{Quat, Vec2, Vec3};
+use std::f32::consts::TAU;
+
+use glam::{EulerRot, Quat, Vec2, Vec3};
 use rand::Rng;
 
 use crate::draft::{SceneDraft, Viewpoint};
@@ -79,7 +81,7 @@ pub(crate) fn layout(rng: &mut impl Rng, target_triangles: Option<u64>) -> Scene
 /// ground or floating with a random orientation.
 fn scatter(rng: &mut impl Rng, material: usize) -> Placed {
     let distance = DISTANCE.0 * (DISTANCE.1 / DISTANCE.0).powf(rng.gen::<f32>());
-    let azimuth = rng.gen_range(0.0..std::f32::consts::TAU);
+    let azimuth = rng.gen_range(0.0..TAU);
     let size = 0.05 + distance * rng.gen_range(0.05..0.18);
     let shape = match rng.gen_range(0..3) {
         0 => Shape::Cuboid {
@@ -98,14 +100,10 @@ fn scatter(rng: &mut impl Rng, material: usize) -> Placed {
     };
     let floating = rng.gen_bool(0.3);
     let rotation = if floating {
-        Quat::from_euler(
-            glam::EulerRot::YXZ,
-            rng.gen_range(0.0..6.3),
-            rng.gen_range(0.0..6.3),
-            rng.gen_range(0.0..6.3),
-        )
+        let mut angle = || rng.gen_range(0.0..TAU);
+        Quat::from_euler(EulerRot::YXZ, angle(), angle(), angle())
     } else {
-        Quat::from_rotation_y(rng.gen_range(0.0..std::f32::consts::TAU))
+        Quat::from_rotation_y(rng.gen_range(0.0..TAU))
     };
     let placed = Placed::at(shape, Vec3::ZERO, material, (0.4 * size).clamp(0.3, 4.0))
         .transformed(rotation, Vec3::ZERO);
