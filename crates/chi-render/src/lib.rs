@@ -1,1 +1,14 @@
 //! BVH ray tracer that renders stereo pairs with exact ground-truth depth.
+//!
+//! [`Tracer`] wraps an obvhs CWBVH over all scene triangles; [`render_view`] traces one view in
+//! parallel (rayon); [`poses`] makes rig trajectories; [`job`] renders a whole dataset folder.
+
+pub mod job;
+pub mod poses;
+mod shading;
+mod tracer;
+mod view;
+
+pub use shading::{Lighting, Shader};
+pub use tracer::{Hit, Tracer};
+pub use view::{linear_to_srgb8, render_view, Sampling, ViewImage};

@@ -148,6 +148,23 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// A scene built in code (tests, analytic scenes): no cameras, lights or free space. The
+    /// default white material is appended, as [`load`] does.
+    pub fn from_mesh(name: &str, vertices: Vec<Vertex>, triangles: Vec<Triangle>, mut materials: Vec<Material>, textures: Vec<Texture>) -> Self {
+        materials.push(Material::default());
+        Self {
+            source: PathBuf::from(name),
+            vertices,
+            triangles,
+            materials,
+            textures,
+            cameras: Vec::new(),
+            lights: Vec::new(),
+            free_space: None,
+            stats: LoadStats::default(),
+        }
+    }
+
     /// Bounds of all vertices used by triangles (`None` for an empty scene).
     pub fn bounds(&self) -> Option<Bounds> {
         Bounds::around(self.triangles.iter().flat_map(|t| t.indices).map(|i| self.vertices[i as usize].position))

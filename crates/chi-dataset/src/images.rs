@@ -1,0 +1,119 @@
+//! PNG (8-bit sRGB colour, 8-bit masks) and single-channel 32-bit float EXR files.
+//!
+//! EXR files hold one float32 channel named "Y", which OpenCV (`cv2.imread(p, cv2.IMREAD_UNCHANGED)`)
+//! and OpenEXR readers return as a single-channel float image.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use crate::{write_atomic, DatasetError};
+
+fn image_error(path: &Path, problem: impl ToString) -> DatasetError {
+    DatasetError::Image { path: path.into(), problem: problem.to_string() }
+}
+
+fn check_len(path: &Path, len: usize, width: u32, height: u32, channels: usize) -> Result<(), DatasetError> {
+    if len != width as usize * height as usize * channels {
+        return Err(image_error(path, format!("{len} values for a {width}x{height}x{channels} image")));
+    }
+    Ok(())
+}
+
+fn write_png(path: &Path, bytes: &[u8], width: u32, height: u32, color: image::ExtendedColorType) -> Result<(), DatasetError> {
+    let mut buf = Vec::new();
+    image::ImageEncoder::write_image(image::codecs::png::PngEncoder::new(&mut buf), bytes, width, height, color)
+        .map_err(|e| image_error(path, e))?;
+    write_atomic(path, &buf)
+}
+
+/// Writes 8-bit sRGB RGB pixels (3 bytes each) as PNG, atomically.
+pub fn write_png_rgb(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), DatasetError> {
+    check_len(path, rgb.len(), width, height, 3)?;
+    write_png(path, rgb, width, height, image::ExtendedColorType::Rgb8)
+}
+
+/// Writes 8-bit grey pixels as PNG, atomically.
+pub fn write_png_gray(path: &Path, gray: &[u8], width: u32, height: u32) -> Result<(), DatasetError> {
+    check_len(path, gray.len(), width, height, 1)?;
+    write_png(path, gray, width, height, image::ExtendedColorType::L8)
+}
+
+fn open_png(path: &Path) -> Result<image::DynamicImage, DatasetError> {
+    let bytes = std::fs::read(path).map_err(DatasetError::io(path))?;
+    image::load_from_memory_with_format(&bytes, image::ImageFormat::Png).map_err(|e| image_error(path, e))
+}
+
+/// Reads a PNG as 8-bit RGB: (pixels, width, height).
+pub fn read_png_rgb(path: &Path) -> Result<(Vec<u8>, u32, u32), DatasetError> {
+    let img = open_png(path)?.into_rgb8();
+    let (w, h) = img.dimensions();
+    Ok((img.into_raw(), w, h))
+}
+
+/// Reads a PNG as 8-bit grey: (pixels, width, height).
+pub fn read_png_gray(path: &Path) -> Result<(Vec<u8>, u32, u32), DatasetError> {
+    let img = open_png(path)?.into_luma8();
+    let (w, h) = img.dimensions();
+    Ok((img.into_raw(), w, h))
+}
+
+/// Writes one float32 channel "Y" as a losslessly compressed EXR, atomically.
+pub fn write_exr(path: &Path, values: &[f32], width: u32, height: u32) -> Result<(), DatasetError> {
+    use exr::prelude::*;
+    check_len(path, values.len(), width, height, 1)?;
+    let channel = AnyChannel::new("Y", FlatSamples::F32(values.to_vec()));
+    let layer = Layer::new(
+        (width as usize, height as usize),
+        LayerAttributes::named(path.file_stem().and_then(|s| s.to_str()).unwrap_or("values")),
+        Encoding::SMALL_LOSSLESS,
+        AnyChannels::sort(vec![channel].into()),
+    );
+    let mut buf = Cursor::new(Vec::new());
+    Image::from_layer(layer).write().non_parallel().to_buffered(&mut buf).map_err(|e| image_error(path, e))?;
+    write_atomic(path, buf.get_ref())
+}
+
+/// Reads a single-channel float EXR written by [`write_exr`]: (values, width, height).
+pub fn read_exr(path: &Path) -> Result<(Vec<f32>, u32, u32), DatasetError> {
+    use exr::prelude::*;
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| image_error(path, e))?;
+    let layer = image.layer_data;
+    let size = layer.size;
+    let channel = layer
+        .channel_data
+        .list
+        .iter()
+        .find(|c| c.name == Text::from("Y"))
+        .ok_or_else(|| image_error(path, "no channel named Y"))?;
+    let values: Vec<f32> = channel.sample_data.values_as_f32().collect();
+    Ok((values, size.width() as u32, size.height() as u32))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exr_and_png_round_trip_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let values: Vec<f32> = (0..12).map(|i| i as f32 * 0.123_456_7 + 1e-7).collect();
+        let p = dir.path().join("range.exr");
+        write_exr(&p, &values, 4, 3).unwrap();
+        assert_eq!(read_exr(&p).unwrap(), (values, 4, 3));
+        let rgb: Vec<u8> = (0..36).map(|i| (i * 7) as u8).collect();
+        let p = dir.path().join("rgb.png");
+        write_png_rgb(&p, &rgb, 4, 3).unwrap();
+        assert_eq!(read_png_rgb(&p).unwrap(), (rgb, 4, 3));
+        let err = write_exr(&p, &[1.0; 5], 4, 3).unwrap_err().to_string();
+        assert!(err.contains("5 values for a 4x3x1 image"), "{err}");
+        let err = read_exr(&dir.path().join("rgb.png")).unwrap_err().to_string();
+        assert!(err.contains("rgb.png"), "{err}");
+    }
+}

@@ -1,0 +1,173 @@
+//! `dataset.json`: everything needed to use a dataset without reading chi's code.
+
+use std::collections::BTreeMap;
+
+use chi_geometry::{StereoRig, View};
+use glam::DMat4;
+use serde::{Deserialize, Serialize};
+
+/// Value of the manifest's `format` field.
+pub const FORMAT_NAME: &str = "chi-stereo-dataset";
+/// Version of the format described in `docs/dataset-format.md`.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The program that wrote the dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ToolInfo {
+    /// Program name ("chi").
+    pub name: String,
+    /// Program version.
+    pub version: String,
+}
+
+/// The scene the dataset was rendered from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneInfo {
+    /// Path as given on the command line.
+    pub path: String,
+    /// SHA-256 of the scene file's bytes, lower-case hex.
+    pub sha256: String,
+    /// Triangles after loading (degenerate ones dropped).
+    pub triangles: usize,
+}
+
+/// How the images were rendered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderInfo {
+    /// Colour samples per pixel (ground truth always uses the pixel-centre ray).
+    pub spp: u32,
+    /// Seed of poses and sample jitter.
+    pub seed: u64,
+    /// Lighting parameters (see the renderer's `Lighting`).
+    pub lighting: serde_json::Value,
+    /// Where the poses came from (see the renderer's `PoseSource`).
+    pub poses: serde_json::Value,
+}
+
+/// Camera-to-world pose of one view: 4x4, row-major, OpenCV camera frame, world in metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ViewPose {
+    /// Camera-to-world matrix, rows.
+    pub camera_to_world: [[f64; 4]; 4],
+}
+
+/// One frame: the rig pose and both views' poses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrameInfo {
+    /// Frame number, from 0.
+    pub index: usize,
+    /// Folder name under `frames/` (six digits).
+    pub id: String,
+    /// Rig-to-world (= master camera-to-world), rows.
+    pub rig_to_world: [[f64; 4]; 4],
+    /// Per-view poses, keyed "left" (master) and "right" (reference).
+    pub views: BTreeMap<String, ViewPose>,
+}
+
+/// The whole manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Always [`FORMAT_NAME`].
+    pub format: String,
+    /// Always [`FORMAT_VERSION`] for this reader.
+    pub format_version: u32,
+    /// Writer program.
+    pub tool: ToolInfo,
+    /// Source scene.
+    pub scene: SceneInfo,
+    /// Camera model, intrinsics, image size, FOV and baseline.
+    pub rig: StereoRig,
+    /// Full field of view, degrees (horizontal for pinhole, the image circle for fisheye).
+    pub fov_deg: f64,
+    /// Render settings.
+    pub render: RenderInfo,
+    /// Files written per view, e.g. "rgb.png".
+    pub view_files: Vec<String>,
+    /// The conventions of every quantity, in words.
+    pub conventions: BTreeMap<String, String>,
+    /// Every frame of the dataset (shards write subsets of them).
+    pub frames: Vec<FrameInfo>,
+}
+
+/// A matrix as rows.
+pub fn to_rows(m: DMat4) -> [[f64; 4]; 4] {
+    m.transpose().to_cols_array_2d()
+}
+
+/// A matrix from rows.
+pub fn from_rows(rows: &[[f64; 4]; 4]) -> DMat4 {
+    DMat4::from_cols_array_2d(rows).transpose()
+}
+
+/// Six-digit frame folder name.
+pub fn frame_id(index: usize) -> String {
+    format!("{index:06}")
+}
+
+fn conventions() -> BTreeMap<String, String> {
+    [
+        ("camera_frame", "OpenCV: x right, y down, z forward along the optical axis"),
+        ("world_frame", "the glTF scene's world: y up, metres"),
+        ("matrices", "4x4 row-major; camera_to_world maps camera coordinates to world coordinates"),
+        ("pixel_coordinates", "the centre of pixel (column i, row j) is at (i, j); the principal point uses the same convention (OpenCV)"),
+        ("views", "left = master (the rig origin), right = reference, baseline metres along the master's +x"),
+        ("range", "range.exr: Euclidean distance from the optical centre to the surface along the pixel-centre ray, metres, float32"),
+        ("depth", "depth.exr (pinhole only): z-depth, the distance along the optical axis, metres, float32"),
+        ("disparity", "disparity.exr (pinhole only): fx * baseline / z, pixels; the match of left pixel x is right pixel x - disparity on the same row"),
+        ("mask", "mask.png: 255 where the pixel-centre ray is inside the field of view and hit geometry, else 0"),
+        ("invalid", "pixels outside the mask hold 0 in every depth file"),
+        ("rgb", "rgb.png: 8-bit sRGB, mean of spp stratified samples per pixel; samples outside the fisheye circle are black"),
+        ("exr", "single float32 channel named Y, lossless compression"),
+        ("fisheye", "equidistant: pixel radius r = f * theta from the principal point; kannala_brandt: r = f * theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), as cv2.fisheye"),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v.to_string()))
+    .collect()
+}
+
+impl Manifest {
+    /// Builds a manifest for `poses` (rig-to-world per frame) of the rig.
+    pub fn new(scene: SceneInfo, rig: StereoRig, render: RenderInfo, poses: &[DMat4]) -> Self {
+        let pinhole = rig.camera.projection == chi_geometry::Projection::Pinhole;
+        let mut view_files = vec!["rgb.png", "range.exr", "mask.png"];
+        if pinhole {
+            view_files.extend(["depth.exr", "disparity.exr"]);
+        }
+        let frames = poses
+            .iter()
+            .enumerate()
+            .map(|(index, &pose)| FrameInfo {
+                index,
+                id: frame_id(index),
+                rig_to_world: to_rows(pose),
+                views: View::BOTH
+                    .iter()
+                    .map(|&v| (v.name().to_string(), ViewPose { camera_to_world: to_rows(rig.view_to_world(pose, v)) }))
+                    .collect(),
+            })
+            .collect();
+        Self {
+            format: FORMAT_NAME.into(),
+            format_version: FORMAT_VERSION,
+            tool: ToolInfo { name: "chi".into(), version: env!("CARGO_PKG_VERSION").into() },
+            scene,
+            fov_deg: rig.camera.fov_deg(),
+            rig,
+            render,
+            view_files: view_files.into_iter().map(String::from).collect(),
+            conventions: conventions(),
+            frames,
+        }
+    }
+
+    /// Camera-to-world of a view of a frame.
+    pub fn view_to_world(&self, frame: &FrameInfo, view: View) -> DMat4 {
+        from_rows(&frame.views[view.name()].camera_to_world)
+    }
+}

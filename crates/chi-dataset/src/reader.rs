@@ -1,0 +1,98 @@
+//! Opening a dataset folder and reading frames.
+
+use std::path::{Path, PathBuf};
+
+use chi_geometry::View;
+
+use crate::{images, DatasetError, FrameInfo, Manifest, ViewData, FORMAT_NAME, FORMAT_VERSION};
+
+/// Reads and checks `dataset.json`: format name and version first, then every field.
+pub(crate) fn read_manifest(path: &Path) -> Result<Manifest, DatasetError> {
+    let bytes = std::fs::read(path).map_err(DatasetError::io(path))?;
+    let json_error = |source| DatasetError::Json { path: path.into(), source };
+    let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(json_error)?;
+    let format = value.get("format").and_then(|f| f.as_str()).unwrap_or_default().to_string();
+    let version = value.get("format_version").and_then(|v| v.as_u64()).unwrap_or(0) as u32;
+    if format != FORMAT_NAME || version != FORMAT_VERSION {
+        return Err(DatasetError::Format { path: path.into(), found: format, version, expected: FORMAT_NAME, expected_version: FORMAT_VERSION });
+    }
+    serde_json::from_slice(&bytes).map_err(json_error)
+}
+
+/// A dataset folder opened for reading.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Its manifest.
+    pub manifest: Manifest,
+}
+
+impl Dataset {
+    /// Opens a folder written by `DatasetWriter` (or `chi render`).
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self, DatasetError> {
+        let dir = dir.as_ref();
+        let manifest = read_manifest(&dir.join("dataset.json"))?;
+        Ok(Self { dir: dir.into(), manifest })
+    }
+
+    /// Folder of one view of a frame.
+    pub fn view_dir(&self, frame: &FrameInfo, view: View) -> PathBuf {
+        self.dir.join("frames").join(&frame.id).join(view.name())
+    }
+
+    /// Frames whose folder is absent (not yet rendered, or in another shard).
+    pub fn missing_frames(&self) -> Vec<&FrameInfo> {
+        self.manifest.frames.iter().filter(|f| !self.dir.join("frames").join(&f.id).is_dir()).collect()
+    }
+
+    /// Fails naming the first frame whose folder is missing.
+    pub fn check_complete(&self) -> Result<(), DatasetError> {
+        match self.missing_frames().first() {
+            None => Ok(()),
+            Some(f) => Err(DatasetError::MissingFrame { path: self.dir.clone(), frame: f.id.clone(), missing: self.dir.join("frames").join(&f.id) }),
+        }
+    }
+
+    /// Reads every file of one view of a frame, checking sizes against the manifest's camera.
+    pub fn read_view(&self, frame: &FrameInfo, view: View) -> Result<ViewData, DatasetError> {
+        let dir = self.view_dir(frame, view);
+        let cam = &self.manifest.rig.camera;
+        let file = |name: &str| -> Result<PathBuf, DatasetError> {
+            let p = dir.join(name);
+            if p.is_file() {
+                Ok(p)
+            } else {
+                Err(DatasetError::MissingFrame { path: self.dir.clone(), frame: frame.id.clone(), missing: p })
+            }
+        };
+        let check = |p: &Path, (w, h): (u32, u32)| -> Result<(), DatasetError> {
+            if (w, h) != (cam.width, cam.height) {
+                return Err(DatasetError::Image { path: p.into(), problem: format!("is {w}x{h}, the manifest says {}x{}", cam.width, cam.height) });
+            }
+            Ok(())
+        };
+        let exr = |name: &str| -> Result<Vec<f32>, DatasetError> {
+            let p = file(name)?;
+            let (v, w, h) = images::read_exr(&p)?;
+            check(&p, (w, h))?;
+            Ok(v)
+        };
+        let pinhole = self.manifest.view_files.iter().any(|f| f == "depth.exr");
+        let rgb_path = file("rgb.png")?;
+        let (rgb, w, h) = images::read_png_rgb(&rgb_path)?;
+        check(&rgb_path, (w, h))?;
+        let mask_path = file("mask.png")?;
+        let (mask, w, h) = images::read_png_gray(&mask_path)?;
+        check(&mask_path, (w, h))?;
+        Ok(ViewData {
+            width: cam.width,
+            height: cam.height,
+            rgb,
+            range: exr("range.exr")?,
+            depth: if pinhole { Some(exr("depth.exr")?) } else { None },
+            disparity: if pinhole { Some(exr("disparity.exr")?) } else { None },
+            mask,
+        })
+    }
+}

@@ -1,0 +1,119 @@
+//! Creating or resuming a dataset folder, and writing whole frames atomically.
+
+use std::path::{Path, PathBuf};
+
+use chi_geometry::View;
+
+use crate::{images, write_atomic, Calibration, DatasetError, FrameInfo, Manifest, ViewData};
+
+/// Writes a dataset folder. Frames are written into `frames/.<id>.partial/` and renamed to
+/// `frames/<id>/` when complete, so a frame folder either is whole or does not exist.
+pub struct DatasetWriter {
+    dir: PathBuf,
+    manifest: Manifest,
+}
+
+fn to_json<T: serde::Serialize>(value: &T) -> Vec<u8> {
+    let mut bytes = serde_json::to_vec_pretty(value).expect("manifest types always serialise");
+    bytes.push(b'\n');
+    bytes
+}
+
+/// The first place where two JSON values differ: (path, a, b).
+pub(crate) fn first_difference(a: &serde_json::Value, b: &serde_json::Value, path: &str) -> Option<(String, String, String)> {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let keys: std::collections::BTreeSet<_> = x.keys().chain(y.keys()).collect();
+            keys.into_iter().find_map(|k| {
+                let (va, vb) = (x.get(k).unwrap_or(&Value::Null), y.get(k).unwrap_or(&Value::Null));
+                first_difference(va, vb, &format!("{path}.{k}"))
+            })
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+            x.iter().zip(y).enumerate().find_map(|(i, (va, vb))| first_difference(va, vb, &format!("{path}[{i}]")))
+        }
+        _ if a == b => None,
+        _ => {
+            let short = |v: &Value| {
+                let s = v.to_string();
+                if s.len() > 80 { format!("{}...", &s[..80]) } else { s }
+            };
+            Some((path.trim_start_matches('.').to_string(), short(a), short(b)))
+        }
+    }
+}
+
+/// Fails with the first differing field when an existing manifest differs from the requested one.
+pub(crate) fn ensure_same(path: &Path, existing: &Manifest, requested: &Manifest) -> Result<(), DatasetError> {
+    let (a, b) = (serde_json::to_value(existing), serde_json::to_value(requested));
+    let (a, b) = (a.expect("manifest serialises"), b.expect("manifest serialises"));
+    match first_difference(&a, &b, "") {
+        None => Ok(()),
+        Some((field, existing, requested)) => Err(DatasetError::Mismatch { path: path.into(), field, existing, requested }),
+    }
+}
+
+impl DatasetWriter {
+    /// Creates the folder with `dataset.json` and `calibration.json`, or resumes one that holds
+    /// the same manifest (fails naming the first differing field otherwise). Leftover partial
+    /// frames of a killed run are removed.
+    pub fn create_or_resume(dir: &Path, manifest: Manifest) -> Result<Self, DatasetError> {
+        let frames = dir.join("frames");
+        std::fs::create_dir_all(&frames).map_err(DatasetError::io(&frames))?;
+        let manifest_path = dir.join("dataset.json");
+        if manifest_path.exists() {
+            let existing = crate::reader::read_manifest(&manifest_path)?;
+            ensure_same(&manifest_path, &existing, &manifest)?;
+        } else {
+            write_atomic(&dir.join("calibration.json"), &to_json(&Calibration::of(&manifest.rig)))?;
+            write_atomic(&manifest_path, &to_json(&manifest))?;
+        }
+        for entry in std::fs::read_dir(&frames).map_err(DatasetError::io(&frames))? {
+            let path = entry.map_err(DatasetError::io(&frames))?.path();
+            if path.extension().is_some_and(|e| e == "partial") {
+                std::fs::remove_dir_all(&path).map_err(DatasetError::io(&path))?;
+            }
+        }
+        Ok(Self { dir: dir.into(), manifest })
+    }
+
+    /// The manifest being written.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// Whether a frame's folder is already complete.
+    pub fn is_done(&self, frame: &FrameInfo) -> bool {
+        self.dir.join("frames").join(&frame.id).is_dir()
+    }
+
+    /// Writes every file of a frame (both views), then publishes the frame folder with one rename.
+    pub fn write_frame(&self, frame: &FrameInfo, views: &[(View, ViewData)]) -> Result<(), DatasetError> {
+        let partial = self.dir.join("frames").join(format!(".{}.partial", frame.id));
+        if partial.exists() {
+            std::fs::remove_dir_all(&partial).map_err(DatasetError::io(&partial))?;
+        }
+        for (view, data) in views {
+            let dir = partial.join(view.name());
+            std::fs::create_dir_all(&dir).map_err(DatasetError::io(&dir))?;
+            write_view(&dir, data)?;
+        }
+        let done = self.dir.join("frames").join(&frame.id);
+        std::fs::rename(&partial, &done).map_err(DatasetError::io(&done))
+    }
+}
+
+fn write_view(dir: &Path, v: &ViewData) -> Result<(), DatasetError> {
+    let (w, h) = (v.width, v.height);
+    images::write_png_rgb(&dir.join("rgb.png"), &v.rgb, w, h)?;
+    images::write_exr(&dir.join("range.exr"), &v.range, w, h)?;
+    images::write_png_gray(&dir.join("mask.png"), &v.mask, w, h)?;
+    if let Some(depth) = &v.depth {
+        images::write_exr(&dir.join("depth.exr"), depth, w, h)?;
+    }
+    if let Some(disparity) = &v.disparity {
+        images::write_exr(&dir.join("disparity.exr"), disparity, w, h)?;
+    }
+    Ok(())
+}

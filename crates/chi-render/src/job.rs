@@ -1,0 +1,174 @@
+//! Rendering a whole dataset folder: resumable, shardable, deterministic.
+
+use std::path::PathBuf;
+use std::str::FromStr;
+
+use chi_dataset::{DatasetError, DatasetWriter, Manifest, RenderInfo, SceneInfo, ViewData};
+use chi_geometry::{Projection, StereoRig, View};
+use chi_scene::{Scene, SceneError};
+use glam::DMat4;
+use indicatif::ProgressBar;
+use sha2::{Digest, Sha256};
+
+use crate::poses::{make_poses, PoseError, PoseSource};
+use crate::{render_view, Lighting, Sampling, Shader, Tracer, ViewImage};
+
+/// Which frames this process renders: those with `index % count == shard`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This shard, from 0.
+    pub index: usize,
+    /// Number of shards.
+    pub count: usize,
+}
+
+impl Shard {
+    /// The whole job in one process.
+    pub const ALL: Shard = Shard { index: 0, count: 1 };
+
+    /// Whether frame `i` belongs to this shard.
+    pub fn contains(&self, i: usize) -> bool {
+        i % self.count == self.index
+    }
+}
+
+impl FromStr for Shard {
+    type Err = String;
+    /// Parses "i/n" with 0 <= i < n.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("shard {s:?} must be i/n with 0 <= i < n, e.g. 0/4");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (i.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+/// Why a render job failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// The scene could not be loaded.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// Poses could not be made.
+    #[error("{scene}: {source}")]
+    Poses {
+        /// The scene file.
+        scene: PathBuf,
+        /// Why.
+        source: PoseError,
+    },
+    /// The dataset folder could not be written.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+}
+
+/// Everything that defines a rendered dataset.
+#[derive(Debug, Clone)]
+pub struct RenderJob {
+    /// glTF / GLB scene file.
+    pub scene: PathBuf,
+    /// Camera model and baseline.
+    pub rig: StereoRig,
+    /// Number of frames.
+    pub frames: usize,
+    /// Colour samples and seed.
+    pub sampling: Sampling,
+    /// Sun, ambient, sky.
+    pub lighting: Lighting,
+    /// Where rig poses come from.
+    pub poses: PoseSource,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Which frames to render here.
+    pub shard: Shard,
+}
+
+/// What a job did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct JobReport {
+    /// Frames rendered by this run.
+    pub rendered: usize,
+    /// Frames of this shard that were already complete (resumed).
+    pub skipped: usize,
+    /// Frames of the whole dataset.
+    pub total: usize,
+}
+
+/// Converts a rendered view into dataset files: pinhole views get z-depth and disparity.
+pub fn view_data(image: ViewImage, rig: &StereoRig) -> ViewData {
+    let pinhole = rig.camera.projection == Projection::Pinhole;
+    let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
+    let disparity = pinhole.then(|| image.z_depth.iter().map(|&z| if z > 0.0 { fb / z } else { 0.0 }).collect());
+    ViewData {
+        width: image.width,
+        height: image.height,
+        rgb: image.rgb,
+        range: image.range,
+        depth: pinhole.then_some(image.z_depth),
+        disparity,
+        mask: image.mask,
+    }
+}
+
+/// Renders both views of the rig at `rig_to_world`; frame `index` seeds the jitter.
+pub fn render_frame(shader: &Shader, rig: &StereoRig, rig_to_world: DMat4, sampling: Sampling, index: usize) -> Vec<(View, ViewData)> {
+    View::BOTH
+        .iter()
+        .enumerate()
+        .map(|(k, &view)| {
+            let image = render_view(shader, shader.tracer, &rig.camera, rig.view_to_world(rig_to_world, view), sampling, (2 * index + k) as u64);
+            (view, view_data(image, rig))
+        })
+        .collect()
+}
+
+fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> {
+    let bytes = std::fs::read(&job.scene).map_err(DatasetError::io(&job.scene))?;
+    let sha256 = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+    Ok(SceneInfo { path: job.scene.display().to_string(), sha256, triangles: scene.triangles.len() })
+}
+
+/// Runs the job: loads the scene, builds the BVH, writes (or resumes) the dataset folder and
+/// renders this shard's missing frames, advancing `progress` once per frame.
+pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderError> {
+    let scene = chi_scene::load(&job.scene)?;
+    let tracer = Tracer::new(&scene);
+    let poses = make_poses(&job.poses, &scene, &tracer, job.frames, job.sampling.seed)
+        .map_err(|source| RenderError::Poses { scene: job.scene.clone(), source })?;
+    let render = RenderInfo {
+        spp: job.sampling.spp,
+        seed: job.sampling.seed,
+        lighting: serde_json::to_value(job.lighting).expect("lighting serialises"),
+        poses: serde_json::to_value(&job.poses).expect("pose source serialises"),
+    };
+    let manifest = Manifest::new(scene_info(job, &scene)?, job.rig, render, &poses);
+    let writer = DatasetWriter::create_or_resume(&job.out, manifest)?;
+    let shader = Shader { scene: &scene, tracer: &tracer, lighting: job.lighting };
+    let mine: Vec<_> = writer.manifest().frames.iter().filter(|f| job.shard.contains(f.index)).collect();
+    let todo: Vec<_> = mine.iter().filter(|f| !writer.is_done(f)).collect();
+    progress.set_length(todo.len() as u64);
+    for frame in &todo {
+        let views = render_frame(&shader, &job.rig, poses[frame.index], job.sampling, frame.index);
+        writer.write_frame(frame, &views)?;
+        progress.inc(1);
+    }
+    Ok(JobReport { rendered: todo.len(), skipped: mine.len() - todo.len(), total: poses.len() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_parse_and_partition_frames() {
+        let s: Shard = "1/3".parse().unwrap();
+        assert_eq!(s, Shard { index: 1, count: 3 });
+        assert_eq!((0..9).filter(|&i| s.contains(i)).collect::<Vec<_>>(), vec![1, 4, 7]);
+        for bad in ["3/3", "1", "a/2", "0/0"] {
+            assert!(bad.parse::<Shard>().unwrap_err().contains(bad));
+        }
+    }
+}

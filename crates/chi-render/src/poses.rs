@@ -1,0 +1,157 @@
+//! Rig poses: from glTF camera nodes, a look-at orbit, or seeded random poses in free space that
+//! keep a minimum clearance from geometry (checked with rays).
+
+use chi_geometry::{look_at, GLTF_TO_OPENCV};
+use chi_scene::{Bounds, Scene};
+use glam::{DMat3, DMat4, DVec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::Tracer;
+
+/// Where the rig poses of a dataset come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "source", rename_all = "snake_case")]
+pub enum PoseSource {
+    /// The scene's perspective camera nodes: the named one, or all of them in turn.
+    CameraNode {
+        /// Node name; `None` cycles through every perspective camera.
+        name: Option<String>,
+    },
+    /// Looking from `eye` at `target` (world, metres); frame k orbits the eye about the vertical
+    /// axis through the target by k * 360 / frames degrees.
+    LookAt {
+        /// Eye position of frame 0.
+        eye: [f64; 3],
+        /// Point looked at.
+        target: [f64; 3],
+    },
+    /// Independent seeded random poses inside the free space, at least `clearance` metres from
+    /// any geometry, random heading, pitch within +-`max_pitch_deg`, roll within +-`max_roll_deg`.
+    Random {
+        /// Minimum distance to geometry, metres.
+        clearance: f64,
+        /// Largest pitch, degrees.
+        max_pitch_deg: f64,
+        /// Largest roll, degrees.
+        max_roll_deg: f64,
+    },
+}
+
+/// Why poses could not be made.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PoseError {
+    /// The scene has no perspective camera (of that name).
+    #[error("the scene has no perspective camera node{}", name.as_ref().map(|n| format!(" named {n:?}")).unwrap_or_default())]
+    NoCamera {
+        /// The requested name.
+        name: Option<String>,
+    },
+    /// Eye and target coincide, or the view is straight up or down.
+    #[error("look-at from {eye:?} to {target:?} has no defined orientation (same point or vertical view)")]
+    BadLookAt {
+        /// Eye.
+        eye: [f64; 3],
+        /// Target.
+        target: [f64; 3],
+    },
+    /// No pose with the requested clearance was found.
+    #[error("no camera position with {clearance} m clearance found in {tries} tries inside {bounds}")]
+    NoClearance {
+        /// Requested clearance.
+        clearance: f64,
+        /// Attempts made.
+        tries: usize,
+        /// The sampled region.
+        bounds: String,
+    },
+    /// The scene has no geometry to place cameras in.
+    #[error("the scene is empty: no triangles to place cameras around")]
+    EmptyScene,
+}
+
+const WORLD_UP: DVec3 = DVec3::Y;
+
+/// `frames` rig-to-world poses (OpenCV camera frame of the master view) for the scene.
+pub fn make_poses(source: &PoseSource, scene: &Scene, tracer: &Tracer, frames: usize, seed: u64) -> Result<Vec<DMat4>, PoseError> {
+    match source {
+        PoseSource::CameraNode { name } => {
+            let cams: Vec<_> = scene.cameras.iter().filter(|c| name.as_ref().is_none_or(|n| &c.name == n)).collect();
+            if cams.is_empty() {
+                return Err(PoseError::NoCamera { name: name.clone() });
+            }
+            Ok((0..frames).map(|k| cams[k % cams.len()].node_to_world * GLTF_TO_OPENCV).collect())
+        }
+        PoseSource::LookAt { eye, target } => {
+            let (e, t) = (DVec3::from(*eye), DVec3::from(*target));
+            (0..frames)
+                .map(|k| {
+                    let angle = std::f64::consts::TAU * k as f64 / frames as f64;
+                    let eye_k = t + DMat3::from_axis_angle(WORLD_UP, angle) * (e - t);
+                    look_at(eye_k, t, WORLD_UP).ok_or(PoseError::BadLookAt { eye: *eye, target: *target })
+                })
+                .collect()
+        }
+        PoseSource::Random { clearance, max_pitch_deg, max_roll_deg } => {
+            let region = free_region(scene)?;
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            (0..frames)
+                .map(|_| {
+                    let eye = clear_position(&mut rng, tracer, region, *clearance)?;
+                    let yaw = rng.gen_range(0.0..std::f64::consts::TAU);
+                    let pitch = rng.gen_range(-1.0..=1.0) * max_pitch_deg.to_radians();
+                    let roll = rng.gen_range(-1.0..=1.0) * max_roll_deg.to_radians();
+                    Ok(oriented(eye, yaw, pitch, roll))
+                })
+                .collect()
+        }
+    }
+}
+
+/// OpenCV camera-to-world at `eye`: heading `yaw` about world up (0 looks down world -z),
+/// then `pitch` up, then `roll` about the view axis.
+fn oriented(eye: DVec3, yaw: f64, pitch: f64, roll: f64) -> DMat4 {
+    let level = DMat3::from_axis_angle(WORLD_UP, yaw) * DMat3::from_axis_angle(DVec3::X, pitch);
+    let rotation = level * DMat3::from_diagonal(DVec3::new(1.0, -1.0, -1.0)) * DMat3::from_rotation_z(roll);
+    DMat4::from_cols(rotation.x_axis.extend(0.0), rotation.y_axis.extend(0.0), rotation.z_axis.extend(0.0), eye.extend(1.0))
+}
+
+/// The region where cameras may go: the generator's free space, else the scene bounds shrunk by
+/// 10 % on every side.
+fn free_region(scene: &Scene) -> Result<Bounds, PoseError> {
+    if let Some(fs) = scene.free_space {
+        return Ok(fs);
+    }
+    let b = scene.bounds().ok_or(PoseError::EmptyScene)?;
+    let margin = (b.max - b.min) * 0.1;
+    Ok(Bounds { min: b.min + margin, max: b.max - margin })
+}
+
+/// 26 directions (cube faces, edges, corners) along which clearance is checked.
+fn probe_directions() -> impl Iterator<Item = DVec3> {
+    (-1..=1).flat_map(|x| (-1..=1).flat_map(move |y| (-1..=1).map(move |z| DVec3::new(x as f64, y as f64, z as f64))))
+        .filter(|d| *d != DVec3::ZERO)
+        .map(|d| d.normalize())
+}
+
+/// A random position in `region` from which no probe ray hits geometry within `clearance`.
+fn clear_position(rng: &mut ChaCha8Rng, tracer: &Tracer, region: Bounds, clearance: f64) -> Result<DVec3, PoseError> {
+    const TRIES: usize = 1000;
+    let (lo, hi) = (region.min.as_dvec3(), region.max.as_dvec3());
+    for _ in 0..TRIES {
+        let p = DVec3::new(sample(rng, lo.x, hi.x), sample(rng, lo.y, hi.y), sample(rng, lo.z, hi.z));
+        if probe_directions().all(|d| !tracer.occluded(p, d, 0.0, clearance)) {
+            return Ok(p);
+        }
+    }
+    Err(PoseError::NoClearance { clearance, tries: TRIES, bounds: format!("{:?} .. {:?}", region.min, region.max) })
+}
+
+fn sample(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
+    if hi > lo {
+        rng.gen_range(lo..hi)
+    } else {
+        lo
+    }
+}
