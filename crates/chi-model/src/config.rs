@@ -1,0 +1,368 @@
+//! `ChiConfig`: every architectural switch of the network, saved beside each checkpoint.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+
+/// Patch embedding shared by both views.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EmbedConfig {
+    /// The paper's hybrid ResNet-50: ResNetV2 root + stages of bottlenecks (stride 16),
+    /// weight-standardised convs, GroupNorm; taps are stage 1 (1/4) and stage 2 (1/8).
+    Resnet {
+        /// Bottleneck count per stage, `[3, 4, 9]` in the paper.
+        layers: [usize; 3],
+        /// Root width; stage `k` outputs `4 * width * 2^k` channels (64 in the paper).
+        width: usize,
+    },
+    /// A light conv stem for CPU runs: one stride-2 3x3 conv + GroupNorm + ReLU per entry
+    /// of `widths` (3 entries: stride 8, 4 entries: stride 16); taps at 1/4 and 1/8.
+    Stem {
+        /// Output channels of each stride-2 stage.
+        widths: Vec<usize>,
+    },
+}
+
+impl EmbedConfig {
+    /// Total stride, i.e. the patch size in pixels.
+    pub fn patch_size(&self) -> usize {
+        match self {
+            EmbedConfig::Resnet { .. } => 16,
+            EmbedConfig::Stem { widths } => 1 << widths.len(),
+        }
+    }
+
+    /// Channels of the two decoder taps (at 1/4 and 1/8).
+    pub fn tap_channels(&self) -> [usize; 2] {
+        match self {
+            EmbedConfig::Resnet { width, .. } => [4 * width, 8 * width],
+            EmbedConfig::Stem { widths } => [widths[1], widths[2]],
+        }
+    }
+
+    /// Channels of the last feature map, projected to the token width.
+    pub fn out_channels(&self) -> usize {
+        match self {
+            EmbedConfig::Resnet { width, .. } => 16 * width,
+            EmbedConfig::Stem { widths } => *widths.last().unwrap_or(&0),
+        }
+    }
+}
+
+/// Whether master and reference use one SA stack or two.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Towers {
+    /// Two stacks "in parallel" (the paper).
+    Separate,
+    /// One stack used by both views (the official code).
+    Shared,
+}
+
+/// How the query/key bilinear form of the cross-attention is parameterised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolarVariant {
+    /// `G_i = U^T Lambda_i U` with one orthogonal-ish `U` and `s` diagonals (the paper, "P").
+    Spectral,
+    /// `s` directly learned `d x d` matrices `G_i`, initialised to the identity (ablation "G").
+    Direct,
+}
+
+/// How the `s` mode outputs are combined into one retrieved token.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModeCombine {
+    /// `W cat_i[...]`: a learned `s*d -> d` projection (the paper).
+    Project,
+    /// Each token takes the output of the mode with the lowest entropy (the official code).
+    HardRouting,
+}
+
+/// Initialisation of `U`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UInit {
+    /// A random orthogonal matrix (the paper); applied by [`crate::ChiTransformer::fresh`].
+    Orthogonal,
+    /// Xavier uniform (the official code).
+    XavierUniform,
+}
+
+/// Polarized cross-attention settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolarizedConfig {
+    /// Spectral (`U, Lambda_i`) or direct `G_i`.
+    pub variant: PolarVariant,
+    /// Number of modes `s` (2 in the paper).
+    pub modes: usize,
+    /// Combination of the modes.
+    pub combine: ModeCombine,
+    /// Initialisation of `U`.
+    pub u_init: UInit,
+}
+
+/// Positional prior of the gated positional cross-attention.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GpcaMode {
+    /// One learnable curve `v_i = (1, a, b, c, d, e)` per query patch (fisheye / LEG).
+    Learned,
+    /// `v = (0,0,0,0,0,1)` frozen: the rectified-stereo prior favouring the query's row.
+    Rectilinear,
+    /// Attention (content and positional) restricted to the query's row ("P+Linear").
+    Linear,
+    /// Content attention only ("P").
+    None,
+}
+
+/// Form of the positional score.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScoreForm {
+    /// `-|tau| q`: a blob or a straight valley (the paper).
+    Quadratic,
+    /// `-|tau| q^2`: a valley along the conic `q = 0`, which can follow a curved epipolar line.
+    Conic,
+}
+
+/// Gated positional cross-attention settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GpcaConfig {
+    /// Prior mode.
+    pub mode: GpcaMode,
+    /// Score form.
+    pub score: ScoreForm,
+    /// Learn the constant term of `v_i` too (`false`: fixed to 1 as in the paper).
+    pub learn_constant: bool,
+    /// Initial gate logit `lambda` (1 in the paper).
+    pub gate_init: f64,
+    /// Initial `tau` (1 in the official code).
+    pub tau_init: f64,
+}
+
+/// Clamping function of `Heat = 1 - g(H)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum HeatForm {
+    /// The paper: `g = sigmoid((H / ln N_k - c) / |t|)`, `c` and `t` learnable, on the entropy
+    /// normalised by its maximum so that the init does not depend on the token count.
+    Sigmoid {
+        /// Initial offset `c`.
+        offset_init: f64,
+        /// Initial temperature `t`.
+        temperature_init: f64,
+    },
+    /// The official code: `Heat = 2 - 2 sigmoid(h H)`, `h` learnable.
+    Official {
+        /// Initial `h` (0.1 in the official code).
+        h_init: f64,
+    },
+}
+
+/// Heat settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeatConfig {
+    /// Clamping function.
+    pub form: HeatForm,
+    /// `eps` inside `log(p + eps)`.
+    pub eps: f64,
+}
+
+/// One input of the decoder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Tap {
+    /// A patch-embedding feature map: index 0 is at stride 4, index 1 at stride 8.
+    Embed {
+        /// 0 or 1.
+        index: usize,
+    },
+    /// Tokens after attention level `level` (master levels: `0..l_sa` SA layers, then per
+    /// DCR block `j` the CA at `l_sa + 2j` and the SA at `l_sa + 2j + 1`; the reference view
+    /// keeps its tokens unchanged at CA levels), reassembled at output stride `stride`.
+    Level {
+        /// Attention level.
+        level: usize,
+        /// Output stride in pixels (a power of two).
+        stride: usize,
+    },
+}
+
+impl Tap {
+    /// Output stride of the tap in pixels.
+    pub fn stride(&self) -> usize {
+        match self {
+            Tap::Embed { index } => 4 << index,
+            Tap::Level { stride, .. } => *stride,
+        }
+    }
+}
+
+/// DPT-style decoder settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DecoderConfig {
+    /// Feature width of the fusion path (256 in DPT).
+    pub features: usize,
+    /// Taps ordered coarse to fine; consecutive strides halve or stay, the last is 4.
+    pub taps: Vec<Tap>,
+}
+
+/// The whole network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChiConfig {
+    /// Patch embedding.
+    pub embed: EmbedConfig,
+    /// Token width `D` (also `d` of the cross-attention).
+    pub dim: usize,
+    /// Heads of the self-attention layers.
+    pub heads: usize,
+    /// MLP hidden width = `mlp_ratio * dim` (SA MLPs and the blending MLP).
+    pub mlp_ratio: usize,
+    /// LayerNorm epsilon.
+    pub layer_norm_eps: f64,
+    /// Number of plain SA layers before the DCR blocks (`l_SA`).
+    pub l_sa: usize,
+    /// Number of DCR blocks (`l_DCR`).
+    pub l_dcr: usize,
+    /// Separate (paper) or shared (official) SA stacks.
+    pub towers: Towers,
+    /// Re-add the positional embedding before every SA layer of the DCR blocks (official).
+    pub readd_pos_embed: bool,
+    /// Image size `[H, W]` the positional embedding and the GPCA coefficients are laid out
+    /// for; other sizes divisible by the patch size resize them bilinearly.
+    pub image_size: [usize; 2],
+    /// Polarized attention.
+    pub polarized: PolarizedConfig,
+    /// Learnable epipolar geometry.
+    pub gpca: GpcaConfig,
+    /// Heat.
+    pub heat: HeatConfig,
+    /// Decoder.
+    pub decoder: DecoderConfig,
+    /// Smallest predicted depth (metres).
+    pub min_depth: f64,
+    /// Largest predicted depth (metres).
+    pub max_depth: f64,
+}
+
+fn bad(msg: impl Into<String>) -> ModelError {
+    ModelError::Config(msg.into())
+}
+
+impl ChiConfig {
+    /// Patch size in pixels.
+    pub fn patch_size(&self) -> usize {
+        self.embed.patch_size()
+    }
+
+    /// Number of attention levels of the master path (`l_sa + 2 l_dcr`).
+    pub fn levels(&self) -> usize {
+        self.l_sa + 2 * self.l_dcr
+    }
+
+    /// Token grid `(rows, cols)` of the training image size.
+    pub fn train_grid(&self) -> (usize, usize) {
+        let p = self.patch_size();
+        (self.image_size[0] / p, self.image_size[1] / p)
+    }
+
+    /// Largest stride an input must be divisible by.
+    pub fn input_multiple(&self) -> usize {
+        self.decoder
+            .taps
+            .iter()
+            .map(Tap::stride)
+            .chain(std::iter::once(self.patch_size()))
+            .max()
+            .unwrap_or(1)
+    }
+
+    /// Checks every field for consistency; the error names the offending field.
+    pub fn validate(&self) -> Result<()> {
+        match &self.embed {
+            EmbedConfig::Resnet { layers, width } => {
+                if layers.contains(&0) || *width == 0 || width % 8 != 0 {
+                    return Err(bad(
+                        "embed.resnet: layers must be >= 1 and width a multiple of 8",
+                    ));
+                }
+            }
+            EmbedConfig::Stem { widths } => {
+                if !(3..=4).contains(&widths.len()) || widths.iter().any(|&w| w == 0 || w % 4 != 0)
+                {
+                    return Err(bad(
+                        "embed.stem.widths: need 3 or 4 entries, each a positive multiple of 4",
+                    ));
+                }
+            }
+        }
+        if self.dim == 0 || self.heads == 0 || self.dim % self.heads != 0 {
+            return Err(bad("dim must be a positive multiple of heads"));
+        }
+        if self.mlp_ratio == 0 {
+            return Err(bad("mlp_ratio must be positive"));
+        }
+        if self.l_dcr == 0 {
+            return Err(bad("l_dcr must be at least 1"));
+        }
+        let p = self.patch_size();
+        if self
+            .image_size
+            .iter()
+            .any(|&s| s == 0 || s % self.input_multiple() != 0)
+        {
+            return Err(bad(format!(
+                "image_size {:?} must be divisible by {}",
+                self.image_size,
+                self.input_multiple()
+            )));
+        }
+        if self.polarized.modes == 0 {
+            return Err(bad("polarized.modes must be at least 1"));
+        }
+        if self.heat.eps <= 0.0 {
+            return Err(bad("heat.eps must be positive"));
+        }
+        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
+            return Err(bad("need 0 < min_depth < max_depth"));
+        }
+        let taps = &self.decoder.taps;
+        if self.decoder.features < 2 || taps.is_empty() {
+            return Err(bad("decoder: features >= 2 and at least one tap"));
+        }
+        for tap in taps {
+            match *tap {
+                Tap::Embed { index } if index > 1 => {
+                    return Err(bad("decoder.taps: embed index must be 0 or 1"));
+                }
+                Tap::Level { level, stride } => {
+                    if level >= self.levels() {
+                        return Err(bad(format!(
+                            "decoder.taps: level {level} >= {} levels",
+                            self.levels()
+                        )));
+                    }
+                    if !stride.is_power_of_two() || stride < 2 || !(stride >= p || p % stride == 0)
+                    {
+                        return Err(bad(format!("decoder.taps: bad stride {stride}")));
+                    }
+                }
+                Tap::Embed { .. } => {}
+            }
+        }
+        for pair in taps.windows(2) {
+            let (a, b) = (pair[0].stride(), pair[1].stride());
+            if a != b && a != 2 * b {
+                return Err(bad(
+                    "decoder.taps: strides must stay or halve from tap to tap",
+                ));
+            }
+        }
+        if taps.last().map(Tap::stride) != Some(4) {
+            return Err(bad("decoder.taps: the last tap must be at stride 4"));
+        }
+        Ok(())
+    }
+}

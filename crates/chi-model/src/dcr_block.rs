@@ -1,0 +1,141 @@
+//! Depth-cue rectification (DCR) block: master tokens retrieve reference tokens through
+//! polarized GPCA and are blended by Heat (`t += Heat * MLP([t, t'])`); then both views
+//! run a self-attention layer.
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use crate::attention::Mlp;
+use crate::config::ChiConfig;
+use crate::gpca::Gpca;
+use crate::heat::Heat;
+use crate::ops::{softmax, LayerNorm};
+use crate::polarized::PolarizedAttention;
+use crate::sa_block::SaBlock;
+
+/// Everything the cross-attention computed, for introspection and the loss mask.
+#[derive(Debug, Clone)]
+pub struct CaTrace {
+    /// Content attention per mode `(B, s, N, N)` (queries x keys, patch tokens only).
+    pub content: Tensor,
+    /// Positional attention `(B', N, N)` (`B' = 1` without a key mask); `None` in mode `none`.
+    pub positional: Option<Tensor>,
+    /// Combined attention per mode `(B, s, N, N)`.
+    pub combined: Tensor,
+    /// Entropy of the combined attention per mode `(B, s, N)`.
+    pub entropy: Tensor,
+    /// Heat of every patch token `(B, N)`.
+    pub heat: Tensor,
+}
+
+/// Polarized gated positional cross-attention with Heat blending.
+#[derive(Debug, Clone)]
+pub struct CrossAttention {
+    norm_q: LayerNorm,
+    norm_k: LayerNorm,
+    polar: PolarizedAttention,
+    gpca: Gpca,
+    heat: Heat,
+    blend: Mlp,
+}
+
+impl CrossAttention {
+    /// Builds `norm_q`, `norm_k`, `polar`, `gpca`, `heat`, `blend`.
+    pub fn new(cfg: &ChiConfig, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.dim;
+        Ok(Self {
+            norm_q: LayerNorm::new(d, cfg.layer_norm_eps, vb.pp("norm_q"))?,
+            norm_k: LayerNorm::new(d, cfg.layer_norm_eps, vb.pp("norm_k"))?,
+            polar: PolarizedAttention::new(&cfg.polarized, d, vb.pp("polar"))?,
+            gpca: Gpca::new(&cfg.gpca, cfg.train_grid(), vb.pp("gpca"))?,
+            heat: Heat::new(&cfg.heat, vb.pp("heat"))?,
+            blend: Mlp::new(2 * d, cfg.mlp_ratio * d, d, vb.pp("blend"))?,
+        })
+    }
+
+    /// The polarized attention parameters.
+    pub fn polar(&self) -> &PolarizedAttention {
+        &self.polar
+    }
+
+    /// The GPCA parameters.
+    pub fn gpca(&self) -> &Gpca {
+        &self.gpca
+    }
+
+    /// Rectifies `master` `(B, 1+N, D)` with `reference` `(B, 1+N, D)` on token `grid`.
+    /// Scores are computed on layer-normed tokens, values are the raw reference tokens.
+    /// `key_bias` `(B, N)` is an additive bias (0 / [`crate::ops::MASK_BIAS`]) for keys
+    /// outside the fisheye circle.
+    pub fn forward(
+        &self,
+        master: &Tensor,
+        reference: &Tensor,
+        grid: (usize, usize),
+        key_bias: Option<&Tensor>,
+    ) -> Result<(Tensor, CaTrace)> {
+        let (b, n1, _) = master.dims3()?;
+        let n = n1 - 1;
+        let dev = master.device();
+        let m_patch = master.narrow(1, 1, n)?;
+        let r_cls = reference.narrow(1, 0, 1)?;
+        let r_patch = reference.narrow(1, 1, n)?;
+        let q = self.norm_q.forward(&m_patch)?;
+        let k = self.norm_k.forward(&r_patch)?;
+
+        let key = key_bias.map(|kb| kb.reshape((b, 1, 1, n))).transpose()?;
+        let zone = self
+            .gpca
+            .zone_bias(grid, dev)?
+            .map(|z| z.reshape((1, 1, n, n)))
+            .transpose()?;
+        let bias = match (key, zone) {
+            (Some(a), Some(z)) => Some(a.broadcast_add(&z)?),
+            (a, z) => a.or(z),
+        };
+        let mask = |x: Tensor| -> Result<Tensor> {
+            match &bias {
+                Some(bias) => x.broadcast_add(bias),
+                None => Ok(x),
+            }
+        };
+        let content = softmax(&mask(self.polar.content_scores(&q, &k)?)?)?;
+        let positional = match self.gpca.positional_scores(grid, dev)? {
+            Some(p) => Some(softmax(&mask(p.reshape((1, 1, n, n))?)?.squeeze(1)?)?),
+            None => None,
+        };
+        let combined = self.gpca.combine(&content, positional.as_ref())?;
+        let entropy = self.heat.entropy(&combined)?;
+        let heat = self.heat.heat(&entropy.min(1)?, n)?;
+        let retrieved = self.polar.retrieve(&combined, &r_patch, &entropy)?;
+
+        let retrieved = Tensor::cat(&[&r_cls, &retrieved], 1)?;
+        let ones = Tensor::ones((b, 1), heat.dtype(), dev)?;
+        let heat_all = Tensor::cat(&[&ones, &heat], 1)?.unsqueeze(2)?;
+        let update = self
+            .blend
+            .forward(&Tensor::cat(&[master, &retrieved], 2)?)?;
+        let out = (master + update.broadcast_mul(&heat_all)?)?;
+        Ok((
+            out,
+            CaTrace {
+                content,
+                positional,
+                combined,
+                entropy,
+                heat,
+            },
+        ))
+    }
+}
+
+/// One DCR block: `ca` (master), then `master_sa` and `reference_sa`.
+#[derive(Debug, Clone)]
+pub struct DcrBlock {
+    /// The cross-attention.
+    pub ca: CrossAttention,
+    /// SA layer of the master view.
+    pub master_sa: SaBlock,
+    /// SA layer of the reference view (the same weights as `master_sa` with shared towers).
+    pub reference_sa: SaBlock,
+}

@@ -1,0 +1,85 @@
+//! DPT-style decoder shared by both views: reassemble the configured taps, fuse them coarse
+//! to fine with RefineNet blocks up to half resolution, and predict depth at full resolution.
+
+pub mod fusion;
+pub mod head;
+pub mod reassemble;
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use crate::config::{ChiConfig, Tap};
+use fusion::FusionBlock;
+use head::DepthHead;
+use reassemble::Reassemble;
+
+/// The decoder (parameters under `decoder.`).
+#[derive(Debug, Clone)]
+pub struct Decoder {
+    taps: Vec<Tap>,
+    reassemble: Vec<Reassemble>,
+    fusion: Vec<FusionBlock>,
+    head: DepthHead,
+}
+
+impl Decoder {
+    /// Builds `reassemble.{k}`, `fusion.{k}` per tap and `head`.
+    pub fn new(cfg: &ChiConfig, vb: VarBuilder) -> Result<Self> {
+        let dc = &cfg.decoder;
+        let f = dc.features;
+        let taps = dc.taps.clone();
+        let mut reassemble = Vec::with_capacity(taps.len());
+        let mut fusion = Vec::with_capacity(taps.len());
+        for (k, tap) in taps.iter().enumerate() {
+            let vbr = vb.pp("reassemble").pp(k);
+            reassemble.push(match *tap {
+                Tap::Embed { index } => {
+                    Reassemble::features(cfg.embed.tap_channels()[index], f, vbr)?
+                }
+                Tap::Level { stride, .. } => {
+                    Reassemble::tokens(cfg.dim, f, cfg.patch_size(), stride, vbr)?
+                }
+            });
+            let upsample = taps
+                .get(k + 1)
+                .is_none_or(|next| next.stride() < tap.stride());
+            fusion.push(FusionBlock::new(f, k > 0, upsample, vb.pp("fusion").pp(k))?);
+        }
+        Ok(Self {
+            taps,
+            reassemble,
+            fusion,
+            head: DepthHead::new(f, cfg.min_depth, cfg.max_depth, vb.pp("head"))?,
+        })
+    }
+
+    /// The depth head (for its mapping).
+    pub fn head(&self) -> &DepthHead {
+        &self.head
+    }
+
+    /// Depth `(B, 1, H, W)` from `levels` (tokens after each attention level; `None` where
+    /// not tapped) and the embedding `taps`.
+    pub fn forward(
+        &self,
+        levels: &[Option<Tensor>],
+        embed_taps: &[Tensor; 2],
+        grid: (usize, usize),
+    ) -> Result<Tensor> {
+        let mut path: Option<Tensor> = None;
+        for ((tap, re), fu) in self.taps.iter().zip(&self.reassemble).zip(&self.fusion) {
+            let input = match *tap {
+                Tap::Embed { index } => &embed_taps[index],
+                Tap::Level { level, .. } => {
+                    levels.get(level).and_then(Option::as_ref).ok_or_else(|| {
+                        candle_core::Error::Msg(format!("level {level} not recorded"))
+                    })?
+                }
+            };
+            let skip = re.forward(input, grid)?;
+            path = Some(fu.forward(&skip, path.as_ref())?);
+        }
+        let path = path.ok_or_else(|| candle_core::Error::Msg("decoder has no taps".into()))?;
+        self.head.forward(&path)
+    }
+}

@@ -1,0 +1,162 @@
+//! Gated positional cross-attention (learnable epipolar geometry).
+//!
+//! `A = (1 - sigmoid(g)) A_content + sigmoid(g) A_pos` with
+//! `A_pos = softmax(-|tau| q_i)` (quadratic) or `softmax(-|tau| q_i^2)` (conic), where
+//! `q_i(dx, dy) = v_i . (1, dx, dy, dx dy, dx^2, dy^2)` and `(dx, dy)` is the key's offset
+//! from query `i` in patch units. Both terms are row-stochastic, so the paper's `norm[.]`
+//! is the identity and is not applied.
+
+use candle_core::{Device, Result, Tensor};
+use candle_nn::{Init, VarBuilder};
+
+use crate::config::{GpcaConfig, GpcaMode, ScoreForm};
+use crate::ops::MASK_BIAS;
+use crate::tokens::resize_grid_table;
+
+/// Coefficients of the rectified-stereo prior `q = dy^2`.
+const RECTILINEAR: [f32; 6] = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+/// Starting point of the learned curves: constant 1 plus the rectified prior.
+const LEARNED_BASE: [f32; 6] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+
+/// Relative basis `(6, N, N)`: `r[m][i][k]` for query `i` and key `k` on a `grid`.
+pub fn relative_basis(grid: (usize, usize), dev: &Device) -> Result<Tensor> {
+    let n = grid.0 * grid.1;
+    let mut r = vec![0f32; 6 * n * n];
+    for i in 0..n {
+        let (yi, xi) = ((i / grid.1) as f32, (i % grid.1) as f32);
+        for k in 0..n {
+            let (dy, dx) = ((k / grid.1) as f32 - yi, (k % grid.1) as f32 - xi);
+            let basis = [1.0, dx, dy, dx * dy, dx * dx, dy * dy];
+            for (m, v) in basis.into_iter().enumerate() {
+                r[(m * n + i) * n + k] = v;
+            }
+        }
+    }
+    Tensor::from_vec(r, (6, n, n), dev)
+}
+
+/// Additive bias `(N, N)` keeping only keys in the query's row (the `linear` zone).
+pub fn row_zone_bias(grid: (usize, usize), dev: &Device) -> Result<Tensor> {
+    let n = grid.0 * grid.1;
+    let bias: Vec<f32> = (0..n * n)
+        .map(|ik| {
+            let (i, k) = (ik / n, ik % n);
+            if i / grid.1 == k / grid.1 {
+                0.0
+            } else {
+                MASK_BIAS as f32
+            }
+        })
+        .collect();
+    Tensor::from_vec(bias, (n, n), dev)
+}
+
+/// The GPCA parameters of one DCR block: `gate`, `tau` and (learned mode) `coeffs`.
+#[derive(Debug, Clone)]
+pub struct Gpca {
+    mode: GpcaMode,
+    score: ScoreForm,
+    gate: Option<Tensor>,
+    tau: Option<Tensor>,
+    /// Offsets from [`LEARNED_BASE`], `(N0, 5)` or `(N0, 6)` with a learned constant.
+    coeffs: Option<Tensor>,
+    grid: (usize, usize),
+}
+
+impl Gpca {
+    /// Builds the parameters for the training token `grid`.
+    pub fn new(cfg: &GpcaConfig, grid: (usize, usize), vb: VarBuilder) -> Result<Self> {
+        let active = cfg.mode != GpcaMode::None;
+        let gate = active
+            .then(|| vb.get_with_hints(1, "gate", Init::Const(cfg.gate_init)))
+            .transpose()?;
+        let tau = active
+            .then(|| vb.get_with_hints(1, "tau", Init::Const(cfg.tau_init)))
+            .transpose()?;
+        let width = if cfg.learn_constant { 6 } else { 5 };
+        let coeffs = (cfg.mode == GpcaMode::Learned)
+            .then(|| vb.get_with_hints((grid.0 * grid.1, width), "coeffs", Init::Const(0.0)))
+            .transpose()?;
+        Ok(Self {
+            mode: cfg.mode,
+            score: cfg.score,
+            gate,
+            tau,
+            coeffs,
+            grid,
+        })
+    }
+
+    /// The prior mode.
+    pub fn mode(&self) -> GpcaMode {
+        self.mode
+    }
+
+    /// `sigmoid(g)` (shape `(1,)`), unless the mode is `none`.
+    pub fn gate(&self) -> Result<Option<Tensor>> {
+        self.gate.as_ref().map(candle_nn::ops::sigmoid).transpose()
+    }
+
+    /// `|tau|` (shape `(1,)`), unless the mode is `none`.
+    pub fn tau(&self) -> Result<Option<Tensor>> {
+        self.tau.as_ref().map(Tensor::abs).transpose()
+    }
+
+    /// Curve coefficients `v_i` `(N, 6)` for every query patch of `grid`.
+    pub fn coefficients(&self, grid: (usize, usize), dev: &Device) -> Result<Option<Tensor>> {
+        let n = grid.0 * grid.1;
+        match (self.mode, &self.coeffs) {
+            (GpcaMode::None, _) => Ok(None),
+            (GpcaMode::Learned, Some(c)) => {
+                let c = resize_grid_table(c, self.grid, grid)?;
+                let c = if c.dim(1)? == 5 {
+                    Tensor::cat(&[&Tensor::zeros((n, 1), c.dtype(), dev)?, &c], 1)?
+                } else {
+                    c
+                };
+                let base = Tensor::new(&LEARNED_BASE, dev)?.unsqueeze(0)?;
+                Ok(Some(c.broadcast_add(&base)?))
+            }
+            _ => Ok(Some(
+                Tensor::new(&RECTILINEAR, dev)?
+                    .unsqueeze(0)?
+                    .repeat((n, 1))?,
+            )),
+        }
+    }
+
+    /// Positional scores `(N, N)` (before masking and softmax), unless the mode is `none`.
+    pub fn positional_scores(&self, grid: (usize, usize), dev: &Device) -> Result<Option<Tensor>> {
+        let (Some(v), Some(tau)) = (self.coefficients(grid, dev)?, self.tau()?) else {
+            return Ok(None);
+        };
+        let n = grid.0 * grid.1;
+        let r = relative_basis(grid, dev)?;
+        let q = v.t()?.reshape((6, n, 1))?.broadcast_mul(&r)?.sum(0)?;
+        let q = match self.score {
+            ScoreForm::Quadratic => q,
+            ScoreForm::Conic => q.sqr()?,
+        };
+        Ok(Some(q.broadcast_mul(&tau.neg()?)?))
+    }
+
+    /// Additive zone bias `(N, N)` for the `linear` mode.
+    pub fn zone_bias(&self, grid: (usize, usize), dev: &Device) -> Result<Option<Tensor>> {
+        (self.mode == GpcaMode::Linear)
+            .then(|| row_zone_bias(grid, dev))
+            .transpose()
+    }
+
+    /// Gated mixture of content `(B, s, Nq, Nk)` and positional `(B', Nq, Nk)` attention.
+    pub fn combine(&self, content: &Tensor, positional: Option<&Tensor>) -> Result<Tensor> {
+        match (positional, self.gate()?) {
+            (Some(pos), Some(gate)) => {
+                let keep = gate.affine(-1.0, 1.0)?;
+                content
+                    .broadcast_mul(&keep)?
+                    .broadcast_add(&pos.unsqueeze(1)?.broadcast_mul(&gate)?)
+            }
+            _ => Ok(content.clone()),
+        }
+    }
+}

@@ -1,0 +1,172 @@
+//! Differentiable building blocks that candle 0.11 lacks or implements without a backward
+//! pass: layer norm, (masked) softmax, bilinear resizing, weight standardisation and a
+//! 3x3/stride-2 max pool. Every function here is composed of ops that record gradients.
+
+use candle_core::{DType, Module, Result, Tensor, D};
+use candle_nn::{Init, VarBuilder};
+
+/// Additive bias that removes a key from a softmax (`exp(-1e4)` underflows to 0 in f32).
+pub const MASK_BIAS: f64 = -1e4;
+
+/// Layer normalisation over the last dimension, built from basic ops so that it has a
+/// backward pass (unlike `candle_nn::ops::layer_norm`).
+pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    let mean = x.mean_keepdim(D::Minus1)?;
+    let centred = x.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+    centred
+        .broadcast_div(&(var + eps)?.sqrt()?)?
+        .broadcast_mul(weight)?
+        .broadcast_add(bias)
+}
+
+/// Softmax over the last dimension with a backward pass; the row maximum is subtracted as
+/// a constant for stability (this does not change the value or the gradient).
+pub fn softmax(x: &Tensor) -> Result<Tensor> {
+    let max = x.max_keepdim(D::Minus1)?.detach();
+    let e = x.broadcast_sub(&max)?.exp()?;
+    e.broadcast_div(&e.sum_keepdim(D::Minus1)?)
+}
+
+/// Converts a `{0, 1}` validity tensor into an additive softmax bias (`0` or [`MASK_BIAS`]).
+pub fn mask_to_bias(valid: &Tensor) -> Result<Tensor> {
+    (valid.to_dtype(DType::F32)? - 1.0)? * -MASK_BIAS
+}
+
+/// A learnable layer norm (`weight`, `bias`) using [`layer_norm`].
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f64,
+}
+
+impl LayerNorm {
+    /// Creates `weight` (ones) and `bias` (zeros) of size `dim`.
+    pub fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            weight: vb.get_with_hints(dim, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(dim, "bias", Init::Const(0.0))?,
+            eps,
+        })
+    }
+}
+
+impl Module for LayerNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        layer_norm(x, &self.weight, &self.bias, self.eps)
+    }
+}
+
+/// Source indices and weights of 1-D linear interpolation from `n_in` to `n_out` samples
+/// (PyTorch's convention for both `align_corners` settings).
+fn interp_table(n_in: usize, n_out: usize, align_corners: bool) -> (Vec<u32>, Vec<u32>, Vec<f32>) {
+    let mut lo = Vec::with_capacity(n_out);
+    let mut hi = Vec::with_capacity(n_out);
+    let mut w = Vec::with_capacity(n_out);
+    for o in 0..n_out {
+        let src = if align_corners {
+            if n_out > 1 {
+                o as f64 * (n_in - 1) as f64 / (n_out - 1) as f64
+            } else {
+                0.0
+            }
+        } else {
+            ((o as f64 + 0.5) * n_in as f64 / n_out as f64 - 0.5).max(0.0)
+        };
+        let i0 = (src.floor() as usize).min(n_in - 1);
+        let i1 = (i0 + 1).min(n_in - 1);
+        lo.push(i0 as u32);
+        hi.push(i1 as u32);
+        w.push((src - i0 as f64) as f32);
+    }
+    (lo, hi, w)
+}
+
+/// Linear interpolation along one dimension of a 4-D tensor via `index_select`.
+fn resize_dim(x: &Tensor, dim: usize, n_out: usize, align_corners: bool) -> Result<Tensor> {
+    let n_in = x.dim(dim)?;
+    if n_in == n_out {
+        return Ok(x.clone());
+    }
+    let (lo, hi, w) = interp_table(n_in, n_out, align_corners);
+    let dev = x.device();
+    let mut shape = vec![1usize; x.rank()];
+    shape[dim] = n_out;
+    let w = Tensor::from_vec(w, shape, dev)?.to_dtype(x.dtype())?;
+    let lo = x.index_select(&Tensor::new(lo, dev)?, dim)?;
+    let hi = x.index_select(&Tensor::new(hi, dev)?, dim)?;
+    let one_minus = w.affine(-1.0, 1.0)?;
+    lo.broadcast_mul(&one_minus)? + hi.broadcast_mul(&w)?
+}
+
+/// Bilinear resizing of an NCHW tensor to `(h, w)` with a backward pass (candle's
+/// `upsample_bilinear2d` has none). Matches PyTorch's `interpolate(mode="bilinear")`.
+pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
+    let x = resize_dim(x, 2, h, align_corners)?;
+    resize_dim(&x, 3, w, align_corners)
+}
+
+/// Bilinear x2 upsampling with `align_corners = true` (DPT's fusion upsampling).
+pub fn upsample2x(x: &Tensor) -> Result<Tensor> {
+    let (_, _, h, w) = x.dims4()?;
+    resize_bilinear(x, 2 * h, 2 * w, true)
+}
+
+/// Weight standardisation of a conv kernel `(out, in, kh, kw)`: zero mean, unit variance
+/// per output channel (BiT / ResNetV2).
+pub fn standardize_weight(w: &Tensor, eps: f64) -> Result<Tensor> {
+    let (o, i, kh, kw) = w.dims4()?;
+    let flat = w.reshape((o, i * kh * kw))?;
+    let mean = flat.mean_keepdim(1)?;
+    let centred = flat.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(1)?;
+    centred
+        .broadcast_div(&(var + eps)?.sqrt()?)?
+        .reshape((o, i, kh, kw))
+}
+
+/// Max along one spatial dim over windows of 3 with stride 2 and padding 1 (zero padding,
+/// valid for non-negative inputs such as ReLU outputs).
+fn max3_stride2(x: &Tensor, dim: usize) -> Result<Tensor> {
+    let n = x.dim(dim)?;
+    let padded = x.pad_with_zeros(dim, 1, 1)?;
+    let n_out = (n - 1) / 2 + 1;
+    let dev = x.device();
+    let mut out: Option<Tensor> = None;
+    for offset in 0..3u32 {
+        let idx: Vec<u32> = (0..n_out as u32).map(|o| 2 * o + offset).collect();
+        let sel = padded.index_select(&Tensor::new(idx, dev)?, dim)?;
+        out = Some(match out {
+            None => sel,
+            Some(prev) => prev.maximum(&sel)?,
+        });
+    }
+    out.ok_or_else(|| candle_core::Error::Msg("empty pool window".into()))
+}
+
+/// 3x3 max pooling with stride 2 and padding 1 on non-negative NCHW input, with a backward
+/// pass (candle's `max_pool2d` has one only when kernel == stride).
+pub fn max_pool3x3_s2(x: &Tensor) -> Result<Tensor> {
+    max3_stride2(&max3_stride2(x, 2)?, 3)
+}
+
+/// Random `n x n` orthogonal matrix: modified Gram-Schmidt on a Gaussian matrix.
+pub fn random_orthogonal(n: usize, dev: &candle_core::Device) -> Result<Tensor> {
+    let g: Vec<f64> = Tensor::randn(0f64, 1.0, (n, n), &candle_core::Device::Cpu)?
+        .flatten_all()?
+        .to_vec1()?;
+    let mut rows: Vec<Vec<f64>> = g.chunks(n).map(<[f64]>::to_vec).collect();
+    for i in 0..n {
+        let (done, rest) = rows.split_at_mut(i);
+        let row = &mut rest[0];
+        for prev in done.iter() {
+            let dot: f64 = row.iter().zip(prev).map(|(a, b)| a * b).sum();
+            row.iter_mut().zip(prev).for_each(|(a, b)| *a -= dot * b);
+        }
+        let norm = row.iter().map(|a| a * a).sum::<f64>().sqrt().max(1e-12);
+        row.iter_mut().for_each(|a| *a /= norm);
+    }
+    let flat: Vec<f32> = rows.into_iter().flatten().map(|v| v as f32).collect();
+    Tensor::from_vec(flat, (n, n), dev)
+}

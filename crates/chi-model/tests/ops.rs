@@ -1,0 +1,186 @@
+//! Differentiable ops against hand-computed values, candle's forward-only ops and finite
+//! differences.
+
+use candle_core::{DType, Device, Tensor, Var};
+use chi_model::ops::{
+    layer_norm, max_pool3x3_s2, resize_bilinear, softmax, standardize_weight, upsample2x,
+};
+
+const DEV: Device = Device::Cpu;
+
+/// Checks the backward gradient of `sum(w * f(x))` against central finite differences (f64).
+fn check_grad(shape: &[usize], f: impl Fn(&Tensor) -> candle_core::Result<Tensor>) {
+    let x0 = Tensor::randn(0f64, 1.0, shape, &DEV).unwrap();
+    let out_shape = f(&x0).unwrap().dims().to_vec();
+    let w = Tensor::randn(0f64, 1.0, out_shape, &DEV).unwrap();
+    let loss = |x: &Tensor| -> f64 {
+        (f(x).unwrap() * &w)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap()
+    };
+    let var = Var::from_tensor(&x0).unwrap();
+    let l = (f(var.as_tensor()).unwrap() * &w)
+        .unwrap()
+        .sum_all()
+        .unwrap();
+    let grads = l.backward().unwrap();
+    let analytic: Vec<f64> = grads
+        .get(&var)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let base: Vec<f64> = x0.flatten_all().unwrap().to_vec1().unwrap();
+    let h = 1e-6;
+    for i in 0..base.len() {
+        let mut plus = base.clone();
+        plus[i] += h;
+        let mut minus = base.clone();
+        minus[i] -= h;
+        let fp = loss(&Tensor::from_vec(plus, shape, &DEV).unwrap());
+        let fm = loss(&Tensor::from_vec(minus, shape, &DEV).unwrap());
+        let numeric = (fp - fm) / (2.0 * h);
+        assert!(
+            (numeric - analytic[i]).abs() < 1e-5 * (1.0 + numeric.abs()),
+            "element {i}: numeric {numeric} analytic {}",
+            analytic[i]
+        );
+    }
+}
+
+#[test]
+fn upsample2x_matches_hand_computed_values() {
+    // align_corners: 2 -> 4 samples at source positions 0, 1/3, 2/3, 1.
+    let x = Tensor::new(&[[[[0f32, 3.0], [6.0, 9.0]]]], &DEV).unwrap();
+    let y: Vec<Vec<f32>> = upsample2x(&x)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    let expect = [
+        [0.0, 1.0, 2.0, 3.0],
+        [2.0, 3.0, 4.0, 5.0],
+        [4.0, 5.0, 6.0, 7.0],
+        [6.0, 7.0, 8.0, 9.0],
+    ];
+    for (r, e) in y.iter().zip(expect) {
+        for (a, b) in r.iter().zip(e) {
+            assert!((a - b).abs() < 1e-5, "{y:?}");
+        }
+    }
+}
+
+#[test]
+fn resize_matches_candle_forward_only_bilinear() {
+    let x = Tensor::randn(0f32, 1.0, (2, 3, 5, 7), &DEV).unwrap();
+    for (h, w, ac) in [
+        (10, 14, true),
+        (10, 14, false),
+        (3, 4, false),
+        (8, 11, true),
+    ] {
+        let ours = resize_bilinear(&x, h, w, ac).unwrap();
+        let theirs = x.upsample_bilinear2d(h, w, ac).unwrap();
+        let diff = (ours - theirs)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-5, "{h}x{w} align_corners={ac}: diff {diff}");
+    }
+}
+
+#[test]
+fn upsample_and_resize_gradients_match_finite_differences() {
+    check_grad(&[1, 2, 3, 4], upsample2x);
+    check_grad(&[1, 1, 4, 3], |x| resize_bilinear(x, 3, 7, false));
+}
+
+#[test]
+fn layer_norm_matches_hand_computed_values() {
+    let x = Tensor::new(&[[1f32, 2.0, 3.0, 4.0]], &DEV).unwrap();
+    let w = Tensor::new(&[1f32, 1.0, 2.0, 1.0], &DEV).unwrap();
+    let b = Tensor::new(&[0f32, 0.0, 0.0, 1.0], &DEV).unwrap();
+    let y: Vec<f32> = layer_norm(&x, &w, &b, 0.0)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    // mean 2.5, variance 1.25.
+    let s = 1.25f32.sqrt();
+    let expect = [-1.5 / s, -0.5 / s, 2.0 * 0.5 / s, 1.5 / s + 1.0];
+    for (a, e) in y.iter().zip(expect) {
+        assert!((a - e).abs() < 1e-5, "{y:?}");
+    }
+}
+
+#[test]
+fn layer_norm_gradients_match_finite_differences() {
+    let w = Tensor::new(&[0.5f64, -1.0, 2.0, 1.5, 0.3], &DEV).unwrap();
+    let b = Tensor::new(&[0.1f64, 0.2, -0.3, 0.0, 1.0], &DEV).unwrap();
+    check_grad(&[3, 5], |x| layer_norm(x, &w, &b, 1e-5));
+    // Gradient with respect to the affine parameters too.
+    let x = Tensor::randn(0f64, 1.0, (4, 5), &DEV).unwrap();
+    check_grad(&[5], |w| layer_norm(&x, w, &b, 1e-5));
+}
+
+#[test]
+fn softmax_rows_sum_to_one_and_gradients_match_finite_differences() {
+    let x = Tensor::new(&[[1f64, 2.0, 3.0]], &DEV).unwrap();
+    let y: Vec<f64> = softmax(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let z: f64 = [1f64, 2.0, 3.0].iter().map(|v| v.exp()).sum();
+    for (a, v) in y.iter().zip([1f64, 2.0, 3.0]) {
+        assert!((a - v.exp() / z).abs() < 1e-12);
+    }
+    check_grad(&[2, 3, 6], softmax);
+}
+
+#[test]
+fn max_pool_matches_hand_computed_values_and_gradients() {
+    let x = Tensor::arange(0f32, 16.0, &DEV)
+        .unwrap()
+        .reshape((1, 1, 4, 4))
+        .unwrap();
+    let y: Vec<f32> = max_pool3x3_s2(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    // windows centred on (0,0), (0,2), (2,0), (2,2) with padding 1.
+    assert_eq!(y, vec![5.0, 7.0, 13.0, 15.0]);
+    // distinct positive values keep the max unique, so finite differences are valid.
+    check_grad(&[1, 2, 5, 6], |x| max_pool3x3_s2(&(x.abs()? + 0.1)?));
+}
+
+#[test]
+fn weight_standardisation_normalises_and_has_gradients() {
+    let w = Tensor::randn(0f32, 3.0, (4, 2, 3, 3), &DEV).unwrap();
+    let s = standardize_weight(&w, 0.0)
+        .unwrap()
+        .reshape((4, 18))
+        .unwrap();
+    let mean: Vec<f32> = s.mean(1).unwrap().to_vec1().unwrap();
+    let var: Vec<f32> = s.sqr().unwrap().mean(1).unwrap().to_vec1().unwrap();
+    for (m, v) in mean.iter().zip(var) {
+        assert!(m.abs() < 1e-5 && (v - 1.0).abs() < 1e-4);
+    }
+    check_grad(&[2, 1, 2, 2], |w| standardize_weight(w, 1e-8));
+    assert_eq!(s.dtype(), DType::F32);
+}
