@@ -111,7 +111,8 @@ pub enum GpcaMode {
     Learned,
     /// `v = (0,0,0,0,0,1)` frozen: the rectified-stereo prior favouring the query's row.
     Rectilinear,
-    /// Attention (content and positional) restricted to the query's row ("P+Linear").
+    /// Attention restricted to the query's row ("P+Linear"): content attention and a
+    /// uniform positional term over the row, gated.
     Linear,
     /// Content attention only ("P").
     None,

@@ -6,7 +6,7 @@
 //! from query `i` in patch units. Both terms are row-stochastic, so the paper's `norm[.]`
 //! is the identity and is not applied.
 
-use candle_core::{Device, Result, Tensor};
+use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::{GpcaConfig, GpcaMode, ScoreForm};
@@ -70,7 +70,8 @@ impl Gpca {
         let gate = active
             .then(|| vb.get_with_hints(1, "gate", Init::Const(cfg.gate_init)))
             .transpose()?;
-        let tau = active
+        // In the `linear` zone every key has dy = 0, so `tau` would have no effect.
+        let tau = (active && cfg.mode != GpcaMode::Linear)
             .then(|| vb.get_with_hints(1, "tau", Init::Const(cfg.tau_init)))
             .transpose()?;
         let width = if cfg.learn_constant { 6 } else { 5 };
@@ -97,16 +98,17 @@ impl Gpca {
         self.gate.as_ref().map(candle_nn::ops::sigmoid).transpose()
     }
 
-    /// `|tau|` (shape `(1,)`), unless the mode is `none`.
+    /// `|tau|` (shape `(1,)`) of the `learned` and `rectilinear` modes.
     pub fn tau(&self) -> Result<Option<Tensor>> {
         self.tau.as_ref().map(Tensor::abs).transpose()
     }
 
-    /// Curve coefficients `v_i` `(N, 6)` for every query patch of `grid`.
+    /// Curve coefficients `v_i` `(N, 6)` for every query patch of `grid` (`learned` and
+    /// `rectilinear` modes).
     pub fn coefficients(&self, grid: (usize, usize), dev: &Device) -> Result<Option<Tensor>> {
         let n = grid.0 * grid.1;
         match (self.mode, &self.coeffs) {
-            (GpcaMode::None, _) => Ok(None),
+            (GpcaMode::None | GpcaMode::Linear, _) => Ok(None),
             (GpcaMode::Learned, Some(c)) => {
                 let c = resize_grid_table(c, self.grid, grid)?;
                 let c = if c.dim(1)? == 5 {
@@ -125,12 +127,18 @@ impl Gpca {
         }
     }
 
-    /// Positional scores `(N, N)` (before masking and softmax), unless the mode is `none`.
+    /// Positional scores `(N, N)` before masking and softmax: `-|tau| q` or `-|tau| q^2`;
+    /// zeros in the `linear` mode (uniform over the row zone); `None` in mode `none`.
     pub fn positional_scores(&self, grid: (usize, usize), dev: &Device) -> Result<Option<Tensor>> {
+        let n = grid.0 * grid.1;
+        match self.mode {
+            GpcaMode::None => return Ok(None),
+            GpcaMode::Linear => return Ok(Some(Tensor::zeros((n, n), DType::F32, dev)?)),
+            GpcaMode::Learned | GpcaMode::Rectilinear => {}
+        }
         let (Some(v), Some(tau)) = (self.coefficients(grid, dev)?, self.tau()?) else {
             return Ok(None);
         };
-        let n = grid.0 * grid.1;
         let r = relative_basis(grid, dev)?;
         let q = v.t()?.reshape((6, n, 1))?.broadcast_mul(&r)?.sum(0)?;
         let q = match self.score {

@@ -25,17 +25,26 @@ fn polar_cfg(modes: usize, combine: ModeCombine) -> PolarizedConfig {
 }
 
 /// softmax(q k^T / sqrt(d)) v computed with plain loops.
-fn plain_attention(q: &[Vec<f32>], k: &[Vec<f32>], v: &[Vec<f32>]) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
+fn plain_attention(
+    q: &[Vec<f32>],
+    k: &[Vec<f32>],
+    v: &[Vec<f32>],
+) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
     let d = q[0].len() as f32;
     let mut attn = Vec::new();
     let mut out = Vec::new();
     for qi in q {
-        let s: Vec<f32> = k.iter().map(|kj| qi.iter().zip(kj).map(|(a, b)| a * b).sum::<f32>() / d.sqrt()).collect();
+        let s: Vec<f32> = k
+            .iter()
+            .map(|kj| qi.iter().zip(kj).map(|(a, b)| a * b).sum::<f32>() / d.sqrt())
+            .collect();
         let m = s.iter().cloned().fold(f32::MIN, f32::max);
         let e: Vec<f32> = s.iter().map(|x| (x - m).exp()).collect();
         let z: f32 = e.iter().sum();
         let a: Vec<f32> = e.iter().map(|x| x / z).collect();
-        let o: Vec<f32> = (0..v[0].len()).map(|c| a.iter().zip(v).map(|(w, vj)| w * vj[c]).sum()).collect();
+        let o: Vec<f32> = (0..v[0].len())
+            .map(|c| a.iter().zip(v).map(|(w, vj)| w * vj[c]).sum())
+            .collect();
         attn.push(a);
         out.push(o);
     }
@@ -48,10 +57,16 @@ fn identity_u_and_lambda_give_plain_dot_product_attention() {
     for (modes, combine) in [(1, ModeCombine::HardRouting), (2, ModeCombine::Project)] {
         let mut ts = std::collections::HashMap::new();
         ts.insert("u".to_string(), Tensor::eye(d, DType::F32, &DEV).unwrap());
-        ts.insert("lambda".to_string(), Tensor::ones((modes, d), DType::F32, &DEV).unwrap());
+        ts.insert(
+            "lambda".to_string(),
+            Tensor::ones((modes, d), DType::F32, &DEV).unwrap(),
+        );
         // W = [I/2, I/2]: the mean of two identical mode outputs.
         let half = (Tensor::eye(d, DType::F32, &DEV).unwrap() * 0.5).unwrap();
-        ts.insert("w.weight".to_string(), Tensor::cat(&[&half, &half], 1).unwrap());
+        ts.insert(
+            "w.weight".to_string(),
+            Tensor::cat(&[&half, &half], 1).unwrap(),
+        );
         let vb = VarBuilder::from_tensors(ts, DType::F32, &DEV);
         let polar = PolarizedAttention::new(&polar_cfg(modes, combine), d, vb).unwrap();
         let q = Tensor::randn(0f32, 1.0, (1, nq, d), &DEV).unwrap();
@@ -63,7 +78,13 @@ fn identity_u_and_lambda_give_plain_dot_product_attention() {
         let rows = |t: &Tensor| t.squeeze(0).unwrap().to_vec2::<f32>().unwrap();
         let (ea, eo) = plain_attention(&rows(&q), &rows(&k), &rows(&v));
         for m in 0..modes {
-            let a = attn.get(0).unwrap().get(m).unwrap().to_vec2::<f32>().unwrap();
+            let a = attn
+                .get(0)
+                .unwrap()
+                .get(m)
+                .unwrap()
+                .to_vec2::<f32>()
+                .unwrap();
             for (ra, re) in a.iter().zip(&ea) {
                 for (x, y) in ra.iter().zip(re) {
                     assert!((x - y).abs() < 1e-5);
@@ -84,12 +105,19 @@ fn hard_routing_takes_the_lowest_entropy_mode() {
     let vb = VarBuilder::from_varmap(&VarMap::new(), DType::F32, &DEV);
     let polar = PolarizedAttention::new(&polar_cfg(2, ModeCombine::HardRouting), d, vb).unwrap();
     // two keys with values e0, e1; mode 0 attends key 0, mode 1 key 1.
-    let attn = Tensor::new(&[[[[1f32, 0.0], [1.0, 0.0]], [[0.0, 1.0], [0.0, 1.0]]]], &DEV).unwrap();
+    let attn = Tensor::new(
+        &[[[[1f32, 0.0], [1.0, 0.0]], [[0.0, 1.0], [0.0, 1.0]]]],
+        &DEV,
+    )
+    .unwrap();
     let values = Tensor::new(&[[[1f32, 0.0], [0.0, 1.0]]], &DEV).unwrap();
     // query 0 prefers mode 1, query 1 prefers mode 0.
     let entropy = Tensor::new(&[[[0.9f32, 0.1], [0.2, 0.8]]], &DEV).unwrap();
     let out = polar.retrieve(&attn, &values, &entropy).unwrap();
-    assert_eq!(out.squeeze(0).unwrap().to_vec2::<f32>().unwrap(), vec![vec![0.0, 1.0], vec![1.0, 0.0]]);
+    assert_eq!(
+        out.squeeze(0).unwrap().to_vec2::<f32>().unwrap(),
+        vec![vec![0.0, 1.0], vec![1.0, 0.0]]
+    );
 }
 
 fn gpca(mode: GpcaMode, score: ScoreForm, grid: (usize, usize)) -> (Gpca, VarMap) {
@@ -101,7 +129,12 @@ fn gpca(mode: GpcaMode, score: ScoreForm, grid: (usize, usize)) -> (Gpca, VarMap
         gate_init: 1.0,
         tau_init: 1.0,
     };
-    let g = Gpca::new(&cfg, grid, VarBuilder::from_varmap(&varmap, DType::F32, &DEV)).unwrap();
+    let g = Gpca::new(
+        &cfg,
+        grid,
+        VarBuilder::from_varmap(&varmap, DType::F32, &DEV),
+    )
+    .unwrap();
     (g, varmap)
 }
 
@@ -131,7 +164,11 @@ fn rectilinear_prior_puts_most_mass_on_the_row_and_linear_all() {
                     (-(if score == ScoreForm::Conic { q * q } else { q })).exp()
                 })
                 .sum();
-            assert!((on_row - 1.0 / z).abs() < 1e-5, "query {i}: {on_row} vs {}", 1.0 / z);
+            assert!(
+                (on_row - 1.0 / z).abs() < 1e-5,
+                "query {i}: {on_row} vs {}",
+                1.0 / z
+            );
             assert!(on_row > 0.5);
             assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-5);
         }
@@ -150,17 +187,43 @@ fn learned_curve_scores_match_hand_computed_polynomial() {
     for score in [ScoreForm::Quadratic, ScoreForm::Conic] {
         let (g, mut varmap) = gpca(GpcaMode::Learned, score, grid);
         let n = grid.0 * grid.1;
-        let offsets: Vec<f32> = (0..n * 5).map(|i| ((i * 7) % 11) as f32 / 10.0 - 0.5).collect();
-        varmap.set_one("coeffs", Tensor::from_vec(offsets.clone(), (n, 5), &DEV).unwrap()).unwrap();
-        varmap.set_one("tau", Tensor::new(&[-0.7f32], &DEV).unwrap()).unwrap();
-        let s = g.positional_scores(grid, &DEV).unwrap().unwrap().to_vec2::<f32>().unwrap();
+        let offsets: Vec<f32> = (0..n * 5)
+            .map(|i| ((i * 7) % 11) as f32 / 10.0 - 0.5)
+            .collect();
+        varmap
+            .set_one(
+                "coeffs",
+                Tensor::from_vec(offsets.clone(), (n, 5), &DEV).unwrap(),
+            )
+            .unwrap();
+        varmap
+            .set_one("tau", Tensor::new(&[-0.7f32], &DEV).unwrap())
+            .unwrap();
+        let s = g
+            .positional_scores(grid, &DEV)
+            .unwrap()
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         for (i, k) in [(0usize, 11usize), (5, 2), (7, 7), (10, 3)] {
-            let (dx, dy) = ((k % 4) as f32 - (i % 4) as f32, (k / 4) as f32 - (i / 4) as f32);
+            let (dx, dy) = (
+                (k % 4) as f32 - (i % 4) as f32,
+                (k / 4) as f32 - (i / 4) as f32,
+            );
             let o = &offsets[i * 5..i * 5 + 5];
             // v = (1, o0, o1, o2, o3, 1 + o4)
-            let q = 1.0 + o[0] * dx + o[1] * dy + o[2] * dx * dy + o[3] * dx * dx + (1.0 + o[4]) * dy * dy;
+            let q = 1.0
+                + o[0] * dx
+                + o[1] * dy
+                + o[2] * dx * dy
+                + o[3] * dx * dx
+                + (1.0 + o[4]) * dy * dy;
             let expect = -0.7f32.abs() * if score == ScoreForm::Conic { q * q } else { q };
-            assert!((s[i][k] - expect).abs() < 1e-4, "{score:?} ({i},{k}): {} vs {expect}", s[i][k]);
+            assert!(
+                (s[i][k] - expect).abs() < 1e-4,
+                "{score:?} ({i},{k}): {} vs {expect}",
+                s[i][k]
+            );
         }
     }
 }
@@ -170,7 +233,13 @@ fn gpca_gate_mixes_content_and_positional() {
     let (g, _) = gpca(GpcaMode::Rectilinear, ScoreForm::Quadratic, (2, 2));
     let content = Tensor::new(&[[[[1f32, 0.0, 0.0, 0.0]]]], &DEV).unwrap();
     let pos = Tensor::new(&[[[0f32, 0.5, 0.5, 0.0]]], &DEV).unwrap();
-    let a: Vec<f32> = g.combine(&content, Some(&pos)).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let a: Vec<f32> = g
+        .combine(&content, Some(&pos))
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
     let s = 1.0 / (1.0 + (-1f32).exp());
     let expect = [1.0 - s, 0.5 * s, 0.5 * s, 0.0];
     for (x, e) in a.iter().zip(expect) {
@@ -182,24 +251,47 @@ fn gpca_gate_mixes_content_and_positional() {
 fn heat_matches_hand_computed_values_and_lies_in_unit_interval() {
     let n = 8usize;
     let uniform = Tensor::full(1.0 / n as f32, (1, 1, 1, n), &DEV).unwrap();
-    let onehot = Tensor::from_vec((0..n).map(|i| if i == 3 { 1f32 } else { 0.0 }).collect::<Vec<_>>(), (1, 1, 1, n), &DEV).unwrap();
+    let onehot = Tensor::from_vec(
+        (0..n)
+            .map(|i| if i == 3 { 1f32 } else { 0.0 })
+            .collect::<Vec<_>>(),
+        (1, 1, 1, n),
+        &DEV,
+    )
+    .unwrap();
     let sig = |x: f32| 1.0 / (1.0 + (-x).exp());
     for form in [
-        HeatForm::Sigmoid { offset_init: 0.5, temperature_init: 0.1 },
+        HeatForm::Sigmoid {
+            offset_init: 0.5,
+            temperature_init: 0.1,
+        },
         HeatForm::Official { h_init: 0.1 },
     ] {
         let cfg = HeatConfig { form, eps: 1e-8 };
-        let heat = Heat::new(&cfg, VarBuilder::from_varmap(&VarMap::new(), DType::F32, &DEV)).unwrap();
+        let heat = Heat::new(
+            &cfg,
+            VarBuilder::from_varmap(&VarMap::new(), DType::F32, &DEV),
+        )
+        .unwrap();
         let hu = heat.entropy(&uniform).unwrap();
         assert!((scalar(&hu) - (n as f32).ln()).abs() < 1e-5);
         let ho = heat.entropy(&onehot).unwrap();
         assert!(scalar(&ho).abs() < 1e-6);
-        let (u, o) = (scalar(&heat.heat(&hu, n).unwrap()), scalar(&heat.heat(&ho, n).unwrap()));
+        let (u, o) = (
+            scalar(&heat.heat(&hu, n).unwrap()),
+            scalar(&heat.heat(&ho, n).unwrap()),
+        );
         let (eu, eo) = match form {
-            HeatForm::Sigmoid { .. } => (1.0 - sig((1.0 - 0.5) / (0.1 + 1e-4)), 1.0 - sig((0.0 - 0.5) / (0.1 + 1e-4))),
+            HeatForm::Sigmoid { .. } => (
+                1.0 - sig((1.0 - 0.5) / (0.1 + 1e-4)),
+                1.0 - sig((0.0 - 0.5) / (0.1 + 1e-4)),
+            ),
             HeatForm::Official { .. } => (2.0 - 2.0 * sig(0.1 * (n as f32).ln()), 1.0),
         };
-        assert!((u - eu).abs() < 1e-5 && (o - eo).abs() < 1e-5, "{form:?}: {u} {o}");
+        assert!(
+            (u - eu).abs() < 1e-5 && (o - eo).abs() < 1e-5,
+            "{form:?}: {u} {o}"
+        );
         assert!(u > 0.0 && u <= 1.0 && o > 0.0 && o <= 1.0 && o > u);
     }
 }

@@ -1,0 +1,510 @@
+//! Whole-model tests: shapes for every preset, gradients to every variable, checkpoints,
+//! introspection, input errors, parameter counts.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use chi_model::checkpoint;
+use chi_model::config::*;
+use chi_model::presets;
+use chi_model::tokens::circular_token_mask;
+use chi_model::{
+    regularization, ChiTransformer, ForwardOptions, ModelError, ModelInfo, ParamGroups, Queries,
+    RegularizerForm,
+};
+
+const DEV: Device = Device::Cpu;
+
+fn images(b: usize, h: usize, w: usize) -> (Tensor, Tensor) {
+    (
+        Tensor::rand(0f32, 1.0, (b, 3, h, w), &DEV).unwrap(),
+        Tensor::rand(0f32, 1.0, (b, 3, h, w), &DEV).unwrap(),
+    )
+}
+
+fn build(cfg: &ChiConfig) -> (ChiTransformer, VarMap) {
+    ChiTransformer::fresh(cfg, &DEV).unwrap()
+}
+
+fn assert_depth_in_range(t: &Tensor, cfg: &ChiConfig) {
+    let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+    assert!(v.iter().all(|d| d.is_finite()
+        && (*d as f64) >= cfg.min_depth * 0.999
+        && (*d as f64) <= cfg.max_depth * 1.001));
+}
+
+#[test]
+fn output_shapes_for_every_preset() {
+    for name in presets::PRESET_NAMES {
+        let cfg = presets::preset(name).unwrap();
+        // large presets: built without the orthogonal init, micro-sized input
+        let varmap = VarMap::new();
+        let model =
+            ChiTransformer::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &DEV)).unwrap();
+        let m = cfg.input_multiple();
+        let (h, w) = (m, 2 * m);
+        let (a, b) = images(2, h, w);
+        let out = model.forward(&a, &b).unwrap();
+        let p = cfg.patch_size();
+        assert_eq!(out.master_depth.dims(), &[2, 1, h, w], "{name}");
+        assert_eq!(
+            out.reference_depth.as_ref().unwrap().dims(),
+            &[2, 1, h, w],
+            "{name}"
+        );
+        assert_eq!(out.last_heat.dims(), &[2, 1, h / p, w / p], "{name}");
+        assert_depth_in_range(&out.master_depth, &cfg);
+        let inf = model.forward_master_only(&a, &b).unwrap();
+        assert_eq!(inf.master_depth.dims(), &[2, 1, h, w]);
+        assert!(inf.reference_depth.is_none());
+    }
+}
+
+#[test]
+fn master_only_matches_training_forward_and_other_sizes_work() {
+    let cfg = presets::micro();
+    let (model, _) = build(&cfg);
+    let (a, b) = images(1, 32, 32);
+    let full = model.forward(&a, &b).unwrap();
+    let inf = model.forward_master_only(&a, &b).unwrap();
+    let diff = (full.master_depth - inf.master_depth)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap();
+    assert!(diff.to_scalar::<f32>().unwrap() < 1e-4);
+    // a grid other than the training grid: positional embedding and GPCA curves resized
+    let (a, b) = images(1, 48, 64);
+    let out = model.forward(&a, &b).unwrap();
+    assert_eq!(out.master_depth.dims(), &[1, 1, 48, 64]);
+    assert_eq!(out.last_heat.dims(), &[1, 1, 6, 8]);
+}
+
+/// Variants that together switch every option on at least once.
+fn gradient_variants() -> Vec<ChiConfig> {
+    let micro = presets::micro();
+    let mut resnet = micro.clone();
+    resnet.embed = EmbedConfig::Resnet {
+        layers: [1, 1, 1],
+        width: 8,
+    };
+    resnet.polarized.variant = PolarVariant::Direct;
+    resnet.polarized.combine = ModeCombine::HardRouting;
+    resnet.heat.form = HeatForm::Official { h_init: 0.1 };
+    resnet.towers = Towers::Shared;
+    resnet.readd_pos_embed = true;
+    resnet.gpca.score = ScoreForm::Conic;
+    resnet.gpca.learn_constant = true;
+    resnet.image_size = [64, 64];
+    let mut rect = micro.clone();
+    rect.gpca.mode = GpcaMode::Linear;
+    rect.polarized.u_init = UInit::XavierUniform;
+    rect.l_sa = 0;
+    rect.decoder.taps = vec![
+        Tap::Level {
+            level: 1,
+            stride: 16,
+        },
+        Tap::Level {
+            level: 0,
+            stride: 8,
+        },
+        Tap::Embed { index: 1 },
+        Tap::Embed { index: 0 },
+    ];
+    vec![micro, resnet, rect]
+}
+
+#[test]
+fn one_backward_pass_reaches_every_variable() {
+    for cfg in gradient_variants() {
+        let (model, varmap) = build(&cfg);
+        let [h, w] = cfg.image_size;
+        let (a, b) = images(2, h, w);
+        let out = model.forward(&a, &b).unwrap();
+        let wm = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
+        let wr = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
+        let reg = regularization(&model, RegularizerForm::Paper).unwrap();
+        let loss = ((out.master_depth * wm).unwrap().sum_all().unwrap()
+            + (out.reference_depth.unwrap() * wr)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+            + out.last_heat.sum_all().unwrap()
+            + reg.orthogonality
+            + reg.lambda)
+            .unwrap();
+        let grads = loss.backward().unwrap();
+        let data = varmap.data().lock().unwrap();
+        assert!(!data.is_empty());
+        for (name, var) in data.iter() {
+            let g = grads
+                .get(var)
+                .unwrap_or_else(|| panic!("{name}: no gradient ({:?})", cfg.embed));
+            let v: Vec<f32> = g.flatten_all().unwrap().to_vec1().unwrap();
+            assert!(
+                v.iter().all(|x| x.is_finite()),
+                "{name}: non-finite gradient"
+            );
+            assert!(v.iter().any(|x| *x != 0.0), "{name}: zero gradient");
+        }
+    }
+}
+
+#[test]
+fn attention_rows_sum_to_one_heat_in_unit_interval_and_masks_hold() {
+    let modes = [
+        GpcaMode::Learned,
+        GpcaMode::Rectilinear,
+        GpcaMode::Linear,
+        GpcaMode::None,
+    ];
+    for (i, mode) in modes.into_iter().enumerate() {
+        let mut cfg = presets::micro();
+        cfg.gpca.mode = mode;
+        cfg.gpca.score = if i % 2 == 0 {
+            ScoreForm::Quadratic
+        } else {
+            ScoreForm::Conic
+        };
+        if i == 3 {
+            cfg.heat.form = HeatForm::Official { h_init: 0.1 };
+        }
+        let (model, _) = build(&cfg);
+        let (a, b) = images(2, 32, 32);
+        let p = cfg.patch_size();
+        let valid = circular_token_mask((4, 4), p, (16.0, 16.0), 16.0, &DEV).unwrap();
+        let valid = valid.unsqueeze(0).unwrap().repeat((2, 1)).unwrap();
+        let vv: Vec<f32> = valid.get(0).unwrap().to_vec1().unwrap();
+        // corner patches (centre distance 17) lie outside the circle of radius 16
+        assert_eq!(vv.iter().filter(|v| **v == 0.0).count(), 4);
+        let opts = ForwardOptions {
+            key_valid: Some(&valid),
+            both_views: true,
+        };
+        let (out, intro) = model.introspect(&a, &b, &opts, &Queries::All).unwrap();
+        assert_eq!(intro.blocks.len(), cfg.l_dcr);
+        let blk = &intro.blocks[0];
+        let mut maps = vec![blk.content.clone(), blk.combined.clone()];
+        if let Some(p) = &blk.positional {
+            maps.push(p.unsqueeze(1).unwrap());
+        } else {
+            assert_eq!(mode, GpcaMode::None);
+        }
+        for m in &maps {
+            let sums: Vec<f32> = m.sum(3).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+            assert!(
+                sums.iter().all(|s| (s - 1.0).abs() < 1e-5),
+                "{mode:?}: {sums:?}"
+            );
+            // masked keys get no attention
+            let masked = m
+                .broadcast_mul(
+                    &valid
+                        .affine(-1.0, 1.0)
+                        .unwrap()
+                        .reshape((2, 1, 1, 16))
+                        .unwrap(),
+                )
+                .unwrap();
+            assert!(
+                masked
+                    .abs()
+                    .unwrap()
+                    .max_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap()
+                    < 1e-6
+            );
+        }
+        let heat: Vec<f32> = out.last_heat.flatten_all().unwrap().to_vec1().unwrap();
+        assert!(
+            heat.iter().all(|h| *h > 0.0 && *h <= 1.0),
+            "{mode:?}: {heat:?}"
+        );
+        if mode == GpcaMode::Linear {
+            // all combined attention of query 5 (row 1) lies in row 1
+            let row: Vec<f32> = blk
+                .combined
+                .get(0)
+                .unwrap()
+                .get(0)
+                .unwrap()
+                .get(5)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            assert!((row[4..8].iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn introspection_of_chosen_queries_reports_consistent_quantities() {
+    let cfg = presets::micro();
+    let (model, _) = build(&cfg);
+    let (a, b) = images(1, 32, 32);
+    let opts = ForwardOptions::default();
+    let (out, all) = model.introspect(&a, &b, &opts, &Queries::All).unwrap();
+    let (_, some) = model
+        .introspect(&a, &b, &opts, &Queries::Tokens(vec![3, 9]))
+        .unwrap();
+    let (ba, bs) = (&all.blocks[0], &some.blocks[0]);
+    assert_eq!(bs.content.dims(), &[1, 2, 2, 16]);
+    assert_eq!(bs.positional.as_ref().unwrap().dims(), &[1, 2, 16]);
+    assert_eq!(bs.heat.dims(), &[1, 4, 4]);
+    assert_eq!(bs.coefficients.as_ref().unwrap().dims(), &[4, 4, 6]);
+    assert_eq!(bs.lambdas.as_ref().unwrap().dims(), &[2, 16]);
+    let row_all: Vec<f32> = ba
+        .combined
+        .get(0)
+        .unwrap()
+        .get(1)
+        .unwrap()
+        .get(9)
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let row_some: Vec<f32> = bs
+        .combined
+        .get(0)
+        .unwrap()
+        .get(1)
+        .unwrap()
+        .get(1)
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_eq!(row_all, row_some);
+    // fresh model: sigmoid(1), |tau| = 1, Lambda = 1, U orthogonal, v = (1,0,0,0,0,1)
+    let g = bs.gate.as_ref().unwrap().to_vec1::<f32>().unwrap()[0];
+    assert!((g - 1.0 / (1.0 + (-1f32).exp())).abs() < 1e-6);
+    assert_eq!(
+        bs.tau.as_ref().unwrap().to_vec1::<f32>().unwrap(),
+        vec![1.0]
+    );
+    assert!(
+        bs.orthogonality_error
+            .as_ref()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            < 1e-5
+    );
+    let v: Vec<f32> = bs
+        .coefficients
+        .as_ref()
+        .unwrap()
+        .get(2)
+        .unwrap()
+        .get(1)
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_eq!(v, vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    // combined = (1 - g) content + g positional, from the reported pieces
+    let c: Vec<f32> = bs
+        .content
+        .get(0)
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let p: Vec<f32> = bs
+        .positional
+        .as_ref()
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let m: Vec<f32> = bs
+        .combined
+        .get(0)
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    for k in 0..16 {
+        assert!((m[k] - ((1.0 - g) * c[k] + g * p[k])).abs() < 1e-6);
+    }
+    // the heat map is the one returned by the forward
+    let h1: Vec<f32> = bs.heat.flatten_all().unwrap().to_vec1().unwrap();
+    let h2: Vec<f32> = out.last_heat.flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(h1, h2);
+    assert!(model
+        .introspect(&a, &b, &opts, &Queries::Tokens(vec![16]))
+        .is_err());
+}
+
+#[test]
+fn save_load_forward_gives_identical_outputs() {
+    let cfg = presets::micro();
+    let (model, varmap) = build(&cfg);
+    let dir = std::env::temp_dir().join(format!("chi-model-ckpt-{}", std::process::id()));
+    checkpoint::save(&dir, &cfg, &varmap).unwrap();
+    let (cfg2, model2, varmap2) = checkpoint::load(&dir, &DEV).unwrap();
+    assert_eq!(cfg, cfg2);
+    let (a, b) = images(1, 32, 32);
+    let o1: Vec<f32> = model
+        .forward(&a, &b)
+        .unwrap()
+        .master_depth
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let o2: Vec<f32> = model2
+        .forward(&a, &b)
+        .unwrap()
+        .master_depth
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_eq!(o1, o2);
+    let d1 = varmap.data().lock().unwrap();
+    let d2 = varmap2.data().lock().unwrap();
+    for (name, v) in d1.iter() {
+        let x: Vec<f32> = v.flatten_all().unwrap().to_vec1().unwrap();
+        let y: Vec<f32> = d2[name].flatten_all().unwrap().to_vec1().unwrap();
+        assert!(
+            x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
+            "{name}"
+        );
+    }
+    drop((d1, d2));
+
+    // a model of another shape: the error names the first mismatching tensor (sorted order)
+    let mut other = cfg.clone();
+    other.dim = 24;
+    other.heads = 2;
+    let vm_other = VarMap::new();
+    ChiTransformer::new(&other, VarBuilder::from_varmap(&vm_other, DType::F32, &DEV)).unwrap();
+    let expected = {
+        let a = varmap.data().lock().unwrap();
+        let b = vm_other.data().lock().unwrap();
+        let mut names: Vec<&String> = b.keys().collect();
+        names.sort();
+        names
+            .into_iter()
+            .find(|n| a.get(*n).map(|t| t.dims() != b[*n].dims()).unwrap_or(true))
+            .unwrap()
+            .clone()
+    };
+    let before: Vec<f32> = vm_other.all_vars()[0]
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    match checkpoint::load_into(&vm_other, &dir.join(checkpoint::WEIGHTS_FILE), &DEV) {
+        Err(ModelError::ShapeMismatch { name, .. }) => assert_eq!(name, expected),
+        other => panic!("expected a shape mismatch, got {other:?}"),
+    }
+    let after: Vec<f32> = vm_other.all_vars()[0]
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_eq!(before, after, "a failed load must not modify the model");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_inputs_and_configs_are_errors_not_panics() {
+    let cfg = presets::micro();
+    let (model, _) = build(&cfg);
+    let (a, b) = images(1, 32, 32);
+    let gray = Tensor::rand(0f32, 1.0, (1, 1, 32, 32), &DEV).unwrap();
+    assert!(matches!(
+        model.forward(&gray, &gray),
+        Err(ModelError::Input { .. })
+    ));
+    let odd = Tensor::rand(0f32, 1.0, (1, 3, 36, 32), &DEV).unwrap();
+    assert!(matches!(
+        model.forward(&odd, &odd),
+        Err(ModelError::Input { .. })
+    ));
+    let other = Tensor::rand(0f32, 1.0, (2, 3, 32, 32), &DEV).unwrap();
+    assert!(matches!(
+        model.forward(&a, &other),
+        Err(ModelError::Input { .. })
+    ));
+    let mask = Tensor::ones((1, 3), DType::F32, &DEV).unwrap();
+    let opts = ForwardOptions {
+        key_valid: Some(&mask),
+        both_views: false,
+    };
+    assert!(matches!(
+        model.forward_with(&a, &b, &opts),
+        Err(ModelError::Input { .. })
+    ));
+    let mut bad = cfg.clone();
+    bad.heads = 3;
+    assert!(matches!(
+        ChiTransformer::fresh(&bad, &DEV),
+        Err(ModelError::Config(_))
+    ));
+    let mut bad = cfg.clone();
+    bad.decoder.taps.pop();
+    assert!(matches!(bad.validate(), Err(ModelError::Config(_))));
+    assert!(matches!(
+        presets::preset("huge"),
+        Err(ModelError::UnknownPreset(_))
+    ));
+}
+
+#[test]
+fn presets_validate_and_round_trip_through_json() {
+    for name in presets::PRESET_NAMES {
+        let cfg = presets::preset(name).unwrap();
+        cfg.validate().unwrap();
+        let json = serde_json::to_string(&cfg).unwrap();
+        let back: ChiConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(cfg, back);
+    }
+}
+
+#[test]
+fn parameter_counts_and_groups() {
+    let cfg = presets::micro();
+    let info = ModelInfo::new(&cfg, None).unwrap();
+    // one SA layer at D = 16, MLP ratio 2, by hand: 2 norms + qkv + proj + fc1 + fc2
+    let sa = 2 * 32 + (16 * 48 + 48) + (16 * 16 + 16) + (16 * 32 + 32) + (32 * 16 + 16);
+    let block = info
+        .blocks
+        .iter()
+        .find(|b| b.name == "master.sa.0")
+        .unwrap();
+    assert_eq!(block.params, sa);
+    // patch projection 16 -> 16 (1x1 with bias)
+    assert_eq!(
+        info.blocks
+            .iter()
+            .find(|b| b.name == "embed.proj")
+            .unwrap()
+            .params,
+        16 * 16 + 16
+    );
+    assert_eq!(
+        info.total_params,
+        info.blocks.iter().map(|b| b.params).sum::<usize>()
+    );
+    assert!(info.flops_per_pair > info.flops_inference && info.flops_inference > 0.0);
+    let text = info.to_string();
+    assert!(text.contains("dcr.0") && text.contains("GFLOP"));
+    let (_, varmap) = build(&cfg);
+    let groups = ParamGroups::split(&varmap);
+    let n = |v: &[candle_core::Var]| v.iter().map(|x| x.elem_count()).sum::<usize>();
+    assert_eq!(n(&groups.embed), info.embed_params);
+    assert_eq!(n(&groups.embed) + n(&groups.rest), info.total_params);
+}
