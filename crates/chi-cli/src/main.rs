@@ -1,1 +1,60 @@
-fn main() {}
+//! `chi`: synthetic stereo datasets, ChiTransformer training and evaluation, Rerun views.
+
+mod dataset_cmd;
+mod demo_cmd;
+mod progress;
+mod render_cmd;
+mod scene_cmd;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Synthetic fisheye and pinhole stereo data with exact ground truth, and depth experiments.
+#[derive(Parser)]
+#[command(name = "chi", version, about, long_about = None)]
+struct Cli {
+    /// Worker threads for rendering and training (default: all cores).
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render a stereo dataset (pinhole or fisheye) with ground-truth depth from a glTF scene.
+    Render(render_cmd::RenderArgs),
+    /// Procedural scenes.
+    #[command(subcommand)]
+    Scene(scene_cmd::SceneCommand),
+    /// Dataset tools: check completeness, merge shards.
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCommand),
+    /// The bundled default job: a small fisheye and a small pinhole dataset of a shipped scene.
+    Demo(demo_cmd::DemoArgs),
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    if let Some(n) = cli.threads {
+        anyhow::ensure!(n > 0, "--threads must be at least 1");
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global()?;
+    }
+    match cli.command {
+        Command::Render(args) => render_cmd::run(args),
+        Command::Scene(cmd) => scene_cmd::run(cmd),
+        Command::Dataset(cmd) => dataset_cmd::run(cmd),
+        Command::Demo(args) => demo_cmd::run(args),
+    }
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

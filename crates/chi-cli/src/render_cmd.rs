@@ -1,0 +1,199 @@
+//! `chi render`: a stereo dataset from a glTF scene.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use chi_geometry::{Camera, Intrinsics, StereoRig};
+use chi_render::job::{self, RenderJob, Shard};
+use chi_render::poses::PoseSource;
+use chi_render::{Lighting, Sampling};
+use clap::{Args, ValueEnum};
+
+use crate::progress;
+
+/// Camera models `--camera` accepts.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum CameraKind {
+    /// Rectilinear; the pair is rectified.
+    Pinhole,
+    /// Equidistant fisheye r = f theta, image circle inscribed in the image.
+    Fisheye,
+    /// Kannala-Brandt (OpenCV cv2.fisheye) from --intrinsics and --distortion.
+    KannalaBrandt,
+}
+
+/// Where poses come from (`--pose`).
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum PoseKind {
+    /// Seeded random poses inside the scene's free space with --clearance from geometry.
+    Random,
+    /// The scene's perspective camera nodes (--camera-node picks one).
+    Camera,
+    /// --look-at eye and target; frames orbit the target.
+    LookAt,
+}
+
+/// Image size "WIDTHxHEIGHT".
+#[derive(Clone, Copy, Debug)]
+pub struct Size(pub u32, pub u32);
+
+impl std::str::FromStr for Size {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("size {s:?} must be WIDTHxHEIGHT, e.g. 320x320");
+        let (w, h) = s.split_once('x').ok_or_else(bad)?;
+        Ok(Size(w.parse().map_err(|_| bad())?, h.parse().map_err(|_| bad())?))
+    }
+}
+
+/// The stereo rig's camera and baseline.
+#[derive(Args, Clone, Debug)]
+pub struct RigArgs {
+    /// Camera model.
+    #[arg(long, value_enum, default_value = "fisheye")]
+    pub camera: CameraKind,
+    /// Image size WIDTHxHEIGHT.
+    #[arg(long, default_value = "320x320")]
+    pub size: Size,
+    /// Fisheye field of view in degrees (the image circle; up to 220).
+    #[arg(long, default_value_t = 190.0)]
+    pub fov: f64,
+    /// Pinhole horizontal field of view in degrees.
+    #[arg(long, default_value_t = 90.0)]
+    pub hfov: f64,
+    /// Explicit intrinsics fx,fy,cx,cy in pixels (pinhole or kannala-brandt), instead of a FOV.
+    #[arg(long, value_delimiter = ',', num_args = 4)]
+    pub intrinsics: Option<Vec<f64>>,
+    /// Kannala-Brandt coefficients k1,k2,k3,k4 (OpenCV's D).
+    #[arg(long, value_delimiter = ',', num_args = 4)]
+    pub distortion: Option<Vec<f64>>,
+    /// Distance between the two cameras along the rig's x axis, metres.
+    #[arg(long, default_value_t = 0.12)]
+    pub baseline: f64,
+}
+
+impl RigArgs {
+    /// Builds the rig, checking that the flags fit the model.
+    pub fn rig(&self) -> anyhow::Result<StereoRig> {
+        let Size(w, h) = self.size;
+        let intrinsics = self.intrinsics.as_ref().map(|k| Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3] });
+        let camera = match (self.camera, intrinsics) {
+            (CameraKind::Pinhole, Some(k)) => Camera::pinhole(w, h, k)?,
+            (CameraKind::Pinhole, None) => Camera::pinhole_hfov(w, h, self.hfov)?,
+            (CameraKind::Fisheye, None) => Camera::equidistant_fov(w, h, self.fov)?,
+            (CameraKind::Fisheye, Some(_)) => bail!("--intrinsics is for pinhole or kannala-brandt; a fisheye is set by --fov and --size"),
+            (CameraKind::KannalaBrandt, Some(k)) => {
+                let d = self.distortion.as_ref().context("--camera kannala-brandt needs --distortion k1,k2,k3,k4")?;
+                Camera::kannala_brandt(w, h, k, [d[0], d[1], d[2], d[3]], self.fov)?
+            }
+            (CameraKind::KannalaBrandt, None) => bail!("--camera kannala-brandt needs --intrinsics fx,fy,cx,cy"),
+        };
+        if self.distortion.is_some() && !matches!(self.camera, CameraKind::KannalaBrandt) {
+            bail!("--distortion applies to --camera kannala-brandt only");
+        }
+        if !(self.baseline.is_finite() && self.baseline > 0.0) {
+            bail!("--baseline must be a positive number of metres, got {}", self.baseline);
+        }
+        Ok(StereoRig { camera, baseline: self.baseline })
+    }
+}
+
+/// Arguments of `chi render`.
+#[derive(Args, Clone, Debug)]
+pub struct RenderArgs {
+    /// glTF (.gltf or .glb) scene.
+    #[arg(long)]
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub rig: RigArgs,
+    /// Number of frames.
+    #[arg(long, default_value_t = 1)]
+    pub frames: usize,
+    /// Colour samples per pixel (ground truth always uses the pixel centre).
+    #[arg(long, default_value_t = 4)]
+    pub spp: u32,
+    /// Seed of poses and sample jitter: same seed, same bytes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where poses come from.
+    #[arg(long, value_enum, default_value = "random")]
+    pub pose: PoseKind,
+    /// Name of the camera node for --pose camera (default: cycle through all).
+    #[arg(long)]
+    pub camera_node: Option<String>,
+    /// Eye and target ex,ey,ez,tx,ty,tz in world metres for --pose look-at.
+    #[arg(long, value_delimiter = ',', num_args = 6)]
+    pub look_at: Option<Vec<f64>>,
+    /// Minimum distance from random camera positions to geometry, metres.
+    #[arg(long, default_value_t = 0.3)]
+    pub clearance: f64,
+    /// Largest random pitch, degrees.
+    #[arg(long, default_value_t = 15.0)]
+    pub max_pitch: f64,
+    /// Largest random roll, degrees.
+    #[arg(long, default_value_t = 5.0)]
+    pub max_roll: f64,
+    /// Direction towards the sun x,y,z (world, y up).
+    #[arg(long, value_delimiter = ',', num_args = 3)]
+    pub sun_direction: Option<Vec<f64>>,
+    /// Render only frames with index % n == i ("i/n"); merge shards with `chi dataset merge`.
+    #[arg(long, default_value = "0/1")]
+    pub shard: Shard,
+    /// Output folder; re-running the same command resumes it.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl RenderArgs {
+    fn job(&self) -> anyhow::Result<RenderJob> {
+        if self.frames == 0 {
+            bail!("--frames must be at least 1");
+        }
+        if self.spp == 0 {
+            bail!("--spp must be at least 1");
+        }
+        if self.look_at.is_some() && !matches!(self.pose, PoseKind::LookAt) {
+            bail!("--look-at needs --pose look-at");
+        }
+        let poses = match self.pose {
+            PoseKind::Random => PoseSource::Random { clearance: self.clearance, max_pitch_deg: self.max_pitch, max_roll_deg: self.max_roll },
+            PoseKind::Camera => PoseSource::CameraNode { name: self.camera_node.clone() },
+            PoseKind::LookAt => {
+                let v = self.look_at.as_ref().context("--pose look-at needs --look-at ex,ey,ez,tx,ty,tz")?;
+                PoseSource::LookAt { eye: [v[0], v[1], v[2]], target: [v[3], v[4], v[5]] }
+            }
+        };
+        let mut lighting = Lighting::default();
+        if let Some(d) = &self.sun_direction {
+            lighting.sun_direction = [d[0], d[1], d[2]];
+        }
+        Ok(RenderJob {
+            scene: self.scene.clone(),
+            rig: self.rig.rig()?,
+            frames: self.frames,
+            sampling: Sampling { spp: self.spp, seed: self.seed },
+            lighting,
+            poses,
+            out: self.out.clone(),
+            shard: self.shard,
+        })
+    }
+}
+
+/// Runs `chi render`, printing a summary line.
+pub fn run(args: RenderArgs) -> anyhow::Result<()> {
+    let job = args.job()?;
+    let bar = progress::bar("render");
+    let start = std::time::Instant::now();
+    let report = job::run(&job, &bar)?;
+    bar.finish_and_clear();
+    println!(
+        "{}: rendered {} frames in {:.1} s ({} already done, {} in the dataset)",
+        job.out.display(),
+        report.rendered,
+        start.elapsed().as_secs_f64(),
+        report.skipped,
+        report.total
+    );
+    Ok(())
+}
