@@ -33,6 +33,12 @@ pub enum PoseKind {
     LookAt,
 }
 
+/// Parses exactly `N` comma-separated numbers, e.g. "0,1.6,3".
+pub fn floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
+    let values: Vec<f64> = s.split(',').map(|v| v.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
+    values.try_into().map_err(|v: Vec<f64>| format!("{s:?} has {} numbers, {N} expected (comma-separated)", v.len()))
+}
+
 /// Image size "WIDTHxHEIGHT".
 #[derive(Clone, Copy, Debug)]
 pub struct Size(pub u32, pub u32);
@@ -62,11 +68,11 @@ pub struct RigArgs {
     #[arg(long, default_value_t = 90.0)]
     pub hfov: f64,
     /// Explicit intrinsics fx,fy,cx,cy in pixels (pinhole or kannala-brandt), instead of a FOV.
-    #[arg(long, value_delimiter = ',', num_args = 4)]
-    pub intrinsics: Option<Vec<f64>>,
+    #[arg(long, value_parser = floats::<4>)]
+    pub intrinsics: Option<[f64; 4]>,
     /// Kannala-Brandt coefficients k1,k2,k3,k4 (OpenCV's D).
-    #[arg(long, value_delimiter = ',', num_args = 4)]
-    pub distortion: Option<Vec<f64>>,
+    #[arg(long, value_parser = floats::<4>)]
+    pub distortion: Option<[f64; 4]>,
     /// Distance between the two cameras along the rig's x axis, metres.
     #[arg(long, default_value_t = 0.12)]
     pub baseline: f64,
@@ -76,15 +82,15 @@ impl RigArgs {
     /// Builds the rig, checking that the flags fit the model.
     pub fn rig(&self) -> anyhow::Result<StereoRig> {
         let Size(w, h) = self.size;
-        let intrinsics = self.intrinsics.as_ref().map(|k| Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3] });
+        let intrinsics = self.intrinsics.map(|[fx, fy, cx, cy]| Intrinsics { fx, fy, cx, cy });
         let camera = match (self.camera, intrinsics) {
             (CameraKind::Pinhole, Some(k)) => Camera::pinhole(w, h, k)?,
             (CameraKind::Pinhole, None) => Camera::pinhole_hfov(w, h, self.hfov)?,
             (CameraKind::Fisheye, None) => Camera::equidistant_fov(w, h, self.fov)?,
             (CameraKind::Fisheye, Some(_)) => bail!("--intrinsics is for pinhole or kannala-brandt; a fisheye is set by --fov and --size"),
             (CameraKind::KannalaBrandt, Some(k)) => {
-                let d = self.distortion.as_ref().context("--camera kannala-brandt needs --distortion k1,k2,k3,k4")?;
-                Camera::kannala_brandt(w, h, k, [d[0], d[1], d[2], d[3]], self.fov)?
+                let d = self.distortion.context("--camera kannala-brandt needs --distortion k1,k2,k3,k4")?;
+                Camera::kannala_brandt(w, h, k, d, self.fov)?
             }
             (CameraKind::KannalaBrandt, None) => bail!("--camera kannala-brandt needs --intrinsics fx,fy,cx,cy"),
         };
@@ -122,8 +128,8 @@ pub struct RenderArgs {
     #[arg(long)]
     pub camera_node: Option<String>,
     /// Eye and target ex,ey,ez,tx,ty,tz in world metres for --pose look-at.
-    #[arg(long, value_delimiter = ',', num_args = 6)]
-    pub look_at: Option<Vec<f64>>,
+    #[arg(long, value_parser = floats::<6>)]
+    pub look_at: Option<[f64; 6]>,
     /// Minimum distance from random camera positions to geometry, metres.
     #[arg(long, default_value_t = 0.3)]
     pub clearance: f64,
@@ -134,8 +140,8 @@ pub struct RenderArgs {
     #[arg(long, default_value_t = 5.0)]
     pub max_roll: f64,
     /// Direction towards the sun x,y,z (world, y up).
-    #[arg(long, value_delimiter = ',', num_args = 3)]
-    pub sun_direction: Option<Vec<f64>>,
+    #[arg(long, value_parser = floats::<3>)]
+    pub sun_direction: Option<[f64; 3]>,
     /// Render only frames with index % n == i ("i/n"); merge shards with `chi dataset merge`.
     #[arg(long, default_value = "0/1")]
     pub shard: Shard,
@@ -159,13 +165,13 @@ impl RenderArgs {
             PoseKind::Random => PoseSource::Random { clearance: self.clearance, max_pitch_deg: self.max_pitch, max_roll_deg: self.max_roll },
             PoseKind::Camera => PoseSource::CameraNode { name: self.camera_node.clone() },
             PoseKind::LookAt => {
-                let v = self.look_at.as_ref().context("--pose look-at needs --look-at ex,ey,ez,tx,ty,tz")?;
+                let v = self.look_at.context("--pose look-at needs --look-at ex,ey,ez,tx,ty,tz")?;
                 PoseSource::LookAt { eye: [v[0], v[1], v[2]], target: [v[3], v[4], v[5]] }
             }
         };
         let mut lighting = Lighting::default();
-        if let Some(d) = &self.sun_direction {
-            lighting.sun_direction = [d[0], d[1], d[2]];
+        if let Some(d) = self.sun_direction {
+            lighting.sun_direction = d;
         }
         Ok(RenderJob {
             scene: self.scene.clone(),

@@ -17,8 +17,9 @@ impl UvTransform {
     pub fn new(offset: [f32; 2], rotation: f32, scale: [f32; 2]) -> Self {
         let translation = Mat3::from_cols_array(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, offset[0], offset[1], 1.0]);
         let (s, c) = rotation.sin_cos();
-        // The spec's GLSL `mat3(cos, sin, 0, -sin, cos, 0, 0, 0, 1)`, which is column-major.
-        let rotation = Mat3::from_cols_array(&[c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0]);
+        // (u, v) -> (c u + s v, -s u + c v): the direction the Khronos TextureTransformTest model
+        // marks as correct (its green marker; the opposite direction hits its red marker).
+        let rotation = Mat3::from_cols_array(&[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]);
         let scale = Mat3::from_diagonal(glam::Vec3::new(scale[0], scale[1], 1.0));
         UvTransform(translation * rotation * scale)
     }
@@ -85,9 +86,9 @@ mod tests {
         // Scale then offset: (0.2 * 2 + 0.1, 0.3 * 3 + 0.2).
         let t = UvTransform::new([0.1, 0.2], 0.0, [2.0, 3.0]);
         assert!((t.apply(Vec2::new(0.2, 0.3)) - Vec2::new(0.5, 1.1)).length() < 1e-6);
-        // Rotation by 90 degrees per the spec's GLSL: (u, v) -> (c u - s v, s u + c v) = (-v, u).
+        // Rotation by 90 degrees: (u, v) -> (c u + s v, -s u + c v) = (v, -u).
         let t = UvTransform::new([0.0, 0.0], std::f32::consts::FRAC_PI_2, [1.0, 1.0]);
-        assert!((t.apply(Vec2::new(1.0, 0.0)) - Vec2::new(0.0, 1.0)).length() < 1e-6);
-        assert!((t.apply(Vec2::new(0.0, 1.0)) - Vec2::new(-1.0, 0.0)).length() < 1e-6);
+        assert!((t.apply(Vec2::new(1.0, 0.0)) - Vec2::new(0.0, -1.0)).length() < 1e-6);
+        assert!((t.apply(Vec2::new(0.0, 1.0)) - Vec2::new(1.0, 0.0)).length() < 1e-6);
     }
 }
