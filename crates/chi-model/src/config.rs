@@ -206,8 +206,15 @@ impl Tap {
 pub struct DecoderConfig {
     /// Feature width of the fusion path (256 in DPT).
     pub features: usize,
-    /// Taps ordered coarse to fine; consecutive strides halve or stay, the last is 4.
+    /// Taps ordered coarse to fine; consecutive strides halve or stay. With the last at
+    /// stride 4 (DPT) the head ends at full resolution; with a coarser last tap the head's
+    /// output is upsampled bilinearly (x2 steps) to full resolution.
     pub taps: Vec<Tap>,
+    /// Channels of the penultimate head layer (32 in DPT).
+    pub head_channels: usize,
+    /// Bilinear x2 upsampling with `align_corners = true` (DPT / official) or half-pixel
+    /// centres (`false`, cheaper backward on the CPU).
+    pub align_corners: bool,
 }
 
 /// The whole network.
@@ -330,8 +337,10 @@ impl ChiConfig {
             return Err(bad("need 0 < min_depth < max_depth"));
         }
         let taps = &self.decoder.taps;
-        if self.decoder.features < 2 || taps.is_empty() {
-            return Err(bad("decoder: features >= 2 and at least one tap"));
+        if self.decoder.features < 2 || self.decoder.head_channels == 0 || taps.is_empty() {
+            return Err(bad(
+                "decoder: features >= 2, head_channels >= 1, at least one tap",
+            ));
         }
         for tap in taps {
             match *tap {
@@ -361,8 +370,10 @@ impl ChiConfig {
                 ));
             }
         }
-        if taps.last().map(Tap::stride) != Some(4) {
-            return Err(bad("decoder.taps: the last tap must be at stride 4"));
+        if taps.last().map_or(true, |t| t.stride() < 4) {
+            return Err(bad(
+                "decoder.taps: the last tap must be at stride 4 or coarser",
+            ));
         }
         Ok(())
     }

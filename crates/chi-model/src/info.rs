@@ -158,7 +158,12 @@ fn decoder_flops(cfg: &ChiConfig, h: usize, w: usize) -> f64 {
         total += rcu_convs * conv(f, f, 3, px(s)) + conv(f, f, 1, out_px);
     }
     let half = (f / 2).max(1);
-    total + conv(f, half, 3, px(2)) + conv(half, 32, 3, px(1)) + conv(32, 1, 1, px(1))
+    let hc = cfg.decoder.head_channels;
+    let last = taps.last().map_or(4, Tap::stride);
+    total
+        + conv(f, half, 3, px(last / 2))
+        + conv(half, hc, 3, px(last / 4))
+        + conv(hc, 1, 1, px(last / 4))
 }
 
 impl ModelInfo {

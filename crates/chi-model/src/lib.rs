@@ -19,6 +19,7 @@
 pub mod attention;
 pub mod checkpoint;
 pub mod config;
+pub mod conv;
 pub mod dcr_block;
 pub mod decoder;
 pub mod embed;

@@ -107,10 +107,37 @@ pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> R
     resize_dim(&x, 3, w, align_corners)
 }
 
-/// Bilinear x2 upsampling with `align_corners = true` (DPT's fusion upsampling).
-pub fn upsample2x(x: &Tensor) -> Result<Tensor> {
+/// x2 linear upsampling along `dim` with half-pixel centres (`align_corners = false`): a
+/// fixed stencil (1/4, 3/4) built from `narrow`/`cat`/`stack`, cheap in both directions.
+fn upsample2x_half_pixel(x: &Tensor, dim: usize) -> Result<Tensor> {
+    let n = x.dim(dim)?;
+    let first = x.narrow(dim, 0, 1)?;
+    let last = x.narrow(dim, n - 1, 1)?;
+    let (prev, next) = if n == 1 {
+        (x.clone(), x.clone())
+    } else {
+        (
+            Tensor::cat(&[&first, &x.narrow(dim, 0, n - 1)?], dim)?,
+            Tensor::cat(&[&x.narrow(dim, 1, n - 1)?, &last], dim)?,
+        )
+    };
+    let even = ((prev * 0.25)? + (x * 0.75)?)?;
+    let odd = ((x * 0.75)? + (next * 0.25)?)?;
+    let mut shape = x.dims().to_vec();
+    shape[dim] = 2 * n;
+    Tensor::stack(&[even, odd], dim + 1)?.reshape(shape)
+}
+
+/// Bilinear x2 upsampling of NCHW `x`. `align_corners = true` is DPT's (official) choice,
+/// computed by [`resize_bilinear`]; `false` uses a fixed stencil whose backward is several
+/// times cheaper on the CPU.
+pub fn upsample2x(x: &Tensor, align_corners: bool) -> Result<Tensor> {
     let (_, _, h, w) = x.dims4()?;
-    resize_bilinear(x, 2 * h, 2 * w, true)
+    if align_corners {
+        resize_bilinear(x, 2 * h, 2 * w, true)
+    } else {
+        upsample2x_half_pixel(&upsample2x_half_pixel(x, 2)?, 3)
+    }
 }
 
 /// Weight standardisation of a conv kernel `(out, in, kh, kw)`: zero mean, unit variance

@@ -74,6 +74,8 @@ fn paper(l_sa: usize, l_dcr: usize) -> ChiConfig {
                 Tap::Embed { index: 1 },
                 Tap::Embed { index: 0 },
             ],
+            head_channels: 32,
+            align_corners: true,
         },
         min_depth: 0.1,
         max_depth: 100.0,
@@ -115,7 +117,7 @@ pub fn small() -> ChiConfig {
         gpca,
         heat,
         decoder: DecoderConfig {
-            features: 32,
+            features: 16,
             taps: vec![
                 Tap::Level {
                     level: 5,
@@ -126,8 +128,9 @@ pub fn small() -> ChiConfig {
                     stride: 16,
                 },
                 Tap::Embed { index: 1 },
-                Tap::Embed { index: 0 },
             ],
+            head_channels: 8,
+            align_corners: false,
         },
         min_depth: 0.1,
         max_depth: 100.0,
@@ -169,6 +172,8 @@ pub fn micro() -> ChiConfig {
                 Tap::Embed { index: 1 },
                 Tap::Embed { index: 0 },
             ],
+            head_channels: 4,
+            align_corners: false,
         },
         min_depth: 0.1,
         max_depth: 100.0,

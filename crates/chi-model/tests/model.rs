@@ -96,6 +96,9 @@ fn gradient_variants() -> Vec<ChiConfig> {
     resnet.gpca.score = ScoreForm::Conic;
     resnet.gpca.learn_constant = true;
     resnet.image_size = [64, 64];
+    resnet.decoder.align_corners = true;
+    // a last tap coarser than stride 4: bilinear upsampling of the head output
+    resnet.decoder.taps.pop();
     let mut rect = micro.clone();
     rect.gpca.mode = GpcaMode::Linear;
     rect.polarized.u_init = UInit::XavierUniform;
@@ -455,7 +458,7 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
         Err(ModelError::Config(_))
     ));
     let mut bad = cfg.clone();
-    bad.decoder.taps.pop();
+    bad.decoder.taps.reverse();
     assert!(matches!(bad.validate(), Err(ModelError::Config(_))));
     assert!(matches!(
         presets::preset("huge"),

@@ -2,6 +2,7 @@
 //! differences.
 
 use candle_core::{DType, Device, Tensor, Var};
+use chi_model::conv::conv2d;
 use chi_model::ops::{
     layer_norm, max_pool3x3_s2, resize_bilinear, softmax, standardize_weight, upsample2x,
 };
@@ -56,7 +57,7 @@ fn check_grad(shape: &[usize], f: impl Fn(&Tensor) -> candle_core::Result<Tensor
 fn upsample2x_matches_hand_computed_values() {
     // align_corners: 2 -> 4 samples at source positions 0, 1/3, 2/3, 1.
     let x = Tensor::new(&[[[[0f32, 3.0], [6.0, 9.0]]]], &DEV).unwrap();
-    let y: Vec<Vec<f32>> = upsample2x(&x)
+    let y: Vec<Vec<f32>> = upsample2x(&x, true)
         .unwrap()
         .squeeze(0)
         .unwrap()
@@ -79,6 +80,20 @@ fn upsample2x_matches_hand_computed_values() {
 
 #[test]
 fn resize_matches_candle_forward_only_bilinear() {
+    let y = Tensor::randn(0f32, 1.0, (2, 3, 5, 7), &DEV).unwrap();
+    for ac in [true, false] {
+        let ours = upsample2x(&y, ac).unwrap();
+        let theirs = y.upsample_bilinear2d(10, 14, ac).unwrap();
+        let diff = (ours - theirs)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-5, "upsample2x align_corners={ac}: diff {diff}");
+    }
     let x = Tensor::randn(0f32, 1.0, (2, 3, 5, 7), &DEV).unwrap();
     for (h, w, ac) in [
         (10, 14, true),
@@ -102,7 +117,9 @@ fn resize_matches_candle_forward_only_bilinear() {
 
 #[test]
 fn upsample_and_resize_gradients_match_finite_differences() {
-    check_grad(&[1, 2, 3, 4], upsample2x);
+    check_grad(&[1, 2, 3, 4], |x| upsample2x(x, true));
+    check_grad(&[1, 2, 3, 4], |x| upsample2x(x, false));
+    check_grad(&[1, 1, 1, 3], |x| upsample2x(x, false));
     check_grad(&[1, 1, 4, 3], |x| resize_bilinear(x, 3, 7, false));
 }
 
@@ -183,4 +200,28 @@ fn weight_standardisation_normalises_and_has_gradients() {
     }
     check_grad(&[2, 1, 2, 2], |w| standardize_weight(w, 1e-8));
     assert_eq!(s.dtype(), DType::F32);
+}
+
+#[test]
+fn im2col_conv_matches_candle_conv_and_finite_differences() {
+    let x = Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &DEV).unwrap();
+    for (k, stride) in [(1, 1), (1, 2), (3, 1), (3, 2), (7, 2)] {
+        let w = Tensor::randn(0f32, 1.0, (4, 3, k, k), &DEV).unwrap();
+        let ours = conv2d(&x, &w, stride, k / 2).unwrap();
+        let theirs = x.conv2d(&w, k / 2, stride, 1, 1).unwrap();
+        assert_eq!(ours.dims(), theirs.dims());
+        let diff = (ours - theirs)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-4, "k {k} stride {stride}: {diff}");
+    }
+    let w = Tensor::randn(0f64, 1.0, (2, 2, 3, 3), &DEV).unwrap();
+    check_grad(&[1, 2, 5, 4], |x| conv2d(x, &w, 2, 1));
+    let x = Tensor::randn(0f64, 1.0, (1, 2, 4, 5), &DEV).unwrap();
+    check_grad(&[3, 2, 3, 3], |w| conv2d(&x, w, 1, 1));
 }

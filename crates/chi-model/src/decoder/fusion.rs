@@ -2,27 +2,25 @@
 //! x2 upsampling (`align_corners = true`), 1x1 output conv.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{conv2d, Conv2d, Conv2dConfig, VarBuilder};
+use candle_nn::VarBuilder;
+
+use crate::conv::Conv;
 
 use crate::ops::upsample2x;
 
 /// Residual conv unit `x + conv2(relu(conv1(relu(x))))` (3x3 convs).
 #[derive(Debug, Clone)]
 pub struct ResidualConvUnit {
-    conv1: Conv2d,
-    conv2: Conv2d,
+    conv1: Conv,
+    conv2: Conv,
 }
 
 impl ResidualConvUnit {
     /// Two 3x3 convs `features -> features`.
     pub fn new(features: usize, vb: VarBuilder) -> Result<Self> {
-        let cfg = Conv2dConfig {
-            padding: 1,
-            ..Default::default()
-        };
         Ok(Self {
-            conv1: conv2d(features, features, 3, cfg, vb.pp("conv1"))?,
-            conv2: conv2d(features, features, 3, cfg, vb.pp("conv2"))?,
+            conv1: Conv::new(features, features, 3, 1, true, vb.pp("conv1"))?,
+            conv2: Conv::new(features, features, 3, 1, true, vb.pp("conv2"))?,
         })
     }
 }
@@ -40,19 +38,26 @@ pub struct FusionBlock {
     /// Applied to the skip input; absent in the coarsest block, which has no previous path.
     rcu1: Option<ResidualConvUnit>,
     rcu2: ResidualConvUnit,
-    out_conv: Conv2d,
-    upsample: bool,
+    out_conv: Conv,
+    /// `Some(align_corners)` when the block upsamples x2.
+    upsample: Option<bool>,
 }
 
 impl FusionBlock {
-    /// `has_prev`: whether a coarser path is added; `upsample`: x2 after fusing.
-    pub fn new(features: usize, has_prev: bool, upsample: bool, vb: VarBuilder) -> Result<Self> {
+    /// `has_prev`: whether a coarser path is added; `upsample`: x2 after fusing, with the
+    /// given `align_corners`.
+    pub fn new(
+        features: usize,
+        has_prev: bool,
+        upsample: Option<bool>,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         Ok(Self {
             rcu1: has_prev
                 .then(|| ResidualConvUnit::new(features, vb.pp("rcu1")))
                 .transpose()?,
             rcu2: ResidualConvUnit::new(features, vb.pp("rcu2"))?,
-            out_conv: conv2d(features, features, 1, Default::default(), vb.pp("out_conv"))?,
+            out_conv: Conv::new(features, features, 1, 1, true, vb.pp("out_conv"))?,
             upsample,
         })
     }
@@ -64,7 +69,10 @@ impl FusionBlock {
             _ => skip.clone(),
         };
         let x = self.rcu2.forward(&x)?;
-        let x = if self.upsample { upsample2x(&x)? } else { x };
+        let x = match self.upsample {
+            Some(align_corners) => upsample2x(&x, align_corners)?,
+            None => x,
+        };
         self.out_conv.forward(&x)
     }
 }

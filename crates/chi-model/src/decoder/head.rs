@@ -1,13 +1,12 @@
-//! Depth head: conv3x3 `F -> F/2`, bilinear x2, conv3x3 `-> 32`, ReLU, conv1x1 `-> 1`, and
-//! the mapping of the output to depth.
+//! Depth head: conv3x3 `F -> F/2`, bilinear x2, conv3x3 `-> C_head`, ReLU, conv1x1 `-> 1`,
+//! and the mapping of the output to depth.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{conv2d, Conv2d, Conv2dConfig, VarBuilder};
+use candle_nn::VarBuilder;
 
+use crate::config::DecoderConfig;
+use crate::conv::Conv;
 use crate::ops::upsample2x;
-
-/// Channels of the penultimate head layer (DPT).
-const HEAD_CHANNELS: usize = 32;
 
 /// The depth head (parameters `decoder.head.{conv1,conv2,conv3}`).
 ///
@@ -16,28 +15,37 @@ const HEAD_CHANNELS: usize = 32;
 /// `(min_depth, max_depth)` and is linear in inverse depth.
 #[derive(Debug, Clone)]
 pub struct DepthHead {
-    conv1: Conv2d,
-    conv2: Conv2d,
-    conv3: Conv2d,
+    conv1: Conv,
+    conv2: Conv,
+    conv3: Conv,
+    align_corners: bool,
     min_disp: f64,
     max_disp: f64,
 }
 
 impl DepthHead {
-    /// Builds the head for `features` input channels and the depth range.
-    pub fn new(features: usize, min_depth: f64, max_depth: f64, vb: VarBuilder) -> Result<Self> {
-        let cfg = Conv2dConfig {
-            padding: 1,
-            ..Default::default()
-        };
-        let half = (features / 2).max(1);
+    /// Builds the head for the decoder settings and the depth range.
+    pub fn new(
+        cfg: &DecoderConfig,
+        min_depth: f64,
+        max_depth: f64,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let half = (cfg.features / 2).max(1);
         Ok(Self {
-            conv1: conv2d(features, half, 3, cfg, vb.pp("conv1"))?,
-            conv2: conv2d(half, HEAD_CHANNELS, 3, cfg, vb.pp("conv2"))?,
-            conv3: conv2d(HEAD_CHANNELS, 1, 1, Default::default(), vb.pp("conv3"))?,
+            conv1: Conv::new(cfg.features, half, 3, 1, true, vb.pp("conv1"))?,
+            conv2: Conv::new(half, cfg.head_channels, 3, 1, true, vb.pp("conv2"))?,
+            conv3: Conv::new(cfg.head_channels, 1, 1, 1, true, vb.pp("conv3"))?,
+            align_corners: cfg.align_corners,
             min_disp: 1.0 / max_depth,
             max_disp: 1.0 / min_depth,
         })
+    }
+
+    /// Bilinear x2 upsampling of a depth map (interpolated in inverse depth, which the head
+    /// predicts linearly).
+    pub fn upsample_depth(&self, depth: &Tensor) -> Result<Tensor> {
+        upsample2x(&depth.recip()?, self.align_corners)?.recip()
     }
 
     /// Maps `s` in `(0, 1)` to depth (see the type's doc).
@@ -49,7 +57,7 @@ impl DepthHead {
 
 impl Module for DepthHead {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let h = upsample2x(&self.conv1.forward(x)?)?;
+        let h = upsample2x(&self.conv1.forward(x)?, self.align_corners)?;
         let h = self.conv2.forward(&h)?.relu()?;
         let s = candle_nn::ops::sigmoid(&self.conv3.forward(&h)?)?;
         self.depth_from_sigmoid(&s)

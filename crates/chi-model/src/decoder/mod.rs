@@ -1,5 +1,7 @@
 //! DPT-style decoder shared by both views: reassemble the configured taps, fuse them coarse
-//! to fine with RefineNet blocks up to half resolution, and predict depth at full resolution.
+//! to fine with RefineNet blocks (x2 upsampling after the finest), and predict depth at full
+//! resolution (the head upsamples x2 once more; a last tap coarser than stride 4 adds
+//! bilinear x2 steps of the depth map).
 
 pub mod fusion;
 pub mod head;
@@ -43,13 +45,14 @@ impl Decoder {
             let upsample = taps
                 .get(k + 1)
                 .is_none_or(|next| next.stride() < tap.stride());
+            let upsample = upsample.then_some(dc.align_corners);
             fusion.push(FusionBlock::new(f, k > 0, upsample, vb.pp("fusion").pp(k))?);
         }
         Ok(Self {
             taps,
             reassemble,
             fusion,
-            head: DepthHead::new(f, cfg.min_depth, cfg.max_depth, vb.pp("head"))?,
+            head: DepthHead::new(dc, cfg.min_depth, cfg.max_depth, vb.pp("head"))?,
         })
     }
 
@@ -80,6 +83,11 @@ impl Decoder {
             path = Some(fu.forward(&skip, path.as_ref())?);
         }
         let path = path.ok_or_else(|| candle_core::Error::Msg("decoder has no taps".into()))?;
-        self.head.forward(&path)
+        let mut depth = self.head.forward(&path)?;
+        let last = self.taps.last().map_or(4, Tap::stride);
+        for _ in 0..(last / 4).trailing_zeros() {
+            depth = self.head.upsample_depth(&depth)?;
+        }
+        Ok(depth)
     }
 }

@@ -4,15 +4,16 @@
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{
-    conv2d, conv2d_no_bias, conv_transpose2d, linear, Conv2d, Conv2dConfig, ConvTranspose2d,
-    ConvTranspose2dConfig, Linear, VarBuilder,
+    conv_transpose2d, linear, ConvTranspose2d, ConvTranspose2dConfig, Linear, VarBuilder,
 };
+
+use crate::conv::Conv;
 
 /// Change of resolution from the token grid to the tap's stride.
 #[derive(Debug, Clone)]
 enum Resample {
     Identity,
-    Down(Conv2d),
+    Down(Conv),
     Up(ConvTranspose2d),
 }
 
@@ -22,11 +23,11 @@ enum Kind {
     /// From tokens: `readout: 2D -> D`, `proj: D -> F` 1x1, resampling.
     Tokens {
         readout: Linear,
-        proj: Conv2d,
+        proj: Conv,
         resample: Resample,
     },
     /// From a patch-embedding feature map: `conv: C -> F` 3x3.
-    Features { conv: Conv2d },
+    Features { conv: Conv },
 }
 
 /// One reassemble stage (parameters under `decoder.reassemble.{k}`).
@@ -45,12 +46,14 @@ impl Reassemble {
         let resample = if stride == patch {
             Resample::Identity
         } else if stride > patch {
-            let cfg = Conv2dConfig {
-                padding: 1,
-                stride: stride / patch,
-                ..Default::default()
-            };
-            Resample::Down(conv2d(features, features, 3, cfg, vb.pp("resample"))?)
+            Resample::Down(Conv::new(
+                features,
+                features,
+                3,
+                stride / patch,
+                true,
+                vb.pp("resample"),
+            )?)
         } else {
             let k = patch / stride;
             let cfg = ConvTranspose2dConfig {
@@ -67,19 +70,15 @@ impl Reassemble {
         };
         Ok(Self(Kind::Tokens {
             readout: linear(2 * dim, dim, vb.pp("readout"))?,
-            proj: conv2d(dim, features, 1, Default::default(), vb.pp("proj"))?,
+            proj: Conv::new(dim, features, 1, 1, true, vb.pp("proj"))?,
             resample,
         }))
     }
 
     /// Feature-map reassemble from `channels` to `features`.
     pub fn features(channels: usize, features: usize, vb: VarBuilder) -> Result<Self> {
-        let cfg = Conv2dConfig {
-            padding: 1,
-            ..Default::default()
-        };
         Ok(Self(Kind::Features {
-            conv: conv2d_no_bias(channels, features, 3, cfg, vb.pp("conv"))?,
+            conv: Conv::new(channels, features, 3, 1, false, vb.pp("conv"))?,
         }))
     }
 

@@ -5,9 +5,10 @@ pub mod resnet;
 pub mod stem;
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{conv2d, Conv2d, VarBuilder};
+use candle_nn::VarBuilder;
 
 use crate::config::EmbedConfig;
+use crate::conv::Conv;
 use resnet::ResNet;
 use stem::ConvStem;
 
@@ -42,7 +43,7 @@ pub struct Embedded {
 #[derive(Debug, Clone)]
 pub struct PatchEmbed {
     backbone: Backbone,
-    proj: Conv2d,
+    proj: Conv,
 }
 
 impl PatchEmbed {
@@ -54,13 +55,7 @@ impl PatchEmbed {
             }
             EmbedConfig::Stem { widths } => Backbone::Stem(ConvStem::new(widths, vb.pp("stem"))?),
         };
-        let proj = conv2d(
-            cfg.out_channels(),
-            dim,
-            1,
-            Default::default(),
-            vb.pp("proj"),
-        )?;
+        let proj = Conv::new(cfg.out_channels(), dim, 1, 1, true, vb.pp("proj"))?;
         Ok(Self { backbone, proj })
     }
 

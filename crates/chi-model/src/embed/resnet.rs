@@ -2,9 +2,10 @@
 //! of non-pre-activation bottlenecks, weight-standardised convs and GroupNorm.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{GroupNorm, Init, VarBuilder};
+use candle_nn::{GroupNorm, VarBuilder};
 
 use super::norm_groups;
+use crate::conv::Conv;
 use crate::ops::{max_pool3x3_s2, standardize_weight};
 
 /// Epsilon of the weight standardisation (timm's `StdConv2dSame` in ViT-hybrid).
@@ -12,35 +13,18 @@ const WS_EPS: f64 = 1e-8;
 
 /// A bias-free conv whose kernel is standardised on every forward.
 #[derive(Debug, Clone)]
-struct StdConv {
-    weight: Tensor,
-    stride: usize,
-    padding: usize,
-}
+struct StdConv(Conv);
 
 impl StdConv {
     fn new(c_in: usize, c_out: usize, k: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
-        let fan_in = (c_in * k * k) as f64;
-        let weight = vb.get_with_hints(
-            (c_out, c_in, k, k),
-            "weight",
-            Init::Randn {
-                mean: 0.0,
-                stdev: (2.0 / fan_in).sqrt(),
-            },
-        )?;
-        Ok(Self {
-            weight,
-            stride,
-            padding: k / 2,
-        })
+        Ok(Self(Conv::new(c_in, c_out, k, stride, false, vb)?))
     }
 }
 
 impl Module for StdConv {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let w = standardize_weight(&self.weight, WS_EPS)?;
-        x.conv2d(&w, self.padding, self.stride, 1, 1)
+        let w = standardize_weight(self.0.weight(), WS_EPS)?;
+        self.0.forward_with(x, &w)
     }
 }
 

@@ -1,14 +1,16 @@
 //! Light convolutional stem: stride-2 3x3 conv + GroupNorm + ReLU per stage.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{conv2d_no_bias, Conv2d, Conv2dConfig, GroupNorm, VarBuilder};
+use candle_nn::{GroupNorm, VarBuilder};
+
+use crate::conv::Conv;
 
 use super::norm_groups;
 
 /// One stride-2 stage of the stem.
 #[derive(Debug, Clone)]
 struct StemStage {
-    conv: Conv2d,
+    conv: Conv,
     norm: GroupNorm,
 }
 
@@ -21,17 +23,12 @@ pub struct ConvStem {
 impl ConvStem {
     /// Builds stages `stem.{k}.conv`, `stem.{k}.norm` with the given output widths.
     pub fn new(widths: &[usize], vb: VarBuilder) -> Result<Self> {
-        let cfg = Conv2dConfig {
-            padding: 1,
-            stride: 2,
-            ..Default::default()
-        };
         let mut stages = Vec::with_capacity(widths.len());
         let mut c_in = 3;
         for (k, &c) in widths.iter().enumerate() {
             let vb = vb.pp(k);
             stages.push(StemStage {
-                conv: conv2d_no_bias(c_in, c, 3, cfg, vb.pp("conv"))?,
+                conv: Conv::new(c_in, c, 3, 2, false, vb.pp("conv"))?,
                 norm: candle_nn::group_norm(norm_groups(c, 8), c, 1e-5, vb.pp("norm"))?,
             });
             c_in = c;
