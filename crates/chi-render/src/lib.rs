@@ -3,6 +3,7 @@
 //! [`Tracer`] wraps an obvhs CWBVH over all scene triangles; [`render_view`] traces one view in
 //! parallel (rayon); [`poses`] makes rig trajectories; [`job`] renders a whole dataset folder.
 
+pub mod bench;
 pub mod job;
 pub mod poses;
 mod shading;
