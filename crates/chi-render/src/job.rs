@@ -136,7 +136,7 @@ fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> 
 pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderError> {
     let scene = chi_scene::load(&job.scene)?;
     let tracer = Tracer::new(&scene);
-    let poses = make_poses(&job.poses, &scene, &tracer, job.frames, job.sampling.seed)
+    let poses = make_poses(&job.poses, &scene, job.frames, job.sampling.seed)
         .map_err(|source| RenderError::Poses { scene: job.scene.clone(), source })?;
     let render = RenderInfo {
         spp: job.sampling.spp,

@@ -1,5 +1,5 @@
 //! Rig poses: from glTF camera nodes, a look-at orbit, or seeded random poses in free space that
-//! keep a minimum clearance from geometry (checked with rays).
+//! keep a minimum clearance from geometry (exact point-to-triangle distance, found with a BVH).
 
 use chi_geometry::{look_at, GLTF_TO_OPENCV};
 use chi_scene::{Bounds, Scene};
@@ -8,7 +8,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::Tracer;
 
 /// Where the rig poses of a dataset come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -74,7 +73,7 @@ pub enum PoseError {
 const WORLD_UP: DVec3 = DVec3::Y;
 
 /// `frames` rig-to-world poses (OpenCV camera frame of the master view) for the scene.
-pub fn make_poses(source: &PoseSource, scene: &Scene, tracer: &Tracer, frames: usize, seed: u64) -> Result<Vec<DMat4>, PoseError> {
+pub fn make_poses(source: &PoseSource, scene: &Scene, frames: usize, seed: u64) -> Result<Vec<DMat4>, PoseError> {
     match source {
         PoseSource::CameraNode { name } => {
             let cams: Vec<_> = scene.cameras.iter().filter(|c| name.as_ref().is_none_or(|n| &c.name == n)).collect();
@@ -95,10 +94,11 @@ pub fn make_poses(source: &PoseSource, scene: &Scene, tracer: &Tracer, frames: u
         }
         PoseSource::Random { clearance, max_pitch_deg, max_roll_deg } => {
             let region = free_region(scene)?;
+            let index = ClearanceIndex::new(scene);
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             (0..frames)
                 .map(|_| {
-                    let eye = clear_position(&mut rng, tracer, region, *clearance)?;
+                    let eye = clear_position(&mut rng, &index, region, *clearance)?;
                     let yaw = rng.gen_range(0.0..std::f64::consts::TAU);
                     let pitch = rng.gen_range(-1.0..=1.0) * max_pitch_deg.to_radians();
                     let roll = rng.gen_range(-1.0..=1.0) * max_roll_deg.to_radians();
@@ -128,20 +128,84 @@ fn free_region(scene: &Scene) -> Result<Bounds, PoseError> {
     Ok(Bounds { min: b.min + margin, max: b.max - margin })
 }
 
-/// 26 directions (cube faces, edges, corners) along which clearance is checked.
-fn probe_directions() -> impl Iterator<Item = DVec3> {
-    (-1..=1).flat_map(|x| (-1..=1).flat_map(move |y| (-1..=1).map(move |z| DVec3::new(x as f64, y as f64, z as f64))))
-        .filter(|d| *d != DVec3::ZERO)
-        .map(|d| d.normalize())
+/// Closest point to `p` on triangle `abc` (Ericson, Real-Time Collision Detection, 5.1.5).
+pub fn closest_point_on_triangle(p: DVec3, [a, b, c]: [DVec3; 3]) -> DVec3 {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    a + ab * (vb * denom) + ac * (vc * denom)
 }
 
-/// A random position in `region` from which no probe ray hits geometry within `clearance`.
-fn clear_position(rng: &mut ChaCha8Rng, tracer: &Tracer, region: Bounds, clearance: f64) -> Result<DVec3, PoseError> {
+/// Exact clearance queries: a BVH2 over the triangles' boxes, searched with the box around a
+/// candidate position, then exact point-to-triangle distances.
+struct ClearanceIndex<'a> {
+    scene: &'a Scene,
+    bvh: obvhs::bvh2::Bvh2,
+}
+
+impl<'a> ClearanceIndex<'a> {
+    fn new(scene: &'a Scene) -> Self {
+        let tris: Vec<obvhs::triangle::Triangle> = (0..scene.triangles.len())
+            .map(|i| {
+                let [v0, v1, v2] = scene.triangle_positions(i).map(glam::Vec3A::from);
+                obvhs::triangle::Triangle { v0, v1, v2 }
+            })
+            .collect();
+        let mut time = std::time::Duration::ZERO;
+        let bvh = obvhs::bvh2::builder::build_bvh2_from_tris(&tris, obvhs::BvhBuildParams::fast_build(), &mut time);
+        Self { scene, bvh }
+    }
+
+    /// Whether every triangle is at least `clearance` from `p`.
+    fn is_clear(&self, p: DVec3, clearance: f64) -> bool {
+        let r = glam::Vec3A::splat(clearance as f32 * 1.001 + 1e-6);
+        let query = obvhs::aabb::Aabb::new(p.as_vec3a() - r, p.as_vec3a() + r);
+        let mut clear = true;
+        self.bvh.aabb_traverse(query, |bvh, node| {
+            let node = &bvh.nodes[node as usize];
+            let prims = &bvh.primitive_indices[node.first_index as usize..(node.first_index + node.prim_count) as usize];
+            clear = prims.iter().all(|&t| {
+                let tri = self.scene.triangle_positions(t as usize).map(|v| v.as_dvec3());
+                closest_point_on_triangle(p, tri).distance(p) >= clearance
+            });
+            clear
+        });
+        clear
+    }
+}
+
+/// A random position in `region` at least `clearance` from every triangle.
+fn clear_position(rng: &mut ChaCha8Rng, index: &ClearanceIndex, region: Bounds, clearance: f64) -> Result<DVec3, PoseError> {
     const TRIES: usize = 1000;
     let (lo, hi) = (region.min.as_dvec3(), region.max.as_dvec3());
     for _ in 0..TRIES {
         let p = DVec3::new(sample(rng, lo.x, hi.x), sample(rng, lo.y, hi.y), sample(rng, lo.z, hi.z));
-        if probe_directions().all(|d| !tracer.occluded(p, d, 0.0, clearance)) {
+        if index.is_clear(p, clearance) {
             return Ok(p);
         }
     }
@@ -153,5 +217,22 @@ fn sample(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
         rng.gen_range(lo..hi)
     } else {
         lo
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closest_point_regions_match_hand_computed_points() {
+        let tri = [DVec3::ZERO, DVec3::X, DVec3::Y];
+        // Above the interior: straight down.
+        assert_eq!(closest_point_on_triangle(DVec3::new(0.2, 0.3, 2.0), tri), DVec3::new(0.2, 0.3, 0.0));
+        // Beyond vertex b, edge ab, and the hypotenuse.
+        assert_eq!(closest_point_on_triangle(DVec3::new(2.0, -1.0, 0.0), tri), DVec3::X);
+        assert_eq!(closest_point_on_triangle(DVec3::new(0.5, -1.0, 1.0), tri), DVec3::new(0.5, 0.0, 0.0));
+        let p = closest_point_on_triangle(DVec3::new(1.0, 1.0, 0.0), tri);
+        assert!((p - DVec3::new(0.5, 0.5, 0.0)).length() < 1e-15);
     }
 }
