@@ -228,7 +228,8 @@ mod tests {
     fn closest_point_regions_match_hand_computed_points() {
         let tri = [DVec3::ZERO, DVec3::X, DVec3::Y];
         // Above the interior: straight down.
-        assert_eq!(closest_point_on_triangle(DVec3::new(0.2, 0.3, 2.0), tri), DVec3::new(0.2, 0.3, 0.0));
+        let p = closest_point_on_triangle(DVec3::new(0.2, 0.3, 2.0), tri);
+        assert!((p - DVec3::new(0.2, 0.3, 0.0)).length() < 1e-15);
         // Beyond vertex b, edge ab, and the hypotenuse.
         assert_eq!(closest_point_on_triangle(DVec3::new(2.0, -1.0, 0.0), tri), DVec3::X);
         assert_eq!(closest_point_on_triangle(DVec3::new(0.5, -1.0, 1.0), tri), DVec3::new(0.5, 0.0, 0.0));
