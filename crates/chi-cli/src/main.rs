@@ -1,7 +1,9 @@
 //! `chi`: synthetic stereo datasets, ChiTransformer training and evaluation, Rerun views.
 
+mod bench_cmd;
 mod dataset_cmd;
 mod demo_cmd;
+mod model_cmd;
 mod progress;
 mod render_cmd;
 mod scene_cmd;
@@ -31,6 +33,12 @@ enum Command {
     /// Dataset tools: check completeness, merge shards.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
+    /// The model: parameter counts and FLOPs of presets.
+    #[command(subcommand)]
+    Model(model_cmd::ModelCommand),
+    /// Benchmarks (renderer).
+    #[command(subcommand)]
+    Bench(bench_cmd::BenchCommand),
     /// The bundled default job: a small fisheye and a small pinhole dataset of a shipped scene.
     Demo(demo_cmd::DemoArgs),
 }
@@ -44,6 +52,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(args) => render_cmd::run(args),
         Command::Scene(cmd) => scene_cmd::run(cmd),
         Command::Dataset(cmd) => dataset_cmd::run(cmd),
+        Command::Model(cmd) => model_cmd::run(cmd),
+        Command::Bench(cmd) => bench_cmd::run(cmd),
         Command::Demo(args) => demo_cmd::run(args),
     }
 }

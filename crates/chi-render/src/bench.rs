@@ -428,7 +428,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let rig = StereoRig { camera: fisheye, baseline: RENDER_BASELINE };
     let sampling = Sampling { spp: config.render_spp, seed: 0 };
     let pose_of = |scene: &Scene, tracer: &Tracer| -> Result<DMat4, BenchError> {
-        Ok(make_poses(&PoseSource::CameraNode { name: None }, scene, tracer, 1, 0)?[0])
+        Ok(make_poses(&PoseSource::CameraNode { name: None }, scene, 1, 0)?[0])
     };
 
     // Peak memory first, so that nothing else this process did can raise it even where the
