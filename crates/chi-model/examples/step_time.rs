@@ -1,5 +1,6 @@
-//! Times training steps (forward of both views + backward, no optimiser update) and
-//! prints the model summary: `cargo run --example step_time -- <preset> <batch> <H> <W> [steps]`.
+//! Times training steps (forward of both views + backward, no optimiser update) or, with
+//! `--inference`, master-only forwards, and prints the model summary:
+//! `cargo run --example step_time -- <preset> <batch> <H> <W> [steps] [--inference]`.
 
 use std::time::Instant;
 
@@ -7,7 +8,11 @@ use candle_core::{Device, Tensor};
 use chi_model::{presets, regularization, ChiTransformer, ModelInfo, RegularizerForm};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--inference")
+        .collect();
+    let inference = std::env::args().any(|a| a == "--inference");
     let arg = |i: usize, default: &str| args.get(i).cloned().unwrap_or_else(|| default.to_string());
     let cfg = presets::preset(&arg(0, "small"))?;
     let batch: usize = arg(1, "4").parse()?;
@@ -17,18 +22,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let info = ModelInfo::new(&cfg, Some([h, w]))?;
     println!("{info}");
     let dev = Device::Cpu;
-    let (model, _varmap) = ChiTransformer::fresh(&cfg, &dev)?;
+    let (model, varmap) = ChiTransformer::fresh(&cfg, &dev)?;
+    let model = if inference {
+        ChiTransformer::frozen(&cfg, &varmap, &dev)?
+    } else {
+        model
+    };
     let a = Tensor::rand(0f32, 1.0, (batch, 3, h, w), &dev)?;
     let b = Tensor::rand(0f32, 1.0, (batch, 3, h, w), &dev)?;
     for step in 0..steps {
         let t0 = Instant::now();
+        if inference {
+            model.forward_master_only(&a, &b)?;
+            let s = t0.elapsed().as_secs_f64();
+            let gflops = batch as f64 * info.flops_inference / s / 1e9;
+            println!("step {step}: inference forward {s:.3} s ({gflops:.1} GFLOP/s)");
+            continue;
+        }
         let out = model.forward(&a, &b)?;
         let reg = regularization(&model, RegularizerForm::Paper)?;
+        let reference = out.reference_depth.as_ref().ok_or("no reference depth")?;
         let loss = (out.master_depth.mean_all()?
-            + out
-                .reference_depth
-                .as_ref()
-                .map_or(Ok(out.master_depth.mean_all()?), |r| r.mean_all())?
+            + reference.mean_all()?
             + reg.orthogonality
             + reg.lambda)?;
         let t1 = Instant::now();

@@ -182,6 +182,20 @@ impl ChiTransformer {
         Ok((model, varmap))
     }
 
+    /// A copy for inference that shares the weights of `varmap` without tracking
+    /// gradients, so intermediate tensors are freed as the forward proceeds (a model built
+    /// on a `VarMap` keeps the whole graph alive until its outputs are dropped).
+    pub fn frozen(cfg: &ChiConfig, varmap: &VarMap, dev: &Device) -> Result<Self> {
+        let tensors = varmap
+            .data()
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .map(|(name, var)| (name.clone(), var.as_tensor().detach()))
+            .collect();
+        Self::new(cfg, VarBuilder::from_tensors(tensors, DType::F32, dev))
+    }
+
     /// The configuration.
     pub fn config(&self) -> &ChiConfig {
         &self.cfg

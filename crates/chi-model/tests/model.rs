@@ -62,10 +62,24 @@ fn output_shapes_for_every_preset() {
 #[test]
 fn master_only_matches_training_forward_and_other_sizes_work() {
     let cfg = presets::micro();
-    let (model, _) = build(&cfg);
+    let (model, varmap) = build(&cfg);
     let (a, b) = images(1, 32, 32);
     let full = model.forward(&a, &b).unwrap();
     let inf = model.forward_master_only(&a, &b).unwrap();
+    let frozen = ChiTransformer::frozen(&cfg, &varmap, &DEV).unwrap();
+    let fz = frozen.forward_master_only(&a, &b).unwrap();
+    assert_eq!(
+        fz.master_depth
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap(),
+        inf.master_depth
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+    );
     let diff = (full.master_depth - inf.master_depth)
         .unwrap()
         .abs()
@@ -510,4 +524,45 @@ fn parameter_counts_and_groups() {
     let n = |v: &[candle_core::Var]| v.iter().map(|x| x.elem_count()).sum::<usize>();
     assert_eq!(n(&groups.embed), info.embed_params);
     assert_eq!(n(&groups.embed) + n(&groups.rest), info.total_params);
+}
+
+#[test]
+fn patch_embeddings_give_tokens_and_taps_at_strides_4_and_8() {
+    use chi_model::embed::PatchEmbed;
+    let x = Tensor::rand(-1f32, 1.0, (2, 3, 64, 96), &DEV).unwrap();
+    let cases = [
+        (
+            EmbedConfig::Resnet {
+                layers: [3, 4, 9],
+                width: 8,
+            },
+            [32, 64],
+            16,
+        ),
+        (
+            EmbedConfig::Stem {
+                widths: vec![4, 8, 12],
+            },
+            [8, 12],
+            8,
+        ),
+        (
+            EmbedConfig::Stem {
+                widths: vec![4, 8, 12, 16],
+            },
+            [8, 12],
+            16,
+        ),
+    ];
+    for (cfg, channels, stride) in cases {
+        assert_eq!(cfg.patch_size(), stride);
+        let vm = VarMap::new();
+        let embed =
+            PatchEmbed::new(&cfg, 20, VarBuilder::from_varmap(&vm, DType::F32, &DEV)).unwrap();
+        let e = embed.forward(&x).unwrap();
+        assert_eq!(e.grid, (64 / stride, 96 / stride));
+        assert_eq!(e.tokens.dims(), &[2, (64 / stride) * (96 / stride), 20]);
+        assert_eq!(e.taps[0].dims(), &[2, channels[0], 16, 24]);
+        assert_eq!(e.taps[1].dims(), &[2, channels[1], 8, 12]);
+    }
 }

@@ -56,11 +56,6 @@ impl Decoder {
         })
     }
 
-    /// The depth head (for its mapping).
-    pub fn head(&self) -> &DepthHead {
-        &self.head
-    }
-
     /// Depth `(B, 1, H, W)` from `levels` (tokens after each attention level; `None` where
     /// not tapped) and the embedding `taps`.
     pub fn forward(
