@@ -315,7 +315,6 @@ impl ChiConfig {
         if self.l_dcr == 0 {
             return Err(bad("l_dcr must be at least 1"));
         }
-        let p = self.patch_size();
         if self
             .image_size
             .iter()
@@ -354,8 +353,7 @@ impl ChiConfig {
                             self.levels()
                         )));
                     }
-                    if !stride.is_power_of_two() || stride < 2 || !(stride >= p || p % stride == 0)
-                    {
+                    if !stride.is_power_of_two() || stride < 2 {
                         return Err(bad(format!("decoder.taps: bad stride {stride}")));
                     }
                 }
@@ -370,7 +368,7 @@ impl ChiConfig {
                 ));
             }
         }
-        if taps.last().map_or(true, |t| t.stride() < 4) {
+        if taps.last().is_none_or(|t| t.stride() < 4) {
             return Err(bad(
                 "decoder.taps: the last tap must be at stride 4 or coarser",
             ));

@@ -16,6 +16,8 @@
 //! # Ok::<(), chi_model::ModelError>(())
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod attention;
 pub mod checkpoint;
 pub mod config;

@@ -96,8 +96,17 @@ pub fn chit12() -> ChiConfig {
 /// The CPU experiment size at 256 x 256: a 4-stage conv stem (stride 16, 16 x 16 tokens),
 /// D = 128, 4 heads, MLP ratio 2, 2 SA layers + 2 DCR blocks, 32 fusion features.
 ///
-/// Measured on the 2-core development machine (shared with other builds), one training
-/// step (forward of both views, backward, batch 4, 256 x 256) takes about STEP_TIME.
+/// The decoder taps stop at stride 8 (the head's output is upsampled bilinearly), uses 16
+/// fusion features, 8 head channels and half-pixel upsampling: at 256 x 256 the full-
+/// resolution DPT head alone cost more than the whole encoder. 1.76 M parameters,
+/// 1.6 GFLOP per pair (training forward, both views).
+///
+/// Measured on the 2-core development machine shared with other builds
+/// (`RAYON_NUM_THREADS=1 cargo run --example step_time -- small 4 256 256`, dev profile with
+/// dependencies at opt-level 3): one training step (forward of both views + backward, batch
+/// 4, 256 x 256, no optimiser update) took 2.5 s at load average ~4 and 6.3-7.1 s at load
+/// ~8-9; `cargo bench` (release, batch 1): 0.29 s forward and 1.26 s forward + backward per
+/// pair.
 pub fn small() -> ChiConfig {
     let (polarized, gpca, heat) = paper_parts();
     ChiConfig {
