@@ -37,7 +37,7 @@ impl EmbedConfig {
     pub fn tap_channels(&self) -> [usize; 2] {
         match self {
             EmbedConfig::Resnet { width, .. } => [4 * width, 8 * width],
-            EmbedConfig::Stem { widths } => [widths[1], widths[2]],
+            EmbedConfig::Stem { widths } => [1, 2].map(|i| widths.get(i).copied().unwrap_or(0)),
         }
     }
 

@@ -25,6 +25,11 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, padding: usize) -> Result<T
     if ci != c {
         candle_core::bail!("conv2d: input has {c} channels, kernel expects {ci}");
     }
+    if stride == 0 || h + 2 * padding < kh || wd + 2 * padding < kw {
+        candle_core::bail!(
+            "conv2d: {h}x{wd} input too small for a {kh}x{kw} kernel (stride {stride})"
+        );
+    }
     let ho = (h + 2 * padding - kh) / stride + 1;
     let wo = (wd + 2 * padding - kw) / stride + 1;
     if n * c * kh * kw * ho * wo > MAX_UNFOLD {

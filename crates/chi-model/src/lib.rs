@@ -6,6 +6,26 @@
 //! every ablation switch of the paper and the official code's choices as options
 //! ([`ChiConfig`]).
 //!
+//! # Modules
+//!
+//! [`config`] (`ChiConfig`, every switch) and [`presets`] (`chit8`, `chit12`, `small`,
+//! `micro`); [`embed`] (hybrid ResNet-50 in [`embed::resnet`], light stem in
+//! [`embed::stem`]); [`tokens`] (cls + resizable positional embedding); [`attention`] and
+//! [`sa_block`] (pre-norm ViT layer); [`polarized`], [`gpca`], [`heat`], [`dcr_block`] (the
+//! depth-cue rectification); [`decoder`] (DPT reassemble, RefineNet fusion, depth head);
+//! [`model`] (`ChiTransformer`, `ChiOutput`, parameter groups); [`introspect`];
+//! [`regularizers`]; [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
+//! [`conv`] (differentiable layer norm, softmax, bilinear resizing, im2col convolution).
+//!
+//! # Paper versus official code
+//!
+//! The defaults follow the paper; the official code's choices are options:
+//! [`config::Towers::Shared`], [`config::ModeCombine::HardRouting`],
+//! [`config::UInit::XavierUniform`], [`config::HeatForm::Official`],
+//! `ChiConfig::readd_pos_embed`, [`RegularizerForm::Official`]. Ablations:
+//! [`config::PolarVariant::Direct`] ("G"), [`config::GpcaMode`] (`learned` = LEG,
+//! `rectilinear`, `linear`, `none` = "P") and [`config::ScoreForm::Conic`].
+//!
 //! ```no_run
 //! use candle_core::{Device, Tensor};
 //! let cfg = chi_model::presets::micro();

@@ -89,6 +89,9 @@ fn resize_dim(x: &Tensor, dim: usize, n_out: usize, align_corners: bool) -> Resu
     if n_in == n_out {
         return Ok(x.clone());
     }
+    if n_in == 0 || n_out == 0 {
+        candle_core::bail!("resize_bilinear: cannot resize between {n_in} and {n_out} samples");
+    }
     let (lo, hi, w) = interp_table(n_in, n_out, align_corners);
     let dev = x.device();
     let mut shape = vec![1usize; x.rank()];
@@ -111,6 +114,9 @@ pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> R
 /// fixed stencil (1/4, 3/4) built from `narrow`/`cat`/`stack`, cheap in both directions.
 fn upsample2x_half_pixel(x: &Tensor, dim: usize) -> Result<Tensor> {
     let n = x.dim(dim)?;
+    if n == 0 {
+        candle_core::bail!("upsample2x: empty dimension {dim}");
+    }
     let first = x.narrow(dim, 0, 1)?;
     let last = x.narrow(dim, n - 1, 1)?;
     let (prev, next) = if n == 1 {
@@ -157,6 +163,9 @@ pub fn standardize_weight(w: &Tensor, eps: f64) -> Result<Tensor> {
 /// valid for non-negative inputs such as ReLU outputs).
 fn max3_stride2(x: &Tensor, dim: usize) -> Result<Tensor> {
     let n = x.dim(dim)?;
+    if n == 0 {
+        candle_core::bail!("max_pool3x3_s2: empty dimension {dim}");
+    }
     let padded = x.pad_with_zeros(dim, 1, 1)?;
     let n_out = (n - 1) / 2 + 1;
     let dev = x.device();

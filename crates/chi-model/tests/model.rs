@@ -129,19 +129,27 @@ fn gradient_variants() -> Vec<ChiConfig> {
         Tap::Embed { index: 1 },
         Tap::Embed { index: 0 },
     ];
-    vec![micro, resnet, rect]
+    let mut rectilinear = presets::micro();
+    rectilinear.gpca.mode = GpcaMode::Rectilinear;
+    rectilinear.decoder.taps.pop();
+    vec![micro, resnet, rect, rectilinear]
 }
 
 #[test]
 fn one_backward_pass_reaches_every_variable() {
-    for cfg in gradient_variants() {
+    for (i, cfg) in gradient_variants().into_iter().enumerate() {
         let (model, varmap) = build(&cfg);
         let [h, w] = cfg.image_size;
         let (a, b) = images(2, h, w);
         let out = model.forward(&a, &b).unwrap();
         let wm = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
         let wr = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
-        let reg = regularization(&model, RegularizerForm::Paper).unwrap();
+        let form = if i % 2 == 0 {
+            RegularizerForm::Paper
+        } else {
+            RegularizerForm::Official
+        };
+        let reg = regularization(&model, form).unwrap();
         let loss = ((out.master_depth * wm).unwrap().sum_all().unwrap()
             + (out.reference_depth.unwrap() * wr)
                 .unwrap()
