@@ -135,7 +135,9 @@ pub struct GpcaConfig {
     pub mode: GpcaMode,
     /// Score form.
     pub score: ScoreForm,
-    /// Learn the constant term of `v_i` too (`false`: fixed to 1 as in the paper).
+    /// Learn the constant term of `v_i` too (`false`: fixed to 1 as in the paper). In the
+    /// quadratic form the constant shifts a whole softmax row and has no effect; in the
+    /// conic form it decides whether the curve `q = 0` can pass through the query itself.
     pub learn_constant: bool,
     /// Initial gate logit `lambda` (1 in the paper).
     pub gate_init: f64,

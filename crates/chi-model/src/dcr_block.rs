@@ -75,6 +75,13 @@ impl CrossAttention {
         key_bias: Option<&Tensor>,
     ) -> Result<(Tensor, CaTrace)> {
         let (b, n1, _) = master.dims3()?;
+        if n1 < 2 || reference.dims() != master.dims() {
+            candle_core::bail!(
+                "cross-attention: master {:?} and reference {:?} need the same (B, 1 + N, D), N >= 1",
+                master.dims(),
+                reference.dims()
+            );
+        }
         let n = n1 - 1;
         let dev = master.device();
         let m_patch = master.narrow(1, 1, n)?;
@@ -129,7 +136,9 @@ impl CrossAttention {
     }
 }
 
-/// One DCR block: `ca` (master), then `master_sa` and `reference_sa`.
+/// One DCR block: `ca` (master), then `master_sa` and `reference_sa`. The cross-attention
+/// reads the reference tokens as they enter the block, i.e. before this block's reference
+/// SA layer.
 #[derive(Debug, Clone)]
 pub struct DcrBlock {
     /// The cross-attention.

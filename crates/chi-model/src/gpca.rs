@@ -104,7 +104,8 @@ impl Gpca {
     }
 
     /// Curve coefficients `v_i` `(N, 6)` for every query patch of `grid` (`learned` and
-    /// `rectilinear` modes).
+    /// `rectilinear` modes). Learned curves are `(1, 0, 0, 0, 0, 1)` plus learned offsets
+    /// (initialised to 0, i.e. the rectified prior), resized bilinearly to other grids.
     pub fn coefficients(&self, grid: (usize, usize), dev: &Device) -> Result<Option<Tensor>> {
         let n = grid.0 * grid.1;
         match (self.mode, &self.coeffs) {

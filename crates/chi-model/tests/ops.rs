@@ -225,3 +225,33 @@ fn im2col_conv_matches_candle_conv_and_finite_differences() {
     let x = Tensor::randn(0f64, 1.0, (1, 2, 4, 5), &DEV).unwrap();
     check_grad(&[3, 2, 3, 3], |w| conv2d(&x, w, 1, 1));
 }
+
+#[test]
+fn grid_tables_resize_like_half_pixel_bilinear() {
+    use chi_model::tokens::resize_grid_table;
+    // a 2 x 4 grid whose single channel is the column index
+    let table = Tensor::new(
+        &[[0f32], [1.0], [2.0], [3.0], [0.0], [1.0], [2.0], [3.0]],
+        &DEV,
+    )
+    .unwrap();
+    assert_eq!(
+        resize_grid_table(&table, (2, 4), (2, 4))
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap(),
+        table.to_vec2::<f32>().unwrap()
+    );
+    let out: Vec<f32> = resize_grid_table(&table, (2, 4), (3, 8))
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_eq!(out.len(), 24);
+    for (i, v) in out.iter().enumerate() {
+        let o = (i % 8) as f32;
+        let expect = ((o + 0.5) / 2.0 - 0.5).clamp(0.0, 3.0);
+        assert!((v - expect).abs() < 1e-6, "entry {i}: {v} vs {expect}");
+    }
+}
