@@ -427,7 +427,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let fisheye = Camera::equidistant_fov(config.render_size, config.render_size, RENDER_FOV_DEG)?;
     let rig = StereoRig { camera: fisheye, baseline: RENDER_BASELINE };
     let sampling = Sampling { spp: config.render_spp, seed: 0 };
-    let pose_of = |scene: &Scene, tracer: &Tracer| -> Result<DMat4, BenchError> {
+    let pose_of = |scene: &Scene| -> Result<DMat4, BenchError> {
         Ok(make_poses(&PoseSource::CameraNode { name: None }, scene, 1, 0)?[0])
     };
 
@@ -448,7 +448,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
             progress(&format!("memory: building the BVH over {} triangles", scene.triangles.len()));
             let tracer = Tracer::new(&scene);
             progress("memory: rendering one stereo pair");
-            let pose = pose_of(&scene, &tracer)?;
+            let pose = pose_of(&scene)?;
             let shader = Shader { scene: &scene, tracer: &tracer, lighting: Lighting::default() };
             let start = Instant::now();
             std::hint::black_box(all.install(|| render_frame(&shader, &rig, pose, sampling, 0)));
@@ -467,7 +467,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     progress(&format!("generating and loading the {} scene", describe(&config.scene)));
     let scene = chi_scene::load(write_generated(&config.scene)?.path())?;
     let tracer = Tracer::new(&scene);
-    let pose = pose_of(&scene, &tracer)?;
+    let pose = pose_of(&scene)?;
     let (w, h) = config.ray_camera;
     let rays = pixel_rays(&Camera::pinhole_hfov(w, h, RAY_CAMERA_HFOV_DEG)?, pose);
     // Untimed warm-up pass, which also records chi's hits for the dump.
