@@ -1,0 +1,219 @@
+//! Evaluation of a model on a split against the exact ground truth.
+//!
+//! Every frame is run through [`ChiTransformer::forward_master_only`]'s path (with the fisheye
+//! key mask, see [`crate::infer::predict_depth`]); the depth metrics are computed on the valid
+//! ground-truth pixels (fisheye: inside the image circle, which `gt_valid` is) of the
+//! quantity the model predicts ([`crate::data::target_depth`]: z-depth for pinhole, range for
+//! fisheye), with and without median scaling, and D1 for rectified pinhole pairs on the
+//! disparity `fx * baseline / z`. The report holds per-image metrics and their per-image
+//! means (KITTI practice, see [`crate::metrics`]).
+//!
+//! Per-frame error maps (with an output folder): `errors/<dataset folder>/<frame>_abs_rel.exr`
+//! (float32 |gt - pred| / gt of the clamped raw prediction, 0 where invalid) and a `.png`
+//! beside it (turbo of abs-rel / `error_map_max`, black where invalid).
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Device;
+use chi_dataset::DatasetError;
+use chi_geometry::Projection;
+use chi_model::ChiTransformer;
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+
+use crate::data::{DataError, StereoData};
+use crate::infer::{check_data_size, colorize, folder_name, predict_depth, InferError};
+use crate::metrics::{d1, depth_metrics, DepthMetrics, D1, MIN_DEPTH};
+
+/// Evaluation settings.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    /// Depth cap, metres: ground truth and predictions are clamped to [1e-3, cap] (default 80).
+    pub cap: f32,
+    /// Frames per forward pass (default 1).
+    pub batch_size: usize,
+    /// Abs-rel error drawn red in the error-map PNGs (default 0.5).
+    pub error_map_max: f32,
+    /// Where the model runs (default: [`crate::infer::default_device`]).
+    pub device: Device,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { cap: 80.0, batch_size: 1, error_map_max: 0.5, device: crate::infer::default_device() }
+    }
+}
+
+/// Why an evaluation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// An [`EvalConfig`] field is unusable.
+    #[error("eval config `{field}`: {problem}")]
+    Config {
+        /// The field.
+        field: &'static str,
+        /// What is wrong.
+        problem: String,
+    },
+    /// Running the model failed (sizes, model errors).
+    #[error(transparent)]
+    Infer(#[from] InferError),
+    /// Reading the split failed.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// Writing an output file failed (names the file).
+    #[error(transparent)]
+    File(#[from] DatasetError),
+    /// A tensor operation failed.
+    #[error("evaluation tensor: {0}")]
+    Tensor(#[from] candle_core::Error),
+    /// The report could not be serialised.
+    #[error("eval report json: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// Metrics of one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameEval {
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// Frame id.
+    pub frame: String,
+    /// Metrics of the raw prediction.
+    pub raw: DepthMetrics,
+    /// Metrics after median scaling.
+    pub median_scaled: DepthMetrics,
+    /// D1 of the raw prediction (pinhole rigs only).
+    pub d1: Option<D1>,
+}
+
+/// The result of [`evaluate`]: per-image means and every frame's metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Dataset folders evaluated.
+    pub datasets: Vec<PathBuf>,
+    /// Camera model of the rig (`pinhole`, `equidistant`, `kannala_brandt`).
+    pub camera: String,
+    /// The depth quantity evaluated: `z-depth` (pinhole) or `range` (fisheye).
+    pub depth: String,
+    /// Depth cap, metres.
+    pub cap: f32,
+    /// Frames evaluated.
+    pub frames: usize,
+    /// Per-image mean of the raw metrics.
+    pub raw: DepthMetrics,
+    /// Per-image mean of the median-scaled metrics.
+    pub median_scaled: DepthMetrics,
+    /// Per-image mean D1 (pinhole rigs only).
+    pub d1: Option<D1>,
+    /// Every frame.
+    pub per_frame: Vec<FrameEval>,
+}
+
+/// `value` as a percentage with one decimal, or "n/a".
+fn percent(value: Option<f64>) -> String {
+    value.map_or_else(|| "n/a".into(), |v| format!("{:.1} %", 100.0 * v))
+}
+
+impl EvalReport {
+    /// The summary as a markdown table (plus D1 and what was averaged).
+    pub fn to_markdown(&self) -> String {
+        let mut md = String::from("| | AbsRel | SqRel | RMSE | RMSE log | δ < 1.25 | δ < 1.25² | δ < 1.25³ |\n|---|---|---|---|---|---|---|---|\n");
+        for (name, m) in [("raw", &self.raw), ("median-scaled", &self.median_scaled)] {
+            md += &format!(
+                "| {name} | {:.4} | {:.4} | {:.3} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+                m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.a1, m.a2, m.a3
+            );
+        }
+        if let Some(d) = &self.d1 {
+            md += &format!("\nD1-all {} (bg {}, fg {}; no foreground mask gives n/a)\n", percent(Some(d.all)), percent(d.bg), percent(d.fg));
+        }
+        md += &format!(
+            "\n{} frames of {} ({} camera), {} capped at {} m; per-image means over frames (KITTI practice), {} valid pixels.\n",
+            self.frames,
+            self.datasets.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
+            self.camera,
+            self.depth,
+            self.cap,
+            self.raw.pixels
+        );
+        md
+    }
+
+    /// Writes `eval.json` and `eval.md` into `dir` (created if missing), each atomically.
+    pub fn write(&self, dir: &Path) -> Result<(), EvalError> {
+        std::fs::create_dir_all(dir).map_err(DatasetError::io(dir))?;
+        chi_dataset::write_atomic(&dir.join("eval.json"), &serde_json::to_vec_pretty(self)?)?;
+        chi_dataset::write_atomic(&dir.join("eval.md"), self.to_markdown().as_bytes())?;
+        Ok(())
+    }
+}
+
+/// Writes one frame's abs-rel error map (EXR and PNG) under `out_dir/errors/`.
+fn write_error_map(out_dir: &Path, frame: &(PathBuf, String), pred: &[f32], gt: &[f32], valid: &[bool], cfg: &EvalConfig, size: (u32, u32)) -> Result<(), EvalError> {
+    let clamp = |x: f32| x.max(MIN_DEPTH).min(cfg.cap);
+    let err: Vec<f32> = pred.iter().zip(gt).zip(valid).map(|((&p, &g), &v)| if v { (clamp(g) - clamp(p)).abs() / clamp(g) } else { 0.0 }).collect();
+    let folder = out_dir.join("errors").join(folder_name(&frame.0));
+    std::fs::create_dir_all(&folder).map_err(DatasetError::io(&folder))?;
+    let exr = folder.join(format!("{}_abs_rel.exr", frame.1));
+    chi_dataset::write_exr(&exr, &err, size.0, size.1)?;
+    let rgb = colorize(&err, valid, |e| e / cfg.error_map_max);
+    chi_dataset::write_png_rgb(&exr.with_extension("png"), &rgb, size.0, size.1)?;
+    Ok(())
+}
+
+/// Evaluates `model` on every frame of `data` (see the module doc); with `out_dir`, writes
+/// the per-frame error maps there. Advances `progress` per frame.
+pub fn evaluate(model: &ChiTransformer, data: &StereoData, cfg: &EvalConfig, out_dir: Option<&Path>, progress: &ProgressBar) -> Result<EvalReport, EvalError> {
+    if !(cfg.cap > MIN_DEPTH && cfg.cap.is_finite()) {
+        return Err(EvalError::Config { field: "cap", problem: format!("{} m must be finite and above {MIN_DEPTH} m", cfg.cap) });
+    }
+    if cfg.batch_size == 0 {
+        return Err(EvalError::Config { field: "batch_size", problem: "must be at least 1".into() });
+    }
+    if !(cfg.error_map_max > 0.0) {
+        return Err(EvalError::Config { field: "error_map_max", problem: format!("{} must be positive", cfg.error_map_max) });
+    }
+    check_data_size(model, data)?;
+    let rig = *data.rig();
+    let pinhole = rig.camera.projection == Projection::Pinhole;
+    let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
+    let disparity = |z: &[f32]| -> Vec<f32> { z.iter().map(|&z| fb / z).collect() };
+    let size = (rig.camera.width, rig.camera.height);
+    let hw = size.0 as usize * size.1 as usize;
+    progress.set_length(data.len() as u64);
+    let mut per_frame = Vec::with_capacity(data.len());
+    for start in (0..data.len()).step_by(cfg.batch_size) {
+        let batch = data.eval_batch(start, cfg.batch_size.min(data.len() - start), &cfg.device)?;
+        let pred: Vec<f32> = predict_depth(model, &batch.master, &batch.reference, Some(&batch.rig))?.flatten_all()?.to_vec1()?;
+        let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
+        let valid: Vec<bool> = batch.gt_valid.flatten_all()?.to_vec1::<f32>()?.iter().map(|&v| v > 0.5).collect();
+        for (b, frame) in batch.frames.iter().enumerate() {
+            let s = b * hw..(b + 1) * hw;
+            let (pred, gt, valid) = (&pred[s.clone()], &gt[s.clone()], &valid[s]);
+            per_frame.push(FrameEval {
+                dataset: frame.0.clone(),
+                frame: frame.1.clone(),
+                raw: depth_metrics(pred, gt, valid, cfg.cap, false),
+                median_scaled: depth_metrics(pred, gt, valid, cfg.cap, true),
+                d1: pinhole.then(|| d1(&disparity(pred), &disparity(gt), valid, None)),
+            });
+            if let Some(out) = out_dir {
+                write_error_map(out, frame, pred, gt, valid, cfg, size)?;
+            }
+            progress.inc(1);
+        }
+    }
+    let images = |f: fn(&FrameEval) -> DepthMetrics| DepthMetrics::mean(&per_frame.iter().map(f).collect::<Vec<_>>());
+    Ok(EvalReport {
+        datasets: data.dirs().into_iter().map(Path::to_path_buf).collect(),
+        camera: rig.camera.projection.name().into(),
+        depth: if pinhole { "z-depth" } else { "range" }.into(),
+        cap: cfg.cap,
+        frames: per_frame.len(),
+        raw: images(|f| f.raw),
+        median_scaled: images(|f| f.median_scaled),
+        d1: pinhole.then(|| D1::mean(&per_frame.iter().filter_map(|f| f.d1).collect::<Vec<_>>())),
+        per_frame,
+    })
+}

@@ -1,0 +1,217 @@
+//! Depth inference for a stereo pair or a whole dataset: a float32 EXR (metres, channel "Y")
+//! and a colourised PNG beside it.
+//!
+//! The PNG colours **inverse depth** with a turbo-like colormap (polynomial fit of Google's
+//! Turbo): `x = (1/d - 1/far) / (1/near - 1/far)` clamped to [0, 1], so depths at or beyond
+//! `far` get the map's dark end (near-black violet), then blue, cyan, green, yellow, and depths at
+//! or below `near` dark red; pixels without depth (outside a fisheye circle) are pure black. Defaults: near 0.5 m, far 80 m ([`ColorRange`]).
+//!
+//! Fisheye rigs pass the circular key mask of [`chi_model::tokens::circular_token_mask`] to
+//! the model (reference patches whose centre lies outside the image circle are no keys).
+//! A bare image pair carries no rig, so it is run without a mask; a dataset is run with it and
+//! its output is 0 outside the image circle.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use chi_dataset::DatasetError;
+use chi_geometry::{Projection, StereoRig};
+use chi_model::{ChiTransformer, ForwardOptions, ModelError};
+use indicatif::ProgressBar;
+
+use crate::data::{rgb_planes, DataError, StereoData};
+
+/// Why inference failed.
+#[derive(Debug, thiserror::Error)]
+pub enum InferError {
+    /// An image whose size the model cannot take.
+    #[error("{path}: size {width}x{height} is not divisible by {multiple}, the model's input multiple (crop or pad it)")]
+    Size {
+        /// The image file or dataset folder.
+        path: PathBuf,
+        /// Width in pixels.
+        width: usize,
+        /// Height in pixels.
+        height: usize,
+        /// The required multiple ([`chi_model::ChiConfig::input_multiple`]).
+        multiple: usize,
+    },
+    /// The two images of a pair differ in size.
+    #[error("{right}: size {right_size:?} differs from {left} ({left_size:?})")]
+    PairSize {
+        /// Left image.
+        left: PathBuf,
+        /// Its (width, height).
+        left_size: (u32, u32),
+        /// Right image.
+        right: PathBuf,
+        /// Its (width, height).
+        right_size: (u32, u32),
+    },
+    /// A colour range with `near` not in (0, far).
+    #[error("colour range near {near} m, far {far} m: need 0 < near < far")]
+    Range {
+        /// Near depth.
+        near: f32,
+        /// Far depth.
+        far: f32,
+    },
+    /// Reading an image or writing an output file failed (names the file).
+    #[error(transparent)]
+    File(#[from] DatasetError),
+    /// Reading the dataset failed.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The model failed.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A tensor operation failed.
+    #[error("inference tensor: {0}")]
+    Tensor(#[from] candle_core::Error),
+}
+
+/// The first CUDA GPU when candle was built with CUDA, else the CPU.
+pub fn default_device() -> Device {
+    Device::cuda_if_available(0).unwrap_or(Device::Cpu)
+}
+
+/// Fails naming `path` when `width` or `height` is not a positive multiple of `multiple`.
+pub fn check_size(path: &Path, width: usize, height: usize, multiple: usize) -> Result<(), InferError> {
+    if width == 0 || height == 0 || width % multiple != 0 || height % multiple != 0 {
+        return Err(InferError::Size { path: path.into(), width, height, multiple });
+    }
+    Ok(())
+}
+
+/// Fails naming the split's first dataset folder when its frames do not fit the model.
+pub(crate) fn check_data_size(model: &ChiTransformer, data: &StereoData) -> Result<(), InferError> {
+    let cam = &data.rig().camera;
+    let dir = data.dirs().first().copied().unwrap_or(Path::new("dataset"));
+    check_size(dir, cam.width as usize, cam.height as usize, model.config().input_multiple())
+}
+
+/// The last component of a dataset folder ("dataset" when it has none), for output paths.
+pub(crate) fn folder_name(dir: &Path) -> String {
+    dir.file_name().map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned())
+}
+
+/// The key-validity mask `(batch, N)` of a fisheye rig's image circle for the model's token
+/// grid; `None` for pinhole rigs. `circular_token_mask` measures from pixel edges (a patch
+/// centre is at `(i + 0.5) P`), so the centre is the principal point plus half a pixel.
+pub fn key_mask(model: &ChiTransformer, rig: &StereoRig, batch: usize, device: &Device) -> Result<Option<Tensor>, InferError> {
+    let cam = &rig.camera;
+    if cam.projection == Projection::Pinhole {
+        return Ok(None);
+    }
+    let p = model.config().patch_size();
+    let grid = (cam.height as usize / p, cam.width as usize / p);
+    let k = &cam.intrinsics;
+    let radius = k.fx.min(k.fy) * cam.projection.radius(cam.max_theta);
+    let mask = chi_model::tokens::circular_token_mask(grid, p, (k.cx + 0.5, k.cy + 0.5), radius, device)?;
+    Ok(Some(mask.unsqueeze(0)?.repeat((batch, 1))?))
+}
+
+/// Master-view depth `(B, 1, H, W)` of a batch of pairs in [0, 1], with the fisheye key mask
+/// when the rig is known and is a fisheye.
+pub fn predict_depth(model: &ChiTransformer, master: &Tensor, reference: &Tensor, rig: Option<&StereoRig>) -> Result<Tensor, InferError> {
+    let mask = match rig {
+        Some(rig) => key_mask(model, rig, master.dim(0)?, master.device())?,
+        None => None,
+    };
+    let opts = ForwardOptions { key_valid: mask.as_ref(), both_views: false };
+    Ok(model.forward_with(master, reference, &opts)?.master_depth)
+}
+
+/// Depths mapped to the PNG's colours (see the module doc).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ColorRange {
+    /// Depth drawn dark red (and anything nearer), metres.
+    pub near: f32,
+    /// Depth drawn in the map's dark end (and anything farther), metres.
+    pub far: f32,
+}
+
+impl Default for ColorRange {
+    fn default() -> Self {
+        Self { near: 0.5, far: 80.0 }
+    }
+}
+
+/// Turbo-like colour of `x` in [0, 1] (clamped; NaN is 0): near-black violet, blue, cyan,
+/// green, yellow, red, dark red (Ruofei Du's degree-5 polynomial fit of Google's Turbo).
+pub fn turbo(x: f32) -> [u8; 3] {
+    const COEFFS: [[f32; 6]; 3] = [
+        [0.135_721_38, 4.615_392_6, -42.660_324, 132.131_08, -152.942_4, 59.286_38],
+        [0.091_402_61, 2.194_188_4, 4.842_966_6, -14.185_033, 4.277_298_6, 2.829_566],
+        [0.106_673_3, 12.641_946, -60.582_047, 110.362_77, -89.903_11, 27.348_25],
+    ];
+    let x = if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
+    COEFFS.map(|c| {
+        let v = c.iter().rev().fold(0.0, |acc, &a| acc * x + a);
+        (v.clamp(0.0, 1.0) * 255.0).round() as u8
+    })
+}
+
+/// Interleaved RGB of `values` through [`turbo`] of `to_unit(value)`; black where `valid` is false.
+pub fn colorize(values: &[f32], valid: &[bool], to_unit: impl Fn(f32) -> f32) -> Vec<u8> {
+    values.iter().zip(valid).flat_map(|(&v, &ok)| if ok { turbo(to_unit(v)) } else { [0; 3] }).collect()
+}
+
+/// Writes `depth` (metres, 0 = none) as a float32 EXR at `exr` and its colourised PNG beside
+/// it (same stem, `.png`); returns the PNG's path. Both are written atomically.
+pub fn write_depth(exr: &Path, depth: &[f32], width: u32, height: u32, range: ColorRange) -> Result<PathBuf, InferError> {
+    if !(range.near > 0.0 && range.near < range.far) {
+        return Err(InferError::Range { near: range.near, far: range.far });
+    }
+    chi_dataset::write_exr(exr, depth, width, height)?;
+    let (inv_far, inv_near) = (1.0 / range.far, 1.0 / range.near);
+    let valid: Vec<bool> = depth.iter().map(|&d| d > 0.0 && d.is_finite()).collect();
+    let rgb = colorize(depth, &valid, |d| (1.0 / d - inv_far) / (inv_near - inv_far));
+    let png = exr.with_extension("png");
+    chi_dataset::write_png_rgb(&png, &rgb, width, height)?;
+    Ok(png)
+}
+
+/// Reads a PNG as a `(1, 3, H, W)` tensor in [0, 1]: (tensor, width, height).
+fn read_image(path: &Path, multiple: usize, device: &Device) -> Result<(Tensor, u32, u32), InferError> {
+    let (rgb, w, h) = chi_dataset::read_png_rgb(path)?;
+    check_size(path, w as usize, h as usize, multiple)?;
+    Ok((Tensor::from_vec(rgb_planes(&rgb, w as usize, h as usize), (1, 3, h as usize, w as usize), device)?, w, h))
+}
+
+/// Depth of the left (master) image of a PNG pair, written to `out` (EXR) and its PNG beside
+/// it; returns the PNG's path. Sizes not divisible by the model's input multiple fail naming
+/// the file and the multiple.
+pub fn infer_pair(model: &ChiTransformer, left: &Path, right: &Path, out: &Path, range: ColorRange, device: &Device) -> Result<PathBuf, InferError> {
+    let multiple = model.config().input_multiple();
+    let (master, w, h) = read_image(left, multiple, device)?;
+    let (reference, rw, rh) = read_image(right, multiple, device)?;
+    if (w, h) != (rw, rh) {
+        return Err(InferError::PairSize { left: left.into(), left_size: (w, h), right: right.into(), right_size: (rw, rh) });
+    }
+    let depth: Vec<f32> = predict_depth(model, &master, &reference, None)?.flatten_all()?.to_vec1()?;
+    write_depth(out, &depth, w, h, range)
+}
+
+/// Depth of every frame of a split: `<out_dir>/<dataset folder name>/<frame id>.exr` and
+/// `.png`, 0 outside the fisheye image circle. Advances `progress` per frame; returns the
+/// number of frames written.
+pub fn infer_dataset(model: &ChiTransformer, data: &StereoData, out_dir: &Path, range: ColorRange, device: &Device, progress: &ProgressBar) -> Result<usize, InferError> {
+    let rig = *data.rig();
+    let cam = &rig.camera;
+    let (w, h) = (cam.width, cam.height);
+    check_data_size(model, data)?;
+    let inside: Vec<bool> = (0..h).flat_map(|j| (0..w).map(move |i| (i, j))).map(|(i, j)| cam.pixel_valid(i, j)).collect();
+    progress.set_length(data.len() as u64);
+    for k in 0..data.len() {
+        let batch = data.eval_batch(k, 1, device)?;
+        let depth: Vec<f32> = predict_depth(model, &batch.master, &batch.reference, Some(&rig))?.flatten_all()?.to_vec1()?;
+        let depth: Vec<f32> = depth.iter().zip(&inside).map(|(&d, &ok)| if ok { d } else { 0.0 }).collect();
+        let (dir, id) = &batch.frames[0];
+        let folder = out_dir.join(folder_name(dir));
+        std::fs::create_dir_all(&folder).map_err(DatasetError::io(&folder))?;
+        write_depth(&folder.join(format!("{id}.exr")), &depth, w, h, range)?;
+        progress.inc(1);
+    }
+    Ok(data.len())
+}

@@ -1,0 +1,96 @@
+//! Tiny datasets rendered once per test binary (into cargo's target tmp folder) from
+//! procedural room scenes, plus geometry helpers for checking batches against the scene.
+
+#![allow(dead_code)] // each test binary uses a subset
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use chi_geometry::{Camera, StereoRig};
+use chi_render::job::{RenderJob, Shard};
+use chi_render::poses::PoseSource;
+use chi_render::{Lighting, Sampling};
+use chi_scenegen::{SceneKind, SceneParams};
+
+/// A rendered dataset and the scene it came from.
+pub struct Rendered {
+    /// Dataset folder.
+    pub dir: PathBuf,
+    /// The .glb scene file.
+    pub scene: PathBuf,
+}
+
+fn root() -> PathBuf {
+    static ROOT: OnceLock<PathBuf> = OnceLock::new();
+    ROOT.get_or_init(|| {
+        let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("chi-train-{}", env!("CARGO_CRATE_NAME")));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        root
+    })
+    .clone()
+}
+
+fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendered {
+    let root = root();
+    let scene = root.join(format!("room-{scene_seed}.glb"));
+    {
+        // Datasets of one scene may be rendered by parallel tests: write the scene once.
+        static WRITING: Mutex<()> = Mutex::new(());
+        let _guard = WRITING.lock().unwrap_or_else(|e| e.into_inner());
+        if !scene.exists() {
+            chi_scenegen::write_glb(&SceneParams::new(SceneKind::Room, scene_seed), &scene).unwrap();
+        }
+    }
+    let dir = root.join(name);
+    let job = RenderJob {
+        scene: scene.clone(),
+        rig: StereoRig { camera, baseline: 0.3 },
+        frames,
+        sampling: Sampling { spp: 2, seed: 5 },
+        lighting: Lighting::default(),
+        poses: PoseSource::Random { clearance: 0.4, max_pitch_deg: 10.0, max_roll_deg: 30.0 },
+        out: dir.clone(),
+        shard: Shard::ALL,
+    };
+    chi_render::job::run(&job, &indicatif::ProgressBar::hidden()).unwrap();
+    Rendered { dir, scene }
+}
+
+/// 128x64 pinhole (90 deg), 4 frames of room seed 1.
+pub fn pinhole() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| render("pinhole", 1, Camera::pinhole_hfov(128, 64, 90.0).unwrap(), 4))
+}
+
+/// 128x64 pinhole (90 deg), 2 frames of room seed 2 (another scene).
+pub fn pinhole_other_scene() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| render("pinhole-other", 2, Camera::pinhole_hfov(128, 64, 90.0).unwrap(), 2))
+}
+
+/// 64x64 equidistant fisheye (190 deg), 2 frames of room seed 1.
+pub fn fisheye() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| render("fisheye", 1, Camera::equidistant_fov(64, 64, 190.0).unwrap(), 2))
+}
+
+/// 40x24 pinhole, 1 frame: a size the `micro` model (input multiple 16) cannot take.
+pub fn odd_size() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| render("odd-size", 1, Camera::pinhole_hfov(40, 24, 90.0).unwrap(), 1))
+}
+
+/// Copies a dataset folder (recursively) to `to`.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
