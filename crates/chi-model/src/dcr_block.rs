@@ -9,7 +9,7 @@ use crate::attention::Mlp;
 use crate::config::ChiConfig;
 use crate::gpca::Gpca;
 use crate::heat::Heat;
-use crate::ops::{softmax, LayerNorm};
+use crate::ops::{argmin_onehot, softmax, LayerNorm};
 use crate::polarized::PolarizedAttention;
 use crate::sa_block::SaBlock;
 
@@ -113,7 +113,8 @@ impl CrossAttention {
         };
         let combined = self.gpca.combine(&content, positional.as_ref())?;
         let entropy = self.heat.entropy(&combined)?;
-        let heat = self.heat.heat(&entropy.min(1)?, n)?;
+        let lowest = (&entropy * argmin_onehot(&entropy)?)?.sum(1)?;
+        let heat = self.heat.heat(&lowest, n)?;
         let retrieved = self.polar.retrieve(&combined, &r_patch, &entropy)?;
 
         let retrieved = Tensor::cat(&[&r_cls, &retrieved], 1)?;

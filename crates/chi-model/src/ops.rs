@@ -28,6 +28,16 @@ pub fn softmax(x: &Tensor) -> Result<Tensor> {
     e.broadcast_div(&e.sum_keepdim(D::Minus1)?)
 }
 
+/// One-hot `(B, s, N)` (constant, no gradient) of the smallest entry along dim 1 of
+/// `(B, s, N)`; exactly one entry per column even at ties, so that selecting with it gives a
+/// valid (sub)gradient where `min`'s backward would send the gradient to every tied entry.
+pub fn argmin_onehot(x: &Tensor) -> Result<Tensor> {
+    let s = x.dim(1)?;
+    let best = x.detach().argmin_keepdim(1)?;
+    let modes = Tensor::arange(0u32, s as u32, x.device())?.reshape((1, s, 1))?;
+    modes.broadcast_eq(&best)?.to_dtype(x.dtype())
+}
+
 /// Converts a `{0, 1}` validity tensor into an additive softmax bias (`0` or [`MASK_BIAS`]).
 pub fn mask_to_bias(valid: &Tensor) -> Result<Tensor> {
     (valid.to_dtype(DType::F32)? - 1.0)? * -MASK_BIAS

@@ -5,7 +5,7 @@ use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{linear_no_bias, Init, Linear, VarBuilder};
 
 use crate::config::{ModeCombine, PolarVariant, PolarizedConfig, UInit};
-use crate::ops::random_orthogonal;
+use crate::ops::{argmin_onehot, random_orthogonal};
 
 /// The learned bilinear form.
 #[derive(Debug, Clone)]
@@ -41,7 +41,10 @@ impl PolarizedAttention {
         let (form, custom_init) = match cfg.variant {
             PolarVariant::Spectral => {
                 let u = vb.get_with_hints((dim, dim), "u", xavier)?;
-                let lambda = vb.get_with_hints((s, dim), "lambda", Init::Const(1.0))?;
+                // near 1 (G close to the identity) but not equal across modes, so that the
+                // modes are distinguishable from the first step
+                let near_one = Init::Uniform { lo: 0.9, up: 1.1 };
+                let lambda = vb.get_with_hints((s, dim), "lambda", near_one)?;
                 let name = (cfg.u_init == UInit::Orthogonal).then(|| vb.pp("u").prefix());
                 (Form::Spectral { u, lambda }, name)
             }
@@ -128,12 +131,7 @@ impl PolarizedAttention {
                 w.forward(&cat)
             }
             None => {
-                let best = entropy.detach().argmin_keepdim(1)?;
-                let modes = Tensor::arange(0u32, s as u32, attn.device())?.reshape((1, s, 1))?;
-                let onehot = modes
-                    .broadcast_eq(&best)?
-                    .to_dtype(outs.dtype())?
-                    .unsqueeze(D::Minus1)?;
+                let onehot = argmin_onehot(entropy)?.unsqueeze(D::Minus1)?;
                 outs.broadcast_mul(&onehot)?.sum(1)
             }
         }

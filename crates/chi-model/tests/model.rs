@@ -574,3 +574,124 @@ fn patch_embeddings_give_tokens_and_taps_at_strides_4_and_8() {
         assert_eq!(e.taps[1].dims(), &[2, channels[1], 8, 12]);
     }
 }
+
+/// A loss on the heat map: it depends on every parameter of the attention layers and the
+/// rectification through smooth ops only (no decoder ReLUs).
+fn heat_loss(model: &ChiTransformer, a: &Tensor, b: &Tensor, w: &Tensor) -> Tensor {
+    let out = model.forward_master_only(a, b).unwrap();
+    let reg = regularization(model, RegularizerForm::Paper).unwrap();
+    ((out.last_heat * w).unwrap().sum_all().unwrap() + reg.lambda).unwrap()
+}
+
+#[test]
+fn gradients_of_rectification_parameters_match_finite_differences() {
+    let mut cfg = presets::micro();
+    cfg.heat.form = HeatForm::Sigmoid {
+        offset_init: 0.3,
+        temperature_init: 0.5,
+    };
+    let (model, mut varmap) = build(&cfg);
+    let (a, b) = images(1, 32, 32);
+    let w = Tensor::randn(0f32, 1.0, (1, 1, 4, 4), &DEV).unwrap();
+    let loss = heat_loss(&model, &a, &b, &w);
+    let grads = loss.backward().unwrap();
+    let names = [
+        "dcr.0.ca.gpca.gate",
+        "dcr.0.ca.gpca.tau",
+        "dcr.0.ca.heat.offset",
+        "dcr.0.ca.heat.temperature",
+        "dcr.0.ca.polar.lambda",
+        "dcr.0.ca.polar.u",
+        "dcr.0.ca.gpca.coeffs",
+        "tokens.pos_embed",
+    ];
+    let mut failures = Vec::new();
+    for name in names {
+        let var = varmap.data().lock().unwrap()[name].clone();
+        let analytic: Vec<f32> = grads
+            .get(&var)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let base: Vec<f32> = var.flatten_all().unwrap().to_vec1().unwrap();
+        // the element with the largest gradient, so that the finite difference is well above
+        // noise; the cls row of the positional embedding is skipped: the cls token is tiny at
+        // init, so LayerNorm makes the loss too curved there for finite differences
+        let skip = if name == "tokens.pos_embed" {
+            cfg.dim
+        } else {
+            0
+        };
+        let (i, g) = analytic
+            .iter()
+            .enumerate()
+            .skip(skip)
+            .max_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
+            .map(|(i, g)| (i, *g))
+            .unwrap();
+        let eval = |delta: f32, varmap: &mut VarMap| -> f32 {
+            let mut v = base.clone();
+            v[i] += delta;
+            varmap
+                .set_one(name, Tensor::from_vec(v, var.dims(), &DEV).unwrap())
+                .unwrap();
+            heat_loss(&model, &a, &b, &w).to_scalar::<f32>().unwrap()
+        };
+        // ReLU and mode-selection kinks can spoil one step size: take the median of three
+        let mut estimates: Vec<f32> = [1e-3f32, 5e-4, 2.5e-4]
+            .iter()
+            .map(|&h| (eval(h, &mut varmap) - eval(-h, &mut varmap)) / (2.0 * h))
+            .collect();
+        estimates.sort_by(f32::total_cmp);
+        let numeric = estimates[1];
+        eval(0.0, &mut varmap);
+        if (numeric - g).abs() >= 0.1 * g.abs() + 5e-4 {
+            failures.push(format!("{name}[{i}]: numeric {numeric} analytic {g}"));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn a_few_adam_steps_fit_a_target_depth() {
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+    let cfg = presets::micro();
+    let (model, varmap) = build(&cfg);
+    let (a, b) = images(2, 32, 32);
+    // 0.5 m everywhere: reachable from the initial ~0.2 m within a few steps
+    let target = Tensor::full(0.5f32.ln(), (2, 1, 32, 32), &DEV).unwrap();
+    let params = ParamsAdamW {
+        lr: 3e-3,
+        weight_decay: 0.0,
+        ..Default::default()
+    };
+    let mut opt = AdamW::new(varmap.all_vars(), params).unwrap();
+    let loss_of = |out: chi_model::ChiOutput| {
+        let m = (out.master_depth.log().unwrap() - &target)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .mean_all()
+            .unwrap();
+        let r = (out.reference_depth.unwrap().log().unwrap() - &target)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .mean_all()
+            .unwrap();
+        (m + r).unwrap()
+    };
+    let first = loss_of(model.forward(&a, &b).unwrap())
+        .to_scalar::<f32>()
+        .unwrap();
+    for _ in 0..40 {
+        let loss = loss_of(model.forward(&a, &b).unwrap());
+        opt.backward_step(&loss).unwrap();
+    }
+    let last = loss_of(model.forward(&a, &b).unwrap())
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(last < 0.5 * first, "loss {first} -> {last}");
+}
