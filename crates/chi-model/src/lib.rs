@@ -26,14 +26,33 @@
 //! [`config::PolarVariant::Direct`] ("G"), [`config::GpcaMode`] (`learned` = LEG,
 //! `rectilinear`, `linear`, `none` = "P") and [`config::ScoreForm::Conic`].
 //!
+//! # Use
+//!
 //! ```no_run
 //! use candle_core::{Device, Tensor};
-//! let cfg = chi_model::presets::micro();
-//! let (model, _varmap) = chi_model::ChiTransformer::fresh(&cfg, &Device::Cpu)?;
-//! let img = Tensor::rand(0f32, 1.0, (1, 3, 32, 32), &Device::Cpu)?;
-//! let out = model.forward(&img, &img)?;
-//! assert_eq!(out.master_depth.dims(), &[1, 1, 32, 32]);
-//! # Ok::<(), chi_model::ModelError>(())
+//! use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+//! use chi_model::{presets, regularization, ChiTransformer, ParamGroups, RegularizerForm};
+//!
+//! let dev = Device::Cpu;
+//! let cfg = presets::small();
+//! let (model, varmap) = ChiTransformer::fresh(&cfg, &dev)?; // orthogonal U applied
+//! let groups = ParamGroups::split(&varmap); // `embed.*` (lr 1e-5) and the rest (1e-4)
+//! let mut opt_embed = AdamW::new(groups.embed, ParamsAdamW { lr: 1e-5, weight_decay: 0.0, ..Default::default() })?;
+//! let mut opt_rest = AdamW::new(groups.rest, ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() })?;
+//! // NCHW f32 in [0, 1], sizes divisible by cfg.input_multiple()
+//! let (master, reference) = (Tensor::rand(0f32, 1.0, (4, 3, 256, 256), &dev)?, Tensor::rand(0f32, 1.0, (4, 3, 256, 256), &dev)?);
+//! let out = model.forward(&master, &reference)?; // master_depth, reference_depth, last_heat
+//! let reg = regularization(&model, RegularizerForm::Paper)?;
+//! let photometric = out.master_depth.mean_all()?; // stand-in for the training crate's loss
+//! let loss = (photometric + (reg.orthogonality * 1e-7)? + (reg.lambda * 1e-3)?)?;
+//! let grads = loss.backward()?;
+//! opt_embed.step(&grads)?;
+//! opt_rest.step(&grads)?;
+//! chi_model::checkpoint::save(std::path::Path::new("runs/ckpt"), &cfg, &varmap)?;
+//! // inference: weights without gradient tracking
+//! let frozen = ChiTransformer::frozen(&cfg, &varmap, &dev)?;
+//! let depth = frozen.forward_master_only(&master, &reference)?.master_depth;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 #![warn(missing_docs)]
