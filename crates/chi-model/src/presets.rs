@@ -104,8 +104,8 @@ pub fn chit12() -> ChiConfig {
 /// Measured on the 2-core development machine shared with other builds
 /// (`RAYON_NUM_THREADS=1 cargo run --example step_time -- small 4 256 256`, dev profile with
 /// dependencies at opt-level 3): one training step (forward of both views + backward, batch
-/// 4, 256 x 256, no optimiser update) took 2.5 s at load average ~4 and 6.3-7.1 s at load
-/// ~8-9; `cargo bench` (release, batch 1): 0.29 s forward and 1.26 s forward + backward per
+/// 4, 256 x 256, no optimiser update) took 2.5 s at load average ~4 and 6.3-8.6 s at load
+/// ~7-9; `cargo bench` (release, batch 1): 0.29 s forward and 1.26 s forward + backward per
 /// pair.
 pub fn small() -> ChiConfig {
     let (polarized, gpca, heat) = paper_parts();
