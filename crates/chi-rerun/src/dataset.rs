@@ -1,0 +1,306 @@
+//! Datasets: per frame both views' colour, ground-truth depth and mask; the rig in 3D (pinhole
+//! cameras as `Pinhole`, fisheye cameras as back-projected points and a lens outline); the
+//! scene mesh; a blueprint.
+
+use std::path::PathBuf;
+
+use chi_dataset::{Dataset, FrameInfo, ViewData};
+use chi_geometry::{Camera, Projection, StereoRig, View};
+use glam::{DMat4, DVec2, DVec3};
+use rerun::blueprint::{
+    Blueprint, BlueprintActivation, ContainerLike, Grid, Horizontal, Spatial2DView, Spatial3DView,
+};
+use rerun::components::Colormap;
+use rerun::{
+    ChannelDatatype, DepthImage, Image, LineStrips3D, Mesh3D, Pinhole, Points3D, RecordingStream,
+    Transform3D, ViewCoordinates,
+};
+
+use crate::{log, log_static, RerunError};
+
+/// Name of the frame timeline.
+pub const FRAME_TIMELINE: &str = "frame";
+/// Length of the drawn lens outline (metres along each outline ray).
+const LENS_OUTLINE_M: f64 = 0.2;
+/// Colour of the lens outline.
+const LENS_COLOR: [u8; 3] = [255, 200, 0];
+
+/// What [`log_dataset`] logs besides the images.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetLogOptions {
+    /// Manifest frame indices to log; `None`: every frame present on disk.
+    pub frames: Option<Vec<usize>>,
+    /// Fisheye views: every `point_stride`-th pixel (in both directions) becomes a coloured 3D
+    /// point; 0 logs no points.
+    pub point_stride: u32,
+    /// Scene file whose mesh is logged at `world/scene`; `None`: no mesh.
+    pub scene: Option<PathBuf>,
+    /// Send the layout blueprint.
+    pub blueprint: bool,
+}
+
+impl Default for DatasetLogOptions {
+    /// All frames, a point every 4 pixels, no mesh, with the blueprint.
+    fn default() -> Self {
+        Self {
+            frames: None,
+            point_stride: 4,
+            scene: None,
+            blueprint: true,
+        }
+    }
+}
+
+/// Entity of a view's camera (its `Transform3D` is camera-to-world).
+pub(crate) fn view_entity(view: View) -> String {
+    format!("world/{}", view.name())
+}
+
+/// Entity of a view's 2D image space (a `Pinhole` for pinhole rigs).
+pub(crate) fn image_entity(view: View) -> String {
+    format!("world/{}/image", view.name())
+}
+
+/// Logs the dataset: rig and (optionally) scene once, then every chosen frame on the `frame`
+/// timeline. Returns the number of frames logged.
+pub fn log_dataset(
+    rec: &RecordingStream,
+    dataset: &Dataset,
+    opts: &DatasetLogOptions,
+) -> Result<usize, RerunError> {
+    let frames: Vec<&FrameInfo> = match &opts.frames {
+        None => {
+            let missing = dataset.missing_frames();
+            dataset
+                .manifest
+                .frames
+                .iter()
+                .filter(|f| !missing.contains(f))
+                .collect()
+        }
+        Some(wanted) => wanted
+            .iter()
+            .map(|&i| {
+                dataset
+                    .manifest
+                    .frames
+                    .iter()
+                    .find(|f| f.index == i)
+                    .ok_or_else(|| {
+                        RerunError::Input(format!(
+                            "{}: the dataset has no frame {i}",
+                            dataset.dir.display()
+                        ))
+                    })
+            })
+            .collect::<Result<_, _>>()?,
+    };
+    let rig = &dataset.manifest.rig;
+    if opts.blueprint {
+        send_blueprint(rec, dataset_blueprint(rig, Vec::new()))?;
+    }
+    log_rig(rec, rig)?;
+    if let Some(scene) = &opts.scene {
+        log_scene(rec, scene)?;
+    }
+    for frame in &frames {
+        rec.set_time_sequence(FRAME_TIMELINE, frame.index as i64);
+        log_frame(rec, dataset, frame, opts.point_stride)?;
+    }
+    Ok(frames.len())
+}
+
+/// Sends a blueprint and makes it the active and default layout.
+pub fn send_blueprint(rec: &RecordingStream, blueprint: Blueprint) -> Result<(), RerunError> {
+    blueprint
+        .send(rec, BlueprintActivation::default())
+        .map_err(|source| RerunError::Log {
+            entity: "blueprint".into(),
+            source,
+        })
+}
+
+/// The dataset layout: a 2 x 3 grid of 2D views (colour, depth, mask of left and right) beside
+/// the 3D view, plus `extra` views (e.g. attention) in the grid.
+pub fn dataset_blueprint(rig: &StereoRig, extra: Vec<ContainerLike>) -> Blueprint {
+    let view2d = |view: View, what: &str| -> ContainerLike {
+        Spatial2DView::new(format!("{} {what}", view.name()))
+            .with_origin(format!("/{}", image_entity(view)))
+            .with_contents([format!("+ $origin/{what}")])
+            .into()
+    };
+    let mut grid: Vec<ContainerLike> = ["rgb", "depth", "mask"]
+        .iter()
+        .flat_map(|what| View::BOTH.map(|v| view2d(v, what)))
+        .collect();
+    grid.extend(extra);
+    let mut contents = vec!["+ /world/**".to_string()];
+    if rig.camera.projection != Projection::Pinhole {
+        // Without a pinhole the 3D view cannot place 2D images; the points stand in for them.
+        contents.extend(View::BOTH.map(|v| format!("- /{}/**", image_entity(v))));
+    }
+    let view3d = Spatial3DView::new("3D")
+        .with_origin("/world")
+        .with_contents(contents);
+    Blueprint::new(Horizontal::new([
+        Grid::new(grid).with_grid_columns(2).into(),
+        view3d.into(),
+    ]))
+}
+
+/// Logs the static parts: world axes (y up), and per view a `Pinhole` (OpenCV RDF camera axes)
+/// for pinhole rigs or a lens outline for fisheye rigs.
+pub fn log_rig(rec: &RecordingStream, rig: &StereoRig) -> Result<(), RerunError> {
+    log_static(rec, "world", &ViewCoordinates::RIGHT_HAND_Y_UP())?;
+    let cam = &rig.camera;
+    for view in View::BOTH {
+        if cam.projection == Projection::Pinhole {
+            let k = cam.intrinsics;
+            let pinhole = Pinhole::from_focal_length_and_resolution(
+                [k.fx as f32, k.fy as f32],
+                [cam.width as f32, cam.height as f32],
+            )
+            .with_principal_point(crate::to_rerun_px(k.cx, k.cy))
+            .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
+            .with_image_plane_distance(LENS_OUTLINE_M as f32);
+            log_static(rec, &image_entity(view), &pinhole)?;
+        } else {
+            let outline =
+                LineStrips3D::new(lens_outline(cam, LENS_OUTLINE_M)).with_colors([LENS_COLOR]);
+            log_static(rec, &format!("{}/lens", view_entity(view)), &outline)?;
+        }
+    }
+    Ok(())
+}
+
+/// The FOV cone of a fisheye lens in camera coordinates: the circle at `max_theta`, the circle
+/// at 90 degrees when the FOV exceeds 180, eight rays from the centre to the rim, the optical axis.
+fn lens_outline(cam: &Camera, length: f64) -> Vec<Vec<[f32; 3]>> {
+    let ray = |theta: f64, phi: f64| -> [f32; 3] {
+        let d = DVec3::new(
+            theta.sin() * phi.cos(),
+            theta.sin() * phi.sin(),
+            theta.cos(),
+        ) * length;
+        d.as_vec3().to_array()
+    };
+    let circle = |theta: f64| {
+        (0..=64)
+            .map(|i| ray(theta, i as f64 * std::f64::consts::TAU / 64.0))
+            .collect::<Vec<_>>()
+    };
+    let mut strips = vec![circle(cam.max_theta)];
+    if cam.max_theta > std::f64::consts::FRAC_PI_2 {
+        strips.push(circle(std::f64::consts::FRAC_PI_2));
+    }
+    strips.extend((0..8).map(|i| {
+        vec![
+            [0.0; 3],
+            ray(cam.max_theta, i as f64 * std::f64::consts::TAU / 8.0),
+        ]
+    }));
+    strips.push(vec![[0.0; 3], ray(0.0, 0.0)]);
+    strips
+}
+
+/// Logs one frame at the current time: per view the camera pose, colour, depth (z-depth for
+/// pinhole, range for fisheye, metres), mask, and for fisheye the back-projected points.
+pub fn log_frame(
+    rec: &RecordingStream,
+    dataset: &Dataset,
+    frame: &FrameInfo,
+    point_stride: u32,
+) -> Result<(), RerunError> {
+    let rig = &dataset.manifest.rig;
+    for view in View::BOTH {
+        let data = dataset.read_view(frame, view)?;
+        log(
+            rec,
+            &view_entity(view),
+            &camera_transform(dataset.manifest.view_to_world(frame, view)),
+        )?;
+        log_view_images(rec, view, &data)?;
+        if rig.camera.projection != Projection::Pinhole && point_stride > 0 {
+            let points = back_project(&rig.camera, &data, point_stride);
+            log(rec, &format!("{}/points", view_entity(view)), &points)?;
+        }
+    }
+    Ok(())
+}
+
+/// `Transform3D` (parent from child) of a camera-to-world matrix.
+fn camera_transform(camera_to_world: DMat4) -> Transform3D {
+    let m = camera_to_world.as_mat4();
+    let cols = [m.x_axis, m.y_axis, m.z_axis].map(|c| c.truncate().to_array());
+    Transform3D::from_translation_mat3x3(m.w_axis.truncate().to_array(), cols)
+}
+
+/// Colour, depth and mask of one view under its image entity.
+pub(crate) fn log_view_images(
+    rec: &RecordingStream,
+    view: View,
+    data: &ViewData,
+) -> Result<(), RerunError> {
+    let base = image_entity(view);
+    let size = [data.width, data.height];
+    log(
+        rec,
+        &format!("{base}/rgb"),
+        &Image::from_rgb24(data.rgb.clone(), size),
+    )?;
+    // Pinhole: z-depth, which the viewer back-projects through the Pinhole; fisheye: range.
+    let depth = data.depth.as_ref().unwrap_or(&data.range);
+    let bytes: Vec<u8> = depth.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let depth = DepthImage::from_data_type_and_bytes(bytes, size, ChannelDatatype::F32)
+        .with_meter(1.0_f32)
+        .with_colormap(Colormap::Turbo);
+    log(rec, &format!("{base}/depth"), &depth)?;
+    log(
+        rec,
+        &format!("{base}/mask"),
+        &Image::from_l8(data.mask.clone(), size),
+    )
+}
+
+/// Coloured camera-frame points of every `stride`-th valid pixel: the unit ray times the range.
+fn back_project(cam: &Camera, data: &ViewData, stride: u32) -> Points3D {
+    let (mut positions, mut colors) = (Vec::new(), Vec::new());
+    for j in (0..data.height).step_by(stride as usize) {
+        for i in (0..data.width).step_by(stride as usize) {
+            let p = (j * data.width + i) as usize;
+            let range = data.range[p] as f64;
+            if data.mask[p] == 0 || range <= 0.0 {
+                continue;
+            }
+            if let Some(dir) = cam.unproject(DVec2::new(i as f64, j as f64)) {
+                positions.push((dir * range).as_vec3().to_array());
+                colors.push([data.rgb[3 * p], data.rgb[3 * p + 1], data.rgb[3 * p + 2]]);
+            }
+        }
+    }
+    Points3D::new(positions)
+        .with_colors(colors)
+        .with_radii([rerun::Radius::new_ui_points(1.5)])
+}
+
+/// Logs the scene's world-space mesh at `world/scene` (static), coloured by material base
+/// colour.
+pub fn log_scene(rec: &RecordingStream, path: &std::path::Path) -> Result<(), RerunError> {
+    let scene = chi_scene::load(path)?;
+    let mut colors = vec![[200u8, 200, 200]; scene.vertices.len()];
+    for t in &scene.triangles {
+        let Some(material) = scene.materials.get(t.material as usize) else {
+            continue;
+        };
+        for &i in &t.indices {
+            let c = material.base_color_factor * scene.vertices[i as usize].color;
+            colors[i as usize] =
+                [c.x, c.y, c.z].map(|v| (v.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0).round() as u8);
+        }
+    }
+    let mesh = Mesh3D::new(scene.vertices.iter().map(|v| v.position.to_array()))
+        .with_vertex_normals(scene.vertices.iter().map(|v| v.normal.to_array()))
+        .with_vertex_colors(colors)
+        .with_triangle_indices(scene.triangles.iter().map(|t| t.indices));
+    log_static(rec, "world/scene", &mesh)
+}
