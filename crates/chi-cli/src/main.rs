@@ -3,10 +3,12 @@
 mod bench_cmd;
 mod dataset_cmd;
 mod demo_cmd;
+mod inspect_cmd;
 mod model_cmd;
 mod progress;
 mod render_cmd;
 mod scene_cmd;
+mod view_cmd;
 
 use std::process::ExitCode;
 
@@ -41,6 +43,10 @@ enum Command {
     Bench(bench_cmd::BenchCommand),
     /// The bundled default job: a small fisheye and a small pinhole dataset of a shipped scene.
     Demo(demo_cmd::DemoArgs),
+    /// Show a dataset in the Rerun viewer: images, ground-truth depth, masks, the rig and the scene in 3D.
+    View(view_cmd::ViewArgs),
+    /// Attention maps and learned vs analytic epipolar curves of chosen query tokens, in the Rerun viewer.
+    Inspect(inspect_cmd::InspectArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -55,6 +61,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Model(cmd) => model_cmd::run(cmd),
         Command::Bench(cmd) => bench_cmd::run(cmd),
         Command::Demo(args) => demo_cmd::run(args),
+        Command::View(args) => view_cmd::run(args),
+        Command::Inspect(args) => inspect_cmd::run(args),
     }
 }
 

@@ -1,0 +1,76 @@
+//! `chi inspect`: attention maps and learned versus analytic epipolar curves of chosen query
+//! tokens for one dataset frame, in the Rerun viewer.
+
+use std::path::PathBuf;
+
+use chi_dataset::Dataset;
+use chi_rerun::{load_model, log_inspection, ModelSource, QueryToken, RerunTarget};
+use clap::Args;
+
+/// Arguments of `chi inspect`.
+#[derive(Args)]
+pub struct InspectArgs {
+    /// Checkpoint folder (config.json and model.safetensors).
+    #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
+    checkpoint: Option<PathBuf>,
+    /// Use a randomly initialised model of this preset instead (micro, small, chit8, chit12):
+    /// for testing the plumbing only, its attention is meaningless.
+    #[arg(long)]
+    preset: Option<String>,
+    /// Dataset folder; its size must be a multiple of the model's input multiple.
+    #[arg(long)]
+    data: PathBuf,
+    /// Frame index.
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// Master-view query tokens as ROW,COL on the token grid, e.g. --queries 12,45 13,11.
+    #[arg(long, num_args = 1.., required = true)]
+    queries: Vec<QueryToken>,
+    /// Where the recording goes: off, save[=PATH] (default DATA/inspect-FRAME.rrd),
+    /// connect[=URL] or spawn.
+    #[arg(long, default_value = "save")]
+    rerun: RerunTarget,
+}
+
+/// Runs `chi inspect`.
+pub fn run(args: InspectArgs) -> anyhow::Result<()> {
+    let source = match (args.checkpoint, args.preset) {
+        (Some(dir), _) => ModelSource::Checkpoint(dir),
+        (None, Some(name)) => {
+            eprintln!(
+                "note: a randomly initialised {name} model: its attention and curves mean nothing"
+            );
+            ModelSource::Preset(name)
+        }
+        (None, None) => anyhow::bail!("pass --checkpoint DIR or --preset NAME"),
+    };
+    let (_, model) = load_model(&source)?;
+    let dataset = Dataset::open(&args.data)?;
+    let recording = args.rerun.open(
+        "chi-inspect",
+        &args.data.join(format!("inspect-{}.rrd", args.frame)),
+    )?;
+    let intro = log_inspection(
+        &recording.stream,
+        &model,
+        &dataset,
+        args.frame,
+        &args.queries,
+    )?;
+    let saved = recording.finish()?;
+    println!(
+        "logged {} queries x {} DCR blocks on a {}x{} token grid",
+        args.queries.len(),
+        intro.blocks.len(),
+        intro.grid.0,
+        intro.grid.1
+    );
+    if let Some(path) = saved {
+        println!(
+            "wrote {}; open it with: rerun {}",
+            path.display(),
+            path.display()
+        );
+    }
+    Ok(())
+}
