@@ -45,36 +45,84 @@ pub fn load_config(dir: &Path) -> Result<ChiConfig> {
     })
 }
 
-/// Copies the tensors of a safetensors file into `varmap`, checking names and shapes first
-/// in sorted name order: the error names the first missing or mismatching variable, or an
-/// extra tensor of the file. Nothing is modified when the check fails.
-pub fn load_into(varmap: &VarMap, weights: &Path, dev: &Device) -> Result<()> {
+/// What [`load_matching`] did, each list in sorted name order.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PartialLoad {
+    /// Variables set from the file.
+    pub loaded: Vec<String>,
+    /// Variables the file lacks, left at their current value (e.g. `dcr.{j}.ca.*` when a
+    /// stereo model starts from a monocular checkpoint).
+    pub kept: Vec<String>,
+    /// Tensors of the file the model does not have (ignored).
+    pub unused: Vec<String>,
+}
+
+/// Checks names and shapes of a safetensors file against `varmap` in sorted name order and,
+/// when the check passes, copies the tensors. `strict`: every variable must be in the file
+/// and nothing else; otherwise only a shape mismatch is an error. Nothing is modified when
+/// the check fails.
+fn copy_checked(
+    varmap: &VarMap,
+    weights: &Path,
+    dev: &Device,
+    strict: bool,
+) -> Result<PartialLoad> {
     let file: HashMap<String, Tensor> = candle_core::safetensors::load(weights, dev)?;
     let data = varmap.data().lock().unwrap_or_else(|e| e.into_inner());
     let mut names: Vec<&String> = data.keys().collect();
     names.sort();
-    for name in &names {
-        let var = &data[*name];
-        let t = file
-            .get(*name)
-            .ok_or_else(|| ModelError::MissingTensor((*name).clone()))?;
+    let mut report = PartialLoad::default();
+    for name in names {
+        let var = &data[name];
+        let Some(t) = file.get(name) else {
+            if strict {
+                return Err(ModelError::MissingTensor(name.clone()));
+            }
+            report.kept.push(name.clone());
+            continue;
+        };
         if t.dims() != var.dims() {
             return Err(ModelError::ShapeMismatch {
-                name: (*name).clone(),
+                name: name.clone(),
                 expected: var.dims().to_vec(),
                 found: t.dims().to_vec(),
             });
         }
+        report.loaded.push(name.clone());
     }
-    let mut extra: Vec<&String> = file.keys().filter(|k| !data.contains_key(*k)).collect();
-    extra.sort();
-    if let Some(name) = extra.first() {
-        return Err(ModelError::UnexpectedTensor((*name).clone()));
+    report.unused = file
+        .keys()
+        .filter(|k| !data.contains_key(*k))
+        .cloned()
+        .collect();
+    report.unused.sort();
+    if let (true, Some(name)) = (strict, report.unused.first()) {
+        return Err(ModelError::UnexpectedTensor(name.clone()));
     }
-    for name in names {
+    for name in &report.loaded {
         data[name].set(&file[name].to_dtype(data[name].dtype())?)?;
     }
-    Ok(())
+    Ok(report)
+}
+
+/// Copies the tensors of a safetensors file into `varmap`, checking names and shapes first
+/// in sorted name order: the error names the first missing or mismatching variable, or an
+/// extra tensor of the file. Nothing is modified when the check fails.
+pub fn load_into(varmap: &VarMap, weights: &Path, dev: &Device) -> Result<()> {
+    copy_checked(varmap, weights, dev, true).map(|_| ())
+}
+
+/// Partial load for warm starts: copies every tensor whose name the file and `varmap`
+/// share, keeps variables the file lacks at their current (initial) value and ignores
+/// tensors the model lacks. A shared name with another shape is still an error naming it
+/// (first in sorted order), and then nothing is modified.
+///
+/// Monocular pre-training then stereo: train `presets::small_mono()`, build the stereo
+/// model with `ChiTransformer::fresh(&presets::small(), ..)` and call this on the
+/// monocular `model.safetensors`; the report's `kept` lists exactly the `dcr.{j}.ca.*`
+/// cross-attention variables, which stay at their fresh initialisation.
+pub fn load_matching(varmap: &VarMap, weights: &Path, dev: &Device) -> Result<PartialLoad> {
+    copy_checked(varmap, weights, dev, false)
 }
 
 /// Loads a checkpoint directory: its config, a model built from it and the `VarMap`

@@ -255,6 +255,18 @@ pub struct ChiConfig {
     pub min_depth: f64,
     /// Largest predicted depth (metres).
     pub max_depth: f64,
+    /// Stereo (`true`, the paper) or the monocular baseline (`false`: the DCR blocks keep
+    /// only their SA layers, the master path never reads the reference view, no
+    /// cross-attention parameters exist and `last_heat` is all ones). Parameter names are
+    /// the stereo model's minus `dcr.{j}.ca.*`, so a monocular checkpoint initialises a
+    /// stereo model through [`crate::checkpoint::load_matching`]. Absent in a config file:
+    /// `true`.
+    #[serde(default = "stereo_default")]
+    pub stereo: bool,
+}
+
+fn stereo_default() -> bool {
+    true
 }
 
 fn bad(msg: impl Into<String>) -> ModelError {

@@ -142,8 +142,8 @@ impl CrossAttention {
 /// SA layer.
 #[derive(Debug, Clone)]
 pub struct DcrBlock {
-    /// The cross-attention.
-    pub ca: CrossAttention,
+    /// The cross-attention; `None` in the monocular model (`ChiConfig::stereo = false`).
+    pub ca: Option<CrossAttention>,
     /// SA layer of the master view.
     pub master_sa: SaBlock,
     /// SA layer of the reference view (the same weights as `master_sa` with shared towers).

@@ -201,7 +201,11 @@ impl ModelInfo {
         let n = (h / p) * (w / p);
         let embed_f = embed_flops(cfg, h, w);
         let sa = sa_flops(cfg, n + 1);
-        let ca = cfg.l_dcr as f64 * ca_flops(cfg, n);
+        let ca = if cfg.stereo {
+            cfg.l_dcr as f64 * ca_flops(cfg, n)
+        } else {
+            0.0
+        };
         let dec = decoder_flops(cfg, h, w);
         let sa_layers = (cfg.l_sa + cfg.l_dcr) as f64;
         Ok(Self {

@@ -49,7 +49,7 @@ pub struct DcrIntrospection {
 pub struct Introspection {
     /// Token grid `(rows, cols)`.
     pub grid: (usize, usize),
-    /// One entry per DCR block.
+    /// One entry per DCR block (none in the monocular model).
     pub blocks: Vec<DcrIntrospection>,
 }
 
@@ -85,9 +85,10 @@ impl ChiTransformer {
         let idx = Tensor::new(selected.iter().map(|&q| q as u32).collect::<Vec<_>>(), dev)?;
         let b = master.dim(0)?;
         let mut blocks = Vec::with_capacity(run.traces.len());
-        for (trace, block) in run.traces.iter().zip(self.dcr_blocks()) {
-            let gpca = block.ca.gpca();
-            let polar = block.ca.polar();
+        let cas = self.dcr_blocks().iter().filter_map(|b| b.ca.as_ref());
+        for (trace, ca) in run.traces.iter().zip(cas) {
+            let gpca = ca.gpca();
+            let polar = ca.polar();
             let positional = trace
                 .positional
                 .as_ref()

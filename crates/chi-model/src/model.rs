@@ -26,6 +26,7 @@ pub struct ChiOutput {
     pub reference_depth: Option<Tensor>,
     /// Heat of the last DCR block on the token grid `(B, 1, H/P, W/P)`, in `(0, 1]`; the
     /// paper upsamples it to the image as a loss mask (see [`crate::ops::resize_bilinear`]).
+    /// All ones (a constant) in the monocular model.
     pub last_heat: Tensor,
 }
 
@@ -119,7 +120,8 @@ fn tower_pair(
 impl ChiTransformer {
     /// Builds the model; parameter names: `embed.*`, `tokens.*`, `master.sa.{i}` and
     /// `reference.sa.{i}` (or `tower.sa.{i}` with shared towers), `dcr.{j}.ca.*`,
-    /// `dcr.{j}.master_sa`/`dcr.{j}.reference_sa` (or `dcr.{j}.sa`), `decoder.*`.
+    /// `dcr.{j}.master_sa`/`dcr.{j}.reference_sa` (or `dcr.{j}.sa`), `decoder.*`; the
+    /// monocular model (`cfg.stereo = false`) has no `dcr.{j}.ca.*`.
     /// Use [`ChiTransformer::fresh`] for training from scratch (orthogonal `U`).
     pub fn new(cfg: &ChiConfig, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
@@ -140,7 +142,10 @@ impl ChiTransformer {
         let dcr = (0..cfg.l_dcr)
             .map(|j| {
                 let vbj = vb.pp("dcr").pp(j);
-                let ca = CrossAttention::new(cfg, vbj.pp("ca"))?;
+                let ca = cfg
+                    .stereo
+                    .then(|| CrossAttention::new(cfg, vbj.pp("ca")))
+                    .transpose()?;
                 let (master_sa, reference_sa) =
                     tower_pair(cfg, &vbj, "sa", ["master_sa", "reference_sa"])?;
                 Ok(DcrBlock {
@@ -174,8 +179,8 @@ impl ChiTransformer {
     pub fn fresh(cfg: &ChiConfig, dev: &Device) -> Result<(Self, VarMap)> {
         let mut varmap = VarMap::new();
         let model = Self::new(cfg, VarBuilder::from_varmap(&varmap, DType::F32, dev))?;
-        for block in &model.dcr {
-            if let Some((name, value)) = block.ca.polar().custom_init(dev)? {
+        for ca in model.dcr.iter().filter_map(|b| b.ca.as_ref()) {
+            if let Some((name, value)) = ca.polar().custom_init(dev)? {
                 varmap.set_one(name, value)?;
             }
         }
@@ -206,7 +211,8 @@ impl ChiTransformer {
         &self.dcr
     }
 
-    /// Training forward: depth for both views and the last heat map.
+    /// Training forward: depth for both views and the last heat map. In the monocular model
+    /// (`stereo = false`) each view's depth depends on that view alone.
     pub fn forward(&self, master: &Tensor, reference: &Tensor) -> Result<ChiOutput> {
         let opts = ForwardOptions {
             key_valid: None,
@@ -319,9 +325,11 @@ impl ChiTransformer {
         }
         let mut traces = Vec::with_capacity(self.dcr.len());
         for (j, block) in self.dcr.iter().enumerate() {
-            let (rectified, trace) = block.ca.forward(&m, &r, grid, key_bias.as_ref())?;
-            traces.push(trace);
-            m = rectified;
+            if let Some(ca) = &block.ca {
+                let (rectified, trace) = ca.forward(&m, &r, grid, key_bias.as_ref())?;
+                traces.push(trace);
+                m = rectified;
+            }
             let level = self.cfg.l_sa + 2 * j;
             record(level, &m, &r);
             let with_pos = |t: &Tensor| -> candle_core::Result<Tensor> {
@@ -353,10 +361,10 @@ impl ChiTransformer {
             let taps = [emb.taps[0].narrow(0, 0, b)?, emb.taps[1].narrow(0, 0, b)?];
             (self.decoder.forward(&m_levels, &taps, grid)?, None)
         };
-        let last = traces
-            .last()
-            .ok_or_else(|| ModelError::Config("l_dcr must be at least 1".into()))?;
-        let last_heat = last.heat.reshape((b, 1, grid.0, grid.1))?;
+        let last_heat = match traces.last() {
+            Some(last) => last.heat.reshape((b, 1, grid.0, grid.1))?,
+            None => Tensor::ones((b, 1, grid.0, grid.1), DType::F32, master.device())?,
+        };
         Ok(Run {
             output: ChiOutput {
                 master_depth,

@@ -1,10 +1,11 @@
-//! Named configurations: `chit8`, `chit12` (the paper), `small` (CPU experiments), `micro` (tests).
+//! Named configurations: `chit8`, `chit12` (the paper), `small` (CPU experiments) and its
+//! monocular baseline `small_mono`, `micro` (tests).
 
 use crate::config::*;
 use crate::error::{ModelError, Result};
 
 /// Names accepted by [`preset`].
-pub const PRESET_NAMES: [&str; 4] = ["chit8", "chit12", "small", "micro"];
+pub const PRESET_NAMES: [&str; 5] = ["chit8", "chit12", "small", "small_mono", "micro"];
 
 /// The paper's defaults shared by every preset (heads of the cross-attention and heat).
 fn paper_parts() -> (PolarizedConfig, GpcaConfig, HeatConfig) {
@@ -79,6 +80,7 @@ fn paper(l_sa: usize, l_dcr: usize) -> ChiConfig {
         },
         min_depth: 0.1,
         max_depth: 100.0,
+        stereo: true,
     }
 }
 
@@ -143,6 +145,18 @@ pub fn small() -> ChiConfig {
         },
         min_depth: 0.1,
         max_depth: 100.0,
+        stereo: true,
+    }
+}
+
+/// The monocular baseline of [`small`] (`stereo = false`: no cross-attention, the DCR
+/// blocks keep their SA layers), for issue 4's baseline and monocular pre-training stage.
+/// Every parameter name is one of `small`'s, so its checkpoints initialise `small` through
+/// [`crate::checkpoint::load_matching`]. In a config file the same is `stereo = false`.
+pub fn small_mono() -> ChiConfig {
+    ChiConfig {
+        stereo: false,
+        ..small()
     }
 }
 
@@ -186,6 +200,7 @@ pub fn micro() -> ChiConfig {
         },
         min_depth: 0.1,
         max_depth: 100.0,
+        stereo: true,
     }
 }
 
@@ -195,6 +210,7 @@ pub fn preset(name: &str) -> Result<ChiConfig> {
         "chit8" => Ok(chit8()),
         "chit12" => Ok(chit12()),
         "small" => Ok(small()),
+        "small_mono" => Ok(small_mono()),
         "micro" => Ok(micro()),
         other => Err(ModelError::UnknownPreset(other.to_string())),
     }

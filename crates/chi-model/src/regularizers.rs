@@ -76,7 +76,7 @@ pub fn lambda_official(lambdas: &Tensor) -> Result<Tensor> {
 }
 
 /// The two regularisation terms summed over all DCR blocks (scalars; zero for the direct
-/// `G` variant, which has neither `U` nor `Lambda`).
+/// `G` variant, which has neither `U` nor `Lambda`, and for the monocular model).
 #[derive(Debug, Clone)]
 pub struct Regularization {
     /// Sum of `L_o(U)`.
@@ -87,15 +87,18 @@ pub struct Regularization {
 
 /// Computes [`Regularization`] for `model` in the chosen form.
 pub fn regularization(model: &ChiTransformer, form: RegularizerForm) -> Result<Regularization> {
-    let dev = model
+    let polars: Vec<_> = model
         .dcr_blocks()
+        .iter()
+        .filter_map(|b| b.ca.as_ref().map(|ca| ca.polar()))
+        .collect();
+    let dev = polars
         .first()
-        .and_then(|b| b.ca.polar().u().map(|u| u.device().clone()))
+        .and_then(|p| p.u().map(|u| u.device().clone()))
         .unwrap_or(candle_core::Device::Cpu);
     let mut orthogonality = Tensor::zeros((), DType::F32, &dev)?;
     let mut lambda = Tensor::zeros((), DType::F32, &dev)?;
-    for block in model.dcr_blocks() {
-        let polar = block.ca.polar();
+    for polar in polars {
         if let Some(u) = polar.u() {
             let term = match form {
                 RegularizerForm::Paper => orthogonality_paper(u)?,

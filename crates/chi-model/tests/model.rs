@@ -695,3 +695,112 @@ fn a_few_adam_steps_fit_a_target_depth() {
         .unwrap();
     assert!(last < 0.5 * first, "loss {first} -> {last}");
 }
+
+fn values(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+#[test]
+fn monocular_model_ignores_the_reference_and_trains_every_variable() {
+    let mut cfg = presets::micro();
+    cfg.stereo = false;
+    let (model, varmap) = build(&cfg);
+    let (a, b) = images(2, 32, 32);
+    let (_, other) = images(2, 32, 32);
+    let out = model.forward(&a, &b).unwrap();
+    let out2 = model.forward(&a, &other).unwrap();
+    assert_eq!(values(&out.master_depth), values(&out2.master_depth));
+    assert_ne!(
+        values(out.reference_depth.as_ref().unwrap()),
+        values(out2.reference_depth.as_ref().unwrap())
+    );
+    assert_eq!(out.last_heat.dims(), [2, 1, 4, 4]);
+    assert!(values(&out.last_heat).iter().all(|h| *h == 1.0));
+    let only = model.forward_master_only(&a, &other).unwrap();
+    assert_eq!(values(&out.master_depth), values(&only.master_depth));
+
+    let wm = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
+    let loss = ((out.master_depth * &wm).unwrap().sum_all().unwrap()
+        + (out.reference_depth.unwrap() * wm)
+            .unwrap()
+            .sum_all()
+            .unwrap())
+    .unwrap();
+    let grads = loss.backward().unwrap();
+    let data = varmap.data().lock().unwrap();
+    assert!(
+        data.keys().all(|n| !n.contains(".ca.")),
+        "no cross-attention variables"
+    );
+    for (name, var) in data.iter() {
+        let g = values(
+            grads
+                .get(var)
+                .unwrap_or_else(|| panic!("{name}: no gradient")),
+        );
+        assert!(
+            g.iter().all(|x| x.is_finite()),
+            "{name}: non-finite gradient"
+        );
+        assert!(g.iter().any(|x| *x != 0.0), "{name}: zero gradient");
+    }
+    let reg = regularization(&model, RegularizerForm::Paper).unwrap();
+    assert_eq!(reg.orthogonality.to_scalar::<f32>().unwrap(), 0.0);
+}
+
+#[test]
+fn monocular_checkpoint_warm_starts_the_stereo_model() {
+    let mono_cfg = presets::small_mono();
+    assert!(!mono_cfg.stereo);
+    let mut mono = presets::micro();
+    mono.stereo = false;
+    let (_, mono_vm) = build(&mono);
+    let dir = std::env::temp_dir().join(format!("chi-model-mono-{}", std::process::id()));
+    checkpoint::save(&dir, &mono, &mono_vm).unwrap();
+    let weights = dir.join(checkpoint::WEIGHTS_FILE);
+    // a config file without the field loads as stereo
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(checkpoint::CONFIG_FILE)).unwrap())
+            .unwrap();
+    json.as_object_mut().unwrap().remove("stereo");
+    let cfg: ChiConfig = serde_json::from_value(json).unwrap();
+    assert!(cfg.stereo);
+
+    let stereo = presets::micro();
+    let (_, stereo_vm) = build(&stereo);
+    // the strict loader refuses the monocular file
+    assert!(matches!(
+        checkpoint::load_into(&stereo_vm, &weights, &DEV),
+        Err(ModelError::MissingTensor(n)) if n.contains(".ca.")
+    ));
+    let report = checkpoint::load_matching(&stereo_vm, &weights, &DEV).unwrap();
+    assert!(!report.kept.is_empty() && report.kept.iter().all(|n| n.contains(".ca.")));
+    assert!(report.unused.is_empty());
+    let (m, s) = (
+        mono_vm.data().lock().unwrap(),
+        stereo_vm.data().lock().unwrap(),
+    );
+    assert_eq!(report.loaded.len(), m.len());
+    for name in &report.loaded {
+        assert_eq!(
+            values(m[name].as_tensor()),
+            values(s[name].as_tensor()),
+            "{name}"
+        );
+    }
+    drop((m, s));
+
+    // a shared name with another shape is an error naming it, and nothing changes
+    let mut wide = stereo.clone();
+    wide.dim = 24;
+    wide.heads = 2;
+    let (_, wide_vm) = build(&wide);
+    let before: Vec<Vec<f32>> = wide_vm.all_vars().iter().map(|v| values(v)).collect();
+    match checkpoint::load_matching(&wide_vm, &weights, &DEV) {
+        Err(ModelError::ShapeMismatch { name, .. }) => assert!(!name.contains(".ca."), "{name}"),
+        other => panic!("expected a shape mismatch, got {other:?}"),
+    }
+    let after: Vec<Vec<f32>> = wide_vm.all_vars().iter().map(|v| values(v)).collect();
+    assert_eq!(before, after);
+    let _ = std::fs::remove_dir_all(&dir);
+}
