@@ -1,0 +1,171 @@
+//! chi-geometry's camera models applied to tensors: the rays of every pixel, and a
+//! differentiable projection of 3D points, for the pinhole, equidistant and Kannala-Brandt models.
+//! Tests compare both against `chi_geometry::Camera` (the one truth for geometry).
+
+use candle_core::{DType, Device, Result, Tensor};
+use chi_geometry::{Camera, Projection};
+use glam::DVec2;
+
+/// Unit rays `(1, 3, H, W)` of every pixel centre (camera frame, OpenCV axes) and the validity
+/// mask `(1, 1, H, W)` (1 inside the lens's image circle; rays outside are set to +z).
+pub fn pixel_rays(camera: &Camera, device: &Device) -> Result<(Tensor, Tensor)> {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut rays = vec![0f32; 3 * w * h];
+    let mut valid = vec![0f32; w * h];
+    for j in 0..h {
+        for i in 0..w {
+            let k = j * w + i;
+            let d = camera.unproject(DVec2::new(i as f64, j as f64));
+            valid[k] = d.is_some() as u8 as f32;
+            let d = d.unwrap_or(glam::DVec3::Z);
+            rays[k] = d.x as f32;
+            rays[w * h + k] = d.y as f32;
+            rays[2 * w * h + k] = d.z as f32;
+        }
+    }
+    Ok((Tensor::from_vec(rays, (1, 3, h, w), device)?, Tensor::from_vec(valid, (1, 1, h, w), device)?))
+}
+
+/// atan(u) for |u| <= 0.61 by its Taylor series u * sum_k (-1)^k u^(2k) / (2k + 1), 15 terms
+/// (error below 1e-8 there), from differentiable ops only.
+fn atan_small(u: &Tensor) -> Result<Tensor> {
+    const TERMS: usize = 15;
+    let coefficient = |k: usize| (if k % 2 == 0 { 1.0 } else { -1.0 }) / (2 * k + 1) as f64;
+    let s = u.sqr()?;
+    let mut acc = Tensor::ones_like(u)?.affine(coefficient(TERMS - 1), 0.0)?;
+    for k in (0..TERMS - 1).rev() {
+        acc = (acc.mul(&s)? + coefficient(k))?;
+    }
+    acc.mul(u)
+}
+
+/// Angle from the optical axis of points `(x, y, z)`: 4 atan(tan(theta / 4)), with tan(theta / 4)
+/// from two half-angle steps so that the series argument stays below 0.6 up to 125 degrees.
+fn theta(rho: &Tensor, z: &Tensor) -> Result<Tensor> {
+    let norm = (rho.sqr()? + z.sqr()?)?.sqrt()?;
+    let half = rho.div(&(norm + z)?.clamp(1e-9, f64::INFINITY)?)?; // tan(theta / 2)
+    let quarter = half.div(&(half.sqr()? + 1.0)?.sqrt()?.affine(1.0, 1.0)?)?; // tan(theta / 4)
+    atan_small(&quarter)?.affine(4.0, 0.0)
+}
+
+/// Normalised radius r(theta) of the model, on tensors.
+fn radius(projection: &Projection, theta: &Tensor) -> Result<Tensor> {
+    match projection {
+        Projection::Pinhole => unreachable!("pinhole projection does not go through theta"),
+        Projection::Equidistant => Ok(theta.clone()),
+        Projection::KannalaBrandt { k } => {
+            let t2 = theta.sqr()?;
+            let mut poly = Tensor::ones_like(theta)?.affine(k[3], 0.0)?;
+            for &c in [k[2], k[1], k[0]].iter() {
+                poly = (poly.mul(&t2)? + c)?;
+            }
+            theta.mul(&(poly.mul(&t2)? + 1.0)?)
+        }
+    }
+}
+
+/// Projects points `(B, 3, H, W)` (camera frame) to pixel coordinates. Returns `(x, y, valid)`,
+/// each `(B, 1, H, W)`; `valid` is 1 where the point is in front of a pinhole camera or within
+/// `max_theta` of a fisheye, and its projection lies inside the image.
+pub fn project(camera: &Camera, points: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+    let k = camera.intrinsics;
+    let px = points.narrow(1, 0, 1)?;
+    let py = points.narrow(1, 1, 1)?;
+    let pz = points.narrow(1, 2, 1)?;
+    let (mx, my, in_fov) = match camera.projection {
+        Projection::Pinhole => {
+            let z = pz.clamp(1e-6, f64::INFINITY)?;
+            (px.div(&z)?, py.div(&z)?, pz.gt(1e-6)?)
+        }
+        ref model => {
+            let rho = (px.sqr()? + py.sqr()?)?.affine(1.0, 1e-18)?.sqrt()?;
+            let th = theta(&rho, &pz)?;
+            let scale = radius(model, &th)?.div(&rho)?;
+            (px.mul(&scale)?, py.mul(&scale)?, th.le(camera.max_theta)?)
+        }
+    };
+    let x = mx.affine(k.fx, k.cx)?;
+    let y = my.affine(k.fy, k.cy)?;
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let inside = x.ge(-0.5)?.mul(&x.lt(w - 0.5)?)?.mul(&y.ge(-0.5)?)?.mul(&y.lt(h - 0.5)?)?;
+    let valid = in_fov.mul(&inside)?.to_dtype(DType::F32)?.detach();
+    Ok((x, y, valid))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chi_geometry::Intrinsics;
+    use glam::DVec3;
+
+    fn points(ps: &[DVec3]) -> Tensor {
+        let n = ps.len();
+        let mut v = vec![0f32; 3 * n];
+        for (i, p) in ps.iter().enumerate() {
+            v[i] = p.x as f32;
+            v[n + i] = p.y as f32;
+            v[2 * n + i] = p.z as f32;
+        }
+        Tensor::from_vec(v, (1, 3, 1, n), &Device::Cpu).unwrap()
+    }
+
+    fn check(camera: &Camera) {
+        let ps: Vec<DVec3> = (0..200)
+            .map(|i| {
+                let t = i as f64 / 200.0;
+                let theta = t * camera.max_theta * 1.1;
+                let phi = 2.4 * i as f64;
+                DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()) * (0.5 + 3.0 * t)
+            })
+            .collect();
+        let (x, y, valid) = project(camera, &points(&ps)).unwrap();
+        let x: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+        let y: Vec<f32> = y.flatten_all().unwrap().to_vec1().unwrap();
+        let valid: Vec<f32> = valid.flatten_all().unwrap().to_vec1().unwrap();
+        for (i, p) in ps.iter().enumerate() {
+            let truth = camera.project(*p).filter(|q| camera.in_image(*q));
+            assert_eq!(truth.is_some(), valid[i] == 1.0, "{:?} point {i} {p}", camera.projection);
+            if let Some(q) = truth {
+                assert!((q.x - x[i] as f64).abs() < 2e-3 && (q.y - y[i] as f64).abs() < 2e-3, "{:?} {p}: {q} vs ({}, {})", camera.projection, x[i], y[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn projection_matches_chi_geometry_for_every_model() {
+        check(&Camera::pinhole_hfov(64, 48, 100.0).unwrap());
+        check(&Camera::equidistant_fov(64, 64, 220.0).unwrap());
+        let k = Intrinsics { fx: 20.0, fy: 21.0, cx: 31.5, cy: 30.0 };
+        check(&Camera::kannala_brandt(64, 64, k, [0.05, -0.01, 0.002, -0.0003], 200.0).unwrap());
+    }
+
+    #[test]
+    fn rays_are_the_unit_unprojections() {
+        let cam = Camera::equidistant_fov(16, 12, 190.0).unwrap();
+        let (rays, valid) = pixel_rays(&cam, &Device::Cpu).unwrap();
+        let r: Vec<f32> = rays.flatten_all().unwrap().to_vec1().unwrap();
+        let v: Vec<f32> = valid.flatten_all().unwrap().to_vec1().unwrap();
+        for j in 0..12 {
+            for i in 0..16 {
+                let k = j * 16 + i;
+                match cam.unproject(DVec2::new(i as f64, j as f64)) {
+                    Some(d) => {
+                        assert_eq!(v[k], 1.0);
+                        assert!((d.x as f32 - r[k]).abs() < 1e-6 && (d.z as f32 - r[2 * 192 + k]).abs() < 1e-6);
+                    }
+                    None => assert_eq!(v[k], 0.0),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn series_atan_is_accurate() {
+        let u: Vec<f32> = (0..61).map(|i| i as f32 * 0.01).collect();
+        let t = Tensor::new(u.as_slice(), &Device::Cpu).unwrap();
+        let a: Vec<f32> = atan_small(&t).unwrap().to_vec1().unwrap();
+        for (x, y) in u.iter().zip(&a) {
+            assert!((x.atan() - y).abs() < 1e-6, "atan({x}) = {} vs {y}", x.atan());
+        }
+    }
+}

@@ -1,0 +1,141 @@
+//! Training configuration: one TOML file (serde, unknown keys rejected), copied into the run.
+
+use std::path::{Path, PathBuf};
+
+use chi_model::ChiConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::data::DataConfig;
+use crate::losses::LossConfig;
+use crate::optim::OptimConfig;
+
+/// Which network: a preset plus overrides of any of its fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// chit8, chit12, small or micro.
+    pub preset: String,
+    /// Fields of the preset's `ChiConfig` to replace, as nested tables (e.g. `gpca.mode = "linear"`).
+    #[serde(default)]
+    pub overrides: toml::Table,
+}
+
+/// Length and bookkeeping of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Optimiser steps.
+    pub steps: usize,
+    /// Write a checkpoint every this many steps (and at the end).
+    pub checkpoint_every: usize,
+    /// Append the loss terms to `log.jsonl` every this many steps.
+    pub log_every: usize,
+    /// Evaluate on up to `val_frames` validation frames every this many steps (0 = only at the end).
+    pub val_every: usize,
+    /// Validation frames per evaluation.
+    pub val_frames: usize,
+    /// Folder that holds run folders.
+    pub runs_dir: PathBuf,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self { steps: 100, checkpoint_every: 50, log_every: 1, val_every: 0, val_frames: 8, runs_dir: PathBuf::from("runs") }
+    }
+}
+
+/// A whole training configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Run name: the run folder is `<runs_dir>/<name>`.
+    pub name: String,
+    /// Seed of initialisation, data order and augmentation.
+    #[serde(default)]
+    pub seed: u64,
+    /// The network.
+    pub model: ModelSpec,
+    /// Datasets and augmentation.
+    pub data: DataConfig,
+    /// Loss weights and variants.
+    #[serde(default)]
+    pub loss: LossConfig,
+    /// Optimiser.
+    #[serde(default)]
+    pub optim: OptimConfig,
+    /// Run length and bookkeeping.
+    #[serde(default)]
+    pub run: RunConfig,
+}
+
+/// Why a configuration is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key or a wrong type (the message names the key and line).
+    #[error("{path}: {source}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        source: toml::de::Error,
+    },
+    /// An override names a field the model config does not have, or has the wrong type.
+    #[error("model.overrides.{key}: {problem}")]
+    Override {
+        /// Dotted key.
+        key: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The preset is unknown or the resulting model config is invalid.
+    #[error(transparent)]
+    Model(#[from] chi_model::ModelError),
+}
+
+/// Replaces fields of `base` by `over`, failing on keys `base` lacks.
+fn merge(base: &mut serde_json::Value, over: &toml::Table, prefix: &str) -> Result<(), ConfigError> {
+    for (key, value) in over {
+        let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+        let slot = base
+            .get_mut(key)
+            .ok_or_else(|| ConfigError::Override { key: path.clone(), problem: "no such field in the model config".into() })?;
+        match (value, slot.is_object()) {
+            (toml::Value::Table(t), true) => merge(slot, t, &path)?,
+            _ => *slot = serde_json::to_value(value).map_err(|e| ConfigError::Override { key: path, problem: e.to_string() })?,
+        }
+    }
+    Ok(())
+}
+
+impl TrainConfig {
+    /// Reads and checks a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        let cfg: Self = toml::from_str(&text).map_err(|source| ConfigError::Parse { path: path.into(), source })?;
+        cfg.model_config()?;
+        Ok(cfg)
+    }
+
+    /// The model's config: the preset with the overrides applied, validated.
+    pub fn model_config(&self) -> Result<ChiConfig, ConfigError> {
+        let preset = chi_model::presets::preset(&self.model.preset)?;
+        let mut value = serde_json::to_value(&preset).expect("ChiConfig serialises");
+        merge(&mut value, &self.model.overrides, "")?;
+        let cfg: ChiConfig = serde_json::from_value(value).map_err(|e| ConfigError::Override { key: "*".into(), problem: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The run folder.
+    pub fn run_dir(&self) -> PathBuf {
+        self.run.runs_dir.join(&self.name)
+    }
+}

@@ -1,0 +1,192 @@
+//! The training loss of the paper (section "Training"): photometric reprojection error of both
+//! views (kappa/2 (1 - SSIM) + (1 - kappa) L1, weights omega and 1 - omega) masked by the
+//! upsampled heat of the last DCR block, edge-aware smoothness of mean-normalised inverse depth,
+//! and the U / Lambda regularisers; plus the official code's variants and an optional
+//! supervised term on ground truth.
+
+use candle_core::{Result, Tensor, D};
+use chi_geometry::View;
+use chi_model::{regularization, ChiOutput, ChiTransformer, RegularizerForm};
+use serde::{Deserialize, Serialize};
+
+use crate::data::Batch;
+use crate::reprojection::Reprojector;
+use crate::ssim::ssim;
+
+/// Which photometric error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PhotometricForm {
+    /// kappa/2 (1 - SSIM) + (1 - kappa) |X - Y|.
+    Paper,
+    /// The official code: 0.4 (1 - SSIM)/2 + 0.5 (1 - SSIM of gradient-magnitude images)/2 + 0.1 |X - Y|.
+    Official,
+}
+
+/// What the smoothness term regularises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SmoothnessOn {
+    /// Mean-normalised inverse depth (the paper).
+    InverseDepth,
+    /// Mean-normalised depth (the official code).
+    Depth,
+}
+
+/// Loss weights and variants (`[loss]` in a training config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossConfig {
+    /// Weight of the master view's photometric error (the reference gets 1 - omega).
+    pub omega: f64,
+    /// SSIM / L1 balance kappa.
+    pub kappa: f64,
+    /// mu_s, weight of the smoothness term.
+    pub smoothness: f64,
+    /// mu_o, weight of L_o(U).
+    pub orthogonality: f64,
+    /// mu_lambda, weight of L_Lambda.
+    pub lambda: f64,
+    /// Multiply the photometric error by the upsampled heat of the last DCR block (detached, so
+    /// the loss cannot be lowered by lowering heat).
+    pub heat_mask: bool,
+    /// Photometric error form.
+    pub photometric: PhotometricForm,
+    /// Smoothness target.
+    pub smoothness_on: SmoothnessOn,
+    /// Regulariser formulas.
+    pub regularizers: RegularizerForm,
+    /// Weight of a supervised |log pred - log gt| term on valid ground truth (0 = self-supervised).
+    pub supervised: f64,
+}
+
+impl Default for LossConfig {
+    /// The paper's values: omega 0.6, kappa 0.85, mu_s 1e-4, mu_o 1e-7, mu_lambda 1e-3.
+    fn default() -> Self {
+        Self {
+            omega: 0.6,
+            kappa: 0.85,
+            smoothness: 1e-4,
+            orthogonality: 1e-7,
+            lambda: 1e-3,
+            heat_mask: true,
+            photometric: PhotometricForm::Paper,
+            smoothness_on: SmoothnessOn::InverseDepth,
+            regularizers: RegularizerForm::Paper,
+            supervised: 0.0,
+        }
+    }
+}
+
+/// The loss and its terms (scalars).
+#[derive(Debug, Clone)]
+pub struct LossTerms {
+    /// What is minimised.
+    pub total: Tensor,
+    /// Masked photometric error of both views.
+    pub photometric: Tensor,
+    /// Edge-aware smoothness (unweighted).
+    pub smoothness: Tensor,
+    /// L_o (unweighted).
+    pub orthogonality: Tensor,
+    /// L_Lambda (unweighted).
+    pub lambda: Tensor,
+    /// Supervised log-depth error (unweighted; 0 when off).
+    pub supervised: Tensor,
+}
+
+impl LossTerms {
+    /// (name, value) of every term, for logs and NaN checks.
+    pub fn values(&self) -> Result<Vec<(&'static str, f32)>> {
+        let named = [
+            ("total", &self.total),
+            ("photometric", &self.photometric),
+            ("smoothness", &self.smoothness),
+            ("orthogonality", &self.orthogonality),
+            ("lambda", &self.lambda),
+            ("supervised", &self.supervised),
+        ];
+        named.into_iter().map(|(n, t)| Ok((n, t.to_scalar::<f32>()?))).collect()
+    }
+}
+
+/// Per-pixel mean over channels, `(B, 1, H, W)`.
+fn channel_mean(x: &Tensor) -> Result<Tensor> {
+    x.mean_keepdim(1)
+}
+
+/// Forward differences along x and y, zero-padded at the far edge to keep the size.
+fn gradients(x: &Tensor) -> Result<(Tensor, Tensor)> {
+    let (_, _, h, w) = x.dims4()?;
+    let dx = (x.narrow(3, 1, w - 1)? - x.narrow(3, 0, w - 1)?)?.pad_with_zeros(3, 0, 1)?;
+    let dy = (x.narrow(2, 1, h - 1)? - x.narrow(2, 0, h - 1)?)?.pad_with_zeros(2, 0, 1)?;
+    Ok((dx, dy))
+}
+
+/// Photometric error map `(B, 1, H, W)` between an image and its reconstruction.
+pub fn photometric_error(x: &Tensor, y: &Tensor, cfg: &LossConfig) -> Result<Tensor> {
+    let dssim = |a: &Tensor, b: &Tensor| -> Result<Tensor> { channel_mean(&ssim(a, b)?.affine(-0.5, 0.5)?.clamp(0.0, 1.0)?) };
+    let l1 = channel_mean(&(x - y)?.abs()?)?;
+    match cfg.photometric {
+        PhotometricForm::Paper => dssim(x, y)?.affine(cfg.kappa, 0.0)? + l1.affine(1.0 - cfg.kappa, 0.0)?,
+        PhotometricForm::Official => {
+            let magnitude = |t: &Tensor| -> Result<Tensor> {
+                let (gx, gy) = gradients(t)?;
+                (gx.sqr()? + gy.sqr()?)?.affine(1.0, 1e-12)?.sqrt()
+            };
+            let grad = dssim(&magnitude(x)?, &magnitude(y)?)?;
+            (dssim(x, y)?.affine(0.4, 0.0)? + grad.affine(0.5, 0.0)?)? + l1.affine(0.1, 0.0)?
+        }
+    }
+}
+
+/// Edge-aware smoothness of one view's depth `(B, 1, H, W)` given its image.
+pub fn smoothness(depth: &Tensor, image: &Tensor, on: SmoothnessOn) -> Result<Tensor> {
+    let d = match on {
+        SmoothnessOn::InverseDepth => depth.recip()?,
+        SmoothnessOn::Depth => depth.clone(),
+    };
+    let mean = d.mean_keepdim(D::Minus1)?.mean_keepdim(D::Minus2)?;
+    let normalised = d.broadcast_div(&mean)?;
+    let (ddx, ddy) = gradients(&normalised)?;
+    let (idx, idy) = gradients(image)?;
+    let wx = channel_mean(&idx.abs()?)?.neg()?.exp()?;
+    let wy = channel_mean(&idy.abs()?)?.neg()?.exp()?;
+    ddx.abs()?.mul(&wx)?.mean_all()? + ddy.abs()?.mul(&wy)?.mean_all()?
+}
+
+/// Computes every term for one batch and its forward output.
+pub fn compute(out: &ChiOutput, batch: &Batch, rep: &Reprojector, model: &ChiTransformer, cfg: &LossConfig) -> Result<LossTerms> {
+    let (_, _, h, w) = batch.master.dims4()?;
+    let master_depth = &out.master_depth;
+    let (warped_m, valid_m) = rep.warp(&batch.reference, master_depth, View::Master)?;
+    let pe_m = photometric_error(&batch.master, &warped_m, cfg)?;
+    let mut weighted = pe_m.mul(&valid_m)?.affine(cfg.omega, 0.0)?;
+    let mut weight = valid_m.affine(cfg.omega, 0.0)?;
+    let mut smooth = smoothness(master_depth, &batch.master, cfg.smoothness_on)?;
+    if let Some(ref_depth) = &out.reference_depth {
+        let (warped_r, valid_r) = rep.warp(&batch.master, ref_depth, View::Reference)?;
+        let pe_r = photometric_error(&batch.reference, &warped_r, cfg)?;
+        weighted = (weighted + pe_r.mul(&valid_r)?.affine(1.0 - cfg.omega, 0.0)?)?;
+        weight = (weight + valid_r.affine(1.0 - cfg.omega, 0.0)?)?;
+        smooth = ((smooth + smoothness(ref_depth, &batch.reference, cfg.smoothness_on)?)? * 0.5)?;
+    }
+    if cfg.heat_mask {
+        let heat = chi_model::ops::resize_bilinear(&out.last_heat, h, w, false)?.detach();
+        weighted = weighted.mul(&heat)?;
+    }
+    let photometric = weighted.sum_all()?.div(&(weight.sum_all()? + 1e-6)?)?;
+    let reg = regularization(model, cfg.regularizers)?;
+    let supervised = if cfg.supervised > 0.0 {
+        let valid = &batch.gt_valid;
+        let gt = batch.gt_depth.clamp(1e-3, f64::INFINITY)?;
+        let err = (master_depth.log()? - gt.log()?)?.abs()?.mul(valid)?;
+        err.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)?
+    } else {
+        Tensor::zeros((), candle_core::DType::F32, master_depth.device())?
+    };
+    let total = (((&photometric + smooth.affine(cfg.smoothness, 0.0)?)? + reg.orthogonality.affine(cfg.orthogonality, 0.0)?)?
+        + reg.lambda.affine(cfg.lambda, 0.0)?)?;
+    let total = (total + supervised.affine(cfg.supervised, 0.0)?)?;
+    Ok(LossTerms { total, photometric, smoothness: smooth, orthogonality: reg.orthogonality, lambda: reg.lambda, supervised })
+}

@@ -1,0 +1,192 @@
+//! Adam with two parameter groups (patch embedding and the rest) and step decay, as the paper
+//! trains; its moments are saved with every checkpoint so that a resumed run continues exactly.
+//! (candle's `AdamW` does not expose its state, hence this small implementation.)
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{backprop::GradStore, DType, Device, Result, Tensor, Var};
+use candle_nn::VarMap;
+use serde::{Deserialize, Serialize};
+
+/// Optimiser settings (`[optim]` in a training config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    /// Learning rate of the patch embedding (`embed.*`).
+    pub lr_embed: f64,
+    /// Learning rate of everything else.
+    pub lr_rest: f64,
+    /// Multiply both learning rates by `decay_factor` every `decay_every` steps (0 = never).
+    pub decay_every: usize,
+    /// Step-decay factor.
+    pub decay_factor: f64,
+    /// Adam beta1.
+    pub beta1: f64,
+    /// Adam beta2.
+    pub beta2: f64,
+    /// Adam epsilon.
+    pub eps: f64,
+}
+
+impl Default for OptimConfig {
+    /// The paper: 1e-5 for the embedding, 1e-4 for the rest, decayed by 10x (after 20 of 30 epochs).
+    fn default() -> Self {
+        Self { lr_embed: 1e-5, lr_rest: 1e-4, decay_every: 0, decay_factor: 0.1, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+}
+
+/// One trainable variable with its Adam moments.
+struct Slot {
+    name: String,
+    var: Var,
+    embed: bool,
+    m: Tensor,
+    v: Tensor,
+}
+
+/// Adam over all variables of a `VarMap`, grouped by the `embed.` name prefix.
+pub struct Adam {
+    cfg: OptimConfig,
+    slots: Vec<Slot>,
+    /// Steps taken (for bias correction and decay).
+    pub step: usize,
+}
+
+impl Adam {
+    /// An optimiser with zero moments over every variable of `varmap` (sorted by name).
+    pub fn new(varmap: &VarMap, cfg: OptimConfig) -> Result<Self> {
+        let data = varmap.data().lock().unwrap_or_else(|e| e.into_inner());
+        let mut names: Vec<&String> = data.keys().collect();
+        names.sort();
+        let slots = names
+            .into_iter()
+            .map(|name| {
+                let var = data[name].clone();
+                let zeros = var.as_tensor().zeros_like()?;
+                Ok(Slot { name: name.clone(), embed: name.starts_with(chi_model::EMBED_PREFIX), m: zeros.clone(), v: zeros, var })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { cfg, slots, step: 0 })
+    }
+
+    /// Learning rates (embedding, rest) at the current step.
+    pub fn learning_rates(&self) -> (f64, f64) {
+        let decays = if self.cfg.decay_every == 0 { 0 } else { self.step / self.cfg.decay_every };
+        let f = self.cfg.decay_factor.powi(decays as i32);
+        (self.cfg.lr_embed * f, self.cfg.lr_rest * f)
+    }
+
+    /// Global L2 norm of the gradients (variables without a gradient count as zero).
+    pub fn grad_norm(&self, grads: &GradStore) -> Result<f32> {
+        let mut sum = 0f32;
+        for s in &self.slots {
+            if let Some(g) = grads.get(s.var.as_tensor()) {
+                sum += g.sqr()?.sum_all()?.to_scalar::<f32>()?;
+            }
+        }
+        Ok(sum.sqrt())
+    }
+
+    /// Names of variables whose gradient is missing or not finite.
+    pub fn bad_gradients(&self, grads: &GradStore) -> Result<Vec<String>> {
+        let mut bad = Vec::new();
+        for s in &self.slots {
+            if let Some(g) = grads.get(s.var.as_tensor()) {
+                if !g.sqr()?.sum_all()?.to_scalar::<f32>()?.is_finite() {
+                    bad.push(s.name.clone());
+                }
+            }
+        }
+        Ok(bad)
+    }
+
+    /// One Adam step with bias correction.
+    pub fn apply(&mut self, grads: &GradStore) -> Result<()> {
+        let (lr_embed, lr_rest) = self.learning_rates();
+        self.step += 1;
+        let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
+        let c1 = 1.0 - b1.powi(self.step as i32);
+        let c2 = 1.0 - b2.powi(self.step as i32);
+        for s in &mut self.slots {
+            let Some(g) = grads.get(s.var.as_tensor()) else { continue };
+            s.m = (s.m.affine(b1, 0.0)? + g.affine(1.0 - b1, 0.0)?)?;
+            s.v = (s.v.affine(b2, 0.0)? + g.sqr()?.affine(1.0 - b2, 0.0)?)?;
+            let lr = if s.embed { lr_embed } else { lr_rest };
+            let update = s.m.affine(1.0 / c1, 0.0)?.div(&(s.v.affine(1.0 / c2, 0.0)?.sqrt()? + self.cfg.eps)?)?;
+            s.var.set(&(s.var.as_tensor() - update.affine(lr, 0.0)?)?)?;
+        }
+        Ok(())
+    }
+
+    /// Saves the moments as safetensors (`m.<var>` and `v.<var>`) and the step.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut map: HashMap<String, Tensor> = HashMap::new();
+        for s in &self.slots {
+            map.insert(format!("m.{}", s.name), s.m.clone());
+            map.insert(format!("v.{}", s.name), s.v.clone());
+        }
+        map.insert("step".into(), Tensor::new(&[self.step as u32], &Device::Cpu)?);
+        candle_core::safetensors::save(&map, path)
+    }
+
+    /// Loads moments and step saved by [`Adam::save`]; fails naming a missing or mis-shaped tensor.
+    pub fn load(&mut self, path: &Path, device: &Device) -> Result<()> {
+        let map = candle_core::safetensors::load(path, device)?;
+        let get = |key: &str, like: &Tensor| -> Result<Tensor> {
+            let t = map.get(key).ok_or_else(|| candle_core::Error::Msg(format!("{}: no tensor {key}", path.display())))?;
+            if t.dims() != like.dims() {
+                return Err(candle_core::Error::Msg(format!("{}: {key} has shape {:?}, the model needs {:?}", path.display(), t.dims(), like.dims())));
+            }
+            t.to_dtype(DType::F32)
+        };
+        for s in &mut self.slots {
+            s.m = get(&format!("m.{}", s.name), s.var.as_tensor())?;
+            s.v = get(&format!("v.{}", s.name), s.var.as_tensor())?;
+        }
+        let step = map.get("step").ok_or_else(|| candle_core::Error::Msg(format!("{}: no step", path.display())))?;
+        self.step = step.to_vec1::<u32>()?[0] as usize;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adam_minimises_a_quadratic_and_its_first_step_is_lr_times_sign() {
+        let varmap = VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let w = vb.get_with_hints(3, "w", candle_nn::Init::Const(1.0)).unwrap();
+        let target = Tensor::new(&[3.0f32, -2.0, 0.5], &Device::Cpu).unwrap();
+        let mut opt = Adam::new(&varmap, OptimConfig { lr_rest: 0.1, ..OptimConfig::default() }).unwrap();
+        let loss = (&w - &target).unwrap().sqr().unwrap().sum_all().unwrap();
+        opt.apply(&loss.backward().unwrap()).unwrap();
+        // Bias-corrected first step: exactly lr in the direction of -sign(gradient).
+        let after: Vec<f32> = w.to_vec1().unwrap();
+        for (a, e) in after.iter().zip([1.1f32, 0.9, 0.9]) {
+            assert!((a - e).abs() < 1e-6, "{after:?}");
+        }
+        for _ in 0..500 {
+            let loss = (&w - &target).unwrap().sqr().unwrap().sum_all().unwrap();
+            opt.apply(&loss.backward().unwrap()).unwrap();
+        }
+        let end: Vec<f32> = w.to_vec1().unwrap();
+        assert!(end.iter().zip([3.0f32, -2.0, 0.5]).all(|(a, e)| (a - e).abs() < 1e-2), "{end:?}");
+    }
+
+    #[test]
+    fn step_decay_and_groups() {
+        let varmap = VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        vb.get_with_hints(2, "embed.a", candle_nn::Init::Const(0.0)).unwrap();
+        vb.get_with_hints(2, "b", candle_nn::Init::Const(0.0)).unwrap();
+        let mut opt = Adam::new(&varmap, OptimConfig { decay_every: 10, ..OptimConfig::default() }).unwrap();
+        assert_eq!(opt.learning_rates(), (1e-5, 1e-4));
+        opt.step = 25;
+        let (e, r) = opt.learning_rates();
+        assert!((e - 1e-7).abs() < 1e-18 && (r - 1e-6).abs() < 1e-17);
+        assert!(opt.slots.iter().find(|s| s.name == "embed.a").unwrap().embed);
+    }
+}

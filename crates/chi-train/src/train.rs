@@ -1,0 +1,291 @@
+//! The training loop: seeded, deterministic, resumable, and stopped with a clear message on NaN.
+//!
+//! A run folder `<runs_dir>/<name>/` holds `config.toml` (the configuration used), `log.jsonl`
+//! (loss terms per logged step), and the checkpoints `last/` and `best/` (lowest validation
+//! AbsRel; `last` when there is no validation split), each with `config.json` and
+//! `model.safetensors` (loadable by `chi_model::checkpoint::load`), `optimizer.safetensors` and
+//! `state.json`. A checkpoint is written to a temporary folder and renamed into place.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use chi_geometry::Projection;
+use chi_model::{ChiTransformer, ForwardOptions};
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ConfigError, TrainConfig};
+use crate::data::{Batch, DataError, StereoData};
+use crate::losses::{compute, LossTerms};
+use crate::optim::Adam;
+use crate::reprojection::Reprojector;
+
+/// Why training stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The configuration is unusable.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Data could not be read.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// A loss term or gradient became NaN or infinite.
+    #[error("step {step}: {term} is not finite ({value}); training stopped, the last good checkpoint is {checkpoint}")]
+    NonFinite {
+        /// The step at which it happened.
+        step: usize,
+        /// Which loss term or variable's gradient.
+        term: String,
+        /// Its value.
+        value: f32,
+        /// Folder of the last checkpoint written.
+        checkpoint: String,
+    },
+    /// `--resume` pointed at a run written with another configuration.
+    #[error("{path}: the run was started with another configuration (first difference: {field}); resume with the same config")]
+    ResumeMismatch {
+        /// The run's config copy.
+        path: PathBuf,
+        /// First differing top-level key.
+        field: String,
+    },
+    /// A file of the run folder could not be read or written.
+    #[error("{path}: {problem}")]
+    Run {
+        /// The file or folder.
+        path: PathBuf,
+        /// What went wrong.
+        problem: String,
+    },
+    /// A tensor operation failed.
+    #[error(transparent)]
+    Model(#[from] chi_model::ModelError),
+    /// A tensor operation failed.
+    #[error(transparent)]
+    Tensor(#[from] candle_core::Error),
+}
+
+fn run_err(path: &Path, e: impl ToString) -> TrainError {
+    TrainError::Run { path: path.into(), problem: e.to_string() }
+}
+
+/// Progress saved with each checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Steps completed.
+    pub step: usize,
+    /// Best validation AbsRel so far.
+    pub best_abs_rel: Option<f64>,
+}
+
+/// One line of `log.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogLine {
+    /// Step index (0-based) whose loss this is.
+    pub step: usize,
+    /// Loss terms by name.
+    pub terms: Vec<(String, f32)>,
+    /// Learning rates (embedding, rest).
+    pub lr: (f64, f64),
+    /// Global gradient norm.
+    pub grad_norm: f32,
+}
+
+/// Receives what training does (the Rerun logger implements it; the default does nothing).
+pub trait TrainObserver {
+    /// After every optimiser step.
+    fn on_step(&mut self, _line: &LogLine) {}
+    /// After a validation pass.
+    fn on_validation(&mut self, _step: usize, _abs_rel: f64) {}
+    /// At validation time, the first validation batch and its prediction.
+    fn on_prediction(&mut self, _step: usize, _batch: &Batch, _output: &chi_model::ChiOutput) {}
+}
+
+/// An observer that does nothing.
+pub struct NoObserver;
+impl TrainObserver for NoObserver {}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct TrainReport {
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// Steps completed in total.
+    pub steps: usize,
+    /// Steps run by this call (fewer when resumed).
+    pub steps_this_run: usize,
+    /// Loss terms of every step run by this call.
+    pub losses: Vec<LogLine>,
+    /// Training throughput of this call, pairs per second.
+    pub pairs_per_second: f64,
+    /// Last validation AbsRel, if there is a validation split.
+    pub val_abs_rel: Option<f64>,
+}
+
+/// The key-validity mask of a fisheye batch (patch centres inside the image circle).
+fn key_mask(batch: &Batch, model: &ChiTransformer) -> candle_core::Result<Option<Tensor>> {
+    let cam = &batch.rig.camera;
+    if cam.projection == Projection::Pinhole {
+        return Ok(None);
+    }
+    let (b, _, h, w) = batch.master.dims4()?;
+    let p = model.config().patch_size();
+    let radius = cam.intrinsics.fx * cam.max_theta;
+    let mask = chi_model::tokens::circular_token_mask((h / p, w / p), p, (cam.intrinsics.cx, cam.intrinsics.cy), radius, batch.master.device())
+        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    Ok(Some(mask.unsqueeze(0)?.repeat((b, 1))?))
+}
+
+/// Forward pass and loss terms of one batch.
+pub fn step_loss(model: &ChiTransformer, batch: &Batch, cfg: &TrainConfig) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
+    let key_valid = key_mask(batch, model)?;
+    let out = model.forward_with(&batch.master, &batch.reference, &ForwardOptions { key_valid: key_valid.as_ref(), both_views: true })?;
+    let rep = Reprojector::new(&batch.rig, batch.master.device())?;
+    let terms = compute(&out, batch, &rep, model, &cfg.loss)?;
+    Ok((out, terms))
+}
+
+/// Writes the checkpoint into `<run>/<name>` via a temporary folder.
+fn publish(run: &Path, name: &str, cfg: &TrainConfig, varmap: &VarMap, opt: &Adam, state: &TrainState) -> Result<PathBuf, TrainError> {
+    let tmp = run.join(format!(".{name}.tmp"));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|e| run_err(&tmp, e))?;
+    }
+    chi_model::checkpoint::save(&tmp, &cfg.model_config()?, varmap)?;
+    opt.save(&tmp.join("optimizer.safetensors"))?;
+    let state_json = serde_json::to_vec_pretty(state).expect("state serialises");
+    chi_dataset::write_atomic(&tmp.join("state.json"), &state_json).map_err(|e| run_err(&tmp, e))?;
+    let dst = run.join(name);
+    let old = run.join(format!(".{name}.old"));
+    if dst.exists() {
+        std::fs::rename(&dst, &old).map_err(|e| run_err(&dst, e))?;
+    }
+    std::fs::rename(&tmp, &dst).map_err(|e| run_err(&dst, e))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| run_err(&old, e))?;
+    }
+    Ok(dst)
+}
+
+/// Mean validation AbsRel (no median scaling) over up to `frames` validation frames.
+fn validate(model: &ChiTransformer, val: &StereoData, frames: usize, cap: f32, observer: &mut dyn TrainObserver, step: usize) -> Result<f64, TrainError> {
+    let count = frames.min(val.len());
+    let mut sum = 0.0;
+    for start in 0..count {
+        let batch = val.eval_batch(start, 1, &Device::Cpu)?;
+        let key_valid = key_mask(&batch, model)?;
+        let out = model.forward_with(&batch.master, &batch.reference, &ForwardOptions { key_valid: key_valid.as_ref(), both_views: false })?;
+        if start == 0 {
+            observer.on_prediction(step, &batch, &out);
+        }
+        let pred: Vec<f32> = out.master_depth.flatten_all()?.to_vec1()?;
+        let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
+        let valid: Vec<bool> = batch.gt_valid.flatten_all()?.to_vec1::<f32>()?.iter().map(|v| *v > 0.5).collect();
+        sum += crate::metrics::depth_metrics(&pred, &gt, &valid, cap, false).abs_rel;
+    }
+    Ok(sum / count.max(1) as f64)
+}
+
+/// Trains (or resumes) the run described by `cfg`, advancing `progress` once per step.
+/// With `resume`, the run folder must hold the same configuration; training continues from its
+/// `last` checkpoint with identical optimiser state and data order.
+pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: &mut dyn TrainObserver) -> Result<TrainReport, TrainError> {
+    let device = Device::Cpu;
+    let run = cfg.run_dir();
+    std::fs::create_dir_all(&run).map_err(|e| run_err(&run, e))?;
+    crate::data::check_split(&cfg.data)?;
+    let train_data = StereoData::open(&cfg.data.train)?;
+    let val_data = if cfg.data.val.is_empty() { None } else { Some(StereoData::open(&cfg.data.val)?) };
+    let config_copy = run.join("config.toml");
+    let text = toml::to_string_pretty(cfg).map_err(|e| run_err(&config_copy, e))?;
+    if resume {
+        let old = TrainConfig::load(&config_copy)?;
+        if &old != cfg {
+            let (a, b) = (serde_json::to_value(&old).unwrap_or_default(), serde_json::to_value(cfg).unwrap_or_default());
+            let field = a.as_object().and_then(|o| o.iter().find(|(k, v)| b.get(k.as_str()) != Some(v)).map(|(k, _)| k.clone())).unwrap_or_default();
+            return Err(TrainError::ResumeMismatch { path: config_copy, field });
+        }
+    } else {
+        chi_dataset::write_atomic(&config_copy, text.as_bytes()).map_err(|e| run_err(&config_copy, e))?;
+    }
+    let model_cfg = cfg.model_config()?;
+    let (model, varmap) = crate::init::seeded_model(&model_cfg, cfg.seed, &device)?;
+    let mut opt = Adam::new(&varmap, cfg.optim.clone())?;
+    let mut state = TrainState { step: 0, best_abs_rel: None };
+    let last = run.join("last");
+    if resume {
+        chi_model::checkpoint::load_into(&varmap, &last.join("model.safetensors"), &device)?;
+        opt.load(&last.join("optimizer.safetensors"), &device)?;
+        let state_path = last.join("state.json");
+        let bytes = std::fs::read(&state_path).map_err(|e| run_err(&state_path, e))?;
+        state = serde_json::from_slice(&bytes).map_err(|e| run_err(&state_path, e))?;
+    }
+    let log_path = run.join("log.jsonl");
+    let mut log: Vec<LogLine> = if resume { read_log(&log_path)?.into_iter().filter(|l| l.step < state.step).collect() } else { Vec::new() };
+    let first_new = log.len();
+    progress.set_length(cfg.run.steps as u64);
+    progress.set_position(state.step as u64);
+    let mut checkpoint = if resume { last.display().to_string() } else { "none yet".to_string() };
+    let start = Instant::now();
+    let start_step = state.step;
+    let mut val_abs_rel = None;
+    for step in state.step..cfg.run.steps {
+        let batch = train_data.train_batch(&cfg.data, cfg.seed, step, &device)?;
+        let (_, terms) = step_loss(&model, &batch, cfg)?;
+        let values = terms.values()?;
+        if let Some((name, v)) = values.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(TrainError::NonFinite { step, term: format!("loss term {name}"), value: *v, checkpoint });
+        }
+        let grads = terms.total.backward()?;
+        if let Some(name) = opt.bad_gradients(&grads)?.first() {
+            return Err(TrainError::NonFinite { step, term: format!("gradient of {name}"), value: f32::NAN, checkpoint });
+        }
+        let line = LogLine { step, terms: values.iter().map(|(n, v)| (n.to_string(), *v)).collect(), lr: opt.learning_rates(), grad_norm: opt.grad_norm(&grads)? };
+        opt.apply(&grads)?;
+        state.step = step + 1;
+        observer.on_step(&line);
+        let pairs = ((state.step - start_step) * cfg.data.batch_size) as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        progress.set_message(format!("loss {:.4} {:.2} pairs/s", values[0].1, pairs));
+        progress.inc(1);
+        log.push(line);
+        let last_step = state.step == cfg.run.steps;
+        let validate_now = val_data.is_some() && (last_step || (cfg.run.val_every > 0 && state.step % cfg.run.val_every == 0));
+        if validate_now {
+            let abs_rel = validate(&model, val_data.as_ref().expect("checked"), cfg.run.val_frames, 80.0, observer, state.step)?;
+            observer.on_validation(state.step, abs_rel);
+            val_abs_rel = Some(abs_rel);
+        }
+        if last_step || state.step % cfg.run.checkpoint_every.max(1) == 0 {
+            let improved = val_abs_rel.is_some_and(|v| state.best_abs_rel.is_none_or(|b| v < b));
+            if improved {
+                state.best_abs_rel = val_abs_rel;
+            }
+            write_log(&log_path, &log)?;
+            checkpoint = publish(&run, "last", cfg, &varmap, &opt, &state)?.display().to_string();
+            if improved || (val_data.is_none() && last_step) {
+                publish(&run, "best", cfg, &varmap, &opt, &state)?;
+            }
+        }
+    }
+    let pairs_per_second = ((state.step - start_step) * cfg.data.batch_size) as f64 / start.elapsed().as_secs_f64().max(1e-9);
+    Ok(TrainReport { run_dir: run, steps: state.step, steps_this_run: state.step - start_step, losses: log[first_new..].to_vec(), pairs_per_second, val_abs_rel })
+}
+
+fn read_log(path: &Path) -> Result<Vec<LogLine>, TrainError> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
+    text.lines().map(|l| serde_json::from_str(l).map_err(|e| run_err(path, e))).collect()
+}
+
+fn write_log(path: &Path, log: &[LogLine]) -> Result<(), TrainError> {
+    let mut text = String::new();
+    for line in log {
+        text.push_str(&serde_json::to_string(line).expect("log line serialises"));
+        text.push('\n');
+    }
+    chi_dataset::write_atomic(path, text.as_bytes()).map_err(|e| run_err(path, e))
+}
