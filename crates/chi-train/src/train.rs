@@ -147,6 +147,24 @@ pub fn step_loss(model: &ChiTransformer, batch: &Batch, cfg: &TrainConfig) -> Re
     Ok((out, terms))
 }
 
+/// One optimiser step on `batch`: loss, finiteness checks of every term and gradient, Adam.
+/// `checkpoint` names the last good checkpoint for the error message.
+pub fn train_step(model: &ChiTransformer, opt: &mut Adam, batch: &Batch, cfg: &TrainConfig, step: usize, checkpoint: &str) -> Result<LogLine, TrainError> {
+    let (_, terms) = step_loss(model, batch, cfg)?;
+    let values = terms.values()?;
+    let non_finite = |term: String, value: f32| TrainError::NonFinite { step, term, value, checkpoint: checkpoint.to_string() };
+    if let Some((name, v)) = values.iter().find(|(_, v)| !v.is_finite()) {
+        return Err(non_finite(format!("loss term {name}"), *v));
+    }
+    let grads = terms.total.backward()?;
+    if let Some(name) = opt.bad_gradients(&grads)?.first() {
+        return Err(non_finite(format!("gradient of {name}"), f32::NAN));
+    }
+    let line = LogLine { step, terms: values.iter().map(|(n, v)| (n.to_string(), *v)).collect(), lr: opt.learning_rates(), grad_norm: opt.grad_norm(&grads)? };
+    opt.apply(&grads)?;
+    Ok(line)
+}
+
 /// Writes the checkpoint into `<run>/<name>` via a temporary folder.
 fn publish(run: &Path, name: &str, cfg: &TrainConfig, varmap: &VarMap, opt: &Adam, state: &TrainState) -> Result<PathBuf, TrainError> {
     let tmp = run.join(format!(".{name}.tmp"));
@@ -189,8 +207,8 @@ fn validate(model: &ChiTransformer, val: &StereoData, frames: usize, cap: f32, o
 }
 
 /// Trains (or resumes) the run described by `cfg`, advancing `progress` once per step.
-/// With `resume`, the run folder must hold the same configuration; training continues from its
-/// `last` checkpoint with identical optimiser state and data order.
+/// With `resume`, the run folder must hold the same configuration (only `run.steps` may grow);
+/// training continues from its `last` checkpoint with identical optimiser state and data order.
 pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: &mut dyn TrainObserver) -> Result<TrainReport, TrainError> {
     let device = Device::Cpu;
     let run = cfg.run_dir();
@@ -201,15 +219,16 @@ pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: 
     let config_copy = run.join("config.toml");
     let text = toml::to_string_pretty(cfg).map_err(|e| run_err(&config_copy, e))?;
     if resume {
-        let old = TrainConfig::load(&config_copy)?;
+        let mut old = TrainConfig::load(&config_copy)?;
+        // A resumed run may be extended: only the step count may change.
+        old.run.steps = cfg.run.steps;
         if &old != cfg {
             let (a, b) = (serde_json::to_value(&old).unwrap_or_default(), serde_json::to_value(cfg).unwrap_or_default());
             let field = a.as_object().and_then(|o| o.iter().find(|(k, v)| b.get(k.as_str()) != Some(v)).map(|(k, _)| k.clone())).unwrap_or_default();
             return Err(TrainError::ResumeMismatch { path: config_copy, field });
         }
-    } else {
-        chi_dataset::write_atomic(&config_copy, text.as_bytes()).map_err(|e| run_err(&config_copy, e))?;
     }
+    chi_dataset::write_atomic(&config_copy, text.as_bytes()).map_err(|e| run_err(&config_copy, e))?;
     let model_cfg = cfg.model_config()?;
     let (model, varmap) = crate::init::seeded_model(&model_cfg, cfg.seed, &device)?;
     let mut opt = Adam::new(&varmap, cfg.optim.clone())?;
@@ -233,21 +252,11 @@ pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: 
     let mut val_abs_rel = None;
     for step in state.step..cfg.run.steps {
         let batch = train_data.train_batch(&cfg.data, cfg.seed, step, &device)?;
-        let (_, terms) = step_loss(&model, &batch, cfg)?;
-        let values = terms.values()?;
-        if let Some((name, v)) = values.iter().find(|(_, v)| !v.is_finite()) {
-            return Err(TrainError::NonFinite { step, term: format!("loss term {name}"), value: *v, checkpoint });
-        }
-        let grads = terms.total.backward()?;
-        if let Some(name) = opt.bad_gradients(&grads)?.first() {
-            return Err(TrainError::NonFinite { step, term: format!("gradient of {name}"), value: f32::NAN, checkpoint });
-        }
-        let line = LogLine { step, terms: values.iter().map(|(n, v)| (n.to_string(), *v)).collect(), lr: opt.learning_rates(), grad_norm: opt.grad_norm(&grads)? };
-        opt.apply(&grads)?;
+        let line = train_step(&model, &mut opt, &batch, cfg, step, &checkpoint)?;
         state.step = step + 1;
         observer.on_step(&line);
         let pairs = ((state.step - start_step) * cfg.data.batch_size) as f64 / start.elapsed().as_secs_f64().max(1e-9);
-        progress.set_message(format!("loss {:.4} {:.2} pairs/s", values[0].1, pairs));
+        progress.set_message(format!("loss {:.4} {:.2} pairs/s", line.terms[0].1, pairs));
         progress.inc(1);
         log.push(line);
         let last_step = state.step == cfg.run.steps;
