@@ -5,7 +5,7 @@ use candle_nn::{linear, Linear, VarBuilder};
 
 use crate::ops::softmax;
 
-/// Two-layer perceptron with exact GELU: `fc2(gelu(fc1(x)))`.
+/// Two-layer perceptron with exact GELU: `fc2(gelu(fc1(x)))` ([`crate::fused::gelu`]).
 #[derive(Debug, Clone)]
 pub struct Mlp {
     fc1: Linear,
@@ -24,7 +24,8 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.fc1.forward(x)?.gelu_erf()?)
+        self.fc2
+            .forward(&crate::fused::gelu(&self.fc1.forward(x)?)?)
     }
 }
 

@@ -15,7 +15,8 @@
 //! depth-cue rectification); [`decoder`] (DPT reassemble, RefineNet fusion, depth head);
 //! [`model`] (`ChiTransformer`, `ChiOutput`, parameter groups); [`introspect`];
 //! [`regularizers`]; [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
-//! [`conv`] (differentiable layer norm, softmax, bilinear resizing, im2col convolution).
+//! [`conv`] (differentiable layer norm, softmax, bilinear resizing, im2col convolution);
+//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU).
 //!
 //! # Paper versus official code
 //!
@@ -65,6 +66,7 @@ pub mod dcr_block;
 pub mod decoder;
 pub mod embed;
 pub mod error;
+pub mod fused;
 pub mod gpca;
 pub mod heat;
 pub mod info;

@@ -1,31 +1,24 @@
 //! Differentiable building blocks that candle 0.11 lacks or implements without a backward
-//! pass: layer norm, (masked) softmax, bilinear resizing, weight standardisation and a
-//! 3x3/stride-2 max pool. Every function here is composed of ops that record gradients.
+//! pass: layer norm and softmax (fused kernels of [`crate::fused`]), bilinear resizing,
+//! weight standardisation and a 3x3/stride-2 max pool. Every function here records
+//! gradients.
 
-use candle_core::{DType, Module, Result, Tensor, D};
+use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 /// Additive bias that removes a key from a softmax (`exp(-1e4)` underflows to 0 in f32).
 pub const MASK_BIAS: f64 = -1e4;
 
-/// Layer normalisation over the last dimension, built from basic ops so that it has a
-/// backward pass (unlike `candle_nn::ops::layer_norm`).
+/// Layer normalisation over the last dimension with a backward pass (unlike
+/// `candle_nn::ops::layer_norm`): the fused kernel [`crate::fused::layer_norm`].
 pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
-    let mean = x.mean_keepdim(D::Minus1)?;
-    let centred = x.broadcast_sub(&mean)?;
-    let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-    centred
-        .broadcast_div(&(var + eps)?.sqrt()?)?
-        .broadcast_mul(weight)?
-        .broadcast_add(bias)
+    crate::fused::layer_norm(x, weight, bias, eps)
 }
 
-/// Softmax over the last dimension with a backward pass; the row maximum is subtracted as
-/// a constant for stability (this does not change the value or the gradient).
+/// Softmax over the last dimension with a backward pass (unlike
+/// `candle_nn::ops::softmax_last_dim`): the fused kernel [`crate::fused::softmax_last_dim`].
 pub fn softmax(x: &Tensor) -> Result<Tensor> {
-    let max = x.max_keepdim(D::Minus1)?.detach();
-    let e = x.broadcast_sub(&max)?.exp()?;
-    e.broadcast_div(&e.sum_keepdim(D::Minus1)?)
+    crate::fused::softmax_last_dim(x)
 }
 
 /// One-hot `(B, s, N)` (constant, no gradient) of the smallest entry along dim 1 of

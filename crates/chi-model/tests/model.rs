@@ -686,7 +686,8 @@ fn a_few_adam_steps_fit_a_target_depth() {
     let first = loss_of(model.forward(&a, &b).unwrap())
         .to_scalar::<f32>()
         .unwrap();
-    for _ in 0..40 {
+    // 60 steps: with 40, about one random initialisation in ten stopped just short of half
+    for _ in 0..60 {
         let loss = loss_of(model.forward(&a, &b).unwrap());
         opt.backward_step(&loss).unwrap();
     }

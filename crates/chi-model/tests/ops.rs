@@ -3,6 +3,7 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use chi_model::conv::conv2d;
+use chi_model::fused;
 use chi_model::ops::{
     layer_norm, max_pool3x3_s2, resize_bilinear, softmax, standardize_weight, upsample2x,
 };
@@ -150,6 +151,7 @@ fn layer_norm_gradients_match_finite_differences() {
     // Gradient with respect to the affine parameters too.
     let x = Tensor::randn(0f64, 1.0, (4, 5), &DEV).unwrap();
     check_grad(&[5], |w| layer_norm(&x, w, &b, 1e-5));
+    check_grad(&[5], |b| layer_norm(&x, &w, b, 1e-5));
 }
 
 #[test]
@@ -254,4 +256,129 @@ fn grid_tables_resize_like_half_pixel_bilinear() {
         let expect = ((o + 0.5) / 2.0 - 0.5).clamp(0.0, 3.0);
         assert!((v - expect).abs() < 1e-6, "entry {i}: {v} vs {expect}");
     }
+}
+
+#[test]
+fn gelu_gradients_match_finite_differences() {
+    check_grad(&[4, 7], fused::gelu);
+}
+
+/// The composed versions the fused kernels replace (candle's basic ops).
+mod composed {
+    use candle_core::{Result, Tensor, D};
+
+    pub fn softmax(x: &Tensor) -> Result<Tensor> {
+        let max = x.max_keepdim(D::Minus1)?.detach();
+        let e = x.broadcast_sub(&max)?.exp()?;
+        e.broadcast_div(&e.sum_keepdim(D::Minus1)?)
+    }
+
+    pub fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Result<Tensor> {
+        let mean = x.mean_keepdim(D::Minus1)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        centred
+            .broadcast_div(&(var + eps)?.sqrt()?)?
+            .broadcast_mul(w)?
+            .broadcast_add(b)
+    }
+
+    pub fn gelu(x: &Tensor) -> Result<Tensor> {
+        x.gelu_erf()
+    }
+}
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    let a: Vec<f32> = a.flatten_all().unwrap().to_vec1().unwrap();
+    let b: Vec<f32> = b.flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+/// Values and gradients (to the input and to `params`) of `sum(w * f(x))` for the fused
+/// and the composed `f`, f32, on a non-contiguous input of ViT-like rows.
+fn check_against_composed(
+    fused_f: impl Fn(&Tensor, &[Tensor]) -> candle_core::Result<Tensor>,
+    composed_f: impl Fn(&Tensor, &[Tensor]) -> candle_core::Result<Tensor>,
+    params: &[Tensor],
+    scale: f64,
+    tol: f32,
+) {
+    let x = candle_core::Var::from_tensor(
+        &(Tensor::randn(0f32, 1.0, (2, 65, 3, 24), &DEV).unwrap() * scale).unwrap(),
+    )
+    .unwrap();
+    let vars: Vec<candle_core::Var> = params
+        .iter()
+        .map(|p| candle_core::Var::from_tensor(p).unwrap())
+        .collect();
+    let ps: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    // (2, 3, 65, 24): not contiguous
+    let input = x.as_tensor().transpose(1, 2).unwrap();
+    let w = Tensor::randn(0f32, 1.0, (2, 3, 65, 24), &DEV).unwrap();
+    let run = |f: &dyn Fn(&Tensor, &[Tensor]) -> candle_core::Result<Tensor>| {
+        let y = f(&input, &ps).unwrap();
+        let g = (&y * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let mut grads = vec![g.get(x.as_tensor()).unwrap().clone()];
+        grads.extend(vars.iter().map(|v| g.get(v.as_tensor()).unwrap().clone()));
+        (y, grads)
+    };
+    let (yf, gf) = run(&fused_f);
+    let (yc, gc) = run(&composed_f);
+    assert!(
+        max_diff(&yf, &yc) < tol,
+        "values differ by {}",
+        max_diff(&yf, &yc)
+    );
+    for (i, (a, b)) in gf.iter().zip(&gc).enumerate() {
+        assert!(
+            max_diff(a, b) < tol,
+            "gradient {i} differs by {}",
+            max_diff(a, b)
+        );
+    }
+}
+
+#[test]
+fn fused_kernels_match_the_composed_ops_in_value_and_gradient() {
+    check_against_composed(
+        |x, _| fused::softmax_last_dim(x),
+        |x, _| composed::softmax(x),
+        &[],
+        4.0,
+        1e-5,
+    );
+    let w = Tensor::randn(1f32, 0.5, 24, &DEV).unwrap();
+    let b = Tensor::randn(0f32, 0.5, 24, &DEV).unwrap();
+    check_against_composed(
+        |x, p| fused::layer_norm(x, &p[0], &p[1], 1e-6),
+        |x, p| composed::layer_norm(x, &p[0], &p[1], 1e-6),
+        &[w, b],
+        3.0,
+        1e-4,
+    );
+    check_against_composed(
+        |x, _| fused::gelu(x),
+        |x, _| composed::gelu(x),
+        &[],
+        2.0,
+        1e-5,
+    );
+}
+
+#[test]
+fn fused_kernels_reject_unsupported_inputs() {
+    let x = Tensor::zeros((2, 3), DType::U32, &DEV).unwrap();
+    let err = fused::softmax_last_dim(&x).unwrap_err().to_string();
+    assert!(err.contains("fused-softmax"), "{err}");
+    let x = Tensor::zeros((2, 3), DType::F32, &DEV).unwrap();
+    let w = Tensor::ones(4, DType::F32, &DEV).unwrap();
+    let err = fused::layer_norm(&x, &w, &w, 1e-5).unwrap_err().to_string();
+    assert!(
+        err.contains("fused-layer-norm") && err.contains("weight"),
+        "{err}"
+    );
 }
