@@ -39,7 +39,12 @@ mod tests {
     fn blue_at_the_low_end_red_at_the_high_end() {
         let [r0, _, b0] = turbo(0.15);
         let [r1, _, b1] = turbo(0.95);
-        assert!(b0 > 200 && r0 < 100 && r1 > 150 && b1 < 30, "{:?} {:?}", turbo(0.15), turbo(0.95));
+        assert!(
+            b0 > 200 && r0 < 100 && r1 > 150 && b1 < 30,
+            "{:?} {:?}",
+            turbo(0.15),
+            turbo(0.95)
+        );
         assert_eq!(turbo(f32::NAN), turbo(0.0));
         assert_eq!(turbo(2.0), turbo(1.0));
     }

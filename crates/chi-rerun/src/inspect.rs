@@ -8,7 +8,7 @@ use chi_geometry::{Projection, View};
 use chi_model::{ChiConfig, ChiTransformer, ForwardOptions, Introspection, Queries};
 
 use crate::attention::{attention_blueprint, log_attention, QueryToken};
-use crate::dataset::{log_frame, log_rig, send_blueprint, FRAME_TIMELINE};
+use crate::dataset::{log_frame, log_rig, send_blueprint, DatasetLogOptions, FRAME_TIMELINE};
 use crate::RerunError;
 
 /// Where the inspected model comes from.
@@ -107,7 +107,12 @@ pub fn log_inspection(
     send_blueprint(rec, attention_blueprint(&rig, &intro))?;
     log_rig(rec, &rig)?;
     rec.set_time_sequence(FRAME_TIMELINE, frame.index as i64);
-    log_frame(rec, dataset, frame, 4)?;
+    log_frame(
+        rec,
+        dataset,
+        frame,
+        DatasetLogOptions::default().point_stride,
+    )?;
     log_attention(rec, &intro, cfg, &rig)?;
     Ok(intro)
 }

@@ -18,7 +18,7 @@ pub use attention::{
     attention_blueprint, attention_entity, epipolar_entity, log_attention, QueryToken,
 };
 pub use colormap::turbo;
-pub use curves::{learned_curve_segments, marching_zero_set};
+pub use curves::{learned_curve_segments, marching_zero_set, Segment};
 pub use dataset::{
     dataset_blueprint, log_dataset, log_frame, log_rig, log_scene, send_blueprint,
     DatasetLogOptions, FRAME_TIMELINE,
