@@ -1,6 +1,8 @@
 //! Times training steps (forward of both views + backward, no optimiser update) or, with
 //! `--inference`, master-only forwards, and prints the model summary:
-//! `cargo run --example step_time -- <preset> <batch> <H> <W> [steps] [--inference]`.
+//! `cargo run --example step_time -- <preset> <batch> <H> <W> [steps] [--inference]
+//! [--default-malloc]`; without `--default-malloc` it calls
+//! [`chi_model::runtime::tune_allocator`] first.
 
 use std::time::Instant;
 
@@ -10,8 +12,11 @@ use chi_model::{presets, regularization, ChiTransformer, ModelInfo, RegularizerF
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args()
         .skip(1)
-        .filter(|a| a != "--inference")
+        .filter(|a| !a.starts_with("--"))
         .collect();
+    if !std::env::args().any(|a| a == "--default-malloc") {
+        println!("allocator tuned: {}", chi_model::runtime::tune_allocator());
+    }
     let inference = std::env::args().any(|a| a == "--inference");
     let arg = |i: usize, default: &str| args.get(i).cloned().unwrap_or_else(|| default.to_string());
     let cfg = presets::preset(&arg(0, "small"))?;

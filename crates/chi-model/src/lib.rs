@@ -16,7 +16,8 @@
 //! [`model`] (`ChiTransformer`, `ChiOutput`, parameter groups); [`introspect`];
 //! [`regularizers`]; [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
 //! [`conv`] (differentiable layer norm, softmax, bilinear resizing, im2col convolution);
-//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU).
+//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU); [`runtime`]
+//! (allocator settings for CPU training).
 //!
 //! # Paper versus official code
 //!
@@ -76,6 +77,7 @@ pub mod ops;
 pub mod polarized;
 pub mod presets;
 pub mod regularizers;
+pub mod runtime;
 pub mod sa_block;
 pub mod tokens;
 
