@@ -3,8 +3,6 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{linear, Linear, VarBuilder};
 
-use crate::ops::softmax;
-
 /// Two-layer perceptron with exact GELU: `fc2(gelu(fc1(x)))` ([`crate::fused::gelu`]).
 #[derive(Debug, Clone)]
 pub struct Mlp {
@@ -29,7 +27,8 @@ impl Module for Mlp {
     }
 }
 
-/// Multi-head scaled dot-product self-attention with a fused `qkv` projection.
+/// Multi-head scaled dot-product self-attention with a fused `qkv` projection and the
+/// memory-efficient fused attention core ([`crate::fused::attention`]).
 #[derive(Debug, Clone)]
 pub struct SelfAttention {
     qkv: Linear,
@@ -57,11 +56,10 @@ impl Module for SelfAttention {
             .forward(x)?
             .reshape((b, n, 3, self.heads, hd))?
             .permute((2, 0, 3, 1, 4))?;
-        let q = qkv.get(0)?.contiguous()?;
-        let k = qkv.get(1)?.contiguous()?;
-        let v = qkv.get(2)?.contiguous()?;
-        let att = (q.matmul(&k.t()?)? * (1.0 / (hd as f64).sqrt()))?;
-        let out = softmax(&att)?.matmul(&v)?;
+        let part = |i: usize| qkv.get(i)?.reshape((b * self.heads, n, hd));
+        let (q, k, v) = (part(0)?, part(1)?, part(2)?);
+        let out = crate::fused::attention(&q, &k, &v, 1.0 / (hd as f64).sqrt())?
+            .reshape((b, self.heads, n, hd))?;
         self.proj.forward(&out.transpose(1, 2)?.reshape((b, n, d))?)
     }
 }

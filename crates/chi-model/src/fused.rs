@@ -1,5 +1,6 @@
 //! Fused CPU kernels (candle custom ops with a backward) for the hot elementwise paths of a
-//! training step: softmax over the last dimension, layer norm and exact GELU.
+//! training step: softmax over the last dimension, layer norm, exact GELU, and the
+//! attention core `softmax(scale q k^T) v` (memory-efficient: recomputed in the backward).
 //!
 //! Composed from candle's basic ops, each of these makes several full passes and
 //! allocations forward and about twice as many backward (broadcasts, their reductions);
@@ -463,4 +464,98 @@ impl CustomOp2 for GeluBwd {
 /// Exact (erf) GELU `x Phi(x)`, one pass forward and backward.
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op1(Gelu)
+}
+
+// ---------------------------------------------------------------- attention
+
+/// A contiguous copy of one storage as a tensor (no gradient tracking).
+fn tensor_of(s: &CpuStorage, l: &Layout, op: &str) -> Result<Tensor> {
+    let dev = candle_core::Device::Cpu;
+    match s {
+        CpuStorage::F32(v) => Tensor::from_slice(elems(v, l, op)?, l.dims(), &dev),
+        CpuStorage::F64(v) => Tensor::from_slice(elems(v, l, op)?, l.dims(), &dev),
+        _ => candle_core::bail!("{op}: f32 or f64 input needed"),
+    }
+}
+
+/// The storage of a tensor computed inside a kernel.
+fn storage_of(t: &Tensor, op: &str) -> Result<CpuStorage> {
+    let flat = t.flatten_all()?;
+    match t.dtype() {
+        candle_core::DType::F32 => Ok(CpuStorage::F32(flat.to_vec1()?)),
+        candle_core::DType::F64 => Ok(CpuStorage::F64(flat.to_vec1()?)),
+        other => candle_core::bail!("{op}: unsupported dtype {other:?}"),
+    }
+}
+
+/// Attention probabilities `softmax(scale q k^T)` of detached `(G, Nq, d)`, `(G, Nk, d)`.
+fn probabilities(q: &Tensor, k: &Tensor, scale: f64) -> Result<Tensor> {
+    (q.matmul(&k.t()?)? * scale)?.apply_op1_no_bwd(&Softmax)
+}
+
+struct Attention {
+    scale: f64,
+}
+
+impl CustomOp3 for Attention {
+    fn name(&self) -> &'static str {
+        "fused-attention"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let (q, k, v) = (
+            tensor_of(s1, l1, op)?,
+            tensor_of(s2, l2, op)?,
+            tensor_of(s3, l3, op)?,
+        );
+        let (g, nq, d) = q.dims3()?;
+        let (gk, nk, dk) = k.dims3()?;
+        let (gv, nv, dv) = v.dims3()?;
+        if gk != g || gv != g || dk != d || nv != nk {
+            candle_core::bail!(
+                "{op}: q {:?}, k {:?}, v {:?} need (G, Nq, d), (G, Nk, d), (G, Nk, dv)",
+                q.dims(),
+                k.dims(),
+                v.dims()
+            );
+        }
+        let out = probabilities(&q, &k, self.scale)?.matmul(&v)?;
+        Ok((storage_of(&out, op)?, Shape::from((g, nq, dv))))
+    }
+    fn bwd(
+        &self,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (q, k, v) = (q.detach(), k.detach(), v.detach());
+        let grad = grad.detach().contiguous()?;
+        let p = probabilities(&q, &k, self.scale)?;
+        let dv = p.t()?.matmul(&grad)?;
+        let dp = grad.matmul(&v.t()?)?;
+        let ds = (p.apply_op2_no_bwd(&dp, &SoftmaxBwd)? * self.scale)?;
+        let dq = ds.matmul(&k)?;
+        let dk = ds.t()?.matmul(&q)?;
+        Ok((Some(dq), Some(dk), Some(dv)))
+    }
+}
+
+/// Scaled dot-product attention `softmax(scale q k^T) v` of `q` `(G, Nq, d)`, `k`
+/// `(G, Nk, d)`, `v` `(G, Nk, dv)` (`G` = batch x heads), without a mask. Memory-efficient:
+/// the `(G, Nq, Nk)` probabilities are not kept for the backward but recomputed there, so a
+/// training graph holds `O(N d)` per layer instead of `O(N^2)`; use the composed form where
+/// the attention itself is needed (introspection).
+pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64) -> Result<Tensor> {
+    q.contiguous()?
+        .apply_op3(&k.contiguous()?, &v.contiguous()?, Attention { scale })
 }

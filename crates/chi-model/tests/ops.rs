@@ -318,7 +318,8 @@ fn check_against_composed(
     let ps: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
     // (2, 3, 65, 24): not contiguous
     let input = x.as_tensor().transpose(1, 2).unwrap();
-    let w = Tensor::randn(0f32, 1.0, (2, 3, 65, 24), &DEV).unwrap();
+    let out_shape = fused_f(&input, &ps).unwrap().dims().to_vec();
+    let w = Tensor::randn(0f32, 1.0, out_shape, &DEV).unwrap();
     let run = |f: &dyn Fn(&Tensor, &[Tensor]) -> candle_core::Result<Tensor>| {
         let y = f(&input, &ps).unwrap();
         let g = (&y * &w).unwrap().sum_all().unwrap().backward().unwrap();
@@ -380,5 +381,34 @@ fn fused_kernels_reject_unsupported_inputs() {
     assert!(
         err.contains("fused-layer-norm") && err.contains("weight"),
         "{err}"
+    );
+}
+
+#[test]
+fn fused_attention_gradients_match_finite_differences() {
+    let q = Tensor::randn(0f64, 1.0, (2, 5, 3), &DEV).unwrap();
+    let k = Tensor::randn(0f64, 1.0, (2, 6, 3), &DEV).unwrap();
+    let v = Tensor::randn(0f64, 1.0, (2, 6, 4), &DEV).unwrap();
+    check_grad(&[2, 5, 3], |q| fused::attention(q, &k, &v, 0.7));
+    check_grad(&[2, 6, 3], |k| fused::attention(&q, k, &v, 0.7));
+    check_grad(&[2, 6, 4], |v| fused::attention(&q, &k, v, 0.7));
+}
+
+#[test]
+fn fused_attention_matches_the_composed_ops_in_value_and_gradient() {
+    let q = Tensor::randn(0f32, 1.0, (6, 65, 16), &DEV).unwrap();
+    let k = Tensor::randn(0f32, 1.0, (6, 65, 16), &DEV).unwrap();
+    let scale = 0.25;
+    // x is v; q and k are parameters, so all three gradients are compared
+    let as3 = |x: &Tensor| x.transpose(1, 2).unwrap().reshape((6, 65, 24)).unwrap();
+    check_against_composed(
+        |x, p| fused::attention(&p[0], &p[1], &as3(x), scale),
+        |x, p| {
+            let att = composed::softmax(&(p[0].matmul(&p[1].t()?)? * scale)?)?;
+            att.matmul(&as3(x))
+        },
+        &[q, k],
+        1.0,
+        1e-4,
     );
 }
