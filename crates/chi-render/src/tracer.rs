@@ -1,14 +1,25 @@
-//! Closest-hit and occlusion queries over all scene triangles with an obvhs CWBVH.
+//! Closest-hit and occlusion queries over all scene triangles with a 4-wide BVH.
 //!
-//! The BVH is traversed in f32 (obvhs); the hit triangle is then re-intersected in f64 so that
-//! ground-truth range is exact to double precision for the given triangles.
+//! obvhs builds a binary BVH (PLOC, obvhs's medium preset); [`Tracer::new`] collapses it into a
+//! 4-wide BVH whose nodes store their four child boxes in structure-of-arrays layout, so one ray
+//! tests all four children with 4-wide SIMD (glam's `Vec4`: SSE2 on x86-64, NEON on aarch64,
+//! scalar elsewhere), visits them nearest first and skips stacked ones beyond the closest hit so
+//! far. This is the node shape of Embree's single-ray BVH4 kernel; on the default x86-64 target
+//! it traced 1.4-1.8x as many rays per second as obvhs's CWBVH traversal (docs/performance.md).
+//!
+//! The BVH is traversed in f32, with box slabs widened by a few ulps so that rounding cannot cull
+//! a box a ray touches; the hit triangle is then re-intersected in f64 so that ground-truth range
+//! is exact to double precision for the given triangles. Everything is deterministic: the same
+//! scene gives the same BVH and the same hits on every run and thread count.
 
+use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
 
 use chi_scene::Scene;
-use glam::{DVec3, Vec3A};
-use obvhs::cwbvh::{builder::build_cwbvh_from_tris, CwBvh};
-use obvhs::ray::{Ray, RayHit};
+use glam::{DVec3, Vec3A, Vec4};
+use obvhs::bvh2::{builder::build_bvh2_from_tris, Bvh2};
+use obvhs::ray::Ray;
+use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 
 /// A ray's closest intersection.
@@ -22,11 +33,50 @@ pub struct Hit {
     pub uv: (f64, f64),
 }
 
+/// Child reference flag of a leaf: the low [`LEAF_COUNT_BITS`] bits hold the primitive count
+/// minus one, the bits above them the first primitive (BVH order). Without it, a child reference
+/// is a [`Node4`] index.
+const LEAF: u32 = 1 << 31;
+/// Bits of a leaf reference holding its primitive count minus one.
+const LEAF_COUNT_BITS: u32 = 4;
+/// Most primitives of one leaf.
+const MAX_LEAF_PRIMS: u32 = 1 << LEAF_COUNT_BITS;
+/// Factor on the far slab distance (1 + 2 gamma(3), rounded up; Ize, "Robust BVH Ray
+/// Traversal", 2013) that makes the f32 box test conservative.
+const ROBUST_FAR: f32 = 1.0 + 4.0 * f32::EPSILON;
+/// Traversal stack entries kept on the call stack; deeper trees use a heap stack.
+const INLINE_STACK: usize = 192;
+
+/// A 4-wide BVH node: the boxes of up to four children in SoA layout (lanes of unused children
+/// hold an empty box, min = +inf and max = -inf, which no ray enters) and their references.
+#[derive(Debug, Clone, Copy)]
+struct Node4 {
+    /// min x, min y, min z, max x, max y, max z of the four children.
+    bounds: [Vec4; 6],
+    /// A [`Node4`] index or a [`LEAF`] reference per child.
+    children: [u32; 4],
+}
+
+const EMPTY_NODE: Node4 = Node4 {
+    bounds: [
+        Vec4::INFINITY,
+        Vec4::INFINITY,
+        Vec4::INFINITY,
+        Vec4::NEG_INFINITY,
+        Vec4::NEG_INFINITY,
+        Vec4::NEG_INFINITY,
+    ],
+    children: [0; 4],
+};
+
 /// A BVH over a scene's triangles, shared by all render threads.
 pub struct Tracer {
-    bvh: CwBvh,
-    /// Triangles in BVH primitive order.
-    triangles: Vec<obvhs::triangle::Triangle>,
+    /// The 4-wide BVH; `nodes[0]` is the root (empty for a scene without triangles).
+    nodes: Vec<Node4>,
+    /// Traversal stack entries a ray can need (3 per level below the root, plus one).
+    stack_size: usize,
+    /// Triangles in BVH primitive order, with their edges and normal precomputed.
+    triangles: Vec<PreTriangle>,
     /// Scene triangle index of each BVH primitive.
     scene_index: Vec<u32>,
     /// Scene triangle vertex positions in f64, in BVH primitive order.
@@ -35,21 +85,26 @@ pub struct Tracer {
 }
 
 impl Tracer {
-    /// Builds the CWBVH (PLOC, obvhs's medium preset) over every triangle of the scene.
+    /// Builds the BVH (obvhs PLOC BVH2, medium preset, collapsed to 4-wide nodes) over every
+    /// triangle of the scene.
     pub fn new(scene: &Scene) -> Self {
         let start = Instant::now();
-        let tris: Vec<obvhs::triangle::Triangle> = (0..scene.triangles.len())
+        let tris: Vec<Triangle> = (0..scene.triangles.len())
             .map(|i| {
                 let [v0, v1, v2] = scene.triangle_positions(i).map(Vec3A::from);
-                obvhs::triangle::Triangle { v0, v1, v2 }
+                Triangle { v0, v1, v2 }
             })
             .collect();
+        let mut params = BvhBuildParams::medium_build();
+        params.max_prims_per_leaf = params.max_prims_per_leaf.min(MAX_LEAF_PRIMS);
         let mut core = Duration::ZERO;
-        let bvh = build_cwbvh_from_tris(&tris, BvhBuildParams::medium_build(), &mut core);
-        let scene_index: Vec<u32> = bvh.primitive_indices.clone();
-        let triangles: Vec<_> = scene_index.iter().map(|&i| tris[i as usize]).collect();
+        let bvh = build_bvh2_from_tris(&tris, params, &mut core);
+        let (nodes, depth) = collapse(&bvh);
+        // Leaves reference runs of `primitive_indices`; lay the triangles out in that order.
+        let scene_index: Vec<u32> = bvh.primitive_indices;
+        let triangles: Vec<_> = scene_index.iter().map(|&i| PreTriangle::new(&tris[i as usize])).collect();
         let exact = scene_index.iter().map(|&i| scene.triangle_positions(i as usize).map(|p| p.as_dvec3())).collect();
-        Self { bvh, triangles, scene_index, exact, build_time: start.elapsed() }
+        Self { nodes, stack_size: 3 * depth + 1, triangles, scene_index, exact, build_time: start.elapsed() }
     }
 
     /// Wall-clock time the BVH build took (including the triangle copy and reordering).
@@ -60,21 +115,228 @@ impl Tracer {
     /// Closest hit of the ray `origin + t dir` with `t` in (`t_min`, `t_max`); `dir` must be unit.
     pub fn closest_hit(&self, origin: DVec3, dir: DVec3, t_min: f64, t_max: f64) -> Option<Hit> {
         let ray = Ray::new(origin.as_vec3a(), dir.as_vec3a(), t_min as f32, t_max as f32);
-        let mut hit = RayHit::none();
-        // Leaves hold primitives in `primitive_indices` order, which `triangles` already follows.
-        if !self.bvh.ray_traverse(ray, &mut hit, |r, id| self.triangles[id].intersect(r)) {
-            return None;
-        }
-        let id = hit.primitive_id as usize;
-        let (t, uv) = intersect_f64(&self.exact[id], origin, dir).unwrap_or((hit.t as f64, (0.0, 0.0)));
+        let (id, t32) = self.traverse::<false>(ray)?;
+        let (t, uv) = intersect_f64(&self.exact[id], origin, dir).unwrap_or((t32 as f64, (0.0, 0.0)));
         Some(Hit { triangle: self.scene_index[id], t, uv })
     }
 
     /// Whether anything blocks the segment from `origin` along unit `dir` up to `t_max`.
     pub fn occluded(&self, origin: DVec3, dir: DVec3, t_min: f64, t_max: f64) -> bool {
         let ray = Ray::new(origin.as_vec3a(), dir.as_vec3a(), t_min as f32, t_max as f32);
-        !self.bvh.ray_traverse_miss(ray, |r, id| self.triangles[id].intersect(r))
+        self.traverse::<true>(ray).is_some()
     }
+
+    /// The closest (or, with `ANY_HIT`, the first found) f32 hit: BVH primitive and distance.
+    #[inline(always)]
+    fn traverse<const ANY_HIT: bool>(&self, ray: Ray) -> Option<(usize, f32)> {
+        if self.nodes.is_empty() {
+            return None;
+        }
+        if self.stack_size <= INLINE_STACK {
+            self.traverse_with::<ANY_HIT>(ray, &mut [MaybeUninit::uninit(); INLINE_STACK])
+        } else {
+            self.traverse_with::<ANY_HIT>(ray, &mut vec![MaybeUninit::uninit(); self.stack_size])
+        }
+    }
+
+    /// [`Self::traverse`] with a stack of at least `self.stack_size` entries (child, near t).
+    #[inline(always)]
+    fn traverse_with<const ANY_HIT: bool>(&self, mut ray: Ray, stack: &mut [MaybeUninit<(u32, f32)>]) -> Option<(usize, f32)> {
+        let (o, r) = (ray.origin, ray.inv_direction);
+        let (ox, oy, oz) = (Vec4::splat(o.x), Vec4::splat(o.y), Vec4::splat(o.z));
+        let (rx, ry, rz) = (Vec4::splat(r.x), Vec4::splat(r.y), Vec4::splat(r.z));
+        // Bounds rows of each axis's near and far slab (min for a positive direction).
+        let near = |d: f32, axis: usize| if d >= 0.0 { axis } else { axis + 3 };
+        let (nx, ny, nz) = (near(r.x, 0), near(r.y, 1), near(r.z, 2));
+        let (fx, fy, fz) = ((nx + 3) % 6, (ny + 3) % 6, (nz + 3) % 6);
+        let tmin = Vec4::splat(ray.tmin);
+        let mut hit = None;
+        let mut len = 0usize;
+        let mut cur = 0u32;
+        loop {
+            if cur & LEAF == 0 {
+                let node = &self.nodes[cur as usize];
+                let b = &node.bounds;
+                let tnear = ((b[nx] - ox) * rx).max((b[ny] - oy) * ry).max(((b[nz] - oz) * rz).max(tmin));
+                let tfar = (((b[fx] - ox) * rx).min((b[fy] - oy) * ry).min((b[fz] - oz) * rz) * ROBUST_FAR)
+                    .min(Vec4::splat(ray.tmax));
+                let mut mask = tnear.cmple(tfar).bitmask();
+                if mask != 0 {
+                    let t = tnear.to_array();
+                    let a = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    if mask == 0 {
+                        cur = node.children[a];
+                        continue;
+                    }
+                    let b = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    if mask == 0 {
+                        let (first, second) = if t[b] < t[a] { (b, a) } else { (a, b) };
+                        stack[len] = MaybeUninit::new((node.children[second], t[second]));
+                        len += 1;
+                        cur = node.children[first];
+                        continue;
+                    }
+                    // Three or four children: sort them far to near (insertion sort, stable),
+                    // stack all but the nearest and visit that.
+                    let mut hits = [(0u32, 0f32); 4];
+                    hits[0] = (node.children[a], t[a]);
+                    hits[1] = (node.children[b], t[b]);
+                    let mut n = 2;
+                    while mask != 0 {
+                        let c = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        hits[n] = (node.children[c], t[c]);
+                        n += 1;
+                    }
+                    for i in 1..n {
+                        let mut j = i;
+                        while j > 0 && hits[j - 1].1 < hits[j].1 {
+                            hits.swap(j - 1, j);
+                            j -= 1;
+                        }
+                    }
+                    for &entry in &hits[..n - 1] {
+                        stack[len] = MaybeUninit::new(entry);
+                        len += 1;
+                    }
+                    cur = hits[n - 1].0;
+                    continue;
+                }
+            } else {
+                let first = ((cur & !LEAF) >> LEAF_COUNT_BITS) as usize;
+                let count = (cur & (MAX_LEAF_PRIMS - 1)) as usize + 1;
+                for (id, tri) in self.triangles[first..first + count].iter().enumerate() {
+                    let t = tri.intersect(&ray);
+                    if t < ray.tmax {
+                        if ANY_HIT {
+                            return Some((first + id, t));
+                        }
+                        ray.tmax = t;
+                        hit = Some(first + id);
+                    }
+                }
+            }
+            // Next stacked child that can still hold a closer hit.
+            loop {
+                if len == 0 {
+                    return hit.map(|id| (id, ray.tmax));
+                }
+                len -= 1;
+                // SAFETY: entries below `len` were all written by the pushes above.
+                let (child, t) = unsafe { stack[len].assume_init() };
+                if t <= ray.tmax {
+                    cur = child;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// A triangle prepared for obvhs's Möller-Trumbore test ([`Triangle::intersect`]): its edges
+/// and unnormalised normal are stored instead of recomputed on every test. [`Self::intersect`]
+/// performs the remaining operations of `Triangle::intersect` in the same order, so it returns
+/// bit-identical distances.
+#[derive(Debug, Clone, Copy)]
+struct PreTriangle {
+    v0: Vec3A,
+    /// v0 - v1.
+    e1: Vec3A,
+    /// v2 - v0.
+    e2: Vec3A,
+    /// e1 x e2.
+    n: Vec3A,
+}
+
+impl PreTriangle {
+    fn new(t: &Triangle) -> Self {
+        let (e1, e2) = (t.v0 - t.v1, t.v2 - t.v0);
+        Self { v0: t.v0, e1, e2, n: e1.cross(e2) }
+    }
+
+    /// Distance of the hit in [`Ray::tmin`, `Ray::tmax`], or +inf.
+    #[inline(always)]
+    fn intersect(&self, ray: &Ray) -> f32 {
+        let c = self.v0 - ray.origin;
+        let r = ray.direction.cross(c);
+        let inv_det = 1.0 / self.n.dot(ray.direction);
+        let u = r.dot(self.e2) * inv_det;
+        let v = r.dot(self.e1) * inv_det;
+        let w = 1.0 - u - v;
+        // Sign bits of u, v and w: inside when all are clear (as obvhs, -0.0 counts as outside).
+        let outside = (u.to_bits() | v.to_bits() | w.to_bits()) & 0x8000_0000 != 0;
+        if inv_det != 0.0 && !outside {
+            let t = self.n.dot(c) * inv_det;
+            if t >= ray.tmin && t <= ray.tmax {
+                return t;
+            }
+        }
+        f32::INFINITY
+    }
+}
+
+/// The leaf reference of `count` primitives from `first`.
+fn leaf_ref(first: u32, count: u32) -> u32 {
+    assert!(first < LEAF >> LEAF_COUNT_BITS, "more than {} BVH primitives", LEAF >> LEAF_COUNT_BITS);
+    assert!((1..=MAX_LEAF_PRIMS).contains(&count), "BVH leaf of {count} primitives");
+    LEAF | first << LEAF_COUNT_BITS | (count - 1)
+}
+
+/// Collapses a binary BVH into 4-wide nodes, each taking the children of a binary node and then
+/// repeatedly replacing its largest-area inner child by that child's two children. Returns the
+/// nodes (root first; none for an empty BVH) and the tree depth in nodes.
+fn collapse(bvh: &Bvh2) -> (Vec<Node4>, usize) {
+    let mut nodes = Vec::new();
+    if bvh.nodes.is_empty() {
+        return (nodes, 0);
+    }
+    nodes.push(EMPTY_NODE);
+    let mut depth = 1;
+    // (binary node whose subtree a 4-wide node covers, that node's index, its depth)
+    let mut todo = vec![(0usize, 0usize, 1usize)];
+    while let Some((src, dst, level)) = todo.pop() {
+        depth = depth.max(level);
+        let root = &bvh.nodes[src];
+        let mut kids = [src; 4];
+        let mut n = 1;
+        if !root.is_leaf() {
+            kids[..2].copy_from_slice(&[root.first_index as usize, root.first_index as usize + 1]);
+            n = 2;
+            while n < 4 {
+                let widest = (0..n)
+                    .filter(|&k| !bvh.nodes[kids[k]].is_leaf())
+                    .max_by(|&i, &j| bvh.nodes[kids[i]].aabb().half_area().total_cmp(&bvh.nodes[kids[j]].aabb().half_area()));
+                let Some(k) = widest else { break };
+                let first = bvh.nodes[kids[k]].first_index as usize;
+                kids[k] = first;
+                kids[n] = first + 1;
+                n += 1;
+            }
+        }
+        let mut bounds = [[f32::INFINITY; 4], [f32::INFINITY; 4], [f32::INFINITY; 4], [f32::NEG_INFINITY; 4], [f32::NEG_INFINITY; 4], [f32::NEG_INFINITY; 4]];
+        let mut children = [0u32; 4];
+        for (k, &kid) in kids[..n].iter().enumerate() {
+            let child = &bvh.nodes[kid];
+            let aabb = child.aabb();
+            for axis in 0..3 {
+                bounds[axis][k] = aabb.min[axis];
+                bounds[axis + 3][k] = aabb.max[axis];
+            }
+            children[k] = if child.is_leaf() {
+                leaf_ref(child.first_index, child.prim_count)
+            } else {
+                let index = nodes.len();
+                assert!(index < LEAF as usize, "too many BVH nodes");
+                nodes.push(EMPTY_NODE);
+                todo.push((kid, index, level + 1));
+                index as u32
+            };
+        }
+        nodes[dst] = Node4 { bounds: bounds.map(Vec4::from_array), children };
+    }
+    (nodes, depth)
 }
 
 /// Möller-Trumbore in double precision, without range limits: (t, (u, v)) or `None` when the ray
@@ -99,6 +361,8 @@ fn intersect_f64(p: &[DVec3; 3], origin: DVec3, dir: DVec3) -> Option<(f64, (f64
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use std::io::Write;
 
     #[test]
     fn double_precision_intersection_matches_hand_computed_plane_hit() {
@@ -109,5 +373,63 @@ mod tests {
         let p = dir * t;
         let back = tri[0] * (1.0 - u - v) + tri[1] * u + tri[2] * v;
         assert!((back - p).length() < 1e-14);
+    }
+
+    fn generated(kind: chi_scenegen::SceneKind) -> Scene {
+        let bytes = chi_scenegen::generate(&chi_scenegen::SceneParams::new(kind, 2)).unwrap();
+        let mut file = tempfile::Builder::new().suffix(".glb").tempfile().unwrap();
+        file.write_all(&bytes).unwrap();
+        file.flush().unwrap();
+        chi_scene::load(file.path()).unwrap()
+    }
+
+    /// The 4-wide traversal finds exactly the f32 hit distance of a brute-force loop over every
+    /// triangle (and the same occlusion), for rays from inside and outside the scene.
+    #[test]
+    fn bvh4_traversal_matches_brute_force() {
+        for kind in [chi_scenegen::SceneKind::Room, chi_scenegen::SceneKind::Clutter] {
+            let scene = generated(kind);
+            let tracer = Tracer::new(&scene);
+            assert!(tracer.nodes.len() > 1 && tracer.stack_size > 3);
+            let tris: Vec<Triangle> = (0..scene.triangles.len())
+                .map(|i| {
+                    let [v0, v1, v2] = scene.triangle_positions(i).map(Vec3A::from);
+                    Triangle { v0, v1, v2 }
+                })
+                .collect();
+            let (lo, hi) = tris.iter().fold((Vec3A::INFINITY, Vec3A::NEG_INFINITY), |(lo, hi), t| {
+                (lo.min(t.v0.min(t.v1.min(t.v2))), hi.max(t.v0.max(t.v1.max(t.v2))))
+            });
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let mut hits = 0;
+            for k in 0..3000 {
+                let f = Vec3A::new(rng.gen(), rng.gen(), rng.gen());
+                // Origins inside the bounds and, for a third of the rays, far outside them.
+                let spread = if k % 3 == 0 { 3.0 } else { 1.0 };
+                let origin = (lo + hi) * 0.5 + (f - 0.5) * (hi - lo) * spread;
+                let dir = Vec3A::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)).normalize();
+                let t_max = if k % 2 == 0 { f32::INFINITY } else { rng.gen_range(0.1..5.0) };
+                let ray = Ray::new(origin, dir, 0.0, t_max);
+                // obvhs's own triangle test on the scene's triangles.
+                let brute = tris.iter().map(|t| t.intersect(&ray)).fold(f32::INFINITY, f32::min);
+                let found = tracer.traverse::<false>(ray).map_or(f32::INFINITY, |(id, t)| {
+                    let tri = &tris[tracer.scene_index[id] as usize];
+                    assert_eq!(tri.intersect(&ray).to_bits(), t.to_bits());
+                    assert_eq!(tracer.triangles[id].intersect(&ray).to_bits(), t.to_bits());
+                    t
+                });
+                assert_eq!(found, brute, "ray {k}: {origin} {dir}");
+                assert_eq!(tracer.traverse::<true>(ray).is_some(), brute.is_finite(), "ray {k}");
+                hits += brute.is_finite() as usize;
+            }
+            assert!(hits > 500, "{kind}: only {hits} of 3000 rays hit");
+        }
+    }
+
+    #[test]
+    fn empty_scene_misses() {
+        let tracer = Tracer { nodes: Vec::new(), stack_size: 0, triangles: Vec::new(), scene_index: Vec::new(), exact: Vec::new(), build_time: Duration::ZERO };
+        assert!(tracer.closest_hit(DVec3::ZERO, DVec3::Z, 0.0, f64::INFINITY).is_none());
+        assert!(!tracer.occluded(DVec3::ZERO, DVec3::Z, 0.0, 10.0));
     }
 }
