@@ -3,11 +3,15 @@
 mod bench_cmd;
 mod dataset_cmd;
 mod demo_cmd;
+mod eval_cmd;
+mod infer_cmd;
 mod inspect_cmd;
 mod model_cmd;
 mod progress;
 mod render_cmd;
 mod scene_cmd;
+mod train_cmd;
+mod train_log;
 mod view_cmd;
 
 use std::process::ExitCode;
@@ -47,6 +51,12 @@ enum Command {
     View(view_cmd::ViewArgs),
     /// Attention maps and learned vs analytic epipolar curves of chosen query tokens, in the Rerun viewer.
     Inspect(inspect_cmd::InspectArgs),
+    /// Train ChiTransformer self-supervised from a TOML config (resumable with --resume).
+    Train(train_cmd::TrainArgs),
+    /// Evaluate a checkpoint on a dataset: depth metrics (raw and median-scaled), D1, error maps.
+    Eval(eval_cmd::EvalArgs),
+    /// Depth of a stereo pair or of every frame of a dataset, as EXR and colourised PNG.
+    Infer(infer_cmd::InferArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -63,6 +73,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(args) => demo_cmd::run(args),
         Command::View(args) => view_cmd::run(args),
         Command::Inspect(args) => inspect_cmd::run(args),
+        Command::Train(args) => train_cmd::run(args),
+        Command::Eval(args) => eval_cmd::run(args),
+        Command::Infer(args) => infer_cmd::run(args),
     }
 }
 

@@ -1,0 +1,50 @@
+//! `chi eval`: depth metrics of a checkpoint on a dataset, as a markdown table and JSON.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use chi_train::data::StereoData;
+use chi_train::eval::{evaluate, EvalConfig};
+use clap::Args;
+
+/// Arguments of `chi eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Checkpoint folder (config.json and model.safetensors).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Dataset folder to evaluate on (a test split).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Depth cap in metres: ground truth and predictions are clamped to [0.001, cap].
+    #[arg(long, default_value_t = 80.0)]
+    pub cap: f32,
+    /// Output folder for eval.json, eval.md and errors/ (default: <checkpoint>/eval-<dataset folder name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Frames per forward pass.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+}
+
+/// Runs `chi eval`: prints the markdown table and writes eval.json and eval.md atomically.
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let cfg = EvalConfig { cap: args.cap, batch_size: args.batch, ..EvalConfig::default() };
+    let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &cfg.device).with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
+    let data = StereoData::open(std::slice::from_ref(&args.data))?;
+    let out = match args.out {
+        Some(out) => out,
+        None => {
+            let full = args.data.canonicalize().with_context(|| format!("dataset folder {}", args.data.display()))?;
+            let name = full.file_name().map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
+            args.checkpoint.join(format!("eval-{name}"))
+        }
+    };
+    let bar = crate::progress::bar("eval");
+    let report = evaluate(&model, &data, &cfg, Some(&out), &bar)?;
+    bar.finish_and_clear();
+    report.write(&out)?;
+    println!("{}", report.to_markdown());
+    println!("wrote {} and {} (error maps in {})", out.join("eval.json").display(), out.join("eval.md").display(), out.join("errors").display());
+    Ok(())
+}

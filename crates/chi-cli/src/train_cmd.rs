@@ -1,0 +1,67 @@
+//! `chi train`: self-supervised training from a TOML config, resumable, logged to Rerun.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use chi_rerun::RerunTarget;
+use chi_train::config::TrainConfig;
+use clap::Args;
+
+use crate::progress;
+use crate::train_log::RerunTrainLog;
+
+/// Arguments of `chi train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Training configuration (TOML; see experiments/). Optional with --resume.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Continue the run in this folder from its last checkpoint, with identical optimiser state
+    /// and data order (its config.toml is used when --config is not given).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Where the recording goes: off, save[=PATH] (default RUN/recording.rrd), connect[=URL] or spawn.
+    #[arg(long, default_value = "save")]
+    pub rerun: RerunTarget,
+}
+
+/// Runs `chi train`, printing where the run and its checkpoints are.
+pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+    let path = match (&args.config, &args.resume) {
+        (Some(c), _) => c.clone(),
+        (None, Some(run)) => run.join("config.toml"),
+        (None, None) => bail!("give --config FILE (or --resume RUN_DIR)"),
+    };
+    let cfg = TrainConfig::load(&path)?;
+    if let Some(run) = &args.resume {
+        if run != &cfg.run_dir() {
+            bail!("--resume {} is not the run folder of {} ({})", run.display(), path.display(), cfg.run_dir().display());
+        }
+    }
+    let suffix = if args.resume.is_some() { "-resumed" } else { "" };
+    let recording = args
+        .rerun
+        .open("chi-train", &cfg.run_dir().join(format!("recording{suffix}.rrd")))
+        .context("opening the Rerun recording")?;
+    let mut observer = RerunTrainLog::new(recording.stream.clone());
+    let bar = progress::bar("train");
+    let report = chi_train::train::train(&cfg, args.resume.is_some(), &bar, &mut observer)?;
+    bar.finish_and_clear();
+    let saved = recording.finish()?;
+    println!(
+        "{}: {} steps ({} this run, {:.2} pairs/s); checkpoints {}/last and {}/best",
+        report.run_dir.display(),
+        report.steps,
+        report.steps_this_run,
+        report.pairs_per_second,
+        report.run_dir.display(),
+        report.run_dir.display()
+    );
+    if let Some(v) = report.val_abs_rel {
+        println!("validation AbsRel {v:.4}");
+    }
+    if let Some(p) = saved {
+        println!("recording {} (open with `rerun {}`)", p.display(), p.display());
+    }
+    Ok(())
+}
