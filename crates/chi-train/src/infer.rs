@@ -158,10 +158,14 @@ pub fn colorize(values: &[f32], valid: &[bool], to_unit: impl Fn(f32) -> f32) ->
 }
 
 /// Writes `depth` (metres, 0 = none) as a float32 EXR at `exr` and its colourised PNG beside
-/// it (same stem, `.png`); returns the PNG's path. Both are written atomically.
+/// it (same stem, `.png`), creating the folder; returns the PNG's path. Both are written
+/// atomically.
 pub fn write_depth(exr: &Path, depth: &[f32], width: u32, height: u32, range: ColorRange) -> Result<PathBuf, InferError> {
     if !(range.near > 0.0 && range.near < range.far) {
         return Err(InferError::Range { near: range.near, far: range.far });
+    }
+    if let Some(dir) = exr.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(DatasetError::io(dir))?;
     }
     chi_dataset::write_exr(exr, depth, width, height)?;
     let (inv_far, inv_near) = (1.0 / range.far, 1.0 / range.near);
@@ -208,9 +212,7 @@ pub fn infer_dataset(model: &ChiTransformer, data: &StereoData, out_dir: &Path, 
         let depth: Vec<f32> = predict_depth(model, &batch.master, &batch.reference, Some(&rig))?.flatten_all()?.to_vec1()?;
         let depth: Vec<f32> = depth.iter().zip(&inside).map(|(&d, &ok)| if ok { d } else { 0.0 }).collect();
         let (dir, id) = &batch.frames[0];
-        let folder = out_dir.join(folder_name(dir));
-        std::fs::create_dir_all(&folder).map_err(DatasetError::io(&folder))?;
-        write_depth(&folder.join(format!("{id}.exr")), &depth, w, h, range)?;
+        write_depth(&out_dir.join(folder_name(dir)).join(format!("{id}.exr")), &depth, w, h, range)?;
         progress.inc(1);
     }
     Ok(data.len())

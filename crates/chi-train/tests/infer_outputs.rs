@@ -23,9 +23,9 @@ fn a_pair_gives_a_depth_exr_and_png_of_its_size() {
     let tmp = tempfile::tempdir().unwrap();
     let model = model(&tmp.path().join("ckpt"));
     let frame = pinhole().dir.join("frames/000000");
-    let out = tmp.path().join("depth.exr");
+    let out = tmp.path().join("new/depth.exr");
     let png = infer_pair(&model, &frame.join("left/rgb.png"), &frame.join("right/rgb.png"), &out, ColorRange::default(), &Device::Cpu).unwrap();
-    assert_eq!(png, tmp.path().join("depth.png"));
+    assert_eq!(png, tmp.path().join("new/depth.png"));
     let (depth, w, h) = read_exr(&out).unwrap();
     assert_eq!((w, h, depth.len()), (128, 64, 128 * 64));
     // micro predicts within [min_depth, max_depth] = [0.1, 100] m (f32 may round to the ends).
