@@ -33,6 +33,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         (None, None) => bail!("give --config FILE (or --resume RUN_DIR)"),
     };
     let cfg = TrainConfig::load(&path)?;
+    // Keep freed tensor buffers in the process (measured 0.84x step time, docs/performance.md).
+    chi_model::runtime::tune_allocator();
     if let Some(run) = &args.resume {
         if run != &cfg.run_dir() {
             bail!("--resume {} is not the run folder of {} ({})", run.display(), path.display(), cfg.run_dir().display());
