@@ -1,6 +1,7 @@
 //! Training in the Rerun viewer: every loss term, learning rates and the gradient norm as time
-//! series on the `step` timeline, validation AbsRel, and at validation time the predicted depth
-//! beside the ground truth, the error map and the heat map of the last DCR block.
+//! series on the `step` timeline; per DCR layer sigmoid(g), |tau|, U's orthogonality error and
+//! the |Lambda_i| spectra; validation AbsRel; and at validation time the predicted depth beside
+//! the ground truth, the error map and the heat map of the last DCR block.
 
 use chi_rerun::rerun::{self, RecordingStream};
 use chi_train::data::Batch;
@@ -21,6 +22,34 @@ impl RerunTrainLog {
         if let Err(e) = self.rec.log(path, &rerun::Scalars::single(value)) {
             log::warn!("rerun: {path}: {e}");
         }
+    }
+
+    /// Per-layer GPCA and polarized-attention parameters of `model`.
+    fn layers(&self, model: &chi_model::ChiTransformer) -> candle_core::Result<()> {
+        let first = |t: candle_core::Tensor| -> candle_core::Result<f64> { Ok(t.flatten_all()?.to_vec1::<f32>()?[0] as f64) };
+        for (j, block) in model.dcr_blocks().iter().enumerate() {
+            let Some(ca) = block.ca.as_ref() else { continue };
+            if let Some(g) = ca.gpca().gate()? {
+                self.scalar(&format!("train/dcr{j}/sigmoid_g"), first(g)?);
+            }
+            if let Some(t) = ca.gpca().tau()? {
+                self.scalar(&format!("train/dcr{j}/abs_tau"), first(t)?);
+            }
+            if let Some(u) = ca.polar().u() {
+                let d = u.dim(0)?;
+                let err = (u.t()?.matmul(u)? - candle_core::Tensor::eye(d, u.dtype(), u.device())?)?.sqr()?.sum_all()?.sqrt()?;
+                self.scalar(&format!("train/dcr{j}/u_orthogonality_error"), err.to_scalar::<f32>()? as f64);
+            }
+            if let Some(l) = ca.polar().lambdas()? {
+                for m in 0..l.dim(0)? {
+                    let mut spectrum: Vec<f32> = l.get(m)?.to_vec1()?;
+                    spectrum.sort_by(|a, b| b.total_cmp(a));
+                    let chart = rerun::BarChart::new(spectrum);
+                    self.rec.log(format!("train/dcr{j}/lambda_spectrum/mode{m}"), &chart).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+                }
+            }
+        }
+        Ok(())
     }
 
     fn depth(&self, path: &str, t: &candle_core::Tensor) -> candle_core::Result<()> {
@@ -45,6 +74,13 @@ impl TrainObserver for RerunTrainLog {
         self.scalar("train/grad_norm", line.grad_norm as f64);
     }
 
+    fn on_model(&mut self, step: usize, model: &chi_model::ChiTransformer) {
+        self.rec.set_time_sequence("step", step as i64);
+        if let Err(e) = self.layers(model) {
+            log::warn!("rerun: layer parameters at step {step}: {e}");
+        }
+    }
+
     fn on_validation(&mut self, step: usize, abs_rel: f64) {
         self.rec.set_time_sequence("step", step as i64);
         self.scalar("val/abs_rel", abs_rel);
@@ -61,6 +97,49 @@ impl TrainObserver for RerunTrainLog {
         })();
         if let Err(e) = logged {
             log::warn!("rerun: validation images at step {step}: {e}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+
+    use chi_rerun::rerun::log::{Chunk, LogMsg};
+    use chi_rerun::rerun::{RecordingStreamBuilder, StoreKind};
+
+    use super::*;
+
+    #[test]
+    fn training_log_has_every_promised_entity() {
+        let (rec, storage) = RecordingStreamBuilder::new("chi-train-test").memory().unwrap();
+        let mut log = RerunTrainLog::new(rec.clone());
+        let cfg = chi_model::presets::micro();
+        let (model, _) = chi_train::init::seeded_model(&cfg, 1, &candle_core::Device::Cpu).unwrap();
+        let terms = ["total", "photometric", "smoothness", "orthogonality", "lambda", "supervised"];
+        let line = LogLine { step: 3, terms: terms.iter().map(|t| (t.to_string(), 0.5)).collect(), lr: (1e-5, 1e-4), grad_norm: 2.0 };
+        log.on_step(&line);
+        log.on_model(3, &model);
+        log.on_validation(3, 0.25);
+        rec.flush_blocking().unwrap();
+        let paths: BTreeSet<String> = storage
+            .take()
+            .iter()
+            .filter_map(|m| match m {
+                LogMsg::ArrowMsg(id, msg) if id.kind() == StoreKind::Recording => Some(Chunk::from_arrow_msg(msg).unwrap()),
+                _ => None,
+            })
+            .map(|c| c.entity_path().to_string())
+            .collect();
+        let mut expected: Vec<String> = terms.iter().map(|t| format!("/train/loss/{t}")).collect();
+        expected.extend(["/train/lr/embed", "/train/lr/rest", "/train/grad_norm", "/val/abs_rel"].map(String::from));
+        for j in 0..model.dcr_blocks().len() {
+            for name in ["sigmoid_g", "abs_tau", "u_orthogonality_error", "lambda_spectrum/mode0", "lambda_spectrum/mode1"] {
+                expected.push(format!("/train/dcr{j}/{name}"));
+            }
+        }
+        for path in &expected {
+            assert!(paths.contains(path), "{path} missing from {paths:?}");
         }
     }
 }

@@ -101,6 +101,8 @@ pub trait TrainObserver {
     fn on_validation(&mut self, _step: usize, _abs_rel: f64) {}
     /// At validation time, the first validation batch and its prediction.
     fn on_prediction(&mut self, _step: usize, _batch: &Batch, _output: &chi_model::ChiOutput) {}
+    /// After every optimiser step, the model itself (e.g. to log per-layer parameters).
+    fn on_model(&mut self, _step: usize, _model: &ChiTransformer) {}
 }
 
 /// An observer that does nothing.
@@ -255,6 +257,7 @@ pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: 
         let line = train_step(&model, &mut opt, &batch, cfg, step, &checkpoint)?;
         state.step = step + 1;
         observer.on_step(&line);
+        observer.on_model(step, &model);
         let pairs = ((state.step - start_step) * cfg.data.batch_size) as f64 / start.elapsed().as_secs_f64().max(1e-9);
         progress.set_message(format!("loss {:.4} {:.2} pairs/s", line.terms[0].1, pairs));
         progress.inc(1);
