@@ -13,8 +13,21 @@ pub struct RerunTrainLog {
 }
 
 impl RerunTrainLog {
-    /// Logs to `rec`.
+    /// Logs to `rec`, first sending a blueprint: loss, learning-rate, gradient and validation
+    /// curves beside the per-layer parameters and the validation images.
     pub fn new(rec: RecordingStream) -> Self {
+        use rerun::blueprint::{Blueprint, Grid, Horizontal, Spatial2DView, TimeSeriesView};
+        let series = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin).into();
+        let image = |name: &str| Spatial2DView::new(name).with_origin(format!("/val/prediction/{name}")).into();
+        let blueprint = Blueprint::new(Horizontal::new([
+            Grid::new([series("losses", "/train/loss"), series("learning rates", "/train/lr"), series("gradient norm", "/train/grad_norm"), series("validation AbsRel", "/val"), series("DCR layers", "/train")])
+                .with_grid_columns(2)
+                .into(),
+            Grid::new([image("depth"), image("ground_truth"), image("abs_rel_error"), image("heat")]).with_grid_columns(2).into(),
+        ]));
+        if let Err(e) = chi_rerun::send_blueprint(&rec, blueprint) {
+            log::warn!("rerun: training blueprint: {e}");
+        }
         Self { rec }
     }
 
@@ -122,8 +135,9 @@ mod tests {
         log.on_model(3, &model);
         log.on_validation(3, 0.25);
         rec.flush_blocking().unwrap();
-        let paths: BTreeSet<String> = storage
-            .take()
+        let msgs = storage.take();
+        assert!(msgs.iter().any(|m| matches!(m, LogMsg::ArrowMsg(id, _) if id.kind() == StoreKind::Blueprint)), "a blueprint was sent");
+        let paths: BTreeSet<String> = msgs
             .iter()
             .filter_map(|m| match m {
                 LogMsg::ArrowMsg(id, msg) if id.kind() == StoreKind::Recording => Some(Chunk::from_arrow_msg(msg).unwrap()),
