@@ -65,12 +65,6 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
         intro.grid.0,
         intro.grid.1
     );
-    if let Some(path) = saved {
-        println!(
-            "wrote {}; open it with: rerun {}",
-            path.display(),
-            path.display()
-        );
-    }
+    crate::recording::report_saved(saved);
     Ok(())
 }

@@ -8,6 +8,7 @@ mod infer_cmd;
 mod inspect_cmd;
 mod model_cmd;
 mod progress;
+mod recording;
 mod render_cmd;
 mod scene_cmd;
 mod train_cmd;

@@ -62,8 +62,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(v) = report.val_abs_rel {
         println!("validation AbsRel {v:.4}");
     }
-    if let Some(p) = saved {
-        println!("recording {} (open with `rerun {}`)", p.display(), p.display());
-    }
+    crate::recording::report_saved(saved);
     Ok(())
 }

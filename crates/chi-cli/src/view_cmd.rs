@@ -70,12 +70,6 @@ pub fn run(args: ViewArgs) -> anyhow::Result<()> {
         "logged {frames} frames in {secs:.2} s ({:.1} ms per frame)",
         1e3 * secs / frames.max(1) as f64
     );
-    if let Some(path) = saved {
-        println!(
-            "wrote {}; open it with: rerun {}",
-            path.display(),
-            path.display()
-        );
-    }
+    crate::recording::report_saved(saved);
     Ok(())
 }
