@@ -37,7 +37,11 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     let config = BenchConfig {
         repetitions: args.repetitions,
         threads: rayon::current_num_threads(),
-        memory_triangles: if args.no_memory { None } else { defaults.memory_triangles },
+        memory_triangles: if args.no_memory {
+            None
+        } else {
+            defaults.memory_triangles
+        },
         dump_rays: args.dump_rays,
         embree: args.embree,
         ..defaults

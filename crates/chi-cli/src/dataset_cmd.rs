@@ -44,14 +44,27 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                     data.read_view(frame, view)?;
                 }
             }
-            println!("{}: {} frames, all present and readable", args.dir.display(), data.manifest.frames.len());
+            println!(
+                "{}: {} frames, all present and readable",
+                args.dir.display(),
+                data.manifest.frames.len()
+            );
             Ok(())
         }
         DatasetCommand::Merge(args) => {
             let report = chi_dataset::merge(&args.inputs, &args.out)?;
-            println!("{}: copied {} frames, {} already present", args.out.display(), report.copied, report.already_present);
+            println!(
+                "{}: copied {} frames, {} already present",
+                args.out.display(),
+                report.copied,
+                report.already_present
+            );
             if !report.missing.is_empty() {
-                bail!("{} frames are in no input (first: {}); render the missing shards", report.missing.len(), report.missing[0]);
+                bail!(
+                    "{} frames are in no input (first: {}); render the missing shards",
+                    report.missing.len(),
+                    report.missing[0]
+                );
             }
             Ok(())
         }

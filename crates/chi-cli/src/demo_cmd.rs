@@ -32,10 +32,25 @@ pub struct DemoArgs {
     with_pinhole: bool,
 }
 
-fn render(scene: PathBuf, out: PathBuf, camera: CameraKind, size: Size, frames: usize, seed: u64) -> anyhow::Result<()> {
+fn render(
+    scene: PathBuf,
+    out: PathBuf,
+    camera: CameraKind,
+    size: Size,
+    frames: usize,
+    seed: u64,
+) -> anyhow::Result<()> {
     render_cmd::run(RenderArgs {
         scene,
-        rig: RigArgs { camera, size, fov: 190.0, hfov: 90.0, intrinsics: None, distortion: None, baseline: 0.12 },
+        rig: RigArgs {
+            camera,
+            size,
+            fov: 190.0,
+            hfov: 90.0,
+            intrinsics: None,
+            distortion: None,
+            baseline: 0.12,
+        },
         frames,
         spp: 4,
         seed,
@@ -59,16 +74,47 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         chi_scenegen::write_glb(&SceneParams::new(SceneKind::Room, 2), &test_scene)?;
     }
     let fisheye = Size(128, 128);
-    render(args.scene.clone(), args.out.join("fisheye-train"), CameraKind::Fisheye, fisheye, args.frames, 7)?;
-    render(test_scene, args.out.join("fisheye-test"), CameraKind::Fisheye, fisheye, args.frames.div_ceil(4), 8)?;
+    render(
+        args.scene.clone(),
+        args.out.join("fisheye-train"),
+        CameraKind::Fisheye,
+        fisheye,
+        args.frames,
+        7,
+    )?;
+    render(
+        test_scene,
+        args.out.join("fisheye-test"),
+        CameraKind::Fisheye,
+        fisheye,
+        args.frames.div_ceil(4),
+        8,
+    )?;
     if args.with_pinhole {
-        render(args.scene.clone(), args.out.join("pinhole"), CameraKind::Pinhole, Size(416, 128), args.frames, 7)?;
+        render(
+            args.scene.clone(),
+            args.out.join("pinhole"),
+            CameraKind::Pinhole,
+            Size(416, 128),
+            args.frames,
+            7,
+        )?;
     }
     let cfg = chi_train::config::TrainConfig::load(&args.config)?;
     let resume = cfg.run_dir().join("last").is_dir();
-    train_cmd::run(train_cmd::TrainArgs { config: Some(args.config.clone()), resume: resume.then(|| cfg.run_dir()), rerun: RerunTarget::Save(None) })?;
+    train_cmd::run(train_cmd::TrainArgs {
+        config: Some(args.config.clone()),
+        resume: resume.then(|| cfg.run_dir()),
+        rerun: RerunTarget::Save(None),
+    })?;
     let checkpoint = cfg.run_dir().join("best");
-    eval_cmd::run(eval_cmd::EvalArgs { checkpoint: checkpoint.clone(), data: args.out.join("fisheye-test"), cap: 80.0, out: None, batch: 1 })?;
+    eval_cmd::run(eval_cmd::EvalArgs {
+        checkpoint: checkpoint.clone(),
+        data: args.out.join("fisheye-test"),
+        cap: 80.0,
+        out: None,
+        batch: 1,
+    })?;
     println!(
         "datasets in {}; checkpoint {}; metrics in {}/eval-fisheye-test/eval.md; training curves in {}/recording.rrd (`rerun` opens it)",
         args.out.display(),

@@ -29,14 +29,24 @@ pub struct EvalArgs {
 
 /// Runs `chi eval`: prints the markdown table and writes eval.json and eval.md atomically.
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let cfg = EvalConfig { cap: args.cap, batch_size: args.batch, ..EvalConfig::default() };
-    let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &cfg.device).with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
+    let cfg = EvalConfig {
+        cap: args.cap,
+        batch_size: args.batch,
+        ..EvalConfig::default()
+    };
+    let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &cfg.device)
+        .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let data = StereoData::open(std::slice::from_ref(&args.data))?;
     let out = match args.out {
         Some(out) => out,
         None => {
-            let full = args.data.canonicalize().with_context(|| format!("dataset folder {}", args.data.display()))?;
-            let name = full.file_name().map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
+            let full = args
+                .data
+                .canonicalize()
+                .with_context(|| format!("dataset folder {}", args.data.display()))?;
+            let name = full
+                .file_name()
+                .map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
             args.checkpoint.join(format!("eval-{name}"))
         }
     };
@@ -45,6 +55,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     report.write(&out)?;
     println!("{}", report.to_markdown());
-    println!("wrote {} and {} (error maps in {})", out.join("eval.json").display(), out.join("eval.md").display(), out.join("errors").display());
+    println!(
+        "wrote {} and {} (error maps in {})",
+        out.join("eval.json").display(),
+        out.join("eval.md").display(),
+        out.join("errors").display()
+    );
     Ok(())
 }

@@ -37,15 +37,22 @@ pub struct InferArgs {
 /// Runs `chi infer`.
 pub fn run(args: InferArgs) -> anyhow::Result<()> {
     let device = default_device();
-    let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &device).with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
-    let range = ColorRange { near: args.near, far: args.far };
+    let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &device)
+        .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
+    let range = ColorRange {
+        near: args.near,
+        far: args.far,
+    };
     match (args.left, args.right, args.data) {
         (_, _, Some(data)) => {
             let data = StereoData::open(&[data])?;
             let bar = crate::progress::bar("infer");
             let frames = infer_dataset(&model, &data, &args.out, range, &device, &bar)?;
             bar.finish_and_clear();
-            println!("wrote depth EXR and PNG of {frames} frames into {}", args.out.display());
+            println!(
+                "wrote depth EXR and PNG of {frames} frames into {}",
+                args.out.display()
+            );
         }
         (Some(left), Some(right), None) => {
             let png = infer_pair(&model, &left, &right, &args.out, range, &device)?;

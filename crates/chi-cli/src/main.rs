@@ -61,10 +61,11 @@ enum Command {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    if let Some(n) = cli.threads {
-        anyhow::ensure!(n > 0, "--threads must be at least 1");
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global()?;
+    if cli.threads == Some(0) {
+        anyhow::bail!("--threads must be at least 1");
     }
+    // Candle's kernels and rayon's global pool (rendering) both take this count.
+    chi_model::runtime::pin_threads(cli.threads);
     match cli.command {
         Command::Render(args) => render_cmd::run(args),
         Command::Scene(cmd) => scene_cmd::run(cmd),

@@ -27,6 +27,10 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
     let ModelCommand::Info(args) = cmd;
     let config = chi_model::presets::preset(&args.preset)?;
     let size = args.size.map(|Size(w, h)| [h as usize, w as usize]);
-    println!("preset {}\n{}", args.preset, chi_model::info::ModelInfo::new(&config, size)?);
+    println!(
+        "preset {}\n{}",
+        args.preset,
+        chi_model::info::ModelInfo::new(&config, size)?
+    );
     Ok(())
 }

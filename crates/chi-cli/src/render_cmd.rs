@@ -35,8 +35,17 @@ pub enum PoseKind {
 
 /// Parses exactly `N` comma-separated numbers, e.g. "0,1.6,3".
 pub fn floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
-    let values: Vec<f64> = s.split(',').map(|v| v.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
-    values.try_into().map_err(|v: Vec<f64>| format!("{s:?} has {} numbers, {N} expected (comma-separated)", v.len()))
+    let values: Vec<f64> = s
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{s:?}: {e}"))?;
+    values.try_into().map_err(|v: Vec<f64>| {
+        format!(
+            "{s:?} has {} numbers, {N} expected (comma-separated)",
+            v.len()
+        )
+    })
 }
 
 /// Image size "WIDTHxHEIGHT".
@@ -48,7 +57,10 @@ impl std::str::FromStr for Size {
     fn from_str(s: &str) -> Result<Self, String> {
         let bad = || format!("size {s:?} must be WIDTHxHEIGHT, e.g. 320x320");
         let (w, h) = s.split_once('x').ok_or_else(bad)?;
-        Ok(Size(w.parse().map_err(|_| bad())?, h.parse().map_err(|_| bad())?))
+        Ok(Size(
+            w.parse().map_err(|_| bad())?,
+            h.parse().map_err(|_| bad())?,
+        ))
     }
 }
 
@@ -82,7 +94,9 @@ impl RigArgs {
     /// Builds the rig, checking that the flags fit the model.
     pub fn rig(&self) -> anyhow::Result<StereoRig> {
         let Size(w, h) = self.size;
-        let intrinsics = self.intrinsics.map(|[fx, fy, cx, cy]| Intrinsics { fx, fy, cx, cy });
+        let intrinsics = self
+            .intrinsics
+            .map(|[fx, fy, cx, cy]| Intrinsics { fx, fy, cx, cy });
         let camera = match (self.camera, intrinsics) {
             (CameraKind::Pinhole, Some(k)) => Camera::pinhole(w, h, k)?,
             (CameraKind::Pinhole, None) => Camera::pinhole_hfov(w, h, self.hfov)?,
@@ -98,9 +112,15 @@ impl RigArgs {
             bail!("--distortion applies to --camera kannala-brandt only");
         }
         if !(self.baseline.is_finite() && self.baseline > 0.0) {
-            bail!("--baseline must be a positive number of metres, got {}", self.baseline);
+            bail!(
+                "--baseline must be a positive number of metres, got {}",
+                self.baseline
+            );
         }
-        Ok(StereoRig { camera, baseline: self.baseline })
+        Ok(StereoRig {
+            camera,
+            baseline: self.baseline,
+        })
     }
 }
 
@@ -162,11 +182,22 @@ impl RenderArgs {
             bail!("--look-at needs --pose look-at");
         }
         let poses = match self.pose {
-            PoseKind::Random => PoseSource::Random { clearance: self.clearance, max_pitch_deg: self.max_pitch, max_roll_deg: self.max_roll },
-            PoseKind::Camera => PoseSource::CameraNode { name: self.camera_node.clone() },
+            PoseKind::Random => PoseSource::Random {
+                clearance: self.clearance,
+                max_pitch_deg: self.max_pitch,
+                max_roll_deg: self.max_roll,
+            },
+            PoseKind::Camera => PoseSource::CameraNode {
+                name: self.camera_node.clone(),
+            },
             PoseKind::LookAt => {
-                let v = self.look_at.context("--pose look-at needs --look-at ex,ey,ez,tx,ty,tz")?;
-                PoseSource::LookAt { eye: [v[0], v[1], v[2]], target: [v[3], v[4], v[5]] }
+                let v = self
+                    .look_at
+                    .context("--pose look-at needs --look-at ex,ey,ez,tx,ty,tz")?;
+                PoseSource::LookAt {
+                    eye: [v[0], v[1], v[2]],
+                    target: [v[3], v[4], v[5]],
+                }
             }
         };
         let mut lighting = Lighting::default();
@@ -177,7 +208,10 @@ impl RenderArgs {
             scene: self.scene.clone(),
             rig: self.rig.rig()?,
             frames: self.frames,
-            sampling: Sampling { spp: self.spp, seed: self.seed },
+            sampling: Sampling {
+                spp: self.spp,
+                seed: self.seed,
+            },
             lighting,
             poses,
             out: self.out.clone(),

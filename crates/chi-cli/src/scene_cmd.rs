@@ -33,9 +33,19 @@ pub struct GenArgs {
 /// Runs a scene subcommand.
 pub fn run(cmd: SceneCommand) -> anyhow::Result<()> {
     let SceneCommand::Gen(args) = cmd;
-    let params = SceneParams { kind: args.kind, seed: args.seed, detail: args.triangles.map_or(Detail::Standard, Detail::Triangles) };
-    chi_scenegen::write_glb(&params, &args.out).with_context(|| format!("generating {} scene {}", args.kind, args.out.display()))?;
+    let params = SceneParams {
+        kind: args.kind,
+        seed: args.seed,
+        detail: args.triangles.map_or(Detail::Standard, Detail::Triangles),
+    };
+    chi_scenegen::write_glb(&params, &args.out)
+        .with_context(|| format!("generating {} scene {}", args.kind, args.out.display()))?;
     let scene = chi_scene::load(&args.out)?;
-    println!("wrote {} ({} triangles, {} textures)", args.out.display(), scene.triangles.len(), scene.textures.len());
+    println!(
+        "wrote {} ({} triangles, {} textures)",
+        args.out.display(),
+        scene.triangles.len(),
+        scene.textures.len()
+    );
     Ok(())
 }

@@ -37,13 +37,25 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     chi_model::runtime::tune_allocator();
     if let Some(run) = &args.resume {
         if run != &cfg.run_dir() {
-            bail!("--resume {} is not the run folder of {} ({})", run.display(), path.display(), cfg.run_dir().display());
+            bail!(
+                "--resume {} is not the run folder of {} ({})",
+                run.display(),
+                path.display(),
+                cfg.run_dir().display()
+            );
         }
     }
-    let suffix = if args.resume.is_some() { "-resumed" } else { "" };
+    let suffix = if args.resume.is_some() {
+        "-resumed"
+    } else {
+        ""
+    };
     let recording = args
         .rerun
-        .open("chi-train", &cfg.run_dir().join(format!("recording{suffix}.rrd")))
+        .open(
+            "chi-train",
+            &cfg.run_dir().join(format!("recording{suffix}.rrd")),
+        )
         .context("opening the Rerun recording")?;
     let mut observer = RerunTrainLog::new(recording.stream.clone());
     let bar = progress::bar("train");

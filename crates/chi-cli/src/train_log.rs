@@ -17,13 +17,31 @@ impl RerunTrainLog {
     /// curves beside the per-layer parameters and the validation images.
     pub fn new(rec: RecordingStream) -> Self {
         use rerun::blueprint::{Blueprint, Grid, Horizontal, Spatial2DView, TimeSeriesView};
-        let series = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin).into();
-        let image = |name: &str| Spatial2DView::new(name).with_origin(format!("/val/prediction/{name}")).into();
+        let series =
+            |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin).into();
+        let image = |name: &str| {
+            Spatial2DView::new(name)
+                .with_origin(format!("/val/prediction/{name}"))
+                .into()
+        };
         let blueprint = Blueprint::new(Horizontal::new([
-            Grid::new([series("losses", "/train/loss"), series("learning rates", "/train/lr"), series("gradient norm", "/train/grad_norm"), series("validation AbsRel", "/val"), series("DCR layers", "/train")])
-                .with_grid_columns(2)
-                .into(),
-            Grid::new([image("depth"), image("ground_truth"), image("abs_rel_error"), image("heat")]).with_grid_columns(2).into(),
+            Grid::new([
+                series("losses", "/train/loss"),
+                series("learning rates", "/train/lr"),
+                series("gradient norm", "/train/grad_norm"),
+                series("validation AbsRel", "/val"),
+                series("DCR layers", "/train"),
+            ])
+            .with_grid_columns(2)
+            .into(),
+            Grid::new([
+                image("depth"),
+                image("ground_truth"),
+                image("abs_rel_error"),
+                image("heat"),
+            ])
+            .with_grid_columns(2)
+            .into(),
         ]));
         if let Err(e) = chi_rerun::send_blueprint(&rec, blueprint) {
             log::warn!("rerun: training blueprint: {e}");
@@ -39,9 +57,13 @@ impl RerunTrainLog {
 
     /// Per-layer GPCA and polarized-attention parameters of `model`.
     fn layers(&self, model: &chi_model::ChiTransformer) -> candle_core::Result<()> {
-        let first = |t: candle_core::Tensor| -> candle_core::Result<f64> { Ok(t.flatten_all()?.to_vec1::<f32>()?[0] as f64) };
+        let first = |t: candle_core::Tensor| -> candle_core::Result<f64> {
+            Ok(t.flatten_all()?.to_vec1::<f32>()?[0] as f64)
+        };
         for (j, block) in model.dcr_blocks().iter().enumerate() {
-            let Some(ca) = block.ca.as_ref() else { continue };
+            let Some(ca) = block.ca.as_ref() else {
+                continue;
+            };
             if let Some(g) = ca.gpca().gate()? {
                 self.scalar(&format!("train/dcr{j}/sigmoid_g"), first(g)?);
             }
@@ -50,15 +72,24 @@ impl RerunTrainLog {
             }
             if let Some(u) = ca.polar().u() {
                 let d = u.dim(0)?;
-                let err = (u.t()?.matmul(u)? - candle_core::Tensor::eye(d, u.dtype(), u.device())?)?.sqr()?.sum_all()?.sqrt()?;
-                self.scalar(&format!("train/dcr{j}/u_orthogonality_error"), err.to_scalar::<f32>()? as f64);
+                let err = (u.t()?.matmul(u)?
+                    - candle_core::Tensor::eye(d, u.dtype(), u.device())?)?
+                .sqr()?
+                .sum_all()?
+                .sqrt()?;
+                self.scalar(
+                    &format!("train/dcr{j}/u_orthogonality_error"),
+                    err.to_scalar::<f32>()? as f64,
+                );
             }
             if let Some(l) = ca.polar().lambdas()? {
                 for m in 0..l.dim(0)? {
                     let mut spectrum: Vec<f32> = l.get(m)?.to_vec1()?;
                     spectrum.sort_by(|a, b| b.total_cmp(a));
                     let chart = rerun::BarChart::new(spectrum);
-                    self.rec.log(format!("train/dcr{j}/lambda_spectrum/mode{m}"), &chart).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+                    self.rec
+                        .log(format!("train/dcr{j}/lambda_spectrum/mode{m}"), &chart)
+                        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
                 }
             }
         }
@@ -69,10 +100,16 @@ impl RerunTrainLog {
         let (_, _, h, w) = t.dims4()?;
         let values: Vec<f32> = t.narrow(0, 0, 1)?.flatten_all()?.to_vec1()?;
         let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let image = rerun::DepthImage::from_data_type_and_bytes(bytes, [w as u32, h as u32], rerun::ChannelDatatype::F32)
-            .with_meter(1.0)
-            .with_colormap(rerun::components::Colormap::Turbo);
-        self.rec.log(path, &image).map_err(|e| candle_core::Error::Msg(e.to_string()))
+        let image = rerun::DepthImage::from_data_type_and_bytes(
+            bytes,
+            [w as u32, h as u32],
+            rerun::ChannelDatatype::F32,
+        )
+        .with_meter(1.0)
+        .with_colormap(rerun::components::Colormap::Turbo);
+        self.rec
+            .log(path, &image)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))
     }
 }
 
@@ -104,7 +141,9 @@ impl TrainObserver for RerunTrainLog {
         let logged = (|| -> candle_core::Result<()> {
             self.depth("val/prediction/depth", &output.master_depth)?;
             self.depth("val/prediction/ground_truth", &batch.gt_depth)?;
-            let err = ((&output.master_depth - &batch.gt_depth)?.abs()? / batch.gt_depth.clamp(1e-3, f32::INFINITY as f64)?)?.mul(&batch.gt_valid)?;
+            let err = ((&output.master_depth - &batch.gt_depth)?.abs()?
+                / batch.gt_depth.clamp(1e-3, f32::INFINITY as f64)?)?
+            .mul(&batch.gt_valid)?;
             self.depth("val/prediction/abs_rel_error", &err)?;
             self.depth("val/prediction/heat", &output.last_heat)
         })();
@@ -125,30 +164,64 @@ mod tests {
 
     #[test]
     fn training_log_has_every_promised_entity() {
-        let (rec, storage) = RecordingStreamBuilder::new("chi-train-test").memory().unwrap();
+        let (rec, storage) = RecordingStreamBuilder::new("chi-train-test")
+            .memory()
+            .unwrap();
         let mut log = RerunTrainLog::new(rec.clone());
         let cfg = chi_model::presets::micro();
         let (model, _) = chi_train::init::seeded_model(&cfg, 1, &candle_core::Device::Cpu).unwrap();
-        let terms = ["total", "photometric", "smoothness", "orthogonality", "lambda", "supervised"];
-        let line = LogLine { step: 3, terms: terms.iter().map(|t| (t.to_string(), 0.5)).collect(), lr: (1e-5, 1e-4), grad_norm: 2.0 };
+        let terms = [
+            "total",
+            "photometric",
+            "smoothness",
+            "orthogonality",
+            "lambda",
+            "supervised",
+        ];
+        let line = LogLine {
+            step: 3,
+            terms: terms.iter().map(|t| (t.to_string(), 0.5)).collect(),
+            lr: (1e-5, 1e-4),
+            grad_norm: 2.0,
+        };
         log.on_step(&line);
         log.on_model(3, &model);
         log.on_validation(3, 0.25);
         rec.flush_blocking().unwrap();
         let msgs = storage.take();
-        assert!(msgs.iter().any(|m| matches!(m, LogMsg::ArrowMsg(id, _) if id.kind() == StoreKind::Blueprint)), "a blueprint was sent");
+        assert!(
+            msgs.iter()
+                .any(|m| matches!(m, LogMsg::ArrowMsg(id, _) if id.kind() == StoreKind::Blueprint)),
+            "a blueprint was sent"
+        );
         let paths: BTreeSet<String> = msgs
             .iter()
             .filter_map(|m| match m {
-                LogMsg::ArrowMsg(id, msg) if id.kind() == StoreKind::Recording => Some(Chunk::from_arrow_msg(msg).unwrap()),
+                LogMsg::ArrowMsg(id, msg) if id.kind() == StoreKind::Recording => {
+                    Some(Chunk::from_arrow_msg(msg).unwrap())
+                }
                 _ => None,
             })
             .map(|c| c.entity_path().to_string())
             .collect();
         let mut expected: Vec<String> = terms.iter().map(|t| format!("/train/loss/{t}")).collect();
-        expected.extend(["/train/lr/embed", "/train/lr/rest", "/train/grad_norm", "/val/abs_rel"].map(String::from));
+        expected.extend(
+            [
+                "/train/lr/embed",
+                "/train/lr/rest",
+                "/train/grad_norm",
+                "/val/abs_rel",
+            ]
+            .map(String::from),
+        );
         for j in 0..model.dcr_blocks().len() {
-            for name in ["sigmoid_g", "abs_tau", "u_orthogonality_error", "lambda_spectrum/mode0", "lambda_spectrum/mode1"] {
+            for name in [
+                "sigmoid_g",
+                "abs_tau",
+                "u_orthogonality_error",
+                "lambda_spectrum/mode0",
+                "lambda_spectrum/mode1",
+            ] {
                 expected.push(format!("/train/dcr{j}/{name}"));
             }
         }

@@ -12,7 +12,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
     tmp.push(".tmp");
     let tmp = std::path::PathBuf::from(tmp);
     let mut file = std::fs::File::create(&tmp).map_err(DatasetError::io(&tmp))?;
-    file.write_all(bytes).and_then(|_| file.sync_all()).map_err(DatasetError::io(&tmp))?;
+    file.write_all(bytes)
+        .and_then(|_| file.sync_all())
+        .map_err(DatasetError::io(&tmp))?;
     std::fs::rename(&tmp, path).map_err(DatasetError::io(path))
 }
 

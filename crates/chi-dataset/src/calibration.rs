@@ -58,7 +58,10 @@ mod tests {
 
     #[test]
     fn fisheye_rig_has_zero_distortion_and_negative_baseline_translation() {
-        let rig = StereoRig { camera: Camera::equidistant_fov(320, 320, 190.0).unwrap(), baseline: 0.12 };
+        let rig = StereoRig {
+            camera: Camera::equidistant_fov(320, 320, 190.0).unwrap(),
+            baseline: 0.12,
+        };
         let c = Calibration::of(&rig);
         assert_eq!(c.opencv_model, "fisheye");
         assert_eq!(c.d1, vec![0.0; 4]);

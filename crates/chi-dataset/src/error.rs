@@ -30,7 +30,9 @@ pub enum DatasetError {
         problem: String,
     },
     /// The manifest is of another format or version.
-    #[error("{path}: format {found:?} version {version} is not {expected:?} version {expected_version}")]
+    #[error(
+        "{path}: format {found:?} version {version} is not {expected:?} version {expected_version}"
+    )]
     Format {
         /// The manifest.
         path: PathBuf,

@@ -9,20 +9,44 @@ use std::path::Path;
 use crate::{write_atomic, DatasetError};
 
 fn image_error(path: &Path, problem: impl ToString) -> DatasetError {
-    DatasetError::Image { path: path.into(), problem: problem.to_string() }
+    DatasetError::Image {
+        path: path.into(),
+        problem: problem.to_string(),
+    }
 }
 
-fn check_len(path: &Path, len: usize, width: u32, height: u32, channels: usize) -> Result<(), DatasetError> {
+fn check_len(
+    path: &Path,
+    len: usize,
+    width: u32,
+    height: u32,
+    channels: usize,
+) -> Result<(), DatasetError> {
     if len != width as usize * height as usize * channels {
-        return Err(image_error(path, format!("{len} values for a {width}x{height}x{channels} image")));
+        return Err(image_error(
+            path,
+            format!("{len} values for a {width}x{height}x{channels} image"),
+        ));
     }
     Ok(())
 }
 
-fn write_png(path: &Path, bytes: &[u8], width: u32, height: u32, color: image::ExtendedColorType) -> Result<(), DatasetError> {
+fn write_png(
+    path: &Path,
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+    color: image::ExtendedColorType,
+) -> Result<(), DatasetError> {
     let mut buf = Vec::new();
-    image::ImageEncoder::write_image(image::codecs::png::PngEncoder::new(&mut buf), bytes, width, height, color)
-        .map_err(|e| image_error(path, e))?;
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut buf),
+        bytes,
+        width,
+        height,
+        color,
+    )
+    .map_err(|e| image_error(path, e))?;
     write_atomic(path, &buf)
 }
 
@@ -33,14 +57,20 @@ pub fn write_png_rgb(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result
 }
 
 /// Writes 8-bit grey pixels as PNG, atomically.
-pub fn write_png_gray(path: &Path, gray: &[u8], width: u32, height: u32) -> Result<(), DatasetError> {
+pub fn write_png_gray(
+    path: &Path,
+    gray: &[u8],
+    width: u32,
+    height: u32,
+) -> Result<(), DatasetError> {
     check_len(path, gray.len(), width, height, 1)?;
     write_png(path, gray, width, height, image::ExtendedColorType::L8)
 }
 
 fn open_png(path: &Path) -> Result<image::DynamicImage, DatasetError> {
     let bytes = std::fs::read(path).map_err(DatasetError::io(path))?;
-    image::load_from_memory_with_format(&bytes, image::ImageFormat::Png).map_err(|e| image_error(path, e))
+    image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+        .map_err(|e| image_error(path, e))
 }
 
 /// Reads a PNG as 8-bit RGB: (pixels, width, height).
@@ -64,12 +94,20 @@ pub fn write_exr(path: &Path, values: &[f32], width: u32, height: u32) -> Result
     let channel = AnyChannel::new("Y", FlatSamples::F32(values.to_vec()));
     let layer = Layer::new(
         (width as usize, height as usize),
-        LayerAttributes::named(path.file_stem().and_then(|s| s.to_str()).unwrap_or("values")),
+        LayerAttributes::named(
+            path.file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("values"),
+        ),
         Encoding::SMALL_LOSSLESS,
         AnyChannels::sort(vec![channel].into()),
     );
     let mut buf = Cursor::new(Vec::new());
-    Image::from_layer(layer).write().non_parallel().to_buffered(&mut buf).map_err(|e| image_error(path, e))?;
+    Image::from_layer(layer)
+        .write()
+        .non_parallel()
+        .to_buffered(&mut buf)
+        .map_err(|e| image_error(path, e))?;
     write_atomic(path, buf.get_ref())
 }
 
@@ -113,7 +151,9 @@ mod tests {
         assert_eq!(read_png_rgb(&p).unwrap(), (rgb, 4, 3));
         let err = write_exr(&p, &[1.0; 5], 4, 3).unwrap_err().to_string();
         assert!(err.contains("5 values for a 4x3x1 image"), "{err}");
-        let err = read_exr(&dir.path().join("rgb.png")).unwrap_err().to_string();
+        let err = read_exr(&dir.path().join("rgb.png"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("rgb.png"), "{err}");
     }
 }

@@ -18,7 +18,9 @@ pub use atomic::write_atomic;
 pub use calibration::Calibration;
 pub use error::DatasetError;
 pub use images::{read_exr, read_png_gray, read_png_rgb, write_exr, write_png_gray, write_png_rgb};
-pub use manifest::{FrameInfo, Manifest, RenderInfo, SceneInfo, ToolInfo, ViewPose, FORMAT_NAME, FORMAT_VERSION};
+pub use manifest::{
+    FrameInfo, Manifest, RenderInfo, SceneInfo, ToolInfo, ViewPose, FORMAT_NAME, FORMAT_VERSION,
+};
 pub use merge::{merge, MergeReport};
 pub use reader::Dataset;
 pub use writer::DatasetWriter;

@@ -148,14 +148,24 @@ impl Manifest {
                 rig_to_world: to_rows(pose),
                 views: View::BOTH
                     .iter()
-                    .map(|&v| (v.name().to_string(), ViewPose { camera_to_world: to_rows(rig.view_to_world(pose, v)) }))
+                    .map(|&v| {
+                        (
+                            v.name().to_string(),
+                            ViewPose {
+                                camera_to_world: to_rows(rig.view_to_world(pose, v)),
+                            },
+                        )
+                    })
                     .collect(),
             })
             .collect();
         Self {
             format: FORMAT_NAME.into(),
             format_version: FORMAT_VERSION,
-            tool: ToolInfo { name: "chi".into(), version: env!("CARGO_PKG_VERSION").into() },
+            tool: ToolInfo {
+                name: "chi".into(),
+                version: env!("CARGO_PKG_VERSION").into(),
+            },
             scene,
             fov_deg: rig.camera.fov_deg(),
             rig,

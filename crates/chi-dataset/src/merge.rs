@@ -33,21 +33,38 @@ fn copy_dir(from: &Path, to: &Path) -> Result<(), DatasetError> {
 /// Copies every frame of every input into `out`. All inputs must hold the same manifest (the
 /// first difference is reported with the input's path). Each frame is published atomically.
 pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<MergeReport, DatasetError> {
-    let datasets = inputs.iter().map(Dataset::open).collect::<Result<Vec<_>, _>>()?;
+    let datasets = inputs
+        .iter()
+        .map(Dataset::open)
+        .collect::<Result<Vec<_>, _>>()?;
     let Some(first) = datasets.first() else {
-        return Err(DatasetError::Io { path: out.into(), source: std::io::Error::new(std::io::ErrorKind::InvalidInput, "no input datasets to merge") });
+        return Err(DatasetError::Io {
+            path: out.into(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "no input datasets to merge",
+            ),
+        });
     };
     for d in &datasets[1..] {
         ensure_same(&d.dir.join("dataset.json"), &d.manifest, &first.manifest)?;
     }
     let writer = DatasetWriter::create_or_resume(out, first.manifest.clone())?;
-    let mut report = MergeReport { copied: 0, already_present: 0, missing: Vec::new() };
+    let mut report = MergeReport {
+        copied: 0,
+        already_present: 0,
+        missing: Vec::new(),
+    };
     for frame in &first.manifest.frames {
         if writer.is_done(frame) {
             report.already_present += 1;
             continue;
         }
-        let Some(source) = datasets.iter().map(|d| d.dir.join("frames").join(&frame.id)).find(|p| p.is_dir()) else {
+        let Some(source) = datasets
+            .iter()
+            .map(|d| d.dir.join("frames").join(&frame.id))
+            .find(|p| p.is_dir())
+        else {
             report.missing.push(frame.id.clone());
             continue;
         };

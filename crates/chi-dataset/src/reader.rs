@@ -9,12 +9,28 @@ use crate::{images, DatasetError, FrameInfo, Manifest, ViewData, FORMAT_NAME, FO
 /// Reads and checks `dataset.json`: format name and version first, then every field.
 pub(crate) fn read_manifest(path: &Path) -> Result<Manifest, DatasetError> {
     let bytes = std::fs::read(path).map_err(DatasetError::io(path))?;
-    let json_error = |source| DatasetError::Json { path: path.into(), source };
+    let json_error = |source| DatasetError::Json {
+        path: path.into(),
+        source,
+    };
     let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(json_error)?;
-    let format = value.get("format").and_then(|f| f.as_str()).unwrap_or_default().to_string();
-    let version = value.get("format_version").and_then(|v| v.as_u64()).unwrap_or(0) as u32;
+    let format = value
+        .get("format")
+        .and_then(|f| f.as_str())
+        .unwrap_or_default()
+        .to_string();
+    let version = value
+        .get("format_version")
+        .and_then(|v| v.as_u64())
+        .unwrap_or(0) as u32;
     if format != FORMAT_NAME || version != FORMAT_VERSION {
-        return Err(DatasetError::Format { path: path.into(), found: format, version, expected: FORMAT_NAME, expected_version: FORMAT_VERSION });
+        return Err(DatasetError::Format {
+            path: path.into(),
+            found: format,
+            version,
+            expected: FORMAT_NAME,
+            expected_version: FORMAT_VERSION,
+        });
     }
     serde_json::from_slice(&bytes).map_err(json_error)
 }
@@ -33,7 +49,10 @@ impl Dataset {
     pub fn open(dir: impl AsRef<Path>) -> Result<Self, DatasetError> {
         let dir = dir.as_ref();
         let manifest = read_manifest(&dir.join("dataset.json"))?;
-        Ok(Self { dir: dir.into(), manifest })
+        Ok(Self {
+            dir: dir.into(),
+            manifest,
+        })
     }
 
     /// Folder of one view of a frame.
@@ -43,14 +62,22 @@ impl Dataset {
 
     /// Frames whose folder is absent (not yet rendered, or in another shard).
     pub fn missing_frames(&self) -> Vec<&FrameInfo> {
-        self.manifest.frames.iter().filter(|f| !self.dir.join("frames").join(&f.id).is_dir()).collect()
+        self.manifest
+            .frames
+            .iter()
+            .filter(|f| !self.dir.join("frames").join(&f.id).is_dir())
+            .collect()
     }
 
     /// Fails naming the first frame whose folder is missing.
     pub fn check_complete(&self) -> Result<(), DatasetError> {
         match self.missing_frames().first() {
             None => Ok(()),
-            Some(f) => Err(DatasetError::MissingFrame { path: self.dir.clone(), frame: f.id.clone(), missing: self.dir.join("frames").join(&f.id) }),
+            Some(f) => Err(DatasetError::MissingFrame {
+                path: self.dir.clone(),
+                frame: f.id.clone(),
+                missing: self.dir.join("frames").join(&f.id),
+            }),
         }
     }
 
@@ -63,12 +90,19 @@ impl Dataset {
             if p.is_file() {
                 Ok(p)
             } else {
-                Err(DatasetError::MissingFrame { path: self.dir.clone(), frame: frame.id.clone(), missing: p })
+                Err(DatasetError::MissingFrame {
+                    path: self.dir.clone(),
+                    frame: frame.id.clone(),
+                    missing: p,
+                })
             }
         };
         let check = |p: &Path, (w, h): (u32, u32)| -> Result<(), DatasetError> {
             if (w, h) != (cam.width, cam.height) {
-                return Err(DatasetError::Image { path: p.into(), problem: format!("is {w}x{h}, the manifest says {}x{}", cam.width, cam.height) });
+                return Err(DatasetError::Image {
+                    path: p.into(),
+                    problem: format!("is {w}x{h}, the manifest says {}x{}", cam.width, cam.height),
+                });
             }
             Ok(())
         };
@@ -90,8 +124,16 @@ impl Dataset {
             height: cam.height,
             rgb,
             range: exr("range.exr")?,
-            depth: if pinhole { Some(exr("depth.exr")?) } else { None },
-            disparity: if pinhole { Some(exr("disparity.exr")?) } else { None },
+            depth: if pinhole {
+                Some(exr("depth.exr")?)
+            } else {
+                None
+            },
+            disparity: if pinhole {
+                Some(exr("disparity.exr")?)
+            } else {
+                None
+            },
             mask,
         })
     }

@@ -20,24 +20,37 @@ fn to_json<T: serde::Serialize>(value: &T) -> Vec<u8> {
 }
 
 /// The first place where two JSON values differ: (path, a, b).
-pub(crate) fn first_difference(a: &serde_json::Value, b: &serde_json::Value, path: &str) -> Option<(String, String, String)> {
+pub(crate) fn first_difference(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    path: &str,
+) -> Option<(String, String, String)> {
     use serde_json::Value;
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
             let keys: std::collections::BTreeSet<_> = x.keys().chain(y.keys()).collect();
             keys.into_iter().find_map(|k| {
-                let (va, vb) = (x.get(k).unwrap_or(&Value::Null), y.get(k).unwrap_or(&Value::Null));
+                let (va, vb) = (
+                    x.get(k).unwrap_or(&Value::Null),
+                    y.get(k).unwrap_or(&Value::Null),
+                );
                 first_difference(va, vb, &format!("{path}.{k}"))
             })
         }
-        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
-            x.iter().zip(y).enumerate().find_map(|(i, (va, vb))| first_difference(va, vb, &format!("{path}[{i}]")))
-        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+            .iter()
+            .zip(y)
+            .enumerate()
+            .find_map(|(i, (va, vb))| first_difference(va, vb, &format!("{path}[{i}]"))),
         _ if a == b => None,
         _ => {
             let short = |v: &Value| {
                 let s = v.to_string();
-                if s.len() > 80 { format!("{}...", &s[..80]) } else { s }
+                if s.len() > 80 {
+                    format!("{}...", &s[..80])
+                } else {
+                    s
+                }
             };
             Some((path.trim_start_matches('.').to_string(), short(a), short(b)))
         }
@@ -45,12 +58,27 @@ pub(crate) fn first_difference(a: &serde_json::Value, b: &serde_json::Value, pat
 }
 
 /// Fails with the first differing field when an existing manifest differs from the requested one.
-pub(crate) fn ensure_same(path: &Path, existing: &Manifest, requested: &Manifest) -> Result<(), DatasetError> {
-    let (a, b) = (serde_json::to_value(existing), serde_json::to_value(requested));
-    let (a, b) = (a.expect("manifest serialises"), b.expect("manifest serialises"));
+pub(crate) fn ensure_same(
+    path: &Path,
+    existing: &Manifest,
+    requested: &Manifest,
+) -> Result<(), DatasetError> {
+    let (a, b) = (
+        serde_json::to_value(existing),
+        serde_json::to_value(requested),
+    );
+    let (a, b) = (
+        a.expect("manifest serialises"),
+        b.expect("manifest serialises"),
+    );
     match first_difference(&a, &b, "") {
         None => Ok(()),
-        Some((field, existing, requested)) => Err(DatasetError::Mismatch { path: path.into(), field, existing, requested }),
+        Some((field, existing, requested)) => Err(DatasetError::Mismatch {
+            path: path.into(),
+            field,
+            existing,
+            requested,
+        }),
     }
 }
 
@@ -66,7 +94,10 @@ impl DatasetWriter {
             let existing = crate::reader::read_manifest(&manifest_path)?;
             ensure_same(&manifest_path, &existing, &manifest)?;
         } else {
-            write_atomic(&dir.join("calibration.json"), &to_json(&Calibration::of(&manifest.rig)))?;
+            write_atomic(
+                &dir.join("calibration.json"),
+                &to_json(&Calibration::of(&manifest.rig)),
+            )?;
             write_atomic(&manifest_path, &to_json(&manifest))?;
         }
         for entry in std::fs::read_dir(&frames).map_err(DatasetError::io(&frames))? {
@@ -75,7 +106,10 @@ impl DatasetWriter {
                 std::fs::remove_dir_all(&path).map_err(DatasetError::io(&path))?;
             }
         }
-        Ok(Self { dir: dir.into(), manifest })
+        Ok(Self {
+            dir: dir.into(),
+            manifest,
+        })
     }
 
     /// The manifest being written.
@@ -89,8 +123,15 @@ impl DatasetWriter {
     }
 
     /// Writes every file of a frame (both views), then publishes the frame folder with one rename.
-    pub fn write_frame(&self, frame: &FrameInfo, views: &[(View, ViewData)]) -> Result<(), DatasetError> {
-        let partial = self.dir.join("frames").join(format!(".{}.partial", frame.id));
+    pub fn write_frame(
+        &self,
+        frame: &FrameInfo,
+        views: &[(View, ViewData)],
+    ) -> Result<(), DatasetError> {
+        let partial = self
+            .dir
+            .join("frames")
+            .join(format!(".{}.partial", frame.id));
         if partial.exists() {
             std::fs::remove_dir_all(&partial).map_err(DatasetError::io(&partial))?;
         }

@@ -73,7 +73,11 @@ pub struct Intrinsics {
 impl Intrinsics {
     /// The 3x3 matrix K, row-major.
     pub fn k_matrix(&self) -> [[f64; 3]; 3] {
-        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+        [
+            [self.fx, 0.0, self.cx],
+            [0.0, self.fy, self.cy],
+            [0.0, 0.0, 1.0],
+        ]
     }
 }
 
@@ -176,7 +180,13 @@ impl Camera {
     pub fn pinhole(width: u32, height: u32, intrinsics: Intrinsics) -> Result<Self, CameraError> {
         check_size(width, height)?;
         check_intrinsics(&intrinsics)?;
-        Ok(Self { projection: Projection::Pinhole, intrinsics, width, height, max_theta: 0.5 * std::f64::consts::PI })
+        Ok(Self {
+            projection: Projection::Pinhole,
+            intrinsics,
+            width,
+            height,
+            max_theta: 0.5 * std::f64::consts::PI,
+        })
     }
 
     /// An equidistant fisheye (r = f theta) whose image circle of the given FOV is inscribed in the
@@ -186,7 +196,13 @@ impl Camera {
         check_fov(fov_deg, MAX_FISHEYE_FOV_DEG, "equidistant")?;
         let max_theta = 0.5 * fov_deg.to_radians();
         let f = 0.5 * width.min(height) as f64 / max_theta;
-        Ok(Self { projection: Projection::Equidistant, intrinsics: centred(width, height, f, f), width, height, max_theta })
+        Ok(Self {
+            projection: Projection::Equidistant,
+            intrinsics: centred(width, height, f, f),
+            width,
+            height,
+            max_theta,
+        })
     }
 
     /// A Kannala-Brandt (OpenCV `cv2.fisheye`) camera from a calibration: K, D = k1..k4 and the FOV
@@ -203,17 +219,31 @@ impl Camera {
         check_fov(fov_deg, MAX_FISHEYE_FOV_DEG, "kannala_brandt")?;
         let max_theta = 0.5 * fov_deg.to_radians();
         let projection = Projection::KannalaBrandt { k };
-        let monotonic = (0..=1000).all(|i| projection.radius_derivative(max_theta * i as f64 / 1000.0) > 0.0);
+        let monotonic =
+            (0..=1000).all(|i| projection.radius_derivative(max_theta * i as f64 / 1000.0) > 0.0);
         if !monotonic {
-            return Err(CameraError::NotMonotonic { k, theta_max: max_theta });
+            return Err(CameraError::NotMonotonic {
+                k,
+                theta_max: max_theta,
+            });
         }
-        Ok(Self { projection, intrinsics, width, height, max_theta })
+        Ok(Self {
+            projection,
+            intrinsics,
+            width,
+            height,
+            max_theta,
+        })
     }
 
     /// Full field of view in degrees (horizontal for pinhole, the image circle for fisheye).
     pub fn fov_deg(&self) -> f64 {
         match self.projection {
-            Projection::Pinhole => 2.0 * (0.5 * self.width as f64 / self.intrinsics.fx).atan().to_degrees(),
+            Projection::Pinhole => {
+                2.0 * (0.5 * self.width as f64 / self.intrinsics.fx)
+                    .atan()
+                    .to_degrees()
+            }
             _ => 2.0 * self.max_theta.to_degrees(),
         }
     }
@@ -270,13 +300,17 @@ impl Camera {
 
     /// Whether continuous pixel coordinates lie inside the image rectangle.
     pub fn in_image(&self, px: DVec2) -> bool {
-        px.x >= -0.5 && px.y >= -0.5 && px.x < self.width as f64 - 0.5 && px.y < self.height as f64 - 0.5
+        px.x >= -0.5
+            && px.y >= -0.5
+            && px.x < self.width as f64 - 0.5
+            && px.y < self.height as f64 - 0.5
     }
 
     /// Whether the pixel centre (column, row) is inside the validity mask: inside the image and,
     /// for fisheye models, inside the image circle.
     pub fn pixel_valid(&self, column: u32, row: u32) -> bool {
-        self.unproject(DVec2::new(column as f64, row as f64)).is_some()
+        self.unproject(DVec2::new(column as f64, row as f64))
+            .is_some()
     }
 
     /// The same camera for an image scaled by `factor` (e.g. 0.5 for half resolution), keeping
@@ -298,7 +332,12 @@ impl Camera {
 }
 
 fn centred(width: u32, height: u32, fx: f64, fy: f64) -> Intrinsics {
-    Intrinsics { fx, fy, cx: 0.5 * (width as f64 - 1.0), cy: 0.5 * (height as f64 - 1.0) }
+    Intrinsics {
+        fx,
+        fy,
+        cx: 0.5 * (width as f64 - 1.0),
+        cy: 0.5 * (height as f64 - 1.0),
+    }
 }
 
 fn check_size(width: u32, height: u32) -> Result<(), CameraError> {
@@ -310,15 +349,29 @@ fn check_size(width: u32, height: u32) -> Result<(), CameraError> {
 
 fn check_fov(fov_deg: f64, max_deg: f64, model: &'static str) -> Result<(), CameraError> {
     if !(fov_deg > 0.0 && fov_deg <= max_deg) {
-        return Err(CameraError::FieldOfView { fov_deg, max_deg, model });
+        return Err(CameraError::FieldOfView {
+            fov_deg,
+            max_deg,
+            model,
+        });
     }
     Ok(())
 }
 
 fn check_intrinsics(k: &Intrinsics) -> Result<(), CameraError> {
-    let ok = k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0 && k.cx.is_finite() && k.cy.is_finite();
+    let ok = k.fx.is_finite()
+        && k.fy.is_finite()
+        && k.fx > 0.0
+        && k.fy > 0.0
+        && k.cx.is_finite()
+        && k.cy.is_finite();
     if !ok {
-        return Err(CameraError::Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy });
+        return Err(CameraError::Intrinsics {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        });
     }
     Ok(())
 }
@@ -329,7 +382,9 @@ mod tests {
 
     fn all_pixels(cam: &Camera, step: u32) -> impl Iterator<Item = DVec2> + '_ {
         (0..cam.height).step_by(step as usize).flat_map(move |j| {
-            (0..cam.width).step_by(step as usize).map(move |i| DVec2::new(i as f64 + 0.25, j as f64 - 0.25))
+            (0..cam.width)
+                .step_by(step as usize)
+                .map(move |i| DVec2::new(i as f64 + 0.25, j as f64 - 0.25))
         })
     }
 
@@ -363,7 +418,10 @@ mod tests {
             }
             // The image circle is inscribed: about pi/4 of the image is valid.
             let expected = std::f64::consts::FRAC_PI_4 * (320.0 * 320.0) / 9.0;
-            assert!((inside as f64 / expected - 1.0).abs() < 0.03, "fov {fov}: {inside} valid vs {expected}");
+            assert!(
+                (inside as f64 / expected - 1.0).abs() < 0.03,
+                "fov {fov}: {inside} valid vs {expected}"
+            );
         }
     }
 
@@ -383,7 +441,17 @@ mod tests {
 
     #[test]
     fn pinhole_round_trip() {
-        let cam = Camera::pinhole(64, 48, Intrinsics { fx: 50.0, fy: 55.0, cx: 30.2, cy: 25.1 }).unwrap();
+        let cam = Camera::pinhole(
+            64,
+            48,
+            Intrinsics {
+                fx: 50.0,
+                fy: 55.0,
+                cx: 30.2,
+                cy: 25.1,
+            },
+        )
+        .unwrap();
         for px in all_pixels(&cam, 1) {
             let d = cam.unproject(px).unwrap();
             assert!((cam.project(d * 2.0).unwrap() - px).length() < 1e-9);
@@ -396,7 +464,10 @@ mod tests {
         let eq = Camera::equidistant_fov(200, 160, 200.0).unwrap();
         let kb = Camera::kannala_brandt(200, 160, eq.intrinsics, [0.0; 4], 200.0).unwrap();
         for px in all_pixels(&eq, 7) {
-            assert_eq!(eq.unproject(px).map(|d| (d * 1e9).round()), kb.unproject(px).map(|d| (d * 1e9).round()));
+            assert_eq!(
+                eq.unproject(px).map(|d| (d * 1e9).round()),
+                kb.unproject(px).map(|d| (d * 1e9).round())
+            );
         }
     }
 
@@ -405,13 +476,22 @@ mod tests {
         // cv2.fisheye.projectPoints: theta_d = theta (1 + k1 t^2 + k2 t^4 + k3 t^6 + k4 t^8),
         // x' = theta_d / r * x / z ... with K applied. Hand-evaluated for one point:
         let k = [0.1, -0.02, 0.003, -0.0004];
-        let intr = Intrinsics { fx: 300.0, fy: 310.0, cx: 320.0, cy: 240.0 };
+        let intr = Intrinsics {
+            fx: 300.0,
+            fy: 310.0,
+            cx: 320.0,
+            cy: 240.0,
+        };
         let cam = Camera::kannala_brandt(640, 480, intr, k, 180.0).unwrap();
         let p = DVec3::new(0.3, -0.4, 1.0);
         let theta = (0.5f64).atan(); // |xy| / z = 0.5
         let t2 = theta * theta;
-        let theta_d = theta * (1.0 + 0.1 * t2 - 0.02 * t2 * t2 + 0.003 * t2.powi(3) - 0.0004 * t2.powi(4));
-        let expected = DVec2::new(300.0 * theta_d * 0.3 / 0.5 + 320.0, 310.0 * theta_d * -0.4 / 0.5 + 240.0);
+        let theta_d =
+            theta * (1.0 + 0.1 * t2 - 0.02 * t2 * t2 + 0.003 * t2.powi(3) - 0.0004 * t2.powi(4));
+        let expected = DVec2::new(
+            300.0 * theta_d * 0.3 / 0.5 + 320.0,
+            310.0 * theta_d * -0.4 / 0.5 + 240.0,
+        );
         let got = cam.project(p).unwrap();
         assert!((got - expected).length() < 1e-9, "{got} vs {expected}");
         for px in all_pixels(&cam, 11) {
@@ -423,12 +503,34 @@ mod tests {
 
     #[test]
     fn bad_parameters_are_errors() {
-        assert!(matches!(Camera::equidistant_fov(10, 10, 230.0), Err(CameraError::FieldOfView { .. })));
-        assert!(matches!(Camera::pinhole_hfov(10, 10, 180.0), Err(CameraError::FieldOfView { .. })));
-        assert!(matches!(Camera::pinhole_hfov(0, 10, 90.0), Err(CameraError::Size { .. })));
-        let bad = Intrinsics { fx: f64::NAN, fy: 1.0, cx: 0.0, cy: 0.0 };
-        assert!(matches!(Camera::pinhole(10, 10, bad), Err(CameraError::Intrinsics { .. })));
-        let intr = Intrinsics { fx: 100.0, fy: 100.0, cx: 50.0, cy: 50.0 };
+        assert!(matches!(
+            Camera::equidistant_fov(10, 10, 230.0),
+            Err(CameraError::FieldOfView { .. })
+        ));
+        assert!(matches!(
+            Camera::pinhole_hfov(10, 10, 180.0),
+            Err(CameraError::FieldOfView { .. })
+        ));
+        assert!(matches!(
+            Camera::pinhole_hfov(0, 10, 90.0),
+            Err(CameraError::Size { .. })
+        ));
+        let bad = Intrinsics {
+            fx: f64::NAN,
+            fy: 1.0,
+            cx: 0.0,
+            cy: 0.0,
+        };
+        assert!(matches!(
+            Camera::pinhole(10, 10, bad),
+            Err(CameraError::Intrinsics { .. })
+        ));
+        let intr = Intrinsics {
+            fx: 100.0,
+            fy: 100.0,
+            cx: 50.0,
+            cy: 50.0,
+        };
         assert!(matches!(
             Camera::kannala_brandt(100, 100, intr, [-0.5, 0.0, 0.0, 0.0], 200.0),
             Err(CameraError::NotMonotonic { .. })
@@ -441,7 +543,12 @@ mod tests {
         let half = cam.scaled(0.5);
         // Pixel (1, 1) centre in the full image is the top-left corner region of half-res pixel 0.
         let full = cam.unproject(DVec2::new(100.0, 60.0)).unwrap();
-        let h = half.unproject(DVec2::new((100.0 + 0.5) * 0.5 - 0.5, (60.0 + 0.5) * 0.5 - 0.5)).unwrap();
+        let h = half
+            .unproject(DVec2::new(
+                (100.0 + 0.5) * 0.5 - 0.5,
+                (60.0 + 0.5) * 0.5 - 0.5,
+            ))
+            .unwrap();
         assert!((full - h).length() < 1e-12);
     }
 }

@@ -9,7 +9,9 @@ use crate::StereoRig;
 /// of master pixel `px`. Points the reference camera cannot see are left out, so the result
 /// is the visible part of the epipolar curve, ordered as `ranges`.
 pub fn epipolar_curve(rig: &StereoRig, px: DVec2, ranges: &[f64]) -> Vec<DVec2> {
-    let Some(dir) = rig.camera.unproject(px) else { return Vec::new() };
+    let Some(dir) = rig.camera.unproject(px) else {
+        return Vec::new();
+    };
     ranges
         .iter()
         .filter_map(|&s| rig.camera.project(rig.to_reference(dir * s)))
@@ -42,7 +44,10 @@ mod tests {
     #[test]
     fn pinhole_epipolar_curve_is_the_same_row_with_disparity_fb_over_z() {
         let cam = Camera::pinhole_hfov(416, 128, 90.0).unwrap();
-        let rig = StereoRig { camera: cam, baseline: 0.5 };
+        let rig = StereoRig {
+            camera: cam,
+            baseline: 0.5,
+        };
         let px = DVec2::new(300.0, 40.0);
         let dir = cam.unproject(px).unwrap();
         let ranges = inverse_depth_samples(1.0, 100.0, 16);
@@ -58,11 +63,17 @@ mod tests {
     #[test]
     fn fisheye_epipolar_curve_is_curved_and_tends_to_the_pixel_at_infinity() {
         let cam = Camera::equidistant_fov(320, 320, 190.0).unwrap();
-        let rig = StereoRig { camera: cam, baseline: 0.12 };
+        let rig = StereoRig {
+            camera: cam,
+            baseline: 0.12,
+        };
         let px = DVec2::new(60.0, 60.0);
         let curve = epipolar_curve(&rig, px, &inverse_depth_samples(0.3, 1e6, 32));
         assert!(curve.len() > 20);
-        assert!((*curve.last().unwrap() - px).length() < 1e-3, "far points land on the same pixel");
+        assert!(
+            (*curve.last().unwrap() - px).length() < 1e-3,
+            "far points land on the same pixel"
+        );
         // Not a straight line: the middle sample is off the chord between the ends.
         let (a, b, m) = (curve[0], *curve.last().unwrap(), curve[curve.len() / 2]);
         let chord = (b - a).normalize();
@@ -72,12 +83,18 @@ mod tests {
 
     #[test]
     fn epipole_visible_only_beyond_180_degrees() {
-        let wide = StereoRig { camera: Camera::equidistant_fov(320, 320, 190.0).unwrap(), baseline: 0.1 };
+        let wide = StereoRig {
+            camera: Camera::equidistant_fov(320, 320, 190.0).unwrap(),
+            baseline: 0.1,
+        };
         let e = epipole_in_master(&wide).unwrap();
         // 90 degrees right of the axis: r = f * pi / 2.
         let k = wide.camera.intrinsics;
         assert!((e.x - (k.cx + k.fx * std::f64::consts::FRAC_PI_2)).abs() < 1e-9);
-        let narrow = StereoRig { camera: Camera::equidistant_fov(320, 320, 170.0).unwrap(), baseline: 0.1 };
+        let narrow = StereoRig {
+            camera: Camera::equidistant_fov(320, 320, 170.0).unwrap(),
+            baseline: 0.1,
+        };
         assert!(epipole_in_master(&narrow).is_none());
     }
 }

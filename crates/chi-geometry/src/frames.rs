@@ -19,7 +19,12 @@ pub fn look_at(eye: DVec3, target: DVec3, up: DVec3) -> Option<DMat4> {
     let z = (target - eye).try_normalize()?;
     let x = z.cross(up).try_normalize()?;
     let y = z.cross(x);
-    Some(DMat4::from_cols(x.extend(0.0), y.extend(0.0), z.extend(0.0), eye.extend(1.0)))
+    Some(DMat4::from_cols(
+        x.extend(0.0),
+        y.extend(0.0),
+        z.extend(0.0),
+        eye.extend(1.0),
+    ))
 }
 
 #[cfg(test)]
@@ -28,7 +33,12 @@ mod tests {
 
     #[test]
     fn look_at_points_z_at_target_and_y_down() {
-        let pose = look_at(DVec3::new(1.0, 2.0, 3.0), DVec3::new(1.0, 2.0, -7.0), DVec3::Y).unwrap();
+        let pose = look_at(
+            DVec3::new(1.0, 2.0, 3.0),
+            DVec3::new(1.0, 2.0, -7.0),
+            DVec3::Y,
+        )
+        .unwrap();
         // Forward (+z camera) maps to world -z; camera +y (down) to world -y; +x to world +x.
         assert!((pose.transform_vector3(DVec3::Z) - DVec3::NEG_Z).length() < 1e-12);
         assert!((pose.transform_vector3(DVec3::Y) - DVec3::NEG_Y).length() < 1e-12);

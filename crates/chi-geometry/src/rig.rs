@@ -72,15 +72,28 @@ mod tests {
 
     #[test]
     fn reference_is_baseline_to_the_right_of_master_in_world() {
-        let rig = StereoRig { camera: Camera::pinhole_hfov(64, 32, 90.0).unwrap(), baseline: 0.12 };
-        let pose = look_at(DVec3::new(0.0, 1.5, 0.0), DVec3::new(0.0, 1.5, -1.0), DVec3::Y).unwrap();
-        let right = rig.view_to_world(pose, View::Reference).transform_point3(DVec3::ZERO);
+        let rig = StereoRig {
+            camera: Camera::pinhole_hfov(64, 32, 90.0).unwrap(),
+            baseline: 0.12,
+        };
+        let pose = look_at(
+            DVec3::new(0.0, 1.5, 0.0),
+            DVec3::new(0.0, 1.5, -1.0),
+            DVec3::Y,
+        )
+        .unwrap();
+        let right = rig
+            .view_to_world(pose, View::Reference)
+            .transform_point3(DVec3::ZERO);
         // Camera looking down world -z: its right (+x) is world +x.
         assert!((right - DVec3::new(0.12, 1.5, 0.0)).length() < 1e-12);
         // A world point seen by both: reference coordinates = master coordinates - (B, 0, 0).
         let p_world = DVec3::new(0.3, 1.2, -4.0);
         let p_master = pose.inverse().transform_point3(p_world);
-        let p_ref = rig.view_to_world(pose, View::Reference).inverse().transform_point3(p_world);
+        let p_ref = rig
+            .view_to_world(pose, View::Reference)
+            .inverse()
+            .transform_point3(p_world);
         assert!((rig.to_reference(p_master) - p_ref).length() < 1e-12);
     }
 }

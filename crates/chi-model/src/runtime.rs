@@ -5,6 +5,10 @@
 //! page-faults (and the kernel zeroes) its whole working set again: about 30 % of a `small`
 //! step in the profile of `docs/performance.md`. [`tune_allocator`] keeps freed memory in
 //! the process instead.
+//!
+//! Candle 0.11 reads its CPU thread count from `RAYON_NUM_THREADS` at every matmul; when the
+//! variable is unset it counts the physical cores by parsing `/proc/cpuinfo`, again at every
+//! call (about 3,700 reads per `small` training step). [`pin_threads`] sets the variable once.
 
 /// glibc `mallopt` parameter numbers (`malloc.h`).
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
@@ -40,11 +44,42 @@ pub fn tune_allocator() -> bool {
     }
 }
 
+/// Environment variable candle (and rayon's global pool) take their thread count from.
+pub const THREADS_VAR: &str = "RAYON_NUM_THREADS";
+
+/// Sets [`THREADS_VAR`] to `threads`, or when `None` and the variable is unset, to the cores
+/// available to the process, so candle's kernels use that many threads and stop
+/// re-counting cores at every call. Call at the start of `main`, before any thread is
+/// spawned (it changes the process environment). Returns the thread count in effect.
+pub fn pin_threads(threads: Option<usize>) -> usize {
+    let current = std::env::var(THREADS_VAR)
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|&n| n > 0);
+    let n = match (threads, current) {
+        (Some(n), _) => n.max(1),
+        (None, Some(n)) => return n,
+        (None, None) => std::thread::available_parallelism().map_or(1, usize::from),
+    };
+    std::env::set_var(THREADS_VAR, n.to_string());
+    n
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
     fn allocator_settings_apply_on_glibc() {
         let glibc = cfg!(all(target_os = "linux", target_env = "gnu"));
         assert_eq!(super::tune_allocator(), glibc);
+    }
+
+    #[test]
+    fn pinned_threads_are_what_candle_uses() {
+        // The only test in this crate that touches the variable.
+        assert_eq!(super::pin_threads(Some(3)), 3);
+        assert_eq!(candle_core::utils::get_num_threads(), 3);
+        assert_eq!(super::pin_threads(None), 3, "an explicit setting is kept");
+        assert_eq!(super::pin_threads(Some(1)), 1);
+        assert_eq!(candle_core::utils::get_num_threads(), 1);
     }
 }

@@ -162,16 +162,32 @@ impl Spread {
         let mut v: Vec<f64> = values.to_vec();
         v.sort_by(f64::total_cmp);
         match v.len() {
-            0 => Self { median: 0.0, min: 0.0, max: 0.0 },
+            0 => Self {
+                median: 0.0,
+                min: 0.0,
+                max: 0.0,
+            },
             n => {
-                let median = if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) };
-                Self { median, min: v[0], max: v[n - 1] }
+                let median = if n % 2 == 1 {
+                    v[n / 2]
+                } else {
+                    0.5 * (v[n / 2 - 1] + v[n / 2])
+                };
+                Self {
+                    median,
+                    min: v[0],
+                    max: v[n - 1],
+                }
             }
         }
     }
 
     fn scaled(self, k: f64) -> Self {
-        Self { median: self.median * k, min: self.min * k, max: self.max * k }
+        Self {
+            median: self.median * k,
+            min: self.min * k,
+            max: self.max * k,
+        }
     }
 }
 
@@ -243,52 +259,127 @@ pub struct BenchReport {
 impl BenchReport {
     /// Median chi / median Embree throughput on (1 thread, all threads), when Embree ran.
     pub fn embree_ratio(&self) -> Option<(f64, f64)> {
-        self.embree.as_ref().map(|e| (self.mrays_1.median / e.mrays_1.median, self.mrays_all.median / e.mrays_all.median))
+        self.embree.as_ref().map(|e| {
+            (
+                self.mrays_1.median / e.mrays_1.median,
+                self.mrays_all.median / e.mrays_all.median,
+            )
+        })
     }
 }
 
-fn row(f: &mut fmt::Formatter<'_>, what: &str, s: Spread, unit: &str, digits: usize) -> fmt::Result {
+fn row(
+    f: &mut fmt::Formatter<'_>,
+    what: &str,
+    s: Spread,
+    unit: &str,
+    digits: usize,
+) -> fmt::Result {
     let range = format!("{:.d$} .. {:.d$}", s.min, s.max, d = digits);
-    writeln!(f, "  {what:<44} {:>10.d$} {unit:<8} {range:>20}", s.median, d = digits)
+    writeln!(
+        f,
+        "  {what:<44} {:>10.d$} {unit:<8} {range:>20}",
+        s.median,
+        d = digits
+    )
 }
 
 impl fmt::Display for BenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let (w, h) = self.ray_camera;
-        writeln!(f, "chi renderer benchmark: generated {}, {} triangles", self.scene, self.triangles)?;
-        writeln!(f, "median and min .. max of {} repetitions; \"all threads\" = {} threads", self.repetitions, self.threads)?;
+        writeln!(
+            f,
+            "chi renderer benchmark: generated {}, {} triangles",
+            self.scene, self.triangles
+        )?;
+        writeln!(
+            f,
+            "median and min .. max of {} repetitions; \"all threads\" = {} threads",
+            self.repetitions, self.threads
+        )?;
         writeln!(
             f,
             "closest hit: {} primary rays of a {w}x{h} pinhole ({RAY_CAMERA_HFOV_DEG:.0} deg) at the scene camera, {:.1}% hit",
             w as u64 * h as u64,
             100.0 * self.hit_fraction
         )?;
-        writeln!(f, "  {:<44} {:>10} {:<8} {:>20}", "measure", "median", "unit", "range")?;
-        row(f, "BVH build (Tracer::new)", self.build_s.scaled(1e3), "ms", 1)?;
+        writeln!(
+            f,
+            "  {:<44} {:>10} {:<8} {:>20}",
+            "measure", "median", "unit", "range"
+        )?;
+        row(
+            f,
+            "BVH build (Tracer::new)",
+            self.build_s.scaled(1e3),
+            "ms",
+            1,
+        )?;
         row(f, "closest hit, 1 thread", self.mrays_1, "Mrays/s", 2)?;
-        row(f, &format!("closest hit, {} threads", self.threads), self.mrays_all, "Mrays/s", 2)?;
+        row(
+            f,
+            &format!("closest hit, {} threads", self.threads),
+            self.mrays_all,
+            "Mrays/s",
+            2,
+        )?;
         if let Some(e) = &self.embree {
-            row(f, &format!("Embree {} BVH build (rtcCommitScene)", e.version), e.build_s.scaled(1e3), "ms", 1)?;
+            row(
+                f,
+                &format!("Embree {} BVH build (rtcCommitScene)", e.version),
+                e.build_s.scaled(1e3),
+                "ms",
+                1,
+            )?;
             row(f, "Embree rtcIntersect1, 1 thread", e.mrays_1, "Mrays/s", 2)?;
-            row(f, &format!("Embree rtcIntersect1, {} threads", self.threads), e.mrays_all, "Mrays/s", 2)?;
+            row(
+                f,
+                &format!("Embree rtcIntersect1, {} threads", self.threads),
+                e.mrays_all,
+                "Mrays/s",
+                2,
+            )?;
         }
         let (size, spp) = self.render;
-        row(f, &format!("render {size}x{size} fisheye {RENDER_FOV_DEG:.0} deg pair, {spp} spp"), self.render_s, "s", 3)?;
+        row(
+            f,
+            &format!("render {size}x{size} fisheye {RENDER_FOV_DEG:.0} deg pair, {spp} spp"),
+            self.render_s,
+            "s",
+            3,
+        )?;
         if let (Some((r1, rn)), Some(e)) = (self.embree_ratio(), &self.embree) {
             writeln!(f, "chi / Embree throughput (ratio of medians): {r1:.2} on 1 thread, {rn:.2} on {} threads", self.threads)?;
-            writeln!(f, "rays agreeing with Embree (same hit/miss, |dt| <= 1e-4 max(1, t)): {:.4}%", 100.0 * e.agreement)?;
+            writeln!(
+                f,
+                "rays agreeing with Embree (same hit/miss, |dt| <= 1e-4 max(1, t)): {:.4}%",
+                100.0 * e.agreement
+            )?;
         }
         if let Some(m) = &self.memory {
-            writeln!(f, "large scene: generated clutter, {} triangles, 1 run", m.triangles)?;
-            writeln!(f, "  load {:.2} s, BVH build {:.2} s, render pair {:.2} s", m.load_s, m.build_s, m.render_s)?;
+            writeln!(
+                f,
+                "large scene: generated clutter, {} triangles, 1 run",
+                m.triangles
+            )?;
+            writeln!(
+                f,
+                "  load {:.2} s, BVH build {:.2} s, render pair {:.2} s",
+                m.load_s, m.build_s, m.render_s
+            )?;
             match m.peak_bytes {
-                Some(b) => writeln!(
+                Some(b) => {
+                    writeln!(
                     f,
                     "  peak memory (VmHWM, load + BVH + render{}): {:.0} MiB (target < 1024 MiB)",
                     if m.peak_reset { "" } else { ", including scene generation" },
                     b as f64 / (1u64 << 20) as f64
+                )?
+                }
+                None => writeln!(
+                    f,
+                    "  peak memory: not available (no VmHWM in /proc/self/status)"
                 )?,
-                None => writeln!(f, "  peak memory: not available (no VmHWM in /proc/self/status)")?,
             }
         }
         Ok(())
@@ -297,14 +388,23 @@ impl fmt::Display for BenchReport {
 
 /// A generated scene written to a temporary .glb (deleted on drop), for `chi_scene::load`.
 fn write_generated(params: &SceneParams) -> Result<tempfile::NamedTempFile, BenchError> {
-    let bytes = chi_scenegen::generate(params).map_err(|source| BenchError::Generate { kind: params.kind, source })?;
+    let bytes = chi_scenegen::generate(params).map_err(|source| BenchError::Generate {
+        kind: params.kind,
+        source,
+    })?;
     let mut file = tempfile::Builder::new()
         .prefix("chi-bench-")
         .suffix(".glb")
         .tempfile()
-        .map_err(|source| BenchError::Io { path: std::env::temp_dir(), source })?;
+        .map_err(|source| BenchError::Io {
+            path: std::env::temp_dir(),
+            source,
+        })?;
     let written = file.write_all(&bytes).and_then(|()| file.flush());
-    written.map_err(|source| BenchError::Io { path: file.path().to_path_buf(), source })?;
+    written.map_err(|source| BenchError::Io {
+        path: file.path().to_path_buf(),
+        source,
+    })?;
     Ok(file)
 }
 
@@ -334,7 +434,10 @@ fn reset_peak_memory() -> bool {
 }
 
 fn pool(threads: usize) -> Result<ThreadPool, BenchError> {
-    rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|source| BenchError::Pool { threads, source })
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|source| BenchError::Pool { threads, source })
 }
 
 /// One primary ray: f64 origin and unit direction, as `Tracer::closest_hit` takes them.
@@ -351,7 +454,14 @@ fn pixel_rays(camera: &Camera, camera_to_world: DMat4) -> Vec<PrimaryRay> {
 
 /// Traces every ray in chunks on the current rayon pool; returns the number of hits.
 fn trace_all(tracer: &Tracer, rays: &[PrimaryRay]) -> usize {
-    rays.par_chunks(CHUNK).map(|chunk| chunk.iter().filter(|(o, d)| tracer.closest_hit(*o, *d, 0.0, f64::INFINITY).is_some()).count()).sum()
+    rays.par_chunks(CHUNK)
+        .map(|chunk| {
+            chunk
+                .iter()
+                .filter(|(o, d)| tracer.closest_hit(*o, *d, 0.0, f64::INFINITY).is_some())
+                .count()
+        })
+        .sum()
 }
 
 /// Seconds for one pass of `trace_all` on `pool`.
@@ -362,10 +472,17 @@ fn time_trace(pool: &ThreadPool, tracer: &Tracer, rays: &[PrimaryRay]) -> f64 {
 }
 
 fn put(out: &mut impl Write, values: &[f32]) -> std::io::Result<()> {
-    values.iter().try_for_each(|v| out.write_all(&v.to_le_bytes()))
+    values
+        .iter()
+        .try_for_each(|v| out.write_all(&v.to_le_bytes()))
 }
 
-fn write_dump(path: &Path, scene: &Scene, rays: &[PrimaryRay], hit_t: &[f32]) -> Result<(), BenchError> {
+fn write_dump(
+    path: &Path,
+    scene: &Scene,
+    rays: &[PrimaryRay],
+    hit_t: &[f32],
+) -> Result<(), BenchError> {
     let write = || -> std::io::Result<()> {
         let mut out = BufWriter::new(std::fs::File::create(path)?);
         out.write_all(DUMP_MAGIC)?;
@@ -377,21 +494,43 @@ fn write_dump(path: &Path, scene: &Scene, rays: &[PrimaryRay], hit_t: &[f32]) ->
         }
         for (o, d) in rays {
             let (o, d) = (o.as_vec3a(), d.as_vec3a());
-            put(&mut out, &[o.x, o.y, o.z, d.x, d.y, d.z, 0.0, f32::INFINITY])?;
+            put(
+                &mut out,
+                &[o.x, o.y, o.z, d.x, d.y, d.z, 0.0, f32::INFINITY],
+            )?;
         }
         put(&mut out, hit_t)?;
         out.flush()
     };
-    write().map_err(|source| BenchError::Io { path: path.to_path_buf(), source })
+    write().map_err(|source| BenchError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// One run of the Embree program: (version, build seconds, agreement, trace seconds).
-fn run_embree(program: &Path, dump: &Path, threads: usize) -> Result<(String, f64, f64, f64), BenchError> {
-    let fail = |message: String| BenchError::Embree { program: program.to_path_buf(), message };
-    let out = Command::new(program).arg(dump).arg(threads.to_string()).arg("1").output().map_err(|e| fail(format!("cannot start: {e}")))?;
+fn run_embree(
+    program: &Path,
+    dump: &Path,
+    threads: usize,
+) -> Result<(String, f64, f64, f64), BenchError> {
+    let fail = |message: String| BenchError::Embree {
+        program: program.to_path_buf(),
+        message,
+    };
+    let out = Command::new(program)
+        .arg(dump)
+        .arg(threads.to_string())
+        .arg("1")
+        .output()
+        .map_err(|e| fail(format!("cannot start: {e}")))?;
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {
-        return Err(fail(format!("{}: {}", out.status, String::from_utf8_lossy(&out.stderr).trim())));
+        return Err(fail(format!(
+            "{}: {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
     }
     let field = |prefix: &str, key: &str| -> Result<f64, BenchError> {
         stdout
@@ -399,10 +538,23 @@ fn run_embree(program: &Path, dump: &Path, threads: usize) -> Result<(String, f6
             .find(|l| l.starts_with(prefix))
             .and_then(|l| l.split_whitespace().find_map(|w| w.strip_prefix(key)))
             .and_then(|v| v.parse().ok())
-            .ok_or_else(|| fail(format!("no `{prefix} ... {key}<number>` line in its output:\n{stdout}")))
+            .ok_or_else(|| {
+                fail(format!(
+                    "no `{prefix} ... {key}<number>` line in its output:\n{stdout}"
+                ))
+            })
     };
-    let version = stdout.lines().find_map(|l| l.strip_prefix("embree ")).unwrap_or("3").to_string();
-    Ok((version, field("build ", "seconds=")?, field("agreement ", "fraction=")?, field("trace ", "seconds=")?))
+    let version = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("embree "))
+        .unwrap_or("3")
+        .to_string();
+    Ok((
+        version,
+        field("build ", "seconds=")?,
+        field("agreement ", "fraction=")?,
+        field("trace ", "seconds=")?,
+    ))
 }
 
 fn check(config: &BenchConfig) -> Result<(), BenchError> {
@@ -425,8 +577,14 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let one = pool(1)?;
     let all = pool(config.threads)?;
     let fisheye = Camera::equidistant_fov(config.render_size, config.render_size, RENDER_FOV_DEG)?;
-    let rig = StereoRig { camera: fisheye, baseline: RENDER_BASELINE };
-    let sampling = Sampling { spp: config.render_spp, seed: 0 };
+    let rig = StereoRig {
+        camera: fisheye,
+        baseline: RENDER_BASELINE,
+    };
+    let sampling = Sampling {
+        spp: config.render_spp,
+        seed: 0,
+    };
     let pose_of = |scene: &Scene| -> Result<DMat4, BenchError> {
         Ok(make_poses(&PoseSource::CameraNode { name: None }, scene, 1, 0)?[0])
     };
@@ -436,8 +594,15 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let memory = match config.memory_triangles {
         None => None,
         Some(target) => {
-            let params = SceneParams { kind: SceneKind::Clutter, seed: MEMORY_SCENE_SEED, detail: Detail::Triangles(target) };
-            progress(&format!("memory: generating the {} scene", describe(&params)));
+            let params = SceneParams {
+                kind: SceneKind::Clutter,
+                seed: MEMORY_SCENE_SEED,
+                detail: Detail::Triangles(target),
+            };
+            progress(&format!(
+                "memory: generating the {} scene",
+                describe(&params)
+            ));
             let file = write_generated(&params)?;
             let peak_reset = reset_peak_memory();
             progress("memory: loading it");
@@ -445,11 +610,18 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
             let scene = chi_scene::load(file.path())?;
             let load_s = start.elapsed().as_secs_f64();
             drop(file);
-            progress(&format!("memory: building the BVH over {} triangles", scene.triangles.len()));
+            progress(&format!(
+                "memory: building the BVH over {} triangles",
+                scene.triangles.len()
+            ));
             let tracer = Tracer::new(&scene);
             progress("memory: rendering one stereo pair");
             let pose = pose_of(&scene)?;
-            let shader = Shader { scene: &scene, tracer: &tracer, lighting: Lighting::default() };
+            let shader = Shader {
+                scene: &scene,
+                tracer: &tracer,
+                lighting: Lighting::default(),
+            };
             let start = Instant::now();
             std::hint::black_box(all.install(|| render_frame(&shader, &rig, pose, sampling, 0)));
             let render_s = start.elapsed().as_secs_f64();
@@ -464,7 +636,10 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
         }
     };
 
-    progress(&format!("generating and loading the {} scene", describe(&config.scene)));
+    progress(&format!(
+        "generating and loading the {} scene",
+        describe(&config.scene)
+    ));
     let scene = chi_scene::load(write_generated(&config.scene)?.path())?;
     let tracer = Tracer::new(&scene);
     let pose = pose_of(&scene)?;
@@ -472,9 +647,16 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let rays = pixel_rays(&Camera::pinhole_hfov(w, h, RAY_CAMERA_HFOV_DEG)?, pose);
     // Untimed warm-up pass, which also records chi's hits for the dump.
     let hit_t: Vec<f32> = all.install(|| {
-        rays.par_iter().map(|(o, d)| tracer.closest_hit(*o, *d, 0.0, f64::INFINITY).map_or(f32::INFINITY, |h| h.t as f32)).collect()
+        rays.par_iter()
+            .map(|(o, d)| {
+                tracer
+                    .closest_hit(*o, *d, 0.0, f64::INFINITY)
+                    .map_or(f32::INFINITY, |h| h.t as f32)
+            })
+            .collect()
     });
-    let hit_fraction = hit_t.iter().filter(|t| t.is_finite()).count() as f64 / rays.len().max(1) as f64;
+    let hit_fraction =
+        hit_t.iter().filter(|t| t.is_finite()).count() as f64 / rays.len().max(1) as f64;
     let temp_dump;
     let dump = match (&config.dump_rays, &config.embree) {
         (Some(path), _) => Some(path.clone()),
@@ -483,24 +665,40 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
                 .prefix("chi-rays-")
                 .suffix(".bin")
                 .tempfile()
-                .map_err(|source| BenchError::Io { path: std::env::temp_dir(), source })?;
+                .map_err(|source| BenchError::Io {
+                    path: std::env::temp_dir(),
+                    source,
+                })?;
             Some(temp_dump.path().to_path_buf())
         }
         (None, None) => None,
     };
     if let Some(path) = &dump {
-        progress(&format!("writing {} triangles and {} rays to {}", scene.triangles.len(), rays.len(), path.display()));
+        progress(&format!(
+            "writing {} triangles and {} rays to {}",
+            scene.triangles.len(),
+            rays.len(),
+            path.display()
+        ));
         write_dump(path, &scene, &rays, &hit_t)?;
     }
-    let shader = Shader { scene: &scene, tracer: &tracer, lighting: Lighting::default() };
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
     let mut build = Vec::new();
     let (mut chi_1, mut chi_all, mut render) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut em_build, mut em_1, mut em_all, mut agreement, mut version) = (Vec::new(), Vec::new(), Vec::new(), 1.0f64, String::new());
+    let (mut em_build, mut em_1, mut em_all, mut agreement, mut version) =
+        (Vec::new(), Vec::new(), Vec::new(), 1.0f64, String::new());
     let mrays = |seconds: f64| rays.len() as f64 / seconds / 1e6;
     for rep in 1..=config.repetitions {
         progress(&format!("repetition {rep} of {}", config.repetitions));
         build.push(Tracer::new(&scene).build_time().as_secs_f64());
-        for (threads, pool, chi, em) in [(1, &one, &mut chi_1, &mut em_1), (config.threads, &all, &mut chi_all, &mut em_all)] {
+        for (threads, pool, chi, em) in [
+            (1, &one, &mut chi_1, &mut em_1),
+            (config.threads, &all, &mut chi_all, &mut em_all),
+        ] {
             chi.push(mrays(time_trace(pool, &tracer, &rays)));
             if let (Some(program), Some(path)) = (&config.embree, &dump) {
                 let (v, build_s, agree, trace_s) = run_embree(program, path, threads)?;
@@ -544,8 +742,22 @@ mod tests {
 
     #[test]
     fn spread_takes_median_and_range() {
-        assert_eq!(Spread::of(&[3.0, 1.0, 2.0]), Spread { median: 2.0, min: 1.0, max: 3.0 });
-        assert_eq!(Spread::of(&[4.0, 1.0, 2.0, 3.0]), Spread { median: 2.5, min: 1.0, max: 4.0 });
+        assert_eq!(
+            Spread::of(&[3.0, 1.0, 2.0]),
+            Spread {
+                median: 2.0,
+                min: 1.0,
+                max: 3.0
+            }
+        );
+        assert_eq!(
+            Spread::of(&[4.0, 1.0, 2.0, 3.0]),
+            Spread {
+                median: 2.5,
+                min: 1.0,
+                max: 4.0
+            }
+        );
     }
 
     #[test]
@@ -558,8 +770,13 @@ mod tests {
 
     #[test]
     fn zero_repetitions_are_rejected() {
-        let config = BenchConfig { repetitions: 0, ..BenchConfig::default() };
-        assert!(matches!(run(&config, |_| {}), Err(BenchError::Config(m)) if m.contains("repetitions")));
+        let config = BenchConfig {
+            repetitions: 0,
+            ..BenchConfig::default()
+        };
+        assert!(
+            matches!(run(&config, |_| {}), Err(BenchError::Config(m)) if m.contains("repetitions"))
+        );
     }
 
     #[test]
@@ -578,11 +795,20 @@ mod tests {
             embree: None,
         };
         let report = run(&config, |_| {}).unwrap();
-        assert!(report.triangles > 0 && report.mrays_1.median > 0.0 && report.mrays_all.median > 0.0);
-        assert!(report.hit_fraction > 0.9, "a closed room is hit everywhere: {}", report.hit_fraction);
+        assert!(
+            report.triangles > 0 && report.mrays_1.median > 0.0 && report.mrays_all.median > 0.0
+        );
+        assert!(
+            report.hit_fraction > 0.9,
+            "a closed room is hit everywhere: {}",
+            report.hit_fraction
+        );
         assert!(report.render_s.median > 0.0 && report.embree.is_none() && report.memory.is_none());
         let text = report.to_string();
-        assert!(text.contains("192 primary rays") && text.contains("closest hit, 2 threads"), "{text}");
+        assert!(
+            text.contains("192 primary rays") && text.contains("closest hit, 2 threads"),
+            "{text}"
+        );
         let bytes = std::fs::read(&dump).unwrap();
         assert_eq!(&bytes[..8], DUMP_MAGIC);
         let tris = u64::from_le_bytes(bytes[8..16].try_into().unwrap()) as usize;

@@ -38,7 +38,10 @@ impl FromStr for Shard {
     fn from_str(s: &str) -> Result<Self, String> {
         let bad = || format!("shard {s:?} must be i/n with 0 <= i < n, e.g. 0/4");
         let (i, n) = s.split_once('/').ok_or_else(bad)?;
-        let (index, count) = (i.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        let (index, count) = (
+            i.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
         if count == 0 || index >= count {
             return Err(bad());
         }
@@ -101,7 +104,13 @@ pub struct JobReport {
 pub fn view_data(image: ViewImage, rig: &StereoRig) -> ViewData {
     let pinhole = rig.camera.projection == Projection::Pinhole;
     let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
-    let disparity = pinhole.then(|| image.z_depth.iter().map(|&z| if z > 0.0 { fb / z } else { 0.0 }).collect());
+    let disparity = pinhole.then(|| {
+        image
+            .z_depth
+            .iter()
+            .map(|&z| if z > 0.0 { fb / z } else { 0.0 })
+            .collect()
+    });
     ViewData {
         width: image.width,
         height: image.height,
@@ -114,12 +123,25 @@ pub fn view_data(image: ViewImage, rig: &StereoRig) -> ViewData {
 }
 
 /// Renders both views of the rig at `rig_to_world`; frame `index` seeds the jitter.
-pub fn render_frame(shader: &Shader, rig: &StereoRig, rig_to_world: DMat4, sampling: Sampling, index: usize) -> Vec<(View, ViewData)> {
+pub fn render_frame(
+    shader: &Shader,
+    rig: &StereoRig,
+    rig_to_world: DMat4,
+    sampling: Sampling,
+    index: usize,
+) -> Vec<(View, ViewData)> {
     View::BOTH
         .iter()
         .enumerate()
         .map(|(k, &view)| {
-            let image = render_view(shader, shader.tracer, &rig.camera, rig.view_to_world(rig_to_world, view), sampling, (2 * index + k) as u64);
+            let image = render_view(
+                shader,
+                shader.tracer,
+                &rig.camera,
+                rig.view_to_world(rig_to_world, view),
+                sampling,
+                (2 * index + k) as u64,
+            );
             (view, view_data(image, rig))
         })
         .collect()
@@ -127,8 +149,15 @@ pub fn render_frame(shader: &Shader, rig: &StereoRig, rig_to_world: DMat4, sampl
 
 fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> {
     let bytes = std::fs::read(&job.scene).map_err(DatasetError::io(&job.scene))?;
-    let sha256 = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-    Ok(SceneInfo { path: job.scene.display().to_string(), sha256, triangles: scene.triangles.len() })
+    let sha256 = Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    Ok(SceneInfo {
+        path: job.scene.display().to_string(),
+        sha256,
+        triangles: scene.triangles.len(),
+    })
 }
 
 /// Runs the job: loads the scene, builds the BVH, writes (or resumes) the dataset folder and
@@ -136,8 +165,13 @@ fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> 
 pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderError> {
     let scene = chi_scene::load(&job.scene)?;
     let tracer = Tracer::new(&scene);
-    let poses = make_poses(&job.poses, &scene, job.frames, job.sampling.seed)
-        .map_err(|source| RenderError::Poses { scene: job.scene.clone(), source })?;
+    let poses =
+        make_poses(&job.poses, &scene, job.frames, job.sampling.seed).map_err(|source| {
+            RenderError::Poses {
+                scene: job.scene.clone(),
+                source,
+            }
+        })?;
     let render = RenderInfo {
         spp: job.sampling.spp,
         seed: job.sampling.seed,
@@ -146,16 +180,35 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
     };
     let manifest = Manifest::new(scene_info(job, &scene)?, job.rig, render, &poses);
     let writer = DatasetWriter::create_or_resume(&job.out, manifest)?;
-    let shader = Shader { scene: &scene, tracer: &tracer, lighting: job.lighting };
-    let mine: Vec<_> = writer.manifest().frames.iter().filter(|f| job.shard.contains(f.index)).collect();
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting: job.lighting,
+    };
+    let mine: Vec<_> = writer
+        .manifest()
+        .frames
+        .iter()
+        .filter(|f| job.shard.contains(f.index))
+        .collect();
     let todo: Vec<_> = mine.iter().filter(|f| !writer.is_done(f)).collect();
     progress.set_length(todo.len() as u64);
     for frame in &todo {
-        let views = render_frame(&shader, &job.rig, poses[frame.index], job.sampling, frame.index);
+        let views = render_frame(
+            &shader,
+            &job.rig,
+            poses[frame.index],
+            job.sampling,
+            frame.index,
+        );
         writer.write_frame(frame, &views)?;
         progress.inc(1);
     }
-    Ok(JobReport { rendered: todo.len(), skipped: mine.len() - todo.len(), total: poses.len() })
+    Ok(JobReport {
+        rendered: todo.len(),
+        skipped: mine.len() - todo.len(),
+        total: poses.len(),
+    })
 }
 
 #[cfg(test)]
@@ -166,7 +219,10 @@ mod tests {
     fn shards_parse_and_partition_frames() {
         let s: Shard = "1/3".parse().unwrap();
         assert_eq!(s, Shard { index: 1, count: 3 });
-        assert_eq!((0..9).filter(|&i| s.contains(i)).collect::<Vec<_>>(), vec![1, 4, 7]);
+        assert_eq!(
+            (0..9).filter(|&i| s.contains(i)).collect::<Vec<_>>(),
+            vec![1, 4, 7]
+        );
         for bad in ["3/3", "1", "a/2", "0/0"] {
             assert!(bad.parse::<Shard>().unwrap_err().contains(bad));
         }

@@ -8,7 +8,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-
 /// Where the rig poses of a dataset come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "source", rename_all = "snake_case")]
@@ -56,7 +55,9 @@ pub enum PoseError {
         target: [f64; 3],
     },
     /// No pose with the requested clearance was found.
-    #[error("no camera position with {clearance} m clearance found in {tries} tries inside {bounds}")]
+    #[error(
+        "no camera position with {clearance} m clearance found in {tries} tries inside {bounds}"
+    )]
     NoClearance {
         /// Requested clearance.
         clearance: f64,
@@ -73,14 +74,25 @@ pub enum PoseError {
 const WORLD_UP: DVec3 = DVec3::Y;
 
 /// `frames` rig-to-world poses (OpenCV camera frame of the master view) for the scene.
-pub fn make_poses(source: &PoseSource, scene: &Scene, frames: usize, seed: u64) -> Result<Vec<DMat4>, PoseError> {
+pub fn make_poses(
+    source: &PoseSource,
+    scene: &Scene,
+    frames: usize,
+    seed: u64,
+) -> Result<Vec<DMat4>, PoseError> {
     match source {
         PoseSource::CameraNode { name } => {
-            let cams: Vec<_> = scene.cameras.iter().filter(|c| name.as_ref().is_none_or(|n| &c.name == n)).collect();
+            let cams: Vec<_> = scene
+                .cameras
+                .iter()
+                .filter(|c| name.as_ref().is_none_or(|n| &c.name == n))
+                .collect();
             if cams.is_empty() {
                 return Err(PoseError::NoCamera { name: name.clone() });
             }
-            Ok((0..frames).map(|k| cams[k % cams.len()].node_to_world * GLTF_TO_OPENCV).collect())
+            Ok((0..frames)
+                .map(|k| cams[k % cams.len()].node_to_world * GLTF_TO_OPENCV)
+                .collect())
         }
         PoseSource::LookAt { eye, target } => {
             let (e, t) = (DVec3::from(*eye), DVec3::from(*target));
@@ -88,11 +100,18 @@ pub fn make_poses(source: &PoseSource, scene: &Scene, frames: usize, seed: u64) 
                 .map(|k| {
                     let angle = std::f64::consts::TAU * k as f64 / frames as f64;
                     let eye_k = t + DMat3::from_axis_angle(WORLD_UP, angle) * (e - t);
-                    look_at(eye_k, t, WORLD_UP).ok_or(PoseError::BadLookAt { eye: *eye, target: *target })
+                    look_at(eye_k, t, WORLD_UP).ok_or(PoseError::BadLookAt {
+                        eye: *eye,
+                        target: *target,
+                    })
                 })
                 .collect()
         }
-        PoseSource::Random { clearance, max_pitch_deg, max_roll_deg } => {
+        PoseSource::Random {
+            clearance,
+            max_pitch_deg,
+            max_roll_deg,
+        } => {
             let region = free_region(scene)?;
             let index = ClearanceIndex::new(scene);
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -113,8 +132,14 @@ pub fn make_poses(source: &PoseSource, scene: &Scene, frames: usize, seed: u64) 
 /// then `pitch` up, then `roll` about the view axis.
 fn oriented(eye: DVec3, yaw: f64, pitch: f64, roll: f64) -> DMat4 {
     let level = DMat3::from_axis_angle(WORLD_UP, yaw) * DMat3::from_axis_angle(DVec3::X, pitch);
-    let rotation = level * DMat3::from_diagonal(DVec3::new(1.0, -1.0, -1.0)) * DMat3::from_rotation_z(roll);
-    DMat4::from_cols(rotation.x_axis.extend(0.0), rotation.y_axis.extend(0.0), rotation.z_axis.extend(0.0), eye.extend(1.0))
+    let rotation =
+        level * DMat3::from_diagonal(DVec3::new(1.0, -1.0, -1.0)) * DMat3::from_rotation_z(roll);
+    DMat4::from_cols(
+        rotation.x_axis.extend(0.0),
+        rotation.y_axis.extend(0.0),
+        rotation.z_axis.extend(0.0),
+        eye.extend(1.0),
+    )
 }
 
 /// The region where cameras may go: the generator's free space, else the scene bounds shrunk by
@@ -125,7 +150,10 @@ fn free_region(scene: &Scene) -> Result<Bounds, PoseError> {
     }
     let b = scene.bounds().ok_or(PoseError::EmptyScene)?;
     let margin = (b.max - b.min) * 0.1;
-    Ok(Bounds { min: b.min + margin, max: b.max - margin })
+    Ok(Bounds {
+        min: b.min + margin,
+        max: b.max - margin,
+    })
 }
 
 /// Closest point to `p` on triangle `abc` (Ericson, Real-Time Collision Detection, 5.1.5).
@@ -177,7 +205,11 @@ impl<'a> ClearanceIndex<'a> {
             })
             .collect();
         let mut time = std::time::Duration::ZERO;
-        let bvh = obvhs::bvh2::builder::build_bvh2_from_tris(&tris, obvhs::BvhBuildParams::fast_build(), &mut time);
+        let bvh = obvhs::bvh2::builder::build_bvh2_from_tris(
+            &tris,
+            obvhs::BvhBuildParams::fast_build(),
+            &mut time,
+        );
         Self { scene, bvh }
     }
 
@@ -188,9 +220,13 @@ impl<'a> ClearanceIndex<'a> {
         let mut clear = true;
         self.bvh.aabb_traverse(query, |bvh, node| {
             let node = &bvh.nodes[node as usize];
-            let prims = &bvh.primitive_indices[node.first_index as usize..(node.first_index + node.prim_count) as usize];
+            let prims = &bvh.primitive_indices
+                [node.first_index as usize..(node.first_index + node.prim_count) as usize];
             clear = prims.iter().all(|&t| {
-                let tri = self.scene.triangle_positions(t as usize).map(|v| v.as_dvec3());
+                let tri = self
+                    .scene
+                    .triangle_positions(t as usize)
+                    .map(|v| v.as_dvec3());
                 closest_point_on_triangle(p, tri).distance(p) >= clearance
             });
             clear
@@ -200,16 +236,29 @@ impl<'a> ClearanceIndex<'a> {
 }
 
 /// A random position in `region` at least `clearance` from every triangle.
-fn clear_position(rng: &mut ChaCha8Rng, index: &ClearanceIndex, region: Bounds, clearance: f64) -> Result<DVec3, PoseError> {
+fn clear_position(
+    rng: &mut ChaCha8Rng,
+    index: &ClearanceIndex,
+    region: Bounds,
+    clearance: f64,
+) -> Result<DVec3, PoseError> {
     const TRIES: usize = 1000;
     let (lo, hi) = (region.min.as_dvec3(), region.max.as_dvec3());
     for _ in 0..TRIES {
-        let p = DVec3::new(sample(rng, lo.x, hi.x), sample(rng, lo.y, hi.y), sample(rng, lo.z, hi.z));
+        let p = DVec3::new(
+            sample(rng, lo.x, hi.x),
+            sample(rng, lo.y, hi.y),
+            sample(rng, lo.z, hi.z),
+        );
         if index.is_clear(p, clearance) {
             return Ok(p);
         }
     }
-    Err(PoseError::NoClearance { clearance, tries: TRIES, bounds: format!("{:?} .. {:?}", region.min, region.max) })
+    Err(PoseError::NoClearance {
+        clearance,
+        tries: TRIES,
+        bounds: format!("{:?} .. {:?}", region.min, region.max),
+    })
 }
 
 fn sample(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
@@ -231,8 +280,14 @@ mod tests {
         let p = closest_point_on_triangle(DVec3::new(0.2, 0.3, 2.0), tri);
         assert!((p - DVec3::new(0.2, 0.3, 0.0)).length() < 1e-15);
         // Beyond vertex b, edge ab, and the hypotenuse.
-        assert_eq!(closest_point_on_triangle(DVec3::new(2.0, -1.0, 0.0), tri), DVec3::X);
-        assert_eq!(closest_point_on_triangle(DVec3::new(0.5, -1.0, 1.0), tri), DVec3::new(0.5, 0.0, 0.0));
+        assert_eq!(
+            closest_point_on_triangle(DVec3::new(2.0, -1.0, 0.0), tri),
+            DVec3::X
+        );
+        assert_eq!(
+            closest_point_on_triangle(DVec3::new(0.5, -1.0, 1.0), tri),
+            DVec3::new(0.5, 0.0, 0.0)
+        );
         let p = closest_point_on_triangle(DVec3::new(1.0, 1.0, 0.0), tri);
         assert!((p - DVec3::new(0.5, 0.5, 0.0)).length() < 1e-15);
     }

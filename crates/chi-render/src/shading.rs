@@ -26,7 +26,13 @@ pub struct Lighting {
 
 impl Default for Lighting {
     fn default() -> Self {
-        Self { sun_direction: [0.35, 1.0, 0.25], sun: 0.75, ambient: 0.3, sky_color: [0.55, 0.7, 0.9], punctual_scale: 0.01 }
+        Self {
+            sun_direction: [0.35, 1.0, 0.25],
+            sun: 0.75,
+            ambient: 0.3,
+            sky_color: [0.55, 0.7, 0.9],
+            punctual_scale: 0.01,
+        }
     }
 }
 
@@ -57,14 +63,18 @@ pub struct Shader<'a> {
 impl Shader<'_> {
     /// Linear RGB seen along a unit ray `dir` from `origin` that hit `hit` (or the sky if `None`).
     pub fn radiance(&self, origin: DVec3, dir: DVec3, hit: Option<Hit>) -> Vec3 {
-        let Some(hit) = hit else { return DVec3::from(self.lighting.sky_color).as_vec3() };
+        let Some(hit) = hit else {
+            return DVec3::from(self.lighting.sky_color).as_vec3();
+        };
         let tri = &self.scene.triangles[hit.triangle as usize];
         let v = tri.indices.map(|i| &self.scene.vertices[i as usize]);
         let (bu, bv) = (hit.uv.0 as f32, hit.uv.1 as f32);
         let w = [1.0 - bu - bv, bu, bv];
         let uv = [0, 1].map(|s| v[0].uv[s] * w[0] + v[1].uv[s] * w[1] + v[2].uv[s] * w[2]);
         let color = v[0].color * w[0] + v[1].color * w[1] + v[2].color * w[2];
-        let base = self.scene.materials[tri.material as usize].base_color(uv, color, &self.scene.textures).truncate();
+        let base = self.scene.materials[tri.material as usize]
+            .base_color(uv, color, &self.scene.textures)
+            .truncate();
 
         let p = origin + dir * hit.t;
         let [a, b, c] = v.map(|x| x.position.as_dvec3());
@@ -72,7 +82,9 @@ impl Shader<'_> {
         if ng.dot(dir) > 0.0 {
             ng = -ng;
         }
-        let mut n = (v[0].normal * w[0] + v[1].normal * w[1] + v[2].normal * w[2]).as_dvec3().normalize_or_zero();
+        let mut n = (v[0].normal * w[0] + v[1].normal * w[1] + v[2].normal * w[2])
+            .as_dvec3()
+            .normalize_or_zero();
         if n.dot(ng) < 0.0 {
             n = -n;
         }
@@ -87,23 +99,43 @@ impl Shader<'_> {
             }
         };
         let sun_dir = DVec3::from(self.lighting.sun_direction).normalize_or_zero();
-        let mut light = Vec3::splat((self.lighting.ambient + self.lighting.sun * irradiance_from(sun_dir, f64::INFINITY)) as f32);
+        let mut light = Vec3::splat(
+            (self.lighting.ambient + self.lighting.sun * irradiance_from(sun_dir, f64::INFINITY))
+                as f32,
+        );
         for l in &self.scene.lights {
             let (to_light, distance, factor) = match l.kind {
                 LightKind::Directional { direction } => (-direction.as_dvec3(), f64::INFINITY, 1.0),
                 LightKind::Point { position } => {
                     let d = position.as_dvec3() - p;
                     let dist = d.length();
-                    (d / dist, dist, range_window(dist as f32, l.range) / (dist * dist) as f32)
+                    (
+                        d / dist,
+                        dist,
+                        range_window(dist as f32, l.range) / (dist * dist) as f32,
+                    )
                 }
-                LightKind::Spot { position, direction, inner_cone, outer_cone } => {
+                LightKind::Spot {
+                    position,
+                    direction,
+                    inner_cone,
+                    outer_cone,
+                } => {
                     let d = position.as_dvec3() - p;
                     let dist = d.length();
-                    let cone = spot_factor((-d / dist).as_vec3().dot(direction), inner_cone, outer_cone);
-                    (d / dist, dist, cone * range_window(dist as f32, l.range) / (dist * dist) as f32)
+                    let cone =
+                        spot_factor((-d / dist).as_vec3().dot(direction), inner_cone, outer_cone);
+                    (
+                        d / dist,
+                        dist,
+                        cone * range_window(dist as f32, l.range) / (dist * dist) as f32,
+                    )
                 }
             };
-            let e = irradiance_from(to_light, distance) as f32 * factor * l.intensity * self.lighting.punctual_scale as f32;
+            let e = irradiance_from(to_light, distance) as f32
+                * factor
+                * l.intensity
+                * self.lighting.punctual_scale as f32;
             light += l.color * e;
         }
         base * light

@@ -102,9 +102,22 @@ impl Tracer {
         let (nodes, depth) = collapse(&bvh);
         // Leaves reference runs of `primitive_indices`; lay the triangles out in that order.
         let scene_index: Vec<u32> = bvh.primitive_indices;
-        let triangles: Vec<_> = scene_index.iter().map(|&i| PreTriangle::new(&tris[i as usize])).collect();
-        let exact = scene_index.iter().map(|&i| scene.triangle_positions(i as usize).map(|p| p.as_dvec3())).collect();
-        Self { nodes, stack_size: 3 * depth + 1, triangles, scene_index, exact, build_time: start.elapsed() }
+        let triangles: Vec<_> = scene_index
+            .iter()
+            .map(|&i| PreTriangle::new(&tris[i as usize]))
+            .collect();
+        let exact = scene_index
+            .iter()
+            .map(|&i| scene.triangle_positions(i as usize).map(|p| p.as_dvec3()))
+            .collect();
+        Self {
+            nodes,
+            stack_size: 3 * depth + 1,
+            triangles,
+            scene_index,
+            exact,
+            build_time: start.elapsed(),
+        }
     }
 
     /// Wall-clock time the BVH build took (including the triangle copy and reordering).
@@ -114,15 +127,30 @@ impl Tracer {
 
     /// Closest hit of the ray `origin + t dir` with `t` in (`t_min`, `t_max`); `dir` must be unit.
     pub fn closest_hit(&self, origin: DVec3, dir: DVec3, t_min: f64, t_max: f64) -> Option<Hit> {
-        let ray = Ray::new(origin.as_vec3a(), dir.as_vec3a(), t_min as f32, t_max as f32);
+        let ray = Ray::new(
+            origin.as_vec3a(),
+            dir.as_vec3a(),
+            t_min as f32,
+            t_max as f32,
+        );
         let (id, t32) = self.traverse::<false>(ray)?;
-        let (t, uv) = intersect_f64(&self.exact[id], origin, dir).unwrap_or((t32 as f64, (0.0, 0.0)));
-        Some(Hit { triangle: self.scene_index[id], t, uv })
+        let (t, uv) =
+            intersect_f64(&self.exact[id], origin, dir).unwrap_or((t32 as f64, (0.0, 0.0)));
+        Some(Hit {
+            triangle: self.scene_index[id],
+            t,
+            uv,
+        })
     }
 
     /// Whether anything blocks the segment from `origin` along unit `dir` up to `t_max`.
     pub fn occluded(&self, origin: DVec3, dir: DVec3, t_min: f64, t_max: f64) -> bool {
-        let ray = Ray::new(origin.as_vec3a(), dir.as_vec3a(), t_min as f32, t_max as f32);
+        let ray = Ray::new(
+            origin.as_vec3a(),
+            dir.as_vec3a(),
+            t_min as f32,
+            t_max as f32,
+        );
         self.traverse::<true>(ray).is_some()
     }
 
@@ -141,7 +169,11 @@ impl Tracer {
 
     /// [`Self::traverse`] with a stack of at least `self.stack_size` entries (child, near t).
     #[inline(always)]
-    fn traverse_with<const ANY_HIT: bool>(&self, mut ray: Ray, stack: &mut [MaybeUninit<(u32, f32)>]) -> Option<(usize, f32)> {
+    fn traverse_with<const ANY_HIT: bool>(
+        &self,
+        mut ray: Ray,
+        stack: &mut [MaybeUninit<(u32, f32)>],
+    ) -> Option<(usize, f32)> {
         let (o, r) = (ray.origin, ray.inv_direction);
         let (ox, oy, oz) = (Vec4::splat(o.x), Vec4::splat(o.y), Vec4::splat(o.z));
         let (rx, ry, rz) = (Vec4::splat(r.x), Vec4::splat(r.y), Vec4::splat(r.z));
@@ -157,8 +189,13 @@ impl Tracer {
             if cur & LEAF == 0 {
                 let node = &self.nodes[cur as usize];
                 let b = &node.bounds;
-                let tnear = ((b[nx] - ox) * rx).max((b[ny] - oy) * ry).max(((b[nz] - oz) * rz).max(tmin));
-                let tfar = (((b[fx] - ox) * rx).min((b[fy] - oy) * ry).min((b[fz] - oz) * rz) * ROBUST_FAR)
+                let tnear = ((b[nx] - ox) * rx)
+                    .max((b[ny] - oy) * ry)
+                    .max(((b[nz] - oz) * rz).max(tmin));
+                let tfar = (((b[fx] - ox) * rx)
+                    .min((b[fy] - oy) * ry)
+                    .min((b[fz] - oz) * rz)
+                    * ROBUST_FAR)
                     .min(Vec4::splat(ray.tmax));
                 let mut mask = tnear.cmple(tfar).bitmask();
                 if mask != 0 {
@@ -253,7 +290,12 @@ struct PreTriangle {
 impl PreTriangle {
     fn new(t: &Triangle) -> Self {
         let (e1, e2) = (t.v0 - t.v1, t.v2 - t.v0);
-        Self { v0: t.v0, e1, e2, n: e1.cross(e2) }
+        Self {
+            v0: t.v0,
+            e1,
+            e2,
+            n: e1.cross(e2),
+        }
     }
 
     /// Distance of the hit in [`Ray::tmin`, `Ray::tmax`], or +inf.
@@ -279,8 +321,15 @@ impl PreTriangle {
 
 /// The leaf reference of `count` primitives from `first`.
 fn leaf_ref(first: u32, count: u32) -> u32 {
-    assert!(first < LEAF >> LEAF_COUNT_BITS, "more than {} BVH primitives", LEAF >> LEAF_COUNT_BITS);
-    assert!((1..=MAX_LEAF_PRIMS).contains(&count), "BVH leaf of {count} primitives");
+    assert!(
+        first < LEAF >> LEAF_COUNT_BITS,
+        "more than {} BVH primitives",
+        LEAF >> LEAF_COUNT_BITS
+    );
+    assert!(
+        (1..=MAX_LEAF_PRIMS).contains(&count),
+        "BVH leaf of {count} primitives"
+    );
     LEAF | first << LEAF_COUNT_BITS | (count - 1)
 }
 
@@ -307,7 +356,12 @@ fn collapse(bvh: &Bvh2) -> (Vec<Node4>, usize) {
             while n < 4 {
                 let widest = (0..n)
                     .filter(|&k| !bvh.nodes[kids[k]].is_leaf())
-                    .max_by(|&i, &j| bvh.nodes[kids[i]].aabb().half_area().total_cmp(&bvh.nodes[kids[j]].aabb().half_area()));
+                    .max_by(|&i, &j| {
+                        bvh.nodes[kids[i]]
+                            .aabb()
+                            .half_area()
+                            .total_cmp(&bvh.nodes[kids[j]].aabb().half_area())
+                    });
                 let Some(k) = widest else { break };
                 let first = bvh.nodes[kids[k]].first_index as usize;
                 kids[k] = first;
@@ -315,7 +369,14 @@ fn collapse(bvh: &Bvh2) -> (Vec<Node4>, usize) {
                 n += 1;
             }
         }
-        let mut bounds = [[f32::INFINITY; 4], [f32::INFINITY; 4], [f32::INFINITY; 4], [f32::NEG_INFINITY; 4], [f32::NEG_INFINITY; 4], [f32::NEG_INFINITY; 4]];
+        let mut bounds = [
+            [f32::INFINITY; 4],
+            [f32::INFINITY; 4],
+            [f32::INFINITY; 4],
+            [f32::NEG_INFINITY; 4],
+            [f32::NEG_INFINITY; 4],
+            [f32::NEG_INFINITY; 4],
+        ];
         let mut children = [0u32; 4];
         for (k, &kid) in kids[..n].iter().enumerate() {
             let child = &bvh.nodes[kid];
@@ -334,7 +395,10 @@ fn collapse(bvh: &Bvh2) -> (Vec<Node4>, usize) {
                 index as u32
             };
         }
-        nodes[dst] = Node4 { bounds: bounds.map(Vec4::from_array), children };
+        nodes[dst] = Node4 {
+            bounds: bounds.map(Vec4::from_array),
+            children,
+        };
     }
     (nodes, depth)
 }
@@ -366,7 +430,11 @@ mod tests {
 
     #[test]
     fn double_precision_intersection_matches_hand_computed_plane_hit() {
-        let tri = [DVec3::new(-1.0, -1.0, 5.0), DVec3::new(3.0, -1.0, 5.0), DVec3::new(-1.0, 3.0, 5.0)];
+        let tri = [
+            DVec3::new(-1.0, -1.0, 5.0),
+            DVec3::new(3.0, -1.0, 5.0),
+            DVec3::new(-1.0, 3.0, 5.0),
+        ];
         let dir = DVec3::new(0.3, 0.2, 1.0).normalize();
         let (t, (u, v)) = intersect_f64(&tri, DVec3::ZERO, dir).unwrap();
         assert!((t - 5.0 / dir.z).abs() < 1e-14);
@@ -387,7 +455,10 @@ mod tests {
     /// triangle (and the same occlusion), for rays from inside and outside the scene.
     #[test]
     fn bvh4_traversal_matches_brute_force() {
-        for kind in [chi_scenegen::SceneKind::Room, chi_scenegen::SceneKind::Clutter] {
+        for kind in [
+            chi_scenegen::SceneKind::Room,
+            chi_scenegen::SceneKind::Clutter,
+        ] {
             let scene = generated(kind);
             let tracer = Tracer::new(&scene);
             assert!(tracer.nodes.len() > 1 && tracer.stack_size > 3);
@@ -397,9 +468,14 @@ mod tests {
                     Triangle { v0, v1, v2 }
                 })
                 .collect();
-            let (lo, hi) = tris.iter().fold((Vec3A::INFINITY, Vec3A::NEG_INFINITY), |(lo, hi), t| {
-                (lo.min(t.v0.min(t.v1.min(t.v2))), hi.max(t.v0.max(t.v1.max(t.v2))))
-            });
+            let (lo, hi) =
+                tris.iter()
+                    .fold((Vec3A::INFINITY, Vec3A::NEG_INFINITY), |(lo, hi), t| {
+                        (
+                            lo.min(t.v0.min(t.v1.min(t.v2))),
+                            hi.max(t.v0.max(t.v1.max(t.v2))),
+                        )
+                    });
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
             let mut hits = 0;
             for k in 0..3000 {
@@ -407,19 +483,37 @@ mod tests {
                 // Origins inside the bounds and, for a third of the rays, far outside them.
                 let spread = if k % 3 == 0 { 3.0 } else { 1.0 };
                 let origin = (lo + hi) * 0.5 + (f - 0.5) * (hi - lo) * spread;
-                let dir = Vec3A::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)).normalize();
-                let t_max = if k % 2 == 0 { f32::INFINITY } else { rng.gen_range(0.1..5.0) };
+                let dir = Vec3A::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                )
+                .normalize();
+                let t_max = if k % 2 == 0 {
+                    f32::INFINITY
+                } else {
+                    rng.gen_range(0.1..5.0)
+                };
                 let ray = Ray::new(origin, dir, 0.0, t_max);
                 // obvhs's own triangle test on the scene's triangles.
-                let brute = tris.iter().map(|t| t.intersect(&ray)).fold(f32::INFINITY, f32::min);
-                let found = tracer.traverse::<false>(ray).map_or(f32::INFINITY, |(id, t)| {
-                    let tri = &tris[tracer.scene_index[id] as usize];
-                    assert_eq!(tri.intersect(&ray).to_bits(), t.to_bits());
-                    assert_eq!(tracer.triangles[id].intersect(&ray).to_bits(), t.to_bits());
-                    t
-                });
+                let brute = tris
+                    .iter()
+                    .map(|t| t.intersect(&ray))
+                    .fold(f32::INFINITY, f32::min);
+                let found = tracer
+                    .traverse::<false>(ray)
+                    .map_or(f32::INFINITY, |(id, t)| {
+                        let tri = &tris[tracer.scene_index[id] as usize];
+                        assert_eq!(tri.intersect(&ray).to_bits(), t.to_bits());
+                        assert_eq!(tracer.triangles[id].intersect(&ray).to_bits(), t.to_bits());
+                        t
+                    });
                 assert_eq!(found, brute, "ray {k}: {origin} {dir}");
-                assert_eq!(tracer.traverse::<true>(ray).is_some(), brute.is_finite(), "ray {k}");
+                assert_eq!(
+                    tracer.traverse::<true>(ray).is_some(),
+                    brute.is_finite(),
+                    "ray {k}"
+                );
                 hits += brute.is_finite() as usize;
             }
             assert!(hits > 500, "{kind}: only {hits} of 3000 rays hit");
@@ -428,8 +522,17 @@ mod tests {
 
     #[test]
     fn empty_scene_misses() {
-        let tracer = Tracer { nodes: Vec::new(), stack_size: 0, triangles: Vec::new(), scene_index: Vec::new(), exact: Vec::new(), build_time: Duration::ZERO };
-        assert!(tracer.closest_hit(DVec3::ZERO, DVec3::Z, 0.0, f64::INFINITY).is_none());
+        let tracer = Tracer {
+            nodes: Vec::new(),
+            stack_size: 0,
+            triangles: Vec::new(),
+            scene_index: Vec::new(),
+            exact: Vec::new(),
+            build_time: Duration::ZERO,
+        };
+        assert!(tracer
+            .closest_hit(DVec3::ZERO, DVec3::Z, 0.0, f64::INFINITY)
+            .is_none());
         assert!(!tracer.occluded(DVec3::ZERO, DVec3::Z, 0.0, 10.0));
     }
 }

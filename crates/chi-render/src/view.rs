@@ -35,7 +35,11 @@ pub struct ViewImage {
 /// sRGB encoding of a linear value in [0, 1] to 8 bits.
 pub fn linear_to_srgb8(c: f32) -> u8 {
     let c = c.clamp(0.0, 1.0);
-    let s = if c <= 0.003_130_8 { 12.92 * c } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 };
+    let s = if c <= 0.003_130_8 {
+        12.92 * c
+    } else {
+        1.055 * c.powf(1.0 / 2.4) - 0.055
+    };
     (s * 255.0 + 0.5) as u8
 }
 
@@ -61,12 +65,22 @@ fn stratified_offset(k: u32, spp: u32, key: u64) -> DVec2 {
     let h = mix(key ^ mix(k as u64));
     let jx = unit(h);
     let jy = unit(mix(h));
-    DVec2::new((cx as f64 + jx) / nx as f64 - 0.5, (cy as f64 + jy) / ny as f64 - 0.5)
+    DVec2::new(
+        (cx as f64 + jx) / nx as f64 - 0.5,
+        (cy as f64 + jy) / ny as f64 - 0.5,
+    )
 }
 
 /// Renders a view of the shader's scene from a camera with OpenCV-convention `camera_to_world`.
 /// `stream` separates the jitter of different frames and views under one seed.
-pub fn render_view(shader: &Shader, tracer: &Tracer, camera: &Camera, camera_to_world: DMat4, sampling: Sampling, stream: u64) -> ViewImage {
+pub fn render_view(
+    shader: &Shader,
+    tracer: &Tracer,
+    camera: &Camera,
+    camera_to_world: DMat4,
+    sampling: Sampling,
+    stream: u64,
+) -> ViewImage {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let origin = camera_to_world.transform_point3(DVec3::ZERO);
     let world_dir = |d: DVec3| camera_to_world.transform_vector3(d).normalize();
@@ -78,7 +92,8 @@ pub fn render_view(shader: &Shader, tracer: &Tracer, camera: &Camera, camera_to_
             for i in 0..w {
                 let centre = DVec2::new(i as f64, j as f64);
                 if let Some(d) = camera.unproject(centre) {
-                    if let Some(hit) = tracer.closest_hit(origin, world_dir(d), 0.0, f64::INFINITY) {
+                    if let Some(hit) = tracer.closest_hit(origin, world_dir(d), 0.0, f64::INFINITY)
+                    {
                         range[i] = hit.t as f32;
                         z[i] = (hit.t * d.z) as f32;
                         mask[i] = 255;
@@ -87,11 +102,20 @@ pub fn render_view(shader: &Shader, tracer: &Tracer, camera: &Camera, camera_to_
                 let key = mix(sampling.seed ^ mix(stream ^ mix((j * w + i) as u64)));
                 let mut sum = Vec3::ZERO;
                 for k in 0..sampling.spp.max(1) {
-                    let px = centre + if sampling.spp > 1 { stratified_offset(k, sampling.spp, key) } else { DVec2::ZERO };
+                    let px = centre
+                        + if sampling.spp > 1 {
+                            stratified_offset(k, sampling.spp, key)
+                        } else {
+                            DVec2::ZERO
+                        };
                     // Samples outside the lens's image circle stay black.
                     if let Some(d) = camera.unproject(px) {
                         let dir = world_dir(d);
-                        sum += shader.radiance(origin, dir, tracer.closest_hit(origin, dir, 0.0, f64::INFINITY));
+                        sum += shader.radiance(
+                            origin,
+                            dir,
+                            tracer.closest_hit(origin, dir, 0.0, f64::INFINITY),
+                        );
                     }
                 }
                 let c = sum / sampling.spp.max(1) as f32;
@@ -100,7 +124,14 @@ pub fn render_view(shader: &Shader, tracer: &Tracer, camera: &Camera, camera_to_
             (rgb, range, z, mask)
         })
         .collect();
-    let mut image = ViewImage { width: camera.width, height: camera.height, rgb: Vec::new(), range: Vec::new(), z_depth: Vec::new(), mask: Vec::new() };
+    let mut image = ViewImage {
+        width: camera.width,
+        height: camera.height,
+        rgb: Vec::new(),
+        range: Vec::new(),
+        z_depth: Vec::new(),
+        mask: Vec::new(),
+    };
     for (rgb, range, z, mask) in rows {
         image.rgb.extend(rgb);
         image.range.extend(range);

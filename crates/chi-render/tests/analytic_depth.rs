@@ -13,21 +13,39 @@ const NO_JITTER: Sampling = Sampling { spp: 1, seed: 0 };
 fn plane_gives_exact_z_depth_and_range_d_over_cos() {
     let d: f64 = 4.0;
     let mut b = common::Builder::default();
-    b.quad(Vec3::new(-50.0, -50.0, -d as f32), Vec3::new(100.0, 0.0, 0.0), Vec3::new(0.0, 100.0, 0.0));
+    b.quad(
+        Vec3::new(-50.0, -50.0, -d as f32),
+        Vec3::new(100.0, 0.0, 0.0),
+        Vec3::new(0.0, 100.0, 0.0),
+    );
     let scene = b.plain();
     let tracer = Tracer::new(&scene);
-    let shader = Shader { scene: &scene, tracer: &tracer, lighting: Lighting::default() };
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
     let cam = Camera::pinhole_hfov(64, 48, 90.0).unwrap();
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
-    let rig = StereoRig { camera: cam, baseline: 0.25 };
+    let rig = StereoRig {
+        camera: cam,
+        baseline: 0.25,
+    };
     let views = render_frame(&shader, &rig, pose, NO_JITTER, 0);
     let left = &views[0].1;
-    let (depth, disparity) = (left.depth.as_ref().unwrap(), left.disparity.as_ref().unwrap());
+    let (depth, disparity) = (
+        left.depth.as_ref().unwrap(),
+        left.disparity.as_ref().unwrap(),
+    );
     for j in 0..48 {
         for i in 0..64 {
             let k = j * 64 + i;
             assert_eq!(left.mask[k], 255);
-            assert!((depth[k] as f64 - d).abs() <= 1e-6 * d, "z-depth {} at ({i},{j})", depth[k]);
+            assert!(
+                (depth[k] as f64 - d).abs() <= 1e-6 * d,
+                "z-depth {} at ({i},{j})",
+                depth[k]
+            );
             let dir = cam.unproject(DVec2::new(i as f64, j as f64)).unwrap();
             let expected = d / dir.z; // cos(angle to the axis) = dir.z
             assert!((left.range[k] as f64 - expected).abs() <= 1e-6 * expected);
@@ -43,7 +61,11 @@ fn sphere_range_error_is_below_1e4_relative_through_a_fisheye() {
     b.sphere(centre.as_vec3(), radius as f32, 7);
     let scene = b.plain();
     let tracer = Tracer::new(&scene);
-    let shader = Shader { scene: &scene, tracer: &tracer, lighting: Lighting::default() };
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
     let cam = Camera::equidistant_fov(96, 96, 190.0).unwrap();
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
     let img = render_view(&shader, &tracer, &cam, pose, NO_JITTER, 0);
@@ -52,7 +74,11 @@ fn sphere_range_error_is_below_1e4_relative_through_a_fisheye() {
         for i in 0..96 {
             let k = j * 96 + i;
             let Some(d_cam) = cam.unproject(DVec2::new(i as f64, j as f64)) else {
-                assert_eq!((img.mask[k], img.range[k]), (0, 0.0), "outside the circle is invalid");
+                assert_eq!(
+                    (img.mask[k], img.range[k]),
+                    (0, 0.0),
+                    "outside the circle is invalid"
+                );
                 continue;
             };
             let d = pose.transform_vector3(d_cam);
@@ -68,7 +94,11 @@ fn sphere_range_error_is_below_1e4_relative_through_a_fisheye() {
                 assert!(rel < 1e-4, "relative range error {rel} at ({i},{j})");
                 hits += 1;
             } else if disc < -1e-2 {
-                assert_eq!((img.mask[k], img.range[k]), (0, 0.0), "miss is invalid at ({i},{j})");
+                assert_eq!(
+                    (img.mask[k], img.range[k]),
+                    (0, 0.0),
+                    "miss is invalid at ({i},{j})"
+                );
             }
         }
     }

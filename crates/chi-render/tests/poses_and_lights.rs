@@ -12,21 +12,29 @@ use glam::{DMat4, DVec2, DVec3, Vec3};
 fn room() -> chi_scene::Scene {
     // A closed 6 x 3 x 6 m box room (faces inward) with a pillar, centred on the origin.
     let mut b = common::Builder::default();
-    b.cuboid(Vec3::new(3.0, 0.0, 3.0), Vec3::new(-3.0, 3.0, -3.0)).cuboid(Vec3::new(0.5, 0.0, -0.5), Vec3::new(1.0, 3.0, 0.5));
+    b.cuboid(Vec3::new(3.0, 0.0, 3.0), Vec3::new(-3.0, 3.0, -3.0))
+        .cuboid(Vec3::new(0.5, 0.0, -0.5), Vec3::new(1.0, 3.0, 0.5));
     b.plain()
 }
 
 /// Distance from `p` to the nearest triangle, by brute force over every triangle.
 fn distance_to_mesh(scene: &chi_scene::Scene, p: DVec3) -> f64 {
     (0..scene.triangles.len())
-        .map(|i| closest_point_on_triangle(p, scene.triangle_positions(i).map(|v| v.as_dvec3())).distance(p))
+        .map(|i| {
+            closest_point_on_triangle(p, scene.triangle_positions(i).map(|v| v.as_dvec3()))
+                .distance(p)
+        })
         .fold(f64::INFINITY, f64::min)
 }
 
 #[test]
 fn random_poses_keep_their_clearance_and_are_seeded() {
     let scene = room();
-    let source = PoseSource::Random { clearance: 0.6, max_pitch_deg: 10.0, max_roll_deg: 3.0 };
+    let source = PoseSource::Random {
+        clearance: 0.6,
+        max_pitch_deg: 10.0,
+        max_roll_deg: 3.0,
+    };
     let poses = make_poses(&source, &scene, 40, 11).unwrap();
     assert_eq!(poses, make_poses(&source, &scene, 40, 11).unwrap());
     assert_ne!(poses, make_poses(&source, &scene, 40, 12).unwrap());
@@ -39,8 +47,15 @@ fn random_poses_keep_their_clearance_and_are_seeded() {
         assert!((r.transpose() * r).abs_diff_eq(glam::DMat3::IDENTITY, 1e-12));
         assert!(r.y_axis.dot(DVec3::NEG_Y) > 15f64.to_radians().cos());
     }
-    let impossible = PoseSource::Random { clearance: 5.0, max_pitch_deg: 0.0, max_roll_deg: 0.0 };
-    assert!(matches!(make_poses(&impossible, &scene, 1, 0), Err(PoseError::NoClearance { .. })));
+    let impossible = PoseSource::Random {
+        clearance: 5.0,
+        max_pitch_deg: 0.0,
+        max_roll_deg: 0.0,
+    };
+    assert!(matches!(
+        make_poses(&impossible, &scene, 1, 0),
+        Err(PoseError::NoClearance { .. })
+    ));
 }
 
 #[test]
@@ -52,7 +67,10 @@ fn look_at_orbits_keep_distance_and_target() {
     for (k, pose) in poses.iter().enumerate() {
         let e = pose.transform_point3(DVec3::ZERO);
         assert!(((e - t).length() - (DVec3::from(eye) - t).length()).abs() < 1e-12);
-        assert!((pose.transform_vector3(DVec3::Z) - (t - e).normalize()).length() < 1e-12, "frame {k} looks at the target");
+        assert!(
+            (pose.transform_vector3(DVec3::Z) - (t - e).normalize()).length() < 1e-12,
+            "frame {k} looks at the target"
+        );
     }
     // Quarter turns about +y: frame 1 sits at angle 90 degrees from frame 0.
     let e1 = poses[1].transform_point3(DVec3::ZERO);
@@ -63,7 +81,12 @@ fn look_at_orbits_keep_distance_and_target() {
 fn camera_node_poses_convert_gltf_to_opencv() {
     let Some(dir) = std::env::var_os("CHI_GLTF_ASSETS")
         .map(std::path::PathBuf::from)
-        .or_else(|| Some(std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/gltf")))
+        .or_else(|| {
+            Some(
+                std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                    .join("../../../shared/assets/gltf"),
+            )
+        })
         .filter(|d| d.is_dir())
     else {
         eprintln!("SKIPPED: glTF test assets not found (set CHI_GLTF_ASSETS)");
@@ -75,7 +98,15 @@ fn camera_node_poses_convert_gltf_to_opencv() {
     let expected = DMat4::from_translation(DVec3::new(0.5, 0.5, 3.0)) * GLTF_TO_OPENCV;
     assert!(poses.iter().all(|p| p.abs_diff_eq(expected, 1e-6)));
     assert!((poses[0].transform_vector3(DVec3::Z) - DVec3::NEG_Z).length() < 1e-6);
-    let missing = make_poses(&PoseSource::CameraNode { name: Some("nope".into()) }, &scene, 1, 0).unwrap_err();
+    let missing = make_poses(
+        &PoseSource::CameraNode {
+            name: Some("nope".into()),
+        },
+        &scene,
+        1,
+        0,
+    )
+    .unwrap_err();
     assert!(missing.to_string().contains("nope"));
 }
 
@@ -83,17 +114,49 @@ fn camera_node_poses_convert_gltf_to_opencv() {
 fn a_point_light_gives_lambert_irradiance_i_cos_over_d_squared() {
     // A white floor at y = 0, a 100 cd point light 2 m above the origin; no sun, no ambient.
     let mut b = common::Builder::default();
-    b.quad(Vec3::new(-20.0, 0.0, 20.0), Vec3::new(40.0, 0.0, 0.0), Vec3::new(0.0, 0.0, -40.0));
+    b.quad(
+        Vec3::new(-20.0, 0.0, 20.0),
+        Vec3::new(40.0, 0.0, 0.0),
+        Vec3::new(0.0, 0.0, -40.0),
+    );
     let mut scene = b.plain();
     let h = 2.0f64;
-    scene.lights.push(Light { kind: LightKind::Point { position: Vec3::new(0.0, h as f32, 0.0) }, color: Vec3::ONE, intensity: 100.0, range: None });
+    scene.lights.push(Light {
+        kind: LightKind::Point {
+            position: Vec3::new(0.0, h as f32, 0.0),
+        },
+        color: Vec3::ONE,
+        intensity: 100.0,
+        range: None,
+    });
     let tracer = Tracer::new(&scene);
-    let lighting = Lighting { sun: 0.0, ambient: 0.0, punctual_scale: 0.01, ..Lighting::default() };
-    let shader = Shader { scene: &scene, tracer: &tracer, lighting };
+    let lighting = Lighting {
+        sun: 0.0,
+        ambient: 0.0,
+        punctual_scale: 0.01,
+        ..Lighting::default()
+    };
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting,
+    };
     // Look straight down from 1 m above the floor, off to the side of the light.
     let cam = Camera::pinhole_hfov(33, 33, 90.0).unwrap();
-    let pose = look_at(DVec3::new(0.5, 1.0, 0.0), DVec3::new(0.5, 0.0, 0.0), DVec3::Z).unwrap();
-    let img = render_view(&shader, &tracer, &cam, pose, Sampling { spp: 1, seed: 0 }, 0);
+    let pose = look_at(
+        DVec3::new(0.5, 1.0, 0.0),
+        DVec3::new(0.5, 0.0, 0.0),
+        DVec3::Z,
+    )
+    .unwrap();
+    let img = render_view(
+        &shader,
+        &tracer,
+        &cam,
+        pose,
+        Sampling { spp: 1, seed: 0 },
+        0,
+    );
     for (i, j) in [(16, 16), (4, 20), (28, 9)] {
         let d = cam.unproject(DVec2::new(i as f64, j as f64)).unwrap();
         let p = pose.transform_point3(d * (img.range[j * 33 + i] as f64));
@@ -102,6 +165,9 @@ fn a_point_light_gives_lambert_irradiance_i_cos_over_d_squared() {
         let e = 0.01 * 100.0 * (to_light.y / to_light.length()) / to_light.length_squared();
         let expected = chi_render::linear_to_srgb8(e as f32);
         let got = img.rgb[3 * (j * 33 + i)];
-        assert!((got as i32 - expected as i32).abs() <= 1, "pixel ({i},{j}): {got} vs {expected}");
+        assert!(
+            (got as i32 - expected as i32).abs() <= 1,
+            "pixel ({i},{j}): {got} vs {expected}"
+        );
     }
 }

@@ -11,9 +11,17 @@ use glam::{DVec2, DVec3, Vec3};
 
 fn scene() -> chi_scene::Scene {
     let mut b = common::Builder::default();
-    b.quad(Vec3::new(-15.0, -15.0, -6.0), Vec3::new(30.0, 0.0, 0.0), Vec3::new(0.0, 30.0, 0.0))
-        .quad(Vec3::new(-15.0, -1.5, 5.0), Vec3::new(30.0, 0.0, 0.0), Vec3::new(0.0, 0.0, -30.0))
-        .cuboid(Vec3::new(-0.8, -0.6, -3.5), Vec3::new(0.4, 0.5, -2.5));
+    b.quad(
+        Vec3::new(-15.0, -15.0, -6.0),
+        Vec3::new(30.0, 0.0, 0.0),
+        Vec3::new(0.0, 30.0, 0.0),
+    )
+    .quad(
+        Vec3::new(-15.0, -1.5, 5.0),
+        Vec3::new(30.0, 0.0, 0.0),
+        Vec3::new(0.0, 0.0, -30.0),
+    )
+    .cuboid(Vec3::new(-0.8, -0.6, -3.5), Vec3::new(0.4, 0.5, -2.5));
     b.textured()
 }
 
@@ -36,7 +44,11 @@ fn bilinear(v: &ViewData, p: DVec2) -> Option<[f64; 3]> {
 /// Mean absolute 8-bit error of master against the reference sampled at `warp(pixel)`, over
 /// master pixels where the warp lands on a visible (unoccluded) reference pixel. The warp gives
 /// the reference pixel and, for the occlusion check, the range the reference should see there.
-fn warp_error(master: &ViewData, reference: &ViewData, warp: impl Fn(usize, usize, usize) -> Option<(DVec2, Option<f64>)>) -> (f64, usize) {
+fn warp_error(
+    master: &ViewData,
+    reference: &ViewData,
+    warp: impl Fn(usize, usize, usize) -> Option<(DVec2, Option<f64>)>,
+) -> (f64, usize) {
     let (mut sum, mut count) = (0.0, 0);
     for j in 0..master.height as usize {
         for i in 0..master.width as usize {
@@ -44,15 +56,24 @@ fn warp_error(master: &ViewData, reference: &ViewData, warp: impl Fn(usize, usiz
             if master.mask[k] == 0 {
                 continue;
             }
-            let Some((q, expected_range)) = warp(i, j, k) else { continue };
+            let Some((q, expected_range)) = warp(i, j, k) else {
+                continue;
+            };
             // Occlusion: the reference must see the same surface at q (compare ranges).
             let (qi, qj) = (q.x.round() as usize, q.y.round() as usize);
-            let Some(&seen) = reference.range.get(qj * reference.width as usize + qi) else { continue };
+            let Some(&seen) = reference.range.get(qj * reference.width as usize + qi) else {
+                continue;
+            };
             if expected_range.is_some_and(|r| ((seen as f64) - r).abs() > 0.02 * r) {
                 continue;
             }
-            let Some(c) = bilinear(reference, q) else { continue };
-            sum += (0..3).map(|ch| (c[ch] - master.rgb[3 * k + ch] as f64).abs()).sum::<f64>() / 3.0;
+            let Some(c) = bilinear(reference, q) else {
+                continue;
+            };
+            sum += (0..3)
+                .map(|ch| (c[ch] - master.rgb[3 * k + ch] as f64).abs())
+                .sum::<f64>()
+                / 3.0;
             count += 1;
         }
     }
@@ -61,19 +82,33 @@ fn warp_error(master: &ViewData, reference: &ViewData, warp: impl Fn(usize, usiz
 
 /// Warp through the camera model: master range -> 3D point -> reference camera -> pixel.
 /// With `scale` != 1 (a wrong depth) the occlusion check is off, so every pixel is compared.
-fn range_warp<'a>(rig: &'a StereoRig, master: &'a ViewData, scale: f64) -> impl Fn(usize, usize, usize) -> Option<(DVec2, Option<f64>)> + 'a {
+fn range_warp<'a>(
+    rig: &'a StereoRig,
+    master: &'a ViewData,
+    scale: f64,
+) -> impl Fn(usize, usize, usize) -> Option<(DVec2, Option<f64>)> + 'a {
     move |i, j, k| {
         let d = rig.camera.unproject(DVec2::new(i as f64, j as f64))?;
         let p_ref = rig.to_reference(d * master.range[k] as f64 * scale);
-        Some((rig.camera.project(p_ref)?, (scale == 1.0).then(|| p_ref.length())))
+        Some((
+            rig.camera.project(p_ref)?,
+            (scale == 1.0).then(|| p_ref.length()),
+        ))
     }
 }
 
 fn render(camera: Camera) -> (StereoRig, Vec<(chi_geometry::View, ViewData)>) {
     let scene = scene();
     let tracer = Tracer::new(&scene);
-    let shader = Shader { scene: &scene, tracer: &tracer, lighting: Lighting::default() };
-    let rig = StereoRig { camera, baseline: 0.3 };
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
+    let rig = StereoRig {
+        camera,
+        baseline: 0.3,
+    };
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
     let views = render_frame(&shader, &rig, pose, Sampling { spp: 4, seed: 1 }, 0);
     (rig, views)
@@ -96,7 +131,10 @@ fn pinhole_disparity_and_range_warps_reproduce_the_master_image() {
     assert!(n > 10_000, "{n} pixels compared");
     assert!(good < 2.0, "disparity warp error {good} / 255");
     let (wrong, _) = warp_error(master, reference, by_disparity(1.5));
-    assert!(wrong > 4.0 * good, "a wrong disparity must warp worse: {wrong} vs {good}");
+    assert!(
+        wrong > 4.0 * good,
+        "a wrong disparity must warp worse: {wrong} vs {good}"
+    );
     let (via_range, _) = warp_error(master, reference, range_warp(&rig, master, 1.0));
     assert!(via_range < 2.0, "range warp error {via_range}");
 }
@@ -111,6 +149,8 @@ fn fisheye_range_warp_reproduces_the_master_image() {
     // geometry: the identity warp scores about 40 here.
     assert!(good < 4.0, "fisheye warp error {good} / 255");
     let (wrong, _) = warp_error(master, reference, range_warp(&rig, master, 0.6));
-    assert!(wrong > 3.0 * good, "a wrong range must warp worse: {wrong} vs {good}");
+    assert!(
+        wrong > 3.0 * good,
+        "a wrong range must warp worse: {wrong} vs {good}"
+    );
 }
-

@@ -119,7 +119,10 @@ impl Bounds {
     /// The box around `points`, or `None` when there are none.
     pub fn around(points: impl IntoIterator<Item = Vec3>) -> Option<Self> {
         points.into_iter().fold(None, |b: Option<Bounds>, p| {
-            Some(b.map_or(Bounds { min: p, max: p }, |b| Bounds { min: b.min.min(p), max: b.max.max(p) }))
+            Some(b.map_or(Bounds { min: p, max: p }, |b| Bounds {
+                min: b.min.min(p),
+                max: b.max.max(p),
+            }))
         })
     }
 }
@@ -150,7 +153,13 @@ pub struct Scene {
 impl Scene {
     /// A scene built in code (tests, analytic scenes): no cameras, lights or free space. The
     /// default white material is appended, as [`load`] does.
-    pub fn from_mesh(name: &str, vertices: Vec<Vertex>, triangles: Vec<Triangle>, mut materials: Vec<Material>, textures: Vec<Texture>) -> Self {
+    pub fn from_mesh(
+        name: &str,
+        vertices: Vec<Vertex>,
+        triangles: Vec<Triangle>,
+        mut materials: Vec<Material>,
+        textures: Vec<Texture>,
+    ) -> Self {
         materials.push(Material::default());
         Self {
             source: PathBuf::from(name),
@@ -167,11 +176,18 @@ impl Scene {
 
     /// Bounds of all vertices used by triangles (`None` for an empty scene).
     pub fn bounds(&self) -> Option<Bounds> {
-        Bounds::around(self.triangles.iter().flat_map(|t| t.indices).map(|i| self.vertices[i as usize].position))
+        Bounds::around(
+            self.triangles
+                .iter()
+                .flat_map(|t| t.indices)
+                .map(|i| self.vertices[i as usize].position),
+        )
     }
 
     /// The three world positions of triangle `index`.
     pub fn triangle_positions(&self, index: usize) -> [Vec3; 3] {
-        self.triangles[index].indices.map(|i| self.vertices[i as usize].position)
+        self.triangles[index]
+            .indices
+            .map(|i| self.vertices[i as usize].position)
     }
 }

@@ -5,20 +5,39 @@ use std::path::{Path, PathBuf};
 use glam::{DMat4, DVec3, Vec3, Vec4};
 
 use crate::primitive::{MeshBuilder, PrimitiveContext};
-use crate::{Bounds, Light, LightKind, Material, Scene, SceneCamera, SceneError, Texture, TextureRef, UvTransform};
+use crate::{
+    Bounds, Light, LightKind, Material, Scene, SceneCamera, SceneError, Texture, TextureRef,
+    UvTransform,
+};
 
 /// Loads the default scene (or scene 0) of a .gltf or .glb file into world space.
 pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| SceneError::Parse { path: path.into(), source: gltf::Error::Io(e) })?;
+    let bytes = std::fs::read(path).map_err(|e| SceneError::Parse {
+        path: path.into(),
+        source: gltf::Error::Io(e),
+    })?;
     let gltf::Gltf { document, blob } =
-        gltf::Gltf::from_slice(&bytes).map_err(|source| SceneError::Parse { path: path.into(), source })?;
+        gltf::Gltf::from_slice(&bytes).map_err(|source| SceneError::Parse {
+            path: path.into(),
+            source,
+        })?;
     let base = path.parent().unwrap_or(Path::new("."));
     check_external_files(path, base, &document)?;
-    let buffers = gltf::import_buffers(&document, Some(base), blob)
-        .map_err(|source| SceneError::Resource { path: path.into(), what: "buffers", source })?;
-    let images = gltf::import_images(&document, Some(base), &buffers)
-        .map_err(|source| SceneError::Resource { path: path.into(), what: "images", source })?;
+    let buffers = gltf::import_buffers(&document, Some(base), blob).map_err(|source| {
+        SceneError::Resource {
+            path: path.into(),
+            what: "buffers",
+            source,
+        }
+    })?;
+    let images = gltf::import_images(&document, Some(base), &buffers).map_err(|source| {
+        SceneError::Resource {
+            path: path.into(),
+            what: "images",
+            source,
+        }
+    })?;
 
     let gltf_scene = document
         .default_scene()
@@ -38,7 +57,12 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
     for node in gltf_scene.nodes() {
         walker.visit(&node, DMat4::IDENTITY)?;
     }
-    let Walker { mesh, cameras, lights, .. } = walker;
+    let Walker {
+        mesh,
+        cameras,
+        lights,
+        ..
+    } = walker;
     Ok(Scene {
         source: path.into(),
         vertices: mesh.vertices,
@@ -54,7 +78,11 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
 
 /// Fails with the missing file's name when a buffer or image URI points to a file that is absent
 /// (the gltf crate's own error does not say which).
-fn check_external_files(path: &Path, base: &Path, document: &gltf::Document) -> Result<(), SceneError> {
+fn check_external_files(
+    path: &Path,
+    base: &Path,
+    document: &gltf::Document,
+) -> Result<(), SceneError> {
     let buffer_uris = document.buffers().filter_map(|b| match b.source() {
         gltf::buffer::Source::Uri(uri) => Some((format!("buffer {}", b.index()), uri)),
         gltf::buffer::Source::Bin => None,
@@ -67,9 +95,17 @@ fn check_external_files(path: &Path, base: &Path, document: &gltf::Document) -> 
         if uri.starts_with("data:") {
             continue;
         }
-        let file: PathBuf = base.join(urlencoding::decode(uri).map(|u| u.into_owned()).unwrap_or_else(|_| uri.to_string()));
+        let file: PathBuf = base.join(
+            urlencoding::decode(uri)
+                .map(|u| u.into_owned())
+                .unwrap_or_else(|_| uri.to_string()),
+        );
         if !file.is_file() {
-            return Err(SceneError::MissingFile { path: path.into(), what, missing: file });
+            return Err(SceneError::MissingFile {
+                path: path.into(),
+                what,
+                missing: file,
+            });
         }
     }
     Ok(())
@@ -82,10 +118,15 @@ fn material(m: &gltf::Material) -> Material {
         let transform = info.texture_transform();
         TextureRef {
             texture: info.texture().source().index(),
-            tex_coord: transform.as_ref().and_then(|t| t.tex_coord()).unwrap_or(info.tex_coord()) as usize,
+            tex_coord: transform
+                .as_ref()
+                .and_then(|t| t.tex_coord())
+                .unwrap_or(info.tex_coord()) as usize,
             wrap_s: sampler.wrap_s().into(),
             wrap_t: sampler.wrap_t().into(),
-            transform: transform.map_or(UvTransform::IDENTITY, |t| UvTransform::new(t.offset(), t.rotation(), t.scale())),
+            transform: transform.map_or(UvTransform::IDENTITY, |t| {
+                UvTransform::new(t.offset(), t.rotation(), t.scale())
+            }),
         }
     });
     Material {
@@ -102,7 +143,10 @@ fn free_space(scene: &gltf::Scene) -> Option<Bounds> {
         let v: [f32; 3] = serde_json::from_value(fs.get(key)?.clone()).ok()?;
         Some(Vec3::from(v))
     };
-    Some(Bounds { min: corner("min")?, max: corner("max")? })
+    Some(Bounds {
+        min: corner("min")?,
+        max: corner("max")?,
+    })
 }
 
 /// Depth-first walk over the node hierarchy, accumulating world transforms.
@@ -119,15 +163,27 @@ struct Walker<'a> {
 impl Walker<'_> {
     fn visit(&mut self, node: &gltf::Node, parent: DMat4) -> Result<(), SceneError> {
         if self.ancestors.contains(&node.index()) {
-            return Err(SceneError::NodeCycle { path: self.path.into(), node: node.index() });
+            return Err(SceneError::NodeCycle {
+                path: self.path.into(),
+                node: node.index(),
+            });
         }
         let local = local_transform(&node.transform());
         let world = parent * local;
         if let Some(mesh) = node.mesh() {
             let weights = node.weights().or(mesh.weights());
             for primitive in mesh.primitives() {
-                let material = primitive.material().index().map_or(self.default_material, |i| i as u32);
-                let ctx = PrimitiveContext { path: self.path, mesh: &mesh, world, weights, material };
+                let material = primitive
+                    .material()
+                    .index()
+                    .map_or(self.default_material, |i| i as u32);
+                let ctx = PrimitiveContext {
+                    path: self.path,
+                    mesh: &mesh,
+                    world,
+                    weights,
+                    material,
+                };
                 self.mesh.add(&ctx, &primitive, self.buffers)?;
             }
         }
@@ -146,7 +202,9 @@ impl Walker<'_> {
     }
 
     fn add_camera(&mut self, node: &gltf::Node, camera: &gltf::Camera, world: DMat4) {
-        let name = node.name().map_or_else(|| format!("node {}", node.index()), str::to_owned);
+        let name = node
+            .name()
+            .map_or_else(|| format!("node {}", node.index()), str::to_owned);
         match camera.projection() {
             gltf::camera::Projection::Perspective(p) => self.cameras.push(SceneCamera {
                 name,
@@ -155,7 +213,10 @@ impl Walker<'_> {
                 aspect_ratio: p.aspect_ratio().map(f64::from),
             }),
             gltf::camera::Projection::Orthographic(_) => {
-                log::warn!("{}: orthographic camera {name} skipped (not usable as a rig pose)", self.path.display());
+                log::warn!(
+                    "{}: orthographic camera {name} skipped (not usable as a rig pose)",
+                    self.path.display()
+                );
                 self.mesh.stats.skipped_cameras += 1;
             }
         }
@@ -165,8 +226,14 @@ impl Walker<'_> {
 /// A node's local transform in double precision (TRS composed as T * R * S).
 fn local_transform(transform: &gltf::scene::Transform) -> DMat4 {
     match transform {
-        gltf::scene::Transform::Matrix { matrix } => glam::Mat4::from_cols_array_2d(matrix).as_dmat4(),
-        gltf::scene::Transform::Decomposed { translation, rotation, scale } => DMat4::from_scale_rotation_translation(
+        gltf::scene::Transform::Matrix { matrix } => {
+            glam::Mat4::from_cols_array_2d(matrix).as_dmat4()
+        }
+        gltf::scene::Transform::Decomposed {
+            translation,
+            rotation,
+            scale,
+        } => DMat4::from_scale_rotation_translation(
             glam::Vec3::from(*scale).as_dvec3(),
             glam::Quat::from_array(*rotation).as_dquat().normalize(),
             glam::Vec3::from(*translation).as_dvec3(),
@@ -177,13 +244,27 @@ fn local_transform(transform: &gltf::scene::Transform) -> DMat4 {
 fn punctual_light(light: &gltf::khr_lights_punctual::Light, world: DMat4) -> Light {
     use gltf::khr_lights_punctual::Kind;
     let position = world.transform_point3(DVec3::ZERO).as_vec3();
-    let direction = world.transform_vector3(DVec3::NEG_Z).normalize_or_zero().as_vec3();
+    let direction = world
+        .transform_vector3(DVec3::NEG_Z)
+        .normalize_or_zero()
+        .as_vec3();
     let kind = match light.kind() {
         Kind::Directional => LightKind::Directional { direction },
         Kind::Point => LightKind::Point { position },
-        Kind::Spot { inner_cone_angle, outer_cone_angle } => {
-            LightKind::Spot { position, direction, inner_cone: inner_cone_angle, outer_cone: outer_cone_angle }
-        }
+        Kind::Spot {
+            inner_cone_angle,
+            outer_cone_angle,
+        } => LightKind::Spot {
+            position,
+            direction,
+            inner_cone: inner_cone_angle,
+            outer_cone: outer_cone_angle,
+        },
     };
-    Light { kind, color: Vec3::from(light.color()), intensity: light.intensity(), range: light.range() }
+    Light {
+        kind,
+        color: Vec3::from(light.color()),
+        intensity: light.intensity(),
+        range: light.range(),
+    }
 }

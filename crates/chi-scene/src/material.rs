@@ -15,7 +15,8 @@ impl UvTransform {
     /// Builds the transform from the extension's offset, rotation (radians) and scale, exactly as
     /// the extension's specification composes them.
     pub fn new(offset: [f32; 2], rotation: f32, scale: [f32; 2]) -> Self {
-        let translation = Mat3::from_cols_array(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, offset[0], offset[1], 1.0]);
+        let translation =
+            Mat3::from_cols_array(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, offset[0], offset[1], 1.0]);
         let (s, c) = rotation.sin_cos();
         // (u, v) -> (c u + s v, -s u + c v): the direction the Khronos TextureTransformTest model
         // marks as correct (its green marker; the opposite direction hits its red marker).
@@ -59,7 +60,11 @@ pub struct Material {
 impl Default for Material {
     /// glTF's default material: white, untextured.
     fn default() -> Self {
-        Self { name: None, base_color_factor: Vec4::ONE, base_color_texture: None }
+        Self {
+            name: None,
+            base_color_factor: Vec4::ONE,
+            base_color_texture: None,
+        }
     }
 }
 

@@ -26,7 +26,10 @@ impl PrimitiveContext<'_> {
     fn invalid(&self, primitive: usize, problem: String) -> SceneError {
         SceneError::InvalidMesh {
             path: self.path.to_path_buf(),
-            mesh: self.mesh.name().map_or_else(|| self.mesh.index().to_string(), |n| format!("{} ({n})", self.mesh.index())),
+            mesh: self.mesh.name().map_or_else(
+                || self.mesh.index().to_string(),
+                |n| format!("{} ({n})", self.mesh.index()),
+            ),
             primitive,
             problem,
         }
@@ -38,13 +41,18 @@ impl PrimitiveContext<'_> {
 fn triangulate(mode: Mode, indices: &[u32]) -> Option<Vec<[u32; 3]>> {
     let n = indices.len();
     let tris = match mode {
-        Mode::Triangles => indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        Mode::Triangles => indices
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
         // Triangle i of a strip: (p_i, p_{i+1+(i%2)}, p_{i+2-(i%2)}).
         Mode::TriangleStrip => (0..n.saturating_sub(2))
             .map(|i| [indices[i], indices[i + 1 + i % 2], indices[i + 2 - i % 2]])
             .collect(),
         // Triangle i of a fan: (p_{i+1}, p_{i+2}, p_0).
-        Mode::TriangleFan => (0..n.saturating_sub(2)).map(|i| [indices[i + 1], indices[i + 2], indices[0]]).collect(),
+        Mode::TriangleFan => (0..n.saturating_sub(2))
+            .map(|i| [indices[i + 1], indices[i + 2], indices[0]])
+            .collect(),
         Mode::Points | Mode::Lines | Mode::LineLoop | Mode::LineStrip => return None,
     };
     Some(tris)
@@ -82,23 +90,37 @@ impl MeshBuilder {
             }
         }
         if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
-            return Err(ctx.invalid(index, format!("position {i} is not finite: {:?}", positions[i])));
+            return Err(ctx.invalid(
+                index,
+                format!("position {i} is not finite: {:?}", positions[i]),
+            ));
         }
         let indices: Vec<u32> = match reader.read_indices() {
             Some(ix) => ix.into_u32().collect(),
             None => (0..count as u32).collect(),
         };
         if let Some(&bad) = indices.iter().find(|&&i| i as usize >= count) {
-            return Err(ctx.invalid(index, format!("index {bad} is out of range for {count} vertices")));
+            return Err(ctx.invalid(
+                index,
+                format!("index {bad} is out of range for {count} vertices"),
+            ));
         }
         let Some(triangles) = triangulate(primitive.mode(), &indices) else {
-            log::warn!("{}: mesh {} primitive {index}: {:?} primitive skipped (not triangles)", ctx.path.display(), ctx.mesh.index(), primitive.mode());
+            log::warn!(
+                "{}: mesh {} primitive {index}: {:?} primitive skipped (not triangles)",
+                ctx.path.display(),
+                ctx.mesh.index(),
+                primitive.mode()
+            );
             self.stats.skipped_primitives += 1;
             return Ok(());
         };
         let attribute = |name: &str, len: usize| -> Result<(), SceneError> {
             if len != count {
-                return Err(ctx.invalid(index, format!("{name} has {len} entries for {count} positions")));
+                return Err(ctx.invalid(
+                    index,
+                    format!("{name} has {len} entries for {count} positions"),
+                ));
             }
             Ok(())
         };
@@ -120,12 +142,22 @@ impl MeshBuilder {
         attribute("COLOR_0", colors.len())?;
 
         let normal_matrix = DMat3::from_mat4(ctx.world).inverse().transpose();
-        let world_pos: Vec<Vec3> = positions.iter().map(|p| ctx.world.transform_point3(p.as_dvec3()).as_vec3()).collect();
-        let vertex = |i: usize, normal: Vec3| Vertex { position: world_pos[i], normal, uv: [uv[0][i], uv[1][i]], color: colors[i] };
+        let world_pos: Vec<Vec3> = positions
+            .iter()
+            .map(|p| ctx.world.transform_point3(p.as_dvec3()).as_vec3())
+            .collect();
+        let vertex = |i: usize, normal: Vec3| Vertex {
+            position: world_pos[i],
+            normal,
+            uv: [uv[0][i], uv[1][i]],
+            color: colors[i],
+        };
         let base = self.vertices.len() as u32;
         if let Some(normals) = &normals {
             self.vertices.extend((0..count).map(|i| {
-                let n = (normal_matrix * normals[i].as_dvec3()).normalize_or_zero().as_vec3();
+                let n = (normal_matrix * normals[i].as_dvec3())
+                    .normalize_or_zero()
+                    .as_vec3();
                 vertex(i, n)
             }));
         }
@@ -139,13 +171,18 @@ impl MeshBuilder {
                 Some(_) => tri.map(|i| base + i),
                 None => {
                     // Flat normals (the glTF spec's rule when NORMAL is absent): own vertices per face.
-                    let n = DVec3::from((p[1] - p[0]).cross(p[2] - p[0])).normalize().as_vec3();
+                    let n = DVec3::from((p[1] - p[0]).cross(p[2] - p[0]))
+                        .normalize()
+                        .as_vec3();
                     let first = self.vertices.len() as u32;
                     self.vertices.extend(tri.map(|i| vertex(i as usize, n)));
                     [first, first + 1, first + 2]
                 }
             };
-            self.triangles.push(Triangle { indices, material: ctx.material });
+            self.triangles.push(Triangle {
+                indices,
+                material: ctx.material,
+            });
         }
         Ok(())
     }

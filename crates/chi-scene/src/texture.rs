@@ -107,7 +107,11 @@ impl Texture {
                 Vec4::new(decode(r), decode(g), decode(b), a)
             })
             .collect();
-        Self { width: image.width, height: image.height, texels }
+        Self {
+            width: image.width,
+            height: image.height,
+            texels,
+        }
     }
 
     /// Bilinear sample at texture coordinate `uv` (u right, v down, texel centres at
@@ -122,7 +126,8 @@ impl Texture {
         let (fx, fy) = (x - x0, y - y0);
         let (x0, y0) = (x0 as i64, y0 as i64);
         let at = |i: i64, j: i64| {
-            self.texels[wrap_t.texel(j, self.height) * self.width as usize + wrap_s.texel(i, self.width)]
+            self.texels
+                [wrap_t.texel(j, self.height) * self.width as usize + wrap_s.texel(i, self.width)]
         };
         let top = at(x0, y0).lerp(at(x0 + 1, y0), fx);
         let bottom = at(x0, y0 + 1).lerp(at(x0 + 1, y0 + 1), fx);
@@ -136,7 +141,11 @@ mod tests {
 
     fn ramp() -> Texture {
         // 4x1 texture with values 0, 1, 2, 3 in red.
-        Texture { width: 4, height: 1, texels: (0..4).map(|i| Vec4::new(i as f32, 0.0, 0.0, 1.0)).collect() }
+        Texture {
+            width: 4,
+            height: 1,
+            texels: (0..4).map(|i| Vec4::new(i as f32, 0.0, 0.0, 1.0)).collect(),
+        }
     }
 
     #[test]
@@ -154,13 +163,22 @@ mod tests {
         let u = Vec2::new(1.125, 0.5); // centre of texel 4, one past the end
         assert_eq!(t.sample(u, WrapMode::Repeat, WrapMode::Repeat).x, 0.0);
         assert_eq!(t.sample(u, WrapMode::ClampToEdge, WrapMode::Repeat).x, 3.0);
-        assert_eq!(t.sample(u, WrapMode::MirroredRepeat, WrapMode::Repeat).x, 3.0);
+        assert_eq!(
+            t.sample(u, WrapMode::MirroredRepeat, WrapMode::Repeat).x,
+            3.0
+        );
         let u = Vec2::new(1.375, 0.5); // texel 5: repeat -> 1, mirror -> 2
         assert_eq!(t.sample(u, WrapMode::Repeat, WrapMode::Repeat).x, 1.0);
-        assert_eq!(t.sample(u, WrapMode::MirroredRepeat, WrapMode::Repeat).x, 2.0);
+        assert_eq!(
+            t.sample(u, WrapMode::MirroredRepeat, WrapMode::Repeat).x,
+            2.0
+        );
         let u = Vec2::new(-0.125, 0.5); // texel -1: repeat -> 3, mirror -> 0
         assert_eq!(t.sample(u, WrapMode::Repeat, WrapMode::Repeat).x, 3.0);
-        assert_eq!(t.sample(u, WrapMode::MirroredRepeat, WrapMode::Repeat).x, 0.0);
+        assert_eq!(
+            t.sample(u, WrapMode::MirroredRepeat, WrapMode::Repeat).x,
+            0.0
+        );
     }
 
     #[test]

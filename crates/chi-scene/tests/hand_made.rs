@@ -6,21 +6,38 @@ use serde_json::json;
 
 /// Writes `name.gltf` + `name.bin` with one triangle-list mesh of the given positions (and
 /// indices, if any) under a two-level node hierarchy with the given node JSON.
-fn write(dir: &std::path::Path, positions: &[[f32; 3]], indices: Option<&[u16]>, nodes: serde_json::Value) -> std::path::PathBuf {
-    let mut bin: Vec<u8> = positions.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+fn write(
+    dir: &std::path::Path,
+    positions: &[[f32; 3]],
+    indices: Option<&[u16]>,
+    nodes: serde_json::Value,
+) -> std::path::PathBuf {
+    let mut bin: Vec<u8> = positions
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     let pos_len = bin.len();
     let fold = |f: fn(f32, f32) -> f32, init: f32| -> Vec<f32> {
-        (0..3).map(|k| positions.iter().map(|p| p[k]).fold(init, f)).collect()
+        (0..3)
+            .map(|k| positions.iter().map(|p| p[k]).fold(init, f))
+            .collect()
     };
-    let (min, max) = (fold(f32::min, f32::INFINITY), fold(f32::max, f32::NEG_INFINITY));
-    let mut accessors =
-        vec![json!({"bufferView": 0, "componentType": 5126, "count": positions.len(), "type": "VEC3", "min": min, "max": max})];
+    let (min, max) = (
+        fold(f32::min, f32::INFINITY),
+        fold(f32::max, f32::NEG_INFINITY),
+    );
+    let mut accessors = vec![
+        json!({"bufferView": 0, "componentType": 5126, "count": positions.len(), "type": "VEC3", "min": min, "max": max}),
+    ];
     let mut views = vec![json!({"buffer": 0, "byteOffset": 0, "byteLength": pos_len})];
     let mut primitive = json!({"attributes": {"POSITION": 0}});
     if let Some(ix) = indices {
         bin.extend(ix.iter().flat_map(|i| i.to_le_bytes()));
         views.push(json!({"buffer": 0, "byteOffset": pos_len, "byteLength": ix.len() * 2}));
-        accessors.push(json!({"bufferView": 1, "componentType": 5123, "count": ix.len(), "type": "SCALAR"}));
+        accessors.push(
+            json!({"bufferView": 1, "componentType": 5123, "count": ix.len(), "type": "SCALAR"}),
+        );
         primitive["indices"] = json!(1);
     }
     let doc = json!({
@@ -63,10 +80,21 @@ fn nested_node_transforms_compose_parent_times_child() {
 #[test]
 fn degenerate_triangles_are_dropped_and_counted() {
     let dir = tempfile::tempdir().unwrap();
-    let positions = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [2.0, 0.0, 0.0]];
+    let positions = [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [2.0, 0.0, 0.0],
+    ];
     // One good triangle, one with a repeated index, one collinear.
     let indices = [0, 1, 2, 0, 0, 1, 0, 1, 3];
-    let scene = load(write(dir.path(), &positions, Some(&indices), json!([{"mesh": 0}]))).unwrap();
+    let scene = load(write(
+        dir.path(),
+        &positions,
+        Some(&indices),
+        json!([{"mesh": 0}]),
+    ))
+    .unwrap();
     assert_eq!(scene.triangles.len(), 1);
     assert_eq!(scene.stats.degenerate_triangles, 2);
 }
@@ -75,8 +103,13 @@ fn degenerate_triangles_are_dropped_and_counted() {
 fn non_finite_positions_are_an_error_naming_the_vertex() {
     let dir = tempfile::tempdir().unwrap();
     let positions = [[0.0, 0.0, 0.0], [f32::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]];
-    let err = load(write(dir.path(), &positions, None, json!([{"mesh": 0}]))).unwrap_err().to_string();
-    assert!(err.contains("mesh.gltf") && err.contains("position 1 is not finite"), "{err}");
+    let err = load(write(dir.path(), &positions, None, json!([{"mesh": 0}])))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("mesh.gltf") && err.contains("position 1 is not finite"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -85,5 +118,8 @@ fn a_node_cycle_is_an_error_not_a_stack_overflow() {
     let nodes = json!([{"children": [1]}, {"children": [0], "mesh": 0}]);
     let result = load(write(dir.path(), &TRIANGLE, None, nodes));
     let err = result.unwrap_err().to_string();
-    assert!(err.contains("mesh.gltf") && (err.contains("cycle") || err.contains("parse")), "{err}");
+    assert!(
+        err.contains("mesh.gltf") && (err.contains("cycle") || err.contains("parse")),
+        "{err}"
+    );
 }

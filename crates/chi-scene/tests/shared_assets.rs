@@ -9,11 +9,16 @@ use glam::Vec3;
 fn assets() -> Option<PathBuf> {
     let dir = std::env::var_os("CHI_GLTF_ASSETS")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/gltf"));
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/gltf")
+        });
     if dir.is_dir() {
         Some(dir)
     } else {
-        eprintln!("SKIPPED: glTF test assets not found at {} (set CHI_GLTF_ASSETS)", dir.display());
+        eprintln!(
+            "SKIPPED: glTF test assets not found at {} (set CHI_GLTF_ASSETS)",
+            dir.display()
+        );
         None
     }
 }
@@ -25,7 +30,11 @@ fn area(p: [Vec3; 3]) -> f32 {
 #[test]
 fn the_three_box_encodings_load_identically_with_their_texture() {
     let Some(dir) = assets() else { return };
-    let files = ["box-textured/BoxTextured.gltf", "box-textured-binary/BoxTextured.glb", "box-textured-embedded/BoxTextured.gltf"];
+    let files = [
+        "box-textured/BoxTextured.gltf",
+        "box-textured-binary/BoxTextured.glb",
+        "box-textured-embedded/BoxTextured.gltf",
+    ];
     let scenes: Vec<_> = files.iter().map(|f| load(dir.join(f)).unwrap()).collect();
     for s in &scenes {
         assert_eq!(s.triangles.len(), 12, "a box has 12 triangles");
@@ -68,7 +77,12 @@ fn camera_nodes_become_rig_poses_and_orthographic_is_skipped() {
 fn texture_transforms_are_read_per_material() {
     let Some(dir) = assets() else { return };
     let s = load(dir.join("texture-transform/TextureTransformTest.gltf")).unwrap();
-    let by_name = |n: &str| s.materials.iter().find(|m| m.name.as_deref() == Some(n)).unwrap();
+    let by_name = |n: &str| {
+        s.materials
+            .iter()
+            .find(|m| m.name.as_deref() == Some(n))
+            .unwrap()
+    };
     let offset_u = by_name("Offset U").base_color_texture.unwrap().transform;
     assert_eq!(offset_u.apply(glam::Vec2::ZERO), glam::Vec2::new(0.5, 0.0));
     let scale = by_name("Scale").base_color_texture.unwrap().transform;
@@ -85,7 +99,10 @@ fn morph_target_file_loads_with_its_textures() {
     let s = load(dir.join("morph-stress/MorphStressTest.gltf")).unwrap();
     assert!(s.triangles.len() > 100);
     assert!(s.textures.len() >= 2);
-    assert!(s.vertices.iter().all(|v| v.position.is_finite() && (v.normal.length() - 1.0).abs() < 1e-3));
+    assert!(s
+        .vertices
+        .iter()
+        .all(|v| v.position.is_finite() && (v.normal.length() - 1.0).abs() < 1e-3));
 }
 
 #[test]
@@ -100,12 +117,23 @@ fn primitive_modes_triangulate_strips_fans_and_skip_points_and_lines() {
             assert_eq!(s.stats.skipped_primitives, 0);
             // Two triangles tile the unit square exactly, both facing +z (counter-clockwise).
             let total: f32 = (0..2).map(|t| area(s.triangle_positions(t))).sum();
-            assert!((total - 1.0).abs() < 1e-6, "{}: area {total}", file.display());
+            assert!(
+                (total - 1.0).abs() < 1e-6,
+                "{}: area {total}",
+                file.display()
+            );
             for t in 0..2 {
                 let p = s.triangle_positions(t);
-                assert!((p[1] - p[0]).cross(p[2] - p[0]).z > 0.0, "{} triangle {t} winding", file.display());
+                assert!(
+                    (p[1] - p[0]).cross(p[2] - p[0]).z > 0.0,
+                    "{} triangle {t} winding",
+                    file.display()
+                );
                 // No NORMAL attribute in these files: flat normals were computed.
-                assert_eq!(s.vertices[s.triangles[t].indices[0] as usize].normal, Vec3::Z);
+                assert_eq!(
+                    s.vertices[s.triangles[t].indices[0] as usize].normal,
+                    Vec3::Z
+                );
             }
         } else {
             assert!(s.triangles.is_empty());

@@ -23,7 +23,10 @@ pub fn pixel_rays(camera: &Camera, device: &Device) -> Result<(Tensor, Tensor)> 
             rays[2 * w * h + k] = d.z as f32;
         }
     }
-    Ok((Tensor::from_vec(rays, (1, 3, h, w), device)?, Tensor::from_vec(valid, (1, 1, h, w), device)?))
+    Ok((
+        Tensor::from_vec(rays, (1, 3, h, w), device)?,
+        Tensor::from_vec(valid, (1, 1, h, w), device)?,
+    ))
 }
 
 /// atan(u) for |u| <= 0.61 by its Taylor series u * sum_k (-1)^k u^(2k) / (2k + 1), 15 terms
@@ -87,7 +90,11 @@ pub fn project(camera: &Camera, points: &Tensor) -> Result<(Tensor, Tensor, Tens
     let x = mx.affine(k.fx, k.cx)?;
     let y = my.affine(k.fy, k.cy)?;
     let (w, h) = (camera.width as f64, camera.height as f64);
-    let inside = x.ge(-0.5)?.mul(&x.lt(w - 0.5)?)?.mul(&y.ge(-0.5)?)?.mul(&y.lt(h - 0.5)?)?;
+    let inside = x
+        .ge(-0.5)?
+        .mul(&x.lt(w - 0.5)?)?
+        .mul(&y.ge(-0.5)?)?
+        .mul(&y.lt(h - 0.5)?)?;
     let valid = in_fov.mul(&inside)?.to_dtype(DType::F32)?.detach();
     Ok((x, y, valid))
 }
@@ -115,7 +122,11 @@ mod tests {
                 let t = i as f64 / 200.0;
                 let theta = t * camera.max_theta * 1.1;
                 let phi = 2.4 * i as f64;
-                DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()) * (0.5 + 3.0 * t)
+                DVec3::new(
+                    theta.sin() * phi.cos(),
+                    theta.sin() * phi.sin(),
+                    theta.cos(),
+                ) * (0.5 + 3.0 * t)
             })
             .collect();
         let (x, y, valid) = project(camera, &points(&ps)).unwrap();
@@ -124,9 +135,20 @@ mod tests {
         let valid: Vec<f32> = valid.flatten_all().unwrap().to_vec1().unwrap();
         for (i, p) in ps.iter().enumerate() {
             let truth = camera.project(*p).filter(|q| camera.in_image(*q));
-            assert_eq!(truth.is_some(), valid[i] == 1.0, "{:?} point {i} {p}", camera.projection);
+            assert_eq!(
+                truth.is_some(),
+                valid[i] == 1.0,
+                "{:?} point {i} {p}",
+                camera.projection
+            );
             if let Some(q) = truth {
-                assert!((q.x - x[i] as f64).abs() < 2e-3 && (q.y - y[i] as f64).abs() < 2e-3, "{:?} {p}: {q} vs ({}, {})", camera.projection, x[i], y[i]);
+                assert!(
+                    (q.x - x[i] as f64).abs() < 2e-3 && (q.y - y[i] as f64).abs() < 2e-3,
+                    "{:?} {p}: {q} vs ({}, {})",
+                    camera.projection,
+                    x[i],
+                    y[i]
+                );
             }
         }
     }
@@ -135,7 +157,12 @@ mod tests {
     fn projection_matches_chi_geometry_for_every_model() {
         check(&Camera::pinhole_hfov(64, 48, 100.0).unwrap());
         check(&Camera::equidistant_fov(64, 64, 220.0).unwrap());
-        let k = Intrinsics { fx: 20.0, fy: 21.0, cx: 31.5, cy: 30.0 };
+        let k = Intrinsics {
+            fx: 20.0,
+            fy: 21.0,
+            cx: 31.5,
+            cy: 30.0,
+        };
         check(&Camera::kannala_brandt(64, 64, k, [0.05, -0.01, 0.002, -0.0003], 200.0).unwrap());
     }
 
@@ -151,7 +178,10 @@ mod tests {
                 match cam.unproject(DVec2::new(i as f64, j as f64)) {
                     Some(d) => {
                         assert_eq!(v[k], 1.0);
-                        assert!((d.x as f32 - r[k]).abs() < 1e-6 && (d.z as f32 - r[2 * 192 + k]).abs() < 1e-6);
+                        assert!(
+                            (d.x as f32 - r[k]).abs() < 1e-6
+                                && (d.z as f32 - r[2 * 192 + k]).abs() < 1e-6
+                        );
                     }
                     None => assert_eq!(v[k], 0.0),
                 }
@@ -165,7 +195,11 @@ mod tests {
         let t = Tensor::new(u.as_slice(), &Device::Cpu).unwrap();
         let a: Vec<f32> = atan_small(&t).unwrap().to_vec1().unwrap();
         for (x, y) in u.iter().zip(&a) {
-            assert!((x.atan() - y).abs() < 1e-6, "atan({x}) = {} vs {y}", x.atan());
+            assert!(
+                (x.atan() - y).abs() < 1e-6,
+                "atan({x}) = {} vs {y}",
+                x.atan()
+            );
         }
     }
 }

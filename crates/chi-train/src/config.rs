@@ -40,7 +40,14 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        Self { steps: 100, checkpoint_every: 50, log_every: 1, val_every: 0, val_frames: 8, runs_dir: PathBuf::from("runs") }
+        Self {
+            steps: 100,
+            checkpoint_every: 50,
+            log_every: 1,
+            val_every: 0,
+            val_frames: 8,
+            runs_dir: PathBuf::from("runs"),
+        }
     }
 }
 
@@ -101,15 +108,29 @@ pub enum ConfigError {
 }
 
 /// Replaces fields of `base` by `over`, failing on keys `base` lacks.
-fn merge(base: &mut serde_json::Value, over: &toml::Table, prefix: &str) -> Result<(), ConfigError> {
+fn merge(
+    base: &mut serde_json::Value,
+    over: &toml::Table,
+    prefix: &str,
+) -> Result<(), ConfigError> {
     for (key, value) in over {
-        let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
-        let slot = base
-            .get_mut(key)
-            .ok_or_else(|| ConfigError::Override { key: path.clone(), problem: "no such field in the model config".into() })?;
+        let path = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        let slot = base.get_mut(key).ok_or_else(|| ConfigError::Override {
+            key: path.clone(),
+            problem: "no such field in the model config".into(),
+        })?;
         match (value, slot.is_object()) {
             (toml::Value::Table(t), true) => merge(slot, t, &path)?,
-            _ => *slot = serde_json::to_value(value).map_err(|e| ConfigError::Override { key: path, problem: e.to_string() })?,
+            _ => {
+                *slot = serde_json::to_value(value).map_err(|e| ConfigError::Override {
+                    key: path,
+                    problem: e.to_string(),
+                })?
+            }
         }
     }
     Ok(())
@@ -118,8 +139,14 @@ fn merge(base: &mut serde_json::Value, over: &toml::Table, prefix: &str) -> Resu
 impl TrainConfig {
     /// Reads and checks a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
-        let cfg: Self = toml::from_str(&text).map_err(|source| ConfigError::Parse { path: path.into(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.into(),
+            source,
+        })?;
+        let cfg: Self = toml::from_str(&text).map_err(|source| ConfigError::Parse {
+            path: path.into(),
+            source,
+        })?;
         cfg.model_config()?;
         Ok(cfg)
     }
@@ -129,7 +156,10 @@ impl TrainConfig {
         let preset = chi_model::presets::preset(&self.model.preset)?;
         let mut value = serde_json::to_value(&preset).expect("ChiConfig serialises");
         merge(&mut value, &self.model.overrides, "")?;
-        let cfg: ChiConfig = serde_json::from_value(value).map_err(|e| ConfigError::Override { key: "*".into(), problem: e.to_string() })?;
+        let cfg: ChiConfig = serde_json::from_value(value).map_err(|e| ConfigError::Override {
+            key: "*".into(),
+            problem: e.to_string(),
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }

@@ -40,8 +40,15 @@ pub fn target_depth(view: &ViewData, rig: &StereoRig) -> Vec<f32> {
         (Projection::Pinhole, None) => {
             let w = view.width as usize;
             let cam = &rig.camera;
-            let cos_theta = |k: usize| cam.unproject(DVec2::new((k % w) as f64, (k / w) as f64)).map_or(0.0, |d| d.z);
-            view.range.iter().enumerate().map(|(k, &r)| (r as f64 * cos_theta(k)) as f32).collect()
+            let cos_theta = |k: usize| {
+                cam.unproject(DVec2::new((k % w) as f64, (k / w) as f64))
+                    .map_or(0.0, |d| d.z)
+            };
+            view.range
+                .iter()
+                .enumerate()
+                .map(|(k, &r)| (r as f64 * cos_theta(k)) as f32)
+                .collect()
         }
         _ => view.range.clone(),
     }
@@ -181,8 +188,17 @@ fn check_files(data: &Dataset) -> Result<(), DatasetError> {
     for frame in &data.manifest.frames {
         for view in View::BOTH {
             let dir = data.view_dir(frame, view);
-            if let Some(name) = data.manifest.view_files.iter().find(|f| !dir.join(f).is_file()) {
-                return Err(DatasetError::MissingFrame { path: data.dir.clone(), frame: frame.id.clone(), missing: dir.join(name) });
+            if let Some(name) = data
+                .manifest
+                .view_files
+                .iter()
+                .find(|f| !dir.join(f).is_file())
+            {
+                return Err(DatasetError::MissingFrame {
+                    path: data.dir.clone(),
+                    frame: frame.id.clone(),
+                    missing: dir.join(name),
+                });
             }
         }
     }
@@ -215,12 +231,24 @@ struct Window {
 
 impl Window {
     fn full(camera: &Camera) -> Self {
-        Self { x0: 0, y0: 0, width: camera.width as usize, height: camera.height as usize, flip: false }
+        Self {
+            x0: 0,
+            y0: 0,
+            width: camera.width as usize,
+            height: camera.height as usize,
+            flip: false,
+        }
     }
 
     /// Planar (CHW) f32 copy of the window of an interleaved image `src` of `channels`
     /// values per pixel and `full_width` pixels per row.
-    fn extract<T: Copy>(&self, src: &[T], channels: usize, full_width: usize, to_f32: impl Fn(T) -> f32) -> Vec<f32> {
+    fn extract<T: Copy>(
+        &self,
+        src: &[T],
+        channels: usize,
+        full_width: usize,
+        to_f32: impl Fn(T) -> f32,
+    ) -> Vec<f32> {
         let mut out = Vec::with_capacity(channels * self.width * self.height);
         for c in 0..channels {
             for j in 0..self.height {
@@ -237,9 +265,22 @@ impl Window {
     fn rig(&self, rig: &StereoRig) -> StereoRig {
         let k = rig.camera.intrinsics;
         let cx = k.cx - self.x0 as f64;
-        let cx = if self.flip { self.width as f64 - 1.0 - cx } else { cx };
-        let intrinsics = Intrinsics { cx, cy: k.cy - self.y0 as f64, ..k };
-        let camera = Camera { intrinsics, width: self.width as u32, height: self.height as u32, ..rig.camera };
+        let cx = if self.flip {
+            self.width as f64 - 1.0 - cx
+        } else {
+            cx
+        };
+        let intrinsics = Intrinsics {
+            cx,
+            cy: k.cy - self.y0 as f64,
+            ..k
+        };
+        let camera = Camera {
+            intrinsics,
+            width: self.width as u32,
+            height: self.height as u32,
+            ..rig.camera
+        };
         StereoRig { camera, ..*rig }
     }
 }
@@ -262,7 +303,11 @@ impl Jitter {
     fn draw(rng: &mut ChaCha8Rng, amount: f32) -> Option<Self> {
         (amount > 0.0).then(|| {
             let mut factor = || rng.gen_range(1.0 - amount..=1.0 + amount);
-            Self { brightness: factor(), contrast: factor(), saturation: factor() }
+            Self {
+                brightness: factor(),
+                contrast: factor(),
+                saturation: factor(),
+            }
         })
     }
 
@@ -272,10 +317,15 @@ impl Jitter {
         for img in views.iter_mut() {
             img.iter_mut().for_each(|v| *v *= self.brightness);
         }
-        let mean = views.iter().map(|img| (0..n).map(|p| grey(img, n, p) as f64).sum::<f64>()).sum::<f64>() / (2 * n).max(1) as f64;
+        let mean = views
+            .iter()
+            .map(|img| (0..n).map(|p| grey(img, n, p) as f64).sum::<f64>())
+            .sum::<f64>()
+            / (2 * n).max(1) as f64;
         let mean = mean as f32;
         for img in views {
-            img.iter_mut().for_each(|v| *v = (*v - mean) * self.contrast + mean);
+            img.iter_mut()
+                .for_each(|v| *v = (*v - mean) * self.contrast + mean);
             for p in 0..n {
                 let g = grey(img, n, p);
                 for c in 0..3 {
@@ -297,7 +347,14 @@ struct Sample {
 
 /// Planar f32 `[0, 1]` copy of an interleaved 8-bit RGB image (CHW order).
 pub(crate) fn rgb_planes(rgb: &[u8], width: usize, height: usize) -> Vec<f32> {
-    Window { x0: 0, y0: 0, width, height, flip: false }.extract(rgb, 3, width, |v| v as f32 / 255.0)
+    Window {
+        x0: 0,
+        y0: 0,
+        width,
+        height,
+        flip: false,
+    }
+    .extract(rgb, 3, width, |v| v as f32 / 255.0)
 }
 
 impl StereoData {
@@ -305,21 +362,41 @@ impl StereoData {
     /// manifest misses a file, and naming both folders and the field when two datasets have
     /// different rigs.
     pub fn open(dirs: &[PathBuf]) -> Result<Self, DataError> {
-        let datasets = dirs.iter().map(Dataset::open).collect::<Result<Vec<_>, _>>()?;
+        let datasets = dirs
+            .iter()
+            .map(Dataset::open)
+            .collect::<Result<Vec<_>, _>>()?;
         let first = datasets.first().ok_or(DataError::NoDatasets)?;
         let first_fields = rig_fields(&first.manifest.rig);
         for other in &datasets[1..] {
-            let differing = first_fields.iter().zip(rig_fields(&other.manifest.rig)).find(|(a, b)| a.1 != b.1);
+            let differing = first_fields
+                .iter()
+                .zip(rig_fields(&other.manifest.rig))
+                .find(|(a, b)| a.1 != b.1);
             if let Some(((field, first_value), (_, other_value))) = differing {
-                return Err(DataError::RigMismatch { first: first.dir.clone(), other: other.dir.clone(), field: *field, first_value: first_value.clone(), other_value });
+                return Err(DataError::RigMismatch {
+                    first: first.dir.clone(),
+                    other: other.dir.clone(),
+                    field: *field,
+                    first_value: first_value.clone(),
+                    other_value,
+                });
             }
         }
         for data in &datasets {
             check_files(data)?;
         }
-        let frames = datasets.iter().enumerate().flat_map(|(d, data)| (0..data.manifest.frames.len()).map(move |f| (d, f))).collect();
+        let frames = datasets
+            .iter()
+            .enumerate()
+            .flat_map(|(d, data)| (0..data.manifest.frames.len()).map(move |f| (d, f)))
+            .collect();
         let rig = first.manifest.rig;
-        Ok(Self { datasets, frames, rig })
+        Ok(Self {
+            datasets,
+            frames,
+            rig,
+        })
     }
 
     /// Number of frames (stereo pairs) of the split.
@@ -346,7 +423,13 @@ impl StereoData {
     /// per epoch (sample `g = step * batch + b` is position `g % len` of epoch `g / len`), the
     /// crop offset (one per batch), the flip (one per batch) and the jitter (one per pair) are
     /// seeded from (seed, step) alone — so a resumed run sees identical batches.
-    pub fn train_batch(&self, cfg: &DataConfig, seed: u64, step: usize, device: &Device) -> Result<Batch, DataError> {
+    pub fn train_batch(
+        &self,
+        cfg: &DataConfig,
+        seed: u64,
+        step: usize,
+        device: &Device,
+    ) -> Result<Batch, DataError> {
         let n = self.len();
         if n == 0 {
             return Err(self.empty());
@@ -356,18 +439,29 @@ impl StereoData {
             return Err(bad("batch_size", "must be at least 1".into()));
         }
         if !(0.0..=1.0).contains(&cfg.color_jitter) {
-            return Err(bad("color_jitter", format!("{} is outside [0, 1]", cfg.color_jitter)));
+            return Err(bad(
+                "color_jitter",
+                format!("{} is outside [0, 1]", cfg.color_jitter),
+            ));
         }
         let full = Window::full(&self.rig.camera);
         let [height, width] = cfg.crop.unwrap_or([full.height, full.width]);
         if height == 0 || width == 0 || height > full.height || width > full.width {
-            return Err(bad("crop", format!("[{height}, {width}] ([H, W]) must be non-zero and fit the {}x{} (HxW) frames", full.height, full.width)));
+            return Err(bad(
+                "crop",
+                format!(
+                    "[{height}, {width}] ([H, W]) must be non-zero and fit the {}x{} (HxW) frames",
+                    full.height, full.width
+                ),
+            ));
         }
         let mut rng = stream(seed, AUGMENT, step as u64);
         let x0 = rng.gen_range(0..=full.width - width);
         let y0 = rng.gen_range(0..=full.height - height);
         let flip = cfg.flip && rng.gen_bool(0.5);
-        let jitter: Vec<Option<Jitter>> = (0..cfg.batch_size).map(|_| Jitter::draw(&mut rng, cfg.color_jitter)).collect();
+        let jitter: Vec<Option<Jitter>> = (0..cfg.batch_size)
+            .map(|_| Jitter::draw(&mut rng, cfg.color_jitter))
+            .collect();
 
         let first = step * cfg.batch_size;
         let mut orders = BTreeMap::new();
@@ -381,35 +475,92 @@ impl StereoData {
                 order[g % n]
             })
             .collect();
-        self.batch(&picks, Window { x0, y0, width, height, flip }, &jitter, device)
+        self.batch(
+            &picks,
+            Window {
+                x0,
+                y0,
+                width,
+                height,
+                flip,
+            },
+            &jitter,
+            device,
+        )
     }
 
     /// Full, un-augmented frames `start..start + count` in order (evaluation).
-    pub fn eval_batch(&self, start: usize, count: usize, device: &Device) -> Result<Batch, DataError> {
+    pub fn eval_batch(
+        &self,
+        start: usize,
+        count: usize,
+        device: &Device,
+    ) -> Result<Batch, DataError> {
         if count == 0 || start + count > self.len() {
-            return Err(DataError::FrameRange { start, count, len: self.len() });
+            return Err(DataError::FrameRange {
+                start,
+                count,
+                len: self.len(),
+            });
         }
         let picks: Vec<usize> = (start..start + count).collect();
-        self.batch(&picks, Window::full(&self.rig.camera), &vec![None; count], device)
+        self.batch(
+            &picks,
+            Window::full(&self.rig.camera),
+            &vec![None; count],
+            device,
+        )
     }
 
     fn empty(&self) -> DataError {
-        DataError::Empty { dirs: self.datasets.iter().map(|d| d.dir.display().to_string()).collect::<Vec<_>>().join(", ") }
+        DataError::Empty {
+            dirs: self
+                .datasets
+                .iter()
+                .map(|d| d.dir.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+        }
     }
 
     /// Reads frame `k` and cuts the window out of it (swapping views when flipped).
-    fn sample(&self, k: usize, window: &Window, jitter: Option<Jitter>) -> Result<Sample, DataError> {
+    fn sample(
+        &self,
+        k: usize,
+        window: &Window,
+        jitter: Option<Jitter>,
+    ) -> Result<Sample, DataError> {
         let (d, f) = self.frames[k];
         let (data, frame) = (&self.datasets[d], &self.datasets[d].manifest.frames[f]);
-        let (left, right) = (data.read_view(frame, View::Master)?, data.read_view(frame, View::Reference)?);
-        let (master, reference) = if window.flip { (&right, &left) } else { (&left, &right) };
+        let (left, right) = (
+            data.read_view(frame, View::Master)?,
+            data.read_view(frame, View::Reference)?,
+        );
+        let (master, reference) = if window.flip {
+            (&right, &left)
+        } else {
+            (&left, &right)
+        };
         let full_width = self.rig.camera.width as usize;
         let depth = target_depth(master, &self.rig);
-        let ok: Vec<bool> = depth.iter().zip(&master.mask).map(|(&z, &m)| m > 0 && z > 0.0 && z.is_finite()).collect();
+        let ok: Vec<bool> = depth
+            .iter()
+            .zip(&master.mask)
+            .map(|(&z, &m)| m > 0 && z > 0.0 && z.is_finite())
+            .collect();
         let mut sample = Sample {
             master: window.extract(&master.rgb, 3, full_width, |v| v as f32 / 255.0),
             reference: window.extract(&reference.rgb, 3, full_width, |v| v as f32 / 255.0),
-            gt: window.extract(&depth.iter().zip(&ok).map(|(&z, &ok)| if ok { z } else { 0.0 }).collect::<Vec<_>>(), 1, full_width, |z| z),
+            gt: window.extract(
+                &depth
+                    .iter()
+                    .zip(&ok)
+                    .map(|(&z, &ok)| if ok { z } else { 0.0 })
+                    .collect::<Vec<_>>(),
+                1,
+                full_width,
+                |z| z,
+            ),
             valid: window.extract(&ok, 1, full_width, |ok| if ok { 1.0 } else { 0.0 }),
         };
         if let Some(j) = jitter {
@@ -418,17 +569,37 @@ impl StereoData {
         Ok(sample)
     }
 
-    fn batch(&self, picks: &[usize], window: Window, jitter: &[Option<Jitter>], device: &Device) -> Result<Batch, DataError> {
-        let samples = picks.par_iter().zip(jitter).map(|(&k, &j)| self.sample(k, &window, j)).collect::<Result<Vec<_>, _>>()?;
+    fn batch(
+        &self,
+        picks: &[usize],
+        window: Window,
+        jitter: &[Option<Jitter>],
+        device: &Device,
+    ) -> Result<Batch, DataError> {
+        let samples = picks
+            .par_iter()
+            .zip(jitter)
+            .map(|(&k, &j)| self.sample(k, &window, j))
+            .collect::<Result<Vec<_>, _>>()?;
         let (b, h, w) = (picks.len(), window.height, window.width);
         let stack = |part: fn(&Sample) -> &Vec<f32>, channels: usize| {
-            Tensor::from_vec(samples.iter().flat_map(|s| part(s).iter().copied()).collect::<Vec<f32>>(), (b, channels, h, w), device)
+            Tensor::from_vec(
+                samples
+                    .iter()
+                    .flat_map(|s| part(s).iter().copied())
+                    .collect::<Vec<f32>>(),
+                (b, channels, h, w),
+                device,
+            )
         };
         let frames = picks
             .iter()
             .map(|&k| {
                 let (d, f) = self.frames[k];
-                (self.datasets[d].dir.clone(), self.datasets[d].manifest.frames[f].id.clone())
+                (
+                    self.datasets[d].dir.clone(),
+                    self.datasets[d].manifest.frames[f].id.clone(),
+                )
             })
             .collect();
         Ok(Batch {
@@ -446,11 +617,23 @@ impl StereoData {
 /// both folders. Reads only the manifests.
 pub fn check_split(cfg: &DataConfig) -> Result<(), DataError> {
     let mut seen: Vec<(String, &'static str, &PathBuf)> = Vec::new();
-    for (split, dirs) in [("train", &cfg.train), ("val", &cfg.val), ("test", &cfg.test)] {
+    for (split, dirs) in [
+        ("train", &cfg.train),
+        ("val", &cfg.val),
+        ("test", &cfg.test),
+    ] {
         for dir in dirs {
             let sha256 = Dataset::open(dir)?.manifest.scene.sha256;
-            if let Some((_, split_a, dir_a)) = seen.iter().find(|(h, s, _)| *h == sha256 && *s != split) {
-                return Err(DataError::SharedScene { sha256, split_a: *split_a, dir_a: (*dir_a).clone(), split_b: split, dir_b: dir.clone() });
+            if let Some((_, split_a, dir_a)) =
+                seen.iter().find(|(h, s, _)| *h == sha256 && *s != split)
+            {
+                return Err(DataError::SharedScene {
+                    sha256,
+                    split_a: *split_a,
+                    dir_a: (*dir_a).clone(),
+                    split_b: split,
+                    dir_b: dir.clone(),
+                });
             }
             seen.push((sha256, split, dir));
         }

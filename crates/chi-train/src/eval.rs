@@ -40,7 +40,12 @@ pub struct EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { cap: 80.0, batch_size: 1, error_map_max: 0.5, device: crate::infer::default_device() }
+        Self {
+            cap: 80.0,
+            batch_size: 1,
+            error_map_max: 0.5,
+            device: crate::infer::default_device(),
+        }
     }
 }
 
@@ -126,7 +131,12 @@ impl EvalReport {
             );
         }
         if let Some(d) = &self.d1 {
-            md += &format!("\nD1-all {} (bg {}, fg {}; no foreground mask gives n/a)\n", percent(Some(d.all)), percent(d.bg), percent(d.fg));
+            md += &format!(
+                "\nD1-all {} (bg {}, fg {}; no foreground mask gives n/a)\n",
+                percent(Some(d.all)),
+                percent(d.bg),
+                percent(d.fg)
+            );
         }
         md += &format!(
             "\n{} frames of {} ({} camera), {} capped at {} m; per-image means over frames (KITTI practice), {} valid pixels.\n",
@@ -150,9 +160,28 @@ impl EvalReport {
 }
 
 /// Writes one frame's abs-rel error map (EXR and PNG) under `out_dir/errors/`.
-fn write_error_map(out_dir: &Path, frame: &(PathBuf, String), pred: &[f32], gt: &[f32], valid: &[bool], cfg: &EvalConfig, size: (u32, u32)) -> Result<(), EvalError> {
+fn write_error_map(
+    out_dir: &Path,
+    frame: &(PathBuf, String),
+    pred: &[f32],
+    gt: &[f32],
+    valid: &[bool],
+    cfg: &EvalConfig,
+    size: (u32, u32),
+) -> Result<(), EvalError> {
     let clamp = |x: f32| x.max(MIN_DEPTH).min(cfg.cap);
-    let err: Vec<f32> = pred.iter().zip(gt).zip(valid).map(|((&p, &g), &v)| if v { (clamp(g) - clamp(p)).abs() / clamp(g) } else { 0.0 }).collect();
+    let err: Vec<f32> = pred
+        .iter()
+        .zip(gt)
+        .zip(valid)
+        .map(|((&p, &g), &v)| {
+            if v {
+                (clamp(g) - clamp(p)).abs() / clamp(g)
+            } else {
+                0.0
+            }
+        })
+        .collect();
     let folder = out_dir.join("errors").join(folder_name(&frame.0));
     std::fs::create_dir_all(&folder).map_err(DatasetError::io(&folder))?;
     let exr = folder.join(format!("{}_abs_rel.exr", frame.1));
@@ -164,15 +193,30 @@ fn write_error_map(out_dir: &Path, frame: &(PathBuf, String), pred: &[f32], gt: 
 
 /// Evaluates `model` on every frame of `data` (see the module doc); with `out_dir`, writes
 /// the per-frame error maps there. Advances `progress` per frame.
-pub fn evaluate(model: &ChiTransformer, data: &StereoData, cfg: &EvalConfig, out_dir: Option<&Path>, progress: &ProgressBar) -> Result<EvalReport, EvalError> {
+pub fn evaluate(
+    model: &ChiTransformer,
+    data: &StereoData,
+    cfg: &EvalConfig,
+    out_dir: Option<&Path>,
+    progress: &ProgressBar,
+) -> Result<EvalReport, EvalError> {
     if !(cfg.cap > MIN_DEPTH && cfg.cap.is_finite()) {
-        return Err(EvalError::Config { field: "cap", problem: format!("{} m must be finite and above {MIN_DEPTH} m", cfg.cap) });
+        return Err(EvalError::Config {
+            field: "cap",
+            problem: format!("{} m must be finite and above {MIN_DEPTH} m", cfg.cap),
+        });
     }
     if cfg.batch_size == 0 {
-        return Err(EvalError::Config { field: "batch_size", problem: "must be at least 1".into() });
+        return Err(EvalError::Config {
+            field: "batch_size",
+            problem: "must be at least 1".into(),
+        });
     }
     if !(cfg.error_map_max > 0.0) {
-        return Err(EvalError::Config { field: "error_map_max", problem: format!("{} must be positive", cfg.error_map_max) });
+        return Err(EvalError::Config {
+            field: "error_map_max",
+            problem: format!("{} must be positive", cfg.error_map_max),
+        });
     }
     check_data_size(model, data)?;
     let rig = *data.rig();
@@ -185,9 +229,18 @@ pub fn evaluate(model: &ChiTransformer, data: &StereoData, cfg: &EvalConfig, out
     let mut per_frame = Vec::with_capacity(data.len());
     for start in (0..data.len()).step_by(cfg.batch_size) {
         let batch = data.eval_batch(start, cfg.batch_size.min(data.len() - start), &cfg.device)?;
-        let pred: Vec<f32> = predict_depth(model, &batch.master, &batch.reference, Some(&batch.rig))?.flatten_all()?.to_vec1()?;
+        let pred: Vec<f32> =
+            predict_depth(model, &batch.master, &batch.reference, Some(&batch.rig))?
+                .flatten_all()?
+                .to_vec1()?;
         let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
-        let valid: Vec<bool> = batch.gt_valid.flatten_all()?.to_vec1::<f32>()?.iter().map(|&v| v > 0.5).collect();
+        let valid: Vec<bool> = batch
+            .gt_valid
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .map(|&v| v > 0.5)
+            .collect();
         for (b, frame) in batch.frames.iter().enumerate() {
             let s = b * hw..(b + 1) * hw;
             let (pred, gt, valid) = (&pred[s.clone()], &gt[s.clone()], &valid[s]);
@@ -204,7 +257,9 @@ pub fn evaluate(model: &ChiTransformer, data: &StereoData, cfg: &EvalConfig, out
             progress.inc(1);
         }
     }
-    let images = |f: fn(&FrameEval) -> DepthMetrics| DepthMetrics::mean(&per_frame.iter().map(f).collect::<Vec<_>>());
+    let images = |f: fn(&FrameEval) -> DepthMetrics| {
+        DepthMetrics::mean(&per_frame.iter().map(f).collect::<Vec<_>>())
+    };
     Ok(EvalReport {
         datasets: data.dirs().into_iter().map(Path::to_path_buf).collect(),
         camera: rig.camera.projection.name().into(),

@@ -76,9 +76,19 @@ pub fn default_device() -> Device {
 }
 
 /// Fails naming `path` when `width` or `height` is not a positive multiple of `multiple`.
-pub fn check_size(path: &Path, width: usize, height: usize, multiple: usize) -> Result<(), InferError> {
+pub fn check_size(
+    path: &Path,
+    width: usize,
+    height: usize,
+    multiple: usize,
+) -> Result<(), InferError> {
     if width == 0 || height == 0 || width % multiple != 0 || height % multiple != 0 {
-        return Err(InferError::Size { path: path.into(), width, height, multiple });
+        return Err(InferError::Size {
+            path: path.into(),
+            width,
+            height,
+            multiple,
+        });
     }
     Ok(())
 }
@@ -87,18 +97,29 @@ pub fn check_size(path: &Path, width: usize, height: usize, multiple: usize) -> 
 pub(crate) fn check_data_size(model: &ChiTransformer, data: &StereoData) -> Result<(), InferError> {
     let cam = &data.rig().camera;
     let dir = data.dirs().first().copied().unwrap_or(Path::new("dataset"));
-    check_size(dir, cam.width as usize, cam.height as usize, model.config().input_multiple())
+    check_size(
+        dir,
+        cam.width as usize,
+        cam.height as usize,
+        model.config().input_multiple(),
+    )
 }
 
 /// The last component of a dataset folder ("dataset" when it has none), for output paths.
 pub(crate) fn folder_name(dir: &Path) -> String {
-    dir.file_name().map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned())
+    dir.file_name()
+        .map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned())
 }
 
 /// The key-validity mask `(batch, N)` of a fisheye rig's image circle for the model's token
 /// grid; `None` for pinhole rigs. `circular_token_mask` measures from pixel edges (a patch
 /// centre is at `(i + 0.5) P`), so the centre is the principal point plus half a pixel.
-pub fn key_mask(model: &ChiTransformer, rig: &StereoRig, batch: usize, device: &Device) -> Result<Option<Tensor>, InferError> {
+pub fn key_mask(
+    model: &ChiTransformer,
+    rig: &StereoRig,
+    batch: usize,
+    device: &Device,
+) -> Result<Option<Tensor>, InferError> {
     let cam = &rig.camera;
     if cam.projection == Projection::Pinhole {
         return Ok(None);
@@ -107,18 +128,27 @@ pub fn key_mask(model: &ChiTransformer, rig: &StereoRig, batch: usize, device: &
     let grid = (cam.height as usize / p, cam.width as usize / p);
     let k = &cam.intrinsics;
     let radius = k.fx.min(k.fy) * cam.projection.radius(cam.max_theta);
-    let mask = chi_model::tokens::circular_token_mask(grid, p, (k.cx + 0.5, k.cy + 0.5), radius, device)?;
+    let mask =
+        chi_model::tokens::circular_token_mask(grid, p, (k.cx + 0.5, k.cy + 0.5), radius, device)?;
     Ok(Some(mask.unsqueeze(0)?.repeat((batch, 1))?))
 }
 
 /// Master-view depth `(B, 1, H, W)` of a batch of pairs in [0, 1], with the fisheye key mask
 /// when the rig is known and is a fisheye.
-pub fn predict_depth(model: &ChiTransformer, master: &Tensor, reference: &Tensor, rig: Option<&StereoRig>) -> Result<Tensor, InferError> {
+pub fn predict_depth(
+    model: &ChiTransformer,
+    master: &Tensor,
+    reference: &Tensor,
+    rig: Option<&StereoRig>,
+) -> Result<Tensor, InferError> {
     let mask = match rig {
         Some(rig) => key_mask(model, rig, master.dim(0)?, master.device())?,
         None => None,
     };
-    let opts = ForwardOptions { key_valid: mask.as_ref(), both_views: false };
+    let opts = ForwardOptions {
+        key_valid: mask.as_ref(),
+        both_views: false,
+    };
     Ok(model.forward_with(master, reference, &opts)?.master_depth)
 }
 
@@ -133,7 +163,10 @@ pub struct ColorRange {
 
 impl Default for ColorRange {
     fn default() -> Self {
-        Self { near: 0.5, far: 80.0 }
+        Self {
+            near: 0.5,
+            far: 80.0,
+        }
     }
 }
 
@@ -141,9 +174,30 @@ impl Default for ColorRange {
 /// green, yellow, red, dark red (Ruofei Du's degree-5 polynomial fit of Google's Turbo).
 pub fn turbo(x: f32) -> [u8; 3] {
     const COEFFS: [[f32; 6]; 3] = [
-        [0.135_721_38, 4.615_392_6, -42.660_324, 132.131_08, -152.942_4, 59.286_38],
-        [0.091_402_61, 2.194_188_4, 4.842_966_6, -14.185_033, 4.277_298_6, 2.829_566],
-        [0.106_673_3, 12.641_946, -60.582_047, 110.362_77, -89.903_11, 27.348_25],
+        [
+            0.135_721_38,
+            4.615_392_6,
+            -42.660_324,
+            132.131_08,
+            -152.942_4,
+            59.286_38,
+        ],
+        [
+            0.091_402_61,
+            2.194_188_4,
+            4.842_966_6,
+            -14.185_033,
+            4.277_298_6,
+            2.829_566,
+        ],
+        [
+            0.106_673_3,
+            12.641_946,
+            -60.582_047,
+            110.362_77,
+            -89.903_11,
+            27.348_25,
+        ],
     ];
     let x = if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
     COEFFS.map(|c| {
@@ -154,15 +208,28 @@ pub fn turbo(x: f32) -> [u8; 3] {
 
 /// Interleaved RGB of `values` through [`turbo`] of `to_unit(value)`; black where `valid` is false.
 pub fn colorize(values: &[f32], valid: &[bool], to_unit: impl Fn(f32) -> f32) -> Vec<u8> {
-    values.iter().zip(valid).flat_map(|(&v, &ok)| if ok { turbo(to_unit(v)) } else { [0; 3] }).collect()
+    values
+        .iter()
+        .zip(valid)
+        .flat_map(|(&v, &ok)| if ok { turbo(to_unit(v)) } else { [0; 3] })
+        .collect()
 }
 
 /// Writes `depth` (metres, 0 = none) as a float32 EXR at `exr` and its colourised PNG beside
 /// it (same stem, `.png`), creating the folder; returns the PNG's path. Both are written
 /// atomically.
-pub fn write_depth(exr: &Path, depth: &[f32], width: u32, height: u32, range: ColorRange) -> Result<PathBuf, InferError> {
+pub fn write_depth(
+    exr: &Path,
+    depth: &[f32],
+    width: u32,
+    height: u32,
+    range: ColorRange,
+) -> Result<PathBuf, InferError> {
     if !(range.near > 0.0 && range.near < range.far) {
-        return Err(InferError::Range { near: range.near, far: range.far });
+        return Err(InferError::Range {
+            near: range.near,
+            far: range.far,
+        });
     }
     if let Some(dir) = exr.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(DatasetError::io(dir))?;
@@ -170,49 +237,99 @@ pub fn write_depth(exr: &Path, depth: &[f32], width: u32, height: u32, range: Co
     chi_dataset::write_exr(exr, depth, width, height)?;
     let (inv_far, inv_near) = (1.0 / range.far, 1.0 / range.near);
     let valid: Vec<bool> = depth.iter().map(|&d| d > 0.0 && d.is_finite()).collect();
-    let rgb = colorize(depth, &valid, |d| (1.0 / d - inv_far) / (inv_near - inv_far));
+    let rgb = colorize(depth, &valid, |d| {
+        (1.0 / d - inv_far) / (inv_near - inv_far)
+    });
     let png = exr.with_extension("png");
     chi_dataset::write_png_rgb(&png, &rgb, width, height)?;
     Ok(png)
 }
 
 /// Reads a PNG as a `(1, 3, H, W)` tensor in [0, 1]: (tensor, width, height).
-fn read_image(path: &Path, multiple: usize, device: &Device) -> Result<(Tensor, u32, u32), InferError> {
+fn read_image(
+    path: &Path,
+    multiple: usize,
+    device: &Device,
+) -> Result<(Tensor, u32, u32), InferError> {
     let (rgb, w, h) = chi_dataset::read_png_rgb(path)?;
     check_size(path, w as usize, h as usize, multiple)?;
-    Ok((Tensor::from_vec(rgb_planes(&rgb, w as usize, h as usize), (1, 3, h as usize, w as usize), device)?, w, h))
+    Ok((
+        Tensor::from_vec(
+            rgb_planes(&rgb, w as usize, h as usize),
+            (1, 3, h as usize, w as usize),
+            device,
+        )?,
+        w,
+        h,
+    ))
 }
 
 /// Depth of the left (master) image of a PNG pair, written to `out` (EXR) and its PNG beside
 /// it; returns the PNG's path. Sizes not divisible by the model's input multiple fail naming
 /// the file and the multiple.
-pub fn infer_pair(model: &ChiTransformer, left: &Path, right: &Path, out: &Path, range: ColorRange, device: &Device) -> Result<PathBuf, InferError> {
+pub fn infer_pair(
+    model: &ChiTransformer,
+    left: &Path,
+    right: &Path,
+    out: &Path,
+    range: ColorRange,
+    device: &Device,
+) -> Result<PathBuf, InferError> {
     let multiple = model.config().input_multiple();
     let (master, w, h) = read_image(left, multiple, device)?;
     let (reference, rw, rh) = read_image(right, multiple, device)?;
     if (w, h) != (rw, rh) {
-        return Err(InferError::PairSize { left: left.into(), left_size: (w, h), right: right.into(), right_size: (rw, rh) });
+        return Err(InferError::PairSize {
+            left: left.into(),
+            left_size: (w, h),
+            right: right.into(),
+            right_size: (rw, rh),
+        });
     }
-    let depth: Vec<f32> = predict_depth(model, &master, &reference, None)?.flatten_all()?.to_vec1()?;
+    let depth: Vec<f32> = predict_depth(model, &master, &reference, None)?
+        .flatten_all()?
+        .to_vec1()?;
     write_depth(out, &depth, w, h, range)
 }
 
 /// Depth of every frame of a split: `<out_dir>/<dataset folder name>/<frame id>.exr` and
 /// `.png`, 0 outside the fisheye image circle. Advances `progress` per frame; returns the
 /// number of frames written.
-pub fn infer_dataset(model: &ChiTransformer, data: &StereoData, out_dir: &Path, range: ColorRange, device: &Device, progress: &ProgressBar) -> Result<usize, InferError> {
+pub fn infer_dataset(
+    model: &ChiTransformer,
+    data: &StereoData,
+    out_dir: &Path,
+    range: ColorRange,
+    device: &Device,
+    progress: &ProgressBar,
+) -> Result<usize, InferError> {
     let rig = *data.rig();
     let cam = &rig.camera;
     let (w, h) = (cam.width, cam.height);
     check_data_size(model, data)?;
-    let inside: Vec<bool> = (0..h).flat_map(|j| (0..w).map(move |i| (i, j))).map(|(i, j)| cam.pixel_valid(i, j)).collect();
+    let inside: Vec<bool> = (0..h)
+        .flat_map(|j| (0..w).map(move |i| (i, j)))
+        .map(|(i, j)| cam.pixel_valid(i, j))
+        .collect();
     progress.set_length(data.len() as u64);
     for k in 0..data.len() {
         let batch = data.eval_batch(k, 1, device)?;
-        let depth: Vec<f32> = predict_depth(model, &batch.master, &batch.reference, Some(&rig))?.flatten_all()?.to_vec1()?;
-        let depth: Vec<f32> = depth.iter().zip(&inside).map(|(&d, &ok)| if ok { d } else { 0.0 }).collect();
+        let depth: Vec<f32> = predict_depth(model, &batch.master, &batch.reference, Some(&rig))?
+            .flatten_all()?
+            .to_vec1()?;
+        let depth: Vec<f32> = depth
+            .iter()
+            .zip(&inside)
+            .map(|(&d, &ok)| if ok { d } else { 0.0 })
+            .collect();
         let (dir, id) = &batch.frames[0];
-        write_depth(&out_dir.join(folder_name(dir)).join(format!("{id}.exr")), &depth, w, h, range)?;
+        write_depth(
+            &out_dir.join(folder_name(dir)).join(format!("{id}.exr")),
+            &depth,
+            w,
+            h,
+            range,
+        )?;
         progress.inc(1);
     }
     Ok(data.len())

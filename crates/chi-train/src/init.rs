@@ -25,12 +25,20 @@ fn normal(rng: &mut ChaCha8Rng) -> f64 {
 
 fn draw(rng: &mut ChaCha8Rng, init: Init, shape: &Shape) -> Vec<f32> {
     let n = shape.elem_count();
-    let uniform = |rng: &mut ChaCha8Rng, lo: f64, hi: f64| -> Vec<f32> { (0..n).map(|_| rng.gen_range(lo..hi) as f32).collect() };
+    let uniform = |rng: &mut ChaCha8Rng, lo: f64, hi: f64| -> Vec<f32> {
+        (0..n).map(|_| rng.gen_range(lo..hi) as f32).collect()
+    };
     match init {
         Init::Const(v) => vec![v as f32; n],
-        Init::Randn { mean, stdev } => (0..n).map(|_| (mean + stdev * normal(rng)) as f32).collect(),
+        Init::Randn { mean, stdev } => (0..n)
+            .map(|_| (mean + stdev * normal(rng)) as f32)
+            .collect(),
         Init::Uniform { lo, up } => uniform(rng, lo, up),
-        Init::Kaiming { dist, fan, non_linearity } => {
+        Init::Kaiming {
+            dist,
+            fan,
+            non_linearity,
+        } => {
             let std = non_linearity.gain() / (fan.for_shape(shape) as f64).sqrt();
             match dist {
                 NormalOrUniform::Uniform => uniform(rng, -(3f64.sqrt()) * std, 3f64.sqrt() * std),
@@ -45,11 +53,18 @@ impl candle_nn::var_builder::SimpleBackend for SeededBackend {
         let mut data = self.varmap.data().lock().unwrap_or_else(|e| e.into_inner());
         if let Some(var) = data.get(name) {
             if var.shape() != &s {
-                candle_core::bail!("variable {name} requested with shape {s:?}, exists with {:?}", var.shape());
+                candle_core::bail!(
+                    "variable {name} requested with shape {s:?}, exists with {:?}",
+                    var.shape()
+                );
             }
             return Ok(var.as_tensor().clone());
         }
-        let values = draw(&mut self.rng.lock().unwrap_or_else(|e| e.into_inner()), h, &s);
+        let values = draw(
+            &mut self.rng.lock().unwrap_or_else(|e| e.into_inner()),
+            h,
+            &s,
+        );
         let var = Var::from_tensor(&Tensor::from_vec(values, s, dev)?.to_dtype(dtype)?)?;
         data.insert(name.to_string(), var.clone());
         Ok(var.as_tensor().clone())
@@ -57,11 +72,17 @@ impl candle_nn::var_builder::SimpleBackend for SeededBackend {
 
     fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> Result<Tensor> {
         let data = self.varmap.data().lock().unwrap_or_else(|e| e.into_inner());
-        data.get(name).map(|v| v.as_tensor().clone()).ok_or_else(|| candle_core::Error::Msg(format!("no variable {name}")))
+        data.get(name)
+            .map(|v| v.as_tensor().clone())
+            .ok_or_else(|| candle_core::Error::Msg(format!("no variable {name}")))
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.varmap.data().lock().unwrap_or_else(|e| e.into_inner()).contains_key(name)
+        self.varmap
+            .data()
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains_key(name)
     }
 }
 
@@ -89,15 +110,28 @@ fn is_orthogonal(t: &Tensor) -> Result<bool> {
         return Ok(false);
     }
     let gram = t.t()?.matmul(t)?;
-    let err = (gram - Tensor::eye(dims[0], t.dtype(), t.device())?)?.abs()?.max_all()?.to_scalar::<f32>()?;
+    let err = (gram - Tensor::eye(dims[0], t.dtype(), t.device())?)?
+        .abs()?
+        .max_all()?
+        .to_scalar::<f32>()?;
     Ok(err < 1e-3)
 }
 
 /// Builds a fresh model whose every variable is a function of `seed` alone.
-pub fn seeded_model(cfg: &ChiConfig, seed: u64, dev: &Device) -> chi_model::Result<(ChiTransformer, VarMap)> {
+pub fn seeded_model(
+    cfg: &ChiConfig,
+    seed: u64,
+    dev: &Device,
+) -> chi_model::Result<(ChiTransformer, VarMap)> {
     let varmap = VarMap::new();
-    let backend = SeededBackend { varmap: varmap.clone(), rng: Mutex::new(ChaCha8Rng::seed_from_u64(seed)) };
-    let model = ChiTransformer::new(cfg, VarBuilder::from_backend(Box::new(backend), DType::F32, dev.clone()))?;
+    let backend = SeededBackend {
+        varmap: varmap.clone(),
+        rng: Mutex::new(ChaCha8Rng::seed_from_u64(seed)),
+    };
+    let model = ChiTransformer::new(
+        cfg,
+        VarBuilder::from_backend(Box::new(backend), DType::F32, dev.clone()),
+    )?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(1));
     for ca in model.dcr_blocks().iter().filter_map(|b| b.ca.as_ref()) {
         if let Some((name, value)) = ca.polar().custom_init(dev)? {
@@ -121,7 +155,20 @@ mod tests {
         let data = varmap.data().lock().unwrap();
         let mut names: Vec<_> = data.keys().cloned().collect();
         names.sort();
-        names.into_iter().map(|n| (n.clone(), data[&n].as_tensor().flatten_all().unwrap().to_vec1().unwrap())).collect()
+        names
+            .into_iter()
+            .map(|n| {
+                (
+                    n.clone(),
+                    data[&n]
+                        .as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1()
+                        .unwrap(),
+                )
+            })
+            .collect()
     }
 
     #[test]

@@ -106,7 +106,10 @@ impl LossTerms {
             ("lambda", &self.lambda),
             ("supervised", &self.supervised),
         ];
-        named.into_iter().map(|(n, t)| Ok((n, t.to_scalar::<f32>()?))).collect()
+        named
+            .into_iter()
+            .map(|(n, t)| Ok((n, t.to_scalar::<f32>()?)))
+            .collect()
     }
 }
 
@@ -125,10 +128,14 @@ fn gradients(x: &Tensor) -> Result<(Tensor, Tensor)> {
 
 /// Photometric error map `(B, 1, H, W)` between an image and its reconstruction.
 pub fn photometric_error(x: &Tensor, y: &Tensor, cfg: &LossConfig) -> Result<Tensor> {
-    let dssim = |a: &Tensor, b: &Tensor| -> Result<Tensor> { channel_mean(&ssim(a, b)?.affine(-0.5, 0.5)?.clamp(0.0, 1.0)?) };
+    let dssim = |a: &Tensor, b: &Tensor| -> Result<Tensor> {
+        channel_mean(&ssim(a, b)?.affine(-0.5, 0.5)?.clamp(0.0, 1.0)?)
+    };
     let l1 = channel_mean(&(x - y)?.abs()?)?;
     match cfg.photometric {
-        PhotometricForm::Paper => dssim(x, y)?.affine(cfg.kappa, 0.0)? + l1.affine(1.0 - cfg.kappa, 0.0)?,
+        PhotometricForm::Paper => {
+            dssim(x, y)?.affine(cfg.kappa, 0.0)? + l1.affine(1.0 - cfg.kappa, 0.0)?
+        }
         PhotometricForm::Official => {
             let magnitude = |t: &Tensor| -> Result<Tensor> {
                 let (gx, gy) = gradients(t)?;
@@ -156,7 +163,13 @@ pub fn smoothness(depth: &Tensor, image: &Tensor, on: SmoothnessOn) -> Result<Te
 }
 
 /// Computes every term for one batch and its forward output.
-pub fn compute(out: &ChiOutput, batch: &Batch, rep: &Reprojector, model: &ChiTransformer, cfg: &LossConfig) -> Result<LossTerms> {
+pub fn compute(
+    out: &ChiOutput,
+    batch: &Batch,
+    rep: &Reprojector,
+    model: &ChiTransformer,
+    cfg: &LossConfig,
+) -> Result<LossTerms> {
     let (_, _, h, w) = batch.master.dims4()?;
     let master_depth = &out.master_depth;
     let (warped_m, valid_m) = rep.warp(&batch.reference, master_depth, View::Master)?;
@@ -185,8 +198,16 @@ pub fn compute(out: &ChiOutput, batch: &Batch, rep: &Reprojector, model: &ChiTra
     } else {
         Tensor::zeros((), candle_core::DType::F32, master_depth.device())?
     };
-    let total = (((&photometric + smooth.affine(cfg.smoothness, 0.0)?)? + reg.orthogonality.affine(cfg.orthogonality, 0.0)?)?
+    let total = (((&photometric + smooth.affine(cfg.smoothness, 0.0)?)?
+        + reg.orthogonality.affine(cfg.orthogonality, 0.0)?)?
         + reg.lambda.affine(cfg.lambda, 0.0)?)?;
     let total = (total + supervised.affine(cfg.supervised, 0.0)?)?;
-    Ok(LossTerms { total, photometric, smoothness: smooth, orthogonality: reg.orthogonality, lambda: reg.lambda, supervised })
+    Ok(LossTerms {
+        total,
+        photometric,
+        smoothness: smooth,
+        orthogonality: reg.orthogonality,
+        lambda: reg.lambda,
+        supervised,
+    })
 }

@@ -47,18 +47,34 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Metrics of one image: `pred`, `gt` in metres, `valid` per pixel (see the module doc for
 /// the clamp to `[MIN_DEPTH, cap]` and median scaling). Slices are zipped (the shortest wins).
-pub fn depth_metrics(pred: &[f32], gt: &[f32], valid: &[bool], cap: f32, median_scaling: bool) -> DepthMetrics {
+pub fn depth_metrics(
+    pred: &[f32],
+    gt: &[f32],
+    valid: &[bool],
+    cap: f32,
+    median_scaling: bool,
+) -> DepthMetrics {
     let (lo, cap) = (MIN_DEPTH as f64, (cap as f64).max(MIN_DEPTH as f64));
     let clamp = |x: f64| x.max(lo).min(cap);
-    let (mut p, g): (Vec<f64>, Vec<f64>) =
-        pred.iter().zip(gt).zip(valid).filter(|((_, &g), &v)| v && g > 0.0).map(|((&p, &g), _)| (p as f64, clamp(g as f64))).unzip();
+    let (mut p, g): (Vec<f64>, Vec<f64>) = pred
+        .iter()
+        .zip(gt)
+        .zip(valid)
+        .filter(|((_, &g), &v)| v && g > 0.0)
+        .map(|((&p, &g), _)| (p as f64, clamp(g as f64)))
+        .unzip();
     if p.is_empty() {
         return DepthMetrics::default();
     }
-    let scale = if median_scaling { median(&mut g.clone()) / median(&mut p.clone()).max(lo) } else { 1.0 };
+    let scale = if median_scaling {
+        median(&mut g.clone()) / median(&mut p.clone()).max(lo)
+    } else {
+        1.0
+    };
     p.iter_mut().for_each(|x| *x = clamp(*x * scale));
     let n = p.len() as f64;
-    let mean = |f: &dyn Fn(f64, f64) -> f64| p.iter().zip(&g).map(|(&p, &g)| f(p, g)).sum::<f64>() / n;
+    let mean =
+        |f: &dyn Fn(f64, f64) -> f64| p.iter().zip(&g).map(|(&p, &g)| f(p, g)).sum::<f64>() / n;
     let within = |t: f64| mean(&|p, g| if (g / p).max(p / g) < t { 1.0 } else { 0.0 });
     DepthMetrics {
         abs_rel: mean(&|p, g| (g - p).abs() / g),
@@ -80,7 +96,9 @@ impl DepthMetrics {
         if used.is_empty() {
             return DepthMetrics::default();
         }
-        let avg = |f: fn(&DepthMetrics) -> f64| used.iter().map(|m| f(m)).sum::<f64>() / used.len() as f64;
+        let avg = |f: fn(&DepthMetrics) -> f64| {
+            used.iter().map(|m| f(m)).sum::<f64>() / used.len() as f64
+        };
         DepthMetrics {
             abs_rel: avg(|m| m.abs_rel),
             sq_rel: avg(|m| m.sq_rel),
@@ -127,18 +145,30 @@ pub fn d1(pred_disp: &[f32], gt_disp: &[f32], valid: &[bool], fg_mask: Option<&[
     let pixels = counts[0].0 + counts[1].0;
     let all = share((pixels, counts[0].1 + counts[1].1)).unwrap_or(0.0);
     let split = |c| fg_mask.and_then(|_| share(c));
-    D1 { bg: split(counts[0]), fg: split(counts[1]), all, pixels }
+    D1 {
+        bg: split(counts[0]),
+        fg: split(counts[1]),
+        all,
+        pixels,
+    }
 }
 
 impl D1 {
     /// Per-image means: `all` over images with valid pixels, `bg` / `fg` over the images
     /// that have them; `pixels` is the sum.
     pub fn mean(images: &[D1]) -> D1 {
-        let avg = |values: Vec<f64>| (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64);
+        let avg = |values: Vec<f64>| {
+            (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+        };
         D1 {
             bg: avg(images.iter().filter_map(|m| m.bg).collect()),
             fg: avg(images.iter().filter_map(|m| m.fg).collect()),
-            all: avg(images.iter().filter(|m| m.pixels > 0).map(|m| m.all).collect()).unwrap_or(0.0),
+            all: avg(images
+                .iter()
+                .filter(|m| m.pixels > 0)
+                .map(|m| m.all)
+                .collect())
+            .unwrap_or(0.0),
             pixels: images.iter().map(|m| m.pixels).sum(),
         }
     }

@@ -32,7 +32,15 @@ pub struct OptimConfig {
 impl Default for OptimConfig {
     /// The paper: 1e-5 for the embedding, 1e-4 for the rest, decayed by 10x (after 20 of 30 epochs).
     fn default() -> Self {
-        Self { lr_embed: 1e-5, lr_rest: 1e-4, decay_every: 0, decay_factor: 0.1, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+        Self {
+            lr_embed: 1e-5,
+            lr_rest: 1e-4,
+            decay_every: 0,
+            decay_factor: 0.1,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
     }
 }
 
@@ -64,15 +72,29 @@ impl Adam {
             .map(|name| {
                 let var = data[name].clone();
                 let zeros = var.as_tensor().zeros_like()?;
-                Ok(Slot { name: name.clone(), embed: name.starts_with(chi_model::EMBED_PREFIX), m: zeros.clone(), v: zeros, var })
+                Ok(Slot {
+                    name: name.clone(),
+                    embed: name.starts_with(chi_model::EMBED_PREFIX),
+                    m: zeros.clone(),
+                    v: zeros,
+                    var,
+                })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(Self { cfg, slots, step: 0 })
+        Ok(Self {
+            cfg,
+            slots,
+            step: 0,
+        })
     }
 
     /// Learning rates (embedding, rest) at the current step.
     pub fn learning_rates(&self) -> (f64, f64) {
-        let decays = if self.cfg.decay_every == 0 { 0 } else { self.step / self.cfg.decay_every };
+        let decays = if self.cfg.decay_every == 0 {
+            0
+        } else {
+            self.step / self.cfg.decay_every
+        };
         let f = self.cfg.decay_factor.powi(decays as i32);
         (self.cfg.lr_embed * f, self.cfg.lr_rest * f)
     }
@@ -109,11 +131,15 @@ impl Adam {
         let c1 = 1.0 - b1.powi(self.step as i32);
         let c2 = 1.0 - b2.powi(self.step as i32);
         for s in &mut self.slots {
-            let Some(g) = grads.get(s.var.as_tensor()) else { continue };
+            let Some(g) = grads.get(s.var.as_tensor()) else {
+                continue;
+            };
             s.m = (s.m.affine(b1, 0.0)? + g.affine(1.0 - b1, 0.0)?)?;
             s.v = (s.v.affine(b2, 0.0)? + g.sqr()?.affine(1.0 - b2, 0.0)?)?;
             let lr = if s.embed { lr_embed } else { lr_rest };
-            let update = s.m.affine(1.0 / c1, 0.0)?.div(&(s.v.affine(1.0 / c2, 0.0)?.sqrt()? + self.cfg.eps)?)?;
+            let update =
+                s.m.affine(1.0 / c1, 0.0)?
+                    .div(&(s.v.affine(1.0 / c2, 0.0)?.sqrt()? + self.cfg.eps)?)?;
             s.var.set(&(s.var.as_tensor() - update.affine(lr, 0.0)?)?)?;
         }
         Ok(())
@@ -126,7 +152,10 @@ impl Adam {
             map.insert(format!("m.{}", s.name), s.m.clone());
             map.insert(format!("v.{}", s.name), s.v.clone());
         }
-        map.insert("step".into(), Tensor::new(&[self.step as u32], &Device::Cpu)?);
+        map.insert(
+            "step".into(),
+            Tensor::new(&[self.step as u32], &Device::Cpu)?,
+        );
         candle_core::safetensors::save(&map, path)
     }
 
@@ -134,9 +163,16 @@ impl Adam {
     pub fn load(&mut self, path: &Path, device: &Device) -> Result<()> {
         let map = candle_core::safetensors::load(path, device)?;
         let get = |key: &str, like: &Tensor| -> Result<Tensor> {
-            let t = map.get(key).ok_or_else(|| candle_core::Error::Msg(format!("{}: no tensor {key}", path.display())))?;
+            let t = map.get(key).ok_or_else(|| {
+                candle_core::Error::Msg(format!("{}: no tensor {key}", path.display()))
+            })?;
             if t.dims() != like.dims() {
-                return Err(candle_core::Error::Msg(format!("{}: {key} has shape {:?}, the model needs {:?}", path.display(), t.dims(), like.dims())));
+                return Err(candle_core::Error::Msg(format!(
+                    "{}: {key} has shape {:?}, the model needs {:?}",
+                    path.display(),
+                    t.dims(),
+                    like.dims()
+                )));
             }
             t.to_dtype(DType::F32)
         };
@@ -144,7 +180,9 @@ impl Adam {
             s.m = get(&format!("m.{}", s.name), s.var.as_tensor())?;
             s.v = get(&format!("v.{}", s.name), s.var.as_tensor())?;
         }
-        let step = map.get("step").ok_or_else(|| candle_core::Error::Msg(format!("{}: no step", path.display())))?;
+        let step = map
+            .get("step")
+            .ok_or_else(|| candle_core::Error::Msg(format!("{}: no step", path.display())))?;
         self.step = step.to_vec1::<u32>()?[0] as usize;
         Ok(())
     }
@@ -158,9 +196,18 @@ mod tests {
     fn adam_minimises_a_quadratic_and_its_first_step_is_lr_times_sign() {
         let varmap = VarMap::new();
         let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let w = vb.get_with_hints(3, "w", candle_nn::Init::Const(1.0)).unwrap();
+        let w = vb
+            .get_with_hints(3, "w", candle_nn::Init::Const(1.0))
+            .unwrap();
         let target = Tensor::new(&[3.0f32, -2.0, 0.5], &Device::Cpu).unwrap();
-        let mut opt = Adam::new(&varmap, OptimConfig { lr_rest: 0.1, ..OptimConfig::default() }).unwrap();
+        let mut opt = Adam::new(
+            &varmap,
+            OptimConfig {
+                lr_rest: 0.1,
+                ..OptimConfig::default()
+            },
+        )
+        .unwrap();
         let loss = (&w - &target).unwrap().sqr().unwrap().sum_all().unwrap();
         opt.apply(&loss.backward().unwrap()).unwrap();
         // Bias-corrected first step: exactly lr in the direction of -sign(gradient).
@@ -173,20 +220,40 @@ mod tests {
             opt.apply(&loss.backward().unwrap()).unwrap();
         }
         let end: Vec<f32> = w.to_vec1().unwrap();
-        assert!(end.iter().zip([3.0f32, -2.0, 0.5]).all(|(a, e)| (a - e).abs() < 1e-2), "{end:?}");
+        assert!(
+            end.iter()
+                .zip([3.0f32, -2.0, 0.5])
+                .all(|(a, e)| (a - e).abs() < 1e-2),
+            "{end:?}"
+        );
     }
 
     #[test]
     fn step_decay_and_groups() {
         let varmap = VarMap::new();
         let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        vb.get_with_hints(2, "embed.a", candle_nn::Init::Const(0.0)).unwrap();
-        vb.get_with_hints(2, "b", candle_nn::Init::Const(0.0)).unwrap();
-        let mut opt = Adam::new(&varmap, OptimConfig { decay_every: 10, ..OptimConfig::default() }).unwrap();
+        vb.get_with_hints(2, "embed.a", candle_nn::Init::Const(0.0))
+            .unwrap();
+        vb.get_with_hints(2, "b", candle_nn::Init::Const(0.0))
+            .unwrap();
+        let mut opt = Adam::new(
+            &varmap,
+            OptimConfig {
+                decay_every: 10,
+                ..OptimConfig::default()
+            },
+        )
+        .unwrap();
         assert_eq!(opt.learning_rates(), (1e-5, 1e-4));
         opt.step = 25;
         let (e, r) = opt.learning_rates();
         assert!((e - 1e-7).abs() < 1e-18 && (r - 1e-6).abs() < 1e-17);
-        assert!(opt.slots.iter().find(|s| s.name == "embed.a").unwrap().embed);
+        assert!(
+            opt.slots
+                .iter()
+                .find(|s| s.name == "embed.a")
+                .unwrap()
+                .embed
+        );
     }
 }

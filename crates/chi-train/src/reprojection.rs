@@ -26,7 +26,11 @@ impl Reprojector {
             Projection::Pinhole => rays.broadcast_div(&rays.narrow(1, 2, 1)?)?,
             _ => rays,
         };
-        Ok(Self { rig: *rig, point_per_depth, target_valid: valid })
+        Ok(Self {
+            rig: *rig,
+            point_per_depth,
+            target_valid: valid,
+        })
     }
 
     /// 3D points `(B, 3, H, W)` in the camera frame of a view from its depth `(B, 1, H, W)`.

@@ -29,8 +29,13 @@ pub fn bilinear(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tensor, Tenso
             .mul(&yi.ge(0.0)?)?
             .mul(&yi.le((h - 1) as f64)?)?
             .to_dtype(DType::F32)?;
-        let index = (yi.clamp(0.0, (h - 1) as f64)? * w as f64)?.add(&xi.clamp(0.0, (w - 1) as f64)?)?;
-        let index = index.to_dtype(DType::U32)?.reshape((b, 1, n))?.broadcast_as((b, c, n))?.contiguous()?;
+        let index =
+            (yi.clamp(0.0, (h - 1) as f64)? * w as f64)?.add(&xi.clamp(0.0, (w - 1) as f64)?)?;
+        let index = index
+            .to_dtype(DType::U32)?
+            .reshape((b, 1, n))?
+            .broadcast_as((b, c, n))?
+            .contiguous()?;
         let taps = flat.gather(&index, 2)?.reshape((b, c, ho, wo))?;
         let wx = if dx == 0.0 { (1.0 - &fx)? } else { fx.clone() };
         let wy = if dy == 0.0 { (1.0 - &fy)? } else { fy.clone() };
@@ -41,7 +46,12 @@ pub fn bilinear(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tensor, Tenso
             None => term,
         });
     }
-    let inside = x.ge(0.0)?.mul(&x.le((w - 1) as f64)?)?.mul(&y.ge(0.0)?)?.mul(&y.le((h - 1) as f64)?)?.to_dtype(DType::F32)?;
+    let inside = x
+        .ge(0.0)?
+        .mul(&x.le((w - 1) as f64)?)?
+        .mul(&y.ge(0.0)?)?
+        .mul(&y.le((h - 1) as f64)?)?
+        .to_dtype(DType::F32)?;
     Ok((out.expect("four taps"), inside.detach()))
 }
 
@@ -66,12 +76,18 @@ mod tests {
         let x = Tensor::from_vec(xs.to_vec(), (1, 1, 1, n), &Device::Cpu).unwrap();
         let y = Tensor::from_vec(ys.to_vec(), (1, 1, 1, n), &Device::Cpu).unwrap();
         let (s, inside) = bilinear(&image(), &x, &y).unwrap();
-        (s.flatten_all().unwrap().to_vec1().unwrap(), inside.flatten_all().unwrap().to_vec1().unwrap())
+        (
+            s.flatten_all().unwrap().to_vec1().unwrap(),
+            inside.flatten_all().unwrap().to_vec1().unwrap(),
+        )
     }
 
     #[test]
     fn integer_and_half_integer_coordinates_give_known_values() {
-        let (v, inside) = at(&[0.0, 3.0, 1.0, 1.5, 2.5, 0.5], &[0.0, 2.0, 1.0, 0.5, 1.5, 2.0]);
+        let (v, inside) = at(
+            &[0.0, 3.0, 1.0, 1.5, 2.5, 0.5],
+            &[0.0, 2.0, 1.0, 0.5, 1.5, 2.0],
+        );
         // Pixel centres exactly; half-integers average their 2 or 4 neighbours.
         assert_eq!(v, vec![0.0, 23.0, 11.0, 6.5, 17.5, 20.5]);
         assert_eq!(inside, vec![1.0; 6]);
@@ -94,30 +110,74 @@ mod tests {
         let ys = Var::from_tensor(&Tensor::new(&[[[[1.4f32, 0.6, 2.2]]]], &dev).unwrap()).unwrap();
         let wts = Tensor::new(&[[[[1.0f32, -2.0, 0.5]]]], &dev).unwrap();
         let loss = |i: &Tensor, x: &Tensor, y: &Tensor| -> f32 {
-            bilinear(i, x, y).unwrap().0.mul(&wts).unwrap().sum_all().unwrap().to_scalar().unwrap()
+            bilinear(i, x, y)
+                .unwrap()
+                .0
+                .mul(&wts)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar()
+                .unwrap()
         };
-        let l = bilinear(img.as_tensor(), xs.as_tensor(), ys.as_tensor()).unwrap().0.mul(&wts).unwrap().sum_all().unwrap();
+        let l = bilinear(img.as_tensor(), xs.as_tensor(), ys.as_tensor())
+            .unwrap()
+            .0
+            .mul(&wts)
+            .unwrap()
+            .sum_all()
+            .unwrap();
         let grads = l.backward().unwrap();
-        let gx: Vec<f32> = grads.get(xs.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-        let gi: Vec<f32> = grads.get(img.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let gx: Vec<f32> = grads
+            .get(xs.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let gi: Vec<f32> = grads
+            .get(img.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         let eps = 1e-2f32;
         for k in 0..3 {
-            let mut plus = xs.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let mut plus = xs
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
             let mut minus = plus.clone();
             plus[k] += eps;
             minus[k] -= eps;
             let t = |v: Vec<f32>| Tensor::from_vec(v, (1, 1, 1, 3), &dev).unwrap();
-            let fd = (loss(img.as_tensor(), &t(plus), ys.as_tensor()) - loss(img.as_tensor(), &t(minus), ys.as_tensor())) / (2.0 * eps);
+            let fd = (loss(img.as_tensor(), &t(plus), ys.as_tensor())
+                - loss(img.as_tensor(), &t(minus), ys.as_tensor()))
+                / (2.0 * eps);
             assert!((fd - gx[k]).abs() < 1e-3, "d/dx[{k}]: {} vs fd {fd}", gx[k]);
         }
         for k in [5usize, 8, 13] {
-            let mut plus = img.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let mut plus = img
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
             let mut minus = plus.clone();
             plus[k] += eps;
             minus[k] -= eps;
             let t = |v: Vec<f32>| Tensor::from_vec(v, (1, 1, 4, 5), &dev).unwrap();
-            let fd = (loss(&t(plus), xs.as_tensor(), ys.as_tensor()) - loss(&t(minus), xs.as_tensor(), ys.as_tensor())) / (2.0 * eps);
-            assert!((fd - gi[k]).abs() < 1e-3, "d/dimage[{k}]: {} vs fd {fd}", gi[k]);
+            let fd = (loss(&t(plus), xs.as_tensor(), ys.as_tensor())
+                - loss(&t(minus), xs.as_tensor(), ys.as_tensor()))
+                / (2.0 * eps);
+            assert!(
+                (fd - gi[k]).abs() < 1e-3,
+                "d/dimage[{k}]: {} vs fd {fd}",
+                gi[k]
+            );
         }
     }
 }

@@ -68,7 +68,10 @@ pub enum TrainError {
 }
 
 fn run_err(path: &Path, e: impl ToString) -> TrainError {
-    TrainError::Run { path: path.into(), problem: e.to_string() }
+    TrainError::Run {
+        path: path.into(),
+        problem: e.to_string(),
+    }
 }
 
 /// Progress saved with each checkpoint.
@@ -135,15 +138,32 @@ fn key_mask(batch: &Batch, model: &ChiTransformer) -> candle_core::Result<Option
     let (b, _, h, w) = batch.master.dims4()?;
     let p = model.config().patch_size();
     let radius = cam.intrinsics.fx * cam.max_theta;
-    let mask = chi_model::tokens::circular_token_mask((h / p, w / p), p, (cam.intrinsics.cx, cam.intrinsics.cy), radius, batch.master.device())
-        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    let mask = chi_model::tokens::circular_token_mask(
+        (h / p, w / p),
+        p,
+        (cam.intrinsics.cx, cam.intrinsics.cy),
+        radius,
+        batch.master.device(),
+    )
+    .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
     Ok(Some(mask.unsqueeze(0)?.repeat((b, 1))?))
 }
 
 /// Forward pass and loss terms of one batch.
-pub fn step_loss(model: &ChiTransformer, batch: &Batch, cfg: &TrainConfig) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
+pub fn step_loss(
+    model: &ChiTransformer,
+    batch: &Batch,
+    cfg: &TrainConfig,
+) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
     let key_valid = key_mask(batch, model)?;
-    let out = model.forward_with(&batch.master, &batch.reference, &ForwardOptions { key_valid: key_valid.as_ref(), both_views: true })?;
+    let out = model.forward_with(
+        &batch.master,
+        &batch.reference,
+        &ForwardOptions {
+            key_valid: key_valid.as_ref(),
+            both_views: true,
+        },
+    )?;
     let rep = Reprojector::new(&batch.rig, batch.master.device())?;
     let terms = compute(&out, batch, &rep, model, &cfg.loss)?;
     Ok((out, terms))
@@ -151,10 +171,22 @@ pub fn step_loss(model: &ChiTransformer, batch: &Batch, cfg: &TrainConfig) -> Re
 
 /// One optimiser step on `batch`: loss, finiteness checks of every term and gradient, Adam.
 /// `checkpoint` names the last good checkpoint for the error message.
-pub fn train_step(model: &ChiTransformer, opt: &mut Adam, batch: &Batch, cfg: &TrainConfig, step: usize, checkpoint: &str) -> Result<LogLine, TrainError> {
+pub fn train_step(
+    model: &ChiTransformer,
+    opt: &mut Adam,
+    batch: &Batch,
+    cfg: &TrainConfig,
+    step: usize,
+    checkpoint: &str,
+) -> Result<LogLine, TrainError> {
     let (_, terms) = step_loss(model, batch, cfg)?;
     let values = terms.values()?;
-    let non_finite = |term: String, value: f32| TrainError::NonFinite { step, term, value, checkpoint: checkpoint.to_string() };
+    let non_finite = |term: String, value: f32| TrainError::NonFinite {
+        step,
+        term,
+        value,
+        checkpoint: checkpoint.to_string(),
+    };
     if let Some((name, v)) = values.iter().find(|(_, v)| !v.is_finite()) {
         return Err(non_finite(format!("loss term {name}"), *v));
     }
@@ -162,13 +194,25 @@ pub fn train_step(model: &ChiTransformer, opt: &mut Adam, batch: &Batch, cfg: &T
     if let Some(name) = opt.bad_gradients(&grads)?.first() {
         return Err(non_finite(format!("gradient of {name}"), f32::NAN));
     }
-    let line = LogLine { step, terms: values.iter().map(|(n, v)| (n.to_string(), *v)).collect(), lr: opt.learning_rates(), grad_norm: opt.grad_norm(&grads)? };
+    let line = LogLine {
+        step,
+        terms: values.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+        lr: opt.learning_rates(),
+        grad_norm: opt.grad_norm(&grads)?,
+    };
     opt.apply(&grads)?;
     Ok(line)
 }
 
 /// Writes the checkpoint into `<run>/<name>` via a temporary folder.
-fn publish(run: &Path, name: &str, cfg: &TrainConfig, varmap: &VarMap, opt: &Adam, state: &TrainState) -> Result<PathBuf, TrainError> {
+fn publish(
+    run: &Path,
+    name: &str,
+    cfg: &TrainConfig,
+    varmap: &VarMap,
+    opt: &Adam,
+    state: &TrainState,
+) -> Result<PathBuf, TrainError> {
     let tmp = run.join(format!(".{name}.tmp"));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| run_err(&tmp, e))?;
@@ -176,7 +220,8 @@ fn publish(run: &Path, name: &str, cfg: &TrainConfig, varmap: &VarMap, opt: &Ada
     chi_model::checkpoint::save(&tmp, &cfg.model_config()?, varmap)?;
     opt.save(&tmp.join("optimizer.safetensors"))?;
     let state_json = serde_json::to_vec_pretty(state).expect("state serialises");
-    chi_dataset::write_atomic(&tmp.join("state.json"), &state_json).map_err(|e| run_err(&tmp, e))?;
+    chi_dataset::write_atomic(&tmp.join("state.json"), &state_json)
+        .map_err(|e| run_err(&tmp, e))?;
     let dst = run.join(name);
     let old = run.join(format!(".{name}.old"));
     if dst.exists() {
@@ -190,19 +235,39 @@ fn publish(run: &Path, name: &str, cfg: &TrainConfig, varmap: &VarMap, opt: &Ada
 }
 
 /// Mean validation AbsRel (no median scaling) over up to `frames` validation frames.
-fn validate(model: &ChiTransformer, val: &StereoData, frames: usize, cap: f32, observer: &mut dyn TrainObserver, step: usize) -> Result<f64, TrainError> {
+fn validate(
+    model: &ChiTransformer,
+    val: &StereoData,
+    frames: usize,
+    cap: f32,
+    observer: &mut dyn TrainObserver,
+    step: usize,
+) -> Result<f64, TrainError> {
     let count = frames.min(val.len());
     let mut sum = 0.0;
     for start in 0..count {
         let batch = val.eval_batch(start, 1, &Device::Cpu)?;
         let key_valid = key_mask(&batch, model)?;
-        let out = model.forward_with(&batch.master, &batch.reference, &ForwardOptions { key_valid: key_valid.as_ref(), both_views: false })?;
+        let out = model.forward_with(
+            &batch.master,
+            &batch.reference,
+            &ForwardOptions {
+                key_valid: key_valid.as_ref(),
+                both_views: false,
+            },
+        )?;
         if start == 0 {
             observer.on_prediction(step, &batch, &out);
         }
         let pred: Vec<f32> = out.master_depth.flatten_all()?.to_vec1()?;
         let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
-        let valid: Vec<bool> = batch.gt_valid.flatten_all()?.to_vec1::<f32>()?.iter().map(|v| *v > 0.5).collect();
+        let valid: Vec<bool> = batch
+            .gt_valid
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .map(|v| *v > 0.5)
+            .collect();
         sum += crate::metrics::depth_metrics(&pred, &gt, &valid, cap, false).abs_rel;
     }
     Ok(sum / count.max(1) as f64)
@@ -211,13 +276,22 @@ fn validate(model: &ChiTransformer, val: &StereoData, frames: usize, cap: f32, o
 /// Trains (or resumes) the run described by `cfg`, advancing `progress` once per step.
 /// With `resume`, the run folder must hold the same configuration (only `run.steps` may grow);
 /// training continues from its `last` checkpoint with identical optimiser state and data order.
-pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: &mut dyn TrainObserver) -> Result<TrainReport, TrainError> {
+pub fn train(
+    cfg: &TrainConfig,
+    resume: bool,
+    progress: &ProgressBar,
+    observer: &mut dyn TrainObserver,
+) -> Result<TrainReport, TrainError> {
     let device = Device::Cpu;
     let run = cfg.run_dir();
     std::fs::create_dir_all(&run).map_err(|e| run_err(&run, e))?;
     crate::data::check_split(&cfg.data)?;
     let train_data = StereoData::open(&cfg.data.train)?;
-    let val_data = if cfg.data.val.is_empty() { None } else { Some(StereoData::open(&cfg.data.val)?) };
+    let val_data = if cfg.data.val.is_empty() {
+        None
+    } else {
+        Some(StereoData::open(&cfg.data.val)?)
+    };
     let config_copy = run.join("config.toml");
     let text = toml::to_string_pretty(cfg).map_err(|e| run_err(&config_copy, e))?;
     if resume {
@@ -225,16 +299,33 @@ pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: 
         // A resumed run may be extended: only the step count may change.
         old.run.steps = cfg.run.steps;
         if &old != cfg {
-            let (a, b) = (serde_json::to_value(&old).unwrap_or_default(), serde_json::to_value(cfg).unwrap_or_default());
-            let field = a.as_object().and_then(|o| o.iter().find(|(k, v)| b.get(k.as_str()) != Some(v)).map(|(k, _)| k.clone())).unwrap_or_default();
-            return Err(TrainError::ResumeMismatch { path: config_copy, field });
+            let (a, b) = (
+                serde_json::to_value(&old).unwrap_or_default(),
+                serde_json::to_value(cfg).unwrap_or_default(),
+            );
+            let field = a
+                .as_object()
+                .and_then(|o| {
+                    o.iter()
+                        .find(|(k, v)| b.get(k.as_str()) != Some(v))
+                        .map(|(k, _)| k.clone())
+                })
+                .unwrap_or_default();
+            return Err(TrainError::ResumeMismatch {
+                path: config_copy,
+                field,
+            });
         }
     }
-    chi_dataset::write_atomic(&config_copy, text.as_bytes()).map_err(|e| run_err(&config_copy, e))?;
+    chi_dataset::write_atomic(&config_copy, text.as_bytes())
+        .map_err(|e| run_err(&config_copy, e))?;
     let model_cfg = cfg.model_config()?;
     let (model, varmap) = crate::init::seeded_model(&model_cfg, cfg.seed, &device)?;
     let mut opt = Adam::new(&varmap, cfg.optim.clone())?;
-    let mut state = TrainState { step: 0, best_abs_rel: None };
+    let mut state = TrainState {
+        step: 0,
+        best_abs_rel: None,
+    };
     let last = run.join("last");
     if resume {
         chi_model::checkpoint::load_into(&varmap, &last.join("model.safetensors"), &device)?;
@@ -244,11 +335,22 @@ pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: 
         state = serde_json::from_slice(&bytes).map_err(|e| run_err(&state_path, e))?;
     }
     let log_path = run.join("log.jsonl");
-    let mut log: Vec<LogLine> = if resume { read_log(&log_path)?.into_iter().filter(|l| l.step < state.step).collect() } else { Vec::new() };
+    let mut log: Vec<LogLine> = if resume {
+        read_log(&log_path)?
+            .into_iter()
+            .filter(|l| l.step < state.step)
+            .collect()
+    } else {
+        Vec::new()
+    };
     let first_new = log.len();
     progress.set_length(cfg.run.steps as u64);
     progress.set_position(state.step as u64);
-    let mut checkpoint = if resume { last.display().to_string() } else { "none yet".to_string() };
+    let mut checkpoint = if resume {
+        last.display().to_string()
+    } else {
+        "none yet".to_string()
+    };
     let start = Instant::now();
     let start_step = state.step;
     let mut val_abs_rel = None;
@@ -258,14 +360,23 @@ pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: 
         state.step = step + 1;
         observer.on_step(&line);
         observer.on_model(step, &model);
-        let pairs = ((state.step - start_step) * cfg.data.batch_size) as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        let pairs = ((state.step - start_step) * cfg.data.batch_size) as f64
+            / start.elapsed().as_secs_f64().max(1e-9);
         progress.set_message(format!("loss {:.4} {:.2} pairs/s", line.terms[0].1, pairs));
         progress.inc(1);
         log.push(line);
         let last_step = state.step == cfg.run.steps;
-        let validate_now = val_data.is_some() && (last_step || (cfg.run.val_every > 0 && state.step % cfg.run.val_every == 0));
+        let validate_now = val_data.is_some()
+            && (last_step || (cfg.run.val_every > 0 && state.step % cfg.run.val_every == 0));
         if validate_now {
-            let abs_rel = validate(&model, val_data.as_ref().expect("checked"), cfg.run.val_frames, 80.0, observer, state.step)?;
+            let abs_rel = validate(
+                &model,
+                val_data.as_ref().expect("checked"),
+                cfg.run.val_frames,
+                80.0,
+                observer,
+                state.step,
+            )?;
             observer.on_validation(state.step, abs_rel);
             val_abs_rel = Some(abs_rel);
         }
@@ -275,14 +386,24 @@ pub fn train(cfg: &TrainConfig, resume: bool, progress: &ProgressBar, observer: 
                 state.best_abs_rel = val_abs_rel;
             }
             write_log(&log_path, &log)?;
-            checkpoint = publish(&run, "last", cfg, &varmap, &opt, &state)?.display().to_string();
+            checkpoint = publish(&run, "last", cfg, &varmap, &opt, &state)?
+                .display()
+                .to_string();
             if improved || (val_data.is_none() && last_step) {
                 publish(&run, "best", cfg, &varmap, &opt, &state)?;
             }
         }
     }
-    let pairs_per_second = ((state.step - start_step) * cfg.data.batch_size) as f64 / start.elapsed().as_secs_f64().max(1e-9);
-    Ok(TrainReport { run_dir: run, steps: state.step, steps_this_run: state.step - start_step, losses: log[first_new..].to_vec(), pairs_per_second, val_abs_rel })
+    let pairs_per_second = ((state.step - start_step) * cfg.data.batch_size) as f64
+        / start.elapsed().as_secs_f64().max(1e-9);
+    Ok(TrainReport {
+        run_dir: run,
+        steps: state.step,
+        steps_this_run: state.step - start_step,
+        losses: log[first_new..].to_vec(),
+        pairs_per_second,
+        val_abs_rel,
+    })
 }
 
 fn read_log(path: &Path) -> Result<Vec<LogLine>, TrainError> {
@@ -290,7 +411,9 @@ fn read_log(path: &Path) -> Result<Vec<LogLine>, TrainError> {
         return Ok(Vec::new());
     }
     let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
-    text.lines().map(|l| serde_json::from_str(l).map_err(|e| run_err(path, e))).collect()
+    text.lines()
+        .map(|l| serde_json::from_str(l).map_err(|e| run_err(path, e)))
+        .collect()
 }
 
 fn write_log(path: &Path, log: &[LogLine]) -> Result<(), TrainError> {

@@ -15,16 +15,37 @@ fn values(t: &Tensor) -> Vec<f32> {
     t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
 }
 
-fn config(crop: Option<[usize; 2]>, flip: bool, color_jitter: f32, batch_size: usize) -> DataConfig {
-    DataConfig { train: vec![], val: vec![], test: vec![], crop, flip, color_jitter, batch_size }
+fn config(
+    crop: Option<[usize; 2]>,
+    flip: bool,
+    color_jitter: f32,
+    batch_size: usize,
+) -> DataConfig {
+    DataConfig {
+        train: vec![],
+        val: vec![],
+        test: vec![],
+        crop,
+        flip,
+        color_jitter,
+        batch_size,
+    }
 }
 
 /// A batch's b-th pair as planar arrays: (master, reference, gt depth).
 fn pair(batch: &Batch, b: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let cam = &batch.rig.camera;
     let n = (cam.width * cam.height) as usize;
-    let (m, r, g) = (values(&batch.master), values(&batch.reference), values(&batch.gt_depth));
-    (m[3 * n * b..3 * n * (b + 1)].to_vec(), r[3 * n * b..3 * n * (b + 1)].to_vec(), g[n * b..n * (b + 1)].to_vec())
+    let (m, r, g) = (
+        values(&batch.master),
+        values(&batch.reference),
+        values(&batch.gt_depth),
+    );
+    (
+        m[3 * n * b..3 * n * (b + 1)].to_vec(),
+        r[3 * n * b..3 * n * (b + 1)].to_vec(),
+        g[n * b..n * (b + 1)].to_vec(),
+    )
 }
 
 /// The 3D point (master camera frame) of pixel (i, j) with ground truth `depth`: z-depth for
@@ -46,7 +67,8 @@ fn bilinear(img: &[f32], w: usize, h: usize, q: DVec2) -> Option<[f64; 3]> {
     let (fx, fy, x0, y0) = (q.x - x0, q.y - y0, x0 as usize, y0 as usize);
     let at = |x: usize, y: usize, c: usize| img[c * w * h + y * w + x] as f64;
     Some([0, 1, 2].map(|c| {
-        (at(x0, y0, c) * (1.0 - fx) + at(x0 + 1, y0, c) * fx) * (1.0 - fy) + (at(x0, y0 + 1, c) * (1.0 - fx) + at(x0 + 1, y0 + 1, c) * fx) * fy
+        (at(x0, y0, c) * (1.0 - fx) + at(x0 + 1, y0, c) * fx) * (1.0 - fy)
+            + (at(x0, y0 + 1, c) * (1.0 - fx) + at(x0 + 1, y0 + 1, c) * fx) * fy
     }))
 }
 
@@ -59,33 +81,73 @@ fn warp_error(master: &[f32], reference: &[f32], gt: &[f32], rig: &StereoRig) ->
     for j in 0..h {
         for i in 0..w {
             let k = j * w + i;
-            let Some(p) = (gt[k] > 0.0).then(|| point(rig, i, j, gt[k])).flatten() else { continue };
-            let Some(q) = rig.camera.project(rig.to_reference(p)) else { continue };
-            let Some(c) = bilinear(reference, w, h, q) else { continue };
-            errors.push((0..3).map(|ch| (c[ch] - master[ch * w * h + k] as f64).abs()).sum::<f64>() / 3.0 * 255.0);
+            let Some(p) = (gt[k] > 0.0).then(|| point(rig, i, j, gt[k])).flatten() else {
+                continue;
+            };
+            let Some(q) = rig.camera.project(rig.to_reference(p)) else {
+                continue;
+            };
+            let Some(c) = bilinear(reference, w, h, q) else {
+                continue;
+            };
+            errors.push(
+                (0..3)
+                    .map(|ch| (c[ch] - master[ch * w * h + k] as f64).abs())
+                    .sum::<f64>()
+                    / 3.0
+                    * 255.0,
+            );
         }
     }
     errors.sort_by(f64::total_cmp);
-    (errors.get(errors.len() / 2).copied().unwrap_or(f64::INFINITY), errors.len())
+    (
+        errors
+            .get(errors.len() / 2)
+            .copied()
+            .unwrap_or(f64::INFINITY),
+        errors.len(),
+    )
 }
 
 /// Share of ground-truth pixels whose depth equals the scene's depth along the ray of the
 /// batch camera `rig`, traced from `pose` (camera-to-world of the view the batch master was
 /// cut from), with the ray's x mirrored when the batch is a flipped one.
-fn traced_agreement(tracer: &Tracer, rig: &StereoRig, gt: &[f32], pose: DMat4, mirrored: bool) -> f64 {
+fn traced_agreement(
+    tracer: &Tracer,
+    rig: &StereoRig,
+    gt: &[f32],
+    pose: DMat4,
+    mirrored: bool,
+) -> f64 {
     let (w, h) = (rig.camera.width as usize, rig.camera.height as usize);
     let (mut agree, mut total) = (0usize, 0usize);
     for j in 0..h {
         for i in 0..w {
             let z = gt[j * w + i];
-            let Some(mut d) = (z > 0.0).then(|| rig.camera.unproject(DVec2::new(i as f64, j as f64))).flatten() else { continue };
+            let Some(mut d) = (z > 0.0)
+                .then(|| rig.camera.unproject(DVec2::new(i as f64, j as f64)))
+                .flatten()
+            else {
+                continue;
+            };
             total += 1;
             if mirrored {
                 d.x = -d.x;
             }
-            let Some(hit) = tracer.closest_hit(pose.transform_point3(DVec3::ZERO), pose.transform_vector3(d), 0.0, f64::INFINITY) else { continue };
+            let Some(hit) = tracer.closest_hit(
+                pose.transform_point3(DVec3::ZERO),
+                pose.transform_vector3(d),
+                0.0,
+                f64::INFINITY,
+            ) else {
+                continue;
+            };
             // Compare ranges: pinhole ground truth is z-depth, range = z / cos(theta).
-            let range = if rig.camera.projection == Projection::Pinhole { z as f64 / d.z } else { z as f64 };
+            let range = if rig.camera.projection == Projection::Pinhole {
+                z as f64 / d.z
+            } else {
+                z as f64
+            };
             agree += usize::from((hit.t - range).abs() <= 1e-4 * range);
         }
     }
@@ -94,7 +156,13 @@ fn traced_agreement(tracer: &Tracer, rig: &StereoRig, gt: &[f32], pose: DMat4, m
 
 /// Finds where a batch master image was cut from: the unique (x0, y0, flipped) such that it
 /// equals the left (or, flipped, the mirrored right) image of the frame at that offset.
-fn locate(master: &[f32], w: usize, h: usize, left: &ViewData, right: &ViewData) -> (usize, usize, bool) {
+fn locate(
+    master: &[f32],
+    w: usize,
+    h: usize,
+    left: &ViewData,
+    right: &ViewData,
+) -> (usize, usize, bool) {
     let full_w = left.width as usize;
     let mut found = Vec::new();
     for flip in [false, true] {
@@ -105,7 +173,8 @@ fn locate(master: &[f32], w: usize, h: usize, left: &ViewData, right: &ViewData)
                     (0..h).all(|j| {
                         (0..w).all(|i| {
                             let x = x0 + if flip { w - 1 - i } else { i };
-                            master[c * w * h + j * w + i] == src.rgb[((y0 + j) * full_w + x) * 3 + c] as f32 / 255.0
+                            master[c * w * h + j * w + i]
+                                == src.rgb[((y0 + j) * full_w + x) * 3 + c] as f32 / 255.0
                         })
                     })
                 });
@@ -130,10 +199,19 @@ fn eval_batches_are_the_dataset_files_in_order() {
     assert_eq!(batch.gt_depth.dims(), &[2, 1, 64, 128]);
     assert_eq!(batch.gt_valid.dims(), &[2, 1, 64, 128]);
     assert_eq!(batch.rig, *data.rig());
-    assert_eq!(batch.frames, vec![(r.dir.clone(), "000001".to_string()), (r.dir.clone(), "000002".to_string())]);
+    assert_eq!(
+        batch.frames,
+        vec![
+            (r.dir.clone(), "000001".to_string()),
+            (r.dir.clone(), "000002".to_string())
+        ]
+    );
     let ds = Dataset::open(&r.dir).unwrap();
     let frame = &ds.manifest.frames[2];
-    let (left, right) = (ds.read_view(frame, View::Master).unwrap(), ds.read_view(frame, View::Reference).unwrap());
+    let (left, right) = (
+        ds.read_view(frame, View::Master).unwrap(),
+        ds.read_view(frame, View::Reference).unwrap(),
+    );
     let (m, rf, gt) = pair(&batch, 1);
     let n = 128 * 64;
     for k in (0..n).step_by(37) {
@@ -151,7 +229,11 @@ fn eval_batches_are_the_dataset_files_in_order() {
         assert_eq!(gt[k], if expect_valid { z[k] } else { 0.0 });
     }
     assert!(valid[n..].iter().filter(|&&v| v == 1.0).count() > n / 2);
-    assert!(data.eval_batch(3, 2, &Device::Cpu).unwrap_err().to_string().contains("frames 3..5 requested, the split has 4"));
+    assert!(data
+        .eval_batch(3, 2, &Device::Cpu)
+        .unwrap_err()
+        .to_string()
+        .contains("frames 3..5 requested, the split has 4"));
 }
 
 #[test]
@@ -162,15 +244,36 @@ fn fisheye_target_is_range_and_pinhole_target_is_z_depth() {
         let view = ds.read_view(&ds.manifest.frames[0], View::Master).unwrap();
         let target = target_depth(&view, &rig);
         let w = view.width as usize;
-        for (k, (&t, &range)) in target.iter().zip(&view.range).enumerate().filter(|(_, (_, &r))| r > 0.0) {
-            let d = rig.camera.unproject(DVec2::new((k % w) as f64, (k / w) as f64)).unwrap();
-            let expected = if rig.camera.projection == Projection::Pinhole { range as f64 * d.z } else { range as f64 };
-            assert!((t as f64 - expected).abs() < 1e-4 * expected, "pixel {k}: {t} vs {expected}");
+        for (k, (&t, &range)) in target
+            .iter()
+            .zip(&view.range)
+            .enumerate()
+            .filter(|(_, (_, &r))| r > 0.0)
+        {
+            let d = rig
+                .camera
+                .unproject(DVec2::new((k % w) as f64, (k / w) as f64))
+                .unwrap();
+            let expected = if rig.camera.projection == Projection::Pinhole {
+                range as f64 * d.z
+            } else {
+                range as f64
+            };
+            assert!(
+                (t as f64 - expected).abs() < 1e-4 * expected,
+                "pixel {k}: {t} vs {expected}"
+            );
         }
         // Without depth.exr a pinhole view gets z from the range and the camera model.
-        let no_depth = ViewData { depth: None, ..view.clone() };
+        let no_depth = ViewData {
+            depth: None,
+            ..view.clone()
+        };
         let from_range = target_depth(&no_depth, &rig);
-        assert!(from_range.iter().zip(&target).all(|(a, b)| (a - b).abs() <= 1e-4 * b.abs()));
+        assert!(from_range
+            .iter()
+            .zip(&target)
+            .all(|(a, b)| (a - b).abs() <= 1e-4 * b.abs()));
     }
 }
 
@@ -187,16 +290,30 @@ fn flipped_batches_swap_the_views_and_stay_geometrically_consistent() {
         let batch = data.train_batch(&cfg, 11, step, &Device::Cpu).unwrap();
         for b in 0..2 {
             let (m, rf, gt) = pair(&batch, b);
-            let frame = ds.manifest.frames.iter().find(|f| f.id == batch.frames[b].1).unwrap();
-            let (left, right) = (ds.read_view(frame, View::Master).unwrap(), ds.read_view(frame, View::Reference).unwrap());
+            let frame = ds
+                .manifest
+                .frames
+                .iter()
+                .find(|f| f.id == batch.frames[b].1)
+                .unwrap();
+            let (left, right) = (
+                ds.read_view(frame, View::Master).unwrap(),
+                ds.read_view(frame, View::Reference).unwrap(),
+            );
             let (_, _, flipped) = locate(&m, 128, 64, &left, &right);
             flips[usize::from(flipped)] += 1;
             let (good, n) = warp_error(&m, &rf, &gt, &batch.rig);
             assert!(n > 3000, "{n} pixels compared");
-            assert!(good < 6.0, "step {step} pair {b} (flipped: {flipped}): warp error {good} / 255");
+            assert!(
+                good < 6.0,
+                "step {step} pair {b} (flipped: {flipped}): warp error {good} / 255"
+            );
             // A flip that forgot to swap the views puts the reference on the wrong side.
             let (unswapped, _) = warp_error(&rf, &m, &gt, &batch.rig);
-            assert!(unswapped > 3.0 * good, "unswapped warp error {unswapped} vs {good}");
+            assert!(
+                unswapped > 3.0 * good,
+                "unswapped warp error {unswapped} vs {good}"
+            );
         }
     }
     assert!(flips[0] > 0 && flips[1] > 0, "flips (no, yes): {flips:?}");
@@ -220,23 +337,55 @@ fn cropped_and_flipped_cameras_match_the_scene() {
         for step in 0..6 {
             let batch = data.train_batch(&cfg, 3, step, &Device::Cpu).unwrap();
             assert_eq!(batch.master.dims(), &[1, 3, crop[0], crop[1]]);
-            assert_eq!((batch.rig.camera.height as usize, batch.rig.camera.width as usize), (crop[0], crop[1]));
+            assert_eq!(
+                (
+                    batch.rig.camera.height as usize,
+                    batch.rig.camera.width as usize
+                ),
+                (crop[0], crop[1])
+            );
             let (m, _, gt) = pair(&batch, 0);
-            let frame = ds.manifest.frames.iter().find(|f| f.id == batch.frames[0].1).unwrap();
-            let (left, right) = (ds.read_view(frame, View::Master).unwrap(), ds.read_view(frame, View::Reference).unwrap());
+            let frame = ds
+                .manifest
+                .frames
+                .iter()
+                .find(|f| f.id == batch.frames[0].1)
+                .unwrap();
+            let (left, right) = (
+                ds.read_view(frame, View::Master).unwrap(),
+                ds.read_view(frame, View::Reference).unwrap(),
+            );
             let (x0, y0, flipped) = locate(&m, crop[1], crop[0], &left, &right);
             offsets.push((x0, y0, flipped));
-            let pose = ds.manifest.view_to_world(frame, if flipped { View::Reference } else { View::Master });
+            let pose = ds.manifest.view_to_world(
+                frame,
+                if flipped {
+                    View::Reference
+                } else {
+                    View::Master
+                },
+            );
             let agree = traced_agreement(&tracer, &batch.rig, &gt, pose, flipped);
-            assert!(agree > 0.97, "{}: step {step} at {:?}: {agree} of gt pixels agree with the scene", dir.display(), (x0, y0, flipped));
+            assert!(
+                agree > 0.97,
+                "{}: step {step} at {:?}: {agree} of gt pixels agree with the scene",
+                dir.display(),
+                (x0, y0, flipped)
+            );
             let mut off = batch.rig;
             off.camera.intrinsics.cx += 1.0;
             let control = traced_agreement(&tracer, &off, &gt, pose, flipped);
-            assert!(control < 0.5, "the check must notice a 1 px principal point error ({control})");
+            assert!(
+                control < 0.5,
+                "the check must notice a 1 px principal point error ({control})"
+            );
         }
         offsets.sort();
         offsets.dedup();
-        assert!(offsets.len() > 3 && offsets.iter().any(|o| o.2) && offsets.iter().any(|o| !o.2), "offsets {offsets:?}");
+        assert!(
+            offsets.len() > 3 && offsets.iter().any(|o| o.2) && offsets.iter().any(|o| !o.2),
+            "offsets {offsets:?}"
+        );
     }
 }
 
@@ -244,8 +393,12 @@ fn cropped_and_flipped_cameras_match_the_scene() {
 fn colour_jitter_changes_both_views_alike_and_stays_in_range() {
     let r = pinhole();
     let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
-    let plain = data.train_batch(&config(None, false, 0.0, 2), 4, 0, &Device::Cpu).unwrap();
-    let jittered = data.train_batch(&config(None, false, 0.3, 2), 4, 0, &Device::Cpu).unwrap();
+    let plain = data
+        .train_batch(&config(None, false, 0.0, 2), 4, 0, &Device::Cpu)
+        .unwrap();
+    let jittered = data
+        .train_batch(&config(None, false, 0.3, 2), 4, 0, &Device::Cpu)
+        .unwrap();
     assert_eq!(plain.frames, jittered.frames);
     let v = values(&jittered.master);
     assert!(v.iter().all(|x| (0.0..=1.0).contains(x)));
@@ -256,7 +409,10 @@ fn colour_jitter_changes_both_views_alike_and_stays_in_range() {
         let (err, _) = warp_error(&m, &rf, &gt, &jittered.rig);
         // Factors of up to 1.3 on brightness and contrast scale differences by <= ~1.7; a
         // different change per view would add a colour offset of tens of levels.
-        assert!(err < 2.0 * base + 1.0, "jittered warp error {err} vs {base}");
+        assert!(
+            err < 2.0 * base + 1.0,
+            "jittered warp error {err} vs {base}"
+        );
     }
 }
 
@@ -267,7 +423,12 @@ fn batches_are_a_function_of_seed_and_step_and_epochs_permute_frames() {
     let cfg = config(Some([32, 64]), true, 0.2, 2);
     let a = data.train_batch(&cfg, 9, 5, &Device::Cpu).unwrap();
     let b = data.train_batch(&cfg, 9, 5, &Device::Cpu).unwrap();
-    for (x, y) in [(&a.master, &b.master), (&a.reference, &b.reference), (&a.gt_depth, &b.gt_depth), (&a.gt_valid, &b.gt_valid)] {
+    for (x, y) in [
+        (&a.master, &b.master),
+        (&a.reference, &b.reference),
+        (&a.gt_depth, &b.gt_depth),
+        (&a.gt_valid, &b.gt_valid),
+    ] {
         assert_eq!(values(x), values(y));
     }
     assert_eq!((a.rig, &a.frames), (b.rig, &b.frames));
@@ -275,7 +436,14 @@ fn batches_are_a_function_of_seed_and_step_and_epochs_permute_frames() {
     assert_ne!(values(&a.master), values(&other.master));
     // 4 frames, batch 2: steps 2e and 2e+1 show every frame once; epochs differ in order.
     let order = |seed: u64, epoch: usize| -> Vec<String> {
-        (2 * epoch..2 * epoch + 2).flat_map(|s| data.train_batch(&cfg, seed, s, &Device::Cpu).unwrap().frames).map(|f| f.1).collect()
+        (2 * epoch..2 * epoch + 2)
+            .flat_map(|s| {
+                data.train_batch(&cfg, seed, s, &Device::Cpu)
+                    .unwrap()
+                    .frames
+            })
+            .map(|f| f.1)
+            .collect()
     };
     let epochs: Vec<Vec<String>> = (0..4).map(|e| order(9, e)).collect();
     for e in &epochs {
@@ -284,10 +452,17 @@ fn batches_are_a_function_of_seed_and_step_and_epochs_permute_frames() {
         assert_eq!(sorted, ["000000", "000001", "000002", "000003"]);
     }
     assert!(epochs.windows(2).any(|w| w[0] != w[1]), "epochs {epochs:?}");
-    assert_ne!((0..4).map(|e| order(10, e)).collect::<Vec<_>>(), epochs, "another seed, another order");
+    assert_ne!(
+        (0..4).map(|e| order(10, e)).collect::<Vec<_>>(),
+        epochs,
+        "another seed, another order"
+    );
     // Batch 3 over 4 frames: step 1 spans the end of epoch 0 and the start of epoch 1.
     let cfg3 = config(None, false, 0.0, 3);
-    let first: Vec<String> = (0..2).flat_map(|s| data.train_batch(&cfg3, 1, s, &Device::Cpu).unwrap().frames).map(|f| f.1).collect();
+    let first: Vec<String> = (0..2)
+        .flat_map(|s| data.train_batch(&cfg3, 1, s, &Device::Cpu).unwrap().frames)
+        .map(|f| f.1)
+        .collect();
     let mut epoch0 = first[..4].to_vec();
     epoch0.sort();
     assert_eq!(epoch0, ["000000", "000001", "000002", "000003"]);
@@ -297,11 +472,20 @@ fn batches_are_a_function_of_seed_and_step_and_epochs_permute_frames() {
 fn bad_configs_name_the_field() {
     let r = pinhole();
     let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
-    let err = data.train_batch(&config(Some([65, 64]), false, 0.0, 1), 0, 0, &Device::Cpu).unwrap_err().to_string();
+    let err = data
+        .train_batch(&config(Some([65, 64]), false, 0.0, 1), 0, 0, &Device::Cpu)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("`crop`") && err.contains("64x128"), "{err}");
-    let err = data.train_batch(&config(None, false, 0.0, 0), 0, 0, &Device::Cpu).unwrap_err().to_string();
+    let err = data
+        .train_batch(&config(None, false, 0.0, 0), 0, 0, &Device::Cpu)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("`batch_size`"), "{err}");
-    let err = data.train_batch(&config(None, false, 1.5, 1), 0, 0, &Device::Cpu).unwrap_err().to_string();
+    let err = data
+        .train_batch(&config(None, false, 1.5, 1), 0, 0, &Device::Cpu)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("`color_jitter`"), "{err}");
     let toml_err = toml::from_str::<DataConfig>("train = []\nval = []\ntest = []\nflip = true\ncolor_jitter = 0.0\nbatch_size = 2\ncrops = [1, 2]\n").unwrap_err().to_string();
     assert!(toml_err.contains("crops"), "{toml_err}");

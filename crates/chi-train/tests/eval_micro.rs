@@ -12,11 +12,17 @@ use data_support::{fisheye, pinhole};
 use indicatif::ProgressBar;
 
 fn model() -> ChiTransformer {
-    ChiTransformer::fresh(&chi_model::presets::micro(), &Device::Cpu).unwrap().0
+    ChiTransformer::fresh(&chi_model::presets::micro(), &Device::Cpu)
+        .unwrap()
+        .0
 }
 
 fn cfg() -> EvalConfig {
-    EvalConfig { batch_size: 2, device: Device::Cpu, ..EvalConfig::default() }
+    EvalConfig {
+        batch_size: 2,
+        device: Device::Cpu,
+        ..EvalConfig::default()
+    }
 }
 
 #[test]
@@ -24,27 +30,81 @@ fn pinhole_eval_writes_report_and_error_maps() {
     let r = pinhole();
     let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
     let out = tempfile::tempdir().unwrap();
-    let report = evaluate(&model(), &data, &cfg(), Some(out.path()), &ProgressBar::hidden()).unwrap();
+    let report = evaluate(
+        &model(),
+        &data,
+        &cfg(),
+        Some(out.path()),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
     assert_eq!((report.frames, report.per_frame.len()), (4, 4));
-    assert_eq!((report.camera.as_str(), report.depth.as_str()), ("pinhole", "z-depth"));
+    assert_eq!(
+        (report.camera.as_str(), report.depth.as_str()),
+        ("pinhole", "z-depth")
+    );
     let ds = Dataset::open(&r.dir).unwrap();
-    let valid_pixels: usize = ds.manifest.frames.iter().map(|f| ds.read_view(f, View::Master).unwrap().mask.iter().filter(|&&m| m > 0).count()).sum();
+    let valid_pixels: usize = ds
+        .manifest
+        .frames
+        .iter()
+        .map(|f| {
+            ds.read_view(f, View::Master)
+                .unwrap()
+                .mask
+                .iter()
+                .filter(|&&m| m > 0)
+                .count()
+        })
+        .sum();
     assert_eq!(report.raw.pixels, valid_pixels);
     assert_eq!(report.median_scaled.pixels, valid_pixels);
     let d1 = report.d1.expect("pinhole rigs get D1");
     assert!((0.0..=1.0).contains(&d1.all) && d1.bg.is_none() && d1.fg.is_none());
     for m in [&report.raw, &report.median_scaled] {
-        assert!(m.abs_rel.is_finite() && m.abs_rel > 0.0 && (0.0..=1.0).contains(&m.a1) && m.a1 <= m.a2 && m.a2 <= m.a3);
+        assert!(
+            m.abs_rel.is_finite()
+                && m.abs_rel > 0.0
+                && (0.0..=1.0).contains(&m.a1)
+                && m.a1 <= m.a2
+                && m.a2 <= m.a3
+        );
     }
     // The per-frame abs-rel map's mean over valid pixels is the frame's AbsRel.
     for f in &report.per_frame {
-        let (err, w, h) = read_exr(&out.path().join("errors/pinhole").join(format!("{}_abs_rel.exr", f.frame))).unwrap();
+        let (err, w, h) = read_exr(
+            &out.path()
+                .join("errors/pinhole")
+                .join(format!("{}_abs_rel.exr", f.frame)),
+        )
+        .unwrap();
         assert_eq!((w, h), (128, 64));
-        let mask = ds.read_view(ds.manifest.frames.iter().find(|x| x.id == f.frame).unwrap(), View::Master).unwrap().mask;
-        let mean = err.iter().zip(&mask).filter(|(_, &m)| m > 0).map(|(&e, _)| e as f64).sum::<f64>() / f.raw.pixels as f64;
-        assert!((mean - f.raw.abs_rel).abs() < 1e-5 * f.raw.abs_rel, "{mean} vs {}", f.raw.abs_rel);
+        let mask = ds
+            .read_view(
+                ds.manifest.frames.iter().find(|x| x.id == f.frame).unwrap(),
+                View::Master,
+            )
+            .unwrap()
+            .mask;
+        let mean = err
+            .iter()
+            .zip(&mask)
+            .filter(|(_, &m)| m > 0)
+            .map(|(&e, _)| e as f64)
+            .sum::<f64>()
+            / f.raw.pixels as f64;
+        assert!(
+            (mean - f.raw.abs_rel).abs() < 1e-5 * f.raw.abs_rel,
+            "{mean} vs {}",
+            f.raw.abs_rel
+        );
         assert!(err.iter().zip(&mask).all(|(&e, &m)| m > 0 || e == 0.0));
-        let (_, pw, ph) = read_png_rgb(&out.path().join("errors/pinhole").join(format!("{}_abs_rel.png", f.frame))).unwrap();
+        let (_, pw, ph) = read_png_rgb(
+            &out.path()
+                .join("errors/pinhole")
+                .join(format!("{}_abs_rel.png", f.frame)),
+        )
+        .unwrap();
         assert_eq!((pw, ph), (128, 64));
     }
     // Per-image means.
@@ -52,11 +112,17 @@ fn pinhole_eval_writes_report_and_error_maps() {
     assert!((report.raw.abs_rel - mean_abs_rel).abs() < 1e-12);
     // JSON round trip and the markdown table.
     report.write(out.path()).unwrap();
-    let back: EvalReport = serde_json::from_slice(&std::fs::read(out.path().join("eval.json")).unwrap()).unwrap();
+    let back: EvalReport =
+        serde_json::from_slice(&std::fs::read(out.path().join("eval.json")).unwrap()).unwrap();
     assert_eq!(back, report);
     let md = std::fs::read_to_string(out.path().join("eval.md")).unwrap();
     assert_eq!(md, report.to_markdown());
-    assert!(md.contains("| AbsRel |") && md.contains(&format!("| raw | {:.4} |", report.raw.abs_rel)) && md.contains("D1-all"), "{md}");
+    assert!(
+        md.contains("| AbsRel |")
+            && md.contains(&format!("| raw | {:.4} |", report.raw.abs_rel))
+            && md.contains("D1-all"),
+        "{md}"
+    );
 }
 
 #[test]
@@ -64,7 +130,10 @@ fn fisheye_eval_uses_range_inside_the_circle() {
     let r = fisheye();
     let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
     let report = evaluate(&model(), &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
-    assert_eq!((report.camera.as_str(), report.depth.as_str(), report.d1), ("equidistant", "range", None));
+    assert_eq!(
+        (report.camera.as_str(), report.depth.as_str(), report.d1),
+        ("equidistant", "range", None)
+    );
     let ds = Dataset::open(&r.dir).unwrap();
     let cam = ds.manifest.rig.camera;
     let mut valid = 0;
@@ -73,22 +142,43 @@ fn fisheye_eval_uses_range_inside_the_circle() {
         for (k, &m) in v.mask.iter().enumerate() {
             if m > 0 {
                 valid += 1;
-                assert!(cam.pixel_valid(k as u32 % 64, k as u32 / 64), "mask pixel {k} outside the circle");
+                assert!(
+                    cam.pixel_valid(k as u32 % 64, k as u32 / 64),
+                    "mask pixel {k} outside the circle"
+                );
             }
         }
     }
     assert_eq!(report.raw.pixels, valid);
-    assert!(valid < 2 * 64 * 64 * 80 / 100, "the circle covers about pi/4 of the image");
+    assert!(
+        valid < 2 * 64 * 64 * 80 / 100,
+        "the circle covers about pi/4 of the image"
+    );
 }
 
 #[test]
 fn bad_eval_configs_and_sizes_fail_with_the_reason() {
     let data = StereoData::open(std::slice::from_ref(&pinhole().dir)).unwrap();
     let bar = ProgressBar::hidden();
-    let err = evaluate(&model(), &data, &EvalConfig { cap: 0.0, ..cfg() }, None, &bar).unwrap_err().to_string();
+    let err = evaluate(
+        &model(),
+        &data,
+        &EvalConfig { cap: 0.0, ..cfg() },
+        None,
+        &bar,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("`cap`"), "{err}");
     let odd = data_support::odd_size();
     let data = StereoData::open(std::slice::from_ref(&odd.dir)).unwrap();
-    let err = evaluate(&model(), &data, &cfg(), None, &bar).unwrap_err().to_string();
-    assert!(err.contains(&odd.dir.display().to_string()) && err.contains("40x24") && err.contains("by 16"), "{err}");
+    let err = evaluate(&model(), &data, &cfg(), None, &bar)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&odd.dir.display().to_string())
+            && err.contains("40x24")
+            && err.contains("by 16"),
+        "{err}"
+    );
 }

@@ -8,7 +8,12 @@ fn every_experiment_config_loads() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
             let cfg = chi_train::config::TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
-            assert_eq!(path.file_stem().unwrap().to_str().unwrap(), cfg.name, "{}: name matches the file", path.display());
+            assert_eq!(
+                path.file_stem().unwrap().to_str().unwrap(),
+                cfg.name,
+                "{}: name matches the file",
+                path.display()
+            );
             seen += 1;
         }
     }

@@ -24,13 +24,26 @@ fn a_pair_gives_a_depth_exr_and_png_of_its_size() {
     let model = model(&tmp.path().join("ckpt"));
     let frame = pinhole().dir.join("frames/000000");
     let out = tmp.path().join("new/depth.exr");
-    let png = infer_pair(&model, &frame.join("left/rgb.png"), &frame.join("right/rgb.png"), &out, ColorRange::default(), &Device::Cpu).unwrap();
+    let png = infer_pair(
+        &model,
+        &frame.join("left/rgb.png"),
+        &frame.join("right/rgb.png"),
+        &out,
+        ColorRange::default(),
+        &Device::Cpu,
+    )
+    .unwrap();
     assert_eq!(png, tmp.path().join("new/depth.png"));
     let (depth, w, h) = read_exr(&out).unwrap();
     assert_eq!((w, h, depth.len()), (128, 64, 128 * 64));
     // micro predicts within [min_depth, max_depth] = [0.1, 100] m (f32 may round to the ends).
-    let (lo, hi) = depth.iter().fold((f32::INFINITY, 0f32), |(lo, hi), &d| (lo.min(d), hi.max(d)));
-    assert!(lo >= 0.1 * (1.0 - 1e-6) && hi <= 100.0 && depth.iter().all(|d| d.is_finite()), "depth range {lo}..{hi}");
+    let (lo, hi) = depth
+        .iter()
+        .fold((f32::INFINITY, 0f32), |(lo, hi), &d| (lo.min(d), hi.max(d)));
+    assert!(
+        lo >= 0.1 * (1.0 - 1e-6) && hi <= 100.0 && depth.iter().all(|d| d.is_finite()),
+        "depth range {lo}..{hi}"
+    );
     assert_eq!(read_png_rgb(&png).unwrap().1, 128);
 }
 
@@ -41,12 +54,36 @@ fn sizes_off_the_input_multiple_fail_naming_the_file_and_the_multiple() {
     let (left, right) = (tmp.path().join("l.png"), tmp.path().join("r.png"));
     write_png_rgb(&left, &vec![128; 40 * 32 * 3], 40, 32).unwrap();
     write_png_rgb(&right, &vec![128; 40 * 32 * 3], 40, 32).unwrap();
-    let err = infer_pair(&model, &left, &right, &tmp.path().join("d.exr"), ColorRange::default(), &Device::Cpu).unwrap_err().to_string();
-    assert!(err.contains(&left.display().to_string()) && err.contains("40x32") && err.contains("by 16"), "{err}");
+    let err = infer_pair(
+        &model,
+        &left,
+        &right,
+        &tmp.path().join("d.exr"),
+        ColorRange::default(),
+        &Device::Cpu,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains(&left.display().to_string()) && err.contains("40x32") && err.contains("by 16"),
+        "{err}"
+    );
     write_png_rgb(&left, &vec![128; 32 * 32 * 3], 32, 32).unwrap();
     write_png_rgb(&right, &vec![128; 48 * 32 * 3], 48, 32).unwrap();
-    let err = infer_pair(&model, &left, &right, &tmp.path().join("d.exr"), ColorRange::default(), &Device::Cpu).unwrap_err().to_string();
-    assert!(err.contains(&right.display().to_string()) && err.contains("(48, 32)"), "{err}");
+    let err = infer_pair(
+        &model,
+        &left,
+        &right,
+        &tmp.path().join("d.exr"),
+        ColorRange::default(),
+        &Device::Cpu,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains(&right.display().to_string()) && err.contains("(48, 32)"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -55,13 +92,28 @@ fn a_fisheye_dataset_gives_depth_inside_the_circle_only() {
     let model = model(&tmp.path().join("ckpt"));
     let data = StereoData::open(std::slice::from_ref(&fisheye().dir)).unwrap();
     let out = tmp.path().join("out");
-    assert_eq!(infer_dataset(&model, &data, &out, ColorRange::default(), &Device::Cpu, &ProgressBar::hidden()).unwrap(), 2);
+    assert_eq!(
+        infer_dataset(
+            &model,
+            &data,
+            &out,
+            ColorRange::default(),
+            &Device::Cpu,
+            &ProgressBar::hidden()
+        )
+        .unwrap(),
+        2
+    );
     let cam = data.rig().camera;
     for id in ["000000", "000001"] {
         let (depth, w, h) = read_exr(&out.join("fisheye").join(format!("{id}.exr"))).unwrap();
         assert_eq!((w, h), (64, 64));
         for (k, &d) in depth.iter().enumerate() {
-            assert_eq!(d > 0.0, cam.pixel_valid(k as u32 % 64, k as u32 / 64), "pixel {k}: {d}");
+            assert_eq!(
+                d > 0.0,
+                cam.pixel_valid(k as u32 % 64, k as u32 / 64),
+                "pixel {k}: {d}"
+            );
         }
         let (rgb, ..) = read_png_rgb(&out.join("fisheye").join(format!("{id}.png"))).unwrap();
         assert_eq!(&rgb[..3], &[0, 0, 0], "corner outside the circle is black");
@@ -81,11 +133,35 @@ fn the_png_colours_inverse_depth_from_dark_red_near_to_dark_far() {
     assert_eq!(&rgb[6..9], &turbo(0.5));
     assert_eq!(&rgb[9..], &[0, 0, 0]);
     let [r, g, b] = turbo(1.0);
-    assert!(r > 100 && g < 30 && b < 30, "near is dark red: {:?}", turbo(1.0));
-    assert!(turbo(0.0).iter().all(|&c| c < 40), "far is near-black: {:?}", turbo(0.0));
+    assert!(
+        r > 100 && g < 30 && b < 30,
+        "near is dark red: {:?}",
+        turbo(1.0)
+    );
+    assert!(
+        turbo(0.0).iter().all(|&c| c < 40),
+        "far is near-black: {:?}",
+        turbo(0.0)
+    );
     let [r, g, b] = turbo(0.1);
     assert!(b > 200 && b > r && b > g, "then blue: {:?}", turbo(0.1));
     let [r, g, b] = turbo(0.5);
-    assert!(g > 200 && g > r && g > b, "middle is green: {:?}", turbo(0.5));
-    assert!(write_depth(&exr, &depth, 4, 1, ColorRange { near: 5.0, far: 1.0 }).unwrap_err().to_string().contains("near 5"));
+    assert!(
+        g > 200 && g > r && g > b,
+        "middle is green: {:?}",
+        turbo(0.5)
+    );
+    assert!(write_depth(
+        &exr,
+        &depth,
+        4,
+        1,
+        ColorRange {
+            near: 5.0,
+            far: 1.0
+        }
+    )
+    .unwrap_err()
+    .to_string()
+    .contains("near 5"));
 }

@@ -17,11 +17,19 @@ fn warp_pe(dir: &std::path::Path, scale: f64) -> f32 {
     let data = StereoData::open(&[dir.to_path_buf()]).unwrap();
     let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
     let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
-    let depth = (batch.gt_depth.affine(scale, 0.0).unwrap() + batch.gt_valid.affine(-1.0, 1.0).unwrap()).unwrap();
+    let depth = (batch.gt_depth.affine(scale, 0.0).unwrap()
+        + batch.gt_valid.affine(-1.0, 1.0).unwrap())
+    .unwrap();
     let (warped, valid) = rep.warp(&batch.reference, &depth, View::Master).unwrap();
     let mask = valid.mul(&batch.gt_valid).unwrap();
     let pe = photometric_error(&batch.master, &warped, &LossConfig::default()).unwrap();
-    let sum: f32 = pe.mul(&mask).unwrap().sum_all().unwrap().to_scalar().unwrap();
+    let sum: f32 = pe
+        .mul(&mask)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .to_scalar()
+        .unwrap();
     let n: f32 = mask.sum_all().unwrap().to_scalar().unwrap();
     assert!(n > 500.0, "{n} pixels compared");
     sum / n
@@ -36,10 +44,25 @@ fn ground_truth_reprojection_reproduces_the_master_for_both_models() {
         // The residual with ground truth is occlusion and 8-bit resampling at 64-128 px (measured:
         // pinhole 0.082, fisheye 0.118); a 40 % too small depth and infinite depth (no parallax)
         // roughly double it (pinhole 0.27 / 0.30, fisheye 0.22 / 0.26).
-        eprintln!("{}: ground truth {good}, 0.6x depth {wrong}, infinite depth {far}", data.dir.display());
-        assert!(good < 0.15, "{}: photometric error with ground truth {good}", data.dir.display());
-        assert!(wrong > 1.5 * good, "{}: a wrong depth must reproject worse: {wrong} vs {good}", data.dir.display());
-        assert!(far > 2.0 * good, "{}: infinite depth must reproject worse: {far} vs {good}", data.dir.display());
+        eprintln!(
+            "{}: ground truth {good}, 0.6x depth {wrong}, infinite depth {far}",
+            data.dir.display()
+        );
+        assert!(
+            good < 0.15,
+            "{}: photometric error with ground truth {good}",
+            data.dir.display()
+        );
+        assert!(
+            wrong > 1.5 * good,
+            "{}: a wrong depth must reproject worse: {wrong} vs {good}",
+            data.dir.display()
+        );
+        assert!(
+            far > 2.0 * good,
+            "{}: infinite depth must reproject worse: {far} vs {good}",
+            data.dir.display()
+        );
     }
 }
 
@@ -84,25 +107,49 @@ fn totals(report: &chi_train::train::TrainReport) -> Vec<f32> {
 fn micro_training_lowers_the_loss_and_resume_continues_exactly() {
     let runs = tempfile::tempdir().unwrap();
     let bar = indicatif::ProgressBar::hidden();
-    let whole = train(&micro_config(runs.path(), "whole", 30), false, &bar, &mut NoObserver).unwrap();
+    let whole = train(
+        &micro_config(runs.path(), "whole", 30),
+        false,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap();
     let loss = totals(&whole);
     assert_eq!(loss.len(), 30);
     // 4 frames, batch 2: steps 0..4 and 26..30 each see every frame twice.
     let first: f32 = loss[..4].iter().sum::<f32>() / 4.0;
     let last: f32 = loss[26..].iter().sum::<f32>() / 4.0;
-    assert!(last < 0.97 * first, "the loss must go down: first 4 steps {first}, last 4 {last}");
+    assert!(
+        last < 0.97 * first,
+        "the loss must go down: first 4 steps {first}, last 4 {last}"
+    );
     assert!(whole.run_dir.join("best/model.safetensors").is_file());
     // Interrupt after 15 steps, then resume to 30: the same losses, bit for bit.
-    let part = train(&micro_config(runs.path(), "part", 15), false, &bar, &mut NoObserver).unwrap();
+    let part = train(
+        &micro_config(runs.path(), "part", 15),
+        false,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap();
     assert_eq!(totals(&part), loss[..15].to_vec());
-    let resumed = train(&micro_config(runs.path(), "part", 30), true, &bar, &mut NoObserver).unwrap();
+    let resumed = train(
+        &micro_config(runs.path(), "part", 30),
+        true,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap();
     assert_eq!(resumed.steps_this_run, 15);
     assert_eq!(totals(&resumed), loss[15..].to_vec());
     // Another configuration cannot resume the run.
     let mut other = micro_config(runs.path(), "part", 30);
     other.loss.omega = 0.5;
     let err = train(&other, true, &bar, &mut NoObserver).unwrap_err();
-    assert!(matches!(err, TrainError::ResumeMismatch { ref field, .. } if field == "loss"), "{err}");
+    assert!(
+        matches!(err, TrainError::ResumeMismatch { ref field, .. } if field == "loss"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -110,15 +157,21 @@ fn a_nan_in_the_input_stops_training_naming_the_step_and_term() {
     let runs = tempfile::tempdir().unwrap();
     let cfg = micro_config(runs.path(), "nan", 1);
     let data = StereoData::open(&cfg.data.train).unwrap();
-    let mut batch = data.train_batch(&cfg.data, cfg.seed, 0, &Device::Cpu).unwrap();
-    let (model, varmap) = chi_train::init::seeded_model(&cfg.model_config().unwrap(), 0, &Device::Cpu).unwrap();
+    let mut batch = data
+        .train_batch(&cfg.data, cfg.seed, 0, &Device::Cpu)
+        .unwrap();
+    let (model, varmap) =
+        chi_train::init::seeded_model(&cfg.model_config().unwrap(), 0, &Device::Cpu).unwrap();
     let mut opt = chi_train::optim::Adam::new(&varmap, cfg.optim.clone()).unwrap();
     let mut pixels: Vec<f32> = batch.master.flatten_all().unwrap().to_vec1().unwrap();
     pixels[100] = f32::NAN;
     batch.master = Tensor::from_vec(pixels, batch.master.dims(), &Device::Cpu).unwrap();
     let err = train_step(&model, &mut opt, &batch, &cfg, 7, "runs/nan/last").unwrap_err();
     let msg = err.to_string();
-    assert!(msg.starts_with("step 7: loss term total is not finite"), "{msg}");
+    assert!(
+        msg.starts_with("step 7: loss term total is not finite"),
+        "{msg}"
+    );
     assert!(msg.contains("runs/nan/last"), "{msg}");
 }
 
@@ -131,12 +184,28 @@ fn config_errors_name_the_key() {
         TrainConfig::load(&p)
     };
     let base = "name = \"x\"\n[model]\npreset = \"micro\"\n[data]\ntrain = []\nval = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 1\n";
-    let unknown = write(&format!("{base}[loss]\nomegaa = 0.5\n")).unwrap_err().to_string();
+    let unknown = write(&format!("{base}[loss]\nomegaa = 0.5\n"))
+        .unwrap_err()
+        .to_string();
     assert!(unknown.contains("omegaa"), "{unknown}");
-    let wrong = write(&format!("{base}[run]\nsteps = \"many\"\n")).unwrap_err().to_string();
-    assert!(wrong.contains("steps") && wrong.contains("c.toml"), "{wrong}");
-    let over = write(&base.replace("preset = \"micro\"\n", "preset = \"micro\"\n[model.overrides]\ngpca = { modee = \"linear\" }\n")).unwrap_err();
-    assert!(matches!(over, ConfigError::Override { ref key, .. } if key == "gpca.modee"), "{over}");
-    let preset = write(&base.replace("micro", "huge")).unwrap_err().to_string();
+    let wrong = write(&format!("{base}[run]\nsteps = \"many\"\n"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        wrong.contains("steps") && wrong.contains("c.toml"),
+        "{wrong}"
+    );
+    let over = write(&base.replace(
+        "preset = \"micro\"\n",
+        "preset = \"micro\"\n[model.overrides]\ngpca = { modee = \"linear\" }\n",
+    ))
+    .unwrap_err();
+    assert!(
+        matches!(over, ConfigError::Override { ref key, .. } if key == "gpca.modee"),
+        "{over}"
+    );
+    let preset = write(&base.replace("micro", "huge"))
+        .unwrap_err()
+        .to_string();
     assert!(preset.contains("huge"), "{preset}");
 }

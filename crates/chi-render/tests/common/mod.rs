@@ -17,11 +17,24 @@ impl Builder {
         let n = a.cross(b).normalize();
         let base = self.vertices.len() as u32;
         let (la, lb) = (a.length(), b.length());
-        for (p, uv) in [(o, Vec2::ZERO), (o + a, Vec2::new(la, 0.0)), (o + a + b, Vec2::new(la, lb)), (o + b, Vec2::new(0.0, lb))] {
-            self.vertices.push(Vertex { position: p, normal: n, uv: [uv, uv], color: Vec4::ONE });
+        for (p, uv) in [
+            (o, Vec2::ZERO),
+            (o + a, Vec2::new(la, 0.0)),
+            (o + a + b, Vec2::new(la, lb)),
+            (o + b, Vec2::new(0.0, lb)),
+        ] {
+            self.vertices.push(Vertex {
+                position: p,
+                normal: n,
+                uv: [uv, uv],
+                color: Vec4::ONE,
+            });
         }
         for t in [[0, 1, 2], [0, 2, 3]] {
-            self.triangles.push(Triangle { indices: t.map(|i| base + i), material: 0 });
+            self.triangles.push(Triangle {
+                indices: t.map(|i| base + i),
+                material: 0,
+            });
         }
         self
     }
@@ -39,16 +52,43 @@ impl Builder {
     pub fn sphere(&mut self, centre: Vec3, radius: f32, subdivisions: u32) -> &mut Self {
         let t = (1.0 + 5f32.sqrt()) / 2.0;
         let mut pts: Vec<Vec3> = [
-            [-1.0, t, 0.0], [1.0, t, 0.0], [-1.0, -t, 0.0], [1.0, -t, 0.0],
-            [0.0, -1.0, t], [0.0, 1.0, t], [0.0, -1.0, -t], [0.0, 1.0, -t],
-            [t, 0.0, -1.0], [t, 0.0, 1.0], [-t, 0.0, -1.0], [-t, 0.0, 1.0],
+            [-1.0, t, 0.0],
+            [1.0, t, 0.0],
+            [-1.0, -t, 0.0],
+            [1.0, -t, 0.0],
+            [0.0, -1.0, t],
+            [0.0, 1.0, t],
+            [0.0, -1.0, -t],
+            [0.0, 1.0, -t],
+            [t, 0.0, -1.0],
+            [t, 0.0, 1.0],
+            [-t, 0.0, -1.0],
+            [-t, 0.0, 1.0],
         ]
         .iter()
         .map(|p| Vec3::from(*p).normalize())
         .collect();
         let mut faces: Vec<[usize; 3]> = vec![
-            [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
-            [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1],
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
         ];
         for _ in 0..subdivisions {
             let mut cache = std::collections::HashMap::new();
@@ -61,20 +101,38 @@ impl Builder {
             faces = faces
                 .iter()
                 .flat_map(|&[a, b, c]| {
-                    let (ab, bc, ca) = (mid(a, b, &mut pts), mid(b, c, &mut pts), mid(c, a, &mut pts));
+                    let (ab, bc, ca) = (
+                        mid(a, b, &mut pts),
+                        mid(b, c, &mut pts),
+                        mid(c, a, &mut pts),
+                    );
                     [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
                 })
                 .collect();
         }
         let base = self.vertices.len() as u32;
-        self.vertices.extend(pts.iter().map(|&n| Vertex { position: centre + n * radius, normal: n, uv: [Vec2::new(n.x, n.y); 2], color: Vec4::ONE }));
-        self.triangles.extend(faces.iter().map(|f| Triangle { indices: f.map(|i| base + i as u32), material: 0 }));
+        self.vertices.extend(pts.iter().map(|&n| Vertex {
+            position: centre + n * radius,
+            normal: n,
+            uv: [Vec2::new(n.x, n.y); 2],
+            color: Vec4::ONE,
+        }));
+        self.triangles.extend(faces.iter().map(|f| Triangle {
+            indices: f.map(|i| base + i as u32),
+            material: 0,
+        }));
         self
     }
 
     /// The scene, untextured white.
     pub fn plain(&self) -> Scene {
-        Scene::from_mesh("analytic", self.vertices.clone(), self.triangles.clone(), vec![Material::default()], vec![])
+        Scene::from_mesh(
+            "analytic",
+            self.vertices.clone(),
+            self.triangles.clone(),
+            vec![Material::default()],
+            vec![],
+        )
     }
 
     /// The scene with a smooth multi-frequency texture repeating every 2 m (so stereo matching has
@@ -83,13 +141,25 @@ impl Builder {
         let size = 128;
         let texels = (0..size * size)
             .map(|k| {
-                let (x, y) = ((k % size) as f32 / size as f32, (k / size) as f32 / size as f32);
+                let (x, y) = (
+                    (k % size) as f32 / size as f32,
+                    (k / size) as f32 / size as f32,
+                );
                 let tau = std::f32::consts::TAU;
                 let f = |a: f32, b: f32, p: f32| 0.5 + 0.5 * (tau * (a * x + b * y) + p).sin();
-                Vec4::new(0.2 + 0.6 * f(2.0, 1.0, 0.0), 0.2 + 0.6 * f(-1.0, 3.0, 1.0), 0.2 + 0.6 * f(3.0, 2.0, 2.0), 1.0)
+                Vec4::new(
+                    0.2 + 0.6 * f(2.0, 1.0, 0.0),
+                    0.2 + 0.6 * f(-1.0, 3.0, 1.0),
+                    0.2 + 0.6 * f(3.0, 2.0, 2.0),
+                    1.0,
+                )
             })
             .collect();
-        let texture = Texture { width: size as u32, height: size as u32, texels };
+        let texture = Texture {
+            width: size as u32,
+            height: size as u32,
+            texels,
+        };
         let material = Material {
             name: None,
             base_color_factor: Vec4::ONE,
@@ -101,6 +171,12 @@ impl Builder {
                 transform: UvTransform::new([0.0, 0.0], 0.0, [0.5, 0.5]),
             }),
         };
-        Scene::from_mesh("analytic-textured", self.vertices.clone(), self.triangles.clone(), vec![material], vec![texture])
+        Scene::from_mesh(
+            "analytic-textured",
+            self.vertices.clone(),
+            self.triangles.clone(),
+            vec![material],
+            vec![texture],
+        )
     }
 }

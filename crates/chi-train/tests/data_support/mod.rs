@@ -23,7 +23,8 @@ pub struct Rendered {
 fn root() -> PathBuf {
     static ROOT: OnceLock<PathBuf> = OnceLock::new();
     ROOT.get_or_init(|| {
-        let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("chi-train-{}", env!("CARGO_CRATE_NAME")));
+        let root = Path::new(env!("CARGO_TARGET_TMPDIR"))
+            .join(format!("chi-train-{}", env!("CARGO_CRATE_NAME")));
         let _ = std::fs::remove_dir_all(&root);
         std::fs::create_dir_all(&root).unwrap();
         root
@@ -39,17 +40,25 @@ fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendere
         static WRITING: Mutex<()> = Mutex::new(());
         let _guard = WRITING.lock().unwrap_or_else(|e| e.into_inner());
         if !scene.exists() {
-            chi_scenegen::write_glb(&SceneParams::new(SceneKind::Room, scene_seed), &scene).unwrap();
+            chi_scenegen::write_glb(&SceneParams::new(SceneKind::Room, scene_seed), &scene)
+                .unwrap();
         }
     }
     let dir = root.join(name);
     let job = RenderJob {
         scene: scene.clone(),
-        rig: StereoRig { camera, baseline: 0.3 },
+        rig: StereoRig {
+            camera,
+            baseline: 0.3,
+        },
         frames,
         sampling: Sampling { spp: 2, seed: 5 },
         lighting: Lighting::default(),
-        poses: PoseSource::Random { clearance: 0.4, max_pitch_deg: 10.0, max_roll_deg: 30.0 },
+        poses: PoseSource::Random {
+            clearance: 0.4,
+            max_pitch_deg: 10.0,
+            max_roll_deg: 30.0,
+        },
         out: dir.clone(),
         shard: Shard::ALL,
     };
@@ -60,25 +69,53 @@ fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendere
 /// 128x64 pinhole (90 deg), 4 frames of room seed 1.
 pub fn pinhole() -> &'static Rendered {
     static R: OnceLock<Rendered> = OnceLock::new();
-    R.get_or_init(|| render("pinhole", 1, Camera::pinhole_hfov(128, 64, 90.0).unwrap(), 4))
+    R.get_or_init(|| {
+        render(
+            "pinhole",
+            1,
+            Camera::pinhole_hfov(128, 64, 90.0).unwrap(),
+            4,
+        )
+    })
 }
 
 /// 128x64 pinhole (90 deg), 2 frames of room seed 2 (another scene).
 pub fn pinhole_other_scene() -> &'static Rendered {
     static R: OnceLock<Rendered> = OnceLock::new();
-    R.get_or_init(|| render("pinhole-other", 2, Camera::pinhole_hfov(128, 64, 90.0).unwrap(), 2))
+    R.get_or_init(|| {
+        render(
+            "pinhole-other",
+            2,
+            Camera::pinhole_hfov(128, 64, 90.0).unwrap(),
+            2,
+        )
+    })
 }
 
 /// 64x64 equidistant fisheye (190 deg), 2 frames of room seed 1.
 pub fn fisheye() -> &'static Rendered {
     static R: OnceLock<Rendered> = OnceLock::new();
-    R.get_or_init(|| render("fisheye", 1, Camera::equidistant_fov(64, 64, 190.0).unwrap(), 2))
+    R.get_or_init(|| {
+        render(
+            "fisheye",
+            1,
+            Camera::equidistant_fov(64, 64, 190.0).unwrap(),
+            2,
+        )
+    })
 }
 
 /// 40x24 pinhole, 1 frame: a size the `micro` model (input multiple 16) cannot take.
 pub fn odd_size() -> &'static Rendered {
     static R: OnceLock<Rendered> = OnceLock::new();
-    R.get_or_init(|| render("odd-size", 1, Camera::pinhole_hfov(40, 24, 90.0).unwrap(), 1))
+    R.get_or_init(|| {
+        render(
+            "odd-size",
+            1,
+            Camera::pinhole_hfov(40, 24, 90.0).unwrap(),
+            1,
+        )
+    })
 }
 
 /// Copies a dataset folder (recursively) to `to`.
