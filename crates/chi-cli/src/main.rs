@@ -4,6 +4,7 @@ mod bench_cmd;
 mod dataset_cmd;
 mod demo_cmd;
 mod eval_cmd;
+mod focus_cmd;
 mod infer_cmd;
 mod inspect_cmd;
 mod model_cmd;
@@ -56,6 +57,8 @@ enum Command {
     Train(train_cmd::TrainArgs),
     /// Evaluate a checkpoint on a dataset: depth metrics (raw and median-scaled), D1, error maps.
     Eval(eval_cmd::EvalArgs),
+    /// Is attention focused on textured tokens and dispersed on texture-less ones? Entropy vs texture per DCR block.
+    Focus(focus_cmd::FocusArgs),
     /// Depth of a stereo pair or of every frame of a dataset, as EXR and colourised PNG.
     Infer(infer_cmd::InferArgs),
 }
@@ -77,6 +80,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(args) => inspect_cmd::run(args),
         Command::Train(args) => train_cmd::run(args),
         Command::Eval(args) => eval_cmd::run(args),
+        Command::Focus(args) => focus_cmd::run(args),
         Command::Infer(args) => infer_cmd::run(args),
     }
 }

@@ -7,11 +7,13 @@
 //! - [`data`]: dataset splits by scene, crops, jitter, stereo flips, batches.
 //! - [`optim`]: Adam with two parameter groups and step decay, with saveable state.
 //! - [`train`]: the resumable training loop; [`eval`] and [`metrics`]: depth metrics; [`infer`].
+//! - [`focus`]: attention entropy against texture (focused vs dispersed attention).
 
 pub mod camera_tensor;
 pub mod config;
 pub mod data;
 pub mod eval;
+pub mod focus;
 pub mod infer;
 pub mod init;
 pub mod losses;
