@@ -4,19 +4,31 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn chi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_chi")).args(args).output().expect("chi runs")
+    Command::new(env!("CARGO_BIN_EXE_chi"))
+        .args(args)
+        .output()
+        .expect("chi runs")
 }
 
 fn ok(args: &[&str]) -> String {
     let out = chi(args);
-    assert!(out.status.success(), "chi {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "chi {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 fn fails(args: &[&str]) -> String {
     let out = chi(args);
     assert!(!out.status.success(), "chi {args:?} should fail");
-    assert_ne!(out.status.code(), Some(101), "chi {args:?} panicked: {}", String::from_utf8_lossy(&out.stderr));
+    assert_ne!(
+        out.status.code(),
+        Some(101),
+        "chi {args:?} panicked: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
@@ -30,7 +42,10 @@ fn tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
             if p.is_dir() {
                 stack.push(p);
             } else {
-                out.push((p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap()));
+                out.push((
+                    p.strip_prefix(dir).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
             }
         }
     }
@@ -44,20 +59,47 @@ fn assert_same_tree(a: &Path, b: &Path) {
     let names = |t: &[(PathBuf, Vec<u8>)]| t.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>();
     assert_eq!(names(&ta), names(&tb), "file lists differ");
     for ((p, x), (_, y)) in ta.iter().zip(&tb) {
-        assert!(x == y, "{} differs between {} and {}", p.display(), a.display(), b.display());
+        assert!(
+            x == y,
+            "{} differs between {} and {}",
+            p.display(),
+            a.display(),
+            b.display()
+        );
     }
 }
 
 fn scene(dir: &Path) -> String {
     let path = dir.join("room.glb");
-    ok(&["scene", "gen", "--kind", "room", "--seed", "1", "--out", path.to_str().unwrap()]);
+    ok(&[
+        "scene",
+        "gen",
+        "--kind",
+        "room",
+        "--seed",
+        "1",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
     path.to_str().unwrap().to_string()
 }
 
 /// `chi render` arguments: small fisheye defaults, each overridden by a flag in `extra`.
 fn render(scene: &str, out: &Path, extra: &[&str]) -> Vec<String> {
-    let defaults = [("--camera", "fisheye"), ("--size", "48x48"), ("--frames", "4"), ("--spp", "2"), ("--seed", "3")];
-    let mut args: Vec<String> = vec!["render".into(), "--scene".into(), scene.into(), "--out".into(), out.to_str().unwrap().into()];
+    let defaults = [
+        ("--camera", "fisheye"),
+        ("--size", "48x48"),
+        ("--frames", "4"),
+        ("--spp", "2"),
+        ("--seed", "3"),
+    ];
+    let mut args: Vec<String> = vec![
+        "render".into(),
+        "--scene".into(),
+        scene.into(),
+        "--out".into(),
+        out.to_str().unwrap().into(),
+    ];
     for (flag, value) in defaults {
         if !extra.contains(&flag) {
             args.extend([flag.to_string(), value.to_string()]);
@@ -74,7 +116,14 @@ fn run_render(scene: &str, out: &Path, extra: &[&str]) -> String {
 
 #[test]
 fn every_command_has_help() {
-    for cmd in [&["--help"][..], &["render", "--help"], &["scene", "gen", "--help"], &["dataset", "merge", "--help"], &["dataset", "check", "--help"], &["demo", "--help"]] {
+    for cmd in [
+        &["--help"][..],
+        &["render", "--help"],
+        &["scene", "gen", "--help"],
+        &["dataset", "merge", "--help"],
+        &["dataset", "check", "--help"],
+        &["demo", "--help"],
+    ] {
         let text = ok(cmd);
         assert!(text.contains("Usage"), "{cmd:?}: {text}");
     }
@@ -92,16 +141,27 @@ fn bad_input_gives_a_clear_error_and_no_panic() {
     let err = fails(&["render", "--scene", "x.glb", "--out", o, "--size", "12by3"]);
     assert!(err.contains("WIDTHxHEIGHT"), "{err}");
     let err = fails(&["render", "--scene", "x.glb", "--out", o, "--fov", "250"]);
-    assert!(err.contains("250") && err.contains("field of view"), "{err}");
+    assert!(
+        err.contains("250") && err.contains("field of view"),
+        "{err}"
+    );
     let assets = std::env::var_os("CHI_GLTF_ASSETS")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/gltf"))
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/gltf")
+        })
         .join("bad/IndexOutOfRange.gltf");
     if !assets.exists() {
-        eprintln!("SKIPPED the broken-glTF check: {} not found (set CHI_GLTF_ASSETS)", assets.display());
+        eprintln!(
+            "SKIPPED the broken-glTF check: {} not found (set CHI_GLTF_ASSETS)",
+            assets.display()
+        );
     } else {
         let err = fails(&["render", "--scene", assets.to_str().unwrap(), "--out", o]);
-        assert!(err.contains("IndexOutOfRange.gltf") && err.contains("out of range"), "{err}");
+        assert!(
+            err.contains("IndexOutOfRange.gltf") && err.contains("out of range"),
+            "{err}"
+        );
     }
 }
 
@@ -114,10 +174,15 @@ fn same_seed_gives_the_same_bytes_and_a_rerun_resumes() {
     run_render(&scene, &b, &[]);
     assert_same_tree(&a, &b);
     let reference = tree(&a);
-    assert!(reference.iter().any(|(p, _)| p.ends_with("frames/000003/right/range.exr")));
+    assert!(reference
+        .iter()
+        .any(|(p, _)| p.ends_with("frames/000003/right/range.exr")));
     // A rerun renders nothing and changes nothing.
     let msg = run_render(&scene, &a, &[]);
-    assert!(msg.contains("rendered 0 frames") && msg.contains("4 already done"), "{msg}");
+    assert!(
+        msg.contains("rendered 0 frames") && msg.contains("4 already done"),
+        "{msg}"
+    );
     assert_same_tree(&a, &b);
     // Other settings into the same folder are refused, naming the field.
     let args = render(&scene, &a, &["--spp", "3"]);
@@ -137,7 +202,10 @@ fn a_killed_run_leaves_no_partial_frame_and_resumes_to_the_same_bytes() {
     let big = ["--frames", "24", "--size", "128x128", "--spp", "8"];
     run_render(&scene, &full, &big);
     let args = render(&scene, &killed, &big);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_chi")).args(&args).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_chi"))
+        .args(&args)
+        .spawn()
+        .unwrap();
     let first = killed.join("frames/000000");
     let start = std::time::Instant::now();
     while !first.exists() && start.elapsed().as_secs() < 120 {
@@ -145,8 +213,20 @@ fn a_killed_run_leaves_no_partial_frame_and_resumes_to_the_same_bytes() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    let published = std::fs::read_dir(killed.join("frames")).unwrap().filter(|e| !e.as_ref().unwrap().file_name().to_string_lossy().starts_with('.')).count();
-    assert!((1..24).contains(&published), "the kill must land mid-run ({published} of 24 frames published)");
+    let published = std::fs::read_dir(killed.join("frames"))
+        .unwrap()
+        .filter(|e| {
+            !e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with('.')
+        })
+        .count();
+    assert!(
+        (1..24).contains(&published),
+        "the kill must land mid-run ({published} of 24 frames published)"
+    );
     // Every published frame folder is complete; unfinished work is only in hidden .partial folders.
     for entry in std::fs::read_dir(killed.join("frames")).unwrap() {
         let p = entry.unwrap().path();
@@ -156,12 +236,19 @@ fn a_killed_run_leaves_no_partial_frame_and_resumes_to_the_same_bytes() {
         }
         for view in ["left", "right"] {
             for f in ["rgb.png", "range.exr", "mask.png"] {
-                assert!(p.join(view).join(f).is_file(), "{} lacks {view}/{f}", p.display());
+                assert!(
+                    p.join(view).join(f).is_file(),
+                    "{} lacks {view}/{f}",
+                    p.display()
+                );
             }
         }
     }
     let resumed = run_render(&scene, &killed, &big);
-    assert!(resumed.contains(&format!("{published} already done")), "{resumed}");
+    assert!(
+        resumed.contains(&format!("{published} already done")),
+        "{resumed}"
+    );
     assert_same_tree(&full, &killed);
 }
 
@@ -171,7 +258,11 @@ fn shards_merge_into_the_unsharded_dataset() {
     let scene = scene(dir.path());
     let whole = dir.path().join("whole");
     run_render(&scene, &whole, &[]);
-    let (s0, s1, merged) = (dir.path().join("s0"), dir.path().join("s1"), dir.path().join("merged"));
+    let (s0, s1, merged) = (
+        dir.path().join("s0"),
+        dir.path().join("s1"),
+        dir.path().join("merged"),
+    );
     run_render(&scene, &s0, &["--shard", "0/2"]);
     let m = |p: &Path| p.to_str().unwrap().to_string();
     let err = fails(&["dataset", "merge", &m(&s0), "--out", &m(&merged)]);

@@ -59,8 +59,20 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, padding: usize) -> Result<T
         .reshape((n, o, ho, wo))
 }
 
+/// PyTorch's default for a conv with `c_in` inputs and `k x k` kernels: uniform in `±1 / sqrt(c_in k k)`.
+fn fan_in_uniform(c_in: usize, k: usize) -> Init {
+    let bound = 1.0 / ((c_in * k * k) as f64).sqrt();
+    Init::Uniform {
+        lo: -bound,
+        up: bound,
+    }
+}
+
 /// A convolution layer (`weight` `(O, C, k, k)`, optional `bias`) with padding `k / 2`,
-/// initialised like `candle_nn::conv2d` (Kaiming normal, uniform bias).
+/// initialised like PyTorch's `nn.Conv2d` (the official code's): weight and bias uniform in
+/// `±1 / sqrt(C k k)`. (`candle_nn::conv2d`'s Kaiming normal, `sqrt(2 / (C k k))`, is 2.4x
+/// wider: through the decoder's residual units it drove the depth head's sigmoid into
+/// saturation at initialisation, logits ~100, and training could not start.)
 #[derive(Debug, Clone)]
 pub struct Conv {
     weight: Tensor,
@@ -78,23 +90,22 @@ impl Conv {
         bias: bool,
         vb: VarBuilder,
     ) -> Result<Self> {
-        let weight = vb.get_with_hints(
-            (c_out, c_in, k, k),
-            "weight",
-            candle_nn::init::DEFAULT_KAIMING_NORMAL,
-        )?;
-        let bound = 1.0 / ((c_in * k * k) as f64).sqrt();
+        let init = fan_in_uniform(c_in, k);
+        Self::with_bias_init(c_in, c_out, k, stride, bias.then_some(init), vb)
+    }
+
+    /// Like [`Conv::new`], with the bias (if any) initialised by `bias`.
+    pub fn with_bias_init(
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        bias: Option<Init>,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let weight = vb.get_with_hints((c_out, c_in, k, k), "weight", fan_in_uniform(c_in, k))?;
         let bias = bias
-            .then(|| {
-                vb.get_with_hints(
-                    c_out,
-                    "bias",
-                    Init::Uniform {
-                        lo: -bound,
-                        up: bound,
-                    },
-                )
-            })
+            .map(|init| vb.get_with_hints(c_out, "bias", init))
             .transpose()?;
         Ok(Self {
             weight,

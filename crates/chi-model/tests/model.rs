@@ -60,6 +60,43 @@ fn output_shapes_for_every_preset() {
 }
 
 #[test]
+fn a_fresh_model_starts_with_an_unsaturated_depth_head() {
+    // A saturated sigmoid (depth pinned at min_depth or max_depth) has no gradient: training
+    // cannot start. With PyTorch's conv init the head's logits stay within a few tenths of
+    // the initial bias; candle's wider Kaiming normal gave logits ~100.
+    for (name, seed) in [("small", 1), ("small_mono", 2), ("micro", 3)] {
+        let cfg = presets::preset(name).unwrap();
+        let m = cfg.input_multiple();
+        let (h, w) = (2 * m, 6 * m);
+        DEV.set_seed(seed).ok();
+        let (a, b) = images(2, h, w);
+        let out = build(&cfg).0.forward(&a, &b).unwrap();
+        let mut v: Vec<f32> = out.master_depth.flatten_all().unwrap().to_vec1().unwrap();
+        // Depths where the sigmoid's input is +-6 (slope below 1/100 of its peak beyond).
+        let disp = |s: f64| 1.0 / cfg.max_depth + (1.0 / cfg.min_depth - 1.0 / cfg.max_depth) * s;
+        let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
+        let (near, far) = (1.0 / disp(sig(6.0)), 1.0 / disp(sig(-6.0)));
+        let saturated = v
+            .iter()
+            .filter(|&&d| (d as f64) < near || (d as f64) > far)
+            .count();
+        assert_eq!(
+            saturated,
+            0,
+            "{name}: {saturated} of {} pixels outside ({near}, {far}) m",
+            v.len()
+        );
+        // The median starts near sqrt(0.1 m * 100 m) = 3.16 m.
+        v.sort_by(f32::total_cmp);
+        let median = v[v.len() / 2] as f64;
+        assert!(
+            (median / 10f64.sqrt()).ln().abs() < 0.7,
+            "{name}: median depth {median} m"
+        );
+    }
+}
+
+#[test]
 fn master_only_matches_training_forward_and_other_sizes_work() {
     let cfg = presets::micro();
     let (model, varmap) = build(&cfg);

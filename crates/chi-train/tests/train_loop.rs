@@ -82,6 +82,9 @@ color_jitter = 0.0
 batch_size = 2
 [loss]
 heat_mask = false
+# A micro model's photometric loss falls too slowly to see in 30 steps (the self-supervised
+# decrease is shown by the CPU-scale runs of docs/results.md); the ground-truth term is not.
+supervised = 1.0
 [optim]
 lr_rest = 1e-3
 lr_embed = 1e-3

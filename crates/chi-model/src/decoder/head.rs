@@ -2,7 +2,7 @@
 //! and the mapping of the output to depth.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::VarBuilder;
+use candle_nn::{Init, VarBuilder};
 
 use crate::config::DecoderConfig;
 use crate::conv::Conv;
@@ -12,7 +12,10 @@ use crate::ops::upsample2x;
 ///
 /// Mapping (Monodepth2's disparity scaling): with `s = sigmoid(conv3(...))` in `(0, 1)`,
 /// `1 / depth = 1 / max_depth + (1 / min_depth - 1 / max_depth) * s`, so depth lies in
-/// `(min_depth, max_depth)` and is linear in inverse depth.
+/// `(min_depth, max_depth)` and is linear in inverse depth. The last conv's bias starts at
+/// the logit of [`initial_depth`] (the geometric mean of the range, 3.2 m for 0.1-100 m):
+/// the sigmoid's midpoint would start every pixel at ~2 `min_depth` (0.2 m), disparities of
+/// tens of pixels that small models took hundreds of steps to leave.
 #[derive(Debug, Clone)]
 pub struct DepthHead {
     conv1: Conv,
@@ -21,6 +24,18 @@ pub struct DepthHead {
     align_corners: bool,
     min_disp: f64,
     max_disp: f64,
+}
+
+/// The depth every pixel starts near: `sqrt(min_depth * max_depth)`.
+pub fn initial_depth(min_depth: f64, max_depth: f64) -> f64 {
+    (min_depth * max_depth).sqrt()
+}
+
+/// The sigmoid input that maps to [`initial_depth`].
+fn initial_logit(min_depth: f64, max_depth: f64) -> f64 {
+    let (lo, hi) = (1.0 / max_depth, 1.0 / min_depth);
+    let s = (1.0 / initial_depth(min_depth, max_depth) - lo) / (hi - lo);
+    (s / (1.0 - s)).ln()
 }
 
 impl DepthHead {
@@ -35,7 +50,14 @@ impl DepthHead {
         Ok(Self {
             conv1: Conv::new(cfg.features, half, 3, 1, true, vb.pp("conv1"))?,
             conv2: Conv::new(half, cfg.head_channels, 3, 1, true, vb.pp("conv2"))?,
-            conv3: Conv::new(cfg.head_channels, 1, 1, 1, true, vb.pp("conv3"))?,
+            conv3: Conv::with_bias_init(
+                cfg.head_channels,
+                1,
+                1,
+                1,
+                Some(Init::Const(initial_logit(min_depth, max_depth))),
+                vb.pp("conv3"),
+            )?,
             align_corners: cfg.align_corners,
             min_disp: 1.0 / max_depth,
             max_disp: 1.0 / min_depth,
