@@ -123,10 +123,34 @@ fn every_command_has_help() {
         &["dataset", "merge", "--help"],
         &["dataset", "check", "--help"],
         &["demo", "--help"],
+        &["view", "--help"],
+        &["inspect", "--help"],
+        &["train", "--help"],
+        &["eval", "--help"],
+        &["focus", "--help"],
+        &["infer", "--help"],
+        &["model", "info", "--help"],
+        &["bench", "render", "--help"],
     ] {
         let text = ok(cmd);
         assert!(text.contains("Usage"), "{cmd:?}: {text}");
     }
+}
+
+#[test]
+fn focus_names_a_missing_checkpoint_and_a_zero_frame_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no-such-run");
+    let err = fails(&[
+        "focus",
+        "--checkpoint",
+        missing.to_str().unwrap(),
+        "--data",
+        "x",
+    ]);
+    assert!(err.contains("no-such-run"), "{err}");
+    let err = fails(&["focus", "--checkpoint", "c", "--data", "d", "--frames", "0"]);
+    assert!(err.contains("--frames"), "{err}");
 }
 
 #[test]
