@@ -5,7 +5,8 @@ Run from the repository root: python3 experiments/cpu/results_table.py
 import json
 import pathlib
 rows = [("mono", "monocular (no DCR)"), ("mono-seed2", "monocular, seed 2"), ("p", "P"), ("p-linear", "P+Linear"),
-        ("g-leg", "G+LEG"), ("p-leg", "P+LEG"), ("p-leg-seed2", "P+LEG, seed 2")]
+        ("g-leg", "G+LEG"), ("p-leg", "P+LEG"), ("p-leg-seed2", "P+LEG, seed 2"),
+        ("p-leg-from-mono", "P+LEG from mono pre-training")]
 fish = [("fisheye-mono", "monocular (no DCR)"), ("fisheye-p-leg", "P+LEG, conic")]
 def table(rows, kind, tests):
     out = []

@@ -18,6 +18,11 @@ pub struct ModelSpec {
     /// Fields of the preset's `ChiConfig` to replace, as nested tables (e.g. `gpca.mode = "linear"`).
     #[serde(default)]
     pub overrides: toml::Table,
+    /// A checkpoint folder whose variables initialise the model where name and shape match,
+    /// the rest keeping their seeded initialisation: the monocular pre-training stage (a
+    /// `stereo = false` run) followed by stereo training. Ignored on `--resume`.
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
 }
 
 /// Length and bookkeeping of a run.

@@ -22,6 +22,36 @@ use crate::losses::{compute, LossTerms};
 use crate::optim::Adam;
 use crate::reprojection::Reprojector;
 
+/// Loads the variables of checkpoint folder `dir` that `varmap` shares by name and shape
+/// ([`chi_model::checkpoint::load_matching`]); fails naming the folder when none match.
+pub fn init_from_checkpoint(
+    varmap: &VarMap,
+    dir: &Path,
+    device: &Device,
+) -> Result<chi_model::checkpoint::PartialLoad, TrainError> {
+    let weights = dir.join("model.safetensors");
+    if !weights.is_file() {
+        return Err(TrainError::Run {
+            path: weights,
+            problem: "not found (model.init_from must be a checkpoint folder)".into(),
+        });
+    }
+    let report = chi_model::checkpoint::load_matching(varmap, &weights, device)?;
+    if report.loaded.is_empty() {
+        return Err(TrainError::Run {
+            path: weights,
+            problem: "model.init_from shares no variable with this model".into(),
+        });
+    }
+    log::info!(
+        "{}: {} variables loaded, {} kept at their initialisation",
+        dir.display(),
+        report.loaded.len(),
+        report.kept.len()
+    );
+    Ok(report)
+}
+
 /// Why training stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -327,6 +357,9 @@ pub fn train(
         best_abs_rel: None,
     };
     let last = run.join("last");
+    if let (false, Some(dir)) = (resume, &cfg.model.init_from) {
+        init_from_checkpoint(&varmap, dir, &device)?;
+    }
     if resume {
         chi_model::checkpoint::load_into(&varmap, &last.join("model.safetensors"), &device)?;
         opt.load(&last.join("optimizer.safetensors"), &device)?;

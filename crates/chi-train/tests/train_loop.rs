@@ -156,6 +156,55 @@ fn micro_training_lowers_the_loss_and_resume_continues_exactly() {
 }
 
 #[test]
+fn monocular_pretraining_initialises_the_stereo_model() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let mut mono = micro_config(runs.path(), "mono", 3);
+    mono.model
+        .overrides
+        .insert("stereo".into(), toml::Value::Boolean(false));
+    let mono_run = train(&mono, false, &bar, &mut NoObserver).unwrap().run_dir;
+    let ckpt = mono_run.join("last");
+    // The stereo model's variables: every shared one comes from the monocular checkpoint,
+    // exactly the cross-attention ones keep their initialisation.
+    let cfg = micro_config(runs.path(), "stereo", 2);
+    let (_, varmap) =
+        chi_train::init::seeded_model(&cfg.model_config().unwrap(), 9, &Device::Cpu).unwrap();
+    let report = chi_train::train::init_from_checkpoint(&varmap, &ckpt, &Device::Cpu).unwrap();
+    assert!(
+        !report.kept.is_empty() && report.kept.iter().all(|n| n.contains(".ca.")),
+        "{:?}",
+        report.kept
+    );
+    let file =
+        candle_core::safetensors::load(ckpt.join("model.safetensors"), &Device::Cpu).unwrap();
+    let data = varmap.data().lock().unwrap();
+    for name in &report.loaded {
+        let diff: f32 = (data[name].as_tensor() - &file[name])
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert_eq!(diff, 0.0, "{name}");
+    }
+    drop(data);
+    // Through the config: the run starts from the checkpoint; a folder without weights is an
+    // error naming the file.
+    let mut stereo = micro_config(runs.path(), "stereo", 2);
+    stereo.model.init_from = Some(ckpt);
+    train(&stereo, false, &bar, &mut NoObserver).unwrap();
+    let mut bad = micro_config(runs.path(), "bad", 2);
+    bad.model.init_from = Some(runs.path().join("no-such-run"));
+    let err = train(&bad, false, &bar, &mut NoObserver)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no-such-run"), "{err}");
+}
+
+#[test]
 fn a_nan_in_the_input_stops_training_naming_the_step_and_term() {
     let runs = tempfile::tempdir().unwrap();
     let cfg = micro_config(runs.path(), "nan", 1);
