@@ -7,6 +7,7 @@
 
 mod atomic;
 mod calibration;
+mod colormap;
 mod error;
 mod images;
 mod manifest;
@@ -16,6 +17,7 @@ mod writer;
 
 pub use atomic::write_atomic;
 pub use calibration::Calibration;
+pub use colormap::turbo;
 pub use error::DatasetError;
 pub use images::{read_exr, read_png_gray, read_png_rgb, write_exr, write_png_gray, write_png_rgb};
 pub use manifest::{

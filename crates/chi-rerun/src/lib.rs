@@ -8,7 +8,6 @@
 //! Rerun's `(i + 0.5, j + 0.5)` (see [`to_rerun_px`]).
 
 mod attention;
-mod colormap;
 mod curves;
 mod dataset;
 mod inspect;
@@ -17,7 +16,7 @@ mod target;
 pub use attention::{
     attention_blueprint, attention_entity, epipolar_entity, log_attention, QueryToken,
 };
-pub use colormap::turbo;
+pub use chi_dataset::turbo;
 pub use curves::{learned_curve_segments, marching_zero_set, Segment};
 pub use dataset::{
     dataset_blueprint, log_dataset, log_frame, log_rig, log_scene, send_blueprint,

@@ -14,6 +14,7 @@
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
+pub use chi_dataset::turbo;
 use chi_dataset::DatasetError;
 use chi_geometry::{Projection, StereoRig};
 use chi_model::{ChiTransformer, ForwardOptions, ModelError};
@@ -168,42 +169,6 @@ impl Default for ColorRange {
             far: 80.0,
         }
     }
-}
-
-/// Turbo-like colour of `x` in [0, 1] (clamped; NaN is 0): near-black violet, blue, cyan,
-/// green, yellow, red, dark red (Ruofei Du's degree-5 polynomial fit of Google's Turbo).
-pub fn turbo(x: f32) -> [u8; 3] {
-    const COEFFS: [[f32; 6]; 3] = [
-        [
-            0.135_721_38,
-            4.615_392_6,
-            -42.660_324,
-            132.131_08,
-            -152.942_4,
-            59.286_38,
-        ],
-        [
-            0.091_402_61,
-            2.194_188_4,
-            4.842_966_6,
-            -14.185_033,
-            4.277_298_6,
-            2.829_566,
-        ],
-        [
-            0.106_673_3,
-            12.641_946,
-            -60.582_047,
-            110.362_77,
-            -89.903_11,
-            27.348_25,
-        ],
-    ];
-    let x = if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
-    COEFFS.map(|c| {
-        let v = c.iter().rev().fold(0.0, |acc, &a| acc * x + a);
-        (v.clamp(0.0, 1.0) * 255.0).round() as u8
-    })
 }
 
 /// Interleaved RGB of `values` through [`turbo`] of `to_unit(value)`; black where `valid` is false.

@@ -1,4 +1,5 @@
-//! The Turbo colormap (Google), as the polynomial fit of Mikhailov's table.
+//! The Turbo colormap (Google), as the polynomial fit of Mikhailov's table: the one colormap of
+//! chi's colourised PNGs (inverse depth, error maps) and of its Rerun attention overlays.
 
 /// Turbo colour of `x` in `[0, 1]` (clamped; NaN maps to 0) as sRGB bytes.
 pub fn turbo(x: f32) -> [u8; 3] {
