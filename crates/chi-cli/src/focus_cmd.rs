@@ -34,11 +34,17 @@ pub struct FocusArgs {
 pub fn run(args: FocusArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
     let device = chi_train::infer::default_device();
-    let (cfg, trained, _) = chi_model::checkpoint::load(&args.checkpoint, &device)
-        .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
+    let loading = || format!("loading checkpoint {}", args.checkpoint.display());
     let model = match args.untrained {
-        Some(seed) => chi_train::init::seeded_model(&cfg, seed, &device)?.0,
-        None => trained,
+        Some(seed) => {
+            let cfg = chi_model::checkpoint::load_config(&args.checkpoint).with_context(loading)?;
+            chi_train::init::seeded_model(&cfg, seed, &device)?.0
+        }
+        None => {
+            chi_model::checkpoint::load(&args.checkpoint, &device)
+                .with_context(loading)?
+                .1
+        }
     };
     let data = StereoData::open(std::slice::from_ref(&args.data))?;
     let bar = crate::progress::bar("focus");

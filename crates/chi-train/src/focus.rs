@@ -141,6 +141,11 @@ pub fn attention_focus(
         .as_ref()
         .map(|m| m.flatten_all()?.to_vec1())
         .transpose()?;
+    // ln of the number of valid keys: the entropy of uniform attention.
+    let keys = valid
+        .as_ref()
+        .map_or(((h / patch) * (w / patch)) as f32, |v| v.iter().sum());
+    let norm = keys.max(2.0).ln();
     let mut tokens: Vec<Vec<TokenFocus>> = Vec::new();
     let opts = ForwardOptions {
         key_valid: mask.as_ref(),
@@ -157,10 +162,6 @@ pub fn attention_focus(
         for (block, out) in intro.blocks.iter().zip(tokens.iter_mut()) {
             // (1, s, Q) -> mean over modes -> (Q,)
             let entropy: Vec<f32> = block.entropy.mean(1)?.flatten_all()?.to_vec1()?;
-            let keys = valid
-                .as_ref()
-                .map_or(entropy.len() as f32, |v| v.iter().sum());
-            let norm = keys.max(2.0).ln();
             for (q, (&e, &t)) in entropy.iter().zip(&texture).enumerate() {
                 if valid.as_ref().is_none_or(|v| v[q] > 0.5) {
                     out.push(TokenFocus {
