@@ -154,6 +154,28 @@ fn focus_names_a_missing_checkpoint_and_a_zero_frame_count() {
 }
 
 #[test]
+fn device_flag_names_an_unknown_device_and_a_cuda_device_this_build_lacks() {
+    let err = fails(&["eval", "--checkpoint", "c", "--data", "d", "--device", "tpu"]);
+    assert!(err.contains("unknown device `tpu`"), "{err}");
+    if cfg!(feature = "cuda") {
+        return;
+    }
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../experiments/demo-fisheye.toml");
+    for cmd in [
+        vec!["train", "--config", config, "--rerun", "off"],
+        vec!["infer", "--checkpoint", "c", "--data", "d", "--out", "o"],
+    ] {
+        let mut args = cmd.clone();
+        args.extend(["--device", "cuda:1"]);
+        let err = fails(&args);
+        assert!(
+            err.contains("cuda:1") && err.contains("--features cuda"),
+            "{cmd:?}: {err}"
+        );
+    }
+}
+
+#[test]
 fn bad_input_gives_a_clear_error_and_no_panic() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("o");

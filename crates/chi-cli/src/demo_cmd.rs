@@ -9,6 +9,7 @@ use chi_rerun::RerunTarget;
 use chi_scenegen::{SceneKind, SceneParams};
 use clap::Args;
 
+use crate::device_args::DeviceArgs;
 use crate::render_cmd::{self, CameraKind, PoseKind, RenderArgs, RigArgs, Size};
 use crate::{eval_cmd, train_cmd};
 
@@ -30,6 +31,8 @@ pub struct DemoArgs {
     /// Also render a small pinhole dataset of the shipped scene.
     #[arg(long)]
     with_pinhole: bool,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 fn render(
@@ -106,6 +109,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         config: Some(args.config.clone()),
         resume: resume.then(|| cfg.run_dir()),
         rerun: RerunTarget::Save(None),
+        device: args.device,
     })?;
     let checkpoint = cfg.run_dir().join("best");
     eval_cmd::run(eval_cmd::EvalArgs {
@@ -114,6 +118,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         cap: 80.0,
         out: None,
         batch: 1,
+        device: args.device,
     })?;
     println!(
         "datasets in {}; checkpoint {}; metrics in {}/eval-fisheye-test/eval.md; training curves in {}/recording.rrd (`rerun` opens it)",

@@ -7,6 +7,8 @@ use chi_train::data::StereoData;
 use chi_train::eval::{evaluate, EvalConfig};
 use clap::Args;
 
+use crate::device_args::DeviceArgs;
+
 /// Arguments of `chi eval`.
 #[derive(Args)]
 pub struct EvalArgs {
@@ -25,6 +27,8 @@ pub struct EvalArgs {
     /// Frames per forward pass.
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
+    #[command(flatten)]
+    pub device: DeviceArgs,
 }
 
 /// Runs `chi eval`: prints the markdown table and writes eval.json and eval.md atomically.
@@ -32,6 +36,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let cfg = EvalConfig {
         cap: args.cap,
         batch_size: args.batch,
+        device: args.device.open()?,
         ..EvalConfig::default()
     };
     let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &cfg.device)

@@ -9,6 +9,8 @@ use chi_train::data::StereoData;
 use chi_train::focus::{attention_focus, to_markdown, BlockFocus};
 use clap::Args;
 
+use crate::device_args::DeviceArgs;
+
 /// Arguments of `chi focus`.
 #[derive(Args)]
 pub struct FocusArgs {
@@ -28,12 +30,14 @@ pub struct FocusArgs {
     /// Write the summaries and every token's (texture, entropy) as JSON here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub device: DeviceArgs,
 }
 
 /// Runs `chi focus`: prints the markdown table, optionally writes the JSON atomically.
 pub fn run(args: FocusArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
-    let device = chi_train::infer::default_device();
+    let device = args.device.open()?;
     let loading = || format!("loading checkpoint {}", args.checkpoint.display());
     let model = match args.untrained {
         Some(seed) => {

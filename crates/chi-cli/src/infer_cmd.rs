@@ -4,8 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use chi_train::data::StereoData;
-use chi_train::infer::{default_device, infer_dataset, infer_pair, ColorRange};
+use chi_train::infer::{infer_dataset, infer_pair, ColorRange};
 use clap::Args;
+
+use crate::device_args::DeviceArgs;
 
 /// Arguments of `chi infer`.
 #[derive(Args)]
@@ -32,11 +34,13 @@ pub struct InferArgs {
     /// Depth (metres) drawn in the colormap's dark end in the PNG.
     #[arg(long, default_value_t = 80.0)]
     far: f32,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 /// Runs `chi infer`.
 pub fn run(args: InferArgs) -> anyhow::Result<()> {
-    let device = default_device();
+    let device = args.device.open()?;
     let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &device)
         .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let range = ColorRange {

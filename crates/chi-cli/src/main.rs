@@ -3,6 +3,7 @@
 mod bench_cmd;
 mod dataset_cmd;
 mod demo_cmd;
+mod device_args;
 mod eval_cmd;
 mod focus_cmd;
 mod infer_cmd;

@@ -7,6 +7,7 @@ use chi_rerun::RerunTarget;
 use chi_train::config::TrainConfig;
 use clap::Args;
 
+use crate::device_args::DeviceArgs;
 use crate::progress;
 use crate::train_log::RerunTrainLog;
 
@@ -23,6 +24,8 @@ pub struct TrainArgs {
     /// Where the recording goes: off, save[=PATH] (default RUN/recording.rrd), connect[=URL] or spawn.
     #[arg(long, default_value = "save")]
     pub rerun: RerunTarget,
+    #[command(flatten)]
+    pub device: DeviceArgs,
 }
 
 /// Runs `chi train`, printing where the run and its checkpoints are.
@@ -33,6 +36,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         (None, None) => bail!("give --config FILE (or --resume RUN_DIR)"),
     };
     let cfg = TrainConfig::load(&path)?;
+    let device = args.device.open()?;
     // Keep freed tensor buffers in the process (measured 0.84x step time, docs/performance.md).
     chi_model::runtime::tune_allocator();
     if let Some(run) = &args.resume {
@@ -59,7 +63,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         .context("opening the Rerun recording")?;
     let mut observer = RerunTrainLog::new(recording.stream.clone());
     let bar = progress::bar("train");
-    let report = chi_train::train::train(&cfg, args.resume.is_some(), &bar, &mut observer)?;
+    let report = chi_train::train::train(&cfg, args.resume.is_some(), &device, &bar, &mut observer)?;
     bar.finish_and_clear();
     let saved = recording.finish()?;
     println!(

@@ -44,4 +44,7 @@ pub struct ViewData {
     pub disparity: Option<Vec<f32>>,
     /// 255 where the pixel is inside the FOV and its ray hit geometry, else 0.
     pub mask: Vec<u8>,
+    /// 255 where the pixel-centre ray hit a foreground object, else 0; only for scenes that
+    /// mark foreground (file `foreground.png`).
+    pub foreground: Option<Vec<u8>>,
 }

@@ -31,6 +31,10 @@ pub struct SceneInfo {
     pub sha256: String,
     /// Triangles after loading (degenerate ones dropped).
     pub triangles: usize,
+    /// Triangles of nodes marked foreground (glTF node extras `chi.foreground`); when
+    /// non-zero every view has `foreground.png`. Absent in older manifests: 0.
+    #[serde(default)]
+    pub foreground_triangles: usize,
 }
 
 /// How the images were rendered.
@@ -124,6 +128,7 @@ fn conventions() -> BTreeMap<String, String> {
         ("invalid", "pixels outside the mask hold 0 in every depth file"),
         ("rgb", "rgb.png: 8-bit sRGB, mean of spp stratified samples per pixel; samples outside the fisheye circle are black"),
         ("exr", "single float32 channel named Y, lossless compression"),
+        ("foreground", "foreground.png (only when the scene marks foreground nodes with glTF extras chi.foreground): 255 where the pixel-centre ray hit a foreground triangle, else 0; the fg/bg split of KITTI's D1"),
         ("fisheye", "equidistant: pixel radius r = f * theta from the principal point; kannala_brandt: r = f * theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), as cv2.fisheye"),
     ]
     .into_iter()
@@ -138,6 +143,9 @@ impl Manifest {
         let mut view_files = vec!["rgb.png", "range.exr", "mask.png"];
         if pinhole {
             view_files.extend(["depth.exr", "disparity.exr"]);
+        }
+        if scene.foreground_triangles > 0 {
+            view_files.push("foreground.png");
         }
         let frames = poses
             .iter()

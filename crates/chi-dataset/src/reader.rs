@@ -112,13 +112,17 @@ impl Dataset {
             check(&p, (w, h))?;
             Ok(v)
         };
-        let pinhole = self.manifest.view_files.iter().any(|f| f == "depth.exr");
         let rgb_path = file("rgb.png")?;
         let (rgb, w, h) = images::read_png_rgb(&rgb_path)?;
         check(&rgb_path, (w, h))?;
-        let mask_path = file("mask.png")?;
-        let (mask, w, h) = images::read_png_gray(&mask_path)?;
-        check(&mask_path, (w, h))?;
+        let gray = |name: &str| -> Result<Vec<u8>, DatasetError> {
+            let p = file(name)?;
+            let (v, w, h) = images::read_png_gray(&p)?;
+            check(&p, (w, h))?;
+            Ok(v)
+        };
+        let listed = |name: &str| self.manifest.view_files.iter().any(|f| f == name);
+        let pinhole = listed("depth.exr");
         Ok(ViewData {
             width: cam.width,
             height: cam.height,
@@ -134,7 +138,12 @@ impl Dataset {
             } else {
                 None
             },
-            mask,
+            mask: gray("mask.png")?,
+            foreground: if listed("foreground.png") {
+                Some(gray("foreground.png")?)
+            } else {
+                None
+            },
         })
     }
 }

@@ -153,6 +153,9 @@ fn write_view(dir: &Path, v: &ViewData) -> Result<(), DatasetError> {
     if let Some(depth) = &v.depth {
         images::write_exr(&dir.join("depth.exr"), depth, w, h)?;
     }
+    if let Some(foreground) = &v.foreground {
+        images::write_png_gray(&dir.join("foreground.png"), foreground, w, h)?;
+    }
     if let Some(disparity) = &v.disparity {
         images::write_exr(&dir.join("disparity.exr"), disparity, w, h)?;
     }

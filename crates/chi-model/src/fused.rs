@@ -6,7 +6,8 @@
 //! allocations forward and about twice as many backward (broadcasts, their reductions);
 //! here each is one pass forward and one (two for layer norm) backward. The backward
 //! kernels are themselves forward-only custom ops, so second derivatives are not available.
-//! f32 and f64 on the CPU; other dtypes or devices are an error naming the op.
+//! f32 and f64 on the CPU; other dtypes are an error naming the op. On other devices (CUDA)
+//! each function runs its [`crate::composed`] counterpart instead.
 
 use std::ops::{Add, AddAssign, Div, Mul, Sub};
 
@@ -221,6 +222,9 @@ impl CustomOp2 for SoftmaxBwd {
 
 /// Softmax over the last dimension (numerically stable), one pass forward and backward.
 pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+    if !x.device().is_cpu() {
+        return crate::composed::softmax(x);
+    }
     x.contiguous()?.apply_op1(Softmax)
 }
 
@@ -388,6 +392,9 @@ impl CustomOp2 for LayerNormBwdParams {
 /// Layer norm over the last dimension with `weight` and `bias` `(D,)`: one pass forward,
 /// two backward (input gradient; weight and bias gradients).
 pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    if !x.device().is_cpu() {
+        return crate::composed::layer_norm(x, weight, bias, eps);
+    }
     x.contiguous()?.apply_op3(
         &weight.contiguous()?,
         &bias.contiguous()?,
@@ -463,6 +470,9 @@ impl CustomOp2 for GeluBwd {
 
 /// Exact (erf) GELU `x Phi(x)`, one pass forward and backward.
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
+    if !x.device().is_cpu() {
+        return crate::composed::gelu(x);
+    }
     x.contiguous()?.apply_op1(Gelu)
 }
 
@@ -556,6 +566,9 @@ impl CustomOp3 for Attention {
 /// training graph holds `O(N d)` per layer instead of `O(N^2)`; use the composed form where
 /// the attention itself is needed (introspection).
 pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64) -> Result<Tensor> {
+    if !q.device().is_cpu() {
+        return crate::composed::attention(q, k, v, scale);
+    }
     q.contiguous()?
         .apply_op3(&k.contiguous()?, &v.contiguous()?, Attention { scale })
 }

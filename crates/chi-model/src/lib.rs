@@ -16,7 +16,9 @@
 //! [`model`] (`ChiTransformer`, `ChiOutput`, parameter groups); [`introspect`];
 //! [`regularizers`]; [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
 //! [`conv`] (differentiable layer norm, softmax, bilinear resizing, im2col convolution);
-//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU); [`runtime`]
+//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU, attention) and
+//! [`composed`] (the same from candle's basic ops, for other devices); [`device`]
+//! (`--device auto|cpu|cuda:N`); [`runtime`]
 //! (allocator settings for CPU training).
 //!
 //! # Paper versus official code
@@ -61,10 +63,12 @@
 
 pub mod attention;
 pub mod checkpoint;
+pub mod composed;
 pub mod config;
 pub mod conv;
 pub mod dcr_block;
 pub mod decoder;
+pub mod device;
 pub mod embed;
 pub mod error;
 pub mod fused;

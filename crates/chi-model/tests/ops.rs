@@ -3,7 +3,7 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use chi_model::conv::conv2d;
-use chi_model::fused;
+use chi_model::{composed, fused};
 use chi_model::ops::{
     layer_norm, max_pool3x3_s2, resize_bilinear, softmax, standardize_weight, upsample2x,
 };
@@ -263,31 +263,6 @@ fn gelu_gradients_match_finite_differences() {
     check_grad(&[4, 7], fused::gelu);
 }
 
-/// The composed versions the fused kernels replace (candle's basic ops).
-mod composed {
-    use candle_core::{Result, Tensor, D};
-
-    pub fn softmax(x: &Tensor) -> Result<Tensor> {
-        let max = x.max_keepdim(D::Minus1)?.detach();
-        let e = x.broadcast_sub(&max)?.exp()?;
-        e.broadcast_div(&e.sum_keepdim(D::Minus1)?)
-    }
-
-    pub fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Result<Tensor> {
-        let mean = x.mean_keepdim(D::Minus1)?;
-        let centred = x.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        centred
-            .broadcast_div(&(var + eps)?.sqrt()?)?
-            .broadcast_mul(w)?
-            .broadcast_add(b)
-    }
-
-    pub fn gelu(x: &Tensor) -> Result<Tensor> {
-        x.gelu_erf()
-    }
-}
-
 fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
     let a: Vec<f32> = a.flatten_all().unwrap().to_vec1().unwrap();
     let b: Vec<f32> = b.flatten_all().unwrap().to_vec1().unwrap();
@@ -403,10 +378,7 @@ fn fused_attention_matches_the_composed_ops_in_value_and_gradient() {
     let as3 = |x: &Tensor| x.transpose(1, 2).unwrap().reshape((6, 65, 24)).unwrap();
     check_against_composed(
         |x, p| fused::attention(&p[0], &p[1], &as3(x), scale),
-        |x, p| {
-            let att = composed::softmax(&(p[0].matmul(&p[1].t()?)? * scale)?)?;
-            att.matmul(&as3(x))
-        },
+        |x, p| composed::attention(&p[0], &p[1], &as3(x), scale),
         &[q, k],
         1.0,
         1e-4,

@@ -100,8 +100,9 @@ pub struct JobReport {
     pub total: usize,
 }
 
-/// Converts a rendered view into dataset files: pinhole views get z-depth and disparity.
-pub fn view_data(image: ViewImage, rig: &StereoRig) -> ViewData {
+/// Converts a rendered view into dataset files: pinhole views get z-depth and disparity, and
+/// with `foreground` (the scene marks foreground) the view keeps its foreground mask.
+pub fn view_data(image: ViewImage, rig: &StereoRig, foreground: bool) -> ViewData {
     let pinhole = rig.camera.projection == Projection::Pinhole;
     let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
     let disparity = pinhole.then(|| {
@@ -119,6 +120,7 @@ pub fn view_data(image: ViewImage, rig: &StereoRig) -> ViewData {
         depth: pinhole.then_some(image.z_depth),
         disparity,
         mask: image.mask,
+        foreground: foreground.then_some(image.foreground),
     }
 }
 
@@ -142,7 +144,7 @@ pub fn render_frame(
                 sampling,
                 (2 * index + k) as u64,
             );
-            (view, view_data(image, rig))
+            (view, view_data(image, rig, shader.scene.has_foreground()))
         })
         .collect()
 }
@@ -157,6 +159,7 @@ fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> 
         path: job.scene.display().to_string(),
         sha256,
         triangles: scene.triangles.len(),
+        foreground_triangles: scene.triangles.iter().filter(|t| t.foreground).count(),
     })
 }
 

@@ -30,6 +30,9 @@ pub struct ViewImage {
     pub z_depth: Vec<f32>,
     /// 255 where the pixel-centre ray is inside the FOV and hit geometry, else 0.
     pub mask: Vec<u8>,
+    /// 255 where the pixel-centre ray hit a foreground triangle
+    /// ([`chi_scene::Triangle::foreground`]), else 0.
+    pub foreground: Vec<u8>,
 }
 
 /// sRGB encoding of a linear value in [0, 1] to 8 bits.
@@ -88,7 +91,8 @@ pub fn render_view(
         .into_par_iter()
         .map(|j| {
             let mut rgb = Vec::with_capacity(3 * w);
-            let (mut range, mut z, mut mask) = (vec![0f32; w], vec![0f32; w], vec![0u8; w]);
+            let (mut range, mut z) = (vec![0f32; w], vec![0f32; w]);
+            let (mut mask, mut foreground) = (vec![0u8; w], vec![0u8; w]);
             for i in 0..w {
                 let centre = DVec2::new(i as f64, j as f64);
                 if let Some(d) = camera.unproject(centre) {
@@ -97,6 +101,9 @@ pub fn render_view(
                         range[i] = hit.t as f32;
                         z[i] = (hit.t * d.z) as f32;
                         mask[i] = 255;
+                        if shader.scene.triangles[hit.triangle as usize].foreground {
+                            foreground[i] = 255;
+                        }
                     }
                 }
                 let key = mix(sampling.seed ^ mix(stream ^ mix((j * w + i) as u64)));
@@ -121,7 +128,7 @@ pub fn render_view(
                 let c = sum / sampling.spp.max(1) as f32;
                 rgb.extend([c.x, c.y, c.z].map(linear_to_srgb8));
             }
-            (rgb, range, z, mask)
+            (rgb, range, z, mask, foreground)
         })
         .collect();
     let mut image = ViewImage {
@@ -131,12 +138,14 @@ pub fn render_view(
         range: Vec::new(),
         z_depth: Vec::new(),
         mask: Vec::new(),
+        foreground: Vec::new(),
     };
-    for (rgb, range, z, mask) in rows {
+    for (rgb, range, z, mask, foreground) in rows {
         image.rgb.extend(rgb);
         image.range.extend(range);
         image.z_depth.extend(z);
         image.mask.extend(mask);
+        image.foreground.extend(foreground);
     }
     image
 }

@@ -33,6 +33,7 @@ fn plane_gives_exact_z_depth_and_range_d_over_cos() {
     };
     let views = render_frame(&shader, &rig, pose, NO_JITTER, 0);
     let left = &views[0].1;
+    assert!(left.foreground.is_none(), "no foreground marks, no mask");
     let (depth, disparity) = (
         left.depth.as_ref().unwrap(),
         left.disparity.as_ref().unwrap(),
@@ -52,6 +53,64 @@ fn plane_gives_exact_z_depth_and_range_d_over_cos() {
             assert!((disparity[k] as f64 - cam.intrinsics.fx * 0.25 / d).abs() < 1e-5);
         }
     }
+}
+
+/// Whether the ray `origin + t dir` (t > 0) meets the box `[min, max]` (slab test).
+fn ray_meets_box(origin: DVec3, dir: DVec3, min: DVec3, max: DVec3) -> bool {
+    let (a, b) = ((min - origin) / dir, (max - origin) / dir);
+    let near = a.min(b).max_element();
+    let far = a.max(b).min_element();
+    near <= far && far > 0.0
+}
+
+#[test]
+fn foreground_mask_is_exactly_the_pixels_whose_ray_meets_the_marked_box() {
+    let (min, max) = (DVec3::new(-0.9, -0.5, -3.0), DVec3::new(0.7, 0.7, -2.0));
+    let mut b = common::Builder::default();
+    b.quad(
+        Vec3::new(-50.0, -50.0, -4.0),
+        Vec3::new(100.0, 0.0, 0.0),
+        Vec3::new(0.0, 100.0, 0.0),
+    );
+    b.foreground(true).cuboid(min.as_vec3(), max.as_vec3());
+    let scene = b.plain();
+    assert!(scene.has_foreground());
+    let tracer = Tracer::new(&scene);
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
+    let cam = Camera::pinhole_hfov(64, 48, 90.0).unwrap();
+    let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
+    let rig = StereoRig {
+        camera: cam,
+        baseline: 0.25,
+    };
+    let views = render_frame(&shader, &rig, pose, NO_JITTER, 0);
+    let (mut checked, mut fg) = (0, 0);
+    for (view, data) in &views {
+        let to_world = rig.view_to_world(pose, *view);
+        let origin = to_world.transform_point3(DVec3::ZERO);
+        let mask = data.foreground.as_ref().expect("the scene marks foreground");
+        for j in 0..48 {
+            for i in 0..64 {
+                let d = cam.unproject(DVec2::new(i as f64, j as f64)).unwrap();
+                let dir = to_world.transform_vector3(d);
+                // Rays within 1 mm of an edge could go either way: skip them.
+                let (inner, outer) = (DVec3::splat(1e-3), DVec3::splat(-1e-3));
+                let sure_in = ray_meets_box(origin, dir, min + inner, max - inner);
+                let sure_out = !ray_meets_box(origin, dir, min + outer, max - outer);
+                let got = mask[j * 64 + i];
+                if sure_in || sure_out {
+                    assert_eq!(got, if sure_in { 255 } else { 0 }, "{view:?} ({i},{j})");
+                    checked += 1;
+                    fg += usize::from(sure_in);
+                }
+            }
+        }
+    }
+    assert!(checked > 2 * 64 * 48 * 9 / 10 && fg > 500, "{checked} {fg}");
 }
 
 #[test]

@@ -33,13 +33,17 @@ pub struct Vertex {
     pub color: Vec4,
 }
 
-/// A triangle of the mesh: three vertex indices and a material index.
+/// A triangle of the mesh: three vertex indices, a material index and its foreground flag.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Triangle {
     /// Indices into [`Scene::vertices`].
     pub indices: [u32; 3],
     /// Index into [`Scene::materials`].
     pub material: u32,
+    /// Whether its node, or an ancestor, is marked foreground (node extras
+    /// `{"chi": {"foreground": true}}`; a descendant can say `false`). Foreground pixels are
+    /// the KITTI-style "fg" of the D1 metric.
+    pub foreground: bool,
 }
 
 /// A perspective camera node, usable as a rig pose.
@@ -172,6 +176,11 @@ impl Scene {
             free_space: None,
             stats: LoadStats::default(),
         }
+    }
+
+    /// Whether any triangle is marked foreground (then renders write a foreground mask).
+    pub fn has_foreground(&self) -> bool {
+        self.triangles.iter().any(|t| t.foreground)
     }
 
     /// Bounds of all vertices used by triangles (`None` for an empty scene).

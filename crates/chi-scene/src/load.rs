@@ -55,7 +55,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         ancestors: Vec::new(),
     };
     for node in gltf_scene.nodes() {
-        walker.visit(&node, DMat4::IDENTITY)?;
+        walker.visit(&node, DMat4::IDENTITY, false)?;
     }
     let Walker {
         mesh,
@@ -149,7 +149,14 @@ fn free_space(scene: &gltf::Scene) -> Option<Bounds> {
     })
 }
 
-/// Depth-first walk over the node hierarchy, accumulating world transforms.
+/// A node's own foreground mark, `extras.chi.foreground`, when it has one.
+fn foreground_mark(node: &gltf::Node) -> Option<bool> {
+    let extras: serde_json::Value = serde_json::from_str(node.extras().as_ref()?.get()).ok()?;
+    extras.get("chi")?.get("foreground")?.as_bool()
+}
+
+/// Depth-first walk over the node hierarchy, accumulating world transforms and the
+/// inherited foreground mark.
 struct Walker<'a> {
     path: &'a Path,
     buffers: &'a [gltf::buffer::Data],
@@ -161,7 +168,12 @@ struct Walker<'a> {
 }
 
 impl Walker<'_> {
-    fn visit(&mut self, node: &gltf::Node, parent: DMat4) -> Result<(), SceneError> {
+    fn visit(
+        &mut self,
+        node: &gltf::Node,
+        parent: DMat4,
+        parent_foreground: bool,
+    ) -> Result<(), SceneError> {
         if self.ancestors.contains(&node.index()) {
             return Err(SceneError::NodeCycle {
                 path: self.path.into(),
@@ -170,6 +182,7 @@ impl Walker<'_> {
         }
         let local = local_transform(&node.transform());
         let world = parent * local;
+        let foreground = foreground_mark(node).unwrap_or(parent_foreground);
         if let Some(mesh) = node.mesh() {
             let weights = node.weights().or(mesh.weights());
             for primitive in mesh.primitives() {
@@ -183,6 +196,7 @@ impl Walker<'_> {
                     world,
                     weights,
                     material,
+                    foreground,
                 };
                 self.mesh.add(&ctx, &primitive, self.buffers)?;
             }
@@ -195,7 +209,7 @@ impl Walker<'_> {
         }
         self.ancestors.push(node.index());
         for child in node.children() {
-            self.visit(&child, world)?;
+            self.visit(&child, world, foreground)?;
         }
         self.ancestors.pop();
         Ok(())

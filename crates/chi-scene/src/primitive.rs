@@ -20,6 +20,7 @@ pub(crate) struct PrimitiveContext<'a> {
     pub world: DMat4,
     pub weights: Option<&'a [f32]>,
     pub material: u32,
+    pub foreground: bool,
 }
 
 impl PrimitiveContext<'_> {
@@ -182,6 +183,7 @@ impl MeshBuilder {
             self.triangles.push(Triangle {
                 indices,
                 material: ctx.material,
+                foreground: ctx.foreground,
             });
         }
         Ok(())

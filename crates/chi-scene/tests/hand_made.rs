@@ -123,3 +123,36 @@ fn a_node_cycle_is_an_error_not_a_stack_overflow() {
         "{err}"
     );
 }
+
+#[test]
+fn foreground_marks_are_inherited_and_can_be_overridden() {
+    let dir = tempfile::tempdir().unwrap();
+    // Node 0 (marked) holds the mesh and children 1 (unmarked: inherits) and 2 (says false);
+    // node 2's child 3 inherits false.
+    let nodes = json!([
+        {"mesh": 0, "children": [1, 2], "extras": {"chi": {"foreground": true}}},
+        {"mesh": 0, "translation": [5.0, 0.0, 0.0]},
+        {"mesh": 0, "translation": [10.0, 0.0, 0.0], "children": [3], "extras": {"chi": {"foreground": false}}},
+        {"mesh": 0, "translation": [0.0, 5.0, 0.0]}
+    ]);
+    let scene = load(write(dir.path(), &TRIANGLE, None, nodes)).unwrap();
+    let flags: Vec<(f32, f32, bool)> = (0..scene.triangles.len())
+        .map(|i| {
+            let p = scene.triangle_positions(i)[0];
+            (p.x, p.y, scene.triangles[i].foreground)
+        })
+        .collect();
+    assert_eq!(
+        flags,
+        [
+            (0.0, 0.0, true),
+            (5.0, 0.0, true),
+            (10.0, 0.0, false),
+            (10.0, 5.0, false)
+        ]
+    );
+    assert!(scene.has_foreground());
+    // A file without marks has no foreground.
+    let plain = load(write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]))).unwrap();
+    assert!(!plain.has_foreground());
+}

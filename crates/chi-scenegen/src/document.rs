@@ -127,6 +127,19 @@ struct Node {
     rotation: Option<[f32; 4]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     extensions: Option<NodeExtensions>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    extras: Option<NodeExtras>,
+}
+
+/// `{"chi": {"foreground": true}}`: the node is a foreground object (chi_scene reads it).
+#[derive(Serialize)]
+struct NodeExtras {
+    chi: ForegroundMark,
+}
+
+#[derive(Serialize)]
+struct ForegroundMark {
+    foreground: bool,
 }
 
 #[derive(Serialize)]
@@ -364,6 +377,9 @@ pub(crate) fn build(
         nodes.push(Node {
             name: name.clone(),
             mesh: Some(gltf_meshes.len()),
+            extras: draft.materials[material].foreground.then_some(NodeExtras {
+                chi: ForegroundMark { foreground: true },
+            }),
             ..Node::default()
         });
         gltf_meshes.push(Mesh {

@@ -15,6 +15,8 @@ pub(crate) struct Material {
     pub texture: TextureSpec,
     /// The baseColorFactor multiplied into the texture (linear RGB).
     pub tint: Vec3,
+    /// Whether its node is marked foreground (objects, as opposed to the scene's layout).
+    pub foreground: bool,
 }
 
 /// A camera position and the point it looks at.
@@ -62,8 +64,24 @@ impl SceneDraft {
         }
     }
 
-    /// Adds a material with a random texture of `pattern` and returns its index.
+    /// Adds a background (layout: walls, ground, facades) material with a random texture of
+    /// `pattern` and returns its index.
     pub fn material(&mut self, name: &str, pattern: Pattern, rng: &mut impl Rng) -> usize {
+        self.add_material(name, pattern, false, rng)
+    }
+
+    /// Adds a foreground (object: furniture, cars, clutter) material, as [`Self::material`].
+    pub fn object_material(&mut self, name: &str, pattern: Pattern, rng: &mut impl Rng) -> usize {
+        self.add_material(name, pattern, true, rng)
+    }
+
+    fn add_material(
+        &mut self,
+        name: &str,
+        pattern: Pattern,
+        foreground: bool,
+        rng: &mut impl Rng,
+    ) -> usize {
         let texture = TextureSpec::random(pattern, rng);
         let tint = Vec3::new(
             rng.gen_range(0.85..1.0),
@@ -74,6 +92,7 @@ impl SceneDraft {
             name: format!("{name}-{}", self.materials.len()),
             texture,
             tint,
+            foreground,
         });
         self.materials.len() - 1
     }

@@ -64,7 +64,7 @@ pub(crate) fn layout(rng: &mut impl Rng) -> SceneDraft {
                 Pattern::Planks,
                 Pattern::Bricks,
             ][rng.gen_range(0..4)];
-            draft.material("furniture", pattern, rng)
+            draft.object_material("furniture", pattern, rng)
         })
         .collect();
     let mut occupied: Vec<Aabb> = Vec::new();

@@ -51,6 +51,8 @@ struct Palette {
     windows: usize,
     metal: usize,
     cars: usize,
+    car_windows: usize,
+    wheels: usize,
 }
 
 /// Generates a street 40-80 m long with a 7-11 m road.
@@ -85,7 +87,9 @@ pub(crate) fn layout(rng: &mut impl Rng) -> SceneDraft {
         .to_vec(),
         windows: draft.material("window", Pattern::Noise, rng),
         metal: draft.material("metal", Pattern::Noise, rng),
-        cars: draft.material("car", Pattern::Noise, rng),
+        cars: draft.object_material("car", Pattern::Noise, rng),
+        car_windows: draft.object_material("car-window", Pattern::Noise, rng),
+        wheels: draft.object_material("wheel", Pattern::Noise, rng),
     };
     let ground = street.length + 60.0;
     draft.add(Placed::at(
@@ -253,7 +257,7 @@ fn add_lamps(
     }
 }
 
-/// Cars parked along the kerb on `side`: body, cabin and four wheels.
+/// Cars parked along the kerb on `side`: body, cabin and four wheels (all foreground).
 fn add_cars(
     draft: &mut SceneDraft,
     rng: &mut impl Rng,
@@ -292,7 +296,7 @@ fn car(length: f32, palette: &Palette) -> Vec<Placed> {
         Placed::at(
             Shape::Cuboid { size: cabin },
             Vec3::new(-0.1 * length, 0.2 + body.y + cabin.y * 0.5, 0.0),
-            palette.windows,
+            palette.car_windows,
             SMALL_REPEAT,
         ),
     ];
@@ -308,7 +312,7 @@ fn car(length: f32, palette: &Palette) -> Vec<Placed> {
             sz * (CAR_WIDTH * 0.5 - 0.1),
         );
         parts
-            .push(Placed::at(wheel, Vec3::ZERO, palette.metal, SMALL_REPEAT).transformed(axle, at));
+            .push(Placed::at(wheel, Vec3::ZERO, palette.wheels, SMALL_REPEAT).transformed(axle, at));
     }
     parts
 }

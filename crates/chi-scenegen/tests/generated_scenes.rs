@@ -256,3 +256,30 @@ fn kind_names_round_trip() {
     let err = "forest".parse::<SceneKind>().unwrap_err();
     assert!(err.to_string().contains("forest"));
 }
+
+#[test]
+fn objects_are_marked_foreground_and_layout_is_not() {
+    let objects = ["furniture", "object", "car", "car-window", "wheel"];
+    for kind in SceneKind::ALL {
+        let bytes = generate(&SceneParams::new(kind, 3)).unwrap();
+        let (doc, _, _) = gltf::import_slice(&bytes).unwrap();
+        let (mut fg, mut bg) = (0, 0);
+        for node in doc.nodes().filter(|n| n.mesh().is_some()) {
+            let name = node.name().unwrap();
+            // Material names are "<kind>-<index>".
+            let base = name.rsplit_once('-').map_or(name, |(b, _)| b);
+            let mark = node.extras().as_ref().map(|raw| {
+                let v: serde_json::Value = serde_json::from_str(raw.get()).unwrap();
+                v["chi"]["foreground"].clone()
+            });
+            if objects.contains(&base) {
+                assert_eq!(mark, Some(serde_json::json!(true)), "{kind}: {name}");
+                fg += 1;
+            } else {
+                assert_eq!(mark, None, "{kind}: {name}");
+                bg += 1;
+            }
+        }
+        assert!(fg > 0 && bg > 0, "{kind}: {fg} foreground, {bg} background nodes");
+    }
+}

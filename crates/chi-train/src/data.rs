@@ -151,6 +151,9 @@ pub struct Batch {
     pub gt_depth: Tensor,
     /// Ground-truth validity `(B, 1, H, W)`, f32 in {0, 1} (mask.png and depth > 0).
     pub gt_valid: Tensor,
+    /// Foreground of the master view `(B, 1, H, W)`, f32 in {0, 1} (foreground.png), when
+    /// every pair of the batch has one.
+    pub gt_foreground: Option<Tensor>,
     /// The rig after crop and flip, shared by the batch.
     pub rig: StereoRig,
     /// (dataset folder, frame id) of each pair.
@@ -343,6 +346,7 @@ struct Sample {
     reference: Vec<f32>,
     gt: Vec<f32>,
     valid: Vec<f32>,
+    foreground: Option<Vec<f32>>,
 }
 
 /// Planar f32 `[0, 1]` copy of an interleaved 8-bit RGB image (CHW order).
@@ -562,6 +566,10 @@ impl StereoData {
                 |z| z,
             ),
             valid: window.extract(&ok, 1, full_width, |ok| if ok { 1.0 } else { 0.0 }),
+            foreground: master
+                .foreground
+                .as_ref()
+                .map(|fg| window.extract(fg, 1, full_width, |v| if v > 127 { 1.0 } else { 0.0 })),
         };
         if let Some(j) = jitter {
             j.apply([&mut sample.master, &mut sample.reference]);
@@ -607,6 +615,11 @@ impl StereoData {
             reference: stack(|s| &s.reference, 3)?,
             gt_depth: stack(|s| &s.gt, 1)?,
             gt_valid: stack(|s| &s.valid, 1)?,
+            gt_foreground: if samples.iter().all(|s| s.foreground.is_some()) {
+                Some(stack(|s| s.foreground.as_ref().expect("checked"), 1)?)
+            } else {
+                None
+            },
             rig: window.rig(&self.rig),
             frames,
         })

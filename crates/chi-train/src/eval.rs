@@ -34,7 +34,7 @@ pub struct EvalConfig {
     pub batch_size: usize,
     /// Abs-rel error drawn red in the error-map PNGs (default 0.5).
     pub error_map_max: f32,
-    /// Where the model runs (default: [`crate::infer::default_device`]).
+    /// Where the model runs (default: the CPU).
     pub device: Device,
 }
 
@@ -44,7 +44,7 @@ impl Default for EvalConfig {
             cap: 80.0,
             batch_size: 1,
             error_map_max: 0.5,
-            device: crate::infer::default_device(),
+            device: Device::Cpu,
         }
     }
 }
@@ -132,7 +132,7 @@ impl EvalReport {
         }
         if let Some(d) = &self.d1 {
             md += &format!(
-                "\nD1-all {} (bg {}, fg {}; no foreground mask gives n/a)\n",
+                "\nD1-all {} (bg {}, fg {}; n/a: no foreground.png in the dataset)\n",
                 percent(Some(d.all)),
                 percent(d.bg),
                 percent(d.fg)
@@ -241,15 +241,26 @@ pub fn evaluate(
             .iter()
             .map(|&v| v > 0.5)
             .collect();
+        let foreground: Option<Vec<bool>> = match &batch.gt_foreground {
+            Some(fg) => Some(
+                fg.flatten_all()?
+                    .to_vec1::<f32>()?
+                    .iter()
+                    .map(|&v| v > 0.5)
+                    .collect(),
+            ),
+            None => None,
+        };
         for (b, frame) in batch.frames.iter().enumerate() {
             let s = b * hw..(b + 1) * hw;
+            let fg = foreground.as_ref().map(|m| &m[s.clone()]);
             let (pred, gt, valid) = (&pred[s.clone()], &gt[s.clone()], &valid[s]);
             per_frame.push(FrameEval {
                 dataset: frame.0.clone(),
                 frame: frame.1.clone(),
                 raw: depth_metrics(pred, gt, valid, cfg.cap, false),
                 median_scaled: depth_metrics(pred, gt, valid, cfg.cap, true),
-                d1: pinhole.then(|| d1(&disparity(pred), &disparity(gt), valid, None)),
+                d1: pinhole.then(|| d1(&disparity(pred), &disparity(gt), valid, fg)),
             });
             if let Some(out) = out_dir {
                 write_error_map(out, frame, pred, gt, valid, cfg, size)?;

@@ -71,11 +71,6 @@ pub enum InferError {
     Tensor(#[from] candle_core::Error),
 }
 
-/// The first CUDA GPU when candle was built with CUDA, else the CPU.
-pub fn default_device() -> Device {
-    Device::cuda_if_available(0).unwrap_or(Device::Cpu)
-}
-
 /// Fails naming `path` when `width` or `height` is not a positive multiple of `multiple`.
 pub fn check_size(
     path: &Path,

@@ -268,6 +268,7 @@ fn publish(
 fn validate(
     model: &ChiTransformer,
     val: &StereoData,
+    device: &Device,
     frames: usize,
     cap: f32,
     observer: &mut dyn TrainObserver,
@@ -276,7 +277,7 @@ fn validate(
     let count = frames.min(val.len());
     let mut sum = 0.0;
     for start in 0..count {
-        let batch = val.eval_batch(start, 1, &Device::Cpu)?;
+        let batch = val.eval_batch(start, 1, device)?;
         let key_valid = key_mask(&batch, model)?;
         let out = model.forward_with(
             &batch.master,
@@ -309,10 +310,11 @@ fn validate(
 pub fn train(
     cfg: &TrainConfig,
     resume: bool,
+    device: &Device,
     progress: &ProgressBar,
     observer: &mut dyn TrainObserver,
 ) -> Result<TrainReport, TrainError> {
-    let device = Device::Cpu;
+    let device = device.clone();
     let run = cfg.run_dir();
     std::fs::create_dir_all(&run).map_err(|e| run_err(&run, e))?;
     crate::data::check_split(&cfg.data)?;
@@ -405,6 +407,7 @@ pub fn train(
             let abs_rel = validate(
                 &model,
                 val_data.as_ref().expect("checked"),
+                &device,
                 cfg.run.val_frames,
                 80.0,
                 observer,

@@ -229,6 +229,11 @@ fn eval_batches_are_the_dataset_files_in_order() {
         assert_eq!(gt[k], if expect_valid { z[k] } else { 0.0 });
     }
     assert!(valid[n..].iter().filter(|&&v| v == 1.0).count() > n / 2);
+    // The foreground mask is foreground.png (room scenes mark their furniture).
+    let fg = values(batch.gt_foreground.as_ref().expect("foreground.png"));
+    let file = left.foreground.as_ref().unwrap();
+    assert!(fg[n..].iter().zip(file).all(|(&b, &f)| (b == 1.0) == (f == 255)));
+    assert!(file.iter().any(|&f| f == 255) && file.iter().any(|&f| f == 0));
     assert!(data
         .eval_batch(3, 2, &Device::Cpu)
         .unwrap_err()
@@ -302,6 +307,19 @@ fn flipped_batches_swap_the_views_and_stay_geometrically_consistent() {
             );
             let (_, _, flipped) = locate(&m, 128, 64, &left, &right);
             flips[usize::from(flipped)] += 1;
+            // The master's foreground mask follows the master image: the mirrored right view's.
+            let fg = values(batch.gt_foreground.as_ref().expect("foreground.png"));
+            let source = if flipped { &right } else { &left };
+            let file = source.foreground.as_ref().unwrap();
+            for j in 0..64 {
+                for i in 0..128 {
+                    let si = if flipped { 127 - i } else { i };
+                    assert_eq!(
+                        fg[b * 128 * 64 + j * 128 + i] == 1.0,
+                        file[j * 128 + si] == 255
+                    );
+                }
+            }
             let (good, n) = warp_error(&m, &rf, &gt, &batch.rig);
             assert!(n > 3000, "{n} pixels compared");
             assert!(

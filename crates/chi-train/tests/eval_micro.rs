@@ -60,7 +60,15 @@ fn pinhole_eval_writes_report_and_error_maps() {
     assert_eq!(report.raw.pixels, valid_pixels);
     assert_eq!(report.median_scaled.pixels, valid_pixels);
     let d1 = report.d1.expect("pinhole rigs get D1");
-    assert!((0.0..=1.0).contains(&d1.all) && d1.bg.is_none() && d1.fg.is_none());
+    // Room scenes mark their furniture foreground: D1 splits into bg and fg, and each
+    // frame's D1-all, a pixel-weighted mean of the two, lies between them.
+    assert!((0.0..=1.0).contains(&d1.all) && d1.bg.is_some() && d1.fg.is_some());
+    for f in &report.per_frame {
+        let d = f.d1.unwrap();
+        if let (Some(bg), Some(fg)) = (d.bg, d.fg) {
+            assert!(bg.min(fg) - 1e-12 <= d.all && d.all <= bg.max(fg) + 1e-12, "{d:?}");
+        }
+    }
     for m in [&report.raw, &report.median_scaled] {
         assert!(
             m.abs_rel.is_finite()

@@ -113,6 +113,7 @@ fn micro_training_lowers_the_loss_and_resume_continues_exactly() {
     let whole = train(
         &micro_config(runs.path(), "whole", 30),
         false,
+        &Device::Cpu,
         &bar,
         &mut NoObserver,
     )
@@ -131,6 +132,7 @@ fn micro_training_lowers_the_loss_and_resume_continues_exactly() {
     let part = train(
         &micro_config(runs.path(), "part", 15),
         false,
+        &Device::Cpu,
         &bar,
         &mut NoObserver,
     )
@@ -139,6 +141,7 @@ fn micro_training_lowers_the_loss_and_resume_continues_exactly() {
     let resumed = train(
         &micro_config(runs.path(), "part", 30),
         true,
+        &Device::Cpu,
         &bar,
         &mut NoObserver,
     )
@@ -148,7 +151,7 @@ fn micro_training_lowers_the_loss_and_resume_continues_exactly() {
     // Another configuration cannot resume the run.
     let mut other = micro_config(runs.path(), "part", 30);
     other.loss.omega = 0.5;
-    let err = train(&other, true, &bar, &mut NoObserver).unwrap_err();
+    let err = train(&other, true, &Device::Cpu, &bar, &mut NoObserver).unwrap_err();
     assert!(
         matches!(err, TrainError::ResumeMismatch { ref field, .. } if field == "loss"),
         "{err}"
@@ -163,7 +166,7 @@ fn monocular_pretraining_initialises_the_stereo_model() {
     mono.model
         .overrides
         .insert("stereo".into(), toml::Value::Boolean(false));
-    let mono_run = train(&mono, false, &bar, &mut NoObserver).unwrap().run_dir;
+    let mono_run = train(&mono, false, &Device::Cpu, &bar, &mut NoObserver).unwrap().run_dir;
     let ckpt = mono_run.join("last");
     // The stereo model's variables: every shared one comes from the monocular checkpoint,
     // exactly the cross-attention ones keep their initialisation.
@@ -195,10 +198,10 @@ fn monocular_pretraining_initialises_the_stereo_model() {
     // error naming the file.
     let mut stereo = micro_config(runs.path(), "stereo", 2);
     stereo.model.init_from = Some(ckpt);
-    train(&stereo, false, &bar, &mut NoObserver).unwrap();
+    train(&stereo, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
     let mut bad = micro_config(runs.path(), "bad", 2);
     bad.model.init_from = Some(runs.path().join("no-such-run"));
-    let err = train(&bad, false, &bar, &mut NoObserver)
+    let err = train(&bad, false, &Device::Cpu, &bar, &mut NoObserver)
         .unwrap_err()
         .to_string();
     assert!(err.contains("no-such-run"), "{err}");

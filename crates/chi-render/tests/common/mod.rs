@@ -9,9 +9,16 @@ use glam::{Vec2, Vec3, Vec4};
 pub struct Builder {
     vertices: Vec<Vertex>,
     triangles: Vec<Triangle>,
+    foreground: bool,
 }
 
 impl Builder {
+    /// Marks the shapes added after this call foreground (or not).
+    pub fn foreground(&mut self, on: bool) -> &mut Self {
+        self.foreground = on;
+        self
+    }
+
     /// A quad with corners `o`, `o + a`, `o + a + b`, `o + b`; UVs in metres along a and b.
     pub fn quad(&mut self, o: Vec3, a: Vec3, b: Vec3) -> &mut Self {
         let n = a.cross(b).normalize();
@@ -34,6 +41,7 @@ impl Builder {
             self.triangles.push(Triangle {
                 indices: t.map(|i| base + i),
                 material: 0,
+                foreground: self.foreground,
             });
         }
         self
@@ -117,9 +125,11 @@ impl Builder {
             uv: [Vec2::new(n.x, n.y); 2],
             color: Vec4::ONE,
         }));
+        let foreground = self.foreground;
         self.triangles.extend(faces.iter().map(|f| Triangle {
             indices: f.map(|i| base + i as u32),
             material: 0,
+            foreground,
         }));
         self
     }
