@@ -155,12 +155,23 @@ fn focus_names_a_missing_checkpoint_and_a_zero_frame_count() {
 
 #[test]
 fn device_flag_names_an_unknown_device_and_a_cuda_device_this_build_lacks() {
-    let err = fails(&["eval", "--checkpoint", "c", "--data", "d", "--device", "tpu"]);
+    let err = fails(&[
+        "eval",
+        "--checkpoint",
+        "c",
+        "--data",
+        "d",
+        "--device",
+        "tpu",
+    ]);
     assert!(err.contains("unknown device `tpu`"), "{err}");
     if cfg!(feature = "cuda") {
         return;
     }
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../experiments/demo-fisheye.toml");
+    let config = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../experiments/demo-fisheye.toml"
+    );
     for cmd in [
         vec!["train", "--config", config, "--rerun", "off"],
         vec!["infer", "--checkpoint", "c", "--data", "d", "--out", "o"],

@@ -63,7 +63,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         .context("opening the Rerun recording")?;
     let mut observer = RerunTrainLog::new(recording.stream.clone());
     let bar = progress::bar("train");
-    let report = chi_train::train::train(&cfg, args.resume.is_some(), &device, &bar, &mut observer)?;
+    let report =
+        chi_train::train::train(&cfg, args.resume.is_some(), &device, &bar, &mut observer)?;
     bar.finish_and_clear();
     let saved = recording.finish()?;
     println!(

@@ -115,7 +115,10 @@ mod tests {
         }
         for bad in ["tpu", "cuda:", "cuda:x", "cuda:-1", ""] {
             let err = bad.parse::<DeviceChoice>().unwrap_err().to_string();
-            assert!(err.contains("unknown device") && err.contains("cuda:N"), "{err}");
+            assert!(
+                err.contains("unknown device") && err.contains("cuda:N"),
+                "{err}"
+            );
         }
     }
 

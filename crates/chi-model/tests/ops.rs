@@ -3,10 +3,10 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use chi_model::conv::conv2d;
-use chi_model::{composed, fused};
 use chi_model::ops::{
     layer_norm, max_pool3x3_s2, resize_bilinear, softmax, standardize_weight, upsample2x,
 };
+use chi_model::{composed, fused};
 
 const DEV: Device = Device::Cpu;
 

@@ -92,7 +92,10 @@ fn foreground_mask_is_exactly_the_pixels_whose_ray_meets_the_marked_box() {
     for (view, data) in &views {
         let to_world = rig.view_to_world(pose, *view);
         let origin = to_world.transform_point3(DVec3::ZERO);
-        let mask = data.foreground.as_ref().expect("the scene marks foreground");
+        let mask = data
+            .foreground
+            .as_ref()
+            .expect("the scene marks foreground");
         for j in 0..48 {
             for i in 0..64 {
                 let d = cam.unproject(DVec2::new(i as f64, j as f64)).unwrap();

@@ -311,8 +311,9 @@ fn car(length: f32, palette: &Palette) -> Vec<Placed> {
             WHEEL_RADIUS,
             sz * (CAR_WIDTH * 0.5 - 0.1),
         );
-        parts
-            .push(Placed::at(wheel, Vec3::ZERO, palette.wheels, SMALL_REPEAT).transformed(axle, at));
+        parts.push(
+            Placed::at(wheel, Vec3::ZERO, palette.wheels, SMALL_REPEAT).transformed(axle, at),
+        );
     }
     parts
 }

@@ -280,6 +280,9 @@ fn objects_are_marked_foreground_and_layout_is_not() {
                 bg += 1;
             }
         }
-        assert!(fg > 0 && bg > 0, "{kind}: {fg} foreground, {bg} background nodes");
+        assert!(
+            fg > 0 && bg > 0,
+            "{kind}: {fg} foreground, {bg} background nodes"
+        );
     }
 }

@@ -1,9 +1,10 @@
 //! Self-supervised stereo training, evaluation and inference of ChiTransformer on chi datasets.
 //!
-//! - [`sampler`]: differentiable bilinear sampling (grid_sample) from candle ops.
+//! - [`sampler`]: differentiable bilinear sampling (grid_sample), a fused CPU kernel.
 //! - [`camera_tensor`]: the chi-geometry camera models applied to tensors (projection and rays).
 //! - [`reprojection`]: depth -> 3D -> other view -> sampled image, for every camera model.
-//! - [`ssim`], [`losses`]: the paper's photometric, smoothness and regularisation terms.
+//! - [`ssim`] (fused CPU kernel), [`losses`]: the paper's photometric, smoothness and
+//!   regularisation terms.
 //! - [`data`]: dataset splits by scene, crops, jitter, stereo flips, batches.
 //! - [`optim`]: Adam with two parameter groups and step decay, with saveable state.
 //! - [`train`]: the resumable training loop; [`eval`] and [`metrics`]: depth metrics; [`infer`].
@@ -14,6 +15,8 @@ pub mod config;
 pub mod data;
 pub mod eval;
 pub mod focus;
+#[cfg(test)]
+mod grad_check;
 pub mod infer;
 pub mod init;
 pub mod losses;

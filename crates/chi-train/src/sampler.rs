@@ -1,16 +1,46 @@
 //! Differentiable bilinear sampling (the equivalent of PyTorch's `grid_sample` with
-//! `align_corners=True` and zero padding), built from candle ops so that gradients reach both
-//! the image and the sampling coordinates.
+//! `align_corners=True` and zero padding), with gradients to both the image and the sampling
+//! coordinates.
 //!
 //! Coordinates are in pixels with chi's convention: the centre of pixel (column i, row j) is at
 //! (i, j). Taps outside the image contribute zero; [`bilinear`] also returns where the sample
 //! point lies inside `[0, W-1] x [0, H-1]`, so losses can ignore the border.
+//!
+//! On the CPU [`bilinear`] is one fused kernel (a candle `CustomOp3`: one pass forward, one
+//! scatter pass for the image gradient and one for the coordinate gradients); elsewhere it is
+//! [`bilinear_composed`], the same from candle's basic ops (gather, floor, masks: about forty
+//! ops and their gradients), which the tests compare it against. A non-finite coordinate gives
+//! NaN in both, so a diverging depth is caught by the training loop's NaN check.
 
-use candle_core::{DType, Result, Tensor, D};
+use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, D};
 
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
 /// Returns the sampled `(B, C, Ho, Wo)` and the inside-the-image mask `(B, 1, Ho, Wo)` in {0, 1}.
 pub fn bilinear(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tensor, Tensor)> {
+    if !image.device().is_cpu() {
+        return bilinear_composed(image, x, y);
+    }
+    let sampled =
+        image
+            .contiguous()?
+            .apply_op3(&x.contiguous()?, &y.contiguous()?, FusedBilinear)?;
+    Ok((sampled, inside_mask(image, x, y)?))
+}
+
+/// Where `(x, y)` lies inside `[0, W-1] x [0, H-1]` of `image`, `(B, 1, Ho, Wo)` in {0, 1}.
+fn inside_mask(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<Tensor> {
+    let (_, _, h, w) = image.dims4()?;
+    let inside = x
+        .ge(0.0)?
+        .mul(&x.le((w - 1) as f64)?)?
+        .mul(&y.ge(0.0)?)?
+        .mul(&y.le((h - 1) as f64)?)?
+        .to_dtype(x.dtype())?;
+    Ok(inside.detach())
+}
+
+/// [`bilinear`] from candle's basic ops (any device; f32).
+pub fn bilinear_composed(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tensor, Tensor)> {
     let (b, c, h, w) = image.dims4()?;
     let (_, _, ho, wo) = x.dims4()?;
     let n = ho * wo;
@@ -46,13 +76,7 @@ pub fn bilinear(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tensor, Tenso
             None => term,
         });
     }
-    let inside = x
-        .ge(0.0)?
-        .mul(&x.le((w - 1) as f64)?)?
-        .mul(&y.ge(0.0)?)?
-        .mul(&y.le((h - 1) as f64)?)?
-        .to_dtype(DType::F32)?;
-    Ok((out.expect("four taps"), inside.detach()))
+    Ok((out.expect("four taps"), inside_mask(image, x, y)?))
 }
 
 /// Mean over the last three dimensions `(C, H, W)` of each batch item, as `(B,)`.
@@ -60,9 +84,215 @@ pub fn mean_chw(x: &Tensor) -> Result<Tensor> {
     x.flatten_from(1)?.mean(D::Minus1)
 }
 
+/// Sizes of one sampling call: batch, channels, image rows and columns, sample points.
+#[derive(Debug, Clone, Copy)]
+struct Dims {
+    b: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    n: usize,
+}
+
+impl Dims {
+    /// Checks `image` `(B, C, H, W)` against `x`, `y` `(B, 1, Ho, Wo)`.
+    fn of(image: &[usize], x: &[usize], y: &[usize]) -> Result<Self> {
+        match (image, x) {
+            (&[b, c, h, w], &[bx, 1, ho, wo]) if bx == b && x == y && h > 0 && w > 0 => Ok(Self {
+                b,
+                c,
+                h,
+                w,
+                n: ho * wo,
+            }),
+            _ => candle_core::bail!(
+                "fused-bilinear: image {image:?}, x {x:?}, y {y:?} need (B, C, H, W), (B, 1, Ho, Wo), (B, 1, Ho, Wo)"
+            ),
+        }
+    }
+}
+
+/// One tap of a sample point: flat pixel index (`None` outside the image), its weight and
+/// the weight's derivatives by x and y.
+type Tap = (Option<usize>, f64, f64, f64);
+
+/// The four taps of the point `(x, y)` in an `h x w` image; `None` for a non-finite point.
+fn taps(x: f64, y: f64, h: usize, w: usize) -> Option<[Tap; 4]> {
+    if !(x.is_finite() && y.is_finite()) {
+        return None;
+    }
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    Some(
+        [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)].map(|(dx, dy)| {
+            let (xi, yi) = (x0 + dx, y0 + dy);
+            let inside = xi >= 0.0 && xi <= (w - 1) as f64 && yi >= 0.0 && yi <= (h - 1) as f64;
+            let (wx, dwx) = if dx == 0.0 {
+                (1.0 - fx, -1.0)
+            } else {
+                (fx, 1.0)
+            };
+            let (wy, dwy) = if dy == 0.0 {
+                (1.0 - fy, -1.0)
+            } else {
+                (fy, 1.0)
+            };
+            let index = inside.then(|| yi as usize * w + xi as usize);
+            (index, wx * wy, dwx * wy, wx * dwy)
+        }),
+    )
+}
+
+/// Forward: `(B, C, Ho*Wo)` samples.
+fn sample<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims) -> Vec<T> {
+    let mut out = vec![T::zero(); d.b * d.c * d.n];
+    for b in 0..d.b {
+        for p in 0..d.n {
+            let (x, y) = (xs[b * d.n + p].to_f64(), ys[b * d.n + p].to_f64());
+            let taps = taps(x, y, d.h, d.w);
+            for c in 0..d.c {
+                let plane = &img[(b * d.c + c) * d.h * d.w..][..d.h * d.w];
+                let v = match &taps {
+                    Some(taps) => taps
+                        .iter()
+                        .filter_map(|&(i, wt, _, _)| i.map(|i| plane[i].to_f64() * wt))
+                        .sum(),
+                    None => f64::NAN,
+                };
+                out[(b * d.c + c) * d.n + p] = T::from_f64(v);
+            }
+        }
+    }
+    out
+}
+
+/// Backward: the image gradient `(B, C, H, W)` and the coordinate gradients `(B, Ho*Wo)` each.
+fn sample_bwd<T: WithDType>(
+    img: &[T],
+    xs: &[T],
+    ys: &[T],
+    grad: &[T],
+    d: Dims,
+) -> (Vec<T>, Vec<T>, Vec<T>) {
+    let mut g_img = vec![0f64; img.len()];
+    let (mut g_x, mut g_y) = (vec![0f64; d.b * d.n], vec![0f64; d.b * d.n]);
+    for b in 0..d.b {
+        for p in 0..d.n {
+            let k = b * d.n + p;
+            let Some(taps) = taps(xs[k].to_f64(), ys[k].to_f64(), d.h, d.w) else {
+                g_x[k] = f64::NAN;
+                g_y[k] = f64::NAN;
+                continue;
+            };
+            for c in 0..d.c {
+                let base = (b * d.c + c) * d.h * d.w;
+                let g = grad[(b * d.c + c) * d.n + p].to_f64();
+                for &(i, wt, dwx, dwy) in &taps {
+                    if let Some(i) = i {
+                        let v = img[base + i].to_f64();
+                        g_img[base + i] += g * wt;
+                        g_x[k] += g * v * dwx;
+                        g_y[k] += g * v * dwy;
+                    }
+                }
+            }
+        }
+    }
+    let cast = |v: Vec<f64>| v.into_iter().map(T::from_f64).collect();
+    (cast(g_img), cast(g_x), cast(g_y))
+}
+
+/// The contiguous elements of a storage, or an error naming the op.
+fn slice<'a, T>(v: &'a [T], l: &Layout) -> Result<&'a [T]> {
+    match l.contiguous_offsets() {
+        Some((start, end)) => Ok(&v[start..end]),
+        None => candle_core::bail!("fused-bilinear: inputs must be contiguous"),
+    }
+}
+
+/// Flattened values of a tensor of the op's dtype.
+fn values<T: WithDType>(t: &Tensor) -> Result<Vec<T>> {
+    t.detach().flatten_all()?.to_vec1::<T>()
+}
+
+/// The fused bilinear sampler: `(image, x, y)` to the samples.
+struct FusedBilinear;
+
+impl FusedBilinear {
+    /// Gradients of image, x and y for one dtype.
+    fn grads<T: WithDType>(
+        image: &Tensor,
+        x: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d = Dims::of(image.dims(), x.dims(), y.dims())?;
+        let (gi, gx, gy) = sample_bwd(
+            &values::<T>(image)?,
+            &values::<T>(x)?,
+            &values::<T>(y)?,
+            &values::<T>(grad)?,
+            d,
+        );
+        let dev = image.device();
+        Ok((
+            Some(Tensor::from_vec(gi, image.dims(), dev)?),
+            Some(Tensor::from_vec(gx, x.dims(), dev)?),
+            Some(Tensor::from_vec(gy, y.dims(), dev)?),
+        ))
+    }
+}
+
+impl CustomOp3 for FusedBilinear {
+    fn name(&self) -> &'static str {
+        "fused-bilinear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let d = Dims::of(l1.dims(), l2.dims(), l3.dims())?;
+        let out = match (s1, s2, s3) {
+            (CpuStorage::F32(i), CpuStorage::F32(x), CpuStorage::F32(y)) => {
+                CpuStorage::F32(sample(slice(i, l1)?, slice(x, l2)?, slice(y, l3)?, d))
+            }
+            (CpuStorage::F64(i), CpuStorage::F64(x), CpuStorage::F64(y)) => {
+                CpuStorage::F64(sample(slice(i, l1)?, slice(x, l2)?, slice(y, l3)?, d))
+            }
+            _ => candle_core::bail!(
+                "fused-bilinear: image and coordinates need one dtype, f32 or f64"
+            ),
+        };
+        let (ho, wo) = (l2.dims()[2], l2.dims()[3]);
+        Ok((out, Shape::from((d.b, d.c, ho, wo))))
+    }
+
+    fn bwd(
+        &self,
+        image: &Tensor,
+        x: &Tensor,
+        y: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        match image.dtype() {
+            DType::F32 => Self::grads::<f32>(image, x, y, grad),
+            DType::F64 => Self::grads::<f64>(image, x, y, grad),
+            other => candle_core::bail!("fused-bilinear: unsupported dtype {other:?}"),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grad_check::{check_finite_differences, check_same};
     use candle_core::{Device, Var};
 
     fn image() -> Tensor {
@@ -178,6 +408,54 @@ mod tests {
                 "d/dimage[{k}]: {} vs fd {fd}",
                 gi[k]
             );
+        }
+    }
+
+    type Sampler = fn(&Tensor, &Tensor, &Tensor) -> Result<(Tensor, Tensor)>;
+
+    /// The sampled tensor of `f` as a function of `[image, x, y]`.
+    fn of(f: Sampler) -> impl Fn(&[Tensor]) -> Result<Tensor> {
+        move |t: &[Tensor]| Ok(f(&t[0], &t[1], &t[2])?.0)
+    }
+
+    /// A `(2, 3, 5, 6)` image, 11 sample points per item (some outside the image, none on an
+    /// integer coordinate, where the gradient by x or y jumps) and output weights.
+    fn random_inputs(dtype: DType) -> (Vec<Tensor>, Tensor) {
+        let dev = Device::Cpu;
+        let image = Tensor::randn(0f64, 1.0, (2, 3, 5, 6), &dev).unwrap();
+        let x = Tensor::rand(-1.6f64, 6.6, (2, 1, 1, 11), &dev).unwrap();
+        let y = Tensor::rand(-1.6f64, 5.6, (2, 1, 1, 11), &dev).unwrap();
+        let w = Tensor::randn(0f64, 1.0, (2, 3, 1, 11), &dev).unwrap();
+        let cast = |t: Tensor| t.to_dtype(dtype).unwrap();
+        (vec![cast(image), cast(x), cast(y)], cast(w))
+    }
+
+    #[test]
+    fn fused_gradients_match_finite_differences_in_f64() {
+        let (inputs, w) = random_inputs(DType::F64);
+        check_finite_differences(&of(bilinear), &inputs, &w, 1e-6);
+    }
+
+    #[test]
+    fn fused_sampler_matches_the_composed_ops_in_value_and_gradient() {
+        let (inputs, w) = random_inputs(DType::F32);
+        check_same(&of(bilinear), &of(bilinear_composed), &inputs, &w, 1e-5);
+    }
+
+    #[test]
+    fn a_non_finite_coordinate_gives_nan_in_both_forms() {
+        let dev = Device::Cpu;
+        let x = Tensor::new(&[[[[f32::NAN, 1.0, f32::INFINITY]]]], &dev).unwrap();
+        let y = Tensor::new(&[[[[1.0f32, 1.0, 1.0]]]], &dev).unwrap();
+        for f in [bilinear as Sampler, bilinear_composed] {
+            let v: Vec<f32> = f(&image(), &x, &y)
+                .unwrap()
+                .0
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            assert!(v[0].is_nan() && v[1] == 11.0 && v[2].is_nan(), "{v:?}");
         }
     }
 }

@@ -1,7 +1,16 @@
 //! 3x3 SSIM (Wang et al. 2004) as used by Monodepth2 and the paper: local means, variances and
 //! covariance over 3x3 windows (replicate padding), C1 = 0.01^2, C2 = 0.03^2.
+//!
+//! On the CPU [`ssim`] is one fused kernel (a candle `CustomOp2`: the five window means and
+//! the map in one pass per plane, the gradients of both images in one more); elsewhere it is
+//! [`ssim_composed`], the same from candle's basic ops (five box filters and about twenty
+//! elementwise ops), which the tests compare it against.
 
-use candle_core::{Result, Tensor};
+use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
+use rayon::prelude::*;
+
+const C1: f64 = 0.01 * 0.01;
+const C2: f64 = 0.03 * 0.03;
 
 /// Mean over each 3x3 window of every channel, same size as the input (edges replicated).
 /// Separable sums of shifted views: unlike a grouped `conv2d`, whose backward is candle's
@@ -16,8 +25,14 @@ fn box3(x: &Tensor) -> Result<Tensor> {
 
 /// Per-pixel SSIM map `(B, C, H, W)` of two images in [0, 1].
 pub fn ssim(x: &Tensor, y: &Tensor) -> Result<Tensor> {
-    const C1: f64 = 0.01 * 0.01;
-    const C2: f64 = 0.03 * 0.03;
+    if !x.device().is_cpu() {
+        return ssim_composed(x, y);
+    }
+    x.contiguous()?.apply_op2(&y.contiguous()?, FusedSsim)
+}
+
+/// [`ssim`] from candle's basic ops (any device).
+pub fn ssim_composed(x: &Tensor, y: &Tensor) -> Result<Tensor> {
     let (mx, my) = (box3(x)?, box3(y)?);
     let sx = (box3(&x.sqr()?)? - mx.sqr()?)?;
     let sy = (box3(&y.sqr()?)? - my.sqr()?)?;
@@ -27,9 +42,214 @@ pub fn ssim(x: &Tensor, y: &Tensor) -> Result<Tensor> {
     num / den
 }
 
+/// 3-tap sums of a line, edges replicated: `out[k] = v[k-1] + v[k] + v[k+1]` with clamped
+/// indices. As a matrix this is symmetric (the edge rows are `[2, 1, 0, ...]`), so it is its
+/// own adjoint.
+fn sum3(v: &[f64], out: &mut [f64]) {
+    let n = v.len();
+    if n == 1 {
+        out[0] = 3.0 * v[0];
+        return;
+    }
+    out[0] = 2.0 * v[0] + v[1];
+    out[n - 1] = v[n - 2] + 2.0 * v[n - 1];
+    for (k, o) in out[1..n - 1].iter_mut().enumerate() {
+        *o = v[k] + v[k + 1] + v[k + 2];
+    }
+}
+
+/// 3x3 window sums (replicate padding) of an `h x w` plane, separably: rows, then whole rows
+/// added. Symmetric like [`sum3`], so the same map is its own adjoint (the backward pass).
+fn box3_sums(v: &[f64], h: usize, w: usize) -> Vec<f64> {
+    let mut rows = vec![0.0; h * w];
+    for (src, dst) in v.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+        sum3(src, dst);
+    }
+    let mut out = vec![0.0; h * w];
+    for (i, dst) in out.chunks_exact_mut(w).enumerate() {
+        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(h - 1));
+        let (a, b, c) = (
+            &rows[lo * w..][..w],
+            &rows[i * w..][..w],
+            &rows[hi * w..][..w],
+        );
+        for (k, d) in dst.iter_mut().enumerate() {
+            *d = a[k] + b[k] + c[k];
+        }
+    }
+    out
+}
+
+/// Window means of x, y, x^2, y^2 and xy of one plane.
+fn window_means(x: &[f64], y: &[f64], h: usize, w: usize) -> [Vec<f64>; 5] {
+    let products = [
+        x.to_vec(),
+        y.to_vec(),
+        x.iter().map(|a| a * a).collect(),
+        y.iter().map(|b| b * b).collect(),
+        x.iter().zip(y).map(|(a, b)| a * b).collect(),
+    ];
+    products.map(|p| {
+        let mut m = box3_sums(&p, h, w);
+        m.iter_mut().for_each(|v| *v /= 9.0);
+        m
+    })
+}
+
+/// SSIM of one pixel from its window means `[mx, my, mxx, myy, mxy]`, and its partial
+/// derivatives by each of them.
+fn ssim_and_partials(m: [f64; 5]) -> (f64, [f64; 5]) {
+    let [a, b, cxx, cyy, cxy] = m;
+    let n1 = 2.0 * a * b + C1;
+    let n2 = 2.0 * (cxy - a * b) + C2;
+    let d1 = a * a + b * b + C1;
+    let d2 = cxx + cyy - a * a - b * b + C2;
+    let den = d1 * d2;
+    let s = n1 * n2 / den;
+    let (dn, dd) = ((n2 - n1) / den, s * (d2 - d1) / den);
+    (
+        s,
+        [
+            2.0 * b * dn - 2.0 * a * dd,
+            2.0 * a * dn - 2.0 * b * dd,
+            -s / d2,
+            -s / d2,
+            2.0 * n1 / den,
+        ],
+    )
+}
+
+/// The map of one plane.
+fn ssim_plane(x: &[f64], y: &[f64], h: usize, w: usize) -> Vec<f64> {
+    let m = window_means(x, y, h, w);
+    (0..h * w)
+        .map(|k| ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]).0)
+        .collect()
+}
+
+/// Gradients of `sum(g * ssim)` by x and by y of one plane.
+fn ssim_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize) -> (Vec<f64>, Vec<f64>) {
+    let m = window_means(x, y, h, w);
+    // Gradients by the five window means, then back through the (linear) window mean.
+    let mut gm: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; h * w]);
+    for k in 0..h * w {
+        let (_, p) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
+        for (gm, p) in gm.iter_mut().zip(p) {
+            gm[k] = g[k] * p / 9.0;
+        }
+    }
+    let back = gm.map(|g| box3_sums(&g, h, w));
+    let gx = (0..h * w)
+        .map(|k| back[0][k] + 2.0 * x[k] * back[2][k] + y[k] * back[4][k])
+        .collect();
+    let gy = (0..h * w)
+        .map(|k| back[1][k] + 2.0 * y[k] * back[3][k] + x[k] * back[4][k])
+        .collect();
+    (gx, gy)
+}
+
+/// Plane size `(h, w)` of a `(B, C, H, W)` layout pair of equal shapes.
+fn plane_size(l1: &[usize], l2: &[usize]) -> Result<(usize, usize)> {
+    match l1 {
+        &[_, _, h, w] if l1 == l2 && h > 0 && w > 0 => Ok((h, w)),
+        _ => candle_core::bail!("fused-ssim: images {l1:?} and {l2:?} need one (B, C, H, W) shape"),
+    }
+}
+
+/// `f` on every plane of two images (in parallel), the results concatenated.
+fn per_plane<T: WithDType, R: Send>(
+    x: &[T],
+    y: &[T],
+    h: usize,
+    w: usize,
+    f: impl Fn(&[f64], &[f64], usize) -> R + Sync,
+) -> Vec<R> {
+    let to_f64 = |v: &[T]| v.iter().map(|v| v.to_f64()).collect::<Vec<_>>();
+    x.par_chunks(h * w)
+        .zip(y.par_chunks(h * w))
+        .enumerate()
+        .map(|(plane, (xp, yp))| f(&to_f64(xp), &to_f64(yp), plane))
+        .collect()
+}
+
+/// The fused SSIM map of two images.
+struct FusedSsim;
+
+impl FusedSsim {
+    fn grads<T: WithDType>(x: &Tensor, y: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
+        let (h, w) = plane_size(x.dims(), y.dims())?;
+        let values = |t: &Tensor| t.detach().flatten_all()?.to_vec1::<T>();
+        let g: Vec<f64> = values(grad)?.iter().map(|v| v.to_f64()).collect();
+        let planes = per_plane(&values(x)?, &values(y)?, h, w, |xp, yp, plane| {
+            ssim_plane_bwd(xp, yp, &g[plane * h * w..][..h * w], h, w)
+        });
+        let cast = |v: Vec<f64>| v.into_iter().map(T::from_f64).collect::<Vec<T>>();
+        let (gx, gy): (Vec<_>, Vec<_>) = planes.into_iter().unzip();
+        Ok((
+            Tensor::from_vec(cast(gx.concat()), x.dims(), x.device())?,
+            Tensor::from_vec(cast(gy.concat()), y.dims(), y.device())?,
+        ))
+    }
+}
+
+impl CustomOp2 for FusedSsim {
+    fn name(&self) -> &'static str {
+        "fused-ssim"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (h, w) = plane_size(l1.dims(), l2.dims())?;
+        fn run<T: WithDType>(x: &[T], y: &[T], h: usize, w: usize) -> Vec<T> {
+            per_plane(x, y, h, w, |xp, yp, _| ssim_plane(xp, yp, h, w))
+                .concat()
+                .into_iter()
+                .map(T::from_f64)
+                .collect()
+        }
+        let slice = |l: &Layout| {
+            l.contiguous_offsets().ok_or_else(|| {
+                candle_core::Error::Msg("fused-ssim: inputs must be contiguous".into())
+            })
+        };
+        let ((a0, a1), (b0, b1)) = (slice(l1)?, slice(l2)?);
+        let out = match (s1, s2) {
+            (CpuStorage::F32(x), CpuStorage::F32(y)) => {
+                CpuStorage::F32(run(&x[a0..a1], &y[b0..b1], h, w))
+            }
+            (CpuStorage::F64(x), CpuStorage::F64(y)) => {
+                CpuStorage::F64(run(&x[a0..a1], &y[b0..b1], h, w))
+            }
+            _ => candle_core::bail!("fused-ssim: images need one dtype, f32 or f64"),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        y: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (gx, gy) = match x.dtype() {
+            DType::F32 => Self::grads::<f32>(x, y, grad)?,
+            DType::F64 => Self::grads::<f64>(x, y, grad)?,
+            other => candle_core::bail!("fused-ssim: unsupported dtype {other:?}"),
+        };
+        Ok((Some(gx), Some(gy)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grad_check::{check_finite_differences, check_same};
     use candle_core::Device;
 
     #[test]
@@ -114,6 +334,33 @@ mod tests {
             got.iter().all(|v| (*v as f64 - expected).abs() < 1e-4),
             "{} vs {expected}",
             got[0]
+        );
+    }
+
+    fn pair(dtype: DType) -> (Vec<Tensor>, Tensor) {
+        let dev = Device::Cpu;
+        let x = Tensor::rand(0f64, 1.0, (2, 2, 4, 5), &dev).unwrap();
+        let y = Tensor::rand(0f64, 1.0, (2, 2, 4, 5), &dev).unwrap();
+        let w = Tensor::randn(0f64, 1.0, (2, 2, 4, 5), &dev).unwrap();
+        let cast = |t: Tensor| t.to_dtype(dtype).unwrap();
+        (vec![cast(x), cast(y)], cast(w))
+    }
+
+    #[test]
+    fn fused_ssim_gradients_match_finite_differences_in_f64() {
+        let (inputs, w) = pair(DType::F64);
+        check_finite_differences(&|t| ssim(&t[0], &t[1]), &inputs, &w, 1e-5);
+    }
+
+    #[test]
+    fn fused_ssim_matches_the_composed_ops_in_value_and_gradient() {
+        let (inputs, w) = pair(DType::F32);
+        check_same(
+            &|t| ssim(&t[0], &t[1]),
+            &|t| ssim_composed(&t[0], &t[1]),
+            &inputs,
+            &w,
+            1e-4,
         );
     }
 }

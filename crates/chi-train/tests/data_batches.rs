@@ -232,7 +232,10 @@ fn eval_batches_are_the_dataset_files_in_order() {
     // The foreground mask is foreground.png (room scenes mark their furniture).
     let fg = values(batch.gt_foreground.as_ref().expect("foreground.png"));
     let file = left.foreground.as_ref().unwrap();
-    assert!(fg[n..].iter().zip(file).all(|(&b, &f)| (b == 1.0) == (f == 255)));
+    assert!(fg[n..]
+        .iter()
+        .zip(file)
+        .all(|(&b, &f)| (b == 1.0) == (f == 255)));
     assert!(file.iter().any(|&f| f == 255) && file.iter().any(|&f| f == 0));
     assert!(data
         .eval_batch(3, 2, &Device::Cpu)

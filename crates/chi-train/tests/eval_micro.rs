@@ -66,7 +66,10 @@ fn pinhole_eval_writes_report_and_error_maps() {
     for f in &report.per_frame {
         let d = f.d1.unwrap();
         if let (Some(bg), Some(fg)) = (d.bg, d.fg) {
-            assert!(bg.min(fg) - 1e-12 <= d.all && d.all <= bg.max(fg) + 1e-12, "{d:?}");
+            assert!(
+                bg.min(fg) - 1e-12 <= d.all && d.all <= bg.max(fg) + 1e-12,
+                "{d:?}"
+            );
         }
     }
     for m in [&report.raw, &report.median_scaled] {

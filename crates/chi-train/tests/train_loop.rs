@@ -166,7 +166,9 @@ fn monocular_pretraining_initialises_the_stereo_model() {
     mono.model
         .overrides
         .insert("stereo".into(), toml::Value::Boolean(false));
-    let mono_run = train(&mono, false, &Device::Cpu, &bar, &mut NoObserver).unwrap().run_dir;
+    let mono_run = train(&mono, false, &Device::Cpu, &bar, &mut NoObserver)
+        .unwrap()
+        .run_dir;
     let ckpt = mono_run.join("last");
     // The stereo model's variables: every shared one comes from the monocular checkpoint,
     // exactly the cross-attention ones keep their initialisation.
