@@ -10,6 +10,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::{GpcaConfig, GpcaMode, ScoreForm};
+use crate::gpca_kernels::{curve_scores, gated_mix};
 use crate::ops::MASK_BIAS;
 use crate::tokens::resize_grid_table;
 
@@ -17,23 +18,6 @@ use crate::tokens::resize_grid_table;
 const RECTILINEAR: [f32; 6] = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
 /// Starting point of the learned curves: constant 1 plus the rectified prior.
 const LEARNED_BASE: [f32; 6] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
-
-/// Relative basis `(6, N, N)`: `r[m][i][k]` for query `i` and key `k` on a `grid`.
-pub fn relative_basis(grid: (usize, usize), dev: &Device) -> Result<Tensor> {
-    let n = grid.0 * grid.1;
-    let mut r = vec![0f32; 6 * n * n];
-    for i in 0..n {
-        let (yi, xi) = ((i / grid.1) as f32, (i % grid.1) as f32);
-        for k in 0..n {
-            let (dy, dx) = ((k / grid.1) as f32 - yi, (k % grid.1) as f32 - xi);
-            let basis = [1.0, dx, dy, dx * dy, dx * dx, dy * dy];
-            for (m, v) in basis.into_iter().enumerate() {
-                r[(m * n + i) * n + k] = v;
-            }
-        }
-    }
-    Tensor::from_vec(r, (6, n, n), dev)
-}
 
 /// Additive bias `(N, N)` keeping only keys in the query's row (the `linear` zone).
 pub fn row_zone_bias(grid: (usize, usize), dev: &Device) -> Result<Tensor> {
@@ -140,8 +124,7 @@ impl Gpca {
         let (Some(v), Some(tau)) = (self.coefficients(grid, dev)?, self.tau()?) else {
             return Ok(None);
         };
-        let r = relative_basis(grid, dev)?;
-        let q = v.t()?.reshape((6, n, 1))?.broadcast_mul(&r)?.sum(0)?;
+        let q = curve_scores(&v, grid)?;
         let q = match self.score {
             ScoreForm::Quadratic => q,
             ScoreForm::Conic => q.sqr()?,
@@ -159,12 +142,7 @@ impl Gpca {
     /// Gated mixture of content `(B, s, Nq, Nk)` and positional `(B', Nq, Nk)` attention.
     pub fn combine(&self, content: &Tensor, positional: Option<&Tensor>) -> Result<Tensor> {
         match (positional, self.gate()?) {
-            (Some(pos), Some(gate)) => {
-                let keep = gate.affine(-1.0, 1.0)?;
-                content
-                    .broadcast_mul(&keep)?
-                    .broadcast_add(&pos.unsqueeze(1)?.broadcast_mul(&gate)?)
-            }
+            (Some(pos), Some(gate)) => gated_mix(content, pos, &gate),
             _ => Ok(content.clone()),
         }
     }

@@ -17,7 +17,8 @@
 //! [`regularizers`]; [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
 //! [`conv`] (differentiable layer norm, softmax, bilinear resizing, im2col convolution);
 //! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU, attention) and
-//! [`composed`] (the same from candle's basic ops, for other devices); [`device`]
+//! [`composed`] (the same from candle's basic ops, for other devices); [`gpca_kernels`]
+//! (fused GPCA curve scores and gate); [`device`]
 //! (`--device auto|cpu|cuda:N`); [`runtime`]
 //! (allocator settings for CPU training).
 //!
@@ -73,6 +74,7 @@ pub mod embed;
 pub mod error;
 pub mod fused;
 pub mod gpca;
+pub mod gpca_kernels;
 pub mod heat;
 pub mod info;
 pub mod introspect;

@@ -3,6 +3,7 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use chi_model::conv::conv2d;
+use chi_model::gpca_kernels::{curve_scores, curve_scores_composed, gated_mix, gated_mix_composed};
 use chi_model::ops::{
     layer_norm, max_pool3x3_s2, resize_bilinear, softmax, standardize_weight, upsample2x,
 };
@@ -383,4 +384,68 @@ fn fused_attention_matches_the_composed_ops_in_value_and_gradient() {
         1.0,
         1e-4,
     );
+}
+
+/// Max abs difference of the values and of the gradients by every input of `sum(w * f)`,
+/// between `a` and `b` (f32 inputs).
+fn max_differences(
+    a: &dyn Fn(&[Tensor]) -> candle_core::Result<Tensor>,
+    b: &dyn Fn(&[Tensor]) -> candle_core::Result<Tensor>,
+    inputs: &[Tensor],
+) -> Vec<f32> {
+    let vars: Vec<Var> = inputs
+        .iter()
+        .map(|t| Var::from_tensor(t).unwrap())
+        .collect();
+    let args: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    let w = Tensor::randn(0f32, 1.0, a(&args).unwrap().dims(), &DEV).unwrap();
+    let run = |f: &dyn Fn(&[Tensor]) -> candle_core::Result<Tensor>| {
+        let y = f(&args).unwrap();
+        let g = (&y * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let grads: Vec<Tensor> = args.iter().map(|t| g.get(t).unwrap().clone()).collect();
+        (y, grads)
+    };
+    let ((ya, ga), (yb, gb)) = (run(a), run(b));
+    std::iter::once(max_diff(&ya, &yb))
+        .chain(ga.iter().zip(&gb).map(|(x, y)| max_diff(x, y)))
+        .collect()
+}
+
+#[test]
+fn fused_curve_scores_match_finite_differences_and_the_composed_basis_product() {
+    let grid = (3, 4);
+    check_grad(&[12, 6], |v| curve_scores(v, grid));
+    let v = (Tensor::randn(0f32, 1.0, (12, 6), &DEV).unwrap() * 0.3).unwrap();
+    let diffs = max_differences(
+        &|t| curve_scores(&t[0], grid),
+        &|t| curve_scores_composed(&t[0], grid),
+        &[v],
+    );
+    assert!(diffs.iter().all(|&d| d < 1e-4), "{diffs:?}");
+    // By hand: query 0 at (0, 0), key 6 at column 2, row 1: (1, 2, 1, 2, 4, 1).
+    let v = Tensor::new(&[[1f32, 10.0, 100.0, 1e3, 1e4, 1e5]], &DEV)
+        .unwrap()
+        .repeat((12, 1))
+        .unwrap();
+    let q: Vec<Vec<f32>> = curve_scores(&v, grid).unwrap().to_vec2().unwrap();
+    assert_eq!(q[0][6], 1.0 + 20.0 + 100.0 + 2e3 + 4e4 + 1e5);
+}
+
+#[test]
+fn fused_gated_mix_matches_finite_differences_and_the_composed_ops() {
+    for p in [1, 2] {
+        let content = Tensor::rand(0f64, 1.0, (2, 3, 4, 5), &DEV).unwrap();
+        let pos = Tensor::rand(0f64, 1.0, (p, 4, 5), &DEV).unwrap();
+        let gate = Tensor::new(&[0.3f64], &DEV).unwrap();
+        check_grad(&[2, 3, 4, 5], |c| gated_mix(c, &pos, &gate));
+        check_grad(&[p, 4, 5], |q| gated_mix(&content, q, &gate));
+        check_grad(&[1], |g| gated_mix(&content, &pos, g));
+        let f32s = [&content, &pos, &gate].map(|t| t.to_dtype(DType::F32).unwrap());
+        let diffs = max_differences(
+            &|t| gated_mix(&t[0], &t[1], &t[2]),
+            &|t| gated_mix_composed(&t[0], &t[1], &t[2]),
+            &f32s,
+        );
+        assert!(diffs.iter().all(|&d| d < 1e-4), "P = {p}: {diffs:?}");
+    }
 }
