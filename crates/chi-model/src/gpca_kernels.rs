@@ -196,16 +196,12 @@ impl MixDims {
 }
 
 fn mix<T: WithDType>(content: &[T], pos: &[T], gate: T, d: MixDims) -> Vec<T> {
-    let g = gate.to_f64();
+    let keep = T::one() - gate;
     let mut out = Vec::with_capacity(content.len());
     for b in 0..d.b {
         let p = &pos[d.pos(b)..][..d.map];
         for c in content[b * d.s * d.map..][..d.s * d.map].chunks_exact(d.map) {
-            out.extend(
-                c.iter()
-                    .zip(p)
-                    .map(|(c, p)| T::from_f64((1.0 - g) * c.to_f64() + g * p.to_f64())),
-            );
+            out.extend(c.iter().zip(p).map(|(&c, &p)| keep * c + gate * p));
         }
     }
     out
@@ -219,33 +215,38 @@ fn mix_bwd<T: WithDType>(
     grad: &[T],
     d: MixDims,
 ) -> (Vec<T>, Vec<T>, T) {
-    let g = gate.to_f64();
-    let d_content = grad
-        .iter()
-        .map(|x| T::from_f64((1.0 - g) * x.to_f64()))
-        .collect();
-    let mut d_pos = vec![0f64; d.p * d.map];
+    let keep = T::one() - gate;
+    let d_content = grad.iter().map(|&g| keep * g).collect();
+    let mut d_pos = vec![T::zero(); d.p * d.map];
     let mut d_gate = 0f64;
     for b in 0..d.b {
         let off = d.pos(b);
+        let (p, dp) = (&pos[off..][..d.map], &mut d_pos[off..][..d.map]);
         for s in 0..d.s {
             let base = (b * d.s + s) * d.map;
+            let (g, c) = (&grad[base..][..d.map], &content[base..][..d.map]);
+            let mut partial = T::zero();
             for e in 0..d.map {
-                let (gr, c, p) = (
-                    grad[base + e].to_f64(),
-                    content[base + e].to_f64(),
-                    pos[off + e].to_f64(),
-                );
-                d_pos[off + e] += g * gr;
-                d_gate += gr * (p - c);
+                dp[e] += gate * g[e];
+                partial += g[e] * (p[e] - c[e]);
             }
+            d_gate += partial.to_f64();
         }
     }
-    (
-        d_content,
-        d_pos.into_iter().map(T::from_f64).collect(),
-        T::from_f64(d_gate),
-    )
+    (d_content, d_pos, T::from_f64(d_gate))
+}
+
+/// Runs `f` on the contiguous CPU elements of `t` (copied only when not contiguous).
+fn with_values<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let candle_core::Storage::Cpu(cpu) = &*storage else {
+        candle_core::bail!("fused-gated-mix: CPU tensors needed");
+    };
+    let (start, end) = layout
+        .contiguous_offsets()
+        .expect("contiguous() gives a contiguous layout");
+    Ok(f(&cpu.as_slice::<T>()?[start..end]))
 }
 
 /// The gated mixture of content and positional attention.
@@ -259,14 +260,10 @@ impl GatedMix {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let d = MixDims::of(content.dims(), pos.dims(), gate.dims())?;
-        let g = values::<T>(gate)?[0];
-        let (dc, dp, dg) = mix_bwd(
-            &values::<T>(content)?,
-            &values::<T>(pos)?,
-            g,
-            &values::<T>(grad)?,
-            d,
-        );
+        let g = with_values::<T, _>(gate, |g| g[0])?;
+        let (dc, dp, dg) = with_values(content, |c| {
+            with_values(pos, |p| with_values(grad, |gr| mix_bwd(c, p, g, gr, d)))
+        })???; // one `?` per nested `with_values`
         let dev = content.device();
         Ok((
             Some(Tensor::from_vec(dc, content.dims(), dev)?),

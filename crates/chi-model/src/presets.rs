@@ -100,7 +100,7 @@ pub fn chit12() -> ChiConfig {
 ///
 /// The decoder taps stop at stride 8 (the head's output is upsampled bilinearly), uses 16
 /// fusion features, 8 head channels and half-pixel upsampling: at 256 x 256 the full-
-/// resolution DPT head alone cost more than the whole encoder. 1.76 M parameters,
+/// resolution DPT head alone cost more than the whole encoder. 1.61 M parameters,
 /// 1.6 GFLOP per pair (training forward, both views).
 ///
 /// Measured on the 2-core development machine shared with other builds
