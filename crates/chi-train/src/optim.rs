@@ -134,6 +134,11 @@ impl Adam {
             let Some(g) = grads.get(s.var.as_tensor()) else {
                 continue;
             };
+            // candle detaches the gradients of inner nodes but not of variables: a variable's
+            // gradient (e.g. `x^T dy` of a matmul) still records the op that made it, and with it
+            // the step's forward graph. Moments built from it would chain every step's graph
+            // to the next (2 MB per `small` step, docs/performance.md "Memory over a run").
+            let g = g.detach();
             s.m = (s.m.affine(b1, 0.0)? + g.affine(1.0 - b1, 0.0)?)?;
             s.v = (s.v.affine(b2, 0.0)? + g.sqr()?.affine(1.0 - b2, 0.0)?)?;
             let lr = if s.embed { lr_embed } else { lr_rest };
@@ -226,6 +231,30 @@ mod tests {
                 .all(|(a, e)| (a - e).abs() < 1e-2),
             "{end:?}"
         );
+    }
+
+    #[test]
+    fn moments_do_not_keep_the_step_graph_alive() {
+        // w's gradient is x^T-like: it records an op on x, which depends on the variable a.
+        let varmap = VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let w = vb.get_with_hints((2, 2), "w", candle_nn::Init::Const(0.5)).unwrap();
+        let a = Var::new(&[[1f32, 2.0], [3.0, 4.0]], &Device::Cpu).unwrap();
+        let x = a.as_tensor().sqr().unwrap();
+        let loss = x.matmul(&w).unwrap().sum_all().unwrap();
+        let grads = loss.backward().unwrap();
+        let mut opt = Adam::new(&varmap, OptimConfig::default()).unwrap();
+        opt.apply(&grads).unwrap();
+        for s in &opt.slots {
+            for moment in [&s.m, &s.v] {
+                let back = moment.sum_all().unwrap().backward().unwrap();
+                assert!(
+                    back.get(a.as_tensor()).is_none(),
+                    "{}: a moment still reaches the forward graph",
+                    s.name
+                );
+            }
+        }
     }
 
     #[test]
