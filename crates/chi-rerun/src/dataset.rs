@@ -235,7 +235,8 @@ fn camera_transform(camera_to_world: DMat4) -> Transform3D {
     Transform3D::from_translation_mat3x3(m.w_axis.truncate().to_array(), cols)
 }
 
-/// Colour, depth and mask of one view under its image entity.
+/// Colour, depth, mask and (where the dataset has one) foreground mask of one view under its
+/// image entity.
 pub(crate) fn log_view_images(
     rec: &RecordingStream,
     view: View,
@@ -259,7 +260,15 @@ pub(crate) fn log_view_images(
         rec,
         &format!("{base}/mask"),
         &Image::from_l8(data.mask.clone(), size),
-    )
+    )?;
+    match &data.foreground {
+        Some(fg) => log(
+            rec,
+            &format!("{base}/foreground"),
+            &Image::from_l8(fg.clone(), size),
+        ),
+        None => Ok(()),
+    }
 }
 
 /// Coloured camera-frame points of every `stride`-th valid pixel: the unit ray times the range.

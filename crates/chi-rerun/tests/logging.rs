@@ -211,6 +211,11 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
             (f.width, f.height, f.color_model),
             (32, 32, Some(rerun::datatypes::ColorModel::L))
         );
+        // The room marks its furniture: the foreground mask is foreground.png, bit for bit.
+        let fg = format!("{cam}/image/foreground");
+        let buffer = &logged.batches::<ImageBuffer>(&fg, rerun::Image::descriptor_buffer())[0][0];
+        let bytes: &[u8] = &buffer.0;
+        assert_eq!(bytes, data.foreground.as_deref().expect("foreground.png"));
         // Back-projected points: camera frame, at most the largest range away, some behind the
         // image plane (FOV 190 deg sees beyond 90 deg only at the rim, so just check they exist).
         let points = logged.batches::<Position3D>(

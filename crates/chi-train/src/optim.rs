@@ -238,7 +238,9 @@ mod tests {
         // w's gradient is x^T-like: it records an op on x, which depends on the variable a.
         let varmap = VarMap::new();
         let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let w = vb.get_with_hints((2, 2), "w", candle_nn::Init::Const(0.5)).unwrap();
+        let w = vb
+            .get_with_hints((2, 2), "w", candle_nn::Init::Const(0.5))
+            .unwrap();
         let a = Var::new(&[[1f32, 2.0], [3.0, 4.0]], &Device::Cpu).unwrap();
         let x = a.as_tensor().sqr().unwrap();
         let loss = x.matmul(&w).unwrap().sum_all().unwrap();
