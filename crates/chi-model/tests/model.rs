@@ -697,10 +697,14 @@ fn a_few_adam_steps_fit_a_target_depth() {
     let cfg = presets::micro();
     let (model, varmap) = build(&cfg);
     let (a, b) = images(2, 32, 32);
-    // 0.5 m everywhere: reachable from the initial ~0.2 m within a few steps
-    let target = Tensor::full(0.5f32.ln(), (2, 1, 32, 32), &DEV).unwrap();
+    // 1.5 m everywhere, from the initial sqrt(0.1 * 100) = 3.16 m. Halving the loss needs the
+    // depth below 2.54 m, which the head's last bias alone reaches (logit -3.45 -> -3.30; Adam
+    // moves it up to lr = 1e-2 per step): with micro's few head channels about one random
+    // initialisation in 25 has every head ReLU dead, and a far target then stalls (0.5 m at
+    // lr 3e-3 did: loss 7.5 -> 5.63, both views stuck at 2.68 m).
+    let target = Tensor::full(1.5f32.ln(), (2, 1, 32, 32), &DEV).unwrap();
     let params = ParamsAdamW {
-        lr: 3e-3,
+        lr: 1e-2,
         weight_decay: 0.0,
         ..Default::default()
     };
@@ -731,7 +735,24 @@ fn a_few_adam_steps_fit_a_target_depth() {
     let last = loss_of(model.forward(&a, &b).unwrap())
         .to_scalar::<f32>()
         .unwrap();
-    assert!(last < 0.5 * first, "loss {first} -> {last}");
+    let out = model.forward(&a, &b).unwrap();
+    let dm = out
+        .master_depth
+        .mean_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    let dr = out
+        .reference_depth
+        .unwrap()
+        .mean_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(
+        last < 0.5 * first,
+        "loss {first} -> {last} (mean depths {dm} {dr})"
+    );
 }
 
 fn values(t: &Tensor) -> Vec<f32> {
