@@ -131,8 +131,13 @@ impl EvalReport {
             );
         }
         if let Some(d) = &self.d1 {
+            let why = if d.bg.is_none() || d.fg.is_none() {
+                "; n/a: no foreground.png in the dataset, or no such pixels"
+            } else {
+                ""
+            };
             md += &format!(
-                "\nD1-all {} (bg {}, fg {}; n/a: no foreground.png in the dataset)\n",
+                "\nD1-all {} (bg {}, fg {}{why})\n",
                 percent(Some(d.all)),
                 percent(d.bg),
                 percent(d.fg)
