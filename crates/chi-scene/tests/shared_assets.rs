@@ -90,7 +90,7 @@ fn texture_transforms_are_read_per_material() {
     let rotation = by_name("Rotation").base_color_texture.unwrap();
     assert_eq!(rotation.wrap_s, chi_scene::WrapMode::ClampToEdge);
     let r = rotation.transform.apply(glam::Vec2::X);
-    assert!((r.y.atan2(r.x) + 0.392_699_1).abs() < 1e-5);
+    assert!((r.y.atan2(r.x) + std::f32::consts::FRAC_PI_8).abs() < 1e-5);
 }
 
 #[test]

@@ -236,7 +236,7 @@ fn eval_batches_are_the_dataset_files_in_order() {
         .iter()
         .zip(file)
         .all(|(&b, &f)| (b == 1.0) == (f == 255)));
-    assert!(file.iter().any(|&f| f == 255) && file.iter().any(|&f| f == 0));
+    assert!(file.contains(&255) && file.contains(&0));
     assert!(data
         .eval_batch(3, 2, &Device::Cpu)
         .unwrap_err()
