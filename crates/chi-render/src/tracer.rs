@@ -6,6 +6,8 @@
 //! scalar elsewhere), visits them nearest first and skips stacked ones beyond the closest hit so
 //! far. This is the node shape of Embree's single-ray BVH4 kernel; on the default x86-64 target
 //! it traced 1.4-1.8x as many rays per second as obvhs's CWBVH traversal (docs/performance.md).
+//! Leaves hold their triangles in packets of four ([`Tri4`], also SoA), so a ray tests four
+//! triangles with one 4-wide Möller-Trumbore, again as Embree does.
 //!
 //! The BVH is traversed in f32, with box slabs widened by a few ulps so that rounding cannot cull
 //! a box a ray touches; the hit triangle is then re-intersected in f64 so that ground-truth range
@@ -34,8 +36,8 @@ pub struct Hit {
 }
 
 /// Child reference flag of a leaf: the low [`LEAF_COUNT_BITS`] bits hold the primitive count
-/// minus one, the bits above them the first primitive (BVH order). Without it, a child reference
-/// is a [`Node4`] index.
+/// minus one, the bits above them the first primitive (BVH order) while the tree is collapsed,
+/// then the leaf's first [`Tri4`] packet. Without it, a child reference is a [`Node4`] index.
 const LEAF: u32 = 1 << 31;
 /// Bits of a leaf reference holding its primitive count minus one.
 const LEAF_COUNT_BITS: u32 = 4;
@@ -75,8 +77,8 @@ pub struct Tracer {
     nodes: Vec<Node4>,
     /// Traversal stack entries a ray can need (3 per level below the root, plus one).
     stack_size: usize,
-    /// Triangles in BVH primitive order, with their edges and normal precomputed.
-    triangles: Vec<PreTriangle>,
+    /// Leaf triangles in packets of four; a leaf reference points at its first packet.
+    packets: Vec<Tri4>,
     /// Scene triangle index of each BVH primitive.
     scene_index: Vec<u32>,
     /// Scene triangle vertex positions in f64, in BVH primitive order.
@@ -99,13 +101,10 @@ impl Tracer {
         params.max_prims_per_leaf = params.max_prims_per_leaf.min(MAX_LEAF_PRIMS);
         let mut core = Duration::ZERO;
         let bvh = build_bvh2_from_tris(&tris, params, &mut core);
-        let (nodes, depth) = collapse(&bvh);
-        // Leaves reference runs of `primitive_indices`; lay the triangles out in that order.
+        let (mut nodes, depth) = collapse(&bvh);
+        // Leaves reference runs of `primitive_indices`; pack each run into triangle packets.
         let scene_index: Vec<u32> = bvh.primitive_indices;
-        let triangles: Vec<_> = scene_index
-            .iter()
-            .map(|&i| PreTriangle::new(&tris[i as usize]))
-            .collect();
+        let packets = pack_leaves(&mut nodes, |prim| &tris[scene_index[prim] as usize]);
         let exact = scene_index
             .iter()
             .map(|&i| scene.triangle_positions(i as usize).map(|p| p.as_dvec3()))
@@ -113,7 +112,7 @@ impl Tracer {
         Self {
             nodes,
             stack_size: 3 * depth + 1,
-            triangles,
+            packets,
             scene_index,
             exact,
             build_time: start.elapsed(),
@@ -242,16 +241,19 @@ impl Tracer {
                     continue;
                 }
             } else {
-                let first = ((cur & !LEAF) >> LEAF_COUNT_BITS) as usize;
-                let count = (cur & (MAX_LEAF_PRIMS - 1)) as usize + 1;
-                for (id, tri) in self.triangles[first..first + count].iter().enumerate() {
-                    let t = tri.intersect(&ray);
-                    if t < ray.tmax {
-                        if ANY_HIT {
-                            return Some((first + id, t));
+                let (first, count) = leaf_parts(cur);
+                for packet in &self.packets[first..first + count.div_ceil(4)] {
+                    let t = packet.intersect(&ray).to_array();
+                    // Lanes in order with `<`: the first of equal distances wins, as one
+                    // triangle at a time would.
+                    for (lane, &t) in t.iter().enumerate() {
+                        if t < ray.tmax {
+                            if ANY_HIT {
+                                return Some((packet.prims[lane] as usize, t));
+                            }
+                            ray.tmax = t;
+                            hit = Some(packet.prims[lane] as usize);
                         }
-                        ray.tmax = t;
-                        hit = Some(first + id);
                     }
                 }
             }
@@ -272,51 +274,116 @@ impl Tracer {
     }
 }
 
-/// A triangle prepared for obvhs's Möller-Trumbore test ([`Triangle::intersect`]): its edges
-/// and unnormalised normal are stored instead of recomputed on every test. [`Self::intersect`]
-/// performs the remaining operations of `Triangle::intersect` in the same order, so it returns
-/// bit-identical distances.
+/// Four triangles prepared for obvhs's Möller-Trumbore test ([`Triangle::intersect`]) in
+/// structure-of-arrays layout: per axis, the first vertex, the edges `v0 - v1` and `v2 - v0`
+/// and the unnormalised normal `e1 x e2` of the four lanes. [`Self::intersect`] performs the
+/// operations of `Triangle::intersect` lane-wise in the same order (no fused multiply-add), so
+/// every lane returns the distance obvhs's test gives, bit for bit.
 #[derive(Debug, Clone, Copy)]
-struct PreTriangle {
-    v0: Vec3A,
-    /// v0 - v1.
-    e1: Vec3A,
-    /// v2 - v0.
-    e2: Vec3A,
-    /// e1 x e2.
-    n: Vec3A,
+struct Tri4 {
+    v0: [Vec4; 3],
+    e1: [Vec4; 3],
+    e2: [Vec4; 3],
+    n: [Vec4; 3],
+    /// Bits of the lanes that hold a triangle.
+    lanes: u32,
+    /// BVH primitive index of each lane (0 in unused lanes).
+    prims: [u32; 4],
 }
 
-impl PreTriangle {
-    fn new(t: &Triangle) -> Self {
-        let (e1, e2) = (t.v0 - t.v1, t.v2 - t.v0);
+/// Lane-wise `a x b` in glam's `Vec3A::cross` order.
+fn cross4(a: &[Vec4; 3], b: &[Vec4; 3]) -> [Vec4; 3] {
+    [
+        a[1] * b[2] - b[1] * a[2],
+        a[2] * b[0] - b[2] * a[0],
+        a[0] * b[1] - b[0] * a[1],
+    ]
+}
+
+/// Lane-wise `a . b` in glam's `Vec3A::dot` order, `(x + y) + z`.
+fn dot4(a: &[Vec4; 3], b: &[Vec4; 3]) -> Vec4 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+impl Tri4 {
+    /// Packs up to four triangles with their BVH primitive indices.
+    fn new(tris: &[(&Triangle, u32)]) -> Self {
+        debug_assert!((1..=4).contains(&tris.len()));
+        let mut soa = [[[0f32; 4]; 3]; 4];
+        let mut prims = [0u32; 4];
+        for (lane, &(t, prim)) in tris.iter().enumerate() {
+            let (e1, e2) = (t.v0 - t.v1, t.v2 - t.v0);
+            for (k, v) in [t.v0, e1, e2, e1.cross(e2)].into_iter().enumerate() {
+                for axis in 0..3 {
+                    soa[k][axis][lane] = v[axis];
+                }
+            }
+            prims[lane] = prim;
+        }
+        let [v0, e1, e2, n] = soa.map(|rows| rows.map(Vec4::from_array));
         Self {
-            v0: t.v0,
+            v0,
             e1,
             e2,
-            n: e1.cross(e2),
+            n,
+            lanes: (1 << tris.len()) - 1,
+            prims,
         }
     }
 
-    /// Distance of the hit in [`Ray::tmin`, `Ray::tmax`], or +inf.
+    /// Per lane, the distance of the hit in [`Ray::tmin`, `Ray::tmax`], or +inf.
     #[inline(always)]
-    fn intersect(&self, ray: &Ray) -> f32 {
-        let c = self.v0 - ray.origin;
-        let r = ray.direction.cross(c);
-        let inv_det = 1.0 / self.n.dot(ray.direction);
-        let u = r.dot(self.e2) * inv_det;
-        let v = r.dot(self.e1) * inv_det;
-        let w = 1.0 - u - v;
+    fn intersect(&self, ray: &Ray) -> Vec4 {
+        let o = ray.origin;
+        let d = ray.direction;
+        let c = [
+            self.v0[0] - Vec4::splat(o.x),
+            self.v0[1] - Vec4::splat(o.y),
+            self.v0[2] - Vec4::splat(o.z),
+        ];
+        let dir = [Vec4::splat(d.x), Vec4::splat(d.y), Vec4::splat(d.z)];
+        let r = cross4(&dir, &c);
+        let inv_det = Vec4::ONE / dot4(&self.n, &dir);
+        let u = dot4(&r, &self.e2) * inv_det;
+        let v = dot4(&r, &self.e1) * inv_det;
+        let w = Vec4::ONE - u - v;
         // Sign bits of u, v and w: inside when all are clear (as obvhs, -0.0 counts as outside).
-        let outside = (u.to_bits() | v.to_bits() | w.to_bits()) & 0x8000_0000 != 0;
-        if inv_det != 0.0 && !outside {
-            let t = self.n.dot(c) * inv_det;
-            if t >= ray.tmin && t <= ray.tmax {
-                return t;
-            }
-        }
-        f32::INFINITY
+        let outside = u.is_negative_bitmask() | v.is_negative_bitmask() | w.is_negative_bitmask();
+        let t = dot4(&self.n, &c) * inv_det;
+        let hit = self.lanes
+            & !outside
+            & inv_det.cmpne(Vec4::ZERO).bitmask()
+            & t.cmpge(Vec4::splat(ray.tmin)).bitmask()
+            & t.cmple(Vec4::splat(ray.tmax)).bitmask();
+        let keep = glam::BVec4A::new(hit & 1 != 0, hit & 2 != 0, hit & 4 != 0, hit & 8 != 0);
+        Vec4::select(keep, t, Vec4::INFINITY)
     }
+}
+
+/// First packet (or primitive) and primitive count of a leaf reference.
+fn leaf_parts(leaf: u32) -> (usize, usize) {
+    (
+        ((leaf & !LEAF) >> LEAF_COUNT_BITS) as usize,
+        (leaf & (MAX_LEAF_PRIMS - 1)) as usize + 1,
+    )
+}
+
+/// Packs every leaf's primitives (`triangle(prim)` of BVH primitive `prim`) into [`Tri4`]
+/// packets, in node order, and points the leaf references at their first packet.
+fn pack_leaves<'a>(nodes: &mut [Node4], triangle: impl Fn(usize) -> &'a Triangle) -> Vec<Tri4> {
+    let mut packets = Vec::new();
+    for node in nodes.iter_mut() {
+        for child in node.children.iter_mut().filter(|c| **c & LEAF != 0) {
+            let (first, count) = leaf_parts(*child);
+            let start = packets.len() as u32;
+            let prims: Vec<(&Triangle, u32)> = (first..first + count)
+                .map(|p| (triangle(p), p as u32))
+                .collect();
+            packets.extend(prims.chunks(4).map(Tri4::new));
+            *child = leaf_ref(start, count as u32);
+        }
+    }
+    packets
 }
 
 /// The leaf reference of `count` primitives from `first`.
@@ -505,7 +572,6 @@ mod tests {
                     .map_or(f32::INFINITY, |(id, t)| {
                         let tri = &tris[tracer.scene_index[id] as usize];
                         assert_eq!(tri.intersect(&ray).to_bits(), t.to_bits());
-                        assert_eq!(tracer.triangles[id].intersect(&ray).to_bits(), t.to_bits());
                         t
                     });
                 assert_eq!(found, brute, "ray {k}: {origin} {dir}");
@@ -525,7 +591,7 @@ mod tests {
         let tracer = Tracer {
             nodes: Vec::new(),
             stack_size: 0,
-            triangles: Vec::new(),
+            packets: Vec::new(),
             scene_index: Vec::new(),
             exact: Vec::new(),
             build_time: Duration::ZERO,
