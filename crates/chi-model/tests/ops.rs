@@ -230,6 +230,27 @@ fn im2col_conv_matches_candle_conv_and_finite_differences() {
 }
 
 #[test]
+fn fused_unfold_matches_finite_differences_and_the_composed_unfold() {
+    use chi_model::conv::{im2col_composed, Im2Col};
+    for (k, stride, padding) in [(3, 1, 1), (3, 2, 1), (1, 2, 0), (7, 2, 3), (2, 1, 0)] {
+        let u = Im2Col {
+            kh: k,
+            kw: k,
+            stride,
+            padding,
+        };
+        check_grad(&[1, 2, 5, 6], |x| x.apply_op1(u));
+        let x = Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &DEV).unwrap();
+        let diffs = max_differences(&|t| t[0].apply_op1(u), &|t| im2col_composed(&t[0], u), &[x]);
+        // Same values exactly; gradients summed in another order.
+        assert!(
+            diffs[0] == 0.0 && diffs[1] < 1e-5,
+            "k {k} stride {stride}: {diffs:?}"
+        );
+    }
+}
+
+#[test]
 fn grid_tables_resize_like_half_pixel_bilinear() {
     use chi_model::tokens::resize_grid_table;
     // a 2 x 4 grid whose single channel is the column index
