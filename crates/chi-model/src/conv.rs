@@ -7,6 +7,8 @@
 use candle_core::{CpuStorage, CustomOp1, Layout, Module, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
 
+use crate::fused::{contiguous_elements, detached_values};
+
 /// Largest im2col buffer (elements) before falling back to `Tensor::conv2d` (256 MiB of f32).
 const MAX_UNFOLD: usize = 64 << 20;
 
@@ -123,14 +125,6 @@ impl Im2Col {
     }
 }
 
-/// The contiguous elements of a storage.
-fn contiguous<'a, T>(v: &'a [T], l: &Layout) -> Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&v[a..b]),
-        None => candle_core::bail!("im2col: input must be contiguous"),
-    }
-}
-
 impl CustomOp1 for Im2Col {
     fn name(&self) -> &'static str {
         "im2col"
@@ -144,8 +138,12 @@ impl CustomOp1 for Im2Col {
             other => candle_core::bail!("im2col: input {other:?} is not NCHW or too small"),
         };
         let out = match s {
-            CpuStorage::F32(v) => CpuStorage::F32(self.unfold(contiguous(v, l)?, dims)),
-            CpuStorage::F64(v) => CpuStorage::F64(self.unfold(contiguous(v, l)?, dims)),
+            CpuStorage::F32(v) => {
+                CpuStorage::F32(self.unfold(contiguous_elements(v, l, self.name())?, dims))
+            }
+            CpuStorage::F64(v) => {
+                CpuStorage::F64(self.unfold(contiguous_elements(v, l, self.name())?, dims))
+            }
             _ => candle_core::bail!("im2col: f32 or f64 input needed"),
         };
         let (n, c, h, w) = dims;
@@ -158,12 +156,12 @@ impl CustomOp1 for Im2Col {
         let grad = grad.detach().contiguous()?;
         let dx = match x.dtype() {
             candle_core::DType::F32 => Tensor::from_vec(
-                self.fold(&grad.flatten_all()?.to_vec1::<f32>()?, dims),
+                self.fold(&detached_values::<f32>(&grad)?, dims),
                 dims,
                 x.device(),
             )?,
             candle_core::DType::F64 => Tensor::from_vec(
-                self.fold(&grad.flatten_all()?.to_vec1::<f64>()?, dims),
+                self.fold(&detached_values::<f64>(&grad)?, dims),
                 dims,
                 x.device(),
             )?,

@@ -62,12 +62,18 @@ impl Real for f64 {
     }
 }
 
-/// The contiguous elements of `v` under `layout`.
-fn elems<'a, T>(v: &'a [T], layout: &Layout, op: &str) -> Result<&'a [T]> {
+/// The contiguous elements of a custom op's storage `v` under `layout`, or an error naming
+/// the op (shared by every custom op of chi's crates).
+pub fn contiguous_elements<'a, T>(v: &'a [T], layout: &Layout, op: &str) -> Result<&'a [T]> {
     match layout.contiguous_offsets() {
         Some((start, end)) => Ok(&v[start..end]),
         None => candle_core::bail!("{op}: input must be contiguous"),
     }
+}
+
+/// The elements of `t` (detached, flattened) as a vector, for a custom op's backward.
+pub fn detached_values<T: candle_core::WithDType>(t: &Tensor) -> Result<Vec<T>> {
+    t.detach().flatten_all()?.to_vec1::<T>()
 }
 
 /// Length of the last dimension (the row length of the kernels).
@@ -83,11 +89,11 @@ macro_rules! unary {
     ($op:expr, $s:expr, $l:expr, |$x:ident| $body:expr) => {
         match $s {
             CpuStorage::F32(v) => {
-                let $x = elems(v, $l, $op)?;
+                let $x = contiguous_elements(v, $l, $op)?;
                 CpuStorage::F32($body)
             }
             CpuStorage::F64(v) => {
-                let $x = elems(v, $l, $op)?;
+                let $x = contiguous_elements(v, $l, $op)?;
                 CpuStorage::F64($body)
             }
             _ => candle_core::bail!("{}: f32 or f64 input needed", $op),
@@ -100,11 +106,17 @@ macro_rules! binary {
     ($op:expr, ($s1:expr, $l1:expr), ($s2:expr, $l2:expr), |$a:ident, $b:ident| $body:expr) => {
         match ($s1, $s2) {
             (CpuStorage::F32(a), CpuStorage::F32(b)) => {
-                let ($a, $b) = (elems(a, $l1, $op)?, elems(b, $l2, $op)?);
+                let ($a, $b) = (
+                    contiguous_elements(a, $l1, $op)?,
+                    contiguous_elements(b, $l2, $op)?,
+                );
                 CpuStorage::F32($body)
             }
             (CpuStorage::F64(a), CpuStorage::F64(b)) => {
-                let ($a, $b) = (elems(a, $l1, $op)?, elems(b, $l2, $op)?);
+                let ($a, $b) = (
+                    contiguous_elements(a, $l1, $op)?,
+                    contiguous_elements(b, $l2, $op)?,
+                );
                 CpuStorage::F64($body)
             }
             _ => candle_core::bail!("{}: inputs need one float dtype (f32 or f64)", $op),
@@ -118,17 +130,17 @@ macro_rules! ternary {
         match ($s1, $s2, $s3) {
             (CpuStorage::F32(a), CpuStorage::F32(b), CpuStorage::F32(c)) => {
                 let ($a, $b, $c) = (
-                    elems(a, $l1, $op)?,
-                    elems(b, $l2, $op)?,
-                    elems(c, $l3, $op)?,
+                    contiguous_elements(a, $l1, $op)?,
+                    contiguous_elements(b, $l2, $op)?,
+                    contiguous_elements(c, $l3, $op)?,
                 );
                 CpuStorage::F32($body)
             }
             (CpuStorage::F64(a), CpuStorage::F64(b), CpuStorage::F64(c)) => {
                 let ($a, $b, $c) = (
-                    elems(a, $l1, $op)?,
-                    elems(b, $l2, $op)?,
-                    elems(c, $l3, $op)?,
+                    contiguous_elements(a, $l1, $op)?,
+                    contiguous_elements(b, $l2, $op)?,
+                    contiguous_elements(c, $l3, $op)?,
                 );
                 CpuStorage::F64($body)
             }
@@ -482,8 +494,8 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
 fn tensor_of(s: &CpuStorage, l: &Layout, op: &str) -> Result<Tensor> {
     let dev = candle_core::Device::Cpu;
     match s {
-        CpuStorage::F32(v) => Tensor::from_slice(elems(v, l, op)?, l.dims(), &dev),
-        CpuStorage::F64(v) => Tensor::from_slice(elems(v, l, op)?, l.dims(), &dev),
+        CpuStorage::F32(v) => Tensor::from_slice(contiguous_elements(v, l, op)?, l.dims(), &dev),
+        CpuStorage::F64(v) => Tensor::from_slice(contiguous_elements(v, l, op)?, l.dims(), &dev),
         _ => candle_core::bail!("{op}: f32 or f64 input needed"),
     }
 }

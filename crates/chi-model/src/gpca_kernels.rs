@@ -9,6 +9,7 @@
 //!   the heads/modes: one pass forward, one backward, instead of four broadcast ops and their
 //!   reductions.
 
+use crate::fused::{contiguous_elements, detached_values};
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
 };
@@ -75,19 +76,6 @@ pub fn gated_mix_composed(content: &Tensor, positional: &Tensor, gate: &Tensor) 
         .broadcast_add(&positional.unsqueeze(1)?.broadcast_mul(gate)?)
 }
 
-/// Flattened values of a tensor (detached).
-fn values<T: WithDType>(t: &Tensor) -> Result<Vec<T>> {
-    t.detach().flatten_all()?.to_vec1::<T>()
-}
-
-/// The contiguous elements of one storage.
-fn slice<'a, T>(v: &'a [T], l: &Layout, op: &str) -> Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&v[start..end]),
-        None => candle_core::bail!("{op}: inputs must be contiguous"),
-    }
-}
-
 /// Curve scores of `v` `(N, 6)`, grid width `cols`.
 struct CurveScores {
     cols: usize,
@@ -136,8 +124,12 @@ impl CustomOp1 for CurveScores {
             dims => candle_core::bail!("{op}: coefficients {dims:?} need (N, 6) on the grid"),
         };
         let out = match s {
-            CpuStorage::F32(v) => CpuStorage::F32(scores(slice(v, l, op)?, self.cols)),
-            CpuStorage::F64(v) => CpuStorage::F64(scores(slice(v, l, op)?, self.cols)),
+            CpuStorage::F32(v) => {
+                CpuStorage::F32(scores(contiguous_elements(v, l, op)?, self.cols))
+            }
+            CpuStorage::F64(v) => {
+                CpuStorage::F64(scores(contiguous_elements(v, l, op)?, self.cols))
+            }
             _ => candle_core::bail!("{op}: f32 or f64 coefficients needed"),
         };
         Ok((out, Shape::from((n, n))))
@@ -147,12 +139,12 @@ impl CustomOp1 for CurveScores {
         let n = v.dim(0)?;
         let dv = match v.dtype() {
             DType::F32 => Tensor::from_vec(
-                scores_bwd(&values::<f32>(grad)?, n, self.cols),
+                scores_bwd(&detached_values::<f32>(grad)?, n, self.cols),
                 (n, 6),
                 v.device(),
             )?,
             DType::F64 => Tensor::from_vec(
-                scores_bwd(&values::<f64>(grad)?, n, self.cols),
+                scores_bwd(&detached_values::<f64>(grad)?, n, self.cols),
                 (n, 6),
                 v.device(),
             )?,
@@ -291,15 +283,15 @@ impl CustomOp3 for GatedMix {
         let d = MixDims::of(l1.dims(), l2.dims(), l3.dims())?;
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(c), CpuStorage::F32(p), CpuStorage::F32(g)) => CpuStorage::F32(mix(
-                slice(c, l1, op)?,
-                slice(p, l2, op)?,
-                slice(g, l3, op)?[0],
+                contiguous_elements(c, l1, op)?,
+                contiguous_elements(p, l2, op)?,
+                contiguous_elements(g, l3, op)?[0],
                 d,
             )),
             (CpuStorage::F64(c), CpuStorage::F64(p), CpuStorage::F64(g)) => CpuStorage::F64(mix(
-                slice(c, l1, op)?,
-                slice(p, l2, op)?,
-                slice(g, l3, op)?[0],
+                contiguous_elements(c, l1, op)?,
+                contiguous_elements(p, l2, op)?,
+                contiguous_elements(g, l3, op)?[0],
                 d,
             )),
             _ => candle_core::bail!("{op}: inputs need one dtype, f32 or f64"),

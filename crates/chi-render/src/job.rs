@@ -132,6 +132,7 @@ pub fn render_frame(
     sampling: Sampling,
     index: usize,
 ) -> Vec<(View, ViewData)> {
+    let foreground = shader.scene.has_foreground();
     View::BOTH
         .iter()
         .enumerate()
@@ -144,7 +145,7 @@ pub fn render_frame(
                 sampling,
                 (2 * index + k) as u64,
             );
-            (view, view_data(image, rig, shader.scene.has_foreground()))
+            (view, view_data(image, rig, foreground))
         })
         .collect()
 }

@@ -2,12 +2,32 @@
 
 mod common;
 
-use chi_geometry::{look_at, Camera, StereoRig};
+use chi_dataset::ViewData;
+use chi_geometry::{look_at, Camera, StereoRig, View};
 use chi_render::job::render_frame;
 use chi_render::{render_view, Lighting, Sampling, Shader, Tracer};
-use glam::{DVec2, DVec3, Vec3};
+use chi_scene::Scene;
+use glam::{DMat4, DVec2, DVec3, Vec3};
 
 const NO_JITTER: Sampling = Sampling { spp: 1, seed: 0 };
+
+/// Both views of a 64x48 pinhole (90 deg) rig with a 0.25 m baseline at the origin looking
+/// down -z (y up), without jitter: the rig, its pose and the views.
+fn pinhole_frame(scene: &Scene) -> (StereoRig, DMat4, Vec<(View, ViewData)>) {
+    let tracer = Tracer::new(scene);
+    let shader = Shader {
+        scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
+    let rig = StereoRig {
+        camera: Camera::pinhole_hfov(64, 48, 90.0).unwrap(),
+        baseline: 0.25,
+    };
+    let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
+    let views = render_frame(&shader, &rig, pose, NO_JITTER, 0);
+    (rig, pose, views)
+}
 
 #[test]
 fn plane_gives_exact_z_depth_and_range_d_over_cos() {
@@ -19,19 +39,8 @@ fn plane_gives_exact_z_depth_and_range_d_over_cos() {
         Vec3::new(0.0, 100.0, 0.0),
     );
     let scene = b.plain();
-    let tracer = Tracer::new(&scene);
-    let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
-    let cam = Camera::pinhole_hfov(64, 48, 90.0).unwrap();
-    let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
-    let rig = StereoRig {
-        camera: cam,
-        baseline: 0.25,
-    };
-    let views = render_frame(&shader, &rig, pose, NO_JITTER, 0);
+    let (rig, _, views) = pinhole_frame(&scene);
+    let cam = rig.camera;
     let left = &views[0].1;
     assert!(left.foreground.is_none(), "no foreground marks, no mask");
     let (depth, disparity) = (
@@ -75,19 +84,8 @@ fn foreground_mask_is_exactly_the_pixels_whose_ray_meets_the_marked_box() {
     b.foreground(true).cuboid(min.as_vec3(), max.as_vec3());
     let scene = b.plain();
     assert!(scene.has_foreground());
-    let tracer = Tracer::new(&scene);
-    let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
-    let cam = Camera::pinhole_hfov(64, 48, 90.0).unwrap();
-    let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
-    let rig = StereoRig {
-        camera: cam,
-        baseline: 0.25,
-    };
-    let views = render_frame(&shader, &rig, pose, NO_JITTER, 0);
+    let (rig, pose, views) = pinhole_frame(&scene);
+    let cam = rig.camera;
     let (mut checked, mut fg) = (0, 0);
     for (view, data) in &views {
         let to_world = rig.view_to_world(pose, *view);

@@ -160,6 +160,16 @@ pub struct Batch {
     pub frames: Vec<(PathBuf, String)>,
 }
 
+/// The flags of a `{0, 1}` mask tensor ([`Batch::gt_valid`], [`Batch::gt_foreground`]), flattened.
+pub fn mask_flags(mask: &Tensor) -> candle_core::Result<Vec<bool>> {
+    Ok(mask
+        .flatten_all()?
+        .to_vec1::<f32>()?
+        .iter()
+        .map(|&v| v > 0.5)
+        .collect())
+}
+
 /// The opened datasets of one split.
 #[derive(Debug, Clone)]
 pub struct StereoData {

@@ -21,7 +21,7 @@ use chi_model::ChiTransformer;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{DataError, StereoData};
+use crate::data::{mask_flags, DataError, StereoData};
 use crate::infer::{check_data_size, colorize, folder_name, predict_depth, InferError};
 use crate::metrics::{d1, depth_metrics, DepthMetrics, D1, MIN_DEPTH};
 
@@ -239,23 +239,8 @@ pub fn evaluate(
                 .flatten_all()?
                 .to_vec1()?;
         let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
-        let valid: Vec<bool> = batch
-            .gt_valid
-            .flatten_all()?
-            .to_vec1::<f32>()?
-            .iter()
-            .map(|&v| v > 0.5)
-            .collect();
-        let foreground: Option<Vec<bool>> = match &batch.gt_foreground {
-            Some(fg) => Some(
-                fg.flatten_all()?
-                    .to_vec1::<f32>()?
-                    .iter()
-                    .map(|&v| v > 0.5)
-                    .collect(),
-            ),
-            None => None,
-        };
+        let valid = mask_flags(&batch.gt_valid)?;
+        let foreground = batch.gt_foreground.as_ref().map(mask_flags).transpose()?;
         for (b, frame) in batch.frames.iter().enumerate() {
             let s = b * hw..(b + 1) * hw;
             let fg = foreground.as_ref().map(|m| &m[s.clone()]);

@@ -13,6 +13,7 @@
 //! NaN in both, so a diverging depth is caught by the training loop's NaN check.
 
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, D};
+use chi_model::fused::{contiguous_elements, detached_values};
 
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
 /// Returns the sampled `(B, C, Ho, Wo)` and the inside-the-image mask `(B, 1, Ho, Wo)` in {0, 1}.
@@ -202,19 +203,6 @@ fn sample_bwd<T: WithDType>(
     (cast(g_img), cast(g_x), cast(g_y))
 }
 
-/// The contiguous elements of a storage, or an error naming the op.
-fn slice<'a, T>(v: &'a [T], l: &Layout) -> Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&v[start..end]),
-        None => candle_core::bail!("fused-bilinear: inputs must be contiguous"),
-    }
-}
-
-/// Flattened values of a tensor of the op's dtype.
-fn values<T: WithDType>(t: &Tensor) -> Result<Vec<T>> {
-    t.detach().flatten_all()?.to_vec1::<T>()
-}
-
 /// The fused bilinear sampler: `(image, x, y)` to the samples.
 struct FusedBilinear;
 
@@ -228,10 +216,10 @@ impl FusedBilinear {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let d = Dims::of(image.dims(), x.dims(), y.dims())?;
         let (gi, gx, gy) = sample_bwd(
-            &values::<T>(image)?,
-            &values::<T>(x)?,
-            &values::<T>(y)?,
-            &values::<T>(grad)?,
+            &detached_values::<T>(image)?,
+            &detached_values::<T>(x)?,
+            &detached_values::<T>(y)?,
+            &detached_values::<T>(grad)?,
             d,
         );
         let dev = image.device();
@@ -258,12 +246,23 @@ impl CustomOp3 for FusedBilinear {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let d = Dims::of(l1.dims(), l2.dims(), l3.dims())?;
+        let op = self.name();
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(i), CpuStorage::F32(x), CpuStorage::F32(y)) => {
-                CpuStorage::F32(sample(slice(i, l1)?, slice(x, l2)?, slice(y, l3)?, d))
+                CpuStorage::F32(sample(
+                    contiguous_elements(i, l1, op)?,
+                    contiguous_elements(x, l2, op)?,
+                    contiguous_elements(y, l3, op)?,
+                    d,
+                ))
             }
             (CpuStorage::F64(i), CpuStorage::F64(x), CpuStorage::F64(y)) => {
-                CpuStorage::F64(sample(slice(i, l1)?, slice(x, l2)?, slice(y, l3)?, d))
+                CpuStorage::F64(sample(
+                    contiguous_elements(i, l1, op)?,
+                    contiguous_elements(x, l2, op)?,
+                    contiguous_elements(y, l3, op)?,
+                    d,
+                ))
             }
             _ => candle_core::bail!(
                 "fused-bilinear: image and coordinates need one dtype, f32 or f64"

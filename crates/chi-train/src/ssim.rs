@@ -7,6 +7,7 @@
 //! elementwise ops), which the tests compare it against.
 
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
+use chi_model::fused::{contiguous_elements, detached_values};
 use rayon::prelude::*;
 
 const C1: f64 = 0.01 * 0.01;
@@ -178,9 +179,12 @@ struct FusedSsim;
 impl FusedSsim {
     fn grads<T: WithDType>(x: &Tensor, y: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
         let (h, w) = plane_size(x.dims(), y.dims())?;
-        let values = |t: &Tensor| t.detach().flatten_all()?.to_vec1::<T>();
-        let g: Vec<f64> = values(grad)?.iter().map(|v| v.to_f64()).collect();
-        let planes = per_plane(&values(x)?, &values(y)?, h, w, |xp, yp, plane| {
+        let g: Vec<f64> = detached_values::<T>(grad)?
+            .iter()
+            .map(|v| v.to_f64())
+            .collect();
+        let (xs, ys) = (detached_values::<T>(x)?, detached_values::<T>(y)?);
+        let planes = per_plane(&xs, &ys, h, w, |xp, yp, plane| {
             ssim_plane_bwd(xp, yp, &g[plane * h * w..][..h * w], h, w)
         });
         let cast = |v: Vec<f64>| v.into_iter().map(T::from_f64).collect::<Vec<T>>();
@@ -212,19 +216,20 @@ impl CustomOp2 for FusedSsim {
                 .map(T::from_f64)
                 .collect()
         }
-        let slice = |l: &Layout| {
-            l.contiguous_offsets().ok_or_else(|| {
-                candle_core::Error::Msg("fused-ssim: inputs must be contiguous".into())
-            })
-        };
-        let ((a0, a1), (b0, b1)) = (slice(l1)?, slice(l2)?);
+        let op = self.name();
         let out = match (s1, s2) {
-            (CpuStorage::F32(x), CpuStorage::F32(y)) => {
-                CpuStorage::F32(run(&x[a0..a1], &y[b0..b1], h, w))
-            }
-            (CpuStorage::F64(x), CpuStorage::F64(y)) => {
-                CpuStorage::F64(run(&x[a0..a1], &y[b0..b1], h, w))
-            }
+            (CpuStorage::F32(x), CpuStorage::F32(y)) => CpuStorage::F32(run(
+                contiguous_elements(x, l1, op)?,
+                contiguous_elements(y, l2, op)?,
+                h,
+                w,
+            )),
+            (CpuStorage::F64(x), CpuStorage::F64(y)) => CpuStorage::F64(run(
+                contiguous_elements(x, l1, op)?,
+                contiguous_elements(y, l2, op)?,
+                h,
+                w,
+            )),
             _ => candle_core::bail!("fused-ssim: images need one dtype, f32 or f64"),
         };
         Ok((out, l1.shape().clone()))

@@ -292,13 +292,7 @@ fn validate(
         }
         let pred: Vec<f32> = out.master_depth.flatten_all()?.to_vec1()?;
         let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
-        let valid: Vec<bool> = batch
-            .gt_valid
-            .flatten_all()?
-            .to_vec1::<f32>()?
-            .iter()
-            .map(|v| *v > 0.5)
-            .collect();
+        let valid = crate::data::mask_flags(&batch.gt_valid)?;
         sum += crate::metrics::depth_metrics(&pred, &gt, &valid, cap, false).abs_rel;
     }
     Ok(sum / count.max(1) as f64)
