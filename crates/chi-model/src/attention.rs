@@ -1,7 +1,9 @@
 //! Multi-head self-attention and the GELU MLP.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{linear, Linear, VarBuilder};
+use candle_nn::VarBuilder;
+
+use crate::channel_ops::{linear, Linear};
 
 /// Two-layer perceptron with exact GELU: `fc2(gelu(fc1(x)))` ([`crate::fused::gelu`]).
 #[derive(Debug, Clone)]

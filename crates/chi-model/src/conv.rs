@@ -261,7 +261,7 @@ impl Conv {
     pub fn forward_with(&self, x: &Tensor, weight: &Tensor) -> Result<Tensor> {
         let y = conv2d(x, weight, self.stride, weight.dim(2)? / 2)?;
         match &self.bias {
-            Some(b) => y.broadcast_add(&b.reshape((1, (), 1, 1))?),
+            Some(b) => crate::channel_ops::add_bias(&y, b, 1),
             None => Ok(y),
         }
     }

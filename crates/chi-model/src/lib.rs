@@ -63,6 +63,7 @@
 #![warn(missing_docs)]
 
 pub mod attention;
+pub mod channel_ops;
 pub mod checkpoint;
 pub mod composed;
 pub mod config;

@@ -470,3 +470,108 @@ fn fused_gated_mix_matches_finite_differences_and_the_composed_ops() {
         assert!(diffs.iter().all(|&d| d < 1e-4), "P = {p}: {diffs:?}");
     }
 }
+
+#[test]
+fn fused_group_norm_matches_hand_values_finite_differences_and_candle() {
+    use candle_core::Module;
+    use chi_model::channel_ops::GroupNorm;
+    // one group of two channels (1, 2) and (3, 5): mean 2.75, variance 2.1875.
+    let x = Tensor::new(&[1f64, 2.0, 3.0, 5.0], &DEV)
+        .unwrap()
+        .reshape((1, 2, 2))
+        .unwrap();
+    let (w, b) = (
+        Tensor::new(&[2f64, 1.0], &DEV).unwrap(),
+        Tensor::new(&[0f64, -1.0], &DEV).unwrap(),
+    );
+    let y: Vec<f64> = GroupNorm::new(w, b, 1, 0.0)
+        .unwrap()
+        .forward(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let s = 2.1875f64.sqrt();
+    let expect = [
+        2.0 * -1.75 / s,
+        2.0 * -0.75 / s,
+        0.25 / s - 1.0,
+        2.25 / s - 1.0,
+    ];
+    for (a, e) in y.iter().zip(expect) {
+        assert!((a - e).abs() < 1e-12, "{y:?}");
+    }
+    // gradients by x, weight and bias (f64 central differences), 2 groups of 2 channels
+    let w = Tensor::new(&[0.5f64, -1.0, 2.0, 1.5], &DEV).unwrap();
+    let b = Tensor::new(&[0.1f64, 0.2, -0.3, 0.0], &DEV).unwrap();
+    let norm = |x: &Tensor, w: &Tensor, b: &Tensor| {
+        GroupNorm::new(w.clone(), b.clone(), 2, 1e-5)?.forward(x)
+    };
+    check_grad(&[2, 4, 3, 2], |x| norm(x, &w, &b));
+    let x = Tensor::randn(0f64, 1.0, (2, 4, 3, 2), &DEV).unwrap();
+    check_grad(&[4], |w| norm(&x, w, &b));
+    check_grad(&[4], |b| norm(&x, &w, b));
+    // against candle_nn's composed group norm, f32, non-contiguous input
+    let x = Tensor::randn(0f32, 2.0, (2, 6, 7, 5), &DEV).unwrap();
+    let w = Tensor::randn(1f32, 0.5, 6, &DEV).unwrap();
+    let b = Tensor::randn(0f32, 0.5, 6, &DEV).unwrap();
+    let diffs = max_differences(
+        &|t| GroupNorm::new(t[1].clone(), t[2].clone(), 3, 1e-5)?.forward(&t[0].transpose(2, 3)?),
+        &|t| {
+            let gn = GroupNorm::new(t[1].clone(), t[2].clone(), 3, 1e-5)?;
+            gn.composed().forward(&t[0].transpose(2, 3)?)
+        },
+        &[x, w, b],
+    );
+    assert!(diffs.iter().all(|&d| d < 1e-4), "{diffs:?}");
+}
+
+#[test]
+fn fused_bias_add_and_linear_match_finite_differences_and_candle() {
+    use candle_core::Module;
+    use chi_model::channel_ops::{add_bias, Linear};
+    // by hand: channel axis 1 of (1, 2, 2)
+    let x = Tensor::new(&[[[1f32, 2.0], [3.0, 4.0]]], &DEV).unwrap();
+    let b = Tensor::new(&[10f32, 20.0], &DEV).unwrap();
+    let y: Vec<Vec<f32>> = add_bias(&x, &b, 1)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    assert_eq!(y, vec![vec![11.0, 12.0], vec![23.0, 24.0]]);
+    for (shape, axis) in [([2, 3, 4, 2], 1), ([2, 3, 4, 2], 3), ([2, 3, 4, 2], 0)] {
+        let c = shape[axis];
+        let b = Tensor::randn(0f64, 1.0, c, &DEV).unwrap();
+        check_grad(&shape, |x| add_bias(x, &b, axis));
+        let x = Tensor::randn(0f64, 1.0, &shape, &DEV).unwrap();
+        check_grad(&[c], |b| add_bias(&x, b, axis));
+        let mut dims = [1; 4];
+        dims[axis] = c;
+        let diffs = max_differences(
+            &|t| add_bias(&t[0], &t[1], axis),
+            &|t| t[0].broadcast_add(&t[1].reshape(&dims[..])?),
+            &[
+                Tensor::randn(0f32, 1.0, &shape, &DEV).unwrap(),
+                Tensor::randn(0f32, 1.0, c, &DEV).unwrap(),
+            ],
+        );
+        assert!(diffs.iter().all(|&d| d < 1e-5), "axis {axis}: {diffs:?}");
+    }
+    assert!(add_bias(&x, &Tensor::zeros(3, DType::F32, &DEV).unwrap(), 1).is_err());
+    assert!(add_bias(&x, &b, 3).is_err());
+    // Linear against candle_nn::Linear on the same variables, 3-D input
+    let w = Tensor::randn(0f32, 1.0, (5, 4), &DEV).unwrap();
+    let b = Tensor::randn(0f32, 1.0, 5, &DEV).unwrap();
+    let x = Tensor::randn(0f32, 1.0, (2, 3, 4), &DEV).unwrap();
+    let diffs = max_differences(
+        &|t| {
+            Linear::from_candle(candle_nn::Linear::new(t[1].clone(), Some(t[2].clone())))
+                .forward(&t[0])
+        },
+        &|t| candle_nn::Linear::new(t[1].clone(), Some(t[2].clone())).forward(&t[0]),
+        &[x, w, b],
+    );
+    assert!(diffs.iter().all(|&d| d < 1e-5), "{diffs:?}");
+}

@@ -3,10 +3,9 @@
 //! get a 3x3 conv to the fusion width.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{
-    conv_transpose2d, linear, ConvTranspose2d, ConvTranspose2dConfig, Linear, VarBuilder,
-};
+use candle_nn::{conv_transpose2d, ConvTranspose2d, ConvTranspose2dConfig, VarBuilder};
 
+use crate::channel_ops::{linear, Linear};
 use crate::conv::Conv;
 
 /// Change of resolution from the token grid to the tap's stride.

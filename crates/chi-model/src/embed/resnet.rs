@@ -2,9 +2,10 @@
 //! of non-pre-activation bottlenecks, weight-standardised convs and GroupNorm.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{GroupNorm, VarBuilder};
+use candle_nn::VarBuilder;
 
 use super::norm_groups;
+use crate::channel_ops::{group_norm, GroupNorm};
 use crate::conv::Conv;
 use crate::ops::{max_pool3x3_s2, standardize_weight};
 
@@ -30,7 +31,7 @@ impl Module for StdConv {
 
 /// GroupNorm with 32 groups (fewer for narrow test networks).
 fn gn(c: usize, vb: VarBuilder) -> Result<GroupNorm> {
-    candle_nn::group_norm(norm_groups(c, 32), c, 1e-5, vb)
+    group_norm(norm_groups(c, 32), c, 1e-5, vb)
 }
 
 /// Bottleneck: 1x1 -> 3x3 (stride) -> 1x1, GroupNorm after each, ReLU after the sum.

@@ -1,7 +1,9 @@
 //! Light convolutional stem: stride-2 3x3 conv + GroupNorm + ReLU per stage.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{GroupNorm, VarBuilder};
+use candle_nn::VarBuilder;
+
+use crate::channel_ops::{group_norm, GroupNorm};
 
 use crate::conv::Conv;
 
@@ -29,7 +31,7 @@ impl ConvStem {
             let vb = vb.pp(k);
             stages.push(StemStage {
                 conv: Conv::new(c_in, c, 3, 2, false, vb.pp("conv"))?,
-                norm: candle_nn::group_norm(norm_groups(c, 8), c, 1e-5, vb.pp("norm"))?,
+                norm: group_norm(norm_groups(c, 8), c, 1e-5, vb.pp("norm"))?,
             });
             c_in = c;
         }

@@ -1,0 +1,522 @@
+//! Per-channel layers with fused CPU kernels (candle custom ops with a backward): a bias added
+//! along one axis ([`add_bias`], used by [`Linear`] and the convolutions) and group
+//! normalisation ([`GroupNorm`]).
+//!
+//! Composed from candle's ops, a bias add is a broadcast whose backward sums the gradient over
+//! every other axis with candle's generic strided reduction (a divide and a modulo per element
+//! and reduced axis), and a group norm is about ten full passes forward and twice as many
+//! backward. Here a bias add is one pass each way, a group norm one pass forward and two
+//! backward (input; weight and bias). The backward kernels are forward-only custom ops, so
+//! second derivatives are not available. f32 and f64 on the CPU; on other devices (CUDA) the
+//! functions run candle's composed ops (`broadcast_add`, `candle_nn::GroupNorm`), which are also
+//! the tests' reference.
+
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor, WithDType,
+};
+use candle_nn::VarBuilder;
+
+use crate::fused::contiguous_elements;
+
+/// `dims` split at `axis` into (outer, channels, inner) element counts.
+fn split_at_axis(dims: &[usize], axis: usize, op: &str) -> Result<(usize, usize, usize)> {
+    if axis >= dims.len() {
+        candle_core::bail!("{op}: axis {axis} out of range for shape {dims:?}");
+    }
+    Ok((
+        dims[..axis].iter().product(),
+        dims[axis],
+        dims[axis + 1..].iter().product(),
+    ))
+}
+
+/// Runs `f` on the contiguous elements of two storages of one float dtype.
+fn with_two<R>(
+    op: &str,
+    (s1, l1): (&CpuStorage, &Layout),
+    (s2, l2): (&CpuStorage, &Layout),
+    f32s: impl FnOnce(&[f32], &[f32]) -> R,
+    f64s: impl FnOnce(&[f64], &[f64]) -> R,
+) -> Result<R> {
+    match (s1, s2) {
+        (CpuStorage::F32(a), CpuStorage::F32(b)) => Ok(f32s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+        )),
+        (CpuStorage::F64(a), CpuStorage::F64(b)) => Ok(f64s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+        )),
+        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
+    }
+}
+
+/// Runs `f` on the contiguous elements of three storages of one float dtype.
+fn with_three<R>(
+    op: &str,
+    (s1, l1): (&CpuStorage, &Layout),
+    (s2, l2): (&CpuStorage, &Layout),
+    (s3, l3): (&CpuStorage, &Layout),
+    f32s: impl FnOnce(&[f32], &[f32], &[f32]) -> R,
+    f64s: impl FnOnce(&[f64], &[f64], &[f64]) -> R,
+) -> Result<R> {
+    match (s1, s2, s3) {
+        (CpuStorage::F32(a), CpuStorage::F32(b), CpuStorage::F32(c)) => Ok(f32s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+            contiguous_elements(c, l3, op)?,
+        )),
+        (CpuStorage::F64(a), CpuStorage::F64(b), CpuStorage::F64(c)) => Ok(f64s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+            contiguous_elements(c, l3, op)?,
+        )),
+        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
+    }
+}
+
+// ---------------------------------------------------------------- bias
+
+/// `x + bias` with `bias` `(C,)` along `axis` of `x`.
+struct AddBias {
+    axis: usize,
+}
+
+/// Sum of a tensor over every axis but `axis` (the gradient of a bias).
+struct ChannelSum {
+    axis: usize,
+}
+
+fn add_bias_elems<T: WithDType>(x: &[T], b: &[T], inner: usize) -> Vec<T> {
+    let c = b.len();
+    let mut out = Vec::with_capacity(x.len());
+    for (k, block) in x.chunks_exact(inner).enumerate() {
+        let bias = b[k % c];
+        out.extend(block.iter().map(|&v| v + bias));
+    }
+    out
+}
+
+fn channel_sum_elems<T: WithDType>(g: &[T], c: usize, inner: usize) -> Vec<T> {
+    let mut out = vec![T::zero(); c];
+    if inner == 1 {
+        for row in g.chunks_exact(c) {
+            out.iter_mut().zip(row).for_each(|(o, &v)| *o += v);
+        }
+    } else {
+        for (k, block) in g.chunks_exact(inner).enumerate() {
+            let mut s = T::zero();
+            block.iter().for_each(|&v| s += v);
+            out[k % c] += s;
+        }
+    }
+    out
+}
+
+impl CustomOp2 for AddBias {
+    fn name(&self) -> &'static str {
+        "fused-add-bias"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let (_, c, inner) = split_at_axis(l1.dims(), self.axis, op)?;
+        if l2.dims() != [c] {
+            candle_core::bail!(
+                "{op}: bias {:?} must be ({c},) for input {:?} along axis {}",
+                l2.dims(),
+                l1.dims(),
+                self.axis
+            );
+        }
+        let out = with_two(
+            op,
+            (s1, l1),
+            (s2, l2),
+            |x, b| CpuStorage::F32(add_bias_elems(x, b, inner)),
+            |x, b| CpuStorage::F64(add_bias_elems(x, b, inner)),
+        )?;
+        Ok((out, l1.shape().clone()))
+    }
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let db = grad
+            .contiguous()?
+            .apply_op1_no_bwd(&ChannelSum { axis: self.axis })?;
+        Ok((Some(grad.clone()), Some(db)))
+    }
+}
+
+impl CustomOp1 for ChannelSum {
+    fn name(&self) -> &'static str {
+        "fused-channel-sum"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let (_, c, inner) = split_at_axis(l.dims(), self.axis, op)?;
+        let out = match s {
+            CpuStorage::F32(g) => {
+                CpuStorage::F32(channel_sum_elems(contiguous_elements(g, l, op)?, c, inner))
+            }
+            CpuStorage::F64(g) => {
+                CpuStorage::F64(channel_sum_elems(contiguous_elements(g, l, op)?, c, inner))
+            }
+            _ => candle_core::bail!("{op}: f32 or f64 input needed"),
+        };
+        Ok((out, Shape::from(c)))
+    }
+}
+
+/// `x + bias`, with `bias` `(C,)` broadcast along every axis of `x` but `axis` (of size `C`).
+pub fn add_bias(x: &Tensor, bias: &Tensor, axis: usize) -> Result<Tensor> {
+    if !x.device().is_cpu() {
+        let mut dims = vec![1; x.rank()];
+        if axis < dims.len() {
+            dims[axis] = bias.elem_count();
+        }
+        return x.broadcast_add(&bias.reshape(dims)?);
+    }
+    x.contiguous()?
+        .apply_op2(&bias.contiguous()?, AddBias { axis })
+}
+
+/// A linear layer `x W^T + b` over the last axis whose bias add is [`add_bias`]; the same
+/// variables (`weight`, `bias`) as `candle_nn::linear`.
+#[derive(Debug, Clone)]
+pub struct Linear {
+    matmul: candle_nn::Linear,
+    bias: Option<Tensor>,
+}
+
+impl Linear {
+    /// Wraps a candle linear layer.
+    pub fn from_candle(layer: candle_nn::Linear) -> Self {
+        Self {
+            matmul: candle_nn::Linear::new(layer.weight().clone(), None),
+            bias: layer.bias().cloned(),
+        }
+    }
+}
+
+/// A [`Linear`] layer with variables `vb.weight` `(out, in)` and `vb.bias` `(out,)`, initialised
+/// as `candle_nn::linear`.
+pub fn linear(c_in: usize, c_out: usize, vb: VarBuilder) -> Result<Linear> {
+    Ok(Linear::from_candle(candle_nn::linear(c_in, c_out, vb)?))
+}
+
+impl Module for Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = self.matmul.forward(x)?;
+        match &self.bias {
+            Some(b) => add_bias(&y, b, y.rank() - 1),
+            None => Ok(y),
+        }
+    }
+}
+
+// ---------------------------------------------------------------- group norm
+
+/// Mean and `1 / sqrt(var + eps)` (biased variance) of one group's elements.
+/// Accumulates in f64: a group holds up to `C / groups * H * W` elements.
+fn group_moments<T: WithDType>(x: &[T], eps: f64) -> (T, T) {
+    let n = x.len() as f64;
+    let mean = x.iter().map(|v| v.to_f64()).sum::<f64>() / n;
+    let var = x.iter().map(|v| (v.to_f64() - mean).powi(2)).sum::<f64>() / n;
+    (T::from_f64(mean), T::from_f64(1.0 / (var + eps).sqrt()))
+}
+
+/// How a group norm input splits: channels per group, elements per channel.
+#[derive(Clone, Copy)]
+struct Groups {
+    per_group: usize,
+    inner: usize,
+}
+
+impl Groups {
+    fn of(dims: &[usize], groups: usize, op: &str) -> Result<Self> {
+        if dims.len() < 3 || groups == 0 || dims[1] % groups != 0 {
+            candle_core::bail!(
+                "{op}: input {dims:?} needs rank >= 3 and channels divisible by {groups} groups"
+            );
+        }
+        Ok(Self {
+            per_group: dims[1] / groups,
+            inner: dims[2..].iter().product(),
+        })
+    }
+
+    fn group_len(&self) -> usize {
+        self.per_group * self.inner
+    }
+}
+
+fn group_norm_elems<T: WithDType>(x: &[T], w: &[T], b: &[T], g: Groups, eps: f64) -> Vec<T> {
+    let mut out = Vec::with_capacity(x.len());
+    let c = w.len();
+    for (k, group) in x.chunks_exact(g.group_len()).enumerate() {
+        let (mean, rstd) = group_moments(group, eps);
+        for (j, channel) in group.chunks_exact(g.inner).enumerate() {
+            let ch = (k * g.per_group + j) % c;
+            let (scale, shift) = (rstd * w[ch], b[ch] - mean * rstd * w[ch]);
+            out.extend(channel.iter().map(|&v| v * scale + shift));
+        }
+    }
+    out
+}
+
+/// `dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat))` per group, with `gw = g * w[c]`.
+fn group_norm_bwd_x<T: WithDType>(x: &[T], w: &[T], gr: &[T], g: Groups, eps: f64) -> Vec<T> {
+    let mut out = Vec::with_capacity(x.len());
+    let (c, len) = (w.len(), g.group_len());
+    let n = T::from_f64(len as f64);
+    for (k, (group, grad)) in x.chunks_exact(len).zip(gr.chunks_exact(len)).enumerate() {
+        let (mean, rstd) = group_moments(group, eps);
+        let (mut s1, mut s2) = (T::zero(), T::zero());
+        let channels = group.chunks_exact(g.inner).zip(grad.chunks_exact(g.inner));
+        for (j, (xc, gc)) in channels.clone().enumerate() {
+            let wc = w[(k * g.per_group + j) % c];
+            let (mut a, mut bsum) = (T::zero(), T::zero());
+            for (&xv, &gv) in xc.iter().zip(gc) {
+                a += gv;
+                bsum += gv * (xv - mean);
+            }
+            s1 += a * wc;
+            s2 += bsum * wc;
+        }
+        let (m1, m2) = (s1 / n, s2 * rstd / n);
+        for (j, (xc, gc)) in channels.enumerate() {
+            let wc = w[(k * g.per_group + j) % c];
+            out.extend(
+                xc.iter()
+                    .zip(gc)
+                    .map(|(&xv, &gv)| rstd * (gv * wc - m1 - (xv - mean) * rstd * m2)),
+            );
+        }
+    }
+    out
+}
+
+/// `[dw; db]` `(2, C)`: `dw[c] = sum g * xhat`, `db[c] = sum g` over the batch and the channel.
+fn group_norm_bwd_params<T: WithDType>(x: &[T], gr: &[T], c: usize, g: Groups, eps: f64) -> Vec<T> {
+    let mut out = vec![T::zero(); 2 * c];
+    let len = g.group_len();
+    for (k, (group, grad)) in x.chunks_exact(len).zip(gr.chunks_exact(len)).enumerate() {
+        let (mean, rstd) = group_moments(group, eps);
+        let channels = group.chunks_exact(g.inner).zip(grad.chunks_exact(g.inner));
+        for (j, (xc, gc)) in channels.enumerate() {
+            let ch = (k * g.per_group + j) % c;
+            let (mut a, mut bsum) = (T::zero(), T::zero());
+            for (&xv, &gv) in xc.iter().zip(gc) {
+                a += gv;
+                bsum += gv * (xv - mean);
+            }
+            out[ch] += bsum * rstd;
+            out[c + ch] += a;
+        }
+    }
+    out
+}
+
+/// Group norm of `(x, weight, bias)`.
+struct GroupNormOp {
+    groups: usize,
+    eps: f64,
+}
+/// Input gradient of the group norm, from `(x, weight, grad)`.
+struct GroupNormBwdX {
+    groups: usize,
+    eps: f64,
+}
+/// Weight and bias gradients `(2, C)` of the group norm, from `(x, grad)`.
+struct GroupNormBwdParams {
+    groups: usize,
+    eps: f64,
+}
+
+fn check_channels(op: &str, x: &Layout, p: &Layout) -> Result<usize> {
+    let c = x.dims()[1];
+    if p.dims() != [c] {
+        candle_core::bail!(
+            "{op}: parameter {:?} must be ({c},) for input {:?}",
+            p.dims(),
+            x.dims()
+        );
+    }
+    Ok(c)
+}
+
+impl CustomOp3 for GroupNormOp {
+    fn name(&self) -> &'static str {
+        "fused-group-norm"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let g = Groups::of(l1.dims(), self.groups, op)?;
+        check_channels(op, l1, l2)?;
+        check_channels(op, l1, l3)?;
+        let eps = self.eps;
+        let out = with_three(
+            op,
+            (s1, l1),
+            (s2, l2),
+            (s3, l3),
+            |x, w, b| CpuStorage::F32(group_norm_elems(x, w, b, g, eps)),
+            |x, w, b| CpuStorage::F64(group_norm_elems(x, w, b, g, eps)),
+        )?;
+        Ok((out, l1.shape().clone()))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let (groups, eps) = (self.groups, self.eps);
+        let dx = x.apply_op3_no_bwd(w, &grad, &GroupNormBwdX { groups, eps })?;
+        let params = x.apply_op2_no_bwd(&grad, &GroupNormBwdParams { groups, eps })?;
+        Ok((Some(dx), Some(params.get(0)?), Some(params.get(1)?)))
+    }
+}
+
+impl CustomOp3 for GroupNormBwdX {
+    fn name(&self) -> &'static str {
+        "fused-group-norm-bwd-x"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let g = Groups::of(l1.dims(), self.groups, op)?;
+        check_channels(op, l1, l2)?;
+        if l1.dims() != l3.dims() {
+            candle_core::bail!(
+                "{op}: input {:?} and gradient {:?} differ",
+                l1.dims(),
+                l3.dims()
+            );
+        }
+        let eps = self.eps;
+        let out = with_three(
+            op,
+            (s1, l1),
+            (s2, l2),
+            (s3, l3),
+            |x, w, gr| CpuStorage::F32(group_norm_bwd_x(x, w, gr, g, eps)),
+            |x, w, gr| CpuStorage::F64(group_norm_bwd_x(x, w, gr, g, eps)),
+        )?;
+        Ok((out, l1.shape().clone()))
+    }
+}
+
+impl CustomOp2 for GroupNormBwdParams {
+    fn name(&self) -> &'static str {
+        "fused-group-norm-bwd-params"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let g = Groups::of(l1.dims(), self.groups, op)?;
+        if l1.dims() != l2.dims() {
+            candle_core::bail!(
+                "{op}: input {:?} and gradient {:?} differ",
+                l1.dims(),
+                l2.dims()
+            );
+        }
+        let (c, eps) = (l1.dims()[1], self.eps);
+        let out = with_two(
+            op,
+            (s1, l1),
+            (s2, l2),
+            |x, gr| CpuStorage::F32(group_norm_bwd_params(x, gr, c, g, eps)),
+            |x, gr| CpuStorage::F64(group_norm_bwd_params(x, gr, c, g, eps)),
+        )?;
+        Ok((out, Shape::from((2, c))))
+    }
+}
+
+/// Group normalisation over `(B, C, ...)` input: `groups` groups of channels, then a
+/// per-channel affine map; the same variables (`weight` ones, `bias` zeros) and the same
+/// arithmetic (biased variance) as `candle_nn::group_norm`, which it runs on non-CPU devices.
+#[derive(Debug, Clone)]
+pub struct GroupNorm {
+    composed: candle_nn::GroupNorm,
+    weight: Tensor,
+    bias: Tensor,
+    groups: usize,
+    eps: f64,
+}
+
+/// A [`GroupNorm`] with variables `vb.weight` and `vb.bias` `(channels,)`.
+pub fn group_norm(groups: usize, channels: usize, eps: f64, vb: VarBuilder) -> Result<GroupNorm> {
+    let weight = vb.get_with_hints(channels, "weight", candle_nn::Init::Const(1.))?;
+    let bias = vb.get_with_hints(channels, "bias", candle_nn::Init::Const(0.))?;
+    GroupNorm::new(weight, bias, groups, eps)
+}
+
+impl GroupNorm {
+    /// A group norm with the given `(C,)` weight and bias; an error unless `groups` divides C.
+    pub fn new(weight: Tensor, bias: Tensor, groups: usize, eps: f64) -> Result<Self> {
+        let channels = weight.elem_count();
+        let composed =
+            candle_nn::GroupNorm::new(weight.clone(), bias.clone(), channels, groups, eps)?;
+        Ok(Self {
+            composed,
+            weight,
+            bias,
+            groups,
+            eps,
+        })
+    }
+
+    /// candle's composed group norm on the same variables (the fused kernel's reference).
+    pub fn composed(&self) -> &candle_nn::GroupNorm {
+        &self.composed
+    }
+}
+
+impl Module for GroupNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if !x.device().is_cpu() {
+            return self.composed.forward(x);
+        }
+        let (groups, eps) = (self.groups, self.eps);
+        x.contiguous()?.apply_op3(
+            &self.weight.contiguous()?,
+            &self.bias.contiguous()?,
+            GroupNormOp { groups, eps },
+        )
+    }
+}
