@@ -90,9 +90,15 @@ struct ChannelSum {
 fn add_bias_elems<T: WithDType>(x: &[T], b: &[T], inner: usize) -> Vec<T> {
     let c = b.len();
     let mut out = Vec::with_capacity(x.len());
-    for (k, block) in x.chunks_exact(inner).enumerate() {
-        let bias = b[k % c];
-        out.extend(block.iter().map(|&v| v + bias));
+    if inner == 1 {
+        for row in x.chunks_exact(c) {
+            out.extend(row.iter().zip(b).map(|(&v, &bias)| v + bias));
+        }
+    } else {
+        for (k, block) in x.chunks_exact(inner).enumerate() {
+            let bias = b[k % c];
+            out.extend(block.iter().map(|&v| v + bias));
+        }
     }
     out
 }

@@ -35,14 +35,16 @@ impl Real for f32 {
     fn from_f64(v: f64) -> Self {
         v as f32
     }
+    #[inline(always)]
     fn exp(self) -> Self {
-        f32::exp(self)
+        crate::fast_math::exp(self)
     }
     fn sqrt(self) -> Self {
         f32::sqrt(self)
     }
+    #[inline(always)]
     fn erf(self) -> Self {
-        candle_core::cpu::erf::erf_f32(self)
+        crate::fast_math::erf(self)
     }
 }
 
@@ -158,27 +160,43 @@ fn check_same_shape(op: &str, a: &Layout, b: &Layout) -> Result<()> {
 
 // ---------------------------------------------------------------- softmax
 
+/// Sum of a row in 8 independent lanes (so the loop vectorises), then across the lanes.
+fn row_sum<T: Real>(row: &[T]) -> T {
+    let mut lanes = [T::ZERO; 8];
+    let chunks = row.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        lanes.iter_mut().zip(c).for_each(|(l, &v)| *l += v);
+    }
+    let mut sum = T::ZERO;
+    lanes.iter().chain(rest).for_each(|&v| sum += v);
+    sum
+}
+
+/// Maximum of a non-empty row, in 8 lanes like [`row_sum`].
+fn row_max<T: Real>(row: &[T]) -> T {
+    let pick = |m: T, v: T| if v > m { v } else { m };
+    let mut lanes = [row[0]; 8];
+    let chunks = row.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        lanes.iter_mut().zip(c).for_each(|(l, &v)| *l = pick(*l, v));
+    }
+    lanes.iter().chain(rest).fold(row[0], |m, &v| pick(m, v))
+}
+
 fn softmax_rows<T: Real>(x: &[T], d: usize) -> Vec<T> {
     let mut out = Vec::with_capacity(x.len());
     for row in x.chunks_exact(d) {
-        let max = row
-            .iter()
-            .copied()
-            .fold(row[0], |m, v| if v > m { v } else { m });
+        let max = row_max(row);
         let start = out.len();
-        let mut sum = T::ZERO;
-        for &v in row {
-            let e = (v - max).exp();
-            sum += e;
-            out.push(e);
-        }
-        let inv = T::from_f64(1.0) / sum;
+        out.extend(row.iter().map(|&v| (v - max).exp()));
+        let inv = T::from_f64(1.0) / row_sum(&out[start..]);
         out[start..].iter_mut().for_each(|e| *e = *e * inv);
     }
     out
 }
 
-/// `dx = y * (g - sum(g * y))` per row.
 fn softmax_bwd_rows<T: Real>(y: &[T], g: &[T], d: usize) -> Vec<T> {
     let mut out = Vec::with_capacity(y.len());
     for (yr, gr) in y.chunks_exact(d).zip(g.chunks_exact(d)) {

@@ -73,6 +73,7 @@ pub mod decoder;
 pub mod device;
 pub mod embed;
 pub mod error;
+pub mod fast_math;
 pub mod fused;
 pub mod gpca;
 pub mod gpca_kernels;
