@@ -7,7 +7,7 @@
 use candle_core::{CpuStorage, CustomOp1, Layout, Module, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
 
-use crate::fused::{contiguous_elements, detached_values};
+use crate::fused::contiguous_elements;
 
 /// Largest im2col buffer (elements) before falling back to `Tensor::conv2d` (256 MiB of f32).
 const MAX_UNFOLD: usize = 64 << 20;
@@ -79,24 +79,27 @@ impl Im2Col {
         )
     }
 
-    /// Calls `f(column index, input index)` for every in-image tap of one `(h, w)` plane, for
-    /// each unfold row `(dy, dx)` in order (column indices relative to the row).
-    fn for_each_tap(&self, h: usize, w: usize, mut f: impl FnMut(usize, usize, usize)) {
+    /// Calls `f(row, column, input, len)` for every run of in-image taps of one `(h, w)`
+    /// plane: unfold row `row = dy kw + dx`, columns `column..column + len` (relative to the
+    /// row) reading inputs `input, input + stride, ...`. Runs come row by row, in order.
+    fn for_each_run(&self, h: usize, w: usize, mut f: impl FnMut(usize, usize, usize, usize)) {
         let (ho, wo) = self.out_size(h, w);
+        let (s, p) = (self.stride, self.padding);
         for dy in 0..self.kh {
             for dx in 0..self.kw {
-                let row = dy * self.kw + dx;
+                // ix = ox s + dx - p must lie in 0..w
+                let ox_lo = p.saturating_sub(dx).div_ceil(s);
+                let ox_hi = ((w + p).saturating_sub(dx + 1) / s + 1).min(wo);
+                if ox_lo >= ox_hi || w + p < dx + 1 {
+                    continue;
+                }
                 for oy in 0..ho {
-                    let iy = (oy * self.stride + dy) as isize - self.padding as isize;
-                    if iy < 0 || iy >= h as isize {
+                    let iy = oy * s + dy;
+                    if iy < p || iy - p >= h {
                         continue;
                     }
-                    for ox in 0..wo {
-                        let ix = (ox * self.stride + dx) as isize - self.padding as isize;
-                        if ix >= 0 && ix < w as isize {
-                            f(row, oy * wo + ox, iy as usize * w + ix as usize);
-                        }
-                    }
+                    let input = (iy - p) * w + ox_lo * s + dx - p;
+                    f(dy * self.kw + dx, oy * wo + ox_lo, input, ox_hi - ox_lo);
                 }
             }
         }
@@ -104,24 +107,50 @@ impl Im2Col {
 
     fn unfold<T: WithDType>(&self, x: &[T], (n, c, h, w): (usize, usize, usize, usize)) -> Vec<T> {
         let (ho, wo) = self.out_size(h, w);
-        let (taps, cols) = (self.kh * self.kw, ho * wo);
+        let (taps, cols, s) = (self.kh * self.kw, ho * wo, self.stride);
         let mut out = vec![T::zero(); n * c * taps * cols];
         for (plane, src) in x.chunks_exact(h * w).enumerate() {
             let dst = &mut out[plane * taps * cols..][..taps * cols];
-            self.for_each_tap(h, w, |row, col, i| dst[row * cols + col] = src[i]);
+            self.for_each_run(h, w, |row, col, i, len| {
+                let d = &mut dst[row * cols + col..][..len];
+                if s == 1 {
+                    d.copy_from_slice(&src[i..i + len]);
+                } else {
+                    d.iter_mut()
+                        .zip(src[i..].iter().step_by(s))
+                        .for_each(|(d, &v)| *d = v);
+                }
+            });
         }
         out
     }
 
     fn fold<T: WithDType>(&self, g: &[T], (n, c, h, w): (usize, usize, usize, usize)) -> Vec<T> {
         let (ho, wo) = self.out_size(h, w);
-        let (taps, cols) = (self.kh * self.kw, ho * wo);
+        let (taps, cols, s) = (self.kh * self.kw, ho * wo, self.stride);
         let mut out = vec![T::zero(); n * c * h * w];
         for (plane, dst) in out.chunks_exact_mut(h * w).enumerate() {
             let src = &g[plane * taps * cols..][..taps * cols];
-            self.for_each_tap(h, w, |row, col, i| dst[i] += src[row * cols + col]);
+            self.for_each_run(h, w, |row, col, i, len| {
+                let g = &src[row * cols + col..][..len];
+                dst[i..]
+                    .iter_mut()
+                    .step_by(s)
+                    .zip(g)
+                    .for_each(|(d, &v)| *d += v);
+            });
         }
         out
+    }
+
+    /// Input dims `(N, C, H, W)` of a contiguous NCHW layout, or an error.
+    fn input_dims(&self, l: &Layout) -> Result<(usize, usize, usize, usize)> {
+        match l.dims() {
+            &[n, c, h, w] if h + 2 * self.padding >= self.kh && w + 2 * self.padding >= self.kw => {
+                Ok((n, c, h, w))
+            }
+            other => candle_core::bail!("im2col: input {other:?} is not NCHW or too small"),
+        }
     }
 }
 
@@ -131,12 +160,7 @@ impl CustomOp1 for Im2Col {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let dims = match l.dims() {
-            &[n, c, h, w] if h + 2 * self.padding >= self.kh && w + 2 * self.padding >= self.kw => {
-                (n, c, h, w)
-            }
-            other => candle_core::bail!("im2col: input {other:?} is not NCHW or too small"),
-        };
+        let dims = self.input_dims(l)?;
         let out = match s {
             CpuStorage::F32(v) => {
                 CpuStorage::F32(self.unfold(contiguous_elements(v, l, self.name())?, dims))
@@ -152,22 +176,47 @@ impl CustomOp1 for Im2Col {
     }
 
     fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let dims = x.dims4()?;
-        let grad = grad.detach().contiguous()?;
-        let dx = match x.dtype() {
-            candle_core::DType::F32 => Tensor::from_vec(
-                self.fold(&detached_values::<f32>(&grad)?, dims),
-                dims,
-                x.device(),
-            )?,
-            candle_core::DType::F64 => Tensor::from_vec(
-                self.fold(&detached_values::<f64>(&grad)?, dims),
-                dims,
-                x.device(),
-            )?,
-            other => candle_core::bail!("im2col: unsupported dtype {other:?}"),
+        let fold = Col2Im {
+            unfold: *self,
+            dims: x.dims4()?,
         };
-        Ok(Some(dx))
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&fold)?))
+    }
+}
+
+/// The backward of [`Im2Col`] (forward-only): columns `(N, C kh kw, Ho Wo)` summed back into
+/// the NCHW input of `dims`.
+struct Col2Im {
+    unfold: Im2Col,
+    dims: (usize, usize, usize, usize),
+}
+
+impl CustomOp1 for Col2Im {
+    fn name(&self) -> &'static str {
+        "col2im"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, c, h, w) = self.dims;
+        let u = &self.unfold;
+        let (ho, wo) = u.out_size(h, w);
+        if l.dims() != [n, c * u.kh * u.kw, ho * wo] {
+            candle_core::bail!(
+                "col2im: columns {:?} do not fit input {:?}",
+                l.dims(),
+                self.dims
+            );
+        }
+        let out = match s {
+            CpuStorage::F32(g) => {
+                CpuStorage::F32(u.fold(contiguous_elements(g, l, self.name())?, self.dims))
+            }
+            CpuStorage::F64(g) => {
+                CpuStorage::F64(u.fold(contiguous_elements(g, l, self.name())?, self.dims))
+            }
+            _ => candle_core::bail!("col2im: f32 or f64 columns needed"),
+        };
+        Ok((out, Shape::from(self.dims)))
     }
 }
 
