@@ -1,15 +1,22 @@
-//! 2-D convolution as im2col + matmul. Candle's CPU `conv2d` backward is about 10x its
-//! forward; here the unfold is one fused kernel on the CPU ([`Im2Col`]: one pass forward, one
-//! scatter pass backward) and, on other devices, `narrow`/`index_select`/`stack`
-//! ([`im2col_composed`]); the product is a matmul. Very large unfold buffers fall back to
-//! candle's conv.
+//! 2-D convolution as im2col + GEMM. Candle's CPU `conv2d` backward is about 10x its
+//! forward; here, on the CPU, a convolution is one fused op ([`ConvOp`]): per image it unfolds
+//! the input into a reused column buffer and multiplies into the output with the bias as the
+//! GEMM's starting value; the backward recomputes the columns for the kernel gradient and
+//! folds `W^T g` back for the input gradient, so the `(N, C k k, Ho Wo)` columns never become a
+//! graph tensor (nor their gradient, which candle would zero-fill and accumulate). Other
+//! devices use `narrow`/`index_select`/`stack` ([`im2col_composed`]) and a matmul. Very large
+//! unfold buffers fall back to candle's conv.
 
-use candle_core::{CpuStorage, CustomOp1, Layout, Module, Result, Shape, Tensor, WithDType};
+use candle_core::{
+    CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor, WithDType,
+};
 use candle_nn::{Init, VarBuilder};
 
 use crate::fused::contiguous_elements;
+use crate::gemm_into::{matmul_into, MatRef};
 
-/// Largest im2col buffer (elements) before falling back to `Tensor::conv2d` (256 MiB of f32).
+/// Largest per-image im2col buffer (elements) before falling back to `Tensor::conv2d` (256 MiB
+/// of f32).
 const MAX_UNFOLD: usize = 64 << 20;
 
 /// Rows `start, start + stride, ...` (`len` of them) of dimension `dim`.
@@ -21,11 +28,18 @@ fn strided(x: &Tensor, dim: usize, start: usize, len: usize, stride: usize) -> R
     x.index_select(&Tensor::new(idx, x.device())?, dim)
 }
 
-/// Convolution of NCHW `x` with kernel `(O, C, kh, kw)`, zero padding `padding`, no groups
-/// or dilation. Same result as `x.conv2d(w, padding, stride, 1, 1)`.
-pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
-    let (n, c, h, wd) = x.dims4()?;
-    let (o, ci, kh, kw) = w.dims4()?;
+/// Convolution of NCHW `x` with kernel `(O, C, kh, kw)` and optional `bias` `(O,)`, zero
+/// padding `padding`, no groups or dilation. Same result as `x.conv2d(w, padding, stride, 1,
+/// 1)` plus the bias.
+pub fn conv2d(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    stride: usize,
+    padding: usize,
+) -> Result<Tensor> {
+    let (_, c, h, wd) = x.dims4()?;
+    let (_, ci, kh, kw) = w.dims4()?;
     if ci != c {
         candle_core::bail!("conv2d: input has {c} channels, kernel expects {ci}");
     }
@@ -34,25 +48,49 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, padding: usize) -> Result<T
             "conv2d: {h}x{wd} input too small for a {kh}x{kw} kernel (stride {stride})"
         );
     }
-    let ho = (h + 2 * padding - kh) / stride + 1;
-    let wo = (wd + 2 * padding - kw) / stride + 1;
-    if n * c * kh * kw * ho * wo > MAX_UNFOLD {
-        return x.conv2d(w, padding, stride, 1, 1);
-    }
     let unfold = Im2Col {
         kh,
         kw,
         stride,
         padding,
     };
-    let cols = if x.device().is_cpu() {
-        x.contiguous()?.apply_op1(unfold)?
-    } else {
-        im2col_composed(x, unfold)?
-    };
-    w.reshape((o, c * kh * kw))?
-        .broadcast_matmul(&cols)?
-        .reshape((n, o, ho, wo))
+    let (ho, wo) = unfold.out_size(h, wd);
+    if c * kh * kw * ho * wo > MAX_UNFOLD {
+        let y = x.conv2d(w, padding, stride, 1, 1)?;
+        return match bias {
+            Some(b) => crate::channel_ops::add_bias(&y, b, 1),
+            None => Ok(y),
+        };
+    }
+    if !x.device().is_cpu() {
+        return conv2d_composed(x, w, bias, unfold);
+    }
+    let (x, w) = (x.contiguous()?, w.contiguous()?);
+    let op = ConvOp { unfold };
+    match bias {
+        Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
+        None => x.apply_op2(&w, op),
+    }
+}
+
+/// [`conv2d`] from candle's basic ops (any device): [`im2col_composed`], a matmul, a bias add.
+pub fn conv2d_composed(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    unfold: Im2Col,
+) -> Result<Tensor> {
+    let (n, _, h, wd) = x.dims4()?;
+    let (o, c, kh, kw) = w.dims4()?;
+    let (ho, wo) = unfold.out_size(h, wd);
+    let y = w
+        .reshape((o, c * kh * kw))?
+        .broadcast_matmul(&im2col_composed(x, unfold)?)?
+        .reshape((n, o, ho, wo))?;
+    match bias {
+        Some(b) => y.broadcast_add(&b.reshape((1, o, 1, 1))?),
+        None => Ok(y),
+    }
 }
 
 /// The unfold of a `kh x kw` convolution with `stride` and zero `padding`: NCHW `x` to
@@ -105,12 +143,11 @@ impl Im2Col {
         }
     }
 
-    fn unfold<T: WithDType>(&self, x: &[T], (n, c, h, w): (usize, usize, usize, usize)) -> Vec<T> {
+    /// Writes the columns `(C kh kw, Ho Wo)` of one `(C, h, w)` image into zeroed `out`.
+    fn unfold_into<T: WithDType>(&self, x: &[T], (h, w): (usize, usize), out: &mut [T]) {
         let (ho, wo) = self.out_size(h, w);
         let (taps, cols, s) = (self.kh * self.kw, ho * wo, self.stride);
-        let mut out = vec![T::zero(); n * c * taps * cols];
-        for (plane, src) in x.chunks_exact(h * w).enumerate() {
-            let dst = &mut out[plane * taps * cols..][..taps * cols];
+        for (src, dst) in x.chunks_exact(h * w).zip(out.chunks_exact_mut(taps * cols)) {
             self.for_each_run(h, w, |row, col, i, len| {
                 let d = &mut dst[row * cols + col..][..len];
                 if s == 1 {
@@ -122,15 +159,13 @@ impl Im2Col {
                 }
             });
         }
-        out
     }
 
-    fn fold<T: WithDType>(&self, g: &[T], (n, c, h, w): (usize, usize, usize, usize)) -> Vec<T> {
+    /// Adds columns `g` `(C kh kw, Ho Wo)` back into one `(C, h, w)` image `out`.
+    fn fold_into<T: WithDType>(&self, g: &[T], (h, w): (usize, usize), out: &mut [T]) {
         let (ho, wo) = self.out_size(h, w);
         let (taps, cols, s) = (self.kh * self.kw, ho * wo, self.stride);
-        let mut out = vec![T::zero(); n * c * h * w];
-        for (plane, dst) in out.chunks_exact_mut(h * w).enumerate() {
-            let src = &g[plane * taps * cols..][..taps * cols];
+        for (dst, src) in out.chunks_exact_mut(h * w).zip(g.chunks_exact(taps * cols)) {
             self.for_each_run(h, w, |row, col, i, len| {
                 let g = &src[row * cols + col..][..len];
                 dst[i..]
@@ -140,83 +175,344 @@ impl Im2Col {
                     .for_each(|(d, &v)| *d += v);
             });
         }
-        out
-    }
-
-    /// Input dims `(N, C, H, W)` of a contiguous NCHW layout, or an error.
-    fn input_dims(&self, l: &Layout) -> Result<(usize, usize, usize, usize)> {
-        match l.dims() {
-            &[n, c, h, w] if h + 2 * self.padding >= self.kh && w + 2 * self.padding >= self.kw => {
-                Ok((n, c, h, w))
-            }
-            other => candle_core::bail!("im2col: input {other:?} is not NCHW or too small"),
-        }
     }
 }
 
-impl CustomOp1 for Im2Col {
-    fn name(&self) -> &'static str {
-        "im2col"
-    }
+/// Sizes of one convolution: input `(N, C, H, W)`, output channels `O`, output `Ho x Wo`.
+#[derive(Clone, Copy)]
+struct ConvDims {
+    n: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    o: usize,
+    ho: usize,
+    wo: usize,
+}
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let dims = self.input_dims(l)?;
-        let out = match s {
-            CpuStorage::F32(v) => {
-                CpuStorage::F32(self.unfold(contiguous_elements(v, l, self.name())?, dims))
-            }
-            CpuStorage::F64(v) => {
-                CpuStorage::F64(self.unfold(contiguous_elements(v, l, self.name())?, dims))
-            }
-            _ => candle_core::bail!("im2col: f32 or f64 input needed"),
-        };
-        let (n, c, h, w) = dims;
-        let (ho, wo) = self.out_size(h, w);
-        Ok((out, Shape::from((n, c * self.kh * self.kw, ho * wo))))
-    }
-
-    fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let fold = Col2Im {
-            unfold: *self,
-            dims: x.dims4()?,
-        };
-        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&fold)?))
+impl ConvDims {
+    /// Rows of the unfold (`C kh kw`).
+    fn taps(&self, u: &Im2Col) -> usize {
+        self.c * u.kh * u.kw
     }
 }
 
-/// The backward of [`Im2Col`] (forward-only): columns `(N, C kh kw, Ho Wo)` summed back into
-/// the NCHW input of `dims`.
-struct Col2Im {
+/// The fused CPU convolution (`(x, w)` or `(x, w, bias)`), see the module docs.
+#[derive(Clone, Copy)]
+struct ConvOp {
     unfold: Im2Col,
-    dims: (usize, usize, usize, usize),
 }
 
-impl CustomOp1 for Col2Im {
-    fn name(&self) -> &'static str {
-        "col2im"
+/// The input gradient of [`ConvOp`] from `(w, grad)`: `fold(W^T g)` per image.
+struct ConvBwdInput {
+    dims: ConvDims,
+    unfold: Im2Col,
+}
+
+/// The kernel and bias gradients of [`ConvOp`] from `(x, grad)`, as `(O, C kh kw + 1)`: the
+/// kernel `sum_n g_n cols_n^T` and, in the last column, the bias `sum g`.
+struct ConvBwdParams {
+    dims: ConvDims,
+    unfold: Im2Col,
+}
+
+impl ConvOp {
+    fn dims(&self, x: &Layout, w: &Layout) -> Result<ConvDims> {
+        let u = &self.unfold;
+        match (x.dims(), w.dims()) {
+            (&[n, c, h, wd], &[o, ci, kh, kw])
+                if ci == c
+                    && kh == u.kh
+                    && kw == u.kw
+                    && h + 2 * u.padding >= kh
+                    && wd + 2 * u.padding >= kw =>
+            {
+                let (ho, wo) = u.out_size(h, wd);
+                Ok(ConvDims {
+                    n,
+                    c,
+                    h,
+                    w: wd,
+                    o,
+                    ho,
+                    wo,
+                })
+            }
+            (xd, wd) => candle_core::bail!("conv: input {xd:?} and kernel {wd:?} do not fit"),
+        }
     }
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (n, c, h, w) = self.dims;
-        let u = &self.unfold;
-        let (ho, wo) = u.out_size(h, w);
-        if l.dims() != [n, c * u.kh * u.kw, ho * wo] {
-            candle_core::bail!(
-                "col2im: columns {:?} do not fit input {:?}",
-                l.dims(),
-                self.dims
-            );
+    fn forward<T: WithDType>(
+        &self,
+        d: ConvDims,
+        x: &[T],
+        w: &[T],
+        bias: Option<&[T]>,
+    ) -> Result<Vec<T>> {
+        let (taps, cols) = (d.taps(&self.unfold), d.ho * d.wo);
+        let mut out = vec![T::zero(); d.n * d.o * cols];
+        let mut buf = vec![T::zero(); taps * cols];
+        let wm = MatRef::new(w, d.o, taps)?;
+        for (img, dst) in x
+            .chunks_exact(d.c * d.h * d.w)
+            .zip(out.chunks_exact_mut(d.o * cols))
+        {
+            buf.fill(T::zero());
+            self.unfold.unfold_into(img, (d.h, d.w), &mut buf);
+            if let Some(b) = bias {
+                for (row, &bo) in dst.chunks_exact_mut(cols).zip(b) {
+                    row.fill(bo);
+                }
+            }
+            matmul_into(dst, wm, MatRef::new(&buf, taps, cols)?, bias.is_some())?;
         }
-        let out = match s {
-            CpuStorage::F32(g) => {
-                CpuStorage::F32(u.fold(contiguous_elements(g, l, self.name())?, self.dims))
+        Ok(out)
+    }
+
+    fn forward_storage(
+        &self,
+        x: (&CpuStorage, &Layout),
+        w: (&CpuStorage, &Layout),
+        b: Option<(&CpuStorage, &Layout)>,
+    ) -> Result<(CpuStorage, Shape)> {
+        let name = "conv";
+        let d = self.dims(x.1, w.1)?;
+        if let Some((_, bl)) = b {
+            if bl.dims() != [d.o] {
+                candle_core::bail!("conv: bias {:?} must be ({},)", bl.dims(), d.o);
             }
-            CpuStorage::F64(g) => {
-                CpuStorage::F64(u.fold(contiguous_elements(g, l, self.name())?, self.dims))
+        }
+        let out = match (x.0, w.0, b.map(|b| b.0)) {
+            (CpuStorage::F32(xv), CpuStorage::F32(wv), bias) => {
+                let bias = match (bias, b) {
+                    (Some(CpuStorage::F32(bv)), Some((_, bl))) => {
+                        Some(contiguous_elements(bv, bl, name)?)
+                    }
+                    (None, _) => None,
+                    _ => candle_core::bail!("conv: bias dtype differs from the input's"),
+                };
+                CpuStorage::F32(self.forward(
+                    d,
+                    contiguous_elements(xv, x.1, name)?,
+                    contiguous_elements(wv, w.1, name)?,
+                    bias,
+                )?)
             }
-            _ => candle_core::bail!("col2im: f32 or f64 columns needed"),
+            (CpuStorage::F64(xv), CpuStorage::F64(wv), bias) => {
+                let bias = match (bias, b) {
+                    (Some(CpuStorage::F64(bv)), Some((_, bl))) => {
+                        Some(contiguous_elements(bv, bl, name)?)
+                    }
+                    (None, _) => None,
+                    _ => candle_core::bail!("conv: bias dtype differs from the input's"),
+                };
+                CpuStorage::F64(self.forward(
+                    d,
+                    contiguous_elements(xv, x.1, name)?,
+                    contiguous_elements(wv, w.1, name)?,
+                    bias,
+                )?)
+            }
+            _ => candle_core::bail!("conv: input and kernel need one float dtype (f32 or f64)"),
         };
-        Ok((out, Shape::from(self.dims)))
+        Ok((out, Shape::from((d.n, d.o, d.ho, d.wo))))
+    }
+
+    /// Input, kernel and (with `bias`) bias gradients.
+    fn backward(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        grad: &Tensor,
+        bias: bool,
+    ) -> Result<(Tensor, Tensor, Option<Tensor>)> {
+        let (xd, wd) = (x.dims4()?, w.dims4()?);
+        let (ho, wo) = self.unfold.out_size(xd.2, xd.3);
+        let dims = ConvDims {
+            n: xd.0,
+            c: xd.1,
+            h: xd.2,
+            w: xd.3,
+            o: wd.0,
+            ho,
+            wo,
+        };
+        let grad = grad.contiguous()?;
+        let unfold = self.unfold;
+        let dx = w.apply_op2_no_bwd(&grad, &ConvBwdInput { dims, unfold })?;
+        let params = x.apply_op2_no_bwd(&grad, &ConvBwdParams { dims, unfold })?;
+        let taps = dims.taps(&unfold);
+        let dw = params.narrow(1, 0, taps)?.reshape(wd)?;
+        let db = bias
+            .then(|| params.narrow(1, taps, 1)?.squeeze(1))
+            .transpose()?;
+        Ok((dx, dw, db))
+    }
+}
+
+impl CustomOp2 for ConvOp {
+    fn name(&self) -> &'static str {
+        "conv"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.forward_storage((s1, l1), (s2, l2), None)
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.backward(x, w, grad, false)?;
+        Ok((Some(dx), Some(dw)))
+    }
+}
+
+impl CustomOp3 for ConvOp {
+    fn name(&self) -> &'static str {
+        "conv-bias"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.forward_storage((s1, l1), (s2, l2), Some((s3, l3)))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, db) = self.backward(x, w, grad, true)?;
+        Ok((Some(dx), Some(dw), db))
+    }
+}
+
+/// Runs `f` on the contiguous elements of two storages of one float dtype, wrapping the result.
+fn float_pair(
+    op: &str,
+    (s1, l1): (&CpuStorage, &Layout),
+    (s2, l2): (&CpuStorage, &Layout),
+    f32s: impl FnOnce(&[f32], &[f32]) -> Result<Vec<f32>>,
+    f64s: impl FnOnce(&[f64], &[f64]) -> Result<Vec<f64>>,
+) -> Result<CpuStorage> {
+    match (s1, s2) {
+        (CpuStorage::F32(a), CpuStorage::F32(b)) => Ok(CpuStorage::F32(f32s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+        )?)),
+        (CpuStorage::F64(a), CpuStorage::F64(b)) => Ok(CpuStorage::F64(f64s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+        )?)),
+        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
+    }
+}
+
+impl ConvBwdInput {
+    fn run<T: WithDType>(&self, w: &[T], g: &[T]) -> Result<Vec<T>> {
+        let d = self.dims;
+        let (taps, cols) = (d.taps(&self.unfold), d.ho * d.wo);
+        let mut dx = vec![T::zero(); d.n * d.c * d.h * d.w];
+        let mut buf = vec![T::zero(); taps * cols];
+        let wt = MatRef::new(w, d.o, taps)?.t();
+        for (gi, dxi) in g
+            .chunks_exact(d.o * cols)
+            .zip(dx.chunks_exact_mut(d.c * d.h * d.w))
+        {
+            matmul_into(&mut buf, wt, MatRef::new(gi, d.o, cols)?, false)?;
+            self.unfold.fold_into(&buf, (d.h, d.w), dxi);
+        }
+        Ok(dx)
+    }
+}
+
+impl CustomOp2 for ConvBwdInput {
+    fn name(&self) -> &'static str {
+        "conv-bwd-input"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let d = self.dims;
+        let out = float_pair(
+            self.name(),
+            (s1, l1),
+            (s2, l2),
+            |w, g| self.run(w, g),
+            |w, g| self.run(w, g),
+        )?;
+        Ok((out, Shape::from((d.n, d.c, d.h, d.w))))
+    }
+}
+
+impl ConvBwdParams {
+    fn run<T: WithDType>(&self, x: &[T], g: &[T]) -> Result<Vec<T>> {
+        let d = self.dims;
+        let (taps, cols) = (d.taps(&self.unfold), d.ho * d.wo);
+        let mut dw = vec![T::zero(); d.o * taps];
+        let mut db = vec![T::zero(); d.o];
+        let mut buf = vec![T::zero(); taps * cols];
+        for (k, (img, gi)) in x
+            .chunks_exact(d.c * d.h * d.w)
+            .zip(g.chunks_exact(d.o * cols))
+            .enumerate()
+        {
+            buf.fill(T::zero());
+            self.unfold.unfold_into(img, (d.h, d.w), &mut buf);
+            let gm = MatRef::new(gi, d.o, cols)?;
+            matmul_into(&mut dw, gm, MatRef::new(&buf, taps, cols)?.t(), k > 0)?;
+            for (acc, row) in db.iter_mut().zip(gi.chunks_exact(cols)) {
+                row.iter().for_each(|&v| *acc += v);
+            }
+        }
+        Ok(dw
+            .chunks_exact(taps)
+            .zip(&db)
+            .flat_map(|(r, &b)| r.iter().copied().chain([b]))
+            .collect())
+    }
+}
+
+impl CustomOp2 for ConvBwdParams {
+    fn name(&self) -> &'static str {
+        "conv-bwd-params"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let d = self.dims;
+        let out = float_pair(
+            self.name(),
+            (s1, l1),
+            (s2, l2),
+            |x, g| self.run(x, g),
+            |x, g| self.run(x, g),
+        )?;
+        Ok((out, Shape::from((d.o, d.taps(&self.unfold) + 1))))
     }
 }
 
@@ -308,11 +604,13 @@ impl Conv {
 
     /// Convolves with an explicit kernel of this layer's shape (e.g. a standardised one).
     pub fn forward_with(&self, x: &Tensor, weight: &Tensor) -> Result<Tensor> {
-        let y = conv2d(x, weight, self.stride, weight.dim(2)? / 2)?;
-        match &self.bias {
-            Some(b) => crate::channel_ops::add_bias(&y, b, 1),
-            None => Ok(y),
-        }
+        conv2d(
+            x,
+            weight,
+            self.bias.as_ref(),
+            self.stride,
+            weight.dim(2)? / 2,
+        )
     }
 }
 

@@ -528,9 +528,10 @@ fn storage_of(t: &Tensor, op: &str) -> Result<CpuStorage> {
     }
 }
 
-/// Attention probabilities `softmax(scale q k^T)` of detached `(G, Nq, d)`, `(G, Nk, d)`.
+/// Attention probabilities `softmax(scale q k^T)` of detached `(G, Nq, d)`, `(G, Nk, d)`
+/// (the scale applied to `q`, `N / d` times fewer elements than the scores).
 fn probabilities(q: &Tensor, k: &Tensor, scale: f64) -> Result<Tensor> {
-    (q.matmul(&k.t()?)? * scale)?.apply_op1_no_bwd(&Softmax)
+    (q * scale)?.matmul(&k.t()?)?.apply_op1_no_bwd(&Softmax)
 }
 
 struct Attention {
@@ -583,9 +584,10 @@ impl CustomOp3 for Attention {
         let p = probabilities(&q, &k, self.scale)?;
         let dv = p.t()?.matmul(&grad)?;
         let dp = grad.matmul(&v.t()?)?;
-        let ds = (p.apply_op2_no_bwd(&dp, &SoftmaxBwd)? * self.scale)?;
-        let dq = ds.matmul(&k)?;
-        let dk = ds.t()?.matmul(&q)?;
+        // the gradient of the scores; its factor `scale` goes onto the (G, N, d) products
+        let ds = p.apply_op2_no_bwd(&dp, &SoftmaxBwd)?;
+        let dq = (ds.matmul(&k)? * self.scale)?;
+        let dk = ds.t()?.matmul(&(q * self.scale)?)?;
         Ok((Some(dq), Some(dk), Some(dv)))
     }
 }

@@ -15,7 +15,9 @@
 //! depth-cue rectification); [`decoder`] (DPT reassemble, RefineNet fusion, depth head);
 //! [`model`] (`ChiTransformer`, `ChiOutput`, parameter groups); [`introspect`];
 //! [`regularizers`]; [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
-//! [`conv`] (differentiable layer norm, softmax, bilinear resizing, im2col convolution);
+//! [`conv`] (differentiable layer norm, softmax, bilinear resizing; a fused im2col + GEMM
+//! convolution); [`channel_ops`] (fused bias add, `Linear`, `GroupNorm`); [`fast_math`]
+//! (vectorisable f32 `exp`, `erf`); [`gemm_into`] (GEMM into a kernel's own buffer);
 //! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU, attention) and
 //! [`composed`] (the same from candle's basic ops, for other devices); [`gpca_kernels`]
 //! (fused GPCA curve scores and gate); [`device`]
@@ -75,6 +77,7 @@ pub mod embed;
 pub mod error;
 pub mod fast_math;
 pub mod fused;
+pub mod gemm_into;
 pub mod gpca;
 pub mod gpca_kernels;
 pub mod heat;

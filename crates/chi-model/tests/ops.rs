@@ -210,7 +210,7 @@ fn im2col_conv_matches_candle_conv_and_finite_differences() {
     let x = Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &DEV).unwrap();
     for (k, stride) in [(1, 1), (1, 2), (3, 1), (3, 2), (7, 2)] {
         let w = Tensor::randn(0f32, 1.0, (4, 3, k, k), &DEV).unwrap();
-        let ours = conv2d(&x, &w, stride, k / 2).unwrap();
+        let ours = conv2d(&x, &w, None, stride, k / 2).unwrap();
         let theirs = x.conv2d(&w, k / 2, stride, 1, 1).unwrap();
         assert_eq!(ours.dims(), theirs.dims());
         let diff = (ours - theirs)
@@ -224,30 +224,58 @@ fn im2col_conv_matches_candle_conv_and_finite_differences() {
         assert!(diff < 1e-4, "k {k} stride {stride}: {diff}");
     }
     let w = Tensor::randn(0f64, 1.0, (2, 2, 3, 3), &DEV).unwrap();
-    check_grad(&[1, 2, 5, 4], |x| conv2d(x, &w, 2, 1));
+    check_grad(&[1, 2, 5, 4], |x| conv2d(x, &w, None, 2, 1));
     let x = Tensor::randn(0f64, 1.0, (1, 2, 4, 5), &DEV).unwrap();
-    check_grad(&[3, 2, 3, 3], |w| conv2d(&x, w, 1, 1));
+    check_grad(&[3, 2, 3, 3], |w| conv2d(&x, w, None, 1, 1));
 }
 
 #[test]
-fn fused_unfold_matches_finite_differences_and_the_composed_unfold() {
-    use chi_model::conv::{im2col_composed, Im2Col};
-    for (k, stride, padding) in [(3, 1, 1), (3, 2, 1), (1, 2, 0), (7, 2, 3), (2, 1, 0)] {
+fn fused_conv_matches_finite_differences_and_the_composed_conv() {
+    use chi_model::conv::{conv2d_composed, Im2Col};
+    for (k, stride, padding) in [
+        (3, 1, 1),
+        (3, 2, 1),
+        (1, 2, 0),
+        (7, 2, 3),
+        (2, 1, 0),
+        (3, 1, 3),
+    ] {
         let u = Im2Col {
             kh: k,
             kw: k,
             stride,
             padding,
         };
-        check_grad(&[1, 2, 5, 6], |x| x.apply_op1(u));
-        let x = Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &DEV).unwrap();
-        let diffs = max_differences(&|t| t[0].apply_op1(u), &|t| im2col_composed(&t[0], u), &[x]);
-        // Same values exactly; gradients summed in another order.
+        let conv = |x: &Tensor, w: &Tensor, b: Option<&Tensor>| conv2d(x, w, b, stride, padding);
+        // f64 finite differences by input, kernel and bias (two images, so the kernel and
+        // bias gradients sum over the batch)
+        let w = Tensor::randn(0f64, 1.0, (3, 2, k, k), &DEV).unwrap();
+        let b = Tensor::randn(0f64, 1.0, 3, &DEV).unwrap();
+        let x = Tensor::randn(0f64, 1.0, (2, 2, 5, 6), &DEV).unwrap();
+        check_grad(&[2, 2, 5, 6], |x| conv(x, &w, Some(&b)));
+        check_grad(&[3, 2, k, k], |w| conv(&x, w, Some(&b)));
+        check_grad(&[3], |b| conv(&x, &w, Some(b)));
+        check_grad(&[3, 2, k, k], |w| conv(&x, w, None));
+        // f32 against im2col_composed + matmul + broadcast bias, values and every gradient
+        let inputs = [
+            Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &DEV).unwrap(),
+            Tensor::randn(0f32, 1.0, (4, 3, k, k), &DEV).unwrap(),
+            Tensor::randn(0f32, 1.0, 4, &DEV).unwrap(),
+        ];
+        let diffs = max_differences(
+            &|t| conv(&t[0], &t[1], Some(&t[2])),
+            &|t| conv2d_composed(&t[0], &t[1], Some(&t[2]), u),
+            &inputs,
+        );
         assert!(
-            diffs[0] == 0.0 && diffs[1] < 1e-5,
-            "k {k} stride {stride}: {diffs:?}"
+            diffs.iter().all(|&d| d < 1e-4),
+            "k {k} stride {stride} padding {padding}: {diffs:?}"
         );
     }
+    // a kernel that does not fit the input is an error, not a panic
+    let x = Tensor::zeros((1, 2, 5, 5), DType::F32, &DEV).unwrap();
+    let w = Tensor::zeros((3, 4, 3, 3), DType::F32, &DEV).unwrap();
+    assert!(conv2d(&x, &w, None, 1, 1).is_err());
 }
 
 #[test]
