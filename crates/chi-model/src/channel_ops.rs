@@ -1,6 +1,6 @@
 //! Per-channel layers with fused CPU kernels (candle custom ops with a backward): a bias added
-//! along one axis ([`add_bias`], used by [`Linear`] and the convolutions) and group
-//! normalisation ([`GroupNorm`]).
+//! along one axis ([`add_bias`]), the linear layer ([`Linear`]: GEMM with the bias fused) and
+//! group normalisation ([`GroupNorm`]).
 //!
 //! Composed from candle's ops, a bias add is a broadcast whose backward sums the gradient over
 //! every other axis with candle's generic strided reduction (a divide and a modulo per element
@@ -16,7 +16,8 @@ use candle_core::{
 };
 use candle_nn::VarBuilder;
 
-use crate::fused::contiguous_elements;
+use crate::fused::{contiguous_elements, with_three, with_two};
+use crate::gemm_into::{matmul_into, MatRef};
 
 /// `dims` split at `axis` into (outer, channels, inner) element counts.
 fn split_at_axis(dims: &[usize], axis: usize, op: &str) -> Result<(usize, usize, usize)> {
@@ -28,51 +29,6 @@ fn split_at_axis(dims: &[usize], axis: usize, op: &str) -> Result<(usize, usize,
         dims[axis],
         dims[axis + 1..].iter().product(),
     ))
-}
-
-/// Runs `f` on the contiguous elements of two storages of one float dtype.
-fn with_two<R>(
-    op: &str,
-    (s1, l1): (&CpuStorage, &Layout),
-    (s2, l2): (&CpuStorage, &Layout),
-    f32s: impl FnOnce(&[f32], &[f32]) -> R,
-    f64s: impl FnOnce(&[f64], &[f64]) -> R,
-) -> Result<R> {
-    match (s1, s2) {
-        (CpuStorage::F32(a), CpuStorage::F32(b)) => Ok(f32s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-        )),
-        (CpuStorage::F64(a), CpuStorage::F64(b)) => Ok(f64s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-        )),
-        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
-    }
-}
-
-/// Runs `f` on the contiguous elements of three storages of one float dtype.
-fn with_three<R>(
-    op: &str,
-    (s1, l1): (&CpuStorage, &Layout),
-    (s2, l2): (&CpuStorage, &Layout),
-    (s3, l3): (&CpuStorage, &Layout),
-    f32s: impl FnOnce(&[f32], &[f32], &[f32]) -> R,
-    f64s: impl FnOnce(&[f64], &[f64], &[f64]) -> R,
-) -> Result<R> {
-    match (s1, s2, s3) {
-        (CpuStorage::F32(a), CpuStorage::F32(b), CpuStorage::F32(c)) => Ok(f32s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-            contiguous_elements(c, l3, op)?,
-        )),
-        (CpuStorage::F64(a), CpuStorage::F64(b), CpuStorage::F64(c)) => Ok(f64s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-            contiguous_elements(c, l3, op)?,
-        )),
-        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
-    }
 }
 
 // ---------------------------------------------------------------- bias
@@ -196,21 +152,25 @@ pub fn add_bias(x: &Tensor, bias: &Tensor, axis: usize) -> Result<Tensor> {
         .apply_op2(&bias.contiguous()?, AddBias { axis })
 }
 
-/// A linear layer `x W^T + b` over the last axis whose bias add is [`add_bias`]; the same
-/// variables (`weight`, `bias`) as `candle_nn::linear`.
+/// A linear layer `x W^T + b` over the last axis, the same variables (`weight` `(out, in)`,
+/// `bias` `(out,)`) as `candle_nn::linear`. On the CPU it is one fused op ([`LinearOp`]): the
+/// GEMM starts from the bias and writes its own output, and the backward gives the input,
+/// weight and bias gradients from two GEMMs, instead of candle's reshape, transpose, matmul,
+/// reshape and broadcast add, each a graph node with a full-size gradient in the backward.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    matmul: candle_nn::Linear,
-    bias: Option<Tensor>,
+    composed: candle_nn::Linear,
 }
 
 impl Linear {
-    /// Wraps a candle linear layer.
+    /// Wraps a candle linear layer (its variables).
     pub fn from_candle(layer: candle_nn::Linear) -> Self {
-        Self {
-            matmul: candle_nn::Linear::new(layer.weight().clone(), None),
-            bias: layer.bias().cloned(),
-        }
+        Self { composed: layer }
+    }
+
+    /// candle's composed layer on the same variables (the reference, and the non-CPU path).
+    pub fn composed(&self) -> &candle_nn::Linear {
+        &self.composed
     }
 }
 
@@ -222,11 +182,261 @@ pub fn linear(c_in: usize, c_out: usize, vb: VarBuilder) -> Result<Linear> {
 
 impl Module for Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = self.matmul.forward(x)?;
-        match &self.bias {
-            Some(b) => add_bias(&y, b, y.rank() - 1),
-            None => Ok(y),
+        if !x.device().is_cpu() {
+            return self.composed.forward(x);
         }
+        let (x, w) = (x.contiguous()?, self.composed.weight().contiguous()?);
+        match self.composed.bias() {
+            Some(b) => x.apply_op3(&w, &b.contiguous()?, LinearOp),
+            None => x.apply_op2(&w, LinearOp),
+        }
+    }
+}
+
+/// `x W^T (+ b)` of `x` `(..., in)`, `W` `(out, in)`, `b` `(out,)`.
+#[derive(Clone, Copy)]
+struct LinearOp;
+
+/// The input gradient `g W` of [`LinearOp`], from `(W, g)`.
+struct LinearBwdInput;
+
+/// The weight and bias gradients of [`LinearOp`] from `(x, g)`, as `(out, in + 1)`: `g^T x`
+/// and, in the last column, the column sums of `g`.
+struct LinearBwdParams;
+
+/// Rows, inputs and outputs of a linear layer on `x` with weight `w`, or an error.
+fn linear_dims(x: &Layout, w: &Layout) -> Result<(usize, usize, usize)> {
+    match (x.dims().last(), w.dims()) {
+        (Some(&i), &[o, wi]) if i == wi && i > 0 => Ok((x.shape().elem_count() / i, i, o)),
+        _ => candle_core::bail!(
+            "linear: input {:?} and weight {:?} do not fit",
+            x.dims(),
+            w.dims()
+        ),
+    }
+}
+
+/// Output shape: `x`'s with the last axis `out`.
+fn with_last(x: &Layout, last: usize) -> Shape {
+    let mut dims = x.dims().to_vec();
+    if let Some(d) = dims.last_mut() {
+        *d = last;
+    }
+    Shape::from(dims)
+}
+
+fn linear_forward<T: WithDType>(
+    x: &[T],
+    w: &[T],
+    b: Option<&[T]>,
+    (rows, i, o): (usize, usize, usize),
+) -> Result<Vec<T>> {
+    let mut out = match b {
+        Some(b) => b.iter().copied().cycle().take(rows * o).collect(),
+        None => vec![T::zero(); rows * o],
+    };
+    matmul_into(
+        &mut out,
+        MatRef::new(x, rows, i)?,
+        MatRef::new(w, o, i)?.t(),
+        b.is_some(),
+    )?;
+    Ok(out)
+}
+
+impl LinearOp {
+    fn run(
+        &self,
+        x: (&CpuStorage, &Layout),
+        w: (&CpuStorage, &Layout),
+        b: Option<(&CpuStorage, &Layout)>,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = "linear";
+        let dims = linear_dims(x.1, w.1)?;
+        let out = match b {
+            None => with_two(
+                op,
+                x,
+                w,
+                |x, w| linear_forward(x, w, None, dims).map(CpuStorage::F32),
+                |x, w| linear_forward(x, w, None, dims).map(CpuStorage::F64),
+            )??,
+            Some(b) => {
+                if b.1.dims() != [dims.2] {
+                    candle_core::bail!("linear: bias {:?} must be ({},)", b.1.dims(), dims.2);
+                }
+                with_three(
+                    op,
+                    x,
+                    w,
+                    b,
+                    |x, w, b| linear_forward(x, w, Some(b), dims).map(CpuStorage::F32),
+                    |x, w, b| linear_forward(x, w, Some(b), dims).map(CpuStorage::F64),
+                )??
+            }
+        };
+        Ok((out, with_last(x.1, dims.2)))
+    }
+
+    /// Input, weight and bias gradients.
+    fn backward(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+        let grad = grad.contiguous()?;
+        let dx = w.apply_op2_no_bwd(&grad, &LinearBwdInput)?;
+        let params = x.apply_op2_no_bwd(&grad, &LinearBwdParams)?;
+        let i = w.dim(1)?;
+        Ok((
+            dx,
+            params.narrow(1, 0, i)?,
+            params.narrow(1, i, 1)?.squeeze(1)?,
+        ))
+    }
+}
+
+impl CustomOp2 for LinearOp {
+    fn name(&self) -> &'static str {
+        "linear"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.run((s1, l1), (s2, l2), None)
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.backward(x, w, grad)?;
+        Ok((Some(dx), Some(dw)))
+    }
+}
+
+impl CustomOp3 for LinearOp {
+    fn name(&self) -> &'static str {
+        "linear-bias"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.run((s1, l1), (s2, l2), Some((s3, l3)))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, db) = self.backward(x, w, grad)?;
+        Ok((Some(dx), Some(dw), Some(db)))
+    }
+}
+
+fn linear_bwd_input<T: WithDType>(w: &[T], g: &[T], o: usize, i: usize) -> Result<Vec<T>> {
+    let rows = g.len() / o;
+    let mut dx = vec![T::zero(); rows * i];
+    matmul_into(
+        &mut dx,
+        MatRef::new(g, rows, o)?,
+        MatRef::new(w, o, i)?,
+        false,
+    )?;
+    Ok(dx)
+}
+
+fn linear_bwd_params<T: WithDType>(x: &[T], g: &[T], i: usize, o: usize) -> Result<Vec<T>> {
+    let rows = x.len() / i;
+    let mut dw = vec![T::zero(); o * i];
+    matmul_into(
+        &mut dw,
+        MatRef::new(g, rows, o)?.t(),
+        MatRef::new(x, rows, i)?,
+        false,
+    )?;
+    let db = channel_sum_elems(g, o, 1);
+    Ok(dw
+        .chunks_exact(i)
+        .zip(&db)
+        .flat_map(|(r, &b)| r.iter().copied().chain([b]))
+        .collect())
+}
+
+impl CustomOp2 for LinearBwdInput {
+    fn name(&self) -> &'static str {
+        "linear-bwd-input"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let (o, i) = l1.shape().dims2()?;
+        if l2.dims().last() != Some(&o) {
+            candle_core::bail!(
+                "{op}: gradient {:?} does not fit weight {:?}",
+                l2.dims(),
+                l1.dims()
+            );
+        }
+        let out = with_two(
+            op,
+            (s1, l1),
+            (s2, l2),
+            |w, g| linear_bwd_input(w, g, o, i).map(CpuStorage::F32),
+            |w, g| linear_bwd_input(w, g, o, i).map(CpuStorage::F64),
+        )??;
+        Ok((out, with_last(l2, i)))
+    }
+}
+
+impl CustomOp2 for LinearBwdParams {
+    fn name(&self) -> &'static str {
+        "linear-bwd-params"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let (i, o) = match (l1.dims().last(), l2.dims().last()) {
+            (Some(&i), Some(&o))
+                if l1.dims()[..l1.dims().len() - 1] == l2.dims()[..l2.dims().len() - 1] =>
+            {
+                (i, o)
+            }
+            _ => candle_core::bail!(
+                "{op}: input {:?} and gradient {:?} do not fit",
+                l1.dims(),
+                l2.dims()
+            ),
+        };
+        let out = with_two(
+            op,
+            (s1, l1),
+            (s2, l2),
+            |x, g| linear_bwd_params(x, g, i, o).map(CpuStorage::F32),
+            |x, g| linear_bwd_params(x, g, i, o).map(CpuStorage::F64),
+        )??;
+        Ok((out, Shape::from((o, i + 1))))
     }
 }
 

@@ -12,7 +12,7 @@ use candle_core::{
 };
 use candle_nn::{Init, VarBuilder};
 
-use crate::fused::contiguous_elements;
+use crate::fused::{contiguous_elements, with_two};
 use crate::gemm_into::{matmul_into, MatRef};
 
 /// Largest per-image im2col buffer (elements) before falling back to `Tensor::conv2d` (256 MiB
@@ -403,27 +403,6 @@ impl CustomOp3 for ConvOp {
     }
 }
 
-/// Runs `f` on the contiguous elements of two storages of one float dtype, wrapping the result.
-fn float_pair(
-    op: &str,
-    (s1, l1): (&CpuStorage, &Layout),
-    (s2, l2): (&CpuStorage, &Layout),
-    f32s: impl FnOnce(&[f32], &[f32]) -> Result<Vec<f32>>,
-    f64s: impl FnOnce(&[f64], &[f64]) -> Result<Vec<f64>>,
-) -> Result<CpuStorage> {
-    match (s1, s2) {
-        (CpuStorage::F32(a), CpuStorage::F32(b)) => Ok(CpuStorage::F32(f32s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-        )?)),
-        (CpuStorage::F64(a), CpuStorage::F64(b)) => Ok(CpuStorage::F64(f64s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-        )?)),
-        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
-    }
-}
-
 impl ConvBwdInput {
     fn run<T: WithDType>(&self, w: &[T], g: &[T]) -> Result<Vec<T>> {
         let d = self.dims;
@@ -454,13 +433,13 @@ impl CustomOp2 for ConvBwdInput {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let d = self.dims;
-        let out = float_pair(
+        let out = with_two(
             self.name(),
             (s1, l1),
             (s2, l2),
-            |w, g| self.run(w, g),
-            |w, g| self.run(w, g),
-        )?;
+            |w, g| self.run(w, g).map(CpuStorage::F32),
+            |w, g| self.run(w, g).map(CpuStorage::F64),
+        )??;
         Ok((out, Shape::from((d.n, d.c, d.h, d.w))))
     }
 }
@@ -505,13 +484,13 @@ impl CustomOp2 for ConvBwdParams {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let d = self.dims;
-        let out = float_pair(
+        let out = with_two(
             self.name(),
             (s1, l1),
             (s2, l2),
-            |x, g| self.run(x, g),
-            |x, g| self.run(x, g),
-        )?;
+            |x, g| self.run(x, g).map(CpuStorage::F32),
+            |x, g| self.run(x, g).map(CpuStorage::F64),
+        )??;
         Ok((out, Shape::from((d.o, d.taps(&self.unfold) + 1))))
     }
 }

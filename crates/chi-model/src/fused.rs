@@ -73,6 +73,52 @@ pub fn contiguous_elements<'a, T>(v: &'a [T], layout: &Layout, op: &str) -> Resu
     }
 }
 
+/// Runs `f32s` or `f64s` on the contiguous elements of two storages of one float dtype, or
+/// an error naming `op` (shared by the custom ops of chi's crates).
+pub fn with_two<R>(
+    op: &str,
+    (s1, l1): (&CpuStorage, &Layout),
+    (s2, l2): (&CpuStorage, &Layout),
+    f32s: impl FnOnce(&[f32], &[f32]) -> R,
+    f64s: impl FnOnce(&[f64], &[f64]) -> R,
+) -> Result<R> {
+    match (s1, s2) {
+        (CpuStorage::F32(a), CpuStorage::F32(b)) => Ok(f32s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+        )),
+        (CpuStorage::F64(a), CpuStorage::F64(b)) => Ok(f64s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+        )),
+        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
+    }
+}
+
+/// Like [`with_two`], for three storages.
+pub fn with_three<R>(
+    op: &str,
+    (s1, l1): (&CpuStorage, &Layout),
+    (s2, l2): (&CpuStorage, &Layout),
+    (s3, l3): (&CpuStorage, &Layout),
+    f32s: impl FnOnce(&[f32], &[f32], &[f32]) -> R,
+    f64s: impl FnOnce(&[f64], &[f64], &[f64]) -> R,
+) -> Result<R> {
+    match (s1, s2, s3) {
+        (CpuStorage::F32(a), CpuStorage::F32(b), CpuStorage::F32(c)) => Ok(f32s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+            contiguous_elements(c, l3, op)?,
+        )),
+        (CpuStorage::F64(a), CpuStorage::F64(b), CpuStorage::F64(c)) => Ok(f64s(
+            contiguous_elements(a, l1, op)?,
+            contiguous_elements(b, l2, op)?,
+            contiguous_elements(c, l3, op)?,
+        )),
+        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
+    }
+}
+
 /// The elements of `t` (detached, flattened) as a vector, for a custom op's backward.
 pub fn detached_values<T: candle_core::WithDType>(t: &Tensor) -> Result<Vec<T>> {
     t.detach().flatten_all()?.to_vec1::<T>()

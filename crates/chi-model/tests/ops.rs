@@ -589,17 +589,34 @@ fn fused_bias_add_and_linear_match_finite_differences_and_candle() {
     }
     assert!(add_bias(&x, &Tensor::zeros(3, DType::F32, &DEV).unwrap(), 1).is_err());
     assert!(add_bias(&x, &b, 3).is_err());
-    // Linear against candle_nn::Linear on the same variables, 3-D input
-    let w = Tensor::randn(0f32, 1.0, (5, 4), &DEV).unwrap();
-    let b = Tensor::randn(0f32, 1.0, 5, &DEV).unwrap();
-    let x = Tensor::randn(0f32, 1.0, (2, 3, 4), &DEV).unwrap();
-    let diffs = max_differences(
-        &|t| {
-            Linear::from_candle(candle_nn::Linear::new(t[1].clone(), Some(t[2].clone())))
-                .forward(&t[0])
-        },
-        &|t| candle_nn::Linear::new(t[1].clone(), Some(t[2].clone())).forward(&t[0]),
-        &[x, w, b],
+    // Linear: f64 finite differences by input, weight and bias, with and without a bias
+    let linear = |x: &Tensor, w: &Tensor, b: Option<&Tensor>| {
+        Linear::from_candle(candle_nn::Linear::new(w.clone(), b.cloned())).forward(x)
+    };
+    let (w, b) = (
+        Tensor::randn(0f64, 1.0, (5, 4), &DEV).unwrap(),
+        Tensor::randn(0f64, 1.0, 5, &DEV).unwrap(),
     );
-    assert!(diffs.iter().all(|&d| d < 1e-5), "{diffs:?}");
+    let x = Tensor::randn(0f64, 1.0, (2, 3, 4), &DEV).unwrap();
+    check_grad(&[2, 3, 4], |x| linear(x, &w, Some(&b)));
+    check_grad(&[5, 4], |w| linear(&x, w, Some(&b)));
+    check_grad(&[5], |b| linear(&x, &w, Some(b)));
+    check_grad(&[3, 4], |x| linear(x, &w, None));
+    // against candle_nn::Linear on the same variables, 2-D to 4-D inputs, values and gradients
+    for shape in [vec![3, 4], vec![2, 3, 4], vec![2, 2, 3, 4]] {
+        let inputs = [
+            Tensor::randn(0f32, 1.0, &shape[..], &DEV).unwrap(),
+            Tensor::randn(0f32, 1.0, (5, 4), &DEV).unwrap(),
+            Tensor::randn(0f32, 1.0, 5, &DEV).unwrap(),
+        ];
+        let diffs = max_differences(
+            &|t| linear(&t[0], &t[1], Some(&t[2])),
+            &|t| candle_nn::Linear::new(t[1].clone(), Some(t[2].clone())).forward(&t[0]),
+            &inputs,
+        );
+        assert!(diffs.iter().all(|&d| d < 1e-5), "{shape:?}: {diffs:?}");
+    }
+    // a weight that does not fit is an error
+    let w = Tensor::zeros((5, 3), DType::F64, &DEV).unwrap();
+    assert!(linear(&x, &w, None).is_err());
 }
