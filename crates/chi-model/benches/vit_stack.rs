@@ -126,8 +126,10 @@ fn main() -> Result<()> {
         "scores 12x257x64@64x257 fwd       {sc:.5} s ({:.1} GFLOP/s)",
         2.0 * 12.0 * 257.0 * 257.0 * 64.0 / sc / 1e9
     );
-    let lin = candle_nn::linear(192, 768, vb.pp("bench_linear"))?;
-    let lt = op_time(reps, &[4, 257, 192], |x| lin.forward(x))?;
-    println!("linear 192->768 on 4x257 f+b      {lt:.5} s");
+    let lin = chi_model::channel_ops::linear(192, 768, vb.pp("bench_linear"))?;
+    let fused_lin = op_time(reps, &[4, 257, 192], |x| lin.forward(x))?;
+    let candle_lin = op_time(reps, &[4, 257, 192], |x| lin.composed().forward(x))?;
+    println!("linear 192->768 on 4x257 fused f+b  {fused_lin:.5} s");
+    println!("linear 192->768 on 4x257 candle f+b {candle_lin:.5} s");
     Ok(())
 }

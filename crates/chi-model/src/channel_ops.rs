@@ -232,7 +232,11 @@ fn linear_forward<T: WithDType>(
     (rows, i, o): (usize, usize, usize),
 ) -> Result<Vec<T>> {
     let mut out = match b {
-        Some(b) => b.iter().copied().cycle().take(rows * o).collect(),
+        Some(b) => {
+            let mut out = Vec::with_capacity(rows * o);
+            (0..rows).for_each(|_| out.extend_from_slice(b));
+            out
+        }
         None => vec![T::zero(); rows * o],
     };
     matmul_into(
