@@ -95,7 +95,7 @@ impl Reassemble {
                 let cls = x.narrow(1, 0, 1)?.broadcast_as((b, n1 - 1, d))?;
                 let t = readout
                     .forward(&Tensor::cat(&[&patches, &cls], 2)?)?
-                    .gelu_erf()?;
+                    .apply(&crate::fused::gelu)?;
                 let img = t.transpose(1, 2)?.reshape((b, d, grid.0, grid.1))?;
                 let img = proj.forward(&img)?;
                 match resample {
