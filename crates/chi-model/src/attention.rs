@@ -30,7 +30,7 @@ impl Module for Mlp {
 }
 
 /// Multi-head scaled dot-product self-attention with a fused `qkv` projection and the
-/// memory-efficient fused attention core ([`crate::fused::attention`]).
+/// memory-efficient packed attention core ([`crate::packed_attention`]).
 #[derive(Debug, Clone)]
 pub struct SelfAttention {
     qkv: Linear,
@@ -51,17 +51,8 @@ impl SelfAttention {
 
 impl Module for SelfAttention {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, n, d) = x.dims3()?;
-        let hd = d / self.heads;
-        let qkv = self
-            .qkv
-            .forward(x)?
-            .reshape((b, n, 3, self.heads, hd))?
-            .permute((2, 0, 3, 1, 4))?;
-        let part = |i: usize| qkv.get(i)?.reshape((b * self.heads, n, hd));
-        let (q, k, v) = (part(0)?, part(1)?, part(2)?);
-        let out = crate::fused::attention(&q, &k, &v, 1.0 / (hd as f64).sqrt())?
-            .reshape((b, self.heads, n, hd))?;
-        self.proj.forward(&out.transpose(1, 2)?.reshape((b, n, d))?)
+        let qkv = self.qkv.forward(x)?;
+        self.proj
+            .forward(&crate::packed_attention::self_attention(&qkv, self.heads)?)
     }
 }

@@ -1,6 +1,6 @@
 //! Fused CPU kernels (candle custom ops with a backward) for the hot elementwise paths of a
-//! training step: softmax over the last dimension, layer norm, exact GELU, and the
-//! attention core `softmax(scale q k^T) v` (memory-efficient: recomputed in the backward).
+//! training step: softmax over the last dimension, layer norm and exact GELU (the attention
+//! core is [`crate::packed_attention`]).
 //!
 //! Composed from candle's basic ops, each of these makes several full passes and
 //! allocations forward and about twice as many backward (broadcasts, their reductions);
@@ -13,8 +13,8 @@ use std::ops::{Add, AddAssign, Div, Mul, Sub};
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
-/// Element types the kernels run on.
-trait Real:
+/// Element types the kernels run on (f32 and f64).
+pub(crate) trait Real:
     Copy
     + PartialOrd
     + Add<Output = Self>
@@ -231,26 +231,33 @@ fn row_max<T: Real>(row: &[T]) -> T {
     lanes.iter().chain(rest).fold(row[0], |m, &v| pick(m, v))
 }
 
-fn softmax_rows<T: Real>(x: &[T], d: usize) -> Vec<T> {
-    let mut out = Vec::with_capacity(x.len());
-    for row in x.chunks_exact(d) {
-        let max = row_max(row);
-        let start = out.len();
-        out.extend(row.iter().map(|&v| (v - max).exp()));
-        let inv = T::from_f64(1.0) / row_sum(&out[start..]);
-        out[start..].iter_mut().for_each(|e| *e = *e * inv);
+/// Softmax of one row, in place.
+pub(crate) fn softmax_in_place<T: Real>(row: &mut [T]) {
+    let max = row_max(row);
+    row.iter_mut().for_each(|v| *v = (*v - max).exp());
+    let inv = T::from_f64(1.0) / row_sum(row);
+    row.iter_mut().for_each(|e| *e = *e * inv);
+}
+
+/// The gradient of a softmax row's input, `y (g - y . g)`, written over `g`.
+pub(crate) fn softmax_bwd_in_place<T: Real>(y: &[T], g: &mut [T]) {
+    let mut dot = T::ZERO;
+    for (&a, &b) in y.iter().zip(g.iter()) {
+        dot += a * b;
     }
+    g.iter_mut().zip(y).for_each(|(b, &a)| *b = a * (*b - dot));
+}
+
+fn softmax_rows<T: Real>(x: &[T], d: usize) -> Vec<T> {
+    let mut out = x.to_vec();
+    out.chunks_exact_mut(d).for_each(softmax_in_place);
     out
 }
 
 fn softmax_bwd_rows<T: Real>(y: &[T], g: &[T], d: usize) -> Vec<T> {
-    let mut out = Vec::with_capacity(y.len());
-    for (yr, gr) in y.chunks_exact(d).zip(g.chunks_exact(d)) {
-        let mut dot = T::ZERO;
-        for (&a, &b) in yr.iter().zip(gr) {
-            dot += a * b;
-        }
-        out.extend(yr.iter().zip(gr).map(|(&a, &b)| a * (b - dot)));
+    let mut out = g.to_vec();
+    for (yr, gr) in y.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        softmax_bwd_in_place(yr, gr);
     }
     out
 }
@@ -550,103 +557,4 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
         return crate::composed::gelu(x);
     }
     x.contiguous()?.apply_op1(Gelu)
-}
-
-// ---------------------------------------------------------------- attention
-
-/// A contiguous copy of one storage as a tensor (no gradient tracking).
-fn tensor_of(s: &CpuStorage, l: &Layout, op: &str) -> Result<Tensor> {
-    let dev = candle_core::Device::Cpu;
-    match s {
-        CpuStorage::F32(v) => Tensor::from_slice(contiguous_elements(v, l, op)?, l.dims(), &dev),
-        CpuStorage::F64(v) => Tensor::from_slice(contiguous_elements(v, l, op)?, l.dims(), &dev),
-        _ => candle_core::bail!("{op}: f32 or f64 input needed"),
-    }
-}
-
-/// The storage of a tensor computed inside a kernel.
-fn storage_of(t: &Tensor, op: &str) -> Result<CpuStorage> {
-    let flat = t.flatten_all()?;
-    match t.dtype() {
-        candle_core::DType::F32 => Ok(CpuStorage::F32(flat.to_vec1()?)),
-        candle_core::DType::F64 => Ok(CpuStorage::F64(flat.to_vec1()?)),
-        other => candle_core::bail!("{op}: unsupported dtype {other:?}"),
-    }
-}
-
-/// Attention probabilities `softmax(scale q k^T)` of detached `(G, Nq, d)`, `(G, Nk, d)`
-/// (the scale applied to `q`, `N / d` times fewer elements than the scores).
-fn probabilities(q: &Tensor, k: &Tensor, scale: f64) -> Result<Tensor> {
-    (q * scale)?.matmul(&k.t()?)?.apply_op1_no_bwd(&Softmax)
-}
-
-struct Attention {
-    scale: f64,
-}
-
-impl CustomOp3 for Attention {
-    fn name(&self) -> &'static str {
-        "fused-attention"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let op = self.name();
-        let (q, k, v) = (
-            tensor_of(s1, l1, op)?,
-            tensor_of(s2, l2, op)?,
-            tensor_of(s3, l3, op)?,
-        );
-        let (g, nq, d) = q.dims3()?;
-        let (gk, nk, dk) = k.dims3()?;
-        let (gv, nv, dv) = v.dims3()?;
-        if gk != g || gv != g || dk != d || nv != nk {
-            candle_core::bail!(
-                "{op}: q {:?}, k {:?}, v {:?} need (G, Nq, d), (G, Nk, d), (G, Nk, dv)",
-                q.dims(),
-                k.dims(),
-                v.dims()
-            );
-        }
-        let out = probabilities(&q, &k, self.scale)?.matmul(&v)?;
-        Ok((storage_of(&out, op)?, Shape::from((g, nq, dv))))
-    }
-    fn bwd(
-        &self,
-        q: &Tensor,
-        k: &Tensor,
-        v: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (q, k, v) = (q.detach(), k.detach(), v.detach());
-        let grad = grad.detach().contiguous()?;
-        let p = probabilities(&q, &k, self.scale)?;
-        let dv = p.t()?.matmul(&grad)?;
-        let dp = grad.matmul(&v.t()?)?;
-        // the gradient of the scores; its factor `scale` goes onto the (G, N, d) products
-        let ds = p.apply_op2_no_bwd(&dp, &SoftmaxBwd)?;
-        let dq = (ds.matmul(&k)? * self.scale)?;
-        let dk = ds.t()?.matmul(&(q * self.scale)?)?;
-        Ok((Some(dq), Some(dk), Some(dv)))
-    }
-}
-
-/// Scaled dot-product attention `softmax(scale q k^T) v` of `q` `(G, Nq, d)`, `k`
-/// `(G, Nk, d)`, `v` `(G, Nk, dv)` (`G` = batch x heads), without a mask. Memory-efficient:
-/// the `(G, Nq, Nk)` probabilities are not kept for the backward but recomputed there, so a
-/// training graph holds `O(N d)` per layer instead of `O(N^2)`; use the composed form where
-/// the attention itself is needed (introspection).
-pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64) -> Result<Tensor> {
-    if !q.device().is_cpu() {
-        return crate::composed::attention(q, k, v, scale);
-    }
-    q.contiguous()?
-        .apply_op3(&k.contiguous()?, &v.contiguous()?, Attention { scale })
 }

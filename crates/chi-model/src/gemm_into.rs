@@ -17,18 +17,18 @@ pub struct MatRef<'a, T> {
 impl<'a, T> MatRef<'a, T> {
     /// The row-major `rows x cols` matrix at the start of `data`; an error if `data` is short.
     pub fn new(data: &'a [T], rows: usize, cols: usize) -> Result<Self> {
-        if data.len() < rows * cols {
-            candle_core::bail!(
-                "matrix {rows}x{cols} needs {} elements, has {}",
-                rows * cols,
-                data.len()
-            );
-        }
+        Self::strided(data, rows, cols, cols)
+    }
+
+    /// `rows x cols` elements of `data` with rows `row_stride` apart (a column block of a
+    /// wider row-major matrix); an error if `data` is short.
+    pub fn strided(data: &'a [T], rows: usize, cols: usize, row_stride: usize) -> Result<Self> {
+        check_extent(data.len(), rows, cols, row_stride)?;
         Ok(Self {
             data,
             rows,
             cols,
-            row_stride: cols,
+            row_stride,
             col_stride: 1,
         })
     }
@@ -45,6 +45,42 @@ impl<'a, T> MatRef<'a, T> {
     }
 }
 
+/// An error unless `rows x cols` elements with rows `row_stride` apart fit in `len`.
+fn check_extent(len: usize, rows: usize, cols: usize, row_stride: usize) -> Result<()> {
+    let needed = if rows == 0 || cols == 0 {
+        0
+    } else {
+        (rows - 1) * row_stride + cols
+    };
+    if cols > row_stride.max(1) && rows > 1 || needed > len {
+        candle_core::bail!(
+            "matrix {rows}x{cols} with row stride {row_stride} needs {needed} elements, has {len}"
+        );
+    }
+    Ok(())
+}
+
+/// A mutable row-major matrix view: `rows x cols` elements of `data`, rows `row_stride` apart.
+pub struct MatMut<'a, T> {
+    data: &'a mut [T],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+}
+
+impl<'a, T> MatMut<'a, T> {
+    /// `rows x cols` elements of `data` with rows `row_stride` apart; an error if short.
+    pub fn strided(data: &'a mut [T], rows: usize, cols: usize, row_stride: usize) -> Result<Self> {
+        check_extent(data.len(), rows, cols, row_stride)?;
+        Ok(Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+        })
+    }
+}
+
 /// `dst = a b` (or `dst += a b` with `accumulate`) for row-major contiguous `dst`
 /// `(a.rows, b.cols)`, on candle's thread count. An error on mismatched shapes.
 pub fn matmul_into<T: WithDType>(
@@ -53,12 +89,37 @@ pub fn matmul_into<T: WithDType>(
     b: MatRef<'_, T>,
     accumulate: bool,
 ) -> Result<()> {
-    let (m, k, n) = (a.rows, a.cols, b.cols);
-    if b.rows != k || dst.len() != m * n {
+    let (rows, cols) = (a.rows, b.cols);
+    if dst.len() != rows * cols {
         candle_core::bail!(
-            "matmul_into: ({m}x{k}) x ({}x{n}) into {} elements",
-            b.rows,
+            "matmul_into: {rows}x{cols} product into {} elements",
             dst.len()
+        );
+    }
+    matmul_into_view(
+        MatMut::strided(dst, rows, cols, cols)?,
+        a,
+        b,
+        T::one(),
+        accumulate,
+    )
+}
+
+/// `dst = scale a b` (or `dst += scale a b` with `accumulate`) into a strided view.
+pub fn matmul_into_view<T: WithDType>(
+    dst: MatMut<'_, T>,
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+    scale: T,
+    accumulate: bool,
+) -> Result<()> {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    if b.rows != k || dst.rows != m || dst.cols != n {
+        candle_core::bail!(
+            "matmul_into: ({m}x{k}) x ({}x{n}) into {}x{}",
+            b.rows,
+            dst.rows,
+            dst.cols
         );
     }
     if m == 0 || n == 0 {
@@ -66,7 +127,9 @@ pub fn matmul_into<T: WithDType>(
     }
     if k == 0 {
         if !accumulate {
-            dst.fill(T::zero());
+            for r in 0..m {
+                dst.data[r * dst.row_stride..][..n].fill(T::zero());
+            }
         }
         return Ok(());
     }
@@ -77,18 +140,18 @@ pub fn matmul_into<T: WithDType>(
         gemm::Parallelism::None
     };
     // SAFETY: every index the kernel touches, (r, c) -> r rs + c cs with r < rows and c < cols,
-    // lies inside the slice it belongs to: `MatRef::new` checked rows x cols elements for the
-    // row-major view, a transpose reads the same elements, and `dst` holds m x n. The kernel
-    // reads `dst` only when `accumulate` (read_dst) is set, and `dst` does not alias `a`, `b`
-    // (a `&mut` borrow).
+    // lies inside the slice it belongs to: `check_extent` checked (rows - 1) rs + cols
+    // elements for each view with unit column stride (rows not overlapping), a transpose
+    // reads the same elements, and `dst` is a `&mut` borrow, so it aliases neither `a` nor
+    // `b`. The kernel reads `dst` only when `accumulate` (read_dst) is set.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst.data.as_mut_ptr(),
             1,
-            n as isize,
+            dst.row_stride as isize,
             accumulate,
             a.data.as_ptr(),
             a.col_stride as isize,
@@ -97,7 +160,7 @@ pub fn matmul_into<T: WithDType>(
             b.col_stride as isize,
             b.row_stride as isize,
             T::one(),
-            T::one(),
+            scale,
             false,
             false,
             false,
@@ -130,6 +193,15 @@ mod tests {
         let mut ata = [0f64; 9];
         matmul_into(&mut ata, am.t(), am, false).unwrap();
         assert_eq!(ata, [17.0, 22.0, 27.0, 22.0, 29.0, 36.0, 27.0, 36.0, 45.0]);
+        // strided: columns 1..3 of a as a 2x2 block, scaled by 2, into a 2x2 block of a
+        // 2x3 destination (column 0 untouched)
+        let block = MatRef::strided(&a[1..], 2, 2, 3).unwrap();
+        let mut wide = [-1f64; 6];
+        let dst = MatMut::strided(&mut wide[1..], 2, 2, 3).unwrap();
+        matmul_into_view(dst, block, block.t(), 2.0, false).unwrap();
+        // (2 3; 5 6)(2 5; 3 6) = (13 28; 28 61)
+        assert_eq!(wide, [-1.0, 26.0, 56.0, -1.0, 56.0, 122.0]);
+        assert!(MatRef::strided(&a[2..], 2, 2, 3).is_err());
         // shape errors are errors, not out-of-bounds reads
         assert!(MatRef::new(&a, 3, 3).is_err());
         assert!(matmul_into(&mut ab, am, am, false).is_err());

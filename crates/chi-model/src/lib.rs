@@ -18,7 +18,8 @@
 //! [`conv`] (differentiable layer norm, softmax, bilinear resizing; a fused im2col + GEMM
 //! convolution); [`channel_ops`] (fused bias add, `Linear`, `GroupNorm`); [`fast_math`]
 //! (vectorisable f32 `exp`, `erf`); [`gemm_into`] (GEMM into a kernel's own buffer);
-//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU, attention) and
+//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU) and
+//! [`packed_attention`] (the multi-head attention core from the packed `qkv`), and
 //! [`composed`] (the same from candle's basic ops, for other devices); [`gpca_kernels`]
 //! (fused GPCA curve scores and gate); [`device`]
 //! (`--device auto|cpu|cuda:N`); [`runtime`]
@@ -85,6 +86,7 @@ pub mod info;
 pub mod introspect;
 pub mod model;
 pub mod ops;
+pub mod packed_attention;
 pub mod polarized;
 pub mod presets;
 pub mod regularizers;

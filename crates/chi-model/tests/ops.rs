@@ -410,29 +410,33 @@ fn fused_kernels_reject_unsupported_inputs() {
 }
 
 #[test]
-fn fused_attention_gradients_match_finite_differences() {
-    let q = Tensor::randn(0f64, 1.0, (2, 5, 3), &DEV).unwrap();
-    let k = Tensor::randn(0f64, 1.0, (2, 6, 3), &DEV).unwrap();
-    let v = Tensor::randn(0f64, 1.0, (2, 6, 4), &DEV).unwrap();
-    check_grad(&[2, 5, 3], |q| fused::attention(q, &k, &v, 0.7));
-    check_grad(&[2, 6, 3], |k| fused::attention(&q, k, &v, 0.7));
-    check_grad(&[2, 6, 4], |v| fused::attention(&q, &k, v, 0.7));
-}
-
-#[test]
-fn fused_attention_matches_the_composed_ops_in_value_and_gradient() {
-    let q = Tensor::randn(0f32, 1.0, (6, 65, 16), &DEV).unwrap();
-    let k = Tensor::randn(0f32, 1.0, (6, 65, 16), &DEV).unwrap();
-    let scale = 0.25;
-    // x is v; q and k are parameters, so all three gradients are compared
-    let as3 = |x: &Tensor| x.transpose(1, 2).unwrap().reshape((6, 65, 24)).unwrap();
-    check_against_composed(
-        |x, p| fused::attention(&p[0], &p[1], &as3(x), scale),
-        |x, p| composed::attention(&p[0], &p[1], &as3(x), scale),
-        &[q, k],
-        1.0,
-        1e-4,
+fn packed_attention_matches_finite_differences_hand_values_and_the_composed_core() {
+    use chi_model::packed_attention::{self_attention, self_attention_composed};
+    // f64 finite differences: 2 images, 5 tokens, 2 heads of 3 channels
+    check_grad(&[2, 5, 18], |qkv| self_attention(qkv, 2));
+    // by hand: one head of width 1, two tokens; q = (1, 2), k = (0, 1), v = (10, 20):
+    // scores q_i k_j: (0, 1) and (0, 2), softmax weights on v
+    let qkv = Tensor::new(&[[[1f64, 0.0, 10.0], [2.0, 1.0, 20.0]]], &DEV).unwrap();
+    let out: Vec<f64> = self_attention(&qkv, 1)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let mix = |s: f64| (10.0 + 20.0 * s.exp()) / (1.0 + s.exp());
+    assert!((out[0] - mix(1.0)).abs() < 1e-12 && (out[1] - mix(2.0)).abs() < 1e-12);
+    // f32 against split heads + composed softmax(q k^T / sqrt(d)) v + merged heads, at a ViT
+    // shape with a token count that is not a multiple of the SIMD width
+    let qkv = Tensor::randn(0f32, 1.0, (2, 65, 3 * 48), &DEV).unwrap();
+    let diffs = max_differences(
+        &|t| self_attention(&t[0], 3),
+        &|t| self_attention_composed(&t[0], 3),
+        &[qkv],
     );
+    assert!(diffs.iter().all(|&d| d < 1e-4), "{diffs:?}");
+    // a width that is not 3 x heads is an error
+    let bad = Tensor::zeros((1, 4, 10), DType::F32, &DEV).unwrap();
+    assert!(self_attention(&bad, 2).is_err());
 }
 
 /// Max abs difference of the values and of the gradients by every input of `sum(w * f)`,
