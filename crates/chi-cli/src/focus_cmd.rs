@@ -42,7 +42,7 @@ pub fn run(args: FocusArgs) -> anyhow::Result<()> {
     let model = match args.untrained {
         Some(seed) => {
             let cfg = chi_model::checkpoint::load_config(&args.checkpoint).with_context(loading)?;
-            chi_train::init::seeded_model(&cfg, seed, &device)?.0
+            chi_model::init::seeded_model(&cfg, seed, &device)?.0
         }
         None => {
             chi_model::checkpoint::load(&args.checkpoint, &device)

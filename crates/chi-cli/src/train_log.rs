@@ -169,7 +169,7 @@ mod tests {
             .unwrap();
         let mut log = RerunTrainLog::new(rec.clone());
         let cfg = chi_model::presets::micro();
-        let (model, _) = chi_train::init::seeded_model(&cfg, 1, &candle_core::Device::Cpu).unwrap();
+        let (model, _) = chi_model::init::seeded_model(&cfg, 1, &candle_core::Device::Cpu).unwrap();
         let terms = [
             "total",
             "photometric",

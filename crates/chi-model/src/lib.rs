@@ -14,7 +14,7 @@
 //! [`sa_block`] (pre-norm ViT layer); [`polarized`], [`gpca`], [`heat`], [`dcr_block`] (the
 //! depth-cue rectification); [`decoder`] (DPT reassemble, RefineNet fusion, depth head);
 //! [`model`] (`ChiTransformer`, `ChiOutput`, parameter groups); [`introspect`];
-//! [`regularizers`]; [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
+//! [`regularizers`]; [`init`] (seeded initialisation); [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
 //! [`conv`] (differentiable layer norm, softmax, bilinear resizing; a fused im2col + GEMM
 //! convolution); [`channel_ops`] (fused bias add, `Linear`, `GroupNorm`); [`fast_math`]
 //! (vectorisable f32 `exp`, `erf`); [`gemm_into`] (GEMM into a kernel's own buffer);
@@ -83,6 +83,7 @@ pub mod gpca;
 pub mod gpca_kernels;
 pub mod heat;
 pub mod info;
+pub mod init;
 pub mod introspect;
 pub mod model;
 pub mod ops;

@@ -11,18 +11,43 @@ use chi_model::{
     regularization, ChiTransformer, ForwardOptions, ModelError, ModelInfo, ParamGroups, Queries,
     RegularizerForm,
 };
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 const DEV: Device = Device::Cpu;
 
+/// The tests' networks and images are seeded, so every run checks the same ones (candle's own
+/// CPU generator cannot be seeded).
+const SEED: u64 = 7;
+
+/// A seeded `(B, 3, h, w)` tensor, uniform in `[0, 1)` (or normal with `normal`).
+fn seeded(shape: (usize, usize, usize, usize), rng: &mut ChaCha8Rng, normal: bool) -> Tensor {
+    let n = shape.0 * shape.1 * shape.2 * shape.3;
+    let draw = |rng: &mut ChaCha8Rng| -> f32 {
+        if normal {
+            // Box-Muller
+            let (u1, u2): (f32, f32) = (rng.gen_range(f32::MIN_POSITIVE..1.0), rng.gen());
+            (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+        } else {
+            rng.gen()
+        }
+    };
+    Tensor::from_vec((0..n).map(|_| draw(rng)).collect(), shape, &DEV).unwrap()
+}
+
 fn images(b: usize, h: usize, w: usize) -> (Tensor, Tensor) {
-    (
-        Tensor::rand(0f32, 1.0, (b, 3, h, w), &DEV).unwrap(),
-        Tensor::rand(0f32, 1.0, (b, 3, h, w), &DEV).unwrap(),
-    )
+    images_from(b, h, w, SEED)
+}
+
+/// Another pair of images, one for each `seed`.
+fn images_from(b: usize, h: usize, w: usize, seed: u64) -> (Tensor, Tensor) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let master = seeded((b, 3, h, w), &mut rng, false);
+    (master, seeded((b, 3, h, w), &mut rng, false))
 }
 
 fn build(cfg: &ChiConfig) -> (ChiTransformer, VarMap) {
-    ChiTransformer::fresh(cfg, &DEV).unwrap()
+    chi_model::init::seeded_model(cfg, SEED, &DEV).unwrap()
 }
 
 fn assert_depth_in_range(t: &Tensor, cfg: &ChiConfig) {
@@ -627,9 +652,11 @@ fn gradients_of_rectification_parameters_match_finite_differences() {
         offset_init: 0.3,
         temperature_init: 0.5,
     };
+    // Seeded: with candle's unseeded init about 1 run in 100 put a mode-selection or |lambda|
+    // kink of the loss inside a finite-difference step (always `dcr.0.ca.polar.lambda`).
     let (model, mut varmap) = build(&cfg);
     let (a, b) = images(1, 32, 32);
-    let w = Tensor::randn(0f32, 1.0, (1, 1, 4, 4), &DEV).unwrap();
+    let w = seeded((1, 1, 4, 4), &mut ChaCha8Rng::seed_from_u64(SEED + 1), true);
     let loss = heat_loss(&model, &a, &b, &w);
     let grads = loss.backward().unwrap();
     let names = [
@@ -765,7 +792,7 @@ fn monocular_model_ignores_the_reference_and_trains_every_variable() {
     cfg.stereo = false;
     let (model, varmap) = build(&cfg);
     let (a, b) = images(2, 32, 32);
-    let (_, other) = images(2, 32, 32);
+    let (_, other) = images_from(2, 32, 32, SEED + 1);
     let out = model.forward(&a, &b).unwrap();
     let out2 = model.forward(&a, &other).unwrap();
     assert_eq!(values(&out.master_depth), values(&out2.master_depth));

@@ -18,7 +18,6 @@ pub mod focus;
 #[cfg(test)]
 mod grad_check;
 pub mod infer;
-pub mod init;
 pub mod losses;
 pub mod metrics;
 pub mod optim;

@@ -346,7 +346,7 @@ pub fn train(
     chi_dataset::write_atomic(&config_copy, text.as_bytes())
         .map_err(|e| run_err(&config_copy, e))?;
     let model_cfg = cfg.model_config()?;
-    let (model, varmap) = crate::init::seeded_model(&model_cfg, cfg.seed, &device)?;
+    let (model, varmap) = chi_model::init::seeded_model(&model_cfg, cfg.seed, &device)?;
     let mut opt = Adam::new(&varmap, cfg.optim.clone())?;
     let mut state = TrainState {
         step: 0,

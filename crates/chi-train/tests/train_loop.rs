@@ -174,7 +174,7 @@ fn monocular_pretraining_initialises_the_stereo_model() {
     // exactly the cross-attention ones keep their initialisation.
     let cfg = micro_config(runs.path(), "stereo", 2);
     let (_, varmap) =
-        chi_train::init::seeded_model(&cfg.model_config().unwrap(), 9, &Device::Cpu).unwrap();
+        chi_model::init::seeded_model(&cfg.model_config().unwrap(), 9, &Device::Cpu).unwrap();
     let report = chi_train::train::init_from_checkpoint(&varmap, &ckpt, &Device::Cpu).unwrap();
     assert!(
         !report.kept.is_empty() && report.kept.iter().all(|n| n.contains(".ca.")),
@@ -218,7 +218,7 @@ fn a_nan_in_the_input_stops_training_naming_the_step_and_term() {
         .train_batch(&cfg.data, cfg.seed, 0, &Device::Cpu)
         .unwrap();
     let (model, varmap) =
-        chi_train::init::seeded_model(&cfg.model_config().unwrap(), 0, &Device::Cpu).unwrap();
+        chi_model::init::seeded_model(&cfg.model_config().unwrap(), 0, &Device::Cpu).unwrap();
     let mut opt = chi_train::optim::Adam::new(&varmap, cfg.optim.clone()).unwrap();
     let mut pixels: Vec<f32> = batch.master.flatten_all().unwrap().to_vec1().unwrap();
     pixels[100] = f32::NAN;

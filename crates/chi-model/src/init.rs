@@ -5,10 +5,10 @@
 
 use std::sync::Mutex;
 
+use crate::{ChiConfig, ChiTransformer};
 use candle_core::{DType, Device, Result, Shape, Tensor, Var};
 use candle_nn::init::NormalOrUniform;
 use candle_nn::{Init, VarBuilder, VarMap};
-use chi_model::{ChiConfig, ChiTransformer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -122,7 +122,7 @@ pub fn seeded_model(
     cfg: &ChiConfig,
     seed: u64,
     dev: &Device,
-) -> chi_model::Result<(ChiTransformer, VarMap)> {
+) -> crate::Result<(ChiTransformer, VarMap)> {
     let varmap = VarMap::new();
     let backend = SeededBackend {
         varmap: varmap.clone(),
@@ -174,7 +174,7 @@ mod tests {
     #[test]
     fn same_seed_same_model_and_orthogonal_u() {
         let dev = Device::Cpu;
-        let cfg = chi_model::presets::micro();
+        let cfg = crate::presets::micro();
         let (model, a) = seeded_model(&cfg, 9, &dev).unwrap();
         let (_, b) = seeded_model(&cfg, 9, &dev).unwrap();
         let (_, c) = seeded_model(&cfg, 10, &dev).unwrap();
