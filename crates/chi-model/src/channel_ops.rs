@@ -153,7 +153,7 @@ pub fn add_bias(x: &Tensor, bias: &Tensor, axis: usize) -> Result<Tensor> {
 }
 
 /// A linear layer `x W^T + b` over the last axis, the same variables (`weight` `(out, in)`,
-/// `bias` `(out,)`) as `candle_nn::linear`. On the CPU it is one fused op ([`LinearOp`]): the
+/// `bias` `(out,)`) as `candle_nn::linear`. On the CPU it is one fused op: the
 /// GEMM starts from the bias and writes its own output, and the backward gives the input,
 /// weight and bias gradients from two GEMMs, instead of candle's reshape, transpose, matmul,
 /// reshape and broadcast add, each a graph node with a full-size gradient in the backward.

@@ -1,5 +1,5 @@
 //! 2-D convolution as im2col + GEMM. Candle's CPU `conv2d` backward is about 10x its
-//! forward; here, on the CPU, a convolution is one fused op ([`ConvOp`]): per image it unfolds
+//! forward; here, on the CPU, a convolution is one fused op (`ConvOp`): per image it unfolds
 //! the input into a reused column buffer and multiplies into the output with the bias as the
 //! GEMM's starting value; the backward recomputes the columns for the kernel gradient and
 //! folds `W^T g` back for the input gradient, so the `(N, C k k, Ho Wo)` columns never become a

@@ -14,16 +14,17 @@
 //! [`sa_block`] (pre-norm ViT layer); [`polarized`], [`gpca`], [`heat`], [`dcr_block`] (the
 //! depth-cue rectification); [`decoder`] (DPT reassemble, RefineNet fusion, depth head);
 //! [`model`] (`ChiTransformer`, `ChiOutput`, parameter groups); [`introspect`];
-//! [`regularizers`]; [`init`] (seeded initialisation); [`checkpoint`]; [`info`] (parameter counts and FLOPs); [`ops`] and
-//! [`conv`] (differentiable layer norm, softmax, bilinear resizing; a fused im2col + GEMM
-//! convolution); [`channel_ops`] (fused bias add, `Linear`, `GroupNorm`); [`fast_math`]
-//! (vectorisable f32 `exp`, `erf`); [`gemm_into`] (GEMM into a kernel's own buffer);
-//! [`fused`] (fused CPU kernels with a backward: softmax, layer norm, GELU) and
-//! [`packed_attention`] (the multi-head attention core from the packed `qkv`), and
-//! [`composed`] (the same from candle's basic ops, for other devices); [`gpca_kernels`]
-//! (fused GPCA curve scores and gate); [`device`]
-//! (`--device auto|cpu|cuda:N`); [`runtime`]
-//! (allocator settings for CPU training).
+//! [`regularizers`]; [`init`] (seeded initialisation); [`checkpoint`]; [`info`] (parameter
+//! counts and FLOPs).
+//!
+//! Kernels: [`ops`] (differentiable layer norm, softmax, bilinear resizing) and [`conv`] (a
+//! fused im2col + GEMM convolution); [`channel_ops`] (fused bias add, `Linear`, `GroupNorm`);
+//! [`fused`] (softmax, layer norm, GELU with a backward); [`packed_attention`] (the
+//! multi-head attention core from the packed `qkv`); [`gpca_kernels`] (GPCA curve scores and
+//! gate); [`fast_math`] (vectorisable f32 `exp`, `erf`); [`gemm_into`] (GEMM into a kernel's
+//! own buffer); [`composed`] (the same ops from candle's basic ops, for other devices);
+//! [`device`] (`--device auto|cpu|cuda:N`); [`runtime`] (allocator settings for CPU
+//! training).
 //!
 //! # Paper versus official code
 //!
