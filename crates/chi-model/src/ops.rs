@@ -1,10 +1,12 @@
 //! Differentiable building blocks that candle 0.11 lacks or implements without a backward
-//! pass: layer norm and softmax (fused kernels of [`crate::fused`]), bilinear resizing,
-//! weight standardisation and a 3x3/stride-2 max pool. Every function here records
-//! gradients.
+//! pass: layer norm and softmax (fused kernels of [`crate::fused`]), bilinear resizing, a
+//! fused x2 half-pixel upsampling, weight standardisation and a 3x3/stride-2 max pool. Every
+//! function here records gradients.
 
-use candle_core::{DType, Module, Result, Tensor};
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
+
+use crate::fused::contiguous_elements;
 
 /// Additive bias that removes a key from a softmax (`exp(-1e4)` underflows to 0 in f32).
 pub const MASK_BIAS: f64 = -1e4;
@@ -139,13 +141,133 @@ fn upsample2x_half_pixel(x: &Tensor, dim: usize) -> Result<Tensor> {
 
 /// Bilinear x2 upsampling of NCHW `x`. `align_corners = true` is DPT's (official) choice,
 /// computed by [`resize_bilinear`]; `false` uses a fixed stencil whose backward is several
-/// times cheaper on the CPU.
+/// times cheaper on the CPU: there one fused op ([`HalfPixelUpsample2x`]), elsewhere
+/// [`upsample2x_composed`].
 pub fn upsample2x(x: &Tensor, align_corners: bool) -> Result<Tensor> {
     let (_, _, h, w) = x.dims4()?;
     if align_corners {
         resize_bilinear(x, 2 * h, 2 * w, true)
+    } else if x.device().is_cpu() {
+        x.contiguous()?.apply_op1(HalfPixelUpsample2x)
     } else {
-        upsample2x_half_pixel(&upsample2x_half_pixel(x, 2)?, 3)
+        upsample2x_composed(x)
+    }
+}
+
+/// The half-pixel x2 upsampling of [`upsample2x`] from candle's ops (`narrow`, `cat`,
+/// `stack`): any device, and the fused op's reference.
+pub fn upsample2x_composed(x: &Tensor) -> Result<Tensor> {
+    upsample2x_half_pixel(&upsample2x_half_pixel(x, 2)?, 3)
+}
+
+/// The (1/4, 3/4) half-pixel stencil of x2 upsampling: output `2 i` reads samples `i - 1` and
+/// `i`, output `2 i + 1` samples `i` and `i + 1`, clamped at the edges. Calls
+/// `f(output, input, weight)` for every tap of an `n`-sample line.
+fn half_pixel_taps(n: usize, mut f: impl FnMut(usize, usize, f64)) {
+    for i in 0..n {
+        f(2 * i, i.saturating_sub(1), 0.25);
+        f(2 * i, i, 0.75);
+        f(2 * i + 1, i, 0.75);
+        f(2 * i + 1, (i + 1).min(n - 1), 0.25);
+    }
+}
+
+/// x2 half-pixel bilinear upsampling of NCHW input as one CPU op (f32, f64) with a backward:
+/// each plane is upsampled along its rows, then along its columns, through a small buffer.
+#[derive(Clone, Copy)]
+pub struct HalfPixelUpsample2x;
+
+/// The backward of [`HalfPixelUpsample2x`] (forward-only): the stencil's transpose.
+struct HalfPixelUpsample2xBwd;
+
+/// Upsamples one `(h, w)` plane to `(2h, 2w)`, or (with `transpose`) sums a `(2h, 2w)`
+/// gradient back to `(h, w)`.
+fn upsample_plane<T: WithDType>(src: &[T], (h, w): (usize, usize), transpose: bool) -> Vec<T> {
+    let weight = |v: f64| T::from_f64(v);
+    // along the rows (width), then along the columns (height) of whole rows
+    let mut mid = vec![T::zero(); 2 * h * w];
+    let mut out = vec![T::zero(); if transpose { h * w } else { 4 * h * w }];
+    if !transpose {
+        for (row, dst) in src.chunks_exact(w).zip(mid.chunks_exact_mut(2 * w)) {
+            half_pixel_taps(w, |o, i, c| dst[o] += weight(c) * row[i]);
+        }
+        half_pixel_taps(h, |o, i, c| {
+            let (from, to) = (&mid[i * 2 * w..][..2 * w], &mut out[o * 2 * w..][..2 * w]);
+            to.iter_mut()
+                .zip(from)
+                .for_each(|(t, &f)| *t += weight(c) * f);
+        });
+    } else {
+        half_pixel_taps(h, |o, i, c| {
+            let (from, to) = (&src[o * 2 * w..][..2 * w], &mut mid[i * 2 * w..][..2 * w]);
+            to.iter_mut()
+                .zip(from)
+                .for_each(|(t, &f)| *t += weight(c) * f);
+        });
+        for (row, dst) in mid.chunks_exact(2 * w).zip(out.chunks_exact_mut(w)) {
+            half_pixel_taps(w, |o, i, c| dst[i] += weight(c) * row[o]);
+        }
+    }
+    out
+}
+
+/// Runs [`upsample_plane`] over every plane of a contiguous f32 or f64 storage.
+fn upsample_storage(
+    op: &str,
+    s: &CpuStorage,
+    l: &Layout,
+    plane: (usize, usize),
+    transpose: bool,
+) -> Result<CpuStorage> {
+    fn planes<T: WithDType>(v: &[T], (h, w): (usize, usize), transpose: bool) -> Vec<T> {
+        let n = if transpose { 4 * h * w } else { h * w };
+        v.chunks_exact(n)
+            .flat_map(|p| upsample_plane(p, (h, w), transpose))
+            .collect()
+    }
+    Ok(match s {
+        CpuStorage::F32(v) => {
+            CpuStorage::F32(planes(contiguous_elements(v, l, op)?, plane, transpose))
+        }
+        CpuStorage::F64(v) => {
+            CpuStorage::F64(planes(contiguous_elements(v, l, op)?, plane, transpose))
+        }
+        _ => candle_core::bail!("{op}: f32 or f64 input needed"),
+    })
+}
+
+impl CustomOp1 for HalfPixelUpsample2x {
+    fn name(&self) -> &'static str {
+        "upsample2x"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, c, h, w) = match l.dims() {
+            &[n, c, h, w] if h > 0 && w > 0 => (n, c, h, w),
+            other => candle_core::bail!("upsample2x: input {other:?} is not a non-empty NCHW"),
+        };
+        let out = upsample_storage(self.name(), s, l, (h, w), false)?;
+        Ok((out, Shape::from((n, c, 2 * h, 2 * w))))
+    }
+    fn bwd(&self, _x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(
+            grad.contiguous()?
+                .apply_op1_no_bwd(&HalfPixelUpsample2xBwd)?,
+        ))
+    }
+}
+
+impl CustomOp1 for HalfPixelUpsample2xBwd {
+    fn name(&self) -> &'static str {
+        "upsample2x-bwd"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, c, h2, w2) = match l.dims() {
+            &[n, c, h2, w2] if h2 % 2 == 0 && w2 % 2 == 0 && h2 > 0 && w2 > 0 => (n, c, h2, w2),
+            other => candle_core::bail!("upsample2x-bwd: gradient {other:?} is not 2x an NCHW"),
+        };
+        let (h, w) = (h2 / 2, w2 / 2);
+        let out = upsample_storage(self.name(), s, l, (h, w), true)?;
+        Ok((out, Shape::from((n, c, h, w))))
     }
 }
 

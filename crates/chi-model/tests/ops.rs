@@ -118,6 +118,33 @@ fn resize_matches_candle_forward_only_bilinear() {
 }
 
 #[test]
+fn fused_half_pixel_upsample_matches_hand_values_resize_and_the_composed_stencil() {
+    use chi_model::ops::upsample2x_composed;
+    // 1 x 2 -> 2 x 4: columns (0, 4) -> (0, 1, 3, 4); the single row is repeated
+    let x = Tensor::new(&[[[[0f32, 4.0]]]], &DEV).unwrap();
+    let y: Vec<Vec<f32>> = upsample2x(&x, false)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    assert_eq!(y, vec![vec![0.0, 1.0, 3.0, 4.0]; 2]);
+    // the same as the general half-pixel resize (interpolation tables, independent code),
+    // and values and gradients equal to the composed stencil
+    let x = Tensor::randn(0f32, 1.0, (2, 3, 5, 7), &DEV).unwrap();
+    let resized = resize_bilinear(&x, 10, 14, false).unwrap();
+    assert!(max_diff(&upsample2x(&x, false).unwrap(), &resized) < 1e-5);
+    let diffs = max_differences(
+        &|t| upsample2x(&t[0], false),
+        &|t| upsample2x_composed(&t[0]),
+        &[x],
+    );
+    assert!(diffs.iter().all(|&d| d < 1e-5), "{diffs:?}");
+}
+
+#[test]
 fn upsample_and_resize_gradients_match_finite_differences() {
     check_grad(&[1, 2, 3, 4], |x| upsample2x(x, true));
     check_grad(&[1, 2, 3, 4], |x| upsample2x(x, false));
