@@ -494,54 +494,37 @@ fn group_norm_elems<T: WithDType>(x: &[T], w: &[T], b: &[T], g: Groups, eps: f64
     out
 }
 
-/// `dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat))` per group, with `gw = g * w[c]`.
-fn group_norm_bwd_x<T: WithDType>(x: &[T], w: &[T], gr: &[T], g: Groups, eps: f64) -> Vec<T> {
-    let mut out = Vec::with_capacity(x.len());
+/// Input, weight and bias gradients in one buffer: `dx` (the input's shape) then `dw`, `db`
+/// (`C` each). Per group `dx = rstd (gw - mean(gw) - xhat mean(gw xhat))` with `gw = g w[c]`;
+/// `dw[c] = sum g xhat`, `db[c] = sum g` over the batch and the channel's elements.
+fn group_norm_bwd<T: WithDType>(x: &[T], w: &[T], gr: &[T], g: Groups, eps: f64) -> Vec<T> {
     let (c, len) = (w.len(), g.group_len());
+    let mut out = vec![T::zero(); x.len() + 2 * c];
+    let (dx, params) = out.split_at_mut(x.len());
     let n = T::from_f64(len as f64);
-    for (k, (group, grad)) in x.chunks_exact(len).zip(gr.chunks_exact(len)).enumerate() {
+    let groups = x.chunks_exact(len).zip(gr.chunks_exact(len));
+    for (k, ((group, grad), dxg)) in groups.zip(dx.chunks_exact_mut(len)).enumerate() {
         let (mean, rstd) = group_moments(group, eps);
         let (mut s1, mut s2) = (T::zero(), T::zero());
         let channels = group.chunks_exact(g.inner).zip(grad.chunks_exact(g.inner));
         for (j, (xc, gc)) in channels.clone().enumerate() {
-            let wc = w[(k * g.per_group + j) % c];
-            let (mut a, mut bsum) = (T::zero(), T::zero());
-            for (&xv, &gv) in xc.iter().zip(gc) {
-                a += gv;
-                bsum += gv * (xv - mean);
-            }
-            s1 += a * wc;
-            s2 += bsum * wc;
-        }
-        let (m1, m2) = (s1 / n, s2 * rstd / n);
-        for (j, (xc, gc)) in channels.enumerate() {
-            let wc = w[(k * g.per_group + j) % c];
-            out.extend(
-                xc.iter()
-                    .zip(gc)
-                    .map(|(&xv, &gv)| rstd * (gv * wc - m1 - (xv - mean) * rstd * m2)),
-            );
-        }
-    }
-    out
-}
-
-/// `[dw; db]` `(2, C)`: `dw[c] = sum g * xhat`, `db[c] = sum g` over the batch and the channel.
-fn group_norm_bwd_params<T: WithDType>(x: &[T], gr: &[T], c: usize, g: Groups, eps: f64) -> Vec<T> {
-    let mut out = vec![T::zero(); 2 * c];
-    let len = g.group_len();
-    for (k, (group, grad)) in x.chunks_exact(len).zip(gr.chunks_exact(len)).enumerate() {
-        let (mean, rstd) = group_moments(group, eps);
-        let channels = group.chunks_exact(g.inner).zip(grad.chunks_exact(g.inner));
-        for (j, (xc, gc)) in channels.enumerate() {
             let ch = (k * g.per_group + j) % c;
             let (mut a, mut bsum) = (T::zero(), T::zero());
             for (&xv, &gv) in xc.iter().zip(gc) {
                 a += gv;
                 bsum += gv * (xv - mean);
             }
-            out[ch] += bsum * rstd;
-            out[c + ch] += a;
+            params[ch] += bsum * rstd;
+            params[c + ch] += a;
+            s1 += a * w[ch];
+            s2 += bsum * w[ch];
+        }
+        let (m1, m2) = (s1 / n, s2 * rstd / n);
+        for (j, ((xc, gc), dc)) in channels.zip(dxg.chunks_exact_mut(g.inner)).enumerate() {
+            let wc = w[(k * g.per_group + j) % c];
+            for ((d, &xv), &gv) in dc.iter_mut().zip(xc).zip(gc) {
+                *d = rstd * (gv * wc - m1 - (xv - mean) * rstd * m2);
+            }
         }
     }
     out
@@ -552,13 +535,8 @@ struct GroupNormOp {
     groups: usize,
     eps: f64,
 }
-/// Input gradient of the group norm, from `(x, weight, grad)`.
-struct GroupNormBwdX {
-    groups: usize,
-    eps: f64,
-}
-/// Weight and bias gradients `(2, C)` of the group norm, from `(x, grad)`.
-struct GroupNormBwdParams {
+/// The gradients of the group norm, from `(x, weight, grad)`: see [`group_norm_bwd`].
+struct GroupNormBwd {
     groups: usize,
     eps: f64,
 }
@@ -613,15 +591,17 @@ impl CustomOp3 for GroupNormOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = grad.contiguous()?;
         let (groups, eps) = (self.groups, self.eps);
-        let dx = x.apply_op3_no_bwd(w, &grad, &GroupNormBwdX { groups, eps })?;
-        let params = x.apply_op2_no_bwd(&grad, &GroupNormBwdParams { groups, eps })?;
+        let all = x.apply_op3_no_bwd(w, &grad, &GroupNormBwd { groups, eps })?;
+        let (n, c) = (x.elem_count(), w.elem_count());
+        let dx = all.narrow(0, 0, n)?.reshape(x.dims())?;
+        let params = all.narrow(0, n, 2 * c)?.reshape((2, c))?;
         Ok((Some(dx), Some(params.get(0)?), Some(params.get(1)?)))
     }
 }
 
-impl CustomOp3 for GroupNormBwdX {
+impl CustomOp3 for GroupNormBwd {
     fn name(&self) -> &'static str {
-        "fused-group-norm-bwd-x"
+        "fused-group-norm-bwd"
     }
     fn cpu_fwd(
         &self,
@@ -634,7 +614,7 @@ impl CustomOp3 for GroupNormBwdX {
     ) -> Result<(CpuStorage, Shape)> {
         let op = self.name();
         let g = Groups::of(l1.dims(), self.groups, op)?;
-        check_channels(op, l1, l2)?;
+        let c = check_channels(op, l1, l2)?;
         if l1.dims() != l3.dims() {
             candle_core::bail!(
                 "{op}: input {:?} and gradient {:?} differ",
@@ -648,42 +628,10 @@ impl CustomOp3 for GroupNormBwdX {
             (s1, l1),
             (s2, l2),
             (s3, l3),
-            |x, w, gr| CpuStorage::F32(group_norm_bwd_x(x, w, gr, g, eps)),
-            |x, w, gr| CpuStorage::F64(group_norm_bwd_x(x, w, gr, g, eps)),
+            |x, w, gr| CpuStorage::F32(group_norm_bwd(x, w, gr, g, eps)),
+            |x, w, gr| CpuStorage::F64(group_norm_bwd(x, w, gr, g, eps)),
         )?;
-        Ok((out, l1.shape().clone()))
-    }
-}
-
-impl CustomOp2 for GroupNormBwdParams {
-    fn name(&self) -> &'static str {
-        "fused-group-norm-bwd-params"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let op = self.name();
-        let g = Groups::of(l1.dims(), self.groups, op)?;
-        if l1.dims() != l2.dims() {
-            candle_core::bail!(
-                "{op}: input {:?} and gradient {:?} differ",
-                l1.dims(),
-                l2.dims()
-            );
-        }
-        let (c, eps) = (l1.dims()[1], self.eps);
-        let out = with_two(
-            op,
-            (s1, l1),
-            (s2, l2),
-            |x, gr| CpuStorage::F32(group_norm_bwd_params(x, gr, c, g, eps)),
-            |x, gr| CpuStorage::F64(group_norm_bwd_params(x, gr, c, g, eps)),
-        )?;
-        Ok((out, Shape::from((2, c))))
+        Ok((out, Shape::from(l1.shape().elem_count() + 2 * c)))
     }
 }
 
