@@ -1,11 +1,14 @@
 //! 2-D convolution as im2col + GEMM. Candle's CPU `conv2d` backward is about 10x its
-//! forward; here, on the CPU, a convolution is one fused op (`ConvOp`): per image it unfolds
-//! the input into a reused column buffer and multiplies into the output with the bias as the
-//! GEMM's starting value; the backward recomputes the columns for the kernel gradient and
-//! folds `W^T g` back for the input gradient, so the `(N, C k k, Ho Wo)` columns never become a
-//! graph tensor (nor their gradient, which candle would zero-fill and accumulate). Other
-//! devices use `narrow`/`index_select`/`stack` ([`im2col_composed`]) and a matmul. Very large
-//! unfold buffers fall back to candle's conv.
+//! forward; here, on the CPU, a convolution is one fused op (`ConvOp`): it unfolds each
+//! image in blocks of output rows into a small reused column buffer (cache-sized,
+//! [`BLOCK_ELEMS`]) and multiplies each block into the output, with the bias as the GEMM's
+//! starting value; the backward recomputes the blocks for the kernel gradient and folds
+//! `W^T g` back block by block for the input gradient. The `(N, C k k, Ho Wo)` columns never
+//! exist whole, nor as a graph tensor (whose gradient candle would zero-fill and accumulate).
+//! Other devices use `narrow`/`index_select`/`stack` ([`im2col_composed`]) and a matmul, and
+//! fall back to candle's conv for very large unfolds.
+
+use std::ops::Range;
 
 use candle_core::{
     CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor, WithDType,
@@ -13,10 +16,14 @@ use candle_core::{
 use candle_nn::{Init, VarBuilder};
 
 use crate::fused::{contiguous_elements, with_two};
-use crate::gemm_into::{matmul_into, MatRef};
+use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
-/// Largest per-image im2col buffer (elements) before falling back to `Tensor::conv2d` (256 MiB
-/// of f32).
+/// Elements of one block of unfolded columns (256 KiB of f32): the unfold and the GEMM work
+/// through an image in blocks of output rows of about this size.
+pub const BLOCK_ELEMS: usize = 1 << 16;
+
+/// Largest unfold tensor (elements) of the composed path (other devices) before it falls back
+/// to `Tensor::conv2d` (256 MiB of f32).
 const MAX_UNFOLD: usize = 64 << 20;
 
 /// Rows `start, start + stride, ...` (`len` of them) of dimension `dim`.
@@ -54,15 +61,15 @@ pub fn conv2d(
         stride,
         padding,
     };
-    let (ho, wo) = unfold.out_size(h, wd);
-    if c * kh * kw * ho * wo > MAX_UNFOLD {
-        let y = x.conv2d(w, padding, stride, 1, 1)?;
-        return match bias {
-            Some(b) => crate::channel_ops::add_bias(&y, b, 1),
-            None => Ok(y),
-        };
-    }
     if !x.device().is_cpu() {
+        let (ho, wo) = unfold.out_size(h, wd);
+        if x.dim(0)? * c * kh * kw * ho * wo > MAX_UNFOLD {
+            let y = x.conv2d(w, padding, stride, 1, 1)?;
+            return match bias {
+                Some(b) => crate::channel_ops::add_bias(&y, b, 1),
+                None => Ok(y),
+            };
+        }
         return conv2d_composed(x, w, bias, unfold);
     }
     let (x, w) = (x.contiguous()?, w.contiguous()?);
@@ -118,10 +125,16 @@ impl Im2Col {
     }
 
     /// Calls `f(row, column, input, len)` for every run of in-image taps of one `(h, w)`
-    /// plane: unfold row `row = dy kw + dx`, columns `column..column + len` (relative to the
-    /// row) reading inputs `input, input + stride, ...`. Runs come row by row, in order.
-    fn for_each_run(&self, h: usize, w: usize, mut f: impl FnMut(usize, usize, usize, usize)) {
-        let (ho, wo) = self.out_size(h, w);
+    /// plane whose output row lies in `rows`: unfold row `row = dy kw + dx`, columns
+    /// `column..column + len` (relative to the block of output rows `rows`) reading inputs
+    /// `input, input + stride, ...`. Runs come row by row, in order.
+    fn for_each_run(
+        &self,
+        (h, w): (usize, usize),
+        rows: Range<usize>,
+        mut f: impl FnMut(usize, usize, usize, usize),
+    ) {
+        let (_, wo) = self.out_size(h, w);
         let (s, p) = (self.stride, self.padding);
         for dy in 0..self.kh {
             for dx in 0..self.kw {
@@ -131,24 +144,56 @@ impl Im2Col {
                 if ox_lo >= ox_hi || w + p < dx + 1 {
                     continue;
                 }
-                for oy in 0..ho {
+                for oy in rows.clone() {
                     let iy = oy * s + dy;
                     if iy < p || iy - p >= h {
                         continue;
                     }
                     let input = (iy - p) * w + ox_lo * s + dx - p;
-                    f(dy * self.kw + dx, oy * wo + ox_lo, input, ox_hi - ox_lo);
+                    let column = (oy - rows.start) * wo + ox_lo;
+                    f(dy * self.kw + dx, column, input, ox_hi - ox_lo);
                 }
             }
         }
     }
 
-    /// Writes the columns `(C kh kw, Ho Wo)` of one `(C, h, w)` image into zeroed `out`.
-    fn unfold_into<T: WithDType>(&self, x: &[T], (h, w): (usize, usize), out: &mut [T]) {
+    /// Blocks of output rows whose unfold of `taps` rows (all channels) holds about
+    /// [`BLOCK_ELEMS`] elements, so that a block's columns stay in cache between the unfold
+    /// and the GEMM.
+    fn row_blocks(
+        &self,
+        taps: usize,
+        (h, w): (usize, usize),
+    ) -> impl Iterator<Item = Range<usize>> {
+        let (ho, per_block) = (self.out_size(h, w).0, self.rows_per_block(taps, (h, w)));
+        (0..ho)
+            .step_by(per_block)
+            .map(move |r| r..(r + per_block).min(ho))
+    }
+
+    /// Output rows per block of [`Im2Col::row_blocks`] (at least 1, at most all).
+    fn rows_per_block(&self, taps: usize, (h, w): (usize, usize)) -> usize {
         let (ho, wo) = self.out_size(h, w);
-        let (taps, cols, s) = (self.kh * self.kw, ho * wo, self.stride);
+        (BLOCK_ELEMS / (taps * wo).max(1)).clamp(1, ho.max(1))
+    }
+
+    /// A zeroed buffer for the largest block of [`Im2Col::row_blocks`].
+    fn block_buffer<T: WithDType>(&self, taps: usize, plane: (usize, usize)) -> Vec<T> {
+        vec![T::zero(); taps * self.rows_per_block(taps, plane) * self.out_size(plane.0, plane.1).1]
+    }
+    /// Writes the columns `(C kh kw, rows Wo)` of output rows `rows` of one `(C, h, w)`
+    /// image into zeroed `out`.
+    fn unfold_into<T: WithDType>(
+        &self,
+        x: &[T],
+        (h, w): (usize, usize),
+        rows: Range<usize>,
+        out: &mut [T],
+    ) {
+        let (_, wo) = self.out_size(h, w);
+        let (taps, cols, s) = (self.kh * self.kw, rows.len() * wo, self.stride);
         for (src, dst) in x.chunks_exact(h * w).zip(out.chunks_exact_mut(taps * cols)) {
-            self.for_each_run(h, w, |row, col, i, len| {
+            self.for_each_run((h, w), rows.clone(), |row, col, i, len| {
                 let d = &mut dst[row * cols + col..][..len];
                 if s == 1 {
                     d.copy_from_slice(&src[i..i + len]);
@@ -161,12 +206,19 @@ impl Im2Col {
         }
     }
 
-    /// Adds columns `g` `(C kh kw, Ho Wo)` back into one `(C, h, w)` image `out`.
-    fn fold_into<T: WithDType>(&self, g: &[T], (h, w): (usize, usize), out: &mut [T]) {
-        let (ho, wo) = self.out_size(h, w);
-        let (taps, cols, s) = (self.kh * self.kw, ho * wo, self.stride);
+    /// Adds columns `g` `(C kh kw, rows Wo)` of output rows `rows` back into one `(C, h, w)`
+    /// image `out`.
+    fn fold_into<T: WithDType>(
+        &self,
+        g: &[T],
+        (h, w): (usize, usize),
+        rows: Range<usize>,
+        out: &mut [T],
+    ) {
+        let (_, wo) = self.out_size(h, w);
+        let (taps, cols, s) = (self.kh * self.kw, rows.len() * wo, self.stride);
         for (dst, src) in out.chunks_exact_mut(h * w).zip(g.chunks_exact(taps * cols)) {
-            self.for_each_run(h, w, |row, col, i, len| {
+            self.for_each_run((h, w), rows.clone(), |row, col, i, len| {
                 let g = &src[row * cols + col..][..len];
                 dst[i..]
                     .iter_mut()
@@ -249,22 +301,33 @@ impl ConvOp {
         w: &[T],
         bias: Option<&[T]>,
     ) -> Result<Vec<T>> {
-        let (taps, cols) = (d.taps(&self.unfold), d.ho * d.wo);
+        let (taps, cols, plane) = (d.taps(&self.unfold), d.ho * d.wo, (d.h, d.w));
         let mut out = vec![T::zero(); d.n * d.o * cols];
-        let mut buf = vec![T::zero(); taps * cols];
+        let mut buf = self.unfold.block_buffer(taps, plane);
         let wm = MatRef::new(w, d.o, taps)?;
         for (img, dst) in x
             .chunks_exact(d.c * d.h * d.w)
             .zip(out.chunks_exact_mut(d.o * cols))
         {
-            buf.fill(T::zero());
-            self.unfold.unfold_into(img, (d.h, d.w), &mut buf);
             if let Some(b) = bias {
                 for (row, &bo) in dst.chunks_exact_mut(cols).zip(b) {
                     row.fill(bo);
                 }
             }
-            matmul_into(dst, wm, MatRef::new(&buf, taps, cols)?, bias.is_some())?;
+            for rows in self.unfold.row_blocks(taps, plane) {
+                let (start, bc) = (rows.start * d.wo, rows.len() * d.wo);
+                let block = &mut buf[..taps * bc];
+                block.fill(T::zero());
+                self.unfold.unfold_into(img, plane, rows, block);
+                let o = MatMut::strided(&mut dst[start..], d.o, bc, cols)?;
+                matmul_into_view(
+                    o,
+                    wm,
+                    MatRef::new(block, taps, bc)?,
+                    T::one(),
+                    bias.is_some(),
+                )?;
+            }
         }
         Ok(out)
     }
@@ -406,16 +469,21 @@ impl CustomOp3 for ConvOp {
 impl ConvBwdInput {
     fn run<T: WithDType>(&self, w: &[T], g: &[T]) -> Result<Vec<T>> {
         let d = self.dims;
-        let (taps, cols) = (d.taps(&self.unfold), d.ho * d.wo);
+        let (taps, cols, plane) = (d.taps(&self.unfold), d.ho * d.wo, (d.h, d.w));
         let mut dx = vec![T::zero(); d.n * d.c * d.h * d.w];
-        let mut buf = vec![T::zero(); taps * cols];
+        let mut buf = self.unfold.block_buffer(taps, plane);
         let wt = MatRef::new(w, d.o, taps)?.t();
         for (gi, dxi) in g
             .chunks_exact(d.o * cols)
             .zip(dx.chunks_exact_mut(d.c * d.h * d.w))
         {
-            matmul_into(&mut buf, wt, MatRef::new(gi, d.o, cols)?, false)?;
-            self.unfold.fold_into(&buf, (d.h, d.w), dxi);
+            for rows in self.unfold.row_blocks(taps, plane) {
+                let (start, bc) = (rows.start * d.wo, rows.len() * d.wo);
+                let block = &mut buf[..taps * bc];
+                let gb = MatRef::strided(&gi[start..], d.o, bc, cols)?;
+                matmul_into(block, wt, gb, false)?;
+                self.unfold.fold_into(block, plane, rows, dxi);
+            }
         }
         Ok(dx)
     }
@@ -447,28 +515,32 @@ impl CustomOp2 for ConvBwdInput {
 impl ConvBwdParams {
     fn run<T: WithDType>(&self, x: &[T], g: &[T]) -> Result<Vec<T>> {
         let d = self.dims;
-        let (taps, cols) = (d.taps(&self.unfold), d.ho * d.wo);
-        let mut dw = vec![T::zero(); d.o * taps];
-        let mut db = vec![T::zero(); d.o];
-        let mut buf = vec![T::zero(); taps * cols];
-        for (k, (img, gi)) in x
+        let (taps, cols, plane) = (d.taps(&self.unfold), d.ho * d.wo, (d.h, d.w));
+        // (O, taps + 1): the kernel gradient, then the bias gradient in the last column
+        let mut out = vec![T::zero(); d.o * (taps + 1)];
+        let mut buf = self.unfold.block_buffer(taps, plane);
+        let mut first = true;
+        for (img, gi) in x
             .chunks_exact(d.c * d.h * d.w)
             .zip(g.chunks_exact(d.o * cols))
-            .enumerate()
         {
-            buf.fill(T::zero());
-            self.unfold.unfold_into(img, (d.h, d.w), &mut buf);
-            let gm = MatRef::new(gi, d.o, cols)?;
-            matmul_into(&mut dw, gm, MatRef::new(&buf, taps, cols)?.t(), k > 0)?;
-            for (acc, row) in db.iter_mut().zip(gi.chunks_exact(cols)) {
-                row.iter().for_each(|&v| *acc += v);
+            for rows in self.unfold.row_blocks(taps, plane) {
+                let (start, bc) = (rows.start * d.wo, rows.len() * d.wo);
+                let block = &mut buf[..taps * bc];
+                block.fill(T::zero());
+                self.unfold.unfold_into(img, plane, rows, block);
+                let gb = MatRef::strided(&gi[start..], d.o, bc, cols)?;
+                let dw = MatMut::strided(&mut out, d.o, taps, taps + 1)?;
+                matmul_into_view(dw, gb, MatRef::new(block, taps, bc)?.t(), T::one(), !first)?;
+                first = false;
+            }
+            for (o, row) in gi.chunks_exact(cols).enumerate() {
+                let mut sum = T::zero();
+                row.iter().for_each(|&v| sum += v);
+                out[o * (taps + 1) + taps] += sum;
             }
         }
-        Ok(dw
-            .chunks_exact(taps)
-            .zip(&db)
-            .flat_map(|(r, &b)| r.iter().copied().chain([b]))
-            .collect())
+        Ok(out)
     }
 }
 

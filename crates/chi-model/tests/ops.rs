@@ -299,6 +299,32 @@ fn fused_conv_matches_finite_differences_and_the_composed_conv() {
             "k {k} stride {stride} padding {padding}: {diffs:?}"
         );
     }
+    // an image of many blocks of output rows (chi_model::conv::BLOCK_ELEMS), strides 1 and 2
+    for stride in [1, 2] {
+        let u = Im2Col {
+            kh: 3,
+            kw: 3,
+            stride,
+            padding: 1,
+        };
+        let inputs = [
+            Tensor::randn(0f32, 1.0, (2, 4, 70, 300), &DEV).unwrap(),
+            Tensor::randn(0f32, 1.0, (5, 4, 3, 3), &DEV).unwrap(),
+            Tensor::randn(0f32, 1.0, 5, &DEV).unwrap(),
+        ];
+        let (ho, wo) = (70 / stride, 300 / stride);
+        let blocks = ho.div_ceil(chi_model::conv::BLOCK_ELEMS / (36 * wo));
+        assert!(blocks >= 3, "{blocks} blocks");
+        let diffs = max_differences(
+            &|t| conv2d(&t[0], &t[1], Some(&t[2]), stride, 1),
+            &|t| conv2d_composed(&t[0], &t[1], Some(&t[2]), u),
+            &inputs,
+        );
+        // values and input gradient to 1e-4; kernel and bias gradients are sums of 42,000 f32
+        // terms of size ~1 (the bias gradient ~200), summed in another order
+        let ok = diffs[0] < 1e-4 && diffs[1] < 1e-4 && diffs[2] < 1e-3 && diffs[3] < 1e-2;
+        assert!(ok, "stride {stride}: {diffs:?}");
+    }
     // a kernel that does not fit the input is an error, not a panic
     let x = Tensor::zeros((1, 2, 5, 5), DType::F32, &DEV).unwrap();
     let w = Tensor::zeros((3, 4, 3, 3), DType::F32, &DEV).unwrap();
