@@ -220,11 +220,18 @@ impl Im2Col {
         for (dst, src) in out.chunks_exact_mut(h * w).zip(g.chunks_exact(taps * cols)) {
             self.for_each_run((h, w), rows.clone(), |row, col, i, len| {
                 let g = &src[row * cols + col..][..len];
-                dst[i..]
-                    .iter_mut()
-                    .step_by(s)
-                    .zip(g)
-                    .for_each(|(d, &v)| *d += v);
+                if s == 1 {
+                    dst[i..i + len]
+                        .iter_mut()
+                        .zip(g)
+                        .for_each(|(d, &v)| *d += v);
+                } else {
+                    dst[i..]
+                        .iter_mut()
+                        .step_by(s)
+                        .zip(g)
+                        .for_each(|(d, &v)| *d += v);
+                }
             });
         }
     }
