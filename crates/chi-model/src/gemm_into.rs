@@ -105,6 +105,18 @@ pub fn matmul_into<T: WithDType>(
     )
 }
 
+/// candle's thread count: `RAYON_NUM_THREADS` when set, else candle's default. That default
+/// is computed once here (candle itself reads `/proc/cpuinfo` again at every matmul, and the
+/// fused kernels call the GEMM once per block).
+fn thread_count() -> usize {
+    static DEFAULT: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| *DEFAULT.get_or_init(candle_core::utils::get_num_threads))
+}
+
 /// `dst = scale a b` (or `dst += scale a b` with `accumulate`) into a strided view.
 pub fn matmul_into_view<T: WithDType>(
     dst: MatMut<'_, T>,
@@ -133,7 +145,7 @@ pub fn matmul_into_view<T: WithDType>(
         }
         return Ok(());
     }
-    let threads = candle_core::utils::get_num_threads();
+    let threads = thread_count();
     let parallelism = if threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {
