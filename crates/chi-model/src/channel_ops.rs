@@ -464,7 +464,7 @@ struct Groups {
 
 impl Groups {
     fn of(dims: &[usize], groups: usize, op: &str) -> Result<Self> {
-        if dims.len() < 3 || groups == 0 || dims[1] % groups != 0 {
+        if dims.len() < 3 || groups == 0 || !dims[1].is_multiple_of(groups) {
             candle_core::bail!(
                 "{op}: input {dims:?} needs rank >= 3 and channels divisible by {groups} groups"
             );

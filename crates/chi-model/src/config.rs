@@ -320,7 +320,7 @@ impl ChiConfig {
                 }
             }
         }
-        if self.dim == 0 || self.heads == 0 || self.dim % self.heads != 0 {
+        if self.dim == 0 || self.heads == 0 || !self.dim.is_multiple_of(self.heads) {
             return Err(bad("dim must be a positive multiple of heads"));
         }
         if self.mlp_ratio == 0 {

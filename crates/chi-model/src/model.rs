@@ -270,7 +270,8 @@ impl ChiTransformer {
             }
         }
         let m = self.cfg.input_multiple();
-        if dims[2] % m != 0 || dims[3] % m != 0 || dims[2] == 0 || dims[3] == 0 {
+        if !dims[2].is_multiple_of(m) || !dims[3].is_multiple_of(m) || dims[2] == 0 || dims[3] == 0
+        {
             return Err(bad(
                 "master",
                 format!("size {}x{} not divisible by {m}", dims[2], dims[3]),

@@ -40,7 +40,7 @@ pub fn self_attention_composed(qkv: &Tensor, heads: usize) -> Result<Tensor> {
 
 /// Model width `D` and head width of a packed width `3 D`, or an error.
 fn head_dims(d3: usize, heads: usize) -> Result<(usize, usize)> {
-    if heads == 0 || d3 % (3 * heads) != 0 {
+    if heads == 0 || !d3.is_multiple_of(3 * heads) {
         candle_core::bail!("self-attention: packed width {d3} is not 3 x {heads} heads");
     }
     Ok((d3 / 3, d3 / (3 * heads)))

@@ -33,7 +33,8 @@ pub fn pixel_rays(camera: &Camera, device: &Device) -> Result<(Tensor, Tensor)> 
 /// (error below 1e-8 there), from differentiable ops only.
 fn atan_small(u: &Tensor) -> Result<Tensor> {
     const TERMS: usize = 15;
-    let coefficient = |k: usize| (if k % 2 == 0 { 1.0 } else { -1.0 }) / (2 * k + 1) as f64;
+    let coefficient =
+        |k: usize| (if k.is_multiple_of(2) { 1.0 } else { -1.0 }) / (2 * k + 1) as f64;
     let s = u.sqr()?;
     let mut acc = Tensor::ones_like(u)?.affine(coefficient(TERMS - 1), 0.0)?;
     for k in (0..TERMS - 1).rev() {

@@ -391,7 +391,7 @@ impl StereoData {
                 return Err(DataError::RigMismatch {
                     first: first.dir.clone(),
                     other: other.dir.clone(),
-                    field: *field,
+                    field,
                     first_value: first_value.clone(),
                     other_value,
                 });
@@ -652,7 +652,7 @@ pub fn check_split(cfg: &DataConfig) -> Result<(), DataError> {
             {
                 return Err(DataError::SharedScene {
                     sha256,
-                    split_a: *split_a,
+                    split_a,
                     dir_a: (*dir_a).clone(),
                     split_b: split,
                     dir_b: dir.clone(),

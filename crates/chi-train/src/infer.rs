@@ -78,7 +78,11 @@ pub fn check_size(
     height: usize,
     multiple: usize,
 ) -> Result<(), InferError> {
-    if width == 0 || height == 0 || width % multiple != 0 || height % multiple != 0 {
+    if width == 0
+        || height == 0
+        || !width.is_multiple_of(multiple)
+        || !height.is_multiple_of(multiple)
+    {
         return Err(InferError::Size {
             path: path.into(),
             width,

@@ -396,7 +396,8 @@ pub fn train(
         log.push(line);
         let last_step = state.step == cfg.run.steps;
         let validate_now = val_data.is_some()
-            && (last_step || (cfg.run.val_every > 0 && state.step % cfg.run.val_every == 0));
+            && (last_step
+                || (cfg.run.val_every > 0 && state.step.is_multiple_of(cfg.run.val_every)));
         if validate_now {
             let abs_rel = validate(
                 &model,
@@ -410,7 +411,7 @@ pub fn train(
             observer.on_validation(state.step, abs_rel);
             val_abs_rel = Some(abs_rel);
         }
-        if last_step || state.step % cfg.run.checkpoint_every.max(1) == 0 {
+        if last_step || state.step.is_multiple_of(cfg.run.checkpoint_every.max(1)) {
             let improved = val_abs_rel.is_some_and(|v| state.best_abs_rel.is_none_or(|b| v < b));
             if improved {
                 state.best_abs_rel = val_abs_rel;

@@ -15,7 +15,7 @@ use stem::ConvStem;
 /// Largest group count `<= max` (a power of two) dividing `channels`.
 pub(crate) fn norm_groups(channels: usize, max: usize) -> usize {
     let mut g = max;
-    while g > 1 && channels % g != 0 {
+    while g > 1 && !channels.is_multiple_of(g) {
         g /= 2;
     }
     g
