@@ -16,8 +16,9 @@ use candle_core::{
 };
 use candle_nn::VarBuilder;
 
+use crate::biased_layer::{self, BiasedLayer};
 use crate::fused::{contiguous_elements, with_three, with_two};
-use crate::gemm_into::{matmul_into, MatRef};
+use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// `dims` split at `axis` into (outer, channels, inner) element counts.
 fn split_at_axis(dims: &[usize], axis: usize, op: &str) -> Result<(usize, usize, usize)> {
@@ -185,11 +186,7 @@ impl Module for Linear {
         if !x.device().is_cpu() {
             return self.composed.forward(x);
         }
-        let (x, w) = (x.contiguous()?, self.composed.weight().contiguous()?);
-        match self.composed.bias() {
-            Some(b) => x.apply_op3(&w, &b.contiguous()?, LinearOp),
-            None => x.apply_op2(&w, LinearOp),
-        }
+        biased_layer::apply(LinearOp, x, self.composed.weight(), self.composed.bias())
     }
 }
 
@@ -248,104 +245,23 @@ fn linear_forward<T: WithDType>(
     Ok(out)
 }
 
-impl LinearOp {
-    fn run(
+impl BiasedLayer for LinearOp {
+    const NAME: &'static str = "linear";
+
+    fn forward<T: WithDType>(
         &self,
-        x: (&CpuStorage, &Layout),
-        w: (&CpuStorage, &Layout),
-        b: Option<(&CpuStorage, &Layout)>,
-    ) -> Result<(CpuStorage, Shape)> {
-        let op = "linear";
-        let dims = linear_dims(x.1, w.1)?;
-        let out = match b {
-            None => with_two(
-                op,
-                x,
-                w,
-                |x, w| linear_forward(x, w, None, dims).map(CpuStorage::F32),
-                |x, w| linear_forward(x, w, None, dims).map(CpuStorage::F64),
-            )??,
-            Some(b) => {
-                if b.1.dims() != [dims.2] {
-                    candle_core::bail!("linear: bias {:?} must be ({},)", b.1.dims(), dims.2);
-                }
-                with_three(
-                    op,
-                    x,
-                    w,
-                    b,
-                    |x, w, b| linear_forward(x, w, Some(b), dims).map(CpuStorage::F32),
-                    |x, w, b| linear_forward(x, w, Some(b), dims).map(CpuStorage::F64),
-                )??
-            }
-        };
-        Ok((out, with_last(x.1, dims.2)))
+        (x, xl): (&[T], &Layout),
+        (w, wl): (&[T], &Layout),
+        b: Option<&[T]>,
+    ) -> Result<(Vec<T>, Shape)> {
+        let dims = linear_dims(xl, wl)?;
+        Ok((linear_forward(x, w, b, dims)?, with_last(xl, dims.2)))
     }
 
-    /// Input, weight and bias gradients.
-    fn backward(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
         let grad = grad.contiguous()?;
         let dx = w.apply_op2_no_bwd(&grad, &LinearBwdInput)?;
-        let params = x.apply_op2_no_bwd(&grad, &LinearBwdParams)?;
-        let i = w.dim(1)?;
-        Ok((
-            dx,
-            params.narrow(1, 0, i)?,
-            params.narrow(1, i, 1)?.squeeze(1)?,
-        ))
-    }
-}
-
-impl CustomOp2 for LinearOp {
-    fn name(&self) -> &'static str {
-        "linear"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.run((s1, l1), (s2, l2), None)
-    }
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, _) = self.backward(x, w, grad)?;
-        Ok((Some(dx), Some(dw)))
-    }
-}
-
-impl CustomOp3 for LinearOp {
-    fn name(&self) -> &'static str {
-        "linear-bias"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.run((s1, l1), (s2, l2), Some((s3, l3)))
-    }
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _b: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, db) = self.backward(x, w, grad)?;
-        Ok((Some(dx), Some(dw), Some(db)))
+        Ok((dx, x.apply_op2_no_bwd(&grad, &LinearBwdParams)?))
     }
 }
 
@@ -361,21 +277,23 @@ fn linear_bwd_input<T: WithDType>(w: &[T], g: &[T], o: usize, i: usize) -> Resul
     Ok(dx)
 }
 
+/// `(out, in + 1)`: `g^T x` written straight into the first `in` columns, the column sums of
+/// `g` into the last (the layout [`BiasedLayer::gradients`] asks for).
 fn linear_bwd_params<T: WithDType>(x: &[T], g: &[T], i: usize, o: usize) -> Result<Vec<T>> {
     let rows = x.len() / i;
-    let mut dw = vec![T::zero(); o * i];
-    matmul_into(
-        &mut dw,
+    let mut out = vec![T::zero(); o * (i + 1)];
+    let dw = MatMut::strided(&mut out, o, i, i + 1)?;
+    matmul_into_view(
+        dw,
         MatRef::new(g, rows, o)?.t(),
         MatRef::new(x, rows, i)?,
+        T::one(),
         false,
     )?;
-    let db = channel_sum_elems(g, o, 1);
-    Ok(dw
-        .chunks_exact(i)
-        .zip(&db)
-        .flat_map(|(r, &b)| r.iter().copied().chain([b]))
-        .collect())
+    for (row, db) in out.chunks_exact_mut(i + 1).zip(channel_sum_elems(g, o, 1)) {
+        row[i] = db;
+    }
+    Ok(out)
 }
 
 impl CustomOp2 for LinearBwdInput {

@@ -10,12 +10,11 @@
 
 use std::ops::Range;
 
-use candle_core::{
-    CpuStorage, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor, WithDType,
-};
+use candle_core::{CpuStorage, CustomOp2, Layout, Module, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
 
-use crate::fused::{contiguous_elements, with_two};
+use crate::biased_layer::{self, BiasedLayer};
+use crate::fused::with_two;
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// Elements of one block of unfolded columns (256 KiB of f32): the unfold and the GEMM work
@@ -72,12 +71,7 @@ pub fn conv2d(
         }
         return conv2d_composed(x, w, bias, unfold);
     }
-    let (x, w) = (x.contiguous()?, w.contiguous()?);
-    let op = ConvOp { unfold };
-    match bias {
-        Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
-        None => x.apply_op2(&w, op),
-    }
+    biased_layer::apply(ConvOp { unfold }, x, w, bias)
 }
 
 /// [`conv2d`] from candle's basic ops (any device): [`im2col_composed`], a matmul, a bias add.
@@ -301,7 +295,7 @@ impl ConvOp {
         }
     }
 
-    fn forward<T: WithDType>(
+    fn convolve<T: WithDType>(
         &self,
         d: ConvDims,
         x: &[T],
@@ -338,64 +332,25 @@ impl ConvOp {
         }
         Ok(out)
     }
+}
 
-    fn forward_storage(
+impl BiasedLayer for ConvOp {
+    const NAME: &'static str = "conv";
+
+    fn forward<T: WithDType>(
         &self,
-        x: (&CpuStorage, &Layout),
-        w: (&CpuStorage, &Layout),
-        b: Option<(&CpuStorage, &Layout)>,
-    ) -> Result<(CpuStorage, Shape)> {
-        let name = "conv";
-        let d = self.dims(x.1, w.1)?;
-        if let Some((_, bl)) = b {
-            if bl.dims() != [d.o] {
-                candle_core::bail!("conv: bias {:?} must be ({},)", bl.dims(), d.o);
-            }
-        }
-        let out = match (x.0, w.0, b.map(|b| b.0)) {
-            (CpuStorage::F32(xv), CpuStorage::F32(wv), bias) => {
-                let bias = match (bias, b) {
-                    (Some(CpuStorage::F32(bv)), Some((_, bl))) => {
-                        Some(contiguous_elements(bv, bl, name)?)
-                    }
-                    (None, _) => None,
-                    _ => candle_core::bail!("conv: bias dtype differs from the input's"),
-                };
-                CpuStorage::F32(self.forward(
-                    d,
-                    contiguous_elements(xv, x.1, name)?,
-                    contiguous_elements(wv, w.1, name)?,
-                    bias,
-                )?)
-            }
-            (CpuStorage::F64(xv), CpuStorage::F64(wv), bias) => {
-                let bias = match (bias, b) {
-                    (Some(CpuStorage::F64(bv)), Some((_, bl))) => {
-                        Some(contiguous_elements(bv, bl, name)?)
-                    }
-                    (None, _) => None,
-                    _ => candle_core::bail!("conv: bias dtype differs from the input's"),
-                };
-                CpuStorage::F64(self.forward(
-                    d,
-                    contiguous_elements(xv, x.1, name)?,
-                    contiguous_elements(wv, w.1, name)?,
-                    bias,
-                )?)
-            }
-            _ => candle_core::bail!("conv: input and kernel need one float dtype (f32 or f64)"),
-        };
-        Ok((out, Shape::from((d.n, d.o, d.ho, d.wo))))
+        (x, xl): (&[T], &Layout),
+        (w, wl): (&[T], &Layout),
+        b: Option<&[T]>,
+    ) -> Result<(Vec<T>, Shape)> {
+        let d = self.dims(xl, wl)?;
+        Ok((
+            self.convolve(d, x, w, b)?,
+            Shape::from((d.n, d.o, d.ho, d.wo)),
+        ))
     }
 
-    /// Input, kernel and (with `bias`) bias gradients.
-    fn backward(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        grad: &Tensor,
-        bias: bool,
-    ) -> Result<(Tensor, Tensor, Option<Tensor>)> {
+    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
         let (xd, wd) = (x.dims4()?, w.dims4()?);
         let (ho, wo) = self.unfold.out_size(xd.2, xd.3);
         let dims = ConvDims {
@@ -410,66 +365,10 @@ impl ConvOp {
         let grad = grad.contiguous()?;
         let unfold = self.unfold;
         let dx = w.apply_op2_no_bwd(&grad, &ConvBwdInput { dims, unfold })?;
-        let params = x.apply_op2_no_bwd(&grad, &ConvBwdParams { dims, unfold })?;
-        let taps = dims.taps(&unfold);
-        let dw = params.narrow(1, 0, taps)?.reshape(wd)?;
-        let db = bias
-            .then(|| params.narrow(1, taps, 1)?.squeeze(1))
-            .transpose()?;
-        Ok((dx, dw, db))
-    }
-}
-
-impl CustomOp2 for ConvOp {
-    fn name(&self) -> &'static str {
-        "conv"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.forward_storage((s1, l1), (s2, l2), None)
-    }
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, _) = self.backward(x, w, grad, false)?;
-        Ok((Some(dx), Some(dw)))
-    }
-}
-
-impl CustomOp3 for ConvOp {
-    fn name(&self) -> &'static str {
-        "conv-bias"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.forward_storage((s1, l1), (s2, l2), Some((s3, l3)))
-    }
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _b: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, db) = self.backward(x, w, grad, true)?;
-        Ok((Some(dx), Some(dw), db))
+        Ok((
+            dx,
+            x.apply_op2_no_bwd(&grad, &ConvBwdParams { dims, unfold })?,
+        ))
     }
 }
 

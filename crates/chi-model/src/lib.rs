@@ -67,6 +67,7 @@
 #![warn(missing_docs)]
 
 pub mod attention;
+mod biased_layer;
 pub mod channel_ops;
 pub mod checkpoint;
 pub mod composed;
