@@ -6,20 +6,23 @@
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 
-use crate::fused::{with_three, with_two};
+use crate::fused::{binary, ternary};
 
 /// A fused layer with weight `W` `(O, ...)` and an optional bias `(O,)`.
 pub(crate) trait BiasedLayer: Send + Sync + 'static {
     /// The op's name in errors.
     const NAME: &'static str;
 
-    /// The output (and its shape) of contiguous `x` and `W` with their layouts, plus `b`.
+    /// The output's shape for inputs of layouts `x` and `w` (an error if they do not fit).
+    fn output_shape(&self, x: &Layout, w: &Layout) -> Result<Shape>;
+
+    /// The output of contiguous `x` and `W` with their layouts, plus `b`.
     fn forward<T: WithDType>(
         &self,
         x: (&[T], &Layout),
         w: (&[T], &Layout),
         b: Option<&[T]>,
-    ) -> Result<(Vec<T>, Shape)>;
+    ) -> Result<Vec<T>>;
 
     /// The input gradient, and `(O, K + 1)`: the weight gradient (`W` as `(O, K)`) with the
     /// bias gradient as its last column.
@@ -54,31 +57,22 @@ fn run<L: BiasedLayer>(
     b: Option<(&CpuStorage, &Layout)>,
 ) -> Result<(CpuStorage, Shape)> {
     let (op, xl, wl) = (L::NAME, x.1, w.1);
-    let wrap32 = |(v, s): (Vec<f32>, Shape)| (CpuStorage::F32(v), s);
-    let wrap64 = |(v, s): (Vec<f64>, Shape)| (CpuStorage::F64(v), s);
-    match b {
-        None => with_two(
-            op,
-            x,
-            w,
-            |x, w| layer.forward((x, xl), (w, wl), None).map(wrap32),
-            |x, w| layer.forward((x, xl), (w, wl), None).map(wrap64),
-        )?,
-        Some(b) => {
+    let shape = layer.output_shape(xl, wl)?;
+    let out = match b {
+        None => binary!(op, (x.0, xl), (w.0, wl), |x, w| {
+            layer.forward((x, xl), (w, wl), None)?
+        }),
+        Some((bs, bl)) => {
             let o = wl.dims().first().copied().unwrap_or(0);
-            if b.1.dims() != [o] {
-                candle_core::bail!("{op}: bias {:?} must be ({o},)", b.1.dims());
+            if bl.dims() != [o] {
+                candle_core::bail!("{op}: bias {:?} must be ({o},)", bl.dims());
             }
-            with_three(
-                op,
-                x,
-                w,
-                b,
-                |x, w, b| layer.forward((x, xl), (w, wl), Some(b)).map(wrap32),
-                |x, w, b| layer.forward((x, xl), (w, wl), Some(b)).map(wrap64),
-            )?
+            ternary!(op, (x.0, xl), (w.0, wl), (bs, bl), |x, w, b| {
+                layer.forward((x, xl), (w, wl), Some(b))?
+            })
         }
-    }
+    };
+    Ok((out, shape))
 }
 
 /// The weight gradient (shaped like `w`) and the bias gradient out of the packed

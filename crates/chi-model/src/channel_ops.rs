@@ -17,7 +17,7 @@ use candle_core::{
 use candle_nn::VarBuilder;
 
 use crate::biased_layer::{self, BiasedLayer};
-use crate::fused::{contiguous_elements, with_three, with_two};
+use crate::fused::{binary, ternary, unary};
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// `dims` split at `axis` into (outer, channels, inner) element counts.
@@ -97,13 +97,7 @@ impl CustomOp2 for AddBias {
                 self.axis
             );
         }
-        let out = with_two(
-            op,
-            (s1, l1),
-            (s2, l2),
-            |x, b| CpuStorage::F32(add_bias_elems(x, b, inner)),
-            |x, b| CpuStorage::F64(add_bias_elems(x, b, inner)),
-        )?;
+        let out = binary!(op, (s1, l1), (s2, l2), |x, b| add_bias_elems(x, b, inner));
         Ok((out, l1.shape().clone()))
     }
     fn bwd(
@@ -127,15 +121,7 @@ impl CustomOp1 for ChannelSum {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let op = self.name();
         let (_, c, inner) = split_at_axis(l.dims(), self.axis, op)?;
-        let out = match s {
-            CpuStorage::F32(g) => {
-                CpuStorage::F32(channel_sum_elems(contiguous_elements(g, l, op)?, c, inner))
-            }
-            CpuStorage::F64(g) => {
-                CpuStorage::F64(channel_sum_elems(contiguous_elements(g, l, op)?, c, inner))
-            }
-            _ => candle_core::bail!("{op}: f32 or f64 input needed"),
-        };
+        let out = unary!(op, s, l, |g| channel_sum_elems(g, c, inner));
         Ok((out, Shape::from(c)))
     }
 }
@@ -248,14 +234,17 @@ fn linear_forward<T: WithDType>(
 impl BiasedLayer for LinearOp {
     const NAME: &'static str = "linear";
 
+    fn output_shape(&self, x: &Layout, w: &Layout) -> Result<Shape> {
+        Ok(with_last(x, linear_dims(x, w)?.2))
+    }
+
     fn forward<T: WithDType>(
         &self,
         (x, xl): (&[T], &Layout),
         (w, wl): (&[T], &Layout),
         b: Option<&[T]>,
-    ) -> Result<(Vec<T>, Shape)> {
-        let dims = linear_dims(xl, wl)?;
-        Ok((linear_forward(x, w, b, dims)?, with_last(xl, dims.2)))
+    ) -> Result<Vec<T>> {
+        linear_forward(x, w, b, linear_dims(xl, wl)?)
     }
 
     fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
@@ -316,13 +305,7 @@ impl CustomOp2 for LinearBwdInput {
                 l1.dims()
             );
         }
-        let out = with_two(
-            op,
-            (s1, l1),
-            (s2, l2),
-            |w, g| linear_bwd_input(w, g, o, i).map(CpuStorage::F32),
-            |w, g| linear_bwd_input(w, g, o, i).map(CpuStorage::F64),
-        )??;
+        let out = binary!(op, (s1, l1), (s2, l2), |w, g| linear_bwd_input(w, g, o, i)?);
         Ok((out, with_last(l2, i)))
     }
 }
@@ -351,13 +334,9 @@ impl CustomOp2 for LinearBwdParams {
                 l2.dims()
             ),
         };
-        let out = with_two(
-            op,
-            (s1, l1),
-            (s2, l2),
-            |x, g| linear_bwd_params(x, g, i, o).map(CpuStorage::F32),
-            |x, g| linear_bwd_params(x, g, i, o).map(CpuStorage::F64),
-        )??;
+        let out = binary!(op, (s1, l1), (s2, l2), |x, g| linear_bwd_params(
+            x, g, i, o
+        )?);
         Ok((out, Shape::from((o, i + 1))))
     }
 }
@@ -489,14 +468,9 @@ impl CustomOp3 for GroupNormOp {
         check_channels(op, l1, l2)?;
         check_channels(op, l1, l3)?;
         let eps = self.eps;
-        let out = with_three(
-            op,
-            (s1, l1),
-            (s2, l2),
-            (s3, l3),
-            |x, w, b| CpuStorage::F32(group_norm_elems(x, w, b, g, eps)),
-            |x, w, b| CpuStorage::F64(group_norm_elems(x, w, b, g, eps)),
-        )?;
+        let out = ternary!(op, (s1, l1), (s2, l2), (s3, l3), |x, w, b| {
+            group_norm_elems(x, w, b, g, eps)
+        });
         Ok((out, l1.shape().clone()))
     }
     fn bwd(
@@ -541,14 +515,9 @@ impl CustomOp3 for GroupNormBwd {
             );
         }
         let eps = self.eps;
-        let out = with_three(
-            op,
-            (s1, l1),
-            (s2, l2),
-            (s3, l3),
-            |x, w, gr| CpuStorage::F32(group_norm_bwd(x, w, gr, g, eps)),
-            |x, w, gr| CpuStorage::F64(group_norm_bwd(x, w, gr, g, eps)),
-        )?;
+        let out = ternary!(op, (s1, l1), (s2, l2), (s3, l3), |x, w, gr| {
+            group_norm_bwd(x, w, gr, g, eps)
+        });
         Ok((out, Shape::from(l1.shape().elem_count() + 2 * c)))
     }
 }

@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp2, Layout, Module, Result, Shape, Tensor, 
 use candle_nn::{Init, VarBuilder};
 
 use crate::biased_layer::{self, BiasedLayer};
-use crate::fused::with_two;
+use crate::fused::binary;
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// Elements of one block of unfolded columns (256 KiB of f32): the unfold and the GEMM work
@@ -337,17 +337,18 @@ impl ConvOp {
 impl BiasedLayer for ConvOp {
     const NAME: &'static str = "conv";
 
+    fn output_shape(&self, x: &Layout, w: &Layout) -> Result<Shape> {
+        let d = self.dims(x, w)?;
+        Ok(Shape::from((d.n, d.o, d.ho, d.wo)))
+    }
+
     fn forward<T: WithDType>(
         &self,
         (x, xl): (&[T], &Layout),
         (w, wl): (&[T], &Layout),
         b: Option<&[T]>,
-    ) -> Result<(Vec<T>, Shape)> {
-        let d = self.dims(xl, wl)?;
-        Ok((
-            self.convolve(d, x, w, b)?,
-            Shape::from((d.n, d.o, d.ho, d.wo)),
-        ))
+    ) -> Result<Vec<T>> {
+        self.convolve(self.dims(xl, wl)?, x, w, b)
     }
 
     fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
@@ -407,13 +408,7 @@ impl CustomOp2 for ConvBwdInput {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let d = self.dims;
-        let out = with_two(
-            self.name(),
-            (s1, l1),
-            (s2, l2),
-            |w, g| self.run(w, g).map(CpuStorage::F32),
-            |w, g| self.run(w, g).map(CpuStorage::F64),
-        )??;
+        let out = binary!(self.name(), (s1, l1), (s2, l2), |w, g| self.run(w, g)?);
         Ok((out, Shape::from((d.n, d.c, d.h, d.w))))
     }
 }
@@ -462,13 +457,7 @@ impl CustomOp2 for ConvBwdParams {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let d = self.dims;
-        let out = with_two(
-            self.name(),
-            (s1, l1),
-            (s2, l2),
-            |x, g| self.run(x, g).map(CpuStorage::F32),
-            |x, g| self.run(x, g).map(CpuStorage::F64),
-        )??;
+        let out = binary!(self.name(), (s1, l1), (s2, l2), |x, g| self.run(x, g)?);
         Ok((out, Shape::from((d.o, d.taps(&self.unfold) + 1))))
     }
 }

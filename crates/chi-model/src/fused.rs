@@ -73,52 +73,6 @@ pub fn contiguous_elements<'a, T>(v: &'a [T], layout: &Layout, op: &str) -> Resu
     }
 }
 
-/// Runs `f32s` or `f64s` on the contiguous elements of two storages of one float dtype, or
-/// an error naming `op` (shared by the custom ops of chi's crates).
-pub fn with_two<R>(
-    op: &str,
-    (s1, l1): (&CpuStorage, &Layout),
-    (s2, l2): (&CpuStorage, &Layout),
-    f32s: impl FnOnce(&[f32], &[f32]) -> R,
-    f64s: impl FnOnce(&[f64], &[f64]) -> R,
-) -> Result<R> {
-    match (s1, s2) {
-        (CpuStorage::F32(a), CpuStorage::F32(b)) => Ok(f32s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-        )),
-        (CpuStorage::F64(a), CpuStorage::F64(b)) => Ok(f64s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-        )),
-        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
-    }
-}
-
-/// Like [`with_two`], for three storages.
-pub fn with_three<R>(
-    op: &str,
-    (s1, l1): (&CpuStorage, &Layout),
-    (s2, l2): (&CpuStorage, &Layout),
-    (s3, l3): (&CpuStorage, &Layout),
-    f32s: impl FnOnce(&[f32], &[f32], &[f32]) -> R,
-    f64s: impl FnOnce(&[f64], &[f64], &[f64]) -> R,
-) -> Result<R> {
-    match (s1, s2, s3) {
-        (CpuStorage::F32(a), CpuStorage::F32(b), CpuStorage::F32(c)) => Ok(f32s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-            contiguous_elements(c, l3, op)?,
-        )),
-        (CpuStorage::F64(a), CpuStorage::F64(b), CpuStorage::F64(c)) => Ok(f64s(
-            contiguous_elements(a, l1, op)?,
-            contiguous_elements(b, l2, op)?,
-            contiguous_elements(c, l3, op)?,
-        )),
-        _ => candle_core::bail!("{op}: inputs need one float dtype (f32 or f64)"),
-    }
-}
-
 /// The elements of `t` (detached, flattened) as a vector, for a custom op's backward.
 pub fn detached_values<T: candle_core::WithDType>(t: &Tensor) -> Result<Vec<T>> {
     t.detach().flatten_all()?.to_vec1::<T>()
@@ -132,17 +86,18 @@ fn row_len(layout: &Layout, op: &str) -> Result<usize> {
     }
 }
 
-/// Applies a kernel to one f32 or f64 storage.
+/// Applies a kernel to one f32 or f64 storage: `$body` (a `Vec` of the input's float type,
+/// written once for both types) becomes the output storage. Shared by chi's custom ops.
 macro_rules! unary {
     ($op:expr, $s:expr, $l:expr, |$x:ident| $body:expr) => {
         match $s {
-            CpuStorage::F32(v) => {
-                let $x = contiguous_elements(v, $l, $op)?;
-                CpuStorage::F32($body)
+            candle_core::CpuStorage::F32(v) => {
+                let $x = $crate::fused::contiguous_elements(v, $l, $op)?;
+                candle_core::CpuStorage::F32($body)
             }
-            CpuStorage::F64(v) => {
-                let $x = contiguous_elements(v, $l, $op)?;
-                CpuStorage::F64($body)
+            candle_core::CpuStorage::F64(v) => {
+                let $x = $crate::fused::contiguous_elements(v, $l, $op)?;
+                candle_core::CpuStorage::F64($body)
             }
             _ => candle_core::bail!("{}: f32 or f64 input needed", $op),
         }
@@ -153,19 +108,19 @@ macro_rules! unary {
 macro_rules! binary {
     ($op:expr, ($s1:expr, $l1:expr), ($s2:expr, $l2:expr), |$a:ident, $b:ident| $body:expr) => {
         match ($s1, $s2) {
-            (CpuStorage::F32(a), CpuStorage::F32(b)) => {
+            (candle_core::CpuStorage::F32(a), candle_core::CpuStorage::F32(b)) => {
                 let ($a, $b) = (
-                    contiguous_elements(a, $l1, $op)?,
-                    contiguous_elements(b, $l2, $op)?,
+                    $crate::fused::contiguous_elements(a, $l1, $op)?,
+                    $crate::fused::contiguous_elements(b, $l2, $op)?,
                 );
-                CpuStorage::F32($body)
+                candle_core::CpuStorage::F32($body)
             }
-            (CpuStorage::F64(a), CpuStorage::F64(b)) => {
+            (candle_core::CpuStorage::F64(a), candle_core::CpuStorage::F64(b)) => {
                 let ($a, $b) = (
-                    contiguous_elements(a, $l1, $op)?,
-                    contiguous_elements(b, $l2, $op)?,
+                    $crate::fused::contiguous_elements(a, $l1, $op)?,
+                    $crate::fused::contiguous_elements(b, $l2, $op)?,
                 );
-                CpuStorage::F64($body)
+                candle_core::CpuStorage::F64($body)
             }
             _ => candle_core::bail!("{}: inputs need one float dtype (f32 or f64)", $op),
         }
@@ -176,26 +131,36 @@ macro_rules! binary {
 macro_rules! ternary {
     ($op:expr, ($s1:expr, $l1:expr), ($s2:expr, $l2:expr), ($s3:expr, $l3:expr), |$a:ident, $b:ident, $c:ident| $body:expr) => {
         match ($s1, $s2, $s3) {
-            (CpuStorage::F32(a), CpuStorage::F32(b), CpuStorage::F32(c)) => {
+            (
+                candle_core::CpuStorage::F32(a),
+                candle_core::CpuStorage::F32(b),
+                candle_core::CpuStorage::F32(c),
+            ) => {
                 let ($a, $b, $c) = (
-                    contiguous_elements(a, $l1, $op)?,
-                    contiguous_elements(b, $l2, $op)?,
-                    contiguous_elements(c, $l3, $op)?,
+                    $crate::fused::contiguous_elements(a, $l1, $op)?,
+                    $crate::fused::contiguous_elements(b, $l2, $op)?,
+                    $crate::fused::contiguous_elements(c, $l3, $op)?,
                 );
-                CpuStorage::F32($body)
+                candle_core::CpuStorage::F32($body)
             }
-            (CpuStorage::F64(a), CpuStorage::F64(b), CpuStorage::F64(c)) => {
+            (
+                candle_core::CpuStorage::F64(a),
+                candle_core::CpuStorage::F64(b),
+                candle_core::CpuStorage::F64(c),
+            ) => {
                 let ($a, $b, $c) = (
-                    contiguous_elements(a, $l1, $op)?,
-                    contiguous_elements(b, $l2, $op)?,
-                    contiguous_elements(c, $l3, $op)?,
+                    $crate::fused::contiguous_elements(a, $l1, $op)?,
+                    $crate::fused::contiguous_elements(b, $l2, $op)?,
+                    $crate::fused::contiguous_elements(c, $l3, $op)?,
                 );
-                CpuStorage::F64($body)
+                candle_core::CpuStorage::F64($body)
             }
             _ => candle_core::bail!("{}: inputs need one float dtype (f32 or f64)", $op),
         }
     };
 }
+
+pub(crate) use {binary, ternary, unary};
 
 fn check_same_shape(op: &str, a: &Layout, b: &Layout) -> Result<()> {
     if a.dims() != b.dims() {

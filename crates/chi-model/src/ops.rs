@@ -6,7 +6,7 @@
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
 
-use crate::fused::contiguous_elements;
+use crate::fused::unary;
 
 /// Additive bias that removes a key from a softmax (`exp(-1e4)` underflows to 0 in f32).
 pub const MASK_BIAS: f64 = -1e4;
@@ -216,24 +216,14 @@ fn upsample_storage(
     op: &str,
     s: &CpuStorage,
     l: &Layout,
-    plane: (usize, usize),
+    (h, w): (usize, usize),
     transpose: bool,
 ) -> Result<CpuStorage> {
-    fn planes<T: WithDType>(v: &[T], (h, w): (usize, usize), transpose: bool) -> Vec<T> {
-        let n = if transpose { 4 * h * w } else { h * w };
-        v.chunks_exact(n)
-            .flat_map(|p| upsample_plane(p, (h, w), transpose))
-            .collect()
-    }
-    Ok(match s {
-        CpuStorage::F32(v) => {
-            CpuStorage::F32(planes(contiguous_elements(v, l, op)?, plane, transpose))
-        }
-        CpuStorage::F64(v) => {
-            CpuStorage::F64(planes(contiguous_elements(v, l, op)?, plane, transpose))
-        }
-        _ => candle_core::bail!("{op}: f32 or f64 input needed"),
-    })
+    let n = if transpose { 4 * h * w } else { h * w };
+    Ok(unary!(op, s, l, |v| v
+        .chunks_exact(n)
+        .flat_map(|p| upsample_plane(p, (h, w), transpose))
+        .collect()))
 }
 
 impl CustomOp1 for HalfPixelUpsample2x {

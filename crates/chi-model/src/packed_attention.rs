@@ -11,7 +11,7 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 
-use crate::fused::{contiguous_elements, softmax_bwd_in_place, softmax_in_place, with_two, Real};
+use crate::fused::{binary, softmax_bwd_in_place, softmax_in_place, unary, Real};
 use crate::gemm_into::{matmul_into_view, MatMut, MatRef};
 
 /// Self-attention of packed `qkv` `(B, N, 3 D)` (`q`, `k`, `v` each `heads` heads of
@@ -172,11 +172,7 @@ impl CustomOp1 for PackedAttention {
     fn cpu_fwd(&self, st: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let op = self.name();
         let s = Sizes::of(l, self.heads)?;
-        let out = match st {
-            CpuStorage::F32(v) => CpuStorage::F32(forward(&s, contiguous_elements(v, l, op)?)?),
-            CpuStorage::F64(v) => CpuStorage::F64(forward(&s, contiguous_elements(v, l, op)?)?),
-            _ => candle_core::bail!("{op}: f32 or f64 input needed"),
-        };
+        let out = unary!(op, st, l, |x| forward(&s, x)?);
         Ok((out, Shape::from((s.b, s.n, s.d))))
     }
 
@@ -207,13 +203,7 @@ impl CustomOp2 for PackedAttentionBwd {
                 l1.dims()
             );
         }
-        let out = with_two(
-            op,
-            (s1, l1),
-            (s2, l2),
-            |x, g| backward(&s, x, g).map(CpuStorage::F32),
-            |x, g| backward(&s, x, g).map(CpuStorage::F64),
-        )??;
+        let out = binary!(op, (s1, l1), (s2, l2), |x, g| backward(&s, x, g)?);
         Ok((out, l1.shape().clone()))
     }
 }
