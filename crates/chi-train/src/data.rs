@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use chi_dataset::{Dataset, DatasetError, ViewData};
 use chi_geometry::{Camera, Intrinsics, Projection, StereoRig, View};
-use glam::DVec2;
+use glam::{DVec2, DVec3};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -52,6 +52,17 @@ pub fn target_depth(view: &ViewData, rig: &StereoRig) -> Vec<f32> {
         }
         _ => view.range.clone(),
     }
+}
+
+/// The master-camera point of pixel `px` whose [`target_depth`] is `depth`: along the pixel's
+/// ray to z = `depth` for pinhole rigs, at range `depth` otherwise; `None` where the pixel has
+/// no ray.
+pub fn target_point(rig: &StereoRig, px: DVec2, depth: f64) -> Option<DVec3> {
+    let ray = rig.camera.unproject(px)?;
+    Some(match rig.camera.projection {
+        Projection::Pinhole => ray * (depth / ray.z),
+        _ => ray * depth,
+    })
 }
 
 /// The data section of a training config: dataset folders per split and augmentation.

@@ -6,13 +6,22 @@
 //! texture (standard deviation of the master luminance inside the patch), summarised by
 //! Spearman's rank correlation and the mean entropy of the most and least textured quarter.
 //! Fisheye queries whose patch centre lies outside the image circle are left out.
+//!
+//! Entropy alone cannot tell matching from any other way of concentrating attention, so each
+//! query is also compared with its ground-truth correspondence: the reference token under the
+//! projection of its patch centre's ground-truth point ([`match_tokens`]). For the queries
+//! whose match is another token than their own position (where a point at infinity would
+//! be), the summary gives the mean attention on the match token, on the own-position token
+//! and of uniform attention, and how often the match gets more than the own position.
 
 use candle_core::Device;
+use chi_geometry::StereoRig;
 use chi_model::{ChiTransformer, ForwardOptions, Queries};
+use glam::DVec2;
 use indicatif::ProgressBar;
 use serde::Serialize;
 
-use crate::data::StereoData;
+use crate::data::{mask_flags, target_point, StereoData};
 use crate::infer::{check_data_size, key_mask, InferError};
 
 /// Entropy and texture of one query token.
@@ -22,6 +31,31 @@ pub struct TokenFocus {
     pub texture: f32,
     /// Entropy of the combined attention over the reference tokens, divided by `ln N`.
     pub entropy: f32,
+    /// Attention at the ground-truth match, when the match is another token than the query's
+    /// own position.
+    pub matching: Option<TokenMatch>,
+}
+
+/// The combined attention (mean over modes) of one query at two reference tokens.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TokenMatch {
+    /// On the token of the ground-truth correspondence.
+    pub at_match: f32,
+    /// On the token at the query's own grid position (the match of a point at infinity).
+    pub at_own_position: f32,
+}
+
+/// Attention at the ground-truth matches of the queries whose match is not their own position.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MatchFocus {
+    /// Queries measured (match token differs from the own-position token).
+    pub shifted: usize,
+    /// Mean attention on the match token.
+    pub at_match: f64,
+    /// Mean attention on the own-position token.
+    pub at_own_position: f64,
+    /// Share of the queries that give the match token more attention than the own position.
+    pub match_preferred: f64,
 }
 
 /// The summary of one DCR block over all frames.
@@ -39,6 +73,84 @@ pub struct BlockFocus {
     pub entropy_textureless: f64,
     /// Mean normalised entropy of all tokens.
     pub entropy_mean: f64,
+    /// The attention of uniform attention: 1 / (number of valid reference tokens).
+    pub uniform: f64,
+    /// Attention at the ground-truth matches; `None` when no query's match is shifted.
+    pub matching: Option<MatchFocus>,
+    /// Attention around the ground-truth matches (filled by [`attention_focus`]).
+    pub around_match: Option<MatchProfile>,
+}
+
+/// Mean attention in a window of reference tokens centred on the ground-truth match, over the
+/// queries whose match is shifted: where attention peaks relative to the match.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MatchProfile {
+    /// Window radius `R` in tokens.
+    pub radius: usize,
+    /// `mean[dy + R][dx + R]`: mean attention on the key at the match's grid position plus
+    /// `(dx, dy)`, over the queries for which that key exists and is valid (`NaN` if none).
+    pub mean: Vec<Vec<f64>>,
+}
+
+/// Sums of attention around matches, turned into a [`MatchProfile`] at the end.
+#[derive(Debug, Clone)]
+struct ProfileSum {
+    radius: usize,
+    sum: Vec<f64>,
+    count: Vec<usize>,
+}
+
+impl ProfileSum {
+    fn new(radius: usize) -> Self {
+        let cells = (2 * radius + 1).pow(2);
+        Self {
+            radius,
+            sum: vec![0.0; cells],
+            count: vec![0; cells],
+        }
+    }
+
+    /// Adds the attention `row` of one query whose match is token `m` of a `(rows, cols)`
+    /// grid; keys for which `is_key` is false are skipped.
+    fn add(
+        &mut self,
+        row: &[f32],
+        m: usize,
+        (rows, cols): (usize, usize),
+        is_key: impl Fn(usize) -> bool,
+    ) {
+        let r = self.radius as i64;
+        let (mr, mc) = ((m / cols) as i64, (m % cols) as i64);
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (kr, kc) = (mr + dy, mc + dx);
+                if kr < 0 || kc < 0 || kr >= rows as i64 || kc >= cols as i64 {
+                    continue;
+                }
+                let k = kr as usize * cols + kc as usize;
+                if is_key(k) {
+                    let cell = ((dy + r) * (2 * r + 1) + dx + r) as usize;
+                    self.sum[cell] += row[k] as f64;
+                    self.count[cell] += 1;
+                }
+            }
+        }
+    }
+
+    /// The means, or `None` when nothing was added.
+    fn profile(&self) -> Option<MatchProfile> {
+        let side = 2 * self.radius + 1;
+        (self.count.iter().any(|&c| c > 0)).then(|| MatchProfile {
+            radius: self.radius,
+            mean: (0..side)
+                .map(|y| {
+                    (0..side)
+                        .map(|x| self.sum[y * side + x] / self.count[y * side + x] as f64)
+                        .collect()
+                })
+                .collect(),
+        })
+    }
 }
 
 /// Spearman's rank correlation of two equally long samples (ties get their mean rank);
@@ -76,8 +188,9 @@ fn ranks(v: &[f64]) -> Vec<f64> {
     rank
 }
 
-/// Summarises the tokens of one block (see [`BlockFocus`]).
-pub fn summarise(block: usize, tokens: &[TokenFocus]) -> BlockFocus {
+/// Summarises the tokens of one block (see [`BlockFocus`]) measured against `keys` valid
+/// reference tokens.
+pub fn summarise(block: usize, tokens: &[TokenFocus], keys: f32) -> BlockFocus {
     let texture: Vec<f64> = tokens.iter().map(|t| t.texture as f64).collect();
     let entropy: Vec<f64> = tokens.iter().map(|t| t.entropy as f64).collect();
     let mut by_texture: Vec<&TokenFocus> = tokens.iter().collect();
@@ -92,7 +205,66 @@ pub fn summarise(block: usize, tokens: &[TokenFocus]) -> BlockFocus {
         entropy_textured: mean(&by_texture[tokens.len() - quarter..]),
         entropy_textureless: mean(&by_texture[..quarter]),
         entropy_mean: entropy.iter().sum::<f64>() / entropy.len() as f64,
+        uniform: 1.0 / keys as f64,
+        matching: summarise_matches(tokens),
+        around_match: None,
     }
+}
+
+/// The [`MatchFocus`] of the tokens that have a shifted match.
+fn summarise_matches(tokens: &[TokenFocus]) -> Option<MatchFocus> {
+    let shifted: Vec<TokenMatch> = tokens.iter().filter_map(|t| t.matching).collect();
+    if shifted.is_empty() {
+        return None;
+    }
+    let n = shifted.len() as f64;
+    let mean = |f: fn(&TokenMatch) -> f32| shifted.iter().map(|m| f(m) as f64).sum::<f64>() / n;
+    Some(MatchFocus {
+        shifted: shifted.len(),
+        at_match: mean(|m| m.at_match),
+        at_own_position: mean(|m| m.at_own_position),
+        match_preferred: shifted
+            .iter()
+            .filter(|m| m.at_match > m.at_own_position)
+            .count() as f64
+            / n,
+    })
+}
+
+/// The reference token of every query token's ground-truth correspondence (row-major over the
+/// token grid): the token holding the reference-view projection of the ground-truth point of
+/// the pixel `(c P + P/2, r P + P/2)` at the patch's centre, from the master view's
+/// [`target_depth`](crate::data::target_depth) `depth` and `valid` flags (`H x W`). `None`
+/// where that pixel has no valid depth or the point projects outside the reference image.
+pub fn match_tokens(
+    rig: &StereoRig,
+    patch: usize,
+    depth: &[f32],
+    valid: &[bool],
+) -> Vec<Option<usize>> {
+    let cam = &rig.camera;
+    let (h, w) = (cam.height as usize, cam.width as usize);
+    let (rows, cols) = (h / patch, w / patch);
+    let mut out = Vec::with_capacity(rows * cols);
+    for r in 0..rows {
+        for c in 0..cols {
+            let (x, y) = (c * patch + patch / 2, r * patch + patch / 2);
+            let k = y * w + x;
+            let matched = valid[k]
+                .then(|| target_point(rig, DVec2::new(x as f64, y as f64), depth[k] as f64))
+                .flatten()
+                .and_then(|p| cam.project(rig.to_reference(p)))
+                .filter(|q| cam.in_image(*q))
+                .and_then(|q| {
+                    // Pixel centres are integers, so token k covers [k P - 0.5, (k + 1) P - 0.5).
+                    let (mc, mr) = ((q.x + 0.5) / patch as f64, (q.y + 0.5) / patch as f64);
+                    (mc >= 0.0 && mr >= 0.0 && (mc as usize) < cols && (mr as usize) < rows)
+                        .then(|| mr as usize * cols + mc as usize)
+                });
+            out.push(matched);
+        }
+    }
+    out
 }
 
 /// Luminance standard deviation of every `patch x patch` cell of a `(3, H, W)` image in
@@ -122,6 +294,9 @@ pub fn patch_texture(image: &[f32], (h, w): (usize, usize), patch: usize) -> Vec
     out
 }
 
+/// Radius in tokens of [`MatchProfile`]'s window.
+pub const PROFILE_RADIUS: usize = 3;
+
 /// Measures the first `frames` frames of `data` (all when larger) and returns one summary
 /// per DCR block (none for a monocular model) with every token's measurement. Advances
 /// `progress` per frame.
@@ -146,7 +321,9 @@ pub fn attention_focus(
         .as_ref()
         .map_or(((h / patch) * (w / patch)) as f32, |v| v.iter().sum());
     let norm = keys.max(2.0).ln();
+    let grid = (h / patch, w / patch);
     let mut tokens: Vec<Vec<TokenFocus>> = Vec::new();
+    let mut profiles: Vec<ProfileSum> = Vec::new();
     let opts = ForwardOptions {
         key_valid: mask.as_ref(),
         both_views: false,
@@ -158,15 +335,30 @@ pub fn attention_focus(
         let (_, intro) = model.introspect(&batch.master, &batch.reference, &opts, &Queries::All)?;
         let image: Vec<f32> = batch.master.flatten_all()?.to_vec1()?;
         let texture = patch_texture(&image, (h, w), patch);
+        let depth: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
+        let matches = match_tokens(&rig, patch, &depth, &mask_flags(&batch.gt_valid)?);
+        let is_key = |k: usize| valid.as_ref().is_none_or(|v| v[k] > 0.5);
         tokens.resize(intro.blocks.len(), Vec::new());
-        for (block, out) in intro.blocks.iter().zip(tokens.iter_mut()) {
-            // (1, s, Q) -> mean over modes -> (Q,)
+        profiles.resize(intro.blocks.len(), ProfileSum::new(PROFILE_RADIUS));
+        for ((block, out), profile) in intro.blocks.iter().zip(&mut tokens).zip(&mut profiles) {
+            // (1, s, Q) -> mean over modes -> (Q,); (1, s, Q, N) -> (Q, N), Q = N queries.
             let entropy: Vec<f32> = block.entropy.mean(1)?.flatten_all()?.to_vec1()?;
+            let attention: Vec<f32> = block.combined.mean(1)?.flatten_all()?.to_vec1()?;
+            let n = texture.len();
             for (q, (&e, &t)) in entropy.iter().zip(&texture).enumerate() {
-                if valid.as_ref().is_none_or(|v| v[q] > 0.5) {
+                if is_key(q) {
+                    let row = &attention[q * n..(q + 1) * n];
+                    let shifted = matches[q].filter(|&m| m != q && is_key(m));
+                    if let Some(m) = shifted {
+                        profile.add(row, m, grid, is_key);
+                    }
                     out.push(TokenFocus {
                         texture: t,
                         entropy: e / norm,
+                        matching: shifted.map(|m| TokenMatch {
+                            at_match: row[m],
+                            at_own_position: row[q],
+                        }),
                     });
                 }
             }
@@ -175,19 +367,37 @@ pub fn attention_focus(
     }
     Ok(tokens
         .into_iter()
+        .zip(profiles)
         .enumerate()
-        .map(|(b, t)| (summarise(b, &t), t))
+        .map(|(b, (t, profile))| {
+            let mut summary = summarise(b, &t, keys);
+            summary.around_match = profile.profile();
+            (summary, t)
+        })
         .collect())
 }
 
 /// The markdown table of [`attention_focus`]'s summaries.
 pub fn to_markdown(blocks: &[BlockFocus]) -> String {
     let mut s = String::from(
-        "| DCR block | tokens | Spearman(texture, entropy) | entropy, most textured 25 % | entropy, least textured 25 % | mean entropy |\n|---|---|---|---|---|---|\n",
+        "| DCR block | tokens | Spearman(texture, entropy) | entropy, most textured 25 % | entropy, least textured 25 % | mean entropy | shifted queries | attention at match / own position / uniform | match > own position |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for b in blocks {
+        let matching = b
+            .matching
+            .as_ref()
+            .map_or("| 0 | - | - |".to_string(), |m| {
+                format!(
+                    "| {} | {:.4} / {:.4} / {:.4} | {:.1} % |",
+                    m.shifted,
+                    m.at_match,
+                    m.at_own_position,
+                    b.uniform,
+                    100.0 * m.match_preferred
+                )
+            });
         s += &format!(
-            "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
+            "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} {matching}\n",
             b.block,
             b.tokens,
             b.spearman,
@@ -195,6 +405,23 @@ pub fn to_markdown(blocks: &[BlockFocus]) -> String {
             b.entropy_textureless,
             b.entropy_mean
         );
+    }
+    let profiles: Vec<(usize, &MatchProfile)> = blocks
+        .iter()
+        .filter_map(|b| b.around_match.as_ref().map(|p| (b.block, p)))
+        .collect();
+    if let Some((_, first)) = profiles.first() {
+        let r = first.radius as i64;
+        let offsets: Vec<String> = (-r..=r).map(|d| format!("{d:+}")).collect();
+        s += &format!(
+            "\nMean attention along the match's token row, by key column minus match column (the query's own position is at + disparity):\n\n| DCR block | {} |\n|---|{}\n",
+            offsets.join(" | "),
+            "---|".repeat(offsets.len())
+        );
+        for (block, p) in profiles {
+            let row: Vec<String> = p.mean[p.radius].iter().map(|v| format!("{v:.4}")).collect();
+            s += &format!("| {block} | {} |\n", row.join(" | "));
+        }
     }
     s
 }
@@ -232,12 +459,138 @@ mod tests {
             .map(|i| TokenFocus {
                 texture: i as f32,
                 entropy: 1.0 - i as f32 / 10.0,
+                matching: None,
             })
             .collect();
-        let s = summarise(0, &tokens);
+        let s = summarise(0, &tokens, 8.0);
         assert!((s.spearman + 1.0).abs() < 1e-12);
         assert!((s.entropy_textured - 0.35).abs() < 1e-6, "{s:?}");
         assert!((s.entropy_textureless - 0.95).abs() < 1e-6, "{s:?}");
         assert_eq!(s.tokens, 8);
+    }
+
+    fn pinhole_rig() -> StereoRig {
+        // f = 32 px (90 degrees over 64 px), cx = 31.5, baseline 0.5 m: disparity 16 / z px.
+        let camera = chi_geometry::Camera::pinhole_hfov(64, 32, 90.0).unwrap();
+        StereoRig {
+            camera,
+            baseline: 0.5,
+        }
+    }
+
+    #[test]
+    fn pinhole_matches_are_shifted_by_the_disparity_in_tokens() {
+        let rig = pinhole_rig();
+        let (w, h, patch) = (64, 32, 8);
+        let mut valid = vec![true; w * h];
+        // z = 1 m: 16 px = 2 tokens to the left; z = 4 m: 4 px, pixel 8c + 4 -> 8c, token c.
+        for (z, shift) in [(1.0, 2), (4.0, 0)] {
+            let m = match_tokens(&rig, patch, &vec![z; w * h], &valid);
+            for r in 0..4 {
+                for c in 0..8 {
+                    let want = (c >= shift).then(|| r * 8 + c - shift);
+                    assert_eq!(m[r * 8 + c], want, "z {z} token ({r}, {c})");
+                }
+            }
+        }
+        // No ground truth at the patch centre pixel (20, 12) of token (1, 2): no match.
+        valid[12 * w + 20] = false;
+        assert_eq!(
+            match_tokens(&rig, patch, &vec![1.0; w * h], &valid)[10],
+            None
+        );
+    }
+
+    #[test]
+    fn fisheye_matches_follow_the_equidistant_projection() {
+        // Independent equidistant model: r = f theta about (cx, cy), f = 32 / (pi / 2).
+        let camera = chi_geometry::Camera::equidistant_fov(64, 64, 180.0).unwrap();
+        let rig = StereoRig {
+            camera,
+            baseline: 0.3,
+        };
+        let (f, c0) = (32.0 / std::f64::consts::FRAC_PI_2, 31.5);
+        let range = 0.8;
+        let (w, patch) = (64usize, 8usize);
+        let m = match_tokens(&rig, patch, &vec![range as f32; w * w], &vec![true; w * w]);
+        let mut shifted = 0;
+        for r in 0..8 {
+            for c in 0..8 {
+                let (x, y) = ((c * 8 + 4) as f64 - c0, (r * 8 + 4) as f64 - c0);
+                let rho = x.hypot(y);
+                let theta = rho / f;
+                let half = std::f64::consts::FRAC_PI_2;
+                let d = [theta.sin() * x / rho, theta.sin() * y / rho, theta.cos()];
+                let p = [range * d[0] - 0.3, range * d[1], range * d[2]];
+                let t2 = p[0].hypot(p[1]).atan2(p[2]);
+                let s = f * t2 / p[0].hypot(p[1]);
+                let (u, v) = (c0 + s * p[0], c0 + s * p[1]);
+                let want = (theta <= half && t2 <= half)
+                    .then(|| ((v + 0.5) / 8.0) as usize * 8 + ((u + 0.5) / 8.0) as usize);
+                let got = m[r * 8 + c];
+                if want.is_some() && got.is_some() {
+                    shifted += usize::from(got != Some(r * 8 + c));
+                }
+                // Outside the 180-degree circle the pixel has no ray; inside, both agree.
+                assert!(
+                    got.is_none() || got == want,
+                    "token ({r}, {c}): {got:?} vs {want:?}"
+                );
+                assert_eq!(got.is_some(), want.is_some(), "token ({r}, {c})");
+            }
+        }
+        assert!(
+            shifted > 10,
+            "a 0.3 m baseline at 0.8 m moves most tokens: {shifted}"
+        );
+    }
+
+    #[test]
+    fn match_summary_averages_the_shifted_queries() {
+        let token = |matching| TokenFocus {
+            texture: 0.0,
+            entropy: 0.5,
+            matching,
+        };
+        let tokens = [
+            token(Some(TokenMatch {
+                at_match: 0.5,
+                at_own_position: 0.1,
+            })),
+            token(Some(TokenMatch {
+                at_match: 0.1,
+                at_own_position: 0.3,
+            })),
+            token(None),
+        ];
+        let s = summarise(0, &tokens, 4.0);
+        let m = s.matching.unwrap();
+        assert_eq!(m.shifted, 2);
+        assert!((m.at_match - 0.3).abs() < 1e-7 && (m.at_own_position - 0.2).abs() < 1e-7);
+        assert!((m.match_preferred - 0.5).abs() < 1e-12);
+        assert_eq!(s.uniform, 0.25);
+        assert_eq!(summarise(0, &tokens[2..], 4.0).matching, None);
+    }
+
+    #[test]
+    fn profile_averages_attention_around_the_match() {
+        // 2 x 4 grid, radius 1, match at token 5 (row 1, column 1); key 6 is not valid.
+        let row: Vec<f32> = (0..8).map(|k| k as f32 / 10.0).collect();
+        let mut sum = ProfileSum::new(1);
+        sum.add(&row, 5, (2, 4), |k| k != 6);
+        sum.add(&row, 5, (2, 4), |k| k != 6);
+        let p = sum.profile().unwrap();
+        // Row dy = -1 holds keys 0, 1, 2; row dy = 0 keys 4, 5 (6 invalid); row dy = +1 is
+        // outside the grid.
+        assert_eq!(
+            p.mean[0]
+                .iter()
+                .map(|v| (v * 10.0).round())
+                .collect::<Vec<_>>(),
+            [0.0, 1.0, 2.0]
+        );
+        assert!((p.mean[1][0] - 0.4).abs() < 1e-7 && (p.mean[1][1] - 0.5).abs() < 1e-7);
+        assert!(p.mean[1][2].is_nan() && p.mean[2].iter().all(|v| v.is_nan()));
+        assert_eq!(ProfileSum::new(1).profile(), None);
     }
 }
