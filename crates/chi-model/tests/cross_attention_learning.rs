@@ -126,7 +126,8 @@ fn cross_attention_learns_to_attend_to_the_matching_token() {
     }
     let (first, last) = (history[0], *history.last().unwrap());
     assert!(first.2 < 2.0 * uniform, "starts near uniform: {history:?}");
-    // Measured 0.07 -> 0.48 at step 400 (uniform 0.0625), loss 1.02 -> 0.26.
+    // Measured 0.07 -> 0.477-0.486 at step 400 in 12 runs (the weights start unseeded; 1 and 2
+    // threads), uniform 0.0625, loss 1.02 -> 0.25-0.26; 0.23 with the content-score gradient cut.
     assert!(
         last.2 > 5.0 * uniform,
         "attention moves onto the matches: {history:?}"
