@@ -6,7 +6,7 @@
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 
-use crate::fused::{binary, ternary};
+use crate::fused::{binary, check_vector, ternary};
 
 /// A fused layer with weight `W` `(O, ...)` and an optional bias `(O,)`.
 pub(crate) trait BiasedLayer: Send + Sync + 'static {
@@ -64,9 +64,7 @@ fn run<L: BiasedLayer>(
         }),
         Some((bs, bl)) => {
             let o = wl.dims().first().copied().unwrap_or(0);
-            if bl.dims() != [o] {
-                candle_core::bail!("{op}: bias {:?} must be ({o},)", bl.dims());
-            }
+            check_vector(op, "bias", bl, o, xl)?;
             ternary!(op, (x.0, xl), (w.0, wl), (bs, bl), |x, w, b| {
                 layer.forward((x, xl), (w, wl), Some(b))?
             })

@@ -17,7 +17,7 @@ use candle_core::{
 use candle_nn::VarBuilder;
 
 use crate::biased_layer::{self, BiasedLayer};
-use crate::fused::{binary, ternary, unary};
+use crate::fused::{binary, check_vector, ternary, unary};
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// `dims` split at `axis` into (outer, channels, inner) element counts.
@@ -89,14 +89,7 @@ impl CustomOp2 for AddBias {
     ) -> Result<(CpuStorage, Shape)> {
         let op = self.name();
         let (_, c, inner) = split_at_axis(l1.dims(), self.axis, op)?;
-        if l2.dims() != [c] {
-            candle_core::bail!(
-                "{op}: bias {:?} must be ({c},) for input {:?} along axis {}",
-                l2.dims(),
-                l1.dims(),
-                self.axis
-            );
-        }
+        check_vector(op, "bias", l2, c, l1)?;
         let out = binary!(op, (s1, l1), (s2, l2), |x, b| add_bias_elems(x, b, inner));
         Ok((out, l1.shape().clone()))
     }
@@ -440,13 +433,7 @@ struct GroupNormBwd {
 
 fn check_channels(op: &str, x: &Layout, p: &Layout) -> Result<usize> {
     let c = x.dims()[1];
-    if p.dims() != [c] {
-        candle_core::bail!(
-            "{op}: parameter {:?} must be ({c},) for input {:?}",
-            p.dims(),
-            x.dims()
-        );
-    }
+    check_vector(op, "parameter", p, c, x)?;
     Ok(c)
 }
 

@@ -162,6 +162,19 @@ macro_rules! ternary {
 
 pub(crate) use {binary, ternary, unary};
 
+/// Errors unless the parameter `what` of `op` (layout `p`) is a vector of `len` elements, the
+/// length that the input of layout `x` asks for.
+pub(crate) fn check_vector(op: &str, what: &str, p: &Layout, len: usize, x: &Layout) -> Result<()> {
+    if p.dims() != [len] {
+        candle_core::bail!(
+            "{op}: {what} {:?} must be ({len},) for input {:?}",
+            p.dims(),
+            x.dims()
+        );
+    }
+    Ok(())
+}
+
 fn check_same_shape(op: &str, a: &Layout, b: &Layout) -> Result<()> {
     if a.dims() != b.dims() {
         candle_core::bail!("{op}: shapes {:?} and {:?} differ", a.dims(), b.dims());
@@ -349,14 +362,8 @@ struct LayerNormBwdParams {
 
 fn check_params(op: &str, x: &Layout, w: &Layout, b: &Layout) -> Result<usize> {
     let d = row_len(x, op)?;
-    if w.dims() != [d] || b.dims() != [d] {
-        candle_core::bail!(
-            "{op}: weight {:?} and bias {:?} must be ({d},) for input {:?}",
-            w.dims(),
-            b.dims(),
-            x.dims()
-        );
-    }
+    check_vector(op, "weight", w, d, x)?;
+    check_vector(op, "bias", b, d, x)?;
     Ok(d)
 }
 
