@@ -18,7 +18,8 @@ struct SeededBackend {
     rng: Mutex<ChaCha8Rng>,
 }
 
-fn normal(rng: &mut ChaCha8Rng) -> f64 {
+/// A standard normal sample from `rng` (Box-Muller), for seeded weights and test data.
+pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     let (u1, u2): (f64, f64) = (rng.gen_range(f64::MIN_POSITIVE..1.0), rng.gen());
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
@@ -31,7 +32,7 @@ fn draw(rng: &mut ChaCha8Rng, init: Init, shape: &Shape) -> Vec<f32> {
     match init {
         Init::Const(v) => vec![v as f32; n],
         Init::Randn { mean, stdev } => (0..n)
-            .map(|_| (mean + stdev * normal(rng)) as f32)
+            .map(|_| (mean + stdev * standard_normal(rng)) as f32)
             .collect(),
         Init::Uniform { lo, up } => uniform(rng, lo, up),
         Init::Kaiming {
@@ -42,7 +43,9 @@ fn draw(rng: &mut ChaCha8Rng, init: Init, shape: &Shape) -> Vec<f32> {
             let std = non_linearity.gain() / (fan.for_shape(shape) as f64).sqrt();
             match dist {
                 NormalOrUniform::Uniform => uniform(rng, -(3f64.sqrt()) * std, 3f64.sqrt() * std),
-                NormalOrUniform::Normal => (0..n).map(|_| (std * normal(rng)) as f32).collect(),
+                NormalOrUniform::Normal => (0..n)
+                    .map(|_| (std * standard_normal(rng)) as f32)
+                    .collect(),
             }
         }
     }
@@ -90,7 +93,7 @@ impl candle_nn::var_builder::SimpleBackend for SeededBackend {
 fn orthogonal(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
     let mut cols: Vec<Vec<f64>> = Vec::with_capacity(n);
     while cols.len() < n {
-        let mut c: Vec<f64> = (0..n).map(|_| normal(rng)).collect();
+        let mut c: Vec<f64> = (0..n).map(|_| standard_normal(rng)).collect();
         for q in &cols {
             let d: f64 = c.iter().zip(q).map(|(a, b)| a * b).sum();
             c.iter_mut().zip(q).for_each(|(a, b)| *a -= d * b);

@@ -20,8 +20,7 @@ const TOKENS: usize = 16;
 const BATCH: usize = 16;
 
 fn normal(rng: &mut ChaCha8Rng) -> f32 {
-    let (u, v): (f32, f32) = (rng.gen(), rng.gen());
-    (-2.0 * u.max(1e-12).ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+    chi_model::init::standard_normal(rng) as f32
 }
 
 /// A batch of (master, reference, payload, shift): reference token `j` holds master position

@@ -25,9 +25,7 @@ fn seeded(shape: (usize, usize, usize, usize), rng: &mut ChaCha8Rng, normal: boo
     let n = shape.0 * shape.1 * shape.2 * shape.3;
     let draw = |rng: &mut ChaCha8Rng| -> f32 {
         if normal {
-            // Box-Muller
-            let (u1, u2): (f32, f32) = (rng.gen_range(f32::MIN_POSITIVE..1.0), rng.gen());
-            (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+            chi_model::init::standard_normal(rng) as f32
         } else {
             rng.gen()
         }
