@@ -77,7 +77,7 @@ pub struct BlockFocus {
     pub uniform: f64,
     /// Attention at the ground-truth matches; `None` when no query's match is shifted.
     pub matching: Option<MatchFocus>,
-    /// Attention around the ground-truth matches (filled by [`attention_focus`]).
+    /// Attention around the ground-truth matches; `None` when no query's match is shifted.
     pub around_match: Option<MatchProfile>,
 }
 
@@ -189,8 +189,13 @@ fn ranks(v: &[f64]) -> Vec<f64> {
 }
 
 /// Summarises the tokens of one block (see [`BlockFocus`]) measured against `keys` valid
-/// reference tokens.
-pub fn summarise(block: usize, tokens: &[TokenFocus], keys: f32) -> BlockFocus {
+/// reference tokens, with the block's attention `around_match`.
+pub fn summarise(
+    block: usize,
+    tokens: &[TokenFocus],
+    keys: f32,
+    around_match: Option<MatchProfile>,
+) -> BlockFocus {
     let texture: Vec<f64> = tokens.iter().map(|t| t.texture as f64).collect();
     let entropy: Vec<f64> = tokens.iter().map(|t| t.entropy as f64).collect();
     let mut by_texture: Vec<&TokenFocus> = tokens.iter().collect();
@@ -207,7 +212,7 @@ pub fn summarise(block: usize, tokens: &[TokenFocus], keys: f32) -> BlockFocus {
         entropy_mean: entropy.iter().sum::<f64>() / entropy.len() as f64,
         uniform: 1.0 / keys as f64,
         matching: summarise_matches(tokens),
-        around_match: None,
+        around_match,
     }
 }
 
@@ -369,11 +374,7 @@ pub fn attention_focus(
         .into_iter()
         .zip(profiles)
         .enumerate()
-        .map(|(b, (t, profile))| {
-            let mut summary = summarise(b, &t, keys);
-            summary.around_match = profile.profile();
-            (summary, t)
-        })
+        .map(|(b, (t, profile))| (summarise(b, &t, keys, profile.profile()), t))
         .collect())
 }
 
@@ -462,7 +463,7 @@ mod tests {
                 matching: None,
             })
             .collect();
-        let s = summarise(0, &tokens, 8.0);
+        let s = summarise(0, &tokens, 8.0, None);
         assert!((s.spearman + 1.0).abs() < 1e-12);
         assert!((s.entropy_textured - 0.35).abs() < 1e-6, "{s:?}");
         assert!((s.entropy_textureless - 0.95).abs() < 1e-6, "{s:?}");
@@ -563,13 +564,13 @@ mod tests {
             })),
             token(None),
         ];
-        let s = summarise(0, &tokens, 4.0);
+        let s = summarise(0, &tokens, 4.0, None);
         let m = s.matching.unwrap();
         assert_eq!(m.shifted, 2);
         assert!((m.at_match - 0.3).abs() < 1e-7 && (m.at_own_position - 0.2).abs() < 1e-7);
         assert!((m.match_preferred - 0.5).abs() < 1e-12);
         assert_eq!(s.uniform, 0.25);
-        assert_eq!(summarise(0, &tokens[2..], 4.0).matching, None);
+        assert_eq!(summarise(0, &tokens[2..], 4.0, None).matching, None);
     }
 
     #[test]

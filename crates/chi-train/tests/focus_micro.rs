@@ -24,14 +24,23 @@ fn measure(dir: &std::path::Path, frames: usize) -> (usize, Vec<f32>, usize) {
     assert!(summary.entropy_textured <= 1.0 + 1e-6 && summary.entropy_textureless <= 1.0 + 1e-6);
     // Attention values are probabilities over the valid keys.
     assert!(summary.uniform > 0.0 && summary.uniform < 1.0);
-    let matching = summary.matching.as_ref().expect("the test rigs shift some matches");
+    let matching = summary
+        .matching
+        .as_ref()
+        .expect("the test rigs shift some matches");
     assert!(matching.shifted > 0 && matching.shifted <= summary.tokens);
     for v in [matching.at_match, matching.at_own_position] {
         assert!(v > 0.0 && v <= 1.0, "{matching:?}");
     }
-    let profile = summary.around_match.as_ref().expect("a profile where matches are shifted");
+    let profile = summary
+        .around_match
+        .as_ref()
+        .expect("a profile where matches are shifted");
     let centre = profile.mean[profile.radius][profile.radius];
-    assert!((centre - matching.at_match).abs() < 1e-6, "{centre} vs {matching:?}");
+    assert!(
+        (centre - matching.at_match).abs() < 1e-6,
+        "{centre} vs {matching:?}"
+    );
     (
         tokens.len(),
         tokens.iter().map(|t| t.entropy).collect(),
