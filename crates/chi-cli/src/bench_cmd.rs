@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use chi_render::bench::{self, BenchConfig};
+use crate::render_bench::{self as bench, BenchConfig};
 use clap::{Args, Subcommand};
 
 /// Benchmarks.

@@ -1,6 +1,6 @@
 //! `--device` of the commands that run the model (train, eval, infer, focus, demo).
 
-use chi_model::device::DeviceChoice;
+use crate::device::DeviceChoice;
 use clap::Args;
 
 /// Where the model runs.

@@ -4,7 +4,8 @@
 use std::path::PathBuf;
 
 use chi_dataset::Dataset;
-use chi_rerun::{load_model, log_inspection, ModelSource, QueryToken, RerunTarget};
+use chi_rerun::{log_inspection, QueryToken, RerunTarget};
+use chi_train::inspect::{inspect_frame, load_model, ModelSource};
 use clap::Args;
 
 /// Arguments of `chi inspect`.
@@ -44,19 +45,15 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
         }
         (None, None) => anyhow::bail!("pass --checkpoint DIR or --preset NAME"),
     };
-    let (_, model) = load_model(&source)?;
+    let (cfg, model) = load_model(&source)?;
     let dataset = Dataset::open(&args.data)?;
+    let queries: Vec<(usize, usize)> = args.queries.iter().map(|q| (q.row, q.col)).collect();
+    let intro = inspect_frame(&model, &dataset, args.frame, &queries)?;
     let recording = args.rerun.open(
         "chi-inspect",
         &args.data.join(format!("inspect-{}.rrd", args.frame)),
     )?;
-    let intro = log_inspection(
-        &recording.stream,
-        &model,
-        &dataset,
-        args.frame,
-        &args.queries,
-    )?;
+    log_inspection(&recording.stream, &cfg, &dataset, args.frame, &intro)?;
     let saved = recording.finish()?;
     println!(
         "logged {} queries x {} DCR blocks on a {}x{} token grid",

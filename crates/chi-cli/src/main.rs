@@ -3,6 +3,7 @@
 mod bench_cmd;
 mod dataset_cmd;
 mod demo_cmd;
+mod device;
 mod device_args;
 mod eval_cmd;
 mod focus_cmd;
@@ -11,6 +12,7 @@ mod inspect_cmd;
 mod model_cmd;
 mod progress;
 mod recording;
+mod render_bench;
 mod render_cmd;
 mod scene_cmd;
 mod train_cmd;
@@ -69,7 +71,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         anyhow::bail!("--threads must be at least 1");
     }
     // Candle's kernels and rayon's global pool (rendering) both take this count.
-    chi_model::runtime::pin_threads(cli.threads);
+    chi_nn::runtime::pin_threads(cli.threads);
     match cli.command {
         Command::Render(args) => render_cmd::run(args),
         Command::Scene(cmd) => scene_cmd::run(cmd),

@@ -38,7 +38,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let cfg = TrainConfig::load(&path)?;
     let device = args.device.open()?;
     // Keep freed tensor buffers in the process (measured 0.84x step time, docs/performance.md).
-    chi_model::runtime::tune_allocator();
+    chi_nn::runtime::tune_allocator();
     if let Some(run) = &args.resume {
         if run != &cfg.run_dir() {
             bail!(

@@ -139,10 +139,13 @@ fn conventions() -> BTreeMap<String, String> {
 impl Manifest {
     /// Builds a manifest for `poses` (rig-to-world per frame) of the rig.
     pub fn new(scene: SceneInfo, rig: StereoRig, render: RenderInfo, poses: &[DMat4]) -> Self {
-        let pinhole = rig.camera.projection == chi_geometry::Projection::Pinhole;
         let mut view_files = vec!["rgb.png", "range.exr", "mask.png"];
-        if pinhole {
-            view_files.extend(["depth.exr", "disparity.exr"]);
+        if rig.camera.projection.depth_kind() == chi_geometry::DepthKind::ZDepth {
+            view_files.push("depth.exr");
+        }
+        // disparity needs a rectified pair
+        if rig.camera.projection == chi_geometry::Projection::Pinhole {
+            view_files.push("disparity.exr");
         }
         if scene.foreground_triangles > 0 {
             view_files.push("foreground.png");

@@ -55,6 +55,11 @@ impl Dataset {
         })
     }
 
+    /// The frame with index `index`, if the manifest lists one.
+    pub fn frame(&self, index: usize) -> Option<&FrameInfo> {
+        self.manifest.frames.iter().find(|f| f.index == index)
+    }
+
     /// Folder of one view of a frame.
     pub fn view_dir(&self, frame: &FrameInfo, view: View) -> PathBuf {
         self.dir.join("frames").join(&frame.id).join(view.name())

@@ -141,6 +141,15 @@ impl Projection {
         }
     }
 
+    /// The depth quantity chi's ground truth, training and evaluation use for this model:
+    /// z-depth for pinhole, range otherwise (z-depth is undefined beyond 90 degrees).
+    pub fn depth_kind(&self) -> DepthKind {
+        match self {
+            Projection::Pinhole => DepthKind::ZDepth,
+            _ => DepthKind::Range,
+        }
+    }
+
     /// Short name used in manifests and messages.
     pub fn name(&self) -> &'static str {
         match self {
@@ -148,6 +157,68 @@ impl Projection {
             Projection::Equidistant => "equidistant",
             Projection::KannalaBrandt { .. } => "kannala_brandt",
         }
+    }
+}
+
+/// Which distance a depth value measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthKind {
+    /// Distance along the optical axis (`depth.exr`).
+    ZDepth,
+    /// Euclidean distance from the centre of projection (`range.exr`).
+    Range,
+}
+
+impl DepthKind {
+    /// The name used in reports: `z-depth` or `range`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            DepthKind::ZDepth => "z-depth",
+            DepthKind::Range => "range",
+        }
+    }
+
+    /// The point at depth `depth` of this kind along the unit ray `ray`.
+    pub fn point_on_ray(&self, ray: DVec3, depth: f64) -> DVec3 {
+        match self {
+            DepthKind::ZDepth => ray * (depth / ray.z),
+            DepthKind::Range => ray * depth,
+        }
+    }
+}
+
+/// A fisheye lens's image circle: the pixels whose ray angle is at most `max_theta`, an
+/// ellipse (a circle when `fx == fy`) around the principal point in the pixel-centre
+/// convention of `docs/conventions.md`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageCircle {
+    /// Centre in continuous pixel coordinates: the principal point `(cx, cy)`.
+    pub centre: DVec2,
+    /// Semi-axes in pixels, `(fx, fy) * r(max_theta)`.
+    pub radii: DVec2,
+}
+
+impl ImageCircle {
+    /// Whether continuous pixel coordinates `px` lie inside (or on) the circle.
+    pub fn contains(&self, px: DVec2) -> bool {
+        ((px - self.centre) / self.radii).length_squared() <= 1.0
+    }
+
+    /// For a grid of `patch`-pixel tokens (`rows x cols`, row-major), whether each patch's
+    /// centre, `((j + 0.5) patch - 0.5, (i + 0.5) patch - 0.5)`, lies inside the circle: the
+    /// key mask of the fisheye attention.
+    pub fn patch_mask(&self, (rows, cols): (usize, usize), patch: usize) -> Vec<bool> {
+        let p = patch as f64;
+        (0..rows * cols)
+            .map(|k| {
+                let centre = DVec2::new(
+                    ((k % cols) as f64 + 0.5) * p - 0.5,
+                    ((k / cols) as f64 + 0.5) * p - 0.5,
+                );
+                self.contains(centre)
+            })
+            .collect()
     }
 }
 
@@ -282,11 +353,11 @@ impl Camera {
         let dir = match self.projection {
             Projection::Pinhole => DVec3::new(m.x, m.y, 1.0).normalize(),
             _ => {
-                let r = m.length();
-                let theta = self.projection.theta(r);
-                if theta > self.max_theta {
+                if !self.image_circle().is_some_and(|c| c.contains(px)) {
                     return None;
                 }
+                let r = m.length();
+                let theta = self.projection.theta(r);
                 if r == 0.0 {
                     DVec3::Z
                 } else {
@@ -296,6 +367,22 @@ impl Camera {
             }
         };
         Some(dir)
+    }
+
+    /// The image circle of a fisheye model (the rays up to `max_theta`); `None` for a pinhole,
+    /// whose valid region is the image rectangle. The one definition of the fisheye mask:
+    /// the renderer's `mask.png`, the attention key mask of training, evaluation, inference
+    /// and inspection all come from it.
+    pub fn image_circle(&self) -> Option<ImageCircle> {
+        if self.projection == Projection::Pinhole {
+            return None;
+        }
+        let r = self.projection.radius(self.max_theta);
+        let k = &self.intrinsics;
+        Some(ImageCircle {
+            centre: DVec2::new(k.cx, k.cy),
+            radii: DVec2::new(k.fx * r, k.fy * r),
+        })
     }
 
     /// Whether continuous pixel coordinates lie inside the image rectangle.
@@ -550,5 +637,86 @@ mod tests {
             ))
             .unwrap();
         assert!((full - h).length() < 1e-12);
+    }
+
+    #[test]
+    fn equidistant_image_circle_is_the_inscribed_disc_around_the_principal_point() {
+        // 180 deg on 100 x 100: f = 50 / (pi / 2), r(max) = pi / 2, so a 50 px radius around
+        // (49.5, 49.5)
+        let cam = Camera::equidistant_fov(100, 100, 180.0).unwrap();
+        let c = cam.image_circle().unwrap();
+        assert_eq!(c.centre, DVec2::new(49.5, 49.5));
+        assert!((c.radii - DVec2::splat(50.0)).abs().max_element() < 1e-12);
+        assert!(c.contains(DVec2::new(49.5 + 49.99, 49.5)));
+        assert!(!c.contains(DVec2::new(49.5 + 50.01, 49.5)));
+        assert!(!c.contains(DVec2::new(49.5 + 35.5, 49.5 + 35.5))); // 50.2 px away
+        assert!(Camera::pinhole_hfov(64, 48, 90.0)
+            .unwrap()
+            .image_circle()
+            .is_none());
+        // 2 x 2 tokens of 50 px: every patch centre ((24.5, 24.5) ...) is 35.4 px from the
+        // centre, inside; with 4 x 4 tokens of 25 px the corner centres (12, 12) are 53 px away
+        assert_eq!(c.patch_mask((2, 2), 50), vec![true; 4]);
+        let m = c.patch_mask((4, 4), 25);
+        assert_eq!((m[0], m[3], m[12], m[15]), (false, false, false, false));
+        assert!(m[5] && m[6] && m[9] && m[10] && m[1] && m[4]);
+    }
+
+    #[test]
+    fn kannala_brandt_image_circle_is_the_ellipse_of_rays_at_max_theta() {
+        // fx != fy: the valid region is an ellipse, and it agrees with the ray angle
+        let k = Intrinsics {
+            fx: 90.0,
+            fy: 70.0,
+            cx: 99.5,
+            cy: 79.5,
+        };
+        let cam = Camera::kannala_brandt(200, 160, k, [0.05, -0.01, 0.002, 0.0], 200.0).unwrap();
+        let c = cam.image_circle().unwrap();
+        let r = cam.projection.radius(cam.max_theta);
+        assert!(
+            (c.radii - DVec2::new(90.0 * r, 70.0 * r))
+                .abs()
+                .max_element()
+                < 1e-12
+        );
+        for phi in (0..16).map(|i| i as f64 * std::f64::consts::TAU / 16.0) {
+            let ray = |theta: f64| {
+                DVec3::new(
+                    theta.sin() * phi.cos(),
+                    theta.sin() * phi.sin(),
+                    theta.cos(),
+                )
+            };
+            let inside = cam.project(ray(cam.max_theta - 1e-6)).unwrap();
+            assert!(c.contains(inside), "phi {phi}");
+            // just beyond max_theta, extrapolated along the same azimuth
+            let edge = cam.project(ray(cam.max_theta)).unwrap();
+            let beyond = c.centre + (edge - c.centre) * 1.0001;
+            assert!(!c.contains(beyond), "phi {phi}");
+            assert!(cam.unproject(beyond).is_none());
+        }
+        for px in all_pixels(&cam, 3) {
+            let theta_ok = cam
+                .projection
+                .theta(DVec2::new((px.x - k.cx) / k.fx, (px.y - k.cy) / k.fy).length())
+                <= cam.max_theta;
+            assert_eq!(c.contains(px), theta_ok, "{px}");
+        }
+    }
+
+    #[test]
+    fn depth_kind_is_z_depth_for_pinhole_and_range_for_fisheye() {
+        assert_eq!(Projection::Pinhole.depth_kind(), DepthKind::ZDepth);
+        assert_eq!(Projection::Equidistant.depth_kind(), DepthKind::Range);
+        assert_eq!(
+            Projection::KannalaBrandt { k: [0.0; 4] }.depth_kind(),
+            DepthKind::Range
+        );
+        // a ray at 60 deg: z-depth 1 is range 2; range 1 is itself
+        let ray = DVec3::new(60f64.to_radians().sin(), 0.0, 0.5);
+        assert!((DepthKind::ZDepth.point_on_ray(ray, 1.0).length() - 2.0).abs() < 1e-12);
+        assert!((DepthKind::Range.point_on_ray(ray, 1.0).length() - 1.0).abs() < 1e-12);
+        assert_eq!(DepthKind::ZDepth.name(), "z-depth");
     }
 }

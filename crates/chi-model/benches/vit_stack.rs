@@ -1,5 +1,5 @@
 //! Side-by-side benchmark with PyTorch (`benches/vit_stack.py` is the same program): a stack
-//! of 8 pre-norm ViT blocks ([`chi_model::sa_block::SaBlock`]: width 192, 3 heads, GELU
+//! of 8 pre-norm ViT blocks ([`chi_model::vit_layer::SaBlock`]: width 192, 3 heads, GELU
 //! MLP ratio 4, 257 tokens, batch 4) timed for the forward and for forward + backward +
 //! Adam step (loss `mean(y^2)`), plus the op kinds the stack is made of, each forward +
 //! backward. Prints the median of `REPS` (default 7) timed runs after one warm-up.
@@ -9,7 +9,7 @@
 //! RAYON_NUM_THREADS=1 python crates/chi-model/benches/vit_stack.py
 //! ```
 //!
-//! The candle side calls [`chi_model::runtime::tune_allocator`] first unless given
+//! The candle side calls [`chi_nn::runtime::tune_allocator`] first unless given
 //! `--default-malloc` (`cargo bench -p chi-model --bench vit_stack -- --default-malloc`).
 //!
 //! Candle's CPU matmul (gemm) uses `RAYON_NUM_THREADS` threads (default: the physical
@@ -19,8 +19,8 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Module, Result, Tensor, Var, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
-use chi_model::fused;
-use chi_model::sa_block::SaBlock;
+use chi_model::vit_layer::SaBlock;
+use chi_nn::{gelu::gelu, layer_norm::layer_norm, softmax::softmax};
 
 /// Median seconds of `reps` runs of `f` after one warm-up run.
 fn median(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
@@ -45,7 +45,7 @@ fn op_time(reps: usize, shape: &[usize], f: impl Fn(&Tensor) -> Result<Tensor>) 
     })
 }
 
-/// The softmax composed of candle ops (what [`fused::softmax_last_dim`] replaces).
+/// The softmax composed of candle ops (what [`softmax`] replaces).
 fn composed_softmax(x: &Tensor) -> Result<Tensor> {
     let e = x
         .broadcast_sub(&x.max_keepdim(D::Minus1)?.detach())?
@@ -53,7 +53,7 @@ fn composed_softmax(x: &Tensor) -> Result<Tensor> {
     e.broadcast_div(&e.sum_keepdim(D::Minus1)?)
 }
 
-/// The layer norm composed of candle ops (what [`fused::layer_norm`] replaces).
+/// The layer norm composed of candle ops (what [`layer_norm`] replaces).
 fn composed_layer_norm(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
     let c = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
     let var = c.sqr()?.mean_keepdim(D::Minus1)?;
@@ -68,7 +68,7 @@ fn main() -> Result<()> {
         .and_then(|s| s.parse().ok())
         .unwrap_or(7);
     let tuned =
-        !std::env::args().any(|a| a == "--default-malloc") && chi_model::runtime::tune_allocator();
+        !std::env::args().any(|a| a == "--default-malloc") && chi_nn::runtime::tune_allocator();
     let threads = candle_core::utils::get_num_threads();
     let dev = Device::Cpu;
     let varmap = VarMap::new();
@@ -95,7 +95,7 @@ fn main() -> Result<()> {
     println!("vit8 forward+backward+adam        {step:.4} s");
 
     let attn = [12, 257, 257];
-    let fused_sm = op_time(reps, &attn, fused::softmax_last_dim)?;
+    let fused_sm = op_time(reps, &attn, softmax)?;
     let composed_sm = op_time(reps, &attn, composed_softmax)?;
     println!("softmax 12x257x257 fused  f+b     {fused_sm:.5} s");
     println!("softmax 12x257x257 composed f+b   {composed_sm:.5} s");
@@ -104,12 +104,12 @@ fn main() -> Result<()> {
         Tensor::zeros(192, DType::F32, &dev)?,
     );
     let rows = [4, 257, 192];
-    let fused_ln = op_time(reps, &rows, |x| fused::layer_norm(x, &w, &b, 1e-6))?;
+    let fused_ln = op_time(reps, &rows, |x| layer_norm(x, &w, &b, 1e-6))?;
     let composed_ln = op_time(reps, &rows, |x| composed_layer_norm(x, &w, &b))?;
     println!("layer norm 4x257x192 fused f+b    {fused_ln:.5} s");
     println!("layer norm 4x257x192 composed f+b {composed_ln:.5} s");
     let hidden = [4, 257, 768];
-    let fused_gelu = op_time(reps, &hidden, fused::gelu)?;
+    let fused_gelu = op_time(reps, &hidden, gelu)?;
     let candle_gelu = op_time(reps, &hidden, Tensor::gelu_erf)?;
     println!("gelu 4x257x768 fused f+b          {fused_gelu:.5} s");
     println!("gelu 4x257x768 candle f+b         {candle_gelu:.5} s");
@@ -126,7 +126,7 @@ fn main() -> Result<()> {
         "scores 12x257x64@64x257 fwd       {sc:.5} s ({:.1} GFLOP/s)",
         2.0 * 12.0 * 257.0 * 257.0 * 64.0 / sc / 1e9
     );
-    let lin = chi_model::channel_ops::linear(192, 768, vb.pp("bench_linear"))?;
+    let lin = chi_nn::channel_ops::linear(192, 768, vb.pp("bench_linear"))?;
     let fused_lin = op_time(reps, &[4, 257, 192], |x| lin.forward(x))?;
     let candle_lin = op_time(reps, &[4, 257, 192], |x| lin.composed().forward(x))?;
     println!("linear 192->768 on 4x257 fused f+b  {fused_lin:.5} s");

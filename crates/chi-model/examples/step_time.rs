@@ -4,7 +4,7 @@
 //! [--adam] [--dump DIR] [--default-malloc]`. The loss is
 //! `mean(master depth) + mean(reference depth) + L_o + L_Lambda` (paper regularisers).
 //!
-//! - `--default-malloc`: skip [`chi_model::runtime::tune_allocator`] (called otherwise).
+//! - `--default-malloc`: skip [`chi_nn::runtime::tune_allocator`] (called otherwise).
 //! - `--adam`: also an Adam update per step (two groups as in the paper: `embed.*` at lr
 //!   1e-5, the rest at 1e-4, no weight decay).
 //! - `--dump DIR`: during step 0, before any update, write what
@@ -144,7 +144,7 @@ fn format_times(t: &[f64; 4], adam: bool) -> String {
 fn main() -> Result<(), Error> {
     let args = Args::parse()?;
     if !args.default_malloc {
-        println!("allocator tuned: {}", chi_model::runtime::tune_allocator());
+        println!("allocator tuned: {}", chi_nn::runtime::tune_allocator());
     }
     let preset = args.get(0, "small");
     let cfg = presets::preset(&preset)?;

@@ -5,13 +5,15 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::attention::Mlp;
 use crate::config::ChiConfig;
 use crate::gpca::Gpca;
 use crate::heat::Heat;
-use crate::ops::{argmin_onehot, softmax, LayerNorm};
 use crate::polarized::PolarizedAttention;
-use crate::sa_block::SaBlock;
+use crate::vit_layer::Mlp;
+use crate::vit_layer::SaBlock;
+use chi_nn::layer_norm::LayerNorm;
+use chi_nn::reduce::argmin_onehot;
+use chi_nn::softmax::softmax;
 
 /// Everything the cross-attention computed, for introspection and the loss mask.
 #[derive(Debug, Clone)]
@@ -65,7 +67,7 @@ impl CrossAttention {
 
     /// Rectifies `master` `(B, 1+N, D)` with `reference` `(B, 1+N, D)` on token `grid`.
     /// Scores are computed on layer-normed tokens, values are the raw reference tokens.
-    /// `key_bias` `(B, N)` is an additive bias (0 / [`crate::ops::MASK_BIAS`]) for keys
+    /// `key_bias` `(B, N)` is an additive bias (0 / [`chi_nn::softmax::MASK_BIAS`]) for keys
     /// outside the fisheye circle.
     pub fn forward(
         &self,

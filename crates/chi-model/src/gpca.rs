@@ -10,9 +10,9 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::{GpcaConfig, GpcaMode, ScoreForm};
-use crate::gpca_kernels::{curve_scores, gated_mix};
-use crate::ops::MASK_BIAS;
 use crate::tokens::resize_grid_table;
+use chi_nn::gpca::{curve_scores, gated_mix};
+use chi_nn::softmax::MASK_BIAS;
 
 /// Coefficients of the rectified-stereo prior `q = dy^2`.
 const RECTILINEAR: [f32; 6] = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0];

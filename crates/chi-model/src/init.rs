@@ -192,3 +192,22 @@ mod tests {
         assert!(is_orthogonal(&Tensor::from_vec(v, (5, 5), &dev).unwrap()).unwrap());
     }
 }
+/// Random `n x n` orthogonal matrix: modified Gram-Schmidt on a Gaussian matrix.
+pub fn random_orthogonal(n: usize, dev: &candle_core::Device) -> Result<Tensor> {
+    let g: Vec<f64> = Tensor::randn(0f64, 1.0, (n, n), &candle_core::Device::Cpu)?
+        .flatten_all()?
+        .to_vec1()?;
+    let mut rows: Vec<Vec<f64>> = g.chunks(n).map(<[f64]>::to_vec).collect();
+    for i in 0..n {
+        let (done, rest) = rows.split_at_mut(i);
+        let row = &mut rest[0];
+        for prev in done.iter() {
+            let dot: f64 = row.iter().zip(prev).map(|(a, b)| a * b).sum();
+            row.iter_mut().zip(prev).for_each(|(a, b)| *a -= dot * b);
+        }
+        let norm = row.iter().map(|a| a * a).sum::<f64>().sqrt().max(1e-12);
+        row.iter_mut().for_each(|a| *a /= norm);
+    }
+    let flat: Vec<f32> = rows.into_iter().flatten().map(|v| v as f32).collect();
+    Tensor::from_vec(flat, (n, n), dev)
+}

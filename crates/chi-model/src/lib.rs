@@ -66,36 +66,23 @@
 
 #![warn(missing_docs)]
 
-pub mod attention;
-mod biased_layer;
-pub mod channel_ops;
 pub mod checkpoint;
-pub mod composed;
 pub mod config;
-pub mod conv;
 pub mod dcr_block;
 pub mod decoder;
-pub mod device;
 pub mod embed;
 pub mod error;
-pub mod fast_math;
-pub mod fused;
-pub mod gemm_into;
 pub mod gpca;
-pub mod gpca_kernels;
 pub mod heat;
 pub mod info;
 pub mod init;
 pub mod introspect;
 pub mod model;
-pub mod ops;
-pub mod packed_attention;
 pub mod polarized;
 pub mod presets;
 pub mod regularizers;
-pub mod runtime;
-pub mod sa_block;
 pub mod tokens;
+pub mod vit_layer;
 
 pub use config::ChiConfig;
 pub use error::{ModelError, Result};

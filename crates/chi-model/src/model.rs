@@ -8,9 +8,9 @@ use crate::dcr_block::{CaTrace, CrossAttention, DcrBlock};
 use crate::decoder::Decoder;
 use crate::embed::PatchEmbed;
 use crate::error::{ModelError, Result};
-use crate::ops::mask_to_bias;
-use crate::sa_block::SaBlock;
 use crate::tokens::Tokens;
+use crate::vit_layer::SaBlock;
+use chi_nn::softmax::mask_to_bias;
 
 /// Name prefix of the patch-embedding parameters (the paper trains them at lr 1e-5, the
 /// rest at 1e-4).
@@ -25,7 +25,7 @@ pub struct ChiOutput {
     /// view's own SA path; `None` for master-only inference.
     pub reference_depth: Option<Tensor>,
     /// Heat of the last DCR block on the token grid `(B, 1, H/P, W/P)`, in `(0, 1]`; the
-    /// paper upsamples it to the image as a loss mask (see [`crate::ops::resize_bilinear`]).
+    /// paper upsamples it to the image as a loss mask (see [`chi_nn::resize::resize_bilinear`]).
     /// All ones (a constant) in the monocular model.
     pub last_heat: Tensor,
 }
@@ -34,7 +34,7 @@ pub struct ChiOutput {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ForwardOptions<'a> {
     /// Validity `(B, N)` in `{0, 1}` of each reference patch as a key (circular fisheye
-    /// masks: see [`crate::tokens::circular_token_mask`]); `None`: all keys valid.
+    /// masks: see [`crate::tokens::key_validity`]); `None`: all keys valid.
     pub key_valid: Option<&'a Tensor>,
     /// Predict depth for the reference view too (training).
     pub both_views: bool,

@@ -5,7 +5,9 @@ use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{linear_no_bias, Init, Linear, VarBuilder};
 
 use crate::config::{ModeCombine, PolarVariant, PolarizedConfig, UInit};
-use crate::ops::{argmin_onehot, random_orthogonal};
+use chi_nn::reduce::argmin_onehot;
+
+use crate::init::random_orthogonal;
 
 /// The learned bilinear form.
 #[derive(Debug, Clone)]

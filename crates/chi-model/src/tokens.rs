@@ -3,7 +3,7 @@
 use candle_core::{Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
-use crate::ops::resize_bilinear;
+use chi_nn::resize::resize_bilinear;
 
 /// Resizes a per-patch table `(gh0 * gw0, C)` laid out on `from` to the grid `to`
 /// (bilinear, `align_corners = false`); returns it unchanged when the grids agree.
@@ -68,27 +68,10 @@ impl Tokens {
     }
 }
 
-/// Validity `(N,)` in `{0, 1}` of the patches of a `grid` with `patch`-pixel patches: 1 where
-/// the patch centre lies within `radius` pixels of the image point `centre = (x, y)` (the
-/// circle of a fisheye image). Stack it to `(B, N)` for [`crate::ForwardOptions::key_valid`].
-pub fn circular_token_mask(
-    grid: (usize, usize),
-    patch: usize,
-    centre: (f64, f64),
-    radius: f64,
-    dev: &candle_core::Device,
-) -> Result<Tensor> {
-    let p = patch as f64;
-    let mask: Vec<f32> = (0..grid.0 * grid.1)
-        .map(|i| {
-            let x = ((i % grid.1) as f64 + 0.5) * p - centre.0;
-            let y = ((i / grid.1) as f64 + 0.5) * p - centre.1;
-            if x * x + y * y <= radius * radius {
-                1.0
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    Tensor::from_vec(mask, grid.0 * grid.1, dev)
+/// Key validity `(N,)` in `{0, 1}` from one flag per token of the grid, row-major (for a
+/// fisheye, `chi_geometry::ImageCircle::patch_mask`: the patches whose centre lies in the
+/// image circle). Stack it to `(B, N)` for [`crate::ForwardOptions::key_valid`].
+pub fn key_validity(valid: &[bool], dev: &candle_core::Device) -> Result<Tensor> {
+    let mask: Vec<f32> = valid.iter().map(|&v| f32::from(u8::from(v))).collect();
+    Tensor::from_vec(mask, valid.len(), dev)
 }

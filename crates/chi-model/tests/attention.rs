@@ -5,9 +5,10 @@ use candle_nn::{VarBuilder, VarMap};
 use chi_model::config::*;
 use chi_model::gpca::Gpca;
 use chi_model::heat::Heat;
-use chi_model::ops::{random_orthogonal, softmax};
+use chi_model::init::random_orthogonal;
 use chi_model::polarized::PolarizedAttention;
 use chi_model::regularizers::*;
+use chi_nn::softmax::softmax;
 
 const DEV: Device = Device::Cpu;
 

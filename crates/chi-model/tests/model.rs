@@ -6,7 +6,7 @@ use candle_nn::{VarBuilder, VarMap};
 use chi_model::checkpoint;
 use chi_model::config::*;
 use chi_model::presets;
-use chi_model::tokens::circular_token_mask;
+use chi_model::tokens::key_validity;
 use chi_model::{
     regularization, ChiTransformer, ForwardOptions, ModelError, ModelInfo, ParamGroups, Queries,
     RegularizerForm,
@@ -258,7 +258,17 @@ fn attention_rows_sum_to_one_heat_in_unit_interval_and_masks_hold() {
         let (model, _) = build(&cfg);
         let (a, b) = images(2, 32, 32);
         let p = cfg.patch_size();
-        let valid = circular_token_mask((4, 4), p, (16.0, 16.0), 16.0, &DEV).unwrap();
+        // patch centres ((i + 0.5) p) within 16 px of the image point (16, 16)
+        let inside: Vec<bool> = (0..16)
+            .map(|k| {
+                let (x, y) = (
+                    ((k % 4) as f64 + 0.5) * p as f64,
+                    ((k / 4) as f64 + 0.5) * p as f64,
+                );
+                (x - 16.0).hypot(y - 16.0) <= 16.0
+            })
+            .collect();
+        let valid = key_validity(&inside, &DEV).unwrap();
         let valid = valid.unsqueeze(0).unwrap().repeat((2, 1)).unwrap();
         let vv: Vec<f32> = valid.get(0).unwrap().to_vec1().unwrap();
         // corner patches (centre distance 17) lie outside the circle of radius 16

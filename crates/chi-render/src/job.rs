@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 use chi_dataset::{DatasetError, DatasetWriter, Manifest, RenderInfo, SceneInfo, ViewData};
-use chi_geometry::{Projection, StereoRig, View};
+use chi_geometry::{DepthKind, Projection, StereoRig, View};
 use chi_scene::{Scene, SceneError};
 use glam::DMat4;
 use indicatif::ProgressBar;
@@ -103,7 +103,10 @@ pub struct JobReport {
 /// Converts a rendered view into dataset files: pinhole views get z-depth and disparity, and
 /// with `foreground` (the scene marks foreground) the view keeps its foreground mask.
 pub fn view_data(image: ViewImage, rig: &StereoRig, foreground: bool) -> ViewData {
+    // disparity needs a rectified (pinhole) pair; depth.exr holds z-depth where that is the
+    // model's depth kind
     let pinhole = rig.camera.projection == Projection::Pinhole;
+    let z_depth = rig.camera.projection.depth_kind() == DepthKind::ZDepth;
     let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
     let disparity = pinhole.then(|| {
         image
@@ -117,7 +120,7 @@ pub fn view_data(image: ViewImage, rig: &StereoRig, foreground: bool) -> ViewDat
         height: image.height,
         rgb: image.rgb,
         range: image.range,
-        depth: pinhole.then_some(image.z_depth),
+        depth: z_depth.then_some(image.z_depth),
         disparity,
         mask: image.mask,
         foreground: foreground.then_some(image.foreground),

@@ -1,9 +1,9 @@
 //! BVH ray tracer that renders stereo pairs with exact ground-truth depth.
 //!
-//! [`Tracer`] wraps an obvhs CWBVH over all scene triangles; [`render_view`] traces one view in
+//! [`Tracer`] traverses a 4-wide BVH (collapsed from obvhs's binary PLOC build) over all scene
+//! triangles; [`render_view`] traces one view in
 //! parallel (rayon); [`poses`] makes rig trajectories; [`job`] renders a whole dataset folder.
 
-pub mod bench;
 pub mod job;
 pub mod poses;
 mod shading;

@@ -238,7 +238,7 @@ fn overlay(
     (w, h): (usize, usize),
 ) -> Result<Image, RerunError> {
     let map = attn.to_dtype(DType::F32)?.reshape((1, 1, rows, cols))?;
-    let up = chi_model::ops::resize_bilinear(&map, h, w, false)?
+    let up = chi_nn::resize::resize_bilinear(&map, h, w, false)?
         .flatten_all()?
         .to_vec1::<f32>()?;
     let max = up.iter().copied().fold(0.0f32, f32::max);

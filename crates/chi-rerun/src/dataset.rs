@@ -81,17 +81,12 @@ pub fn log_dataset(
         Some(wanted) => wanted
             .iter()
             .map(|&i| {
-                dataset
-                    .manifest
-                    .frames
-                    .iter()
-                    .find(|f| f.index == i)
-                    .ok_or_else(|| {
-                        RerunError::Input(format!(
-                            "{}: the dataset has no frame {i}",
-                            dataset.dir.display()
-                        ))
-                    })
+                dataset.frame(i).ok_or_else(|| {
+                    RerunError::Input(format!(
+                        "{}: the dataset has no frame {i}",
+                        dataset.dir.display()
+                    ))
+                })
             })
             .collect::<Result<_, _>>()?,
     };

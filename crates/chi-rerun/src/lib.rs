@@ -22,7 +22,7 @@ pub use dataset::{
     dataset_blueprint, log_dataset, log_frame, log_rig, log_scene, send_blueprint,
     DatasetLogOptions, FRAME_TIMELINE,
 };
-pub use inspect::{load_model, log_inspection, ModelSource};
+pub use inspect::log_inspection;
 pub use target::{Recording, RerunTarget};
 
 pub use rerun;

@@ -17,9 +17,8 @@ use chi_rerun::rerun::log::{Chunk, LogMsg};
 use chi_rerun::rerun::{
     self, Component, ComponentDescriptor, RecordingStream, RecordingStreamBuilder, StoreKind,
 };
-use chi_rerun::{
-    log_dataset, log_inspection, DatasetLogOptions, ModelSource, QueryToken, RerunTarget,
-};
+use chi_rerun::{log_dataset, log_inspection, DatasetLogOptions, QueryToken, RerunTarget};
+use chi_train::inspect::{inspect_frame, load_model, ModelSource};
 
 fn scene() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/room-1.glb")
@@ -338,12 +337,14 @@ fn attention_maps_queries_and_curves_are_logged_on_the_right_images() {
         &tmp.path().join("fe"),
         Camera::equidistant_fov(32, 32, 190.0).unwrap(),
     );
-    let (cfg, model) = chi_rerun::load_model(&ModelSource::Preset("micro".into())).unwrap();
+    let (cfg, model) = load_model(&ModelSource::Preset("micro".into())).unwrap();
     assert_eq!(cfg.patch_size(), 8, "micro: 4x4 tokens on 32x32");
     let queries: Vec<QueryToken> = ["1,2", "2,1"].iter().map(|q| q.parse().unwrap()).collect();
+    let tokens: Vec<(usize, usize)> = queries.iter().map(|q| (q.row, q.col)).collect();
     let logged = record(|rec| {
-        let intro = log_inspection(rec, &model, &ds, 1, &queries).unwrap();
+        let intro = inspect_frame(&model, &ds, 1, &tokens).unwrap();
         assert_eq!(intro.grid, (4, 4));
+        log_inspection(rec, &cfg, &ds, 1, &intro).unwrap();
     });
     assert!(logged.blueprint);
     let marks = logged.batches::<Position2D>(
@@ -419,11 +420,20 @@ fn attention_maps_queries_and_curves_are_logged_on_the_right_images() {
         );
     }
     let e = record(|rec| {
-        let bad = [QueryToken { row: 4, col: 0 }];
-        let e = log_inspection(rec, &model, &ds, 0, &bad)
+        let e = inspect_frame(&model, &ds, 0, &[(4, 0)])
             .unwrap_err()
             .to_string();
         assert!(e.contains("(4,0)") && e.contains("4x4"), "{e}");
+        let e = log_inspection(
+            rec,
+            &cfg,
+            &ds,
+            99,
+            &inspect_frame(&model, &ds, 0, &[(0, 0)]).unwrap(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("no frame 99"), "{e}");
     });
     assert!(
         e.paths().iter().all(|p| !p.starts_with("/world")),

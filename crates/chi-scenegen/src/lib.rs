@@ -8,7 +8,6 @@
 
 #![warn(missing_docs)]
 
-mod atomic;
 mod clutter;
 mod detail;
 mod document;
@@ -167,5 +166,8 @@ pub fn generate(params: &SceneParams) -> Result<Vec<u8>, SceneGenError> {
 /// Generates the scene and writes it to `path` atomically (via `<path>.tmp` in the same folder,
 /// fsync and rename).
 pub fn write_glb(params: &SceneParams, path: &Path) -> Result<(), SceneGenError> {
-    atomic::write(path, &generate(params)?)
+    chi_dataset::write_atomic_io(path, &generate(params)?).map_err(|source| SceneGenError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use chi_dataset::{Dataset, DatasetError, ViewData};
-use chi_geometry::{Camera, Intrinsics, Projection, StereoRig, View};
+use chi_geometry::{Camera, DepthKind, Intrinsics, StereoRig, View};
 use glam::{DVec2, DVec3};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -35,9 +35,9 @@ use serde::{Deserialize, Serialize};
 /// rigs, range (range.exr) for fisheye / Kannala-Brandt rigs. A pinhole view without a depth
 /// file gets z = range * cos(theta) from the camera model.
 pub fn target_depth(view: &ViewData, rig: &StereoRig) -> Vec<f32> {
-    match (rig.camera.projection, &view.depth) {
-        (Projection::Pinhole, Some(z)) => z.clone(),
-        (Projection::Pinhole, None) => {
+    match (rig.camera.projection.depth_kind(), &view.depth) {
+        (DepthKind::ZDepth, Some(z)) => z.clone(),
+        (DepthKind::ZDepth, None) => {
             let w = view.width as usize;
             let cam = &rig.camera;
             let cos_theta = |k: usize| {
@@ -59,10 +59,7 @@ pub fn target_depth(view: &ViewData, rig: &StereoRig) -> Vec<f32> {
 /// no ray.
 pub fn target_point(rig: &StereoRig, px: DVec2, depth: f64) -> Option<DVec3> {
     let ray = rig.camera.unproject(px)?;
-    Some(match rig.camera.projection {
-        Projection::Pinhole => ray * (depth / ray.z),
-        _ => ray * depth,
-    })
+    Some(rig.camera.projection.depth_kind().point_on_ray(ray, depth))
 }
 
 /// The data section of a training config: dataset folders per split and augmentation.

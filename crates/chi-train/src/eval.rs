@@ -264,7 +264,7 @@ pub fn evaluate(
     Ok(EvalReport {
         datasets: data.dirs().into_iter().map(Path::to_path_buf).collect(),
         camera: rig.camera.projection.name().into(),
-        depth: if pinhole { "z-depth" } else { "range" }.into(),
+        depth: rig.camera.projection.depth_kind().name().into(),
         cap: cfg.cap,
         frames: per_frame.len(),
         raw: images(|f| f.raw),

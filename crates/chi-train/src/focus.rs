@@ -22,7 +22,8 @@ use indicatif::ProgressBar;
 use serde::Serialize;
 
 use crate::data::{mask_flags, target_point, StereoData};
-use crate::infer::{check_data_size, key_mask, InferError};
+use crate::infer::{check_data_size, InferError};
+use crate::key_mask::key_mask;
 
 /// Entropy and texture of one query token.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

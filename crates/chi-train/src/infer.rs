@@ -6,8 +6,7 @@
 //! `far` get the map's dark end (near-black violet), then blue, cyan, green, yellow, and depths at
 //! or below `near` dark red; pixels without depth (outside a fisheye circle) are pure black. Defaults: near 0.5 m, far 80 m ([`ColorRange`]).
 //!
-//! Fisheye rigs pass the circular key mask of [`chi_model::tokens::circular_token_mask`] to
-//! the model (reference patches whose centre lies outside the image circle are no keys).
+//! Fisheye rigs pass the key mask of [`crate::key_mask`] to the model (reference patches whose centre lies outside the image circle are no keys).
 //! A bare image pair carries no rig, so it is run without a mask; a dataset is run with it and
 //! its output is 0 outside the image circle.
 
@@ -16,11 +15,12 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 pub use chi_dataset::turbo;
 use chi_dataset::DatasetError;
-use chi_geometry::{Projection, StereoRig};
+use chi_geometry::StereoRig;
 use chi_model::{ChiTransformer, ForwardOptions, ModelError};
 use indicatif::ProgressBar;
 
 use crate::data::{rgb_planes, DataError, StereoData};
+use crate::key_mask::key_mask;
 
 /// Why inference failed.
 #[derive(Debug, thiserror::Error)]
@@ -109,28 +109,6 @@ pub(crate) fn check_data_size(model: &ChiTransformer, data: &StereoData) -> Resu
 pub(crate) fn folder_name(dir: &Path) -> String {
     dir.file_name()
         .map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned())
-}
-
-/// The key-validity mask `(batch, N)` of a fisheye rig's image circle for the model's token
-/// grid; `None` for pinhole rigs. `circular_token_mask` measures from pixel edges (a patch
-/// centre is at `(i + 0.5) P`), so the centre is the principal point plus half a pixel.
-pub fn key_mask(
-    model: &ChiTransformer,
-    rig: &StereoRig,
-    batch: usize,
-    device: &Device,
-) -> Result<Option<Tensor>, InferError> {
-    let cam = &rig.camera;
-    if cam.projection == Projection::Pinhole {
-        return Ok(None);
-    }
-    let p = model.config().patch_size();
-    let grid = (cam.height as usize / p, cam.width as usize / p);
-    let k = &cam.intrinsics;
-    let radius = k.fx.min(k.fy) * cam.projection.radius(cam.max_theta);
-    let mask =
-        chi_model::tokens::circular_token_mask(grid, p, (k.cx + 0.5, k.cy + 0.5), radius, device)?;
-    Ok(Some(mask.unsqueeze(0)?.repeat((batch, 1))?))
 }
 
 /// Master-view depth `(B, 1, H, W)` of a batch of pairs in [0, 1], with the fisheye key mask

@@ -1,13 +1,14 @@
 //! Self-supervised stereo training, evaluation and inference of ChiTransformer on chi datasets.
 //!
-//! - [`sampler`]: differentiable bilinear sampling (grid_sample), a fused CPU kernel.
 //! - [`camera_tensor`]: the chi-geometry camera models applied to tensors (projection and rays).
 //! - [`reprojection`]: depth -> 3D -> other view -> sampled image, for every camera model.
-//! - [`ssim`] (fused CPU kernel), [`losses`]: the paper's photometric, smoothness and
-//!   regularisation terms.
+//! - [`losses`]: the paper's photometric (SSIM + L1), smoothness and regularisation terms
+//!   (the bilinear sampler and SSIM kernels are chi-nn's `grid_sample` and `ssim`).
 //! - [`data`]: dataset splits by scene, crops, jitter, stereo flips, batches.
 //! - [`optim`]: Adam with two parameter groups and step decay, with saveable state.
+//! - [`key_mask`]: the fisheye attention key mask (tokens inside the image circle).
 //! - [`train`]: the resumable training loop; [`eval`] and [`metrics`]: depth metrics; [`infer`].
+//! - [`inspect`]: one frame through a model with the attention traces of chosen queries.
 //! - [`focus`]: attention entropy against texture (focused vs dispersed attention).
 
 pub mod camera_tensor;
@@ -15,13 +16,11 @@ pub mod config;
 pub mod data;
 pub mod eval;
 pub mod focus;
-#[cfg(test)]
-mod grad_check;
 pub mod infer;
+pub mod inspect;
+pub mod key_mask;
 pub mod losses;
 pub mod metrics;
 pub mod optim;
 pub mod reprojection;
-pub mod sampler;
-pub mod ssim;
 pub mod train;

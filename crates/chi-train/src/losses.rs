@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::Batch;
 use crate::reprojection::Reprojector;
-use crate::ssim::ssim;
+use chi_nn::ssim::ssim;
 
 /// Which photometric error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -185,7 +185,7 @@ pub fn compute(
         smooth = ((smooth + smoothness(ref_depth, &batch.reference, cfg.smoothness_on)?)? * 0.5)?;
     }
     if cfg.heat_mask {
-        let heat = chi_model::ops::resize_bilinear(&out.last_heat, h, w, false)?.detach();
+        let heat = chi_nn::resize::resize_bilinear(&out.last_heat, h, w, false)?.detach();
         weighted = weighted.mul(&heat)?;
     }
     let photometric = weighted.sum_all()?.div(&(weight.sum_all()? + 1e-6)?)?;

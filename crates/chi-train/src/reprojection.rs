@@ -6,7 +6,7 @@ use candle_core::{Device, Result, Tensor};
 use chi_geometry::{Projection, StereoRig, View};
 
 use crate::camera_tensor::{pixel_rays, project};
-use crate::sampler::bilinear;
+use chi_nn::grid_sample::bilinear;
 
 /// Warps images between the views of one rig at one image size.
 pub struct Reprojector {

@@ -9,15 +9,16 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use candle_nn::VarMap;
-use chi_geometry::Projection;
+
 use chi_model::{ChiTransformer, ForwardOptions};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, TrainConfig};
 use crate::data::{Batch, DataError, StereoData};
+use crate::key_mask::key_mask;
 use crate::losses::{compute, LossTerms};
 use crate::optim::Adam;
 use crate::reprojection::Reprojector;
@@ -159,33 +160,18 @@ pub struct TrainReport {
     pub val_abs_rel: Option<f64>,
 }
 
-/// The key-validity mask of a fisheye batch (patch centres inside the image circle).
-fn key_mask(batch: &Batch, model: &ChiTransformer) -> candle_core::Result<Option<Tensor>> {
-    let cam = &batch.rig.camera;
-    if cam.projection == Projection::Pinhole {
-        return Ok(None);
-    }
-    let (b, _, h, w) = batch.master.dims4()?;
-    let p = model.config().patch_size();
-    let radius = cam.intrinsics.fx * cam.max_theta;
-    let mask = chi_model::tokens::circular_token_mask(
-        (h / p, w / p),
-        p,
-        (cam.intrinsics.cx, cam.intrinsics.cy),
-        radius,
-        batch.master.device(),
-    )
-    .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-    Ok(Some(mask.unsqueeze(0)?.repeat((b, 1))?))
-}
-
 /// Forward pass and loss terms of one batch.
 pub fn step_loss(
     model: &ChiTransformer,
     batch: &Batch,
     cfg: &TrainConfig,
 ) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
-    let key_valid = key_mask(batch, model)?;
+    let key_valid = key_mask(
+        model,
+        &batch.rig,
+        batch.master.dim(0)?,
+        batch.master.device(),
+    )?;
     let out = model.forward_with(
         &batch.master,
         &batch.reference,
@@ -278,7 +264,12 @@ fn validate(
     let mut sum = 0.0;
     for start in 0..count {
         let batch = val.eval_batch(start, 1, device)?;
-        let key_valid = key_mask(&batch, model)?;
+        let key_valid = key_mask(
+            model,
+            &batch.rig,
+            batch.master.dim(0)?,
+            batch.master.device(),
+        )?;
         let out = model.forward_with(
             &batch.master,
             &batch.reference,

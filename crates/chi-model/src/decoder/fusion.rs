@@ -4,9 +4,9 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::conv::Conv;
+use chi_nn::conv::Conv;
 
-use crate::ops::upsample2x;
+use chi_nn::resize::upsample2x;
 
 /// Residual conv unit `x + conv2(relu(conv1(relu(x))))` (3x3 convs).
 #[derive(Debug, Clone)]

@@ -5,8 +5,8 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::DecoderConfig;
-use crate::conv::Conv;
-use crate::ops::upsample2x;
+use chi_nn::conv::Conv;
+use chi_nn::resize::upsample2x;
 
 /// The depth head (parameters `decoder.head.{conv1,conv2,conv3}`).
 ///

@@ -5,8 +5,8 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{conv_transpose2d, ConvTranspose2d, ConvTranspose2dConfig, VarBuilder};
 
-use crate::channel_ops::{linear, Linear};
-use crate::conv::Conv;
+use chi_nn::channel_ops::{linear, Linear};
+use chi_nn::conv::Conv;
 
 /// Change of resolution from the token grid to the tap's stride.
 #[derive(Debug, Clone)]
@@ -95,7 +95,7 @@ impl Reassemble {
                 let cls = x.narrow(1, 0, 1)?.broadcast_as((b, n1 - 1, d))?;
                 let t = readout
                     .forward(&Tensor::cat(&[&patches, &cls], 2)?)?
-                    .apply(&crate::fused::gelu)?;
+                    .apply(&chi_nn::gelu::gelu)?;
                 let img = t.transpose(1, 2)?.reshape((b, d, grid.0, grid.1))?;
                 let img = proj.forward(&img)?;
                 match resample {

@@ -8,7 +8,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::config::EmbedConfig;
-use crate::conv::Conv;
+use chi_nn::conv::Conv;
 use resnet::ResNet;
 use stem::ConvStem;
 

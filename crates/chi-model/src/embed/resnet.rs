@@ -5,9 +5,10 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::norm_groups;
-use crate::channel_ops::{group_norm, GroupNorm};
-use crate::conv::Conv;
-use crate::ops::{max_pool3x3_s2, standardize_weight};
+use chi_nn::channel_ops::{group_norm, GroupNorm};
+use chi_nn::conv::standardize_weight;
+use chi_nn::conv::Conv;
+use chi_nn::reduce::max_pool3x3_s2;
 
 /// Epsilon of the weight standardisation (timm's `StdConv2dSame` in ViT-hybrid).
 const WS_EPS: f64 = 1e-8;

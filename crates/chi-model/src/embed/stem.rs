@@ -3,9 +3,9 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::channel_ops::{group_norm, GroupNorm};
+use chi_nn::channel_ops::{group_norm, GroupNorm};
 
-use crate::conv::Conv;
+use chi_nn::conv::Conv;
 
 use super::norm_groups;
 

@@ -131,3 +131,23 @@ pub fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// 64x48 Kannala-Brandt fisheye (200 deg, fx != fy: an elliptical image circle that the
+/// 8-pixel token grid cuts), 2 frames of room seed 1.
+pub fn kannala_brandt() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| {
+        let k = chi_geometry::Intrinsics {
+            fx: 14.0,
+            fy: 11.0,
+            cx: 31.5,
+            cy: 23.5,
+        };
+        render(
+            "kannala-brandt",
+            1,
+            Camera::kannala_brandt(64, 48, k, [0.05, -0.01, 0.002, 0.0], 200.0).unwrap(),
+            2,
+        )
+    })
+}

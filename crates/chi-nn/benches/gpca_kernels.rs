@@ -3,20 +3,14 @@
 //! of the paper's KITTI grid (22 x 76 tokens, 352 x 1216), and the gated mix of a batch of
 //! 4 with 2 modes on the `small` grid.
 //!
-//! `RAYON_NUM_THREADS=1 cargo bench -p chi-model --bench gpca_kernels`
+//! `RAYON_NUM_THREADS=1 cargo bench -p chi-nn --bench gpca_kernels`
 
 use candle_core::{Device, Result, Tensor, Var};
-use chi_model::gpca_kernels::{curve_scores, curve_scores_composed, gated_mix, gated_mix_composed};
+use chi_nn::gpca::{curve_scores, curve_scores_composed, gated_mix, gated_mix_composed};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-/// Forward + backward of `sum(w * f(inputs))`.
-fn step(f: &dyn Fn(&[Tensor]) -> Result<Tensor>, inputs: &[Var], w: &Tensor) {
-    let args: Vec<Tensor> = inputs.iter().map(|v| v.as_tensor().clone()).collect();
-    let loss = (f(&args).expect("forward") * w)
-        .and_then(|l| l.sum_all())
-        .expect("loss");
-    loss.backward().expect("backward");
-}
+mod support;
+use support::step;
 
 fn kernels(c: &mut Criterion) {
     let dev = Device::Cpu;

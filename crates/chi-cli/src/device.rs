@@ -88,15 +88,6 @@ impl DeviceChoice {
     }
 }
 
-/// Short name of an open device for logs and reports (`cpu`, `cuda:0`).
-pub fn describe(device: &Device) -> String {
-    match device.location() {
-        candle_core::DeviceLocation::Cpu => "cpu".into(),
-        candle_core::DeviceLocation::Cuda { gpu_id } => format!("cuda:{gpu_id}"),
-        candle_core::DeviceLocation::Metal { gpu_id } => format!("metal:{gpu_id}"),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

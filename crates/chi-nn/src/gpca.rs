@@ -9,7 +9,7 @@
 //!   the heads/modes: one pass forward, one backward, instead of four broadcast ops and their
 //!   reductions.
 
-use crate::fused::{contiguous_elements, detached_values};
+use crate::dispatch::{contiguous_elements, detached_values};
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
 };

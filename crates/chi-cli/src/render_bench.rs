@@ -35,9 +35,9 @@ use glam::{DMat4, DVec2, DVec3};
 use rayon::prelude::*;
 use rayon::ThreadPool;
 
-use crate::job::render_frame;
-use crate::poses::{make_poses, PoseError, PoseSource};
-use crate::{Lighting, Sampling, Shader, Tracer};
+use chi_render::job::render_frame;
+use chi_render::poses::{make_poses, PoseError, PoseSource};
+use chi_render::{Lighting, Sampling, Shader, Tracer};
 
 /// Rays per rayon work item in the throughput measurement (the Embree program uses the same).
 const CHUNK: usize = 1024;

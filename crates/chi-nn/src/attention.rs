@@ -11,8 +11,9 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 
-use crate::fused::{binary, softmax_bwd_in_place, softmax_in_place, unary, Real};
+use crate::dispatch::{binary, unary, Real};
 use crate::gemm_into::{matmul_into_view, MatMut, MatRef};
+use crate::softmax::{softmax_bwd_in_place, softmax_composed, softmax_in_place};
 
 /// Self-attention of packed `qkv` `(B, N, 3 D)` (`q`, `k`, `v` each `heads` heads of
 /// `D / heads` channels, in that order) to `(B, N, D)`.
@@ -24,7 +25,7 @@ pub fn self_attention(qkv: &Tensor, heads: usize) -> Result<Tensor> {
 }
 
 /// [`self_attention`] from candle's ops (any device): split the heads, the composed attention
-/// core ([`crate::composed::attention`]), merge the heads.
+/// core ([`attention_composed`]), merge the heads.
 pub fn self_attention_composed(qkv: &Tensor, heads: usize) -> Result<Tensor> {
     let (b, n, d3) = qkv.dims3()?;
     let (d, hd) = head_dims(d3, heads)?;
@@ -32,7 +33,7 @@ pub fn self_attention_composed(qkv: &Tensor, heads: usize) -> Result<Tensor> {
         .reshape((b, n, 3, heads, hd))?
         .permute((2, 0, 3, 1, 4))?;
     let part = |i: usize| qkv.get(i)?.reshape((b * heads, n, hd));
-    let out = crate::composed::attention(&part(0)?, &part(1)?, &part(2)?, scale(hd))?;
+    let out = attention_composed(&part(0)?, &part(1)?, &part(2)?, scale(hd))?;
     out.reshape((b, heads, n, hd))?
         .transpose(1, 2)?
         .reshape((b, n, d))
@@ -206,4 +207,11 @@ impl CustomOp2 for PackedAttentionBwd {
         let out = binary!(op, (s1, l1), (s2, l2), |x, g| backward(&s, x, g)?);
         Ok((out, l1.shape().clone()))
     }
+}
+
+/// `softmax(scale q k^T) v` of `q` `(G, Nq, d)`, `k` `(G, Nk, d)`, `v` `(G, Nk, dv)` from
+/// candle's ops (any device); keeps the `(G, Nq, Nk)` probabilities for the backward, which
+/// introspection reads.
+pub fn attention_composed(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64) -> Result<Tensor> {
+    softmax_composed(&(q.matmul(&k.t()?)? * scale)?)?.matmul(v)
 }

@@ -12,8 +12,8 @@
 //! ops and their gradients), which the tests compare it against. A non-finite coordinate gives
 //! NaN in both, so a diverging depth is caught by the training loop's NaN check.
 
+use crate::dispatch::{contiguous_elements, detached_values};
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, D};
-use chi_model::fused::{contiguous_elements, detached_values};
 
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
 /// Returns the sampled `(B, C, Ho, Wo)` and the inside-the-image mask `(B, 1, Ho, Wo)` in {0, 1}.
@@ -291,7 +291,7 @@ impl CustomOp3 for FusedBilinear {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grad_check::{check_finite_differences, check_same};
+    use crate::testing::{check_finite_differences, check_same};
     use candle_core::{Device, Var};
 
     fn image() -> Tensor {

@@ -1,59 +1,17 @@
 //! Differentiable ops against hand-computed values, candle's forward-only ops and finite
 //! differences.
 
-use candle_core::{DType, Device, Tensor, Var};
-use chi_model::conv::conv2d;
-use chi_model::gpca_kernels::{curve_scores, curve_scores_composed, gated_mix, gated_mix_composed};
-use chi_model::ops::{
-    layer_norm, max_pool3x3_s2, resize_bilinear, softmax, standardize_weight, upsample2x,
-};
-use chi_model::{composed, fused};
+use candle_core::{DType, Device, Tensor};
+use chi_nn::conv::{conv2d, standardize_weight};
+use chi_nn::gelu::{gelu, gelu_composed};
+use chi_nn::gpca::{curve_scores, curve_scores_composed, gated_mix, gated_mix_composed};
+use chi_nn::layer_norm::{layer_norm, layer_norm_composed};
+use chi_nn::reduce::max_pool3x3_s2;
+use chi_nn::resize::{resize_bilinear, upsample2x};
+use chi_nn::softmax::{softmax, softmax_composed};
+use chi_nn::testing::{check_grad, max_diff, max_differences};
 
 const DEV: Device = Device::Cpu;
-
-/// Checks the backward gradient of `sum(w * f(x))` against central finite differences (f64).
-fn check_grad(shape: &[usize], f: impl Fn(&Tensor) -> candle_core::Result<Tensor>) {
-    let x0 = Tensor::randn(0f64, 1.0, shape, &DEV).unwrap();
-    let out_shape = f(&x0).unwrap().dims().to_vec();
-    let w = Tensor::randn(0f64, 1.0, out_shape, &DEV).unwrap();
-    let loss = |x: &Tensor| -> f64 {
-        (f(x).unwrap() * &w)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar::<f64>()
-            .unwrap()
-    };
-    let var = Var::from_tensor(&x0).unwrap();
-    let l = (f(var.as_tensor()).unwrap() * &w)
-        .unwrap()
-        .sum_all()
-        .unwrap();
-    let grads = l.backward().unwrap();
-    let analytic: Vec<f64> = grads
-        .get(&var)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    let base: Vec<f64> = x0.flatten_all().unwrap().to_vec1().unwrap();
-    let h = 1e-6;
-    for i in 0..base.len() {
-        let mut plus = base.clone();
-        plus[i] += h;
-        let mut minus = base.clone();
-        minus[i] -= h;
-        let fp = loss(&Tensor::from_vec(plus, shape, &DEV).unwrap());
-        let fm = loss(&Tensor::from_vec(minus, shape, &DEV).unwrap());
-        let numeric = (fp - fm) / (2.0 * h);
-        assert!(
-            (numeric - analytic[i]).abs() < 1e-5 * (1.0 + numeric.abs()),
-            "element {i}: numeric {numeric} analytic {}",
-            analytic[i]
-        );
-    }
-}
 
 #[test]
 fn upsample2x_matches_hand_computed_values() {
@@ -119,7 +77,7 @@ fn resize_matches_candle_forward_only_bilinear() {
 
 #[test]
 fn fused_half_pixel_upsample_matches_hand_values_resize_and_the_composed_stencil() {
-    use chi_model::ops::upsample2x_composed;
+    use chi_nn::resize::upsample2x_composed;
     // 1 x 2 -> 2 x 4: columns (0, 4) -> (0, 1, 3, 4); the single row is repeated
     let x = Tensor::new(&[[[[0f32, 4.0]]]], &DEV).unwrap();
     let y: Vec<Vec<f32>> = upsample2x(&x, false)
@@ -258,7 +216,7 @@ fn im2col_conv_matches_candle_conv_and_finite_differences() {
 
 #[test]
 fn fused_conv_matches_finite_differences_and_the_composed_conv() {
-    use chi_model::conv::{conv2d_composed, Im2Col};
+    use chi_nn::conv::{conv2d_composed, Im2Col};
     for (k, stride, padding) in [
         (3, 1, 1),
         (3, 2, 1),
@@ -299,7 +257,7 @@ fn fused_conv_matches_finite_differences_and_the_composed_conv() {
             "k {k} stride {stride} padding {padding}: {diffs:?}"
         );
     }
-    // an image of many blocks of output rows (chi_model::conv::BLOCK_ELEMS), strides 1 and 2
+    // an image of many blocks of output rows (chi_nn::conv::BLOCK_ELEMS), strides 1 and 2
     for stride in [1, 2] {
         let u = Im2Col {
             kh: 3,
@@ -313,7 +271,7 @@ fn fused_conv_matches_finite_differences_and_the_composed_conv() {
             Tensor::randn(0f32, 1.0, 5, &DEV).unwrap(),
         ];
         let (ho, wo) = (70 / stride, 300 / stride);
-        let blocks = ho.div_ceil(chi_model::conv::BLOCK_ELEMS / (36 * wo));
+        let blocks = ho.div_ceil(chi_nn::conv::BLOCK_ELEMS / (36 * wo));
         assert!(blocks >= 3, "{blocks} blocks");
         let diffs = max_differences(
             &|t| conv2d(&t[0], &t[1], Some(&t[2]), stride, 1),
@@ -332,48 +290,8 @@ fn fused_conv_matches_finite_differences_and_the_composed_conv() {
 }
 
 #[test]
-fn grid_tables_resize_like_half_pixel_bilinear() {
-    use chi_model::tokens::resize_grid_table;
-    // a 2 x 4 grid whose single channel is the column index
-    let table = Tensor::new(
-        &[[0f32], [1.0], [2.0], [3.0], [0.0], [1.0], [2.0], [3.0]],
-        &DEV,
-    )
-    .unwrap();
-    assert_eq!(
-        resize_grid_table(&table, (2, 4), (2, 4))
-            .unwrap()
-            .to_vec2::<f32>()
-            .unwrap(),
-        table.to_vec2::<f32>().unwrap()
-    );
-    let out: Vec<f32> = resize_grid_table(&table, (2, 4), (3, 8))
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    assert_eq!(out.len(), 24);
-    for (i, v) in out.iter().enumerate() {
-        let o = (i % 8) as f32;
-        let expect = ((o + 0.5) / 2.0 - 0.5).clamp(0.0, 3.0);
-        assert!((v - expect).abs() < 1e-6, "entry {i}: {v} vs {expect}");
-    }
-}
-
-#[test]
 fn gelu_gradients_match_finite_differences() {
-    check_grad(&[4, 7], fused::gelu);
-}
-
-fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-    let a: Vec<f32> = a.flatten_all().unwrap().to_vec1().unwrap();
-    let b: Vec<f32> = b.flatten_all().unwrap().to_vec1().unwrap();
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+    check_grad(&[4, 7], gelu);
 }
 
 /// Values and gradients (to the input and to `params`) of `sum(w * f(x))` for the fused
@@ -424,8 +342,8 @@ fn check_against_composed(
 #[test]
 fn fused_kernels_match_the_composed_ops_in_value_and_gradient() {
     check_against_composed(
-        |x, _| fused::softmax_last_dim(x),
-        |x, _| composed::softmax(x),
+        |x, _| softmax(x),
+        |x, _| softmax_composed(x),
         &[],
         4.0,
         1e-5,
@@ -433,29 +351,23 @@ fn fused_kernels_match_the_composed_ops_in_value_and_gradient() {
     let w = Tensor::randn(1f32, 0.5, 24, &DEV).unwrap();
     let b = Tensor::randn(0f32, 0.5, 24, &DEV).unwrap();
     check_against_composed(
-        |x, p| fused::layer_norm(x, &p[0], &p[1], 1e-6),
-        |x, p| composed::layer_norm(x, &p[0], &p[1], 1e-6),
+        |x, p| layer_norm(x, &p[0], &p[1], 1e-6),
+        |x, p| layer_norm_composed(x, &p[0], &p[1], 1e-6),
         &[w, b],
         3.0,
         1e-4,
     );
-    check_against_composed(
-        |x, _| fused::gelu(x),
-        |x, _| composed::gelu(x),
-        &[],
-        2.0,
-        1e-5,
-    );
+    check_against_composed(|x, _| gelu(x), |x, _| gelu_composed(x), &[], 2.0, 1e-5);
 }
 
 #[test]
 fn fused_kernels_reject_unsupported_inputs() {
     let x = Tensor::zeros((2, 3), DType::U32, &DEV).unwrap();
-    let err = fused::softmax_last_dim(&x).unwrap_err().to_string();
+    let err = softmax(&x).unwrap_err().to_string();
     assert!(err.contains("fused-softmax"), "{err}");
     let x = Tensor::zeros((2, 3), DType::F32, &DEV).unwrap();
     let w = Tensor::ones(4, DType::F32, &DEV).unwrap();
-    let err = fused::layer_norm(&x, &w, &w, 1e-5).unwrap_err().to_string();
+    let err = layer_norm(&x, &w, &w, 1e-5).unwrap_err().to_string();
     assert!(
         err.contains("fused-layer-norm") && err.contains("weight"),
         "{err}"
@@ -464,7 +376,7 @@ fn fused_kernels_reject_unsupported_inputs() {
 
 #[test]
 fn packed_attention_matches_finite_differences_hand_values_and_the_composed_core() {
-    use chi_model::packed_attention::{self_attention, self_attention_composed};
+    use chi_nn::attention::{self_attention, self_attention_composed};
     // f64 finite differences: 2 images, 5 tokens, 2 heads of 3 channels
     check_grad(&[2, 5, 18], |qkv| self_attention(qkv, 2));
     // by hand: one head of width 1, two tokens; q = (1, 2), k = (0, 1), v = (10, 20):
@@ -490,31 +402,6 @@ fn packed_attention_matches_finite_differences_hand_values_and_the_composed_core
     // a width that is not 3 x heads is an error
     let bad = Tensor::zeros((1, 4, 10), DType::F32, &DEV).unwrap();
     assert!(self_attention(&bad, 2).is_err());
-}
-
-/// Max abs difference of the values and of the gradients by every input of `sum(w * f)`,
-/// between `a` and `b` (f32 inputs).
-fn max_differences(
-    a: &dyn Fn(&[Tensor]) -> candle_core::Result<Tensor>,
-    b: &dyn Fn(&[Tensor]) -> candle_core::Result<Tensor>,
-    inputs: &[Tensor],
-) -> Vec<f32> {
-    let vars: Vec<Var> = inputs
-        .iter()
-        .map(|t| Var::from_tensor(t).unwrap())
-        .collect();
-    let args: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
-    let w = Tensor::randn(0f32, 1.0, a(&args).unwrap().dims(), &DEV).unwrap();
-    let run = |f: &dyn Fn(&[Tensor]) -> candle_core::Result<Tensor>| {
-        let y = f(&args).unwrap();
-        let g = (&y * &w).unwrap().sum_all().unwrap().backward().unwrap();
-        let grads: Vec<Tensor> = args.iter().map(|t| g.get(t).unwrap().clone()).collect();
-        (y, grads)
-    };
-    let ((ya, ga), (yb, gb)) = (run(a), run(b));
-    std::iter::once(max_diff(&ya, &yb))
-        .chain(ga.iter().zip(&gb).map(|(x, y)| max_diff(x, y)))
-        .collect()
 }
 
 #[test]
@@ -559,7 +446,7 @@ fn fused_gated_mix_matches_finite_differences_and_the_composed_ops() {
 #[test]
 fn fused_group_norm_matches_hand_values_finite_differences_and_candle() {
     use candle_core::Module;
-    use chi_model::channel_ops::GroupNorm;
+    use chi_nn::channel_ops::GroupNorm;
     // one group of two channels (1, 2) and (3, 5): mean 2.75, variance 2.1875.
     let x = Tensor::new(&[1f64, 2.0, 3.0, 5.0], &DEV)
         .unwrap()
@@ -615,7 +502,7 @@ fn fused_group_norm_matches_hand_values_finite_differences_and_candle() {
 #[test]
 fn fused_bias_add_and_linear_match_finite_differences_and_candle() {
     use candle_core::Module;
-    use chi_model::channel_ops::{add_bias, Linear};
+    use chi_nn::channel_ops::{add_bias, Linear};
     // by hand: channel axis 1 of (1, 2, 2)
     let x = Tensor::new(&[[[1f32, 2.0], [3.0, 4.0]]], &DEV).unwrap();
     let b = Tensor::new(&[10f32, 20.0], &DEV).unwrap();

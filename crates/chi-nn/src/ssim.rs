@@ -6,8 +6,8 @@
 //! [`ssim_composed`], the same from candle's basic ops (five box filters and about twenty
 //! elementwise ops), which the tests compare it against.
 
+use crate::dispatch::{contiguous_elements, detached_values};
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
-use chi_model::fused::{contiguous_elements, detached_values};
 use rayon::prelude::*;
 
 const C1: f64 = 0.01 * 0.01;
@@ -254,7 +254,7 @@ impl CustomOp2 for FusedSsim {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grad_check::{check_finite_differences, check_same};
+    use crate::testing::{check_finite_differences, check_same};
     use candle_core::Device;
 
     #[test]

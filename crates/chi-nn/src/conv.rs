@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp2, Layout, Module, Result, Shape, Tensor, 
 use candle_nn::{Init, VarBuilder};
 
 use crate::biased_layer::{self, BiasedLayer};
-use crate::fused::binary;
+use crate::dispatch::binary;
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// Elements of one block of unfolded columns (256 KiB of f32): the unfold and the GEMM work
@@ -564,4 +564,17 @@ impl Module for Conv {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.forward_with(x, &self.weight)
     }
+}
+
+/// Weight standardisation of a conv kernel `(out, in, kh, kw)`: zero mean, unit variance
+/// per output channel (BiT / ResNetV2).
+pub fn standardize_weight(w: &Tensor, eps: f64) -> Result<Tensor> {
+    let (o, i, kh, kw) = w.dims4()?;
+    let flat = w.reshape((o, i * kh * kw))?;
+    let mean = flat.mean_keepdim(1)?;
+    let centred = flat.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(1)?;
+    centred
+        .broadcast_div(&(var + eps)?.sqrt()?)?
+        .reshape((o, i, kh, kw))
 }

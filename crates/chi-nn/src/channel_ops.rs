@@ -17,7 +17,7 @@ use candle_core::{
 use candle_nn::VarBuilder;
 
 use crate::biased_layer::{self, BiasedLayer};
-use crate::fused::{binary, check_vector, ternary, unary};
+use crate::dispatch::{binary, check_vector, ternary, unary};
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// `dims` split at `axis` into (outer, channels, inner) element counts.

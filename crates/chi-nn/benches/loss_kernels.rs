@@ -3,23 +3,17 @@
 //! and at 4 x 3 x 256 x 256: the bilinear sampler (image and coordinate gradients) and the
 //! 3x3 SSIM map (gradients of both images).
 //!
-//! `RAYON_NUM_THREADS=1 cargo bench -p chi-train --bench loss_kernels`
+//! `RAYON_NUM_THREADS=1 cargo bench -p chi-nn --bench loss_kernels`
 
 use candle_core::{Device, Result, Tensor, Var};
-use chi_train::sampler::{bilinear, bilinear_composed};
-use chi_train::ssim::{ssim, ssim_composed};
+use chi_nn::grid_sample::{bilinear, bilinear_composed};
+use chi_nn::ssim::{ssim, ssim_composed};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-type Inputs = Vec<Var>;
+mod support;
+use support::step;
 
-/// Forward + backward of `sum(w * f(inputs))`.
-fn step(f: &dyn Fn(&[Tensor]) -> Result<Tensor>, inputs: &Inputs, w: &Tensor) {
-    let args: Vec<Tensor> = inputs.iter().map(|v| v.as_tensor().clone()).collect();
-    let loss = (f(&args).expect("forward") * w)
-        .and_then(|l| l.sum_all())
-        .expect("loss");
-    loss.backward().expect("backward");
-}
+type Inputs = Vec<Var>;
 
 fn kernels(c: &mut Criterion) {
     let dev = Device::Cpu;

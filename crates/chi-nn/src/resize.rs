@@ -1,67 +1,11 @@
-//! Differentiable building blocks that candle 0.11 lacks or implements without a backward
-//! pass: layer norm and softmax (fused kernels of [`crate::fused`]), bilinear resizing, a
-//! fused x2 half-pixel upsampling, weight standardisation and a 3x3/stride-2 max pool. Every
-//! function here records gradients.
+//! Bilinear resizing with a backward pass (candle's `upsample_bilinear2d` has none) and x2
+//! half-pixel upsampling: one fused CPU op each way ([`HalfPixelUpsample2x`]) and
+//! [`upsample2x_composed`] from candle's ops, which other devices run and the tests compare
+//! against.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor, WithDType};
-use candle_nn::{Init, VarBuilder};
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor, WithDType};
 
-use crate::fused::unary;
-
-/// Additive bias that removes a key from a softmax (`exp(-1e4)` underflows to 0 in f32).
-pub const MASK_BIAS: f64 = -1e4;
-
-/// Layer normalisation over the last dimension with a backward pass (unlike
-/// `candle_nn::ops::layer_norm`): the fused kernel [`crate::fused::layer_norm`].
-pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
-    crate::fused::layer_norm(x, weight, bias, eps)
-}
-
-/// Softmax over the last dimension with a backward pass (unlike
-/// `candle_nn::ops::softmax_last_dim`): the fused kernel [`crate::fused::softmax_last_dim`].
-pub fn softmax(x: &Tensor) -> Result<Tensor> {
-    crate::fused::softmax_last_dim(x)
-}
-
-/// One-hot `(B, s, N)` (constant, no gradient) of the smallest entry along dim 1 of
-/// `(B, s, N)`; exactly one entry per column even at ties, so that selecting with it gives a
-/// valid (sub)gradient where `min`'s backward would send the gradient to every tied entry.
-pub fn argmin_onehot(x: &Tensor) -> Result<Tensor> {
-    let s = x.dim(1)?;
-    let best = x.detach().argmin_keepdim(1)?;
-    let modes = Tensor::arange(0u32, s as u32, x.device())?.reshape((1, s, 1))?;
-    modes.broadcast_eq(&best)?.to_dtype(x.dtype())
-}
-
-/// Converts a `{0, 1}` validity tensor into an additive softmax bias (`0` or [`MASK_BIAS`]).
-pub fn mask_to_bias(valid: &Tensor) -> Result<Tensor> {
-    (valid.to_dtype(DType::F32)? - 1.0)? * -MASK_BIAS
-}
-
-/// A learnable layer norm (`weight`, `bias`) using [`layer_norm`].
-#[derive(Debug, Clone)]
-pub struct LayerNorm {
-    weight: Tensor,
-    bias: Tensor,
-    eps: f64,
-}
-
-impl LayerNorm {
-    /// Creates `weight` (ones) and `bias` (zeros) of size `dim`.
-    pub fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
-        Ok(Self {
-            weight: vb.get_with_hints(dim, "weight", Init::Const(1.0))?,
-            bias: vb.get_with_hints(dim, "bias", Init::Const(0.0))?,
-            eps,
-        })
-    }
-}
-
-impl Module for LayerNorm {
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        layer_norm(x, &self.weight, &self.bias, self.eps)
-    }
-}
+use crate::dispatch::unary;
 
 /// Source indices and weights of 1-D linear interpolation from `n_in` to `n_out` samples
 /// (PyTorch's convention for both `align_corners` settings).
@@ -259,65 +203,4 @@ impl CustomOp1 for HalfPixelUpsample2xBwd {
         let out = upsample_storage(self.name(), s, l, (h, w), true)?;
         Ok((out, Shape::from((n, c, h, w))))
     }
-}
-
-/// Weight standardisation of a conv kernel `(out, in, kh, kw)`: zero mean, unit variance
-/// per output channel (BiT / ResNetV2).
-pub fn standardize_weight(w: &Tensor, eps: f64) -> Result<Tensor> {
-    let (o, i, kh, kw) = w.dims4()?;
-    let flat = w.reshape((o, i * kh * kw))?;
-    let mean = flat.mean_keepdim(1)?;
-    let centred = flat.broadcast_sub(&mean)?;
-    let var = centred.sqr()?.mean_keepdim(1)?;
-    centred
-        .broadcast_div(&(var + eps)?.sqrt()?)?
-        .reshape((o, i, kh, kw))
-}
-
-/// Max along one spatial dim over windows of 3 with stride 2 and padding 1 (zero padding,
-/// valid for non-negative inputs such as ReLU outputs).
-fn max3_stride2(x: &Tensor, dim: usize) -> Result<Tensor> {
-    let n = x.dim(dim)?;
-    if n == 0 {
-        candle_core::bail!("max_pool3x3_s2: empty dimension {dim}");
-    }
-    let padded = x.pad_with_zeros(dim, 1, 1)?;
-    let n_out = (n - 1) / 2 + 1;
-    let dev = x.device();
-    let mut out: Option<Tensor> = None;
-    for offset in 0..3u32 {
-        let idx: Vec<u32> = (0..n_out as u32).map(|o| 2 * o + offset).collect();
-        let sel = padded.index_select(&Tensor::new(idx, dev)?, dim)?;
-        out = Some(match out {
-            None => sel,
-            Some(prev) => prev.maximum(&sel)?,
-        });
-    }
-    out.ok_or_else(|| candle_core::Error::Msg("empty pool window".into()))
-}
-
-/// 3x3 max pooling with stride 2 and padding 1 on non-negative NCHW input, with a backward
-/// pass (candle's `max_pool2d` has one only when kernel == stride).
-pub fn max_pool3x3_s2(x: &Tensor) -> Result<Tensor> {
-    max3_stride2(&max3_stride2(x, 2)?, 3)
-}
-
-/// Random `n x n` orthogonal matrix: modified Gram-Schmidt on a Gaussian matrix.
-pub fn random_orthogonal(n: usize, dev: &candle_core::Device) -> Result<Tensor> {
-    let g: Vec<f64> = Tensor::randn(0f64, 1.0, (n, n), &candle_core::Device::Cpu)?
-        .flatten_all()?
-        .to_vec1()?;
-    let mut rows: Vec<Vec<f64>> = g.chunks(n).map(<[f64]>::to_vec).collect();
-    for i in 0..n {
-        let (done, rest) = rows.split_at_mut(i);
-        let row = &mut rest[0];
-        for prev in done.iter() {
-            let dot: f64 = row.iter().zip(prev).map(|(a, b)| a * b).sum();
-            row.iter_mut().zip(prev).for_each(|(a, b)| *a -= dot * b);
-        }
-        let norm = row.iter().map(|a| a * a).sum::<f64>().sqrt().max(1e-12);
-        row.iter_mut().for_each(|a| *a /= norm);
-    }
-    let flat: Vec<f32> = rows.into_iter().flatten().map(|v| v as f32).collect();
-    Tensor::from_vec(flat, (n, n), dev)
 }

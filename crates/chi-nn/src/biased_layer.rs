@@ -6,7 +6,7 @@
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 
-use crate::fused::{binary, check_vector, ternary};
+use crate::dispatch::{binary, check_vector, ternary};
 
 /// A fused layer with weight `W` `(O, ...)` and an optional bias `(O,)`.
 pub(crate) trait BiasedLayer: Send + Sync + 'static {

@@ -1,0 +1,186 @@
+//! The plumbing every custom op of chi-nn shares, public so that other crates can write
+//! their own: the element types the kernels run on ([`Real`]: f32 and f64), the
+//! f32/f64 dispatch of a kernel body over candle's CPU storages ([`unary!`], [`binary!`],
+//! [`ternary!`]), contiguous views of a storage and the shape checks with errors that name
+//! the op.
+
+use std::ops::{Add, AddAssign, Div, Mul, Sub};
+
+use candle_core::{Layout, Result, Tensor};
+
+/// Element types the kernels run on (f32 and f64).
+pub trait Real:
+    Copy
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + AddAssign
+{
+    /// Zero.
+    const ZERO: Self;
+    /// The nearest value of this type.
+    fn from_f64(v: f64) -> Self;
+    /// `e^self` ([`crate::fast_math::exp`] for f32).
+    fn exp(self) -> Self;
+    /// Square root.
+    fn sqrt(self) -> Self;
+    /// The error function ([`crate::fast_math::erf`] for f32).
+    fn erf(self) -> Self;
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    #[inline(always)]
+    fn exp(self) -> Self {
+        crate::fast_math::exp(self)
+    }
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+    #[inline(always)]
+    fn erf(self) -> Self {
+        crate::fast_math::erf(self)
+    }
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    fn exp(self) -> Self {
+        f64::exp(self)
+    }
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    fn erf(self) -> Self {
+        candle_core::cpu::erf::erf_f64(self)
+    }
+}
+
+/// The contiguous elements of a custom op's storage `v` under `layout`, or an error naming
+/// the op (shared by every custom op of chi's crates).
+pub fn contiguous_elements<'a, T>(v: &'a [T], layout: &Layout, op: &str) -> Result<&'a [T]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&v[start..end]),
+        None => candle_core::bail!("{op}: input must be contiguous"),
+    }
+}
+
+/// The elements of `t` (detached, flattened) as a vector, for a custom op's backward.
+pub fn detached_values<T: candle_core::WithDType>(t: &Tensor) -> Result<Vec<T>> {
+    t.detach().flatten_all()?.to_vec1::<T>()
+}
+
+/// Length of the last dimension (the row length of the kernels).
+pub(crate) fn row_len(layout: &Layout, op: &str) -> Result<usize> {
+    match layout.dims().last() {
+        Some(&d) if d > 0 => Ok(d),
+        _ => candle_core::bail!("{op}: need a non-empty last dimension"),
+    }
+}
+
+/// Applies a kernel to one f32 or f64 storage: `$body` (a `Vec` of the input's float type,
+/// written once for both types) becomes the output storage. Shared by chi's custom ops.
+#[macro_export]
+macro_rules! unary {
+    ($op:expr, $s:expr, $l:expr, |$x:ident| $body:expr) => {
+        match $s {
+            candle_core::CpuStorage::F32(v) => {
+                let $x = $crate::dispatch::contiguous_elements(v, $l, $op)?;
+                candle_core::CpuStorage::F32($body)
+            }
+            candle_core::CpuStorage::F64(v) => {
+                let $x = $crate::dispatch::contiguous_elements(v, $l, $op)?;
+                candle_core::CpuStorage::F64($body)
+            }
+            _ => candle_core::bail!("{}: f32 or f64 input needed", $op),
+        }
+    };
+}
+
+/// Applies a kernel to two storages of the same float dtype.
+#[macro_export]
+macro_rules! binary {
+    ($op:expr, ($s1:expr, $l1:expr), ($s2:expr, $l2:expr), |$a:ident, $b:ident| $body:expr) => {
+        match ($s1, $s2) {
+            (candle_core::CpuStorage::F32(a), candle_core::CpuStorage::F32(b)) => {
+                let ($a, $b) = (
+                    $crate::dispatch::contiguous_elements(a, $l1, $op)?,
+                    $crate::dispatch::contiguous_elements(b, $l2, $op)?,
+                );
+                candle_core::CpuStorage::F32($body)
+            }
+            (candle_core::CpuStorage::F64(a), candle_core::CpuStorage::F64(b)) => {
+                let ($a, $b) = (
+                    $crate::dispatch::contiguous_elements(a, $l1, $op)?,
+                    $crate::dispatch::contiguous_elements(b, $l2, $op)?,
+                );
+                candle_core::CpuStorage::F64($body)
+            }
+            _ => candle_core::bail!("{}: inputs need one float dtype (f32 or f64)", $op),
+        }
+    };
+}
+
+/// Applies a kernel to three storages of the same float dtype.
+#[macro_export]
+macro_rules! ternary {
+    ($op:expr, ($s1:expr, $l1:expr), ($s2:expr, $l2:expr), ($s3:expr, $l3:expr), |$a:ident, $b:ident, $c:ident| $body:expr) => {
+        match ($s1, $s2, $s3) {
+            (
+                candle_core::CpuStorage::F32(a),
+                candle_core::CpuStorage::F32(b),
+                candle_core::CpuStorage::F32(c),
+            ) => {
+                let ($a, $b, $c) = (
+                    $crate::dispatch::contiguous_elements(a, $l1, $op)?,
+                    $crate::dispatch::contiguous_elements(b, $l2, $op)?,
+                    $crate::dispatch::contiguous_elements(c, $l3, $op)?,
+                );
+                candle_core::CpuStorage::F32($body)
+            }
+            (
+                candle_core::CpuStorage::F64(a),
+                candle_core::CpuStorage::F64(b),
+                candle_core::CpuStorage::F64(c),
+            ) => {
+                let ($a, $b, $c) = (
+                    $crate::dispatch::contiguous_elements(a, $l1, $op)?,
+                    $crate::dispatch::contiguous_elements(b, $l2, $op)?,
+                    $crate::dispatch::contiguous_elements(c, $l3, $op)?,
+                );
+                candle_core::CpuStorage::F64($body)
+            }
+            _ => candle_core::bail!("{}: inputs need one float dtype (f32 or f64)", $op),
+        }
+    };
+}
+
+pub use crate::{binary, ternary, unary};
+
+/// Errors unless the parameter `what` of `op` (layout `p`) is a vector of `len` elements, the
+/// length that the input of layout `x` asks for.
+pub(crate) fn check_vector(op: &str, what: &str, p: &Layout, len: usize, x: &Layout) -> Result<()> {
+    if p.dims() != [len] {
+        candle_core::bail!(
+            "{op}: {what} {:?} must be ({len},) for input {:?}",
+            p.dims(),
+            x.dims()
+        );
+    }
+    Ok(())
+}
+
+pub(crate) fn check_same_shape(op: &str, a: &Layout, b: &Layout) -> Result<()> {
+    if a.dims() != b.dims() {
+        candle_core::bail!("{op}: shapes {:?} and {:?} differ", a.dims(), b.dims());
+    }
+    Ok(())
+}

@@ -1,0 +1,107 @@
+//! The model run behind `chi inspect`: one dataset frame through a model, with the
+//! attention traces of chosen query tokens (chi-rerun logs them).
+
+use std::path::PathBuf;
+
+use candle_core::{Device, Tensor};
+use chi_dataset::{Dataset, DatasetError};
+use chi_geometry::View;
+use chi_model::{ChiConfig, ChiTransformer, ForwardOptions, Introspection, ModelError, Queries};
+
+use crate::key_mask::key_mask;
+
+/// Why an inspection could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum InspectError {
+    /// The dataset could not be read.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// The model could not be built, loaded or run.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A tensor op failed.
+    #[error("inspection tensor: {0}")]
+    Tensor(#[from] candle_core::Error),
+    /// Inconsistent inputs (a frame the dataset lacks, a query outside the token grid).
+    #[error("{0}")]
+    Input(String),
+}
+
+/// Where the inspected model comes from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ModelSource {
+    /// A checkpoint folder (`config.json` + `model.safetensors`).
+    Checkpoint(PathBuf),
+    /// A randomly initialised model of a preset (plumbing tests only: its attention means nothing).
+    Preset(String),
+}
+
+/// Builds the model on the CPU.
+pub fn load_model(source: &ModelSource) -> Result<(ChiConfig, ChiTransformer), ModelError> {
+    let dev = Device::Cpu;
+    match source {
+        ModelSource::Checkpoint(dir) => {
+            let (cfg, model, _weights) = chi_model::checkpoint::load(dir, &dev)?;
+            Ok((cfg, model))
+        }
+        ModelSource::Preset(name) => {
+            let cfg = chi_model::presets::preset(name)?;
+            let (model, _weights) = ChiTransformer::fresh(&cfg, &dev)?;
+            Ok((cfg, model))
+        }
+    }
+}
+
+/// Runs `model` on frame `frame_index` of `dataset` (master = left, reference = right;
+/// fisheye keys outside the image circle masked, [`crate::key_mask`]) and returns the
+/// attention traces of the `queries` (token-grid `(row, column)`). The images must be a
+/// multiple of the model's input size multiple.
+pub fn inspect_frame(
+    model: &ChiTransformer,
+    dataset: &Dataset,
+    frame_index: usize,
+    queries: &[(usize, usize)],
+) -> Result<Introspection, InspectError> {
+    let cfg = model.config();
+    let rig = dataset.manifest.rig;
+    let cam = rig.camera;
+    let m = cfg.input_multiple();
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    if w % m != 0 || h % m != 0 {
+        return Err(InspectError::Input(format!(
+            "{}: images are {w}x{h}; the model needs multiples of {m} (render at such a size)",
+            dataset.dir.display()
+        )));
+    }
+    let frame = dataset.frame(frame_index).ok_or_else(|| {
+        InspectError::Input(format!(
+            "{}: the dataset has no frame {frame_index}",
+            dataset.dir.display()
+        ))
+    })?;
+    let patch = cfg.patch_size();
+    let grid = (h / patch, w / patch);
+    if let Some((row, col)) = queries.iter().find(|q| q.0 >= grid.0 || q.1 >= grid.1) {
+        return Err(InspectError::Input(format!(
+            "query ({row},{col}) is outside the {}x{} token grid (rows x columns)",
+            grid.0, grid.1
+        )));
+    }
+    let image = |view: View| -> Result<Tensor, InspectError> {
+        let data = dataset.read_view(frame, view)?;
+        let rgb: Vec<f32> = data.rgb.iter().map(|&v| v as f32 / 255.0).collect();
+        Ok(Tensor::from_vec(rgb, (h, w, 3), &Device::Cpu)?
+            .permute((2, 0, 1))?
+            .unsqueeze(0)?
+            .contiguous()?)
+    };
+    let (master, reference) = (image(View::Master)?, image(View::Reference)?);
+    let key_valid = key_mask(model, &rig, 1, &Device::Cpu)?;
+    let opts = ForwardOptions {
+        key_valid: key_valid.as_ref(),
+        both_views: false,
+    };
+    let tokens = Queries::Tokens(queries.iter().map(|q| q.0 * grid.1 + q.1).collect());
+    let (_, intro) = model.introspect(&master, &reference, &opts, &tokens)?;
+    Ok(intro)
+}

@@ -1,0 +1,30 @@
+//! The attention key mask of a fisheye rig: the reference tokens whose patch centre lies in
+//! the image circle ([`chi_geometry::Camera::image_circle`]), the same for training,
+//! evaluation, inference, `chi focus` and `chi inspect`.
+
+use candle_core::{Device, Result, Tensor};
+use chi_geometry::StereoRig;
+use chi_model::ChiTransformer;
+
+/// Key validity `(batch, N)` for `model`'s token grid on `rig`'s images; `None` for a pinhole
+/// rig (every key valid).
+pub fn key_mask(
+    model: &ChiTransformer,
+    rig: &StereoRig,
+    batch: usize,
+    device: &Device,
+) -> Result<Option<Tensor>> {
+    let Some(valid) = token_validity(model.config().patch_size(), rig) else {
+        return Ok(None);
+    };
+    let mask = chi_model::tokens::key_validity(&valid, device)?;
+    Ok(Some(mask.unsqueeze(0)?.repeat((batch, 1))?))
+}
+
+/// One flag per token of a `patch`-pixel grid on `rig`'s images (row-major): whether its
+/// patch centre lies in the image circle; `None` for a pinhole rig.
+pub fn token_validity(patch: usize, rig: &StereoRig) -> Option<Vec<bool>> {
+    let cam = &rig.camera;
+    let grid = (cam.height as usize / patch, cam.width as usize / patch);
+    Some(cam.image_circle()?.patch_mask(grid, patch))
+}
