@@ -10,7 +10,7 @@ use chi_scenegen::{SceneKind, SceneParams};
 use clap::Args;
 
 use crate::device_args::DeviceArgs;
-use crate::render_cmd::{self, CameraKind, PoseKind, RenderArgs, RigArgs, Size};
+use crate::render_cmd::{self, defaults, CameraKind, PoseKind, RenderArgs, RigArgs, Size};
 use crate::{eval_cmd, train_cmd};
 
 /// Arguments of `chi demo`.
@@ -48,21 +48,21 @@ fn render(
         rig: RigArgs {
             camera,
             size,
-            fov: 190.0,
-            hfov: 90.0,
+            fov: defaults::FOV_DEG,
+            hfov: defaults::HFOV_DEG,
             intrinsics: None,
             distortion: None,
-            baseline: 0.12,
+            baseline: defaults::BASELINE_M,
         },
         frames,
-        spp: 4,
+        spp: defaults::SPP,
         seed,
         pose: PoseKind::Random,
         camera_node: None,
         look_at: None,
-        clearance: 0.3,
-        max_pitch: 15.0,
-        max_roll: 5.0,
+        clearance: defaults::CLEARANCE_M,
+        max_pitch: defaults::MAX_PITCH_DEG,
+        max_roll: defaults::MAX_ROLL_DEG,
         sun_direction: None,
         shard: chi_render::job::Shard::ALL,
         out,

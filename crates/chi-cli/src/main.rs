@@ -16,7 +16,6 @@ mod render_bench;
 mod render_cmd;
 mod scene_cmd;
 mod train_cmd;
-mod train_log;
 mod view_cmd;
 
 use std::process::ExitCode;

@@ -36,17 +36,19 @@ use rayon::prelude::*;
 use rayon::ThreadPool;
 
 use chi_render::job::render_frame;
+
+use crate::render_cmd::defaults;
 use chi_render::poses::{make_poses, PoseError, PoseSource};
 use chi_render::{Lighting, Sampling, Shader, Tracer};
 
 /// Rays per rayon work item in the throughput measurement (the Embree program uses the same).
 const CHUNK: usize = 1024;
 /// Horizontal field of view of the throughput camera, degrees.
-const RAY_CAMERA_HFOV_DEG: f64 = 90.0;
+const RAY_CAMERA_HFOV_DEG: f64 = defaults::HFOV_DEG;
 /// Full field of view of the rendered equidistant fisheye pair, degrees.
-const RENDER_FOV_DEG: f64 = 190.0;
+const RENDER_FOV_DEG: f64 = defaults::FOV_DEG;
 /// Baseline of the rendered stereo pair, metres.
-const RENDER_BASELINE: f64 = 0.1;
+const RENDER_BASELINE: f64 = defaults::BASELINE_M;
 /// Seed of the generated memory scene.
 const MEMORY_SCENE_SEED: u64 = 1;
 /// Magic number opening a ray dump.
@@ -88,7 +90,7 @@ impl Default for BenchConfig {
             scene: SceneParams::new(SceneKind::Street, 1),
             ray_camera: (1024, 768),
             render_size: 320,
-            render_spp: 4,
+            render_spp: defaults::SPP,
             memory_triangles: Some(1_000_000),
             dump_rays: None,
             embree: None,

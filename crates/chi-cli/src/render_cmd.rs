@@ -64,6 +64,24 @@ impl std::str::FromStr for Size {
     }
 }
 
+/// `chi render`'s defaults, also used by `chi demo` and `chi bench render`.
+pub mod defaults {
+    /// Fisheye field of view, degrees.
+    pub const FOV_DEG: f64 = 190.0;
+    /// Pinhole horizontal field of view, degrees.
+    pub const HFOV_DEG: f64 = 90.0;
+    /// Stereo baseline, metres.
+    pub const BASELINE_M: f64 = 0.12;
+    /// Colour samples per pixel.
+    pub const SPP: u32 = 4;
+    /// Minimum distance from random camera positions to geometry, metres.
+    pub const CLEARANCE_M: f64 = 0.3;
+    /// Largest random pitch, degrees.
+    pub const MAX_PITCH_DEG: f64 = 15.0;
+    /// Largest random roll, degrees.
+    pub const MAX_ROLL_DEG: f64 = 5.0;
+}
+
 /// The stereo rig's camera and baseline.
 #[derive(Args, Clone, Debug)]
 pub struct RigArgs {
@@ -74,10 +92,10 @@ pub struct RigArgs {
     #[arg(long, default_value = "320x320")]
     pub size: Size,
     /// Fisheye field of view in degrees (the image circle; up to 220).
-    #[arg(long, default_value_t = 190.0)]
+    #[arg(long, default_value_t = defaults::FOV_DEG)]
     pub fov: f64,
     /// Pinhole horizontal field of view in degrees.
-    #[arg(long, default_value_t = 90.0)]
+    #[arg(long, default_value_t = defaults::HFOV_DEG)]
     pub hfov: f64,
     /// Explicit intrinsics fx,fy,cx,cy in pixels (pinhole or kannala-brandt), instead of a FOV.
     #[arg(long, value_parser = floats::<4>)]
@@ -86,7 +104,7 @@ pub struct RigArgs {
     #[arg(long, value_parser = floats::<4>)]
     pub distortion: Option<[f64; 4]>,
     /// Distance between the two cameras along the rig's x axis, metres.
-    #[arg(long, default_value_t = 0.12)]
+    #[arg(long, default_value_t = defaults::BASELINE_M)]
     pub baseline: f64,
 }
 
@@ -136,7 +154,7 @@ pub struct RenderArgs {
     #[arg(long, default_value_t = 1)]
     pub frames: usize,
     /// Colour samples per pixel (ground truth always uses the pixel centre).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = defaults::SPP)]
     pub spp: u32,
     /// Seed of poses and sample jitter: same seed, same bytes.
     #[arg(long, default_value_t = 0)]
@@ -151,13 +169,13 @@ pub struct RenderArgs {
     #[arg(long, value_parser = floats::<6>)]
     pub look_at: Option<[f64; 6]>,
     /// Minimum distance from random camera positions to geometry, metres.
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = defaults::CLEARANCE_M)]
     pub clearance: f64,
     /// Largest random pitch, degrees.
-    #[arg(long, default_value_t = 15.0)]
+    #[arg(long, default_value_t = defaults::MAX_PITCH_DEG)]
     pub max_pitch: f64,
     /// Largest random roll, degrees.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = defaults::MAX_ROLL_DEG)]
     pub max_roll: f64,
     /// Direction towards the sun x,y,z (world, y up).
     #[arg(long, value_parser = floats::<3>)]

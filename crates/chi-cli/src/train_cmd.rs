@@ -9,7 +9,7 @@ use clap::Args;
 
 use crate::device_args::DeviceArgs;
 use crate::progress;
-use crate::train_log::RerunTrainLog;
+use chi_rerun::RerunTrainLog;
 
 /// Arguments of `chi train`.
 #[derive(Args)]

@@ -15,7 +15,7 @@ name of candle's VarBuilder path, so `load_state_dict(strict=True)` takes candle
 
 RAYON_NUM_THREADS (default 1) sets torch.set_num_threads, as it sets candle's.
 `--sdpa` uses `F.scaled_dot_product_attention` in the SA layers instead of the explicit
-`softmax(q k^T / sqrt(d)) v` (candle's `fused::attention` computes the latter).
+`softmax(q k^T / sqrt(d)) v` (chi's packed attention, `chi_nn::attention`, computes the latter).
 """
 import argparse
 import json
@@ -55,10 +55,10 @@ def const(shape, value):
     return nn.Parameter(torch.full(shape, float(value)))
 
 
-# ------------------------------------------------------------------ ops.rs, conv.rs
+# ------------------------------------------------------------------ chi_nn::resize, chi_nn::conv
 
 def upsample2x(x):
-    """ops::upsample2x with align_corners = false (half-pixel x2 stencil)."""
+    """chi_nn::resize::upsample2x with align_corners = false (half-pixel x2 stencil)."""
     return F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
 
 
@@ -142,7 +142,7 @@ class Tokens(nn.Module):
         return torch.cat([self.cls.expand(b, 1, d), patches], 1) + self.pos(grid)
 
 
-# ------------------------------------------------------------------ attention.rs, sa_block.rs
+# ------------------------------------------------------------------ chi_model::vit_layer
 
 class Mlp(nn.Module):
     """attention::Mlp: fc2(gelu(fc1(x))), exact GELU."""
@@ -156,7 +156,7 @@ class Mlp(nn.Module):
 
 
 class SelfAttention(nn.Module):
-    """attention::SelfAttention: fused qkv, softmax(q k^T / sqrt(hd)) v, proj."""
+    """vit_layer::SelfAttention: fused qkv, softmax(q k^T / sqrt(hd)) v, proj."""
 
     def __init__(self, dim, heads):
         super().__init__()
@@ -175,7 +175,7 @@ class SelfAttention(nn.Module):
 
 
 class SaBlock(nn.Module):
-    """sa_block::SaBlock: pre-norm ViT layer."""
+    """vit_layer::SaBlock: pre-norm ViT layer."""
 
     def __init__(self, cfg):
         super().__init__()
@@ -276,7 +276,7 @@ class Heat(nn.Module):
 # ------------------------------------------------------------------ dcr_block.rs
 
 def argmin_onehot(x):
-    """ops::argmin_onehot: constant one-hot of the smallest entry along dim 1."""
+    """chi_nn::reduce::argmin_onehot: constant one-hot of the smallest entry along dim 1."""
     best = x.detach().argmin(1, keepdim=True)
     modes = torch.arange(x.shape[1], device=x.device).reshape(1, -1, 1)
     return (modes == best).to(x.dtype)

@@ -103,12 +103,8 @@ pub fn chit12() -> ChiConfig {
 /// resolution DPT head alone cost more than the whole encoder. 1.61 M parameters,
 /// 1.6 GFLOP per pair (training forward, both views).
 ///
-/// Measured on the 2-core development machine shared with other builds
-/// (`RAYON_NUM_THREADS=1 cargo run --example step_time -- small 4 256 256`, dev profile with
-/// dependencies at opt-level 3): one training step (forward of both views + backward, batch
-/// 4, 256 x 256, no optimiser update) took 2.5 s at load average ~4 and 6.3-8.6 s at load
-/// ~7-9; `cargo bench` (release, batch 1): 0.29 s forward and 1.26 s forward + backward per
-/// pair.
+/// Step times against the authors' PyTorch on the same machine are in
+/// `docs/performance.md` (`cargo run --release --example step_time -- small 4 256 256`).
 pub fn small() -> ChiConfig {
     let (polarized, gpca, heat) = paper_parts();
     ChiConfig {

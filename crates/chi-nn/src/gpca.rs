@@ -14,8 +14,10 @@ use candle_core::{
     CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
 };
 
-/// The six basis values of key offset `(dx, dy)`.
-fn basis(dx: f64, dy: f64) -> [f64; 6] {
+/// The six basis values `(1, dx, dy, dx dy, dx^2, dy^2)` of key offset `(dx, dy)` (patches):
+/// a query's curve score is `v . curve_basis(dx, dy)`. The one definition of the learned
+/// curve's polynomial (the kernels, the composed form and the curves drawn in Rerun).
+pub fn curve_basis(dx: f64, dy: f64) -> [f64; 6] {
     [1.0, dx, dy, dx * dy, dx * dx, dy * dy]
 }
 
@@ -34,7 +36,7 @@ pub fn relative_basis(grid: (usize, usize), dev: &candle_core::Device) -> Result
     for i in 0..n {
         for k in 0..n {
             let (dx, dy) = offset(i, k, grid.1);
-            for (m, v) in basis(dx, dy).into_iter().enumerate() {
+            for (m, v) in curve_basis(dx, dy).into_iter().enumerate() {
                 r[(m * n + i) * n + k] = v as f32;
             }
         }
@@ -88,7 +90,7 @@ fn scores<T: WithDType>(v: &[T], cols: usize) -> Vec<T> {
         let vi: Vec<f64> = vi.iter().map(|x| x.to_f64()).collect();
         for k in 0..n {
             let (dx, dy) = offset(i, k, cols);
-            let b = basis(dx, dy);
+            let b = curve_basis(dx, dy);
             out.push(T::from_f64((0..6).map(|m| vi[m] * b[m]).sum()));
         }
     }
@@ -103,7 +105,7 @@ fn scores_bwd<T: WithDType>(g: &[T], n: usize, cols: usize) -> Vec<T> {
         for (k, gk) in row.iter().enumerate() {
             let (dx, dy) = offset(i, k, cols);
             let gk = gk.to_f64();
-            for (a, b) in acc.iter_mut().zip(basis(dx, dy)) {
+            for (a, b) in acc.iter_mut().zip(curve_basis(dx, dy)) {
                 *a += gk * b;
             }
         }

@@ -76,11 +76,15 @@ pub fn learned_curve_segments(
     (row, col): (usize, usize),
     (rows, cols): (usize, usize),
 ) -> Vec<Segment> {
-    let [c0, a, b, c, d, e] = v;
+    let [_, a, b, c, d, e] = v;
     let (qx, qy) = (col as f64, row as f64);
     let q = move |x: f64, y: f64| {
         let (dx, dy) = (x - qx, y - qy);
-        c0 + a * dx + b * dy + c * dx * dy + d * dx * dx + e * dy * dy
+        chi_nn::gpca::curve_basis(dx, dy)
+            .iter()
+            .zip(v)
+            .map(|(basis, coefficient)| basis * coefficient)
+            .sum::<f64>()
     };
     let xs = (0.0, cols.saturating_sub(1) as f64);
     let ys = (0.0, rows.saturating_sub(1) as f64);

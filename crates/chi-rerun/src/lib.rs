@@ -1,6 +1,8 @@
 //! Logging chi to the Rerun viewer (0.36): datasets (images, ground-truth depth, masks, the rig
 //! in 3D, the scene mesh), ChiTransformer attention maps and learned versus analytic epipolar
-//! curves, with blueprints that lay them out. The only library crate that links `rerun`.
+//! curves, training curves and validation images ([`RerunTrainLog`]), with blueprints that lay
+//! them out. The only library crate that links `rerun`, and it only logs: models run in
+//! chi-train (`chi_train::inspect`), whose traces this crate turns into entities.
 //!
 //! Entity paths are listed in `docs/rerun.md`. The world is the glTF world (y up); cameras are
 //! OpenCV (x right, y down, z forward). 2D positions are logged in Rerun's image coordinates, in
@@ -12,6 +14,7 @@ mod curves;
 mod dataset;
 mod inspect;
 mod target;
+mod training;
 
 pub use attention::{
     attention_blueprint, attention_entity, epipolar_entity, log_attention, QueryToken,
@@ -24,6 +27,7 @@ pub use dataset::{
 };
 pub use inspect::log_inspection;
 pub use target::{Recording, RerunTarget};
+pub use training::RerunTrainLog;
 
 pub use rerun;
 

@@ -3,7 +3,7 @@
 //! the |Lambda_i| spectra; validation AbsRel; and at validation time the predicted depth beside
 //! the ground truth, the error map and the heat map of the last DCR block.
 
-use chi_rerun::rerun::{self, RecordingStream};
+use rerun::RecordingStream;
 use chi_train::data::Batch;
 use chi_train::train::{LogLine, TrainObserver};
 
@@ -43,7 +43,7 @@ impl RerunTrainLog {
             .with_grid_columns(2)
             .into(),
         ]));
-        if let Err(e) = chi_rerun::send_blueprint(&rec, blueprint) {
+        if let Err(e) = crate::dataset::send_blueprint(&rec, blueprint) {
             log::warn!("rerun: training blueprint: {e}");
         }
         Self { rec }
@@ -157,8 +157,8 @@ impl TrainObserver for RerunTrainLog {
 mod tests {
     use std::collections::BTreeSet;
 
-    use chi_rerun::rerun::log::{Chunk, LogMsg};
-    use chi_rerun::rerun::{RecordingStreamBuilder, StoreKind};
+    use rerun::log::{Chunk, LogMsg};
+    use rerun::{RecordingStreamBuilder, StoreKind};
 
     use super::*;
 
