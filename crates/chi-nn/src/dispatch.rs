@@ -73,11 +73,6 @@ pub fn contiguous_elements<'a, T>(v: &'a [T], layout: &Layout, op: &str) -> Resu
     }
 }
 
-/// The elements of `t` (detached, flattened) as a vector, for a custom op's backward.
-pub fn detached_values<T: candle_core::WithDType>(t: &Tensor) -> Result<Vec<T>> {
-    t.detach().flatten_all()?.to_vec1::<T>()
-}
-
 /// Length of the last dimension (the row length of the kernels).
 pub(crate) fn row_len(layout: &Layout, op: &str) -> Result<usize> {
     match layout.dims().last() {
@@ -183,4 +178,18 @@ pub(crate) fn check_same_shape(op: &str, a: &Layout, b: &Layout) -> Result<()> {
         candle_core::bail!("{op}: shapes {:?} and {:?} differ", a.dims(), b.dims());
     }
     Ok(())
+}
+
+/// Splits the output of a backward op that packs the gradients of several inputs one after
+/// another (a flat vector) into one gradient per input, shaped like it.
+pub fn unpack_gradients(packed: &Tensor, like: &[&Tensor]) -> Result<Vec<Tensor>> {
+    let mut start = 0;
+    like.iter()
+        .map(|t| {
+            let n = t.elem_count();
+            let g = packed.narrow(0, start, n)?.reshape(t.dims())?;
+            start += n;
+            Ok(g)
+        })
+        .collect()
 }

@@ -9,7 +9,7 @@
 //!   the heads/modes: one pass forward, one backward, instead of four broadcast ops and their
 //!   reductions.
 
-use crate::dispatch::{contiguous_elements, detached_values};
+use crate::dispatch::{check_same_shape, contiguous_elements, ternary, unary, unpack_gradients};
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
 };
@@ -137,22 +137,29 @@ impl CustomOp1 for CurveScores {
         Ok((out, Shape::from((n, n))))
     }
 
-    fn bwd(&self, v: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let n = v.dim(0)?;
-        let dv = match v.dtype() {
-            DType::F32 => Tensor::from_vec(
-                scores_bwd(&detached_values::<f32>(grad)?, n, self.cols),
-                (n, 6),
-                v.device(),
-            )?,
-            DType::F64 => Tensor::from_vec(
-                scores_bwd(&detached_values::<f64>(grad)?, n, self.cols),
-                (n, 6),
-                v.device(),
-            )?,
-            other => candle_core::bail!("fused-curve-scores: unsupported dtype {other:?}"),
-        };
-        Ok(Some(dv))
+    fn bwd(&self, _v: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let op = CurveScoresBwd { cols: self.cols };
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&op)?))
+    }
+}
+
+/// The coefficient gradient `(N, 6)` of [`CurveScores`] from its output gradient `(N, N)`.
+struct CurveScoresBwd {
+    cols: usize,
+}
+
+impl CustomOp1 for CurveScoresBwd {
+    fn name(&self) -> &'static str {
+        "fused-curve-scores-bwd"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let n = l.dims()[0];
+        let cols = self.cols;
+        Ok((
+            unary!(self.name(), s, l, |g| scores_bwd(g, n, cols)),
+            Shape::from((n, 6)),
+        ))
     }
 }
 
@@ -230,39 +237,41 @@ fn mix_bwd<T: WithDType>(
     (d_content, d_pos, T::from_f64(d_gate))
 }
 
-/// Runs `f` on the contiguous CPU elements of `t` (copied only when not contiguous).
-fn with_values<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
-    let t = t.contiguous()?;
-    let (storage, layout) = t.storage_and_layout();
-    let candle_core::Storage::Cpu(cpu) = &*storage else {
-        candle_core::bail!("fused-gated-mix: CPU tensors needed");
-    };
-    let (start, end) = layout
-        .contiguous_offsets()
-        .expect("contiguous() gives a contiguous layout");
-    Ok(f(&cpu.as_slice::<T>()?[start..end]))
-}
-
 /// The gated mixture of content and positional attention.
 struct GatedMix;
 
-impl GatedMix {
-    fn grads<T: WithDType>(
-        content: &Tensor,
-        pos: &Tensor,
-        gate: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let d = MixDims::of(content.dims(), pos.dims(), gate.dims())?;
-        let g = with_values::<T, _>(gate, |g| g[0])?;
-        let (dc, dp, dg) = with_values(content, |c| {
-            with_values(pos, |p| with_values(grad, |gr| mix_bwd(c, p, g, gr, d)))
-        })???; // one `?` per nested `with_values`
-        let dev = content.device();
+/// The gradients of [`GatedMix`] by content, positional term and gate, packed one after
+/// another, from `(content, positional, output gradient)` and the gate's value.
+struct GatedMixBwd {
+    gate: f64,
+}
+
+impl CustomOp3 for GatedMixBwd {
+    fn name(&self) -> &'static str {
+        "fused-gated-mix-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let d = MixDims::of(l1.dims(), l2.dims(), &[1])?;
+        check_same_shape(self.name(), l1, l3)?;
+        let gate = self.gate;
+        let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |c, p, g| {
+            let (mut packed, d_pos, d_gate) = mix_bwd(c, p, WithDType::from_f64(gate), g, d);
+            packed.extend(d_pos);
+            packed.push(d_gate);
+            packed
+        });
         Ok((
-            Some(Tensor::from_vec(dc, content.dims(), dev)?),
-            Some(Tensor::from_vec(dp, pos.dims(), dev)?),
-            Some(Tensor::from_vec(vec![dg], gate.dims(), dev)?),
+            out,
+            Shape::from(l1.shape().elem_count() + l2.shape().elem_count() + 1),
         ))
     }
 }
@@ -309,10 +318,20 @@ impl CustomOp3 for GatedMix {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        match content.dtype() {
-            DType::F32 => Self::grads::<f32>(content, pos, gate, grad),
-            DType::F64 => Self::grads::<f64>(content, pos, gate, grad),
-            other => candle_core::bail!("fused-gated-mix: unsupported dtype {other:?}"),
-        }
+        let op = GatedMixBwd {
+            gate: gate.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?[0],
+        };
+        let packed =
+            content
+                .contiguous()?
+                .apply_op3_no_bwd(&pos.contiguous()?, &grad.contiguous()?, &op)?;
+        let mut grads = unpack_gradients(&packed, &[content, pos, gate])?
+            .into_iter()
+            .map(Some);
+        Ok((
+            grads.next().flatten(),
+            grads.next().flatten(),
+            grads.next().flatten(),
+        ))
     }
 }

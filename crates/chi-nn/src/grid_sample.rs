@@ -12,7 +12,7 @@
 //! ops and their gradients), which the tests compare it against. A non-finite coordinate gives
 //! NaN in both, so a diverging depth is caught by the training loop's NaN check.
 
-use crate::dispatch::{contiguous_elements, detached_values};
+use crate::dispatch::{contiguous_elements, ternary, unpack_gradients};
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, D};
 
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
@@ -206,28 +206,34 @@ fn sample_bwd<T: WithDType>(
 /// The fused bilinear sampler: `(image, x, y)` to the samples.
 struct FusedBilinear;
 
-impl FusedBilinear {
-    /// Gradients of image, x and y for one dtype.
-    fn grads<T: WithDType>(
-        image: &Tensor,
-        x: &Tensor,
-        y: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let d = Dims::of(image.dims(), x.dims(), y.dims())?;
-        let (gi, gx, gy) = sample_bwd(
-            &detached_values::<T>(image)?,
-            &detached_values::<T>(x)?,
-            &detached_values::<T>(y)?,
-            &detached_values::<T>(grad)?,
-            d,
-        );
-        let dev = image.device();
-        Ok((
-            Some(Tensor::from_vec(gi, image.dims(), dev)?),
-            Some(Tensor::from_vec(gx, x.dims(), dev)?),
-            Some(Tensor::from_vec(gy, y.dims(), dev)?),
-        ))
+/// The gradients of [`FusedBilinear`] by image, x and y, packed one after another, from
+/// `(image, [x; y] stacked along a new first axis, output gradient)`.
+struct FusedBilinearBwd;
+
+impl CustomOp3 for FusedBilinearBwd {
+    fn name(&self) -> &'static str {
+        "fused-bilinear-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let coords = &l2.dims()[1..];
+        let d = Dims::of(l1.dims(), coords, coords)?;
+        let half = d.b * d.n;
+        let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |img, xy, g| {
+            let (mut packed, gx, gy) = sample_bwd(img, &xy[..half], &xy[half..], g, d);
+            packed.extend(gx);
+            packed.extend(gy);
+            packed
+        });
+        Ok((out, Shape::from(l1.shape().elem_count() + 2 * half)))
     }
 }
 
@@ -280,11 +286,19 @@ impl CustomOp3 for FusedBilinear {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        match image.dtype() {
-            DType::F32 => Self::grads::<f32>(image, x, y, grad),
-            DType::F64 => Self::grads::<f64>(image, x, y, grad),
-            other => candle_core::bail!("fused-bilinear: unsupported dtype {other:?}"),
-        }
+        let xy = Tensor::stack(&[x, y], 0)?;
+        let packed =
+            image
+                .contiguous()?
+                .apply_op3_no_bwd(&xy, &grad.contiguous()?, &FusedBilinearBwd)?;
+        let mut grads = unpack_gradients(&packed, &[image, x, y])?
+            .into_iter()
+            .map(Some);
+        Ok((
+            grads.next().flatten(),
+            grads.next().flatten(),
+            grads.next().flatten(),
+        ))
     }
 }
 

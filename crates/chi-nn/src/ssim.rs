@@ -6,8 +6,8 @@
 //! [`ssim_composed`], the same from candle's basic ops (five box filters and about twenty
 //! elementwise ops), which the tests compare it against.
 
-use crate::dispatch::{contiguous_elements, detached_values};
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
+use crate::dispatch::{check_same_shape, contiguous_elements, ternary, unpack_gradients};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 const C1: f64 = 0.01 * 0.01;
@@ -176,23 +176,42 @@ fn per_plane<T: WithDType, R: Send>(
 /// The fused SSIM map of two images.
 struct FusedSsim;
 
-impl FusedSsim {
-    fn grads<T: WithDType>(x: &Tensor, y: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
-        let (h, w) = plane_size(x.dims(), y.dims())?;
-        let g: Vec<f64> = detached_values::<T>(grad)?
-            .iter()
-            .map(|v| v.to_f64())
-            .collect();
-        let (xs, ys) = (detached_values::<T>(x)?, detached_values::<T>(y)?);
-        let planes = per_plane(&xs, &ys, h, w, |xp, yp, plane| {
-            ssim_plane_bwd(xp, yp, &g[plane * h * w..][..h * w], h, w)
-        });
-        let cast = |v: Vec<f64>| v.into_iter().map(T::from_f64).collect::<Vec<T>>();
-        let (gx, gy): (Vec<_>, Vec<_>) = planes.into_iter().unzip();
-        Ok((
-            Tensor::from_vec(cast(gx.concat()), x.dims(), x.device())?,
-            Tensor::from_vec(cast(gy.concat()), y.dims(), y.device())?,
-        ))
+/// The gradients of [`FusedSsim`] by both images, packed one after another, from
+/// `(x, y, output gradient)`.
+struct FusedSsimBwd;
+
+impl CustomOp3 for FusedSsimBwd {
+    fn name(&self) -> &'static str {
+        "fused-ssim-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (h, w) = plane_size(l1.dims(), l2.dims())?;
+        check_same_shape(self.name(), l1, l3)?;
+        fn run<T: WithDType>(x: &[T], y: &[T], g: &[T], h: usize, w: usize) -> Vec<T> {
+            let g: Vec<f64> = g.iter().map(|v| v.to_f64()).collect();
+            let planes = per_plane(x, y, h, w, |xp, yp, plane| {
+                ssim_plane_bwd(xp, yp, &g[plane * h * w..][..h * w], h, w)
+            });
+            let (gx, gy): (Vec<_>, Vec<_>) = planes.into_iter().unzip();
+            gx.concat()
+                .into_iter()
+                .chain(gy.concat())
+                .map(T::from_f64)
+                .collect()
+        }
+        let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| run(
+            x, y, g, h, w
+        ));
+        Ok((out, Shape::from(2 * l1.shape().elem_count())))
     }
 }
 
@@ -242,12 +261,13 @@ impl CustomOp2 for FusedSsim {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (gx, gy) = match x.dtype() {
-            DType::F32 => Self::grads::<f32>(x, y, grad)?,
-            DType::F64 => Self::grads::<f64>(x, y, grad)?,
-            other => candle_core::bail!("fused-ssim: unsupported dtype {other:?}"),
-        };
-        Ok((Some(gx), Some(gy)))
+        let packed = x.contiguous()?.apply_op3_no_bwd(
+            &y.contiguous()?,
+            &grad.contiguous()?,
+            &FusedSsimBwd,
+        )?;
+        let mut grads = unpack_gradients(&packed, &[x, y])?.into_iter().map(Some);
+        Ok((grads.next().flatten(), grads.next().flatten()))
     }
 }
 
@@ -255,7 +275,7 @@ impl CustomOp2 for FusedSsim {
 mod tests {
     use super::*;
     use crate::testing::{check_finite_differences, check_same};
-    use candle_core::Device;
+    use candle_core::{DType, Device};
 
     #[test]
     fn ssim_of_an_image_with_itself_is_one_and_lower_otherwise() {

@@ -3,9 +3,9 @@
 //! the |Lambda_i| spectra; validation AbsRel; and at validation time the predicted depth beside
 //! the ground truth, the error map and the heat map of the last DCR block.
 
-use rerun::RecordingStream;
 use chi_train::data::Batch;
 use chi_train::train::{LogLine, TrainObserver};
+use rerun::RecordingStream;
 
 /// Logs training to a recording stream.
 pub struct RerunTrainLog {

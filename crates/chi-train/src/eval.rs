@@ -22,7 +22,8 @@ use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{mask_flags, DataError, StereoData};
-use crate::infer::{check_data_size, colorize, folder_name, predict_depth, InferError};
+use crate::infer::{colorize, folder_name, predict_depth, InferError};
+use crate::input_size::{check_data_size, InputSizeError};
 use crate::metrics::{d1, depth_metrics, DepthMetrics, D1, MIN_DEPTH};
 
 /// Evaluation settings.
@@ -60,7 +61,10 @@ pub enum EvalError {
         /// What is wrong.
         problem: String,
     },
-    /// Running the model failed (sizes, model errors).
+    /// The dataset's images do not fit the model.
+    #[error(transparent)]
+    Size(#[from] InputSizeError),
+    /// Running the model failed.
     #[error(transparent)]
     Infer(#[from] InferError),
     /// Reading the split failed.

@@ -21,8 +21,8 @@ use glam::DVec2;
 use indicatif::ProgressBar;
 use serde::Serialize;
 
-use crate::data::{mask_flags, target_point, StereoData};
-use crate::infer::{check_data_size, InferError};
+use crate::data::{mask_flags, target_point, DataError, StereoData};
+use crate::input_size::{check_data_size, InputSizeError};
 use crate::key_mask::key_mask;
 
 /// Entropy and texture of one query token.
@@ -300,6 +300,23 @@ pub fn patch_texture(image: &[f32], (h, w): (usize, usize), patch: usize) -> Vec
     out
 }
 
+/// Why `chi focus` could not measure.
+#[derive(Debug, thiserror::Error)]
+pub enum FocusError {
+    /// The dataset's images do not fit the model.
+    #[error(transparent)]
+    Size(#[from] InputSizeError),
+    /// Reading a frame failed.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The model failed.
+    #[error(transparent)]
+    Model(#[from] chi_model::ModelError),
+    /// A tensor operation failed.
+    #[error("focus tensor: {0}")]
+    Tensor(#[from] candle_core::Error),
+}
+
 /// Radius in tokens of [`MatchProfile`]'s window.
 pub const PROFILE_RADIUS: usize = 3;
 
@@ -312,7 +329,7 @@ pub fn attention_focus(
     frames: usize,
     device: &Device,
     progress: &ProgressBar,
-) -> Result<Vec<(BlockFocus, Vec<TokenFocus>)>, InferError> {
+) -> Result<Vec<(BlockFocus, Vec<TokenFocus>)>, FocusError> {
     check_data_size(model, data)?;
     let rig = *data.rig();
     let patch = model.config().patch_size();

@@ -20,23 +20,15 @@ use chi_model::{ChiTransformer, ForwardOptions, ModelError};
 use indicatif::ProgressBar;
 
 use crate::data::{rgb_planes, DataError, StereoData};
+use crate::input_size::{check_data_size, check_size, InputSizeError};
 use crate::key_mask::key_mask;
 
 /// Why inference failed.
 #[derive(Debug, thiserror::Error)]
 pub enum InferError {
     /// An image whose size the model cannot take.
-    #[error("{path}: size {width}x{height} is not divisible by {multiple}, the model's input multiple (crop or pad it)")]
-    Size {
-        /// The image file or dataset folder.
-        path: PathBuf,
-        /// Width in pixels.
-        width: usize,
-        /// Height in pixels.
-        height: usize,
-        /// The required multiple ([`chi_model::ChiConfig::input_multiple`]).
-        multiple: usize,
-    },
+    #[error(transparent)]
+    Size(#[from] InputSizeError),
     /// The two images of a pair differ in size.
     #[error("{right}: size {right_size:?} differs from {left} ({left_size:?})")]
     PairSize {
@@ -69,40 +61,6 @@ pub enum InferError {
     /// A tensor operation failed.
     #[error("inference tensor: {0}")]
     Tensor(#[from] candle_core::Error),
-}
-
-/// Fails naming `path` when `width` or `height` is not a positive multiple of `multiple`.
-pub fn check_size(
-    path: &Path,
-    width: usize,
-    height: usize,
-    multiple: usize,
-) -> Result<(), InferError> {
-    if width == 0
-        || height == 0
-        || !width.is_multiple_of(multiple)
-        || !height.is_multiple_of(multiple)
-    {
-        return Err(InferError::Size {
-            path: path.into(),
-            width,
-            height,
-            multiple,
-        });
-    }
-    Ok(())
-}
-
-/// Fails naming the split's first dataset folder when its frames do not fit the model.
-pub(crate) fn check_data_size(model: &ChiTransformer, data: &StereoData) -> Result<(), InferError> {
-    let cam = &data.rig().camera;
-    let dir = data.dirs().first().copied().unwrap_or(Path::new("dataset"));
-    check_size(
-        dir,
-        cam.width as usize,
-        cam.height as usize,
-        model.config().input_multiple(),
-    )
 }
 
 /// The last component of a dataset folder ("dataset" when it has none), for output paths.

@@ -8,6 +8,7 @@ use chi_dataset::{Dataset, DatasetError};
 use chi_geometry::View;
 use chi_model::{ChiConfig, ChiTransformer, ForwardOptions, Introspection, ModelError, Queries};
 
+use crate::input_size::{check_size, InputSizeError};
 use crate::key_mask::key_mask;
 
 /// Why an inspection could not run.
@@ -22,6 +23,9 @@ pub enum InspectError {
     /// A tensor op failed.
     #[error("inspection tensor: {0}")]
     Tensor(#[from] candle_core::Error),
+    /// The dataset's images do not fit the model.
+    #[error(transparent)]
+    Size(#[from] InputSizeError),
     /// Inconsistent inputs (a frame the dataset lacks, a query outside the token grid).
     #[error("{0}")]
     Input(String),
@@ -65,14 +69,8 @@ pub fn inspect_frame(
     let cfg = model.config();
     let rig = dataset.manifest.rig;
     let cam = rig.camera;
-    let m = cfg.input_multiple();
     let (w, h) = (cam.width as usize, cam.height as usize);
-    if w % m != 0 || h % m != 0 {
-        return Err(InspectError::Input(format!(
-            "{}: images are {w}x{h}; the model needs multiples of {m} (render at such a size)",
-            dataset.dir.display()
-        )));
-    }
+    check_size(&dataset.dir, w, h, cfg.input_multiple())?;
     let frame = dataset.frame(frame_index).ok_or_else(|| {
         InspectError::Input(format!(
             "{}: the dataset has no frame {frame_index}",

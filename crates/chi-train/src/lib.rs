@@ -17,6 +17,7 @@ pub mod data;
 pub mod eval;
 pub mod focus;
 pub mod infer;
+pub mod input_size;
 pub mod inspect;
 pub mod key_mask;
 pub mod losses;
