@@ -52,7 +52,7 @@ pub enum ModelError {
         source: serde_json::Error,
     },
     /// No preset has this name.
-    #[error("unknown preset `{0}` (known: chit8, chit12, small, small_mono, micro)")]
+    #[error("unknown preset `{0}` (known: {known})", known = crate::presets::PRESET_NAMES.join(", "))]
     UnknownPreset(String),
 }
 

@@ -5,7 +5,7 @@ use crate::config::*;
 use crate::error::{ModelError, Result};
 
 /// Names accepted by [`preset`].
-pub const PRESET_NAMES: [&str; 5] = ["chit8", "chit12", "small", "small_mono", "micro"];
+pub const PRESET_NAMES: [&str; 6] = ["chit8", "chit12", "small", "small8", "small_mono", "micro"];
 
 /// The paper's defaults shared by every preset (heads of the cross-attention and heat).
 fn paper_parts() -> (PolarizedConfig, GpcaConfig, HeatConfig) {
@@ -156,6 +156,34 @@ pub fn small_mono() -> ChiConfig {
     }
 }
 
+/// [`small`] with 8-pixel tokens: a 3-stage conv stem (stride 8), four times as many tokens
+/// (24 x 8 at 192 x 64), so that a stereo rig's disparities span several tokens where
+/// `small`'s 16-pixel tokens put most matches at the query's own position. The decoder taps
+/// move down one octave (strides 16, 8 and the stem's stride-4 map).
+pub fn small8() -> ChiConfig {
+    let base = small();
+    ChiConfig {
+        embed: EmbedConfig::Stem {
+            widths: vec![16, 32, 128],
+        },
+        decoder: DecoderConfig {
+            taps: vec![
+                Tap::Level {
+                    level: 5,
+                    stride: 16,
+                },
+                Tap::Level {
+                    level: 3,
+                    stride: 8,
+                },
+                Tap::Embed { index: 0 },
+            ],
+            ..base.decoder
+        },
+        ..base
+    }
+}
+
 /// A tiny network for tests: stride-8 stem, D = 16, 2 heads, 1 SA layer + 1 DCR block,
 /// learned GPCA coefficients, 32 x 32 images (4 x 4 tokens).
 pub fn micro() -> ChiConfig {
@@ -206,6 +234,7 @@ pub fn preset(name: &str) -> Result<ChiConfig> {
         "chit8" => Ok(chit8()),
         "chit12" => Ok(chit12()),
         "small" => Ok(small()),
+        "small8" => Ok(small8()),
         "small_mono" => Ok(small_mono()),
         "micro" => Ok(micro()),
         other => Err(ModelError::UnknownPreset(other.to_string())),

@@ -556,6 +556,15 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
         presets::preset("huge"),
         Err(ModelError::UnknownPreset(_))
     ));
+    let message = presets::preset("huge").unwrap_err().to_string();
+    for name in presets::PRESET_NAMES {
+        assert!(message.contains(name), "{message} lists {name}");
+    }
+    // small8: 8-pixel tokens, 24 x 8 of them at 192 x 64, decoder down to the stem's stride 4
+    let mut cfg = presets::preset("small8").unwrap();
+    cfg.image_size = [64, 192];
+    assert_eq!((cfg.patch_size(), cfg.train_grid()), (8, (8, 24)));
+    assert_eq!(cfg.input_multiple(), 16);
 }
 
 #[test]
