@@ -113,7 +113,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     })?;
     let checkpoint = cfg.run_dir().join("best");
     eval_cmd::run(eval_cmd::EvalArgs {
-        checkpoint: checkpoint.clone(),
+        checkpoint: Some(checkpoint.clone()),
+        predictions: None,
         data: args.out.join("fisheye-test"),
         cap: 80.0,
         out: None,

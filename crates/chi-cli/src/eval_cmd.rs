@@ -1,10 +1,11 @@
-//! `chi eval`: depth metrics of a checkpoint on a dataset, as a markdown table and JSON.
+//! `chi eval`: depth metrics of a checkpoint (or of prediction files made elsewhere) on a
+//! dataset, as a markdown table and JSON.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use chi_train::data::StereoData;
-use chi_train::eval::{evaluate, EvalConfig};
+use chi_train::eval::{evaluate, evaluate_predictions, EvalConfig};
 use clap::Args;
 
 use crate::device_args::DeviceArgs;
@@ -13,15 +14,24 @@ use crate::device_args::DeviceArgs;
 #[derive(Args)]
 pub struct EvalArgs {
     /// Checkpoint folder (config.json and model.safetensors).
+    #[arg(
+        long,
+        required_unless_present = "predictions",
+        conflicts_with = "predictions"
+    )]
+    pub checkpoint: Option<PathBuf>,
+    /// Evaluate depth predictions made elsewhere instead of a checkpoint: a folder with one
+    /// float32 EXR per frame, <frame id>.exr (channel Y, metres, the dataset's depth kind and
+    /// size; fill holes first: a pixel without a prediction counts as 0.001 m).
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub predictions: Option<PathBuf>,
     /// Dataset folder to evaluate on (a test split).
     #[arg(long)]
     pub data: PathBuf,
     /// Depth cap in metres: ground truth and predictions are clamped to [0.001, cap].
     #[arg(long, default_value_t = 80.0)]
     pub cap: f32,
-    /// Output folder for eval.json, eval.md and errors/ (default: <checkpoint>/eval-<dataset folder name>).
+    /// Output folder for eval.json, eval.md and errors/ (default: <checkpoint or predictions>/eval-<dataset folder name>).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Frames per forward pass.
@@ -39,9 +49,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         device: args.device.open()?,
         ..EvalConfig::default()
     };
-    let (_, model, _) = chi_model::checkpoint::load(&args.checkpoint, &cfg.device)
-        .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let data = StereoData::open(std::slice::from_ref(&args.data))?;
+    let source = match (&args.checkpoint, &args.predictions) {
+        (Some(dir), _) | (None, Some(dir)) => dir.clone(),
+        (None, None) => anyhow::bail!("pass --checkpoint DIR or --predictions DIR"),
+    };
     let out = match args.out {
         Some(out) => out,
         None => {
@@ -52,11 +64,18 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             let name = full
                 .file_name()
                 .map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
-            args.checkpoint.join(format!("eval-{name}"))
+            source.join(format!("eval-{name}"))
         }
     };
     let bar = crate::progress::bar("eval");
-    let report = evaluate(&model, &data, &cfg, Some(&out), &bar)?;
+    let report = match &args.checkpoint {
+        Some(dir) => {
+            let (_, model, _) = chi_model::checkpoint::load(dir, &cfg.device)
+                .with_context(|| format!("loading checkpoint {}", dir.display()))?;
+            evaluate(&model, &data, &cfg, Some(&out), &bar)?
+        }
+        None => evaluate_predictions(&source, &data, &cfg, Some(&out), &bar)?,
+    };
     bar.finish_and_clear();
     report.write(&out)?;
     println!("{}", report.to_markdown());

@@ -21,7 +21,7 @@ use chi_model::ChiTransformer;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{mask_flags, DataError, StereoData};
+use crate::data::{mask_flags, Batch, DataError, StereoData};
 use crate::infer::{colorize, folder_name, predict_depth, InferError};
 use crate::input_size::{check_data_size, InputSizeError};
 use crate::metrics::{d1, depth_metrics, DepthMetrics, D1, MIN_DEPTH};
@@ -209,6 +209,55 @@ pub fn evaluate(
     out_dir: Option<&Path>,
     progress: &ProgressBar,
 ) -> Result<EvalReport, EvalError> {
+    check_config(cfg)?;
+    check_data_size(model, data)?;
+    evaluate_with(data, cfg, out_dir, progress, &mut |batch| {
+        Ok(
+            predict_depth(model, &batch.master, &batch.reference, Some(&batch.rig))?
+                .flatten_all()?
+                .to_vec1()?,
+        )
+    })
+}
+
+/// Evaluates depth predictions made elsewhere (OpenCV SGBM, another network) exactly as
+/// [`evaluate`] evaluates a model: one float32 EXR per frame, `predictions/<frame id>.exr`
+/// (channel `Y`, metres, the dataset's depth kind, the dataset's image size). Every valid
+/// ground-truth pixel is evaluated: a pixel without a prediction (0 or not finite) counts as
+/// [`MIN_DEPTH`], so fill the holes of a sparse method first.
+pub fn evaluate_predictions(
+    predictions: &Path,
+    data: &StereoData,
+    cfg: &EvalConfig,
+    out_dir: Option<&Path>,
+    progress: &ProgressBar,
+) -> Result<EvalReport, EvalError> {
+    check_config(cfg)?;
+    let cam = data.rig().camera;
+    evaluate_with(data, cfg, out_dir, progress, &mut |batch| {
+        let mut depth = Vec::new();
+        for (_, id) in &batch.frames {
+            let path = predictions.join(format!("{id}.exr"));
+            let (values, w, h) = chi_dataset::read_exr(&path)?;
+            if (w, h) != (cam.width, cam.height) {
+                return Err(EvalError::Config {
+                    field: "predictions",
+                    problem: format!(
+                        "{} is {w}x{h}, the dataset's frames are {}x{} (predict at the dataset's size)",
+                        path.display(),
+                        cam.width,
+                        cam.height
+                    ),
+                });
+            }
+            depth.extend(values);
+        }
+        Ok(depth)
+    })
+}
+
+/// Errors unless `cfg` is usable.
+fn check_config(cfg: &EvalConfig) -> Result<(), EvalError> {
     if !(cfg.cap > MIN_DEPTH && cfg.cap.is_finite()) {
         return Err(EvalError::Config {
             field: "cap",
@@ -227,7 +276,18 @@ pub fn evaluate(
             problem: format!("{} must be positive", cfg.error_map_max),
         });
     }
-    check_data_size(model, data)?;
+    Ok(())
+}
+
+/// The per-frame loop of [`evaluate`] and [`evaluate_predictions`]: `predict` gives the
+/// depth `(B H W)` of a batch's master views.
+fn evaluate_with(
+    data: &StereoData,
+    cfg: &EvalConfig,
+    out_dir: Option<&Path>,
+    progress: &ProgressBar,
+    predict: &mut dyn FnMut(&Batch) -> Result<Vec<f32>, EvalError>,
+) -> Result<EvalReport, EvalError> {
     let rig = *data.rig();
     let pinhole = rig.camera.projection == Projection::Pinhole;
     let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
@@ -238,10 +298,7 @@ pub fn evaluate(
     let mut per_frame = Vec::with_capacity(data.len());
     for start in (0..data.len()).step_by(cfg.batch_size) {
         let batch = data.eval_batch(start, cfg.batch_size.min(data.len() - start), &cfg.device)?;
-        let pred: Vec<f32> =
-            predict_depth(model, &batch.master, &batch.reference, Some(&batch.rig))?
-                .flatten_all()?
-                .to_vec1()?;
+        let pred = predict(&batch)?;
         let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
         let valid = mask_flags(&batch.gt_valid)?;
         let foreground = batch.gt_foreground.as_ref().map(mask_flags).transpose()?;

@@ -37,6 +37,9 @@ pub enum SmoothnessOn {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LossConfig {
+    /// Weight of the photometric term in the total (1 in the paper; 0 with `supervised > 0`
+    /// trains on the renderer's depth alone, the supervised rungs of the sanity ladder).
+    pub photometric_weight: f64,
     /// Weight of the master view's photometric error (the reference gets 1 - omega).
     pub omega: f64,
     /// SSIM / L1 balance kappa.
@@ -64,6 +67,7 @@ impl Default for LossConfig {
     /// The paper's values: omega 0.6, kappa 0.85, mu_s 1e-4, mu_o 1e-7, mu_lambda 1e-3.
     fn default() -> Self {
         Self {
+            photometric_weight: 1.0,
             omega: 0.6,
             kappa: 0.85,
             smoothness: 1e-4,
@@ -198,7 +202,8 @@ pub fn compute(
     } else {
         Tensor::zeros((), candle_core::DType::F32, master_depth.device())?
     };
-    let total = (((&photometric + smooth.affine(cfg.smoothness, 0.0)?)?
+    let total = (((photometric.affine(cfg.photometric_weight, 0.0)?
+        + smooth.affine(cfg.smoothness, 0.0)?)?
         + reg.orthogonality.affine(cfg.orthogonality, 0.0)?)?
         + reg.lambda.affine(cfg.lambda, 0.0)?)?;
     let total = (total + supervised.affine(cfg.supervised, 0.0)?)?;

@@ -7,7 +7,7 @@ use chi_dataset::{read_exr, read_png_rgb, Dataset};
 use chi_geometry::View;
 use chi_model::ChiTransformer;
 use chi_train::data::StereoData;
-use chi_train::eval::{evaluate, EvalConfig, EvalReport};
+use chi_train::eval::{evaluate, evaluate_predictions, EvalConfig, EvalReport};
 use data_support::{fisheye, pinhole};
 use indicatif::ProgressBar;
 
@@ -190,6 +190,62 @@ fn bad_eval_configs_and_sizes_fail_with_the_reason() {
         err.contains(&odd.dir.display().to_string())
             && err.contains("40x24")
             && err.contains("by 16"),
+        "{err}"
+    );
+}
+
+#[test]
+fn prediction_files_are_evaluated_like_a_model() {
+    let r = pinhole();
+    let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+    let ds = Dataset::open(&r.dir).unwrap();
+    let (w, h) = (ds.manifest.rig.camera.width, ds.manifest.rig.camera.height);
+    let dir = tempfile::tempdir().unwrap();
+    // twice the ground truth everywhere: AbsRel exactly 1, no pixel within 1.25, median
+    // scaling recovers the truth
+    for f in &ds.manifest.frames {
+        let gt = ds.read_view(f, View::Master).unwrap().depth.unwrap();
+        let doubled: Vec<f32> = gt.iter().map(|&z| 2.0 * z).collect();
+        chi_dataset::write_exr(&dir.path().join(format!("{}.exr", f.id)), &doubled, w, h).unwrap();
+    }
+    let report =
+        evaluate_predictions(dir.path(), &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    assert_eq!(report.frames, 4);
+    assert!((report.raw.abs_rel - 1.0).abs() < 1e-6, "{:?}", report.raw);
+    assert_eq!(report.raw.a1, 0.0);
+    assert!(
+        report.median_scaled.abs_rel < 1e-6,
+        "{:?}",
+        report.median_scaled
+    );
+    // a model's own predictions written as files give the model's report
+    let model = model();
+    let from_model = evaluate(&model, &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    for f in &ds.manifest.frames {
+        let pair = data.eval_batch(f.index, 1, &Device::Cpu).unwrap();
+        assert_eq!(pair.frames[0].1, f.id);
+        let pred =
+            chi_train::infer::predict_depth(&model, &pair.master, &pair.reference, Some(&pair.rig))
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+        chi_dataset::write_exr(&dir.path().join(format!("{}.exr", f.id)), &pred, w, h).unwrap();
+    }
+    let from_files =
+        evaluate_predictions(dir.path(), &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    assert_eq!(from_files.raw, from_model.raw);
+    assert_eq!(from_files.median_scaled, from_model.median_scaled);
+    assert_eq!(from_files.d1, from_model.d1);
+    // a prediction of the wrong size is refused, naming the file
+    let f = &ds.manifest.frames[0];
+    chi_dataset::write_exr(&dir.path().join(format!("{}.exr", f.id)), &[1.0; 4], 2, 2).unwrap();
+    let err = evaluate_predictions(dir.path(), &data, &cfg(), None, &ProgressBar::hidden())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&format!("{}.exr", f.id)) && err.contains("2x2"),
         "{err}"
     );
 }

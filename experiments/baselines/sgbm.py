@@ -1,0 +1,194 @@
+"""OpenCV StereoSGBM on a chi pinhole dataset, scored with `chi eval`'s definitions.
+
+For every frame: SGBM disparity of the left (master) view from the rectified pair
+(chi's pinhole pairs are rectified: identical cameras, baseline along x), depth
+z = fx * baseline / d, and the metrics of `chi eval` (crates/chi-train/src/metrics.rs):
+per image over the pixels with mask.png = 255 and ground truth > 0, ground truth and
+prediction clamped to [0.001, cap], median scaling by median(gt) / median(pred), KITTI's
+per-image means, D1 (disparity error > 3 px and > 5 %) with the fg/bg split of
+foreground.png. Two rows:
+
+- valid: over the pixels where SGBM gives a disparity (its density is reported: the share of
+  the evaluated ground-truth pixels it covers);
+- filled: every evaluated pixel, the holes filled by KITTI's background interpolation (each
+  hole of a row takes the smaller of the nearest valid disparities left and right of it; a
+  row without one keeps the frame's smallest valid disparity).
+
+The filled depth is written as `OUT/<frame id>.exr` (float32, channel Y, metres), which
+`chi eval --data DATA --predictions OUT` scores to the same numbers (tested in .ci/run).
+
+SGBM parameters (OpenCV's recommended form, mode SGBM_3WAY): block size 5, P1 = 8 * 3 * 5^2,
+P2 = 32 * 3 * 5^2, disp12MaxDiff 1, uniquenessRatio 10, speckleWindowSize 100,
+speckleRange 2, minDisparity 0, numDisparities the smallest multiple of 16 covering
+fx * baseline / --near (default 0.5 m), at most the image width minus 16.
+
+usage: pip install opencv-python-headless OpenEXR numpy
+       python3 experiments/baselines/sgbm.py DATA OUT [--cap 80] [--near 0.5]
+writes OUT/<frame id>.exr, OUT/sgbm.json and prints a markdown table.
+"""
+import argparse
+import json
+import math
+import os
+
+import cv2
+import numpy as np
+import OpenEXR
+
+MIN_DEPTH = 1e-3
+
+
+def read_exr(path):
+    return np.asarray(OpenEXR.File(path).parts[0].channels["Y"].pixels, dtype=np.float32)
+
+
+def write_exr(path, values):
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    tmp = path + ".tmp"
+    OpenEXR.File(header, {"Y": np.ascontiguousarray(values, dtype=np.float32)}).write(tmp)
+    os.replace(tmp, path)
+
+
+def depth_metrics(pred, gt, valid, cap, median_scaling):
+    """chi_train::metrics::depth_metrics of one image (f64, as chi computes it)."""
+    keep = valid & (gt > 0)
+    p = pred[keep].astype(np.float64)
+    g = np.clip(gt[keep].astype(np.float64), MIN_DEPTH, max(cap, MIN_DEPTH))
+    if p.size == 0:
+        return None
+    scale = np.median(g) / max(np.median(p), MIN_DEPTH) if median_scaling else 1.0
+    # chi clamps with max/min, which map NaN to the lower bound
+    p = np.nan_to_num(p * scale, nan=MIN_DEPTH)
+    p = np.minimum(np.maximum(p, MIN_DEPTH), max(cap, MIN_DEPTH))
+    ratio = np.maximum(g / p, p / g)
+    return {
+        "abs_rel": float(np.mean(np.abs(g - p) / g)),
+        "sq_rel": float(np.mean((g - p) ** 2 / g)),
+        "rmse": float(np.sqrt(np.mean((g - p) ** 2))),
+        "rmse_log": float(np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2))),
+        "a1": float(np.mean(ratio < 1.25)),
+        "a2": float(np.mean(ratio < 1.25**2)),
+        "a3": float(np.mean(ratio < 1.25**3)),
+        "pixels": int(p.size),
+    }
+
+
+def d1(pred_disp, gt_disp, valid, fg):
+    """chi_train::metrics::d1 of one image."""
+    keep = valid & (gt_disp > 0)
+    err = np.abs(pred_disp - gt_disp)
+    with np.errstate(invalid="ignore"):
+        good = (err <= 3.0) | (err <= 0.05 * gt_disp)
+    bad = keep & ~good
+    share = lambda m: float(bad[m].sum() / m.sum()) if m.sum() > 0 else None
+    out = {"all": share(keep) or 0.0, "pixels": int(keep.sum()), "bg": None, "fg": None}
+    if fg is not None:
+        out["bg"], out["fg"] = share(keep & ~fg), share(keep & fg)
+    return out
+
+
+def mean(rows, keys):
+    used = [r for r in rows if r is not None]
+    out = {k: float(np.mean([r[k] for r in used])) for k in keys}
+    out["pixels"] = int(sum(r["pixels"] for r in used))
+    return out
+
+
+def fill_background(disp, ok):
+    """KITTI's background interpolation of the holes (~ok) of each row."""
+    out = disp.copy()
+    fallback = disp[ok].min() if ok.any() else 0.0
+    for y in range(disp.shape[0]):
+        xs = np.flatnonzero(ok[y])
+        if xs.size == 0:
+            out[y] = fallback
+            continue
+        cols = np.arange(disp.shape[1])
+        left = np.searchsorted(xs, cols, side="right") - 1
+        right = np.searchsorted(xs, cols, side="left")
+        lv = np.where(left >= 0, disp[y, xs[np.clip(left, 0, xs.size - 1)]], np.inf)
+        rv = np.where(right < xs.size, disp[y, xs[np.clip(right, 0, xs.size - 1)]], np.inf)
+        out[y] = np.where(ok[y], disp[y], np.minimum(lv, rv))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("data")
+    ap.add_argument("out")
+    ap.add_argument("--cap", type=float, default=80.0, help="depth cap, metres (as chi eval --cap)")
+    ap.add_argument("--near", type=float, default=0.5, help="nearest depth SGBM searches, metres")
+    args = ap.parse_args()
+    man = json.load(open(os.path.join(args.data, "dataset.json")))
+    cal = json.load(open(os.path.join(args.data, "calibration.json")))
+    if cal["opencv_model"] != "pinhole":
+        raise SystemExit(f"{args.data}: a {cal['opencv_model']} dataset; this script runs on pinhole (rectified) pairs")
+    K = np.array(cal["k1"])
+    fx, baseline = K[0, 0], float(np.linalg.norm(cal["t"]))
+    os.makedirs(args.out, exist_ok=True)
+    num_disp = 16 * math.ceil(fx * baseline / args.near / 16)
+    block = 5
+    frames, raw_v, med_v, raw_f, med_f, d1_v, d1_f, density = [], [], [], [], [], [], [], []
+    for frame in man["frames"]:
+        d = os.path.join(args.data, "frames", frame["id"])
+        left = cv2.imread(os.path.join(d, "left", "rgb.png"))
+        right = cv2.imread(os.path.join(d, "right", "rgb.png"))
+        h, w = left.shape[:2]
+        nd = max(16, min(num_disp, 16 * ((w - 16) // 16)))
+        sgbm = cv2.StereoSGBM_create(
+            minDisparity=0, numDisparities=nd, blockSize=block,
+            P1=8 * 3 * block**2, P2=32 * 3 * block**2, disp12MaxDiff=1,
+            uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+            mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+        disp = sgbm.compute(left, right).astype(np.float32) / 16.0
+        ok = disp > 0
+        gt = read_exr(os.path.join(d, "left", "depth.exr"))
+        mask = cv2.imread(os.path.join(d, "left", "mask.png"), cv2.IMREAD_UNCHANGED) == 255
+        fg_path = os.path.join(d, "left", "foreground.png")
+        fg = cv2.imread(fg_path, cv2.IMREAD_UNCHANGED) == 255 if os.path.exists(fg_path) else None
+        valid = mask & (gt > 0)
+        filled = fill_background(disp, ok)
+        with np.errstate(divide="ignore"):
+            depth_v = np.where(ok, fx * baseline / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
+            depth_f = (fx * baseline / np.maximum(filled, 1e-6)).astype(np.float32)
+            # f32 as chi eval computes it: (fx * baseline) as f32 / z
+            gt_disp = np.where(gt > 0, np.float32(fx * baseline) / gt, 0.0).astype(np.float32)
+        write_exr(os.path.join(args.out, f"{frame['id']}.exr"), depth_f)
+        # disparity of the written depth, as chi eval computes it (fb / z in f32)
+        disp_f = (np.float32(fx * baseline) / depth_f).astype(np.float32)
+        raw_v.append(depth_metrics(depth_v, gt, valid & ok, args.cap, False))
+        med_v.append(depth_metrics(depth_v, gt, valid & ok, args.cap, True))
+        raw_f.append(depth_metrics(depth_f, gt, valid, args.cap, False))
+        med_f.append(depth_metrics(depth_f, gt, valid, args.cap, True))
+        d1_v.append(d1(disp, gt_disp, valid & ok, fg))
+        d1_f.append(d1(disp_f, gt_disp, valid, fg))
+        density.append(float((valid & ok).sum() / max(valid.sum(), 1)))
+        frames.append(frame["id"])
+    keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+    d1_mean = lambda rows: {
+        "all": float(np.mean([r["all"] for r in rows if r["pixels"] > 0])),
+        "bg": (lambda v: float(np.mean(v)) if v else None)([r["bg"] for r in rows if r["bg"] is not None]),
+        "fg": (lambda v: float(np.mean(v)) if v else None)([r["fg"] for r in rows if r["fg"] is not None]),
+        "pixels": int(sum(r["pixels"] for r in rows)),
+    }
+    report = {
+        "dataset": args.data, "frames": len(frames), "cap": args.cap,
+        "sgbm": {"block_size": block, "num_disparities": num_disp, "near_m": args.near, "mode": "SGBM_3WAY"},
+        "density": float(np.mean(density)),
+        "valid": {"raw": mean(raw_v, keys), "median_scaled": mean(med_v, keys), "d1": d1_mean(d1_v)},
+        "filled": {"raw": mean(raw_f, keys), "median_scaled": mean(med_f, keys), "d1": d1_mean(d1_f)},
+    }
+    tmp = os.path.join(args.out, "sgbm.json.tmp")
+    json.dump(report, open(tmp, "w"), indent=2)
+    os.replace(tmp, os.path.join(args.out, "sgbm.json"))
+    print(f"| SGBM on {args.data} ({len(frames)} frames) | AbsRel | med-scaled AbsRel | δ<1.25 | D1-all | density |")
+    print("|---|---|---|---|---|---|")
+    for name in ["valid", "filled"]:
+        r = report[name]
+        print(f"| {name} | {r['raw']['abs_rel']:.4f} | {r['median_scaled']['abs_rel']:.4f} | "
+              f"{r['raw']['a1']:.3f} | {100 * r['d1']['all']:.2f} % | "
+              f"{100 * (report['density'] if name == 'valid' else 1.0):.1f} % |")
+
+
+if __name__ == "__main__":
+    main()
