@@ -119,6 +119,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         cap: 80.0,
         out: None,
         batch: 1,
+        correspondence_frames: 64,
         device: args.device,
     })?;
     println!(

@@ -37,6 +37,10 @@ pub struct EvalArgs {
     /// Frames per forward pass.
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
+    /// Frames on which a stereo model's cross-attention is measured at the ground-truth
+    /// matches (attention at match / own position / uniform per DCR block; 0: skip).
+    #[arg(long, default_value_t = 64)]
+    pub correspondence_frames: usize,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
@@ -47,6 +51,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         cap: args.cap,
         batch_size: args.batch,
         device: args.device.open()?,
+        correspondence_frames: args.correspondence_frames,
         ..EvalConfig::default()
     };
     let data = StereoData::open(std::slice::from_ref(&args.data))?;

@@ -22,6 +22,7 @@ use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{mask_flags, Batch, DataError, StereoData};
+use crate::focus::{attention_focus, BlockFocus, FocusError};
 use crate::infer::{colorize, folder_name, predict_depth, InferError};
 use crate::input_size::{check_data_size, InputSizeError};
 use crate::metrics::{d1, depth_metrics, DepthMetrics, D1, MIN_DEPTH};
@@ -37,6 +38,9 @@ pub struct EvalConfig {
     pub error_map_max: f32,
     /// Where the model runs (default: the CPU).
     pub device: Device,
+    /// Frames on which a stereo model's cross-attention is measured against the ground-truth
+    /// correspondences (`chi focus`'s summary; default 64, 0: not measured).
+    pub correspondence_frames: usize,
 }
 
 impl Default for EvalConfig {
@@ -46,6 +50,7 @@ impl Default for EvalConfig {
             batch_size: 1,
             error_map_max: 0.5,
             device: Device::Cpu,
+            correspondence_frames: 64,
         }
     }
 }
@@ -67,6 +72,9 @@ pub enum EvalError {
     /// Running the model failed.
     #[error(transparent)]
     Infer(#[from] InferError),
+    /// Measuring the cross-attention failed.
+    #[error(transparent)]
+    Focus(#[from] FocusError),
     /// Reading the split failed.
     #[error(transparent)]
     Data(#[from] DataError),
@@ -115,8 +123,23 @@ pub struct EvalReport {
     pub median_scaled: DepthMetrics,
     /// Per-image mean D1 (pinhole rigs only).
     pub d1: Option<D1>,
+    /// Whether the model uses the second view: per DCR block, its attention at the
+    /// ground-truth matches against its own position and uniform attention, over the first
+    /// [`EvalConfig::correspondence_frames`] frames ([`crate::focus::attention_focus`]);
+    /// `None` for a monocular model, prediction files or when not measured.
+    #[serde(default)]
+    pub correspondence: Option<Correspondence>,
     /// Every frame.
     pub per_frame: Vec<FrameEval>,
+}
+
+/// The cross-attention measured against the ground-truth correspondences.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Correspondence {
+    /// Frames measured.
+    pub frames: usize,
+    /// One summary per DCR block.
+    pub blocks: Vec<BlockFocus>,
 }
 
 /// `value` as a percentage with one decimal, or "n/a".
@@ -145,6 +168,13 @@ impl EvalReport {
                 percent(Some(d.all)),
                 percent(d.bg),
                 percent(d.fg)
+            );
+        }
+        if let Some(c) = &self.correspondence {
+            md += &format!(
+                "\nCross-attention at the ground-truth correspondences (first {} frames; `chi focus` has the per-token data):\n\n{}",
+                c.frames,
+                crate::focus::to_markdown(&c.blocks)
             );
         }
         md += &format!(
@@ -211,13 +241,22 @@ pub fn evaluate(
 ) -> Result<EvalReport, EvalError> {
     check_config(cfg)?;
     check_data_size(model, data)?;
-    evaluate_with(data, cfg, out_dir, progress, &mut |batch| {
+    let mut report = evaluate_with(data, cfg, out_dir, progress, &mut |batch| {
         Ok(
             predict_depth(model, &batch.master, &batch.reference, Some(&batch.rig))?
                 .flatten_all()?
                 .to_vec1()?,
         )
-    })
+    })?;
+    if model.config().stereo && cfg.correspondence_frames > 0 {
+        let frames = cfg.correspondence_frames.min(data.len());
+        let blocks = attention_focus(model, data, frames, &cfg.device, &ProgressBar::hidden())?;
+        report.correspondence = Some(Correspondence {
+            frames,
+            blocks: blocks.into_iter().map(|(block, _)| block).collect(),
+        });
+    }
+    Ok(report)
 }
 
 /// Evaluates depth predictions made elsewhere (OpenCV SGBM, another network) exactly as
@@ -331,6 +370,7 @@ fn evaluate_with(
         raw: images(|f| f.raw),
         median_scaled: images(|f| f.median_scaled),
         d1: pinhole.then(|| D1::mean(&per_frame.iter().filter_map(|f| f.d1).collect::<Vec<_>>())),
+        correspondence: None,
         per_frame,
     })
 }

@@ -19,7 +19,7 @@ use chi_geometry::StereoRig;
 use chi_model::{ChiTransformer, ForwardOptions, Queries};
 use glam::DVec2;
 use indicatif::ProgressBar;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::data::{mask_flags, target_point, DataError, StereoData};
 use crate::input_size::{check_data_size, InputSizeError};
@@ -47,7 +47,7 @@ pub struct TokenMatch {
 }
 
 /// Attention at the ground-truth matches of the queries whose match is not their own position.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MatchFocus {
     /// Queries measured (match token differs from the own-position token).
     pub shifted: usize,
@@ -60,7 +60,7 @@ pub struct MatchFocus {
 }
 
 /// The summary of one DCR block over all frames.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BlockFocus {
     /// DCR block index.
     pub block: usize,
@@ -84,13 +84,24 @@ pub struct BlockFocus {
 
 /// Mean attention in a window of reference tokens centred on the ground-truth match, over the
 /// queries whose match is shifted: where attention peaks relative to the match.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MatchProfile {
     /// Window radius `R` in tokens.
     pub radius: usize,
     /// `mean[dy + R][dx + R]`: mean attention on the key at the match's grid position plus
-    /// `(dx, dy)`, over the queries for which that key exists and is valid (`NaN` if none).
+    /// `(dx, dy)`, over the queries for which that key exists and is valid (`NaN` if none;
+    /// `null` in JSON).
+    #[serde(deserialize_with = "nan_from_null")]
     pub mean: Vec<Vec<f64>>,
+}
+
+/// Reads a table whose `NaN` entries JSON wrote as `null`.
+fn nan_from_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<Vec<f64>>, D::Error> {
+    let table: Vec<Vec<Option<f64>>> = Deserialize::deserialize(d)?;
+    Ok(table
+        .into_iter()
+        .map(|row| row.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+        .collect())
 }
 
 /// Sums of attention around matches, turned into a [`MatchProfile`] at the end.

@@ -249,3 +249,57 @@ fn prediction_files_are_evaluated_like_a_model() {
         "{err}"
     );
 }
+
+#[test]
+fn eval_reports_the_cross_attention_at_the_ground_truth_matches() {
+    let r = pinhole();
+    let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+    let model = model();
+    let report = evaluate(&model, &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    let c = report
+        .correspondence
+        .as_ref()
+        .expect("a stereo model is measured");
+    assert_eq!((c.frames, c.blocks.len()), (4, model.config().l_dcr));
+    // the same numbers as chi focus on those frames
+    let focus =
+        chi_train::focus::attention_focus(&model, &data, 4, &Device::Cpu, &ProgressBar::hidden())
+            .unwrap();
+    assert_eq!(
+        c.blocks,
+        focus.into_iter().map(|(b, _)| b).collect::<Vec<_>>()
+    );
+    let m = c.blocks[0]
+        .matching
+        .as_ref()
+        .expect("the 0.3 m baseline shifts some matches");
+    assert!(m.shifted > 0 && (0.0..=1.0).contains(&m.match_preferred));
+    assert!(report
+        .to_markdown()
+        .contains("ground-truth correspondences"));
+    // eval.json round-trips with it (NaN cells of the profile are null in JSON)
+    let json = serde_json::to_vec(&report).unwrap();
+    let back: EvalReport = serde_json::from_slice(&json).unwrap();
+    assert_eq!(
+        back.correspondence.as_ref().unwrap().blocks.len(),
+        c.blocks.len()
+    );
+    // not measured: a monocular model, or when switched off
+    let mono = ChiTransformer::fresh(
+        &chi_model::ChiConfig {
+            stereo: false,
+            ..chi_model::presets::micro()
+        },
+        &Device::Cpu,
+    )
+    .unwrap()
+    .0;
+    let report = evaluate(&mono, &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    assert!(report.correspondence.is_none());
+    let off = EvalConfig {
+        correspondence_frames: 0,
+        ..cfg()
+    };
+    let report = evaluate(&model, &data, &off, None, &ProgressBar::hidden()).unwrap();
+    assert!(report.correspondence.is_none());
+}
