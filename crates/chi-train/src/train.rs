@@ -160,26 +160,36 @@ pub struct TrainReport {
     pub val_abs_rel: Option<f64>,
 }
 
-/// Forward pass and loss terms of one batch.
-pub fn step_loss(
+/// The model on a batch, with the rig's key mask; `both_views` also predicts the reference
+/// view's depth (training's loss needs it).
+fn forward(
     model: &ChiTransformer,
     batch: &Batch,
-    cfg: &TrainConfig,
-) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
+    both_views: bool,
+) -> Result<chi_model::ChiOutput, TrainError> {
     let key_valid = key_mask(
         model,
         &batch.rig,
         batch.master.dim(0)?,
         batch.master.device(),
     )?;
-    let out = model.forward_with(
+    Ok(model.forward_with(
         &batch.master,
         &batch.reference,
         &ForwardOptions {
             key_valid: key_valid.as_ref(),
-            both_views: true,
+            both_views,
         },
-    )?;
+    )?)
+}
+
+/// Forward pass and loss terms of one batch.
+pub fn step_loss(
+    model: &ChiTransformer,
+    batch: &Batch,
+    cfg: &TrainConfig,
+) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
+    let out = forward(model, batch, true)?;
     let rep = Reprojector::new(&batch.rig, batch.master.device())?;
     let terms = compute(&out, batch, &rep, model, &cfg.loss)?;
     Ok((out, terms))
@@ -264,20 +274,7 @@ fn validate(
     let mut sum = 0.0;
     for start in 0..count {
         let batch = val.eval_batch(start, 1, device)?;
-        let key_valid = key_mask(
-            model,
-            &batch.rig,
-            batch.master.dim(0)?,
-            batch.master.device(),
-        )?;
-        let out = model.forward_with(
-            &batch.master,
-            &batch.reference,
-            &ForwardOptions {
-                key_valid: key_valid.as_ref(),
-                both_views: false,
-            },
-        )?;
+        let out = forward(model, &batch, false)?;
         if start == 0 {
             observer.on_prediction(step, &batch, &out);
         }
