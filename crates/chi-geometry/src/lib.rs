@@ -8,6 +8,7 @@
 //! - glTF cameras look down -z with +y up; [`frames::GLTF_TO_OPENCV`] converts.
 
 pub mod camera;
+pub mod curve_fit;
 pub mod epipolar;
 pub mod frames;
 pub mod rig;

@@ -1,0 +1,280 @@
+//! The analytic epipolar curves as GPCA coefficients: for every query token of a grid, the
+//! curve of its patch centre sampled from a near range to (nearly) infinity, in key offsets
+//! `(dx, dy)` (patches), fitted in the two score forms of chi's GPCA, whose per-query score is
+//! `q = v . (1, dx, dy, dx dy, dx^2, dy^2)`:
+//!
+//! - [`CurveForm::Conic`] (score `-|tau| q^2`): the zero set of `q` through the samples. An
+//!   algebraic conic fit, the eigenvector of the smallest eigenvalue of `sum phi phi^T +
+//!   lambda diag(0, 0, 0, 1, 1, 1)` in coordinates scaled to at most 1 (the small
+//!   `lambda`, 1e-6 of the mean eigenvalue, picks the straight line when the samples are
+//!   collinear and the conic is otherwise undetermined). **Normalisation**: `v` is scaled so
+//!   that the mean gradient magnitude `|grad q|` over the samples is 1, so near the curve `q`
+//!   is the signed distance in patches; the sign makes the largest coefficient positive.
+//! - [`CurveForm::Quadratic`] (score `-|tau| q`): the best straight valley, `q = 1 + (n . d +
+//!   c)^2` with the total-least-squares line `n . d + c = 0` of the samples (unit normal
+//!   `n`). A rectified pinhole rig gives `q = 1 + dy^2`, the rectilinear prior.
+//!
+//! The residual of a fit is the RMS distance of the samples to the fitted curve, in patches
+//! (Sampson's first-order distance `|q| / |grad q|` for the conic).
+
+use glam::DVec2;
+use nalgebra::{Matrix2, Matrix6, Vector6};
+
+use crate::{epipolar_curve, inverse_depth_samples, StereoRig};
+
+/// Which GPCA score form the coefficients are for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CurveForm {
+    /// Zero set of `q` (score `-|tau| q^2`).
+    Conic,
+    /// Valley of `q` (score `-|tau| q`).
+    Quadratic,
+}
+
+/// The fitted coefficients of one query.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurveFit {
+    /// `v` of `q = v . (1, dx, dy, dx dy, dx^2, dy^2)`.
+    pub coefficients: [f64; 6],
+    /// RMS distance of the samples to the fitted curve, patches.
+    pub residual: f64,
+    /// Curve samples the fit used.
+    pub samples: usize,
+}
+
+/// The six basis values of offset `d` (the GPCA score's monomials).
+fn basis(d: DVec2) -> [f64; 6] {
+    [1.0, d.x, d.y, d.x * d.y, d.x * d.x, d.y * d.y]
+}
+
+/// `q` and its gradient at `d`.
+fn value_and_gradient(v: &[f64; 6], d: DVec2) -> (f64, DVec2) {
+    let q = basis(d).iter().zip(v).map(|(b, c)| b * c).sum();
+    let grad = DVec2::new(
+        v[1] + v[3] * d.y + 2.0 * v[4] * d.x,
+        v[2] + v[3] * d.x + 2.0 * v[5] * d.y,
+    );
+    (q, grad)
+}
+
+/// The conic through `points` (see the module doc); `None` with fewer than 2 points.
+pub fn fit_conic(points: &[DVec2]) -> Option<CurveFit> {
+    if points.len() < 2 {
+        return None;
+    }
+    let scale = points
+        .iter()
+        .map(|p| p.abs().max_element())
+        .fold(1e-12, f64::max);
+    let mut m = Matrix6::<f64>::zeros();
+    for p in points {
+        let phi = Vector6::from(basis(*p / scale));
+        m += phi * phi.transpose();
+    }
+    let lambda = 1e-6 * m.trace() / 6.0;
+    for k in 3..6 {
+        m[(k, k)] += lambda;
+    }
+    // the eigenvector of the smallest Rayleigh quotient (chosen by u^T M u rather than by the
+    // solver's eigenvalue list, which can be off by rounding at near-ties)
+    let eigen = m.symmetric_eigen();
+    let u = eigen
+        .eigenvectors
+        .column_iter()
+        .map(|u| (u.dot(&(m * u)), u.into_owned()))
+        .min_by(|a, b| a.0.total_cmp(&b.0))?
+        .1;
+    // back to patch units: u . phi(d / s) = v . phi(d)
+    let (s1, s2) = (1.0 / scale, 1.0 / (scale * scale));
+    let mut v = [u[0], s1 * u[1], s1 * u[2], s2 * u[3], s2 * u[4], s2 * u[5]];
+    let grad: f64 = points
+        .iter()
+        .map(|&p| value_and_gradient(&v, p).1.length())
+        .sum::<f64>()
+        / points.len() as f64;
+    let largest = v
+        .iter()
+        .copied()
+        .fold(0.0, |a: f64, b| if b.abs() > a.abs() { b } else { a });
+    let norm = grad.max(1e-12) * largest.signum();
+    v.iter_mut().for_each(|c| *c /= norm);
+    let residual = rms(points.iter().map(|&p| {
+        let (q, g) = value_and_gradient(&v, p);
+        q / g.length().max(1e-12)
+    }));
+    Some(CurveFit {
+        coefficients: v,
+        residual,
+        samples: points.len(),
+    })
+}
+
+/// The straight valley along `points` (see the module doc); `None` with fewer than 2 points.
+pub fn fit_valley(points: &[DVec2]) -> Option<CurveFit> {
+    if points.len() < 2 {
+        return None;
+    }
+    let centroid = points.iter().copied().sum::<DVec2>() / points.len() as f64;
+    let mut cov = Matrix2::<f64>::zeros();
+    for p in points {
+        let d = *p - centroid;
+        cov += Matrix2::new(d.x * d.x, d.x * d.y, d.x * d.y, d.y * d.y);
+    }
+    let eigen = cov.symmetric_eigen();
+    let minor = if eigen.eigenvalues[0] <= eigen.eigenvalues[1] {
+        0
+    } else {
+        1
+    };
+    let n = DVec2::new(
+        eigen.eigenvectors[(0, minor)],
+        eigen.eigenvectors[(1, minor)],
+    )
+    .normalize();
+    let c = -n.dot(centroid);
+    let (a, b) = (n.x, n.y);
+    let coefficients = [
+        1.0 + c * c,
+        2.0 * c * a,
+        2.0 * c * b,
+        2.0 * a * b,
+        a * a,
+        b * b,
+    ];
+    let residual = rms(points.iter().map(|&p| n.dot(p) + c));
+    Some(CurveFit {
+        coefficients,
+        residual,
+        samples: points.len(),
+    })
+}
+
+fn rms(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
+    (sum / n.max(1) as f64).sqrt()
+}
+
+/// The analytic epipolar curve of query token `(row, col)` of a `patch`-pixel grid in key
+/// offsets (patches): the reference-view positions of its patch centre's points from range
+/// `near` to 1e4 m (64 samples, even in inverse depth), keeping those inside the image.
+pub fn query_curve(
+    rig: &StereoRig,
+    patch: usize,
+    (row, col): (usize, usize),
+    near: f64,
+) -> Vec<DVec2> {
+    let p = patch as f64;
+    let centre = DVec2::new((col as f64 + 0.5) * p - 0.5, (row as f64 + 0.5) * p - 0.5);
+    let to_token = |px: DVec2| (px + 0.5) / p - 0.5;
+    let query = to_token(centre);
+    epipolar_curve(rig, centre, &inverse_depth_samples(near, 1e4, 64))
+        .into_iter()
+        .filter(|&px| rig.camera.in_image(px))
+        .map(|px| to_token(px) - query)
+        .collect()
+}
+
+/// [`fit_conic`] or [`fit_valley`] of every query token of the `(rows, cols)` grid
+/// (row-major): `None` for a query whose curve has fewer than 2 samples in the image (its
+/// patch centre outside a fisheye's image circle, say).
+pub fn fit_query_curves(
+    rig: &StereoRig,
+    patch: usize,
+    (rows, cols): (usize, usize),
+    near: f64,
+    form: CurveForm,
+) -> Vec<Option<CurveFit>> {
+    (0..rows * cols)
+        .map(|k| {
+            let curve = query_curve(rig, patch, (k / cols, k % cols), near);
+            match form {
+                CurveForm::Conic => fit_conic(&curve),
+                CurveForm::Quadratic => fit_valley(&curve),
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Camera;
+
+    fn close(a: &[f64; 6], b: &[f64; 6], tol: f64) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
+    }
+
+    #[test]
+    fn a_known_conic_is_recovered_up_to_scale() {
+        // the circle (dx - 1)^2 + dy^2 = 4: v ~ (-3, -2, 0, 0, 1, 1)
+        let points: Vec<DVec2> = (0..40)
+            .map(|i| {
+                let t = i as f64 * std::f64::consts::TAU / 40.0;
+                DVec2::new(1.0 + 2.0 * t.cos(), 2.0 * t.sin())
+            })
+            .collect();
+        let fit = fit_conic(&points).unwrap();
+        let v = fit.coefficients;
+        let expect = [-3.0, -2.0, 0.0, 0.0, 1.0, 1.0].map(|c| c * v[4]);
+        assert!(close(&v, &expect, 1e-4), "{v:?}");
+        assert!(fit.residual < 1e-4, "{}", fit.residual);
+        // normalised: |grad q| = 1 on average; on this circle |grad q| = 2 r v4 = 4 v4
+        assert!((4.0 * v[4].abs() - 1.0).abs() < 1e-5, "{v:?}");
+    }
+
+    #[test]
+    fn a_rectified_pinhole_rig_fits_the_row() {
+        let rig = StereoRig {
+            camera: Camera::pinhole_hfov(192, 64, 90.0).unwrap(),
+            baseline: 0.4,
+        };
+        for form in [CurveForm::Quadratic, CurveForm::Conic] {
+            let fits = fit_query_curves(&rig, 8, (8, 24), 0.5, form);
+            for (k, fit) in fits.iter().enumerate() {
+                let fit = fit.unwrap_or_else(|| panic!("query {k} has a curve"));
+                let expect = match form {
+                    CurveForm::Quadratic => [1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+                    CurveForm::Conic => [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                };
+                assert!(
+                    close(&fit.coefficients, &expect, 1e-6),
+                    "{form:?} query {k}: {:?}",
+                    fit.coefficients
+                );
+                assert!(fit.residual < 1e-9 && fit.samples > 1);
+            }
+        }
+    }
+
+    #[test]
+    fn a_190_degree_fisheye_rig_is_fitted_within_a_third_of_a_patch() {
+        let rig = StereoRig {
+            camera: Camera::equidistant_fov(128, 128, 190.0).unwrap(),
+            baseline: 0.12,
+        };
+        let fits = fit_query_curves(&rig, 8, (16, 16), 0.3, CurveForm::Conic);
+        let residuals: Vec<f64> = fits.iter().flatten().map(|f| f.residual).collect();
+        assert!(
+            residuals.len() > 150,
+            "{} queries with a curve",
+            residuals.len()
+        );
+        let worst = residuals.iter().copied().fold(0.0, f64::max);
+        let mean = residuals.iter().sum::<f64>() / residuals.len() as f64;
+        assert!(
+            worst < 0.34 && mean < 0.05,
+            "mean {mean}, worst {worst} patches"
+        );
+        // the valley, a straight line, is worse on the curved lines near the rim
+        let valley = fit_query_curves(&rig, 8, (16, 16), 0.3, CurveForm::Quadratic);
+        let worst_valley = valley
+            .iter()
+            .flatten()
+            .map(|f| f.residual)
+            .fold(0.0, f64::max);
+        assert!(
+            worst_valley > worst,
+            "valley {worst_valley} vs conic {worst}"
+        );
+    }
+}

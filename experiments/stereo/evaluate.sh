@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Scores one checkpoint and the reference rows on the held-out test scenes of
+# experiments/stereo (seeds 31, 32 of each kind): `chi eval` of the checkpoint (depth and the
+# cross-attention at the ground-truth matches), OpenCV SGBM and the constant training-median
+# depth on the same frames, each through `chi eval --predictions`.
+# Usage: experiments/stereo/evaluate.sh "CHI" PYTHON CHECKPOINT...   (e.g. "target/release/chi --threads 1")
+set -euo pipefail
+chi=$1 python=$2
+shift 2
+cd "$(dirname "$0")/../.."
+train=$(ls -d data/stereo/{room,clutter,street}-1[1-8])
+for t in room-31 room-32 clutter-31 clutter-32 street-31 street-32; do
+  for ckpt in "$@"; do
+    $chi eval --checkpoint "$ckpt" --data data/stereo/$t --out "$ckpt/eval-$t" > /dev/null
+  done
+  ref=runs/stereo-reference
+  [ -f $ref/sgbm-$t/eval/eval.json ] || {
+    $python experiments/baselines/sgbm.py data/stereo/$t $ref/sgbm-$t > /dev/null
+    $chi eval --data data/stereo/$t --predictions $ref/sgbm-$t --out $ref/sgbm-$t/eval > /dev/null
+  }
+  [ -f $ref/constant-$t/eval/eval.json ] || {
+    $python experiments/baselines/constant.py data/stereo/$t $ref/constant-$t $train > /dev/null
+    $chi eval --data data/stereo/$t --predictions $ref/constant-$t --out $ref/constant-$t/eval > /dev/null
+  }
+done

@@ -1,0 +1,54 @@
+"""Markdown table of the stereo-regime runs and the reference rows on the held-out test scenes
+(after experiments/stereo/evaluate.sh): per row the mean over the six test scenes of raw AbsRel,
+median-scaled AbsRel, δ<1.25 and D1-all, and for stereo checkpoints the last DCR block's
+attention at the ground-truth match (share of shifted queries preferring the match over the own
+position; attention at the match / uniform attention).
+
+usage: python3 experiments/stereo/table.py CHECKPOINT...
+"""
+import json
+import os
+import sys
+
+TESTS = ["room-31", "room-32", "clutter-31", "clutter-32", "street-31", "street-32"]
+REF = "runs/stereo-reference"
+
+
+def load(path):
+    return json.load(open(path)) if os.path.exists(path) else None
+
+
+def row(name, reports, density=None):
+    reports = [r for r in reports if r is not None]
+    if len(reports) < len(TESTS):
+        return f"| {name} | (missing {len(TESTS) - len(reports)} test scenes) |"
+    mean = lambda f: sum(f(r) for r in reports) / len(reports)
+    cells = [
+        f"{mean(lambda r: r['raw']['abs_rel']):.3f}",
+        f"{mean(lambda r: r['median_scaled']['abs_rel']):.3f}",
+        f"{mean(lambda r: r['raw']['a1']):.3f}",
+        f"{100 * mean(lambda r: r['d1']['all']):.1f} %",
+    ]
+    corr = [r.get("correspondence") for r in reports]
+    if all(corr):
+        last = [c["blocks"][-1] for c in corr]
+        pref = sum(b["matching"]["match_preferred"] for b in last) / len(last)
+        ratio = sum(b["matching"]["at_match"] / b["uniform"] for b in last) / len(last)
+        cells.append(f"{100 * pref:.1f} % / {ratio:.2f}x")
+    else:
+        cells.append("-")
+    cells.append(f"{100 * density:.1f} %" if density is not None else "100 %")
+    return f"| {name} | " + " | ".join(cells) + " |"
+
+
+print("| row | AbsRel | med-scaled AbsRel | δ<1.25 | D1-all | last block: match > own / at match vs uniform | density |")
+print("|---|---|---|---|---|---|---|")
+print(row("constant (training median)", [load(f"{REF}/constant-{t}/eval/eval.json") for t in TESTS]))
+sgbm = [load(f"{REF}/sgbm-{t}/sgbm.json") for t in TESTS]
+if all(sgbm):
+    valid = [dict(s["valid"]) for s in sgbm]
+    density = sum(s["density"] for s in sgbm) / len(sgbm)
+    print(row("OpenCV SGBM, its valid pixels", valid, density))
+print(row("OpenCV SGBM, background-filled", [load(f"{REF}/sgbm-{t}/eval/eval.json") for t in TESTS]))
+for ckpt in sys.argv[1:]:
+    print(row(ckpt, [load(f"{ckpt}/eval-{t}/eval.json") for t in TESTS]))
