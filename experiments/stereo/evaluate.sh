@@ -8,7 +8,7 @@ set -euo pipefail
 chi=$1 python=$2
 shift 2
 cd "$(dirname "$0")/../.."
-train=$(ls -d data/stereo/{room,clutter,street}-1[1-8])
+train=$(ls -d data/stereo/{room,clutter,street}-1[1-4])
 for t in room-31 room-32 clutter-31 clutter-32 street-31 street-32; do
   for ckpt in "$@"; do
     $chi eval --checkpoint "$ckpt" --data data/stereo/$t --out "$ckpt/eval-$t" > /dev/null
