@@ -107,6 +107,17 @@ pub enum ConfigError {
         /// What is wrong.
         problem: String,
     },
+    /// A field whose value cannot train (zero steps, a learning rate that is not a positive
+    /// finite number, ...).
+    #[error("{field} = {value}: {problem}")]
+    Invalid {
+        /// Dotted key, e.g. `optim.lr_rest`.
+        field: &'static str,
+        /// The value given.
+        value: String,
+        /// What is required.
+        problem: &'static str,
+    },
     /// The preset is unknown or the resulting model config is invalid.
     #[error(transparent)]
     Model(#[from] chi_model::ModelError),
@@ -153,7 +164,32 @@ impl TrainConfig {
             source,
         })?;
         cfg.model_config()?;
+        cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// Checks the run, optimiser and loss fields that no type rules out; the error names the
+    /// field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive = "must be a positive, finite number";
+        let checks: [(&'static str, f64, bool, &'static str); 8] = [
+            ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
+            ("optim.lr_embed", self.optim.lr_embed, self.optim.lr_embed > 0.0 && self.optim.lr_embed.is_finite(), positive),
+            ("optim.lr_rest", self.optim.lr_rest, self.optim.lr_rest > 0.0 && self.optim.lr_rest.is_finite(), positive),
+            ("optim.decay_factor", self.optim.decay_factor, self.optim.decay_factor > 0.0 && self.optim.decay_factor.is_finite(), positive),
+            ("optim.eps", self.optim.eps, self.optim.eps > 0.0 && self.optim.eps.is_finite(), positive),
+            ("optim.beta1", self.optim.beta1, (0.0..1.0).contains(&self.optim.beta1), "must lie in [0, 1)"),
+            ("optim.beta2", self.optim.beta2, (0.0..1.0).contains(&self.optim.beta2), "must lie in [0, 1)"),
+            ("loss.photometric_weight", self.loss.photometric_weight, self.loss.photometric_weight >= 0.0 && self.loss.photometric_weight.is_finite() && (self.loss.photometric_weight > 0.0 || self.loss.supervised > 0.0), "must be finite and >= 0, and not 0 unless loss.supervised > 0 (nothing would be learnt)"),
+        ];
+        match checks.into_iter().find(|c| !c.2) {
+            Some((field, value, _, problem)) => Err(ConfigError::Invalid {
+                field,
+                value: value.to_string(),
+                problem,
+            }),
+            None => Ok(()),
+        }
     }
 
     /// The model's config: the preset with the overrides applied, validated.

@@ -72,6 +72,14 @@ pub enum EvalError {
     /// Running the model failed.
     #[error(transparent)]
     Infer(#[from] InferError),
+    /// No frame had a valid ground-truth pixel: a metric of nothing would read as perfect.
+    #[error("{datasets}: nothing to evaluate ({frames} frames, no pixel with valid ground truth in mask.png and the depth file); check the dataset with `chi dataset check`")]
+    Nothing {
+        /// The dataset folders, comma-separated.
+        datasets: String,
+        /// Frames read.
+        frames: usize,
+    },
     /// Measuring the cross-attention failed.
     #[error(transparent)]
     Focus(#[from] FocusError),
@@ -361,6 +369,17 @@ fn evaluate_with(
     let images = |f: fn(&FrameEval) -> DepthMetrics| {
         DepthMetrics::mean(&per_frame.iter().map(f).collect::<Vec<_>>())
     };
+    if images(|f| f.raw).pixels == 0 {
+        return Err(EvalError::Nothing {
+            datasets: data
+                .dirs()
+                .iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            frames: per_frame.len(),
+        });
+    }
     Ok(EvalReport {
         datasets: data.dirs().into_iter().map(Path::to_path_buf).collect(),
         camera: rig.camera.projection.name().into(),

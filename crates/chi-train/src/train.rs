@@ -82,6 +82,14 @@ pub enum TrainError {
         /// First differing top-level key.
         field: String,
     },
+    /// The run folder already holds a training and `--resume` was not given.
+    #[error("{path} already holds a training (its last checkpoint is at step {step}); pass --resume to continue it, or give the run another name so that nothing is overwritten")]
+    Exists {
+        /// The run folder.
+        path: PathBuf,
+        /// Step of its `last` checkpoint (0: a log without a checkpoint).
+        step: usize,
+    },
     /// A file of the run folder could not be read or written.
     #[error("{path}: {problem}")]
     Run {
@@ -297,7 +305,15 @@ pub fn train(
     observer: &mut dyn TrainObserver,
 ) -> Result<TrainReport, TrainError> {
     let device = device.clone();
+    cfg.validate()?;
     let run = cfg.run_dir();
+    if !resume && (run.join("last").exists() || run.join("log.jsonl").exists()) {
+        let step = std::fs::read(run.join("last").join("state.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<TrainState>(&b).ok())
+            .map_or(0, |s| s.step);
+        return Err(TrainError::Exists { path: run, step });
+    }
     std::fs::create_dir_all(&run).map_err(|e| run_err(&run, e))?;
     crate::data::check_split(&cfg.data)?;
     let train_data = StereoData::open(&cfg.data.train)?;

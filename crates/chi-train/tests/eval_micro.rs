@@ -303,3 +303,23 @@ fn eval_reports_the_cross_attention_at_the_ground_truth_matches() {
     let report = evaluate(&model, &data, &off, None, &ProgressBar::hidden()).unwrap();
     assert!(report.correspondence.is_none());
 }
+
+#[test]
+fn a_dataset_without_a_valid_pixel_is_an_error_not_a_perfect_score() {
+    let r = pinhole();
+    let copy = tempfile::tempdir().unwrap();
+    data_support::copy_dir(&r.dir, copy.path());
+    let ds = Dataset::open(copy.path()).unwrap();
+    let (w, h) = (ds.manifest.rig.camera.width, ds.manifest.rig.camera.height);
+    for f in &ds.manifest.frames {
+        let mask = ds.view_dir(f, View::Master).join("mask.png");
+        chi_dataset::write_png_gray(&mask, &vec![0u8; (w * h) as usize], w, h).unwrap();
+    }
+    let data = StereoData::open(&[copy.path().to_path_buf()]).unwrap();
+    let err = evaluate(&model(), &data, &cfg(), None, &ProgressBar::hidden()).unwrap_err();
+    assert!(
+        matches!(err, chi_train::eval::EvalError::Nothing { frames: 4, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("nothing to evaluate"), "{err}");
+}

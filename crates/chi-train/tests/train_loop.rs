@@ -266,3 +266,59 @@ fn config_errors_name_the_key() {
         .to_string();
     assert!(preset.contains("huge"), "{preset}");
 }
+
+#[test]
+fn unusable_values_are_refused_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |text: &str| {
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, text).unwrap();
+        TrainConfig::load(&p)
+    };
+    let base = "name = \"x\"\n[model]\npreset = \"micro\"\n[data]\ntrain = []\nval = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 1\n";
+    assert!(write(base).is_ok());
+    for (section, field, value) in [
+        ("run", "steps", "0"),
+        ("optim", "lr_rest", "-1e-4"),
+        ("optim", "lr_embed", "nan"),
+        ("optim", "lr_rest", "inf"),
+        ("optim", "beta2", "1.0"),
+        ("loss", "photometric_weight", "0.0"),
+    ] {
+        let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
+        assert!(
+            matches!(err, ConfigError::Invalid { field: f, .. } if f == format!("{section}.{field}")),
+            "{section}.{field} = {value}: {err}"
+        );
+    }
+    // a supervised-only loss is a valid config
+    assert!(write(&format!(
+        "{base}[loss]\nphotometric_weight = 0.0\nsupervised = 1.0\n"
+    ))
+    .is_ok());
+}
+
+#[test]
+fn a_finished_run_is_not_overwritten_without_resume() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let cfg = micro_config(runs.path(), "keep", 3);
+    train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+    let log = std::fs::read(runs.path().join("keep/log.jsonl")).unwrap();
+    let weights = std::fs::read(runs.path().join("keep/last/model.safetensors")).unwrap();
+    let err = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap_err();
+    assert!(matches!(err, TrainError::Exists { step: 3, .. }), "{err}");
+    let message = err.to_string();
+    assert!(
+        message.contains("--resume") && message.contains("keep"),
+        "{message}"
+    );
+    assert_eq!(
+        std::fs::read(runs.path().join("keep/log.jsonl")).unwrap(),
+        log
+    );
+    assert_eq!(
+        std::fs::read(runs.path().join("keep/last/model.safetensors")).unwrap(),
+        weights
+    );
+}
