@@ -41,6 +41,12 @@ pub enum InferError {
         /// Its (width, height).
         right_size: (u32, u32),
     },
+    /// A depth output path that does not end in `.exr` (the colour PNG would take its name).
+    #[error("{path}: the depth output must end in .exr (the colour PNG is written beside it with .png); nothing was written")]
+    OutputName {
+        /// The path given.
+        path: PathBuf,
+    },
     /// A colour range with `near` not in (0, far).
     #[error("colour range near {near} m, far {far} m: need 0 < near < far")]
     Range {
@@ -125,6 +131,12 @@ pub fn write_depth(
     height: u32,
     range: ColorRange,
 ) -> Result<PathBuf, InferError> {
+    if !exr
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"))
+    {
+        return Err(InferError::OutputName { path: exr.into() });
+    }
     if !(range.near > 0.0 && range.near < range.far) {
         return Err(InferError::Range {
             near: range.near,

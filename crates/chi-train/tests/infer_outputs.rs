@@ -165,3 +165,29 @@ fn the_png_colours_inverse_depth_from_dark_red_near_to_dark_far() {
     .to_string()
     .contains("near 5"));
 }
+
+#[test]
+fn a_depth_output_that_is_not_exr_is_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let range = ColorRange {
+        near: 0.5,
+        far: 80.0,
+    };
+    for name in ["depth.png", "depth", "depth.exr.png"] {
+        let path = dir.path().join(name);
+        let err = write_depth(&path, &[1.0; 4], 2, 2, range)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(name) && err.contains(".exr"), "{err}");
+    }
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "nothing written"
+    );
+    // .exr (any case) writes the EXR and a PNG beside it, two different files
+    let png = write_depth(&dir.path().join("d.EXR"), &[1.0; 4], 2, 2, range).unwrap();
+    assert_eq!(png, dir.path().join("d.png"));
+    assert_eq!(read_exr(&dir.path().join("d.EXR")).unwrap().0, vec![1.0; 4]);
+    assert_eq!(read_png_rgb(&png).unwrap().1, 2);
+}
