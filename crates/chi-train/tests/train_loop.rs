@@ -232,15 +232,21 @@ fn a_nan_in_the_input_stops_training_naming_the_step_and_term() {
     assert!(msg.contains("runs/nan/last"), "{msg}");
 }
 
+/// A config with every required key: the micro preset and empty splits.
+const MINIMAL_CONFIG: &str = "name = \"x\"\n[model]\npreset = \"micro\"\n[data]\ntrain = []\nval = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 1\n";
+
+/// Writes `text` as `dir/c.toml` and loads it.
+fn load_config(dir: &std::path::Path, text: &str) -> Result<TrainConfig, ConfigError> {
+    let p = dir.join("c.toml");
+    std::fs::write(&p, text).unwrap();
+    TrainConfig::load(&p)
+}
+
 #[test]
 fn config_errors_name_the_key() {
     let dir = tempfile::tempdir().unwrap();
-    let write = |text: &str| {
-        let p = dir.path().join("c.toml");
-        std::fs::write(&p, text).unwrap();
-        TrainConfig::load(&p)
-    };
-    let base = "name = \"x\"\n[model]\npreset = \"micro\"\n[data]\ntrain = []\nval = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 1\n";
+    let write = |text: &str| load_config(dir.path(), text);
+    let base = MINIMAL_CONFIG;
     let unknown = write(&format!("{base}[loss]\nomegaa = 0.5\n"))
         .unwrap_err()
         .to_string();
@@ -270,12 +276,8 @@ fn config_errors_name_the_key() {
 #[test]
 fn unusable_values_are_refused_naming_the_field() {
     let dir = tempfile::tempdir().unwrap();
-    let write = |text: &str| {
-        let p = dir.path().join("c.toml");
-        std::fs::write(&p, text).unwrap();
-        TrainConfig::load(&p)
-    };
-    let base = "name = \"x\"\n[model]\npreset = \"micro\"\n[data]\ntrain = []\nval = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 1\n";
+    let write = |text: &str| load_config(dir.path(), text);
+    let base = MINIMAL_CONFIG;
     assert!(write(base).is_ok());
     for (section, field, value) in [
         ("run", "steps", "0"),
