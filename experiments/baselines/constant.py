@@ -11,11 +11,8 @@ import sys
 
 import cv2
 import numpy as np
-import OpenEXR
 
-
-def read_exr(path):
-    return np.asarray(OpenEXR.File(path).parts[0].channels["Y"].pixels, dtype=np.float32)
+from sgbm import read_exr, write_exr
 
 
 def target(view_dir, model):
@@ -38,10 +35,7 @@ for d in train:
 constant = float(np.median(np.concatenate(values)))
 man = json.load(open(os.path.join(data, "dataset.json")))
 os.makedirs(out, exist_ok=True)
-header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
 for f in man["frames"]:
     h, w = cv2.imread(os.path.join(data, "frames", f["id"], "left", "mask.png"), cv2.IMREAD_UNCHANGED).shape
-    path = os.path.join(out, f"{f['id']}.exr")
-    OpenEXR.File(header, {"Y": np.full((h, w), constant, np.float32)}).write(path + ".tmp")
-    os.replace(path + ".tmp", path)
+    write_exr(os.path.join(out, f"{f['id']}.exr"), np.full((h, w), constant, np.float32))
 print(f"constant {constant:.4f} m (median over {len(train)} training datasets) -> {out}")

@@ -94,6 +94,18 @@ def mean(rows, keys):
     return out
 
 
+def d1_mean(rows):
+    """chi_train::metrics::D1::mean: `all` over images with pixels, bg / fg where present."""
+    def avg(values):
+        return float(np.mean(values)) if values else None
+    return {
+        "all": avg([r["all"] for r in rows if r["pixels"] > 0]) or 0.0,
+        "bg": avg([r["bg"] for r in rows if r["bg"] is not None]),
+        "fg": avg([r["fg"] for r in rows if r["fg"] is not None]),
+        "pixels": int(sum(r["pixels"] for r in rows)),
+    }
+
+
 def fill_background(disp, ok):
     """KITTI's background interpolation of the holes (~ok) of each row."""
     out = disp.copy()
@@ -165,12 +177,6 @@ def main():
         density.append(float((valid & ok).sum() / max(valid.sum(), 1)))
         frames.append(frame["id"])
     keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
-    d1_mean = lambda rows: {
-        "all": float(np.mean([r["all"] for r in rows if r["pixels"] > 0])),
-        "bg": (lambda v: float(np.mean(v)) if v else None)([r["bg"] for r in rows if r["bg"] is not None]),
-        "fg": (lambda v: float(np.mean(v)) if v else None)([r["fg"] for r in rows if r["fg"] is not None]),
-        "pixels": int(sum(r["pixels"] for r in rows)),
-    }
     report = {
         "dataset": args.data, "frames": len(frames), "cap": args.cap,
         "sgbm": {"block_size": block, "num_disparities": num_disp, "near_m": args.near, "mode": "SGBM_3WAY"},

@@ -48,12 +48,13 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
     let (cfg, model) = load_model(&source)?;
     let dataset = Dataset::open(&args.data)?;
     let queries: Vec<(usize, usize)> = args.queries.iter().map(|q| (q.row, q.col)).collect();
-    let intro = inspect_frame(&model, &dataset, args.frame, &queries)?;
+    let inspection = inspect_frame(&model, &dataset, args.frame, &queries)?;
     let recording = args.rerun.open(
         "chi-inspect",
         &args.data.join(format!("inspect-{}.rrd", args.frame)),
     )?;
-    log_inspection(&recording.stream, &cfg, &dataset, args.frame, &intro)?;
+    let intro = &inspection.intro;
+    log_inspection(&recording.stream, &cfg, &dataset, &inspection.frame, intro)?;
     let saved = recording.finish()?;
     println!(
         "logged {} queries x {} DCR blocks on a {}x{} token grid",

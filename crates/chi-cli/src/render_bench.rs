@@ -36,10 +36,10 @@ use rayon::prelude::*;
 use rayon::ThreadPool;
 
 use chi_render::job::render_frame;
-
-use crate::render_cmd::defaults;
 use chi_render::poses::{make_poses, PoseError, PoseSource};
 use chi_render::{Lighting, Sampling, Shader, Tracer};
+
+use crate::render_cmd::defaults;
 
 /// Rays per rayon work item in the throughput measurement (the Embree program uses the same).
 const CHUNK: usize = 1024;
@@ -47,8 +47,9 @@ const CHUNK: usize = 1024;
 const RAY_CAMERA_HFOV_DEG: f64 = defaults::HFOV_DEG;
 /// Full field of view of the rendered equidistant fisheye pair, degrees.
 const RENDER_FOV_DEG: f64 = defaults::FOV_DEG;
-/// Baseline of the rendered stereo pair, metres.
-const RENDER_BASELINE: f64 = defaults::BASELINE_M;
+/// Baseline of the rendered stereo pair, metres (the benchmark's own, not `chi render`'s
+/// default: the recorded figures were measured with it).
+const RENDER_BASELINE: f64 = 0.1;
 /// Seed of the generated memory scene.
 const MEMORY_SCENE_SEED: u64 = 1;
 /// Magic number opening a ray dump.

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use crate::DatasetError;
 
 /// The temporary file written before `path` is replaced: `<path>.tmp`.
-pub fn temporary_path(path: &Path) -> PathBuf {
+fn temporary_path(path: &Path) -> PathBuf {
     let mut name = path.as_os_str().to_owned();
     name.push(".tmp");
     PathBuf::from(name)

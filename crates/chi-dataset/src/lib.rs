@@ -15,7 +15,7 @@ mod merge;
 mod reader;
 mod writer;
 
-pub use atomic::{temporary_path, write_atomic, write_atomic_io};
+pub use atomic::{write_atomic, write_atomic_io};
 pub use calibration::Calibration;
 pub use colormap::turbo;
 pub use error::DatasetError;

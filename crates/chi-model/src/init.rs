@@ -89,16 +89,22 @@ impl candle_nn::var_builder::SimpleBackend for SeededBackend {
     }
 }
 
+/// One Gram-Schmidt step: subtracts from `v` its projections on the orthonormal `basis`
+/// vectors (in order) and returns the norm of what is left.
+fn remove_projections(v: &mut [f64], basis: &[Vec<f64>]) -> f64 {
+    for q in basis {
+        let d: f64 = v.iter().zip(q).map(|(a, b)| a * b).sum();
+        v.iter_mut().zip(q).for_each(|(a, b)| *a -= d * b);
+    }
+    v.iter().map(|a| a * a).sum::<f64>().sqrt()
+}
+
 /// A seeded random orthogonal n x n matrix: Gram-Schmidt on Gaussian columns.
 fn orthogonal(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
     let mut cols: Vec<Vec<f64>> = Vec::with_capacity(n);
     while cols.len() < n {
         let mut c: Vec<f64> = (0..n).map(|_| standard_normal(rng)).collect();
-        for q in &cols {
-            let d: f64 = c.iter().zip(q).map(|(a, b)| a * b).sum();
-            c.iter_mut().zip(q).for_each(|(a, b)| *a -= d * b);
-        }
-        let norm = c.iter().map(|a| a * a).sum::<f64>().sqrt();
+        let norm = remove_projections(&mut c, &cols);
         if norm > 1e-6 {
             cols.push(c.into_iter().map(|a| a / norm).collect());
         }
@@ -150,6 +156,23 @@ pub fn seeded_model(
     Ok((model, varmap))
 }
 
+/// Random `n x n` orthogonal matrix (candle's unseeded normal draw): Gram-Schmidt on the rows
+/// of a Gaussian matrix.
+pub fn random_orthogonal(n: usize, dev: &candle_core::Device) -> Result<Tensor> {
+    let g: Vec<f64> = Tensor::randn(0f64, 1.0, (n, n), &candle_core::Device::Cpu)?
+        .flatten_all()?
+        .to_vec1()?;
+    let mut rows: Vec<Vec<f64>> = g.chunks(n).map(<[f64]>::to_vec).collect();
+    for i in 0..n {
+        let (done, rest) = rows.split_at_mut(i);
+        let row = &mut rest[0];
+        let norm = remove_projections(row, done).max(1e-12);
+        row.iter_mut().for_each(|a| *a /= norm);
+    }
+    let flat: Vec<f32> = rows.into_iter().flatten().map(|v| v as f32).collect();
+    Tensor::from_vec(flat, (n, n), dev)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -191,23 +214,4 @@ mod tests {
         let v = orthogonal(&mut ChaCha8Rng::seed_from_u64(1), 5);
         assert!(is_orthogonal(&Tensor::from_vec(v, (5, 5), &dev).unwrap()).unwrap());
     }
-}
-/// Random `n x n` orthogonal matrix: modified Gram-Schmidt on a Gaussian matrix.
-pub fn random_orthogonal(n: usize, dev: &candle_core::Device) -> Result<Tensor> {
-    let g: Vec<f64> = Tensor::randn(0f64, 1.0, (n, n), &candle_core::Device::Cpu)?
-        .flatten_all()?
-        .to_vec1()?;
-    let mut rows: Vec<Vec<f64>> = g.chunks(n).map(<[f64]>::to_vec).collect();
-    for i in 0..n {
-        let (done, rest) = rows.split_at_mut(i);
-        let row = &mut rest[0];
-        for prev in done.iter() {
-            let dot: f64 = row.iter().zip(prev).map(|(a, b)| a * b).sum();
-            row.iter_mut().zip(prev).for_each(|(a, b)| *a -= dot * b);
-        }
-        let norm = row.iter().map(|a| a * a).sum::<f64>().sqrt().max(1e-12);
-        row.iter_mut().for_each(|a| *a /= norm);
-    }
-    let flat: Vec<f32> = rows.into_iter().flatten().map(|v| v as f32).collect();
-    Tensor::from_vec(flat, (n, n), dev)
 }

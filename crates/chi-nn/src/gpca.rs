@@ -9,7 +9,7 @@
 //!   the heads/modes: one pass forward, one backward, instead of four broadcast ops and their
 //!   reductions.
 
-use crate::dispatch::{check_same_shape, contiguous_elements, ternary, unary, unpack_gradients};
+use crate::dispatch::{check_same_shape, ternary, unary, unpack_gradients};
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
 };
@@ -125,16 +125,8 @@ impl CustomOp1 for CurveScores {
             &[n, 6] if n > 0 && n % self.cols == 0 => n,
             dims => candle_core::bail!("{op}: coefficients {dims:?} need (N, 6) on the grid"),
         };
-        let out = match s {
-            CpuStorage::F32(v) => {
-                CpuStorage::F32(scores(contiguous_elements(v, l, op)?, self.cols))
-            }
-            CpuStorage::F64(v) => {
-                CpuStorage::F64(scores(contiguous_elements(v, l, op)?, self.cols))
-            }
-            _ => candle_core::bail!("{op}: f32 or f64 coefficients needed"),
-        };
-        Ok((out, Shape::from((n, n))))
+        let cols = self.cols;
+        Ok((unary!(op, s, l, |v| scores(v, cols)), Shape::from((n, n))))
     }
 
     fn bwd(&self, _v: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
@@ -292,21 +284,9 @@ impl CustomOp3 for GatedMix {
     ) -> Result<(CpuStorage, Shape)> {
         let op = self.name();
         let d = MixDims::of(l1.dims(), l2.dims(), l3.dims())?;
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(c), CpuStorage::F32(p), CpuStorage::F32(g)) => CpuStorage::F32(mix(
-                contiguous_elements(c, l1, op)?,
-                contiguous_elements(p, l2, op)?,
-                contiguous_elements(g, l3, op)?[0],
-                d,
-            )),
-            (CpuStorage::F64(c), CpuStorage::F64(p), CpuStorage::F64(g)) => CpuStorage::F64(mix(
-                contiguous_elements(c, l1, op)?,
-                contiguous_elements(p, l2, op)?,
-                contiguous_elements(g, l3, op)?[0],
-                d,
-            )),
-            _ => candle_core::bail!("{op}: inputs need one dtype, f32 or f64"),
-        };
+        let out = ternary!(op, (s1, l1), (s2, l2), (s3, l3), |c, p, g| mix(
+            c, p, g[0], d
+        ));
         Ok((out, l1.shape().clone()))
     }
 

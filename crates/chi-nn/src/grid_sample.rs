@@ -12,7 +12,7 @@
 //! ops and their gradients), which the tests compare it against. A non-finite coordinate gives
 //! NaN in both, so a diverging depth is caught by the training loop's NaN check.
 
-use crate::dispatch::{contiguous_elements, ternary, unpack_gradients};
+use crate::dispatch::{ternary, unpack_gradients};
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, D};
 
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
@@ -253,27 +253,9 @@ impl CustomOp3 for FusedBilinear {
     ) -> Result<(CpuStorage, Shape)> {
         let d = Dims::of(l1.dims(), l2.dims(), l3.dims())?;
         let op = self.name();
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(i), CpuStorage::F32(x), CpuStorage::F32(y)) => {
-                CpuStorage::F32(sample(
-                    contiguous_elements(i, l1, op)?,
-                    contiguous_elements(x, l2, op)?,
-                    contiguous_elements(y, l3, op)?,
-                    d,
-                ))
-            }
-            (CpuStorage::F64(i), CpuStorage::F64(x), CpuStorage::F64(y)) => {
-                CpuStorage::F64(sample(
-                    contiguous_elements(i, l1, op)?,
-                    contiguous_elements(x, l2, op)?,
-                    contiguous_elements(y, l3, op)?,
-                    d,
-                ))
-            }
-            _ => candle_core::bail!(
-                "fused-bilinear: image and coordinates need one dtype, f32 or f64"
-            ),
-        };
+        let out = ternary!(op, (s1, l1), (s2, l2), (s3, l3), |i, x, y| sample(
+            i, x, y, d
+        ));
         let (ho, wo) = (l2.dims()[2], l2.dims()[3]);
         Ok((out, Shape::from((d.b, d.c, ho, wo))))
     }

@@ -6,7 +6,7 @@
 //! [`ssim_composed`], the same from candle's basic ops (five box filters and about twenty
 //! elementwise ops), which the tests compare it against.
 
-use crate::dispatch::{check_same_shape, contiguous_elements, ternary, unpack_gradients};
+use crate::dispatch::{binary, check_same_shape, ternary, unpack_gradients};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
@@ -236,21 +236,7 @@ impl CustomOp2 for FusedSsim {
                 .collect()
         }
         let op = self.name();
-        let out = match (s1, s2) {
-            (CpuStorage::F32(x), CpuStorage::F32(y)) => CpuStorage::F32(run(
-                contiguous_elements(x, l1, op)?,
-                contiguous_elements(y, l2, op)?,
-                h,
-                w,
-            )),
-            (CpuStorage::F64(x), CpuStorage::F64(y)) => CpuStorage::F64(run(
-                contiguous_elements(x, l1, op)?,
-                contiguous_elements(y, l2, op)?,
-                h,
-                w,
-            )),
-            _ => candle_core::bail!("fused-ssim: images need one dtype, f32 or f64"),
-        };
+        let out = binary!(op, (s1, l1), (s2, l2), |x, y| run(x, y, h, w));
         Ok((out, l1.shape().clone()))
     }
 

@@ -342,9 +342,9 @@ fn attention_maps_queries_and_curves_are_logged_on_the_right_images() {
     let queries: Vec<QueryToken> = ["1,2", "2,1"].iter().map(|q| q.parse().unwrap()).collect();
     let tokens: Vec<(usize, usize)> = queries.iter().map(|q| (q.row, q.col)).collect();
     let logged = record(|rec| {
-        let intro = inspect_frame(&model, &ds, 1, &tokens).unwrap();
-        assert_eq!(intro.grid, (4, 4));
-        log_inspection(rec, &cfg, &ds, 1, &intro).unwrap();
+        let inspection = inspect_frame(&model, &ds, 1, &tokens).unwrap();
+        assert_eq!(inspection.intro.grid, (4, 4));
+        log_inspection(rec, &cfg, &ds, &inspection.frame, &inspection.intro).unwrap();
     });
     assert!(logged.blueprint);
     let marks = logged.batches::<Position2D>(
@@ -419,20 +419,14 @@ fn attention_maps_queries_and_curves_are_logged_on_the_right_images() {
             !analytic[0].is_empty() && analytic[0].iter().all(|s| s.0.len() > 1 && in_image(s))
         );
     }
-    let e = record(|rec| {
+    let e = record(|_rec| {
         let e = inspect_frame(&model, &ds, 0, &[(4, 0)])
             .unwrap_err()
             .to_string();
         assert!(e.contains("(4,0)") && e.contains("4x4"), "{e}");
-        let e = log_inspection(
-            rec,
-            &cfg,
-            &ds,
-            99,
-            &inspect_frame(&model, &ds, 0, &[(0, 0)]).unwrap(),
-        )
-        .unwrap_err()
-        .to_string();
+        let e = inspect_frame(&model, &ds, 99, &[(0, 0)])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no frame 99"), "{e}");
     });
     assert!(

@@ -172,15 +172,25 @@ impl TrainConfig {
     /// field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let positive = "must be a positive, finite number";
+        let is_positive = |x: f64| x > 0.0 && x.is_finite();
+        let (o, l) = (&self.optim, &self.loss);
+        let learns = l.photometric_weight >= 0.0
+            && l.photometric_weight.is_finite()
+            && (l.photometric_weight > 0.0 || l.supervised > 0.0);
         let checks: [(&'static str, f64, bool, &'static str); 8] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
-            ("optim.lr_embed", self.optim.lr_embed, self.optim.lr_embed > 0.0 && self.optim.lr_embed.is_finite(), positive),
-            ("optim.lr_rest", self.optim.lr_rest, self.optim.lr_rest > 0.0 && self.optim.lr_rest.is_finite(), positive),
-            ("optim.decay_factor", self.optim.decay_factor, self.optim.decay_factor > 0.0 && self.optim.decay_factor.is_finite(), positive),
-            ("optim.eps", self.optim.eps, self.optim.eps > 0.0 && self.optim.eps.is_finite(), positive),
-            ("optim.beta1", self.optim.beta1, (0.0..1.0).contains(&self.optim.beta1), "must lie in [0, 1)"),
-            ("optim.beta2", self.optim.beta2, (0.0..1.0).contains(&self.optim.beta2), "must lie in [0, 1)"),
-            ("loss.photometric_weight", self.loss.photometric_weight, self.loss.photometric_weight >= 0.0 && self.loss.photometric_weight.is_finite() && (self.loss.photometric_weight > 0.0 || self.loss.supervised > 0.0), "must be finite and >= 0, and not 0 unless loss.supervised > 0 (nothing would be learnt)"),
+            ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
+            ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
+            ("optim.decay_factor", o.decay_factor, is_positive(o.decay_factor), positive),
+            ("optim.eps", o.eps, is_positive(o.eps), positive),
+            ("optim.beta1", o.beta1, (0.0..1.0).contains(&o.beta1), "must lie in [0, 1)"),
+            ("optim.beta2", o.beta2, (0.0..1.0).contains(&o.beta2), "must lie in [0, 1)"),
+            (
+                "loss.photometric_weight",
+                l.photometric_weight,
+                learns,
+                "must be finite and >= 0, and not 0 unless loss.supervised > 0 (nothing would be learnt)",
+            ),
         ];
         match checks.into_iter().find(|c| !c.2) {
             Some((field, value, _, problem)) => Err(ConfigError::Invalid {

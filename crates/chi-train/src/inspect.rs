@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
-use chi_dataset::{Dataset, DatasetError};
+use chi_dataset::{Dataset, DatasetError, FrameInfo};
 use chi_geometry::View;
 use chi_model::{ChiConfig, ChiTransformer, ForwardOptions, Introspection, ModelError, Queries};
 
@@ -56,6 +56,15 @@ pub fn load_model(source: &ModelSource) -> Result<(ChiConfig, ChiTransformer), M
     }
 }
 
+/// One frame through a model: the frame and the attention traces of its queries.
+#[derive(Debug, Clone)]
+pub struct FrameInspection {
+    /// The dataset frame.
+    pub frame: FrameInfo,
+    /// The traces of the inspected queries.
+    pub intro: Introspection,
+}
+
 /// Runs `model` on frame `frame_index` of `dataset` (master = left, reference = right;
 /// fisheye keys outside the image circle masked, [`crate::key_mask`]) and returns the
 /// attention traces of the `queries` (token-grid `(row, column)`). The images must be a
@@ -65,7 +74,7 @@ pub fn inspect_frame(
     dataset: &Dataset,
     frame_index: usize,
     queries: &[(usize, usize)],
-) -> Result<Introspection, InspectError> {
+) -> Result<FrameInspection, InspectError> {
     let cfg = model.config();
     let rig = dataset.manifest.rig;
     let cam = rig.camera;
@@ -101,5 +110,8 @@ pub fn inspect_frame(
     };
     let tokens = Queries::Tokens(queries.iter().map(|q| q.0 * grid.1 + q.1).collect());
     let (_, intro) = model.introspect(&master, &reference, &opts, &tokens)?;
-    Ok(intro)
+    Ok(FrameInspection {
+        frame: frame.clone(),
+        intro,
+    })
 }

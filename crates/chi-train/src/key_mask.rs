@@ -23,7 +23,7 @@ pub fn key_mask(
 
 /// One flag per token of a `patch`-pixel grid on `rig`'s images (row-major): whether its
 /// patch centre lies in the image circle; `None` for a pinhole rig.
-pub fn token_validity(patch: usize, rig: &StereoRig) -> Option<Vec<bool>> {
+fn token_validity(patch: usize, rig: &StereoRig) -> Option<Vec<bool>> {
     let cam = &rig.camera;
     let grid = (cam.height as usize / patch, cam.width as usize / patch);
     Some(cam.image_circle()?.patch_mask(grid, patch))

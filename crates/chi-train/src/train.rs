@@ -11,7 +11,6 @@ use std::time::Instant;
 
 use candle_core::Device;
 use candle_nn::VarMap;
-
 use chi_model::{ChiTransformer, ForwardOptions};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
