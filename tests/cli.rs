@@ -331,3 +331,58 @@ fn shards_merge_into_the_unsharded_dataset() {
     assert_same_tree(&whole, &merged);
     ok(&["dataset", "check", &m(&merged)]);
 }
+
+#[test]
+fn a_second_render_into_the_same_folder_is_refused_and_the_dataset_stays_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let out = dir.path().join("shared");
+    let big = ["--frames", "24", "--size", "128x128", "--spp", "8"];
+    let args = render(&scene, &out, &big);
+    let mut first = Command::new(env!("CARGO_BIN_EXE_chi"))
+        .args(&args)
+        .spawn()
+        .unwrap();
+    let lock = out.join(".chi-writer.lock");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&lock).map_or(true, |s| s.is_empty())
+        && start.elapsed().as_secs() < 120
+    {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let second = chi(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let still_running = first.try_wait().unwrap().is_none();
+    let status = first.wait().unwrap();
+    assert!(status.success(), "the first render must finish");
+    assert!(
+        still_running,
+        "the second render must start while the first runs"
+    );
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        !second.status.success(),
+        "the second render must be refused"
+    );
+    assert!(
+        err.contains(&format!("process {}", first.id())) && err.contains("another --out"),
+        "{err}"
+    );
+    assert!(!lock.exists(), "the lock file goes with its writer");
+    ok(&["dataset", "check", out.to_str().unwrap()]);
+}
+
+#[test]
+fn resume_re_renders_a_frame_that_lost_a_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let (full, damaged) = (dir.path().join("full"), dir.path().join("damaged"));
+    run_render(&scene, &full, &[]);
+    run_render(&scene, &damaged, &[]);
+    std::fs::remove_file(damaged.join("frames/000002/right/range.exr")).unwrap();
+    let resumed = run_render(&scene, &damaged, &[]);
+    assert!(
+        resumed.contains("rendered 1 frames") && resumed.contains("3 already done"),
+        "{resumed}"
+    );
+    assert_same_tree(&full, &damaged);
+}

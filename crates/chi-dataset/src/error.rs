@@ -57,6 +57,14 @@ pub enum DatasetError {
         /// The requested value.
         requested: String,
     },
+    /// Another process is writing the dataset folder.
+    #[error("{path}: another chi process ({holder}) is writing this dataset; wait for it to finish, or write to another --out")]
+    Locked {
+        /// The dataset folder.
+        path: PathBuf,
+        /// Who holds the lock, as its lock file says (e.g. "process 1234").
+        holder: String,
+    },
     /// A frame listed in the manifest is missing from the folder.
     #[error("{path}: frame {frame} is missing ({missing} not found)")]
     MissingFrame {

@@ -10,6 +10,7 @@ mod calibration;
 mod colormap;
 mod error;
 mod images;
+mod lock;
 mod manifest;
 mod merge;
 mod reader;
@@ -20,6 +21,7 @@ pub use calibration::Calibration;
 pub use colormap::turbo;
 pub use error::DatasetError;
 pub use images::{read_exr, read_png_gray, read_png_rgb, write_exr, write_png_gray, write_png_rgb};
+pub use lock::{WriterLock, LOCK_FILE};
 pub use manifest::{
     FrameInfo, Manifest, RenderInfo, SceneInfo, ToolInfo, ViewPose, FORMAT_NAME, FORMAT_VERSION,
 };

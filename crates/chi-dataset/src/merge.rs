@@ -56,7 +56,7 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<MergeReport, DatasetError
         missing: Vec::new(),
     };
     for frame in &first.manifest.frames {
-        if writer.is_done(frame) {
+        if writer.is_done(frame)? {
             report.already_present += 1;
             continue;
         }

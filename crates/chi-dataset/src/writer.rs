@@ -4,13 +4,17 @@ use std::path::{Path, PathBuf};
 
 use chi_geometry::View;
 
-use crate::{images, write_atomic, Calibration, DatasetError, FrameInfo, Manifest, ViewData};
+use crate::{
+    images, write_atomic, Calibration, DatasetError, FrameInfo, Manifest, ViewData, WriterLock,
+};
 
 /// Writes a dataset folder. Frames are written into `frames/.<id>.partial/` and renamed to
-/// `frames/<id>/` when complete, so a frame folder either is whole or does not exist.
+/// `frames/<id>/` when complete, so a frame folder either is whole or does not exist. One
+/// writer at a time: the folder's [`WriterLock`] is held for the writer's lifetime.
 pub struct DatasetWriter {
     dir: PathBuf,
     manifest: Manifest,
+    _lock: WriterLock,
 }
 
 fn to_json<T: serde::Serialize>(value: &T) -> Vec<u8> {
@@ -84,11 +88,13 @@ pub(crate) fn ensure_same(
 
 impl DatasetWriter {
     /// Creates the folder with `dataset.json` and `calibration.json`, or resumes one that holds
-    /// the same manifest (fails naming the first differing field otherwise). Leftover partial
+    /// the same manifest (fails naming the first differing field otherwise). Fails at once
+    /// with [`DatasetError::Locked`] while another process writes the folder. Leftover partial
     /// frames of a killed run are removed.
     pub fn create_or_resume(dir: &Path, manifest: Manifest) -> Result<Self, DatasetError> {
         let frames = dir.join("frames");
         std::fs::create_dir_all(&frames).map_err(DatasetError::io(&frames))?;
+        let lock = WriterLock::acquire(dir)?;
         let manifest_path = dir.join("dataset.json");
         if manifest_path.exists() {
             let existing = crate::reader::read_manifest(&manifest_path)?;
@@ -109,6 +115,7 @@ impl DatasetWriter {
         Ok(Self {
             dir: dir.into(),
             manifest,
+            _lock: lock,
         })
     }
 
@@ -117,9 +124,24 @@ impl DatasetWriter {
         &self.manifest
     }
 
-    /// Whether a frame's folder is already complete.
-    pub fn is_done(&self, frame: &FrameInfo) -> bool {
-        self.dir.join("frames").join(&frame.id).is_dir()
+    /// Whether a frame's folder is already complete: every view's folder holds every file of
+    /// the manifest's `view_files`. A frame folder that lacks one (written by a chi without
+    /// the writer lock, or damaged since) is removed, so the frame is written again.
+    pub fn is_done(&self, frame: &FrameInfo) -> Result<bool, DatasetError> {
+        let dir = self.dir.join("frames").join(&frame.id);
+        if !dir.is_dir() {
+            return Ok(false);
+        }
+        let complete = frame.views.keys().all(|view| {
+            self.manifest
+                .view_files
+                .iter()
+                .all(|file| dir.join(view).join(file).is_file())
+        });
+        if !complete {
+            std::fs::remove_dir_all(&dir).map_err(DatasetError::io(&dir))?;
+        }
+        Ok(complete)
     }
 
     /// Writes every file of a frame (both views), then publishes the frame folder with one rename.

@@ -198,7 +198,12 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
         .iter()
         .filter(|f| job.shard.contains(f.index))
         .collect();
-    let todo: Vec<_> = mine.iter().filter(|f| !writer.is_done(f)).collect();
+    let mut todo = Vec::new();
+    for frame in &mine {
+        if !writer.is_done(frame)? {
+            todo.push(frame);
+        }
+    }
     progress.set_length(todo.len() as u64);
     for frame in &todo {
         let views = render_frame(
