@@ -326,6 +326,20 @@ fn shards_merge_into_the_unsharded_dataset() {
     assert!(err.contains("frames are in no input"), "{err}");
     let err = fails(&["dataset", "check", &m(&s0)]);
     assert!(err.contains("000001") && err.contains("missing"), "{err}");
+    let other = dir.path().join("other");
+    run_render(&scene, &other, &["--shard", "1/2", "--seed", "9"]);
+    let err = fails(&[
+        "dataset",
+        "merge",
+        &m(&s0),
+        &m(&other),
+        "--out",
+        &m(&merged),
+    ]);
+    assert!(
+        err.contains("merge only the shards of one render") && !err.contains("delete"),
+        "{err}"
+    );
     run_render(&scene, &s1, &["--shard", "1/2"]);
     ok(&["dataset", "merge", &m(&s0), &m(&s1), "--out", &m(&merged)]);
     assert_same_tree(&whole, &merged);
@@ -385,4 +399,56 @@ fn resume_re_renders_a_frame_that_lost_a_file() {
         "{resumed}"
     );
     assert_same_tree(&full, &damaged);
+}
+
+#[test]
+fn resume_accepts_any_spelling_of_the_run_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let data = dir.path().join("data");
+    run_render(&scene, &data, &["--camera", "pinhole", "--size", "32x32"]);
+    let config = dir.path().join("micro.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "name = \"x\"\nseed = 1\n[model]\npreset = \"micro\"\n[data]\ntrain = [\"{}\"]\n\
+             val = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 2\n[loss]\nsupervised = 1.0\n\
+             [run]\nsteps = 2\ncheckpoint_every = 1\nruns_dir = \"runs\"\n",
+            data.display()
+        ),
+    )
+    .unwrap();
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--config",
+            config.to_str().unwrap(),
+            "--rerun",
+            "off",
+        ];
+        args.extend(extra);
+        Command::new(env!("CARGO_BIN_EXE_chi"))
+            .args(&args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap()
+    };
+    assert!(train(&[]).status.success());
+    let absolute = dir.path().join("runs/x");
+    for spelling in ["./runs/x", "runs/x/", absolute.to_str().unwrap()] {
+        let out = train(&["--resume", spelling]);
+        assert!(
+            out.status.success(),
+            "--resume {spelling}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let out = train(&["--resume", "runs/y"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("runs/y"), "{err}");
+    // A config error says its cause once.
+    std::fs::write(&config, "name = \"x\"\n[data]\n").unwrap();
+    let out = train(&[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches("missing field").count(), 1, "{err}");
 }

@@ -5,6 +5,7 @@ mod dataset_cmd;
 mod demo_cmd;
 mod device;
 mod device_args;
+mod error_report;
 mod eval_cmd;
 mod focus_cmd;
 mod infer_cmd;
@@ -92,7 +93,7 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_report::message(&e));
             ExitCode::FAILURE
         }
     }

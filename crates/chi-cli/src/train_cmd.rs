@@ -40,7 +40,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     // Keep freed tensor buffers in the process (measured 0.84x step time, docs/performance.md).
     chi_nn::runtime::tune_allocator();
     if let Some(run) = &args.resume {
-        if run != &cfg.run_dir() {
+        // `./runs/x`, `runs/x/` and an absolute path name the same folder.
+        let Ok(given) = run.canonicalize() else {
+            bail!("--resume {}: no such run folder", run.display());
+        };
+        if cfg.run_dir().canonicalize().ok().as_ref() != Some(&given) {
             bail!(
                 "--resume {} is not the run folder of {} ({})",
                 run.display(),

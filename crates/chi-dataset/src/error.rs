@@ -57,6 +57,20 @@ pub enum DatasetError {
         /// The requested value.
         requested: String,
     },
+    /// Two inputs of a merge were not rendered by one command (shards of one render).
+    #[error("{other} and {first} were rendered with different settings ({field}: {other_value} vs {first_value}); merge only the shards of one render command (same options, different --shard)")]
+    InputsDiffer {
+        /// The first input.
+        first: PathBuf,
+        /// The input that differs from it.
+        other: PathBuf,
+        /// The first differing manifest field, as a JSON path.
+        field: String,
+        /// Its value in the first input.
+        first_value: String,
+        /// Its value in the other input.
+        other_value: String,
+    },
     /// Another process is writing the dataset folder.
     #[error("{path}: another chi process ({holder}) is writing this dataset; wait for it to finish, or write to another --out")]
     Locked {

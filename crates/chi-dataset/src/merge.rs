@@ -47,7 +47,23 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<MergeReport, DatasetError
         });
     };
     for d in &datasets[1..] {
-        ensure_same(&d.dir.join("dataset.json"), &d.manifest, &first.manifest)?;
+        ensure_same(&d.dir.join("dataset.json"), &d.manifest, &first.manifest).map_err(
+            |e| match e {
+                DatasetError::Mismatch {
+                    field,
+                    existing,
+                    requested,
+                    ..
+                } => DatasetError::InputsDiffer {
+                    first: first.dir.clone(),
+                    other: d.dir.clone(),
+                    field,
+                    first_value: requested,
+                    other_value: existing,
+                },
+                other => other,
+            },
+        )?;
     }
     let writer = DatasetWriter::create_or_resume(out, first.manifest.clone())?;
     let mut report = MergeReport {

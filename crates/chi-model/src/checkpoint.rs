@@ -67,7 +67,11 @@ fn copy_checked(
     dev: &Device,
     strict: bool,
 ) -> Result<PartialLoad> {
-    let file: HashMap<String, Tensor> = candle_core::safetensors::load(weights, dev)?;
+    let file: HashMap<String, Tensor> =
+        candle_core::safetensors::load(weights, dev).map_err(|source| ModelError::Read {
+            path: weights.display().to_string(),
+            source,
+        })?;
     let data = varmap.data().lock().unwrap_or_else(|e| e.into_inner());
     let mut names: Vec<&String> = data.keys().collect();
     names.sort();
@@ -100,14 +104,33 @@ fn copy_checked(
         return Err(ModelError::UnexpectedTensor(name.clone()));
     }
     for name in &report.loaded {
+        if let Some(index) = first_non_finite(&file[name])? {
+            return Err(ModelError::NonFinite {
+                path: weights.display().to_string(),
+                name: name.clone(),
+                index,
+            });
+        }
+    }
+    for name in &report.loaded {
         data[name].set(&file[name].to_dtype(data[name].dtype())?)?;
     }
     Ok(report)
 }
 
+/// The flat index of a tensor's first NaN or infinity, if any.
+fn first_non_finite(t: &Tensor) -> Result<Option<usize>> {
+    let values = t
+        .to_dtype(candle_core::DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
+    Ok(values.iter().position(|v| !v.is_finite()))
+}
+
 /// Copies the tensors of a safetensors file into `varmap`, checking names and shapes first
-/// in sorted name order: the error names the first missing or mismatching variable, or an
-/// extra tensor of the file. Nothing is modified when the check fails.
+/// in sorted name order: the error names the first missing or mismatching variable, an
+/// extra tensor of the file, or the first tensor holding a NaN or infinity. Nothing is
+/// modified when the check fails.
 pub fn load_into(varmap: &VarMap, weights: &Path, dev: &Device) -> Result<()> {
     copy_checked(varmap, weights, dev, true).map(|_| ())
 }

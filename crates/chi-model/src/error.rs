@@ -35,6 +35,24 @@ pub enum ModelError {
     /// The checkpoint holds a tensor the model does not have.
     #[error("checkpoint holds tensor `{0}` that the model does not have")]
     UnexpectedTensor(String),
+    /// A checkpoint's weights file could not be read or is not safetensors.
+    #[error("checkpoint weights `{path}` cannot be read ({source}); check the path, or use another checkpoint of the run")]
+    Read {
+        /// The file concerned.
+        path: String,
+        /// What candle reported.
+        source: candle_core::Error,
+    },
+    /// A checkpoint tensor holds a NaN or an infinity (the training that wrote it diverged).
+    #[error("checkpoint weights `{path}`: tensor `{name}` holds a non-finite value at element {index}; the training that wrote it diverged, use an earlier checkpoint")]
+    NonFinite {
+        /// The file concerned.
+        path: String,
+        /// The first such tensor in sorted name order.
+        name: String,
+        /// Flat index of its first non-finite element.
+        index: usize,
+    },
     /// Reading or writing a checkpoint file failed.
     #[error("i/o on `{path}`: {source}")]
     Io {

@@ -907,3 +907,41 @@ fn monocular_checkpoint_warm_starts_the_stereo_model() {
     assert_eq!(before, after);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_checkpoint_with_a_non_finite_weight_or_a_missing_file_is_refused_naming_it() {
+    let cfg = presets::micro();
+    let (_, varmap) = build(&cfg);
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::save(dir.path(), &cfg, &varmap).unwrap();
+    let weights = dir.path().join(checkpoint::WEIGHTS_FILE);
+    let mut tensors: std::collections::HashMap<String, Tensor> =
+        candle_core::safetensors::load(&weights, &DEV).unwrap();
+    let mut names: Vec<String> = tensors.keys().cloned().collect();
+    names.sort();
+    let victim = names[names.len() / 2].clone();
+    let mut values: Vec<f32> = tensors[&victim].flatten_all().unwrap().to_vec1().unwrap();
+    let at = 1.min(values.len() - 1);
+    values[at] = f32::NAN;
+    let shape = tensors[&victim].dims().to_vec();
+    tensors.insert(
+        victim.clone(),
+        Tensor::from_vec(values, shape, &DEV).unwrap(),
+    );
+    candle_core::safetensors::save(&tensors, &weights).unwrap();
+    let err = checkpoint::load(dir.path(), &DEV)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains(&victim) && err.contains("non-finite") && err.contains("earlier checkpoint"),
+        "{err}"
+    );
+
+    std::fs::remove_file(&weights).unwrap();
+    let err = checkpoint::load(dir.path(), &DEV)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains(&weights.display().to_string()), "{err}");
+}

@@ -89,6 +89,14 @@ pub enum TrainError {
         /// Step of its `last` checkpoint (0: a log without a checkpoint).
         step: usize,
     },
+    /// `--resume` on a run folder without any checkpoint to continue from.
+    #[error("{path}: no checkpoint to resume from (`last/` is missing: the run stopped before its first checkpoint at step {first}); run the same command without --resume to start it again")]
+    NoCheckpoint {
+        /// The run folder.
+        path: PathBuf,
+        /// The step of the run's first checkpoint.
+        first: usize,
+    },
     /// A file of the run folder could not be read or written.
     #[error("{path}: {problem}")]
     Run {
@@ -258,6 +266,9 @@ fn publish(
     let dst = run.join(name);
     let old = run.join(format!(".{name}.old"));
     if dst.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(|e| run_err(&old, e))?;
+        }
         std::fs::rename(&dst, &old).map_err(|e| run_err(&dst, e))?;
     }
     std::fs::rename(&tmp, &dst).map_err(|e| run_err(&dst, e))?;
@@ -265,6 +276,50 @@ fn publish(
         std::fs::remove_dir_all(&old).map_err(|e| run_err(&old, e))?;
     }
     Ok(dst)
+}
+
+/// Whether a checkpoint folder was written to the end ([`publish`] writes `state.json` last).
+fn is_complete(dir: &Path) -> bool {
+    [
+        "config.json",
+        "model.safetensors",
+        "optimizer.safetensors",
+        "state.json",
+    ]
+    .iter()
+    .all(|f| dir.join(f).is_file())
+}
+
+/// Puts back `<run>/<name>` after a crash inside [`publish`]: between its two renames the
+/// new copy is complete in `.<name>.tmp` and the previous one in `.<name>.old`. Returns
+/// whether `<name>` exists afterwards.
+fn recover(run: &Path, name: &str) -> Result<bool, TrainError> {
+    let dst = run.join(name);
+    if dst.exists() {
+        return Ok(true);
+    }
+    let (tmp, old) = (
+        run.join(format!(".{name}.tmp")),
+        run.join(format!(".{name}.old")),
+    );
+    // `old` exists only once `tmp` was complete: then `tmp` is the newer copy.
+    let source = if old.exists() && is_complete(&tmp) {
+        tmp
+    } else if is_complete(&old) {
+        old.clone()
+    } else {
+        return Ok(false);
+    };
+    log::warn!(
+        "{}: recovered from {} (the run stopped while publishing it)",
+        dst.display(),
+        source.display()
+    );
+    std::fs::rename(&source, &dst).map_err(|e| run_err(&dst, e))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| run_err(&old, e))?;
+    }
+    Ok(true)
 }
 
 /// Mean validation AbsRel (no median scaling) over up to `frames` validation frames.
@@ -314,6 +369,15 @@ pub fn train(
         return Err(TrainError::Exists { path: run, step });
     }
     std::fs::create_dir_all(&run).map_err(|e| run_err(&run, e))?;
+    if resume {
+        recover(&run, "best")?;
+        if !recover(&run, "last")? {
+            return Err(TrainError::NoCheckpoint {
+                path: run,
+                first: cfg.run.checkpoint_every.max(1).min(cfg.run.steps),
+            });
+        }
+    }
     crate::data::check_split(&cfg.data)?;
     let train_data = StereoData::open(&cfg.data.train)?;
     let val_data = if cfg.data.val.is_empty() {

@@ -324,3 +324,63 @@ fn a_finished_run_is_not_overwritten_without_resume() {
         weights
     );
 }
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let path = entry.unwrap().path();
+        std::fs::copy(&path, to.join(path.file_name().unwrap())).unwrap();
+    }
+}
+
+#[test]
+fn resume_recovers_a_checkpoint_caught_between_its_two_renames_and_names_a_missing_one() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let whole = train(
+        &micro_config(runs.path(), "whole", 15),
+        false,
+        &Device::Cpu,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap();
+    train(
+        &micro_config(runs.path(), "cut", 10),
+        false,
+        &Device::Cpu,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap();
+    // The crash of publish(): the previous `last` renamed to `.last.old`, the new, complete
+    // copy still in `.last.tmp`.
+    let run = runs.path().join("cut");
+    copy_dir(&run.join("last"), &run.join(".last.old"));
+    std::fs::rename(run.join("last"), run.join(".last.tmp")).unwrap();
+    let resumed = train(
+        &micro_config(runs.path(), "cut", 15),
+        true,
+        &Device::Cpu,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap();
+    assert_eq!(resumed.steps_this_run, 5);
+    assert_eq!(totals(&resumed), totals(&whole)[10..].to_vec());
+
+    // Killed before its first checkpoint: nothing to recover, and the error says what to do.
+    let err = train(
+        &micro_config(runs.path(), "early", 15),
+        true,
+        &Device::Cpu,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, TrainError::NoCheckpoint { first: 5, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("without --resume"), "{err}");
+}
