@@ -237,6 +237,18 @@ impl ChiTransformer {
         Ok(self.run(master, reference, opts)?.output)
     }
 
+    /// Forward with the cross-attention trace of every DCR block (none in the monocular
+    /// model), for losses on the attention itself.
+    pub fn forward_traced(
+        &self,
+        master: &Tensor,
+        reference: &Tensor,
+        opts: &ForwardOptions,
+    ) -> Result<(ChiOutput, Vec<CaTrace>)> {
+        let run = self.run(master, reference, opts)?;
+        Ok((run.output, run.traces))
+    }
+
     /// Checks the inputs and returns the batch size.
     fn check_inputs(
         &self,

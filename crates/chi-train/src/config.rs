@@ -177,7 +177,8 @@ impl TrainConfig {
         let learns = l.photometric_weight >= 0.0
             && l.photometric_weight.is_finite()
             && (l.photometric_weight > 0.0 || l.supervised > 0.0);
-        let checks: [(&'static str, f64, bool, &'static str); 8] = [
+        let non_negative = |x: f64| x >= 0.0 && x.is_finite();
+        let checks: [(&'static str, f64, bool, &'static str); 10] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -190,6 +191,13 @@ impl TrainConfig {
                 l.photometric_weight,
                 learns,
                 "must be finite and >= 0, and not 0 unless loss.supervised > 0 (nothing would be learnt)",
+            ),
+            ("loss.supervised", l.supervised, non_negative(l.supervised), "must be finite and >= 0"),
+            (
+                "loss.correspondence",
+                l.correspondence,
+                non_negative(l.correspondence),
+                "must be finite and >= 0",
             ),
         ];
         match checks.into_iter().find(|c| !c.2) {

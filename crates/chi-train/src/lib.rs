@@ -3,7 +3,8 @@
 //! - [`camera_tensor`]: the chi-geometry camera models applied to tensors (projection and rays).
 //! - [`reprojection`]: depth -> 3D -> other view -> sampled image, for every camera model.
 //! - [`losses`]: the paper's photometric (SSIM + L1), smoothness and regularisation terms
-//!   (the bilinear sampler and SSIM kernels are chi-nn's `grid_sample` and `ssim`).
+//!   (the bilinear sampler and SSIM kernels are chi-nn's `grid_sample` and `ssim`);
+//!   [`correspondence`]: the optional loss on the cross-attention at the renderer's matches.
 //! - [`data`]: dataset splits by scene, crops, jitter, stereo flips, batches.
 //! - [`optim`]: Adam with two parameter groups and step decay, with saveable state.
 //! - [`key_mask`]: the fisheye attention key mask (tokens inside the image circle).
@@ -13,6 +14,7 @@
 
 pub mod camera_tensor;
 pub mod config;
+pub mod correspondence;
 pub mod data;
 pub mod eval;
 pub mod focus;

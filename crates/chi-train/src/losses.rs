@@ -9,8 +9,10 @@ use chi_geometry::View;
 use chi_model::{regularization, ChiOutput, ChiTransformer, RegularizerForm};
 use serde::{Deserialize, Serialize};
 
+use crate::correspondence::{correspondence_loss, match_targets};
 use crate::data::Batch;
 use crate::reprojection::Reprojector;
+use chi_model::dcr_block::CaTrace;
 use chi_nn::ssim::ssim;
 
 /// Which photometric error.
@@ -61,6 +63,9 @@ pub struct LossConfig {
     pub regularizers: RegularizerForm,
     /// Weight of a supervised |log pred - log gt| term on valid ground truth (0 = self-supervised).
     pub supervised: f64,
+    /// Weight of the correspondence loss on the cross-attention at the renderer's matches
+    /// ([`crate::correspondence`]; 0, the paper, leaves the attention unsupervised).
+    pub correspondence: f64,
 }
 
 impl Default for LossConfig {
@@ -78,6 +83,7 @@ impl Default for LossConfig {
             smoothness_on: SmoothnessOn::InverseDepth,
             regularizers: RegularizerForm::Paper,
             supervised: 0.0,
+            correspondence: 0.0,
         }
     }
 }
@@ -97,6 +103,8 @@ pub struct LossTerms {
     pub lambda: Tensor,
     /// Supervised log-depth error (unweighted; 0 when off).
     pub supervised: Tensor,
+    /// Cross-entropy of the attention at the ground-truth matches (0 when off).
+    pub correspondence: Tensor,
 }
 
 impl LossTerms {
@@ -109,6 +117,7 @@ impl LossTerms {
             ("orthogonality", &self.orthogonality),
             ("lambda", &self.lambda),
             ("supervised", &self.supervised),
+            ("correspondence", &self.correspondence),
         ];
         named
             .into_iter()
@@ -166,9 +175,10 @@ pub fn smoothness(depth: &Tensor, image: &Tensor, on: SmoothnessOn) -> Result<Te
     ddx.abs()?.mul(&wx)?.mean_all()? + ddy.abs()?.mul(&wy)?.mean_all()?
 }
 
-/// Computes every term for one batch and its forward output.
+/// Computes every term for one batch, its forward output and the cross-attention traces.
 pub fn compute(
     out: &ChiOutput,
+    traces: &[CaTrace],
     batch: &Batch,
     rep: &Reprojector,
     model: &ChiTransformer,
@@ -207,6 +217,13 @@ pub fn compute(
         + reg.orthogonality.affine(cfg.orthogonality, 0.0)?)?
         + reg.lambda.affine(cfg.lambda, 0.0)?)?;
     let total = (total + supervised.affine(cfg.supervised, 0.0)?)?;
+    let correspondence = if cfg.correspondence > 0.0 {
+        let (targets, count) = match_targets(batch, model.config().patch_size())?;
+        correspondence_loss(traces, &targets, count)?
+    } else {
+        Tensor::zeros((), candle_core::DType::F32, master_depth.device())?
+    };
+    let total = (total + correspondence.affine(cfg.correspondence, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -214,5 +231,6 @@ pub fn compute(
         orthogonality: reg.orthogonality,
         lambda: reg.lambda,
         supervised,
+        correspondence,
     })
 }

@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use candle_core::Device;
 use candle_nn::VarMap;
+use chi_model::dcr_block::CaTrace;
 use chi_model::{ChiTransformer, ForwardOptions};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
@@ -182,13 +183,22 @@ fn forward(
     batch: &Batch,
     both_views: bool,
 ) -> Result<chi_model::ChiOutput, TrainError> {
+    Ok(forward_traced(model, batch, both_views)?.0)
+}
+
+/// [`forward`] with the cross-attention traces.
+fn forward_traced(
+    model: &ChiTransformer,
+    batch: &Batch,
+    both_views: bool,
+) -> Result<(chi_model::ChiOutput, Vec<CaTrace>), TrainError> {
     let key_valid = key_mask(
         model,
         &batch.rig,
         batch.master.dim(0)?,
         batch.master.device(),
     )?;
-    Ok(model.forward_with(
+    Ok(model.forward_traced(
         &batch.master,
         &batch.reference,
         &ForwardOptions {
@@ -204,9 +214,9 @@ pub fn step_loss(
     batch: &Batch,
     cfg: &TrainConfig,
 ) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
-    let out = forward(model, batch, true)?;
+    let (out, traces) = forward_traced(model, batch, true)?;
     let rep = Reprojector::new(&batch.rig, batch.master.device())?;
-    let terms = compute(&out, batch, &rep, model, &cfg.loss)?;
+    let terms = compute(&out, &traces, batch, &rep, model, &cfg.loss)?;
     Ok((out, terms))
 }
 
