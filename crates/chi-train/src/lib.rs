@@ -11,6 +11,7 @@
 //! - [`train`]: the resumable training loop; [`eval`] and [`metrics`]: depth metrics; [`infer`].
 //! - [`inspect`]: one frame through a model with the attention traces of chosen queries.
 //! - [`focus`]: attention entropy against texture (focused vs dispersed attention).
+//! - [`random_dot`]: random-dot stereo pairs, where depth comes from the second view alone.
 
 pub mod camera_tensor;
 pub mod config;
@@ -25,5 +26,6 @@ pub mod key_mask;
 pub mod losses;
 pub mod metrics;
 pub mod optim;
+pub mod random_dot;
 pub mod reprojection;
 pub mod train;
