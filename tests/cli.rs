@@ -197,6 +197,20 @@ fn bad_input_gives_a_clear_error_and_no_panic() {
     assert!(err.contains("--frobnicate"), "{err}");
     let err = fails(&["render", "--scene", "x.glb", "--out", o, "--size", "12by3"]);
     assert!(err.contains("WIDTHxHEIGHT"), "{err}");
+    for (flag, value, says) in [
+        ("--clearance", "-1", "at least 0 metres"),
+        ("--max-pitch", "95", "[0, 90] degrees"),
+        ("--max-roll", "-3", "[0, 180] degrees"),
+        ("--sun-direction", "0,0,0", "non-zero"),
+        ("--size", "100000x100000", "megapixels"),
+    ] {
+        let arg = format!("{flag}={value}");
+        let err = fails(&["render", "--scene", "x.glb", "--out", o, &arg]);
+        assert!(
+            err.contains(flag) && err.contains(says),
+            "{flag} {value}: {err}"
+        );
+    }
     let err = fails(&["render", "--scene", "x.glb", "--out", o, "--fov", "250"]);
     assert!(
         err.contains("250") && err.contains("field of view"),

@@ -80,6 +80,12 @@ pub mod defaults {
     pub const MAX_PITCH_DEG: f64 = 15.0;
     /// Largest random roll, degrees.
     pub const MAX_ROLL_DEG: f64 = 5.0;
+    /// Largest image (pixels per view): 8192 x 8192, about 2.9 GB of frame buffers.
+    pub const MAX_PIXELS: u64 = 8192 * 8192;
+    /// Peak memory per pixel of a frame (both views), bytes: the peak RSS of one pinhole
+    /// frame at 2048x2048 minus that at 512x512 (`/usr/bin/time -f %M chi --threads 1
+    /// render --scene scenes/room-1.glb --camera pinhole --size NxN --frames 1 --spp 1`).
+    pub const BYTES_PER_PIXEL: u64 = 43;
 }
 
 /// The stereo rig's camera and baseline.
@@ -195,6 +201,40 @@ impl RenderArgs {
         }
         if self.spp == 0 {
             bail!("--spp must be at least 1");
+        }
+        let Size(w, h) = self.rig.size;
+        let pixels = w as u64 * h as u64;
+        if pixels > defaults::MAX_PIXELS {
+            bail!(
+                "--size {w}x{h} is {:.0} megapixels per view; chi renders at most {:.0} (e.g. 8192x8192), \
+                 since a frame's buffers take about {} bytes per pixel in memory",
+                pixels as f64 / 1e6,
+                defaults::MAX_PIXELS as f64 / 1e6,
+                defaults::BYTES_PER_PIXEL
+            );
+        }
+        if !(self.clearance >= 0.0 && self.clearance.is_finite()) {
+            bail!(
+                "--clearance {} must be a distance of at least 0 metres",
+                self.clearance
+            );
+        }
+        if !(0.0..=90.0).contains(&self.max_pitch) {
+            bail!("--max-pitch {} must lie in [0, 90] degrees", self.max_pitch);
+        }
+        if !(0.0..=180.0).contains(&self.max_roll) {
+            bail!("--max-roll {} must lie in [0, 180] degrees", self.max_roll);
+        }
+        if let Some(d) = self.sun_direction {
+            let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            if !(length > 0.0 && length.is_finite()) {
+                bail!(
+                    "--sun-direction {},{},{} must be a non-zero, finite direction",
+                    d[0],
+                    d[1],
+                    d[2]
+                );
+            }
         }
         if self.look_at.is_some() && !matches!(self.pose, PoseKind::LookAt) {
             bail!("--look-at needs --pose look-at");

@@ -56,7 +56,7 @@ pub enum PoseError {
     },
     /// No pose with the requested clearance was found.
     #[error(
-        "no camera position with {clearance} m clearance found in {tries} tries inside {bounds}"
+        "no camera position with {clearance} m clearance found in {tries} tries inside {bounds}; try a smaller --clearance, --pose look-at --look-at EX,EY,EZ,TX,TY,TZ, or --pose camera when the scene has camera nodes"
     )]
     NoClearance {
         /// Requested clearance.
@@ -142,18 +142,22 @@ fn oriented(eye: DVec3, yaw: f64, pitch: f64, roll: f64) -> DMat4 {
     )
 }
 
+/// Eye heights a scene without free space always offers: up to this far above its lowest
+/// geometry (metres), so that a ground plane or a flat street has room above it.
+const OPEN_HEIGHT_M: f32 = 2.0;
+
 /// The region where cameras may go: the generator's free space, else the scene bounds shrunk by
-/// 10 % on every side.
+/// 10 % on every side, reaching at least [`OPEN_HEIGHT_M`] above the lowest geometry.
 fn free_region(scene: &Scene) -> Result<Bounds, PoseError> {
     if let Some(fs) = scene.free_space {
         return Ok(fs);
     }
     let b = scene.bounds().ok_or(PoseError::EmptyScene)?;
     let margin = (b.max - b.min) * 0.1;
-    Ok(Bounds {
-        min: b.min + margin,
-        max: b.max - margin,
-    })
+    let (mut min, mut max) = (b.min + margin, b.max - margin);
+    max.y = max.y.max(b.min.y + OPEN_HEIGHT_M);
+    min.y = min.y.min(max.y);
+    Ok(Bounds { min, max })
 }
 
 /// Closest point to `p` on triangle `abc` (Ericson, Real-Time Collision Detection, 5.1.5).
@@ -272,6 +276,41 @@ fn sample(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn random_poses_stand_above_a_scene_that_is_one_ground_plane() {
+        use chi_scene::{Triangle, Vertex};
+        let corner = |x: f32, z: f32| Vertex {
+            position: glam::Vec3::new(x, 0.0, z),
+            normal: glam::Vec3::Y,
+            uv: [glam::Vec2::ZERO; 2],
+            color: glam::Vec4::ONE,
+        };
+        let vertices = vec![
+            corner(-20.0, -20.0),
+            corner(20.0, -20.0),
+            corner(20.0, 20.0),
+            corner(-20.0, 20.0),
+        ];
+        let triangles = [[0, 1, 2], [0, 2, 3]]
+            .map(|indices| Triangle {
+                indices,
+                material: 0,
+                foreground: false,
+            })
+            .to_vec();
+        let scene = Scene::from_mesh("plane", vertices, triangles, vec![], vec![]);
+        let source = PoseSource::Random {
+            clearance: 0.3,
+            max_pitch_deg: 15.0,
+            max_roll_deg: 5.0,
+        };
+        let poses = make_poses(&source, &scene, 20, 1).unwrap();
+        for pose in poses {
+            let height = pose.w_axis.y;
+            assert!((0.3..=OPEN_HEIGHT_M as f64).contains(&height), "{height}");
+        }
+    }
 
     #[test]
     fn closest_point_regions_match_hand_computed_points() {

@@ -2,7 +2,7 @@
 //! to [`chi_train::random_dot`] pairs with and without the correspondence loss and with
 //! shared towers, each against its monocular control and the best constant.
 //!
-//! `cargo run --release -p chi-train --example random_dot -- [STEPS] [SEED]` (default 1000, 7).
+//! `cargo run [--release] -p chi-train --example random_dot -- [STEPS] [SEED]` (default 1000, 7).
 
 use chi_model::config::Towers;
 use chi_train::random_dot::{config, fit, score, DotTraining};

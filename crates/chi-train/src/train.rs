@@ -98,6 +98,16 @@ pub enum TrainError {
         /// The step of the run's first checkpoint.
         first: usize,
     },
+    /// Writing a checkpoint (or the log beside it) failed, e.g. on a full disk.
+    #[error("step {step}: writing the checkpoint failed: {problem}; the last complete checkpoint is {kept}: free space (or fix the folder) and continue with --resume")]
+    Checkpoint {
+        /// The step whose checkpoint failed.
+        step: usize,
+        /// What failed, naming the file.
+        problem: String,
+        /// The last checkpoint written completely ("none yet" before the first).
+        kept: String,
+    },
     /// A file of the run folder could not be read or written.
     #[error("{path}: {problem}")]
     Run {
@@ -268,8 +278,10 @@ fn publish(
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| run_err(&tmp, e))?;
     }
-    chi_model::checkpoint::save(&tmp, &cfg.model_config()?, varmap)?;
-    opt.save(&tmp.join("optimizer.safetensors"))?;
+    chi_model::checkpoint::save(&tmp, &cfg.model_config()?, varmap)
+        .map_err(|e| run_err(&tmp, e))?;
+    let optimizer = tmp.join("optimizer.safetensors");
+    opt.save(&optimizer).map_err(|e| run_err(&optimizer, e))?;
     let state_json = serde_json::to_vec_pretty(state).expect("state serialises");
     chi_dataset::write_atomic(&tmp.join("state.json"), &state_json)
         .map_err(|e| run_err(&tmp, e))?;
@@ -493,13 +505,19 @@ pub fn train(
             if improved {
                 state.best_abs_rel = val_abs_rel;
             }
-            write_log(&log_path, &log)?;
-            checkpoint = publish(&run, "last", cfg, &varmap, &opt, &state)?
-                .display()
-                .to_string();
-            if improved || (val_data.is_none() && last_step) {
-                publish(&run, "best", cfg, &varmap, &opt, &state)?;
-            }
+            let saved = (|| {
+                write_log(&log_path, &log)?;
+                let last = publish(&run, "last", cfg, &varmap, &opt, &state)?;
+                if improved || (val_data.is_none() && last_step) {
+                    publish(&run, "best", cfg, &varmap, &opt, &state)?;
+                }
+                Ok::<_, TrainError>(last.display().to_string())
+            })();
+            checkpoint = saved.map_err(|e| TrainError::Checkpoint {
+                step: state.step,
+                problem: e.to_string(),
+                kept: checkpoint.clone(),
+            })?;
         }
     }
     let pairs_per_second = ((state.step - start_step) * cfg.data.batch_size) as f64

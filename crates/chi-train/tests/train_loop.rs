@@ -384,3 +384,29 @@ fn resume_recovers_a_checkpoint_caught_between_its_two_renames_and_names_a_missi
     );
     assert!(err.to_string().contains("without --resume"), "{err}");
 }
+
+#[test]
+fn a_checkpoint_that_cannot_be_written_names_the_step_the_file_and_the_checkpoint_kept() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let run = runs.path().join("blocked");
+    std::fs::create_dir_all(&run).unwrap();
+    // A file where the temporary checkpoint folder goes fails the write as a full disk would.
+    std::fs::write(run.join(".last.tmp"), b"in the way").unwrap();
+    let err = train(
+        &micro_config(runs.path(), "blocked", 10),
+        false,
+        &Device::Cpu,
+        &bar,
+        &mut NoObserver,
+    )
+    .unwrap_err();
+    let message = err.to_string();
+    assert!(
+        matches!(err, TrainError::Checkpoint { step: 5, .. })
+            && message.contains(".last.tmp")
+            && message.contains("none yet")
+            && message.contains("--resume"),
+        "{message}"
+    );
+}
