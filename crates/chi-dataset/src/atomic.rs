@@ -18,7 +18,11 @@ fn temporary_path(path: &Path) -> PathBuf {
 /// a partial one: the data goes to [`temporary_path`] in the same folder, is synced, renamed,
 /// and the folder is synced so that the rename survives a crash. On failure the temporary
 /// file is removed (best effort) and the error is returned as it came from the system.
+/// Missing parent folders are created.
 pub fn write_atomic_io(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
     let tmp = temporary_path(path);
     let written = File::create(&tmp).and_then(|mut file| {
         file.write_all(bytes)?;
@@ -52,8 +56,15 @@ mod tests {
         write_atomic(&path, b"two").unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"two");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
-        let err = write_atomic(&dir.path().join("no/such/dir.json"), b"x").unwrap_err();
-        assert!(err.to_string().contains("no/such/dir.json"), "{err}");
+        // missing folders are created; a parent that is a file is an error naming the path
+        write_atomic(&dir.path().join("new/folders/c.json"), b"x").unwrap();
+        assert_eq!(
+            std::fs::read(dir.path().join("new/folders/c.json")).unwrap(),
+            b"x"
+        );
+        let err = write_atomic(&dir.path().join("a.json/d.json"), b"x").unwrap_err();
+        assert!(err.to_string().contains("a.json/d.json"), "{err}");
+        std::fs::remove_dir_all(dir.path().join("new")).unwrap();
         // a failed rename (the target is a folder) leaves no temporary behind
         std::fs::create_dir(dir.path().join("b")).unwrap();
         assert!(write_atomic(&dir.path().join("b"), b"x").is_err());
