@@ -128,6 +128,25 @@ pub enum ScoreForm {
     Conic,
 }
 
+/// Where the learned curves start (`gpca.init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GpcaInit {
+    /// The rectified prior `v = (1, 0, 0, 0, 0, 1)`: every query favours its row.
+    #[default]
+    Rectilinear,
+    /// The analytic epipolar curves of the training data's rig, fitted per query
+    /// (`chi_geometry::curve_fit`); set by training from the dataset's calibration, the
+    /// model itself starts rectilinear.
+    Calibrated,
+    /// No positional preference, `v = (1, 0, 0, 0, 0, 0)` (uniform positional attention).
+    Zero,
+}
+
+fn trainable_default() -> bool {
+    true
+}
+
 /// Gated positional cross-attention settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GpcaConfig {
@@ -143,6 +162,12 @@ pub struct GpcaConfig {
     pub gate_init: f64,
     /// Initial `tau` (1 in the official code).
     pub tau_init: f64,
+    /// Where the learned curves start (mode `learned`).
+    #[serde(default)]
+    pub init: GpcaInit,
+    /// Whether the learned curves train (`false`: frozen at their start, e.g. calibrated).
+    #[serde(default = "trainable_default")]
+    pub trainable: bool,
 }
 
 /// Clamping function of `Heat = 1 - g(H)`.
@@ -325,6 +350,18 @@ impl ChiConfig {
         }
         if self.mlp_ratio == 0 {
             return Err(bad("mlp_ratio must be positive"));
+        }
+        let g = &self.gpca;
+        if g.mode != GpcaMode::Learned && (g.init != GpcaInit::Rectilinear || !g.trainable) {
+            return Err(bad(
+                "gpca.init and gpca.trainable apply to mode = \"learned\" only",
+            ));
+        }
+        if g.init == GpcaInit::Calibrated && g.score == ScoreForm::Conic && !g.learn_constant {
+            return Err(bad(
+                "gpca.init = \"calibrated\" with score = \"conic\" needs learn_constant = true \
+                 (the calibrated curve passes through the query's own position, where q = 0)",
+            ));
         }
         if self.l_dcr == 0 {
             return Err(bad("l_dcr must be at least 1"));

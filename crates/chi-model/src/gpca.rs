@@ -9,7 +9,7 @@
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
-use crate::config::{GpcaConfig, GpcaMode, ScoreForm};
+use crate::config::{GpcaConfig, GpcaInit, GpcaMode, ScoreForm};
 use crate::tokens::resize_grid_table;
 use chi_nn::gpca::{curve_scores, gated_mix};
 use chi_nn::softmax::MASK_BIAS;
@@ -17,7 +17,9 @@ use chi_nn::softmax::MASK_BIAS;
 /// Coefficients of the rectified-stereo prior `q = dy^2`.
 const RECTILINEAR: [f32; 6] = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
 /// Starting point of the learned curves: constant 1 plus the rectified prior.
-const LEARNED_BASE: [f32; 6] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+pub const LEARNED_BASE: [f32; 6] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+/// Starting point of `gpca.init = "zero"`: the constant alone (no positional preference).
+const ZERO_BASE: [f32; 6] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
 
 /// Additive bias `(N, N)` keeping only keys in the query's row (the `linear` zone).
 pub fn row_zone_bias(grid: (usize, usize), dev: &Device) -> Result<Tensor> {
@@ -42,8 +44,14 @@ pub struct Gpca {
     score: ScoreForm,
     gate: Option<Tensor>,
     tau: Option<Tensor>,
-    /// Offsets from [`LEARNED_BASE`], `(N0, 5)` or `(N0, 6)` with a learned constant.
+    /// Offsets from `base`, `(N0, 5)` or `(N0, 6)` with a learned constant.
     coeffs: Option<Tensor>,
+    /// [`LEARNED_BASE`], or the constant alone for `gpca.init = "zero"`.
+    base: [f32; 6],
+    /// Frozen curves (`gpca.trainable = false`) take no gradient.
+    trainable: bool,
+    /// The offsets variable's name in the `VarMap`.
+    coeffs_name: String,
     grid: (usize, usize),
 }
 
@@ -68,8 +76,41 @@ impl Gpca {
             gate,
             tau,
             coeffs,
+            base: match cfg.init {
+                GpcaInit::Zero => ZERO_BASE,
+                GpcaInit::Rectilinear | GpcaInit::Calibrated => LEARNED_BASE,
+            },
+            trainable: cfg.trainable,
+            coeffs_name: vb.pp("coeffs").prefix(),
             grid,
         })
+    }
+
+    /// The offsets variable (name, value) that makes the learned curves `v_i` equal
+    /// `curves` (row-major over the training grid, e.g. fitted to a rig's epipolar curves),
+    /// `None` unless the mode is `learned`. A `None` query keeps the base curve. Without a
+    /// learned constant the constant column is dropped (in the quadratic form it has no
+    /// effect).
+    pub fn curve_init(
+        &self,
+        curves: &[Option<[f64; 6]>],
+        dev: &Device,
+    ) -> Result<Option<(String, Tensor)>> {
+        let Some(coeffs) = &self.coeffs else {
+            return Ok(None);
+        };
+        let n = self.grid.0 * self.grid.1;
+        if curves.len() != n {
+            candle_core::bail!("gpca: {} curves for a grid of {n} queries", curves.len());
+        }
+        let width = coeffs.dim(1)?;
+        let skip = 6 - width;
+        let values: Vec<f32> = curves
+            .iter()
+            .flat_map(|v| (skip..6).map(move |k| v.map_or(0.0, |v| v[k] as f32 - self.base[k])))
+            .collect();
+        let value = Tensor::from_vec(values, (n, width), dev)?;
+        Ok(Some((self.coeffs_name.clone(), value)))
     }
 
     /// The prior mode.
@@ -89,19 +130,25 @@ impl Gpca {
 
     /// Curve coefficients `v_i` `(N, 6)` for every query patch of `grid` (`learned` and
     /// `rectilinear` modes). Learned curves are `(1, 0, 0, 0, 0, 1)` plus learned offsets
-    /// (initialised to 0, i.e. the rectified prior), resized bilinearly to other grids.
+    /// (initialised to 0, i.e. the rectified prior; the constant alone with `gpca.init =
+    /// "zero"`), resized bilinearly to other grids.
     pub fn coefficients(&self, grid: (usize, usize), dev: &Device) -> Result<Option<Tensor>> {
         let n = grid.0 * grid.1;
         match (self.mode, &self.coeffs) {
             (GpcaMode::None | GpcaMode::Linear, _) => Ok(None),
             (GpcaMode::Learned, Some(c)) => {
-                let c = resize_grid_table(c, self.grid, grid)?;
+                let c = if self.trainable {
+                    c.clone()
+                } else {
+                    c.detach()
+                };
+                let c = resize_grid_table(&c, self.grid, grid)?;
                 let c = if c.dim(1)? == 5 {
                     Tensor::cat(&[&Tensor::zeros((n, 1), c.dtype(), dev)?, &c], 1)?
                 } else {
                     c
                 };
-                let base = Tensor::new(&LEARNED_BASE, dev)?.unsqueeze(0)?;
+                let base = Tensor::new(&self.base, dev)?.unsqueeze(0)?;
                 Ok(Some(c.broadcast_add(&base)?))
             }
             _ => Ok(Some(

@@ -22,6 +22,8 @@ fn paper_parts() -> (PolarizedConfig, GpcaConfig, HeatConfig) {
             learn_constant: false,
             gate_init: 1.0,
             tau_init: 1.0,
+            init: GpcaInit::Rectilinear,
+            trainable: true,
         },
         HeatConfig {
             form: HeatForm::Sigmoid {

@@ -129,6 +129,8 @@ fn gpca(mode: GpcaMode, score: ScoreForm, grid: (usize, usize)) -> (Gpca, VarMap
         learn_constant: false,
         gate_init: 1.0,
         tau_init: 1.0,
+        init: GpcaInit::Rectilinear,
+        trainable: true,
     };
     let g = Gpca::new(
         &cfg,
@@ -331,4 +333,61 @@ fn lambda_regulariser_matches_hand_computed_values() {
     let l = Tensor::new(&[[3f32, 1.0], [1.0, 1.0]], &DEV).unwrap();
     let v = scalar(&lambda_official(&l).unwrap());
     assert!((v - 0.75 / 20f32.sqrt()).abs() < 1e-6, "{v}");
+}
+
+#[test]
+fn zero_init_is_uniform_frozen_curves_take_no_gradient_and_bad_inits_are_refused() {
+    let grid = (3, 4);
+    let make = |init: GpcaInit, trainable: bool| {
+        let varmap = VarMap::new();
+        let cfg = GpcaConfig {
+            mode: GpcaMode::Learned,
+            score: ScoreForm::Quadratic,
+            learn_constant: false,
+            gate_init: 1.0,
+            tau_init: 1.0,
+            init,
+            trainable,
+        };
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &DEV);
+        (Gpca::new(&cfg, grid, vb).unwrap(), varmap)
+    };
+    // zero: every key of a query gets the same positional attention
+    let (g, _) = make(GpcaInit::Zero, true);
+    for row in positional(&g, grid) {
+        assert!(row.iter().all(|p| (p - 1.0 / 12.0).abs() < 1e-6), "{row:?}");
+    }
+    // frozen: no gradient reaches the curve offsets; trainable: it does
+    for (trainable, has_gradient) in [(false, false), (true, true)] {
+        let (g, varmap) = make(GpcaInit::Rectilinear, trainable);
+        let loss = g
+            .positional_scores(grid, &DEV)
+            .unwrap()
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let grads = loss.backward().unwrap();
+        let coeffs = varmap.data().lock().unwrap()["coeffs"].clone();
+        assert_eq!(grads.get(coeffs.as_tensor()).is_some(), has_gradient);
+    }
+    // the curve init replaces the offsets so that v equals the given curves
+    let (g, _) = make(GpcaInit::Calibrated, true);
+    let curves = vec![Some([1.0, 0.5, -0.5, 0.25, 0.0, 2.0]); 12];
+    let (name, value) = g.curve_init(&curves, &DEV).unwrap().unwrap();
+    assert_eq!(name, "coeffs");
+    assert_eq!(
+        value.to_vec2::<f32>().unwrap()[0],
+        vec![0.5, -0.5, 0.25, 0.0, 1.0]
+    );
+    // a calibrated conic needs the learned constant; init applies to learned curves only
+    let mut cfg = chi_model::presets::micro();
+    cfg.gpca.score = ScoreForm::Conic;
+    cfg.gpca.init = GpcaInit::Calibrated;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("learn_constant"), "{err}");
+    cfg.gpca.mode = GpcaMode::Rectilinear;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("mode = \"learned\""), "{err}");
 }

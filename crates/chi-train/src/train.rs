@@ -108,6 +108,9 @@ pub enum TrainError {
         /// The last checkpoint written completely ("none yet" before the first).
         kept: String,
     },
+    /// `gpca.init = "calibrated"` cannot be applied to this data.
+    #[error("gpca.init = \"calibrated\": {0}")]
+    Calibration(String),
     /// A file of the run folder could not be read or written.
     #[error("{path}: {problem}")]
     Run {
@@ -442,6 +445,9 @@ pub fn train(
         best_abs_rel: None,
     };
     let last = run.join("last");
+    if !resume {
+        crate::curve_init::apply_calibrated(&model, &varmap, train_data.rig(), &device)?;
+    }
     if let (false, Some(dir)) = (resume, &cfg.model.init_from) {
         init_from_checkpoint(&varmap, dir, &device)?;
     }

@@ -67,12 +67,25 @@ fn ground_truth_reprojection_reproduces_the_master_for_both_models() {
 }
 
 fn micro_config(runs: &std::path::Path, name: &str, steps: usize) -> TrainConfig {
+    micro_config_on(runs, name, steps, data_support::pinhole(), "")
+}
+
+/// [`micro_config`] on another dataset, with `[model.overrides]` lines.
+fn micro_config_on(
+    runs: &std::path::Path,
+    name: &str,
+    steps: usize,
+    data: &data_support::Rendered,
+    overrides: &str,
+) -> TrainConfig {
     let text = format!(
         r#"
 name = "{name}"
 seed = 3
 [model]
 preset = "micro"
+[model.overrides]
+{overrides}
 [data]
 train = ["{train}"]
 val = []
@@ -93,7 +106,7 @@ steps = {steps}
 checkpoint_every = 5
 runs_dir = "{runs}"
 "#,
-        train = data_support::pinhole().dir.display(),
+        train = data.dir.display(),
         runs = runs.display()
     );
     let path = runs.join(format!("{name}.toml"));
@@ -409,4 +422,57 @@ fn a_checkpoint_that_cannot_be_written_names_the_step_the_file_and_the_checkpoin
             && message.contains("--resume"),
         "{message}"
     );
+}
+
+#[test]
+fn calibrated_curves_start_at_the_rig_and_stay_bit_exact_when_frozen() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let data = data_support::fisheye();
+    let overrides = "image_size = [64, 64]\ngpca = { mode = \"learned\", score = \"conic\", \
+                     learn_constant = true, init = \"calibrated\", trainable = false }";
+    let cfg = micro_config_on(runs.path(), "frozen", 4, data, overrides);
+    let model_cfg = cfg.model_config().unwrap();
+    let rig = StereoData::open(&cfg.data.train).unwrap().rig().clone();
+    let curves = chi_train::curve_init::calibrated_curves(&model_cfg, &rig).unwrap();
+    let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+    let weights: std::collections::HashMap<String, Tensor> =
+        candle_core::safetensors::load(report.run_dir.join("last/model.safetensors"), &Device::Cpu)
+            .unwrap();
+    let stored: Vec<Vec<f32>> = weights["dcr.0.ca.gpca.coeffs"].to_vec2().unwrap();
+    let base = chi_model::gpca::LEARNED_BASE;
+    let mut bent = 0;
+    for (row, curve) in stored.iter().zip(&curves) {
+        let want: Vec<f32> = (0..6)
+            .map(|k| curve.map_or(0.0, |v| v[k] as f32 - base[k]))
+            .collect();
+        assert_eq!(row, &want, "frozen calibrated curves must not move");
+        bent += usize::from(row[3..].iter().any(|c| c.abs() > 0.01));
+    }
+    assert!(bent > 0, "a 190-degree fisheye's curves are not all rows");
+    // A rectified pinhole rig's calibrated quadratic curves are the rectilinear prior.
+    let pinhole = micro_config_on(
+        runs.path(),
+        "pinhole",
+        1,
+        data_support::pinhole(),
+        "image_size = [64, 128]\ngpca = { mode = \"learned\", score = \"quadratic\", init = \"calibrated\" }",
+    );
+    let model_cfg = pinhole.model_config().unwrap();
+    let rig = StereoData::open(&pinhole.data.train).unwrap().rig().clone();
+    for v in chi_train::curve_init::calibrated_curves(&model_cfg, &rig)
+        .unwrap()
+        .into_iter()
+        .flatten()
+    {
+        let scale = v[5];
+        let expect = base.map(|b| b as f64 * scale);
+        assert!(
+            v.iter()
+                .zip(&expect)
+                .skip(1)
+                .all(|(a, b)| (a - b).abs() < 1e-6 * scale.abs().max(1.0)),
+            "{v:?}"
+        );
+    }
 }
