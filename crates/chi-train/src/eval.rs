@@ -137,6 +137,10 @@ pub struct EvalReport {
     /// `None` for a monocular model, prediction files or when not measured.
     #[serde(default)]
     pub correspondence: Option<Correspondence>,
+    /// Epipolar recall and curve error per DCR block on the same frames
+    /// ([`crate::curve_metrics`]); stereo models only.
+    #[serde(default)]
+    pub curves: Option<Vec<crate::curve_metrics::BlockCurves>>,
     /// Every frame.
     pub per_frame: Vec<FrameEval>,
 }
@@ -183,6 +187,13 @@ impl EvalReport {
                 "\nCross-attention at the ground-truth correspondences (first {} frames; `chi focus` has the per-token data):\n\n{}",
                 c.frames,
                 crate::focus::to_markdown(&c.blocks)
+            );
+        }
+        if let Some(curves) = &self.curves {
+            md += &format!(
+                "\nCross-attention against the analytic epipolar curves (same frames; on the curve = within {} patch):\n\n{}",
+                crate::curve_metrics::ON_CURVE_PATCHES,
+                crate::curve_metrics::to_markdown(curves)
             );
         }
         md += &format!(
@@ -263,6 +274,13 @@ pub fn evaluate(
             frames,
             blocks: blocks.into_iter().map(|(block, _)| block).collect(),
         });
+        report.curves = Some(crate::curve_metrics::curve_metrics(
+            model,
+            data,
+            frames,
+            &cfg.device,
+            &ProgressBar::hidden(),
+        )?);
     }
     Ok(report)
 }
@@ -390,6 +408,7 @@ fn evaluate_with(
         median_scaled: images(|f| f.median_scaled),
         d1: pinhole.then(|| D1::mean(&per_frame.iter().filter_map(|f| f.d1).collect::<Vec<_>>())),
         correspondence: None,
+        curves: None,
         per_frame,
     })
 }

@@ -10,6 +10,7 @@
 //! - [`key_mask`]: the fisheye attention key mask (tokens inside the image circle).
 //! - [`train`]: the resumable training loop; [`eval`] and [`metrics`]: depth metrics; [`infer`].
 //! - [`inspect`]: one frame through a model with the attention traces of chosen queries.
+//! - [`curve_metrics`]: epipolar recall and curve error against the analytic curves.
 //! - [`curve_init`]: `gpca.init = "calibrated"`, the learned curves fitted to the rig.
 //! - [`focus`]: attention entropy against texture (focused vs dispersed attention).
 //! - [`random_dot`]: random-dot stereo pairs, where depth comes from the second view alone.
@@ -18,6 +19,7 @@ pub mod camera_tensor;
 pub mod config;
 pub mod correspondence;
 pub mod curve_init;
+pub mod curve_metrics;
 pub mod data;
 pub mod eval;
 pub mod focus;

@@ -1,0 +1,364 @@
+//! The cross-attention against the analytic epipolar curves (issue 14's metrics): epipolar
+//! recall, the share of positional and of combined attention mass on keys within one patch of
+//! the query's analytic curve (1 for attention on the curve, the on-curve share of the keys
+//! for uniform attention); the curve error, the mean distance in patches from the analytic
+//! curve's samples to the learned curve (its valley in the quadratic form, its zero set in the
+//! conic form); and the share of ground-truth matches the analytic curve keeps.
+
+use candle_core::Device;
+use chi_geometry::curve_fit::query_curve;
+use chi_geometry::StereoRig;
+use chi_model::config::ScoreForm;
+use chi_model::{ChiTransformer, ForwardOptions, Queries};
+use glam::DVec2;
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+
+use crate::curve_init::NEAR_M;
+use crate::data::{mask_flags, StereoData};
+use crate::focus::{match_tokens, FocusError};
+use crate::key_mask::key_mask;
+
+/// Keys within this distance (patches) of a query's analytic curve are on the curve.
+pub const ON_CURVE_PATCHES: f64 = 1.0;
+
+/// One DCR block's curve metrics, means over the measured queries and frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlockCurves {
+    /// DCR block index.
+    pub block: usize,
+    /// Queries with an analytic curve in the image.
+    pub queries: usize,
+    /// Positional attention mass on the curve (`None` in GPCA mode `none`).
+    pub positional_recall: Option<f64>,
+    /// Combined attention mass on the curve.
+    pub combined_recall: f64,
+    /// The on-curve share of the valid keys: the recall of uniform attention.
+    pub uniform_recall: f64,
+    /// Mean distance (patches) from the analytic samples to the block's curves (`None`
+    /// without curve coefficients).
+    pub curve_error: Option<f64>,
+    /// Share of the queries' ground-truth match tokens that lie on the analytic curve.
+    pub matches_on_curve: Option<f64>,
+}
+
+/// Distance from point `p` to the segment `a`-`b`.
+fn segment_distance(p: DVec2, a: DVec2, b: DVec2) -> f64 {
+    let ab = b - a;
+    let t = if ab.length_squared() > 0.0 {
+        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + ab * t).distance(p)
+}
+
+/// Distance from `p` to the polyline through `samples` (a single sample: to that point).
+pub fn polyline_distance(p: DVec2, samples: &[DVec2]) -> f64 {
+    match samples {
+        [] => f64::INFINITY,
+        [only] => only.distance(p),
+        _ => samples
+            .windows(2)
+            .map(|w| segment_distance(p, w[0], w[1]))
+            .fold(f64::INFINITY, f64::min),
+    }
+}
+
+/// Which keys (row-major over `grid`) lie within [`ON_CURVE_PATCHES`] of the curve of
+/// `samples` (key offsets from `query`, patches).
+pub fn on_curve_keys(samples: &[DVec2], query: (usize, usize), grid: (usize, usize)) -> Vec<bool> {
+    (0..grid.0 * grid.1)
+        .map(|k| {
+            let d = DVec2::new(
+                (k % grid.1) as f64 - query.1 as f64,
+                (k / grid.1) as f64 - query.0 as f64,
+            );
+            polyline_distance(d, samples) <= ON_CURVE_PATCHES
+        })
+        .collect()
+}
+
+/// Distance (patches) from offset `d` to the curve of `v` (`q = v . (1, dx, dy, dx dy, dx^2,
+/// dy^2)`): first-order distance to the zero set `|q| / |grad q|` (conic), or to the valley
+/// along the Hessian's steepest direction `|grad q . e| / lambda_max` (quadratic; exact for
+/// `q = 1 + (n . d + c)^2`).
+pub fn curve_distance(v: &[f64; 6], form: ScoreForm, d: DVec2) -> f64 {
+    let grad = DVec2::new(
+        v[1] + v[3] * d.y + 2.0 * v[4] * d.x,
+        v[2] + v[3] * d.x + 2.0 * v[5] * d.y,
+    );
+    match form {
+        ScoreForm::Conic => {
+            let q = v[0]
+                + v[1] * d.x
+                + v[2] * d.y
+                + v[3] * d.x * d.y
+                + v[4] * d.x * d.x
+                + v[5] * d.y * d.y;
+            q.abs() / grad.length().max(1e-12)
+        }
+        ScoreForm::Quadratic => {
+            // Hessian [[2 v4, v3], [v3, 2 v5]]: its largest eigenvalue and eigenvector
+            let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
+            let mean = 0.5 * (a + c);
+            let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+            let lambda = mean + radius;
+            if lambda <= 1e-12 {
+                return f64::INFINITY;
+            }
+            let e = if b.abs() > 1e-12 {
+                DVec2::new(lambda - c, b).normalize()
+            } else if a >= c {
+                DVec2::X
+            } else {
+                DVec2::Y
+            };
+            grad.dot(e).abs() / lambda
+        }
+    }
+}
+
+/// Attention mass of `row` on the keys of `on_curve`.
+pub fn recall(row: &[f32], on_curve: &[bool]) -> f64 {
+    row.iter()
+        .zip(on_curve)
+        .filter(|(_, &on)| on)
+        .map(|(&a, _)| a as f64)
+        .sum()
+}
+
+/// The analytic curve samples of every query of the model's grid on `rig`.
+fn analytic_curves(rig: &StereoRig, patch: usize, grid: (usize, usize)) -> Vec<Vec<DVec2>> {
+    (0..grid.0 * grid.1)
+        .map(|q| query_curve(rig, patch, (q / grid.1, q % grid.1), NEAR_M))
+        .collect()
+}
+
+/// Measures the first `frames` frames of `data`: one [`BlockCurves`] per DCR block (none for a
+/// monocular model).
+pub fn curve_metrics(
+    model: &ChiTransformer,
+    data: &StereoData,
+    frames: usize,
+    device: &Device,
+    progress: &ProgressBar,
+) -> Result<Vec<BlockCurves>, FocusError> {
+    let rig = *data.rig();
+    let cfg = model.config();
+    let patch = cfg.patch_size();
+    let grid = (
+        rig.camera.height as usize / patch,
+        rig.camera.width as usize / patch,
+    );
+    let n = grid.0 * grid.1;
+    let mask = key_mask(model, &rig, 1, device)?;
+    let valid: Vec<bool> = match &mask {
+        Some(m) => m
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .map(|&v| v > 0.5)
+            .collect(),
+        None => vec![true; n],
+    };
+    let curves = analytic_curves(&rig, patch, grid);
+    let on_curve: Vec<Option<Vec<bool>>> = curves
+        .iter()
+        .enumerate()
+        .map(|(q, s)| {
+            (valid[q] && !s.is_empty()).then(|| {
+                let keys = on_curve_keys(s, (q / grid.1, q % grid.1), grid);
+                keys.iter().zip(&valid).map(|(&a, &b)| a && b).collect()
+            })
+        })
+        .collect();
+    let measured = on_curve.iter().flatten().count();
+    let keys = valid.iter().filter(|&&v| v).count().max(1) as f64;
+    let uniform = on_curve
+        .iter()
+        .flatten()
+        .map(|k| k.iter().filter(|&&v| v).count() as f64 / keys)
+        .sum::<f64>()
+        / measured.max(1) as f64;
+    let opts = ForwardOptions {
+        key_valid: mask.as_ref(),
+        both_views: false,
+    };
+    let frames = frames.min(data.len());
+    progress.set_length(frames as u64);
+    struct Sums {
+        positional: f64,
+        combined: f64,
+        curve_error: Option<f64>,
+    }
+    let mut sums: Vec<Sums> = Vec::new();
+    let (mut matched, mut matched_on) = (0usize, 0usize);
+    for i in 0..frames {
+        let batch = data.eval_batch(i, 1, device)?;
+        let (_, intro) = model.introspect(&batch.master, &batch.reference, &opts, &Queries::All)?;
+        let depth: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
+        for (q, m) in match_tokens(&rig, patch, &depth, &mask_flags(&batch.gt_valid)?)
+            .into_iter()
+            .enumerate()
+        {
+            if let (Some(m), Some(keys)) = (m, &on_curve[q]) {
+                matched += 1;
+                matched_on += usize::from(keys[m]);
+            }
+        }
+        if sums.is_empty() {
+            sums = intro
+                .blocks
+                .iter()
+                .map(|b| -> Result<Sums, FocusError> {
+                    let curve_error = match &b.coefficients {
+                        Some(c) => {
+                            let v: Vec<f32> = c.flatten_all()?.to_vec1()?;
+                            let mut total = 0.0;
+                            let mut count = 0usize;
+                            for (q, samples) in curves.iter().enumerate() {
+                                if on_curve[q].is_none() {
+                                    continue;
+                                }
+                                let vq: [f64; 6] = std::array::from_fn(|k| v[q * 6 + k] as f64);
+                                for &d in samples {
+                                    total += curve_distance(&vq, cfg.gpca.score, d);
+                                    count += 1;
+                                }
+                            }
+                            Some(total / count.max(1) as f64)
+                        }
+                        None => None,
+                    };
+                    Ok(Sums {
+                        positional: 0.0,
+                        combined: 0.0,
+                        curve_error,
+                    })
+                })
+                .collect::<Result<_, _>>()?;
+        }
+        for (block, sum) in intro.blocks.iter().zip(&mut sums) {
+            let combined: Vec<f32> = block.combined.mean(1)?.flatten_all()?.to_vec1()?;
+            let positional: Option<Vec<f32>> = block
+                .positional
+                .as_ref()
+                .map(|p| p.flatten_all()?.to_vec1())
+                .transpose()?;
+            for (q, keys) in on_curve.iter().enumerate() {
+                let Some(keys) = keys else { continue };
+                sum.combined += recall(&combined[q * n..(q + 1) * n], keys);
+                if let Some(p) = &positional {
+                    sum.positional += recall(&p[q * n..(q + 1) * n], keys);
+                }
+            }
+        }
+        progress.inc(1);
+    }
+    let per = (measured * frames).max(1) as f64;
+    Ok(intro_blocks(model)
+        .zip(sums)
+        .map(|(block, s)| BlockCurves {
+            block,
+            queries: measured,
+            positional_recall: (cfg.gpca.mode != chi_model::config::GpcaMode::None)
+                .then_some(s.positional / per),
+            combined_recall: s.combined / per,
+            uniform_recall: uniform,
+            curve_error: s.curve_error,
+            matches_on_curve: (matched > 0).then(|| matched_on as f64 / matched as f64),
+        })
+        .collect())
+}
+
+/// Indices of the DCR blocks that have a cross-attention.
+fn intro_blocks(model: &ChiTransformer) -> impl Iterator<Item = usize> + '_ {
+    model
+        .dcr_blocks()
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| b.ca.is_some())
+        .map(|(j, _)| j)
+}
+
+/// The markdown table of [`curve_metrics`].
+pub fn to_markdown(blocks: &[BlockCurves]) -> String {
+    let opt = |v: Option<f64>, digits: usize| v.map_or("-".into(), |v| format!("{v:.digits$}"));
+    let mut s = String::from("| DCR block | queries | epipolar recall, positional | epipolar recall, combined | uniform attention | curve error (patches) | GT matches on the curve |\n|---|---|---|---|---|---|---|\n");
+    for b in blocks {
+        s += &format!(
+            "| {} | {} | {} | {:.3} | {:.3} | {} | {} |\n",
+            b.block,
+            b.queries,
+            opt(b.positional_recall, 3),
+            b.combined_recall,
+            b.uniform_recall,
+            opt(b.curve_error, 3),
+            opt(b.matches_on_curve, 3)
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chi_geometry::curve_fit::{fit_conic, fit_valley};
+
+    #[test]
+    fn recall_is_one_on_the_curve_and_the_on_curve_share_for_uniform_attention() {
+        let grid = (5, 8);
+        // a row curve through the query at (2, 5), leftwards
+        let samples: Vec<DVec2> = (0..6).map(|k| DVec2::new(-(k as f64), 0.0)).collect();
+        let keys = on_curve_keys(&samples, (2, 5), grid);
+        let on = keys.iter().filter(|&&k| k).count();
+        let on_curve_only: Vec<f32> = keys
+            .iter()
+            .map(|&k| if k { 1.0 / on as f32 } else { 0.0 })
+            .collect();
+        assert!((recall(&on_curve_only, &keys) - 1.0).abs() < 1e-6);
+        let uniform = vec![1.0 / 40.0; 40];
+        assert!((recall(&uniform, &keys) - on as f64 / 40.0).abs() < 1e-6);
+        // within one patch of a row segment from column 0 to 5 of rows 1-3: 3 rows x 7 columns
+        // (columns 0..=5 plus column 6, one patch right of the query), minus the 4 corners
+        // more than one patch from the segment's ends
+        assert_eq!(on, 3 * 7 - 2);
+    }
+
+    #[test]
+    fn curve_error_is_zero_for_fitted_curves_and_grows_with_a_perturbation() {
+        // a bent curve: dy = 0.1 dx^2
+        let samples: Vec<DVec2> = (0..12)
+            .map(|k| {
+                let x = -(k as f64) * 0.5;
+                DVec2::new(x, 0.1 * x * x)
+            })
+            .collect();
+        let fit = fit_conic(&samples).unwrap();
+        let conic = fit.coefficients;
+        let error = |v: &[f64; 6], form| {
+            samples
+                .iter()
+                .map(|&d| curve_distance(v, form, d))
+                .sum::<f64>()
+                / samples.len() as f64
+        };
+        // zero up to the fit residual (the mean distance is at most the RMS one)
+        let fitted = error(&conic, ScoreForm::Conic);
+        assert!(
+            fitted <= fit.residual + 1e-12 && fit.residual < 1e-3,
+            "{fitted} {}",
+            fit.residual
+        );
+        let mut bent = conic;
+        bent[2] += 0.2;
+        assert!(error(&bent, ScoreForm::Conic) > 0.05);
+        // a straight row and its valley: exact distances
+        let row: Vec<DVec2> = (0..8).map(|k| DVec2::new(-(k as f64), 0.0)).collect();
+        let valley = fit_valley(&row).unwrap().coefficients;
+        assert!(curve_distance(&valley, ScoreForm::Quadratic, DVec2::new(-3.0, 0.0)) < 1e-9);
+        let d = curve_distance(&valley, ScoreForm::Quadratic, DVec2::new(-3.0, 1.5));
+        assert!((d - 1.5).abs() < 1e-9, "{d}");
+    }
+}
