@@ -136,6 +136,23 @@ impl TrainObserver for RerunTrainLog {
         self.scalar("val/abs_rel", abs_rel);
     }
 
+    fn on_curves(&mut self, step: usize, blocks: &[chi_train::curve_metrics::BlockCurves]) {
+        self.rec.set_time_sequence("step", step as i64);
+        for b in blocks {
+            let j = b.block;
+            self.scalar(
+                &format!("val/curves/dcr{j}/combined_recall"),
+                b.combined_recall,
+            );
+            if let Some(v) = b.positional_recall {
+                self.scalar(&format!("val/curves/dcr{j}/positional_recall"), v);
+            }
+            if let Some(v) = b.curve_error {
+                self.scalar(&format!("val/curves/dcr{j}/curve_error"), v);
+            }
+        }
+    }
+
     fn on_prediction(&mut self, step: usize, batch: &Batch, output: &chi_model::ChiOutput) {
         self.rec.set_time_sequence("step", step as i64);
         let logged = (|| -> candle_core::Result<()> {
@@ -187,6 +204,18 @@ mod tests {
         log.on_step(&line);
         log.on_model(3, &model);
         log.on_validation(3, 0.25);
+        log.on_curves(
+            3,
+            &[chi_train::curve_metrics::BlockCurves {
+                block: 0,
+                queries: 4,
+                positional_recall: Some(0.5),
+                combined_recall: 0.4,
+                uniform_recall: 0.1,
+                curve_error: Some(0.2),
+                matches_on_curve: Some(1.0),
+            }],
+        );
         rec.flush_blocking().unwrap();
         let msgs = storage.take();
         assert!(
@@ -211,6 +240,9 @@ mod tests {
                 "/train/lr/rest",
                 "/train/grad_norm",
                 "/val/abs_rel",
+                "/val/curves/dcr0/combined_recall",
+                "/val/curves/dcr0/positional_recall",
+                "/val/curves/dcr0/curve_error",
             ]
             .map(String::from),
         );

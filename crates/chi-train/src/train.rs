@@ -119,6 +119,9 @@ pub enum TrainError {
         /// What went wrong.
         problem: String,
     },
+    /// Measuring the attention failed.
+    #[error(transparent)]
+    Focus(#[from] crate::focus::FocusError),
     /// A tensor operation failed.
     #[error(transparent)]
     Model(#[from] chi_model::ModelError),
@@ -166,7 +169,12 @@ pub trait TrainObserver {
     fn on_prediction(&mut self, _step: usize, _batch: &Batch, _output: &chi_model::ChiOutput) {}
     /// After every optimiser step, the model itself (e.g. to log per-layer parameters).
     fn on_model(&mut self, _step: usize, _model: &ChiTransformer) {}
+    /// At validation time (stereo models), the curve metrics on the first validation frames.
+    fn on_curves(&mut self, _step: usize, _blocks: &[crate::curve_metrics::BlockCurves]) {}
 }
+
+/// Validation frames the curve metrics are measured on during training.
+pub const CURVE_FRAMES: usize = 4;
 
 /// An observer that does nothing.
 pub struct NoObserver;
@@ -504,6 +512,16 @@ pub fn train(
                 state.step,
             )?;
             observer.on_validation(state.step, abs_rel);
+            if model.config().stereo {
+                let curves = crate::curve_metrics::curve_metrics(
+                    &model,
+                    val_data.as_ref().expect("checked"),
+                    CURVE_FRAMES.min(cfg.run.val_frames.max(1)),
+                    &device,
+                    &ProgressBar::hidden(),
+                )?;
+                observer.on_curves(state.step, &curves);
+            }
             val_abs_rel = Some(abs_rel);
         }
         if last_step || state.step.is_multiple_of(cfg.run.checkpoint_every.max(1)) {
