@@ -3,21 +3,25 @@
 # 192x64 pinhole, 90 deg hfov (f = 96 px), B = 0.4 m: disparity 38.4 / z px, 4.8 tokens of
 # small8's 8 px at 1 m, one token at 4.8 m. Seeds: train 11-14 (300 frames each), validation
 # 21 and test 31-32 (100 frames each) of each kind (room, clutter, street); none is used by
-# any other experiment of this repository.
+# any other experiment of this repository. Re-running resumes (finished frames are kept).
 # Usage: experiments/stereo/render.sh ["CHI"]   (CHI: the chi command, default `chi`, e.g.
 #        "target/release/chi --threads 2")
+# Environment: DATA (default data/stereo), TRAIN_FRAMES (300), TEST_FRAMES (100); CI renders
+# one frame of each into a temporary folder to check that the recipe runs.
 set -euo pipefail
 chi=${1:-chi}
 cd "$(dirname "$0")/../.."
-mkdir -p data/stereo/scenes
+data=${DATA:-data/stereo}
+train_frames=${TRAIN_FRAMES:-300}
+test_frames=${TEST_FRAMES:-100}
 render() { # kind seed frames
-  local scene=data/stereo/scenes/$1-$2.glb out=data/stereo/$1-$2
+  local scene=$data/scenes/$1-$2.glb out=$data/$1-$2
   [ -f "$scene" ] || $chi scene gen --kind "$1" --seed "$2" --out "$scene"
   $chi render --scene "$scene" --camera pinhole --hfov 90 --size 192x64 --baseline 0.4 \
     --frames "$3" --spp 2 --seed "$2" --out "$out"
 }
 for kind in room clutter street; do
-  for seed in 11 12 13 14; do render $kind $seed 300; done
-  render $kind 21 100
-  for seed in 31 32; do render $kind $seed 100; done
+  for seed in 11 12 13 14; do render $kind $seed "$train_frames"; done
+  render $kind 21 "$test_frames"
+  for seed in 31 32; do render $kind $seed "$test_frames"; done
 done
