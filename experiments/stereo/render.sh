@@ -4,6 +4,7 @@
 # small8's 8 px at 1 m, one token at 4.8 m. Seeds: train 11-14 (300 frames each), validation
 # 21 and test 31-32 (100 frames each) of each kind (room, clutter, street); none is used by
 # any other experiment of this repository. Re-running resumes (finished frames are kept).
+# The camera options are in experiments/stereo/render-args (shipped with each checkpoint).
 # Usage: experiments/stereo/render.sh ["CHI"]   (CHI: the chi command, default `chi`, e.g.
 #        "target/release/chi --threads 2")
 # Environment: DATA (default data/stereo), TRAIN_FRAMES (300), TEST_FRAMES (100); CI renders
@@ -17,8 +18,9 @@ test_frames=${TEST_FRAMES:-100}
 render() { # kind seed frames
   local scene=$data/scenes/$1-$2.glb out=$data/$1-$2
   [ -f "$scene" ] || $chi scene gen --kind "$1" --seed "$2" --out "$scene"
-  $chi render --scene "$scene" --camera pinhole --hfov 90 --size 192x64 --baseline 0.4 \
-    --frames "$3" --spp 2 --seed "$2" --out "$out"
+  # shellcheck disable=SC2046 # the options split into words
+  $chi render --scene "$scene" $(cat experiments/stereo/render-args) \
+    --frames "$3" --seed "$2" --out "$out"
 }
 for kind in room clutter street; do
   for seed in 11 12 13 14; do render $kind $seed "$train_frames"; done
