@@ -80,31 +80,13 @@ fn shipped_checkpoints_render_their_data_infer_and_evaluate() {
         let dir = tempfile::tempdir().unwrap();
         let data = held_out(&checkpoint, dir.path());
         let c = checkpoint.to_str().unwrap();
-        let out = dir.path().join("depth");
-        chi(&[
-            "infer",
-            "--checkpoint",
-            c,
-            "--data",
-            data.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert!(
-            out.join("data/000001.exr").is_file(),
-            "{}",
-            checkpoint.display()
-        );
-        let eval = dir.path().join("eval");
-        chi(&[
-            "eval",
-            "--checkpoint",
-            c,
-            "--data",
-            data.to_str().unwrap(),
-            "--out",
-            eval.to_str().unwrap(),
-        ]);
+        let (depth, eval) = (dir.path().join("depth"), dir.path().join("eval"));
+        for (command, out) in [("infer", &depth), ("eval", &eval)] {
+            let (d, o) = (data.to_str().unwrap(), out.to_str().unwrap());
+            chi(&[command, "--checkpoint", c, "--data", d, "--out", o]);
+        }
+        let name = checkpoint.display();
+        assert!(depth.join("data/000001.exr").is_file(), "{name}");
         assert!(eval.join("eval.json").is_file());
     }
 }

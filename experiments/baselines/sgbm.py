@@ -124,6 +124,20 @@ def fill_background(disp, ok):
     return out
 
 
+BLOCK = 5
+
+
+def sgbm_disparity(left, right, num_disp):
+    """SGBM disparity of the left view of a rectified pair with the parameters above, pixels
+    (0 or negative where SGBM gives none)."""
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=num_disp, blockSize=BLOCK,
+        P1=8 * 3 * BLOCK**2, P2=32 * 3 * BLOCK**2, disp12MaxDiff=1,
+        uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    return sgbm.compute(left, right).astype(np.float32) / 16.0
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("data")
@@ -139,7 +153,6 @@ def main():
     fx, baseline = K[0, 0], float(np.linalg.norm(cal["t"]))
     os.makedirs(args.out, exist_ok=True)
     num_disp = 16 * math.ceil(fx * baseline / args.near / 16)
-    block = 5
     frames, raw_v, med_v, raw_f, med_f, d1_v, d1_f, density = [], [], [], [], [], [], [], []
     for frame in man["frames"]:
         d = os.path.join(args.data, "frames", frame["id"])
@@ -147,12 +160,7 @@ def main():
         right = cv2.imread(os.path.join(d, "right", "rgb.png"))
         h, w = left.shape[:2]
         nd = max(16, min(num_disp, 16 * ((w - 16) // 16)))
-        sgbm = cv2.StereoSGBM_create(
-            minDisparity=0, numDisparities=nd, blockSize=block,
-            P1=8 * 3 * block**2, P2=32 * 3 * block**2, disp12MaxDiff=1,
-            uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
-            mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-        disp = sgbm.compute(left, right).astype(np.float32) / 16.0
+        disp = sgbm_disparity(left, right, nd)
         ok = disp > 0
         gt = read_exr(os.path.join(d, "left", "depth.exr"))
         mask = cv2.imread(os.path.join(d, "left", "mask.png"), cv2.IMREAD_UNCHANGED) == 255
@@ -179,7 +187,7 @@ def main():
     keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
     report = {
         "dataset": args.data, "frames": len(frames), "cap": args.cap,
-        "sgbm": {"block_size": block, "num_disparities": num_disp, "near_m": args.near, "mode": "SGBM_3WAY"},
+        "sgbm": {"block_size": BLOCK, "num_disparities": num_disp, "near_m": args.near, "mode": "SGBM_3WAY"},
         "density": float(np.mean(density)),
         "valid": {"raw": mean(raw_v, keys), "median_scaled": mean(med_v, keys), "d1": d1_mean(d1_v)},
         "filled": {"raw": mean(raw_f, keys), "median_scaled": mean(med_f, keys), "d1": d1_mean(d1_f)},

@@ -27,7 +27,7 @@ import os
 import cv2
 import numpy as np
 
-from sgbm import depth_metrics, fill_background, mean, read_exr, write_exr
+from sgbm import BLOCK, depth_metrics, fill_background, mean, read_exr, sgbm_disparity, write_exr
 
 
 def rectification(cal, fov_deg, scale):
@@ -82,19 +82,13 @@ def main():
     field = ui >= 0
     f = P[0, 0]
     num_disp = max(16, min(16 * math.ceil(f * baseline / args.near / 16), 16 * ((size[0] - 16) // 16)))
-    block = 5
     os.makedirs(args.out, exist_ok=True)
     raw_v, med_v, raw_f, med_f, density, coverage = [], [], [], [], [], []
     for frame in man["frames"]:
         d = os.path.join(args.data, "frames", frame["id"])
         left = cv2.remap(cv2.imread(os.path.join(d, "left", "rgb.png")), mx, my, cv2.INTER_LINEAR)
         right = cv2.remap(cv2.imread(os.path.join(d, "right", "rgb.png")), mx, my, cv2.INTER_LINEAR)
-        sgbm = cv2.StereoSGBM_create(
-            minDisparity=0, numDisparities=num_disp, blockSize=block,
-            P1=8 * 3 * block**2, P2=32 * 3 * block**2, disp12MaxDiff=1,
-            uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
-            mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-        disp = sgbm.compute(left, right).astype(np.float32) / 16.0
+        disp = sgbm_disparity(left, right, num_disp)
         ok = disp > 0
         filled = fill_background(disp, ok)
         sample = lambda img: np.where(field, img[np.clip(vi, 0, size[1] - 1), np.clip(ui, 0, size[0] - 1)], 0)
@@ -116,7 +110,7 @@ def main():
     report = {
         "dataset": args.data, "frames": len(man["frames"]), "cap": args.cap,
         "rectified": {"fov_deg": args.fov, "size": list(size), "focal_px": f},
-        "sgbm": {"block_size": block, "num_disparities": num_disp, "near_m": args.near, "mode": "SGBM_3WAY"},
+        "sgbm": {"block_size": BLOCK, "num_disparities": num_disp, "near_m": args.near, "mode": "SGBM_3WAY"},
         "density": float(np.mean(density)), "coverage": float(np.mean(coverage)),
         "valid": {"raw": mean(raw_v, keys), "median_scaled": mean(med_v, keys)},
         "filled": {"raw": mean(raw_f, keys), "median_scaled": mean(med_f, keys)},
