@@ -288,6 +288,11 @@ pub struct ChiConfig {
     /// `true`.
     #[serde(default = "stereo_default")]
     pub stereo: bool,
+    /// Feed each query's attention-weighted key offset `sum_k a_ik (dx_k, dy_k)` (patches, per
+    /// mode) to the DCR blend MLP next to `[t, t']`: the disparity the cross-attention found, as
+    /// a number (not in the paper; `false` there).
+    #[serde(default)]
+    pub match_offset: bool,
 }
 
 fn stereo_default() -> bool {

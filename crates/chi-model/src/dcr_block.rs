@@ -39,19 +39,26 @@ pub struct CrossAttention {
     gpca: Gpca,
     heat: Heat,
     blend: Mlp,
+    match_offset: bool,
 }
 
 impl CrossAttention {
     /// Builds `norm_q`, `norm_k`, `polar`, `gpca`, `heat`, `blend`.
     pub fn new(cfg: &ChiConfig, vb: VarBuilder) -> Result<Self> {
         let d = cfg.dim;
+        let offsets = if cfg.match_offset {
+            2 * cfg.polarized.modes
+        } else {
+            0
+        };
         Ok(Self {
             norm_q: LayerNorm::new(d, cfg.layer_norm_eps, vb.pp("norm_q"))?,
             norm_k: LayerNorm::new(d, cfg.layer_norm_eps, vb.pp("norm_k"))?,
             polar: PolarizedAttention::new(&cfg.polarized, d, vb.pp("polar"))?,
             gpca: Gpca::new(&cfg.gpca, cfg.train_grid(), vb.pp("gpca"))?,
             heat: Heat::new(&cfg.heat, vb.pp("heat"))?,
-            blend: Mlp::new(2 * d, cfg.mlp_ratio * d, d, vb.pp("blend"))?,
+            blend: Mlp::new(2 * d + offsets, cfg.mlp_ratio * d, d, vb.pp("blend"))?,
+            match_offset: cfg.match_offset,
         })
     }
 
@@ -122,9 +129,11 @@ impl CrossAttention {
         let retrieved = Tensor::cat(&[&r_cls, &retrieved], 1)?;
         let ones = Tensor::ones((b, 1), heat.dtype(), dev)?;
         let heat_all = Tensor::cat(&[&ones, &heat], 1)?.unsqueeze(2)?;
-        let update = self
-            .blend
-            .forward(&Tensor::cat(&[master, &retrieved], 2)?)?;
+        let mut inputs = vec![master.clone(), retrieved];
+        if self.match_offset {
+            inputs.push(match_offsets(&combined, grid)?);
+        }
+        let update = self.blend.forward(&Tensor::cat(&inputs, 2)?)?;
         let out = (master + update.broadcast_mul(&heat_all)?)?;
         Ok((
             out,
@@ -139,6 +148,21 @@ impl CrossAttention {
     }
 }
 
+/// The attention-weighted key offset of every query `(B, 1 + N, 2 s)`: per mode `sum_k a_ik
+/// dx_ik`, then per mode `sum_k a_ik dy_ik` (patches), zero for the class token.
+fn match_offsets(combined: &Tensor, grid: (usize, usize)) -> Result<Tensor> {
+    let (b, s, n, _) = combined.dims4()?;
+    let basis = chi_nn::gpca::relative_basis(grid, combined.device())?;
+    let along = |m: usize| -> Result<Tensor> {
+        combined
+            .broadcast_mul(&basis.get(m)?.reshape((1, 1, n, n))?)?
+            .sum(3)
+    };
+    let offsets = Tensor::cat(&[along(1)?, along(2)?], 1)?.transpose(1, 2)?;
+    let cls = Tensor::zeros((b, 1, 2 * s), offsets.dtype(), combined.device())?;
+    Tensor::cat(&[&cls, &offsets], 1)
+}
+
 /// One DCR block: `ca` (master), then `master_sa` and `reference_sa`. The cross-attention
 /// reads the reference tokens as they enter the block, i.e. before this block's reference
 /// SA layer.
@@ -150,4 +174,25 @@ pub struct DcrBlock {
     pub master_sa: SaBlock,
     /// SA layer of the reference view (the same weights as `master_sa` with shared towers).
     pub reference_sa: SaBlock,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn match_offsets_are_the_key_offsets_of_one_hot_attention_and_their_mean_otherwise() {
+        // grid 2 x 3, two modes; query 4 = (row 1, col 1)
+        let (grid, n) = ((2, 3), 6);
+        let mut a = vec![0f32; 2 * n * n];
+        a[4 * n + 0] = 1.0; // mode 0: key 0 = (0, 0): offset (-1, -1)
+        a[n * n + 4 * n + 5] = 0.5; // mode 1: half on key 5 = (1, 2): (1, 0)
+        a[n * n + 4 * n + 2] = 0.5; // and half on key 2 = (0, 2): (1, -1)
+        let combined = Tensor::from_vec(a, (1, 2, n, n), &candle_core::Device::Cpu).unwrap();
+        let off: Vec<Vec<Vec<f32>>> = match_offsets(&combined, grid).unwrap().to_vec3().unwrap();
+        assert_eq!(off[0].len(), 1 + n);
+        assert_eq!(off[0][0], vec![0.0; 4], "the class token has no offset");
+        // (dx mode 0, dx mode 1, dy mode 0, dy mode 1) of query 4 (row 1 + 4 after the class token)
+        assert_eq!(off[0][5], vec![-1.0, 1.0, -1.0, -0.5]);
+    }
 }

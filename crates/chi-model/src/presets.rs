@@ -83,6 +83,7 @@ fn paper(l_sa: usize, l_dcr: usize) -> ChiConfig {
         min_depth: 0.1,
         max_depth: 100.0,
         stereo: true,
+        match_offset: false,
     }
 }
 
@@ -144,6 +145,7 @@ pub fn small() -> ChiConfig {
         min_depth: 0.1,
         max_depth: 100.0,
         stereo: true,
+        match_offset: false,
     }
 }
 
@@ -227,6 +229,7 @@ pub fn micro() -> ChiConfig {
         min_depth: 0.1,
         max_depth: 100.0,
         stereo: true,
+        match_offset: false,
     }
 }
 
