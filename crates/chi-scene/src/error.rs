@@ -13,7 +13,15 @@ pub enum SceneError {
         /// The parser's error.
         source: gltf::Error,
     },
-    /// A buffer or image refers to a file that does not exist.
+    /// An image has no data source (invalid glTF that the gltf crate's validation passes).
+    #[error("{path}: image {image} has neither a uri nor a bufferView; fix or remove the image")]
+    ImageWithoutSource {
+        /// The glTF file.
+        path: PathBuf,
+        /// The image's index.
+        image: usize,
+    },
+    /// A buffer or image URI names a file that does not exist.
     #[error("{path}: {what} refers to missing file {missing}")]
     MissingFile {
         /// The scene file.

@@ -83,6 +83,18 @@ fn check_external_files(
     base: &Path,
     document: &gltf::Document,
 ) -> Result<(), SceneError> {
+    // The gltf crate panics on such an image (`Image::source`); its validation lets it pass.
+    if let Some(image) = document
+        .as_json()
+        .images
+        .iter()
+        .position(|i| i.uri.is_none() && i.buffer_view.is_none())
+    {
+        return Err(SceneError::ImageWithoutSource {
+            path: path.into(),
+            image,
+        });
+    }
     let buffer_uris = document.buffers().filter_map(|b| match b.source() {
         gltf::buffer::Source::Uri(uri) => Some((format!("buffer {}", b.index()), uri)),
         gltf::buffer::Source::Bin => None,
