@@ -13,13 +13,16 @@ pub enum SceneError {
         /// The parser's error.
         source: gltf::Error,
     },
-    /// An image has no data source (invalid glTF that the gltf crate's validation passes).
-    #[error("{path}: image {image} has neither a uri nor a bufferView; fix or remove the image")]
-    ImageWithoutSource {
+    /// An image's data source is malformed in a way the gltf crate's validation passes (and
+    /// its accessors would panic on).
+    #[error("{path}: image {image} {problem}; fix or remove the image")]
+    InvalidImage {
         /// The glTF file.
         path: PathBuf,
         /// The image's index.
         image: usize,
+        /// What is wrong.
+        problem: &'static str,
     },
     /// A buffer or image URI names a file that does not exist.
     #[error("{path}: {what} refers to missing file {missing}")]

@@ -83,17 +83,23 @@ fn check_external_files(
     base: &Path,
     document: &gltf::Document,
 ) -> Result<(), SceneError> {
-    // The gltf crate panics on such an image (`Image::source`); its validation lets it pass.
-    if let Some(image) = document
-        .as_json()
-        .images
-        .iter()
-        .position(|i| i.uri.is_none() && i.buffer_view.is_none())
-    {
-        return Err(SceneError::ImageWithoutSource {
-            path: path.into(),
-            image,
-        });
+    // `gltf::Image::source` panics on these images, which the crate's validation lets pass.
+    let json = document.as_json();
+    for (image, i) in json.images.iter().enumerate() {
+        let problem = match (&i.uri, &i.buffer_view) {
+            (None, None) => Some("has neither a uri nor a bufferView"),
+            (_, Some(_)) if i.mime_type.is_none() => {
+                Some("has a bufferView but no mimeType (glTF requires one)")
+            }
+            _ => None,
+        };
+        if let Some(problem) = problem {
+            return Err(SceneError::InvalidImage {
+                path: path.into(),
+                image,
+                problem,
+            });
+        }
     }
     let buffer_uris = document.buffers().filter_map(|b| match b.source() {
         gltf::buffer::Source::Uri(uri) => Some((format!("buffer {}", b.index()), uri)),

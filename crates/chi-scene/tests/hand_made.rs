@@ -158,18 +158,26 @@ fn foreground_marks_are_inherited_and_can_be_overridden() {
 }
 
 #[test]
-fn an_image_without_uri_or_buffer_view_is_an_error_not_a_panic() {
-    // found by tests/fuzz.rs (mutant 302 of the generated room, 7 bit flips): the gltf crate's
-    // validation passes such an image, then `Image::source` panics
+fn a_malformed_image_source_is_an_error_not_a_panic() {
+    // found by tests/fuzz.rs (mutants 302 and 1604 of the generated room): the gltf crate's
+    // validation passes these images, then `Image::source` panics
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
     let mut doc: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-    doc["images"] = json!([{"mimeType": "image/png"}]);
-    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
-    let err = load(&path).unwrap_err().to_string();
-    assert!(
-        err.contains("mesh.gltf") && err.contains("image 0"),
-        "{err}"
-    );
+    for (image, says) in [
+        (
+            json!({"mimeType": "image/png"}),
+            "neither a uri nor a bufferView",
+        ),
+        (json!({"bufferView": 0}), "no mimeType"),
+    ] {
+        doc["images"] = json!([image]);
+        std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+        let err = load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("mesh.gltf") && err.contains("image 0") && err.contains(says),
+            "{err}"
+        );
+    }
 }

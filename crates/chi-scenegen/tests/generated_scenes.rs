@@ -239,11 +239,15 @@ fn write_glb_replaces_atomically_and_names_bad_paths() {
         .collect();
     assert_eq!(names, vec![std::ffi::OsString::from("room.glb")]);
 
-    let missing = dir.path().join("no-such-folder").join("room.glb");
-    let err = write_glb(&params, &missing).unwrap_err();
+    // missing folders are created (issue 20); a parent that is a file is an error naming the path
+    let nested = dir.path().join("new-folder").join("room.glb");
+    write_glb(&params, &nested).unwrap();
+    assert_eq!(std::fs::read(&nested).unwrap(), generate(&params).unwrap());
+    let bad = path.join("room.glb");
+    let err = write_glb(&params, &bad).unwrap_err();
     assert!(matches!(err, SceneGenError::Io { .. }));
     assert!(
-        err.to_string().contains(&missing.display().to_string()),
+        err.to_string().contains(&bad.display().to_string()),
         "{err}"
     );
 }
