@@ -17,6 +17,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         path: path.into(),
         source: gltf::Error::Io(e),
     })?;
+    check_accessor_indices(path, &bytes)?;
     let gltf::Gltf { document, blob } =
         gltf::Gltf::from_slice(&bytes).map_err(|source| SceneError::Parse {
             path: path.into(),
@@ -74,6 +75,42 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         free_space: free_space(&gltf_scene),
         stats: mesh.stats,
     })
+}
+
+/// Fails when a mesh primitive names an accessor that does not exist: the gltf crate's own
+/// validation indexes the accessors with it and panics (gltf-json 1.4.1, mesh.rs). A file that
+/// does not parse is left to the gltf crate's error.
+fn check_accessor_indices(path: &Path, bytes: &[u8]) -> Result<(), SceneError> {
+    let json = if bytes.starts_with(b"glTF") {
+        match gltf::Glb::from_slice(bytes) {
+            Ok(glb) => glb.json.into_owned(),
+            Err(_) => return Ok(()),
+        }
+    } else {
+        bytes.to_vec()
+    };
+    let Ok(root) = gltf::json::Root::from_slice(&json) else {
+        return Ok(());
+    };
+    let count = root.accessors.len();
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let used = primitive
+                .attributes
+                .values()
+                .chain(primitive.indices.as_ref())
+                .map(|a| a.value());
+            if let Some(accessor) = used.into_iter().find(|&a| a >= count) {
+                return Err(SceneError::InvalidMesh {
+                    path: path.into(),
+                    mesh: m.to_string(),
+                    primitive: p,
+                    problem: format!("accessor {accessor} does not exist ({count} accessors)"),
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Fails with the missing file's name when a buffer or image URI points to a file that is absent

@@ -181,3 +181,20 @@ fn a_malformed_image_source_is_an_error_not_a_panic() {
         );
     }
 }
+
+#[test]
+fn a_primitive_naming_a_missing_accessor_is_an_error_not_a_panic() {
+    // found by tests/fuzz.rs (bad/IndexOutOfRange.gltf mutant 552): the gltf crate's own
+    // validation indexes the accessors with the POSITION index and panics
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
+    let mut doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = json!(2);
+    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+    let err = load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("mesh.gltf") && err.contains("accessor 2 does not exist"),
+        "{err}"
+    );
+}
