@@ -73,6 +73,18 @@ fn mutate(rng: &mut ChaCha8Rng, bytes: &[u8], donor: &[u8]) -> (Vec<u8>, String)
 /// Runs `load` on every mutant of `target` (a file inside `folder`, which is copied whole so
 /// that relative references resolve), failing on a panic or a hang.
 fn fuzz_file(name: &str, folder: &Path, target: &str, seed: u64, load: fn(&Path) -> bool) {
+    fuzz_through(name, folder, target, target, seed, load);
+}
+
+/// [`fuzz_file`] that mutates `target` and loads `entry` (e.g. a `.bin` through its `.gltf`).
+fn fuzz_through(
+    name: &str,
+    folder: &Path,
+    target: &str,
+    entry: &str,
+    seed: u64,
+    load: fn(&Path) -> bool,
+) {
     let original = std::fs::read(folder.join(target)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut loaded = 0;
@@ -80,10 +92,9 @@ fn fuzz_file(name: &str, folder: &Path, target: &str, seed: u64, load: fn(&Path)
         let work = tempfile::tempdir().unwrap();
         copy_tree(folder, work.path());
         let (bytes, what) = mutate(&mut rng, &original, &original);
-        let path = work.path().join(target);
-        std::fs::write(&path, &bytes).unwrap();
+        std::fs::write(work.path().join(target), &bytes).unwrap();
         let (tx, rx) = mpsc::channel();
-        let run = path.clone();
+        let run = work.path().join(entry);
         std::thread::spawn(move || {
             let outcome = std::panic::catch_unwind(|| load(&run));
             let _ = tx.send(outcome);
@@ -159,30 +170,12 @@ fn mutated_scenes_load_or_fail_with_an_error() {
                 let name = format!("{}/{target}", folder.file_name().unwrap().to_string_lossy());
                 if ext == "bin" {
                     let entry_name = entry.file_name().unwrap().to_str().unwrap().to_string();
-                    fuzz_bin(&name, &folder, &target, &entry_name, seed);
+                    fuzz_through(&name, &folder, &target, &entry_name, seed, load_scene);
                 } else {
                     fuzz_file(&name, &folder, &target, seed, load_scene);
                 }
             }
         }
-    }
-}
-
-/// Mutates a buffer file and loads the glTF that references it.
-fn fuzz_bin(name: &str, folder: &Path, target: &str, entry: &str, seed: u64) {
-    let original = std::fs::read(folder.join(target)).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for i in 0..iterations() {
-        let work = tempfile::tempdir().unwrap();
-        copy_tree(folder, work.path());
-        let (bytes, what) = mutate(&mut rng, &original, &original);
-        std::fs::write(work.path().join(target), &bytes).unwrap();
-        let path = work.path().join(entry);
-        let outcome = std::panic::catch_unwind(|| chi_scene::load(&path).is_ok());
-        assert!(
-            outcome.is_ok(),
-            "{name} mutant {i} (seed {seed}): {what}: the loader panicked"
-        );
     }
 }
 
