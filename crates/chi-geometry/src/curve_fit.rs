@@ -174,23 +174,33 @@ pub fn query_curve(
         .collect()
 }
 
+/// [`query_curve`] of every query token of the `(rows, cols)` grid (row-major).
+pub fn query_curves(
+    rig: &StereoRig,
+    patch: usize,
+    (rows, cols): (usize, usize),
+    near: f64,
+) -> Vec<Vec<DVec2>> {
+    (0..rows * cols)
+        .map(|k| query_curve(rig, patch, (k / cols, k % cols), near))
+        .collect()
+}
+
 /// [`fit_conic`] or [`fit_valley`] of every query token of the `(rows, cols)` grid
 /// (row-major): `None` for a query whose curve has fewer than 2 samples in the image (its
 /// patch centre outside a fisheye's image circle, say).
 pub fn fit_query_curves(
     rig: &StereoRig,
     patch: usize,
-    (rows, cols): (usize, usize),
+    grid: (usize, usize),
     near: f64,
     form: CurveForm,
 ) -> Vec<Option<CurveFit>> {
-    (0..rows * cols)
-        .map(|k| {
-            let curve = query_curve(rig, patch, (k / cols, k % cols), near);
-            match form {
-                CurveForm::Conic => fit_conic(&curve),
-                CurveForm::Quadratic => fit_valley(&curve),
-            }
+    query_curves(rig, patch, grid, near)
+        .iter()
+        .map(|curve| match form {
+            CurveForm::Conic => fit_conic(curve),
+            CurveForm::Quadratic => fit_valley(curve),
         })
         .collect()
 }

@@ -9,30 +9,38 @@ use chi_model::dcr_block::CaTrace;
 use crate::data::{mask_flags, Batch};
 use crate::focus::match_tokens;
 
-/// One-hot targets `(B, N, N)` (1 at query `i`'s ground-truth match token) and the number of
-/// queries that have a match, from the batch's master depth and rig ([`match_tokens`]).
+/// One-hot targets `(batch, n, n)` with a 1 at every `(image, query, match key)` of
+/// `matches`, and their number: what [`correspondence_loss`] takes.
+pub fn onehot_targets(
+    matches: impl IntoIterator<Item = (usize, usize, usize)>,
+    batch: usize,
+    n: usize,
+    device: &Device,
+) -> Result<(Tensor, usize)> {
+    let mut onehot = vec![0f32; batch * n * n];
+    let mut count = 0;
+    for (k, query, key) in matches {
+        onehot[(k * n + query) * n + key] = 1.0;
+        count += 1;
+    }
+    Ok((Tensor::from_vec(onehot, (batch, n, n), device)?, count))
+}
+
+/// [`onehot_targets`] of the batch's ground-truth match tokens ([`match_tokens`], from the
+/// master depth and the rig).
 pub fn match_targets(batch: &Batch, patch: usize) -> Result<(Tensor, usize)> {
     let (b, _, h, w) = batch.gt_depth.dims4()?;
-    let (rows, cols) = (h / patch, w / patch);
-    let n = rows * cols;
+    let n = (h / patch) * (w / patch);
     let depth: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
     let valid = mask_flags(&batch.gt_valid)?;
-    let mut onehot = vec![0f32; b * n * n];
-    let mut count = 0;
-    for k in 0..b {
+    let matches = (0..b).flat_map(|k| {
         let range = k * h * w..(k + 1) * h * w;
-        let matches = match_tokens(&batch.rig, patch, &depth[range.clone()], &valid[range]);
-        for (i, m) in matches.into_iter().enumerate() {
-            if let Some(j) = m {
-                onehot[(k * n + i) * n + j] = 1.0;
-                count += 1;
-            }
-        }
-    }
-    Ok((
-        Tensor::from_vec(onehot, (b, n, n), batch.gt_depth.device())?,
-        count,
-    ))
+        match_tokens(&batch.rig, patch, &depth[range.clone()], &valid[range])
+            .into_iter()
+            .enumerate()
+            .filter_map(move |(i, m)| m.map(|j| (k, i, j)))
+    });
+    onehot_targets(matches, b, n, batch.gt_depth.device())
 }
 
 /// Mean over DCR blocks of `-log(attention at the match)` over the queries with a match; zero

@@ -6,8 +6,7 @@
 //! conic form); and the share of ground-truth matches the analytic curve keeps.
 
 use candle_core::Device;
-use chi_geometry::curve_fit::query_curve;
-use chi_geometry::StereoRig;
+use chi_geometry::curve_fit::query_curves;
 use chi_model::config::ScoreForm;
 use chi_model::{ChiTransformer, ForwardOptions, Queries};
 use glam::DVec2;
@@ -128,13 +127,6 @@ pub fn recall(row: &[f32], on_curve: &[bool]) -> f64 {
         .sum()
 }
 
-/// The analytic curve samples of every query of the model's grid on `rig`.
-fn analytic_curves(rig: &StereoRig, patch: usize, grid: (usize, usize)) -> Vec<Vec<DVec2>> {
-    (0..grid.0 * grid.1)
-        .map(|q| query_curve(rig, patch, (q / grid.1, q % grid.1), NEAR_M))
-        .collect()
-}
-
 /// Measures the first `frames` frames of `data`: one [`BlockCurves`] per DCR block (none for a
 /// monocular model).
 pub fn curve_metrics(
@@ -162,7 +154,7 @@ pub fn curve_metrics(
             .collect(),
         None => vec![true; n],
     };
-    let curves = analytic_curves(&rig, patch, grid);
+    let curves = query_curves(&rig, patch, grid, NEAR_M);
     let on_curve: Vec<Option<Vec<bool>>> = curves
         .iter()
         .enumerate()
@@ -185,14 +177,38 @@ pub fn curve_metrics(
         key_valid: mask.as_ref(),
         both_views: false,
     };
+    // The curve error depends on the coefficients alone: once per block, before the frames.
+    let blocks = model
+        .dcr_blocks()
+        .iter()
+        .enumerate()
+        .filter_map(|(j, b)| b.ca.as_ref().map(|ca| (j, ca)))
+        .map(|(j, ca)| -> Result<(usize, Option<f64>), FocusError> {
+            let error = match ca.gpca().coefficients(grid, device)? {
+                Some(c) => {
+                    let v: Vec<f32> = c.flatten_all()?.to_vec1()?;
+                    let (mut total, mut count) = (0.0, 0usize);
+                    for (q, samples) in curves.iter().enumerate() {
+                        if on_curve[q].is_none() {
+                            continue;
+                        }
+                        let vq: [f64; 6] = std::array::from_fn(|k| v[q * 6 + k] as f64);
+                        for &d in samples {
+                            total += curve_distance(&vq, cfg.gpca.score, d);
+                            count += 1;
+                        }
+                    }
+                    Some(total / count.max(1) as f64)
+                }
+                None => None,
+            };
+            Ok((j, error))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     let frames = frames.min(data.len());
     progress.set_length(frames as u64);
-    struct Sums {
-        positional: f64,
-        combined: f64,
-        curve_error: Option<f64>,
-    }
-    let mut sums: Vec<Sums> = Vec::new();
+    // (positional, combined) attention mass on the curves, per block
+    let mut sums = vec![(0.0, 0.0); blocks.len()];
     let (mut matched, mut matched_on) = (0usize, 0usize);
     for i in 0..frames {
         let batch = data.eval_batch(i, 1, device)?;
@@ -207,38 +223,6 @@ pub fn curve_metrics(
                 matched_on += usize::from(keys[m]);
             }
         }
-        if sums.is_empty() {
-            sums = intro
-                .blocks
-                .iter()
-                .map(|b| -> Result<Sums, FocusError> {
-                    let curve_error = match &b.coefficients {
-                        Some(c) => {
-                            let v: Vec<f32> = c.flatten_all()?.to_vec1()?;
-                            let mut total = 0.0;
-                            let mut count = 0usize;
-                            for (q, samples) in curves.iter().enumerate() {
-                                if on_curve[q].is_none() {
-                                    continue;
-                                }
-                                let vq: [f64; 6] = std::array::from_fn(|k| v[q * 6 + k] as f64);
-                                for &d in samples {
-                                    total += curve_distance(&vq, cfg.gpca.score, d);
-                                    count += 1;
-                                }
-                            }
-                            Some(total / count.max(1) as f64)
-                        }
-                        None => None,
-                    };
-                    Ok(Sums {
-                        positional: 0.0,
-                        combined: 0.0,
-                        curve_error,
-                    })
-                })
-                .collect::<Result<_, _>>()?;
-        }
         for (block, sum) in intro.blocks.iter().zip(&mut sums) {
             let combined: Vec<f32> = block.combined.mean(1)?.flatten_all()?.to_vec1()?;
             let positional: Option<Vec<f32>> = block
@@ -248,38 +232,31 @@ pub fn curve_metrics(
                 .transpose()?;
             for (q, keys) in on_curve.iter().enumerate() {
                 let Some(keys) = keys else { continue };
-                sum.combined += recall(&combined[q * n..(q + 1) * n], keys);
+                sum.1 += recall(&combined[q * n..(q + 1) * n], keys);
                 if let Some(p) = &positional {
-                    sum.positional += recall(&p[q * n..(q + 1) * n], keys);
+                    sum.0 += recall(&p[q * n..(q + 1) * n], keys);
                 }
             }
         }
         progress.inc(1);
     }
     let per = (measured * frames).max(1) as f64;
-    Ok(intro_blocks(model)
+    Ok(blocks
+        .into_iter()
         .zip(sums)
-        .map(|(block, s)| BlockCurves {
-            block,
-            queries: measured,
-            positional_recall: (cfg.gpca.mode != chi_model::config::GpcaMode::None)
-                .then_some(s.positional / per),
-            combined_recall: s.combined / per,
-            uniform_recall: uniform,
-            curve_error: s.curve_error,
-            matches_on_curve: (matched > 0).then(|| matched_on as f64 / matched as f64),
-        })
+        .map(
+            |((block, curve_error), (positional, combined))| BlockCurves {
+                block,
+                queries: measured,
+                positional_recall: (cfg.gpca.mode != chi_model::config::GpcaMode::None)
+                    .then_some(positional / per),
+                combined_recall: combined / per,
+                uniform_recall: uniform,
+                curve_error,
+                matches_on_curve: (matched > 0).then(|| matched_on as f64 / matched as f64),
+            },
+        )
         .collect())
-}
-
-/// Indices of the DCR blocks that have a cross-attention.
-fn intro_blocks(model: &ChiTransformer) -> impl Iterator<Item = usize> + '_ {
-    model
-        .dcr_blocks()
-        .iter()
-        .enumerate()
-        .filter(|(_, b)| b.ca.is_some())
-        .map(|(j, _)| j)
 }
 
 /// The markdown table of [`curve_metrics`].

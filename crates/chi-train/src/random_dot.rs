@@ -13,7 +13,7 @@ use chi_model::{presets, ChiConfig, ChiTransformer, ForwardOptions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::correspondence::correspondence_loss;
+use crate::correspondence::{correspondence_loss, onehot_targets};
 use crate::optim::{Adam, OptimConfig};
 use crate::train::TrainError;
 
@@ -95,16 +95,7 @@ impl DotBatch {
     /// [`correspondence_loss`].
     pub fn match_targets(&self) -> Result<(Tensor, usize)> {
         let n = (HEIGHT / PATCH) * (WIDTH / PATCH);
-        let b = self.disparities.len();
-        let mut onehot = vec![0f32; b * n * n];
-        let matches = self.matches();
-        for &(k, q, key) in &matches {
-            onehot[(k * n + q) * n + key] = 1.0;
-        }
-        Ok((
-            Tensor::from_vec(onehot, (b, n, n), &Device::Cpu)?,
-            matches.len(),
-        ))
+        onehot_targets(self.matches(), self.disparities.len(), n, &Device::Cpu)
     }
 }
 
