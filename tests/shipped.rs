@@ -10,7 +10,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn chi(args: &[&str]) -> String {
+    chi_in(Path::new("."), args)
+}
+
+/// Runs `chi args` with `dir` as the working folder; its stdout.
+fn chi_in(dir: &Path, args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_chi"))
+        .current_dir(dir)
         .args(args)
         .output()
         .expect("chi runs");
@@ -92,5 +98,84 @@ fn shipped_checkpoints_render_their_data_infer_and_evaluate() {
         let name = checkpoint.display();
         assert!(depth.join("data/000001.exr").is_file(), "{name}");
         assert!(eval.join("eval.json").is_file());
+    }
+}
+
+/// `chi demo` ends with its model next to every shipped checkpoint and the constant-median
+/// row, each on its own camera's render of the demo's test scene, and names the recordings
+/// that show the attention maps (a 2-step micro model stands in for the demo's training).
+#[test]
+fn demo_compares_with_the_shipped_checkpoints() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("demo.toml");
+    std::fs::write(
+        &config,
+        r#"name = "demo-test"
+[model]
+preset = "micro"
+[model.overrides]
+image_size = [128, 128]
+[data]
+train = ["data/demo/fisheye-train"]
+val = []
+test = ["data/demo/fisheye-test"]
+flip = false
+color_jitter = 0.0
+batch_size = 1
+[optim]
+lr_embed = 1e-4
+lr_rest = 1e-4
+[run]
+steps = 2
+checkpoint_every = 1
+"#,
+    )
+    .unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let out = chi_in(
+        dir.path(),
+        &[
+            "--threads",
+            "2",
+            "demo",
+            "--frames",
+            "2",
+            "--scene",
+            &s(&repo.join("scenes/room-1.glb")),
+            "--config",
+            &s(&config),
+            "--shipped",
+            &s(&repo.join("experiments/stereo/checkpoints")),
+        ],
+    );
+    let table: Vec<&str> = out.lines().filter(|l| l.starts_with("| ")).collect();
+    let row = |model: &str| {
+        table
+            .iter()
+            .find(|l| l.starts_with(&format!("| {model}")))
+            .unwrap_or_else(|| panic!("no `{model}` row in\n{out}"))
+            .to_string()
+    };
+    assert!(row("demo (just trained)").contains("data/demo/fisheye-test"));
+    for name in ["p-leg-correspondence", "mono-supervised"] {
+        assert!(row(&format!("shipped {name}")).contains("pinhole"), "{out}");
+    }
+    // one constant row per test set: the demo's fisheye one and the shipped pinhole one
+    assert_eq!(
+        table.iter().filter(|l| l.starts_with("| constant")).count(),
+        2,
+        "{out}"
+    );
+    // the stereo rows report their attention at the matches, the monocular one cannot
+    assert!(!row("shipped p-leg-correspondence").ends_with("| n/a |"), "{out}");
+    assert!(row("shipped mono-supervised").ends_with("| n/a |"), "{out}");
+    let recordings: Vec<&str> = out
+        .lines()
+        .filter_map(|l| l.strip_prefix("attention maps and epipolar curves: rerun "))
+        .collect();
+    assert_eq!(recordings.len(), 2, "{out}");
+    for rrd in recordings {
+        assert!(dir.path().join(rrd).is_file(), "{rrd}");
     }
 }

@@ -13,24 +13,24 @@ use clap::Args;
 pub struct InspectArgs {
     /// Checkpoint folder (config.json and model.safetensors).
     #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
-    checkpoint: Option<PathBuf>,
+    pub(crate) checkpoint: Option<PathBuf>,
     /// Use a randomly initialised model of this preset instead (micro, small, chit8, chit12):
     /// for testing the plumbing only, its attention is meaningless.
     #[arg(long)]
-    preset: Option<String>,
+    pub(crate) preset: Option<String>,
     /// Dataset folder; its size must be a multiple of the model's input multiple.
     #[arg(long)]
-    data: PathBuf,
+    pub(crate) data: PathBuf,
     /// Frame index.
     #[arg(long, default_value_t = 0)]
-    frame: usize,
+    pub(crate) frame: usize,
     /// Master-view query tokens as ROW,COL on the token grid, e.g. --queries 12,45 13,11.
     #[arg(long, num_args = 1.., required = true)]
-    queries: Vec<QueryToken>,
+    pub(crate) queries: Vec<QueryToken>,
     /// Where the recording goes: off, save[=PATH] (default DATA/inspect-FRAME.rrd),
     /// connect[=URL] or spawn.
     #[arg(long, default_value = "save")]
-    rerun: RerunTarget,
+    pub(crate) rerun: RerunTarget,
 }
 
 /// Runs `chi inspect`.

@@ -321,6 +321,55 @@ pub fn evaluate_predictions(
     })
 }
 
+/// The constant-median reference row: the median valid ground-truth depth of every frame of
+/// `train` (the quantity its rig's models predict, [`crate::data::target_depth`]), the one
+/// depth that predictor writes everywhere.
+pub fn median_depth(train: &StereoData, device: &Device) -> Result<f32, EvalError> {
+    let mut values = Vec::new();
+    for start in 0..train.len() {
+        let batch = train.eval_batch(start, 1, device)?;
+        let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
+        let valid = mask_flags(&batch.gt_valid)?;
+        values.extend(gt.iter().zip(&valid).filter(|(_, &v)| v).map(|(&d, _)| d));
+    }
+    if values.is_empty() {
+        return Err(EvalError::Nothing {
+            datasets: train
+                .dirs()
+                .iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            frames: train.len(),
+        });
+    }
+    let mid = values.len() / 2;
+    Ok(*values.select_nth_unstable_by(mid, f32::total_cmp).1)
+}
+
+/// Evaluates the prediction of `depth` metres at every pixel of every frame of `data`, as
+/// [`evaluate`] evaluates a model: with [`median_depth`] of the training data, the
+/// constant-median reference row any model must beat.
+pub fn evaluate_constant(
+    depth: f32,
+    data: &StereoData,
+    cfg: &EvalConfig,
+    progress: &ProgressBar,
+) -> Result<EvalReport, EvalError> {
+    check_config(cfg)?;
+    if !(depth > 0.0 && depth.is_finite()) {
+        return Err(EvalError::Config {
+            field: "constant depth",
+            problem: format!("{depth} m must be finite and positive"),
+        });
+    }
+    let cam = data.rig().camera;
+    let hw = cam.width as usize * cam.height as usize;
+    evaluate_with(data, cfg, None, progress, &mut |batch| {
+        Ok(vec![depth; batch.frames.len() * hw])
+    })
+}
+
 /// Errors unless `cfg` is usable.
 fn check_config(cfg: &EvalConfig) -> Result<(), EvalError> {
     if !(cfg.cap > MIN_DEPTH && cfg.cap.is_finite()) {

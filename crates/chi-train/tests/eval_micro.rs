@@ -7,7 +7,9 @@ use chi_dataset::{read_exr, read_png_rgb, Dataset};
 use chi_geometry::View;
 use chi_model::ChiTransformer;
 use chi_train::data::StereoData;
-use chi_train::eval::{evaluate, evaluate_predictions, EvalConfig, EvalReport};
+use chi_train::eval::{
+    evaluate, evaluate_constant, evaluate_predictions, median_depth, EvalConfig, EvalReport,
+};
 use data_support::{fisheye, pinhole};
 use indicatif::ProgressBar;
 
@@ -322,4 +324,45 @@ fn a_dataset_without_a_valid_pixel_is_an_error_not_a_perfect_score() {
         "{err}"
     );
     assert!(err.to_string().contains("nothing to evaluate"), "{err}");
+}
+
+#[test]
+fn the_constant_median_row_is_the_median_ground_truth_written_everywhere() {
+    for r in [pinhole(), fisheye()] {
+        let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+        let ds = Dataset::open(&r.dir).unwrap();
+        let pinhole_rig = ds.manifest.rig.camera.projection == chi_geometry::Projection::Pinhole;
+        // the median of the files, read without chi-train: z-depth for pinhole, range for
+        // fisheye, where mask.png is 255 and the depth positive
+        let mut values = Vec::new();
+        for f in &ds.manifest.frames {
+            let v = ds.read_view(f, View::Master).unwrap();
+            let depth = if pinhole_rig { v.depth.unwrap() } else { v.range };
+            values.extend(
+                depth
+                    .iter()
+                    .zip(&v.mask)
+                    .filter(|(&d, &m)| m == 255 && d > 0.0)
+                    .map(|(&d, _)| d),
+            );
+        }
+        values.sort_by(f32::total_cmp);
+        let median = median_depth(&data, &Device::Cpu).unwrap();
+        assert_eq!(median, values[values.len() / 2]);
+        // the same as the constant written as prediction files
+        let (w, h) = (ds.manifest.rig.camera.width, ds.manifest.rig.camera.height);
+        let dir = tempfile::tempdir().unwrap();
+        for f in &ds.manifest.frames {
+            let constant = vec![median; (w * h) as usize];
+            chi_dataset::write_exr(&dir.path().join(format!("{}.exr", f.id)), &constant, w, h)
+                .unwrap();
+        }
+        let files =
+            evaluate_predictions(dir.path(), &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+        let constant = evaluate_constant(median, &data, &cfg(), &ProgressBar::hidden()).unwrap();
+        assert_eq!((constant.raw, constant.median_scaled), (files.raw, files.median_scaled));
+        assert!(constant.raw.abs_rel > 0.0);
+        let err = evaluate_constant(f32::NAN, &data, &cfg(), &ProgressBar::hidden()).unwrap_err();
+        assert!(err.to_string().contains("constant depth"), "{err}");
+    }
 }
