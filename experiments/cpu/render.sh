@@ -5,13 +5,15 @@
 # DATA (default data/cpu; its own folder, so the full-size datasets of experiments/README.md
 # "Datasets" never collide with it). Re-running resumes.
 # Usage: experiments/cpu/render.sh ["CHI"]      (e.g. "target/release/chi --threads 2")
-# Environment: DATA, FRAMES (default 300), CAMERAS (default "pinhole fisheye").
+# Environment: DATA, FRAMES (default 300), CAMERAS (default "pinhole fisheye"), BASELINE
+# (metres, default 0.12; experiments/wide/run.sh renders the same scenes at 0.4 into data/wide).
 set -euo pipefail
 chi=${1:-chi}
 cd "$(dirname "$0")/../.."
 data=${DATA:-data/cpu}
 frames=${FRAMES:-300}
 cameras=${CAMERAS:-pinhole fisheye}
+baseline=${BASELINE:-0.12}
 mkdir -p "$data/scenes"
 for kind_seed in room-2 clutter-2 room-3 street-2; do
   [ -f "$data/scenes/$kind_seed.glb" ] ||
@@ -26,7 +28,7 @@ for s in scenes/room-1 scenes/clutter-1 scenes/street-1 "$data/scenes/room-2" \
       fisheye) lens=(--camera fisheye --fov 190 --size 128x128) ;;
       *) echo "unknown camera $camera" >&2; exit 2 ;;
     esac
-    $chi render --scene "$s.glb" "${lens[@]}" --baseline 0.12 --frames "$frames" --spp 4 \
+    $chi render --scene "$s.glb" "${lens[@]}" --baseline "$baseline" --frames "$frames" --spp 4 \
       --seed 1 --out "$data/$camera-$n"
   done
 done

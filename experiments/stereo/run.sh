@@ -11,7 +11,8 @@ chi=$1 python=$2
 shift 2
 stages=${*:-render train evaluate}
 cd "$(dirname "$0")/../.."
-pairs=("mono-supervised-lr1e-3 p-leg-supervised-lr1e-3" "p-leg-correspondence-0.1 p-leg-correspondence-1.0")
+pairs=("mono-supervised-lr1e-3 p-leg-supervised-lr1e-3" "p-leg-correspondence-0.1 p-leg-correspondence-1.0"
+       "p-leg-correspondence-offset-0.1 p-leg-correspondence-offset-1.0")
 run_name() { sed -n 's/^name = "\(.*\)"/\1/p' "experiments/stereo/$1.toml"; }
 for stage in $stages; do
   case $stage in
@@ -29,7 +30,7 @@ for stage in $stages; do
       best=()
       for pair in "${pairs[@]}"; do for e in $pair; do best+=("runs/$(run_name "$e")/best"); done; done
       experiments/stereo/evaluate.sh "$chi --threads 2" "$python" "${best[@]}"
-      "$python" experiments/stereo/table.py "${best[@]}" ;;
+      "$python" experiments/stereo/results_table.py "${best[@]}" ;;
     *) echo "unknown stage $stage (render, train, evaluate)" >&2; exit 2 ;;
   esac
 done

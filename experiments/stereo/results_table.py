@@ -4,7 +4,7 @@ median-scaled AbsRel, δ<1.25 and D1-all, and for stereo checkpoints the last DC
 attention at the ground-truth match (share of shifted queries preferring the match over the own
 position; attention at the match / uniform attention).
 
-usage: python3 experiments/stereo/table.py CHECKPOINT...
+usage: python3 experiments/stereo/results_table.py CHECKPOINT...
 """
 import json
 import os
