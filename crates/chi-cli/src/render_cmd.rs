@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use chi_geometry::{Camera, Intrinsics, StereoRig};
+use chi_geometry::{Camera, Intrinsics, Projection, StereoRig};
 use chi_render::job::{self, RenderJob, Shard};
 use chi_render::poses::PoseSource;
 use chi_render::{Lighting, Sampling};
@@ -18,8 +18,37 @@ pub enum CameraKind {
     Pinhole,
     /// Equidistant fisheye r = f theta, image circle inscribed in the image.
     Fisheye,
-    /// Kannala-Brandt (OpenCV cv2.fisheye) from --intrinsics and --distortion.
+    /// Kannala-Brandt (OpenCV cv2.fisheye) with --distortion k1,k2,k3,k4.
     KannalaBrandt,
+    /// Equisolid-angle fisheye r = 2 f sin(theta / 2).
+    Equisolid,
+    /// Stereographic fisheye r = 2 f tan(theta / 2).
+    Stereographic,
+    /// Orthographic fisheye r = f sin(theta), up to --fov 180.
+    Orthographic,
+    /// Double sphere (Usenko et al. 2018; Basalt/Kalibr "ds") with --xi and --alpha.
+    DoubleSphere,
+    /// Unified model / Mei (cv2.omnidir) with --xi and optionally --distortion k1,k2,p1,p2.
+    Unified,
+    /// Extended unified model (Basalt/Kalibr "eucm") with --alpha and --beta.
+    ExtendedUnified,
+}
+
+impl CameraKind {
+    /// The flag name, as typed.
+    fn flag(self) -> &'static str {
+        match self {
+            CameraKind::Pinhole => "pinhole",
+            CameraKind::Fisheye => "fisheye",
+            CameraKind::KannalaBrandt => "kannala-brandt",
+            CameraKind::Equisolid => "equisolid",
+            CameraKind::Stereographic => "stereographic",
+            CameraKind::Orthographic => "orthographic",
+            CameraKind::DoubleSphere => "double-sphere",
+            CameraKind::Unified => "unified",
+            CameraKind::ExtendedUnified => "extended-unified",
+        }
+    }
 }
 
 /// Where poses come from (`--pose`).
@@ -103,38 +132,94 @@ pub struct RigArgs {
     /// Pinhole horizontal field of view in degrees.
     #[arg(long, default_value_t = defaults::HFOV_DEG)]
     pub hfov: f64,
-    /// Explicit intrinsics fx,fy,cx,cy in pixels (pinhole or kannala-brandt), instead of a FOV.
+    /// Explicit intrinsics fx,fy,cx,cy in pixels. Pinhole: instead of --hfov; fisheye models:
+    /// with --fov as the lens's field of view (without it, the --fov circle is inscribed in the image).
     #[arg(long, value_parser = floats::<4>)]
     pub intrinsics: Option<[f64; 4]>,
-    /// Kannala-Brandt coefficients k1,k2,k3,k4 (OpenCV's D).
-    #[arg(long, value_parser = floats::<4>)]
+    /// Distortion: k1,k2,k3,k4 for kannala-brandt (OpenCV's cv2.fisheye D), k1,k2,p1,p2 for
+    /// unified (cv2.omnidir's D; default 0).
+    #[arg(long, value_parser = floats::<4>, allow_hyphen_values = true)]
     pub distortion: Option<[f64; 4]>,
+    /// xi of the double-sphere ([-1, 1]) or unified (>= 0) model.
+    #[arg(long, allow_negative_numbers = true)]
+    pub xi: Option<f64>,
+    /// alpha of the double-sphere or extended-unified model ([0, 1]).
+    #[arg(long, allow_negative_numbers = true)]
+    pub alpha: Option<f64>,
+    /// beta of the extended-unified model (> 0).
+    #[arg(long, allow_negative_numbers = true)]
+    pub beta: Option<f64>,
     /// Distance between the two cameras along the rig's x axis, metres.
     #[arg(long, default_value_t = defaults::BASELINE_M)]
     pub baseline: f64,
 }
 
 impl RigArgs {
+    /// The fisheye model `--camera` names with its parameters, refusing parameter flags it
+    /// does not take and asking for the ones it needs.
+    fn projection(&self) -> anyhow::Result<Projection> {
+        let kind = self.camera;
+        let need = |value: Option<f64>, flag: &str| {
+            value.with_context(|| format!("--camera {} needs --{flag}", kind.flag()))
+        };
+        let takes = |flag: &str| match flag {
+            "xi" => matches!(kind, CameraKind::DoubleSphere | CameraKind::Unified),
+            "alpha" => matches!(kind, CameraKind::DoubleSphere | CameraKind::ExtendedUnified),
+            "beta" => matches!(kind, CameraKind::ExtendedUnified),
+            _ => matches!(kind, CameraKind::KannalaBrandt | CameraKind::Unified),
+        };
+        for (flag, given) in [
+            ("xi", self.xi.is_some()),
+            ("alpha", self.alpha.is_some()),
+            ("beta", self.beta.is_some()),
+            ("distortion", self.distortion.is_some()),
+        ] {
+            if given && !takes(flag) {
+                bail!("--{flag} does not apply to --camera {}", kind.flag());
+            }
+        }
+        Ok(match kind {
+            CameraKind::Pinhole => Projection::Pinhole,
+            CameraKind::Fisheye => Projection::Equidistant,
+            CameraKind::KannalaBrandt => Projection::KannalaBrandt {
+                k: self
+                    .distortion
+                    .context("--camera kannala-brandt needs --distortion k1,k2,k3,k4")?,
+            },
+            CameraKind::Equisolid => Projection::Equisolid,
+            CameraKind::Stereographic => Projection::Stereographic,
+            CameraKind::Orthographic => Projection::Orthographic,
+            CameraKind::DoubleSphere => Projection::DoubleSphere {
+                xi: need(self.xi, "xi")?,
+                alpha: need(self.alpha, "alpha")?,
+            },
+            CameraKind::Unified => {
+                let [k1, k2, p1, p2] = self.distortion.unwrap_or([0.0; 4]);
+                Projection::Unified {
+                    xi: need(self.xi, "xi")?,
+                    k: [k1, k2],
+                    p: [p1, p2],
+                }
+            }
+            CameraKind::ExtendedUnified => Projection::ExtendedUnified {
+                alpha: need(self.alpha, "alpha")?,
+                beta: need(self.beta, "beta")?,
+            },
+        })
+    }
+
     /// Builds the rig, checking that the flags fit the model.
     pub fn rig(&self) -> anyhow::Result<StereoRig> {
         let Size(w, h) = self.size;
         let intrinsics = self
             .intrinsics
             .map(|[fx, fy, cx, cy]| Intrinsics { fx, fy, cx, cy });
-        let camera = match (self.camera, intrinsics) {
-            (CameraKind::Pinhole, Some(k)) => Camera::pinhole(w, h, k)?,
-            (CameraKind::Pinhole, None) => Camera::pinhole_hfov(w, h, self.hfov)?,
-            (CameraKind::Fisheye, None) => Camera::equidistant_fov(w, h, self.fov)?,
-            (CameraKind::Fisheye, Some(_)) => bail!("--intrinsics is for pinhole or kannala-brandt; a fisheye is set by --fov and --size"),
-            (CameraKind::KannalaBrandt, Some(k)) => {
-                let d = self.distortion.context("--camera kannala-brandt needs --distortion k1,k2,k3,k4")?;
-                Camera::kannala_brandt(w, h, k, d, self.fov)?
-            }
-            (CameraKind::KannalaBrandt, None) => bail!("--camera kannala-brandt needs --intrinsics fx,fy,cx,cy"),
+        let camera = match (self.projection()?, intrinsics) {
+            (Projection::Pinhole, Some(k)) => Camera::pinhole(w, h, k)?,
+            (Projection::Pinhole, None) => Camera::pinhole_hfov(w, h, self.hfov)?,
+            (projection, Some(k)) => Camera::fisheye(w, h, k, projection, self.fov)?,
+            (projection, None) => Camera::fisheye_fov(w, h, projection, self.fov)?,
         };
-        if self.distortion.is_some() && !matches!(self.camera, CameraKind::KannalaBrandt) {
-            bail!("--distortion applies to --camera kannala-brandt only");
-        }
         if !(self.baseline.is_finite() && self.baseline > 0.0) {
             bail!(
                 "--baseline must be a positive number of metres, got {}",

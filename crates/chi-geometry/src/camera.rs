@@ -1,10 +1,24 @@
 //! Central camera models with exact `project` / `unproject` inverses.
 //!
-//! Every model here is radially symmetric about the principal point: a ray at angle `theta`
-//! from the optical axis lands at normalised radius `r = d(theta)` (in units of the focal
-//! length), with `d(theta) = tan(theta)` (pinhole), `theta` (equidistant) or
-//! `theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)` (Kannala-Brandt, OpenCV's
-//! `cv2.fisheye`). Pixel = (fx * r * cos(phi) + cx, fy * r * sin(phi) + cy).
+//! A ray at angle `theta` from the optical axis and azimuth `phi` lands at normalised radius
+//! `r = d(theta)` (in units of the focal length) along `phi`, with `d(theta)`:
+//!
+//! | model | `d(theta)` | as written by |
+//! |---|---|---|
+//! | pinhole | `tan(theta)` | OpenCV `cv2.projectPoints` without distortion |
+//! | equidistant | `theta` | |
+//! | Kannala-Brandt | `theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)` | OpenCV `cv2.fisheye` (`D = k1..k4`) |
+//! | equisolid | `2 sin(theta / 2)` | |
+//! | stereographic | `2 tan(theta / 2)` | |
+//! | orthographic | `sin(theta)` (up to 90 degrees) | |
+//! | double sphere | `sin / (alpha sqrt(sin^2 + (xi + cos)^2) + (1 - alpha) (xi + cos))` | Usenko et al. 2018, Basalt / Kalibr `ds` (`fx fy cx cy xi alpha`) |
+//! | unified (Mei) | `sin / (xi + cos)`, then radial-tangential distortion `k1 k2 p1 p2` | OpenCV `cv2.omnidir` (`K`, `xi`, `D = k1 k2 p1 p2`) |
+//! | extended unified | `sin / (alpha sqrt(beta sin^2 + cos^2) + (1 - alpha) cos)` | Khomutenko et al. 2016, Basalt / Kalibr `eucm` (`fx fy cx cy alpha beta`) |
+//!
+//! (`sin`, `cos` of `theta`.) Pixel = `(fx * m.x + cx, fy * m.y + cy)` with
+//! `m = r (cos(phi), sin(phi))`, distorted first for the unified model. Every model but the
+//! unified one with tangential terms is radially symmetric, so its valid region (the rays up to
+//! `max_theta`) is an ellipse, [`ImageCircle`].
 
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
@@ -42,13 +56,24 @@ pub enum CameraError {
         /// Principal point y.
         cy: f64,
     },
-    /// Kannala-Brandt coefficients whose radius is not increasing up to the maximum angle.
-    #[error("Kannala-Brandt coefficients {k:?} are not monotonic up to theta = {theta_max} rad")]
+    /// Parameters whose image radius is not finite and increasing up to the maximum angle, so
+    /// that two rays would land on one pixel or a ray on none.
+    #[error("{model} parameters {parameters} do not give an image radius increasing up to theta = {theta_max:.4} rad (half the field of view): lower the field of view or fix the parameters")]
     NotMonotonic {
-        /// The distortion coefficients.
-        k: [f64; 4],
+        /// The model's name.
+        model: &'static str,
+        /// The parameters, as written.
+        parameters: String,
         /// The largest angle that must be covered.
         theta_max: f64,
+    },
+    /// Model parameters outside their range.
+    #[error("{model} camera: {problem}")]
+    Parameters {
+        /// The model's name.
+        model: &'static str,
+        /// What is wrong.
+        problem: String,
     },
 }
 
@@ -81,7 +106,7 @@ impl Intrinsics {
     }
 }
 
-/// The radial projection function of a camera model.
+/// The projection function of a camera model (see the module doc for each formula).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "model", rename_all = "snake_case")]
 pub enum Projection {
@@ -94,43 +119,83 @@ pub enum Projection {
         /// Coefficients k1..k4 (OpenCV's D).
         k: [f64; 4],
     },
+    /// Equisolid-angle fisheye: r = 2 sin(theta / 2).
+    Equisolid,
+    /// Stereographic fisheye: r = 2 tan(theta / 2).
+    Stereographic,
+    /// Orthographic fisheye: r = sin(theta), at most 90 degrees from the axis.
+    Orthographic,
+    /// Double sphere (Usenko, Demmel and Cremers 2018), as Basalt and Kalibr write it.
+    DoubleSphere {
+        /// Offset between the two unit spheres, in [-1, 1].
+        xi: f64,
+        /// Weight of the second sphere, in [0, 1].
+        alpha: f64,
+    },
+    /// Unified camera model (Mei and Rives 2007) with OpenCV's radial-tangential distortion, as
+    /// `cv2.omnidir` reads it: the unit-sphere point lifted by `xi`, then `k1 k2 p1 p2`.
+    Unified {
+        /// Sphere offset, at least 0 (0: pinhole, 1: stereographic at half the focal length).
+        xi: f64,
+        /// Radial coefficients k1, k2.
+        k: [f64; 2],
+        /// Tangential coefficients p1, p2.
+        p: [f64; 2],
+    },
+    /// Extended unified camera model (Khomutenko, Garcia and Martinet 2016), as Basalt and
+    /// Kalibr write it (`beta = 1` is the unified model).
+    ExtendedUnified {
+        /// In [0, 1].
+        alpha: f64,
+        /// Above 0.
+        beta: f64,
+    },
 }
 
 impl Projection {
-    /// Normalised image radius for a ray at `theta` radians from the optical axis.
+    /// Normalised image radius for a ray at `theta` radians from the optical axis (for the
+    /// unified model, before its distortion). Not finite where the model cannot project.
     pub fn radius(&self, theta: f64) -> f64 {
-        match self {
+        let (s, c) = theta.sin_cos();
+        match *self {
             Projection::Pinhole => theta.tan(),
             Projection::Equidistant => theta,
             Projection::KannalaBrandt { k } => {
                 let t2 = theta * theta;
                 theta * (1.0 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3]))))
             }
-        }
-    }
-
-    /// Derivative of [`Projection::radius`] with respect to theta.
-    pub fn radius_derivative(&self, theta: f64) -> f64 {
-        match self {
-            Projection::Pinhole => 1.0 / theta.cos().powi(2),
-            Projection::Equidistant => 1.0,
-            Projection::KannalaBrandt { k } => {
-                let t2 = theta * theta;
-                1.0 + t2 * (3.0 * k[0] + t2 * (5.0 * k[1] + t2 * (7.0 * k[2] + t2 * 9.0 * k[3])))
+            Projection::Equisolid => 2.0 * (0.5 * theta).sin(),
+            Projection::Stereographic => 2.0 * (0.5 * theta).tan(),
+            Projection::Orthographic => s,
+            Projection::DoubleSphere { xi, alpha } => {
+                let lifted = xi + c;
+                positive_ratio(s, alpha * s.hypot(lifted) + (1.0 - alpha) * lifted)
+            }
+            Projection::Unified { xi, .. } => positive_ratio(s, xi + c),
+            Projection::ExtendedUnified { alpha, beta } => {
+                let d = (beta * s * s + c * c).sqrt();
+                positive_ratio(s, alpha * d + (1.0 - alpha) * c)
             }
         }
     }
 
-    /// Angle from the optical axis for normalised radius `r` (inverse of [`Projection::radius`]).
-    /// For Kannala-Brandt this is solved by Newton's method to machine precision.
+    /// Derivative of the Kannala-Brandt radius with respect to theta.
+    fn kannala_brandt_derivative(k: &[f64; 4], theta: f64) -> f64 {
+        let t2 = theta * theta;
+        1.0 + t2 * (3.0 * k[0] + t2 * (5.0 * k[1] + t2 * (7.0 * k[2] + t2 * 9.0 * k[3])))
+    }
+
+    /// Angle from the optical axis for normalised radius `r` (inverse of [`Projection::radius`]),
+    /// in closed form except for Kannala-Brandt (Newton's method to machine precision); `NaN`
+    /// where no ray maps to `r`.
     pub fn theta(&self, r: f64) -> f64 {
-        match self {
+        match *self {
             Projection::Pinhole => r.atan(),
             Projection::Equidistant => r,
-            Projection::KannalaBrandt { .. } => {
+            Projection::KannalaBrandt { k } => {
                 let mut theta = r;
                 for _ in 0..50 {
-                    let step = (self.radius(theta) - r) / self.radius_derivative(theta);
+                    let step = (self.radius(theta) - r) / Self::kannala_brandt_derivative(&k, theta);
                     theta -= step;
                     if step.abs() < 1e-15 {
                         break;
@@ -138,6 +203,129 @@ impl Projection {
                 }
                 theta
             }
+            Projection::Equisolid => 2.0 * (0.5 * r).asin(),
+            Projection::Stereographic => 2.0 * (0.5 * r).atan(),
+            Projection::Orthographic => r.asin(),
+            Projection::DoubleSphere { xi, alpha } => {
+                // Usenko et al. (2018), eq. 47-50, in the plane of the ray (m = (r, 0)).
+                let r2 = r * r;
+                let mz = (1.0 - alpha * alpha * r2)
+                    / (alpha * (1.0 - (2.0 * alpha - 1.0) * r2).sqrt() + 1.0 - alpha);
+                let factor = (mz * xi + (mz * mz + (1.0 - xi * xi) * r2).sqrt()) / (mz * mz + r2);
+                (factor * r).atan2(factor * mz - xi)
+            }
+            Projection::Unified { xi, .. } => {
+                // Mei and Rives (2007): lift (r, 0) back to the unit sphere.
+                let r2 = r * r;
+                let factor = (xi + (1.0 + (1.0 - xi * xi) * r2).sqrt()) / (1.0 + r2);
+                (factor * r).atan2(factor - xi)
+            }
+            Projection::ExtendedUnified { alpha, beta } => {
+                // Khomutenko et al. (2016), eq. 7-9.
+                let r2 = r * r;
+                let mz = (1.0 - beta * alpha * alpha * r2)
+                    / (alpha * (1.0 - (2.0 * alpha - 1.0) * beta * r2).sqrt() + 1.0 - alpha);
+                r.atan2(mz)
+            }
+        }
+    }
+
+    /// The unified model's distortion of undistorted normalised coordinates `m` (identity for
+    /// every other model): OpenCV's `m (1 + k1 r^2 + k2 r^4) + (2 p1 x y + p2 (r^2 + 2 x^2),
+    /// p1 (r^2 + 2 y^2) + 2 p2 x y)`.
+    pub fn distort(&self, m: DVec2) -> DVec2 {
+        let Projection::Unified { k, p, .. } = *self else {
+            return m;
+        };
+        let (x, y) = (m.x, m.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k[0] + r2 * k[1]);
+        DVec2::new(
+            x * radial + 2.0 * p[0] * x * y + p[1] * (r2 + 2.0 * x * x),
+            y * radial + p[0] * (r2 + 2.0 * y * y) + 2.0 * p[1] * x * y,
+        )
+    }
+
+    /// The radial part of [`Projection::distort`] on a radius: `r (1 + k1 r^2 + k2 r^4)` for the
+    /// unified model, `r` for every other.
+    pub fn distort_radius(&self, r: f64) -> f64 {
+        match *self {
+            Projection::Unified { k, .. } => {
+                let r2 = r * r;
+                r * (1.0 + r2 * (k[0] + r2 * k[1]))
+            }
+            _ => r,
+        }
+    }
+
+    /// Inverse of [`Projection::distort`] by Newton's method on the 2x2 Jacobian (to 1e-14),
+    /// `None` when it does not converge.
+    pub fn undistort(&self, md: DVec2) -> Option<DVec2> {
+        let Projection::Unified { k, p, .. } = *self else {
+            return Some(md);
+        };
+        let mut m = md;
+        for _ in 0..100 {
+            let (x, y) = (m.x, m.y);
+            let r2 = x * x + y * y;
+            let radial = 1.0 + r2 * (k[0] + r2 * k[1]);
+            // d radial / dx = (2 k1 + 4 k2 r^2) x
+            let dr = 2.0 * k[0] + 4.0 * k[1] * r2;
+            let jxx = radial + x * dr * x + 2.0 * p[0] * y + 6.0 * p[1] * x;
+            let jxy = x * dr * y + 2.0 * p[0] * x + 2.0 * p[1] * y;
+            let jyx = y * dr * x + 2.0 * p[0] * x + 2.0 * p[1] * y;
+            let jyy = radial + y * dr * y + 6.0 * p[0] * y + 2.0 * p[1] * x;
+            let e = self.distort(m) - md;
+            let det = jxx * jyy - jxy * jyx;
+            if !(det.abs() > 1e-300) {
+                return None;
+            }
+            let step = DVec2::new((jyy * e.x - jxy * e.y) / det, (jxx * e.y - jyx * e.x) / det);
+            m -= step;
+            if step.length() < 1e-14 {
+                return m.is_finite().then_some(m);
+            }
+        }
+        None
+    }
+
+    /// Whether the model is radially symmetric (its valid region an ellipse): all but the
+    /// unified model with a tangential term.
+    pub fn is_radial(&self) -> bool {
+        !matches!(self, Projection::Unified { p, .. } if *p != [0.0; 2])
+    }
+
+    /// Largest field of view the model supports, degrees.
+    pub fn max_fov_deg(&self) -> f64 {
+        match self {
+            Projection::Pinhole => MAX_PINHOLE_FOV_DEG,
+            Projection::Orthographic => 180.0,
+            _ => MAX_FISHEYE_FOV_DEG,
+        }
+    }
+
+    /// Checks that the parameters are finite and in the model's range.
+    fn check_parameters(&self) -> Result<(), CameraError> {
+        let bad = |problem: &str| {
+            Err(CameraError::Parameters {
+                model: self.name(),
+                problem: problem.into(),
+            })
+        };
+        match *self {
+            Projection::KannalaBrandt { k } if !k.iter().all(|v| v.is_finite()) => {
+                bad("k1..k4 must be finite")
+            }
+            Projection::DoubleSphere { xi, alpha } if !((-1.0..=1.0).contains(&xi) && (0.0..=1.0).contains(&alpha)) => {
+                bad(&format!("xi = {xi} must lie in [-1, 1] and alpha = {alpha} in [0, 1]"))
+            }
+            Projection::Unified { xi, k, p } if !(xi >= 0.0 && xi.is_finite() && k.iter().chain(&p).all(|v| v.is_finite())) => {
+                bad(&format!("xi = {xi} must be finite and at least 0, and k1 k2 p1 p2 = {k:?} {p:?} finite"))
+            }
+            Projection::ExtendedUnified { alpha, beta } if !((0.0..=1.0).contains(&alpha) && beta > 0.0 && beta.is_finite()) => {
+                bad(&format!("alpha = {alpha} must lie in [0, 1] and beta = {beta} be finite and above 0"))
+            }
+            _ => Ok(()),
         }
     }
 
@@ -156,7 +344,22 @@ impl Projection {
             Projection::Pinhole => "pinhole",
             Projection::Equidistant => "equidistant",
             Projection::KannalaBrandt { .. } => "kannala_brandt",
+            Projection::Equisolid => "equisolid",
+            Projection::Stereographic => "stereographic",
+            Projection::Orthographic => "orthographic",
+            Projection::DoubleSphere { .. } => "double_sphere",
+            Projection::Unified { .. } => "unified",
+            Projection::ExtendedUnified { .. } => "extended_unified",
         }
+    }
+}
+
+/// `num / den` where the denominator is positive (the model projects the ray), `NaN` otherwise.
+fn positive_ratio(num: f64, den: f64) -> f64 {
+    if den > 0.0 {
+        num / den
+    } else {
+        f64::NAN
     }
 }
 
@@ -204,22 +407,6 @@ impl ImageCircle {
     pub fn contains(&self, px: DVec2) -> bool {
         ((px - self.centre) / self.radii).length_squared() <= 1.0
     }
-
-    /// For a grid of `patch`-pixel tokens (`rows x cols`, row-major), whether each patch's
-    /// centre, `((j + 0.5) patch - 0.5, (i + 0.5) patch - 0.5)`, lies inside the circle: the
-    /// key mask of the fisheye attention.
-    pub fn patch_mask(&self, (rows, cols): (usize, usize), patch: usize) -> Vec<bool> {
-        let p = patch as f64;
-        (0..rows * cols)
-            .map(|k| {
-                let centre = DVec2::new(
-                    ((k % cols) as f64 + 0.5) * p - 0.5,
-                    ((k / cols) as f64 + 0.5) * p - 0.5,
-                );
-                self.contains(centre)
-            })
-            .collect()
-    }
 }
 
 /// A central camera: projection model, intrinsics, image size and the largest valid angle.
@@ -242,7 +429,7 @@ impl Camera {
     /// A pinhole camera with square pixels, centred principal point and the given horizontal FOV.
     pub fn pinhole_hfov(width: u32, height: u32, hfov_deg: f64) -> Result<Self, CameraError> {
         check_size(width, height)?;
-        check_fov(hfov_deg, MAX_PINHOLE_FOV_DEG, "pinhole")?;
+        check_fov(hfov_deg, &Projection::Pinhole)?;
         let f = 0.5 * width as f64 / (0.5 * hfov_deg.to_radians()).tan();
         Self::pinhole(width, height, centred(width, height, f, f))
     }
@@ -263,17 +450,24 @@ impl Camera {
     /// An equidistant fisheye (r = f theta) whose image circle of the given FOV is inscribed in the
     /// image: radius min(W, H) / 2 pixels around the image centre, f = radius / (FOV / 2).
     pub fn equidistant_fov(width: u32, height: u32, fov_deg: f64) -> Result<Self, CameraError> {
+        Self::fisheye_fov(width, height, Projection::Equidistant, fov_deg)
+    }
+
+    /// A fisheye of any model whose image circle of the given FOV is inscribed in the image:
+    /// square pixels, principal point at the image centre, f = (min(W, H) / 2) / r(FOV / 2).
+    pub fn fisheye_fov(
+        width: u32,
+        height: u32,
+        projection: Projection,
+        fov_deg: f64,
+    ) -> Result<Self, CameraError> {
         check_size(width, height)?;
-        check_fov(fov_deg, MAX_FISHEYE_FOV_DEG, "equidistant")?;
+        check_fov(fov_deg, &projection)?;
+        projection.check_parameters()?;
         let max_theta = 0.5 * fov_deg.to_radians();
-        let f = 0.5 * width.min(height) as f64 / max_theta;
-        Ok(Self {
-            projection: Projection::Equidistant,
-            intrinsics: centred(width, height, f, f),
-            width,
-            height,
-            max_theta,
-        })
+        check_monotonic(&projection, max_theta)?;
+        let f = 0.5 * width.min(height) as f64 / projection.radius(max_theta);
+        Self::fisheye(width, height, centred(width, height, f, f), projection, fov_deg)
     }
 
     /// A Kannala-Brandt (OpenCV `cv2.fisheye`) camera from a calibration: K, D = k1..k4 and the FOV
@@ -285,19 +479,31 @@ impl Camera {
         k: [f64; 4],
         fov_deg: f64,
     ) -> Result<Self, CameraError> {
+        Self::fisheye(width, height, intrinsics, Projection::KannalaBrandt { k }, fov_deg)
+    }
+
+    /// A fisheye (any model but pinhole) from a calibration: K, the model with its parameters
+    /// and the FOV the lens covers. Fails when the parameters are out of range or the image
+    /// radius (after the unified model's distortion) is not increasing up to FOV / 2.
+    pub fn fisheye(
+        width: u32,
+        height: u32,
+        intrinsics: Intrinsics,
+        projection: Projection,
+        fov_deg: f64,
+    ) -> Result<Self, CameraError> {
         check_size(width, height)?;
         check_intrinsics(&intrinsics)?;
-        check_fov(fov_deg, MAX_FISHEYE_FOV_DEG, "kannala_brandt")?;
-        let max_theta = 0.5 * fov_deg.to_radians();
-        let projection = Projection::KannalaBrandt { k };
-        let monotonic =
-            (0..=1000).all(|i| projection.radius_derivative(max_theta * i as f64 / 1000.0) > 0.0);
-        if !monotonic {
-            return Err(CameraError::NotMonotonic {
-                k,
-                theta_max: max_theta,
+        if projection == Projection::Pinhole {
+            return Err(CameraError::Parameters {
+                model: "pinhole",
+                problem: "a pinhole is built with Camera::pinhole, not as a fisheye".into(),
             });
         }
+        check_fov(fov_deg, &projection)?;
+        projection.check_parameters()?;
+        let max_theta = 0.5 * fov_deg.to_radians();
+        check_monotonic(&projection, max_theta)?;
         Ok(Self {
             projection,
             intrinsics,
@@ -338,7 +544,8 @@ impl Camera {
             _ if rho == 0.0 => (0.0, 0.0),
             _ => {
                 let r = self.projection.radius(theta);
-                (r * p.x / rho, r * p.y / rho)
+                let m = self.projection.distort(DVec2::new(r * p.x / rho, r * p.y / rho));
+                (m.x, m.y)
             }
         };
         let k = &self.intrinsics;
@@ -353,11 +560,18 @@ impl Camera {
         let dir = match self.projection {
             Projection::Pinhole => DVec3::new(m.x, m.y, 1.0).normalize(),
             _ => {
-                if !self.image_circle().is_some_and(|c| c.contains(px)) {
+                let radial = self.projection.is_radial();
+                if radial && !self.image_circle().is_some_and(|c| c.contains(px)) {
                     return None;
                 }
+                let m = self.projection.undistort(m)?;
                 let r = m.length();
                 let theta = self.projection.theta(r);
+                // the radially symmetric models were decided by the circle (the same test
+                // without the angle's rounding at its edge); the others by the angle itself
+                if !radial && !(theta <= self.max_theta) {
+                    return None;
+                }
                 if r == 0.0 {
                     DVec3::Z
                 } else {
@@ -370,19 +584,46 @@ impl Camera {
     }
 
     /// The image circle of a fisheye model (the rays up to `max_theta`); `None` for a pinhole,
-    /// whose valid region is the image rectangle. The one definition of the fisheye mask:
-    /// the renderer's `mask.png`, the attention key mask of training, evaluation, inference
-    /// and inspection all come from it.
+    /// whose valid region is the image rectangle. For a radially symmetric model this is the
+    /// valid region exactly ([`Camera::unproject`] decides by it); for the unified model with
+    /// tangential distortion the region is the image of the `max_theta` cone, and this
+    /// ellipse (its radial part) only draws it.
     pub fn image_circle(&self) -> Option<ImageCircle> {
         if self.projection == Projection::Pinhole {
             return None;
         }
-        let r = self.projection.radius(self.max_theta);
+        let r = self
+            .projection
+            .distort_radius(self.projection.radius(self.max_theta));
         let k = &self.intrinsics;
         Some(ImageCircle {
             centre: DVec2::new(k.cx, k.cy),
             radii: DVec2::new(k.fx * r, k.fy * r),
         })
+    }
+
+    /// For a grid of `patch`-pixel tokens (`rows x cols`, row-major), whether each patch's
+    /// centre, `((j + 0.5) patch - 0.5, (i + 0.5) patch - 0.5)`, sees a ray of the lens
+    /// ([`Camera::unproject`]): the key mask of the fisheye attention, `None` for a pinhole
+    /// (every patch valid). The one definition of the fisheye mask: the renderer's `mask.png`,
+    /// the attention key mask of training, evaluation, inference and inspection all come from
+    /// `unproject`.
+    pub fn patch_mask(&self, (rows, cols): (usize, usize), patch: usize) -> Option<Vec<bool>> {
+        if self.projection == Projection::Pinhole {
+            return None;
+        }
+        let p = patch as f64;
+        Some(
+            (0..rows * cols)
+                .map(|k| {
+                    let centre = DVec2::new(
+                        ((k % cols) as f64 + 0.5) * p - 0.5,
+                        ((k / cols) as f64 + 0.5) * p - 0.5,
+                    );
+                    self.unproject(centre).is_some()
+                })
+                .collect(),
+        )
     }
 
     /// Whether continuous pixel coordinates lie inside the image rectangle.
@@ -434,13 +675,33 @@ fn check_size(width: u32, height: u32) -> Result<(), CameraError> {
     Ok(())
 }
 
-fn check_fov(fov_deg: f64, max_deg: f64, model: &'static str) -> Result<(), CameraError> {
+fn check_fov(fov_deg: f64, projection: &Projection) -> Result<(), CameraError> {
+    let max_deg = projection.max_fov_deg();
     if !(fov_deg > 0.0 && fov_deg <= max_deg) {
         return Err(CameraError::FieldOfView {
             fov_deg,
             max_deg,
-            model,
+            model: projection.name(),
         });
+    }
+    Ok(())
+}
+
+/// Errors unless the image radius (after radial distortion) is finite and increasing on
+/// [0, `max_theta`], checked at 1,000 steps.
+fn check_monotonic(projection: &Projection, max_theta: f64) -> Result<(), CameraError> {
+    let radius = |theta: f64| projection.distort_radius(projection.radius(theta));
+    let mut previous = 0.0;
+    for i in 1..=1000 {
+        let r = radius(max_theta * i as f64 / 1000.0);
+        if !(r.is_finite() && r > previous) {
+            return Err(CameraError::NotMonotonic {
+                model: projection.name(),
+                parameters: format!("{projection:?}"),
+                theta_max: max_theta,
+            });
+        }
+        previous = r;
     }
     Ok(())
 }
@@ -656,8 +917,8 @@ mod tests {
             .is_none());
         // 2 x 2 tokens of 50 px: every patch centre ((24.5, 24.5) ...) is 35.4 px from the
         // centre, inside; with 4 x 4 tokens of 25 px the corner centres (12, 12) are 53 px away
-        assert_eq!(c.patch_mask((2, 2), 50), vec![true; 4]);
-        let m = c.patch_mask((4, 4), 25);
+        assert_eq!(cam.patch_mask((2, 2), 50), Some(vec![true; 4]));
+        let m = cam.patch_mask((4, 4), 25).unwrap();
         assert_eq!((m[0], m[3], m[12], m[15]), (false, false, false, false));
         assert!(m[5] && m[6] && m[9] && m[10] && m[1] && m[4]);
     }
@@ -718,5 +979,188 @@ mod tests {
         assert!((DepthKind::ZDepth.point_on_ray(ray, 1.0).length() - 2.0).abs() < 1e-12);
         assert!((DepthKind::Range.point_on_ray(ray, 1.0).length() - 1.0).abs() < 1e-12);
         assert_eq!(DepthKind::ZDepth.name(), "z-depth");
+    }
+
+    /// One camera of every fisheye model, with parameters like real calibrations'.
+    fn every_fisheye() -> Vec<Camera> {
+        let k = Intrinsics {
+            fx: 70.0,
+            fy: 72.0,
+            cx: 80.3,
+            cy: 59.6,
+        };
+        vec![
+            Camera::equidistant_fov(160, 120, 200.0).unwrap(),
+            Camera::kannala_brandt(160, 120, k, [0.05, -0.01, 0.002, 0.0], 200.0).unwrap(),
+            Camera::fisheye_fov(160, 120, Projection::Equisolid, 190.0).unwrap(),
+            Camera::fisheye_fov(160, 120, Projection::Stereographic, 210.0).unwrap(),
+            Camera::fisheye_fov(160, 120, Projection::Orthographic, 178.0).unwrap(),
+            Camera::fisheye(160, 120, ds_k(), Projection::DoubleSphere { xi: -0.18, alpha: 0.59 }, 195.0)
+                .unwrap(),
+            Camera::fisheye(160, 120, k, Projection::Unified { xi: 1.3, k: [-0.12, 0.03], p: [2e-3, -1e-3] }, 190.0)
+                .unwrap(),
+            Camera::fisheye(160, 120, ds_k(), Projection::ExtendedUnified { alpha: 0.63, beta: 1.04 }, 195.0)
+                .unwrap(),
+        ]
+    }
+
+    fn ds_k() -> Intrinsics {
+        Intrinsics {
+            fx: 38.0,
+            fy: 38.5,
+            cx: 79.5,
+            cy: 60.2,
+        }
+    }
+
+    #[test]
+    fn every_fisheye_model_round_trips_over_its_valid_region() {
+        for cam in every_fisheye() {
+            let name = cam.projection.name();
+            let mut inside = 0;
+            for px in all_pixels(&cam, 2) {
+                let Some(d) = cam.unproject(px) else { continue };
+                inside += 1;
+                assert!((d.length() - 1.0).abs() < 1e-12, "{name} {px}");
+                assert!(d.z.clamp(-1.0, 1.0).acos() <= cam.max_theta + 1e-9, "{name} {px}");
+                let back = cam.project(d * 2.5).unwrap();
+                assert!((back - px).length() < 1e-6, "{name}: {px} -> {back}");
+            }
+            assert!(inside > 1000, "{name}: {inside} valid pixels");
+            // rays up to max_theta at every azimuth come back
+            for i in 0..=40 {
+                let theta = cam.max_theta * i as f64 / 40.0 * (1.0 - 1e-9);
+                for phi in (0..12).map(|j| j as f64 * 0.5236) {
+                    let ray = DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+                    let px = cam.project(ray).unwrap();
+                    let back = cam.unproject(px).unwrap_or_else(|| panic!("{name} theta {theta} phi {phi}"));
+                    assert!((back - ray).length() < 1e-7, "{name}: {ray} -> {back}");
+                }
+            }
+            let beyond = cam.max_theta + 1e-6;
+            assert!(cam.project(DVec3::new(beyond.sin(), 0.0, beyond.cos())).is_none());
+        }
+    }
+
+    #[test]
+    fn new_models_match_their_papers_formulas_at_a_hand_computed_point() {
+        // The formulas on the 3D point itself, as the papers and Basalt write them.
+        let (x, y, z) = (0.7_f64, -0.4_f64, -0.1_f64); // 97 degrees from the axis
+        let d1 = (x * x + y * y + z * z).sqrt();
+        let k = ds_k();
+        let pixel = |mx: f64, my: f64| DVec2::new(k.fx * mx + k.cx, k.fy * my + k.cy);
+        let check = |projection: Projection, expected: DVec2| {
+            let cam = Camera::fisheye(160, 120, k, projection, 200.0).unwrap();
+            let got = cam.project(DVec3::new(x, y, z)).unwrap();
+            assert!((got - expected).length() < 1e-9, "{projection:?}: {got} vs {expected}");
+        };
+        // double sphere (Usenko et al. 2018, eq. 40-45)
+        let (xi, alpha) = (-0.18, 0.59);
+        let d2 = (x * x + y * y + (xi * d1 + z).powi(2)).sqrt();
+        let den = alpha * d2 + (1.0 - alpha) * (xi * d1 + z);
+        check(Projection::DoubleSphere { xi, alpha }, pixel(x / den, y / den));
+        // extended unified (Khomutenko et al. 2016, eq. 2-3)
+        let (alpha, beta) = (0.63, 1.04);
+        let d = (beta * (x * x + y * y) + z * z).sqrt();
+        let den = alpha * d + (1.0 - alpha) * z;
+        check(Projection::ExtendedUnified { alpha, beta }, pixel(x / den, y / den));
+        // unified / cv2.omnidir: unit sphere, lift by xi, then radial-tangential distortion
+        let (xi, k1, k2, p1, p2) = (1.3, -0.12, 0.03, 2e-3, -1e-3);
+        let (xs, ys, zs) = (x / d1, y / d1, z / d1);
+        let (mx, my) = (xs / (zs + xi), ys / (zs + xi));
+        let r2 = mx * mx + my * my;
+        let radial = 1.0 + k1 * r2 + k2 * r2 * r2;
+        let dx = mx * radial + 2.0 * p1 * mx * my + p2 * (r2 + 2.0 * mx * mx);
+        let dy = my * radial + p1 * (r2 + 2.0 * my * my) + 2.0 * p2 * mx * my;
+        check(Projection::Unified { xi, k: [k1, k2], p: [p1, p2] }, pixel(dx, dy));
+        // the three classical mappings
+        let theta = (x.hypot(y)).atan2(z);
+        let along = |r: f64| pixel(r * x / x.hypot(y), r * y / x.hypot(y));
+        check(Projection::Equisolid, along(2.0 * (theta / 2.0).sin()));
+        check(Projection::Stereographic, along(2.0 * (theta / 2.0).tan()));
+    }
+
+    #[test]
+    fn unified_models_reduce_to_each_other_and_to_the_stereographic() {
+        // unified xi = 1 at focal f is the stereographic mapping at f / 2; extended unified
+        // with beta = 1 is unified with xi = alpha / (1 - alpha) at f / (1 - alpha); double
+        // sphere with xi = 0 is extended unified with beta = 1
+        let at = |f: f64| Intrinsics {
+            fx: f,
+            fy: f,
+            cx: 79.5,
+            cy: 59.5,
+        };
+        let alpha = 0.6;
+        let pairs = [
+            (
+                Camera::fisheye(160, 120, at(60.0), Projection::Unified { xi: 1.0, k: [0.0; 2], p: [0.0; 2] }, 200.0),
+                Camera::fisheye(160, 120, at(30.0), Projection::Stereographic, 200.0),
+            ),
+            (
+                Camera::fisheye(160, 120, at(30.0), Projection::ExtendedUnified { alpha, beta: 1.0 }, 200.0),
+                Camera::fisheye(160, 120, at(30.0 / (1.0 - alpha)), Projection::Unified { xi: alpha / (1.0 - alpha), k: [0.0; 2], p: [0.0; 2] }, 200.0),
+            ),
+            (
+                Camera::fisheye(160, 120, at(30.0), Projection::DoubleSphere { xi: 0.0, alpha }, 200.0),
+                Camera::fisheye(160, 120, at(30.0), Projection::ExtendedUnified { alpha, beta: 1.0 }, 200.0),
+            ),
+        ];
+        for (a, b) in pairs {
+            let (a, b) = (a.unwrap(), b.unwrap());
+            for i in 0..=20 {
+                let theta = a.max_theta * i as f64 / 20.0 * (1.0 - 1e-9);
+                let ray = DVec3::new(theta.sin() * 0.6, theta.sin() * -0.8, theta.cos());
+                let (pa, pb) = (a.project(ray).unwrap(), b.project(ray).unwrap());
+                assert!((pa - pb).length() < 1e-9, "{:?} vs {:?}: {pa} {pb}", a.projection, b.projection);
+            }
+        }
+    }
+
+    #[test]
+    fn tangential_distortion_bounds_the_valid_region_by_the_ray_angle() {
+        let cam = every_fisheye()
+            .into_iter()
+            .find(|c| !c.projection.is_radial())
+            .unwrap();
+        for phi in (0..24).map(|i| i as f64 * std::f64::consts::TAU / 24.0) {
+            let ray = |theta: f64| DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+            let edge = cam.project(ray(cam.max_theta)).unwrap();
+            let centre = DVec2::new(cam.intrinsics.cx, cam.intrinsics.cy);
+            assert!(cam.unproject(centre + (edge - centre) * 0.999).is_some(), "phi {phi}");
+            assert!(cam.unproject(centre + (edge - centre) * 1.001).is_none(), "phi {phi}");
+        }
+        let mask = cam.patch_mask((12, 16), 10).unwrap();
+        assert!(mask.iter().any(|&v| v) && mask.iter().any(|&v| !v));
+    }
+
+    #[test]
+    fn out_of_range_parameters_are_errors_that_name_the_model() {
+        let k = ds_k();
+        let cases = [
+            Camera::fisheye(160, 120, k, Projection::DoubleSphere { xi: 0.1, alpha: 1.5 }, 190.0),
+            Camera::fisheye(160, 120, k, Projection::Unified { xi: -0.5, k: [0.0; 2], p: [0.0; 2] }, 190.0),
+            Camera::fisheye(160, 120, k, Projection::ExtendedUnified { alpha: 0.5, beta: 0.0 }, 190.0),
+            Camera::fisheye(160, 120, k, Projection::Unified { xi: f64::NAN, k: [0.0; 2], p: [0.0; 2] }, 190.0),
+        ];
+        for case in cases {
+            let err = case.unwrap_err();
+            assert!(matches!(err, CameraError::Parameters { .. }), "{err}");
+        }
+        // orthographic sees at most a hemisphere; a unified lens with xi = 0.2 cannot see
+        // 210 degrees (its denominator xi + cos(theta) vanishes at 101.5 deg); a strong
+        // negative k1 folds the image back
+        assert!(matches!(
+            Camera::fisheye_fov(100, 100, Projection::Orthographic, 190.0),
+            Err(CameraError::FieldOfView { .. })
+        ));
+        let unified = |xi: f64| Projection::Unified { xi, k: [0.0; 2], p: [0.0; 2] };
+        assert!(Camera::fisheye(160, 120, k, unified(0.2), 200.0).is_ok());
+        let err = Camera::fisheye(160, 120, k, unified(0.2), 210.0).unwrap_err();
+        assert!(matches!(err, CameraError::NotMonotonic { .. }) && err.to_string().contains("unified"), "{err}");
+        let err = Camera::fisheye(160, 120, k, Projection::Unified { xi: 1.0, k: [-0.5, 0.0], p: [0.0; 2] }, 190.0)
+            .unwrap_err();
+        assert!(matches!(err, CameraError::NotMonotonic { .. }), "{err}");
+        assert!(Camera::fisheye(160, 120, k, Projection::Pinhole, 90.0).is_err());
     }
 }

@@ -69,7 +69,7 @@ impl Tokens {
 }
 
 /// Key validity `(N,)` in `{0, 1}` from one flag per token of the grid, row-major (for a
-/// fisheye, `chi_geometry::ImageCircle::patch_mask`: the patches whose centre lies in the
+/// fisheye, `chi_geometry::Camera::patch_mask`: the patches whose centre lies in the
 /// image circle). Stack it to `(B, N)` for [`crate::ForwardOptions::key_valid`].
 pub fn key_validity(valid: &[bool], dev: &candle_core::Device) -> Result<Tensor> {
     let mask: Vec<f32> = valid.iter().map(|&v| f32::from(u8::from(v))).collect();

@@ -1,5 +1,5 @@
 //! chi-geometry's camera models applied to tensors: the rays of every pixel, and a
-//! differentiable projection of 3D points, for the pinhole, equidistant and Kannala-Brandt models.
+//! differentiable projection of 3D points, for every model of `chi_geometry::Projection`.
 //! Tests compare both against `chi_geometry::Camera` (the one truth for geometry).
 
 use candle_core::{DType, Device, Result, Tensor};
@@ -54,7 +54,7 @@ fn theta(rho: &Tensor, z: &Tensor) -> Result<Tensor> {
 
 /// Normalised radius r(theta) of the model, on tensors.
 fn radius(projection: &Projection, theta: &Tensor) -> Result<Tensor> {
-    match projection {
+    match *projection {
         Projection::Pinhole => unreachable!("pinhole projection does not go through theta"),
         Projection::Equidistant => Ok(theta.clone()),
         Projection::KannalaBrandt { k } => {
@@ -65,7 +65,44 @@ fn radius(projection: &Projection, theta: &Tensor) -> Result<Tensor> {
             }
             theta.mul(&(poly.mul(&t2)? + 1.0)?)
         }
+        Projection::Equisolid => theta.affine(0.5, 0.0)?.sin()?.affine(2.0, 0.0),
+        Projection::Stereographic => {
+            let half = theta.affine(0.5, 0.0)?;
+            half.sin()?.div(&half.cos()?)?.affine(2.0, 0.0)
+        }
+        Projection::Orthographic => theta.sin(),
+        Projection::DoubleSphere { xi, alpha } => {
+            let (s, c) = (theta.sin()?, theta.cos()?);
+            let lifted = (c + xi)?;
+            let d2 = (s.sqr()? + lifted.sqr()?)?.sqrt()?;
+            let den = (d2.affine(alpha, 0.0)? + lifted.affine(1.0 - alpha, 0.0)?)?;
+            s.div(&den.clamp(1e-9, f64::INFINITY)?)
+        }
+        Projection::Unified { xi, .. } => {
+            let (s, c) = (theta.sin()?, theta.cos()?);
+            s.div(&(c + xi)?.clamp(1e-9, f64::INFINITY)?)
+        }
+        Projection::ExtendedUnified { alpha, beta } => {
+            let (s, c) = (theta.sin()?, theta.cos()?);
+            let d = (s.sqr()?.affine(beta, 0.0)? + c.sqr()?)?.sqrt()?;
+            let den = (d.affine(alpha, 0.0)? + c.affine(1.0 - alpha, 0.0)?)?;
+            s.div(&den.clamp(1e-9, f64::INFINITY)?)
+        }
     }
+}
+
+/// The unified model's radial-tangential distortion of normalised coordinates (identity for
+/// every other model), as [`Projection::distort`].
+fn distort(projection: &Projection, mx: Tensor, my: Tensor) -> Result<(Tensor, Tensor)> {
+    let Projection::Unified { k, p, .. } = *projection else {
+        return Ok((mx, my));
+    };
+    let (x2, y2, xy) = (mx.sqr()?, my.sqr()?, mx.mul(&my)?);
+    let r2 = (&x2 + &y2)?;
+    let radial = ((r2.affine(k[1], k[0])?.mul(&r2))? + 1.0)?;
+    let dx = ((mx.mul(&radial)? + xy.affine(2.0 * p[0], 0.0)?)? + (&r2 + x2.affine(2.0, 0.0)?)?.affine(p[1], 0.0)?)?;
+    let dy = ((my.mul(&radial)? + (&r2 + y2.affine(2.0, 0.0)?)?.affine(p[0], 0.0)?)? + xy.affine(2.0 * p[1], 0.0)?)?;
+    Ok((dx, dy))
 }
 
 /// Projects points `(B, 3, H, W)` (camera frame) to pixel coordinates. Returns `(x, y, valid)`,
@@ -85,7 +122,8 @@ pub fn project(camera: &Camera, points: &Tensor) -> Result<(Tensor, Tensor, Tens
             let rho = (px.sqr()? + py.sqr()?)?.affine(1.0, 1e-18)?.sqrt()?;
             let th = theta(&rho, &pz)?;
             let scale = radius(model, &th)?.div(&rho)?;
-            (px.mul(&scale)?, py.mul(&scale)?, th.le(camera.max_theta)?)
+            let (mx, my) = distort(model, px.mul(&scale)?, py.mul(&scale)?)?;
+            (mx, my, th.le(camera.max_theta)?)
         }
     };
     let x = mx.affine(k.fx, k.cx)?;
@@ -165,6 +203,23 @@ mod tests {
             cy: 30.0,
         };
         check(&Camera::kannala_brandt(64, 64, k, [0.05, -0.01, 0.002, -0.0003], 200.0).unwrap());
+        for projection in [Projection::Equisolid, Projection::Stereographic] {
+            check(&Camera::fisheye_fov(64, 64, projection, 200.0).unwrap());
+        }
+        check(&Camera::fisheye_fov(64, 64, Projection::Orthographic, 176.0).unwrap());
+        let small = Intrinsics {
+            fx: 12.0,
+            fy: 12.5,
+            cx: 31.5,
+            cy: 30.0,
+        };
+        for projection in [
+            Projection::DoubleSphere { xi: -0.18, alpha: 0.59 },
+            Projection::Unified { xi: 1.3, k: [-0.12, 0.03], p: [2e-3, -1e-3] },
+            Projection::ExtendedUnified { alpha: 0.63, beta: 1.04 },
+        ] {
+            check(&Camera::fisheye(64, 64, small, projection, 195.0).unwrap());
+        }
     }
 
     #[test]

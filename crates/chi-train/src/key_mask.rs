@@ -1,5 +1,5 @@
 //! The attention key mask of a fisheye rig: the reference tokens whose patch centre lies in
-//! the image circle ([`chi_geometry::Camera::image_circle`]), the same for training,
+//! the lens's valid region ([`chi_geometry::Camera::patch_mask`]), the same for training,
 //! evaluation, inference, `chi focus` and `chi inspect`.
 
 use candle_core::{Device, Result, Tensor};
@@ -22,9 +22,10 @@ pub fn key_mask(
 }
 
 /// One flag per token of a `patch`-pixel grid on `rig`'s images (row-major): whether its
-/// patch centre lies in the image circle; `None` for a pinhole rig.
+/// patch centre sees a ray of the lens ([`chi_geometry::Camera::patch_mask`]); `None` for a
+/// pinhole rig.
 fn token_validity(patch: usize, rig: &StereoRig) -> Option<Vec<bool>> {
     let cam = &rig.camera;
     let grid = (cam.height as usize / patch, cam.width as usize / patch);
-    Some(cam.image_circle()?.patch_mask(grid, patch))
+    cam.patch_mask(grid, patch)
 }
