@@ -460,6 +460,23 @@ fn resume_accepts_any_spelling_of_the_run_folder() {
     let out = train(&["--resume", "runs/y"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("runs/y"), "{err}");
+    // --seed trains a second seed into its own folder, which then resumes from its config
+    assert!(train(&["--seed", "7"]).status.success());
+    let copy = std::fs::read_to_string(dir.path().join("runs/x-seed7/config.toml")).unwrap();
+    assert!(
+        copy.contains("seed = 7") && copy.contains("name = \"x-seed7\""),
+        "{copy}"
+    );
+    assert_ne!(
+        std::fs::read(dir.path().join("runs/x-seed7/last/model.safetensors")).unwrap(),
+        std::fs::read(dir.path().join("runs/x/last/model.safetensors")).unwrap()
+    );
+    let out = train(&["--seed", "7", "--resume", "runs/x-seed7"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // A config error says its cause once.
     std::fs::write(&config, "name = \"x\"\n[data]\n").unwrap();
     let out = train(&[]);

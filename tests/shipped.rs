@@ -168,7 +168,10 @@ checkpoint_every = 1
         "{out}"
     );
     // the stereo rows report their attention at the matches, the monocular one cannot
-    assert!(!row("shipped p-leg-correspondence").ends_with("| n/a |"), "{out}");
+    assert!(
+        !row("shipped p-leg-correspondence").ends_with("| n/a |"),
+        "{out}"
+    );
     assert!(row("shipped mono-supervised").ends_with("| n/a |"), "{out}");
     let recordings: Vec<&str> = out
         .lines()

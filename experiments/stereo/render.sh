@@ -4,22 +4,25 @@
 # small8's 8 px at 1 m, one token at 4.8 m. Seeds: train 11-14 (300 frames each), validation
 # 21 and test 31-32 (100 frames each) of each kind (room, clutter, street); none is used by
 # any other experiment of this repository. Re-running resumes (finished frames are kept).
-# The camera options are in experiments/stereo/render-args (shipped with each checkpoint).
+# The camera options are in experiments/stereo/render-args (shipped with each checkpoint); with
+# CAMERA=fisheye the same scenes go through experiments/stereo/render-args-fisheye (190 deg
+# equidistant, 128x128, same baseline) into data/stereo-fisheye.
 # Usage: experiments/stereo/render.sh ["CHI"]   (CHI: the chi command, default `chi`, e.g.
 #        "target/release/chi --threads 2")
-# Environment: DATA (default data/stereo), TRAIN_FRAMES (300), TEST_FRAMES (100); CI renders
+# Environment: CAMERA (empty or fisheye), DATA (default data/stereo or data/stereo-fisheye), TRAIN_FRAMES (300), TEST_FRAMES (100); CI renders
 # one frame of each into a temporary folder to check that the recipe runs.
 set -euo pipefail
 chi=${1:-chi}
 cd "$(dirname "$0")/../.."
-data=${DATA:-data/stereo}
+suffix=${CAMERA:+-$CAMERA}
+data=${DATA:-data/stereo$suffix}
 train_frames=${TRAIN_FRAMES:-300}
 test_frames=${TEST_FRAMES:-100}
 render() { # kind seed frames
   local scene=$data/scenes/$1-$2.glb out=$data/$1-$2
   [ -f "$scene" ] || $chi scene gen --kind "$1" --seed "$2" --out "$scene"
   # shellcheck disable=SC2046 # the options split into words
-  $chi render --scene "$scene" $(cat experiments/stereo/render-args) \
+  $chi render --scene "$scene" $(cat "experiments/stereo/render-args$suffix") \
     --frames "$3" --seed "$2" --out "$out"
 }
 for kind in room clutter street; do

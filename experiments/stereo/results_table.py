@@ -5,13 +5,14 @@ attention at the ground-truth match (share of shifted queries preferring the mat
 position; attention at the match / uniform attention).
 
 usage: python3 experiments/stereo/results_table.py CHECKPOINT...
+       (CAMERA=fisheye in the environment: the fisheye family's reference rows)
 """
 import json
 import os
 import sys
 
 TESTS = ["room-31", "room-32", "clutter-31", "clutter-32", "street-31", "street-32"]
-REF = "runs/stereo-reference"
+REF = "runs/stereo-reference" + ("-" + os.environ["CAMERA"] if os.environ.get("CAMERA") else "")
 
 
 def load(path):
@@ -27,7 +28,8 @@ def row(name, reports, density=None):
         f"{mean(lambda r: r['raw']['abs_rel']):.3f}",
         f"{mean(lambda r: r['median_scaled']['abs_rel']):.3f}",
         f"{mean(lambda r: r['raw']['a1']):.3f}",
-        f"{100 * mean(lambda r: r['d1']['all']):.1f} %",
+        # D1 needs disparities: fisheye reports have none
+        f"{100 * mean(lambda r: r['d1']['all']):.1f} %" if all(r.get("d1") for r in reports) else "-",
     ]
     corr = [r.get("correspondence") for r in reports]
     if all(corr):

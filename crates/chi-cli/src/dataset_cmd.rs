@@ -9,7 +9,8 @@ use clap::{Args, Subcommand};
 /// Dataset subcommands.
 #[derive(Subcommand)]
 pub enum DatasetCommand {
-    /// Check that every frame of a dataset is present and readable.
+    /// Check that every frame of a dataset is present and readable: every file of
+    /// `view_files`, sizes, and label ids against the manifest's tables.
     Check(CheckArgs),
     /// Merge shard folders rendered with `--shard i/n` into one dataset.
     Merge(MergeArgs),
@@ -42,6 +43,7 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
             for frame in &data.manifest.frames {
                 for view in chi_geometry::View::BOTH {
                     data.read_view(frame, view)?;
+                    data.read_labels(frame, view)?;
                 }
             }
             println!(

@@ -120,6 +120,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     train_cmd::run(train_cmd::TrainArgs {
         config: Some(args.config.clone()),
         resume: resume.then(|| cfg.run_dir()),
+        seed: None,
         rerun: RerunTarget::Save(None),
         device: args.device,
     })?;
@@ -158,7 +159,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         cfg.run_dir().display()
     );
     for rrd in inspections {
-        println!("attention maps and epipolar curves: rerun {}", rrd.display());
+        println!(
+            "attention maps and epipolar curves: rerun {}",
+            rrd.display()
+        );
     }
     Ok(())
 }

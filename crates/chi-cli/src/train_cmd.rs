@@ -21,6 +21,10 @@ pub struct TrainArgs {
     /// and data order (its config.toml is used when --config is not given).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Train with this seed instead of the config's (initial weights, data order,
+    /// augmentation); the run is named `<name>-seed<N>` so that seeds never share a folder.
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Where the recording goes: off, save[=PATH] (default RUN/recording.rrd), connect[=URL] or spawn.
     #[arg(long, default_value = "save")]
     pub rerun: RerunTarget,
@@ -35,7 +39,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         (None, Some(run)) => run.join("config.toml"),
         (None, None) => bail!("give --config FILE (or --resume RUN_DIR)"),
     };
-    let cfg = TrainConfig::load(&path)?;
+    let mut cfg = TrainConfig::load(&path)?;
+    if let Some(seed) = args.seed.filter(|&s| s != cfg.seed) {
+        cfg.name = format!("{}-seed{seed}", cfg.name);
+        cfg.seed = seed;
+    }
     let device = args.device.open()?;
     // Keep freed tensor buffers in the process (measured 0.84x step time, docs/performance.md).
     chi_nn::runtime::tune_allocator();

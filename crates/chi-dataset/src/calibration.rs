@@ -75,14 +75,21 @@ fn basalt(camera: &Camera) -> Option<BasaltCamera> {
     let k = camera.intrinsics;
     let (camera_type, fx, fy, extra): (&str, f64, f64, Vec<(&str, f64)>) = match camera.projection {
         Projection::Pinhole => ("pinhole", k.fx, k.fy, vec![]),
-        Projection::Equidistant => ("kb4", k.fx, k.fy, vec![("k1", 0.0), ("k2", 0.0), ("k3", 0.0), ("k4", 0.0)]),
+        Projection::Equidistant => (
+            "kb4",
+            k.fx,
+            k.fy,
+            vec![("k1", 0.0), ("k2", 0.0), ("k3", 0.0), ("k4", 0.0)],
+        ),
         Projection::KannalaBrandt { k: d } => (
             "kb4",
             k.fx,
             k.fy,
             vec![("k1", d[0]), ("k2", d[1]), ("k3", d[2]), ("k4", d[3])],
         ),
-        Projection::DoubleSphere { xi, alpha } => ("ds", k.fx, k.fy, vec![("xi", xi), ("alpha", alpha)]),
+        Projection::DoubleSphere { xi, alpha } => {
+            ("ds", k.fx, k.fy, vec![("xi", xi), ("alpha", alpha)])
+        }
         Projection::ExtendedUnified { alpha, beta } => {
             ("eucm", k.fx, k.fy, vec![("alpha", alpha), ("beta", beta)])
         }
@@ -96,7 +103,9 @@ fn basalt(camera: &Camera) -> Option<BasaltCamera> {
         _ => return None,
     };
     let mut intrinsics: BTreeMap<String, f64> =
-        [("fx", fx), ("fy", fy), ("cx", k.cx), ("cy", k.cy)].map(|(n, v)| (n.to_string(), v)).into();
+        [("fx", fx), ("fy", fy), ("cx", k.cx), ("cy", k.cy)]
+            .map(|(n, v)| (n.to_string(), v))
+            .into();
     intrinsics.extend(extra.into_iter().map(|(n, v)| (n.to_string(), v)));
     Some(BasaltCamera {
         camera_type: camera_type.into(),
@@ -114,7 +123,9 @@ fn kalibr(camera: &Camera) -> Option<KalibrCamera> {
         Projection::KannalaBrandt { k: d } => ("pinhole", vec![], "equidistant", d.to_vec()),
         Projection::DoubleSphere { xi, alpha } => ("ds", vec![xi, alpha], "none", vec![]),
         Projection::ExtendedUnified { alpha, beta } => ("eucm", vec![alpha, beta], "none", vec![]),
-        Projection::Unified { xi, k: d, p } => ("omni", vec![xi], "radtan", vec![d[0], d[1], p[0], p[1]]),
+        Projection::Unified { xi, k: d, p } => {
+            ("omni", vec![xi], "radtan", vec![d[0], d[1], p[0], p[1]])
+        }
         _ => return None,
     };
     Some(KalibrCamera {
@@ -193,19 +204,45 @@ mod tests {
                 baseline: 0.1,
             })
         };
-        let ds = cal(Projection::DoubleSphere { xi: -0.2, alpha: 0.6 });
+        let ds = cal(Projection::DoubleSphere {
+            xi: -0.2,
+            alpha: 0.6,
+        });
         assert_eq!(ds.opencv_model, "none");
         let b = ds.basalt.unwrap();
-        assert_eq!((b.camera_type.as_str(), b.intrinsics["xi"], b.intrinsics["alpha"]), ("ds", -0.2, 0.6));
-        assert_eq!(ds.kalibr.unwrap().intrinsics, vec![-0.2, 0.6, 40.0, 41.0, 63.5, 63.5]);
-        let mei = cal(Projection::Unified { xi: 1.5, k: [-0.1, 0.01], p: [1e-3, 2e-3] });
+        assert_eq!(
+            (
+                b.camera_type.as_str(),
+                b.intrinsics["xi"],
+                b.intrinsics["alpha"]
+            ),
+            ("ds", -0.2, 0.6)
+        );
+        assert_eq!(
+            ds.kalibr.unwrap().intrinsics,
+            vec![-0.2, 0.6, 40.0, 41.0, 63.5, 63.5]
+        );
+        let mei = cal(Projection::Unified {
+            xi: 1.5,
+            k: [-0.1, 0.01],
+            p: [1e-3, 2e-3],
+        });
         assert_eq!((mei.opencv_model.as_str(), mei.xi), ("omnidir", Some(1.5)));
         assert_eq!(mei.d1, vec![-0.1, 0.01, 1e-3, 2e-3]);
         assert!(mei.basalt.is_none(), "Basalt's ucm has no distortion");
         let k2 = mei.kalibr.unwrap();
-        assert_eq!((k2.camera_model.as_str(), k2.distortion_model.as_str()), ("omni", "radtan"));
+        assert_eq!(
+            (k2.camera_model.as_str(), k2.distortion_model.as_str()),
+            ("omni", "radtan")
+        );
         // without distortion, Basalt's ucm: alpha = xi / (1 + xi), f / (1 + xi)
-        let ucm = cal(Projection::Unified { xi: 1.5, k: [0.0; 2], p: [0.0; 2] }).basalt.unwrap();
+        let ucm = cal(Projection::Unified {
+            xi: 1.5,
+            k: [0.0; 2],
+            p: [0.0; 2],
+        })
+        .basalt
+        .unwrap();
         assert_eq!((ucm.intrinsics["alpha"], ucm.intrinsics["fx"]), (0.6, 16.0));
         let es = cal(Projection::Equisolid);
         assert!(es.basalt.is_none() && es.kalibr.is_none() && es.d1.is_empty());

@@ -67,6 +67,37 @@ pub fn write_png_gray(
     write_png(path, gray, width, height, image::ExtendedColorType::L8)
 }
 
+/// Writes 16-bit grey pixels (ids) as PNG, atomically.
+pub fn write_png_gray16(
+    path: &Path,
+    gray: &[u16],
+    width: u32,
+    height: u32,
+) -> Result<(), DatasetError> {
+    check_len(path, gray.len(), width, height, 1)?;
+    let image = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(width, height, gray.to_vec())
+        .ok_or_else(|| image_error(path, "buffer does not match the size"))?;
+    let mut buf = Cursor::new(Vec::new());
+    image
+        .write_to(&mut buf, image::ImageFormat::Png)
+        .map_err(|e| image_error(path, e))?;
+    write_atomic(path, buf.get_ref())
+}
+
+/// Reads a 16-bit grey PNG: (pixels, width, height).
+pub fn read_png_gray16(path: &Path) -> Result<(Vec<u16>, u32, u32), DatasetError> {
+    let img = open_png(path)?;
+    if img.color() != image::ColorType::L16 {
+        return Err(image_error(
+            path,
+            format!("is {:?}, expected 16-bit grey", img.color()),
+        ));
+    }
+    let img = img.into_luma16();
+    let (w, h) = img.dimensions();
+    Ok((img.into_raw(), w, h))
+}
+
 fn open_png(path: &Path) -> Result<image::DynamicImage, DatasetError> {
     let bytes = std::fs::read(path).map_err(DatasetError::io(path))?;
     image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
@@ -87,11 +118,17 @@ pub fn read_png_gray(path: &Path) -> Result<(Vec<u8>, u32, u32), DatasetError> {
     Ok((img.into_raw(), w, h))
 }
 
-/// Writes one float32 channel "Y" as a losslessly compressed EXR, atomically.
-pub fn write_exr(path: &Path, values: &[f32], width: u32, height: u32) -> Result<(), DatasetError> {
+fn write_exr_channels(
+    path: &Path,
+    channels: Vec<(&str, Vec<f32>)>,
+    width: u32,
+    height: u32,
+) -> Result<(), DatasetError> {
     use exr::prelude::*;
-    check_len(path, values.len(), width, height, 1)?;
-    let channel = AnyChannel::new("Y", FlatSamples::F32(values.to_vec()));
+    let channels: Vec<AnyChannel<FlatSamples>> = channels
+        .into_iter()
+        .map(|(name, values)| AnyChannel::new(name, FlatSamples::F32(values)))
+        .collect();
     let layer = Layer::new(
         (width as usize, height as usize),
         LayerAttributes::named(
@@ -100,7 +137,7 @@ pub fn write_exr(path: &Path, values: &[f32], width: u32, height: u32) -> Result
                 .unwrap_or("values"),
         ),
         Encoding::SMALL_LOSSLESS,
-        AnyChannels::sort(vec![channel].into()),
+        AnyChannels::sort(channels.into()),
     );
     let mut buf = Cursor::new(Vec::new());
     Image::from_layer(layer)
@@ -111,8 +148,35 @@ pub fn write_exr(path: &Path, values: &[f32], width: u32, height: u32) -> Result
     write_atomic(path, buf.get_ref())
 }
 
-/// Reads a single-channel float EXR written by [`write_exr`]: (values, width, height).
-pub fn read_exr(path: &Path) -> Result<(Vec<f32>, u32, u32), DatasetError> {
+/// Writes one float32 channel "Y" as a losslessly compressed EXR, atomically.
+pub fn write_exr(path: &Path, values: &[f32], width: u32, height: u32) -> Result<(), DatasetError> {
+    check_len(path, values.len(), width, height, 1)?;
+    write_exr_channels(path, vec![("Y", values.to_vec())], width, height)
+}
+
+/// Writes interleaved float32 triples as channels R, G, B of a losslessly compressed EXR,
+/// atomically (OpenCV's `imread` returns them as B, G, R).
+pub fn write_exr_rgb(
+    path: &Path,
+    xyz: &[f32],
+    width: u32,
+    height: u32,
+) -> Result<(), DatasetError> {
+    check_len(path, xyz.len(), width, height, 3)?;
+    let channel = |c: usize| xyz.iter().skip(c).step_by(3).copied().collect::<Vec<f32>>();
+    write_exr_channels(
+        path,
+        vec![("R", channel(0)), ("G", channel(1)), ("B", channel(2))],
+        width,
+        height,
+    )
+}
+
+/// The named float channels of an EXR: (channels in the order of `names`, width, height).
+fn read_exr_channels(
+    path: &Path,
+    names: &[&str],
+) -> Result<(Vec<Vec<f32>>, u32, u32), DatasetError> {
     use exr::prelude::*;
     let image = read()
         .no_deep_data()
@@ -124,14 +188,34 @@ pub fn read_exr(path: &Path) -> Result<(Vec<f32>, u32, u32), DatasetError> {
         .map_err(|e| image_error(path, e))?;
     let layer = image.layer_data;
     let size = layer.size;
-    let channel = layer
-        .channel_data
-        .list
+    let channels = names
         .iter()
-        .find(|c| c.name == Text::from("Y"))
-        .ok_or_else(|| image_error(path, "no channel named Y"))?;
-    let values: Vec<f32> = channel.sample_data.values_as_f32().collect();
-    Ok((values, size.width() as u32, size.height() as u32))
+        .map(|&name| {
+            layer
+                .channel_data
+                .list
+                .iter()
+                .find(|c| c.name == Text::from(name))
+                .map(|c| c.sample_data.values_as_f32().collect())
+                .ok_or_else(|| image_error(path, format!("no channel named {name}")))
+        })
+        .collect::<std::result::Result<_, DatasetError>>()?;
+    Ok((channels, size.width() as u32, size.height() as u32))
+}
+
+/// Reads a single-channel float EXR written by [`write_exr`]: (values, width, height).
+pub fn read_exr(path: &Path) -> Result<(Vec<f32>, u32, u32), DatasetError> {
+    let (mut channels, w, h) = read_exr_channels(path, &["Y"])?;
+    Ok((channels.remove(0), w, h))
+}
+
+/// Reads the R, G, B channels of an EXR written by [`write_exr_rgb`] as interleaved triples.
+pub fn read_exr_rgb(path: &Path) -> Result<(Vec<f32>, u32, u32), DatasetError> {
+    let (channels, w, h) = read_exr_channels(path, &["R", "G", "B"])?;
+    let xyz = (0..channels[0].len())
+        .flat_map(|k| [channels[0][k], channels[1][k], channels[2][k]])
+        .collect();
+    Ok((xyz, w, h))
 }
 
 #[cfg(test)]
@@ -151,6 +235,20 @@ mod tests {
         assert_eq!(read_png_rgb(&p).unwrap(), (rgb, 4, 3));
         let err = write_exr(&p, &[1.0; 5], 4, 3).unwrap_err().to_string();
         assert!(err.contains("5 values for a 4x3x1 image"), "{err}");
+        let xyz: Vec<f32> = (0..36).map(|i| i as f32 * -0.25 + 1e-6).collect();
+        let p = dir.path().join("normal.exr");
+        write_exr_rgb(&p, &xyz, 4, 3).unwrap();
+        assert_eq!(read_exr_rgb(&p).unwrap(), (xyz, 4, 3));
+        let err = read_exr(&p).unwrap_err().to_string();
+        assert!(err.contains("no channel named Y"), "{err}");
+        let ids: Vec<u16> = (0..12).map(|i| i * 5000 + 7).collect();
+        let p = dir.path().join("instance.png");
+        write_png_gray16(&p, &ids, 4, 3).unwrap();
+        assert_eq!(read_png_gray16(&p).unwrap(), (ids, 4, 3));
+        let err = read_png_gray16(&dir.path().join("rgb.png"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("expected 16-bit grey"), "{err}");
         let err = read_exr(&dir.path().join("rgb.png"))
             .unwrap_err()
             .to_string();

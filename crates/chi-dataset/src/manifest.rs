@@ -35,6 +35,32 @@ pub struct SceneInfo {
     /// non-zero every view has `foreground.png`. Absent in older manifests: 0.
     #[serde(default)]
     pub foreground_triangles: usize,
+    /// Object instances (one per glTF mesh node): id `k` of `instance.png` is entry `k - 1`.
+    /// Absent in older manifests (then views have no instance, class or box files).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub instances: Vec<InstanceInfo>,
+    /// Semantic class names: id `k` of `class.png` is entry `k - 1` (glTF node extras
+    /// `chi.class`). Empty when the scene labels none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub classes: Vec<String>,
+}
+
+/// One object instance of the scene and its 3D box.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InstanceInfo {
+    /// The id in `instance.png` (from 1).
+    pub id: u16,
+    /// The glTF node's index.
+    pub node: usize,
+    /// The glTF node's name, or "node <index>".
+    pub name: String,
+    /// Class id (from 1; 0 for unlabelled).
+    pub class: u16,
+    /// World-space axis-aligned box of its triangles, metres: smallest corner.
+    pub min: [f32; 3],
+    /// Largest corner.
+    pub max: [f32; 3],
 }
 
 /// How the images were rendered.
@@ -129,7 +155,11 @@ fn conventions() -> BTreeMap<String, String> {
         ("rgb", "rgb.png: 8-bit sRGB, mean of spp stratified samples per pixel; samples outside the fisheye circle are black"),
         ("exr", "single float32 channel named Y, lossless compression"),
         ("foreground", "foreground.png (only when the scene marks foreground nodes with glTF extras chi.foreground): 255 where the pixel-centre ray hit a foreground triangle, else 0; the fg/bg split of KITTI's D1"),
-        ("fisheye", "equidistant: pixel radius r = f * theta from the principal point; kannala_brandt: r = f * theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), as cv2.fisheye"),
+        ("fisheye", "equidistant: pixel radius r = f * theta from the principal point; kannala_brandt: r = f * theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), as cv2.fisheye; equisolid r = 2 f sin(theta/2); stereographic r = 2 f tan(theta/2); orthographic r = f sin(theta); double_sphere, unified (cv2.omnidir) and extended_unified as docs/conventions.md writes them"),
+        ("normal", "normal.exr: unit geometric normal of the surface hit by the pixel-centre ray, camera frame, turned towards the camera; float32 channels R, G, B = x, y, z; 0 outside the mask"),
+        ("instance", "instance.png: 16-bit id of the glTF mesh node hit by the pixel-centre ray (scene.instances[id - 1]), 0 where nothing was hit"),
+        ("class", "class.png (only when the scene labels classes with glTF node extras chi.class, inherited by descendants): 16-bit class id (scene.classes[id - 1]), 0 for unlabelled or no hit"),
+        ("boxes", "boxes.json: {\"boxes\": [{instance, class, x: [left, right], y: [top, bottom], pixels}]}: inclusive pixel extent and visible pixel count of every instance in instance.png; 3D boxes are scene.instances[].min/max (world)"),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_string(), v.to_string()))
@@ -149,6 +179,13 @@ impl Manifest {
         }
         if scene.foreground_triangles > 0 {
             view_files.push("foreground.png");
+        }
+        view_files.push("normal.exr");
+        if !scene.instances.is_empty() {
+            view_files.extend(["instance.png", "boxes.json"]);
+        }
+        if !scene.classes.is_empty() {
+            view_files.push("class.png");
         }
         let frames = poses
             .iter()

@@ -4,7 +4,10 @@ use std::path::{Path, PathBuf};
 
 use chi_geometry::View;
 
-use crate::{images, DatasetError, FrameInfo, Manifest, ViewData, FORMAT_NAME, FORMAT_VERSION};
+use crate::{
+    images, Box2d, DatasetError, FrameInfo, Manifest, ViewData, ViewLabels, FORMAT_NAME,
+    FORMAT_VERSION,
+};
 
 /// Reads and checks `dataset.json`: format name and version first, then every field.
 pub(crate) fn read_manifest(path: &Path) -> Result<Manifest, DatasetError> {
@@ -86,31 +89,104 @@ impl Dataset {
         }
     }
 
-    /// Reads every file of one view of a frame, checking sizes against the manifest's camera.
-    pub fn read_view(&self, frame: &FrameInfo, view: View) -> Result<ViewData, DatasetError> {
-        let dir = self.view_dir(frame, view);
+    /// The path of file `name` of a view of a frame, or the error that it is missing.
+    fn view_file(
+        &self,
+        frame: &FrameInfo,
+        view: View,
+        name: &str,
+    ) -> Result<PathBuf, DatasetError> {
+        let p = self.view_dir(frame, view).join(name);
+        if p.is_file() {
+            Ok(p)
+        } else {
+            Err(DatasetError::MissingFrame {
+                path: self.dir.clone(),
+                frame: frame.id.clone(),
+                missing: p,
+            })
+        }
+    }
+
+    /// Fails when an image's size is not the manifest camera's.
+    fn check_size(&self, p: &Path, (w, h): (u32, u32)) -> Result<(), DatasetError> {
         let cam = &self.manifest.rig.camera;
-        let file = |name: &str| -> Result<PathBuf, DatasetError> {
-            let p = dir.join(name);
-            if p.is_file() {
-                Ok(p)
-            } else {
-                Err(DatasetError::MissingFrame {
-                    path: self.dir.clone(),
-                    frame: frame.id.clone(),
-                    missing: p,
-                })
+        if (w, h) != (cam.width, cam.height) {
+            return Err(DatasetError::Image {
+                path: p.into(),
+                problem: format!("is {w}x{h}, the manifest says {}x{}", cam.width, cam.height),
+            });
+        }
+        Ok(())
+    }
+
+    /// Reads the normals, instance and class images and boxes of a view (`None` for datasets
+    /// written before they existed), checking sizes against the manifest's camera.
+    pub fn read_labels(
+        &self,
+        frame: &FrameInfo,
+        view: View,
+    ) -> Result<Option<ViewLabels>, DatasetError> {
+        let listed = |name: &str| self.manifest.view_files.iter().any(|f| f == name);
+        if !listed("normal.exr") {
+            return Ok(None);
+        }
+        let p = self.view_file(frame, view, "normal.exr")?;
+        let (normal, w, h) = images::read_exr_rgb(&p)?;
+        self.check_size(&p, (w, h))?;
+        // ids index the manifest's tables: a larger one is a damaged or foreign file
+        let ids =
+            |name: &str, table: usize, what: &str| -> Result<Option<Vec<u16>>, DatasetError> {
+                if !listed(name) {
+                    return Ok(None);
+                }
+                let p = self.view_file(frame, view, name)?;
+                let (v, w, h) = images::read_png_gray16(&p)?;
+                self.check_size(&p, (w, h))?;
+                if let Some(&id) = v.iter().find(|&&id| id as usize > table) {
+                    return Err(DatasetError::Image {
+                        path: p,
+                        problem: format!(
+                        "holds id {id}, but the manifest lists {table} {what}; re-render the frame"
+                    ),
+                    });
+                }
+                Ok(Some(v))
+            };
+        let boxes = if listed("boxes.json") {
+            let p = self.view_file(frame, view, "boxes.json")?;
+            let text = std::fs::read_to_string(&p).map_err(DatasetError::io(&p))?;
+            #[derive(serde::Deserialize)]
+            struct Boxes {
+                boxes: Vec<Box2d>,
             }
+            serde_json::from_str::<Boxes>(&text)
+                .map_err(|e| DatasetError::Image {
+                    path: p.clone(),
+                    problem: format!("is not a boxes file: {e}"),
+                })?
+                .boxes
+        } else {
+            Vec::new()
         };
-        let check = |p: &Path, (w, h): (u32, u32)| -> Result<(), DatasetError> {
-            if (w, h) != (cam.width, cam.height) {
-                return Err(DatasetError::Image {
-                    path: p.into(),
-                    problem: format!("is {w}x{h}, the manifest says {}x{}", cam.width, cam.height),
-                });
-            }
-            Ok(())
-        };
+        Ok(Some(ViewLabels {
+            normal,
+            instance: ids(
+                "instance.png",
+                self.manifest.scene.instances.len(),
+                "instances",
+            )?,
+            class: ids("class.png", self.manifest.scene.classes.len(), "classes")?,
+            boxes,
+        }))
+    }
+
+    /// Reads the colour, depth and mask files of one view of a frame (not the labels:
+    /// [`Self::read_labels`]), checking sizes against the manifest's camera.
+    pub fn read_view(&self, frame: &FrameInfo, view: View) -> Result<ViewData, DatasetError> {
+        let cam = &self.manifest.rig.camera;
+        let file = |name: &str| self.view_file(frame, view, name);
+        let check = |p: &Path, size: (u32, u32)| self.check_size(p, size);
         let exr = |name: &str| -> Result<Vec<f32>, DatasetError> {
             let p = file(name)?;
             let (v, w, h) = images::read_exr(&p)?;
@@ -149,6 +225,7 @@ impl Dataset {
             } else {
                 None
             },
+            labels: None,
         })
     }
 }

@@ -181,5 +181,16 @@ fn write_view(dir: &Path, v: &ViewData) -> Result<(), DatasetError> {
     if let Some(disparity) = &v.disparity {
         images::write_exr(&dir.join("disparity.exr"), disparity, w, h)?;
     }
+    if let Some(labels) = &v.labels {
+        images::write_exr_rgb(&dir.join("normal.exr"), &labels.normal, w, h)?;
+        if let Some(instance) = &labels.instance {
+            images::write_png_gray16(&dir.join("instance.png"), instance, w, h)?;
+            let boxes = serde_json::json!({ "boxes": labels.boxes });
+            crate::write_atomic(&dir.join("boxes.json"), &to_json(&boxes))?;
+        }
+        if let Some(class) = &labels.class {
+            images::write_png_gray16(&dir.join("class.png"), class, w, h)?;
+        }
+    }
     Ok(())
 }

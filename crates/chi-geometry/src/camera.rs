@@ -195,7 +195,8 @@ impl Projection {
             Projection::KannalaBrandt { k } => {
                 let mut theta = r;
                 for _ in 0..50 {
-                    let step = (self.radius(theta) - r) / Self::kannala_brandt_derivative(&k, theta);
+                    let step =
+                        (self.radius(theta) - r) / Self::kannala_brandt_derivative(&k, theta);
                     theta -= step;
                     if step.abs() < 1e-15 {
                         break;
@@ -316,14 +317,26 @@ impl Projection {
             Projection::KannalaBrandt { k } if !k.iter().all(|v| v.is_finite()) => {
                 bad("k1..k4 must be finite")
             }
-            Projection::DoubleSphere { xi, alpha } if !((-1.0..=1.0).contains(&xi) && (0.0..=1.0).contains(&alpha)) => {
-                bad(&format!("xi = {xi} must lie in [-1, 1] and alpha = {alpha} in [0, 1]"))
+            Projection::DoubleSphere { xi, alpha }
+                if !((-1.0..=1.0).contains(&xi) && (0.0..=1.0).contains(&alpha)) =>
+            {
+                bad(&format!(
+                    "xi = {xi} must lie in [-1, 1] and alpha = {alpha} in [0, 1]"
+                ))
             }
-            Projection::Unified { xi, k, p } if !(xi >= 0.0 && xi.is_finite() && k.iter().chain(&p).all(|v| v.is_finite())) => {
-                bad(&format!("xi = {xi} must be finite and at least 0, and k1 k2 p1 p2 = {k:?} {p:?} finite"))
+            Projection::Unified { xi, k, p }
+                if !(xi >= 0.0 && xi.is_finite() && k.iter().chain(&p).all(|v| v.is_finite())) =>
+            {
+                bad(&format!(
+                    "xi = {xi} must be finite and at least 0, and k1 k2 p1 p2 = {k:?} {p:?} finite"
+                ))
             }
-            Projection::ExtendedUnified { alpha, beta } if !((0.0..=1.0).contains(&alpha) && beta > 0.0 && beta.is_finite()) => {
-                bad(&format!("alpha = {alpha} must lie in [0, 1] and beta = {beta} be finite and above 0"))
+            Projection::ExtendedUnified { alpha, beta }
+                if !((0.0..=1.0).contains(&alpha) && beta > 0.0 && beta.is_finite()) =>
+            {
+                bad(&format!(
+                    "alpha = {alpha} must lie in [0, 1] and beta = {beta} be finite and above 0"
+                ))
             }
             _ => Ok(()),
         }
@@ -467,7 +480,13 @@ impl Camera {
         let max_theta = 0.5 * fov_deg.to_radians();
         check_monotonic(&projection, max_theta)?;
         let f = 0.5 * width.min(height) as f64 / projection.radius(max_theta);
-        Self::fisheye(width, height, centred(width, height, f, f), projection, fov_deg)
+        Self::fisheye(
+            width,
+            height,
+            centred(width, height, f, f),
+            projection,
+            fov_deg,
+        )
     }
 
     /// A Kannala-Brandt (OpenCV `cv2.fisheye`) camera from a calibration: K, D = k1..k4 and the FOV
@@ -479,7 +498,13 @@ impl Camera {
         k: [f64; 4],
         fov_deg: f64,
     ) -> Result<Self, CameraError> {
-        Self::fisheye(width, height, intrinsics, Projection::KannalaBrandt { k }, fov_deg)
+        Self::fisheye(
+            width,
+            height,
+            intrinsics,
+            Projection::KannalaBrandt { k },
+            fov_deg,
+        )
     }
 
     /// A fisheye (any model but pinhole) from a calibration: K, the model with its parameters
@@ -544,7 +569,9 @@ impl Camera {
             _ if rho == 0.0 => (0.0, 0.0),
             _ => {
                 let r = self.projection.radius(theta);
-                let m = self.projection.distort(DVec2::new(r * p.x / rho, r * p.y / rho));
+                let m = self
+                    .projection
+                    .distort(DVec2::new(r * p.x / rho, r * p.y / rho));
                 (m.x, m.y)
             }
         };
@@ -995,12 +1022,40 @@ mod tests {
             Camera::fisheye_fov(160, 120, Projection::Equisolid, 190.0).unwrap(),
             Camera::fisheye_fov(160, 120, Projection::Stereographic, 210.0).unwrap(),
             Camera::fisheye_fov(160, 120, Projection::Orthographic, 178.0).unwrap(),
-            Camera::fisheye(160, 120, ds_k(), Projection::DoubleSphere { xi: -0.18, alpha: 0.59 }, 195.0)
-                .unwrap(),
-            Camera::fisheye(160, 120, k, Projection::Unified { xi: 1.3, k: [-0.12, 0.03], p: [2e-3, -1e-3] }, 190.0)
-                .unwrap(),
-            Camera::fisheye(160, 120, ds_k(), Projection::ExtendedUnified { alpha: 0.63, beta: 1.04 }, 195.0)
-                .unwrap(),
+            Camera::fisheye(
+                160,
+                120,
+                ds_k(),
+                Projection::DoubleSphere {
+                    xi: -0.18,
+                    alpha: 0.59,
+                },
+                195.0,
+            )
+            .unwrap(),
+            Camera::fisheye(
+                160,
+                120,
+                k,
+                Projection::Unified {
+                    xi: 1.3,
+                    k: [-0.12, 0.03],
+                    p: [2e-3, -1e-3],
+                },
+                190.0,
+            )
+            .unwrap(),
+            Camera::fisheye(
+                160,
+                120,
+                ds_k(),
+                Projection::ExtendedUnified {
+                    alpha: 0.63,
+                    beta: 1.04,
+                },
+                195.0,
+            )
+            .unwrap(),
         ]
     }
 
@@ -1022,7 +1077,10 @@ mod tests {
                 let Some(d) = cam.unproject(px) else { continue };
                 inside += 1;
                 assert!((d.length() - 1.0).abs() < 1e-12, "{name} {px}");
-                assert!(d.z.clamp(-1.0, 1.0).acos() <= cam.max_theta + 1e-9, "{name} {px}");
+                assert!(
+                    d.z.clamp(-1.0, 1.0).acos() <= cam.max_theta + 1e-9,
+                    "{name} {px}"
+                );
                 let back = cam.project(d * 2.5).unwrap();
                 assert!((back - px).length() < 1e-6, "{name}: {px} -> {back}");
             }
@@ -1031,14 +1089,22 @@ mod tests {
             for i in 0..=40 {
                 let theta = cam.max_theta * i as f64 / 40.0 * (1.0 - 1e-9);
                 for phi in (0..12).map(|j| j as f64 * 0.5236) {
-                    let ray = DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+                    let ray = DVec3::new(
+                        theta.sin() * phi.cos(),
+                        theta.sin() * phi.sin(),
+                        theta.cos(),
+                    );
                     let px = cam.project(ray).unwrap();
-                    let back = cam.unproject(px).unwrap_or_else(|| panic!("{name} theta {theta} phi {phi}"));
+                    let back = cam
+                        .unproject(px)
+                        .unwrap_or_else(|| panic!("{name} theta {theta} phi {phi}"));
                     assert!((back - ray).length() < 1e-7, "{name}: {ray} -> {back}");
                 }
             }
             let beyond = cam.max_theta + 1e-6;
-            assert!(cam.project(DVec3::new(beyond.sin(), 0.0, beyond.cos())).is_none());
+            assert!(cam
+                .project(DVec3::new(beyond.sin(), 0.0, beyond.cos()))
+                .is_none());
         }
     }
 
@@ -1052,18 +1118,27 @@ mod tests {
         let check = |projection: Projection, expected: DVec2| {
             let cam = Camera::fisheye(160, 120, k, projection, 200.0).unwrap();
             let got = cam.project(DVec3::new(x, y, z)).unwrap();
-            assert!((got - expected).length() < 1e-9, "{projection:?}: {got} vs {expected}");
+            assert!(
+                (got - expected).length() < 1e-9,
+                "{projection:?}: {got} vs {expected}"
+            );
         };
         // double sphere (Usenko et al. 2018, eq. 40-45)
         let (xi, alpha) = (-0.18, 0.59);
         let d2 = (x * x + y * y + (xi * d1 + z).powi(2)).sqrt();
         let den = alpha * d2 + (1.0 - alpha) * (xi * d1 + z);
-        check(Projection::DoubleSphere { xi, alpha }, pixel(x / den, y / den));
+        check(
+            Projection::DoubleSphere { xi, alpha },
+            pixel(x / den, y / den),
+        );
         // extended unified (Khomutenko et al. 2016, eq. 2-3)
         let (alpha, beta) = (0.63, 1.04);
         let d = (beta * (x * x + y * y) + z * z).sqrt();
         let den = alpha * d + (1.0 - alpha) * z;
-        check(Projection::ExtendedUnified { alpha, beta }, pixel(x / den, y / den));
+        check(
+            Projection::ExtendedUnified { alpha, beta },
+            pixel(x / den, y / den),
+        );
         // unified / cv2.omnidir: unit sphere, lift by xi, then radial-tangential distortion
         let (xi, k1, k2, p1, p2) = (1.3, -0.12, 0.03, 2e-3, -1e-3);
         let (xs, ys, zs) = (x / d1, y / d1, z / d1);
@@ -1072,7 +1147,14 @@ mod tests {
         let radial = 1.0 + k1 * r2 + k2 * r2 * r2;
         let dx = mx * radial + 2.0 * p1 * mx * my + p2 * (r2 + 2.0 * mx * mx);
         let dy = my * radial + p1 * (r2 + 2.0 * my * my) + 2.0 * p2 * mx * my;
-        check(Projection::Unified { xi, k: [k1, k2], p: [p1, p2] }, pixel(dx, dy));
+        check(
+            Projection::Unified {
+                xi,
+                k: [k1, k2],
+                p: [p1, p2],
+            },
+            pixel(dx, dy),
+        );
         // the three classical mappings
         let theta = (x.hypot(y)).atan2(z);
         let along = |r: f64| pixel(r * x / x.hypot(y), r * y / x.hypot(y));
@@ -1094,16 +1176,54 @@ mod tests {
         let alpha = 0.6;
         let pairs = [
             (
-                Camera::fisheye(160, 120, at(60.0), Projection::Unified { xi: 1.0, k: [0.0; 2], p: [0.0; 2] }, 200.0),
+                Camera::fisheye(
+                    160,
+                    120,
+                    at(60.0),
+                    Projection::Unified {
+                        xi: 1.0,
+                        k: [0.0; 2],
+                        p: [0.0; 2],
+                    },
+                    200.0,
+                ),
                 Camera::fisheye(160, 120, at(30.0), Projection::Stereographic, 200.0),
             ),
             (
-                Camera::fisheye(160, 120, at(30.0), Projection::ExtendedUnified { alpha, beta: 1.0 }, 200.0),
-                Camera::fisheye(160, 120, at(30.0 / (1.0 - alpha)), Projection::Unified { xi: alpha / (1.0 - alpha), k: [0.0; 2], p: [0.0; 2] }, 200.0),
+                Camera::fisheye(
+                    160,
+                    120,
+                    at(30.0),
+                    Projection::ExtendedUnified { alpha, beta: 1.0 },
+                    200.0,
+                ),
+                Camera::fisheye(
+                    160,
+                    120,
+                    at(30.0 / (1.0 - alpha)),
+                    Projection::Unified {
+                        xi: alpha / (1.0 - alpha),
+                        k: [0.0; 2],
+                        p: [0.0; 2],
+                    },
+                    200.0,
+                ),
             ),
             (
-                Camera::fisheye(160, 120, at(30.0), Projection::DoubleSphere { xi: 0.0, alpha }, 200.0),
-                Camera::fisheye(160, 120, at(30.0), Projection::ExtendedUnified { alpha, beta: 1.0 }, 200.0),
+                Camera::fisheye(
+                    160,
+                    120,
+                    at(30.0),
+                    Projection::DoubleSphere { xi: 0.0, alpha },
+                    200.0,
+                ),
+                Camera::fisheye(
+                    160,
+                    120,
+                    at(30.0),
+                    Projection::ExtendedUnified { alpha, beta: 1.0 },
+                    200.0,
+                ),
             ),
         ];
         for (a, b) in pairs {
@@ -1112,7 +1232,12 @@ mod tests {
                 let theta = a.max_theta * i as f64 / 20.0 * (1.0 - 1e-9);
                 let ray = DVec3::new(theta.sin() * 0.6, theta.sin() * -0.8, theta.cos());
                 let (pa, pb) = (a.project(ray).unwrap(), b.project(ray).unwrap());
-                assert!((pa - pb).length() < 1e-9, "{:?} vs {:?}: {pa} {pb}", a.projection, b.projection);
+                assert!(
+                    (pa - pb).length() < 1e-9,
+                    "{:?} vs {:?}: {pa} {pb}",
+                    a.projection,
+                    b.projection
+                );
             }
         }
     }
@@ -1124,11 +1249,23 @@ mod tests {
             .find(|c| !c.projection.is_radial())
             .unwrap();
         for phi in (0..24).map(|i| i as f64 * std::f64::consts::TAU / 24.0) {
-            let ray = |theta: f64| DVec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+            let ray = |theta: f64| {
+                DVec3::new(
+                    theta.sin() * phi.cos(),
+                    theta.sin() * phi.sin(),
+                    theta.cos(),
+                )
+            };
             let edge = cam.project(ray(cam.max_theta)).unwrap();
             let centre = DVec2::new(cam.intrinsics.cx, cam.intrinsics.cy);
-            assert!(cam.unproject(centre + (edge - centre) * 0.999).is_some(), "phi {phi}");
-            assert!(cam.unproject(centre + (edge - centre) * 1.001).is_none(), "phi {phi}");
+            assert!(
+                cam.unproject(centre + (edge - centre) * 0.999).is_some(),
+                "phi {phi}"
+            );
+            assert!(
+                cam.unproject(centre + (edge - centre) * 1.001).is_none(),
+                "phi {phi}"
+            );
         }
         let mask = cam.patch_mask((12, 16), 10).unwrap();
         assert!(mask.iter().any(|&v| v) && mask.iter().any(|&v| !v));
@@ -1138,10 +1275,48 @@ mod tests {
     fn out_of_range_parameters_are_errors_that_name_the_model() {
         let k = ds_k();
         let cases = [
-            Camera::fisheye(160, 120, k, Projection::DoubleSphere { xi: 0.1, alpha: 1.5 }, 190.0),
-            Camera::fisheye(160, 120, k, Projection::Unified { xi: -0.5, k: [0.0; 2], p: [0.0; 2] }, 190.0),
-            Camera::fisheye(160, 120, k, Projection::ExtendedUnified { alpha: 0.5, beta: 0.0 }, 190.0),
-            Camera::fisheye(160, 120, k, Projection::Unified { xi: f64::NAN, k: [0.0; 2], p: [0.0; 2] }, 190.0),
+            Camera::fisheye(
+                160,
+                120,
+                k,
+                Projection::DoubleSphere {
+                    xi: 0.1,
+                    alpha: 1.5,
+                },
+                190.0,
+            ),
+            Camera::fisheye(
+                160,
+                120,
+                k,
+                Projection::Unified {
+                    xi: -0.5,
+                    k: [0.0; 2],
+                    p: [0.0; 2],
+                },
+                190.0,
+            ),
+            Camera::fisheye(
+                160,
+                120,
+                k,
+                Projection::ExtendedUnified {
+                    alpha: 0.5,
+                    beta: 0.0,
+                },
+                190.0,
+            ),
+            Camera::fisheye(
+                160,
+                120,
+                k,
+                Projection::Unified {
+                    xi: f64::NAN,
+                    k: [0.0; 2],
+                    p: [0.0; 2],
+                },
+                190.0,
+            ),
         ];
         for case in cases {
             let err = case.unwrap_err();
@@ -1154,12 +1329,29 @@ mod tests {
             Camera::fisheye_fov(100, 100, Projection::Orthographic, 190.0),
             Err(CameraError::FieldOfView { .. })
         ));
-        let unified = |xi: f64| Projection::Unified { xi, k: [0.0; 2], p: [0.0; 2] };
+        let unified = |xi: f64| Projection::Unified {
+            xi,
+            k: [0.0; 2],
+            p: [0.0; 2],
+        };
         assert!(Camera::fisheye(160, 120, k, unified(0.2), 200.0).is_ok());
         let err = Camera::fisheye(160, 120, k, unified(0.2), 210.0).unwrap_err();
-        assert!(matches!(err, CameraError::NotMonotonic { .. }) && err.to_string().contains("unified"), "{err}");
-        let err = Camera::fisheye(160, 120, k, Projection::Unified { xi: 1.0, k: [-0.5, 0.0], p: [0.0; 2] }, 190.0)
-            .unwrap_err();
+        assert!(
+            matches!(err, CameraError::NotMonotonic { .. }) && err.to_string().contains("unified"),
+            "{err}"
+        );
+        let err = Camera::fisheye(
+            160,
+            120,
+            k,
+            Projection::Unified {
+                xi: 1.0,
+                k: [-0.5, 0.0],
+                p: [0.0; 2],
+            },
+            190.0,
+        )
+        .unwrap_err();
         assert!(matches!(err, CameraError::NotMonotonic { .. }), "{err}");
         assert!(Camera::fisheye(160, 120, k, Projection::Pinhole, 90.0).is_err());
     }

@@ -3,7 +3,10 @@
 use std::path::PathBuf;
 use std::str::FromStr;
 
-use chi_dataset::{DatasetError, DatasetWriter, Manifest, RenderInfo, SceneInfo, ViewData};
+use chi_dataset::{
+    Box2d, DatasetError, DatasetWriter, InstanceInfo, Manifest, RenderInfo, SceneInfo, ViewData,
+    ViewLabels,
+};
 use chi_geometry::{DepthKind, Projection, StereoRig, View};
 use chi_scene::{Scene, SceneError};
 use glam::DMat4;
@@ -100,9 +103,11 @@ pub struct JobReport {
     pub total: usize,
 }
 
-/// Converts a rendered view into dataset files: pinhole views get z-depth and disparity, and
-/// with `foreground` (the scene marks foreground) the view keeps its foreground mask.
-pub fn view_data(image: ViewImage, rig: &StereoRig, foreground: bool) -> ViewData {
+/// Converts a rendered view of `scene` into dataset files: pinhole views get z-depth and
+/// disparity; the view keeps its foreground mask where the scene marks foreground, its instance
+/// image and boxes where the scene has instances, its class image where it labels classes.
+pub fn view_data(image: ViewImage, rig: &StereoRig, scene: &Scene) -> ViewData {
+    let foreground = scene.has_foreground();
     // disparity needs a rectified (pinhole) pair; depth.exr holds z-depth where that is the
     // model's depth kind
     let pinhole = rig.camera.projection == Projection::Pinhole;
@@ -124,6 +129,18 @@ pub fn view_data(image: ViewImage, rig: &StereoRig, foreground: bool) -> ViewDat
         disparity,
         mask: image.mask,
         foreground: foreground.then_some(image.foreground),
+        labels: Some(ViewLabels {
+            boxes: if scene.instances.is_empty() {
+                Vec::new()
+            } else {
+                Box2d::from_instances(&image.instance, image.width, |id| {
+                    scene.instances[id as usize - 1].class
+                })
+            },
+            normal: image.normal,
+            instance: (!scene.instances.is_empty()).then_some(image.instance),
+            class: scene.has_classes().then_some(image.class),
+        }),
     }
 }
 
@@ -135,7 +152,6 @@ pub fn render_frame(
     sampling: Sampling,
     index: usize,
 ) -> Vec<(View, ViewData)> {
-    let foreground = shader.scene.has_foreground();
     View::BOTH
         .iter()
         .enumerate()
@@ -148,7 +164,7 @@ pub fn render_frame(
                 sampling,
                 (2 * index + k) as u64,
             );
-            (view, view_data(image, rig, foreground))
+            (view, view_data(image, rig, shader.scene))
         })
         .collect()
 }
@@ -164,6 +180,25 @@ fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> 
         sha256,
         triangles: scene.triangles.len(),
         foreground_triangles: scene.triangles.iter().filter(|t| t.foreground).count(),
+        instances: scene
+            .instances
+            .iter()
+            .zip(scene.instance_bounds())
+            .enumerate()
+            .map(|(k, (instance, bounds))| {
+                let (min, max) =
+                    bounds.map_or(([0.0; 3], [0.0; 3]), |b| (b.min.into(), b.max.into()));
+                InstanceInfo {
+                    id: (k + 1) as u16,
+                    node: instance.node,
+                    name: instance.name.clone(),
+                    class: instance.class,
+                    min,
+                    max,
+                }
+            })
+            .collect(),
+        classes: scene.classes.clone(),
     })
 }
 

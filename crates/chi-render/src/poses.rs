@@ -297,6 +297,7 @@ mod tests {
                 indices,
                 material: 0,
                 foreground: false,
+                instance: 0,
             })
             .to_vec();
         let scene = Scene::from_mesh("plane", vertices, triangles, vec![], vec![]);

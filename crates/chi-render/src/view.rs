@@ -1,7 +1,7 @@
 //! Rendering one view: stratified supersampled colour, and ground truth from the pixel-centre ray.
 
 use chi_geometry::Camera;
-use glam::{DMat4, DVec2, DVec3, Vec3};
+use glam::{DMat3, DMat4, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 
 use crate::{Shader, Tracer};
@@ -33,6 +33,31 @@ pub struct ViewImage {
     /// 255 where the pixel-centre ray hit a foreground triangle
     /// ([`chi_scene::Triangle::foreground`]), else 0.
     pub foreground: Vec<u8>,
+    /// Unit geometric normal of the hit triangle in the camera frame (OpenCV axes), turned to
+    /// face the camera, 3 values per pixel; 0 where invalid.
+    pub normal: Vec<f32>,
+    /// Instance id of the hit triangle ([`chi_scene::Triangle::instance`]); 0 where invalid.
+    pub instance: Vec<u16>,
+    /// Semantic class id of the hit triangle's instance ([`chi_scene::Instance::class`]); 0
+    /// where invalid or unlabelled.
+    pub class: Vec<u16>,
+}
+
+/// The unit normal of triangle `index` in the camera frame, facing a ray along the camera-frame
+/// direction `d` (so that `n . d <= 0`), from the world-space vertices in double precision.
+fn camera_normal(
+    scene: &chi_scene::Scene,
+    index: usize,
+    world_to_camera: &DMat3,
+    d: DVec3,
+) -> DVec3 {
+    let [a, b, c] = scene.triangle_positions(index).map(|p| p.as_dvec3());
+    let n = (*world_to_camera * (b - a).cross(c - a)).normalize();
+    if n.dot(d) > 0.0 {
+        -n
+    } else {
+        n
+    }
 }
 
 /// sRGB encoding of a linear value in [0, 1] to 8 bits.
@@ -87,12 +112,17 @@ pub fn render_view(
     let (w, h) = (camera.width as usize, camera.height as usize);
     let origin = camera_to_world.transform_point3(DVec3::ZERO);
     let world_dir = |d: DVec3| camera_to_world.transform_vector3(d).normalize();
+    // the pose is rigid: the inverse rotation is the transpose
+    let world_to_camera = DMat3::from_mat4(camera_to_world).transpose();
+    let scene = shader.scene;
     let rows: Vec<_> = (0..h)
         .into_par_iter()
         .map(|j| {
             let mut rgb = Vec::with_capacity(3 * w);
             let (mut range, mut z) = (vec![0f32; w], vec![0f32; w]);
             let (mut mask, mut foreground) = (vec![0u8; w], vec![0u8; w]);
+            let mut normal = vec![0f32; 3 * w];
+            let (mut instance, mut class) = (vec![0u16; w], vec![0u16; w]);
             for i in 0..w {
                 let centre = DVec2::new(i as f64, j as f64);
                 if let Some(d) = camera.unproject(centre) {
@@ -101,9 +131,15 @@ pub fn render_view(
                         range[i] = hit.t as f32;
                         z[i] = (hit.t * d.z) as f32;
                         mask[i] = 255;
-                        if shader.scene.triangles[hit.triangle as usize].foreground {
+                        let t = hit.triangle as usize;
+                        if scene.triangles[t].foreground {
                             foreground[i] = 255;
                         }
+                        let n = camera_normal(scene, t, &world_to_camera, d);
+                        normal[3 * i..3 * i + 3]
+                            .copy_from_slice(&[n.x as f32, n.y as f32, n.z as f32]);
+                        instance[i] = scene.triangles[t].instance as u16;
+                        class[i] = scene.instance_of(t).map_or(0, |inst| inst.class);
                     }
                 }
                 let key = mix(sampling.seed ^ mix(stream ^ mix((j * w + i) as u64)));
@@ -128,7 +164,7 @@ pub fn render_view(
                 let c = sum / sampling.spp.max(1) as f32;
                 rgb.extend([c.x, c.y, c.z].map(linear_to_srgb8));
             }
-            (rgb, range, z, mask, foreground)
+            (rgb, range, z, mask, foreground, normal, instance, class)
         })
         .collect();
     let mut image = ViewImage {
@@ -139,13 +175,19 @@ pub fn render_view(
         z_depth: Vec::new(),
         mask: Vec::new(),
         foreground: Vec::new(),
+        normal: Vec::new(),
+        instance: Vec::new(),
+        class: Vec::new(),
     };
-    for (rgb, range, z, mask, foreground) in rows {
+    for (rgb, range, z, mask, foreground, normal, instance, class) in rows {
         image.rgb.extend(rgb);
         image.range.extend(range);
         image.z_depth.extend(z);
         image.mask.extend(mask);
         image.foreground.extend(foreground);
+        image.normal.extend(normal);
+        image.instance.extend(instance);
+        image.class.extend(class);
     }
     image
 }

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use chi_dataset::{Dataset, FrameInfo, ViewData};
+use chi_dataset::{Dataset, FrameInfo, Manifest, ViewData, ViewLabels};
 use chi_geometry::{Camera, Projection, StereoRig, View};
 use glam::{DMat4, DVec2, DVec3};
 use rerun::blueprint::{
@@ -12,8 +12,8 @@ use rerun::blueprint::{
 };
 use rerun::components::Colormap;
 use rerun::{
-    ChannelDatatype, DepthImage, Image, LineStrips3D, Mesh3D, Pinhole, Points3D, RecordingStream,
-    Transform3D, ViewCoordinates,
+    AnnotationContext, Boxes2D, ChannelDatatype, DepthImage, Image, ImageFormat, LineStrips3D,
+    Mesh3D, Pinhole, Points3D, RecordingStream, SegmentationImage, Transform3D, ViewCoordinates,
 };
 
 use crate::{log, log_static, RerunError};
@@ -95,6 +95,7 @@ pub fn log_dataset(
         send_blueprint(rec, dataset_blueprint(rig, Vec::new()))?;
     }
     log_rig(rec, rig)?;
+    log_label_legends(rec, &dataset.manifest)?;
     if let Some(scene) = &opts.scene {
         log_scene(rec, scene)?;
     }
@@ -115,16 +116,17 @@ pub fn send_blueprint(rec: &RecordingStream, blueprint: Blueprint) -> Result<(),
         })
 }
 
-/// The dataset layout: a 2 x 3 grid of 2D views (colour, depth, mask of left and right) beside
-/// the 3D view, plus `extra` views (e.g. attention) in the grid.
+/// The dataset layout: a 2 x 6 grid of 2D views (colour, depth, mask, normals, instances with
+/// their boxes, classes of left and right) beside the 3D view, plus `extra` views (e.g.
+/// attention) in the grid. Datasets written before the labels leave the last three empty.
 pub fn dataset_blueprint(rig: &StereoRig, extra: Vec<ContainerLike>) -> Blueprint {
     let view2d = |view: View, what: &str| -> ContainerLike {
         Spatial2DView::new(format!("{} {what}", view.name()))
             .with_origin(format!("/{}", image_entity(view)))
-            .with_contents([format!("+ $origin/{what}")])
+            .with_contents([format!("+ $origin/{what}/**")])
             .into()
     };
-    let mut grid: Vec<ContainerLike> = ["rgb", "depth", "mask"]
+    let mut grid: Vec<ContainerLike> = ["rgb", "depth", "mask", "normal", "instance", "class"]
         .iter()
         .flat_map(|what| View::BOTH.map(|v| view2d(v, what)))
         .collect();
@@ -215,10 +217,87 @@ pub fn log_frame(
             &camera_transform(dataset.manifest.view_to_world(frame, view)),
         )?;
         log_view_images(rec, view, &data)?;
+        if let Some(labels) = dataset.read_labels(frame, view)? {
+            log_view_labels(rec, view, &labels, [data.width, data.height])?;
+        }
         if rig.camera.projection != Projection::Pinhole && point_stride > 0 {
             let points = back_project(&rig.camera, &data, point_stride);
             log(rec, &format!("{}/points", view_entity(view)), &points)?;
         }
+    }
+    Ok(())
+}
+
+/// The class and instance legends (static): class ids to `scene.classes` names under each
+/// view's `class` image, instance ids to node names under its `instance` image and boxes.
+fn log_label_legends(rec: &RecordingStream, manifest: &Manifest) -> Result<(), RerunError> {
+    let classes = AnnotationContext::new(
+        (1u16..)
+            .zip(&manifest.scene.classes)
+            .map(|(id, name)| (id, name.as_str())),
+    );
+    let instances = AnnotationContext::new(
+        manifest
+            .scene
+            .instances
+            .iter()
+            .map(|i| (i.id, i.name.as_str())),
+    );
+    for view in View::BOTH {
+        let base = image_entity(view);
+        log_static(rec, &format!("{base}/class"), &classes)?;
+        log_static(rec, &format!("{base}/instance"), &instances)?;
+    }
+    Ok(())
+}
+
+/// Normals (as the usual `(n + 1) / 2` colour), instance and class segmentation and the 2D
+/// boxes of one view under its image entity.
+fn log_view_labels(
+    rec: &RecordingStream,
+    view: View,
+    labels: &ViewLabels,
+    size: [u32; 2],
+) -> Result<(), RerunError> {
+    let base = image_entity(view);
+    let colour: Vec<u8> = labels
+        .normal
+        .chunks_exact(3)
+        .flat_map(|n| {
+            let valid = n != [0.0; 3];
+            n.iter().map(move |&c| {
+                if valid {
+                    ((c + 1.0) * 127.5).round() as u8
+                } else {
+                    0
+                }
+            })
+        })
+        .collect();
+    log(
+        rec,
+        &format!("{base}/normal"),
+        &Image::from_rgb24(colour, size),
+    )?;
+    let segmentation = |ids: &[u16]| {
+        let bytes: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
+        SegmentationImage::new(bytes, ImageFormat::segmentation(size, ChannelDatatype::U16))
+    };
+    if let Some(instance) = &labels.instance {
+        log(rec, &format!("{base}/instance"), &segmentation(instance))?;
+        let boxes = Boxes2D::from_mins_and_sizes(
+            // the viewer's pixel (i, j) covers [i, i + 1] x [j, j + 1]
+            labels.boxes.iter().map(|b| [b.x[0] as f32, b.y[0] as f32]),
+            labels
+                .boxes
+                .iter()
+                .map(|b| [(b.x[1] - b.x[0] + 1) as f32, (b.y[1] - b.y[0] + 1) as f32]),
+        )
+        .with_class_ids(labels.boxes.iter().map(|b| b.instance));
+        log(rec, &format!("{base}/instance/boxes"), &boxes)?;
+    }
+    if let Some(class) = &labels.class {
+        log(rec, &format!("{base}/class"), &segmentation(class))?;
     }
     Ok(())
 }

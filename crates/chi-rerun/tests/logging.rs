@@ -215,6 +215,46 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
         let buffer = &logged.batches::<ImageBuffer>(&fg, rerun::Image::descriptor_buffer())[0][0];
         let bytes: &[u8] = &buffer.0;
         assert_eq!(bytes, data.foreground.as_deref().expect("foreground.png"));
+        // Labels: the instance image is instance.png (16-bit, little-endian) with its legend,
+        // one box per visible instance, and the normals as a colour image; the committed room
+        // predates class labels, so it has no class image.
+        let labels = ds
+            .read_labels(
+                &ds.manifest.frames[0],
+                if view == "left" {
+                    chi_geometry::View::Master
+                } else {
+                    chi_geometry::View::Reference
+                },
+            )
+            .unwrap()
+            .expect("labels");
+        let inst = format!("{cam}/image/instance");
+        let archetypes = logged.archetypes(&inst);
+        assert!(
+            archetypes.contains("SegmentationImage") && archetypes.contains("AnnotationContext"),
+            "{archetypes:?}"
+        );
+        let buffer = &logged
+            .batches::<ImageBuffer>(&inst, rerun::SegmentationImage::descriptor_buffer())[0][0];
+        let ids: Vec<u8> = labels
+            .instance
+            .as_ref()
+            .unwrap()
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let bytes: &[u8] = &buffer.0;
+        assert_eq!(bytes, ids.as_slice());
+        let boxes = logged.batches::<rerun::components::HalfSize2D>(
+            &format!("{inst}/boxes"),
+            rerun::Boxes2D::descriptor_half_sizes(),
+        );
+        assert_eq!(boxes[0].len(), labels.boxes.len());
+        assert!(logged
+            .archetypes(&format!("{cam}/image/normal"))
+            .contains("Image"));
+        assert!(!logged.paths().contains(&format!("{cam}/image/class")));
         // Back-projected points: camera frame, at most the largest range away, some behind the
         // image plane (FOV 190 deg sees beyond 90 deg only at the rim, so just check they exist).
         let points = logged.batches::<Position3D>(

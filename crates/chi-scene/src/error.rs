@@ -71,4 +71,12 @@ pub enum SceneError {
         /// The node index.
         node: usize,
     },
+    /// More labels than the 16-bit label images hold.
+    #[error("{path}: more than 65,535 {what}; the instance and class images are 16-bit: merge nodes or split the scene")]
+    TooManyLabels {
+        /// The scene file.
+        path: PathBuf,
+        /// What overflowed ("mesh nodes (instances)", "semantic classes").
+        what: &'static str,
+    },
 }

@@ -33,7 +33,8 @@ pub struct Vertex {
     pub color: Vec4,
 }
 
-/// A triangle of the mesh: three vertex indices, a material index and its foreground flag.
+/// A triangle of the mesh: three vertex indices, a material index, its foreground flag and
+/// the object instance it belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Triangle {
     /// Indices into [`Scene::vertices`].
@@ -44,6 +45,21 @@ pub struct Triangle {
     /// `{"chi": {"foreground": true}}`; a descendant can say `false`). Foreground pixels are
     /// the KITTI-style "fg" of the D1 metric.
     pub foreground: bool,
+    /// 1-based index into [`Scene::instances`] (the mesh node it came from); 0 for none
+    /// (meshes built in code without instances).
+    pub instance: u32,
+}
+
+/// One object instance: a glTF node with a mesh, and its semantic class.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Instance {
+    /// Index of the glTF node.
+    pub node: usize,
+    /// The node's name, or "node <index>".
+    pub name: String,
+    /// 1-based index into [`Scene::classes`] (node extras `{"chi": {"class": "car"}}`,
+    /// inherited from the nearest labelled ancestor); 0 for unlabelled.
+    pub class: u16,
 }
 
 /// A perspective camera node, usable as a rig pose.
@@ -148,6 +164,10 @@ pub struct Scene {
     pub cameras: Vec<SceneCamera>,
     /// Punctual lights.
     pub lights: Vec<Light>,
+    /// Object instances, one per mesh node in the order of the walk; triangles refer to them.
+    pub instances: Vec<Instance>,
+    /// Semantic class names in the order first met; instances refer to them.
+    pub classes: Vec<String>,
     /// The air box where cameras may go, from chi's generator (`extras.chi.free_space`), if any.
     pub free_space: Option<Bounds>,
     /// What was dropped or skipped.
@@ -173,6 +193,8 @@ impl Scene {
             textures,
             cameras: Vec::new(),
             lights: Vec::new(),
+            instances: Vec::new(),
+            classes: Vec::new(),
             free_space: None,
             stats: LoadStats::default(),
         }
@@ -181,6 +203,38 @@ impl Scene {
     /// Whether any triangle is marked foreground (then renders write a foreground mask).
     pub fn has_foreground(&self) -> bool {
         self.triangles.iter().any(|t| t.foreground)
+    }
+
+    /// Whether any instance has a semantic class (then renders write a class image).
+    pub fn has_classes(&self) -> bool {
+        self.instances.iter().any(|i| i.class > 0)
+    }
+
+    /// The instance of triangle `index` (`None` for triangles without one).
+    pub fn instance_of(&self, index: usize) -> Option<&Instance> {
+        let id = self.triangles[index].instance as usize;
+        id.checked_sub(1).and_then(|i| self.instances.get(i))
+    }
+
+    /// World-space bounds of each instance's triangles, in [`Scene::instances`] order
+    /// (`None` for an instance without triangles).
+    pub fn instance_bounds(&self) -> Vec<Option<Bounds>> {
+        let mut bounds: Vec<Option<Bounds>> = vec![None; self.instances.len()];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            let Some(slot) = (tri.instance as usize).checked_sub(1) else {
+                continue;
+            };
+            let points = self.triangle_positions(t);
+            let own = Bounds::around(points).expect("three points");
+            bounds[slot] = Some(match bounds[slot] {
+                Some(b) => Bounds {
+                    min: b.min.min(own.min),
+                    max: b.max.max(own.max),
+                },
+                None => own,
+            });
+        }
+        bounds
     }
 
     /// Bounds of all vertices used by triangles (`None` for an empty scene).

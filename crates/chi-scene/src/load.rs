@@ -6,8 +6,8 @@ use glam::{DMat4, DVec3, Vec3, Vec4};
 
 use crate::primitive::{MeshBuilder, PrimitiveContext};
 use crate::{
-    Bounds, Light, LightKind, Material, Scene, SceneCamera, SceneError, Texture, TextureRef,
-    UvTransform,
+    Bounds, Instance, Light, LightKind, Material, Scene, SceneCamera, SceneError, Texture,
+    TextureRef, UvTransform,
 };
 
 /// Loads the default scene (or scene 0) of a .gltf or .glb file into world space.
@@ -53,15 +53,19 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         mesh: MeshBuilder::default(),
         cameras: Vec::new(),
         lights: Vec::new(),
+        instances: Vec::new(),
+        classes: Vec::new(),
         ancestors: Vec::new(),
     };
     for node in gltf_scene.nodes() {
-        walker.visit(&node, DMat4::IDENTITY, false)?;
+        walker.visit(&node, DMat4::IDENTITY, Marks::default())?;
     }
     let Walker {
         mesh,
         cameras,
         lights,
+        instances,
+        classes,
         ..
     } = walker;
     Ok(Scene {
@@ -72,6 +76,8 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         textures: images.iter().map(Texture::from_gltf).collect(),
         cameras,
         lights,
+        instances,
+        classes,
         free_space: free_space(&gltf_scene),
         stats: mesh.stats,
     })
@@ -204,14 +210,39 @@ fn free_space(scene: &gltf::Scene) -> Option<Bounds> {
     })
 }
 
-/// A node's own foreground mark, `extras.chi.foreground`, when it has one.
-fn foreground_mark(node: &gltf::Node) -> Option<bool> {
+/// A node's `extras.chi` object, when it has one.
+fn chi_extras(node: &gltf::Node) -> Option<serde_json::Value> {
     let extras: serde_json::Value = serde_json::from_str(node.extras().as_ref()?.get()).ok()?;
-    extras.get("chi")?.get("foreground")?.as_bool()
+    extras.get("chi").cloned()
+}
+
+/// The labels a node passes to its descendants: foreground and semantic class.
+#[derive(Debug, Clone, Default)]
+struct Marks {
+    foreground: bool,
+    class: Option<String>,
+}
+
+impl Marks {
+    /// A node's marks: its own `extras.chi.foreground` and `extras.chi.class` where it has
+    /// them, its parent's otherwise.
+    fn of(node: &gltf::Node, parent: &Marks) -> Marks {
+        let chi = chi_extras(node);
+        let own = |key: &str| chi.as_ref().and_then(|c| c.get(key).cloned());
+        Marks {
+            foreground: own("foreground")
+                .and_then(|v| v.as_bool())
+                .unwrap_or(parent.foreground),
+            class: match own("class") {
+                Some(serde_json::Value::String(name)) if !name.is_empty() => Some(name),
+                _ => parent.class.clone(),
+            },
+        }
+    }
 }
 
 /// Depth-first walk over the node hierarchy, accumulating world transforms and the
-/// inherited foreground mark.
+/// inherited foreground and class marks.
 struct Walker<'a> {
     path: &'a Path,
     buffers: &'a [gltf::buffer::Data],
@@ -219,15 +250,33 @@ struct Walker<'a> {
     mesh: MeshBuilder,
     cameras: Vec<SceneCamera>,
     lights: Vec<Light>,
+    instances: Vec<Instance>,
+    classes: Vec<String>,
     ancestors: Vec<usize>,
 }
 
 impl Walker<'_> {
+    /// The 1-based id of class `name`, added on first use (0 for none).
+    fn class_id(&mut self, name: Option<&str>) -> Result<u16, SceneError> {
+        let Some(name) = name else { return Ok(0) };
+        let index = match self.classes.iter().position(|c| c == name) {
+            Some(i) => i,
+            None => {
+                self.classes.push(name.to_owned());
+                self.classes.len() - 1
+            }
+        };
+        u16::try_from(index + 1).map_err(|_| SceneError::TooManyLabels {
+            path: self.path.into(),
+            what: "semantic classes",
+        })
+    }
+
     fn visit(
         &mut self,
         node: &gltf::Node,
         parent: DMat4,
-        parent_foreground: bool,
+        parent_marks: Marks,
     ) -> Result<(), SceneError> {
         if self.ancestors.contains(&node.index()) {
             return Err(SceneError::NodeCycle {
@@ -237,8 +286,23 @@ impl Walker<'_> {
         }
         let local = local_transform(&node.transform());
         let world = parent * local;
-        let foreground = foreground_mark(node).unwrap_or(parent_foreground);
+        let marks = Marks::of(node, &parent_marks);
+        let foreground = marks.foreground;
         if let Some(mesh) = node.mesh() {
+            let class = self.class_id(marks.class.as_deref())?;
+            self.instances.push(Instance {
+                node: node.index(),
+                name: node
+                    .name()
+                    .map_or_else(|| format!("node {}", node.index()), str::to_owned),
+                class,
+            });
+            // instance ids are written as 16-bit PNG values, 0 meaning none
+            let instance =
+                u16::try_from(self.instances.len()).map_err(|_| SceneError::TooManyLabels {
+                    path: self.path.into(),
+                    what: "mesh nodes (instances)",
+                })? as u32;
             let weights = node.weights().or(mesh.weights());
             for primitive in mesh.primitives() {
                 let material = primitive
@@ -252,6 +316,7 @@ impl Walker<'_> {
                     weights,
                     material,
                     foreground,
+                    instance,
                 };
                 self.mesh.add(&ctx, &primitive, self.buffers)?;
             }
@@ -264,7 +329,7 @@ impl Walker<'_> {
         }
         self.ancestors.push(node.index());
         for child in node.children() {
-            self.visit(&child, world, foreground)?;
+            self.visit(&child, world, marks.clone())?;
         }
         self.ancestors.pop();
         Ok(())

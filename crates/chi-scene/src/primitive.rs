@@ -21,6 +21,8 @@ pub(crate) struct PrimitiveContext<'a> {
     pub weights: Option<&'a [f32]>,
     pub material: u32,
     pub foreground: bool,
+    /// 1-based instance id of the node.
+    pub instance: u32,
 }
 
 impl PrimitiveContext<'_> {
@@ -184,6 +186,7 @@ impl MeshBuilder {
                 indices,
                 material: ctx.material,
                 foreground: ctx.foreground,
+                instance: ctx.instance,
             });
         }
         Ok(())

@@ -158,6 +158,59 @@ fn foreground_marks_are_inherited_and_can_be_overridden() {
 }
 
 #[test]
+fn every_mesh_node_is_an_instance_and_classes_are_inherited() {
+    let dir = tempfile::tempdir().unwrap();
+    // Node 0 (class car, named) holds the mesh and children 1 (inherits car) and 2 (class
+    // road); node 2's child 3 inherits road; node 4 has no mesh (no instance) and labels its
+    // child 5, which is not otherwise labelled; node 6 is unlabelled.
+    let nodes = json!([
+        {"mesh": 0, "name": "body", "children": [1, 2], "extras": {"chi": {"class": "car"}}},
+        {"mesh": 0, "translation": [5.0, 0.0, 0.0]},
+        {"mesh": 0, "translation": [10.0, 0.0, 0.0], "children": [3], "extras": {"chi": {"class": "road"}}},
+        {"mesh": 0, "translation": [0.0, 5.0, 0.0]},
+        {"children": [5], "extras": {"chi": {"class": "car"}}},
+        {"mesh": 0, "translation": [0.0, 0.0, 5.0]},
+        {"mesh": 0, "translation": [0.0, 0.0, 9.0]}
+    ]);
+    let path = write(dir.path(), &TRIANGLE, None, nodes);
+    let mut doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    doc["scenes"][0]["nodes"] = json!([0, 4, 6]);
+    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+    let scene = load(&path).unwrap();
+    assert_eq!(scene.classes, ["car", "road"]);
+    let summary: Vec<(usize, &str, u16)> = scene
+        .instances
+        .iter()
+        .map(|i| (i.node, i.name.as_str(), i.class))
+        .collect();
+    assert_eq!(
+        summary,
+        [
+            (0, "body", 1),
+            (1, "node 1", 1),
+            (2, "node 2", 2),
+            (3, "node 3", 2),
+            (5, "node 5", 1),
+            (6, "node 6", 0)
+        ]
+    );
+    // each triangle points at its node's instance; the boxes are the translated triangles
+    let ids: Vec<u32> = scene.triangles.iter().map(|t| t.instance).collect();
+    assert_eq!(ids, [1, 2, 3, 4, 5, 6]);
+    let bounds = scene.instance_bounds();
+    let b = bounds[3].unwrap();
+    assert_eq!(
+        (b.min, b.max),
+        (Vec3::new(10.0, 5.0, 0.0), Vec3::new(11.0, 6.0, 0.0))
+    );
+    assert!(scene.has_classes());
+    let plain = load(write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]))).unwrap();
+    assert!(!plain.has_classes());
+    assert_eq!(plain.instances.len(), 1);
+}
+
+#[test]
 fn a_malformed_image_source_is_an_error_not_a_panic() {
     // found by tests/fuzz.rs (mutants 302 and 1604 of the generated room): the gltf crate's
     // validation passes these images, then `Image::source` panics

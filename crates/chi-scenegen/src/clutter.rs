@@ -41,7 +41,7 @@ pub(crate) fn layout(rng: &mut impl Rng, target_triangles: Option<u64>) -> Scene
     };
     let mut draft = SceneDraft::new(free_space, camera);
     let ground = draft.material(
-        "ground",
+        ("ground", "ground"),
         [Pattern::Checker, Pattern::Noise][rng.gen_range(0..2)],
         rng,
     );
@@ -61,7 +61,7 @@ pub(crate) fn layout(rng: &mut impl Rng, target_triangles: Option<u64>) -> Scene
         Pattern::Planks,
     ];
     let materials: Vec<usize> = (0..OBJECT_MATERIALS)
-        .map(|i| draft.object_material("object", patterns[i % patterns.len()], rng))
+        .map(|i| draft.object_material(("object", "object"), patterns[i % patterns.len()], rng))
         .collect();
     let count = target_triangles.map_or(STANDARD_COUNT, |t| {
         ((t / TRIANGLES_PER_PRIMITIVE) as usize).clamp(STANDARD_COUNT, MAX_COUNT)

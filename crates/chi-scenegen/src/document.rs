@@ -131,14 +131,17 @@ struct Node {
     extras: Option<NodeExtras>,
 }
 
-/// `{"chi": {"foreground": true}}`: the node is a foreground object (chi_scene reads it).
+/// `{"chi": {"class": "car", "foreground": true}}`: the node's semantic class and whether it is
+/// a foreground object (chi_scene reads both).
 #[derive(Serialize)]
 struct NodeExtras {
-    chi: ForegroundMark,
+    chi: NodeLabels,
 }
 
 #[derive(Serialize)]
-struct ForegroundMark {
+struct NodeLabels {
+    class: &'static str,
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
     foreground: bool,
 }
 
@@ -377,8 +380,11 @@ pub(crate) fn build(
         nodes.push(Node {
             name: name.clone(),
             mesh: Some(gltf_meshes.len()),
-            extras: draft.materials[material].foreground.then_some(NodeExtras {
-                chi: ForegroundMark { foreground: true },
+            extras: Some(NodeExtras {
+                chi: NodeLabels {
+                    class: draft.materials[material].class,
+                    foreground: draft.materials[material].foreground,
+                },
             }),
             ..Node::default()
         });

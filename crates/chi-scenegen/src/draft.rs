@@ -17,6 +17,8 @@ pub(crate) struct Material {
     pub tint: Vec3,
     /// Whether its node is marked foreground (objects, as opposed to the scene's layout).
     pub foreground: bool,
+    /// The semantic class written into its node's extras (`chi.class`).
+    pub class: &'static str,
 }
 
 /// A camera position and the point it looks at.
@@ -64,20 +66,30 @@ impl SceneDraft {
         }
     }
 
-    /// Adds a background (layout: walls, ground, facades) material with a random texture of
-    /// `pattern` and returns its index.
-    pub fn material(&mut self, name: &str, pattern: Pattern, rng: &mut impl Rng) -> usize {
-        self.add_material(name, pattern, false, rng)
+    /// Adds a background (layout: walls, ground, facades) material of semantic class `class`
+    /// with a random texture of `pattern` and returns its index.
+    pub fn material(
+        &mut self,
+        (name, class): (&str, &'static str),
+        pattern: Pattern,
+        rng: &mut impl Rng,
+    ) -> usize {
+        self.add_material((name, class), pattern, false, rng)
     }
 
     /// Adds a foreground (object: furniture, cars, clutter) material, as [`Self::material`].
-    pub fn object_material(&mut self, name: &str, pattern: Pattern, rng: &mut impl Rng) -> usize {
-        self.add_material(name, pattern, true, rng)
+    pub fn object_material(
+        &mut self,
+        (name, class): (&str, &'static str),
+        pattern: Pattern,
+        rng: &mut impl Rng,
+    ) -> usize {
+        self.add_material((name, class), pattern, true, rng)
     }
 
     fn add_material(
         &mut self,
-        name: &str,
+        (name, class): (&str, &'static str),
         pattern: Pattern,
         foreground: bool,
         rng: &mut impl Rng,
@@ -93,6 +105,7 @@ impl SceneDraft {
             texture,
             tint,
             foreground,
+            class,
         });
         self.materials.len() - 1
     }

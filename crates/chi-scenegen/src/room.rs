@@ -64,7 +64,7 @@ pub(crate) fn layout(rng: &mut impl Rng) -> SceneDraft {
                 Pattern::Planks,
                 Pattern::Bricks,
             ][rng.gen_range(0..4)];
-            draft.object_material("furniture", pattern, rng)
+            draft.object_material(("furniture", "furniture"), pattern, rng)
         })
         .collect();
     let mut occupied: Vec<Aabb> = Vec::new();
@@ -92,12 +92,12 @@ pub(crate) fn layout(rng: &mut impl Rng) -> SceneDraft {
 /// Floor, ceiling and four walls facing into the room.
 fn add_shell(draft: &mut SceneDraft, size: Vec3, rng: &mut impl Rng) {
     let floor = draft.material(
-        "floor",
+        ("floor", "floor"),
         [Pattern::Planks, Pattern::Checker][rng.gen_range(0..2)],
         rng,
     );
-    let ceiling = draft.material("ceiling", Pattern::Noise, rng);
-    let walls = [Pattern::Noise, Pattern::Bricks].map(|p| draft.material("wall", p, rng));
+    let ceiling = draft.material(("ceiling", "ceiling"), Pattern::Noise, rng);
+    let walls = [Pattern::Noise, Pattern::Bricks].map(|p| draft.material(("wall", "wall"), p, rng));
     let quad = |w: f32, d: f32, material| {
         Placed::at(
             Shape::Quad {

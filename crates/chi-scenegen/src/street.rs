@@ -73,9 +73,9 @@ pub(crate) fn layout(rng: &mut impl Rng) -> SceneDraft {
         target: Vec3::new(street.length * 0.5, 2.0, 0.0),
     };
     let mut draft = SceneDraft::new(free_space, camera);
-    let asphalt = draft.material("asphalt", Pattern::Noise, rng);
-    let paving = draft.material("paving", Pattern::Checker, rng);
-    let marking = draft.material("marking", Pattern::Noise, rng);
+    let asphalt = draft.material(("asphalt", "road"), Pattern::Noise, rng);
+    let paving = draft.material(("paving", "sidewalk"), Pattern::Checker, rng);
+    let marking = draft.material(("marking", "road"), Pattern::Noise, rng);
     let palette = Palette {
         facades: [
             Pattern::Bricks,
@@ -83,13 +83,13 @@ pub(crate) fn layout(rng: &mut impl Rng) -> SceneDraft {
             Pattern::Bricks,
             Pattern::Checker,
         ]
-        .map(|p| draft.material("facade", p, rng))
+        .map(|p| draft.material(("facade", "building"), p, rng))
         .to_vec(),
-        windows: draft.material("window", Pattern::Noise, rng),
-        metal: draft.material("metal", Pattern::Noise, rng),
-        cars: draft.object_material("car", Pattern::Noise, rng),
-        car_windows: draft.object_material("car-window", Pattern::Noise, rng),
-        wheels: draft.object_material("wheel", Pattern::Noise, rng),
+        windows: draft.material(("window", "building"), Pattern::Noise, rng),
+        metal: draft.material(("metal", "pole"), Pattern::Noise, rng),
+        cars: draft.object_material(("car", "car"), Pattern::Noise, rng),
+        car_windows: draft.object_material(("car-window", "car"), Pattern::Noise, rng),
+        wheels: draft.object_material(("wheel", "car"), Pattern::Noise, rng),
     };
     let ground = street.length + 60.0;
     draft.add(Placed::at(

@@ -262,8 +262,18 @@ fn kind_names_round_trip() {
 }
 
 #[test]
-fn objects_are_marked_foreground_and_layout_is_not() {
+fn objects_are_marked_foreground_and_every_node_has_its_class() {
     let objects = ["furniture", "object", "car", "car-window", "wheel"];
+    fn class_of(base: &str) -> &str {
+        match base {
+            "asphalt" | "marking" => "road",
+            "paving" => "sidewalk",
+            "facade" | "window" => "building",
+            "metal" => "pole",
+            "car" | "car-window" | "wheel" => "car",
+            other => other,
+        }
+    }
     for kind in SceneKind::ALL {
         let bytes = generate(&SceneParams::new(kind, 3)).unwrap();
         let (doc, _, _) = gltf::import_slice(&bytes).unwrap();
@@ -272,15 +282,23 @@ fn objects_are_marked_foreground_and_layout_is_not() {
             let name = node.name().unwrap();
             // Material names are "<kind>-<index>".
             let base = name.rsplit_once('-').map_or(name, |(b, _)| b);
-            let mark = node.extras().as_ref().map(|raw| {
-                let v: serde_json::Value = serde_json::from_str(raw.get()).unwrap();
-                v["chi"]["foreground"].clone()
-            });
+            let chi: serde_json::Value = node
+                .extras()
+                .as_ref()
+                .map(|raw| {
+                    serde_json::from_str::<serde_json::Value>(raw.get()).unwrap()["chi"].clone()
+                })
+                .unwrap_or_default();
+            assert_eq!(
+                chi["class"],
+                serde_json::json!(class_of(base)),
+                "{kind}: {name}"
+            );
             if objects.contains(&base) {
-                assert_eq!(mark, Some(serde_json::json!(true)), "{kind}: {name}");
+                assert_eq!(chi["foreground"], serde_json::json!(true), "{kind}: {name}");
                 fg += 1;
             } else {
-                assert_eq!(mark, None, "{kind}: {name}");
+                assert_eq!(chi.get("foreground"), None, "{kind}: {name}");
                 bg += 1;
             }
         }
@@ -288,5 +306,12 @@ fn objects_are_marked_foreground_and_layout_is_not() {
             fg > 0 && bg > 0,
             "{kind}: {fg} foreground, {bg} background nodes"
         );
+        // chi_scene reads the labels back: every instance has a class
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.glb");
+        std::fs::write(&path, &bytes).unwrap();
+        let scene = chi_scene::load(&path).unwrap();
+        assert!(scene.instances.iter().all(|i| i.class > 0), "{kind}");
+        assert!(scene.classes.contains(&"wall".to_string()) || kind != SceneKind::Room);
     }
 }

@@ -100,8 +100,10 @@ fn distort(projection: &Projection, mx: Tensor, my: Tensor) -> Result<(Tensor, T
     let (x2, y2, xy) = (mx.sqr()?, my.sqr()?, mx.mul(&my)?);
     let r2 = (&x2 + &y2)?;
     let radial = ((r2.affine(k[1], k[0])?.mul(&r2))? + 1.0)?;
-    let dx = ((mx.mul(&radial)? + xy.affine(2.0 * p[0], 0.0)?)? + (&r2 + x2.affine(2.0, 0.0)?)?.affine(p[1], 0.0)?)?;
-    let dy = ((my.mul(&radial)? + (&r2 + y2.affine(2.0, 0.0)?)?.affine(p[0], 0.0)?)? + xy.affine(2.0 * p[1], 0.0)?)?;
+    let dx = ((mx.mul(&radial)? + xy.affine(2.0 * p[0], 0.0)?)?
+        + (&r2 + x2.affine(2.0, 0.0)?)?.affine(p[1], 0.0)?)?;
+    let dy = ((my.mul(&radial)? + (&r2 + y2.affine(2.0, 0.0)?)?.affine(p[0], 0.0)?)?
+        + xy.affine(2.0 * p[1], 0.0)?)?;
     Ok((dx, dy))
 }
 
@@ -214,9 +216,19 @@ mod tests {
             cy: 30.0,
         };
         for projection in [
-            Projection::DoubleSphere { xi: -0.18, alpha: 0.59 },
-            Projection::Unified { xi: 1.3, k: [-0.12, 0.03], p: [2e-3, -1e-3] },
-            Projection::ExtendedUnified { alpha: 0.63, beta: 1.04 },
+            Projection::DoubleSphere {
+                xi: -0.18,
+                alpha: 0.59,
+            },
+            Projection::Unified {
+                xi: 1.3,
+                k: [-0.12, 0.03],
+                p: [2e-3, -1e-3],
+            },
+            Projection::ExtendedUnified {
+                alpha: 0.63,
+                beta: 1.04,
+            },
         ] {
             check(&Camera::fisheye(64, 64, small, projection, 195.0).unwrap());
         }

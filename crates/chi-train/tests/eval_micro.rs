@@ -337,7 +337,11 @@ fn the_constant_median_row_is_the_median_ground_truth_written_everywhere() {
         let mut values = Vec::new();
         for f in &ds.manifest.frames {
             let v = ds.read_view(f, View::Master).unwrap();
-            let depth = if pinhole_rig { v.depth.unwrap() } else { v.range };
+            let depth = if pinhole_rig {
+                v.depth.unwrap()
+            } else {
+                v.range
+            };
             values.extend(
                 depth
                     .iter()
@@ -360,7 +364,10 @@ fn the_constant_median_row_is_the_median_ground_truth_written_everywhere() {
         let files =
             evaluate_predictions(dir.path(), &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
         let constant = evaluate_constant(median, &data, &cfg(), &ProgressBar::hidden()).unwrap();
-        assert_eq!((constant.raw, constant.median_scaled), (files.raw, files.median_scaled));
+        assert_eq!(
+            (constant.raw, constant.median_scaled),
+            (files.raw, files.median_scaled)
+        );
         assert!(constant.raw.abs_rel > 0.0);
         let err = evaluate_constant(f32::NAN, &data, &cfg(), &ProgressBar::hidden()).unwrap_err();
         assert!(err.to_string().contains("constant depth"), "{err}");

@@ -42,6 +42,7 @@ impl Builder {
                 indices: t.map(|i| base + i),
                 material: 0,
                 foreground: self.foreground,
+                instance: 0,
             });
         }
         self
@@ -130,6 +131,7 @@ impl Builder {
             indices: f.map(|i| base + i as u32),
             material: 0,
             foreground,
+            instance: 0,
         }));
         self
     }
