@@ -1,10 +1,7 @@
 //! The checkpoints shipped under `experiments/*/checkpoints/`: each renders matching held-out
-//! data from its `render-args` and runs `chi infer` and `chi eval` on it.
-//!
-//! Issue 13 also asks for a test that shifting only the reference image moves a shipped stereo
-//! checkpoint's prediction nearer. No checkpoint of the regime does that yet (the measurement:
-//! `experiments/stereo/shift_check.py`, docs/results.md), so that test is not here: it would
-//! fail, and it goes in with the first checkpoint that passes it.
+//! data from its `render-args` and runs `chi infer` and `chi eval` on it; shifting only the
+//! reference image of a shipped stereo checkpoint (a larger disparity) moves its prediction
+//! nearer.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -158,7 +155,7 @@ checkpoint_every = 1
             .to_string()
     };
     assert!(row("demo (just trained)").contains("data/demo/fisheye-test"));
-    for name in ["p-leg-correspondence", "mono-supervised"] {
+    for name in ["p-leg-correspondence-offset", "mono-supervised"] {
         assert!(row(&format!("shipped {name}")).contains("pinhole"), "{out}");
     }
     // one constant row per test set: the demo's fisheye one and the shipped pinhole one
@@ -169,7 +166,7 @@ checkpoint_every = 1
     );
     // the stereo rows report their attention at the matches, the monocular one cannot
     assert!(
-        !row("shipped p-leg-correspondence").ends_with("| n/a |"),
+        !row("shipped p-leg-correspondence-offset").ends_with("| n/a |"),
         "{out}"
     );
     assert!(row("shipped mono-supervised").ends_with("| n/a |"), "{out}");
@@ -180,5 +177,60 @@ checkpoint_every = 1
     assert_eq!(recordings.len(), 2, "{out}");
     for rrd in recordings {
         assert!(dir.path().join(rrd).is_file(), "{rrd}");
+    }
+}
+
+/// The median of a depth EXR written by `chi infer`.
+fn median_depth(path: &Path) -> f32 {
+    let (mut depth, _, _) = chi_dataset::read_exr(path).unwrap();
+    depth.sort_by(f32::total_cmp);
+    depth[depth.len() / 2]
+}
+
+/// Only the reference image changes: shifted left by `s` pixels (`right'(x) = right(x + s)`,
+/// the last column repeated), so every match is `s` pixels further away and a model that reads
+/// depth from the second view predicts nearer depth (`experiments/stereo/shift_check.py`).
+#[test]
+fn shifting_only_the_reference_image_moves_the_shipped_stereo_prediction_nearer() {
+    let stereo: Vec<PathBuf> = shipped().into_iter().filter(|c| is_stereo(c)).collect();
+    assert!(!stereo.is_empty());
+    for checkpoint in stereo {
+        let dir = tempfile::tempdir().unwrap();
+        let data = held_out(&checkpoint, dir.path());
+        let frame = data.join("frames/000000");
+        let (right, w, h) = chi_dataset::read_png_rgb(&frame.join("right/rgb.png")).unwrap();
+        let mut medians = Vec::new();
+        for s in [0usize, 8, 16] {
+            let shifted: Vec<u8> = (0..(w * h) as usize)
+                .flat_map(|k| {
+                    let (x, y) = (k % w as usize, k / w as usize);
+                    let from = y * w as usize + (x + s).min(w as usize - 1);
+                    right[3 * from..3 * from + 3].to_vec()
+                })
+                .collect();
+            let png = dir.path().join(format!("right-{s}.png"));
+            chi_dataset::write_png_rgb(&png, &shifted, w, h).unwrap();
+            let depth = dir.path().join(format!("depth-{s}.exr"));
+            let p = |p: &Path| p.to_str().unwrap().to_string();
+            chi(&[
+                "infer",
+                "--checkpoint",
+                &p(&checkpoint),
+                "--left",
+                &p(&frame.join("left/rgb.png")),
+                "--right",
+                &p(&png),
+                "--out",
+                &p(&depth),
+            ]);
+            medians.push(median_depth(&depth));
+        }
+        let name = checkpoint.display();
+        // the shipped pinhole checkpoint on room-31 frame 0: 13 % nearer at 8 px, 16 % at 16 px;
+        // the checkpoints without the match offset moved less than 0.2 %
+        assert!(
+            medians[1] < 0.97 * medians[0] && medians[2] < medians[1],
+            "{name}: median depth at shifts 0, 8, 16 px: {medians:?}"
+        );
     }
 }

@@ -6,6 +6,7 @@
 # the `chi render` options of the data it was trained on (experiments/stereo/render-args), so
 # matching held-out data is one command away:
 #   chi render --scene S.glb --frames N --seed K --out D $(cat .../render-args)
+# CAMERA=fisheye ships a fisheye-family run (experiments/stereo/render-args-fisheye).
 set -euo pipefail
 run=$1 name=$2
 cd "$(dirname "$0")/../.."
@@ -15,5 +16,5 @@ size=$(stat -c %s "$run/best/model.safetensors")
 mkdir -p "$dst"
 cp "$run/best/config.json" "$run/best/model.safetensors" "$dst/"
 cp "$run/config.toml" "$dst/train.toml"
-cp experiments/stereo/render-args "$dst/render-args"
+cp "experiments/stereo/render-args${CAMERA:+-$CAMERA}" "$dst/render-args"
 echo "shipped $run/best (step $(sed -n 's/.*"step": *\([0-9]*\).*/\1/p' "$run/best/state.json")) to $dst"

@@ -6,6 +6,11 @@ product of central differences of the point map (rays from cv2.undistortPoints /
 cv2.fisheye.undistortPoints of calibration.json, times range.exr) wherever the 3x3
 neighbourhood is one instance and planar; ids stay inside the manifest's tables, hit pixels
 have an instance; boxes.json equals the extent and pixel count of each id in instance.png.
+Datasets rendered with --flow: each valid pixel's point moved with the manifest's two poses
+and projected with cv2.projectPoints / cv2.fisheye.projectPoints gives flow.exr to 1e-4 px and
+scene_flow.exr to 1e-5 m; the next frame's range at the flow target agrees with the point's
+distance (median within 1 %, bilinear) where flow_valid.png says visible, and is mostly nearer
+where it says occluded.
 
 usage: python3 tests/python/check_labels.py DATASET...   (pinhole or cv2.fisheye datasets)
 """
@@ -83,6 +88,72 @@ def check_view(man, cal, d):
     return ok.sum(), mask.sum(), err.max(initial=0.0), len(boxes)
 
 
+def exr_vectors(path, names):
+    ch = OpenEXR.File(path).parts[0].channels
+    key = "".join(names)
+    return ch[key].pixels if key in ch else np.stack([ch[k].pixels for k in names], -1)
+
+
+def bilinear(img, x, y):
+    x0 = np.clip(np.floor(x).astype(int), 0, img.shape[1] - 2)
+    y0 = np.clip(np.floor(y).astype(int), 0, img.shape[0] - 2)
+    fx, fy = x - x0, y - y0
+    return ((1 - fx) * (1 - fy) * img[y0, x0] + fx * (1 - fy) * img[y0, x0 + 1]
+            + (1 - fx) * fy * img[y0 + 1, x0] + fx * fy * img[y0 + 1, x0 + 1])
+
+
+def check_flow(man, cal, root):
+    """Returns (pixels checked, worst flow error px, visible range agreement, occluded share nearer)."""
+    K, D = np.array(cal["k1"]), np.array(cal["d1"], dtype=np.float64)
+    fisheye = cal["opencv_model"] == "fisheye"
+    w, h = cal["image_size"]
+    rays = rays_of(cal, w, h)
+    worst, count, vis_err, occ_nearer = 0.0, 0, [], []
+    frames = man["frames"]
+    for a, b in zip(frames, frames[1:]):
+        for view in ("left", "right"):
+            d0 = os.path.join(root, "frames", a["id"], view)
+            d1 = os.path.join(root, "frames", b["id"], view)
+            rng = OpenEXR.File(os.path.join(d0, "range.exr")).parts[0].channels["Y"].pixels
+            rng1 = OpenEXR.File(os.path.join(d1, "range.exr")).parts[0].channels["Y"].pixels
+            mask = cv2.imread(os.path.join(d0, "mask.png"), cv2.IMREAD_UNCHANGED) == 255
+            flow = exr_vectors(os.path.join(d0, "flow.exr"), "RG")
+            sflow = exr_vectors(os.path.join(d0, "scene_flow.exr"), "RGB")
+            vis = cv2.imread(os.path.join(d0, "flow_valid.png"), cv2.IMREAD_UNCHANGED) == 255
+            T0 = np.array(a["views"][view]["camera_to_world"])
+            T1 = np.array(b["views"][view]["camera_to_world"])
+            M = np.linalg.inv(T1) @ T0
+            ok = mask & np.isfinite(rays).all(-1)
+            ys, xs = np.nonzero(ok)
+            p = rays[ys, xs] * rng[ys, xs][:, None]
+            q = p @ M[:3, :3].T + M[:3, 3]
+            assert np.abs(sflow[ys, xs] - (q - p)).max() < 1e-5, (d0, np.abs(sflow[ys, xs] - (q - p)).max())
+            # cv2 projects only points in front (pinhole) or below 85 deg here (fisheye)
+            front = q[:, 2] > 0.05
+            if fisheye:
+                front &= np.arccos(np.clip(q[:, 2] / np.linalg.norm(q, axis=1), -1, 1)) < np.radians(85)
+            q, xs, ys = q[front], xs[front], ys[front]
+            rvec, tvec = np.zeros(3), np.zeros(3)
+            if fisheye:
+                uv = cv2.fisheye.projectPoints(q.reshape(-1, 1, 3), rvec, tvec, K, D)[0].reshape(-1, 2)
+            else:
+                uv = cv2.projectPoints(q.reshape(-1, 1, 3), rvec, tvec, K, np.zeros(5))[0].reshape(-1, 2)
+            err = np.linalg.norm(flow[ys, xs] - (uv - np.stack([xs, ys], 1)), axis=1)
+            worst, count = max(worst, float(err.max(initial=0))), count + len(err)
+            inside = (uv[:, 0] > 0) & (uv[:, 1] > 0) & (uv[:, 0] < w - 1) & (uv[:, 1] < h - 1)
+            seen = bilinear(rng1, uv[:, 0], uv[:, 1])
+            dist = np.linalg.norm(q, axis=1)
+            v = vis[ys, xs] & inside
+            vis_err.extend(np.abs(seen[v] - dist[v]) / dist[v])
+            o = ~vis[ys, xs] & inside
+            occ_nearer.extend(seen[o] < 0.99 * dist[o])
+    assert worst < 1e-4, (root, worst)
+    # bilinear range between pixel centres: exact only on planes seen head-on
+    assert np.median(vis_err) < 1e-2, (root, np.median(vis_err))
+    assert not occ_nearer or np.mean(occ_nearer) > 0.5, (root, np.mean(occ_nearer))
+    return count, worst, float(np.median(vis_err)), float(np.mean(occ_nearer)) if occ_nearer else None
+
+
 for root in sys.argv[1:]:
     man = json.load(open(os.path.join(root, "dataset.json")))
     cal = json.load(open(os.path.join(root, "calibration.json")))
@@ -95,3 +166,8 @@ for root in sys.argv[1:]:
     assert pixels >= 0.02 * valid, f"{root}: only {pixels} of {valid} pixels could be checked"
     print(f"{root}: labels agree: {pixels} pixels' normals within {worst:.1e} of finite "
           f"differences, {boxes} boxes, ids inside the manifest's tables")
+    if "flow.exr" in man["view_files"]:
+        n, e, v, o = check_flow(man, cal, root)
+        print(f"{root}: flow of {n} pixels within {e:.1e} px of OpenCV's projection; next range at the "
+              f"target agrees to {v:.1e} (median) where visible; occluded points see nearer surface: "
+              f"{'-' if o is None else f'{100 * o:.0f} %'}")

@@ -77,6 +77,7 @@ fn render(
         max_roll: defaults::MAX_ROLL_DEG,
         sun_direction: None,
         shard: chi_render::job::Shard::ALL,
+        flow: false,
         out,
     })
 }

@@ -274,6 +274,11 @@ pub struct RenderArgs {
     /// Render only frames with index % n == i ("i/n"); merge shards with `chi dataset merge`.
     #[arg(long, default_value = "0/1")]
     pub shard: Shard,
+    /// Also write each view's forward optical flow, scene flow and visibility mask to the next
+    /// frame (flow.exr, scene_flow.exr, flow_valid.png); meant for sequences such as
+    /// `--pose look-at` orbits.
+    #[arg(long)]
+    pub flow: bool,
     /// Output folder; re-running the same command resumes it.
     #[arg(long)]
     pub out: PathBuf,
@@ -359,6 +364,7 @@ impl RenderArgs {
             poses,
             out: self.out.clone(),
             shard: self.shard,
+            flow: self.flow,
         })
     }
 }

@@ -154,19 +154,33 @@ pub fn write_exr(path: &Path, values: &[f32], width: u32, height: u32) -> Result
     write_exr_channels(path, vec![("Y", values.to_vec())], width, height)
 }
 
-/// Writes interleaved float32 triples as channels R, G, B of a losslessly compressed EXR,
-/// atomically (OpenCV's `imread` returns them as B, G, R).
-pub fn write_exr_rgb(
+/// Writes interleaved float32 vectors (`channels.len()` values per pixel) as the named
+/// channels of a losslessly compressed EXR, atomically: e.g. R, G, B = x, y, z of a normal
+/// (OpenCV's `imread` returns them as B, G, R).
+pub fn write_exr_vectors(
     path: &Path,
-    xyz: &[f32],
+    values: &[f32],
+    channels: &[&str],
     width: u32,
     height: u32,
 ) -> Result<(), DatasetError> {
-    check_len(path, xyz.len(), width, height, 3)?;
-    let channel = |c: usize| xyz.iter().skip(c).step_by(3).copied().collect::<Vec<f32>>();
+    let n = channels.len();
+    check_len(path, values.len(), width, height, n)?;
+    let channel = |c: usize| {
+        values
+            .iter()
+            .skip(c)
+            .step_by(n)
+            .copied()
+            .collect::<Vec<f32>>()
+    };
     write_exr_channels(
         path,
-        vec![("R", channel(0)), ("G", channel(1)), ("B", channel(2))],
+        channels
+            .iter()
+            .enumerate()
+            .map(|(c, &name)| (name, channel(c)))
+            .collect(),
         width,
         height,
     )
@@ -209,13 +223,17 @@ pub fn read_exr(path: &Path) -> Result<(Vec<f32>, u32, u32), DatasetError> {
     Ok((channels.remove(0), w, h))
 }
 
-/// Reads the R, G, B channels of an EXR written by [`write_exr_rgb`] as interleaved triples.
-pub fn read_exr_rgb(path: &Path) -> Result<(Vec<f32>, u32, u32), DatasetError> {
-    let (channels, w, h) = read_exr_channels(path, &["R", "G", "B"])?;
-    let xyz = (0..channels[0].len())
-        .flat_map(|k| [channels[0][k], channels[1][k], channels[2][k]])
+/// Reads the named channels of an EXR written by [`write_exr_vectors`] as interleaved vectors:
+/// (values, width, height).
+pub fn read_exr_vectors(
+    path: &Path,
+    channels: &[&str],
+) -> Result<(Vec<f32>, u32, u32), DatasetError> {
+    let (planes, w, h) = read_exr_channels(path, channels)?;
+    let values = (0..planes[0].len())
+        .flat_map(|k| planes.iter().map(move |p| p[k]))
         .collect();
-    Ok((xyz, w, h))
+    Ok((values, w, h))
 }
 
 #[cfg(test)]
@@ -237,8 +255,15 @@ mod tests {
         assert!(err.contains("5 values for a 4x3x1 image"), "{err}");
         let xyz: Vec<f32> = (0..36).map(|i| i as f32 * -0.25 + 1e-6).collect();
         let p = dir.path().join("normal.exr");
-        write_exr_rgb(&p, &xyz, 4, 3).unwrap();
-        assert_eq!(read_exr_rgb(&p).unwrap(), (xyz, 4, 3));
+        write_exr_vectors(&p, &xyz, &["R", "G", "B"], 4, 3).unwrap();
+        assert_eq!(
+            read_exr_vectors(&p, &["R", "G", "B"]).unwrap(),
+            (xyz.clone(), 4, 3)
+        );
+        let err = write_exr_vectors(&p, &xyz, &["R", "G"], 4, 3)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("36 values for a 4x3x2 image"), "{err}");
         let err = read_exr(&p).unwrap_err().to_string();
         assert!(err.contains("no channel named Y"), "{err}");
         let ids: Vec<u16> = (0..12).map(|i| i * 5000 + 7).collect();

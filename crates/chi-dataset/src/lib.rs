@@ -21,8 +21,8 @@ pub use calibration::Calibration;
 pub use colormap::turbo;
 pub use error::DatasetError;
 pub use images::{
-    read_exr, read_exr_rgb, read_png_gray, read_png_gray16, read_png_rgb, write_exr, write_exr_rgb,
-    write_png_gray, write_png_gray16, write_png_rgb,
+    read_exr, read_exr_vectors, read_png_gray, read_png_gray16, read_png_rgb, write_exr,
+    write_exr_vectors, write_png_gray, write_png_gray16, write_png_rgb,
 };
 pub use lock::{WriterLock, LOCK_FILE};
 pub use manifest::{
@@ -74,6 +74,27 @@ pub struct ViewLabels {
     /// The 2D box of every instance visible in the view (`boxes.json`, written with
     /// `instance.png`).
     pub boxes: Vec<Box2d>,
+    /// Forward flow to the next frame (`flow.exr`, `scene_flow.exr`, `flow_valid.png`); only
+    /// for datasets rendered with flow.
+    pub flow: Option<ViewFlow>,
+}
+
+/// Forward optical and scene flow of one view from its frame to the next, from the
+/// pixel-centre ray like the depth files.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewFlow {
+    /// Where each pixel's surface point lands in the same view at the next frame, minus the
+    /// pixel, (du, dv) pixels per pixel; 0 where the point has no projection there (invalid
+    /// pixel, behind the camera or outside the lens's field; last frame). `flow.exr`,
+    /// channels R, G = du, dv.
+    pub flow: Vec<f32>,
+    /// The point's position in the next frame's camera minus its position in this frame's
+    /// camera, metres, (x, y, z) per pixel (static scenes: only the camera moves); 0 where the
+    /// mask is 0 and in the last frame. `scene_flow.exr`, channels R, G, B.
+    pub scene_flow: Vec<f32>,
+    /// 255 where the point is visible in the next frame (inside its image, nothing in front),
+    /// else 0 (occluded, out of view, invalid, last frame). `flow_valid.png`.
+    pub visible: Vec<u8>,
 }
 
 /// The pixel extent of one instance in one view.

@@ -75,6 +75,10 @@ pub struct RenderInfo {
     pub lighting: serde_json::Value,
     /// Where the poses came from (see the renderer's `PoseSource`).
     pub poses: serde_json::Value,
+    /// Whether views hold the forward flow to the next frame (`flow.exr`, `scene_flow.exr`,
+    /// `flow_valid.png`). Absent in older manifests: false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub flow: bool,
 }
 
 /// Camera-to-world pose of one view: 4x4, row-major, OpenCV camera frame, world in metres.
@@ -159,6 +163,7 @@ fn conventions() -> BTreeMap<String, String> {
         ("normal", "normal.exr: unit geometric normal of the surface hit by the pixel-centre ray, camera frame, turned towards the camera; float32 channels R, G, B = x, y, z; 0 outside the mask"),
         ("instance", "instance.png: 16-bit id of the glTF mesh node hit by the pixel-centre ray (scene.instances[id - 1]), 0 where nothing was hit"),
         ("class", "class.png (only when the scene labels classes with glTF node extras chi.class, inherited by descendants): 16-bit class id (scene.classes[id - 1]), 0 for unlabelled or no hit"),
+        ("flow", "flow.exr (datasets rendered with --flow): forward optical flow to the next frame of the same view, float32 channels R, G = du, dv pixels, where the pixel-centre ray's surface point projects in the next frame (0 elsewhere and in the last frame); scene_flow.exr: that point's position in the next frame's camera minus its position in this one, metres, channels R, G, B = x, y, z; flow_valid.png: 255 where the point is visible in the next frame (inside its image, not occluded)"),
         ("boxes", "boxes.json: {\"boxes\": [{instance, class, x: [left, right], y: [top, bottom], pixels}]}: inclusive pixel extent and visible pixel count of every instance in instance.png; 3D boxes are scene.instances[].min/max (world)"),
     ]
     .into_iter()
@@ -186,6 +191,9 @@ impl Manifest {
         }
         if !scene.classes.is_empty() {
             view_files.push("class.png");
+        }
+        if render.flow {
+            view_files.extend(["flow.exr", "scene_flow.exr", "flow_valid.png"]);
         }
         let frames = poses
             .iter()

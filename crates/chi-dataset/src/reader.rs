@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use chi_geometry::View;
 
 use crate::{
-    images, Box2d, DatasetError, FrameInfo, Manifest, ViewData, ViewLabels, FORMAT_NAME,
+    images, Box2d, DatasetError, FrameInfo, Manifest, ViewData, ViewFlow, ViewLabels, FORMAT_NAME,
     FORMAT_VERSION,
 };
 
@@ -132,7 +132,7 @@ impl Dataset {
             return Ok(None);
         }
         let p = self.view_file(frame, view, "normal.exr")?;
-        let (normal, w, h) = images::read_exr_rgb(&p)?;
+        let (normal, w, h) = images::read_exr_vectors(&p, &["R", "G", "B"])?;
         self.check_size(&p, (w, h))?;
         // ids index the manifest's tables: a larger one is a damaged or foreign file
         let ids =
@@ -169,7 +169,26 @@ impl Dataset {
         } else {
             Vec::new()
         };
+        let vectors = |name: &str, channels: &[&str]| -> Result<Vec<f32>, DatasetError> {
+            let p = self.view_file(frame, view, name)?;
+            let (v, w, h) = images::read_exr_vectors(&p, channels)?;
+            self.check_size(&p, (w, h))?;
+            Ok(v)
+        };
+        let flow = if listed("flow.exr") {
+            let p = self.view_file(frame, view, "flow_valid.png")?;
+            let (visible, w, h) = images::read_png_gray(&p)?;
+            self.check_size(&p, (w, h))?;
+            Some(ViewFlow {
+                flow: vectors("flow.exr", &["R", "G"])?,
+                scene_flow: vectors("scene_flow.exr", &["R", "G", "B"])?,
+                visible,
+            })
+        } else {
+            None
+        };
         Ok(Some(ViewLabels {
+            flow,
             normal,
             instance: ids(
                 "instance.png",

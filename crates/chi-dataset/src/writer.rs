@@ -182,7 +182,13 @@ fn write_view(dir: &Path, v: &ViewData) -> Result<(), DatasetError> {
         images::write_exr(&dir.join("disparity.exr"), disparity, w, h)?;
     }
     if let Some(labels) = &v.labels {
-        images::write_exr_rgb(&dir.join("normal.exr"), &labels.normal, w, h)?;
+        images::write_exr_vectors(
+            &dir.join("normal.exr"),
+            &labels.normal,
+            &["R", "G", "B"],
+            w,
+            h,
+        )?;
         if let Some(instance) = &labels.instance {
             images::write_png_gray16(&dir.join("instance.png"), instance, w, h)?;
             let boxes = serde_json::json!({ "boxes": labels.boxes });
@@ -190,6 +196,12 @@ fn write_view(dir: &Path, v: &ViewData) -> Result<(), DatasetError> {
         }
         if let Some(class) = &labels.class {
             images::write_png_gray16(&dir.join("class.png"), class, w, h)?;
+        }
+        if let Some(flow) = &labels.flow {
+            images::write_exr_vectors(&dir.join("flow.exr"), &flow.flow, &["R", "G"], w, h)?;
+            let scene_flow = dir.join("scene_flow.exr");
+            images::write_exr_vectors(&scene_flow, &flow.scene_flow, &["R", "G", "B"], w, h)?;
+            images::write_png_gray(&dir.join("flow_valid.png"), &flow.visible, w, h)?;
         }
     }
     Ok(())

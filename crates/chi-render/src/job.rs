@@ -88,6 +88,8 @@ pub struct RenderJob {
     pub poses: PoseSource,
     /// Output folder.
     pub out: PathBuf,
+    /// Also write each view's forward optical and scene flow to the next frame.
+    pub flow: bool,
     /// Which frames to render here.
     pub shard: Shard,
 }
@@ -140,6 +142,7 @@ pub fn view_data(image: ViewImage, rig: &StereoRig, scene: &Scene) -> ViewData {
             normal: image.normal,
             instance: (!scene.instances.is_empty()).then_some(image.instance),
             class: scene.has_classes().then_some(image.class),
+            flow: None,
         }),
     }
 }
@@ -167,6 +170,31 @@ pub fn render_frame(
             (view, view_data(image, rig, shader.scene))
         })
         .collect()
+}
+
+/// Adds each view's forward flow from frame `index` to the next to its labels.
+pub fn add_flow(
+    views: &mut [(View, ViewData)],
+    tracer: &Tracer,
+    rig: &StereoRig,
+    poses: &[DMat4],
+    index: usize,
+) {
+    for (view, data) in views.iter_mut() {
+        let at = |i: usize| rig.view_to_world(poses[i], *view);
+        let next = (index + 1 < poses.len()).then(|| at(index + 1));
+        let flow = crate::view_flow(
+            tracer,
+            &rig.camera,
+            at(index),
+            next,
+            &data.range,
+            &data.mask,
+        );
+        if let Some(labels) = data.labels.as_mut() {
+            labels.flow = Some(flow);
+        }
+    }
 }
 
 fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> {
@@ -219,6 +247,7 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
         seed: job.sampling.seed,
         lighting: serde_json::to_value(job.lighting).expect("lighting serialises"),
         poses: serde_json::to_value(&job.poses).expect("pose source serialises"),
+        flow: job.flow,
     };
     let manifest = Manifest::new(scene_info(job, &scene)?, job.rig, render, &poses);
     let writer = DatasetWriter::create_or_resume(&job.out, manifest)?;
@@ -241,13 +270,16 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
     }
     progress.set_length(todo.len() as u64);
     for frame in &todo {
-        let views = render_frame(
+        let mut views = render_frame(
             &shader,
             &job.rig,
             poses[frame.index],
             job.sampling,
             frame.index,
         );
+        if job.flow {
+            add_flow(&mut views, &tracer, &job.rig, &poses, frame.index);
+        }
         writer.write_frame(frame, &views)?;
         progress.inc(1);
     }

@@ -2,12 +2,14 @@
 //! differences of the rendered point map, instance and class ids against a brute-force
 //! ray-triangle search that does not use chi's BVH.
 
+mod common;
+
 use chi_dataset::{Box2d, ViewData};
 use chi_geometry::{look_at, Camera, StereoRig, View};
 use chi_render::job::render_frame;
 use chi_render::{Lighting, Sampling, Shader, Tracer};
 use chi_scene::Scene;
-use glam::{DMat4, DVec2, DVec3};
+use glam::{DMat4, DVec2, DVec3, Vec3};
 
 fn repo_scene(name: &str) -> Scene {
     chi_scene::load(
@@ -267,4 +269,101 @@ fn instance_and_class_ids_are_those_of_the_nearest_triangle_found_by_brute_force
     let visible: std::collections::BTreeSet<u16> =
         instance.iter().copied().filter(|&i| i > 0).collect();
     assert_eq!(labels.boxes.len(), visible.len());
+}
+
+/// Whether the segment from `a` to `b` crosses the box `[min, max]` (slab test), short of `b`.
+fn segment_meets_box(a: DVec3, b: DVec3, min: DVec3, max: DVec3) -> bool {
+    let d = b - a;
+    let (t0, t1) = ((min - a) / d, (max - a) / d);
+    let near = t0.min(t1).max_element().max(0.0);
+    let far = t0.max(t1).min_element().min(1.0 - 1e-6);
+    near <= far
+}
+
+#[test]
+fn flow_of_a_sideways_step_is_f_delta_over_depth_and_the_box_hides_what_it_should() {
+    // A plane 4 m in front of a pinhole camera at the origin looking down -z, a box between;
+    // frame 1 is the camera moved 0.3 m along its own +x.
+    let (d, step) = (4.0f64, 0.3f64);
+    let (bmin, bmax) = (DVec3::new(-0.4, -0.3, -2.5), DVec3::new(0.2, 0.5, -2.0));
+    let mut b = common::Builder::default();
+    b.quad(
+        Vec3::new(-50.0, -50.0, -d as f32),
+        Vec3::new(100.0, 0.0, 0.0),
+        Vec3::new(0.0, 100.0, 0.0),
+    )
+    .cuboid(bmin.as_vec3(), bmax.as_vec3());
+    let scene = b.plain();
+    let tracer = Tracer::new(&scene);
+    let shader = Shader {
+        scene: &scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
+    let rig = StereoRig {
+        camera: Camera::pinhole_hfov(64, 48, 90.0).unwrap(),
+        baseline: 0.25,
+    };
+    let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
+    let poses = [
+        pose,
+        pose * DMat4::from_translation(DVec3::new(step, 0.0, 0.0)),
+    ];
+    let mut views = render_frame(&shader, &rig, poses[0], Sampling { spp: 1, seed: 0 }, 0);
+    chi_render::job::add_flow(&mut views, &tracer, &rig, &poses, 0);
+    let view = &views[0].1;
+    let flow = view.labels.as_ref().unwrap().flow.as_ref().unwrap();
+    let fx = rig.camera.intrinsics.fx;
+    let eye = poses[1].transform_point3(DVec3::ZERO);
+    let (mut hidden, mut seen) = (0, 0);
+    for k in 0..64 * 48 {
+        let (i, j) = (k % 64, k / 64);
+        let z = view.depth.as_ref().unwrap()[k] as f64;
+        // every point moves by -step in the camera frame: du = -fx step / z, dv = 0
+        let du = flow.flow[2 * k] as f64;
+        assert!(
+            (du + fx * step / z).abs() < 1e-4,
+            "pixel ({i},{j}): du {du} at z {z}"
+        );
+        assert!(flow.flow[2 * k + 1].abs() < 1e-4, "pixel ({i},{j})");
+        assert_eq!(
+            flow.scene_flow[3 * k..3 * k + 3]
+                .iter()
+                .map(|&v| (v as f64 * 1e4).round() / 1e4)
+                .collect::<Vec<_>>(),
+            [-step, 0.0, 0.0]
+        );
+        // visible: inside the next image and no box face between the next eye and the point
+        let ray = rig
+            .camera
+            .unproject(DVec2::new(i as f64, j as f64))
+            .unwrap();
+        let point = pose.transform_point3(ray * view.range[k] as f64);
+        let u = i as f64 + du;
+        let on_box = [bmin, bmax].iter().any(|c| {
+            (point.z - c.z).abs() < 1e-4
+                || (point.x - c.x).abs() < 1e-4
+                || (point.y - c.y).abs() < 1e-4
+        });
+        if on_box {
+            continue; // the box's own faces graze the slab test
+        }
+        let expected = u >= -0.5 && u <= 63.5 && !segment_meets_box(eye, point, bmin, bmax);
+        assert_eq!(
+            flow.visible[k] == 255,
+            expected,
+            "pixel ({i},{j}) at {point}"
+        );
+        if expected {
+            seen += 1;
+        } else if u >= -0.5 && u <= 63.5 {
+            hidden += 1;
+        }
+    }
+    assert!(hidden > 10 && seen > 1000, "{hidden} hidden, {seen} seen");
+    // the last frame has no next one: zero flow, nothing visible
+    let mut last = render_frame(&shader, &rig, poses[1], Sampling { spp: 1, seed: 0 }, 1);
+    chi_render::job::add_flow(&mut last, &tracer, &rig, &poses, 1);
+    let flow = last[0].1.labels.as_ref().unwrap().flow.as_ref().unwrap();
+    assert!(flow.visible.iter().all(|&v| v == 0) && flow.flow.iter().all(|&v| v == 0.0));
 }
