@@ -116,9 +116,9 @@ pub fn send_blueprint(rec: &RecordingStream, blueprint: Blueprint) -> Result<(),
         })
 }
 
-/// The dataset layout: a 2 x 6 grid of 2D views (colour, depth, mask, normals, instances with
-/// their boxes, classes of left and right) beside the 3D view, plus `extra` views (e.g.
-/// attention) in the grid. Datasets written before the labels leave the last three empty.
+/// The dataset layout: a 2 x 7 grid of 2D views (colour, depth, mask, normals, instances with
+/// their boxes, classes, flow of left and right) beside the 3D view, plus `extra` views (e.g.
+/// attention) in the grid. Datasets without labels or flow leave those views empty.
 pub fn dataset_blueprint(rig: &StereoRig, extra: Vec<ContainerLike>) -> Blueprint {
     let view2d = |view: View, what: &str| -> ContainerLike {
         Spatial2DView::new(format!("{} {what}", view.name()))
@@ -126,10 +126,12 @@ pub fn dataset_blueprint(rig: &StereoRig, extra: Vec<ContainerLike>) -> Blueprin
             .with_contents([format!("+ $origin/{what}/**")])
             .into()
     };
-    let mut grid: Vec<ContainerLike> = ["rgb", "depth", "mask", "normal", "instance", "class"]
-        .iter()
-        .flat_map(|what| View::BOTH.map(|v| view2d(v, what)))
-        .collect();
+    let mut grid: Vec<ContainerLike> = [
+        "rgb", "depth", "mask", "normal", "instance", "class", "flow",
+    ]
+    .iter()
+    .flat_map(|what| View::BOTH.map(|v| view2d(v, what)))
+    .collect();
     grid.extend(extra);
     let mut contents = vec!["+ /world/**".to_string()];
     if rig.camera.projection != Projection::Pinhole {
@@ -299,7 +301,41 @@ fn log_view_labels(
     if let Some(class) = &labels.class {
         log(rec, &format!("{base}/class"), &segmentation(class))?;
     }
+    if let Some(flow) = &labels.flow {
+        log(
+            rec,
+            &format!("{base}/flow"),
+            &Image::from_rgb24(flow_colours(flow), size),
+        )?;
+    }
     Ok(())
+}
+
+/// The usual flow picture: hue = direction, saturation = length over the view's longest
+/// visible flow, black where the point is not visible in the next frame.
+fn flow_colours(flow: &chi_dataset::ViewFlow) -> Vec<u8> {
+    let vector = |k: usize| (flow.flow[2 * k], flow.flow[2 * k + 1]);
+    let longest = (0..flow.visible.len())
+        .filter(|&k| flow.visible[k] == 255)
+        .map(|k| vector(k).0.hypot(vector(k).1))
+        .fold(1e-6f32, f32::max);
+    (0..flow.visible.len())
+        .flat_map(|k| {
+            if flow.visible[k] != 255 {
+                return [0, 0, 0];
+            }
+            let (u, v) = vector(k);
+            let hue = (v.atan2(u) / std::f32::consts::TAU).rem_euclid(1.0) * 6.0;
+            let s = (u.hypot(v) / longest).min(1.0);
+            // HSV with value 1: each channel 1 - s * (distance of the hue from that primary)
+            let channel = |offset: f32| {
+                let d = ((hue - offset).rem_euclid(6.0) - 3.0).abs(); // 3 at the primary
+                let weight = (d - 1.0).clamp(0.0, 1.0); // 1 near the primary, 0 far
+                ((1.0 - s * (1.0 - weight)) * 255.0).round() as u8
+            };
+            [channel(0.0), channel(2.0), channel(4.0)]
+        })
+        .collect()
 }
 
 /// `Transform3D` (parent from child) of a camera-to-world matrix.

@@ -42,7 +42,7 @@ fn render(dir: &Path, camera: Camera) -> Dataset {
         },
         out: dir.to_path_buf(),
         shard: Shard::ALL,
-        flow: false,
+        flow: true,
     };
     chi_render::job::run(&job, &indicatif::ProgressBar::hidden()).expect("render");
     Dataset::open(dir).expect("open")
@@ -256,6 +256,19 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
             .archetypes(&format!("{cam}/image/normal"))
             .contains("Image"));
         assert!(!logged.paths().contains(&format!("{cam}/image/class")));
+        // flow.exr as the colour-wheel picture, black where flow_valid.png is 0
+        let flow = labels.flow.as_ref().expect("rendered with flow");
+        let picture = &logged.batches::<ImageBuffer>(
+            &format!("{cam}/image/flow"),
+            rerun::Image::descriptor_buffer(),
+        )[0][0];
+        let bytes: &[u8] = &picture.0;
+        assert_eq!(bytes.len(), 3 * flow.visible.len());
+        assert!(flow
+            .visible
+            .iter()
+            .enumerate()
+            .all(|(k, &v)| v == 255 || bytes[3 * k..3 * k + 3] == [0, 0, 0]));
         // Back-projected points: camera frame, at most the largest range away, some behind the
         // image plane (FOV 190 deg sees beyond 90 deg only at the rim, so just check they exist).
         let points = logged.batches::<Position3D>(
