@@ -72,6 +72,7 @@ fn render(
         pose: PoseKind::Random,
         camera_node: None,
         look_at: None,
+        waypoints: None,
         clearance: defaults::CLEARANCE_M,
         max_pitch: defaults::MAX_PITCH_DEG,
         max_roll: defaults::MAX_ROLL_DEG,

@@ -60,6 +60,20 @@ pub enum PoseKind {
     Camera,
     /// --look-at eye and target; frames orbit the target.
     LookAt,
+    /// A smooth path through --waypoints, frames at equal spacing along it, looking ahead.
+    Path,
+}
+
+/// The points of `--waypoints` (a wrapper, so that clap takes one value, not many).
+#[derive(Clone, Debug)]
+pub struct Waypoints(pub Vec<[f64; 3]>);
+
+/// Parses `;`-separated x,y,z points, e.g. "0,1.6,3;4,1.6,3".
+fn waypoints(s: &str) -> Result<Waypoints, String> {
+    s.split(';')
+        .map(floats::<3>)
+        .collect::<Result<_, _>>()
+        .map(Waypoints)
 }
 
 /// Parses exactly `N` comma-separated numbers, e.g. "0,1.6,3".
@@ -259,6 +273,10 @@ pub struct RenderArgs {
     /// Eye and target ex,ey,ez,tx,ty,tz in world metres for --pose look-at.
     #[arg(long, value_parser = floats::<6>)]
     pub look_at: Option<[f64; 6]>,
+    /// Points x,y,z;x,y,z;... (world metres, at least 2) for --pose path: a centripetal
+    /// Catmull-Rom spline through them.
+    #[arg(long, value_parser = waypoints, allow_hyphen_values = true)]
+    pub waypoints: Option<Waypoints>,
     /// Minimum distance from random camera positions to geometry, metres.
     #[arg(long, default_value_t = defaults::CLEARANCE_M)]
     pub clearance: f64,
@@ -329,6 +347,9 @@ impl RenderArgs {
         if self.look_at.is_some() && !matches!(self.pose, PoseKind::LookAt) {
             bail!("--look-at needs --pose look-at");
         }
+        if self.waypoints.is_some() && !matches!(self.pose, PoseKind::Path) {
+            bail!("--waypoints needs --pose path");
+        }
         let poses = match self.pose {
             PoseKind::Random => PoseSource::Random {
                 clearance: self.clearance,
@@ -347,6 +368,13 @@ impl RenderArgs {
                     target: [v[3], v[4], v[5]],
                 }
             }
+            PoseKind::Path => PoseSource::Path {
+                waypoints: self
+                    .waypoints
+                    .clone()
+                    .context("--pose path needs --waypoints x,y,z;x,y,z;...")?
+                    .0,
+            },
         };
         let mut lighting = Lighting::default();
         if let Some(d) = self.sun_direction {

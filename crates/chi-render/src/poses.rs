@@ -25,6 +25,13 @@ pub enum PoseSource {
         /// Point looked at.
         target: [f64; 3],
     },
+    /// A smooth path: a centripetal Catmull-Rom spline through `waypoints` (world, metres),
+    /// frames at equal arc length from the first waypoint to the last, each looking along the
+    /// path's tangent with a level horizon (a vehicle or a drone flying forward).
+    Path {
+        /// At least two points; consecutive ones distinct.
+        waypoints: Vec<[f64; 3]>,
+    },
     /// Independent seeded random poses inside the free space, at least `clearance` metres from
     /// any geometry, random heading, pitch within +-`max_pitch_deg`, roll within +-`max_roll_deg`.
     Random {
@@ -69,6 +76,12 @@ pub enum PoseError {
     /// The scene has no geometry to place cameras in.
     #[error("the scene is empty: no triangles to place cameras around")]
     EmptyScene,
+    /// A path that cannot be followed.
+    #[error("--waypoints: {problem}")]
+    BadPath {
+        /// What is wrong.
+        problem: String,
+    },
 }
 
 const WORLD_UP: DVec3 = DVec3::Y;
@@ -107,6 +120,7 @@ pub fn make_poses(
                 })
                 .collect()
         }
+        PoseSource::Path { waypoints } => path_poses(waypoints, frames),
         PoseSource::Random {
             clearance,
             max_pitch_deg,
@@ -126,6 +140,90 @@ pub fn make_poses(
                 .collect()
         }
     }
+}
+
+/// Samples per spline segment for the arc-length table (positions between samples are
+/// interpolated linearly in the curve parameter, far below a millimetre on metre-scale paths).
+const PATH_SAMPLES: usize = 256;
+
+/// Point at `t` in [0, 1] of the centripetal Catmull-Rom segment from `p1` to `p2`
+/// (Barry and Goldman's pyramidal form, knot spacing sqrt of the chord length).
+fn catmull_rom([p0, p1, p2, p3]: [DVec3; 4], t: f64) -> DVec3 {
+    let knot = |a: DVec3, b: DVec3| (b - a).length().sqrt().max(1e-9);
+    let (t0, t1) = (0.0, knot(p0, p1));
+    let t2 = t1 + knot(p1, p2);
+    let t3 = t2 + knot(p2, p3);
+    let u = t1 + t * (t2 - t1);
+    let lerp = |a: DVec3, b: DVec3, ta: f64, tb: f64| {
+        a * ((tb - u) / (tb - ta)) + b * ((u - ta) / (tb - ta))
+    };
+    let a1 = lerp(p0, p1, t0, t1);
+    let a2 = lerp(p1, p2, t1, t2);
+    let a3 = lerp(p2, p3, t2, t3);
+    let b1 = lerp(a1, a2, t0, t2);
+    let b2 = lerp(a2, a3, t1, t3);
+    lerp(b1, b2, t1, t2)
+}
+
+/// `frames` poses at equal arc length along the spline through `waypoints`, looking along it.
+fn path_poses(waypoints: &[[f64; 3]], frames: usize) -> Result<Vec<DMat4>, PoseError> {
+    let bad = |problem: String| PoseError::BadPath { problem };
+    let p: Vec<DVec3> = waypoints.iter().map(|&w| DVec3::from(w)).collect();
+    if p.len() < 2 {
+        return Err(bad(format!(
+            "a path needs at least 2 waypoints, got {}",
+            p.len()
+        )));
+    }
+    if let Some(i) = (1..p.len()).find(|&i| (p[i] - p[i - 1]).length() < 1e-6) {
+        return Err(bad(format!("waypoints {} and {} coincide", i - 1, i)));
+    }
+    // the ends are mirrored so that the spline starts and ends along its first and last chords
+    let n = p.len();
+    let ext = |i: isize| -> DVec3 {
+        match i {
+            -1 => 2.0 * p[0] - p[1],
+            i if i as usize == n => 2.0 * p[n - 1] - p[n - 2],
+            i => p[i as usize],
+        }
+    };
+    let samples: Vec<DVec3> = (0..n - 1)
+        .flat_map(|s| {
+            let s = s as isize;
+            let seg = [ext(s - 1), ext(s), ext(s + 1), ext(s + 2)];
+            (0..PATH_SAMPLES).map(move |k| catmull_rom(seg, k as f64 / PATH_SAMPLES as f64))
+        })
+        .chain(std::iter::once(p[n - 1]))
+        .collect();
+    let mut length = vec![0.0];
+    for w in samples.windows(2) {
+        length.push(length.last().unwrap() + (w[1] - w[0]).length());
+    }
+    let total = *length.last().unwrap();
+    // the point at arc length `s`, and the direction of travel there
+    let at = |s: f64| -> (DVec3, DVec3) {
+        let i = length
+            .partition_point(|&l| l < s)
+            .clamp(1, samples.len() - 1);
+        let (a, b) = (samples[i - 1], samples[i]);
+        let f = ((s - length[i - 1]) / (length[i] - length[i - 1]).max(1e-12)).clamp(0.0, 1.0);
+        (a + (b - a) * f, (b - a).normalize())
+    };
+    (0..frames)
+        .map(|k| {
+            let s = if frames > 1 {
+                total * k as f64 / (frames - 1) as f64
+            } else {
+                0.0
+            };
+            let (eye, ahead) = at(s);
+            look_at(eye, eye + ahead, WORLD_UP).ok_or_else(|| {
+                bad(format!(
+                    "the path is vertical at frame {k} ({eye}): the view has no horizon"
+                ))
+            })
+        })
+        .collect()
 }
 
 /// OpenCV camera-to-world at `eye`: heading `yaw` about world up (0 looks down world -z),

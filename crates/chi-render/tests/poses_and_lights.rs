@@ -171,3 +171,73 @@ fn a_point_light_gives_lambert_irradiance_i_cos_over_d_squared() {
         );
     }
 }
+
+#[test]
+fn a_path_is_followed_at_constant_speed_through_its_waypoints_looking_ahead() {
+    let scene = room();
+    let eye = |p: &DMat4| p.transform_point3(DVec3::ZERO);
+    let forward = |p: &DMat4| p.transform_vector3(DVec3::Z);
+    // straight: equal steps along +x at 1 m, looking along +x with a level horizon
+    let straight = PoseSource::Path {
+        waypoints: vec![[0.0, 1.0, 0.0], [5.0, 1.0, 0.0], [10.0, 1.0, 0.0]],
+    };
+    let poses = make_poses(&straight, &scene, 11, 0).unwrap();
+    for (k, p) in poses.iter().enumerate() {
+        assert!(
+            (eye(p) - DVec3::new(k as f64, 1.0, 0.0)).length() < 1e-3,
+            "{k}: {}",
+            eye(p)
+        );
+        assert!(
+            (forward(p) - DVec3::X).length() < 1e-6,
+            "{k}: {}",
+            forward(p)
+        );
+        // OpenCV y (down) stays vertical: no roll
+        assert!((p.transform_vector3(DVec3::Y) - DVec3::NEG_Y).length() < 1e-6);
+    }
+    // a bend: the spline passes through every waypoint, steps are equal, the view is tangent
+    let bend = PoseSource::Path {
+        waypoints: vec![
+            [0.0, 1.0, 0.0],
+            [4.0, 1.0, 0.0],
+            [4.0, 1.0, 4.0],
+            [0.0, 1.5, 6.0],
+        ],
+    };
+    let poses = make_poses(&bend, &scene, 600, 0).unwrap();
+    let eyes: Vec<DVec3> = poses.iter().map(eye).collect();
+    for w in [
+        [0.0, 1.0, 0.0],
+        [4.0, 1.0, 0.0],
+        [4.0, 1.0, 4.0],
+        [0.0, 1.5, 6.0],
+    ] {
+        let d = eyes
+            .iter()
+            .map(|e| (*e - DVec3::from(w)).length())
+            .fold(f64::MAX, f64::min);
+        assert!(d < 0.02, "waypoint {w:?} missed by {d} m");
+    }
+    let steps: Vec<f64> = eyes.windows(2).map(|w| (w[1] - w[0]).length()).collect();
+    let mean = steps.iter().sum::<f64>() / steps.len() as f64;
+    assert!(
+        steps.iter().all(|s| (s - mean).abs() < 0.02 * mean),
+        "steps vary around {mean}"
+    );
+    for k in 1..poses.len() - 1 {
+        let chord = (eyes[k + 1] - eyes[k - 1]).normalize();
+        let f = forward(&poses[k]);
+        let level = DVec3::new(chord.x, chord.y, chord.z);
+        assert!(f.dot(level) > 0.999, "frame {k}: looks {f}, moves {chord}");
+    }
+    // bad paths say what is wrong
+    for (waypoints, says) in [
+        (vec![[0.0, 1.0, 0.0]], "at least 2 waypoints"),
+        (vec![[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]], "coincide"),
+        (vec![[0.0, 1.0, 0.0], [0.0, 3.0, 0.0]], "vertical"),
+    ] {
+        let err = make_poses(&PoseSource::Path { waypoints }, &scene, 3, 0).unwrap_err();
+        assert!(err.to_string().contains(says), "{err}");
+    }
+}
