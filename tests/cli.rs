@@ -483,3 +483,26 @@ fn resume_accepts_any_spelling_of_the_run_folder() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.matches("missing field").count(), 1, "{err}");
 }
+
+#[test]
+fn fps_gives_every_frame_its_timestamp_and_must_be_positive() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let out = dir.path().join("seq");
+    run_render(&scene, &out, &["--fps", "20"]);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(manifest["render"]["fps"], serde_json::json!(20.0));
+    let times: Vec<f64> = manifest["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["time"].as_f64().unwrap())
+        .collect();
+    assert_eq!(times, [0.0, 0.05, 0.1, 0.15]);
+    for bad in ["0", "-5", "inf"] {
+        let args = render(&scene, &dir.path().join("bad"), &["--fps", bad]);
+        let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(err.contains("--fps") && err.contains("positive"), "{bad}: {err}");
+    }
+}

@@ -79,6 +79,7 @@ fn render(
         sun_direction: None,
         shard: chi_render::job::Shard::ALL,
         flow: false,
+        fps: None,
         out,
     })
 }

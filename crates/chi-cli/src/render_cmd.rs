@@ -297,6 +297,10 @@ pub struct RenderArgs {
     /// `--pose look-at` orbits.
     #[arg(long)]
     pub flow: bool,
+    /// Frames per second of the sequence: the manifest gives frame k the timestamp k / FPS
+    /// seconds (for --pose path and look-at sequences).
+    #[arg(long, allow_negative_numbers = true)]
+    pub fps: Option<f64>,
     /// Output folder; re-running the same command resumes it.
     #[arg(long)]
     pub out: PathBuf,
@@ -350,6 +354,9 @@ impl RenderArgs {
         if self.waypoints.is_some() && !matches!(self.pose, PoseKind::Path) {
             bail!("--waypoints needs --pose path");
         }
+        if let Some(fps) = self.fps.filter(|f| !(f.is_finite() && *f > 0.0)) {
+            bail!("--fps {fps} must be a positive number of frames per second");
+        }
         let poses = match self.pose {
             PoseKind::Random => PoseSource::Random {
                 clearance: self.clearance,
@@ -393,6 +400,7 @@ impl RenderArgs {
             out: self.out.clone(),
             shard: self.shard,
             flow: self.flow,
+            fps: self.fps,
         })
     }
 }

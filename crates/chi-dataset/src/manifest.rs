@@ -79,6 +79,10 @@ pub struct RenderInfo {
     /// `flow_valid.png`). Absent in older manifests: false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub flow: bool,
+    /// Frames per second of a sequence (`chi render --fps`): frame k is at `k / fps` seconds
+    /// (`frames[k].time`). Absent for unordered poses and in older manifests.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fps: Option<f64>,
 }
 
 /// Camera-to-world pose of one view: 4x4, row-major, OpenCV camera frame, world in metres.
@@ -99,6 +103,10 @@ pub struct FrameInfo {
     pub id: String,
     /// Rig-to-world (= master camera-to-world), rows.
     pub rig_to_world: [[f64; 4]; 4],
+    /// Timestamp, seconds from frame 0 (`index / render.fps`); only for sequences rendered
+    /// with `--fps`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time: Option<f64>,
     /// Per-view poses, keyed "left" (master) and "right" (reference).
     pub views: BTreeMap<String, ViewPose>,
 }
@@ -202,6 +210,7 @@ impl Manifest {
                 index,
                 id: frame_id(index),
                 rig_to_world: to_rows(pose),
+                time: render.fps.map(|fps| index as f64 / fps),
                 views: View::BOTH
                     .iter()
                     .map(|&v| {

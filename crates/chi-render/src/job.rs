@@ -90,6 +90,8 @@ pub struct RenderJob {
     pub out: PathBuf,
     /// Also write each view's forward optical and scene flow to the next frame.
     pub flow: bool,
+    /// Frames per second of a sequence: timestamps `k / fps` in the manifest.
+    pub fps: Option<f64>,
     /// Which frames to render here.
     pub shard: Shard,
 }
@@ -248,6 +250,7 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
         lighting: serde_json::to_value(job.lighting).expect("lighting serialises"),
         poses: serde_json::to_value(&job.poses).expect("pose source serialises"),
         flow: job.flow,
+        fps: job.fps,
     };
     let manifest = Manifest::new(scene_info(job, &scene)?, job.rig, render, &poses);
     let writer = DatasetWriter::create_or_resume(&job.out, manifest)?;

@@ -43,6 +43,7 @@ fn render(dir: &Path, camera: Camera) -> Dataset {
         out: dir.to_path_buf(),
         shard: Shard::ALL,
         flow: true,
+        fps: None,
     };
     chi_render::job::run(&job, &indicatif::ProgressBar::hidden()).expect("render");
     Dataset::open(dir).expect("open")

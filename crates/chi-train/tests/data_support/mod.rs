@@ -62,6 +62,7 @@ fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendere
         out: dir.clone(),
         shard: Shard::ALL,
         flow: false,
+        fps: None,
     };
     chi_render::job::run(&job, &indicatif::ProgressBar::hidden()).unwrap();
     Rendered { dir, scene }
