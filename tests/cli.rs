@@ -503,6 +503,9 @@ fn fps_gives_every_frame_its_timestamp_and_must_be_positive() {
     for bad in ["0", "-5", "inf"] {
         let args = render(&scene, &dir.path().join("bad"), &["--fps", bad]);
         let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
-        assert!(err.contains("--fps") && err.contains("positive"), "{bad}: {err}");
+        assert!(
+            err.contains("--fps") && err.contains("positive"),
+            "{bad}: {err}"
+        );
     }
 }

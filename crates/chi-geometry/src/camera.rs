@@ -1022,9 +1022,7 @@ mod tests {
             Camera::fisheye_fov(160, 120, Projection::Equisolid, 190.0).unwrap(),
             Camera::fisheye_fov(160, 120, Projection::Stereographic, 210.0).unwrap(),
             Camera::fisheye_fov(160, 120, Projection::Orthographic, 178.0).unwrap(),
-            Camera::fisheye(
-                160,
-                120,
+            lens(
                 ds_k(),
                 Projection::DoubleSphere {
                     xi: -0.18,
@@ -1033,9 +1031,7 @@ mod tests {
                 195.0,
             )
             .unwrap(),
-            Camera::fisheye(
-                160,
-                120,
+            lens(
                 k,
                 Projection::Unified {
                     xi: 1.3,
@@ -1045,9 +1041,7 @@ mod tests {
                 190.0,
             )
             .unwrap(),
-            Camera::fisheye(
-                160,
-                120,
+            lens(
                 ds_k(),
                 Projection::ExtendedUnified {
                     alpha: 0.63,
@@ -1057,6 +1051,11 @@ mod tests {
             )
             .unwrap(),
         ]
+    }
+
+    /// A 160x120 fisheye camera: `Camera::fisheye` at the tests' image size.
+    fn lens(k: Intrinsics, projection: Projection, fov_deg: f64) -> Result<Camera, CameraError> {
+        Camera::fisheye(160, 120, k, projection, fov_deg)
     }
 
     fn ds_k() -> Intrinsics {
@@ -1176,9 +1175,7 @@ mod tests {
         let alpha = 0.6;
         let pairs = [
             (
-                Camera::fisheye(
-                    160,
-                    120,
+                lens(
                     at(60.0),
                     Projection::Unified {
                         xi: 1.0,
@@ -1190,16 +1187,12 @@ mod tests {
                 Camera::fisheye(160, 120, at(30.0), Projection::Stereographic, 200.0),
             ),
             (
-                Camera::fisheye(
-                    160,
-                    120,
+                lens(
                     at(30.0),
                     Projection::ExtendedUnified { alpha, beta: 1.0 },
                     200.0,
                 ),
-                Camera::fisheye(
-                    160,
-                    120,
+                lens(
                     at(30.0 / (1.0 - alpha)),
                     Projection::Unified {
                         xi: alpha / (1.0 - alpha),
@@ -1210,16 +1203,8 @@ mod tests {
                 ),
             ),
             (
-                Camera::fisheye(
-                    160,
-                    120,
-                    at(30.0),
-                    Projection::DoubleSphere { xi: 0.0, alpha },
-                    200.0,
-                ),
-                Camera::fisheye(
-                    160,
-                    120,
+                lens(at(30.0), Projection::DoubleSphere { xi: 0.0, alpha }, 200.0),
+                lens(
                     at(30.0),
                     Projection::ExtendedUnified { alpha, beta: 1.0 },
                     200.0,
@@ -1275,9 +1260,7 @@ mod tests {
     fn out_of_range_parameters_are_errors_that_name_the_model() {
         let k = ds_k();
         let cases = [
-            Camera::fisheye(
-                160,
-                120,
+            lens(
                 k,
                 Projection::DoubleSphere {
                     xi: 0.1,
@@ -1285,9 +1268,7 @@ mod tests {
                 },
                 190.0,
             ),
-            Camera::fisheye(
-                160,
-                120,
+            lens(
                 k,
                 Projection::Unified {
                     xi: -0.5,
@@ -1296,9 +1277,7 @@ mod tests {
                 },
                 190.0,
             ),
-            Camera::fisheye(
-                160,
-                120,
+            lens(
                 k,
                 Projection::ExtendedUnified {
                     alpha: 0.5,
@@ -1306,9 +1285,7 @@ mod tests {
                 },
                 190.0,
             ),
-            Camera::fisheye(
-                160,
-                120,
+            lens(
                 k,
                 Projection::Unified {
                     xi: f64::NAN,
@@ -1340,9 +1317,7 @@ mod tests {
             matches!(err, CameraError::NotMonotonic { .. }) && err.to_string().contains("unified"),
             "{err}"
         );
-        let err = Camera::fisheye(
-            160,
-            120,
+        let err = lens(
             k,
             Projection::Unified {
                 xi: 1.0,

@@ -5,7 +5,7 @@
 
 use chi_dataset::ViewFlow;
 use chi_geometry::Camera;
-use glam::{DMat4, DVec2};
+use glam::{DMat4, DVec2, DVec3};
 use rayon::prelude::*;
 
 use crate::Tracer;
@@ -26,11 +26,15 @@ pub fn view_flow(
     mask: &[u8],
 ) -> ViewFlow {
     let (w, h) = (camera.width as usize, camera.height as usize);
+    // per pose pair, not per pixel: this camera's frame into the next one's, and its eye
+    let next = next.map(|next| (next.inverse() * now, next.transform_point3(DVec3::ZERO)));
     let pixels: Vec<([f32; 2], [f32; 3], u8)> = (0..w * h)
         .into_par_iter()
         .map(|k| {
             let none = ([0.0; 2], [0.0; 3], 0);
-            let Some(next) = next else { return none };
+            let Some((to_next, eye)) = next else {
+                return none;
+            };
             if mask[k] == 0 {
                 return none;
             }
@@ -39,8 +43,7 @@ pub fn view_flow(
                 return none;
             };
             let here = ray * range[k] as f64;
-            let world = now.transform_point3(here);
-            let there = next.inverse().transform_point3(world);
+            let there = to_next.transform_point3(here);
             let motion = there - here;
             let scene_flow = [motion.x as f32, motion.y as f32, motion.z as f32];
             let Some(q) = camera.project(there) else {
@@ -51,8 +54,7 @@ pub fn view_flow(
                 && q.y >= -0.5
                 && q.x <= camera.width as f64 - 0.5
                 && q.y <= camera.height as f64 - 0.5;
-            let eye = next.transform_point3(glam::DVec3::ZERO);
-            let to = world - eye;
+            let to = now.transform_point3(here) - eye;
             let dist = to.length();
             let visible = inside
                 && tracer

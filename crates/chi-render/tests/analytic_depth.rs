@@ -4,7 +4,6 @@ mod common;
 
 use chi_dataset::ViewData;
 use chi_geometry::{look_at, Camera, StereoRig, View};
-use chi_render::job::render_frame;
 use chi_render::{render_view, Lighting, Sampling, Shader, Tracer};
 use chi_scene::Scene;
 use glam::{DMat4, DVec2, DVec3, Vec3};
@@ -14,18 +13,12 @@ const NO_JITTER: Sampling = Sampling { spp: 1, seed: 0 };
 /// Both views of a 64x48 pinhole (90 deg) rig with a 0.25 m baseline at the origin looking
 /// down -z (y up), without jitter: the rig, its pose and the views.
 fn pinhole_frame(scene: &Scene) -> (StereoRig, DMat4, Vec<(View, ViewData)>) {
-    let tracer = Tracer::new(scene);
-    let shader = Shader {
-        scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
     let rig = StereoRig {
         camera: Camera::pinhole_hfov(64, 48, 90.0).unwrap(),
         baseline: 0.25,
     };
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
-    let views = render_frame(&shader, &rig, pose, NO_JITTER, 0);
+    let views = common::render_frame(scene, &rig, &[pose], 0, NO_JITTER, false);
     (rig, pose, views)
 }
 

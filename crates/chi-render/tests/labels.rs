@@ -6,8 +6,7 @@ mod common;
 
 use chi_dataset::{Box2d, ViewData};
 use chi_geometry::{look_at, Camera, StereoRig, View};
-use chi_render::job::render_frame;
-use chi_render::{Lighting, Sampling, Shader, Tracer};
+use chi_render::Sampling;
 use chi_scene::Scene;
 use glam::{DMat4, DVec2, DVec3, Vec3};
 
@@ -20,15 +19,12 @@ fn repo_scene(name: &str) -> Scene {
     .unwrap()
 }
 
+/// One sample per pixel, at its centre.
+const ONE_SAMPLE: Sampling = Sampling { spp: 1, seed: 0 };
+
 /// The master view of `rig` at `pose`, one sample per pixel.
 fn master_view(scene: &Scene, rig: &StereoRig, pose: DMat4) -> ViewData {
-    let tracer = Tracer::new(scene);
-    let shader = Shader {
-        scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
-    let views = render_frame(&shader, rig, pose, Sampling { spp: 1, seed: 0 }, 0);
+    let views = common::render_frame(scene, rig, &[pose], 0, ONE_SAMPLE, false);
     views
         .into_iter()
         .find(|(v, _)| *v == View::Master)
@@ -294,12 +290,6 @@ fn flow_of_a_sideways_step_is_f_delta_over_depth_and_the_box_hides_what_it_shoul
     )
     .cuboid(bmin.as_vec3(), bmax.as_vec3());
     let scene = b.plain();
-    let tracer = Tracer::new(&scene);
-    let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
     let rig = StereoRig {
         camera: Camera::pinhole_hfov(64, 48, 90.0).unwrap(),
         baseline: 0.25,
@@ -309,8 +299,7 @@ fn flow_of_a_sideways_step_is_f_delta_over_depth_and_the_box_hides_what_it_shoul
         pose,
         pose * DMat4::from_translation(DVec3::new(step, 0.0, 0.0)),
     ];
-    let mut views = render_frame(&shader, &rig, poses[0], Sampling { spp: 1, seed: 0 }, 0);
-    chi_render::job::add_flow(&mut views, &tracer, &rig, &poses, 0);
+    let views = common::render_frame(&scene, &rig, &poses, 0, ONE_SAMPLE, true);
     let view = &views[0].1;
     let flow = view.labels.as_ref().unwrap().flow.as_ref().unwrap();
     let fx = rig.camera.intrinsics.fx;
@@ -362,8 +351,7 @@ fn flow_of_a_sideways_step_is_f_delta_over_depth_and_the_box_hides_what_it_shoul
     }
     assert!(hidden > 10 && seen > 1000, "{hidden} hidden, {seen} seen");
     // the last frame has no next one: zero flow, nothing visible
-    let mut last = render_frame(&shader, &rig, poses[1], Sampling { spp: 1, seed: 0 }, 1);
-    chi_render::job::add_flow(&mut last, &tracer, &rig, &poses, 1);
+    let last = common::render_frame(&scene, &rig, &poses, 1, ONE_SAMPLE, true);
     let flow = last[0].1.labels.as_ref().unwrap().flow.as_ref().unwrap();
     assert!(flow.visible.iter().all(|&v| v == 0) && flow.flow.iter().all(|&v| v == 0.0));
 }

@@ -5,8 +5,7 @@ mod common;
 
 use chi_dataset::ViewData;
 use chi_geometry::{look_at, Camera, StereoRig};
-use chi_render::job::render_frame;
-use chi_render::{Lighting, Sampling, Shader, Tracer};
+use chi_render::Sampling;
 use glam::{DVec2, DVec3, Vec3};
 
 fn scene() -> chi_scene::Scene {
@@ -99,18 +98,13 @@ fn range_warp<'a>(
 
 fn render(camera: Camera) -> (StereoRig, Vec<(chi_geometry::View, ViewData)>) {
     let scene = scene();
-    let tracer = Tracer::new(&scene);
-    let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
     let rig = StereoRig {
         camera,
         baseline: 0.3,
     };
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
-    let views = render_frame(&shader, &rig, pose, Sampling { spp: 4, seed: 1 }, 0);
+    let sampling = Sampling { spp: 4, seed: 1 };
+    let views = common::render_frame(&scene, &rig, &[pose], 0, sampling, false);
     (rig, views)
 }
 

@@ -150,7 +150,8 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
         logged.batches::<ViewCoordinates>("world", rerun::ViewCoordinates::descriptor_xyz()),
         vec![vec![rerun::components::ViewCoordinates::RIGHT_HAND_Y_UP]]
     );
-    for view in ["left", "right"] {
+    for v in chi_geometry::View::BOTH {
+        let view = v.name();
         let cam = format!("world/{view}");
         assert!(logged.archetypes(&cam).contains("Transform3D"));
         assert_eq!(logged.timed(&cam), (false, true));
@@ -188,16 +189,7 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
             Colormap::Turbo
         );
         // The depth buffer is the range file, bit for bit (fisheye: range, not z-depth).
-        let data = ds
-            .read_view(
-                &ds.manifest.frames[0],
-                if view == "left" {
-                    chi_geometry::View::Master
-                } else {
-                    chi_geometry::View::Reference
-                },
-            )
-            .unwrap();
+        let data = ds.read_view(&ds.manifest.frames[0], v).unwrap();
         let buffer =
             &logged.batches::<ImageBuffer>(&depth, rerun::DepthImage::descriptor_buffer())[0][0];
         let range: Vec<u8> = data.range.iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -221,14 +213,7 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
         // one box per visible instance, and the normals as a colour image; the committed room
         // predates class labels, so it has no class image.
         let labels = ds
-            .read_labels(
-                &ds.manifest.frames[0],
-                if view == "left" {
-                    chi_geometry::View::Master
-                } else {
-                    chi_geometry::View::Reference
-                },
-            )
+            .read_labels(&ds.manifest.frames[0], v)
             .unwrap()
             .expect("labels");
         let inst = format!("{cam}/image/instance");

@@ -97,6 +97,21 @@ pub enum EvalError {
     Json(#[from] serde_json::Error),
 }
 
+impl EvalError {
+    /// [`EvalError::Nothing`] for `frames` frames of `data`'s folders.
+    fn nothing(data: &StereoData, frames: usize) -> Self {
+        EvalError::Nothing {
+            datasets: data
+                .dirs()
+                .iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            frames,
+        }
+    }
+}
+
 /// Metrics of one frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameEval {
@@ -333,15 +348,7 @@ pub fn median_depth(train: &StereoData, device: &Device) -> Result<f32, EvalErro
         values.extend(gt.iter().zip(&valid).filter(|(_, &v)| v).map(|(&d, _)| d));
     }
     if values.is_empty() {
-        return Err(EvalError::Nothing {
-            datasets: train
-                .dirs()
-                .iter()
-                .map(|d| d.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-            frames: train.len(),
-        });
+        return Err(EvalError::nothing(train, train.len()));
     }
     let mid = values.len() / 2;
     Ok(*values.select_nth_unstable_by(mid, f32::total_cmp).1)
@@ -437,15 +444,7 @@ fn evaluate_with(
         DepthMetrics::mean(&per_frame.iter().map(f).collect::<Vec<_>>())
     };
     if images(|f| f.raw).pixels == 0 {
-        return Err(EvalError::Nothing {
-            datasets: data
-                .dirs()
-                .iter()
-                .map(|d| d.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-            frames: per_frame.len(),
-        });
+        return Err(EvalError::nothing(data, per_frame.len()));
     }
     Ok(EvalReport {
         datasets: data.dirs().into_iter().map(Path::to_path_buf).collect(),

@@ -1,8 +1,35 @@
 //! Analytic test scenes built in code: planes, boxes and spheres with a smooth procedural texture.
 #![allow(dead_code)]
 
+use chi_dataset::ViewData;
+use chi_geometry::{StereoRig, View};
+use chi_render::{Lighting, Sampling, Shader, Tracer};
 use chi_scene::{Material, Scene, Texture, TextureRef, Triangle, UvTransform, Vertex, WrapMode};
-use glam::{Vec2, Vec3, Vec4};
+use glam::{DMat4, Vec2, Vec3, Vec4};
+
+/// Both views of frame `index` of `scene` through `rig` at `poses[index]` under the default
+/// lighting, and with `flow` their forward flow to `poses[index + 1]`
+/// (`chi_render::job::add_flow`).
+pub fn render_frame(
+    scene: &Scene,
+    rig: &StereoRig,
+    poses: &[DMat4],
+    index: usize,
+    sampling: Sampling,
+    flow: bool,
+) -> Vec<(View, ViewData)> {
+    let tracer = Tracer::new(scene);
+    let shader = Shader {
+        scene,
+        tracer: &tracer,
+        lighting: Lighting::default(),
+    };
+    let mut views = chi_render::job::render_frame(&shader, rig, poses[index], sampling, index);
+    if flow {
+        chi_render::job::add_flow(&mut views, &tracer, rig, poses, index);
+    }
+    views
+}
 
 /// Collects triangles of several shapes into one scene.
 #[derive(Default)]
