@@ -1,18 +1,86 @@
 //! Seeded mutation fuzzing of every loader that reads a user's file: glTF/GLB scenes, dataset
 //! manifests and calibrations, and checkpoints. Real files (the generated room and, when
 //! present, `../shared/assets/gltf/`) are flipped, truncated, spliced and chunk-shuffled; each
-//! mutant must load or fail with an error, never panic or hang (a 20 s watchdog per case).
+//! mutant must load or fail with an error, never panic, hang (a 20 s watchdog per case) or
+//! allocate more than [`MEMORY_BOUND`] at its peak (a counting allocator measures each load).
 //!
-//! `CHI_FUZZ_ITERATIONS` (default 40 per target file) sets the mutants per file; the long
+//! `CHI_FUZZ_ITERATIONS` (default 40 per target file) sets the mutants per file and
+//! `CHI_FUZZ_SEED` (default 0) shifts every file's seed, so that runs explore new mutants; the long
 //! runs of docs/reliability.md use `CHI_FUZZ_ITERATIONS=20000 cargo test --release -p chi-cli
 //! --test fuzz`. A failing case prints its seed, file and mutation so it can be replayed.
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// The most one load may hold allocated at once: the files are at most a few hundred KiB, so a
+/// mutant that needs more has made the loader believe a size field.
+const MEMORY_BOUND: usize = 256 << 20;
+
+/// The system allocator, counting the bytes each thread holds and the peak since
+/// [`reset_peak`] (per thread, so that the two tests of this binary do not mix).
+struct Counting;
+
+thread_local! {
+    static LIVE: Cell<isize> = const { Cell::new(0) };
+    static PEAK: Cell<isize> = const { Cell::new(0) };
+}
+
+fn account(delta: isize) {
+    // `try_with`: the thread-locals may be gone while a thread shuts down
+    let _ = LIVE.try_with(|live| {
+        let now = live.get() + delta;
+        live.set(now);
+        let _ = PEAK.try_with(|peak| peak.set(peak.get().max(now)));
+    });
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            account(layout.size() as isize);
+        }
+        p
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) };
+        account(-(layout.size() as isize));
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            account(new_size as isize - layout.size() as isize);
+        }
+        p
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Starts a new peak at what this thread holds now.
+fn reset_peak() {
+    PEAK.with(|peak| peak.set(LIVE.with(Cell::get)));
+}
+
+/// The most this thread held above `base` since [`reset_peak`].
+fn peak_above(base: isize) -> usize {
+    (PEAK.with(Cell::get) - base).max(0) as usize
+}
+
+/// Added to every file's seed: `CHI_FUZZ_SEED` (default 0) makes a run explore other mutants.
+fn base_seed() -> u64 {
+    std::env::var("CHI_FUZZ_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0)
+}
 
 fn iterations() -> usize {
     std::env::var("CHI_FUZZ_ITERATIONS")
@@ -86,8 +154,11 @@ fn fuzz_through(
     load: fn(&Path) -> bool,
 ) {
     let original = std::fs::read(folder.join(target)).unwrap();
+    let seed = seed + base_seed();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut loaded = 0;
+    let mut most_memory = 0;
+    let mut slowest = Duration::ZERO;
     for i in 0..iterations() {
         let work = tempfile::tempdir().unwrap();
         copy_tree(folder, work.path());
@@ -96,17 +167,35 @@ fn fuzz_through(
         let (tx, rx) = mpsc::channel();
         let run = work.path().join(entry);
         std::thread::spawn(move || {
+            let base = LIVE.with(Cell::get);
+            reset_peak();
+            let start = Instant::now();
             let outcome = std::panic::catch_unwind(|| load(&run));
-            let _ = tx.send(outcome);
+            let _ = tx.send(outcome.map(|ok| (ok, peak_above(base), start.elapsed())));
         });
         let case = format!("{name} mutant {i} (seed {seed}): {what}");
         match rx.recv_timeout(Duration::from_secs(20)) {
-            Ok(Ok(ok)) => loaded += usize::from(ok),
+            Ok(Ok((ok, memory, took))) => {
+                assert!(
+                    memory <= MEMORY_BOUND,
+                    "{case}: the loader held {} MiB at once (bound {} MiB)",
+                    memory >> 20,
+                    MEMORY_BOUND >> 20
+                );
+                loaded += usize::from(ok);
+                most_memory = most_memory.max(memory);
+                slowest = slowest.max(took);
+            }
             Ok(Err(_)) => panic!("{case}: the loader panicked"),
             Err(_) => panic!("{case}: the loader hung for 20 s"),
         }
     }
-    eprintln!("{name}: {} mutants, {loaded} still loaded", iterations());
+    eprintln!(
+        "{name}: {} mutants, {loaded} still loaded, peak {:.1} MiB, slowest {:.0} ms",
+        iterations(),
+        most_memory as f64 / (1 << 20) as f64,
+        slowest.as_secs_f64() * 1e3
+    );
 }
 
 fn copy_tree(from: &Path, to: &Path) {
@@ -161,12 +250,23 @@ fn mutated_scenes_load_or_fail_with_an_error() {
             if ["gltf", "glb", "bin"].contains(&ext) {
                 seed += 1;
                 let target = file.file_name().unwrap().to_str().unwrap().to_string();
-                // a mutated .bin is read through its .gltf
-                let gltf = std::fs::read_dir(&folder)
+                // a mutated .bin is read through the .gltf that names it
+                let entries: Vec<PathBuf> = std::fs::read_dir(&folder)
                     .unwrap()
                     .map(|e| e.unwrap().path())
-                    .find(|p| p.extension().is_some_and(|e| e == "gltf" || e == "glb"));
-                let Some(entry) = gltf else { continue };
+                    .filter(|p| p.extension().is_some_and(|e| e == "gltf" || e == "glb"))
+                    .collect();
+                let names_target = |p: &&PathBuf| {
+                    std::fs::read(p).is_ok_and(|text| {
+                        text.windows(target.len()).any(|w| w == target.as_bytes())
+                    })
+                };
+                let entry = if ext == "bin" {
+                    entries.iter().find(names_target)
+                } else {
+                    entries.iter().find(|p| p.ends_with(&target))
+                };
+                let Some(entry) = entry else { continue };
                 let name = format!("{}/{target}", folder.file_name().unwrap().to_string_lossy());
                 if ext == "bin" {
                     let entry_name = entry.file_name().unwrap().to_str().unwrap().to_string();
@@ -242,4 +342,21 @@ fn mutated_manifests_calibrations_and_checkpoints_load_or_fail_with_an_error() {
         10,
         load_checkpoint,
     );
+}
+
+#[test]
+fn the_memory_accounting_sees_what_a_thread_holds_at_its_peak() {
+    let held = std::thread::spawn(|| {
+        let base = LIVE.with(Cell::get);
+        reset_peak();
+        let big = vec![1u8; 64 << 20];
+        drop(std::hint::black_box(big));
+        let small = vec![1u8; 1 << 20];
+        let peak = peak_above(base);
+        drop(small);
+        peak
+    })
+    .join()
+    .unwrap();
+    assert!((64 << 20..65 << 20).contains(&held), "peak {held} bytes");
 }

@@ -95,6 +95,20 @@ fn shipped_checkpoints_render_their_data_infer_and_evaluate() {
         let name = checkpoint.display();
         assert!(depth.join("data/000001.exr").is_file(), "{name}");
         assert!(eval.join("eval.json").is_file());
+        // the untrained reference row: the same architecture with a seeded run's initial
+        // weights, the same for the same seed, other than the trained weights' numbers
+        let untrained = |seed: &str, out: &Path| {
+            let (d, o) = (data.to_str().unwrap(), out.to_str().unwrap());
+            chi(&["eval", "--checkpoint", c, "--untrained", seed, "--data", d, "--out", o]);
+            let json: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(out.join("eval.json")).unwrap()).unwrap();
+            json["raw"].clone()
+        };
+        let trained: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(eval.join("eval.json")).unwrap()).unwrap();
+        let first = untrained("3", &dir.path().join("untrained-a"));
+        assert_eq!(first, untrained("3", &dir.path().join("untrained-b")), "{name}");
+        assert_ne!(first, trained["raw"], "{name}: --untrained ignored");
     }
 }
 

@@ -41,6 +41,10 @@ pub struct EvalArgs {
     /// matches (attention at match / own position / uniform per DCR block; 0: skip).
     #[arg(long, default_value_t = 64)]
     pub correspondence_frames: usize,
+    /// Evaluate the checkpoint's architecture with the initial weights of a run seeded SEED
+    /// instead of its trained weights (the untrained reference row).
+    #[arg(long, value_name = "SEED", requires = "checkpoint")]
+    pub untrained: Option<u64>,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
@@ -75,8 +79,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let bar = crate::progress::bar("eval");
     let report = match &args.checkpoint {
         Some(dir) => {
-            let (_, model, _) = chi_model::checkpoint::load(dir, &cfg.device)
-                .with_context(|| format!("loading checkpoint {}", dir.display()))?;
+            let model = crate::load_model::load_model(dir, args.untrained, &cfg.device)?;
             evaluate(&model, &data, &cfg, Some(&out), &bar)?
         }
         None => evaluate_predictions(&source, &data, &cfg, Some(&out), &bar)?,

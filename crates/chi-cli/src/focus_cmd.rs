@@ -38,18 +38,7 @@ pub struct FocusArgs {
 pub fn run(args: FocusArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
     let device = args.device.open()?;
-    let loading = || format!("loading checkpoint {}", args.checkpoint.display());
-    let model = match args.untrained {
-        Some(seed) => {
-            let cfg = chi_model::checkpoint::load_config(&args.checkpoint).with_context(loading)?;
-            chi_model::init::seeded_model(&cfg, seed, &device)?.0
-        }
-        None => {
-            chi_model::checkpoint::load(&args.checkpoint, &device)
-                .with_context(loading)?
-                .1
-        }
-    };
+    let model = crate::load_model::load_model(&args.checkpoint, args.untrained, &device)?;
     let data = StereoData::open(std::slice::from_ref(&args.data))?;
     let bar = crate::progress::bar("focus");
     let blocks = attention_focus(&model, &data, args.frames, &device, &bar)?;

@@ -10,6 +10,7 @@ mod eval_cmd;
 mod focus_cmd;
 mod infer_cmd;
 mod inspect_cmd;
+mod load_model;
 mod model_cmd;
 mod progress;
 mod recording;

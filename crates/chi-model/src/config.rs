@@ -293,6 +293,15 @@ pub struct ChiConfig {
     /// a number (not in the paper; `false` there).
     #[serde(default)]
     pub match_offset: bool,
+    /// Add the last DCR block's log disparity (per mode `ln |sum_k a_ik (dx_ik, dy_ik)|`,
+    /// softened at 1/16 patch, [`crate::dcr_block::log_disparity`]) to the depth head's logit
+    /// through one weight per mode (`decoder.head.disparity`, starting at 1 / modes): the head
+    /// predicts inverse depth in log space, so for a rectified pinhole rig a weight sum of 1
+    /// is `depth = f B / disparity` up to a constant the head's bias absorbs. The reference
+    /// view's decoding gets no disparity (it has no cross-attention). Needs `stereo`; not in the
+    /// paper (`false` there).
+    #[serde(default)]
+    pub disparity_to_head: bool,
 }
 
 fn stereo_default() -> bool {
@@ -370,6 +379,11 @@ impl ChiConfig {
         }
         if self.l_dcr == 0 {
             return Err(bad("l_dcr must be at least 1"));
+        }
+        if self.disparity_to_head && !self.stereo {
+            return Err(bad(
+                "disparity_to_head needs stereo = true (the monocular model has no cross-attention)",
+            ));
         }
         if self
             .image_size

@@ -148,6 +148,24 @@ impl CrossAttention {
     }
 }
 
+/// Softening of [`log_disparity`] (patches): offsets below it read as about this far.
+pub const LOG_DISPARITY_FLOOR: f64 = 1.0 / 16.0;
+
+/// The log of the attention-weighted key offset's length per mode on the token grid `(B, s,
+/// rows, cols)`: `0.5 ln(ox^2 + oy^2 + e^2)` with `(ox, oy)` of [`match_offsets`] (patches)
+/// and `e` = [`LOG_DISPARITY_FLOOR`].
+pub fn log_disparity(combined: &Tensor, grid: (usize, usize)) -> Result<Tensor> {
+    let (b, s, n, _) = combined.dims4()?;
+    let offsets = match_offsets(combined, grid)?.narrow(1, 1, n)?;
+    let (ox, oy) = (offsets.narrow(2, 0, s)?, offsets.narrow(2, s, s)?);
+    let squared = (ox.sqr()? + oy.sqr()?)?.affine(1.0, LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR)?;
+    squared
+        .log()?
+        .affine(0.5, 0.0)?
+        .transpose(1, 2)?
+        .reshape((b, s, grid.0, grid.1))
+}
+
 /// The attention-weighted key offset of every query `(B, 1 + N, 2 s)`: per mode `sum_k a_ik
 /// dx_ik`, then per mode `sum_k a_ik dy_ik` (patches), zero for the class token.
 fn match_offsets(combined: &Tensor, grid: (usize, usize)) -> Result<Tensor> {
@@ -194,5 +212,17 @@ mod tests {
         assert_eq!(off[0][0], vec![0.0; 4], "the class token has no offset");
         // (dx mode 0, dx mode 1, dy mode 0, dy mode 1) of query 4 (row 1 + 4 after the class token)
         assert_eq!(off[0][5], vec![-1.0, 1.0, -1.0, -0.5]);
+        // the same queries' log disparity: ln |(-1, -1)| and ln |(1, -0.5)|, softened
+        let ld = log_disparity(&combined, grid).unwrap();
+        assert_eq!(ld.dims(), [1, 2, 2, 3]);
+        // [mode][query]
+        let ld: Vec<Vec<f32>> = ld.squeeze(0).unwrap().flatten_from(1).unwrap().to_vec2().unwrap();
+        let e2 = LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR;
+        let expect = [0.5 * (2.0 + e2).ln(), 0.5 * (1.25 + e2).ln()];
+        for (mode, want) in expect.iter().enumerate() {
+            assert!((f64::from(ld[mode][4]) - want).abs() < 1e-6, "mode {mode}: {ld:?}");
+        }
+        // query 0 has no attention at all: the floor
+        assert!((f64::from(ld[0][0]) - LOG_DISPARITY_FLOOR.ln()).abs() < 1e-6);
     }
 }

@@ -359,6 +359,10 @@ impl ChiTransformer {
             record(level + 1, &m, &r);
         }
 
+        let log_disparity = match (self.cfg.disparity_to_head, traces.last()) {
+            (true, Some(last)) => Some(crate::dcr_block::log_disparity(&last.combined, grid)?),
+            _ => None,
+        };
         let (master_depth, reference_depth) = if both {
             let cat_levels = m_levels
                 .iter()
@@ -368,11 +372,16 @@ impl ChiTransformer {
                     _ => Ok(None),
                 })
                 .collect::<candle_core::Result<Vec<_>>>()?;
-            let depth = self.decoder.forward(&cat_levels, &emb.taps, grid)?;
+            // the reference view has no cross-attention: a zero log disparity adds nothing
+            let ld = log_disparity
+                .map(|ld| Tensor::cat(&[&ld, &ld.zeros_like()?], 0))
+                .transpose()?;
+            let depth = self.decoder.forward(&cat_levels, &emb.taps, grid, ld.as_ref())?;
             (depth.narrow(0, 0, b)?, Some(depth.narrow(0, b, b)?))
         } else {
             let taps = [emb.taps[0].narrow(0, 0, b)?, emb.taps[1].narrow(0, 0, b)?];
-            (self.decoder.forward(&m_levels, &taps, grid)?, None)
+            let depth = self.decoder.forward(&m_levels, &taps, grid, log_disparity.as_ref())?;
+            (depth, None)
         };
         let last_heat = match traces.last() {
             Some(last) => last.heat.reshape((b, 1, grid.0, grid.1))?,

@@ -84,6 +84,7 @@ fn paper(l_sa: usize, l_dcr: usize) -> ChiConfig {
         max_depth: 100.0,
         stereo: true,
         match_offset: false,
+        disparity_to_head: false,
     }
 }
 
@@ -146,6 +147,7 @@ pub fn small() -> ChiConfig {
         max_depth: 100.0,
         stereo: true,
         match_offset: false,
+        disparity_to_head: false,
     }
 }
 
@@ -230,6 +232,7 @@ pub fn micro() -> ChiConfig {
         max_depth: 100.0,
         stereo: true,
         match_offset: false,
+        disparity_to_head: false,
     }
 }
 

@@ -174,6 +174,8 @@ fn gradient_variants() -> Vec<ChiConfig> {
     // a last tap coarser than stride 4: bilinear upsampling of the head output
     resnet.decoder.taps.pop();
     let mut rect = micro.clone();
+    rect.match_offset = true;
+    rect.disparity_to_head = true;
     rect.gpca.mode = GpcaMode::Linear;
     rect.polarized.u_init = UInit::XavierUniform;
     rect.l_sa = 0;
@@ -549,6 +551,9 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
         ChiTransformer::fresh(&bad, &DEV),
         Err(ModelError::Config(_))
     ));
+    let mut bad = cfg.clone();
+    (bad.stereo, bad.disparity_to_head) = (false, true);
+    assert!(matches!(bad.validate(), Err(ModelError::Config(_))));
     let mut bad = cfg.clone();
     bad.decoder.taps.reverse();
     assert!(matches!(bad.validate(), Err(ModelError::Config(_))));

@@ -1,6 +1,7 @@
 //! Reading one mesh primitive into world-space vertices and triangles.
 
 use glam::{DMat3, DMat4, DVec3, Vec2, Vec3, Vec4};
+use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 
 use crate::{LoadStats, SceneError, Triangle, Vertex};
@@ -61,6 +62,72 @@ fn triangulate(mode: Mode, indices: &[u32]) -> Option<Vec<[u32; 3]>> {
     Some(tris)
 }
 
+/// The accessor formats (element type, component types) that the gltf crate's readers assume
+/// for what chi reads: they index or `unreachable!` on any other format, which the crate's
+/// validation lets pass.
+fn expected_format(semantic: &gltf::Semantic) -> Option<(&'static [Dimensions], &'static [DataType])> {
+    use gltf::Semantic::*;
+    const FLOAT: &[DataType] = &[DataType::F32];
+    const UNORM: &[DataType] = &[DataType::F32, DataType::U8, DataType::U16];
+    match semantic {
+        Positions | Normals => Some((&[Dimensions::Vec3], FLOAT)),
+        TexCoords(_) => Some((&[Dimensions::Vec2], UNORM)),
+        Colors(_) => Some((&[Dimensions::Vec3, Dimensions::Vec4], UNORM)),
+        _ => None,
+    }
+}
+
+/// Fails when an accessor that chi reads has a format the gltf crate's readers do not handle
+/// (`what` names it in the error).
+fn check_format(
+    ctx: &PrimitiveContext,
+    primitive: usize,
+    what: &str,
+    accessor: &gltf::Accessor,
+    (dimensions, types): (&[Dimensions], &[DataType]),
+) -> Result<(), SceneError> {
+    let (d, t) = (accessor.dimensions(), accessor.data_type());
+    if dimensions.contains(&d) && types.contains(&t) {
+        return Ok(());
+    }
+    Err(ctx.invalid(
+        primitive,
+        format!(
+            "{what} (accessor {}) is {d:?} of {t:?}; glTF allows {dimensions:?} of {types:?}",
+            accessor.index()
+        ),
+    ))
+}
+
+/// [`check_format`] of the indices, every attribute chi reads and the morph targets' offsets.
+fn check_formats(ctx: &PrimitiveContext, primitive: &gltf::Primitive) -> Result<(), SceneError> {
+    let index = primitive.index();
+    if let Some(indices) = primitive.indices() {
+        let unsigned: &[DataType] = &[DataType::U8, DataType::U16, DataType::U32];
+        check_format(ctx, index, "the indices", &indices, (&[Dimensions::Scalar], unsigned))?;
+    }
+    for (semantic, accessor) in primitive.attributes() {
+        if let Some(format) = expected_format(&semantic) {
+            check_format(ctx, index, &semantic.to_string(), &accessor, format)?;
+        }
+    }
+    for (k, target) in primitive.morph_targets().enumerate() {
+        let offsets = [
+            ("POSITION", target.positions()),
+            ("NORMAL", target.normals()),
+            ("TANGENT", target.tangents()),
+        ];
+        for (name, accessor) in offsets {
+            if let Some(accessor) = accessor {
+                let what = format!("morph target {k}'s {name}");
+                let format = (&[Dimensions::Vec3][..], &[DataType::F32][..]);
+                check_format(ctx, index, &what, &accessor, format)?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Whether a triangle has (numerically) zero area.
 fn is_degenerate(p: [Vec3; 3]) -> bool {
     let (e1, e2) = (p[1] - p[0], p[2] - p[0]);
@@ -77,6 +144,7 @@ impl MeshBuilder {
         buffers: &[gltf::buffer::Data],
     ) -> Result<(), SceneError> {
         let index = primitive.index();
+        check_formats(ctx, primitive)?;
         let reader = primitive.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
         let mut positions: Vec<Vec3> = reader
             .read_positions()

@@ -251,3 +251,29 @@ fn a_primitive_naming_a_missing_accessor_is_an_error_not_a_panic() {
         "{err}"
     );
 }
+
+#[test]
+fn an_attribute_in_a_format_the_readers_do_not_handle_is_an_error_not_a_panic() {
+    // found by tests/fuzz.rs (cameras/Cameras.gltf mutant 9690, CHI_FUZZ_SEED=1000): the gltf
+    // crate's readers assume POSITION is VEC3 of floats and assert (or read garbage) otherwise
+    let cases = [
+        ("POSITION as VEC3 of unsigned shorts", json!(5123), json!("VEC3"), "POSITION"),
+        ("POSITION as VEC2 of floats", json!(5126), json!("VEC2"), "POSITION"),
+        ("indices as floats", json!(5126), json!("SCALAR"), "the indices"),
+    ];
+    for (case, component, kind, named) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(dir.path(), &TRIANGLE, Some(&[0, 1, 2]), json!([{"mesh": 0}]));
+        let mut doc: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        let accessor = usize::from(named == "the indices");
+        doc["accessors"][accessor]["componentType"] = component;
+        doc["accessors"][accessor]["type"] = kind;
+        std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+        let err = load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("mesh.gltf") && err.contains(named) && err.contains("glTF allows"),
+            "{case}: {err}"
+        );
+    }
+}

@@ -249,16 +249,33 @@ fn summarise_matches(tokens: &[TokenFocus]) -> Option<MatchFocus> {
 }
 
 /// The reference token of every query token's ground-truth correspondence (row-major over the
-/// token grid): the token holding the reference-view projection of the ground-truth point of
-/// the pixel `(c P + P/2, r P + P/2)` at the patch's centre, from the master view's
-/// [`target_depth`](crate::data::target_depth) `depth` and `valid` flags (`H x W`). `None`
-/// where that pixel has no valid depth or the point projects outside the reference image.
+/// token grid): the token holding [`match_positions`]' position. `None` where that has none.
 pub fn match_tokens(
     rig: &StereoRig,
     patch: usize,
     depth: &[f32],
     valid: &[bool],
 ) -> Vec<Option<usize>> {
+    let cols = rig.camera.width as usize / patch;
+    match_positions(rig, patch, depth, valid)
+        .into_iter()
+        .map(|m| m.map(|p| p.y as usize * cols + p.x as usize))
+        .collect()
+}
+
+/// Where every query token's ground-truth correspondence lies on the reference token grid
+/// (row-major over the query tokens), in token units: token `(c, r)` covers `[c, c + 1) x
+/// [r, r + 1)`, so its centre is `(c + 0.5, r + 0.5)`. The match is the reference-view
+/// projection of the ground-truth point of the pixel `(c P + P/2, r P + P/2)` at the query
+/// patch's centre, from the master view's [`target_depth`](crate::data::target_depth) `depth`
+/// and `valid` flags (`H x W`). `None` where that pixel has no valid depth or the point
+/// projects outside the reference image or its token grid.
+pub fn match_positions(
+    rig: &StereoRig,
+    patch: usize,
+    depth: &[f32],
+    valid: &[bool],
+) -> Vec<Option<DVec2>> {
     let cam = &rig.camera;
     let (h, w) = (cam.height as usize, cam.width as usize);
     let (rows, cols) = (h / patch, w / patch);
@@ -274,9 +291,9 @@ pub fn match_tokens(
                 .filter(|q| cam.in_image(*q))
                 .and_then(|q| {
                     // Pixel centres are integers, so token k covers [k P - 0.5, (k + 1) P - 0.5).
-                    let (mc, mr) = ((q.x + 0.5) / patch as f64, (q.y + 0.5) / patch as f64);
-                    (mc >= 0.0 && mr >= 0.0 && (mc as usize) < cols && (mr as usize) < rows)
-                        .then(|| mr as usize * cols + mc as usize)
+                    let m = (q + 0.5) / patch as f64;
+                    (m.x >= 0.0 && m.y >= 0.0 && (m.x as usize) < cols && (m.y as usize) < rows)
+                        .then_some(m)
                 });
             out.push(matched);
         }

@@ -9,7 +9,7 @@ use chi_geometry::View;
 use chi_model::{regularization, ChiOutput, ChiTransformer, RegularizerForm};
 use serde::{Deserialize, Serialize};
 
-use crate::correspondence::{correspondence_loss, match_targets};
+use crate::correspondence::{correspondence_loss, match_targets, MatchTargets};
 use crate::data::Batch;
 use crate::reprojection::Reprojector;
 use chi_model::dcr_block::CaTrace;
@@ -66,6 +66,9 @@ pub struct LossConfig {
     /// Weight of the correspondence loss on the cross-attention at the renderer's matches
     /// ([`crate::correspondence`]; 0, the paper, leaves the attention unsupervised).
     pub correspondence: f64,
+    /// Which keys the correspondence loss's targets name: the nearest token (default) or a
+    /// bilinear split that lets the attention say sub-token disparities.
+    pub correspondence_targets: MatchTargets,
 }
 
 impl Default for LossConfig {
@@ -84,6 +87,7 @@ impl Default for LossConfig {
             regularizers: RegularizerForm::Paper,
             supervised: 0.0,
             correspondence: 0.0,
+            correspondence_targets: MatchTargets::Nearest,
         }
     }
 }
@@ -218,7 +222,8 @@ pub fn compute(
         + reg.lambda.affine(cfg.lambda, 0.0)?)?;
     let total = (total + supervised.affine(cfg.supervised, 0.0)?)?;
     let correspondence = if cfg.correspondence > 0.0 {
-        let (targets, count) = match_targets(batch, model.config().patch_size())?;
+        let (targets, count) =
+            match_targets(batch, model.config().patch_size(), cfg.correspondence_targets)?;
         correspondence_loss(traces, &targets, count)?
     } else {
         Tensor::zeros((), candle_core::DType::F32, master_depth.device())?

@@ -13,7 +13,7 @@ use chi_model::{presets, ChiConfig, ChiTransformer, ForwardOptions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::correspondence::{correspondence_loss, onehot_targets};
+use crate::correspondence::{correspondence_loss, soft_targets};
 use crate::optim::{Adam, OptimConfig};
 use crate::train::TrainError;
 
@@ -95,7 +95,8 @@ impl DotBatch {
     /// [`correspondence_loss`].
     pub fn match_targets(&self) -> Result<(Tensor, usize)> {
         let n = (HEIGHT / PATCH) * (WIDTH / PATCH);
-        onehot_targets(self.matches(), self.disparities.len(), n, &Device::Cpu)
+        let matches = self.matches().into_iter().map(|(b, q, k)| (b, q, k, 1.0));
+        soft_targets(matches, self.disparities.len(), n, &Device::Cpu)
     }
 }
 

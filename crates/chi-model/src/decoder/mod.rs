@@ -7,7 +7,7 @@ pub mod fusion;
 pub mod head;
 pub mod reassemble;
 
-use candle_core::{Module, Result, Tensor};
+use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::config::{ChiConfig, Tap};
@@ -52,17 +52,25 @@ impl Decoder {
             taps,
             reassemble,
             fusion,
-            head: DepthHead::new(dc, cfg.min_depth, cfg.max_depth, vb.pp("head"))?,
+            head: DepthHead::new(
+                dc,
+                cfg.min_depth,
+                cfg.max_depth,
+                if cfg.disparity_to_head { cfg.polarized.modes } else { 0 },
+                vb.pp("head"),
+            )?,
         })
     }
 
     /// Depth `(B, 1, H, W)` from `levels` (tokens after each attention level; `None` where
-    /// not tapped) and the embedding `taps`.
+    /// not tapped), the embedding `taps` and, with `disparity_to_head`, the log disparity
+    /// `(B, modes, rows, cols)` for the head.
     pub fn forward(
         &self,
         levels: &[Option<Tensor>],
         embed_taps: &[Tensor; 2],
         grid: (usize, usize),
+        log_disparity: Option<&Tensor>,
     ) -> Result<Tensor> {
         let mut path: Option<Tensor> = None;
         for ((tap, re), fu) in self.taps.iter().zip(&self.reassemble).zip(&self.fusion) {
@@ -78,7 +86,7 @@ impl Decoder {
             path = Some(fu.forward(&skip, path.as_ref())?);
         }
         let path = path.ok_or_else(|| candle_core::Error::Msg("decoder has no taps".into()))?;
-        let mut depth = self.head.forward(&path)?;
+        let mut depth = self.head.forward(&path, log_disparity)?;
         let last = self.taps.last().map_or(4, Tap::stride);
         for _ in 0..(last / 4).trailing_zeros() {
             depth = self.head.upsample_depth(&depth)?;
