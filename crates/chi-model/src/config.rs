@@ -302,6 +302,11 @@ pub struct ChiConfig {
     /// paper (`false` there).
     #[serde(default)]
     pub disparity_to_head: bool,
+    /// Read [`Self::match_offset`] and [`Self::disparity_to_head`] only within this many tokens
+    /// of each query's attention peak, renormalised there (a windowed soft argmax; the whole
+    /// attention pulls a plain soft argmax towards its spread); absent: all keys.
+    #[serde(default)]
+    pub match_offset_window: Option<usize>,
 }
 
 fn stereo_default() -> bool {

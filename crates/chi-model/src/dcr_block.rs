@@ -40,6 +40,7 @@ pub struct CrossAttention {
     heat: Heat,
     blend: Mlp,
     match_offset: bool,
+    offset_window: Option<usize>,
 }
 
 impl CrossAttention {
@@ -59,6 +60,7 @@ impl CrossAttention {
             heat: Heat::new(&cfg.heat, vb.pp("heat"))?,
             blend: Mlp::new(2 * d + offsets, cfg.mlp_ratio * d, d, vb.pp("blend"))?,
             match_offset: cfg.match_offset,
+            offset_window: cfg.match_offset_window,
         })
     }
 
@@ -131,7 +133,7 @@ impl CrossAttention {
         let heat_all = Tensor::cat(&[&ones, &heat], 1)?.unsqueeze(2)?;
         let mut inputs = vec![master.clone(), retrieved];
         if self.match_offset {
-            inputs.push(match_offsets(&combined, grid)?);
+            inputs.push(match_offsets(&combined, grid, self.offset_window)?);
         }
         let update = self.blend.forward(&Tensor::cat(&inputs, 2)?)?;
         let out = (master + update.broadcast_mul(&heat_all)?)?;
@@ -152,11 +154,15 @@ impl CrossAttention {
 pub const LOG_DISPARITY_FLOOR: f64 = 1.0 / 16.0;
 
 /// The log of the attention-weighted key offset's length per mode on the token grid `(B, s,
-/// rows, cols)`: `0.5 ln(ox^2 + oy^2 + e^2)` with `(ox, oy)` of [`match_offsets`] (patches)
-/// and `e` = [`LOG_DISPARITY_FLOOR`].
-pub fn log_disparity(combined: &Tensor, grid: (usize, usize)) -> Result<Tensor> {
+/// rows, cols)`: `0.5 ln(ox^2 + oy^2 + e^2)` with `(ox, oy)` of [`match_offsets`] (patches,
+/// in the same `window`) and `e` = [`LOG_DISPARITY_FLOOR`].
+pub fn log_disparity(
+    combined: &Tensor,
+    grid: (usize, usize),
+    window: Option<usize>,
+) -> Result<Tensor> {
     let (b, s, n, _) = combined.dims4()?;
-    let offsets = match_offsets(combined, grid)?.narrow(1, 1, n)?;
+    let offsets = match_offsets(combined, grid, window)?.narrow(1, 1, n)?;
     let (ox, oy) = (offsets.narrow(2, 0, s)?, offsets.narrow(2, s, s)?);
     let squared = (ox.sqr()? + oy.sqr()?)?.affine(1.0, LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR)?;
     squared
@@ -167,16 +173,38 @@ pub fn log_disparity(combined: &Tensor, grid: (usize, usize)) -> Result<Tensor> 
 }
 
 /// The attention-weighted key offset of every query `(B, 1 + N, 2 s)`: per mode `sum_k a_ik
-/// dx_ik`, then per mode `sum_k a_ik dy_ik` (patches), zero for the class token.
-fn match_offsets(combined: &Tensor, grid: (usize, usize)) -> Result<Tensor> {
+/// dx_ik`, then per mode `sum_k a_ik dy_ik` (patches), zero for the class token. With `window
+/// = Some(r)` only the keys within `r` tokens (in x and y) of each query's attention peak count,
+/// renormalised there (a windowed soft argmax: mass elsewhere no longer pulls the offset).
+pub fn match_offsets(
+    combined: &Tensor,
+    grid: (usize, usize),
+    window: Option<usize>,
+) -> Result<Tensor> {
     let (b, s, n, _) = combined.dims4()?;
     let basis = chi_nn::gpca::relative_basis(grid, combined.device())?;
-    let along = |m: usize| -> Result<Tensor> {
-        combined
-            .broadcast_mul(&basis.get(m)?.reshape((1, 1, n, n))?)?
-            .sum(3)
+    let (dx, dy) = (
+        basis.get(1)?.reshape((1, 1, n, n))?,
+        basis.get(2)?.reshape((1, 1, n, n))?,
+    );
+    let weights = match window {
+        None => combined.clone(),
+        Some(r) => {
+            let peak = combined.argmax_keepdim(3)?;
+            let near = |d: &Tensor| -> Result<Tensor> {
+                let d = d.broadcast_as((b, s, n, n))?.contiguous()?;
+                let at_peak = d.gather(&peak, 3)?;
+                d.broadcast_sub(&at_peak)?
+                    .abs()?
+                    .le(r as f64 + 0.5)?
+                    .to_dtype(combined.dtype())
+            };
+            let kept = (combined * (near(&dx)? * near(&dy)?)?)?;
+            kept.broadcast_div(&kept.sum_keepdim(3)?.affine(1.0, 1e-12)?)?
+        }
     };
-    let offsets = Tensor::cat(&[along(1)?, along(2)?], 1)?.transpose(1, 2)?;
+    let along = |d: &Tensor| weights.broadcast_mul(d)?.sum(3);
+    let offsets = Tensor::cat(&[along(&dx)?, along(&dy)?], 1)?.transpose(1, 2)?;
     let cls = Tensor::zeros((b, 1, 2 * s), offsets.dtype(), combined.device())?;
     Tensor::cat(&[&cls, &offsets], 1)
 }
@@ -207,13 +235,14 @@ mod tests {
         a[n * n + 4 * n + 5] = 0.5; // mode 1: half on key 5 = (1, 2): (1, 0)
         a[n * n + 4 * n + 2] = 0.5; // and half on key 2 = (0, 2): (1, -1)
         let combined = Tensor::from_vec(a, (1, 2, n, n), &candle_core::Device::Cpu).unwrap();
-        let off: Vec<Vec<Vec<f32>>> = match_offsets(&combined, grid).unwrap().to_vec3().unwrap();
+        let off: Vec<Vec<Vec<f32>>> =
+            match_offsets(&combined, grid, None).unwrap().to_vec3().unwrap();
         assert_eq!(off[0].len(), 1 + n);
         assert_eq!(off[0][0], vec![0.0; 4], "the class token has no offset");
         // (dx mode 0, dx mode 1, dy mode 0, dy mode 1) of query 4 (row 1 + 4 after the class token)
         assert_eq!(off[0][5], vec![-1.0, 1.0, -1.0, -0.5]);
         // the same queries' log disparity: ln |(-1, -1)| and ln |(1, -0.5)|, softened
-        let ld = log_disparity(&combined, grid).unwrap();
+        let ld = log_disparity(&combined, grid, None).unwrap();
         assert_eq!(ld.dims(), [1, 2, 2, 3]);
         // [mode][query]
         let ld: Vec<Vec<f32>> = ld.squeeze(0).unwrap().flatten_from(1).unwrap().to_vec2().unwrap();
@@ -224,5 +253,25 @@ mod tests {
         }
         // query 0 has no attention at all: the floor
         assert!((f64::from(ld[0][0]) - LOG_DISPARITY_FLOOR.ln()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_peak_window_keeps_only_the_keys_near_each_querys_peak() {
+        // grid 1 x 5, one mode; query 2 puts 0.5 on key 0 (offset -2), 0.3 on key 4 (+2)
+        // and 0.2 on key 1 (-1): the full soft argmax says -0.6, the peak window of radius 1
+        // around key 0 keeps keys 0 and 1: (0.5 * -2 + 0.2 * -1) / 0.7
+        let (grid, n) = ((1, 5), 5);
+        let mut a = vec![0f32; n * n];
+        a[2 * n] = 0.5;
+        a[2 * n + 4] = 0.3;
+        a[2 * n + 1] = 0.2;
+        let combined = Tensor::from_vec(a, (1, 1, n, n), &candle_core::Device::Cpu).unwrap();
+        let full: Vec<Vec<Vec<f32>>> =
+            match_offsets(&combined, grid, None).unwrap().to_vec3().unwrap();
+        let peak: Vec<Vec<Vec<f32>>> =
+            match_offsets(&combined, grid, Some(1)).unwrap().to_vec3().unwrap();
+        assert!((full[0][3][0] - -0.6).abs() < 1e-6, "{:?}", full[0][3]);
+        assert!((peak[0][3][0] - -1.2 / 0.7).abs() < 1e-6, "{:?}", peak[0][3]);
+        assert_eq!(peak[0][3][1], 0.0, "no vertical offset");
     }
 }

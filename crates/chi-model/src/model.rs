@@ -360,7 +360,11 @@ impl ChiTransformer {
         }
 
         let log_disparity = match (self.cfg.disparity_to_head, traces.last()) {
-            (true, Some(last)) => Some(crate::dcr_block::log_disparity(&last.combined, grid)?),
+            (true, Some(last)) => Some(crate::dcr_block::log_disparity(
+                &last.combined,
+                grid,
+                self.cfg.match_offset_window,
+            )?),
             _ => None,
         };
         let (master_depth, reference_depth) = if both {

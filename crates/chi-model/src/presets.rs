@@ -85,6 +85,7 @@ fn paper(l_sa: usize, l_dcr: usize) -> ChiConfig {
         stereo: true,
         match_offset: false,
         disparity_to_head: false,
+        match_offset_window: None,
     }
 }
 
@@ -148,6 +149,7 @@ pub fn small() -> ChiConfig {
         stereo: true,
         match_offset: false,
         disparity_to_head: false,
+        match_offset_window: None,
     }
 }
 
@@ -233,6 +235,7 @@ pub fn micro() -> ChiConfig {
         stereo: true,
         match_offset: false,
         disparity_to_head: false,
+        match_offset_window: None,
     }
 }
 

@@ -176,6 +176,7 @@ fn gradient_variants() -> Vec<ChiConfig> {
     let mut rect = micro.clone();
     rect.match_offset = true;
     rect.disparity_to_head = true;
+    rect.match_offset_window = Some(1);
     rect.gpca.mode = GpcaMode::Linear;
     rect.polarized.u_init = UInit::XavierUniform;
     rect.l_sa = 0;

@@ -44,6 +44,13 @@ pub struct TokenMatch {
     pub at_match: f32,
     /// On the token at the query's own grid position (the match of a point at infinity).
     pub at_own_position: f32,
+    /// Pixels between the attention-weighted key offset `sum_k a_k (key_k - query)` and the
+    /// ground-truth match's offset from the query's centre pixel: the disparity error of
+    /// reading the attention as a soft argmax.
+    pub offset_error: f32,
+    /// The same with the attention read only within one token of its peak (renormalised
+    /// there): the disparity error of a windowed soft argmax.
+    pub peak_offset_error: f32,
 }
 
 /// Attention at the ground-truth matches of the queries whose match is not their own position.
@@ -57,6 +64,12 @@ pub struct MatchFocus {
     pub at_own_position: f64,
     /// Share of the queries that give the match token more attention than the own position.
     pub match_preferred: f64,
+    /// Median [`TokenMatch::offset_error`] in pixels (0 in summaries written before it).
+    #[serde(default)]
+    pub offset_error_px: f64,
+    /// Median [`TokenMatch::peak_offset_error`] in pixels (0 in summaries written before it).
+    #[serde(default)]
+    pub peak_offset_error_px: f64,
 }
 
 /// The summary of one DCR block over all frames.
@@ -245,7 +258,64 @@ fn summarise_matches(tokens: &[TokenFocus]) -> Option<MatchFocus> {
             .filter(|m| m.at_match > m.at_own_position)
             .count() as f64
             / n,
+        offset_error_px: median(shifted.iter().map(|m| f64::from(m.offset_error)).collect()),
+        peak_offset_error_px: median(
+            shifted
+                .iter()
+                .map(|m| f64::from(m.peak_offset_error))
+                .collect(),
+        ),
     })
+}
+
+/// The median of `values` (0 when empty).
+fn median(mut values: Vec<f64>) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    values.sort_by(f64::total_cmp);
+    let mid = values.len() / 2;
+    if values.len() % 2 == 1 {
+        values[mid]
+    } else {
+        0.5 * (values[mid - 1] + values[mid])
+    }
+}
+
+/// Pixels between `row`'s attention-weighted key offset from query `q` and the match at
+/// `position` ([`match_positions`], token units), measured from the query's centre pixel
+/// (`P/2` into its patch, `1/(2P)` token right of and below the token's centre). With `window
+/// = Some(r)` only the keys within `r` tokens of the attention's peak count (renormalised).
+fn offset_error(
+    row: &[f32],
+    q: usize,
+    position: DVec2,
+    (rows, cols): (usize, usize),
+    patch: usize,
+    window: Option<usize>,
+) -> f32 {
+    debug_assert_eq!(row.len(), rows * cols);
+    let token = |k: usize| DVec2::new((k % cols) as f64, (k / cols) as f64);
+    let peak = token(argmax(row));
+    let counts = |k: usize| {
+        window.is_none_or(|r| (token(k) - peak).abs().max_element() <= r as f64 + 1e-9)
+    };
+    let (mut sum, mut mass) = (DVec2::ZERO, 0.0);
+    for (k, &a) in row.iter().enumerate().filter(|(k, _)| counts(*k)) {
+        sum += token(k) * f64::from(a);
+        mass += f64::from(a);
+    }
+    let said = sum / mass.max(1e-12) - token(q);
+    let truth = position - 0.5 / patch as f64 - (token(q) + 0.5);
+    ((said - truth).length() * patch as f64) as f32
+}
+
+/// The index of the largest entry (the first of equals).
+fn argmax(row: &[f32]) -> usize {
+    row.iter()
+        .enumerate()
+        .fold((0, f32::NEG_INFINITY), |best, (k, &a)| if a > best.1 { (k, a) } else { best })
+        .0
 }
 
 /// The reference token of every query token's ground-truth correspondence (row-major over the
@@ -259,8 +329,13 @@ pub fn match_tokens(
     let cols = rig.camera.width as usize / patch;
     match_positions(rig, patch, depth, valid)
         .into_iter()
-        .map(|m| m.map(|p| p.y as usize * cols + p.x as usize))
+        .map(|m| m.map(|p| token_of(p, cols)))
         .collect()
+}
+
+/// The token (row-major, `cols` per row) holding `position` (token units, non-negative).
+fn token_of(position: DVec2, cols: usize) -> usize {
+    position.y as usize * cols + position.x as usize
 }
 
 /// Where every query token's ground-truth correspondence lies on the reference token grid
@@ -387,7 +462,9 @@ pub fn attention_focus(
         let image: Vec<f32> = batch.master.flatten_all()?.to_vec1()?;
         let texture = patch_texture(&image, (h, w), patch);
         let depth: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
-        let matches = match_tokens(&rig, patch, &depth, &mask_flags(&batch.gt_valid)?);
+        let positions = match_positions(&rig, patch, &depth, &mask_flags(&batch.gt_valid)?);
+        let matches: Vec<Option<usize>> =
+            positions.iter().map(|p| p.map(|p| token_of(p, grid.1))).collect();
         let is_key = |k: usize| valid.as_ref().is_none_or(|v| v[k] > 0.5);
         tokens.resize(intro.blocks.len(), Vec::new());
         profiles.resize(intro.blocks.len(), ProfileSum::new(PROFILE_RADIUS));
@@ -406,9 +483,11 @@ pub fn attention_focus(
                     out.push(TokenFocus {
                         texture: t,
                         entropy: e / norm,
-                        matching: shifted.map(|m| TokenMatch {
+                        matching: shifted.zip(positions[q]).map(|(m, position)| TokenMatch {
                             at_match: row[m],
                             at_own_position: row[q],
+                            offset_error: offset_error(row, q, position, grid, patch, None),
+                            peak_offset_error: offset_error(row, q, position, grid, patch, Some(1)),
                         }),
                     });
                 }
@@ -427,20 +506,22 @@ pub fn attention_focus(
 /// The markdown table of [`attention_focus`]'s summaries.
 pub fn to_markdown(blocks: &[BlockFocus]) -> String {
     let mut s = String::from(
-        "| DCR block | tokens | Spearman(texture, entropy) | entropy, most textured 25 % | entropy, least textured 25 % | mean entropy | shifted queries | attention at match / own position / uniform | match > own position |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| DCR block | tokens | Spearman(texture, entropy) | entropy, most textured 25 % | entropy, least textured 25 % | mean entropy | shifted queries | attention at match / own position / uniform | match > own position | disparity error (px, median): soft argmax / within 1 token of the peak |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for b in blocks {
         let matching = b
             .matching
             .as_ref()
-            .map_or("| 0 | - | - |".to_string(), |m| {
+            .map_or("| 0 | - | - | - |".to_string(), |m| {
                 format!(
-                    "| {} | {:.4} / {:.4} / {:.4} | {:.1} % |",
+                    "| {} | {:.4} / {:.4} / {:.4} | {:.1} % | {:.2} / {:.2} |",
                     m.shifted,
                     m.at_match,
                     m.at_own_position,
                     b.uniform,
-                    100.0 * m.match_preferred
+                    100.0 * m.match_preferred,
+                    m.offset_error_px,
+                    m.peak_offset_error_px
                 )
             });
         s += &format!(
@@ -603,10 +684,14 @@ mod tests {
             token(Some(TokenMatch {
                 at_match: 0.5,
                 at_own_position: 0.1,
+                offset_error: 1.0,
+                peak_offset_error: 0.5,
             })),
             token(Some(TokenMatch {
                 at_match: 0.1,
                 at_own_position: 0.3,
+                offset_error: 4.0,
+                peak_offset_error: 1.5,
             })),
             token(None),
         ];
@@ -615,8 +700,29 @@ mod tests {
         assert_eq!(m.shifted, 2);
         assert!((m.at_match - 0.3).abs() < 1e-7 && (m.at_own_position - 0.2).abs() < 1e-7);
         assert!((m.match_preferred - 0.5).abs() < 1e-12);
+        assert_eq!(m.offset_error_px, 2.5, "median of 1 and 4");
+        assert_eq!(m.peak_offset_error_px, 1.0, "median of 0.5 and 1.5");
         assert_eq!(s.uniform, 0.25);
         assert_eq!(summarise(0, &tokens[2..], 4.0, None).matching, None);
+    }
+
+    #[test]
+    fn the_soft_argmax_error_is_zero_at_the_exact_match_and_counts_pixels_otherwise() {
+        // 1 x 4 grid of 8 px tokens, query 2 (centre pixel 20); a match at pixel 12, one token
+        // left: position (12 + 0.5) / 8 = 1.5625 tokens, row 0.5625
+        let position = DVec2::new(12.5 / 8.0, 4.5 / 8.0);
+        let onehot = [0.0, 1.0, 0.0, 0.0];
+        assert!(offset_error(&onehot, 2, position, (1, 4), 8, None).abs() < 1e-6);
+        // half on the match, half on the own position: the soft argmax says 4 px, not 8
+        let split = [0.0, 0.5, 0.5, 0.0];
+        assert!((offset_error(&split, 2, position, (1, 4), 8, None) - 4.0).abs() < 1e-5);
+        // a match at pixel 10 (2 px further) with all attention on token 1: 2 px off
+        let further = DVec2::new(10.5 / 8.0, 4.5 / 8.0);
+        assert!((offset_error(&onehot, 2, further, (1, 4), 8, None) - 2.0).abs() < 1e-5);
+        // the peak window: mass two tokens from the peak (token 3) no longer pulls the offset
+        let far_mass = [0.0, 0.6, 0.0, 0.4];
+        assert!((offset_error(&far_mass, 2, position, (1, 4), 8, None) - 6.4).abs() < 1e-5);
+        assert!(offset_error(&far_mass, 2, position, (1, 4), 8, Some(1)).abs() < 1e-6);
     }
 
     #[test]
