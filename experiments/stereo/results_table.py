@@ -2,7 +2,8 @@
 (after experiments/stereo/evaluate.sh): per row the mean over the six test scenes of raw AbsRel,
 median-scaled AbsRel, δ<1.25 and D1-all, and for stereo checkpoints the last DCR block's
 attention at the ground-truth match (share of shifted queries preferring the match over the own
-position; attention at the match / uniform attention).
+position; attention at the match / uniform attention) and the median disparity error of reading it
+as a soft argmax within one token of its peak (pixels; "-" in evaluations made before chi measured it).
 
 usage: python3 experiments/stereo/results_table.py CHECKPOINT...
        (CAMERA=fisheye in the environment: the fisheye family's reference rows)
@@ -37,14 +38,16 @@ def row(name, reports, density=None):
         pref = sum(b["matching"]["match_preferred"] for b in last) / len(last)
         ratio = sum(b["matching"]["at_match"] / b["uniform"] for b in last) / len(last)
         cells.append(f"{100 * pref:.1f} % / {ratio:.2f}x")
+        peak = [b["matching"].get("peak_offset_error_px") for b in last]
+        cells.append(f"{sum(peak) / len(peak):.2f}" if all(peak) else "-")
     else:
-        cells.append("-")
+        cells += ["-", "-"]
     cells.append(f"{100 * density:.1f} %" if density is not None else "100 %")
     return f"| {name} | " + " | ".join(cells) + " |"
 
 
-print("| row | AbsRel | med-scaled AbsRel | δ<1.25 | D1-all | last block: match > own / at match vs uniform | density |")
-print("|---|---|---|---|---|---|---|")
+print("| row | AbsRel | med-scaled AbsRel | δ<1.25 | D1-all | last block: match > own / at match vs uniform | last block: peak disparity error (px) | density |")
+print("|---|---|---|---|---|---|---|---|")
 print(row("constant (training median)", [load(f"{REF}/constant-{t}/eval/eval.json") for t in TESTS]))
 sgbm = [load(f"{REF}/sgbm-{t}/sgbm.json") for t in TESTS]
 if all(sgbm):

@@ -24,6 +24,15 @@ pub enum SceneError {
         /// What is wrong.
         problem: &'static str,
     },
+    /// A GLB header whose declared total length is shorter than the header itself (the gltf
+    /// crate subtracts without a check and panics).
+    #[error("{path}: the GLB header declares a total length of {length} bytes, less than its own 12; the file is truncated or not GLB: re-export it")]
+    InvalidGlbHeader {
+        /// The scene file.
+        path: PathBuf,
+        /// The declared length.
+        length: u32,
+    },
     /// A buffer or image URI names a file that does not exist.
     #[error("{path}: {what} refers to missing file {missing}")]
     MissingFile {

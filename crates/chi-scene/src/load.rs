@@ -17,6 +17,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         path: path.into(),
         source: gltf::Error::Io(e),
     })?;
+    check_glb_header(path, &bytes)?;
     check_accessor_indices(path, &bytes)?;
     let gltf::Gltf { document, blob } =
         gltf::Gltf::from_slice(&bytes).map_err(|source| SceneError::Parse {
@@ -81,6 +82,26 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         free_space: free_space(&gltf_scene),
         stats: mesh.stats,
     })
+}
+
+/// Fails when a GLB's header declares a total length below the header's 12 bytes: the gltf
+/// crate's `Glb::from_slice` subtracts the header size from it unchecked (gltf 1.4.1,
+/// binary.rs). Shorter files and other magic numbers are left to the gltf crate's error.
+fn check_glb_header(path: &Path, bytes: &[u8]) -> Result<(), SceneError> {
+    const HEADER: usize = 12;
+    match bytes.get(8..HEADER) {
+        Some(length) if bytes.starts_with(b"glTF") => {
+            let length = u32::from_le_bytes(length.try_into().expect("4 bytes"));
+            if (length as usize) < HEADER {
+                return Err(SceneError::InvalidGlbHeader {
+                    path: path.into(),
+                    length,
+                });
+            }
+            Ok(())
+        }
+        _ => Ok(()),
+    }
 }
 
 /// Fails when a mesh primitive names an accessor that does not exist: the gltf crate's own

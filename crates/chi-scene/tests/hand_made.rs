@@ -277,3 +277,23 @@ fn an_attribute_in_a_format_the_readers_do_not_handle_is_an_error_not_a_panic() 
         );
     }
 }
+
+#[test]
+fn a_glb_header_shorter_than_itself_is_an_error_not_a_panic() {
+    // found by tests/fuzz.rs (box-textured-binary/BoxTextured.glb mutant 2961, CHI_FUZZ_SEED=1000):
+    // the gltf crate subtracts the header size from the declared length unchecked
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("short.glb");
+    for length in [0u32, 1, 11] {
+        let mut bytes = b"glTF".to_vec();
+        bytes.extend(2u32.to_le_bytes());
+        bytes.extend(length.to_le_bytes());
+        bytes.extend([0u8; 20]);
+        std::fs::write(&path, &bytes).unwrap();
+        let err = load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("short.glb") && err.contains(&format!("total length of {length} bytes")),
+            "{err}"
+        );
+    }
+}
