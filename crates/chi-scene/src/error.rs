@@ -24,6 +24,21 @@ pub enum SceneError {
         /// What is wrong.
         problem: &'static str,
     },
+    /// A buffer view reaching past the end of its buffer's data (the gltf crate slices images'
+    /// views unchecked and panics).
+    #[error("{path}: bufferView {view} ends at byte {end}, past the {length} bytes of buffer {buffer}; the file or its .bin is truncated or inconsistent: re-export it")]
+    ViewOutOfBuffer {
+        /// The scene file.
+        path: PathBuf,
+        /// The view's index.
+        view: usize,
+        /// Its end (offset + length).
+        end: usize,
+        /// The buffer's index.
+        buffer: usize,
+        /// The buffer's data length.
+        length: usize,
+    },
     /// A GLB header whose declared total length is shorter than the header itself (the gltf
     /// crate subtracts without a check and panics).
     #[error("{path}: the GLB header declares a total length of {length} bytes, less than its own 12; the file is truncated or not GLB: re-export it")]

@@ -33,6 +33,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
             source,
         }
     })?;
+    check_views(path, &document, &buffers)?;
     let images = gltf::import_images(&document, Some(base), &buffers).map_err(|source| {
         SceneError::Resource {
             path: path.into(),
@@ -135,6 +136,31 @@ fn check_accessor_indices(path: &Path, bytes: &[u8]) -> Result<(), SceneError> {
                     problem: format!("accessor {accessor} does not exist ({count} accessors)"),
                 });
             }
+        }
+    }
+    Ok(())
+}
+
+/// Fails when a buffer view reaches past its buffer's data: the gltf crate slices an image's view
+/// without a check and panics (gltf 1.4.1, import.rs), and its validation only compares views
+/// with the declared `byteLength`, not with the data that was read.
+fn check_views(
+    path: &Path,
+    document: &gltf::Document,
+    buffers: &[gltf::buffer::Data],
+) -> Result<(), SceneError> {
+    for view in document.views() {
+        let buffer = view.buffer().index();
+        let length = buffers.get(buffer).map_or(0, |b| b.0.len());
+        let end = view.offset().saturating_add(view.length());
+        if end > length {
+            return Err(SceneError::ViewOutOfBuffer {
+                path: path.into(),
+                view: view.index(),
+                end,
+                buffer,
+                length,
+            });
         }
     }
     Ok(())

@@ -297,3 +297,27 @@ fn a_glb_header_shorter_than_itself_is_an_error_not_a_panic() {
         );
     }
 }
+
+#[test]
+fn a_buffer_view_past_the_end_of_its_buffer_is_an_error_not_a_panic() {
+    // found by tests/fuzz.rs (box-textured-binary/BoxTextured.glb mutant 7843, CHI_FUZZ_SEED=2000):
+    // an image's view reached past the loaded buffer and the gltf crate sliced it unchecked
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
+    let mut doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    // the buffer declares (and the .bin holds) 36 bytes; a second view claims 100 of them,
+    // which the gltf crate's validation lets pass
+    doc["bufferViews"]
+        .as_array_mut()
+        .unwrap()
+        .push(json!({"buffer": 0, "byteOffset": 0, "byteLength": 100}));
+    doc["images"] = json!([{"bufferView": 1, "mimeType": "image/png"}]);
+    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+    let err = load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("mesh.gltf")
+            && err.contains("bufferView 1 ends at byte 100, past the 36 bytes of buffer 0"),
+        "{err}"
+    );
+}
