@@ -99,7 +99,17 @@ fn shipped_checkpoints_render_their_data_infer_and_evaluate() {
         // weights, the same for the same seed, other than the trained weights' numbers
         let untrained = |seed: &str, out: &Path| {
             let (d, o) = (data.to_str().unwrap(), out.to_str().unwrap());
-            chi(&["eval", "--checkpoint", c, "--untrained", seed, "--data", d, "--out", o]);
+            chi(&[
+                "eval",
+                "--checkpoint",
+                c,
+                "--untrained",
+                seed,
+                "--data",
+                d,
+                "--out",
+                o,
+            ]);
             let json: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(out.join("eval.json")).unwrap()).unwrap();
             json["raw"].clone()
@@ -107,7 +117,11 @@ fn shipped_checkpoints_render_their_data_infer_and_evaluate() {
         let trained: serde_json::Value =
             serde_json::from_slice(&std::fs::read(eval.join("eval.json")).unwrap()).unwrap();
         let first = untrained("3", &dir.path().join("untrained-a"));
-        assert_eq!(first, untrained("3", &dir.path().join("untrained-b")), "{name}");
+        assert_eq!(
+            first,
+            untrained("3", &dir.path().join("untrained-b")),
+            "{name}"
+        );
         assert_ne!(first, trained["raw"], "{name}: --untrained ignored");
     }
 }

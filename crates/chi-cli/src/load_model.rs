@@ -20,6 +20,10 @@ pub fn load_model(
             let cfg = chi_model::checkpoint::load_config(dir).with_context(loading)?;
             chi_model::init::seeded_model(&cfg, seed, device)?.0
         }
-        None => chi_model::checkpoint::load(dir, device).with_context(loading)?.1,
+        None => {
+            chi_model::checkpoint::load(dir, device)
+                .with_context(loading)?
+                .1
+        }
     })
 }

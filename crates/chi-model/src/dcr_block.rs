@@ -164,7 +164,8 @@ pub fn log_disparity(
     let (b, s, n, _) = combined.dims4()?;
     let offsets = match_offsets(combined, grid, window)?.narrow(1, 1, n)?;
     let (ox, oy) = (offsets.narrow(2, 0, s)?, offsets.narrow(2, s, s)?);
-    let squared = (ox.sqr()? + oy.sqr()?)?.affine(1.0, LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR)?;
+    let squared =
+        (ox.sqr()? + oy.sqr()?)?.affine(1.0, LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR)?;
     squared
         .log()?
         .affine(0.5, 0.0)?
@@ -235,8 +236,10 @@ mod tests {
         a[n * n + 4 * n + 5] = 0.5; // mode 1: half on key 5 = (1, 2): (1, 0)
         a[n * n + 4 * n + 2] = 0.5; // and half on key 2 = (0, 2): (1, -1)
         let combined = Tensor::from_vec(a, (1, 2, n, n), &candle_core::Device::Cpu).unwrap();
-        let off: Vec<Vec<Vec<f32>>> =
-            match_offsets(&combined, grid, None).unwrap().to_vec3().unwrap();
+        let off: Vec<Vec<Vec<f32>>> = match_offsets(&combined, grid, None)
+            .unwrap()
+            .to_vec3()
+            .unwrap();
         assert_eq!(off[0].len(), 1 + n);
         assert_eq!(off[0][0], vec![0.0; 4], "the class token has no offset");
         // (dx mode 0, dx mode 1, dy mode 0, dy mode 1) of query 4 (row 1 + 4 after the class token)
@@ -245,11 +248,20 @@ mod tests {
         let ld = log_disparity(&combined, grid, None).unwrap();
         assert_eq!(ld.dims(), [1, 2, 2, 3]);
         // [mode][query]
-        let ld: Vec<Vec<f32>> = ld.squeeze(0).unwrap().flatten_from(1).unwrap().to_vec2().unwrap();
+        let ld: Vec<Vec<f32>> = ld
+            .squeeze(0)
+            .unwrap()
+            .flatten_from(1)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
         let e2 = LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR;
         let expect = [0.5 * (2.0 + e2).ln(), 0.5 * (1.25 + e2).ln()];
         for (mode, want) in expect.iter().enumerate() {
-            assert!((f64::from(ld[mode][4]) - want).abs() < 1e-6, "mode {mode}: {ld:?}");
+            assert!(
+                (f64::from(ld[mode][4]) - want).abs() < 1e-6,
+                "mode {mode}: {ld:?}"
+            );
         }
         // query 0 has no attention at all: the floor
         assert!((f64::from(ld[0][0]) - LOG_DISPARITY_FLOOR.ln()).abs() < 1e-6);
@@ -266,12 +278,20 @@ mod tests {
         a[2 * n + 4] = 0.3;
         a[2 * n + 1] = 0.2;
         let combined = Tensor::from_vec(a, (1, 1, n, n), &candle_core::Device::Cpu).unwrap();
-        let full: Vec<Vec<Vec<f32>>> =
-            match_offsets(&combined, grid, None).unwrap().to_vec3().unwrap();
-        let peak: Vec<Vec<Vec<f32>>> =
-            match_offsets(&combined, grid, Some(1)).unwrap().to_vec3().unwrap();
+        let full: Vec<Vec<Vec<f32>>> = match_offsets(&combined, grid, None)
+            .unwrap()
+            .to_vec3()
+            .unwrap();
+        let peak: Vec<Vec<Vec<f32>>> = match_offsets(&combined, grid, Some(1))
+            .unwrap()
+            .to_vec3()
+            .unwrap();
         assert!((full[0][3][0] - -0.6).abs() < 1e-6, "{:?}", full[0][3]);
-        assert!((peak[0][3][0] - -1.2 / 0.7).abs() < 1e-6, "{:?}", peak[0][3]);
+        assert!(
+            (peak[0][3][0] - -1.2 / 0.7).abs() < 1e-6,
+            "{:?}",
+            peak[0][3]
+        );
         assert_eq!(peak[0][3][1], 0.0, "no vertical offset");
     }
 }

@@ -380,11 +380,15 @@ impl ChiTransformer {
             let ld = log_disparity
                 .map(|ld| Tensor::cat(&[&ld, &ld.zeros_like()?], 0))
                 .transpose()?;
-            let depth = self.decoder.forward(&cat_levels, &emb.taps, grid, ld.as_ref())?;
+            let depth = self
+                .decoder
+                .forward(&cat_levels, &emb.taps, grid, ld.as_ref())?;
             (depth.narrow(0, 0, b)?, Some(depth.narrow(0, b, b)?))
         } else {
             let taps = [emb.taps[0].narrow(0, 0, b)?, emb.taps[1].narrow(0, 0, b)?];
-            let depth = self.decoder.forward(&m_levels, &taps, grid, log_disparity.as_ref())?;
+            let depth = self
+                .decoder
+                .forward(&m_levels, &taps, grid, log_disparity.as_ref())?;
             (depth, None)
         };
         let last_heat = match traces.last() {

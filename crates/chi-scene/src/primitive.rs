@@ -65,7 +65,9 @@ fn triangulate(mode: Mode, indices: &[u32]) -> Option<Vec<[u32; 3]>> {
 /// The accessor formats (element type, component types) that the gltf crate's readers assume
 /// for what chi reads: they index or `unreachable!` on any other format, which the crate's
 /// validation lets pass.
-fn expected_format(semantic: &gltf::Semantic) -> Option<(&'static [Dimensions], &'static [DataType])> {
+fn expected_format(
+    semantic: &gltf::Semantic,
+) -> Option<(&'static [Dimensions], &'static [DataType])> {
     use gltf::Semantic::*;
     const FLOAT: &[DataType] = &[DataType::F32];
     const UNORM: &[DataType] = &[DataType::F32, DataType::U8, DataType::U16];
@@ -104,7 +106,13 @@ fn check_formats(ctx: &PrimitiveContext, primitive: &gltf::Primitive) -> Result<
     let index = primitive.index();
     if let Some(indices) = primitive.indices() {
         let unsigned: &[DataType] = &[DataType::U8, DataType::U16, DataType::U32];
-        check_format(ctx, index, "the indices", &indices, (&[Dimensions::Scalar], unsigned))?;
+        check_format(
+            ctx,
+            index,
+            "the indices",
+            &indices,
+            (&[Dimensions::Scalar], unsigned),
+        )?;
     }
     for (semantic, accessor) in primitive.attributes() {
         if let Some(format) = expected_format(&semantic) {

@@ -58,6 +58,13 @@ fn write(
 
 const TRIANGLE: [[f32; 3]; 3] = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
 
+/// Rewrites the glTF JSON at `path` through `edit`.
+fn edit_json(path: &std::path::Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    edit(&mut doc);
+    std::fs::write(path, serde_json::to_vec(&doc).unwrap()).unwrap();
+}
+
 #[test]
 fn nested_node_transforms_compose_parent_times_child() {
     let dir = tempfile::tempdir().unwrap();
@@ -173,10 +180,7 @@ fn every_mesh_node_is_an_instance_and_classes_are_inherited() {
         {"mesh": 0, "translation": [0.0, 0.0, 9.0]}
     ]);
     let path = write(dir.path(), &TRIANGLE, None, nodes);
-    let mut doc: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-    doc["scenes"][0]["nodes"] = json!([0, 4, 6]);
-    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+    edit_json(&path, |doc| doc["scenes"][0]["nodes"] = json!([0, 4, 6]));
     let scene = load(&path).unwrap();
     assert_eq!(scene.classes, ["car", "road"]);
     let summary: Vec<(usize, &str, u16)> = scene
@@ -241,10 +245,9 @@ fn a_primitive_naming_a_missing_accessor_is_an_error_not_a_panic() {
     // validation indexes the accessors with the POSITION index and panics
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
-    let mut doc: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-    doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = json!(2);
-    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+    edit_json(&path, |doc| {
+        doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = json!(2)
+    });
     let err = load(&path).unwrap_err().to_string();
     assert!(
         err.contains("mesh.gltf") && err.contains("accessor 2 does not exist"),
@@ -257,19 +260,38 @@ fn an_attribute_in_a_format_the_readers_do_not_handle_is_an_error_not_a_panic() 
     // found by tests/fuzz.rs (cameras/Cameras.gltf mutant 9690, CHI_FUZZ_SEED=1000): the gltf
     // crate's readers assume POSITION is VEC3 of floats and assert (or read garbage) otherwise
     let cases = [
-        ("POSITION as VEC3 of unsigned shorts", json!(5123), json!("VEC3"), "POSITION"),
-        ("POSITION as VEC2 of floats", json!(5126), json!("VEC2"), "POSITION"),
-        ("indices as floats", json!(5126), json!("SCALAR"), "the indices"),
+        (
+            "POSITION as VEC3 of unsigned shorts",
+            json!(5123),
+            json!("VEC3"),
+            "POSITION",
+        ),
+        (
+            "POSITION as VEC2 of floats",
+            json!(5126),
+            json!("VEC2"),
+            "POSITION",
+        ),
+        (
+            "indices as floats",
+            json!(5126),
+            json!("SCALAR"),
+            "the indices",
+        ),
     ];
     for (case, component, kind, named) in cases {
         let dir = tempfile::tempdir().unwrap();
-        let path = write(dir.path(), &TRIANGLE, Some(&[0, 1, 2]), json!([{"mesh": 0}]));
-        let mut doc: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        let path = write(
+            dir.path(),
+            &TRIANGLE,
+            Some(&[0, 1, 2]),
+            json!([{"mesh": 0}]),
+        );
         let accessor = usize::from(named == "the indices");
-        doc["accessors"][accessor]["componentType"] = component;
-        doc["accessors"][accessor]["type"] = kind;
-        std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+        edit_json(&path, |doc| {
+            doc["accessors"][accessor]["componentType"] = component;
+            doc["accessors"][accessor]["type"] = kind;
+        });
         let err = load(&path).unwrap_err().to_string();
         assert!(
             err.contains("mesh.gltf") && err.contains(named) && err.contains("glTF allows"),
@@ -304,16 +326,13 @@ fn a_buffer_view_past_the_end_of_its_buffer_is_an_error_not_a_panic() {
     // an image's view reached past the loaded buffer and the gltf crate sliced it unchecked
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
-    let mut doc: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
     // the buffer declares (and the .bin holds) 36 bytes; a second view claims 100 of them,
     // which the gltf crate's validation lets pass
-    doc["bufferViews"]
-        .as_array_mut()
-        .unwrap()
-        .push(json!({"buffer": 0, "byteOffset": 0, "byteLength": 100}));
-    doc["images"] = json!([{"bufferView": 1, "mimeType": "image/png"}]);
-    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+    edit_json(&path, |doc| {
+        let views = doc["bufferViews"].as_array_mut().unwrap();
+        views.push(json!({"buffer": 0, "byteOffset": 0, "byteLength": 100}));
+        doc["images"] = json!([{"bufferView": 1, "mimeType": "image/png"}]);
+    });
     let err = load(&path).unwrap_err().to_string();
     assert!(
         err.contains("mesh.gltf")

@@ -189,10 +189,16 @@ mod tests {
                 let centre = DVec2::new((k % cols) as f64 + 0.5, (k / cols) as f64 + 0.5);
                 m + centre * w as f64
             });
-            assert!((mean - DVec2::new(x, y)).length() < 1e-6, "({x}, {y}): {mean}");
+            assert!(
+                (mean - DVec2::new(x, y)).length() < 1e-6,
+                "({x}, {y}): {mean}"
+            );
         }
         // outside the outer centres: all on the border token
-        assert_eq!(bilinear_keys(DVec2::new(0.1, 2.9), (rows, cols)), vec![(10, 1.0)]);
+        assert_eq!(
+            bilinear_keys(DVec2::new(0.1, 2.9), (rows, cols)),
+            vec![(10, 1.0)]
+        );
     }
 
     #[test]

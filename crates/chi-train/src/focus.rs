@@ -297,9 +297,8 @@ fn offset_error(
     debug_assert_eq!(row.len(), rows * cols);
     let token = |k: usize| DVec2::new((k % cols) as f64, (k / cols) as f64);
     let peak = token(argmax(row));
-    let counts = |k: usize| {
-        window.is_none_or(|r| (token(k) - peak).abs().max_element() <= r as f64 + 1e-9)
-    };
+    let counts =
+        |k: usize| window.is_none_or(|r| (token(k) - peak).abs().max_element() <= r as f64 + 1e-9);
     let (mut sum, mut mass) = (DVec2::ZERO, 0.0);
     for (k, &a) in row.iter().enumerate().filter(|(k, _)| counts(*k)) {
         sum += token(k) * f64::from(a);
@@ -314,7 +313,13 @@ fn offset_error(
 fn argmax(row: &[f32]) -> usize {
     row.iter()
         .enumerate()
-        .fold((0, f32::NEG_INFINITY), |best, (k, &a)| if a > best.1 { (k, a) } else { best })
+        .fold((0, f32::NEG_INFINITY), |best, (k, &a)| {
+            if a > best.1 {
+                (k, a)
+            } else {
+                best
+            }
+        })
         .0
 }
 
@@ -463,8 +468,10 @@ pub fn attention_focus(
         let texture = patch_texture(&image, (h, w), patch);
         let depth: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
         let positions = match_positions(&rig, patch, &depth, &mask_flags(&batch.gt_valid)?);
-        let matches: Vec<Option<usize>> =
-            positions.iter().map(|p| p.map(|p| token_of(p, grid.1))).collect();
+        let matches: Vec<Option<usize>> = positions
+            .iter()
+            .map(|p| p.map(|p| token_of(p, grid.1)))
+            .collect();
         let is_key = |k: usize| valid.as_ref().is_none_or(|v| v[k] > 0.5);
         tokens.resize(intro.blocks.len(), Vec::new());
         profiles.resize(intro.blocks.len(), ProfileSum::new(PROFILE_RADIUS));

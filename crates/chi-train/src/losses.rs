@@ -222,8 +222,11 @@ pub fn compute(
         + reg.lambda.affine(cfg.lambda, 0.0)?)?;
     let total = (total + supervised.affine(cfg.supervised, 0.0)?)?;
     let correspondence = if cfg.correspondence > 0.0 {
-        let (targets, count) =
-            match_targets(batch, model.config().patch_size(), cfg.correspondence_targets)?;
+        let (targets, count) = match_targets(
+            batch,
+            model.config().patch_size(),
+            cfg.correspondence_targets,
+        )?;
         correspondence_loss(traces, &targets, count)?
     } else {
         Tensor::zeros((), candle_core::DType::F32, master_depth.device())?

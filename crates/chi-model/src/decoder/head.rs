@@ -100,7 +100,9 @@ impl DepthHead {
                 let (_, _, rows, cols) = logit.dims4()?;
                 let ld = resize_bilinear(ld, rows, cols, self.align_corners)?;
                 let modes = weights.dims1()?;
-                let term = ld.broadcast_mul(&weights.reshape((1, modes, 1, 1))?)?.sum_keepdim(1)?;
+                let term = ld
+                    .broadcast_mul(&weights.reshape((1, modes, 1, 1))?)?
+                    .sum_keepdim(1)?;
                 logit = (logit + term)?;
             }
             (None, None) => {}
@@ -122,10 +124,18 @@ mod tests {
         let s = depth
             .recip()
             .unwrap()
-            .affine(1.0 / (head.max_disp - head.min_disp), -head.min_disp / (head.max_disp - head.min_disp))
+            .affine(
+                1.0 / (head.max_disp - head.min_disp),
+                -head.min_disp / (head.max_disp - head.min_disp),
+            )
             .unwrap();
         let odds = (&s / (1.0 - &s).unwrap()).unwrap();
-        odds.log().unwrap().flatten_all().unwrap().to_vec1().unwrap()
+        odds.log()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
     }
 
     #[test]
@@ -145,6 +155,9 @@ mod tests {
         for (n, f) in logit(&head, &near).iter().zip(logit(&head, &far)) {
             assert!((n - f - 2f32.ln()).abs() < 1e-4, "{n} {f}");
         }
-        assert!(head.forward(&x, None).is_err(), "weights without a log disparity");
+        assert!(
+            head.forward(&x, None).is_err(),
+            "weights without a log disparity"
+        );
     }
 }

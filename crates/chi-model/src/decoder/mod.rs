@@ -56,7 +56,11 @@ impl Decoder {
                 dc,
                 cfg.min_depth,
                 cfg.max_depth,
-                if cfg.disparity_to_head { cfg.polarized.modes } else { 0 },
+                if cfg.disparity_to_head {
+                    cfg.polarized.modes
+                } else {
+                    0
+                },
                 vb.pp("head"),
             )?,
         })
