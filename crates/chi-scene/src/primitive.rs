@@ -79,8 +79,8 @@ fn expected_format(
     }
 }
 
-/// Fails when an accessor that chi reads has a format the gltf crate's readers do not handle
-/// (`what` names it in the error).
+/// Fails when an accessor that chi reads has a format the gltf crate's readers do not handle,
+/// or a sparse part with no entries or more than the accessor (`what` names it in the error).
 fn check_format(
     ctx: &PrimitiveContext,
     primitive: usize,
@@ -88,6 +88,21 @@ fn check_format(
     accessor: &gltf::Accessor,
     (dimensions, types): (&[Dimensions], &[DataType]),
 ) -> Result<(), SceneError> {
+    // the sparse reader computes `count - 1` unchecked (gltf 1.4.1, accessor/util.rs)
+    if let Some(sparse) = accessor.sparse() {
+        if !(1..=accessor.count()).contains(&sparse.count()) {
+            return Err(ctx.invalid(
+                primitive,
+                format!(
+                    "{what} (accessor {}) has {} sparse entries for {} elements; glTF needs 1 to {}",
+                    accessor.index(),
+                    sparse.count(),
+                    accessor.count(),
+                    accessor.count()
+                ),
+            ));
+        }
+    }
     let (d, t) = (accessor.dimensions(), accessor.data_type());
     if dimensions.contains(&d) && types.contains(&t) {
         return Ok(());

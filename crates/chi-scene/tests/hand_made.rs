@@ -340,3 +340,22 @@ fn a_buffer_view_past_the_end_of_its_buffer_is_an_error_not_a_panic() {
         "{err}"
     );
 }
+
+#[test]
+fn a_sparse_accessor_with_no_entries_is_an_error_not_a_panic() {
+    // the gltf crate's sparse reader computes `count - 1` unchecked
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
+    edit_json(&path, |doc| {
+        doc["accessors"][0]["sparse"] = json!({
+            "count": 0,
+            "indices": {"bufferView": 0, "componentType": 5125},
+            "values": {"bufferView": 0}
+        });
+    });
+    let err = load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("mesh.gltf") && err.contains("has 0 sparse entries for 3 elements"),
+        "{err}"
+    );
+}
