@@ -80,7 +80,8 @@ fn expected_format(
 }
 
 /// Fails when an accessor that chi reads has a format the gltf crate's readers do not handle,
-/// or a sparse part with no entries or more than the accessor (`what` names it in the error).
+/// no elements, a stride shorter than an element, or a sparse part with no entries or more than
+/// the accessor (`what` names it in the error).
 fn check_format(
     ctx: &PrimitiveContext,
     primitive: usize,
@@ -88,7 +89,25 @@ fn check_format(
     accessor: &gltf::Accessor,
     (dimensions, types): (&[Dimensions], &[DataType]),
 ) -> Result<(), SceneError> {
-    // the sparse reader computes `count - 1` unchecked (gltf 1.4.1, accessor/util.rs)
+    // the readers compute `count - 1` unchecked and assert a stride of at least one element
+    // (gltf 1.4.1, accessor/util.rs)
+    let problem = if accessor.count() == 0 {
+        Some("has no elements (glTF needs count >= 1)".to_string())
+    } else {
+        let stride = accessor.view().and_then(|v| v.stride());
+        stride.filter(|&s| s < accessor.size()).map(|s| {
+            format!(
+                "has a byteStride of {s} bytes, less than its {}-byte elements",
+                accessor.size()
+            )
+        })
+    };
+    if let Some(problem) = problem {
+        return Err(ctx.invalid(
+            primitive,
+            format!("{what} (accessor {}) {problem}", accessor.index()),
+        ));
+    }
     if let Some(sparse) = accessor.sparse() {
         if !(1..=accessor.count()).contains(&sparse.count()) {
             return Err(ctx.invalid(
