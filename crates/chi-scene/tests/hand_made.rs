@@ -365,16 +365,22 @@ fn an_accessor_with_no_elements_or_a_short_stride_is_an_error_not_a_panic() {
     // found by tests/fuzz.rs (cameras/Cameras.gltf mutant 3892, CHI_FUZZ_SEED=3000): the gltf
     // crate's readers compute `count - 1` unchecked and assert a stride of one element
     let cases: [(&str, fn(&mut serde_json::Value)); 2] = [
-        ("has no elements", |doc| doc["accessors"][0]["count"] = json!(0)),
-        ("byteStride of 4 bytes, less than its 12-byte elements", |doc| {
-            doc["bufferViews"][0]["byteStride"] = json!(4)
+        ("has no elements", |doc| {
+            doc["accessors"][0]["count"] = json!(0)
         }),
+        (
+            "byteStride of 4 bytes, less than its 12-byte elements",
+            |doc| doc["bufferViews"][0]["byteStride"] = json!(4),
+        ),
     ];
     for (says, edit) in cases {
         let dir = tempfile::tempdir().unwrap();
         let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
         edit_json(&path, edit);
         let err = load(&path).unwrap_err().to_string();
-        assert!(err.contains("mesh.gltf") && err.contains(says), "{says}: {err}");
+        assert!(
+            err.contains("mesh.gltf") && err.contains(says),
+            "{says}: {err}"
+        );
     }
 }

@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use chi_model::dcr_block::CaTrace;
 
 use crate::data::{mask_flags, Batch};
-use crate::focus::match_positions;
+use crate::focus::{from_query_centre, match_positions, token_of};
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
@@ -89,14 +89,10 @@ pub fn match_targets(batch: &Batch, patch: usize, form: MatchTargets) -> Result<
         for (query, position) in positions.into_iter().enumerate() {
             let Some(position) = position else { continue };
             match form {
-                MatchTargets::Nearest => {
-                    let key = position.y as usize * grid.1 + position.x as usize;
-                    matches.push((k, query, key, 1.0));
-                }
-                // measured from the query's centre pixel (cP + P/2), not its token's centre
-                // (cP + P/2 - 1/2), so that a zero offset names the query's own token
+                MatchTargets::Nearest => matches.push((k, query, token_of(position, grid.1), 1.0)),
+                // so that a zero offset names the query's own token
                 MatchTargets::Bilinear => matches.extend(
-                    bilinear_keys(position - 0.5 / patch as f64, grid)
+                    bilinear_keys(from_query_centre(position, patch), grid)
                         .into_iter()
                         .map(|(key, weight)| (k, query, key, weight)),
                 ),

@@ -258,28 +258,21 @@ fn summarise_matches(tokens: &[TokenFocus]) -> Option<MatchFocus> {
             .filter(|m| m.at_match > m.at_own_position)
             .count() as f64
             / n,
-        offset_error_px: median(shifted.iter().map(|m| f64::from(m.offset_error)).collect()),
-        peak_offset_error_px: median(
-            shifted
-                .iter()
-                .map(|m| f64::from(m.peak_offset_error))
-                .collect(),
-        ),
+        offset_error_px: median_of(&shifted, |m| m.offset_error),
+        peak_offset_error_px: median_of(&shifted, |m| m.peak_offset_error),
     })
 }
 
-/// The median of `values` (0 when empty).
-fn median(mut values: Vec<f64>) -> f64 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    values.sort_by(f64::total_cmp);
-    let mid = values.len() / 2;
-    if values.len() % 2 == 1 {
-        values[mid]
-    } else {
-        0.5 * (values[mid - 1] + values[mid])
-    }
+/// The median of one quantity of the (non-empty) `shifted` queries.
+fn median_of(shifted: &[TokenMatch], f: fn(&TokenMatch) -> f32) -> f64 {
+    crate::metrics::median(&mut shifted.iter().map(|m| f64::from(f(m))).collect::<Vec<_>>())
+}
+
+/// A [`match_positions`] position measured from the query's centre pixel (`cP + P/2`, half a
+/// pixel right of and below its token's centre `cP + P/2 - 1/2`): a match at zero disparity
+/// lands on the query token's centre.
+pub(crate) fn from_query_centre(position: DVec2, patch: usize) -> DVec2 {
+    position - 0.5 / patch as f64
 }
 
 /// Pixels between `row`'s attention-weighted key offset from query `q` and the match at
@@ -305,7 +298,7 @@ fn offset_error(
         mass += f64::from(a);
     }
     let said = sum / mass.max(1e-12) - token(q);
-    let truth = position - 0.5 / patch as f64 - (token(q) + 0.5);
+    let truth = from_query_centre(position, patch) - (token(q) + 0.5);
     ((said - truth).length() * patch as f64) as f32
 }
 
@@ -339,7 +332,7 @@ pub fn match_tokens(
 }
 
 /// The token (row-major, `cols` per row) holding `position` (token units, non-negative).
-fn token_of(position: DVec2, cols: usize) -> usize {
+pub(crate) fn token_of(position: DVec2, cols: usize) -> usize {
     position.y as usize * cols + position.x as usize
 }
 

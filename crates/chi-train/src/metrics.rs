@@ -34,7 +34,7 @@ pub struct DepthMetrics {
 }
 
 /// Median of a non-empty slice (mean of the two middle values for even lengths, as numpy).
-fn median(v: &mut [f64]) -> f64 {
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     let (mid, odd) = (v.len() / 2, v.len() % 2 == 1);
     let (low, &mut upper, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
     if odd {
