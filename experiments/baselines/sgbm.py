@@ -2,7 +2,8 @@
 
 For every frame: SGBM disparity of the left (master) view from the rectified pair
 (chi's pinhole pairs are rectified: identical cameras, baseline along x), depth
-z = fx * baseline / d, and the metrics of `chi eval` (crates/chi-train/src/metrics.rs):
+z = fx * baseline / d (a rig whose right camera is turned, `chi render --toe-in/--roll`, is
+first rectified by cv2.stereoRectify with alpha = 1, see Rectification; it has no D1), and the metrics of `chi eval` (crates/chi-train/src/metrics.rs):
 per image over the pixels with mask.png = 255 and ground truth > 0, ground truth and
 prediction clamped to [0.001, cap], median scaling by median(gt) / median(pred), KITTI's
 per-image means, D1 (disparity error > 3 px and > 5 %) with the fg/bg split of
@@ -138,6 +139,49 @@ def sgbm_disparity(left, right, num_disp):
     return sgbm.compute(left, right).astype(np.float32) / 16.0
 
 
+class Rectification:
+    """A pair whose right camera is turned (calibration.json's R is not I): cv2.stereoRectify
+    turns both views to a common rectified frame, SGBM runs there, and each left pixel reads
+    the disparity at its rectified position (nearest pixel): z_rect = f' |T| / d, the point
+    z_rect (u' - cx', v' - cy', f') / f' in the rectified frame, its z in the left camera
+    (R1^T) is the depth. alpha = 1 keeps every left pixel inside the rectified image (which is
+    shrunk to hold them); one that still falls outside has no SGBM disparity (filled: the
+    frame's smallest valid disparity)."""
+
+    def __init__(self, K, R, T, man):
+        w, h = man["rig"]["camera"]["width"], man["rig"]["camera"]["height"]
+        D = np.zeros(5)
+        R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
+            K, D, K, D, (w, h), R, T.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=1)
+        self.maps = [cv2.initUndistortRectifyMap(K, D, Ri, Pi, (w, h), cv2.CV_32FC1)
+                     for Ri, Pi in [(R1, P1), (R2, P2)]]
+        self.f, self.cx, self.cy = P1[0, 0], P1[0, 2], P1[1, 2]
+        self.fb = -P2[0, 3]  # f' times the rectified baseline (|T|)
+        # every left pixel's position in the rectified left image
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+        pts = np.stack([xs.ravel(), ys.ravel()], 1).reshape(-1, 1, 2)
+        rect = cv2.undistortPoints(pts, K, D, R=R1, P=P1).reshape(h, w, 2)
+        self.u, self.v = rect[..., 0].astype(np.float32), rect[..., 1].astype(np.float32)
+        ray = np.stack([(self.u - self.cx) / self.f, (self.v - self.cy) / self.f, np.ones_like(self.u)], -1)
+        self.z_per_z_rect = (ray @ R1)[..., 2]  # (R1^T ray).z
+        self.inside = (self.u >= 0) & (self.v >= 0) & (self.u <= w - 1) & (self.v <= h - 1)
+
+    def disparity(self, left, right, num_disp):
+        """The rectified disparity at every left pixel, where it is valid, and the filled one."""
+        rl, rr = (cv2.remap(img, mx, my, cv2.INTER_LINEAR) for img, (mx, my) in zip([left, right], self.maps))
+        disp = sgbm_disparity(rl, rr, num_disp)
+        filled = fill_background(disp, disp > 0)
+        at = lambda img: cv2.remap(img, self.u, self.v, cv2.INTER_NEAREST, borderValue=0)
+        d, f = at(disp), at(filled)
+        ok = self.inside & (d > 0)
+        f = np.where(self.inside & (f > 0), f, filled[filled > 0].min() if (filled > 0).any() else 1.0)
+        return d, ok, f
+
+    def z_depth(self, disp):
+        """Left z-depth of the rectified disparities read at each left pixel."""
+        return self.fb / np.maximum(disp, 1e-6) * self.z_per_z_rect
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("data")
@@ -150,6 +194,8 @@ def main():
     if cal["opencv_model"] != "pinhole":
         raise SystemExit(f"{args.data}: a {cal['opencv_model']} dataset; this script runs on pinhole (rectified) pairs")
     K = np.array(cal["k1"])
+    R, T = np.array(cal["r"]), np.array(cal["t"], dtype=np.float64)
+    rectify = None if np.allclose(R, np.eye(3), atol=1e-12) else Rectification(K, R, T, man)
     fx, baseline = K[0, 0], float(np.linalg.norm(cal["t"]))
     os.makedirs(args.out, exist_ok=True)
     num_disp = 16 * math.ceil(fx * baseline / args.near / 16)
@@ -160,17 +206,24 @@ def main():
         right = cv2.imread(os.path.join(d, "right", "rgb.png"))
         h, w = left.shape[:2]
         nd = max(16, min(num_disp, 16 * ((w - 16) // 16)))
-        disp = sgbm_disparity(left, right, nd)
-        ok = disp > 0
+        if rectify is not None:
+            disp, ok, filled = rectify.disparity(left, right, nd)
+        else:
+            disp = sgbm_disparity(left, right, nd)
+            ok = disp > 0
+            filled = fill_background(disp, ok)
         gt = read_exr(os.path.join(d, "left", "depth.exr"))
         mask = cv2.imread(os.path.join(d, "left", "mask.png"), cv2.IMREAD_UNCHANGED) == 255
         fg_path = os.path.join(d, "left", "foreground.png")
         fg = cv2.imread(fg_path, cv2.IMREAD_UNCHANGED) == 255 if os.path.exists(fg_path) else None
         valid = mask & (gt > 0)
-        filled = fill_background(disp, ok)
         with np.errstate(divide="ignore"):
-            depth_v = np.where(ok, fx * baseline / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
-            depth_f = (fx * baseline / np.maximum(filled, 1e-6)).astype(np.float32)
+            if rectify is not None:
+                depth_v = np.where(ok, rectify.z_depth(disp), 0.0).astype(np.float32)
+                depth_f = rectify.z_depth(filled).astype(np.float32)
+            else:
+                depth_v = np.where(ok, fx * baseline / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
+                depth_f = (fx * baseline / np.maximum(filled, 1e-6)).astype(np.float32)
             # f32 as chi eval computes it: (fx * baseline) as f32 / z
             gt_disp = np.where(gt > 0, np.float32(fx * baseline) / gt, 0.0).astype(np.float32)
         write_exr(os.path.join(args.out, f"{frame['id']}.exr"), depth_f)
@@ -180,8 +233,9 @@ def main():
         med_v.append(depth_metrics(depth_v, gt, valid & ok, args.cap, True))
         raw_f.append(depth_metrics(depth_f, gt, valid, args.cap, False))
         med_f.append(depth_metrics(depth_f, gt, valid, args.cap, True))
-        d1_v.append(d1(disp, gt_disp, valid & ok, fg))
-        d1_f.append(d1(disp_f, gt_disp, valid, fg))
+        if rectify is None:  # D1 is defined on a rectified pair's disparities
+            d1_v.append(d1(disp, gt_disp, valid & ok, fg))
+            d1_f.append(d1(disp_f, gt_disp, valid, fg))
         density.append(float((valid & ok).sum() / max(valid.sum(), 1)))
         frames.append(frame["id"])
     keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
@@ -189,8 +243,9 @@ def main():
         "dataset": args.data, "frames": len(frames), "cap": args.cap,
         "sgbm": {"block_size": BLOCK, "num_disparities": num_disp, "near_m": args.near, "mode": "SGBM_3WAY"},
         "density": float(np.mean(density)),
-        "valid": {"raw": mean(raw_v, keys), "median_scaled": mean(med_v, keys), "d1": d1_mean(d1_v)},
-        "filled": {"raw": mean(raw_f, keys), "median_scaled": mean(med_f, keys), "d1": d1_mean(d1_f)},
+        "rectified_by_opencv": rectify is not None,
+        "valid": {"raw": mean(raw_v, keys), "median_scaled": mean(med_v, keys), "d1": d1_mean(d1_v) if d1_v else None},
+        "filled": {"raw": mean(raw_f, keys), "median_scaled": mean(med_f, keys), "d1": d1_mean(d1_f) if d1_f else None},
     }
     tmp = os.path.join(args.out, "sgbm.json.tmp")
     json.dump(report, open(tmp, "w"), indent=2)
@@ -200,7 +255,7 @@ def main():
     for name in ["valid", "filled"]:
         r = report[name]
         print(f"| {name} | {r['raw']['abs_rel']:.4f} | {r['median_scaled']['abs_rel']:.4f} | "
-              f"{r['raw']['a1']:.3f} | {100 * r['d1']['all']:.2f} % | "
+              f"{r['raw']['a1']:.3f} | {'-' if r['d1'] is None else format(100 * r['d1']['all'], '.2f') + ' %'} | "
               f"{100 * (report['density'] if name == 'valid' else 1.0):.1f} % |")
 
 

@@ -5,14 +5,18 @@
 # depth on the same frames, each through `chi eval --predictions`.
 # Usage: experiments/stereo/evaluate.sh "CHI" PYTHON CHECKPOINT...   (e.g. "target/release/chi --threads 1")
 # With CAMERA=fisheye: the fisheye family (data/stereo-fisheye, SGBM through cv2.fisheye
-# rectification of the central field, experiments/baselines/sgbm_fisheye.py).
+# rectification of the central field, experiments/baselines/sgbm_fisheye.py); with
+# CAMERA=rotated: data/stereo-rotated (SGBM after cv2.stereoRectify, experiments/baselines/sgbm.py).
 set -euo pipefail
 chi=$1 python=$2
 shift 2
 cd "$(dirname "$0")/../.."
 suffix=${CAMERA:+-$CAMERA}
 data=data/stereo$suffix ref=runs/stereo-reference$suffix
-sgbm=experiments/baselines/sgbm${CAMERA:+_$CAMERA}.py
+case ${CAMERA:-} in
+  fisheye) sgbm=experiments/baselines/sgbm_fisheye.py ;;
+  *) sgbm=experiments/baselines/sgbm.py ;;
+esac
 train=$(ls -d $data/{room,clutter,street}-1[1-4])
 for t in room-31 room-32 clutter-31 clutter-32 street-31 street-32; do
   for ckpt in "$@"; do

@@ -6,10 +6,12 @@
 # any other experiment of this repository. Re-running resumes (finished frames are kept).
 # The camera options are in experiments/stereo/render-args (shipped with each checkpoint); with
 # CAMERA=fisheye the same scenes go through experiments/stereo/render-args-fisheye (190 deg
-# equidistant, 128x128, same baseline) into data/stereo-fisheye.
+# equidistant, 112x112, same baseline) into data/stereo-fisheye, and with CAMERA=rotated through
+# experiments/stereo/render-args-rotated (the pinhole rig with the right camera toed in by 4 and
+# rolled by 6 degrees: tilted epipolar lines, issue 14) into data/stereo-rotated.
 # Usage: experiments/stereo/render.sh ["CHI"]   (CHI: the chi command, default `chi`, e.g.
 #        "target/release/chi --threads 2")
-# Environment: CAMERA (empty or fisheye), DATA (default data/stereo or data/stereo-fisheye), TRAIN_FRAMES (300), TEST_FRAMES (100); CI renders
+# Environment: CAMERA (empty, fisheye or rotated), DATA (default data/stereo or data/stereo-fisheye), TRAIN_FRAMES (300), TEST_FRAMES (100); CI renders
 # one frame of each into a temporary folder to check that the recipe runs.
 set -euo pipefail
 chi=${1:-chi}

@@ -6,7 +6,7 @@ position; attention at the match / uniform attention) and the median disparity e
 as a soft argmax within one token of its peak (pixels; "-" in evaluations made before chi measured it).
 
 usage: python3 experiments/stereo/results_table.py CHECKPOINT...
-       (CAMERA=fisheye in the environment: the fisheye family's reference rows)
+       (CAMERA=fisheye or CAMERA=rotated in the environment: that family's reference rows)
 """
 import json
 import os

@@ -65,6 +65,8 @@ fn render(
             alpha: None,
             beta: None,
             baseline: defaults::BASELINE_M,
+            toe_in: 0.0,
+            roll: 0.0,
         },
         frames,
         spp: defaults::SPP,

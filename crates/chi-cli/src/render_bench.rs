@@ -580,10 +580,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let one = pool(1)?;
     let all = pool(config.threads)?;
     let fisheye = Camera::equidistant_fov(config.render_size, config.render_size, RENDER_FOV_DEG)?;
-    let rig = StereoRig {
-        camera: fisheye,
-        baseline: RENDER_BASELINE,
-    };
+    let rig = StereoRig::new(fisheye, RENDER_BASELINE);
     let sampling = Sampling {
         spp: config.render_spp,
         seed: 0,

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use chi_geometry::{Camera, Intrinsics, Projection, StereoRig};
+use chi_geometry::{Camera, Intrinsics, Projection, RigRotation, StereoRig};
 use chi_render::job::{self, RenderJob, Shard};
 use chi_render::poses::PoseSource;
 use chi_render::{Lighting, Sampling};
@@ -115,6 +115,8 @@ pub mod defaults {
     pub const HFOV_DEG: f64 = 90.0;
     /// Stereo baseline, metres.
     pub const BASELINE_M: f64 = 0.12;
+    /// Largest toe-in or roll of the right camera, degrees.
+    pub const MAX_REFERENCE_TURN_DEG: f64 = 30.0;
     /// Colour samples per pixel.
     pub const SPP: u32 = 4;
     /// Minimum distance from random camera positions to geometry, metres.
@@ -166,6 +168,13 @@ pub struct RigArgs {
     /// Distance between the two cameras along the rig's x axis, metres.
     #[arg(long, default_value_t = defaults::BASELINE_M)]
     pub baseline: f64,
+    /// Toe-in of the right camera, degrees (its optical axis turned towards the left camera's;
+    /// 0 = parallel axes). Makes the pair unrectified: no disparity.exr is written.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub toe_in: f64,
+    /// Roll of the right camera about its optical axis, degrees (0 = aligned rows).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub roll: f64,
 }
 
 impl RigArgs {
@@ -240,10 +249,20 @@ impl RigArgs {
                 self.baseline
             );
         }
-        Ok(StereoRig {
-            camera,
-            baseline: self.baseline,
-        })
+        for (flag, value) in [("--toe-in", self.toe_in), ("--roll", self.roll)] {
+            if !(value.is_finite() && value.abs() <= defaults::MAX_REFERENCE_TURN_DEG) {
+                bail!(
+                    "{flag} must be a number of degrees within +-{}, got {value} (a rig turned \
+                     further shares little of its two views)",
+                    defaults::MAX_REFERENCE_TURN_DEG
+                );
+            }
+        }
+        let rotation = RigRotation {
+            toe_in_deg: self.toe_in,
+            roll_deg: self.roll,
+        };
+        Ok(StereoRig::new(camera, self.baseline).with_rotation(rotation))
     }
 }
 

@@ -174,10 +174,7 @@ mod tests {
 
     #[test]
     fn fisheye_rig_has_zero_distortion_and_negative_baseline_translation() {
-        let rig = StereoRig {
-            camera: Camera::equidistant_fov(320, 320, 190.0).unwrap(),
-            baseline: 0.12,
-        };
+        let rig = StereoRig::new(Camera::equidistant_fov(320, 320, 190.0).unwrap(), 0.12);
         let c = Calibration::of(&rig);
         assert_eq!(c.opencv_model, "fisheye");
         assert_eq!(c.d1, vec![0.0; 4]);
@@ -199,10 +196,10 @@ mod tests {
             cy: 63.5,
         };
         let cal = |projection| {
-            Calibration::of(&StereoRig {
-                camera: Camera::fisheye(128, 128, k, projection, 190.0).unwrap(),
-                baseline: 0.1,
-            })
+            Calibration::of(&StereoRig::new(
+                Camera::fisheye(128, 128, k, projection, 190.0).unwrap(),
+                0.1,
+            ))
         };
         let ds = cal(Projection::DoubleSphere {
             xi: -0.2,

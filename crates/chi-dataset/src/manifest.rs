@@ -158,10 +158,10 @@ fn conventions() -> BTreeMap<String, String> {
         ("world_frame", "the glTF scene's world: y up, metres"),
         ("matrices", "4x4 row-major; camera_to_world maps camera coordinates to world coordinates"),
         ("pixel_coordinates", "the centre of pixel (column i, row j) is at (i, j); the principal point uses the same convention (OpenCV)"),
-        ("views", "left = master (the rig origin), right = reference, baseline metres along the master's +x"),
+        ("views", "left = master (the rig origin), right = reference, baseline metres along the master's +x; the right camera turned about its centre by rig.rotation where present (roll about its optical axis, then toe-in about the rig's y axis, degrees; calibration.json's R, T hold the result)"),
         ("range", "range.exr: Euclidean distance from the optical centre to the surface along the pixel-centre ray, metres, float32"),
         ("depth", "depth.exr (pinhole only): z-depth, the distance along the optical axis, metres, float32"),
-        ("disparity", "disparity.exr (pinhole only): fx * baseline / z, pixels; the match of left pixel x is right pixel x - disparity on the same row"),
+        ("disparity", "disparity.exr (rectified pinhole rigs only, no rig.rotation): fx * baseline / z, pixels; the match of left pixel x is right pixel x - disparity on the same row"),
         ("mask", "mask.png: 255 where the pixel-centre ray is inside the field of view and hit geometry, else 0"),
         ("invalid", "pixels outside the mask hold 0 in every depth file"),
         ("rgb", "rgb.png: 8-bit sRGB, mean of spp stratified samples per pixel; samples outside the fisheye circle are black"),
@@ -186,8 +186,7 @@ impl Manifest {
         if rig.camera.projection.depth_kind() == chi_geometry::DepthKind::ZDepth {
             view_files.push("depth.exr");
         }
-        // disparity needs a rectified pair
-        if rig.camera.projection == chi_geometry::Projection::Pinhole {
+        if rig.has_disparity() {
             view_files.push("disparity.exr");
         }
         if scene.foreground_triangles > 0 {

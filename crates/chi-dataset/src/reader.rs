@@ -233,7 +233,7 @@ impl Dataset {
             } else {
                 None
             },
-            disparity: if pinhole {
+            disparity: if listed("disparity.exr") {
                 Some(exr("disparity.exr")?)
             } else {
                 None

@@ -234,10 +234,7 @@ mod tests {
 
     #[test]
     fn a_rectified_pinhole_rig_fits_the_row() {
-        let rig = StereoRig {
-            camera: Camera::pinhole_hfov(192, 64, 90.0).unwrap(),
-            baseline: 0.4,
-        };
+        let rig = StereoRig::new(Camera::pinhole_hfov(192, 64, 90.0).unwrap(), 0.4);
         for form in [CurveForm::Quadratic, CurveForm::Conic] {
             let fits = fit_query_curves(&rig, 8, (8, 24), 0.5, form);
             for (k, fit) in fits.iter().enumerate() {
@@ -258,10 +255,7 @@ mod tests {
 
     #[test]
     fn a_190_degree_fisheye_rig_is_fitted_within_a_third_of_a_patch() {
-        let rig = StereoRig {
-            camera: Camera::equidistant_fov(128, 128, 190.0).unwrap(),
-            baseline: 0.12,
-        };
+        let rig = StereoRig::new(Camera::equidistant_fov(128, 128, 190.0).unwrap(), 0.12);
         let fits = fit_query_curves(&rig, 8, (16, 16), 0.3, CurveForm::Conic);
         let residuals: Vec<f64> = fits.iter().flatten().map(|f| f.residual).collect();
         assert!(

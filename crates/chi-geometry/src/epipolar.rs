@@ -44,10 +44,7 @@ mod tests {
     #[test]
     fn pinhole_epipolar_curve_is_the_same_row_with_disparity_fb_over_z() {
         let cam = Camera::pinhole_hfov(416, 128, 90.0).unwrap();
-        let rig = StereoRig {
-            camera: cam,
-            baseline: 0.5,
-        };
+        let rig = StereoRig::new(cam, 0.5);
         let px = DVec2::new(300.0, 40.0);
         let dir = cam.unproject(px).unwrap();
         let ranges = inverse_depth_samples(1.0, 100.0, 16);
@@ -56,17 +53,14 @@ mod tests {
         for (q, s) in curve.iter().zip(&ranges) {
             assert!((q.y - 40.0).abs() < 1e-9);
             let z = dir.z * s;
-            assert!((px.x - q.x - cam.intrinsics.fx * 0.5 / z).abs() < 1e-9);
+            assert!((px.x - q.x - rig.focal_baseline() / z).abs() < 1e-9);
         }
     }
 
     #[test]
     fn fisheye_epipolar_curve_is_curved_and_tends_to_the_pixel_at_infinity() {
         let cam = Camera::equidistant_fov(320, 320, 190.0).unwrap();
-        let rig = StereoRig {
-            camera: cam,
-            baseline: 0.12,
-        };
+        let rig = StereoRig::new(cam, 0.12);
         let px = DVec2::new(60.0, 60.0);
         let curve = epipolar_curve(&rig, px, &inverse_depth_samples(0.3, 1e6, 32));
         assert!(curve.len() > 20);
@@ -83,18 +77,12 @@ mod tests {
 
     #[test]
     fn epipole_visible_only_beyond_180_degrees() {
-        let wide = StereoRig {
-            camera: Camera::equidistant_fov(320, 320, 190.0).unwrap(),
-            baseline: 0.1,
-        };
+        let wide = StereoRig::new(Camera::equidistant_fov(320, 320, 190.0).unwrap(), 0.1);
         let e = epipole_in_master(&wide).unwrap();
         // 90 degrees right of the axis: r = f * pi / 2.
         let k = wide.camera.intrinsics;
         assert!((e.x - (k.cx + k.fx * std::f64::consts::FRAC_PI_2)).abs() < 1e-9);
-        let narrow = StereoRig {
-            camera: Camera::equidistant_fov(320, 320, 170.0).unwrap(),
-            baseline: 0.1,
-        };
+        let narrow = StereoRig::new(Camera::equidistant_fov(320, 320, 170.0).unwrap(), 0.1);
         assert!(epipole_in_master(&narrow).is_none());
     }
 }

@@ -16,4 +16,4 @@ pub mod rig;
 pub use camera::{Camera, CameraError, DepthKind, ImageCircle, Intrinsics, Projection};
 pub use epipolar::{epipolar_curve, epipole_in_master, inverse_depth_samples};
 pub use frames::{look_at, GLTF_TO_OPENCV};
-pub use rig::{StereoRig, View};
+pub use rig::{RigRotation, StereoRig, View};

@@ -1,5 +1,6 @@
-//! The stereo rig: two identical cameras with parallel optical axes, `baseline` metres apart
-//! along the rig's x axis. The left camera is the master view and defines the rig frame.
+//! The stereo rig: two identical cameras `baseline` metres apart along the rig's x axis, with
+//! parallel optical axes unless the reference camera is turned by a [`RigRotation`] (toe-in,
+//! roll). The left camera is the master view and defines the rig frame.
 
 use glam::{DMat3, DMat4, DVec3};
 use serde::{Deserialize, Serialize};
@@ -29,21 +30,86 @@ impl View {
     }
 }
 
-/// Two identical cameras separated by `baseline` along the rig's x axis, optical axes parallel.
+/// How the reference camera is turned about its optical centre relative to the master (zero
+/// for a rectified rig): first rolled about its optical axis, then toed in about the rig's y
+/// axis. Either one makes even pinhole epipolar lines leave the rows.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RigRotation {
+    /// Toe-in, degrees: positive turns the reference's optical axis towards the master's (the
+    /// axes cross in front of the rig).
+    pub toe_in_deg: f64,
+    /// Roll about the reference's optical axis, degrees (positive turns its image clockwise as
+    /// seen from behind the camera: its x axis towards its y axis).
+    pub roll_deg: f64,
+}
+
+impl RigRotation {
+    /// No rotation: a rectified rig.
+    pub const NONE: Self = Self {
+        toe_in_deg: 0.0,
+        roll_deg: 0.0,
+    };
+
+    /// Orientation of the reference camera in the rig frame (its axes as columns).
+    pub fn matrix(&self) -> DMat3 {
+        DMat3::from_rotation_y(-self.toe_in_deg.to_radians())
+            * DMat3::from_rotation_z(self.roll_deg.to_radians())
+    }
+
+    /// Whether this is no rotation at all.
+    pub fn is_none(&self) -> bool {
+        *self == Self::NONE
+    }
+}
+
+/// Two identical cameras separated by `baseline` along the rig's x axis; optical axes parallel
+/// unless `rotation` turns the reference camera.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StereoRig {
     /// The camera model shared by both views.
     pub camera: Camera,
     /// Distance between the optical centres, metres.
     pub baseline: f64,
+    /// The reference camera's rotation relative to the master (absent in a file: none).
+    #[serde(default, skip_serializing_if = "RigRotation::is_none")]
+    pub rotation: RigRotation,
 }
 
 impl StereoRig {
+    /// A rectified rig: `camera` twice, `baseline` metres apart, optical axes parallel.
+    pub fn new(camera: Camera, baseline: f64) -> Self {
+        Self {
+            camera,
+            baseline,
+            rotation: RigRotation::NONE,
+        }
+    }
+
+    /// This rig with the reference camera turned by `rotation`.
+    pub fn with_rotation(self, rotation: RigRotation) -> Self {
+        Self { rotation, ..self }
+    }
+
+    /// Whether the optical axes are parallel and the image rows aligned (no rotation): then a
+    /// pinhole rig's epipolar lines are rows and its disparity is `f B / z`.
+    pub fn is_rectified(&self) -> bool {
+        self.rotation.is_none()
+    }
+
+    /// Whether the pair has a disparity map: a rectified ([`Self::is_rectified`]) pinhole rig,
+    /// whose match of master pixel x is reference pixel `x - f B / z` on the same row.
+    pub fn has_disparity(&self) -> bool {
+        self.camera.projection == crate::Projection::Pinhole && self.is_rectified()
+    }
+
     /// Pose of a view's camera in the rig frame (the master's OpenCV camera frame).
     pub fn view_to_rig(&self, view: View) -> DMat4 {
         match view {
             View::Master => DMat4::IDENTITY,
-            View::Reference => DMat4::from_translation(DVec3::new(self.baseline, 0.0, 0.0)),
+            View::Reference => DMat4::from_mat3_translation(
+                self.rotation.matrix(),
+                DVec3::new(self.baseline, 0.0, 0.0),
+            ),
         }
     }
 
@@ -53,9 +119,17 @@ impl StereoRig {
     }
 
     /// OpenCV `stereoCalibrate` extrinsics (R, T) mapping master camera coordinates to reference
-    /// camera coordinates: X_ref = R X_master + T. For this rig R = I and T = (-baseline, 0, 0).
+    /// camera coordinates: X_ref = R X_master + T. For a rectified rig R = I and T =
+    /// (-baseline, 0, 0); with a rotation Q of the reference, R = Q^T and T = -Q^T (baseline, 0, 0).
     pub fn master_to_reference(&self) -> (DMat3, DVec3) {
-        (DMat3::IDENTITY, DVec3::new(-self.baseline, 0.0, 0.0))
+        let r = self.rotation.matrix().transpose();
+        (r, -(r * DVec3::new(self.baseline, 0.0, 0.0)))
+    }
+
+    /// `f B` in pixel-metres: a rectified pinhole rig ([`Self::is_rectified`]) sees a point at depth `z` with a
+    /// disparity of `f B / z` pixels (for a fisheye, the same near its optical axis).
+    pub fn focal_baseline(&self) -> f64 {
+        self.camera.intrinsics.fx * self.baseline
     }
 
     /// Maps a point in master camera coordinates into reference camera coordinates.
@@ -72,10 +146,7 @@ mod tests {
 
     #[test]
     fn reference_is_baseline_to_the_right_of_master_in_world() {
-        let rig = StereoRig {
-            camera: Camera::pinhole_hfov(64, 32, 90.0).unwrap(),
-            baseline: 0.12,
-        };
+        let rig = StereoRig::new(Camera::pinhole_hfov(64, 32, 90.0).unwrap(), 0.12);
         let pose = look_at(
             DVec3::new(0.0, 1.5, 0.0),
             DVec3::new(0.0, 1.5, -1.0),
@@ -95,5 +166,51 @@ mod tests {
             .inverse()
             .transform_point3(p_world);
         assert!((rig.to_reference(p_master) - p_ref).length() < 1e-12);
+    }
+
+    #[test]
+    fn a_turned_reference_agrees_between_its_pose_and_its_extrinsics_and_leaves_the_rows() {
+        let rotation = RigRotation {
+            toe_in_deg: 4.0,
+            roll_deg: 3.0,
+        };
+        let rig = StereoRig::new(Camera::pinhole_hfov(160, 96, 80.0).unwrap(), 0.3)
+            .with_rotation(rotation);
+        assert!(!rig.is_rectified());
+        // toe-in turns the reference's optical axis towards the master (-x), roll turns its x
+        // axis towards its y axis
+        let axes = rig.view_to_rig(View::Reference);
+        let z = axes.transform_vector3(DVec3::Z);
+        assert!(
+            (z - DVec3::new(-(4f64.to_radians().sin()), 0.0, 4f64.to_radians().cos())).length()
+                < 1e-12
+        );
+        let x = DMat3::from_rotation_y(4f64.to_radians()) * axes.transform_vector3(DVec3::X);
+        assert!(
+            (x - DVec3::new(3f64.to_radians().cos(), 3f64.to_radians().sin(), 0.0)).length()
+                < 1e-12
+        );
+        // the extrinsics map master coordinates as the inverse pose does
+        let inverse = rig.view_to_rig(View::Reference).inverse();
+        for p in [DVec3::new(0.3, -0.2, 2.0), DVec3::new(-1.0, 0.5, 7.5)] {
+            assert!((rig.to_reference(p) - inverse.transform_point3(p)).length() < 1e-12);
+        }
+        // a master pixel's epipolar line is no longer its row: a near and a far point of its
+        // ray land on different rows of the reference (4 degrees of toe-in and 3 of roll are
+        // several pixels at f = 95 px)
+        let ray = rig.camera.unproject(glam::DVec2::new(120.0, 20.0)).unwrap();
+        let near = rig.camera.project(rig.to_reference(ray * 1.0)).unwrap();
+        let far = rig.camera.project(rig.to_reference(ray * 100.0)).unwrap();
+        assert!((near.y - far.y).abs() > 2.0, "{near} {far}");
+        let rectified = StereoRig::new(rig.camera, 0.3);
+        let near = rectified
+            .camera
+            .project(rectified.to_reference(ray * 1.0))
+            .unwrap();
+        let far = rectified
+            .camera
+            .project(rectified.to_reference(ray * 100.0))
+            .unwrap();
+        assert!((near.y - far.y).abs() < 1e-9 && (near.y - 20.0).abs() < 1e-9);
     }
 }

@@ -128,6 +128,22 @@ pub enum ScoreForm {
     Conic,
 }
 
+/// How the depth head uses the last DCR block's log disparity (`disparity_head`, with
+/// [`ChiConfig::disparity_to_head`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DisparityHead {
+    /// Added to the head's logit through one learned weight per mode.
+    #[default]
+    Add,
+    /// The stereo inverse depth `exp(ln disparity + scale)` (slope fixed at 1, the scale
+    /// starting at the training rig's `ln(patch / (f B))`) blended in log inverse depth with
+    /// the head's monocular one through a per-pixel confidence: `ln(1/z) = (1 - c) ln(1/z_mono)
+    /// + c ln(1/z_stereo)`, `c = sigmoid(conv(head features) + w . peak mass)`. A noisy
+    /// disparity lowers `c` where it is noisy instead of flattening the slope everywhere.
+    Blend,
+}
+
 /// Where the learned curves start (`gpca.init`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -302,6 +318,9 @@ pub struct ChiConfig {
     /// paper (`false` there).
     #[serde(default)]
     pub disparity_to_head: bool,
+    /// How the head uses the disparity ([`DisparityHead`]); absent: `add`.
+    #[serde(default)]
+    pub disparity_head: DisparityHead,
     /// Read [`Self::match_offset`] and [`Self::disparity_to_head`] only within this many tokens
     /// of each query's attention peak, renormalised there (a windowed soft argmax; the whole
     /// attention pulls a plain soft argmax towards its spread); absent: all keys.
@@ -388,6 +407,12 @@ impl ChiConfig {
         if self.disparity_to_head && !self.stereo {
             return Err(bad(
                 "disparity_to_head needs stereo = true (the monocular model has no cross-attention)",
+            ));
+        }
+        if self.disparity_head != DisparityHead::Add && !self.disparity_to_head {
+            return Err(bad(
+                "disparity_head applies with disparity_to_head = true only (there is no disparity \
+                 in the head to blend)",
             ));
         }
         if self

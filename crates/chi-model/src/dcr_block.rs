@@ -173,6 +173,28 @@ pub fn log_disparity(
         .reshape((b, s, grid.0, grid.1))
 }
 
+/// The largest attention weight of every query per mode on the token grid `(B, s, rows,
+/// cols)`: 1 for attention on one key, `1 / N` for uniform attention.
+pub fn peak_mass(combined: &Tensor, grid: (usize, usize)) -> Result<Tensor> {
+    let (b, s, _, _) = combined.dims4()?;
+    combined.max(3)?.reshape((b, s, grid.0, grid.1))
+}
+
+/// The [`StereoCue`](crate::decoder::head::StereoCue) of a block's combined attention: its
+/// [`log_disparity`] (in `window`) and [`peak_mass`], present for every frame.
+pub fn stereo_cue(
+    combined: &Tensor,
+    grid: (usize, usize),
+    window: Option<usize>,
+) -> Result<crate::decoder::head::StereoCue> {
+    let b = combined.dim(0)?;
+    Ok(crate::decoder::head::StereoCue {
+        log_disparity: log_disparity(combined, grid, window)?,
+        peak: peak_mass(combined, grid)?,
+        present: Tensor::ones((b, 1, 1, 1), combined.dtype(), combined.device())?,
+    })
+}
+
 /// The attention-weighted key offset of every query `(B, 1 + N, 2 s)`: per mode `sum_k a_ik
 /// dx_ik`, then per mode `sum_k a_ik dy_ik` (patches), zero for the class token. With `window
 /// = Some(r)` only the keys within `r` tokens (in x and y) of each query's attention peak count,

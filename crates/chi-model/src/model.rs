@@ -359,8 +359,8 @@ impl ChiTransformer {
             record(level + 1, &m, &r);
         }
 
-        let log_disparity = match (self.cfg.disparity_to_head, traces.last()) {
-            (true, Some(last)) => Some(crate::dcr_block::log_disparity(
+        let cue = match (self.cfg.disparity_to_head, traces.last()) {
+            (true, Some(last)) => Some(crate::dcr_block::stereo_cue(
                 &last.combined,
                 grid,
                 self.cfg.match_offset_window,
@@ -376,19 +376,15 @@ impl ChiTransformer {
                     _ => Ok(None),
                 })
                 .collect::<candle_core::Result<Vec<_>>>()?;
-            // the reference view has no cross-attention: a zero log disparity adds nothing
-            let ld = log_disparity
-                .map(|ld| Tensor::cat(&[&ld, &ld.zeros_like()?], 0))
-                .transpose()?;
+            // the reference view has no cross-attention: its cue is absent
+            let cue = cue.map(|c| c.with_absent_copy()).transpose()?;
             let depth = self
                 .decoder
-                .forward(&cat_levels, &emb.taps, grid, ld.as_ref())?;
+                .forward(&cat_levels, &emb.taps, grid, cue.as_ref())?;
             (depth.narrow(0, 0, b)?, Some(depth.narrow(0, b, b)?))
         } else {
             let taps = [emb.taps[0].narrow(0, 0, b)?, emb.taps[1].narrow(0, 0, b)?];
-            let depth = self
-                .decoder
-                .forward(&m_levels, &taps, grid, log_disparity.as_ref())?;
+            let depth = self.decoder.forward(&m_levels, &taps, grid, cue.as_ref())?;
             (depth, None)
         };
         let last_heat = match traces.last() {

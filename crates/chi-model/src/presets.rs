@@ -85,6 +85,7 @@ fn paper(l_sa: usize, l_dcr: usize) -> ChiConfig {
         stereo: true,
         match_offset: false,
         disparity_to_head: false,
+        disparity_head: DisparityHead::Add,
         match_offset_window: None,
     }
 }
@@ -149,6 +150,7 @@ pub fn small() -> ChiConfig {
         stereo: true,
         match_offset: false,
         disparity_to_head: false,
+        disparity_head: DisparityHead::Add,
         match_offset_window: None,
     }
 }
@@ -235,6 +237,7 @@ pub fn micro() -> ChiConfig {
         stereo: true,
         match_offset: false,
         disparity_to_head: false,
+        disparity_head: DisparityHead::Add,
         match_offset_window: None,
     }
 }

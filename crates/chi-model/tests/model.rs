@@ -195,6 +195,8 @@ fn gradient_variants() -> Vec<ChiConfig> {
     let mut rectilinear = presets::micro();
     rectilinear.gpca.mode = GpcaMode::Rectilinear;
     rectilinear.decoder.taps.pop();
+    rectilinear.disparity_to_head = true;
+    rectilinear.disparity_head = DisparityHead::Blend;
     vec![micro, resnet, rect, rectilinear]
 }
 

@@ -7,7 +7,7 @@ use chi_dataset::{
     Box2d, DatasetError, DatasetWriter, InstanceInfo, Manifest, RenderInfo, SceneInfo, ViewData,
     ViewLabels,
 };
-use chi_geometry::{DepthKind, Projection, StereoRig, View};
+use chi_geometry::{DepthKind, StereoRig, View};
 use chi_scene::{Scene, SceneError};
 use glam::DMat4;
 use indicatif::ProgressBar;
@@ -112,11 +112,11 @@ pub struct JobReport {
 /// image and boxes where the scene has instances, its class image where it labels classes.
 pub fn view_data(image: ViewImage, rig: &StereoRig, scene: &Scene) -> ViewData {
     let foreground = scene.has_foreground();
-    // disparity needs a rectified (pinhole) pair; depth.exr holds z-depth where that is the
-    // model's depth kind
-    let pinhole = rig.camera.projection == Projection::Pinhole;
+    // disparity needs a rectified pinhole pair (no toe-in or roll); depth.exr holds z-depth
+    // where that is the model's depth kind
+    let pinhole = rig.has_disparity();
     let z_depth = rig.camera.projection.depth_kind() == DepthKind::ZDepth;
-    let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
+    let fb = rig.focal_baseline() as f32;
     let disparity = pinhole.then(|| {
         image
             .z_depth

@@ -13,10 +13,7 @@ const NO_JITTER: Sampling = Sampling { spp: 1, seed: 0 };
 /// Both views of a 64x48 pinhole (90 deg) rig with a 0.25 m baseline at the origin looking
 /// down -z (y up), without jitter: the rig, its pose and the views.
 fn pinhole_frame(scene: &Scene) -> (StereoRig, DMat4, Vec<(View, ViewData)>) {
-    let rig = StereoRig {
-        camera: Camera::pinhole_hfov(64, 48, 90.0).unwrap(),
-        baseline: 0.25,
-    };
+    let rig = StereoRig::new(Camera::pinhole_hfov(64, 48, 90.0).unwrap(), 0.25);
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
     let views = common::render_frame(scene, &rig, &[pose], 0, NO_JITTER, false);
     (rig, pose, views)

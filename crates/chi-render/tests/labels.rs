@@ -131,10 +131,7 @@ fn normals_agree_with_finite_differences_of_the_point_map_through_pinhole_and_fi
             Camera::pinhole_hfov(96, 64, 90.0).unwrap(),
             Camera::equidistant_fov(96, 96, 190.0).unwrap(),
         ] {
-            let rig = StereoRig {
-                camera,
-                baseline: 0.1,
-            };
+            let rig = StereoRig::new(camera, 0.1);
             let view = master_view(&scene, &rig, pose);
             let checked = check_normals_by_finite_differences(&view, &rig.camera);
             let valid = view.mask.iter().filter(|&&m| m == 255).count();
@@ -200,10 +197,7 @@ fn instance_and_class_ids_are_those_of_the_nearest_triangle_found_by_brute_force
         "{} instances",
         scene.instances.len()
     );
-    let rig = StereoRig {
-        camera: Camera::pinhole_hfov(48, 32, 100.0).unwrap(),
-        baseline: 0.1,
-    };
+    let rig = StereoRig::new(Camera::pinhole_hfov(48, 32, 100.0).unwrap(), 0.1);
     let pose = pose_in(&scene, DVec3::new(1.0, -0.4, 0.3));
     let view = master_view(&scene, &rig, pose);
     let labels = view.labels.as_ref().unwrap();
@@ -290,10 +284,7 @@ fn flow_of_a_sideways_step_is_f_delta_over_depth_and_the_box_hides_what_it_shoul
     )
     .cuboid(bmin.as_vec3(), bmax.as_vec3());
     let scene = b.plain();
-    let rig = StereoRig {
-        camera: Camera::pinhole_hfov(64, 48, 90.0).unwrap(),
-        baseline: 0.25,
-    };
+    let rig = StereoRig::new(Camera::pinhole_hfov(64, 48, 90.0).unwrap(), 0.25);
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
     let poses = [
         pose,

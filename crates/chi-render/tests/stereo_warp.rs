@@ -98,10 +98,7 @@ fn range_warp<'a>(
 
 fn render(camera: Camera) -> (StereoRig, Vec<(chi_geometry::View, ViewData)>) {
     let scene = scene();
-    let rig = StereoRig {
-        camera,
-        baseline: 0.3,
-    };
+    let rig = StereoRig::new(camera, 0.3);
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
     let sampling = Sampling { spp: 4, seed: 1 };
     let views = common::render_frame(&scene, &rig, &[pose], 0, sampling, false);

@@ -28,10 +28,7 @@ fn scene() -> PathBuf {
 fn render(dir: &Path, camera: Camera) -> Dataset {
     let job = RenderJob {
         scene: scene(),
-        rig: StereoRig {
-            camera,
-            baseline: 0.12,
-        },
+        rig: StereoRig::new(camera, 0.12),
         frames: 2,
         sampling: Sampling { spp: 1, seed: 3 },
         lighting: Lighting::default(),

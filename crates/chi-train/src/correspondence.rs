@@ -157,10 +157,7 @@ mod tests {
     /// One frame of a 64 x 16 pinhole rig (f = 32 px, B = 0.5 m) facing a wall at `z` metres:
     /// disparity 16 / z px.
     fn wall(z: f32) -> crate::data::Batch {
-        let rig = StereoRig {
-            camera: Camera::pinhole_hfov(64, 16, 90.0).unwrap(),
-            baseline: 0.5,
-        };
+        let rig = StereoRig::new(Camera::pinhole_hfov(64, 16, 90.0).unwrap(), 0.5);
         let (h, w) = (16, 64);
         let dev = Device::Cpu;
         crate::data::Batch {

@@ -188,7 +188,7 @@ pub struct StereoData {
 }
 
 /// Manifest fields that must agree between the datasets of a split, with their values.
-fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 8] {
+fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 9] {
     let c = &rig.camera;
     let k = &c.intrinsics;
     [
@@ -200,6 +200,7 @@ fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 8] {
         ("rig.camera.size", format!("{}x{}", c.width, c.height)),
         ("rig.camera.max_theta", c.max_theta.to_string()),
         ("rig.baseline", rig.baseline.to_string()),
+        ("rig.rotation", format!("{:?}", rig.rotation)),
     ]
 }
 
@@ -464,6 +465,16 @@ impl StereoData {
             return Err(bad(
                 "color_jitter",
                 format!("{} is outside [0, 1]", cfg.color_jitter),
+            ));
+        }
+        if cfg.flip && !self.rig.is_rectified() {
+            return Err(bad(
+                "flip",
+                format!(
+                    "the rig's right camera is turned ({:?}), and the mirrored, swapped pair \
+                     is another rig than the dataset's; set flip = false",
+                    self.rig.rotation
+                ),
             ));
         }
         let full = Window::full(&self.rig.camera);

@@ -16,7 +16,6 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use chi_dataset::DatasetError;
-use chi_geometry::Projection;
 use chi_model::ChiTransformer;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
@@ -123,7 +122,7 @@ pub struct FrameEval {
     pub raw: DepthMetrics,
     /// Metrics after median scaling.
     pub median_scaled: DepthMetrics,
-    /// D1 of the raw prediction (pinhole rigs only).
+    /// D1 of the raw prediction (rectified pinhole rigs only).
     pub d1: Option<D1>,
 }
 
@@ -144,7 +143,7 @@ pub struct EvalReport {
     pub raw: DepthMetrics,
     /// Per-image mean of the median-scaled metrics.
     pub median_scaled: DepthMetrics,
-    /// Per-image mean D1 (pinhole rigs only).
+    /// Per-image mean D1 (rectified pinhole rigs only).
     pub d1: Option<D1>,
     /// Whether the model uses the second view: per DCR block, its attention at the
     /// ground-truth matches against its own position and uniform attention, over the first
@@ -410,8 +409,9 @@ fn evaluate_with(
     predict: &mut dyn FnMut(&Batch) -> Result<Vec<f32>, EvalError>,
 ) -> Result<EvalReport, EvalError> {
     let rig = *data.rig();
-    let pinhole = rig.camera.projection == Projection::Pinhole;
-    let fb = (rig.camera.intrinsics.fx * rig.baseline) as f32;
+    // D1 reads disparities: rectified pinhole pairs only
+    let pinhole = rig.has_disparity();
+    let fb = rig.focal_baseline() as f32;
     let disparity = |z: &[f32]| -> Vec<f32> { z.iter().map(|&z| fb / z).collect() };
     let size = (rig.camera.width, rig.camera.height);
     let hw = size.0 as usize * size.1 as usize;

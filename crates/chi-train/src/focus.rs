@@ -600,10 +600,7 @@ mod tests {
     fn pinhole_rig() -> StereoRig {
         // f = 32 px (90 degrees over 64 px), cx = 31.5, baseline 0.5 m: disparity 16 / z px.
         let camera = chi_geometry::Camera::pinhole_hfov(64, 32, 90.0).unwrap();
-        StereoRig {
-            camera,
-            baseline: 0.5,
-        }
+        StereoRig::new(camera, 0.5)
     }
 
     #[test]
@@ -633,10 +630,7 @@ mod tests {
     fn fisheye_matches_follow_the_equidistant_projection() {
         // Independent equidistant model: r = f theta about (cx, cy), f = 32 / (pi / 2).
         let camera = chi_geometry::Camera::equidistant_fov(64, 64, 180.0).unwrap();
-        let rig = StereoRig {
-            camera,
-            baseline: 0.3,
-        };
+        let rig = StereoRig::new(camera, 0.3);
         let (f, c0) = (32.0 / std::f64::consts::FRAC_PI_2, 31.5);
         let range = 0.8;
         let (w, patch) = (64usize, 8usize);

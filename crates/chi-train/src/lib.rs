@@ -32,4 +32,5 @@ pub mod metrics;
 pub mod optim;
 pub mod random_dot;
 pub mod reprojection;
+pub mod stereo_scale_init;
 pub mod train;

@@ -43,14 +43,27 @@ impl Reprojector {
     /// `(B, 1, H, W)`: inside the target's lens circle, and projecting inside the source image
     /// (and its lens circle).
     pub fn warp(&self, source: &Tensor, depth: &Tensor, target: View) -> Result<(Tensor, Tensor)> {
-        // Master -> reference is X - (B, 0, 0); reference -> master is X + (B, 0, 0).
-        let shift = match target {
-            View::Master => -self.rig.baseline,
-            View::Reference => self.rig.baseline,
+        // Master -> reference is R X + T (the calibration's extrinsics); reference -> master is
+        // R^T (X - T). For a rectified rig R = I and T = (-B, 0, 0).
+        let (r, t) = self.rig.master_to_reference();
+        let (r, t) = match target {
+            View::Master => (r, t),
+            View::Reference => (r.transpose(), -(r.transpose() * t)),
         };
         let (b, _, h, w) = depth.dims4()?;
-        let offset = Tensor::from_vec(vec![shift as f32, 0.0, 0.0], (1, 3, 1, 1), depth.device())?;
-        let moved = self.points(depth)?.broadcast_add(&offset)?;
+        let rows: Vec<f32> = r
+            .transpose()
+            .to_cols_array()
+            .iter()
+            .map(|&v| v as f32)
+            .collect();
+        let r = Tensor::from_vec(rows, (3, 3), depth.device())?;
+        let t = t.to_array().map(|v| v as f32);
+        let t = Tensor::from_vec(t.to_vec(), (1, 3, 1), depth.device())?;
+        let moved = r
+            .broadcast_matmul(&self.points(depth)?.reshape((b, 3, h * w))?)?
+            .broadcast_add(&t)?
+            .reshape((b, 3, h, w))?;
         let (x, y, in_source) = project(&self.rig.camera, &moved)?;
         let (warped, inside) = bilinear(source, &x, &y)?;
         let valid = in_source.mul(&inside)?.broadcast_mul(&self.target_valid)?;

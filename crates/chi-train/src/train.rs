@@ -455,6 +455,7 @@ pub fn train(
     let last = run.join("last");
     if !resume {
         crate::curve_init::apply_calibrated(&model, &varmap, train_data.rig(), &device)?;
+        crate::stereo_scale_init::apply_stereo_scale(&model_cfg, &varmap, train_data.rig())?;
     }
     if let (false, Some(dir)) = (resume, &cfg.model.init_from) {
         init_from_checkpoint(&varmap, dir, &device)?;

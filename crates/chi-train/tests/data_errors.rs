@@ -3,7 +3,7 @@
 mod data_support;
 
 use chi_train::data::{check_split, DataConfig, StereoData};
-use data_support::{copy_dir, fisheye, pinhole, pinhole_other_scene};
+use data_support::{copy_dir, fisheye, pinhole, pinhole_other_scene, rotated};
 
 fn split(
     train: Vec<std::path::PathBuf>,
@@ -75,10 +75,38 @@ fn datasets_with_different_rigs_fail_naming_both_and_the_field() {
             && err.contains("rig.camera.projection"),
         "{err}"
     );
+    // the same camera with the right one turned is another rig
+    let t = &rotated().dir;
+    let err = StereoData::open(&[a.clone(), t.clone()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("rig.rotation") && err.contains("toe_in_deg: 4.0"),
+        "{err}"
+    );
     let both = StereoData::open(&[a.clone(), pinhole_other_scene().dir.clone()]).unwrap();
     assert_eq!(both.len(), 6);
     assert!(StereoData::open(&[])
         .unwrap_err()
         .to_string()
         .contains("no dataset folders"));
+}
+
+#[test]
+fn a_flip_of_a_rotated_rig_fails_naming_the_field_and_the_fix() {
+    let data = StereoData::open(std::slice::from_ref(&rotated().dir)).unwrap();
+    let mut cfg = split(vec![rotated().dir.clone()], vec![], vec![]);
+    cfg.flip = true;
+    let err = data
+        .train_batch(&cfg, 1, 0, &candle_core::Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("`flip`") && err.contains("flip = false"),
+        "{err}"
+    );
+    cfg.flip = false;
+    assert!(data
+        .train_batch(&cfg, 1, 0, &candle_core::Device::Cpu)
+        .is_ok());
 }

@@ -36,8 +36,12 @@ fn warp_pe(dir: &std::path::Path, scale: f64) -> f32 {
 }
 
 #[test]
-fn ground_truth_reprojection_reproduces_the_master_for_both_models() {
-    for data in [data_support::pinhole(), data_support::fisheye()] {
+fn ground_truth_reprojection_reproduces_the_master_for_both_models_and_a_rotated_rig() {
+    for data in [
+        data_support::pinhole(),
+        data_support::fisheye(),
+        data_support::rotated(),
+    ] {
         let good = warp_pe(&data.dir, 1.0);
         let wrong = warp_pe(&data.dir, 0.6);
         let far = warp_pe(&data.dir, 1e6);

@@ -4,12 +4,54 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
-use crate::config::DecoderConfig;
+use crate::config::{DecoderConfig, DisparityHead};
 use chi_nn::conv::Conv;
 use chi_nn::resize::{resize_bilinear, upsample2x};
 
-/// The depth head (parameters `decoder.head.{conv1,conv2,conv3}`, and `decoder.head.disparity`
-/// with [`crate::ChiConfig::disparity_to_head`]).
+/// The stereo cue the depth head reads with [`crate::ChiConfig::disparity_to_head`], on the
+/// token grid: the last DCR block's log disparity and attention peak mass per mode `(B, modes,
+/// rows, cols)`, and `present` `(B, 1, 1, 1)`: 1 for a view that has a cross-attention, 0 for
+/// one that has none (the reference view when both are decoded), which then gets no stereo.
+#[derive(Debug, Clone)]
+pub struct StereoCue {
+    /// `ln |offset|` per mode, patches ([`crate::dcr_block::log_disparity`]).
+    pub log_disparity: Tensor,
+    /// The largest attention weight of each query per mode ([`crate::dcr_block::peak_mass`]).
+    pub peak: Tensor,
+    /// 1 where the cue is real, 0 where it is a placeholder.
+    pub present: Tensor,
+}
+
+impl StereoCue {
+    /// This cue's batch followed by as many absent placeholders (the decoding of both views).
+    pub fn with_absent_copy(&self) -> Result<Self> {
+        let twice = |t: &Tensor| Tensor::cat(&[t, &t.zeros_like()?], 0);
+        Ok(Self {
+            log_disparity: twice(&self.log_disparity)?,
+            peak: twice(&self.peak)?,
+            present: twice(&self.present)?,
+        })
+    }
+}
+
+/// The learned parameters through which the head reads the [`StereoCue`].
+#[derive(Debug, Clone)]
+enum DisparityUse {
+    /// `decoder.head.disparity`: one weight per mode on the log disparity added to the logit.
+    Add { weights: Tensor },
+    /// [`crate::config::DisparityHead::Blend`]: `decoder.head.disparity` (mode logits of a
+    /// softmax), `decoder.head.stereo_scale` (`ln(patch / (f B))`), `decoder.head.peak` (one
+    /// weight per mode on the peak mass) and `decoder.head.confidence` (conv1x1).
+    Blend {
+        modes: Tensor,
+        scale: Tensor,
+        peak: Tensor,
+        confidence: Conv,
+    },
+}
+
+/// The depth head (parameters `decoder.head.{conv1,conv2,conv3}`, and those of the disparity
+/// use with [`crate::ChiConfig::disparity_to_head`]).
 ///
 /// Mapping (Monodepth2's disparity scaling): with `s = sigmoid(conv3(...))` in `(0, 1)`,
 /// `1 / depth = 1 / max_depth + (1 / min_depth - 1 / max_depth) * s`, so depth lies in
@@ -22,8 +64,7 @@ pub struct DepthHead {
     conv1: Conv,
     conv2: Conv,
     conv3: Conv,
-    /// One weight per polarized mode on the log disparity added to the logit.
-    disparity: Option<Tensor>,
+    disparity: Option<DisparityUse>,
     align_corners: bool,
     min_disp: f64,
     max_disp: f64,
@@ -42,22 +83,37 @@ fn initial_logit(min_depth: f64, max_depth: f64) -> f64 {
 }
 
 impl DepthHead {
-    /// Builds the head for the decoder settings and the depth range; `disparity_modes` > 0
-    /// adds the log-disparity weights (starting at `1 / disparity_modes` each).
+    /// Builds the head for the decoder settings and the depth range; `disparity` = `Some((how,
+    /// modes))` adds the parameters that read a [`StereoCue`] of `modes` modes (`add`: weights
+    /// starting at `1 / modes` each; `blend`: equal mode weights, scale 0 until
+    /// [`Self::stereo_scale_name`] is set from a rig, confidence 1/2).
     pub fn new(
         cfg: &DecoderConfig,
         min_depth: f64,
         max_depth: f64,
-        disparity_modes: usize,
+        disparity: Option<(DisparityHead, usize)>,
         vb: VarBuilder,
     ) -> Result<Self> {
         let half = (cfg.features / 2).max(1);
-        let disparity = (disparity_modes > 0)
-            .then(|| {
-                let start = Init::Const(1.0 / disparity_modes as f64);
-                vb.get_with_hints(disparity_modes, "disparity", start)
-            })
-            .transpose()?;
+        let disparity = match disparity {
+            None => None,
+            Some((DisparityHead::Add, modes)) => Some(DisparityUse::Add {
+                weights: vb.get_with_hints(modes, "disparity", Init::Const(1.0 / modes as f64))?,
+            }),
+            Some((DisparityHead::Blend, modes)) => Some(DisparityUse::Blend {
+                modes: vb.get_with_hints(modes, "disparity", Init::Const(0.0))?,
+                scale: vb.get_with_hints(1, "stereo_scale", Init::Const(0.0))?,
+                peak: vb.get_with_hints(modes, "peak", Init::Const(0.0))?,
+                confidence: Conv::with_bias_init(
+                    cfg.head_channels,
+                    1,
+                    1,
+                    1,
+                    Some(Init::Const(0.0)),
+                    vb.pp("confidence"),
+                )?,
+            }),
+        };
         Ok(Self {
             disparity,
             conv1: Conv::new(cfg.features, half, 3, 1, true, vb.pp("conv1"))?,
@@ -88,28 +144,73 @@ impl DepthHead {
             .recip()
     }
 
-    /// Depth `(B, 1, 2H, 2W)` from the fused features `x` `(B, F, H, W)` and, with the
-    /// disparity weights, the log disparity `(B, modes, rows, cols)` on the token grid
-    /// (resized bilinearly to the logit).
-    pub fn forward(&self, x: &Tensor, log_disparity: Option<&Tensor>) -> Result<Tensor> {
+    /// Name of the blend's stereo scale parameter (below `decoder.head`), which training
+    /// sets from its rig.
+    pub fn stereo_scale_name() -> &'static str {
+        "stereo_scale"
+    }
+
+    /// Depth `(B, 1, 2H, 2W)` from the fused features `x` `(B, F, H, W)` and, for a head built
+    /// with a disparity use, the [`StereoCue`] (resized bilinearly to the logit).
+    pub fn forward(&self, x: &Tensor, cue: Option<&StereoCue>) -> Result<Tensor> {
+        self.forward_with_confidence(x, cue).map(|(depth, _)| depth)
+    }
+
+    /// [`Self::forward`] and, for the blend, its confidence `c` `(B, 1, 2H, 2W)`.
+    pub fn forward_with_confidence(
+        &self,
+        x: &Tensor,
+        cue: Option<&StereoCue>,
+    ) -> Result<(Tensor, Option<Tensor>)> {
         let h = upsample2x(&self.conv1.forward(x)?, self.align_corners)?;
         let h = self.conv2.forward(&h)?.relu()?;
-        let mut logit = self.conv3.forward(&h)?;
-        match (&self.disparity, log_disparity) {
-            (Some(weights), Some(ld)) => {
-                let (_, _, rows, cols) = logit.dims4()?;
-                let ld = resize_bilinear(ld, rows, cols, self.align_corners)?;
-                let modes = weights.dims1()?;
-                let term = ld
-                    .broadcast_mul(&weights.reshape((1, modes, 1, 1))?)?
-                    .sum_keepdim(1)?;
-                logit = (logit + term)?;
+        let logit = self.conv3.forward(&h)?;
+        let (_, _, rows, cols) = logit.dims4()?;
+        let on_logit = |t: &Tensor| resize_bilinear(t, rows, cols, self.align_corners);
+        let per_mode = |t: &Tensor, w: &Tensor| -> Result<Tensor> {
+            let modes = w.dims1()?;
+            t.broadcast_mul(&w.reshape((1, modes, 1, 1))?)?
+                .sum_keepdim(1)
+        };
+        match (&self.disparity, cue) {
+            (None, None) => Ok((
+                self.depth_from_sigmoid(&candle_nn::ops::sigmoid(&logit)?)?,
+                None,
+            )),
+            (Some(DisparityUse::Add { weights }), Some(cue)) => {
+                let term = per_mode(&on_logit(&cue.log_disparity)?, weights)?
+                    .broadcast_mul(&cue.present)?;
+                let s = candle_nn::ops::sigmoid(&(logit + term)?)?;
+                Ok((self.depth_from_sigmoid(&s)?, None))
             }
-            (None, None) => {}
-            (Some(_), None) => candle_core::bail!("depth head: the log disparity is missing"),
-            (None, Some(_)) => candle_core::bail!("depth head: built without disparity weights"),
+            (
+                Some(DisparityUse::Blend {
+                    modes,
+                    scale,
+                    peak,
+                    confidence,
+                }),
+                Some(cue),
+            ) => {
+                let mono = self
+                    .depth_from_sigmoid(&candle_nn::ops::sigmoid(&logit)?)?
+                    .recip()?
+                    .log()?;
+                let weights = candle_nn::ops::softmax(modes, 0)?;
+                let stereo = per_mode(&on_logit(&cue.log_disparity)?, &weights)?
+                    .broadcast_add(&scale.reshape((1, 1, 1, 1))?)?;
+                let c = (confidence.forward(&h)? + per_mode(&on_logit(&cue.peak)?, peak)?)?;
+                let c = candle_nn::ops::sigmoid(&c)?.broadcast_mul(&cue.present)?;
+                let log_inverse = (&mono + c.mul(&(stereo - &mono)?)?)?;
+                let depth = log_inverse
+                    .exp()?
+                    .clamp(self.min_disp, self.max_disp)?
+                    .recip()?;
+                Ok((depth, Some(c)))
+            }
+            (Some(_), None) => candle_core::bail!("depth head: the stereo cue is missing"),
+            (None, Some(_)) => candle_core::bail!("depth head: built without a disparity use"),
         }
-        self.depth_from_sigmoid(&candle_nn::ops::sigmoid(&logit)?)
     }
 }
 
@@ -138,19 +239,92 @@ mod tests {
             .unwrap()
     }
 
+    /// A cue of 2 modes on a 2x3 token grid, every value the same.
+    fn cue(log_disparity: f32, peak: f32, present: f32) -> StereoCue {
+        let full = |v: f32, shape: (usize, usize, usize, usize)| {
+            Tensor::full(v, shape, &Device::Cpu).unwrap()
+        };
+        StereoCue {
+            log_disparity: full(log_disparity, (1, 2, 2, 3)),
+            peak: full(peak, (1, 2, 2, 3)),
+            present: full(present, (1, 1, 1, 1)),
+        }
+    }
+
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    #[test]
+    fn the_blend_is_mono_without_a_cue_f_b_over_disparity_when_confident_and_the_log_midpoint_between(
+    ) {
+        let cfg = crate::presets::micro().decoder;
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let head = DepthHead::new(&cfg, 0.1, 100.0, Some((DisparityHead::Blend, 2)), vb).unwrap();
+        // 8-pixel patches on a rig with f B = 38.4 px m: scale = ln(8 / 38.4)
+        let set = |name: &str, t: Tensor| varmap.data().lock().unwrap()[name].set(&t).unwrap();
+        set(
+            "stereo_scale",
+            Tensor::new(&[(8f32 / 38.4).ln()], &Device::Cpu).unwrap(),
+        );
+        let weight = varmap.data().lock().unwrap()["confidence.weight"]
+            .as_tensor()
+            .zeros_like()
+            .unwrap();
+        set("confidence.weight", weight);
+        let x = Tensor::rand(-1f32, 1.0, (1, cfg.features, 4, 6), &Device::Cpu).unwrap();
+        // an offset of 2 patches = 16 px: f B / d = 2.4 m
+        let two = 2f32.ln();
+        let mono = values(&head.forward(&x, Some(&cue(two, 0.0, 0.0))).unwrap());
+        set(
+            "confidence.bias",
+            Tensor::new(&[40f32], &Device::Cpu).unwrap(),
+        );
+        let (stereo, c) = head
+            .forward_with_confidence(&x, Some(&cue(two, 0.0, 1.0)))
+            .unwrap();
+        assert!(values(&c.unwrap()).iter().all(|&c| (c - 1.0).abs() < 1e-6));
+        for z in values(&stereo) {
+            assert!((z - 2.4).abs() < 1e-4, "{z}");
+        }
+        set(
+            "confidence.bias",
+            Tensor::new(&[0f32], &Device::Cpu).unwrap(),
+        );
+        let half = values(&head.forward(&x, Some(&cue(two, 0.0, 1.0))).unwrap());
+        for (h, m) in half.iter().zip(&mono) {
+            assert!((h - (m * 2.4).sqrt()).abs() < 1e-4 * h, "{h} {m}");
+        }
+        // the peak mass moves the confidence through its weights: 0.5 + 0.5 in both modes of
+        // weight 1 each is a logit of 1
+        set("peak", Tensor::new(&[1f32, 1.0], &Device::Cpu).unwrap());
+        let (_, c) = head
+            .forward_with_confidence(&x, Some(&cue(two, 0.5, 1.0)))
+            .unwrap();
+        let expected = 1.0 / (1.0 + (-1f32).exp());
+        assert!(values(&c.unwrap())
+            .iter()
+            .all(|&c| (c - expected).abs() < 1e-5));
+    }
+
     #[test]
     fn the_log_disparity_moves_the_logit_by_the_weight_sum_times_its_change() {
         let cfg = crate::presets::micro().decoder;
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let head = DepthHead::new(&cfg, 0.1, 100.0, 2, vb).unwrap();
+        let head = DepthHead::new(&cfg, 0.1, 100.0, Some((DisparityHead::Add, 2)), vb).unwrap();
         let x = Tensor::rand(-1f32, 1.0, (1, cfg.features, 4, 6), &Device::Cpu).unwrap();
-        let ld = |v: f32| Tensor::full(v, (1, 2, 2, 3), &Device::Cpu).unwrap();
+        let ld = |v: f32| cue(v, 0.0, 1.0);
         // the weights start at 1/2 each: a log disparity raised by ln 2 in both modes doubles
         // the odds s / (1 - s), nearly doubling the small s = (1 / depth - 1 / max) / range: a
         // rectified pinhole rig's f B / disparity
         let near = head.forward(&x, Some(&ld(2f32.ln()))).unwrap();
         let far = head.forward(&x, Some(&ld(0.0))).unwrap();
+        // a view without a cross-attention is not moved
+        let absent = head.forward(&x, Some(&cue(2f32.ln(), 0.0, 0.0))).unwrap();
+        let diff = (absent - &far).unwrap().abs().unwrap();
+        assert!(diff.max_all().unwrap().to_scalar::<f32>().unwrap() < 1e-6);
         assert_eq!(near.dims(), [1, 1, 8, 12]);
         for (n, f) in logit(&head, &near).iter().zip(logit(&head, &far)) {
             assert!((n - f - 2f32.ln()).abs() < 1e-4, "{n} {f}");

@@ -12,7 +12,7 @@ use candle_nn::VarBuilder;
 
 use crate::config::{ChiConfig, Tap};
 use fusion::FusionBlock;
-use head::DepthHead;
+use head::{DepthHead, StereoCue};
 use reassemble::Reassemble;
 
 /// The decoder (parameters under `decoder.`).
@@ -56,25 +56,22 @@ impl Decoder {
                 dc,
                 cfg.min_depth,
                 cfg.max_depth,
-                if cfg.disparity_to_head {
-                    cfg.polarized.modes
-                } else {
-                    0
-                },
+                cfg.disparity_to_head
+                    .then_some((cfg.disparity_head, cfg.polarized.modes)),
                 vb.pp("head"),
             )?,
         })
     }
 
     /// Depth `(B, 1, H, W)` from `levels` (tokens after each attention level; `None` where
-    /// not tapped), the embedding `taps` and, with `disparity_to_head`, the log disparity
-    /// `(B, modes, rows, cols)` for the head.
+    /// not tapped), the embedding `taps` and, with `disparity_to_head`, the stereo cue for
+    /// the head.
     pub fn forward(
         &self,
         levels: &[Option<Tensor>],
         embed_taps: &[Tensor; 2],
         grid: (usize, usize),
-        log_disparity: Option<&Tensor>,
+        cue: Option<&StereoCue>,
     ) -> Result<Tensor> {
         let mut path: Option<Tensor> = None;
         for ((tap, re), fu) in self.taps.iter().zip(&self.reassemble).zip(&self.fusion) {
@@ -90,7 +87,7 @@ impl Decoder {
             path = Some(fu.forward(&skip, path.as_ref())?);
         }
         let path = path.ok_or_else(|| candle_core::Error::Msg("decoder has no taps".into()))?;
-        let mut depth = self.head.forward(&path, log_disparity)?;
+        let mut depth = self.head.forward(&path, cue)?;
         let last = self.taps.last().map_or(4, Tap::stride);
         for _ in 0..(last / 4).trailing_zeros() {
             depth = self.head.upsample_depth(&depth)?;

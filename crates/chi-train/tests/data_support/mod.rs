@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
-use chi_geometry::{Camera, StereoRig};
+use chi_geometry::{Camera, RigRotation, StereoRig};
 use chi_render::job::{RenderJob, Shard};
 use chi_render::poses::PoseSource;
 use chi_render::{Lighting, Sampling};
@@ -33,6 +33,10 @@ fn root() -> PathBuf {
 }
 
 fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendered {
+    render_rig(name, scene_seed, StereoRig::new(camera, 0.3), frames)
+}
+
+fn render_rig(name: &str, scene_seed: u64, rig: StereoRig, frames: usize) -> Rendered {
     let root = root();
     let scene = root.join(format!("room-{scene_seed}.glb"));
     {
@@ -47,10 +51,7 @@ fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendere
     let dir = root.join(name);
     let job = RenderJob {
         scene: scene.clone(),
-        rig: StereoRig {
-            camera,
-            baseline: 0.3,
-        },
+        rig,
         frames,
         sampling: Sampling { spp: 2, seed: 5 },
         lighting: Lighting::default(),
@@ -66,6 +67,24 @@ fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendere
     };
     chi_render::job::run(&job, &indicatif::ProgressBar::hidden()).unwrap();
     Rendered { dir, scene }
+}
+
+/// As [`pinhole`] (2 frames), with the reference camera toed in by 4 and rolled by 3 degrees.
+pub fn rotated() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| {
+        let rotation = RigRotation {
+            toe_in_deg: 4.0,
+            roll_deg: 3.0,
+        };
+        let camera = Camera::pinhole_hfov(128, 64, 90.0).unwrap();
+        render_rig(
+            "rotated",
+            1,
+            StereoRig::new(camera, 0.3).with_rotation(rotation),
+            2,
+        )
+    })
 }
 
 /// 128x64 pinhole (90 deg), 4 frames of room seed 1.
