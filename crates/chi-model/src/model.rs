@@ -5,6 +5,7 @@ use candle_nn::{VarBuilder, VarMap};
 
 use crate::config::{ChiConfig, Tap, Towers};
 use crate::dcr_block::{CaTrace, CrossAttention, DcrBlock};
+use crate::decoder::head::StereoReadout;
 use crate::decoder::Decoder;
 use crate::embed::PatchEmbed;
 use crate::error::{ModelError, Result};
@@ -28,6 +29,8 @@ pub struct ChiOutput {
     /// paper upsamples it to the image as a loss mask (see [`chi_nn::resize::resize_bilinear`]).
     /// All ones (a constant) in the monocular model.
     pub last_heat: Tensor,
+    /// The master view's [`StereoReadout`] with `disparity_head = "blend"`, else `None`.
+    pub master_readout: Option<StereoReadout>,
 }
 
 /// Options of [`ChiTransformer::forward_with`].
@@ -367,7 +370,7 @@ impl ChiTransformer {
             )?),
             _ => None,
         };
-        let (master_depth, reference_depth) = if both {
+        let (master_depth, reference_depth, master_readout) = if both {
             let cat_levels = m_levels
                 .iter()
                 .zip(&r_levels)
@@ -378,14 +381,26 @@ impl ChiTransformer {
                 .collect::<candle_core::Result<Vec<_>>>()?;
             // the reference view has no cross-attention: its cue is absent
             let cue = cue.map(|c| c.with_absent_copy()).transpose()?;
-            let depth = self
-                .decoder
-                .forward(&cat_levels, &emb.taps, grid, cue.as_ref())?;
-            (depth.narrow(0, 0, b)?, Some(depth.narrow(0, b, b)?))
+            let (depth, readout) =
+                self.decoder
+                    .forward(&cat_levels, &emb.taps, grid, cue.as_ref())?;
+            let readout = readout
+                .map(|r| -> candle_core::Result<StereoReadout> {
+                    Ok(StereoReadout {
+                        depth: r.depth.narrow(0, 0, b)?,
+                        confidence: r.confidence.narrow(0, 0, b)?,
+                    })
+                })
+                .transpose()?;
+            (
+                depth.narrow(0, 0, b)?,
+                Some(depth.narrow(0, b, b)?),
+                readout,
+            )
         } else {
             let taps = [emb.taps[0].narrow(0, 0, b)?, emb.taps[1].narrow(0, 0, b)?];
-            let depth = self.decoder.forward(&m_levels, &taps, grid, cue.as_ref())?;
-            (depth, None)
+            let (depth, readout) = self.decoder.forward(&m_levels, &taps, grid, cue.as_ref())?;
+            (depth, None, readout)
         };
         let last_heat = match traces.last() {
             Some(last) => last.heat.reshape((b, 1, grid.0, grid.1))?,
@@ -396,6 +411,7 @@ impl ChiTransformer {
                 master_depth,
                 reference_depth,
                 last_heat,
+                master_readout,
             },
             traces,
             grid,

@@ -178,7 +178,10 @@ impl TrainConfig {
             && l.photometric_weight.is_finite()
             && (l.photometric_weight > 0.0 || l.supervised > 0.0);
         let non_negative = |x: f64| x >= 0.0 && x.is_finite();
-        let checks: [(&'static str, f64, bool, &'static str); 10] = [
+        let blends = self.model_config().is_ok_and(|m| {
+            m.disparity_to_head && m.disparity_head == chi_model::config::DisparityHead::Blend
+        });
+        let checks: [(&'static str, f64, bool, &'static str); 11] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -198,6 +201,13 @@ impl TrainConfig {
                 l.correspondence,
                 non_negative(l.correspondence),
                 "must be finite and >= 0",
+            ),
+            (
+                "loss.confidence",
+                l.confidence,
+                non_negative(l.confidence) && (l.confidence == 0.0 || blends),
+                "must be finite and >= 0, and 0 unless the model blends the disparity \
+                 (disparity_to_head = true, disparity_head = \"blend\")",
             ),
         ];
         match checks.into_iter().find(|c| !c.2) {

@@ -13,6 +13,7 @@ use crate::correspondence::{correspondence_loss, match_targets, MatchTargets};
 use crate::data::Batch;
 use crate::reprojection::Reprojector;
 use chi_model::dcr_block::CaTrace;
+use chi_model::decoder::head::StereoReadout;
 use chi_nn::ssim::ssim;
 
 /// Which photometric error.
@@ -69,6 +70,11 @@ pub struct LossConfig {
     /// Which keys the correspondence loss's targets name: the nearest token (default) or a
     /// bilinear split that lets the attention say sub-token disparities.
     pub correspondence_targets: MatchTargets,
+    /// Weight of a binary cross-entropy that teaches the blend's confidence
+    /// (`disparity_head = "blend"`) where the stereo-only depth is right: its target is 1 on
+    /// valid ground truth where that depth is within a factor 1.25 of the truth, else 0
+    /// ([`confidence_loss`]; 0 leaves the confidence to the depth loss alone).
+    pub confidence: f64,
 }
 
 impl Default for LossConfig {
@@ -88,6 +94,7 @@ impl Default for LossConfig {
             supervised: 0.0,
             correspondence: 0.0,
             correspondence_targets: MatchTargets::Nearest,
+            confidence: 0.0,
         }
     }
 }
@@ -109,6 +116,9 @@ pub struct LossTerms {
     pub supervised: Tensor,
     /// Cross-entropy of the attention at the ground-truth matches (0 when off).
     pub correspondence: Tensor,
+    /// Cross-entropy of the blend's confidence against where its stereo depth is right (0
+    /// when off).
+    pub confidence: Tensor,
 }
 
 impl LossTerms {
@@ -122,6 +132,7 @@ impl LossTerms {
             ("lambda", &self.lambda),
             ("supervised", &self.supervised),
             ("correspondence", &self.correspondence),
+            ("confidence", &self.confidence),
         ];
         named
             .into_iter()
@@ -232,6 +243,11 @@ pub fn compute(
         Tensor::zeros((), candle_core::DType::F32, master_depth.device())?
     };
     let total = (total + correspondence.affine(cfg.correspondence, 0.0)?)?;
+    let confidence = match (&out.master_readout, cfg.confidence > 0.0) {
+        (Some(readout), true) => confidence_loss(readout, &batch.gt_depth, &batch.gt_valid)?,
+        _ => Tensor::zeros((), candle_core::DType::F32, master_depth.device())?,
+    };
+    let total = (total + confidence.affine(cfg.confidence, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -240,5 +256,46 @@ pub fn compute(
         lambda: reg.lambda,
         supervised,
         correspondence,
+        confidence,
     })
+}
+
+/// The ratio within which the stereo-only depth counts as right for [`confidence_loss`]
+/// (the δ < 1.25 of the depth metrics).
+pub const CONFIDENT_RATIO: f64 = 1.25;
+
+/// Mean over valid ground truth of `-(t ln c + (1 - t) ln(1 - c))`, `c` the readout's
+/// confidence and `t` = 1 where its stereo depth is within [`CONFIDENT_RATIO`] of `gt` (no
+/// gradient through `t`).
+pub fn confidence_loss(readout: &StereoReadout, gt: &Tensor, valid: &Tensor) -> Result<Tensor> {
+    let gt = gt.clamp(1e-3, f64::INFINITY)?;
+    let log_ratio = (readout.depth.detach().log()? - gt.log()?)?.abs()?;
+    let right = log_ratio.lt(CONFIDENT_RATIO.ln())?.to_dtype(gt.dtype())?;
+    let c = readout.confidence.clamp(1e-6, 1.0 - 1e-6)?;
+    let wrong = right.affine(-1.0, 1.0)?;
+    let bce = (right.mul(&c.log()?)? + wrong.mul(&c.affine(-1.0, 1.0)?.log()?)?)?.neg()?;
+    bce.mul(valid)?.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn the_confidence_loss_is_the_cross_entropy_against_where_the_stereo_depth_is_right() {
+        let t = |v: &[f32]| Tensor::from_slice(v, (1, 1, 1, v.len()), &Device::Cpu).unwrap();
+        // stereo depths 1.0 and 2.0 m against 1.1 and 1.0 m: right (ratio 1.1), wrong (2);
+        // the third pixel has no ground truth and does not count
+        let readout = StereoReadout {
+            depth: t(&[1.0, 2.0, 5.0]),
+            confidence: t(&[0.8, 0.3, 0.01]),
+        };
+        let loss = confidence_loss(&readout, &t(&[1.1, 1.0, 0.0]), &t(&[1.0, 1.0, 0.0]))
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let expected = -(0.8f32.ln() + 0.7f32.ln()) / 2.0;
+        assert!((loss - expected).abs() < 1e-5, "{loss} vs {expected}");
+    }
 }

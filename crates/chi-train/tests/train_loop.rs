@@ -303,6 +303,8 @@ fn unusable_values_are_refused_naming_the_field() {
         ("optim", "lr_rest", "inf"),
         ("optim", "beta2", "1.0"),
         ("loss", "photometric_weight", "0.0"),
+        // the micro preset does not blend the disparity into its head
+        ("loss", "confidence", "0.5"),
     ] {
         let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
         assert!(
@@ -310,6 +312,17 @@ fn unusable_values_are_refused_naming_the_field() {
             "{section}.{field} = {value}: {err}"
         );
     }
+    // a confidence loss on a model that blends is a valid config
+    let blend = "disparity_to_head = true\ndisparity_head = \"blend\"\n";
+    let with_blend = base.replacen(
+        "preset = \"micro\"\n",
+        &format!("preset = \"micro\"\n[model.overrides]\n{blend}"),
+        1,
+    );
+    assert!(
+        write(&format!("{with_blend}[loss]\nconfidence = 0.5\n")).is_ok(),
+        "{with_blend}"
+    );
     // a supervised-only loss is a valid config
     assert!(write(&format!(
         "{base}[loss]\nphotometric_weight = 0.0\nsupervised = 1.0\n"

@@ -34,6 +34,17 @@ impl StereoCue {
     }
 }
 
+/// What the blend ([`crate::config::DisparityHead::Blend`]) read off the attention, at the
+/// resolution of the depth: the stereo-only depth `f B / disparity` and the confidence `c` with
+/// which it entered the depth, both `(B, 1, H, W)`.
+#[derive(Debug, Clone)]
+pub struct StereoReadout {
+    /// Depth from the disparity alone (metres, within the depth range).
+    pub depth: Tensor,
+    /// The blend's confidence in `(0, 1)` (0 where the cue is absent).
+    pub confidence: Tensor,
+}
+
 /// The learned parameters through which the head reads the [`StereoCue`].
 #[derive(Debug, Clone)]
 enum DisparityUse {
@@ -138,6 +149,14 @@ impl DepthHead {
         upsample2x(&depth.recip()?, self.align_corners)?.recip()
     }
 
+    /// Bilinear x2 upsampling of a [`StereoReadout`] (its depth as [`Self::upsample_depth`]).
+    pub fn upsample_readout(&self, readout: &StereoReadout) -> Result<StereoReadout> {
+        Ok(StereoReadout {
+            depth: self.upsample_depth(&readout.depth)?,
+            confidence: upsample2x(&readout.confidence, self.align_corners)?,
+        })
+    }
+
     /// Maps `s` in `(0, 1)` to depth (see the type's doc).
     pub fn depth_from_sigmoid(&self, s: &Tensor) -> Result<Tensor> {
         s.affine(self.max_disp - self.min_disp, self.min_disp)?
@@ -153,15 +172,15 @@ impl DepthHead {
     /// Depth `(B, 1, 2H, 2W)` from the fused features `x` `(B, F, H, W)` and, for a head built
     /// with a disparity use, the [`StereoCue`] (resized bilinearly to the logit).
     pub fn forward(&self, x: &Tensor, cue: Option<&StereoCue>) -> Result<Tensor> {
-        self.forward_with_confidence(x, cue).map(|(depth, _)| depth)
+        self.forward_with_readout(x, cue).map(|(depth, _)| depth)
     }
 
-    /// [`Self::forward`] and, for the blend, its confidence `c` `(B, 1, 2H, 2W)`.
-    pub fn forward_with_confidence(
+    /// [`Self::forward`] and, for the blend, its [`StereoReadout`] (`(B, 1, 2H, 2W)` each).
+    pub fn forward_with_readout(
         &self,
         x: &Tensor,
         cue: Option<&StereoCue>,
-    ) -> Result<(Tensor, Option<Tensor>)> {
+    ) -> Result<(Tensor, Option<StereoReadout>)> {
         let h = upsample2x(&self.conv1.forward(x)?, self.align_corners)?;
         let h = self.conv2.forward(&h)?.relu()?;
         let logit = self.conv3.forward(&h)?;
@@ -201,12 +220,18 @@ impl DepthHead {
                     .broadcast_add(&scale.reshape((1, 1, 1, 1))?)?;
                 let c = (confidence.forward(&h)? + per_mode(&on_logit(&cue.peak)?, peak)?)?;
                 let c = candle_nn::ops::sigmoid(&c)?.broadcast_mul(&cue.present)?;
-                let log_inverse = (&mono + c.mul(&(stereo - &mono)?)?)?;
-                let depth = log_inverse
-                    .exp()?
-                    .clamp(self.min_disp, self.max_disp)?
-                    .recip()?;
-                Ok((depth, Some(c)))
+                let log_inverse = (&mono + c.mul(&(&stereo - &mono)?)?)?;
+                let to_depth = |log_inverse: &Tensor| {
+                    log_inverse
+                        .exp()?
+                        .clamp(self.min_disp, self.max_disp)?
+                        .recip()
+                };
+                let readout = StereoReadout {
+                    depth: to_depth(&stereo)?,
+                    confidence: c,
+                };
+                Ok((to_depth(&log_inverse)?, Some(readout)))
             }
             (Some(_), None) => candle_core::bail!("depth head: the stereo cue is missing"),
             (None, Some(_)) => candle_core::bail!("depth head: built without a disparity use"),
@@ -281,12 +306,15 @@ mod tests {
             "confidence.bias",
             Tensor::new(&[40f32], &Device::Cpu).unwrap(),
         );
-        let (stereo, c) = head
-            .forward_with_confidence(&x, Some(&cue(two, 0.0, 1.0)))
+        let (stereo, readout) = head
+            .forward_with_readout(&x, Some(&cue(two, 0.0, 1.0)))
             .unwrap();
-        assert!(values(&c.unwrap()).iter().all(|&c| (c - 1.0).abs() < 1e-6));
-        for z in values(&stereo) {
-            assert!((z - 2.4).abs() < 1e-4, "{z}");
+        let readout = readout.unwrap();
+        assert!(values(&readout.confidence)
+            .iter()
+            .all(|&c| (c - 1.0).abs() < 1e-6));
+        for (z, s) in values(&stereo).iter().zip(values(&readout.depth)) {
+            assert!((z - 2.4).abs() < 1e-4 && (s - 2.4).abs() < 1e-4, "{z} {s}");
         }
         set(
             "confidence.bias",

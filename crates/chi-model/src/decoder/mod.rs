@@ -12,7 +12,7 @@ use candle_nn::VarBuilder;
 
 use crate::config::{ChiConfig, Tap};
 use fusion::FusionBlock;
-use head::{DepthHead, StereoCue};
+use head::{DepthHead, StereoCue, StereoReadout};
 use reassemble::Reassemble;
 
 /// The decoder (parameters under `decoder.`).
@@ -65,14 +65,14 @@ impl Decoder {
 
     /// Depth `(B, 1, H, W)` from `levels` (tokens after each attention level; `None` where
     /// not tapped), the embedding `taps` and, with `disparity_to_head`, the stereo cue for
-    /// the head.
+    /// the head; with the blend also its [`StereoReadout`] at the depth's resolution.
     pub fn forward(
         &self,
         levels: &[Option<Tensor>],
         embed_taps: &[Tensor; 2],
         grid: (usize, usize),
         cue: Option<&StereoCue>,
-    ) -> Result<Tensor> {
+    ) -> Result<(Tensor, Option<StereoReadout>)> {
         let mut path: Option<Tensor> = None;
         for ((tap, re), fu) in self.taps.iter().zip(&self.reassemble).zip(&self.fusion) {
             let input = match *tap {
@@ -87,11 +87,14 @@ impl Decoder {
             path = Some(fu.forward(&skip, path.as_ref())?);
         }
         let path = path.ok_or_else(|| candle_core::Error::Msg("decoder has no taps".into()))?;
-        let mut depth = self.head.forward(&path, cue)?;
+        let (mut depth, mut readout) = self.head.forward_with_readout(&path, cue)?;
         let last = self.taps.last().map_or(4, Tap::stride);
         for _ in 0..(last / 4).trailing_zeros() {
             depth = self.head.upsample_depth(&depth)?;
+            readout = readout
+                .map(|r| self.head.upsample_readout(&r))
+                .transpose()?;
         }
-        Ok(depth)
+        Ok((depth, readout))
     }
 }
