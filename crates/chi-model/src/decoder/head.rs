@@ -327,11 +327,11 @@ mod tests {
         // the peak mass moves the confidence through its weights: 0.5 + 0.5 in both modes of
         // weight 1 each is a logit of 1
         set("peak", Tensor::new(&[1f32, 1.0], &Device::Cpu).unwrap());
-        let (_, c) = head
-            .forward_with_confidence(&x, Some(&cue(two, 0.5, 1.0)))
+        let (_, readout) = head
+            .forward_with_readout(&x, Some(&cue(two, 0.5, 1.0)))
             .unwrap();
         let expected = 1.0 / (1.0 + (-1f32).exp());
-        assert!(values(&c.unwrap())
+        assert!(values(&readout.unwrap().confidence)
             .iter()
             .all(|&c| (c - expected).abs() < 1e-5));
     }
