@@ -79,7 +79,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let bar = crate::progress::bar("eval");
     let report = match &args.checkpoint {
         Some(dir) => {
-            let model = crate::load_model::load_model(dir, args.untrained, &cfg.device)?;
+            let model =
+                crate::load_model::load_model(dir, args.untrained, data.rig(), &cfg.device)?;
             evaluate(&model, &data, &cfg, Some(&out), &bar)?
         }
         None => evaluate_predictions(&source, &data, &cfg, Some(&out), &bar)?,

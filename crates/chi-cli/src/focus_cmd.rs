@@ -38,8 +38,9 @@ pub struct FocusArgs {
 pub fn run(args: FocusArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
     let device = args.device.open()?;
-    let model = crate::load_model::load_model(&args.checkpoint, args.untrained, &device)?;
     let data = StereoData::open(std::slice::from_ref(&args.data))?;
+    let model =
+        crate::load_model::load_model(&args.checkpoint, args.untrained, data.rig(), &device)?;
     let bar = crate::progress::bar("focus");
     let blocks = attention_focus(&model, &data, args.frames, &device, &bar)?;
     bar.finish_and_clear();

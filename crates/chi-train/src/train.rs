@@ -381,6 +381,22 @@ fn validate(
     Ok(sum / count.max(1) as f64)
 }
 
+/// The weights a run seeded `seed` starts from on data of `rig`: the seeded initialisation, with
+/// the learned curves at the rig's calibrated curves (`gpca.init = "calibrated"`) and the
+/// blend's stereo scale at the rig's `f B` (`disparity_head = "blend"`). The untrained
+/// reference rows of `chi eval` and `chi focus` use the same.
+pub fn initial_model(
+    cfg: &chi_model::ChiConfig,
+    seed: u64,
+    rig: &chi_geometry::StereoRig,
+    device: &Device,
+) -> Result<(ChiTransformer, candle_nn::VarMap), TrainError> {
+    let (model, varmap) = chi_model::init::seeded_model(cfg, seed, device)?;
+    crate::curve_init::apply_calibrated(&model, &varmap, rig, device)?;
+    crate::stereo_scale_init::apply_stereo_scale(cfg, &varmap, rig)?;
+    Ok((model, varmap))
+}
+
 /// Trains (or resumes) the run described by `cfg`, advancing `progress` once per step.
 /// With `resume`, the run folder must hold the same configuration (only `run.steps` may grow);
 /// training continues from its `last` checkpoint with identical optimiser state and data order.
@@ -446,17 +462,13 @@ pub fn train(
     chi_dataset::write_atomic(&config_copy, text.as_bytes())
         .map_err(|e| run_err(&config_copy, e))?;
     let model_cfg = cfg.model_config()?;
-    let (model, varmap) = chi_model::init::seeded_model(&model_cfg, cfg.seed, &device)?;
+    let (model, varmap) = initial_model(&model_cfg, cfg.seed, train_data.rig(), &device)?;
     let mut opt = Adam::new(&varmap, cfg.optim.clone())?;
     let mut state = TrainState {
         step: 0,
         best_abs_rel: None,
     };
     let last = run.join("last");
-    if !resume {
-        crate::curve_init::apply_calibrated(&model, &varmap, train_data.rig(), &device)?;
-        crate::stereo_scale_init::apply_stereo_scale(&model_cfg, &varmap, train_data.rig())?;
-    }
     if let (false, Some(dir)) = (resume, &cfg.model.init_from) {
         init_from_checkpoint(&varmap, dir, &device)?;
     }
