@@ -7,9 +7,9 @@ mod data_support;
 use candle_core::Device;
 use chi_model::config::{GpcaInit, GpcaMode, ScoreForm};
 use chi_model::presets;
-use chi_train::curve_init::apply_calibrated;
 use chi_train::curve_metrics::curve_metrics;
 use chi_train::data::StereoData;
+use chi_train::train::initial_model;
 
 #[test]
 fn calibrated_curves_follow_the_fisheye_epipolar_curves_and_the_row_prior_does_not() {
@@ -22,8 +22,8 @@ fn calibrated_curves_follow_the_fisheye_epipolar_curves_and_the_row_prior_does_n
         cfg.gpca.learn_constant = true;
         cfg.gpca.init = init;
         cfg.gpca.tau_init = 4.0;
-        let (model, varmap) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
-        apply_calibrated(&model, &varmap, data.rig(), &Device::Cpu).unwrap();
+        // a run's initial weights: seeded, then the calibrated curves where asked for
+        let (model, _) = initial_model(&cfg, 1, data.rig(), &Device::Cpu).unwrap();
         let blocks = curve_metrics(
             &model,
             &data,
