@@ -198,7 +198,9 @@ def main():
     rectify = None if np.allclose(R, np.eye(3), atol=1e-12) else Rectification(K, R, T, man)
     fx, baseline = K[0, 0], float(np.linalg.norm(cal["t"]))
     os.makedirs(args.out, exist_ok=True)
-    num_disp = 16 * math.ceil(fx * baseline / args.near / 16)
+    # the search range covers --near in the image SGBM sees (the rectified one for a turned rig)
+    fb_seen = rectify.fb if rectify is not None else fx * baseline
+    num_disp = 16 * math.ceil(fb_seen / args.near / 16)
     frames, raw_v, med_v, raw_f, med_f, d1_v, d1_f, density = [], [], [], [], [], [], [], []
     for frame in man["frames"]:
         d = os.path.join(args.data, "frames", frame["id"])

@@ -123,7 +123,7 @@ pub struct Manifest {
     pub tool: ToolInfo,
     /// Source scene.
     pub scene: SceneInfo,
-    /// Camera model, intrinsics, image size, FOV and baseline.
+    /// Camera model, intrinsics, image size, FOV, baseline and the right camera's rotation.
     pub rig: StereoRig,
     /// Full field of view, degrees (horizontal for pinhole, the image circle for fisheye).
     pub fov_deg: f64,

@@ -38,8 +38,9 @@ pub struct RigRotation {
     /// Toe-in, degrees: positive turns the reference's optical axis towards the master's (the
     /// axes cross in front of the rig).
     pub toe_in_deg: f64,
-    /// Roll about the reference's optical axis, degrees (positive turns its image clockwise as
-    /// seen from behind the camera: its x axis towards its y axis).
+    /// Roll about the reference's optical axis, degrees (positive turns the camera's x axis
+    /// towards its y axis, clockwise as seen from behind it; the scene then appears turned
+    /// counter-clockwise in its image).
     pub roll_deg: f64,
 }
 

@@ -114,10 +114,10 @@ pub fn view_data(image: ViewImage, rig: &StereoRig, scene: &Scene) -> ViewData {
     let foreground = scene.has_foreground();
     // disparity needs a rectified pinhole pair (no toe-in or roll); depth.exr holds z-depth
     // where that is the model's depth kind
-    let pinhole = rig.has_disparity();
+    let has_disparity = rig.has_disparity();
     let z_depth = rig.camera.projection.depth_kind() == DepthKind::ZDepth;
     let fb = rig.focal_baseline() as f32;
-    let disparity = pinhole.then(|| {
+    let disparity = has_disparity.then(|| {
         image
             .z_depth
             .iter()

@@ -27,6 +27,14 @@ pub fn apply_stereo_scale(
     if !(cfg.disparity_to_head && cfg.disparity_head == DisparityHead::Blend) {
         return Ok(());
     }
+    if !rig.is_rectified() {
+        return Err(TrainError::Calibration(format!(
+            "disparity_head = \"blend\" reads depth as f B / disparity, which a rig whose right \
+             camera is turned ({:?}) does not have (a point at infinity has a non-zero offset); \
+             use disparity_head = \"add\" or a rectified rig",
+            rig.rotation
+        )));
+    }
     let name = format!("decoder.head.{}", DepthHead::stereo_scale_name());
     let data = varmap.data().lock().unwrap_or_else(|e| e.into_inner());
     let var = data.get(&name).ok_or_else(|| {
@@ -58,6 +66,15 @@ mod tests {
             .unwrap()[0];
         let expected = (cfg.patch_size() as f32 / 16.0).ln();
         assert!((scale - expected).abs() < 1e-6, "{scale} vs {expected}");
+        // a turned right camera has no f B / disparity
+        let turned = rig.with_rotation(chi_geometry::RigRotation {
+            toe_in_deg: 2.0,
+            roll_deg: 0.0,
+        });
+        let err = apply_stereo_scale(&cfg, &varmap, &turned)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("disparity_head = \"add\""), "{err}");
         cfg.disparity_head = DisparityHead::Add;
         let (_, varmap) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
         apply_stereo_scale(&cfg, &varmap, &rig).unwrap();
