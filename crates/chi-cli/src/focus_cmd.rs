@@ -38,6 +38,9 @@ pub struct FocusArgs {
 pub fn run(args: FocusArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
     let device = args.device.open()?;
+    // a missing checkpoint is named before the data (which the untrained row needs first)
+    chi_model::checkpoint::load_config(&args.checkpoint)
+        .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let data = StereoData::open(std::slice::from_ref(&args.data))?;
     let model =
         crate::load_model::load_model(&args.checkpoint, args.untrained, data.rig(), &device)?;
