@@ -16,6 +16,31 @@ pub struct Reprojector {
     point_per_depth: Tensor,
     /// 1 inside the target view's own image circle.
     target_valid: Tensor,
+    /// The rigid motion `(R (3, 3), T (1, 3, 1))` from the target view's camera frame into the
+    /// source view's, for target = master and target = reference.
+    to_source: [(Tensor, Tensor); 2],
+}
+
+/// `(R, T)` of `X_source = R X_target + T` as tensors: the calibration's extrinsics for the
+/// master as target, their inverse `R^T (X - T)` for the reference. For a rectified rig R = I
+/// and T = (-B, 0, 0).
+fn motion_to_source(rig: &StereoRig, target: View, device: &Device) -> Result<(Tensor, Tensor)> {
+    let (r, t) = rig.master_to_reference();
+    let (r, t) = match target {
+        View::Master => (r, t),
+        View::Reference => (r.transpose(), -(r.transpose() * t)),
+    };
+    let rows: Vec<f32> = r
+        .transpose()
+        .to_cols_array()
+        .iter()
+        .map(|&v| v as f32)
+        .collect();
+    let t: Vec<f32> = t.to_array().iter().map(|&v| v as f32).collect();
+    Ok((
+        Tensor::from_vec(rows, (3, 3), device)?,
+        Tensor::from_vec(t, (1, 3, 1), device)?,
+    ))
 }
 
 impl Reprojector {
@@ -30,6 +55,10 @@ impl Reprojector {
             rig: *rig,
             point_per_depth,
             target_valid: valid,
+            to_source: [
+                motion_to_source(rig, View::Master, device)?,
+                motion_to_source(rig, View::Reference, device)?,
+            ],
         })
     }
 
@@ -43,26 +72,14 @@ impl Reprojector {
     /// `(B, 1, H, W)`: inside the target's lens circle, and projecting inside the source image
     /// (and its lens circle).
     pub fn warp(&self, source: &Tensor, depth: &Tensor, target: View) -> Result<(Tensor, Tensor)> {
-        // Master -> reference is R X + T (the calibration's extrinsics); reference -> master is
-        // R^T (X - T). For a rectified rig R = I and T = (-B, 0, 0).
-        let (r, t) = self.rig.master_to_reference();
-        let (r, t) = match target {
-            View::Master => (r, t),
-            View::Reference => (r.transpose(), -(r.transpose() * t)),
-        };
+        let (r, t) = &self.to_source[match target {
+            View::Master => 0,
+            View::Reference => 1,
+        }];
         let (b, _, h, w) = depth.dims4()?;
-        let rows: Vec<f32> = r
-            .transpose()
-            .to_cols_array()
-            .iter()
-            .map(|&v| v as f32)
-            .collect();
-        let r = Tensor::from_vec(rows, (3, 3), depth.device())?;
-        let t = t.to_array().map(|v| v as f32);
-        let t = Tensor::from_vec(t.to_vec(), (1, 3, 1), depth.device())?;
         let moved = r
             .broadcast_matmul(&self.points(depth)?.reshape((b, 3, h * w))?)?
-            .broadcast_add(&t)?
+            .broadcast_add(t)?
             .reshape((b, 3, h, w))?;
         let (x, y, in_source) = project(&self.rig.camera, &moved)?;
         let (warped, inside) = bilinear(source, &x, &y)?;

@@ -113,7 +113,7 @@ impl DepthHead {
             }),
             Some((DisparityHead::Blend, modes)) => Some(DisparityUse::Blend {
                 modes: vb.get_with_hints(modes, "disparity", Init::Const(0.0))?,
-                scale: vb.get_with_hints(1, "stereo_scale", Init::Const(0.0))?,
+                scale: vb.get_with_hints(1, Self::stereo_scale_name(), Init::Const(0.0))?,
                 peak: vb.get_with_hints(modes, "peak", Init::Const(0.0))?,
                 confidence: Conv::with_bias_init(
                     cfg.head_channels,
