@@ -326,6 +326,22 @@ pub struct ChiConfig {
     /// attention pulls a plain soft argmax towards its spread); absent: all keys.
     #[serde(default)]
     pub match_offset_window: Option<usize>,
+    /// Read the depth head's stereo cue (with [`Self::disparity_to_head`]) from a stride-4
+    /// correlation of the stem features along image rows ([`crate::correlation`]) instead of
+    /// the last DCR block's attention: one mode, for rectified pinhole rigs; absent: the
+    /// attention (not in the paper).
+    #[serde(default)]
+    pub correlation: Option<CorrelationConfig>,
+}
+
+/// The correlation readout's size ([`ChiConfig::correlation`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CorrelationConfig {
+    /// Disparity steps of 4 px compared (0 to `4 (levels - 1)` px).
+    pub levels: usize,
+    /// Channels of the shared feature projection.
+    pub channels: usize,
 }
 
 fn stereo_default() -> bool {
@@ -362,6 +378,15 @@ impl ChiConfig {
             .chain(std::iter::once(self.patch_size()))
             .max()
             .unwrap_or(1)
+    }
+
+    /// Modes of the depth head's stereo cue: one for the correlation readout, else the
+    /// attention's polarized modes.
+    pub fn stereo_cue_modes(&self) -> usize {
+        match self.correlation {
+            Some(_) => 1,
+            None => self.polarized.modes,
+        }
     }
 
     /// Checks every field for consistency; the error names the offending field.
@@ -414,6 +439,20 @@ impl ChiConfig {
                 "disparity_head applies with disparity_to_head = true only (there is no disparity \
                  in the head to blend)",
             ));
+        }
+        if let Some(c) = &self.correlation {
+            if !self.disparity_to_head {
+                return Err(bad(
+                    "correlation applies with disparity_to_head = true only (it is the depth \
+                     head's stereo cue)",
+                ));
+            }
+            if c.levels < 2 || c.channels == 0 || self.embed.tap_channels()[0] == 0 {
+                return Err(bad(
+                    "correlation: levels >= 2 and channels >= 1, on an embedding with a \
+                     stride-4 tap",
+                ));
+            }
         }
         if self
             .image_size

@@ -68,6 +68,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod correlation;
 pub mod dcr_block;
 pub mod decoder;
 pub mod embed;

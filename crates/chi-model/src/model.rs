@@ -4,6 +4,7 @@ use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 
 use crate::config::{ChiConfig, Tap, Towers};
+use crate::correlation::Correlation;
 use crate::dcr_block::{CaTrace, CrossAttention, DcrBlock};
 use crate::decoder::head::StereoReadout;
 use crate::decoder::Decoder;
@@ -92,6 +93,7 @@ pub struct ChiTransformer {
     reference_sa: Vec<SaBlock>,
     dcr: Vec<DcrBlock>,
     decoder: Decoder,
+    correlation: Option<Correlation>,
     tapped: Vec<bool>,
 }
 
@@ -123,7 +125,8 @@ fn tower_pair(
 impl ChiTransformer {
     /// Builds the model; parameter names: `embed.*`, `tokens.*`, `master.sa.{i}` and
     /// `reference.sa.{i}` (or `tower.sa.{i}` with shared towers), `dcr.{j}.ca.*`,
-    /// `dcr.{j}.master_sa`/`dcr.{j}.reference_sa` (or `dcr.{j}.sa`), `decoder.*`; the
+    /// `dcr.{j}.master_sa`/`dcr.{j}.reference_sa` (or `dcr.{j}.sa`), `decoder.*` (and
+    /// `correlation.*` with [`ChiConfig::correlation`]); the
     /// monocular model (`cfg.stereo = false`) has no `dcr.{j}.ca.*`.
     /// Use [`ChiTransformer::fresh`] for training from scratch (orthogonal `U`).
     pub fn new(cfg: &ChiConfig, vb: VarBuilder) -> Result<Self> {
@@ -159,6 +162,11 @@ impl ChiTransformer {
             })
             .collect::<Result<Vec<_>>>()?;
         let decoder = Decoder::new(cfg, vb.pp("decoder"))?;
+        let correlation = cfg
+            .correlation
+            .as_ref()
+            .map(|c| Correlation::new(cfg, c, vb.pp("correlation")))
+            .transpose()?;
         let mut tapped = vec![false; cfg.levels()];
         for tap in &cfg.decoder.taps {
             if let Tap::Level { level, .. } = *tap {
@@ -173,6 +181,7 @@ impl ChiTransformer {
             reference_sa,
             dcr,
             decoder,
+            correlation,
             tapped,
         })
     }
@@ -362,8 +371,9 @@ impl ChiTransformer {
             record(level + 1, &m, &r);
         }
 
-        let cue = match (self.cfg.disparity_to_head, traces.last()) {
-            (true, Some(last)) => Some(crate::dcr_block::stereo_cue(
+        let cue = match (self.cfg.disparity_to_head, &self.correlation, traces.last()) {
+            (true, Some(correlation), _) => Some(correlation.cue(&emb.taps[0])?),
+            (true, None, Some(last)) => Some(crate::dcr_block::stereo_cue(
                 &last.combined,
                 grid,
                 self.cfg.match_offset_window,

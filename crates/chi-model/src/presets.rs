@@ -87,6 +87,7 @@ fn paper(l_sa: usize, l_dcr: usize) -> ChiConfig {
         disparity_to_head: false,
         disparity_head: DisparityHead::Add,
         match_offset_window: None,
+        correlation: None,
     }
 }
 
@@ -152,6 +153,7 @@ pub fn small() -> ChiConfig {
         disparity_to_head: false,
         disparity_head: DisparityHead::Add,
         match_offset_window: None,
+        correlation: None,
     }
 }
 
@@ -239,6 +241,7 @@ pub fn micro() -> ChiConfig {
         disparity_to_head: false,
         disparity_head: DisparityHead::Add,
         match_offset_window: None,
+        correlation: None,
     }
 }
 

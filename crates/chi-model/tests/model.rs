@@ -197,7 +197,14 @@ fn gradient_variants() -> Vec<ChiConfig> {
     rectilinear.decoder.taps.pop();
     rectilinear.disparity_to_head = true;
     rectilinear.disparity_head = DisparityHead::Blend;
-    vec![micro, resnet, rect, rectilinear]
+    // the blend reading a stride-4 correlation of the stem instead of the attention
+    let mut correlated = rectilinear.clone();
+    correlated.gpca.mode = GpcaMode::Learned;
+    correlated.correlation = Some(CorrelationConfig {
+        levels: 5,
+        channels: 6,
+    });
+    vec![micro, resnet, rect, rectilinear, correlated]
 }
 
 #[test]
@@ -557,6 +564,16 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
     let mut bad = cfg.clone();
     (bad.stereo, bad.disparity_to_head) = (false, true);
     assert!(matches!(bad.validate(), Err(ModelError::Config(_))));
+    let mut bad = cfg.clone();
+    bad.correlation = Some(CorrelationConfig {
+        levels: 8,
+        channels: 8,
+    });
+    let message = bad.validate().unwrap_err().to_string();
+    assert!(
+        message.contains("correlation") && message.contains("disparity_to_head"),
+        "{message}"
+    );
     let mut bad = cfg.clone();
     bad.decoder.taps.reverse();
     assert!(matches!(bad.validate(), Err(ModelError::Config(_))));

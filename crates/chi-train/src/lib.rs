@@ -8,7 +8,7 @@
 //! - [`data`]: dataset splits by scene, crops, jitter, stereo flips, batches.
 //! - [`optim`]: Adam with two parameter groups and step decay, with saveable state.
 //! - [`key_mask`]: the fisheye attention key mask (tokens inside the image circle).
-//! - [`train`]: the resumable training loop; [`eval`] and [`metrics`]: depth metrics; [`infer`].
+//! - [`train`]: the resumable training loop, its batches read ahead by [`prefetch`]; [`eval`] and [`metrics`]: depth metrics; [`infer`].
 //! - [`inspect`]: one frame through a model with the attention traces of chosen queries.
 //! - [`curve_metrics`]: epipolar recall and curve error against the analytic curves.
 //! - [`curve_init`]: `gpca.init = "calibrated"`, the learned curves fitted to the rig.
@@ -30,6 +30,7 @@ pub mod key_mask;
 pub mod losses;
 pub mod metrics;
 pub mod optim;
+pub mod prefetch;
 pub mod random_dot;
 pub mod reprojection;
 pub mod stereo_scale_init;

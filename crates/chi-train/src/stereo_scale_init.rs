@@ -24,6 +24,14 @@ pub fn apply_stereo_scale(
     varmap: &VarMap,
     rig: &StereoRig,
 ) -> Result<(), TrainError> {
+    if cfg.correlation.is_some() && !rig.has_disparity() {
+        return Err(TrainError::Calibration(format!(
+            "correlation compares a master pixel with the reference pixels to its left on the same \
+             row, which holds for a rectified pinhole rig only (this one: {:?} projection, \
+             rotation {:?}); remove correlation from the model config or use such a rig",
+            rig.camera.projection, rig.rotation
+        )));
+    }
     if !(cfg.disparity_to_head && cfg.disparity_head == DisparityHead::Blend) {
         return Ok(());
     }
@@ -83,5 +91,32 @@ mod tests {
             .lock()
             .unwrap()
             .contains_key("decoder.head.stereo_scale"));
+    }
+
+    #[test]
+    fn the_correlation_readout_is_refused_where_matches_leave_the_row() {
+        let mut cfg = chi_model::presets::micro();
+        cfg.disparity_to_head = true;
+        cfg.correlation = Some(chi_model::config::CorrelationConfig {
+            levels: 4,
+            channels: 8,
+        });
+        let (_, varmap) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
+        let pinhole = StereoRig::new(Camera::pinhole_hfov(64, 32, 90.0).unwrap(), 0.5);
+        apply_stereo_scale(&cfg, &varmap, &pinhole).unwrap();
+        let fisheye = StereoRig::new(Camera::equidistant_fov(64, 64, 190.0).unwrap(), 0.5);
+        let rolled = pinhole.with_rotation(chi_geometry::RigRotation {
+            toe_in_deg: 0.0,
+            roll_deg: 3.0,
+        });
+        for rig in [fisheye, rolled] {
+            let err = apply_stereo_scale(&cfg, &varmap, &rig)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("correlation") && err.contains("rectified pinhole"),
+                "{err}"
+            );
+        }
     }
 }

@@ -397,9 +397,13 @@ pub fn initial_model(
     Ok((model, varmap))
 }
 
+/// Batches prepared ahead of the step that trains ([`crate::prefetch`]).
+const PREFETCH_DEPTH: usize = 2;
+
 /// Trains (or resumes) the run described by `cfg`, advancing `progress` once per step.
 /// With `resume`, the run folder must hold the same configuration (only `run.steps` may grow);
-/// training continues from its `last` checkpoint with identical optimiser state and data order.
+/// training continues from its `last` checkpoint with identical optimiser state and data order;
+/// the batches of the next steps are read on a second thread meanwhile ([`crate::prefetch`]).
 pub fn train(
     cfg: &TrainConfig,
     resume: bool,
@@ -499,8 +503,11 @@ pub fn train(
     let start = Instant::now();
     let start_step = state.step;
     let mut val_abs_rel = None;
-    for step in state.step..cfg.run.steps {
-        let batch = train_data.train_batch(&cfg.data, cfg.seed, step, &device)?;
+    let steps = state.step..cfg.run.steps;
+    let produce = |step| -> Result<Batch, TrainError> {
+        Ok(train_data.train_batch(&cfg.data, cfg.seed, step, &device)?)
+    };
+    crate::prefetch::pipelined(steps, PREFETCH_DEPTH, produce, |step, batch| {
         let line = train_step(&model, &mut opt, &batch, cfg, step, &checkpoint)?;
         state.step = step + 1;
         observer.on_step(&line);
@@ -556,7 +563,8 @@ pub fn train(
                 kept: checkpoint.clone(),
             })?;
         }
-    }
+        Ok(())
+    })?;
     let pairs_per_second = ((state.step - start_step) * cfg.data.batch_size) as f64
         / start.elapsed().as_secs_f64().max(1e-9);
     Ok(TrainReport {

@@ -51,10 +51,10 @@ enum DisparityUse {
     /// `decoder.head.disparity`: one weight per mode on the log disparity added to the logit.
     Add { weights: Tensor },
     /// [`crate::config::DisparityHead::Blend`]: `decoder.head.disparity` (mode logits of a
-    /// softmax), `decoder.head.stereo_scale` (`ln(patch / (f B))`), `decoder.head.peak` (one
+    /// softmax; absent for a one-mode cue), `decoder.head.stereo_scale` (`ln(patch / (f B))`), `decoder.head.peak` (one
     /// weight per mode on the peak mass) and `decoder.head.confidence` (conv1x1).
     Blend {
-        modes: Tensor,
+        modes: Option<Tensor>,
         scale: Tensor,
         peak: Tensor,
         confidence: Conv,
@@ -112,7 +112,9 @@ impl DepthHead {
                 weights: vb.get_with_hints(modes, "disparity", Init::Const(1.0 / modes as f64))?,
             }),
             Some((DisparityHead::Blend, modes)) => Some(DisparityUse::Blend {
-                modes: vb.get_with_hints(modes, "disparity", Init::Const(0.0))?,
+                modes: (modes > 1)
+                    .then(|| vb.get_with_hints(modes, "disparity", Init::Const(0.0)))
+                    .transpose()?,
                 scale: vb.get_with_hints(1, Self::stereo_scale_name(), Init::Const(0.0))?,
                 peak: vb.get_with_hints(modes, "peak", Init::Const(0.0))?,
                 confidence: Conv::with_bias_init(
@@ -215,9 +217,12 @@ impl DepthHead {
                     .depth_from_sigmoid(&candle_nn::ops::sigmoid(&logit)?)?
                     .recip()?
                     .log()?;
-                let weights = candle_nn::ops::softmax(modes, 0)?;
-                let stereo = per_mode(&on_logit(&cue.log_disparity)?, &weights)?
-                    .broadcast_add(&scale.reshape((1, 1, 1, 1))?)?;
+                let log_disparity = on_logit(&cue.log_disparity)?;
+                let log_disparity = match modes {
+                    Some(m) => per_mode(&log_disparity, &candle_nn::ops::softmax(m, 0)?)?,
+                    None => log_disparity,
+                };
+                let stereo = log_disparity.broadcast_add(&scale.reshape((1, 1, 1, 1))?)?;
                 let c = (confidence.forward(&h)? + per_mode(&on_logit(&cue.peak)?, peak)?)?;
                 let c = candle_nn::ops::sigmoid(&c)?.broadcast_mul(&cue.present)?;
                 let log_inverse = (&mono + c.mul(&(&stereo - &mono)?)?)?;

@@ -57,7 +57,7 @@ impl Decoder {
                 cfg.min_depth,
                 cfg.max_depth,
                 cfg.disparity_to_head
-                    .then_some((cfg.disparity_head, cfg.polarized.modes)),
+                    .then_some((cfg.disparity_head, cfg.stereo_cue_modes())),
                 vb.pp("head"),
             )?,
         })
