@@ -181,7 +181,7 @@ impl TrainConfig {
         let blends = self.model_config().is_ok_and(|m| {
             m.disparity_to_head && m.disparity_head == chi_model::config::DisparityHead::Blend
         });
-        let checks: [(&'static str, f64, bool, &'static str); 11] = [
+        let checks: [(&'static str, f64, bool, &'static str); 12] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -206,6 +206,13 @@ impl TrainConfig {
                 "loss.confidence",
                 l.confidence,
                 non_negative(l.confidence) && (l.confidence == 0.0 || blends),
+                "must be finite and >= 0, and 0 unless the model blends the disparity \
+                 (disparity_to_head = true, disparity_head = \"blend\")",
+            ),
+            (
+                "loss.stereo_supervised",
+                l.stereo_supervised,
+                non_negative(l.stereo_supervised) && (l.stereo_supervised == 0.0 || blends),
                 "must be finite and >= 0, and 0 unless the model blends the disparity \
                  (disparity_to_head = true, disparity_head = \"blend\")",
             ),

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::{mask_flags, Batch, DataError, StereoData};
 use crate::focus::{attention_focus, BlockFocus, FocusError};
-use crate::infer::{colorize, folder_name, predict_depth, InferError};
+use crate::infer::{colorize, folder_name, predict, predict_depth, InferError};
 use crate::input_size::{check_data_size, InputSizeError};
 use crate::metrics::{d1, depth_metrics, DepthMetrics, D1, MIN_DEPTH};
 
@@ -155,8 +155,24 @@ pub struct EvalReport {
     /// ([`crate::curve_metrics`]); stereo models only.
     #[serde(default)]
     pub curves: Option<Vec<crate::curve_metrics::BlockCurves>>,
+    /// The blend's stereo-only depth (`disparity_head = "blend"`: `f B / disparity`, the
+    /// [`chi_model::decoder::head::StereoReadout`]) scored like the depth, and its confidence;
+    /// `None` for other models and prediction files.
+    #[serde(default)]
+    pub stereo_readout: Option<ReadoutEval>,
     /// Every frame.
     pub per_frame: Vec<FrameEval>,
+}
+
+/// The blend's two parts measured apart: its stereo-only depth and how much it was trusted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReadoutEval {
+    /// Per-image mean of the raw metrics of the stereo-only depth.
+    pub raw: DepthMetrics,
+    /// Per-image mean of its median-scaled metrics.
+    pub median_scaled: DepthMetrics,
+    /// Mean confidence `c` over the valid ground-truth pixels (1: the stereo depth alone).
+    pub mean_confidence: f64,
 }
 
 /// The cross-attention measured against the ground-truth correspondences.
@@ -194,6 +210,12 @@ impl EvalReport {
                 percent(Some(d.all)),
                 percent(d.bg),
                 percent(d.fg)
+            );
+        }
+        if let Some(r) = &self.stereo_readout {
+            md += &format!(
+                "\nThe blend's stereo-only depth: AbsRel {:.4} raw, {:.4} median-scaled, δ < 1.25 {:.4}; mean confidence {:.3}.\n",
+                r.raw.abs_rel, r.median_scaled.abs_rel, r.raw.a1, r.mean_confidence
             );
         }
         if let Some(c) = &self.correspondence {
@@ -281,6 +303,10 @@ pub fn evaluate(
                 .to_vec1()?,
         )
     })?;
+    let mc = model.config();
+    if mc.disparity_to_head && mc.disparity_head == chi_model::config::DisparityHead::Blend {
+        report.stereo_readout = Some(evaluate_readout(model, data, cfg, progress)?);
+    }
     if model.config().stereo && cfg.correspondence_frames > 0 {
         let frames = cfg.correspondence_frames.min(data.len());
         let blocks = attention_focus(model, data, frames, &cfg.device, &ProgressBar::hidden())?;
@@ -297,6 +323,35 @@ pub fn evaluate(
         )?);
     }
     Ok(report)
+}
+
+/// The [`ReadoutEval`] of a blending model on every frame of `data` (a second pass).
+fn evaluate_readout(
+    model: &ChiTransformer,
+    data: &StereoData,
+    cfg: &EvalConfig,
+    progress: &ProgressBar,
+) -> Result<ReadoutEval, EvalError> {
+    let (mut confidence, mut pixels) = (0f64, 0usize);
+    let report = evaluate_with(data, cfg, None, progress, &mut |batch| {
+        let out = predict(model, &batch.master, &batch.reference, Some(&batch.rig))?;
+        let readout = out.master_readout.ok_or_else(|| EvalError::Config {
+            field: "model",
+            problem: "a blending model returned no stereo readout".into(),
+        })?;
+        let c: Vec<f32> = readout.confidence.flatten_all()?.to_vec1()?;
+        let valid = mask_flags(&batch.gt_valid)?;
+        for (c, _) in c.iter().zip(&valid).filter(|(_, &v)| v) {
+            confidence += f64::from(*c);
+            pixels += 1;
+        }
+        Ok(readout.depth.flatten_all()?.to_vec1()?)
+    })?;
+    Ok(ReadoutEval {
+        raw: report.raw,
+        median_scaled: report.median_scaled,
+        mean_confidence: confidence / pixels.max(1) as f64,
+    })
 }
 
 /// Evaluates depth predictions made elsewhere (OpenCV SGBM, another network) exactly as
@@ -457,6 +512,7 @@ fn evaluate_with(
         d1: pinhole.then(|| D1::mean(&per_frame.iter().filter_map(|f| f.d1).collect::<Vec<_>>())),
         correspondence: None,
         curves: None,
+        stereo_readout: None,
         per_frame,
     })
 }

@@ -16,7 +16,7 @@ use candle_core::{Device, Tensor};
 pub use chi_dataset::turbo;
 use chi_dataset::DatasetError;
 use chi_geometry::StereoRig;
-use chi_model::{ChiTransformer, ForwardOptions, ModelError};
+use chi_model::{ChiOutput, ChiTransformer, ForwardOptions, ModelError};
 use indicatif::ProgressBar;
 
 use crate::data::{rgb_planes, DataError, StereoData};
@@ -83,6 +83,17 @@ pub fn predict_depth(
     reference: &Tensor,
     rig: Option<&StereoRig>,
 ) -> Result<Tensor, InferError> {
+    Ok(predict(model, master, reference, rig)?.master_depth)
+}
+
+/// The master view's whole [`ChiOutput`] as [`predict_depth`] computes it (with its
+/// [`ChiOutput::master_readout`] for a blending model).
+pub fn predict(
+    model: &ChiTransformer,
+    master: &Tensor,
+    reference: &Tensor,
+    rig: Option<&StereoRig>,
+) -> Result<ChiOutput, InferError> {
     let mask = match rig {
         Some(rig) => key_mask(model, rig, master.dim(0)?, master.device())?,
         None => None,
@@ -91,7 +102,7 @@ pub fn predict_depth(
         key_valid: mask.as_ref(),
         both_views: false,
     };
-    Ok(model.forward_with(master, reference, &opts)?.master_depth)
+    Ok(model.forward_with(master, reference, &opts)?)
 }
 
 /// Depths mapped to the PNG's colours (see the module doc).

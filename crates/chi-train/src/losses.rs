@@ -75,6 +75,10 @@ pub struct LossConfig {
     /// valid ground truth where that depth is within a factor 1.25 of the truth, else 0
     /// ([`confidence_loss`]; 0 leaves the confidence to the depth loss alone).
     pub confidence: f64,
+    /// Weight of the supervised `|log z - log gt|` on the blend's stereo-only depth
+    /// ([`StereoReadout::depth`], `disparity_head = "blend"`): it trains the disparity readout
+    /// directly, not only through the blended depth where the confidence lets it in (0: off).
+    pub stereo_supervised: f64,
 }
 
 impl Default for LossConfig {
@@ -95,6 +99,7 @@ impl Default for LossConfig {
             correspondence: 0.0,
             correspondence_targets: MatchTargets::Nearest,
             confidence: 0.0,
+            stereo_supervised: 0.0,
         }
     }
 }
@@ -119,6 +124,8 @@ pub struct LossTerms {
     /// Cross-entropy of the blend's confidence against where its stereo depth is right (0
     /// when off).
     pub confidence: Tensor,
+    /// Supervised log-depth error of the blend's stereo-only depth (unweighted; 0 when off).
+    pub stereo_supervised: Tensor,
 }
 
 impl LossTerms {
@@ -133,6 +140,7 @@ impl LossTerms {
             ("supervised", &self.supervised),
             ("correspondence", &self.correspondence),
             ("confidence", &self.confidence),
+            ("stereo_supervised", &self.stereo_supervised),
         ];
         named
             .into_iter()
@@ -219,13 +227,11 @@ pub fn compute(
     }
     let photometric = weighted.sum_all()?.div(&(weight.sum_all()? + 1e-6)?)?;
     let reg = regularization(model, cfg.regularizers)?;
+    let zero = || Tensor::zeros((), candle_core::DType::F32, master_depth.device());
     let supervised = if cfg.supervised > 0.0 {
-        let valid = &batch.gt_valid;
-        let gt = batch.gt_depth.clamp(1e-3, f64::INFINITY)?;
-        let err = (master_depth.log()? - gt.log()?)?.abs()?.mul(valid)?;
-        err.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)?
+        log_depth_error(master_depth, &batch.gt_depth, &batch.gt_valid)?
     } else {
-        Tensor::zeros((), candle_core::DType::F32, master_depth.device())?
+        zero()?
     };
     let total = (((photometric.affine(cfg.photometric_weight, 0.0)?
         + smooth.affine(cfg.smoothness, 0.0)?)?
@@ -248,6 +254,11 @@ pub fn compute(
         _ => Tensor::zeros((), candle_core::DType::F32, master_depth.device())?,
     };
     let total = (total + confidence.affine(cfg.confidence, 0.0)?)?;
+    let stereo_supervised = match (&out.master_readout, cfg.stereo_supervised > 0.0) {
+        (Some(readout), true) => log_depth_error(&readout.depth, &batch.gt_depth, &batch.gt_valid)?,
+        _ => zero()?,
+    };
+    let total = (total + stereo_supervised.affine(cfg.stereo_supervised, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -257,7 +268,15 @@ pub fn compute(
         supervised,
         correspondence,
         confidence,
+        stereo_supervised,
     })
+}
+
+/// Mean of `|ln depth - ln gt|` over valid ground truth (`valid` in `{0, 1}`).
+pub fn log_depth_error(depth: &Tensor, gt: &Tensor, valid: &Tensor) -> Result<Tensor> {
+    let gt = gt.clamp(1e-3, f64::INFINITY)?;
+    let err = (depth.log()? - gt.log()?)?.abs()?.mul(valid)?;
+    err.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)
 }
 
 /// The ratio within which the stereo-only depth counts as right for [`confidence_loss`]
@@ -297,5 +316,21 @@ mod tests {
             .unwrap();
         let expected = -(0.8f32.ln() + 0.7f32.ln()) / 2.0;
         assert!((loss - expected).abs() < 1e-5, "{loss} vs {expected}");
+    }
+
+    #[test]
+    fn the_log_depth_error_averages_over_valid_ground_truth_only() {
+        let t = |v: &[f32]| Tensor::from_slice(v, (1, 1, 1, v.len()), &Device::Cpu).unwrap();
+        // ln 2 and ln(1 / 1.5) on the two valid pixels; the invalid one is far off
+        let err = log_depth_error(
+            &t(&[2.0, 2.0, 50.0]),
+            &t(&[1.0, 3.0, 1.0]),
+            &t(&[1.0, 1.0, 0.0]),
+        )
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+        let expected = (2f32.ln() + 1.5f32.ln()) / 2.0;
+        assert!((err - expected).abs() < 1e-5, "{err} vs {expected}");
     }
 }

@@ -373,3 +373,49 @@ fn the_constant_median_row_is_the_median_ground_truth_written_everywhere() {
         assert!(err.to_string().contains("constant depth"), "{err}");
     }
 }
+
+#[test]
+fn a_blending_model_reports_its_stereo_only_depth_which_is_its_depth_at_full_confidence() {
+    let r = pinhole();
+    let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+    let mut config = chi_model::presets::micro();
+    config.disparity_to_head = true;
+    config.disparity_head = chi_model::config::DisparityHead::Blend;
+    config.correlation = Some(chi_model::config::CorrelationConfig {
+        levels: 4,
+        channels: 4,
+    });
+    let (model, varmap) = ChiTransformer::fresh(&config, &Device::Cpu).unwrap();
+    let set_bias = |value: f32| {
+        let data = varmap.data().lock().unwrap();
+        let weight = &data["decoder.head.confidence.weight"];
+        weight
+            .set(&weight.as_tensor().zeros_like().unwrap())
+            .unwrap();
+        data["decoder.head.confidence.bias"]
+            .set(&candle_core::Tensor::new(&[value], &Device::Cpu).unwrap())
+            .unwrap();
+    };
+    // c = 1: the blended depth is the stereo-only depth
+    set_bias(40.0);
+    let report = evaluate(&model, &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    let stereo = report.stereo_readout.clone().expect("a blending model");
+    assert!((stereo.mean_confidence - 1.0).abs() < 1e-6);
+    assert!(
+        (stereo.raw.abs_rel - report.raw.abs_rel).abs() <= 1e-5 * report.raw.abs_rel,
+        "{} vs {}",
+        stereo.raw.abs_rel,
+        report.raw.abs_rel
+    );
+    assert!(report.to_markdown().contains("stereo-only depth"));
+    // c = 0: the depth is the monocular half, the readout is still the stereo one
+    set_bias(-40.0);
+    let mono_half = evaluate(&model, &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    let again = mono_half.stereo_readout.expect("a blending model");
+    assert!(again.mean_confidence < 1e-6);
+    assert_eq!(again.raw, stereo.raw);
+    assert_ne!(mono_half.raw, report.raw);
+    // other models have none
+    let plain = evaluate(&self::model(), &data, &cfg(), None, &ProgressBar::hidden()).unwrap();
+    assert!(plain.stereo_readout.is_none());
+}

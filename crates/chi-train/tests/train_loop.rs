@@ -305,6 +305,7 @@ fn unusable_values_are_refused_naming_the_field() {
         ("loss", "photometric_weight", "0.0"),
         // the micro preset does not blend the disparity into its head
         ("loss", "confidence", "0.5"),
+        ("loss", "stereo_supervised", "1.0"),
     ] {
         let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
         assert!(
@@ -320,7 +321,10 @@ fn unusable_values_are_refused_naming_the_field() {
         1,
     );
     assert!(
-        write(&format!("{with_blend}[loss]\nconfidence = 0.5\n")).is_ok(),
+        write(&format!(
+            "{with_blend}[loss]\nconfidence = 0.5\nstereo_supervised = 1.0\n"
+        ))
+        .is_ok(),
         "{with_blend}"
     );
     // a supervised-only loss is a valid config
