@@ -2,7 +2,7 @@
 //! parallel optical axes unless the reference camera is turned by a [`RigRotation`] (toe-in,
 //! roll). The left camera is the master view and defines the rig frame.
 
-use glam::{DMat3, DMat4, DVec3};
+use glam::{DMat3, DMat4, DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
 use crate::Camera;
@@ -133,6 +133,23 @@ impl StereoRig {
         self.camera.intrinsics.fx * self.baseline
     }
 
+    /// Where the master pixel `px` (continuous, pixel-centre convention) sees the point at
+    /// inverse depth `inverse_depth` along its ray in the reference image: the depth is the
+    /// camera's [`crate::DepthKind`] (z-depth for pinhole, range for fisheye), 0 is the point at
+    /// infinity. `None` where the master pixel has no ray or the point leaves the reference
+    /// lens. A rectified pinhole rig gives `px - (f B inverse_depth, 0)`: the plane sweep of a
+    /// cost volume along any rig's epipolar curves.
+    pub fn reference_pixel(&self, px: DVec2, inverse_depth: f64) -> Option<DVec2> {
+        let ray = self.camera.unproject(px)?;
+        let ray = match self.camera.projection.depth_kind() {
+            crate::DepthKind::ZDepth => ray / ray.z,
+            crate::DepthKind::Range => ray.normalize(),
+        };
+        // the point ray / inverse_depth, scaled by inverse_depth > 0 (projection ignores scale)
+        let (r, t) = self.master_to_reference();
+        self.camera.project(r * ray + t * inverse_depth)
+    }
+
     /// Maps a point in master camera coordinates into reference camera coordinates.
     pub fn to_reference(&self, p_master: DVec3) -> DVec3 {
         let (r, t) = self.master_to_reference();
@@ -213,5 +230,35 @@ mod tests {
             .project(rectified.to_reference(ray * 100.0))
             .unwrap();
         assert!((near.y - far.y).abs() < 1e-9 && (near.y - 20.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_reference_pixel_of_an_inverse_depth_is_the_projection_of_that_point() {
+        use crate::Camera;
+        // rectified pinhole: a shift along the row by f B / z
+        let pinhole = StereoRig::new(Camera::pinhole_hfov(192, 64, 90.0).unwrap(), 0.4);
+        let px = DVec2::new(120.0, 30.0);
+        let q = pinhole.reference_pixel(px, 0.5).unwrap();
+        assert!(
+            (q - DVec2::new(120.0 - 96.0 * 0.4 * 0.5, 30.0)).length() < 1e-9,
+            "{q}"
+        );
+        assert_eq!(pinhole.reference_pixel(px, 0.0).unwrap(), px);
+        // fisheye (range) and a turned pinhole (z-depth): against the point placed by hand
+        let fisheye = StereoRig::new(Camera::equidistant_fov(112, 112, 190.0).unwrap(), 0.4);
+        let turned = pinhole.with_rotation(RigRotation {
+            toe_in_deg: 4.0,
+            roll_deg: 6.0,
+        });
+        for (rig, range) in [(fisheye, true), (turned, false)] {
+            for (px, depth) in [(DVec2::new(20.0, 40.0), 1.7), (DVec2::new(60.0, 50.0), 4.0)] {
+                let ray = rig.camera.unproject(px).unwrap();
+                let scale = if range { ray.length() } else { ray.z };
+                let point = ray * (depth / scale);
+                let expected = rig.camera.project(rig.to_reference(point)).unwrap();
+                let q = rig.reference_pixel(px, 1.0 / depth).unwrap();
+                assert!((q - expected).length() < 1e-9, "{q} vs {expected}");
+            }
+        }
     }
 }

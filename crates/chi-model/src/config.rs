@@ -327,9 +327,10 @@ pub struct ChiConfig {
     #[serde(default)]
     pub match_offset_window: Option<usize>,
     /// Read the depth head's stereo cue (with [`Self::disparity_to_head`]) from a stride-4
-    /// correlation of the stem features along image rows ([`crate::correlation`]) instead of
-    /// the last DCR block's attention: one mode, for rectified pinhole rigs; absent: the
-    /// attention (not in the paper).
+    /// plane-sweep correlation of the stem features along the rig's epipolar curves
+    /// ([`crate::correlation`]) instead of the last DCR block's attention: one mode, any rig
+    /// (the forward needs the rig's [`crate::correlation::SweepGrid`]); absent: the attention
+    /// (not in the paper).
     #[serde(default)]
     pub correlation: Option<CorrelationConfig>,
 }
@@ -338,7 +339,8 @@ pub struct ChiConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CorrelationConfig {
-    /// Disparity steps of 4 px compared (0 to `4 (levels - 1)` px).
+    /// Inverse-depth steps compared, `k * 4 / (f B)` for `k < levels` (a rectified pinhole
+    /// rig's disparities 0 to `4 (levels - 1)` px).
     pub levels: usize,
     /// Channels of the shared feature projection.
     pub channels: usize,

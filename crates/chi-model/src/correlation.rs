@@ -1,15 +1,17 @@
-//! A stride-4 correlation readout of disparity along image rows (a DispNetC-style cost
-//! volume on the stem features), the depth head's stereo cue with [`ChiConfig::correlation`]
-//! in place of the attention's (not in the paper).
+//! A stride-4 correlation readout of inverse depth along the rig's epipolar curves (a plane
+//! sweep cost volume on the stem features, as in DispNetC or MVS networks), the depth head's
+//! stereo cue with [`ChiConfig::correlation`] in place of the attention's (not in the paper).
 //!
 //! The master's and the reference's stride-4 stem features go through one shared 3x3 conv
-//! (`correlation.proj`, `channels` outputs); for every disparity step `d` in `0..levels`
-//! (`d * 4` pixels) the cost is `<f_m(y, x), f_r(y, x - d)> / sqrt(channels)`, steps that
-//! leave the reference image are masked, a softmax over the steps gives each pixel a
-//! distribution, and its mean is the disparity (a soft argmin: sub-step precision, a
-//! gradient to the features from the first step). The cue's peak is the largest step weight.
-//! Valid only where a master pixel's match lies on its row to its left: a rectified pinhole
-//! rig ([`chi_geometry::StereoRig::has_disparity`], checked by training).
+//! (`correlation.proj`, `channels` outputs). For every step `k` in `0..levels` a
+//! [`SweepGrid`] gives, per master cell, where the point of inverse depth `k * 4 / (f B)` on
+//! its ray lands in the reference feature map (from the rig: `chi_geometry::StereoRig::
+//! reference_pixel`, so pinhole, turned and fisheye rigs alike; a rectified pinhole rig gives
+//! `x - 4k` px, a disparity of `k` cells). The cost is `<f_m, bilinear f_r at that point> /
+//! sqrt(channels)`, steps that leave the reference image are masked, a softmax over the steps
+//! gives each cell a distribution and its mean step is the cue's disparity (a soft argmin:
+//! sub-step precision, a gradient to the features from the first step); its peak is the
+//! largest step weight.
 
 use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -21,6 +23,68 @@ use chi_nn::conv::Conv;
 
 /// Stride of the stem features the correlation compares (the stem's first tap).
 pub const CORRELATION_STRIDE: usize = 4;
+
+/// The bias of a step that leaves the reference image (a softmax weight of ~0).
+const OUTSIDE: f32 = -1e4;
+
+/// Where each master cell's steps land in the reference stride-4 feature map.
+#[derive(Debug, Clone)]
+pub struct SweepGrid {
+    /// Column and row, in cells (cell `j`'s centre is pixel `4 j + 1.5`), `(B, 1, levels h, w)`.
+    pub x: Tensor,
+    /// See `x`.
+    pub y: Tensor,
+    /// 0 where the step is inside the reference image, a large negative number where not,
+    /// `(B, levels, h, w)`.
+    pub bias: Tensor,
+}
+
+impl SweepGrid {
+    /// From `positions[(k h + i) w + j]`: the reference pixel (continuous, pixel-centre
+    /// convention) of step `k` of master cell `(i, j)`, `None` where it has none; repeated over
+    /// a batch of `batch`.
+    pub fn from_pixels(
+        positions: &[Option<(f64, f64)>],
+        levels: usize,
+        (h, w): (usize, usize),
+        batch: usize,
+        device: &candle_core::Device,
+    ) -> Result<Self> {
+        if positions.len() != levels * h * w {
+            candle_core::bail!(
+                "sweep grid: {} positions for {levels} steps of {h}x{w} cells",
+                positions.len()
+            );
+        }
+        let s = CORRELATION_STRIDE as f64;
+        let cell = |p: f64| (p + 0.5) / s - 0.5;
+        // inside the map's cell centres, up to rounding (a rectified rig's step 0 of the first
+        // column lands at -1e-15), clamped onto them
+        let (xmax, ymax) = ((w - 1) as f64, (h - 1) as f64);
+        let inside = |v: f64, max: f64| (-1e-6..=max + 1e-6).contains(&v);
+        let cells: Vec<Option<(f64, f64)>> = positions
+            .iter()
+            .map(|p| {
+                p.map(|(x, y)| (cell(x), cell(y)))
+                    .filter(|&(x, y)| inside(x, xmax) && inside(y, ymax))
+                    .map(|(x, y)| (x.clamp(0.0, xmax), y.clamp(0.0, ymax)))
+            })
+            .collect();
+        let coord = |pick: fn((f64, f64)) -> f64| {
+            let v: Vec<f32> = cells.iter().map(|c| c.map_or(0.0, pick) as f32).collect();
+            Tensor::from_vec(v, (1, 1, levels * h, w), device)?.repeat((batch, 1, 1, 1))
+        };
+        let bias: Vec<f32> = cells
+            .iter()
+            .map(|c| if c.is_some() { 0.0 } else { OUTSIDE })
+            .collect();
+        Ok(Self {
+            x: coord(|c| c.0)?,
+            y: coord(|c| c.1)?,
+            bias: Tensor::from_vec(bias, (1, levels, h, w), device)?.repeat((batch, 1, 1, 1))?,
+        })
+    }
+}
 
 /// The correlation readout (parameters `correlation.proj.{weight,bias}`).
 #[derive(Debug, Clone)]
@@ -43,34 +107,34 @@ impl Correlation {
         })
     }
 
-    /// The step weights `(B, levels, h, w)` of master pixel features against the reference
-    /// ones, from the stride-4 taps of both views stacked `(2B, C, h, w)` (masters first).
-    pub fn weights(&self, taps: &Tensor) -> Result<Tensor> {
+    /// The step weights `(B, levels, h, w)` of master cells against the reference, from the
+    /// stride-4 taps of both views stacked `(2B, C, h, w)` (masters first) and the rig's sweep.
+    pub fn weights(&self, taps: &Tensor, sweep: &SweepGrid) -> Result<Tensor> {
         let feats = self.proj.forward(taps)?;
         let (b2, k, h, w) = feats.dims4()?;
         let b = b2 / 2;
         let (fm, fr) = (feats.narrow(0, 0, b)?, feats.narrow(0, b, b)?);
-        let levels = self.levels.min(w);
-        let scale = 1.0 / (self.channels as f64).sqrt();
-        let mut costs = Vec::with_capacity(levels);
-        for d in 0..levels {
-            let shifted = if d == 0 {
-                fr.clone()
-            } else {
-                let pad = Tensor::zeros((b, k, h, d), fr.dtype(), fr.device())?;
-                Tensor::cat(&[&pad, &fr.narrow(3, 0, w - d)?], 3)?
-            };
-            costs.push((&fm * shifted)?.sum_keepdim(1)?.affine(scale, 0.0)?);
+        if sweep.bias.dims() != [b, self.levels, h, w] {
+            candle_core::bail!(
+                "correlation: sweep grid {:?} for {b} frames of {h}x{w} cells and {} steps",
+                sweep.bias.dims(),
+                self.levels
+            );
         }
-        let cost = Tensor::cat(&costs, 1)?;
-        cost.broadcast_add(&outside_bias(levels, h, w, cost.device())?)
-            .and_then(|c| candle_nn::ops::softmax(&c, 1))
+        let (sampled, _) = chi_nn::grid_sample::bilinear(&fr, &sweep.x, &sweep.y)?;
+        let sampled = sampled.reshape((b, k, self.levels, h, w))?;
+        let cost = sampled
+            .broadcast_mul(&fm.unsqueeze(2)?)?
+            .sum(1)?
+            .affine(1.0 / (self.channels as f64).sqrt(), 0.0)?;
+        candle_nn::ops::softmax(&(cost + &sweep.bias)?, 1)
     }
 
-    /// The [`StereoCue`] of one mode: `ln` of the mean disparity in patches (softened like the
-    /// attention's, [`LOG_DISPARITY_FLOOR`]) and the peak step weight, at stride 4.
-    pub fn cue(&self, taps: &Tensor) -> Result<StereoCue> {
-        let p = self.weights(taps)?;
+    /// The [`StereoCue`] of one mode: `ln` of the mean step in patches (softened like the
+    /// attention's, [`LOG_DISPARITY_FLOOR`]; a rectified pinhole rig's disparity) and the peak
+    /// step weight, at stride 4.
+    pub fn cue(&self, taps: &Tensor, sweep: &SweepGrid) -> Result<StereoCue> {
+        let p = self.weights(taps, sweep)?;
         let (b, levels, _, _) = p.dims4()?;
         let steps: Vec<f32> = (0..levels)
             .map(|d| (d * CORRELATION_STRIDE) as f32 / self.patch as f32)
@@ -88,20 +152,11 @@ impl Correlation {
             present: Tensor::ones((b, 1, 1, 1), DType::F32, p.device())?,
         })
     }
-}
 
-/// `(1, levels, h, w)`: 0 where step `d` stays inside the reference image (`x >= d`), a large
-/// negative bias where it leaves it.
-fn outside_bias(levels: usize, h: usize, w: usize, dev: &candle_core::Device) -> Result<Tensor> {
-    let mut bias = vec![0f32; levels * h * w];
-    for d in 0..levels {
-        for y in 0..h {
-            for x in 0..d.min(w) {
-                bias[(d * h + y) * w + x] = -1e4;
-            }
-        }
+    /// Steps of the sweep.
+    pub fn levels(&self) -> usize {
+        self.levels
     }
-    Tensor::from_vec(bias, (1, levels, h, w), dev)
 }
 
 #[cfg(test)]
@@ -138,7 +193,7 @@ mod tests {
     }
 
     #[test]
-    fn a_reference_shifted_by_two_steps_reads_as_eight_pixels_and_cannot_look_outside() {
+    fn a_reference_shifted_by_two_steps_reads_as_eight_pixels_and_cannot_look_outside_it() {
         let (corr, c) = identity_correlation(6);
         let (h, w) = (3, 16);
         // sharp pseudo-random features (a fixed LCG): a match scores far above every other step
@@ -160,7 +215,18 @@ mod tests {
         )
         .unwrap();
         let taps = Tensor::cat(&[&master, &reference], 0).unwrap();
-        let p = corr.weights(&taps).unwrap();
+        // a rectified rig's sweep: step k of cell j is cell j - k (pixel 4 (j - k) + 1.5)
+        let mut positions = Vec::new();
+        for k in 0..6 {
+            for i in 0..h {
+                for j in 0..w {
+                    let px = |c: usize| 4.0 * c as f64 + 1.5;
+                    positions.push(Some((px(j) - 4.0 * k as f64, px(i))));
+                }
+            }
+        }
+        let sweep = SweepGrid::from_pixels(&positions, 6, (h, w), 1, &Device::Cpu).unwrap();
+        let p = corr.weights(&taps, &sweep).unwrap();
         assert_eq!(p.dims(), [1, 6, h, w]);
         let p3: Vec<Vec<Vec<f32>>> = p.squeeze(0).unwrap().to_vec3().unwrap();
         // step 2 dominates where the match exists (x >= 2, away from the zero-padded edge)
@@ -176,7 +242,7 @@ mod tests {
             }
         }
         // 2 steps of 4 px = 8 px; micro has 8 px patches: ln(1 patch) = 0 (floor 1/16)
-        let cue = corr.cue(&taps).unwrap();
+        let cue = corr.cue(&taps, &sweep).unwrap();
         let ld: Vec<Vec<f32>> = cue
             .log_disparity
             .squeeze(0)

@@ -4,7 +4,7 @@ use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 
 use crate::config::{ChiConfig, Tap, Towers};
-use crate::correlation::Correlation;
+use crate::correlation::{Correlation, SweepGrid};
 use crate::dcr_block::{CaTrace, CrossAttention, DcrBlock};
 use crate::decoder::head::StereoReadout;
 use crate::decoder::Decoder;
@@ -42,6 +42,10 @@ pub struct ForwardOptions<'a> {
     pub key_valid: Option<&'a Tensor>,
     /// Predict depth for the reference view too (training).
     pub both_views: bool,
+    /// Where each master cell's inverse-depth steps land in the reference view, from the rig
+    /// (`chi_train::sweep`); needed by a model with [`ChiConfig::correlation`], unused
+    /// otherwise.
+    pub sweep: Option<&'a SweepGrid>,
 }
 
 /// The two optimiser parameter groups.
@@ -227,8 +231,8 @@ impl ChiTransformer {
     /// (`stereo = false`) each view's depth depends on that view alone.
     pub fn forward(&self, master: &Tensor, reference: &Tensor) -> Result<ChiOutput> {
         let opts = ForwardOptions {
-            key_valid: None,
             both_views: true,
+            ..Default::default()
         };
         self.forward_with(master, reference, &opts)
     }
@@ -372,7 +376,15 @@ impl ChiTransformer {
         }
 
         let cue = match (self.cfg.disparity_to_head, &self.correlation, traces.last()) {
-            (true, Some(correlation), _) => Some(correlation.cue(&emb.taps[0])?),
+            (true, Some(correlation), _) => {
+                let sweep = opts.sweep.ok_or_else(|| ModelError::Input {
+                    name: "sweep".into(),
+                    reason: "the correlation readout needs the rig's sweep grid (the rig of the \
+                             pair: give the dataset or its calibration)"
+                        .into(),
+                })?;
+                Some(correlation.cue(&emb.taps[0], sweep)?)
+            }
             (true, None, Some(last)) => Some(crate::dcr_block::stereo_cue(
                 &last.combined,
                 grid,

@@ -5,6 +5,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use chi_model::checkpoint;
 use chi_model::config::*;
+use chi_model::correlation::SweepGrid;
 use chi_model::presets;
 use chi_model::tokens::key_validity;
 use chi_model::{
@@ -207,13 +208,35 @@ fn gradient_variants() -> Vec<ChiConfig> {
     vec![micro, resnet, rect, rectilinear, correlated]
 }
 
+/// A rectified rig's sweep: step k of stride-4 cell j is cell j - k.
+fn rows_sweep(levels: usize, (h, w): (usize, usize), batch: usize) -> SweepGrid {
+    let mut positions = Vec::new();
+    for k in 0..levels {
+        for i in 0..h {
+            for j in 0..w {
+                let px = |c: usize| 4.0 * c as f64 + 1.5;
+                positions.push(Some((px(j) - 4.0 * k as f64, px(i))));
+            }
+        }
+    }
+    SweepGrid::from_pixels(&positions, levels, (h, w), batch, &DEV).unwrap()
+}
+
 #[test]
 fn one_backward_pass_reaches_every_variable() {
     for (i, cfg) in gradient_variants().into_iter().enumerate() {
         let (model, varmap) = build(&cfg);
         let [h, w] = cfg.image_size;
         let (a, b) = images(2, h, w);
-        let out = model.forward(&a, &b).unwrap();
+        let sweep = cfg
+            .correlation
+            .map(|c| rows_sweep(c.levels, (h / 4, w / 4), 2));
+        let opts = ForwardOptions {
+            both_views: true,
+            sweep: sweep.as_ref(),
+            ..Default::default()
+        };
+        let out = model.forward_with(&a, &b, &opts).unwrap();
         let wm = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
         let wr = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
         let form = if i % 2 == 0 {
@@ -288,6 +311,7 @@ fn attention_rows_sum_to_one_heat_in_unit_interval_and_masks_hold() {
         let opts = ForwardOptions {
             key_valid: Some(&valid),
             both_views: true,
+            sweep: None,
         };
         let (out, intro) = model.introspect(&a, &b, &opts, &Queries::All).unwrap();
         assert_eq!(intro.blocks.len(), cfg.l_dcr);
@@ -550,6 +574,7 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
     let opts = ForwardOptions {
         key_valid: Some(&mask),
         both_views: false,
+        sweep: None,
     };
     assert!(matches!(
         model.forward_with(&a, &b, &opts),

@@ -173,9 +173,11 @@ pub fn curve_metrics(
         .map(|k| k.iter().filter(|&&v| v).count() as f64 / keys)
         .sum::<f64>()
         / measured.max(1) as f64;
+    let sweep = crate::sweep::sweep_grid(model, &rig, 1, device)?;
     let opts = ForwardOptions {
         key_valid: mask.as_ref(),
         both_views: false,
+        sweep: sweep.as_ref(),
     };
     // The curve error depends on the coefficients alone: once per block, before the frames.
     let blocks = model

@@ -448,9 +448,11 @@ pub fn attention_focus(
     let grid = (h / patch, w / patch);
     let mut tokens: Vec<Vec<TokenFocus>> = Vec::new();
     let mut profiles: Vec<ProfileSum> = Vec::new();
+    let sweep = crate::sweep::sweep_grid(model, &rig, 1, device)?;
     let opts = ForwardOptions {
         key_valid: mask.as_ref(),
         both_views: false,
+        sweep: sweep.as_ref(),
     };
     let frames = frames.min(data.len());
     progress.set_length(frames as u64);

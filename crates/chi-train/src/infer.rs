@@ -94,13 +94,18 @@ pub fn predict(
     reference: &Tensor,
     rig: Option<&StereoRig>,
 ) -> Result<ChiOutput, InferError> {
-    let mask = match rig {
-        Some(rig) => key_mask(model, rig, master.dim(0)?, master.device())?,
-        None => None,
+    let (b, dev) = (master.dim(0)?, master.device());
+    let (mask, sweep) = match rig {
+        Some(rig) => (
+            key_mask(model, rig, b, dev)?,
+            crate::sweep::sweep_grid(model, rig, b, dev)?,
+        ),
+        None => (None, None),
     };
     let opts = ForwardOptions {
         key_valid: mask.as_ref(),
         both_views: false,
+        sweep: sweep.as_ref(),
     };
     Ok(model.forward_with(master, reference, &opts)?)
 }

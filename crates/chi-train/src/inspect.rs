@@ -104,9 +104,11 @@ pub fn inspect_frame(
     };
     let (master, reference) = (image(View::Master)?, image(View::Reference)?);
     let key_valid = key_mask(model, &rig, 1, &Device::Cpu)?;
+    let sweep = crate::sweep::sweep_grid(model, &rig, 1, &Device::Cpu)?;
     let opts = ForwardOptions {
         key_valid: key_valid.as_ref(),
         both_views: false,
+        sweep: sweep.as_ref(),
     };
     let tokens = Queries::Tokens(queries.iter().map(|q| q.0 * grid.1 + q.1).collect());
     let (_, intro) = model.introspect(&master, &reference, &opts, &tokens)?;

@@ -34,4 +34,5 @@ pub mod prefetch;
 pub mod random_dot;
 pub mod reprojection;
 pub mod stereo_scale_init;
+pub mod sweep;
 pub mod train;

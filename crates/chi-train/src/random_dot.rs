@@ -138,8 +138,8 @@ pub fn fit(
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(training.seed ^ 0x5eed);
     let opts = ForwardOptions {
-        key_valid: None,
         both_views: true,
+        ..Default::default()
     };
     for _ in 0..training.steps {
         let batch = DotBatch::draw(&mut rng, 8)?;

@@ -24,22 +24,16 @@ pub fn apply_stereo_scale(
     varmap: &VarMap,
     rig: &StereoRig,
 ) -> Result<(), TrainError> {
-    if cfg.correlation.is_some() && !rig.has_disparity() {
-        return Err(TrainError::Calibration(format!(
-            "correlation compares a master pixel with the reference pixels to its left on the same \
-             row, which holds for a rectified pinhole rig only (this one: {:?} projection, \
-             rotation {:?}); remove correlation from the model config or use such a rig",
-            rig.camera.projection, rig.rotation
-        )));
-    }
     if !(cfg.disparity_to_head && cfg.disparity_head == DisparityHead::Blend) {
         return Ok(());
     }
-    if !rig.is_rectified() {
+    // the correlation's sweep follows any rig's epipolar curves in inverse depth; the
+    // attention's offset is a disparity only on a rectified rig
+    if !rig.is_rectified() && cfg.correlation.is_none() {
         return Err(TrainError::Calibration(format!(
             "disparity_head = \"blend\" reads depth as f B / disparity, which a rig whose right \
              camera is turned ({:?}) does not have (a point at infinity has a non-zero offset); \
-             use disparity_head = \"add\" or a rectified rig",
+             use disparity_head = \"add\", the correlation readout or a rectified rig",
             rig.rotation
         )));
     }
@@ -83,6 +77,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("disparity_head = \"add\""), "{err}");
+        // the correlation readout sweeps inverse depth along the turned rig's curves
+        cfg.disparity_head = DisparityHead::Blend;
+        cfg.correlation = Some(chi_model::config::CorrelationConfig {
+            levels: 4,
+            channels: 4,
+        });
+        let (_, with_sweep) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
+        apply_stereo_scale(&cfg, &with_sweep, &turned).unwrap();
+        cfg.correlation = None;
         cfg.disparity_head = DisparityHead::Add;
         let (_, varmap) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
         apply_stereo_scale(&cfg, &varmap, &rig).unwrap();
@@ -91,32 +94,5 @@ mod tests {
             .lock()
             .unwrap()
             .contains_key("decoder.head.stereo_scale"));
-    }
-
-    #[test]
-    fn the_correlation_readout_is_refused_where_matches_leave_the_row() {
-        let mut cfg = chi_model::presets::micro();
-        cfg.disparity_to_head = true;
-        cfg.correlation = Some(chi_model::config::CorrelationConfig {
-            levels: 4,
-            channels: 8,
-        });
-        let (_, varmap) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
-        let pinhole = StereoRig::new(Camera::pinhole_hfov(64, 32, 90.0).unwrap(), 0.5);
-        apply_stereo_scale(&cfg, &varmap, &pinhole).unwrap();
-        let fisheye = StereoRig::new(Camera::equidistant_fov(64, 64, 190.0).unwrap(), 0.5);
-        let rolled = pinhole.with_rotation(chi_geometry::RigRotation {
-            toe_in_deg: 0.0,
-            roll_deg: 3.0,
-        });
-        for rig in [fisheye, rolled] {
-            let err = apply_stereo_scale(&cfg, &varmap, &rig)
-                .unwrap_err()
-                .to_string();
-            assert!(
-                err.contains("correlation") && err.contains("rectified pinhole"),
-                "{err}"
-            );
-        }
     }
 }

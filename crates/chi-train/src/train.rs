@@ -219,12 +219,19 @@ fn forward_traced(
         batch.master.dim(0)?,
         batch.master.device(),
     )?;
+    let sweep = crate::sweep::sweep_grid(
+        model,
+        &batch.rig,
+        batch.master.dim(0)?,
+        batch.master.device(),
+    )?;
     Ok(model.forward_traced(
         &batch.master,
         &batch.reference,
         &ForwardOptions {
             key_valid: key_valid.as_ref(),
             both_views,
+            sweep: sweep.as_ref(),
         },
     )?)
 }
