@@ -248,6 +248,8 @@ fn shifting_only_the_reference_image_moves_the_shipped_stereo_prediction_nearer(
                 &p(&frame.join("left/rgb.png")),
                 "--right",
                 &p(&png),
+                "--rig",
+                &p(&data),
                 "--out",
                 &p(&depth),
             ]);

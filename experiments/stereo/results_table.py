@@ -3,7 +3,9 @@
 median-scaled AbsRel, δ<1.25 and D1-all, and for stereo checkpoints the last DCR block's
 attention at the ground-truth match (share of shifted queries preferring the match over the own
 position; attention at the match / uniform attention) and the median disparity error of reading it
-as a soft argmax within one token of its peak (pixels; "-" in evaluations made before chi measured it).
+as a soft argmax within one token of its peak (pixels; "-" in evaluations made before chi measured it),
+and for blending checkpoints the raw AbsRel and δ<1.25 of the stereo-only depth and the blend's mean
+confidence (`stereo_readout` of eval.json; "-" for other rows).
 
 usage: python3 experiments/stereo/results_table.py CHECKPOINT...
        (CAMERA=fisheye or CAMERA=rotated in the environment: that family's reference rows)
@@ -42,12 +44,21 @@ def row(name, reports, density=None):
         cells.append(f"{sum(peak) / len(peak):.2f}" if all(peak) else "-")
     else:
         cells += ["-", "-"]
+    readout = [r.get("stereo_readout") for r in reports]
+    if all(readout):
+        cells.append(
+            f"{mean(lambda r: r['stereo_readout']['raw']['abs_rel']):.3f} / "
+            f"{mean(lambda r: r['stereo_readout']['raw']['a1']):.3f} / "
+            f"{mean(lambda r: r['stereo_readout']['mean_confidence']):.2f}"
+        )
+    else:
+        cells.append("-")
     cells.append(f"{100 * density:.1f} %" if density is not None else "100 %")
     return f"| {name} | " + " | ".join(cells) + " |"
 
 
-print("| row | AbsRel | med-scaled AbsRel | δ<1.25 | D1-all | last block: match > own / at match vs uniform | last block: peak disparity error (px) | density |")
-print("|---|---|---|---|---|---|---|---|")
+print("| row | AbsRel | med-scaled AbsRel | δ<1.25 | D1-all | last block: match > own / at match vs uniform | last block: peak disparity error (px) | stereo-only: AbsRel / δ<1.25 / mean confidence | density |")
+print("|---|---|---|---|---|---|---|---|---|")
 print(row("constant (training median)", [load(f"{REF}/constant-{t}/eval/eval.json") for t in TESTS]))
 sgbm = [load(f"{REF}/sgbm-{t}/sgbm.json") for t in TESTS]
 if all(sgbm):

@@ -28,7 +28,10 @@ for s in shifts:
     depth = os.path.join(out, f"depth-{s}.exr")
     subprocess.run(chi.split() + ["infer", "--checkpoint", checkpoint,
                                   "--left", os.path.join(frame, "left", "rgb.png"),
-                                  "--right", os.path.join(out, f"right-{s}.png"), "--out", depth],
+                                  "--right", os.path.join(out, f"right-{s}.png"),
+                                  # the dataset of the frame (FRAME_DIR is <dataset>/frames/<id>)
+                                  "--rig", os.path.dirname(os.path.dirname(os.path.abspath(frame))),
+                                  "--out", depth],
                    check=True, capture_output=True)
     medians[s] = float(np.median(read_exr(depth)))
 print(checkpoint, frame, " ".join(f"shift {s} px: {m:.3f} m" for s, m in medians.items()))

@@ -25,6 +25,11 @@ pub struct InferArgs {
     /// A dataset folder: depth of every frame instead of one pair.
     #[arg(long, conflicts_with_all = ["left", "right"])]
     data: Option<PathBuf>,
+    /// With --left/--right: the dataset folder whose rig (dataset.json) took the pair, for a
+    /// correlation checkpoint (its plane sweep follows the rig's epipolar curves) and a
+    /// fisheye's key mask.
+    #[arg(long, requires = "left")]
+    rig: Option<PathBuf>,
     /// Output: the depth EXR of a pair (the PNG goes beside it), or a folder with --data.
     #[arg(long)]
     out: PathBuf,
@@ -59,7 +64,30 @@ pub fn run(args: InferArgs) -> anyhow::Result<()> {
             );
         }
         (Some(left), Some(right), None) => {
-            let png = infer_pair(&model, &left, &right, &args.out, range, &device)?;
+            let rig = args
+                .rig
+                .map(|dir| {
+                    chi_dataset::Dataset::open(&dir)
+                        .map(|d| d.manifest.rig)
+                        .with_context(|| format!("reading the rig of --rig {}", dir.display()))
+                })
+                .transpose()?;
+            if model.config().correlation.is_some() && rig.is_none() {
+                anyhow::bail!(
+                    "{}: this checkpoint's correlation readout sweeps the rig's epipolar curves; \
+                     give --rig DATASET (the dataset folder of the rig that took the pair)",
+                    args.checkpoint.display()
+                );
+            }
+            let png = infer_pair(
+                &model,
+                &left,
+                &right,
+                rig.as_ref(),
+                &args.out,
+                range,
+                &device,
+            )?;
             println!("wrote {} and {}", args.out.display(), png.display());
         }
         _ => anyhow::bail!("give --left and --right, or --data"),

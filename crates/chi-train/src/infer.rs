@@ -41,6 +41,16 @@ pub enum InferError {
         /// Its (width, height).
         right_size: (u32, u32),
     },
+    /// The pair is not the size of the rig given for it.
+    #[error("{left}: size {size:?} is not the rig's {rig:?}; give the dataset whose camera took the pair")]
+    RigSize {
+        /// Left image.
+        left: PathBuf,
+        /// Its (width, height).
+        size: (u32, u32),
+        /// The rig camera's (width, height).
+        rig: (u32, u32),
+    },
     /// A depth output path that does not end in `.exr` (the colour PNG would take its name).
     #[error("{path}: the depth output must end in .exr (the colour PNG is written beside it with .png); nothing was written")]
     OutputName {
@@ -192,13 +202,15 @@ fn read_image(
     ))
 }
 
-/// Depth of the left (master) image of a PNG pair, written to `out` (EXR) and its PNG beside
-/// it; returns the PNG's path. Sizes not divisible by the model's input multiple fail naming
+/// Depth of the left (master) image of a PNG pair taken by `rig` (needed by a correlation model;
+/// a fisheye's key mask comes from it), written to `out` (EXR) and its PNG beside it; returns
+/// the PNG's path. Sizes not divisible by the model's input multiple fail naming
 /// the file and the multiple.
 pub fn infer_pair(
     model: &ChiTransformer,
     left: &Path,
     right: &Path,
+    rig: Option<&StereoRig>,
     out: &Path,
     range: ColorRange,
     device: &Device,
@@ -214,7 +226,17 @@ pub fn infer_pair(
             right_size: (rw, rh),
         });
     }
-    let depth: Vec<f32> = predict_depth(model, &master, &reference, None)?
+    if let Some(rig) = rig {
+        let size = (rig.camera.width, rig.camera.height);
+        if size != (w, h) {
+            return Err(InferError::RigSize {
+                left: left.into(),
+                size: (w, h),
+                rig: size,
+            });
+        }
+    }
+    let depth: Vec<f32> = predict_depth(model, &master, &reference, rig)?
         .flatten_all()?
         .to_vec1()?;
     write_depth(out, &depth, w, h, range)

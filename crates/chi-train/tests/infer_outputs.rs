@@ -28,6 +28,7 @@ fn a_pair_gives_a_depth_exr_and_png_of_its_size() {
         &model,
         &frame.join("left/rgb.png"),
         &frame.join("right/rgb.png"),
+        None,
         &out,
         ColorRange::default(),
         &Device::Cpu,
@@ -48,6 +49,33 @@ fn a_pair_gives_a_depth_exr_and_png_of_its_size() {
 }
 
 #[test]
+fn a_pair_not_of_its_rigs_size_is_refused_naming_both_sizes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let model = model(&tmp.path().join("ckpt"));
+    let frame = pinhole().dir.join("frames/000000");
+    let rig = chi_geometry::StereoRig::new(
+        chi_geometry::Camera::pinhole_hfov(64, 32, 90.0).unwrap(),
+        0.3,
+    );
+    let err = infer_pair(
+        &model,
+        &frame.join("left/rgb.png"),
+        &frame.join("right/rgb.png"),
+        Some(&rig),
+        &tmp.path().join("d.exr"),
+        ColorRange::default(),
+        &Device::Cpu,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("(128, 64)") && err.contains("(64, 32)"),
+        "{err}"
+    );
+    assert!(!tmp.path().join("d.exr").exists());
+}
+
+#[test]
 fn sizes_off_the_input_multiple_fail_naming_the_file_and_the_multiple() {
     let tmp = tempfile::tempdir().unwrap();
     let model = model(&tmp.path().join("ckpt"));
@@ -58,6 +86,7 @@ fn sizes_off_the_input_multiple_fail_naming_the_file_and_the_multiple() {
         &model,
         &left,
         &right,
+        None,
         &tmp.path().join("d.exr"),
         ColorRange::default(),
         &Device::Cpu,
@@ -74,6 +103,7 @@ fn sizes_off_the_input_multiple_fail_naming_the_file_and_the_multiple() {
         &model,
         &left,
         &right,
+        None,
         &tmp.path().join("d.exr"),
         ColorRange::default(),
         &Device::Cpu,
