@@ -183,7 +183,7 @@ checkpoint_every = 1
             .to_string()
     };
     assert!(row("demo (just trained)").contains("data/demo/fisheye-test"));
-    for name in ["p-leg-correspondence-offset", "mono-supervised"] {
+    for name in ["p-leg-correlation", "mono-supervised"] {
         assert!(row(&format!("shipped {name}")).contains("pinhole"), "{out}");
     }
     // one constant row per test set: the demo's fisheye one and the shipped pinhole one
@@ -194,7 +194,7 @@ checkpoint_every = 1
     );
     // the stereo rows report their attention at the matches, the monocular one cannot
     assert!(
-        !row("shipped p-leg-correspondence-offset").ends_with("| n/a |"),
+        !row("shipped p-leg-correlation").ends_with("| n/a |"),
         "{out}"
     );
     assert!(row("shipped mono-supervised").ends_with("| n/a |"), "{out}");
