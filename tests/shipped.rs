@@ -256,11 +256,54 @@ fn shifting_only_the_reference_image_moves_the_shipped_stereo_prediction_nearer(
             medians.push(median_depth(&depth));
         }
         let name = checkpoint.display();
-        // the shipped pinhole checkpoint on room-31 frame 0: 13 % nearer at 8 px, 16 % at 16 px;
-        // the checkpoints without the match offset moved less than 0.2 %
+        // the shipped correlation checkpoint on room-31 frame 0: 26 % nearer at 8 px, 41 % at
+        // 16 px (docs/results.md); checkpoints without the match offset moved less than 0.2 %
         assert!(
             medians[1] < 0.97 * medians[0] && medians[2] < medians[1],
             "{name}: median depth at shifts 0, 8, 16 px: {medians:?}"
         );
     }
+}
+
+/// A correlation checkpoint sweeps the pair's rig: `chi infer` on a bare pair is refused,
+/// naming `--rig`, and writes nothing.
+#[test]
+fn a_correlation_checkpoint_needs_the_pairs_rig() {
+    let correlated: Vec<PathBuf> = shipped()
+        .into_iter()
+        .filter(|c| {
+            let config: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(c.join("config.json")).unwrap()).unwrap();
+            !config["correlation"].is_null()
+        })
+        .collect();
+    assert!(
+        !correlated.is_empty(),
+        "a correlation checkpoint is shipped"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let data = held_out(&correlated[0], dir.path());
+    let frame = data.join("frames/000000");
+    let depth = dir.path().join("depth.exr");
+    let p = |p: &Path| p.to_str().unwrap().to_string();
+    let out = Command::new(env!("CARGO_BIN_EXE_chi"))
+        .args([
+            "infer",
+            "--checkpoint",
+            &p(&correlated[0]),
+            "--left",
+            &p(&frame.join("left/rgb.png")),
+            "--right",
+            &p(&frame.join("right/rgb.png")),
+            "--out",
+            &p(&depth),
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("--rig"),
+        "{stderr}"
+    );
+    assert!(!depth.exists());
 }

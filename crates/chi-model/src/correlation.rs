@@ -30,12 +30,13 @@ const OUTSIDE: f32 = -1e4;
 /// Where each master cell's steps land in the reference stride-4 feature map.
 #[derive(Debug, Clone)]
 pub struct SweepGrid {
-    /// Column and row, in cells (cell `j`'s centre is pixel `4 j + 1.5`), `(B, 1, levels h, w)`.
+    /// Column and row, in cells (cell `j`'s centre is pixel `4 j`: the stem's two stride-2,
+    /// pad-1 convolutions centre their outputs there), `(B, 1, levels h, w)`.
     pub x: Tensor,
     /// See `x`.
     pub y: Tensor,
-    /// 0 where the step is inside the reference image, a large negative number where not,
-    /// `(B, levels, h, w)`.
+    /// 0 where the step lands within the span of the reference map's cell centres, a large
+    /// negative number where not (or where the master cell has no ray), `(B, levels, h, w)`.
     pub bias: Tensor,
 }
 
@@ -57,9 +58,9 @@ impl SweepGrid {
             );
         }
         let s = CORRELATION_STRIDE as f64;
-        let cell = |p: f64| (p + 0.5) / s - 0.5;
-        // inside the map's cell centres, up to rounding (a rectified rig's step 0 of the first
-        // column lands at -1e-15), clamped onto them
+        let cell = |p: f64| p / s;
+        // inside the span of the map's cell centres, up to rounding (a rectified rig's step 0
+        // can land at -1e-15), clamped onto it
         let (xmax, ymax) = ((w - 1) as f64, (h - 1) as f64);
         let inside = |v: f64, max: f64| (-1e-6..=max + 1e-6).contains(&v);
         let cells: Vec<Option<(f64, f64)>> = positions
@@ -146,10 +147,18 @@ impl Correlation {
             .affine(1.0, LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR)?
             .log()?
             .affine(0.5, 0.0)?;
+        // a cell none of whose steps lands in the reference image (a turned rig's border
+        // columns) has no stereo: its cue is absent there
+        let present = sweep
+            .bias
+            .max_keepdim(1)?
+            .ge(OUTSIDE as f64 / 2.0)?
+            .to_dtype(DType::F32)?;
+        debug_assert_eq!(present.dim(0)?, b);
         Ok(StereoCue {
             log_disparity,
             peak: p.max_keepdim(1)?,
-            present: Tensor::ones((b, 1, 1, 1), DType::F32, p.device())?,
+            present,
         })
     }
 
@@ -215,12 +224,12 @@ mod tests {
         )
         .unwrap();
         let taps = Tensor::cat(&[&master, &reference], 0).unwrap();
-        // a rectified rig's sweep: step k of cell j is cell j - k (pixel 4 (j - k) + 1.5)
+        // a rectified rig's sweep: step k of cell j is cell j - k (pixel 4 (j - k))
         let mut positions = Vec::new();
         for k in 0..6 {
             for i in 0..h {
                 for j in 0..w {
-                    let px = |c: usize| 4.0 * c as f64 + 1.5;
+                    let px = |c: usize| 4.0 * c as f64;
                     positions.push(Some((px(j) - 4.0 * k as f64, px(i))));
                 }
             }
@@ -258,9 +267,20 @@ mod tests {
                 assert!((v - expected).abs() < 1e-2, "{v} {expected}");
             }
         }
-        let peak: Vec<f32> = cue.peak.flatten_all().unwrap().to_vec1().unwrap();
-        assert!(peak
-            .iter()
-            .all(|&v| v <= 1.0 + 1e-6 && v >= 1.0 / 6.0 - 1e-6));
+        // the match's step holds nearly all the weight; the first two columns have no match
+        let peak: Vec<Vec<f32>> = cue
+            .peak
+            .squeeze(0)
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        for row in &peak {
+            assert!(row[4..w - 2].iter().all(|&v| v > 0.99), "{row:?}");
+        }
+        // every cell has a step inside the image (step 0), so the cue is present everywhere
+        let present: Vec<f32> = cue.present.flatten_all().unwrap().to_vec1().unwrap();
+        assert!(present.iter().all(|&v| v == 1.0));
     }
 }

@@ -227,7 +227,8 @@ impl ChiTransformer {
         &self.dcr
     }
 
-    /// Training forward: depth for both views and the last heat map. In the monocular model
+    /// Training forward: depth for both views and the last heat map (a model with
+    /// [`ChiConfig::correlation`] needs [`Self::forward_with`] and a sweep grid). In the monocular model
     /// (`stereo = false`) each view's depth depends on that view alone.
     pub fn forward(&self, master: &Tensor, reference: &Tensor) -> Result<ChiOutput> {
         let opts = ForwardOptions {
@@ -379,8 +380,9 @@ impl ChiTransformer {
             (true, Some(correlation), _) => {
                 let sweep = opts.sweep.ok_or_else(|| ModelError::Input {
                     name: "sweep".into(),
-                    reason: "the correlation readout needs the rig's sweep grid (the rig of the \
-                             pair: give the dataset or its calibration)"
+                    reason: "the correlation readout needs the rig's sweep grid: set \
+                             ForwardOptions::sweep (chi_train::sweep::sweep_grid builds it from \
+                             the pair's rig)"
                         .into(),
                 })?;
                 Some(correlation.cue(&emb.taps[0], sweep)?)

@@ -214,7 +214,7 @@ fn rows_sweep(levels: usize, (h, w): (usize, usize), batch: usize) -> SweepGrid 
     for k in 0..levels {
         for i in 0..h {
             for j in 0..w {
-                let px = |c: usize| 4.0 * c as f64 + 1.5;
+                let px = |c: usize| 4.0 * c as f64;
                 positions.push(Some((px(j) - 4.0 * k as f64, px(i))));
             }
         }
@@ -599,6 +599,20 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
         message.contains("correlation") && message.contains("disparity_to_head"),
         "{message}"
     );
+    // a correlation model run without its rig's sweep grid names what is missing
+    bad.disparity_to_head = true;
+    let (correlated, _) = ChiTransformer::fresh(&bad, &DEV).unwrap();
+    let [h, w] = bad.image_size;
+    let (l, r) = images(1, h, w);
+    match correlated.forward_master_only(&l, &r) {
+        Err(ModelError::Input { name, reason }) => {
+            assert!(
+                name == "sweep" && reason.contains("ForwardOptions::sweep"),
+                "{reason}"
+            )
+        }
+        other => panic!("expected a missing-sweep error, got {other:?}"),
+    }
     let mut bad = cfg.clone();
     bad.decoder.taps.reverse();
     assert!(matches!(bad.validate(), Err(ModelError::Config(_))));

@@ -305,7 +305,7 @@ pub fn evaluate(
     })?;
     let mc = model.config();
     if mc.disparity_to_head && mc.disparity_head == chi_model::config::DisparityHead::Blend {
-        report.stereo_readout = Some(evaluate_readout(model, data, cfg, progress)?);
+        report.stereo_readout = Some(evaluate_readout(model, data, cfg, &ProgressBar::hidden())?);
     }
     if model.config().stereo && cfg.correspondence_frames > 0 {
         let frames = cfg.correspondence_frames.min(data.len());

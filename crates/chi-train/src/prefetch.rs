@@ -8,7 +8,7 @@ use std::ops::Range;
 use std::sync::mpsc::sync_channel;
 
 /// Runs `consume(step, produce(step))` for every step in order, with `produce` running up to
-/// `depth` steps ahead on a second thread. The first error, of either side, ends the loop and
+/// `depth + 1` steps ahead on a second thread (`depth` queued, one in its hands). The first error, of either side, ends the loop and
 /// is returned (the producer stops at its next hand-over); no item is consumed out of order or
 /// twice.
 pub fn pipelined<T: Send, E: Send>(

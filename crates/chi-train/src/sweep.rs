@@ -27,7 +27,8 @@ pub fn sweep_grid(
         rig.camera.width as usize / s,
     );
     let step = s as f64 / rig.focal_baseline();
-    let centre = |c: usize| (c * s) as f64 + (s as f64 - 1.0) / 2.0;
+    // the stride-4 stem cell c is centred on pixel 4c (two stride-2, pad-1 convolutions)
+    let centre = |c: usize| (c * s) as f64;
     let mut positions = Vec::with_capacity(corr.levels * h * w);
     for k in 0..corr.levels {
         for i in 0..h {
@@ -110,7 +111,7 @@ mod tests {
         // step 0 is the point at infinity: the same direction, the same cell
         let centre = (8 * w + 8, 8.0, 8.0);
         assert!((x[centre.0] - centre.1).abs() < 1e-4 && (y[centre.0] - centre.2).abs() < 1e-4);
-        // off the horizon the curve leaves the row: step 3 of an upper-left cell moves in y
+        // off the horizon the curve leaves the row: step 3 of an upper-right cell moves in y
         let n = (3 * h + 3) * w + 12;
         assert_eq!(bias[n], 0.0);
         assert!(

@@ -9,9 +9,11 @@ use chi_nn::conv::Conv;
 use chi_nn::resize::{resize_bilinear, upsample2x};
 
 /// The stereo cue the depth head reads with [`crate::ChiConfig::disparity_to_head`], on the
-/// token grid: the last DCR block's log disparity and attention peak mass per mode `(B, modes,
-/// rows, cols)`, and `present` `(B, 1, 1, 1)`: 1 for a view that has a cross-attention, 0 for
-/// one that has none (the reference view when both are decoded), which then gets no stereo.
+/// token grid (the last DCR block's log disparity and attention peak mass per mode `(B, modes,
+/// rows, cols)`) or at stride 4 (the [`crate::correlation`] readout, one mode), and `present`
+/// `(B, 1, 1, 1)` or per cell `(B, 1, rows, cols)`: 1 where the view has stereo, 0 where it has
+/// none (the reference view when both are decoded; a correlation cell whose steps all leave
+/// the reference image), which then gets the monocular depth.
 #[derive(Debug, Clone)]
 pub struct StereoCue {
     /// `ln |offset|` per mode, patches ([`crate::dcr_block::log_disparity`]).
@@ -34,7 +36,7 @@ impl StereoCue {
     }
 }
 
-/// What the blend ([`crate::config::DisparityHead::Blend`]) read off the attention, at the
+/// What the blend ([`crate::config::DisparityHead::Blend`]) read off its stereo cue, at the
 /// resolution of the depth: the stereo-only depth `f B / disparity` and the confidence `c` with
 /// which it entered the depth, both `(B, 1, H, W)`.
 #[derive(Debug, Clone)]
@@ -188,6 +190,12 @@ impl DepthHead {
         let logit = self.conv3.forward(&h)?;
         let (_, _, rows, cols) = logit.dims4()?;
         let on_logit = |t: &Tensor| resize_bilinear(t, rows, cols, self.align_corners);
+        let present = |cue: &StereoCue| -> Result<Tensor> {
+            match cue.present.dims4()? {
+                (_, _, 1, 1) => Ok(cue.present.clone()),
+                _ => on_logit(&cue.present),
+            }
+        };
         let per_mode = |t: &Tensor, w: &Tensor| -> Result<Tensor> {
             let modes = w.dims1()?;
             t.broadcast_mul(&w.reshape((1, modes, 1, 1))?)?
@@ -200,7 +208,7 @@ impl DepthHead {
             )),
             (Some(DisparityUse::Add { weights }), Some(cue)) => {
                 let term = per_mode(&on_logit(&cue.log_disparity)?, weights)?
-                    .broadcast_mul(&cue.present)?;
+                    .broadcast_mul(&present(cue)?)?;
                 let s = candle_nn::ops::sigmoid(&(logit + term)?)?;
                 Ok((self.depth_from_sigmoid(&s)?, None))
             }
@@ -224,7 +232,7 @@ impl DepthHead {
                 };
                 let stereo = log_disparity.broadcast_add(&scale.reshape((1, 1, 1, 1))?)?;
                 let c = (confidence.forward(&h)? + per_mode(&on_logit(&cue.peak)?, peak)?)?;
-                let c = candle_nn::ops::sigmoid(&c)?.broadcast_mul(&cue.present)?;
+                let c = candle_nn::ops::sigmoid(&c)?.broadcast_mul(&present(cue)?)?;
                 let log_inverse = (&mono + c.mul(&(&stereo - &mono)?)?)?;
                 let to_depth = |log_inverse: &Tensor| {
                     log_inverse
