@@ -382,6 +382,12 @@ impl ChiConfig {
             .unwrap_or(1)
     }
 
+    /// Whether the depth head blends a stereo-only depth with its monocular one
+    /// (`disparity_to_head` with `disparity_head = "blend"`).
+    pub fn blends_disparity(&self) -> bool {
+        self.disparity_to_head && self.disparity_head == DisparityHead::Blend
+    }
+
     /// Modes of the depth head's stereo cue: one for the correlation readout, else the
     /// attention's polarized modes.
     pub fn stereo_cue_modes(&self) -> usize {

@@ -136,7 +136,7 @@ impl Correlation {
     /// step weight, at stride 4.
     pub fn cue(&self, taps: &Tensor, sweep: &SweepGrid) -> Result<StereoCue> {
         let p = self.weights(taps, sweep)?;
-        let (b, levels, _, _) = p.dims4()?;
+        let levels = p.dim(1)?;
         let steps: Vec<f32> = (0..levels)
             .map(|d| (d * CORRELATION_STRIDE) as f32 / self.patch as f32)
             .collect();
@@ -154,17 +154,11 @@ impl Correlation {
             .max_keepdim(1)?
             .ge(OUTSIDE as f64 / 2.0)?
             .to_dtype(DType::F32)?;
-        debug_assert_eq!(present.dim(0)?, b);
         Ok(StereoCue {
             log_disparity,
             peak: p.max_keepdim(1)?,
             present,
         })
-    }
-
-    /// Steps of the sweep.
-    pub fn levels(&self) -> usize {
-        self.levels
     }
 }
 
@@ -252,14 +246,11 @@ mod tests {
         }
         // 2 steps of 4 px = 8 px; micro has 8 px patches: ln(1 patch) = 0 (floor 1/16)
         let cue = corr.cue(&taps, &sweep).unwrap();
-        let ld: Vec<Vec<f32>> = cue
-            .log_disparity
-            .squeeze(0)
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .to_vec2()
-            .unwrap();
+        // one frame's one-channel map as rows
+        let rows = |t: &Tensor| -> Vec<Vec<f32>> {
+            t.squeeze(0).unwrap().squeeze(0).unwrap().to_vec2().unwrap()
+        };
+        let ld = rows(&cue.log_disparity);
         let expected = 0.5 * (1.0f32 + (LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR) as f32).ln();
         assert_eq!(corr.patch, 8);
         for row in &ld {
@@ -268,15 +259,7 @@ mod tests {
             }
         }
         // the match's step holds nearly all the weight; the first two columns have no match
-        let peak: Vec<Vec<f32>> = cue
-            .peak
-            .squeeze(0)
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .to_vec2()
-            .unwrap();
-        for row in &peak {
+        for row in &rows(&cue.peak) {
             assert!(row[4..w - 2].iter().all(|&v| v > 0.99), "{row:?}");
         }
         // every cell has a step inside the image (step 0), so the cue is present everywhere

@@ -178,9 +178,7 @@ impl TrainConfig {
             && l.photometric_weight.is_finite()
             && (l.photometric_weight > 0.0 || l.supervised > 0.0);
         let non_negative = |x: f64| x >= 0.0 && x.is_finite();
-        let blends = self.model_config().is_ok_and(|m| {
-            m.disparity_to_head && m.disparity_head == chi_model::config::DisparityHead::Blend
-        });
+        let blends = self.model_config().is_ok_and(|m| m.blends_disparity());
         let checks: [(&'static str, f64, bool, &'static str); 12] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),

@@ -16,13 +16,14 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use chi_dataset::DatasetError;
+use chi_model::decoder::head::StereoReadout;
 use chi_model::ChiTransformer;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{mask_flags, Batch, DataError, StereoData};
 use crate::focus::{attention_focus, BlockFocus, FocusError};
-use crate::infer::{colorize, folder_name, predict, predict_depth, InferError};
+use crate::infer::{colorize, folder_name, predict, InferError};
 use crate::input_size::{check_data_size, InputSizeError};
 use crate::metrics::{d1, depth_metrics, DepthMetrics, D1, MIN_DEPTH};
 
@@ -296,17 +297,16 @@ pub fn evaluate(
 ) -> Result<EvalReport, EvalError> {
     check_config(cfg)?;
     check_data_size(model, data)?;
+    // a blending model's stereo-only depth is scored in the same pass
+    let mut readout = model.config().blends_disparity().then(ReadoutSums::default);
     let mut report = evaluate_with(data, cfg, out_dir, progress, &mut |batch| {
-        Ok(
-            predict_depth(model, &batch.master, &batch.reference, Some(&batch.rig))?
-                .flatten_all()?
-                .to_vec1()?,
-        )
+        let out = predict(model, &batch.master, &batch.reference, Some(&batch.rig))?;
+        if let Some(sums) = readout.as_mut() {
+            sums.add(batch, out.master_readout.as_ref(), cfg.cap)?;
+        }
+        Ok(out.master_depth.flatten_all()?.to_vec1()?)
     })?;
-    let mc = model.config();
-    if mc.disparity_to_head && mc.disparity_head == chi_model::config::DisparityHead::Blend {
-        report.stereo_readout = Some(evaluate_readout(model, data, cfg, &ProgressBar::hidden())?);
-    }
+    report.stereo_readout = readout.map(ReadoutSums::finish);
     if model.config().stereo && cfg.correspondence_frames > 0 {
         let frames = cfg.correspondence_frames.min(data.len());
         let blocks = attention_focus(model, data, frames, &cfg.device, &ProgressBar::hidden())?;
@@ -325,33 +325,55 @@ pub fn evaluate(
     Ok(report)
 }
 
-/// The [`ReadoutEval`] of a blending model on every frame of `data` (a second pass).
-fn evaluate_readout(
-    model: &ChiTransformer,
-    data: &StereoData,
-    cfg: &EvalConfig,
-    progress: &ProgressBar,
-) -> Result<ReadoutEval, EvalError> {
-    let (mut confidence, mut pixels) = (0f64, 0usize);
-    let report = evaluate_with(data, cfg, None, progress, &mut |batch| {
-        let out = predict(model, &batch.master, &batch.reference, Some(&batch.rig))?;
-        let readout = out.master_readout.ok_or_else(|| EvalError::Config {
+/// Per-frame metrics of a blend's stereo-only depth and its confidence sum, gathered frame by
+/// frame as [`evaluate`] runs (one forward pass for both).
+#[derive(Default)]
+struct ReadoutSums {
+    raw: Vec<DepthMetrics>,
+    median_scaled: Vec<DepthMetrics>,
+    confidence: f64,
+    pixels: usize,
+}
+
+impl ReadoutSums {
+    /// Adds the frames of `batch` with their `readout` (the model's; an error if it has none).
+    fn add(
+        &mut self,
+        batch: &Batch,
+        readout: Option<&StereoReadout>,
+        cap: f32,
+    ) -> Result<(), EvalError> {
+        let readout = readout.ok_or_else(|| EvalError::Config {
             field: "model",
             problem: "a blending model returned no stereo readout".into(),
         })?;
+        let depth: Vec<f32> = readout.depth.flatten_all()?.to_vec1()?;
         let c: Vec<f32> = readout.confidence.flatten_all()?.to_vec1()?;
+        let gt: Vec<f32> = batch.gt_depth.flatten_all()?.to_vec1()?;
         let valid = mask_flags(&batch.gt_valid)?;
         for (c, _) in c.iter().zip(&valid).filter(|(_, &v)| v) {
-            confidence += f64::from(*c);
-            pixels += 1;
+            self.confidence += f64::from(*c);
+            self.pixels += 1;
         }
-        Ok(readout.depth.flatten_all()?.to_vec1()?)
-    })?;
-    Ok(ReadoutEval {
-        raw: report.raw,
-        median_scaled: report.median_scaled,
-        mean_confidence: confidence / pixels.max(1) as f64,
-    })
+        let hw = depth.len() / batch.frames.len().max(1);
+        for b in 0..batch.frames.len() {
+            let s = b * hw..(b + 1) * hw;
+            let (pred, gt, valid) = (&depth[s.clone()], &gt[s.clone()], &valid[s]);
+            self.raw.push(depth_metrics(pred, gt, valid, cap, false));
+            self.median_scaled
+                .push(depth_metrics(pred, gt, valid, cap, true));
+        }
+        Ok(())
+    }
+
+    /// The per-image means and the mean confidence.
+    fn finish(self) -> ReadoutEval {
+        ReadoutEval {
+            raw: DepthMetrics::mean(&self.raw),
+            median_scaled: DepthMetrics::mean(&self.median_scaled),
+            mean_confidence: self.confidence / self.pixels.max(1) as f64,
+        }
+    }
 }
 
 /// Evaluates depth predictions made elsewhere (OpenCV SGBM, another network) exactly as

@@ -6,7 +6,6 @@
 use candle_core::Tensor;
 use candle_nn::VarMap;
 use chi_geometry::StereoRig;
-use chi_model::config::DisparityHead;
 use chi_model::decoder::head::DepthHead;
 use chi_model::ChiConfig;
 
@@ -24,7 +23,7 @@ pub fn apply_stereo_scale(
     varmap: &VarMap,
     rig: &StereoRig,
 ) -> Result<(), TrainError> {
-    if !(cfg.disparity_to_head && cfg.disparity_head == DisparityHead::Blend) {
+    if !cfg.blends_disparity() {
         return Ok(());
     }
     // the correlation's sweep follows any rig's epipolar curves in inverse depth; the
@@ -52,6 +51,7 @@ mod tests {
     use super::*;
     use candle_core::Device;
     use chi_geometry::Camera;
+    use chi_model::config::DisparityHead;
 
     #[test]
     fn the_blend_starts_at_the_rigs_f_b_and_other_heads_are_left_alone() {
