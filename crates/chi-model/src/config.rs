@@ -339,11 +339,19 @@ pub struct ChiConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CorrelationConfig {
-    /// Inverse-depth steps compared, `k * 4 / (f B)` for `k < levels` (a rectified pinhole
-    /// rig's disparities 0 to `4 (levels - 1)` px).
+    /// Inverse-depth steps compared, `k * step / (f B)` for `k < levels` (a rectified pinhole
+    /// rig's disparities 0 to `step (levels - 1)` px).
     pub levels: usize,
     /// Channels of the shared feature projection.
     pub channels: usize,
+    /// Pixels of disparity (`f B` times inverse depth) between steps; the default, 4, is one
+    /// stride-4 cell, smaller steps sample between cells (a rig of small `f B`, e.g. fisheye).
+    #[serde(default = "correlation_step_default")]
+    pub step: usize,
+}
+
+fn correlation_step_default() -> usize {
+    crate::correlation::CORRELATION_STRIDE
 }
 
 fn stereo_default() -> bool {
@@ -455,10 +463,10 @@ impl ChiConfig {
                      head's stereo cue)",
                 ));
             }
-            if c.levels < 2 || c.channels == 0 || self.embed.tap_channels()[0] == 0 {
+            if c.levels < 2 || c.channels == 0 || c.step == 0 || self.embed.tap_channels()[0] == 0 {
                 return Err(bad(
-                    "correlation: levels >= 2 and channels >= 1, on an embedding with a \
-                     stride-4 tap",
+                    "correlation: levels >= 2, channels >= 1 and step >= 1, on an embedding \
+                     with a stride-4 tap",
                 ));
             }
         }

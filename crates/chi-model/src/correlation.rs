@@ -4,10 +4,10 @@
 //!
 //! The master's and the reference's stride-4 stem features go through one shared 3x3 conv
 //! (`correlation.proj`, `channels` outputs). For every step `k` in `0..levels` a
-//! [`SweepGrid`] gives, per master cell, where the point of inverse depth `k * 4 / (f B)` on
-//! its ray lands in the reference feature map (from the rig: `chi_geometry::StereoRig::
+//! [`SweepGrid`] gives, per master cell, where the point of inverse depth `k * step / (f B)`
+//! on its ray lands in the reference feature map (from the rig: `chi_geometry::StereoRig::
 //! reference_pixel`, so pinhole, turned and fisheye rigs alike; a rectified pinhole rig gives
-//! `x - 4k` px, a disparity of `k` cells). The cost is `<f_m, bilinear f_r at that point> /
+//! `x - step k` px; the default step, 4 px, is one cell). The cost is `<f_m, bilinear f_r at that point> /
 //! sqrt(channels)`, steps that leave the reference image are masked, a softmax over the steps
 //! gives each cell a distribution and its mean step is the cue's disparity (a soft argmin:
 //! sub-step precision, a gradient to the features from the first step); its peak is the
@@ -93,6 +93,7 @@ pub struct Correlation {
     proj: Conv,
     levels: usize,
     channels: usize,
+    step: usize,
     patch: usize,
 }
 
@@ -104,6 +105,7 @@ impl Correlation {
             proj: Conv::new(c_in, corr.channels, 3, 1, true, vb.pp("proj"))?,
             levels: corr.levels,
             channels: corr.channels,
+            step: corr.step,
             patch: cfg.patch_size(),
         })
     }
@@ -138,7 +140,7 @@ impl Correlation {
         let p = self.weights(taps, sweep)?;
         let levels = p.dim(1)?;
         let steps: Vec<f32> = (0..levels)
-            .map(|d| (d * CORRELATION_STRIDE) as f32 / self.patch as f32)
+            .map(|d| (d * self.step) as f32 / self.patch as f32)
             .collect();
         let steps = Tensor::from_vec(steps, (1, levels, 1, 1), p.device())?;
         let disparity = p.broadcast_mul(&steps)?.sum_keepdim(1)?;
@@ -169,12 +171,13 @@ mod tests {
     use candle_nn::VarMap;
 
     /// A correlation on a micro config whose projection is the identity (centre tap 1).
-    fn identity_correlation(levels: usize) -> (Correlation, usize) {
+    fn identity_correlation(levels: usize, step: usize) -> (Correlation, usize) {
         let cfg = crate::presets::micro();
         let c = cfg.embed.tap_channels()[0];
         let corr = CorrelationConfig {
             levels,
             channels: c,
+            step,
         };
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
@@ -195,11 +198,10 @@ mod tests {
         (model, c)
     }
 
-    #[test]
-    fn a_reference_shifted_by_two_steps_reads_as_eight_pixels_and_cannot_look_outside_it() {
-        let (corr, c) = identity_correlation(6);
-        let (h, w) = (3, 16);
-        // sharp pseudo-random features (a fixed LCG): a match scores far above every other step
+    /// Stacked taps `(2, c, h, w)` of sharp pseudo-random master features (a fixed LCG: a
+    /// match scores far above every other position) and a reference shifted by two cells:
+    /// master cell x matches reference cell x - 2.
+    fn two_cells_apart(c: usize, (h, w): (usize, usize)) -> Tensor {
         let mut state = 12345u32;
         let values: Vec<f32> = (0..c * h * w)
             .map(|_| {
@@ -208,7 +210,6 @@ mod tests {
             })
             .collect();
         let master = Tensor::from_vec(values, (1, c, h, w), &Device::Cpu).unwrap();
-        // reference(x) = master(x + 2): master pixel x matches reference x - 2
         let reference = Tensor::cat(
             &[
                 &master.narrow(3, 2, w - 2).unwrap(),
@@ -217,18 +218,35 @@ mod tests {
             3,
         )
         .unwrap();
-        let taps = Tensor::cat(&[&master, &reference], 0).unwrap();
-        // a rectified rig's sweep: step k of cell j is cell j - k (pixel 4 (j - k))
+        Tensor::cat(&[&master, &reference], 0).unwrap()
+    }
+
+    /// A rectified rig's sweep of `levels` steps of `step` px on `h x w` cells.
+    fn row_sweep(levels: usize, step: f64, (h, w): (usize, usize)) -> SweepGrid {
         let mut positions = Vec::new();
-        for k in 0..6 {
+        for k in 0..levels {
             for i in 0..h {
                 for j in 0..w {
                     let px = |c: usize| 4.0 * c as f64;
-                    positions.push(Some((px(j) - 4.0 * k as f64, px(i))));
+                    positions.push(Some((px(j) - step * k as f64, px(i))));
                 }
             }
         }
-        let sweep = SweepGrid::from_pixels(&positions, 6, (h, w), 1, &Device::Cpu).unwrap();
+        SweepGrid::from_pixels(&positions, levels, (h, w), 1, &Device::Cpu).unwrap()
+    }
+
+    /// One frame's one-channel map as rows.
+    fn rows(t: &Tensor) -> Vec<Vec<f32>> {
+        t.squeeze(0).unwrap().squeeze(0).unwrap().to_vec2().unwrap()
+    }
+
+    #[test]
+    fn a_reference_shifted_by_two_steps_reads_as_eight_pixels_and_cannot_look_outside_it() {
+        let (corr, c) = identity_correlation(6, 4);
+        let (h, w) = (3, 16);
+        let taps = two_cells_apart(c, (h, w));
+        // a rectified rig's sweep: step k of cell j is cell j - k (pixel 4 (j - k))
+        let sweep = row_sweep(6, 4.0, (h, w));
         let p = corr.weights(&taps, &sweep).unwrap();
         assert_eq!(p.dims(), [1, 6, h, w]);
         let p3: Vec<Vec<Vec<f32>>> = p.squeeze(0).unwrap().to_vec3().unwrap();
@@ -246,10 +264,6 @@ mod tests {
         }
         // 2 steps of 4 px = 8 px; micro has 8 px patches: ln(1 patch) = 0 (floor 1/16)
         let cue = corr.cue(&taps, &sweep).unwrap();
-        // one frame's one-channel map as rows
-        let rows = |t: &Tensor| -> Vec<Vec<f32>> {
-            t.squeeze(0).unwrap().squeeze(0).unwrap().to_vec2().unwrap()
-        };
         let ld = rows(&cue.log_disparity);
         let expected = 0.5 * (1.0f32 + (LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR) as f32).ln();
         assert_eq!(corr.patch, 8);
@@ -265,5 +279,26 @@ mod tests {
         // every cell has a step inside the image (step 0), so the cue is present everywhere
         let present: Vec<f32> = cue.present.flatten_all().unwrap().to_vec1().unwrap();
         assert!(present.iter().all(|&v| v == 1.0));
+    }
+
+    #[test]
+    fn half_cell_steps_read_the_same_eight_pixels_at_twice_the_step_count() {
+        // 2 px steps: the 8 px match is step 4 (odd steps sample between cells)
+        let (corr, c) = identity_correlation(8, 2);
+        let (h, w) = (3, 16);
+        let cue = corr
+            .cue(&two_cells_apart(c, (h, w)), &row_sweep(8, 2.0, (h, w)))
+            .unwrap();
+        let expected = 0.5 * (1.0f32 + (LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR) as f32).ln();
+        for (row, peak) in rows(&cue.log_disparity).iter().zip(rows(&cue.peak)) {
+            for x in 4..w - 2 {
+                assert!(
+                    (row[x] - expected).abs() < 1e-2,
+                    "x {x}: {} for {expected}",
+                    row[x]
+                );
+                assert!(peak[x] > 0.99, "x {x}: peak {}", peak[x]);
+            }
+        }
     }
 }

@@ -204,6 +204,7 @@ fn gradient_variants() -> Vec<ChiConfig> {
     correlated.correlation = Some(CorrelationConfig {
         levels: 5,
         channels: 6,
+        step: 4,
     });
     vec![micro, resnet, rect, rectilinear, correlated]
 }
@@ -593,6 +594,7 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
     bad.correlation = Some(CorrelationConfig {
         levels: 8,
         channels: 8,
+        step: 4,
     });
     let message = bad.validate().unwrap_err().to_string();
     assert!(
@@ -601,6 +603,16 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
     );
     // a correlation model run without its rig's sweep grid names what is missing
     bad.disparity_to_head = true;
+    let mut zero_step = bad.clone();
+    zero_step.correlation = Some(CorrelationConfig {
+        step: 0,
+        ..bad.correlation.unwrap()
+    });
+    let message = zero_step.validate().unwrap_err().to_string();
+    assert!(message.contains("step >= 1"), "{message}");
+    // a config written before `step` existed reads with the one-cell step
+    let old: CorrelationConfig = serde_json::from_str(r#"{"levels": 8, "channels": 8}"#).unwrap();
+    assert_eq!(old.step, 4);
     let (correlated, _) = ChiTransformer::fresh(&bad, &DEV).unwrap();
     let [h, w] = bad.image_size;
     let (l, r) = images(1, h, w);

@@ -82,6 +82,7 @@ mod tests {
         cfg.correlation = Some(chi_model::config::CorrelationConfig {
             levels: 4,
             channels: 4,
+            step: 4,
         });
         let (_, with_sweep) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
         apply_stereo_scale(&cfg, &with_sweep, &turned).unwrap();

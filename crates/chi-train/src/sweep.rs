@@ -1,6 +1,6 @@
 //! The plane sweep of a correlation model ([`chi_model::ChiConfig::correlation`]) on a rig:
 //! for every stride-4 master cell and every step `k`, where the point of inverse depth
-//! `k * 4 / (f B)` on the cell centre's ray lands in the reference image
+//! `k * step / (f B)` on the cell centre's ray lands in the reference image
 //! ([`chi_geometry::StereoRig::reference_pixel`]). Built from the batch's own rig (after crop
 //! and flip), so training, evaluation, inference and inspection sweep the same curves.
 
@@ -26,7 +26,7 @@ pub fn sweep_grid(
         rig.camera.height as usize / s,
         rig.camera.width as usize / s,
     );
-    let step = s as f64 / rig.focal_baseline();
+    let step = corr.step as f64 / rig.focal_baseline();
     // the stride-4 stem cell c is centred on pixel 4c (two stride-2, pad-1 convolutions)
     let centre = |c: usize| (c * s) as f64;
     let mut positions = Vec::with_capacity(corr.levels * h * w);
@@ -46,13 +46,14 @@ mod tests {
     use super::*;
     use chi_geometry::Camera;
 
-    fn model(levels: usize, size: [usize; 2]) -> ChiTransformer {
+    fn model(levels: usize, step: usize, size: [usize; 2]) -> ChiTransformer {
         let mut cfg = chi_model::presets::micro();
         cfg.image_size = size;
         cfg.disparity_to_head = true;
         cfg.correlation = Some(chi_model::config::CorrelationConfig {
             levels,
             channels: 4,
+            step,
         });
         ChiTransformer::fresh(&cfg, &Device::Cpu).unwrap().0
     }
@@ -62,33 +63,33 @@ mod tests {
     }
 
     #[test]
-    fn a_rectified_pinhole_sweep_is_the_row_shift_by_one_cell_per_step() {
-        // 90 deg over 64 px: f = 32, B = 0.5 m: f B = 16 px m, step 4 / 16 = 0.25 / m
+    fn a_rectified_pinhole_sweep_is_the_row_shift_by_step_pixels_per_step() {
+        // 90 deg over 64 px: f = 32, B = 0.5 m: f B = 16 px m; a step of s px is s / 16 per m
         let rig = StereoRig::new(Camera::pinhole_hfov(64, 32, 90.0).unwrap(), 0.5);
-        let grid = sweep_grid(&model(5, [32, 64]), &rig, 2, &Device::Cpu)
-            .unwrap()
-            .unwrap();
         let (h, w) = (8, 16);
-        assert_eq!(grid.bias.dims(), [2, 5, h, w]);
-        let (x, y, bias) = (cells(&grid.x), cells(&grid.y), cells(&grid.bias));
-        for k in 0..5 {
-            for i in 0..h {
-                for j in 0..w {
-                    let n = (k * h + i) * w + j;
-                    if j >= k {
-                        assert!(
-                            (x[n] - (j - k) as f32).abs() < 1e-4,
-                            "k {k} j {j}: {}",
-                            x[n]
-                        );
-                        assert!(
-                            (y[n] - i as f32).abs() < 1e-4,
-                            "k {k} i {i} j {j}: y {}",
-                            y[n]
-                        );
-                        assert_eq!(bias[n], 0.0);
-                    } else {
-                        assert!(bias[n] < -1e3, "step {k} of cell {j} leaves the image");
+        for step in [4, 2, 1] {
+            let grid = sweep_grid(&model(5, step, [32, 64]), &rig, 2, &Device::Cpu)
+                .unwrap()
+                .unwrap();
+            assert_eq!(grid.bias.dims(), [2, 5, h, w]);
+            let (x, y, bias) = (cells(&grid.x), cells(&grid.y), cells(&grid.bias));
+            for k in 0..5 {
+                for i in 0..h {
+                    for j in 0..w {
+                        let n = (k * h + i) * w + j;
+                        // cell j is pixel 4 j; step k looks k * step px to the left
+                        let expected = (4 * j) as f32 / 4.0 - (k * step) as f32 / 4.0;
+                        if expected >= 0.0 {
+                            assert!(
+                                (x[n] - expected).abs() < 1e-4,
+                                "step {step} k {k} j {j}: {} for {expected}",
+                                x[n]
+                            );
+                            assert!((y[n] - i as f32).abs() < 1e-4, "k {k} i {i}: y {}", y[n]);
+                            assert_eq!(bias[n], 0.0);
+                        } else {
+                            assert!(bias[n] < -1e3, "step {k} of cell {j} leaves the image");
+                        }
                     }
                 }
             }
@@ -103,7 +104,7 @@ mod tests {
     #[test]
     fn a_fisheye_sweep_starts_at_the_cell_itself_and_bends_off_the_row() {
         let rig = StereoRig::new(Camera::equidistant_fov(64, 64, 190.0).unwrap(), 0.5);
-        let grid = sweep_grid(&model(4, [64, 64]), &rig, 1, &Device::Cpu)
+        let grid = sweep_grid(&model(4, 4, [64, 64]), &rig, 1, &Device::Cpu)
             .unwrap()
             .unwrap();
         let (x, y, bias) = (cells(&grid.x), cells(&grid.y), cells(&grid.bias));
