@@ -179,7 +179,10 @@ impl TrainConfig {
             && (l.photometric_weight > 0.0 || l.supervised > 0.0);
         let non_negative = |x: f64| x >= 0.0 && x.is_finite();
         let blends = self.model_config().is_ok_and(|m| m.blends_disparity());
-        let checks: [(&'static str, f64, bool, &'static str); 12] = [
+        let blend_weight = |x: f64| non_negative(x) && (x == 0.0 || blends);
+        let blend_only = "must be finite and >= 0, and 0 unless the model blends the disparity \
+                          (disparity_to_head = true, disparity_head = \"blend\")";
+        let checks: [(&'static str, f64, bool, &'static str); 13] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -200,20 +203,9 @@ impl TrainConfig {
                 non_negative(l.correspondence),
                 "must be finite and >= 0",
             ),
-            (
-                "loss.confidence",
-                l.confidence,
-                non_negative(l.confidence) && (l.confidence == 0.0 || blends),
-                "must be finite and >= 0, and 0 unless the model blends the disparity \
-                 (disparity_to_head = true, disparity_head = \"blend\")",
-            ),
-            (
-                "loss.stereo_supervised",
-                l.stereo_supervised,
-                non_negative(l.stereo_supervised) && (l.stereo_supervised == 0.0 || blends),
-                "must be finite and >= 0, and 0 unless the model blends the disparity \
-                 (disparity_to_head = true, disparity_head = \"blend\")",
-            ),
+            ("loss.confidence", l.confidence, blend_weight(l.confidence), blend_only),
+            ("loss.stereo_supervised", l.stereo_supervised, blend_weight(l.stereo_supervised), blend_only),
+            ("loss.stereo_photometric", l.stereo_photometric, blend_weight(l.stereo_photometric), blend_only),
         ];
         match checks.into_iter().find(|c| !c.2) {
             Some((field, value, _, problem)) => Err(ConfigError::Invalid {

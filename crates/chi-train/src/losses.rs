@@ -79,6 +79,10 @@ pub struct LossConfig {
     /// ([`StereoReadout::depth`], `disparity_head = "blend"`): it trains the disparity readout
     /// directly, not only through the blended depth where the confidence lets it in (0: off).
     pub stereo_supervised: f64,
+    /// Weight of the photometric error of the master warped with the blend's stereo-only depth
+    /// ([`StereoReadout::depth`], `disparity_head = "blend"`): the self-supervised counterpart
+    /// of `stereo_supervised`, the correlation's own signal without ground truth (0: off).
+    pub stereo_photometric: f64,
 }
 
 impl Default for LossConfig {
@@ -100,6 +104,7 @@ impl Default for LossConfig {
             correspondence_targets: MatchTargets::Nearest,
             confidence: 0.0,
             stereo_supervised: 0.0,
+            stereo_photometric: 0.0,
         }
     }
 }
@@ -126,6 +131,9 @@ pub struct LossTerms {
     pub confidence: Tensor,
     /// Supervised log-depth error of the blend's stereo-only depth (unweighted; 0 when off).
     pub stereo_supervised: Tensor,
+    /// Photometric error of the master warped with the blend's stereo-only depth (unweighted;
+    /// 0 when off).
+    pub stereo_photometric: Tensor,
 }
 
 impl LossTerms {
@@ -141,6 +149,7 @@ impl LossTerms {
             ("correspondence", &self.correspondence),
             ("confidence", &self.confidence),
             ("stereo_supervised", &self.stereo_supervised),
+            ("stereo_photometric", &self.stereo_photometric),
         ];
         named
             .into_iter()
@@ -259,6 +268,11 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + stereo_supervised.affine(cfg.stereo_supervised, 0.0)?)?;
+    let stereo_photometric = match (&out.master_readout, cfg.stereo_photometric > 0.0) {
+        (Some(readout), true) => master_photometric(batch, rep, &readout.depth, cfg)?,
+        _ => zero()?,
+    };
+    let total = (total + stereo_photometric.affine(cfg.stereo_photometric, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -269,7 +283,21 @@ pub fn compute(
         correspondence,
         confidence,
         stereo_supervised,
+        stereo_photometric,
     })
+}
+
+/// Mean photometric error of the master against the reference warped into it with `depth`
+/// (the master's), over the pixels the warp reaches.
+pub fn master_photometric(
+    batch: &Batch,
+    rep: &Reprojector,
+    depth: &Tensor,
+    cfg: &LossConfig,
+) -> Result<Tensor> {
+    let (warped, valid) = rep.warp(&batch.reference, depth, View::Master)?;
+    let pe = photometric_error(&batch.master, &warped, cfg)?;
+    pe.mul(&valid)?.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)
 }
 
 /// Mean of `|ln depth - ln gt|` over valid ground truth (`valid` in `{0, 1}`).

@@ -7,7 +7,7 @@ use candle_core::{Device, Tensor};
 use chi_geometry::View;
 use chi_train::config::{ConfigError, TrainConfig};
 use chi_train::data::StereoData;
-use chi_train::losses::{photometric_error, LossConfig};
+use chi_train::losses::{master_photometric, photometric_error, LossConfig};
 use chi_train::reprojection::Reprojector;
 use chi_train::train::{train, train_step, NoObserver, TrainError};
 
@@ -33,6 +33,33 @@ fn warp_pe(dir: &std::path::Path, scale: f64) -> f32 {
     let n: f32 = mask.sum_all().unwrap().to_scalar().unwrap();
     assert!(n > 500.0, "{n} pixels compared");
     sum / n
+}
+
+#[test]
+fn the_stereo_photometric_term_is_lowest_at_the_true_depth() {
+    // loss.stereo_photometric scores the blend's stereo-only depth with `master_photometric`
+    let data = data_support::pinhole();
+    let data = StereoData::open(&[data.dir.clone()]).unwrap();
+    let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
+    let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+    let cfg = LossConfig::default();
+    let at = |scale: f64| -> f32 {
+        // sky (no ground truth) at 1 km: no parallax, as the truth has there
+        let depth = (batch.gt_depth.affine(scale, 0.0).unwrap()
+            + batch.gt_valid.affine(-1000.0, 1000.0).unwrap())
+        .unwrap();
+        master_photometric(&batch, &rep, &depth, &cfg)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    };
+    // measured: 0.082 at the truth, 0.273 at 0.6x, 0.210 at 1.6x
+    let (truth, near, far) = (at(1.0), at(0.6), at(1.6));
+    eprintln!("true depth {truth}, 0.6x {near}, 1.6x {far}");
+    assert!(
+        truth < 0.7 * near && truth < 0.7 * far,
+        "true depth {truth}, 0.6x {near}, 1.6x {far}"
+    );
 }
 
 #[test]
@@ -306,6 +333,7 @@ fn unusable_values_are_refused_naming_the_field() {
         // the micro preset does not blend the disparity into its head
         ("loss", "confidence", "0.5"),
         ("loss", "stereo_supervised", "1.0"),
+        ("loss", "stereo_photometric", "1.0"),
     ] {
         let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
         assert!(
@@ -322,7 +350,7 @@ fn unusable_values_are_refused_naming_the_field() {
     );
     assert!(
         write(&format!(
-            "{with_blend}[loss]\nconfidence = 0.5\nstereo_supervised = 1.0\n"
+            "{with_blend}[loss]\nconfidence = 0.5\nstereo_supervised = 1.0\nstereo_photometric = 1.0\n"
         ))
         .is_ok(),
         "{with_blend}"
