@@ -186,10 +186,18 @@ checkpoint_every = 1
     for name in ["p-leg-correlation", "mono-supervised"] {
         assert!(row(&format!("shipped {name}")).contains("pinhole"), "{out}");
     }
-    // one constant row per test set: the demo's fisheye one and the shipped pinhole one
+    assert!(
+        row("shipped fisheye-p-leg-correlation").contains("equidistant"),
+        "{out}"
+    );
+    // one constant row per test set: the demo's fisheye one and one per shipped camera
+    let cameras: std::collections::BTreeSet<String> = shipped()
+        .iter()
+        .map(|c| std::fs::read_to_string(c.join("render-args")).unwrap())
+        .collect();
     assert_eq!(
         table.iter().filter(|l| l.starts_with("| constant")).count(),
-        2,
+        1 + cameras.len(),
         "{out}"
     );
     // the stereo rows report their attention at the matches, the monocular one cannot
@@ -202,7 +210,9 @@ checkpoint_every = 1
         .lines()
         .filter_map(|l| l.strip_prefix("attention maps and epipolar curves: rerun "))
         .collect();
-    assert_eq!(recordings.len(), 2, "{out}");
+    // the demo model's and every shipped stereo checkpoint's
+    let stereo = shipped().iter().filter(|c| is_stereo(c)).count();
+    assert_eq!(recordings.len(), 1 + stereo, "{out}");
     for rrd in recordings {
         assert!(dir.path().join(rrd).is_file(), "{rrd}");
     }
