@@ -18,6 +18,27 @@ fn model(dir: &std::path::Path) -> ChiTransformer {
     chi_model::checkpoint::load(dir, &Device::Cpu).unwrap().1
 }
 
+/// The error of `infer_pair` on a pair it must refuse (writing `dir/d.exr`), as text.
+fn refusal(
+    model: &ChiTransformer,
+    left: &std::path::Path,
+    right: &std::path::Path,
+    rig: Option<&chi_geometry::StereoRig>,
+    dir: &std::path::Path,
+) -> String {
+    infer_pair(
+        model,
+        left,
+        right,
+        rig,
+        &dir.join("d.exr"),
+        ColorRange::default(),
+        &Device::Cpu,
+    )
+    .unwrap_err()
+    .to_string()
+}
+
 #[test]
 fn a_pair_gives_a_depth_exr_and_png_of_its_size() {
     let tmp = tempfile::tempdir().unwrap();
@@ -57,17 +78,13 @@ fn a_pair_not_of_its_rigs_size_is_refused_naming_both_sizes() {
         chi_geometry::Camera::pinhole_hfov(64, 32, 90.0).unwrap(),
         0.3,
     );
-    let err = infer_pair(
+    let err = refusal(
         &model,
         &frame.join("left/rgb.png"),
         &frame.join("right/rgb.png"),
         Some(&rig),
-        &tmp.path().join("d.exr"),
-        ColorRange::default(),
-        &Device::Cpu,
-    )
-    .unwrap_err()
-    .to_string();
+        tmp.path(),
+    );
     assert!(
         err.contains("(128, 64)") && err.contains("(64, 32)"),
         "{err}"
@@ -82,34 +99,14 @@ fn sizes_off_the_input_multiple_fail_naming_the_file_and_the_multiple() {
     let (left, right) = (tmp.path().join("l.png"), tmp.path().join("r.png"));
     write_png_rgb(&left, &vec![128; 40 * 32 * 3], 40, 32).unwrap();
     write_png_rgb(&right, &vec![128; 40 * 32 * 3], 40, 32).unwrap();
-    let err = infer_pair(
-        &model,
-        &left,
-        &right,
-        None,
-        &tmp.path().join("d.exr"),
-        ColorRange::default(),
-        &Device::Cpu,
-    )
-    .unwrap_err()
-    .to_string();
+    let err = refusal(&model, &left, &right, None, tmp.path());
     assert!(
         err.contains(&left.display().to_string()) && err.contains("40x32") && err.contains("by 16"),
         "{err}"
     );
     write_png_rgb(&left, &vec![128; 32 * 32 * 3], 32, 32).unwrap();
     write_png_rgb(&right, &vec![128; 48 * 32 * 3], 48, 32).unwrap();
-    let err = infer_pair(
-        &model,
-        &left,
-        &right,
-        None,
-        &tmp.path().join("d.exr"),
-        ColorRange::default(),
-        &Device::Cpu,
-    )
-    .unwrap_err()
-    .to_string();
+    let err = refusal(&model, &left, &right, None, tmp.path());
     assert!(
         err.contains(&right.display().to_string()) && err.contains("(48, 32)"),
         "{err}"
