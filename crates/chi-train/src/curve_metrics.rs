@@ -8,7 +8,7 @@
 use candle_core::Device;
 use chi_geometry::curve_fit::query_curves;
 use chi_model::config::ScoreForm;
-use chi_model::{ChiTransformer, ForwardOptions, Queries};
+use chi_model::{ChiTransformer, Queries};
 use glam::DVec2;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::curve_init::NEAR_M;
 use crate::data::{mask_flags, StereoData};
 use crate::focus::{match_tokens, FocusError};
-use crate::key_mask::key_mask;
+use crate::rig_inputs::RigInputs;
 
 /// Keys within this distance (patches) of a query's analytic curve are on the curve.
 pub const ON_CURVE_PATCHES: f64 = 1.0;
@@ -144,8 +144,8 @@ pub fn curve_metrics(
         rig.camera.width as usize / patch,
     );
     let n = grid.0 * grid.1;
-    let mask = key_mask(model, &rig, 1, device)?;
-    let valid: Vec<bool> = match &mask {
+    let inputs = RigInputs::new(model, &rig, 1, device)?;
+    let valid: Vec<bool> = match &inputs.key_valid {
         Some(m) => m
             .flatten_all()?
             .to_vec1::<f32>()?
@@ -173,12 +173,7 @@ pub fn curve_metrics(
         .map(|k| k.iter().filter(|&&v| v).count() as f64 / keys)
         .sum::<f64>()
         / measured.max(1) as f64;
-    let sweep = crate::sweep::sweep_grid(model, &rig, 1, device)?;
-    let opts = ForwardOptions {
-        key_valid: mask.as_ref(),
-        both_views: false,
-        sweep: sweep.as_ref(),
-    };
+    let opts = inputs.options(false);
     // The curve error depends on the coefficients alone: once per block, before the frames.
     let blocks = model
         .dcr_blocks()

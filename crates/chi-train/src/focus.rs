@@ -16,14 +16,14 @@
 
 use candle_core::Device;
 use chi_geometry::StereoRig;
-use chi_model::{ChiTransformer, ForwardOptions, Queries};
+use chi_model::{ChiTransformer, Queries};
 use glam::DVec2;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{mask_flags, target_point, DataError, StereoData};
 use crate::input_size::{check_data_size, InputSizeError};
-use crate::key_mask::key_mask;
+use crate::rig_inputs::RigInputs;
 
 /// Entropy and texture of one query token.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -435,8 +435,9 @@ pub fn attention_focus(
     let rig = *data.rig();
     let patch = model.config().patch_size();
     let (h, w) = (rig.camera.height as usize, rig.camera.width as usize);
-    let mask = key_mask(model, &rig, 1, device)?;
-    let valid: Option<Vec<f32>> = mask
+    let inputs = RigInputs::new(model, &rig, 1, device)?;
+    let valid: Option<Vec<f32>> = inputs
+        .key_valid
         .as_ref()
         .map(|m| m.flatten_all()?.to_vec1())
         .transpose()?;
@@ -448,12 +449,7 @@ pub fn attention_focus(
     let grid = (h / patch, w / patch);
     let mut tokens: Vec<Vec<TokenFocus>> = Vec::new();
     let mut profiles: Vec<ProfileSum> = Vec::new();
-    let sweep = crate::sweep::sweep_grid(model, &rig, 1, device)?;
-    let opts = ForwardOptions {
-        key_valid: mask.as_ref(),
-        both_views: false,
-        sweep: sweep.as_ref(),
-    };
+    let opts = inputs.options(false);
     let frames = frames.min(data.len());
     progress.set_length(frames as u64);
     for i in 0..frames {

@@ -21,7 +21,7 @@ use indicatif::ProgressBar;
 
 use crate::data::{rgb_planes, DataError, StereoData};
 use crate::input_size::{check_data_size, check_size, InputSizeError};
-use crate::key_mask::key_mask;
+use crate::rig_inputs::RigInputs;
 
 /// Why inference failed.
 #[derive(Debug, thiserror::Error)]
@@ -104,19 +104,12 @@ pub fn predict(
     reference: &Tensor,
     rig: Option<&StereoRig>,
 ) -> Result<ChiOutput, InferError> {
-    let (b, dev) = (master.dim(0)?, master.device());
-    let (mask, sweep) = match rig {
-        Some(rig) => (
-            key_mask(model, rig, b, dev)?,
-            crate::sweep::sweep_grid(model, rig, b, dev)?,
-        ),
-        None => (None, None),
-    };
-    let opts = ForwardOptions {
-        key_valid: mask.as_ref(),
-        both_views: false,
-        sweep: sweep.as_ref(),
-    };
+    let inputs = rig
+        .map(|rig| RigInputs::new(model, rig, master.dim(0)?, master.device()))
+        .transpose()?;
+    let opts = inputs
+        .as_ref()
+        .map_or_else(ForwardOptions::default, |i| i.options(false));
     Ok(model.forward_with(master, reference, &opts)?)
 }
 

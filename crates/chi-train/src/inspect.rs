@@ -6,10 +6,10 @@ use std::path::PathBuf;
 use candle_core::{Device, Tensor};
 use chi_dataset::{Dataset, DatasetError, FrameInfo};
 use chi_geometry::View;
-use chi_model::{ChiConfig, ChiTransformer, ForwardOptions, Introspection, ModelError, Queries};
+use chi_model::{ChiConfig, ChiTransformer, Introspection, ModelError, Queries};
 
 use crate::input_size::{check_size, InputSizeError};
-use crate::key_mask::key_mask;
+use crate::rig_inputs::RigInputs;
 
 /// Why an inspection could not run.
 #[derive(Debug, thiserror::Error)]
@@ -103,13 +103,8 @@ pub fn inspect_frame(
             .contiguous()?)
     };
     let (master, reference) = (image(View::Master)?, image(View::Reference)?);
-    let key_valid = key_mask(model, &rig, 1, &Device::Cpu)?;
-    let sweep = crate::sweep::sweep_grid(model, &rig, 1, &Device::Cpu)?;
-    let opts = ForwardOptions {
-        key_valid: key_valid.as_ref(),
-        both_views: false,
-        sweep: sweep.as_ref(),
-    };
+    let inputs = RigInputs::new(model, &rig, 1, &Device::Cpu)?;
+    let opts = inputs.options(false);
     let tokens = Queries::Tokens(queries.iter().map(|q| q.0 * grid.1 + q.1).collect());
     let (_, intro) = model.introspect(&master, &reference, &opts, &tokens)?;
     Ok(FrameInspection {

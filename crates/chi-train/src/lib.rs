@@ -33,6 +33,7 @@ pub mod optim;
 pub mod prefetch;
 pub mod random_dot;
 pub mod reprojection;
+pub mod rig_inputs;
 pub mod stereo_scale_init;
 pub mod sweep;
 pub mod train;

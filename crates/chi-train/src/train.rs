@@ -12,16 +12,16 @@ use std::time::Instant;
 use candle_core::Device;
 use candle_nn::VarMap;
 use chi_model::dcr_block::CaTrace;
-use chi_model::{ChiTransformer, ForwardOptions};
+use chi_model::ChiTransformer;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, TrainConfig};
 use crate::data::{Batch, DataError, StereoData};
-use crate::key_mask::key_mask;
 use crate::losses::{compute, LossTerms};
 use crate::optim::Adam;
 use crate::reprojection::Reprojector;
+use crate::rig_inputs::RigInputs;
 
 /// Loads the variables of checkpoint folder `dir` that `varmap` shares by name and shape
 /// ([`chi_model::checkpoint::load_matching`]); fails naming the folder when none match.
@@ -213,27 +213,13 @@ fn forward_traced(
     batch: &Batch,
     both_views: bool,
 ) -> Result<(chi_model::ChiOutput, Vec<CaTrace>), TrainError> {
-    let key_valid = key_mask(
+    let inputs = RigInputs::new(
         model,
         &batch.rig,
         batch.master.dim(0)?,
         batch.master.device(),
     )?;
-    let sweep = crate::sweep::sweep_grid(
-        model,
-        &batch.rig,
-        batch.master.dim(0)?,
-        batch.master.device(),
-    )?;
-    Ok(model.forward_traced(
-        &batch.master,
-        &batch.reference,
-        &ForwardOptions {
-            key_valid: key_valid.as_ref(),
-            both_views,
-            sweep: sweep.as_ref(),
-        },
-    )?)
+    Ok(model.forward_traced(&batch.master, &batch.reference, &inputs.options(both_views))?)
 }
 
 /// Forward pass and loss terms of one batch.
