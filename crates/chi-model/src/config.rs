@@ -396,6 +396,12 @@ impl ChiConfig {
         self.disparity_to_head && self.disparity_head == DisparityHead::Blend
     }
 
+    /// Whether the forward pass sweeps a correlation volume (`correlation` with
+    /// `disparity_to_head`): [`crate::ChiOutput::sweep_weights`] is then present.
+    pub fn sweeps_correlation(&self) -> bool {
+        self.disparity_to_head && self.correlation.is_some()
+    }
+
     /// Modes of the depth head's stereo cue: one for the correlation readout, else the
     /// attention's polarized modes.
     pub fn stereo_cue_modes(&self) -> usize {

@@ -133,11 +133,10 @@ impl Correlation {
         candle_nn::ops::softmax(&(cost + &sweep.bias)?, 1)
     }
 
-    /// The [`StereoCue`] of one mode: `ln` of the mean step in patches (softened like the
-    /// attention's, [`LOG_DISPARITY_FLOOR`]; a rectified pinhole rig's disparity) and the peak
-    /// step weight, at stride 4.
-    pub fn cue(&self, taps: &Tensor, sweep: &SweepGrid) -> Result<StereoCue> {
-        let p = self.weights(taps, sweep)?;
+    /// The [`StereoCue`] of one mode from the step weights `p` ([`Self::weights`]): `ln` of
+    /// the mean step in patches (softened like the attention's, [`LOG_DISPARITY_FLOOR`]; a
+    /// rectified pinhole rig's disparity) and the peak step weight, at stride 4.
+    pub fn cue(&self, p: &Tensor, sweep: &SweepGrid) -> Result<StereoCue> {
         let levels = p.dim(1)?;
         let steps: Vec<f32> = (0..levels)
             .map(|d| (d * self.step) as f32 / self.patch as f32)
@@ -263,7 +262,7 @@ mod tests {
             }
         }
         // 2 steps of 4 px = 8 px; micro has 8 px patches: ln(1 patch) = 0 (floor 1/16)
-        let cue = corr.cue(&taps, &sweep).unwrap();
+        let cue = corr.cue(&p, &sweep).unwrap();
         let ld = rows(&cue.log_disparity);
         let expected = 0.5 * (1.0f32 + (LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR) as f32).ln();
         assert_eq!(corr.patch, 8);
@@ -286,9 +285,9 @@ mod tests {
         // 2 px steps: the 8 px match is step 4 (odd steps sample between cells)
         let (corr, c) = identity_correlation(8, 2);
         let (h, w) = (3, 16);
-        let cue = corr
-            .cue(&two_cells_apart(c, (h, w)), &row_sweep(8, 2.0, (h, w)))
-            .unwrap();
+        let sweep = row_sweep(8, 2.0, (h, w));
+        let p = corr.weights(&two_cells_apart(c, (h, w)), &sweep).unwrap();
+        let cue = corr.cue(&p, &sweep).unwrap();
         let expected = 0.5 * (1.0f32 + (LOG_DISPARITY_FLOOR * LOG_DISPARITY_FLOOR) as f32).ln();
         for (row, peak) in rows(&cue.log_disparity).iter().zip(rows(&cue.peak)) {
             for x in 4..w - 2 {

@@ -32,6 +32,10 @@ pub struct ChiOutput {
     pub last_heat: Tensor,
     /// The master view's [`StereoReadout`] with `disparity_head = "blend"`, else `None`.
     pub master_readout: Option<StereoReadout>,
+    /// The correlation's step weights of each master stride-4 cell, `(B, levels, H/4, W/4)`
+    /// (a distribution over the sweep's inverse depths: [`Correlation::weights`]) with
+    /// [`ChiConfig::sweeps_correlation`], else `None`.
+    pub sweep_weights: Option<Tensor>,
 }
 
 /// Options of [`ChiTransformer::forward_with`].
@@ -376,6 +380,7 @@ impl ChiTransformer {
             record(level + 1, &m, &r);
         }
 
+        let mut sweep_weights = None;
         let cue = match (self.cfg.disparity_to_head, &self.correlation, traces.last()) {
             (true, Some(correlation), _) => {
                 let sweep = opts.sweep.ok_or_else(|| ModelError::Input {
@@ -385,7 +390,10 @@ impl ChiTransformer {
                              the pair's rig)"
                         .into(),
                 })?;
-                Some(correlation.cue(&emb.taps[0], sweep)?)
+                let p = correlation.weights(&emb.taps[0], sweep)?;
+                let cue = correlation.cue(&p, sweep)?;
+                sweep_weights = Some(p);
+                Some(cue)
             }
             (true, None, Some(last)) => Some(crate::dcr_block::stereo_cue(
                 &last.combined,
@@ -436,6 +444,7 @@ impl ChiTransformer {
                 reference_depth,
                 last_heat,
                 master_readout,
+                sweep_weights,
             },
             traces,
             grid,

@@ -238,6 +238,13 @@ fn one_backward_pass_reaches_every_variable() {
             ..Default::default()
         };
         let out = model.forward_with(&a, &b, &opts).unwrap();
+        // a correlation model returns its step distribution of every master cell
+        assert_eq!(out.sweep_weights.is_some(), cfg.sweeps_correlation());
+        if let (Some(p), Some(c)) = (&out.sweep_weights, cfg.correlation) {
+            assert_eq!(p.dims(), [2, c.levels, h / 4, w / 4]);
+            let sums: Vec<f32> = p.sum(1).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+            assert!(sums.iter().all(|s| (s - 1.0).abs() < 1e-4), "{sums:?}");
+        }
         let wm = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
         let wr = Tensor::randn(0f32, 1.0, out.master_depth.dims(), &DEV).unwrap();
         let form = if i % 2 == 0 {

@@ -182,7 +182,9 @@ impl TrainConfig {
         let blend_weight = |x: f64| non_negative(x) && (x == 0.0 || blends);
         let blend_only = "must be finite and >= 0, and 0 unless the model blends the disparity \
                           (disparity_to_head = true, disparity_head = \"blend\")";
-        let checks: [(&'static str, f64, bool, &'static str); 13] = [
+        let sweeps = self.model_config().is_ok_and(|m| m.sweeps_correlation());
+        let sweep_weight = |x: f64| non_negative(x) && (x == 0.0 || sweeps);
+        let checks: [(&'static str, f64, bool, &'static str); 14] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -206,6 +208,13 @@ impl TrainConfig {
             ("loss.confidence", l.confidence, blend_weight(l.confidence), blend_only),
             ("loss.stereo_supervised", l.stereo_supervised, blend_weight(l.stereo_supervised), blend_only),
             ("loss.stereo_photometric", l.stereo_photometric, blend_weight(l.stereo_photometric), blend_only),
+            (
+                "loss.sweep_photometric",
+                l.sweep_photometric,
+                sweep_weight(l.sweep_photometric),
+                "must be finite and >= 0, and 0 unless the model sweeps a correlation volume \
+                 (model.correlation with disparity_to_head = true)",
+            ),
         ];
         match checks.into_iter().find(|c| !c.2) {
             Some((field, value, _, problem)) => Err(ConfigError::Invalid {

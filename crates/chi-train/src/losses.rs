@@ -83,6 +83,11 @@ pub struct LossConfig {
     /// ([`StereoReadout::depth`], `disparity_head = "blend"`): the self-supervised counterpart
     /// of `stereo_supervised`, the correlation's own signal without ground truth (0: off).
     pub stereo_photometric: f64,
+    /// Weight of the expected photometric error of the correlation's step distribution
+    /// ([`sweep_photometric`], a model with `correlation`): every step's warp is scored, so
+    /// the gradient reaches every inverse depth of the sweep, not only the pixels next to the
+    /// current estimate (0: off; not in the paper).
+    pub sweep_photometric: f64,
 }
 
 impl Default for LossConfig {
@@ -105,6 +110,7 @@ impl Default for LossConfig {
             confidence: 0.0,
             stereo_supervised: 0.0,
             stereo_photometric: 0.0,
+            sweep_photometric: 0.0,
         }
     }
 }
@@ -134,6 +140,9 @@ pub struct LossTerms {
     /// Photometric error of the master warped with the blend's stereo-only depth (unweighted;
     /// 0 when off).
     pub stereo_photometric: Tensor,
+    /// Expected photometric error of the correlation's step distribution (unweighted; 0 when
+    /// off).
+    pub sweep_photometric: Tensor,
 }
 
 impl LossTerms {
@@ -150,6 +159,7 @@ impl LossTerms {
             ("confidence", &self.confidence),
             ("stereo_supervised", &self.stereo_supervised),
             ("stereo_photometric", &self.stereo_photometric),
+            ("sweep_photometric", &self.sweep_photometric),
         ];
         named
             .into_iter()
@@ -273,6 +283,13 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + stereo_photometric.affine(cfg.stereo_photometric, 0.0)?)?;
+    let sweep_photometric = match (&out.sweep_weights, model.config().correlation) {
+        (Some(weights), Some(corr)) if cfg.sweep_photometric > 0.0 => {
+            sweep_photometric(batch, rep, weights, corr.step, cfg)?
+        }
+        _ => zero()?,
+    };
+    let total = (total + sweep_photometric.affine(cfg.sweep_photometric, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -284,6 +301,7 @@ pub fn compute(
         confidence,
         stereo_supervised,
         stereo_photometric,
+        sweep_photometric,
     })
 }
 
@@ -298,6 +316,60 @@ pub fn master_photometric(
     let (warped, valid) = rep.warp(&batch.reference, depth, View::Master)?;
     let pe = photometric_error(&batch.master, &warped, cfg)?;
     pe.mul(&valid)?.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)
+}
+
+/// The photometric error of every step of the correlation's sweep on the stride-4 cells,
+/// `(B, levels, H/4, W/4)`: the master against the reference warped with the constant depth
+/// of step `k` (inverse depth `k step / (f B)`, [`crate::sweep`]), averaged over the valid
+/// pixels of each cell's 4x4 block (pixels `4c - 2 ..= 4c + 1`, around the cell centre `4c`;
+/// 0 where none is valid). A function of the images alone (no gradient).
+pub fn sweep_errors(
+    batch: &Batch,
+    rep: &Reprojector,
+    levels: usize,
+    step: usize,
+    cfg: &LossConfig,
+) -> Result<Tensor> {
+    let (b, _, h, w) = batch.master.dims4()?;
+    let s = chi_model::correlation::CORRELATION_STRIDE;
+    let fb = rep.rig().focal_baseline();
+    let cells = |t: &Tensor| -> Result<Tensor> {
+        let pooled = t
+            .pad_with_zeros(2, s / 2, 0)?
+            .pad_with_zeros(3, s / 2, 0)?
+            .avg_pool2d(s)?;
+        pooled.narrow(2, 0, h / s)?.narrow(3, 0, w / s)
+    };
+    let errors = (0..levels)
+        .map(|k| -> Result<Tensor> {
+            // step 0 is the point at infinity: no parallax left at a million times f B
+            let depth = match k * step {
+                0 => fb * 1e6,
+                d => fb / d as f64,
+            };
+            let depth = Tensor::full(depth as f32, (b, 1, h, w), batch.master.device())?;
+            let (warped, valid) = rep.warp(&batch.reference, &depth, View::Master)?;
+            let pe = photometric_error(&batch.master, &warped, cfg)?;
+            cells(&pe.mul(&valid)?)?.div(&(cells(&valid)? + 1e-6)?)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Tensor::cat(&errors, 1)?.detach())
+}
+
+/// Expected photometric error `sum_k p_k e_k` of the correlation's step distribution `p`
+/// (`(B, levels, H/4, W/4)`, [`ChiOutput::sweep_weights`]) under the per-step errors
+/// [`sweep_errors`], averaged over the cells: its gradient on `p_k` is `e_k`, so every step
+/// is scored and the distribution moves towards the step that reproduces the master best
+/// wherever it is now (the photometric error of one warped depth only sees its neighbourhood).
+pub fn sweep_photometric(
+    batch: &Batch,
+    rep: &Reprojector,
+    weights: &Tensor,
+    step: usize,
+    cfg: &LossConfig,
+) -> Result<Tensor> {
+    let errors = sweep_errors(batch, rep, weights.dim(1)?, step, cfg)?;
+    weights.mul(&errors)?.sum(1)?.mean_all()
 }
 
 /// Mean of `|ln depth - ln gt|` over valid ground truth (`valid` in `{0, 1}`).

@@ -92,4 +92,9 @@ impl Reprojector {
     pub fn target_valid(&self) -> &Tensor {
         &self.target_valid
     }
+
+    /// The rig it warps between.
+    pub fn rig(&self) -> &StereoRig {
+        &self.rig
+    }
 }

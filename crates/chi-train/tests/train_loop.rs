@@ -7,7 +7,9 @@ use candle_core::{Device, Tensor};
 use chi_geometry::View;
 use chi_train::config::{ConfigError, TrainConfig};
 use chi_train::data::StereoData;
-use chi_train::losses::{master_photometric, photometric_error, LossConfig};
+use chi_train::losses::{
+    master_photometric, photometric_error, sweep_errors, sweep_photometric, LossConfig,
+};
 use chi_train::reprojection::Reprojector;
 use chi_train::train::{train, train_step, NoObserver, TrainError};
 
@@ -59,6 +61,119 @@ fn the_stereo_photometric_term_is_lowest_at_the_true_depth() {
     assert!(
         truth < 0.7 * near && truth < 0.7 * far,
         "true depth {truth}, 0.6x {near}, 1.6x {far}"
+    );
+}
+
+#[test]
+fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step() {
+    // loss.sweep_photometric scores the correlation's step distribution against every step's
+    // warp: one-hot on the true step of each cell must beat one-hot on any constant step
+    let data = data_support::pinhole();
+    let data = StereoData::open(&[data.dir.clone()]).unwrap();
+    let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
+    let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+    let cfg = LossConfig::default();
+    let (levels, step) = (24, 1);
+    let errors = sweep_errors(&batch, &rep, levels, step, &cfg).unwrap();
+    let (h, w) = (16, 32);
+    assert_eq!(errors.dims(), [1, levels, h, w]);
+    // the true step of each cell: f B / depth at its centre pixel (4i, 4j), in steps
+    let fb = batch.rig.focal_baseline();
+    let gt: Vec<Vec<f32>> = batch
+        .gt_depth
+        .squeeze(0)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    let valid: Vec<Vec<f32>> = batch
+        .gt_valid
+        .squeeze(0)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    let e: Vec<Vec<Vec<f32>>> = errors.squeeze(0).unwrap().to_vec3().unwrap();
+    let mut truth = vec![None; h * w];
+    for i in 0..h {
+        for j in 0..w {
+            let k = (fb / gt[4 * i][4 * j] as f64 / step as f64).round() as usize;
+            // cells whose match stays inside the sweep and the reference image
+            if valid[4 * i][4 * j] > 0.5 && k < levels && 4 * j >= k * step + 2 {
+                truth[i * w + j] = Some(k);
+            }
+        }
+    }
+    let known: Vec<usize> = (0..h * w).filter(|&c| truth[c].is_some()).collect();
+    assert!(
+        known.len() > 200,
+        "{} cells with a match in the sweep",
+        known.len()
+    );
+    // winner-take-all of the per-step errors finds the true step (within one) on most cells
+    let found = known
+        .iter()
+        .filter(|&&c| {
+            let (i, j) = (c / w, c % w);
+            let best = (0..levels)
+                .min_by(|&a, &b| e[a][i][j].total_cmp(&e[b][i][j]))
+                .unwrap();
+            best.abs_diff(truth[c].unwrap()) <= 1
+        })
+        .count();
+    let share = found as f64 / known.len() as f64;
+    // the expected error of one-hot distributions over the cells with a known step
+    let one_hot = |step_of: &dyn Fn(usize) -> usize| -> f32 {
+        let mut p = vec![0f32; levels * h * w];
+        let mut mask = vec![0f32; h * w];
+        for &c in &known {
+            p[step_of(c) * h * w + c] = 1.0;
+            mask[c] = 1.0;
+        }
+        let p = Tensor::from_vec(p, (1, levels, h, w), &Device::Cpu).unwrap();
+        let all: f32 = sweep_photometric(&batch, &rep, &p, step, &cfg)
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        all * (h * w) as f32 / mask.iter().sum::<f32>()
+    };
+    let at_truth = one_hot(&|c| truth[c].unwrap());
+    let best_constant = (0..levels)
+        .map(|k| one_hot(&|_| k))
+        .fold(f32::INFINITY, f32::min);
+    // measured: winner-take-all within one step on 0.835 of the cells; one-hot on the truth
+    // 0.097, on the best constant step 0.164
+    eprintln!("winner-take-all within one step on {share:.3}; truth {at_truth}, best constant {best_constant}");
+    assert!(share > 0.6, "winner-take-all within one step on {share}");
+    assert!(
+        at_truth < 0.7 * best_constant,
+        "one-hot on the true steps {at_truth}, best constant step {best_constant}"
+    );
+    // the gradient on the weights is the per-step error itself (every step is scored)
+    let p = candle_core::Var::from_tensor(
+        &(errors.zeros_like().unwrap() + 1.0 / levels as f64).unwrap(),
+    )
+    .unwrap();
+    let loss = sweep_photometric(&batch, &rep, p.as_tensor(), step, &cfg).unwrap();
+    let grad = loss.backward().unwrap();
+    let g = grad
+        .get(p.as_tensor())
+        .unwrap()
+        .affine((h * w) as f64, 0.0)
+        .unwrap();
+    let diff: f32 = (g - &errors)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar()
+        .unwrap();
+    assert!(
+        diff < 1e-5,
+        "gradient differs from the per-step errors by {diff}"
     );
 }
 
@@ -334,6 +449,8 @@ fn unusable_values_are_refused_naming_the_field() {
         ("loss", "confidence", "0.5"),
         ("loss", "stereo_supervised", "1.0"),
         ("loss", "stereo_photometric", "1.0"),
+        // nor sweep a correlation volume
+        ("loss", "sweep_photometric", "1.0"),
     ] {
         let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
         assert!(
@@ -354,6 +471,19 @@ fn unusable_values_are_refused_naming_the_field() {
         ))
         .is_ok(),
         "{with_blend}"
+    );
+    // the sweep's photometric term on a model with the correlation readout is a valid config
+    let with_correlation = with_blend.replacen(
+        blend,
+        &format!("{blend}correlation = {{ levels = 4, channels = 4 }}\n"),
+        1,
+    );
+    assert!(
+        write(&format!(
+            "{with_correlation}[loss]\nsweep_photometric = 1.0\n"
+        ))
+        .is_ok(),
+        "{with_correlation}"
     );
     // a supervised-only loss is a valid config
     assert!(write(&format!(
