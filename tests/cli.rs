@@ -509,3 +509,90 @@ fn fps_gives_every_frame_its_timestamp_and_must_be_positive() {
         );
     }
 }
+
+#[test]
+fn the_look_flags_change_the_colour_images_only_and_are_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    // a warm equirectangular sky, brighter above the horizon
+    let env = dir.path().join("sky.exr");
+    let (w, h) = (16u32, 8u32);
+    let sky: Vec<f32> = (0..w * h)
+        .flat_map(|k| {
+            let up = if k / w < h / 2 { 1.5 } else { 0.3 };
+            [up, 0.9 * up, 0.7 * up]
+        })
+        .collect();
+    chi_dataset::write_exr_vectors(&env, &sky, &["R", "G", "B"], w, h).unwrap();
+    let plain = dir.path().join("plain");
+    run_render(&scene, &plain, &[]);
+    let looked = dir.path().join("looked");
+    let look = [
+        "--materials",
+        "pbr",
+        "--environment",
+        env.to_str().unwrap(),
+        "--environment-strength",
+        "0.8",
+        "--sun-angle",
+        "0.53",
+        "--exposure",
+        "0.5",
+        "--vignetting",
+        "1",
+        "--read-noise",
+        "0.01",
+        "--shot-noise",
+        "0.001",
+    ];
+    run_render(&scene, &looked, &look);
+    // every ground-truth file is byte-identical; the colour images differ
+    let (a, b) = (tree(&plain), tree(&looked));
+    assert_eq!(a.len(), b.len());
+    let mut colour = 0;
+    for ((p, x), (_, y)) in a.iter().zip(&b) {
+        let name = p.file_name().unwrap().to_str().unwrap();
+        match name {
+            "rgb.png" => {
+                assert_ne!(x, y, "{} is unchanged", p.display());
+                colour += 1;
+            }
+            "dataset.json" => {}
+            _ => assert_eq!(x, y, "{} differs", p.display()),
+        }
+    }
+    assert_eq!(colour, 8);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(looked.join("dataset.json")).unwrap()).unwrap();
+    let lighting = &manifest["render"]["lighting"];
+    assert_eq!(lighting["materials"], "pbr");
+    assert_eq!(lighting["sun_angle_deg"], 0.53);
+    assert_eq!(lighting["environment"]["strength"], 0.8);
+    assert_eq!(
+        lighting["environment"]["sha256"].as_str().unwrap().len(),
+        64
+    );
+    assert_eq!(manifest["render"]["sensor"]["vignetting"], 1.0);
+    // the same look again resumes (nothing to render); the same bytes from a fresh folder
+    let again = dir.path().join("again");
+    run_render(&scene, &again, &look);
+    assert_same_tree(&looked, &again);
+    // a changed environment file is a different dataset: resume refuses, naming the field
+    let mut brighter = sky.clone();
+    brighter[0] = 9.0;
+    chi_dataset::write_exr_vectors(&env, &brighter, &["R", "G", "B"], w, h).unwrap();
+    let args = render(&scene, &looked, &look);
+    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(err.contains("lighting"), "{err}");
+    // bad values and files are named
+    for (flag, value, says) in [
+        ("--sun-angle", "45", "--sun-angle"),
+        ("--vignetting", "1.5", "--vignetting"),
+        ("--read-noise", "-1", "--read-noise"),
+        ("--environment", "/nonexistent/sky.exr", "sky.exr"),
+    ] {
+        let args = render(&scene, &dir.path().join("bad"), &[flag, value]);
+        let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(err.contains(says), "{flag} {value}: {err}");
+    }
+}

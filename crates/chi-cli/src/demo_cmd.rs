@@ -79,6 +79,7 @@ fn render(
         max_pitch: defaults::MAX_PITCH_DEG,
         max_roll: defaults::MAX_ROLL_DEG,
         sun_direction: None,
+        look: Default::default(),
         shard: chi_render::job::Shard::ALL,
         flow: false,
         fps: None,

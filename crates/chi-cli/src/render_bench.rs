@@ -617,11 +617,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
             let tracer = Tracer::new(&scene);
             progress("memory: rendering one stereo pair");
             let pose = pose_of(&scene)?;
-            let shader = Shader {
-                scene: &scene,
-                tracer: &tracer,
-                lighting: Lighting::default(),
-            };
+            let shader = Shader::new(&scene, &tracer, Lighting::default());
             let start = Instant::now();
             std::hint::black_box(all.install(|| render_frame(&shader, &rig, pose, sampling, 0)));
             let render_s = start.elapsed().as_secs_f64();
@@ -682,11 +678,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
         ));
         write_dump(path, &scene, &rays, &hit_t)?;
     }
-    let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
+    let shader = Shader::new(&scene, &tracer, Lighting::default());
     let mut build = Vec::new();
     let (mut chi_1, mut chi_all, mut render) = (Vec::new(), Vec::new(), Vec::new());
     let (mut em_build, mut em_1, mut em_all, mut agreement, mut version) =

@@ -6,7 +6,7 @@ use anyhow::{bail, Context};
 use chi_geometry::{Camera, Intrinsics, Projection, RigRotation, StereoRig};
 use chi_render::job::{self, RenderJob, Shard};
 use chi_render::poses::PoseSource;
-use chi_render::{Lighting, Sampling};
+use chi_render::{EnvironmentSource, Lighting, MaterialModel, Sampling, Sensor};
 use clap::{Args, ValueEnum};
 
 use crate::progress;
@@ -308,6 +308,9 @@ pub struct RenderArgs {
     /// Direction towards the sun x,y,z (world, y up).
     #[arg(long, value_parser = floats::<3>)]
     pub sun_direction: Option<[f64; 3]>,
+    /// Materials, environment light and sensor effects.
+    #[command(flatten)]
+    pub look: LookArgs,
     /// Render only frames with index % n == i ("i/n"); merge shards with `chi dataset merge`.
     #[arg(long, default_value = "0/1")]
     pub shard: Shard,
@@ -323,6 +326,114 @@ pub struct RenderArgs {
     /// Output folder; re-running the same command resumes it.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// How the colour images look: materials, soft shadows, environment light and sensor
+/// effects (none of them changes the ground truth).
+#[derive(Debug, Clone, clap::Args)]
+pub struct LookArgs {
+    /// Angular diameter of the sun in degrees: 0 casts hard shadows, more casts soft shadows
+    /// from a disc of that size (the real sun: 0.53).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub sun_angle: f64,
+    /// How materials are read: base-color (Lambertian base colour, chi's default) or pbr (glTF
+    /// metallic-roughness with the glTF BRDF, normal maps and emission).
+    #[arg(long, value_enum, default_value = "base-color")]
+    pub materials: MaterialsArg,
+    /// Equirectangular HDR environment map (float EXR, R G B, width = 2 x height, +y up, centre
+    /// column along -z): rays that miss see it, and it lights the scene in place of the ambient
+    /// term (occluded; one direction a colour sample).
+    #[arg(long)]
+    pub environment: Option<PathBuf>,
+    /// Multiplies the environment map's radiance.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub environment_strength: f64,
+    /// Sensor exposure in stops (colour images only; ground truth stays exact).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub exposure: f64,
+    /// Vignetting strength in [0, 1]: 1 is a thin lens's cos^4 fall-off (colour images only).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub vignetting: f64,
+    /// Standard deviation of Gaussian read noise in linear units (colour images only).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub read_noise: f64,
+    /// Shot-noise gain: noise variance grows by GAIN x linear value (colour images only).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub shot_noise: f64,
+}
+
+impl Default for LookArgs {
+    /// The flags' defaults: chi's images as they always were.
+    fn default() -> Self {
+        Self {
+            sun_angle: 0.0,
+            materials: MaterialsArg::BaseColor,
+            environment: None,
+            environment_strength: 1.0,
+            exposure: 0.0,
+            vignetting: 0.0,
+            read_noise: 0.0,
+            shot_noise: 0.0,
+        }
+    }
+}
+
+impl LookArgs {
+    /// Checks the values and builds the lighting (on `lighting`) and the sensor.
+    fn apply(&self, lighting: Lighting) -> anyhow::Result<(Lighting, Sensor)> {
+        if !(0.0..=30.0).contains(&self.sun_angle) {
+            bail!("--sun-angle {} must lie in [0, 30] degrees", self.sun_angle);
+        }
+        if !(self.environment_strength >= 0.0 && self.environment_strength.is_finite()) {
+            bail!(
+                "--environment-strength {} must be finite and at least 0",
+                self.environment_strength
+            );
+        }
+        if !self.exposure.is_finite() || self.exposure.abs() > 20.0 {
+            bail!("--exposure {} must lie in [-20, 20] stops", self.exposure);
+        }
+        if !(0.0..=1.0).contains(&self.vignetting) {
+            bail!("--vignetting {} must lie in [0, 1]", self.vignetting);
+        }
+        for (flag, value) in [
+            ("--read-noise", self.read_noise),
+            ("--shot-noise", self.shot_noise),
+        ] {
+            if !(value >= 0.0 && value.is_finite()) {
+                bail!("{flag} {value} must be finite and at least 0");
+            }
+        }
+        let lighting = Lighting {
+            sun_angle_deg: self.sun_angle,
+            materials: match self.materials {
+                MaterialsArg::BaseColor => MaterialModel::BaseColor,
+                MaterialsArg::Pbr => MaterialModel::Pbr,
+            },
+            environment: self
+                .environment
+                .as_ref()
+                .map(|path| EnvironmentSource::new(path, self.environment_strength))
+                .transpose()?,
+            ..lighting
+        };
+        let sensor = Sensor {
+            exposure_ev: self.exposure,
+            vignetting: self.vignetting,
+            read_noise: self.read_noise,
+            shot_noise: self.shot_noise,
+        };
+        Ok((lighting, sensor))
+    }
+}
+
+/// `--materials`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MaterialsArg {
+    /// Base colour, Lambertian.
+    BaseColor,
+    /// glTF metallic-roughness.
+    Pbr,
 }
 
 impl RenderArgs {
@@ -406,6 +517,7 @@ impl RenderArgs {
         if let Some(d) = self.sun_direction {
             lighting.sun_direction = d;
         }
+        let (lighting, sensor) = self.look.apply(lighting)?;
         Ok(RenderJob {
             scene: self.scene.clone(),
             rig: self.rig.rig()?,
@@ -415,6 +527,7 @@ impl RenderArgs {
                 seed: self.seed,
             },
             lighting,
+            sensor,
             poses,
             out: self.out.clone(),
             shard: self.shard,

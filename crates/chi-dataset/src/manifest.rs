@@ -83,6 +83,10 @@ pub struct RenderInfo {
     /// (`frames[k].time`). Absent for unordered poses and in older manifests.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fps: Option<f64>,
+    /// Sensor effects on the colour images (see the renderer's `Sensor`); absent for an ideal
+    /// sensor and in older manifests.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor: Option<serde_json::Value>,
 }
 
 /// Camera-to-world pose of one view: 4x4, row-major, OpenCV camera frame, world in metres.

@@ -14,7 +14,7 @@ use indicatif::ProgressBar;
 use sha2::{Digest, Sha256};
 
 use crate::poses::{make_poses, PoseError, PoseSource};
-use crate::{render_view, Lighting, Sampling, Shader, Tracer, ViewImage};
+use crate::{render_view, EnvironmentError, Lighting, Sampling, Sensor, Shader, Tracer, ViewImage};
 
 /// Which frames this process renders: those with `index % count == shard`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -69,6 +69,9 @@ pub enum RenderError {
     /// The dataset folder could not be written.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// The environment map could not be used.
+    #[error(transparent)]
+    Environment(#[from] EnvironmentError),
 }
 
 /// Everything that defines a rendered dataset.
@@ -82,8 +85,10 @@ pub struct RenderJob {
     pub frames: usize,
     /// Colour samples and seed.
     pub sampling: Sampling,
-    /// Sun, ambient, sky.
+    /// Sun, ambient, sky, environment and the material model.
     pub lighting: Lighting,
+    /// Exposure, vignetting and noise of the colour images (ideal by default).
+    pub sensor: Sensor,
     /// Where rig poses come from.
     pub poses: PoseSource,
     /// Output folder.
@@ -247,17 +252,25 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
     let render = RenderInfo {
         spp: job.sampling.spp,
         seed: job.sampling.seed,
-        lighting: serde_json::to_value(job.lighting).expect("lighting serialises"),
+        lighting: serde_json::to_value(&job.lighting).expect("lighting serialises"),
         poses: serde_json::to_value(&job.poses).expect("pose source serialises"),
         flow: job.flow,
         fps: job.fps,
+        sensor: (!job.sensor.is_ideal())
+            .then(|| serde_json::to_value(job.sensor).expect("sensor serialises")),
     };
     let manifest = Manifest::new(scene_info(job, &scene)?, job.rig, render, &poses);
     let writer = DatasetWriter::create_or_resume(&job.out, manifest)?;
+    let environment = job
+        .lighting
+        .environment
+        .as_ref()
+        .map(|e| e.load())
+        .transpose()?;
     let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting: job.lighting,
+        environment: environment.as_ref(),
+        sensor: job.sensor,
+        ..Shader::new(&scene, &tracer, job.lighting.clone())
     };
     let mine: Vec<_> = writer
         .manifest()

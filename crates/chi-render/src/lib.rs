@@ -5,14 +5,20 @@
 //! parallel (rayon); [`poses`] makes rig trajectories; [`view_flow`] moves a view's points to the next frame;
 //! [`job`] renders a whole dataset folder.
 
+pub mod brdf;
+mod environment;
 mod flow;
 pub mod job;
 pub mod poses;
+mod random;
+mod sensor;
 mod shading;
 mod tracer;
 mod view;
 
+pub use environment::{Environment, EnvironmentError};
 pub use flow::view_flow;
-pub use shading::{Lighting, Shader};
+pub use sensor::Sensor;
+pub use shading::{EnvironmentSource, Lighting, MaterialModel, Shader};
 pub use tracer::{Hit, Tracer};
 pub use view::{linear_to_srgb8, render_view, Sampling, ViewImage};

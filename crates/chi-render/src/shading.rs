@@ -1,27 +1,112 @@
-//! Shading: base colour x (ambient + Lambert from the sun and punctual lights, with hard shadows),
-//! and a sky colour for rays that miss.
+//! Shading. Surfaces reflect the sun, the scene's punctual lights (shadow rays, hard or from a
+//! sun disc) and an ambient term; with an environment map rays that miss see it and the
+//! ambient term becomes its occluded image-based light. Materials are read as base colour
+//! with a Lambertian response (the default, chi's images since the start) or as glTF
+//! metallic-roughness ([`MaterialModel::Pbr`]: the glTF BRDF of [`crate::brdf`], normal maps
+//! and emission). Random decisions (sun-disc and environment directions) come from the
+//! colour sample's hash, one of each a sample.
 
-use chi_scene::{LightKind, Scene};
-use glam::{DVec3, Vec3};
+use std::path::{Path, PathBuf};
+
+use chi_scene::{LightKind, NormalMap, Scene, Vertex};
+use glam::{DVec3, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
+use crate::brdf::{sample_ggx, Surface};
+use crate::environment::{Environment, EnvironmentError};
+use crate::random::pair;
+use crate::sensor::Sensor;
 use crate::{Hit, Tracer};
+
+/// How surface materials are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MaterialModel {
+    /// Base colour with a Lambertian response; metalness, roughness, normal maps and emission
+    /// ignored (the default).
+    #[default]
+    BaseColor,
+    /// glTF metallic-roughness: the glTF BRDF (Lambert + GGX), normal maps and emission.
+    Pbr,
+}
+
+impl MaterialModel {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// An environment map file, as recorded in a manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvironmentSource {
+    /// The equirectangular float EXR.
+    pub path: PathBuf,
+    /// Multiplies its texels.
+    pub strength: f64,
+    /// SHA-256 of the file (hex), so a resumed dataset lights with the same map.
+    pub sha256: String,
+}
+
+impl EnvironmentSource {
+    /// Describes the map at `path` (hashing the file) and checks that it loads.
+    pub fn new(path: &Path, strength: f64) -> Result<Self, EnvironmentError> {
+        use sha2::Digest;
+        let map = Self {
+            path: path.to_path_buf(),
+            strength,
+            sha256: String::new(),
+        };
+        map.load()?;
+        let bytes = std::fs::read(path).map_err(|e| {
+            EnvironmentError::Read(chi_dataset::DatasetError::Io {
+                path: path.to_path_buf(),
+                source: e,
+            })
+        })?;
+        let sha256 = sha2::Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        Ok(Self { sha256, ..map })
+    }
+
+    /// Reads the map.
+    pub fn load(&self) -> Result<Environment, EnvironmentError> {
+        Environment::read(&self.path, self.strength as f32)
+    }
+}
 
 /// Light in the rendered images. Colours are linear RGB; the pixel value of a white Lambertian
 /// surface facing the sun unshadowed is `ambient + sun`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Lighting {
     /// Direction towards the sun in world coordinates (need not be unit).
     pub sun_direction: [f64; 3],
     /// Sun strength (irradiance in output units).
     pub sun: f64,
-    /// Ambient term, unshadowed.
+    /// Ambient term, unshadowed (replaced by the environment's occluded light when there is
+    /// one).
     pub ambient: f64,
-    /// Linear RGB returned by rays that hit nothing.
+    /// Linear RGB returned by rays that hit nothing (without an environment map).
     pub sky_color: [f64; 3],
     /// Multiplies KHR_lights_punctual intensities (lux / candela) into output units.
     pub punctual_scale: f64,
+    /// How materials are read.
+    #[serde(default, skip_serializing_if = "MaterialModel::is_default")]
+    pub materials: MaterialModel,
+    /// Angular diameter of the sun, degrees: 0 (default) casts hard shadows, more casts soft
+    /// ones from a disc of that size (the real sun: 0.53).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub sun_angle_deg: f64,
+    /// Image-based light from an equirectangular HDR map, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment: Option<EnvironmentSource>,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for Lighting {
@@ -32,7 +117,74 @@ impl Default for Lighting {
             ambient: 0.3,
             sky_color: [0.55, 0.7, 0.9],
             punctual_scale: 0.01,
+            materials: MaterialModel::BaseColor,
+            sun_angle_deg: 0.0,
+            environment: None,
         }
+    }
+}
+
+/// A direction drawn uniformly inside the cone of half-angle `half` (radians) about unit `axis`.
+fn in_cone(axis: DVec3, half: f64, (u1, u2): (f64, f64)) -> DVec3 {
+    let cos = 1.0 - u1 * (1.0 - half.cos());
+    let sin = (1.0 - cos * cos).max(0.0).sqrt();
+    let phi = std::f64::consts::TAU * u2;
+    let (t, b) = axis.any_orthonormal_pair();
+    (t * (sin * phi.cos()) + b * (sin * phi.sin()) + axis * cos).normalize()
+}
+
+/// A cosine-weighted direction about unit `n` (density `cos / pi`).
+fn cosine_weighted(n: DVec3, (u1, u2): (f64, f64)) -> DVec3 {
+    let r = u1.sqrt();
+    let phi = std::f64::consts::TAU * u2;
+    let (t, b) = n.any_orthonormal_pair();
+    (t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u1).max(0.0).sqrt()).normalize()
+}
+
+/// The shading normal `n` bent by a tangent-space normal map. The tangent frame is the
+/// triangle's: tangent along increasing u, bitangent towards decreasing v (the map's +Y is up
+/// on a texture seen the right way round), both from the texture coordinates of the map's set
+/// (the file's TANGENT attribute is not read).
+fn normal_mapped(
+    map: &NormalMap,
+    v: [&Vertex; 3],
+    uv: [Vec2; 2],
+    n: DVec3,
+    scene: &Scene,
+) -> DVec3 {
+    let set = map.texture.tex_coord.min(1);
+    let [a, b, c] = v.map(|x| x.position.as_dvec3());
+    let (e1, e2) = (b - a, c - a);
+    let (d1, d2) = (
+        (v[1].uv[set] - v[0].uv[set]).as_dvec2(),
+        (v[2].uv[set] - v[0].uv[set]).as_dvec2(),
+    );
+    let det = d1.x * d2.y - d2.x * d1.y;
+    if det.abs() < 1e-20 {
+        return n;
+    }
+    let along_u = (e1 * d2.y - e2 * d1.y) / det;
+    let along_v = (e2 * d1.x - e1 * d2.x) / det;
+    let t = (along_u - n * n.dot(along_u)).normalize_or_zero();
+    if t == DVec3::ZERO {
+        return n;
+    }
+    let up = n.cross(t);
+    let bitangent = if up.dot(along_v) <= 0.0 { up } else { -up };
+    let texel = map
+        .texture
+        .sample(uv, &scene.textures)
+        .truncate()
+        .as_dvec3()
+        * 2.0
+        - 1.0;
+    let scale = map.scale as f64;
+    let bent =
+        (t * (texel.x * scale) + bitangent * (texel.y * scale) + n * texel.z).normalize_or_zero();
+    if bent == DVec3::ZERO {
+        n
+    } else {
+        bent
     }
 }
 
@@ -56,25 +208,49 @@ pub struct Shader<'a> {
     pub scene: &'a Scene,
     /// The BVH used for shadow rays.
     pub tracer: &'a Tracer,
-    /// Sun, ambient and sky.
+    /// Sun, ambient, sky and the material model.
     pub lighting: Lighting,
+    /// The loaded map of `lighting.environment`, if any.
+    pub environment: Option<&'a Environment>,
+    /// Exposure, vignetting and noise of the colour image (none by default).
+    pub sensor: Sensor,
 }
 
-impl Shader<'_> {
-    /// Linear RGB seen along a unit ray `dir` from `origin` that hit `hit` (or the sky if `None`).
-    pub fn radiance(&self, origin: DVec3, dir: DVec3, hit: Option<Hit>) -> Vec3 {
+impl<'a> Shader<'a> {
+    /// A shader with the given lighting, no environment map and an ideal sensor.
+    pub fn new(scene: &'a Scene, tracer: &'a Tracer, lighting: Lighting) -> Self {
+        Self {
+            scene,
+            tracer,
+            lighting,
+            environment: None,
+            sensor: Sensor::default(),
+        }
+    }
+
+    /// Linear RGB arriving along `-dir` from the sky or the environment.
+    pub fn sky(&self, dir: DVec3) -> Vec3 {
+        match self.environment {
+            Some(env) => env.radiance(dir),
+            None => DVec3::from(self.lighting.sky_color).as_vec3(),
+        }
+    }
+
+    /// Linear RGB seen along a unit ray `dir` from `origin` that hit `hit` (or the sky if
+    /// `None`); `key` is the colour sample's hash (sun-disc and environment directions).
+    pub fn radiance(&self, origin: DVec3, dir: DVec3, hit: Option<Hit>, key: u64) -> Vec3 {
         let Some(hit) = hit else {
-            return DVec3::from(self.lighting.sky_color).as_vec3();
+            return self.sky(dir);
         };
-        let tri = &self.scene.triangles[hit.triangle as usize];
-        let v = tri.indices.map(|i| &self.scene.vertices[i as usize]);
+        let scene = self.scene;
+        let tri = &scene.triangles[hit.triangle as usize];
+        let v = tri.indices.map(|i| &scene.vertices[i as usize]);
         let (bu, bv) = (hit.uv.0 as f32, hit.uv.1 as f32);
         let w = [1.0 - bu - bv, bu, bv];
         let uv = [0, 1].map(|s| v[0].uv[s] * w[0] + v[1].uv[s] * w[1] + v[2].uv[s] * w[2]);
         let color = v[0].color * w[0] + v[1].color * w[1] + v[2].color * w[2];
-        let base = self.scene.materials[tri.material as usize]
-            .base_color(uv, color, &self.scene.textures)
-            .truncate();
+        let material = &scene.materials[tri.material as usize];
+        let base = material.base_color(uv, color, &scene.textures).truncate();
 
         let p = origin + dir * hit.t;
         let [a, b, c] = v.map(|x| x.position.as_dvec3());
@@ -88,57 +264,148 @@ impl Shader<'_> {
         if n.dot(ng) < 0.0 {
             n = -n;
         }
+        let pbr = self.lighting.materials == MaterialModel::Pbr;
+        let surface = pbr.then(|| {
+            if let Some(map) = &material.normal_texture {
+                n = normal_mapped(map, v, uv, n, scene);
+            }
+            let (metallic, roughness) = material.metallic_roughness(uv, &scene.textures);
+            Surface {
+                base,
+                metallic,
+                roughness,
+            }
+        });
         // Shadow rays start just off the surface, on the side the camera sees.
         let lift = p + ng * (1e-5 * p.abs().max_element().max(1.0));
-        let irradiance_from = |to_light: DVec3, distance: f64| -> f64 {
+        let visible = |to: DVec3, distance: f64| !self.tracer.occluded(lift, to, 0.0, distance);
+        // cos of the light's direction where it is visible, else 0
+        let cos_visible = |to_light: DVec3, distance: f64| -> f64 {
             let cos = n.dot(to_light);
-            if cos <= 0.0 || self.tracer.occluded(lift, to_light, 0.0, distance) {
+            if cos <= 0.0 || !visible(to_light, distance) {
                 0.0
             } else {
                 cos
             }
         };
-        let sun_dir = DVec3::from(self.lighting.sun_direction).normalize_or_zero();
-        let mut light = Vec3::splat(
-            (self.lighting.ambient + self.lighting.sun * irradiance_from(sun_dir, f64::INFINITY))
-                as f32,
-        );
-        for l in &self.scene.lights {
-            let (to_light, distance, factor) = match l.kind {
-                LightKind::Directional { direction } => (-direction.as_dvec3(), f64::INFINITY, 1.0),
-                LightKind::Point { position } => {
-                    let d = position.as_dvec3() - p;
-                    let dist = d.length();
-                    (
-                        d / dist,
-                        dist,
-                        range_window(dist as f32, l.range) / (dist * dist) as f32,
-                    )
-                }
-                LightKind::Spot {
-                    position,
-                    direction,
-                    inner_cone,
-                    outer_cone,
-                } => {
-                    let d = position.as_dvec3() - p;
-                    let dist = d.length();
-                    let cone =
-                        spot_factor((-d / dist).as_vec3().dot(direction), inner_cone, outer_cone);
-                    (
-                        d / dist,
-                        dist,
-                        cone * range_window(dist as f32, l.range) / (dist * dist) as f32,
-                    )
-                }
-            };
-            let e = irradiance_from(to_light, distance) as f32
+        let mut sun_dir = DVec3::from(self.lighting.sun_direction).normalize_or_zero();
+        if self.lighting.sun_angle_deg > 0.0 && sun_dir != DVec3::ZERO {
+            let half = 0.5 * self.lighting.sun_angle_deg.to_radians();
+            sun_dir = in_cone(sun_dir, half, pair(key, 1));
+        }
+        let sun = self.lighting.sun * cos_visible(sun_dir, f64::INFINITY);
+        // each punctual light: its direction and its irradiance at normal incidence (colour)
+        let punctual = scene.lights.iter().map(|l| {
+            let (to_light, distance, factor) = self.punctual(l.kind, l.range, p);
+            let e = cos_visible(to_light, distance) as f32
                 * factor
                 * l.intensity
                 * self.lighting.punctual_scale as f32;
-            light += l.color * e;
+            (to_light, l.color * e)
+        });
+        let Some(s) = surface else {
+            // Lambert: base x irradiance, summed as chi always has
+            let mut light = match self.environment {
+                None => Vec3::splat((self.lighting.ambient + sun) as f32),
+                Some(_) => Vec3::splat(sun as f32) + self.ambient(None, n, dir, &visible, key),
+            };
+            for (_, e) in punctual {
+                light += e;
+            }
+            return base * light;
+        };
+        let (nf, vf) = (n.as_vec3(), (-dir).as_vec3());
+        // pi x BRDF x irradiance; cos_visible already holds the cosine, so divide it out
+        let reflected = |to_light: DVec3, irradiance: Vec3| -> Vec3 {
+            let cos = n.dot(to_light);
+            if cos <= 0.0 || irradiance == Vec3::ZERO {
+                Vec3::ZERO
+            } else {
+                s.reflect(nf, vf, to_light.as_vec3()) * irradiance
+            }
+        };
+        let mut light = reflected(sun_dir, Vec3::splat(sun as f32));
+        for (to_light, e) in punctual {
+            light += reflected(to_light, e);
         }
-        base * light
+        light
+            + self.ambient(Some(&s), n, dir, &visible, key)
+            + material.emission(uv, &scene.textures)
+    }
+
+    /// A punctual light seen from `p`: the unit direction towards it, its distance and the
+    /// factor (spot cone, range window, inverse square) on its intensity.
+    fn punctual(&self, kind: LightKind, range: Option<f32>, p: DVec3) -> (DVec3, f64, f32) {
+        match kind {
+            LightKind::Directional { direction } => (-direction.as_dvec3(), f64::INFINITY, 1.0),
+            LightKind::Point { position } => {
+                let d = position.as_dvec3() - p;
+                let dist = d.length();
+                (
+                    d / dist,
+                    dist,
+                    range_window(dist as f32, range) / (dist * dist) as f32,
+                )
+            }
+            LightKind::Spot {
+                position,
+                direction,
+                inner_cone,
+                outer_cone,
+            } => {
+                let d = position.as_dvec3() - p;
+                let dist = d.length();
+                let cone =
+                    spot_factor((-d / dist).as_vec3().dot(direction), inner_cone, outer_cone);
+                (
+                    d / dist,
+                    dist,
+                    cone * range_window(dist as f32, range) / (dist * dist) as f32,
+                )
+            }
+        }
+    }
+
+    /// The ambient term or the environment's light: for a Lambertian surface (`None`) the
+    /// incoming radiance of one cosine-weighted direction (the caller multiplies by the base
+    /// colour); for a metallic-roughness surface the reflected light of that direction for the
+    /// diffuse lobe, weighted by `1 - F(n . v)`, plus one GGX half vector for the specular lobe.
+    /// Directions towards the environment are occluded by the scene; the plain ambient term is
+    /// unshadowed, as it always was.
+    fn ambient(
+        &self,
+        surface: Option<&Surface>,
+        n: DVec3,
+        dir: DVec3,
+        visible: &dyn Fn(DVec3, f64) -> bool,
+        key: u64,
+    ) -> Vec3 {
+        let incoming = |l: DVec3| -> Vec3 {
+            match self.environment {
+                Some(env) if visible(l, f64::INFINITY) => env.radiance(l),
+                Some(_) => Vec3::ZERO,
+                None => Vec3::splat(self.lighting.ambient as f32),
+            }
+        };
+        let diffuse_in = incoming(cosine_weighted(n, pair(key, 2)));
+        let Some(s) = surface else {
+            return diffuse_in;
+        };
+        let (nf, vf) = (n.as_vec3(), (-dir).as_vec3());
+        let nv = nf.dot(vf).max(1e-4);
+        let diffuse = (Vec3::ONE - s.fresnel(nv)) * s.diffuse() * diffuse_in;
+        let (u1, u2) = pair(key, 3);
+        let h = sample_ggx(s.alpha(), nf, (u1 as f32, u2 as f32));
+        let vh = vf.dot(h);
+        let l = h * (2.0 * vh) - vf;
+        let nl = nf.dot(l);
+        if vh <= 0.0 || nl <= 0.0 {
+            return diffuse;
+        }
+        // F G (v . h) / ((n . h)(n . v)) with G = 4 (n . l)(n . v) V: the GGX-sampled estimator
+        let weight = s.fresnel(vh)
+            * (crate::brdf::visibility(s.alpha(), nl, nv) * 4.0 * nl * vh / nf.dot(h).max(1e-6));
+        diffuse + weight * incoming(l.as_dvec3())
     }
 }
 

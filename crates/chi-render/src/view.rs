@@ -4,6 +4,7 @@ use chi_geometry::Camera;
 use glam::{DMat3, DMat4, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 
+use crate::random::{mix, unit};
 use crate::{Shader, Tracer};
 
 /// Colour samples per pixel and the seed of their jitter.
@@ -71,19 +72,6 @@ pub fn linear_to_srgb8(c: f32) -> u8 {
     (s * 255.0 + 0.5) as u8
 }
 
-/// SplitMix64: a fast, well-mixed hash used to derive per-sample jitter from the seed, so images
-/// do not depend on thread scheduling.
-fn mix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
-
-fn unit(bits: u64) -> f64 {
-    (bits >> 11) as f64 / (1u64 << 53) as f64
-}
-
 /// Offset in [-0.5, 0.5)^2 of colour sample `k` of `spp` in a pixel: cell k of an nx x ny grid
 /// (nx = ceil(sqrt(spp))), jittered inside its cell.
 fn stratified_offset(k: u32, spp: u32, key: u64) -> DVec2 {
@@ -145,6 +133,7 @@ pub fn render_view(
                 let key = mix(sampling.seed ^ mix(stream ^ mix((j * w + i) as u64)));
                 let mut sum = Vec3::ZERO;
                 for k in 0..sampling.spp.max(1) {
+                    let sample_key = mix(key ^ mix(k as u64));
                     let px = centre
                         + if sampling.spp > 1 {
                             stratified_offset(k, sampling.spp, key)
@@ -158,10 +147,18 @@ pub fn render_view(
                             origin,
                             dir,
                             tracer.closest_hit(origin, dir, 0.0, f64::INFINITY),
+                            sample_key,
                         );
                     }
                 }
-                let c = sum / sampling.spp.max(1) as f32;
+                let mut c = sum / sampling.spp.max(1) as f32;
+                if !shader.sensor.is_ideal() {
+                    if let Some(d) = camera.unproject(centre) {
+                        c = shader
+                            .sensor
+                            .record(c, d.z / d.length(), mix(key ^ 0x5e75_0a11));
+                    }
+                }
                 rgb.extend([c.x, c.y, c.z].map(linear_to_srgb8));
             }
             (rgb, range, z, mask, foreground, normal, instance, class)

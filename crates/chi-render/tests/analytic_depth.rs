@@ -111,11 +111,7 @@ fn sphere_range_error_is_below_1e4_relative_through_a_fisheye() {
     b.sphere(centre.as_vec3(), radius as f32, 7);
     let scene = b.plain();
     let tracer = Tracer::new(&scene);
-    let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
+    let shader = Shader::new(&scene, &tracer, Lighting::default());
     let cam = Camera::equidistant_fov(96, 96, 190.0).unwrap();
     let pose = look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
     let img = render_view(&shader, &tracer, &cam, pose, NO_JITTER, 0);

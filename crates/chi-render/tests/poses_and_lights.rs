@@ -136,11 +136,7 @@ fn a_point_light_gives_lambert_irradiance_i_cos_over_d_squared() {
         punctual_scale: 0.01,
         ..Lighting::default()
     };
-    let shader = Shader {
-        scene: &scene,
-        tracer: &tracer,
-        lighting,
-    };
+    let shader = Shader::new(&scene, &tracer, lighting);
     // Look straight down from 1 m above the floor, off to the side of the light.
     let cam = Camera::pinhole_hfov(33, 33, 90.0).unwrap();
     let pose = look_at(

@@ -32,6 +32,7 @@ fn render(dir: &Path, camera: Camera) -> Dataset {
         frames: 2,
         sampling: Sampling { spp: 1, seed: 3 },
         lighting: Lighting::default(),
+        sensor: Default::default(),
         poses: PoseSource::Random {
             clearance: 0.3,
             max_pitch_deg: 10.0,

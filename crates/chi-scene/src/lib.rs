@@ -14,7 +14,7 @@ mod texture;
 
 pub use error::SceneError;
 pub use load::load;
-pub use material::{Material, TextureRef, UvTransform};
+pub use material::{Material, NormalMap, TextureRef, UvTransform};
 pub use texture::{Texture, WrapMode};
 
 use glam::{DMat4, Vec2, Vec3, Vec4};

@@ -6,8 +6,8 @@ use glam::{DMat4, DVec3, Vec3, Vec4};
 
 use crate::primitive::{MeshBuilder, PrimitiveContext};
 use crate::{
-    Bounds, Instance, Light, LightKind, Material, Scene, SceneCamera, SceneError, Texture,
-    TextureRef, UvTransform,
+    Bounds, Instance, Light, LightKind, Material, NormalMap, Scene, SceneCamera, SceneError,
+    Texture, TextureRef, UvTransform,
 };
 
 /// Loads the default scene (or scene 0) of a .gltf or .glb file into world space.
@@ -46,7 +46,33 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         .default_scene()
         .or_else(|| document.scenes().next())
         .ok_or_else(|| SceneError::NoScene { path: path.into() })?;
-    let mut materials: Vec<Material> = document.materials().map(|m| material(&m)).collect();
+    // images that hold data (normal, metallic-roughness maps) get a linear copy after the
+    // sRGB-decoded ones, at `images.len() + k`
+    let mut data_images: Vec<usize> = Vec::new();
+    for m in document.materials() {
+        let pbr = m.pbr_metallic_roughness();
+        let sources = [
+            pbr.metallic_roughness_texture()
+                .map(|t| t.texture().source().index()),
+            m.normal_texture().map(|t| t.texture().source().index()),
+        ];
+        for i in sources.into_iter().flatten() {
+            if !data_images.contains(&i) {
+                data_images.push(i);
+            }
+        }
+    }
+    let data_texture = |image: usize| {
+        images.len()
+            + data_images
+                .iter()
+                .position(|&i| i == image)
+                .expect("listed above")
+    };
+    let mut materials: Vec<Material> = document
+        .materials()
+        .map(|m| material(&m, &data_texture))
+        .collect();
     materials.push(Material::default());
     let mut walker = Walker {
         path,
@@ -75,7 +101,15 @@ pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         vertices: mesh.vertices,
         triangles: mesh.triangles,
         materials,
-        textures: images.iter().map(Texture::from_gltf).collect(),
+        textures: images
+            .iter()
+            .map(|image| Texture::from_gltf(image, true))
+            .chain(
+                data_images
+                    .iter()
+                    .map(|&i| Texture::from_gltf(&images[i], false)),
+            )
+            .collect(),
         cameras,
         lights,
         instances,
@@ -219,28 +253,71 @@ fn check_external_files(
     Ok(())
 }
 
-fn material(m: &gltf::Material) -> Material {
+/// A texture slot of a material: `texture` is the index of its decoded copy in
+/// `Scene::textures`.
+fn texture_ref(
+    texture: gltf::Texture,
+    tex_coord: u32,
+    transform: Option<gltf::texture::TextureTransform>,
+    index: usize,
+) -> TextureRef {
+    let sampler = texture.sampler();
+    TextureRef {
+        texture: index,
+        tex_coord: transform
+            .as_ref()
+            .and_then(|t| t.tex_coord())
+            .unwrap_or(tex_coord) as usize,
+        wrap_s: sampler.wrap_s().into(),
+        wrap_t: sampler.wrap_t().into(),
+        transform: transform.map_or(UvTransform::IDENTITY, |t| {
+            UvTransform::new(t.offset(), t.rotation(), t.scale())
+        }),
+    }
+}
+
+/// A colour texture slot (sRGB, decoded at the image's own index).
+fn color_texture(info: gltf::texture::Info) -> TextureRef {
+    let index = info.texture().source().index();
+    texture_ref(
+        info.texture(),
+        info.tex_coord(),
+        info.texture_transform(),
+        index,
+    )
+}
+
+fn material(m: &gltf::Material, data_texture: &dyn Fn(usize) -> usize) -> Material {
     let pbr = m.pbr_metallic_roughness();
-    let base_color_texture = pbr.base_color_texture().map(|info| {
-        let sampler = info.texture().sampler();
-        let transform = info.texture_transform();
-        TextureRef {
-            texture: info.texture().source().index(),
-            tex_coord: transform
-                .as_ref()
-                .and_then(|t| t.tex_coord())
-                .unwrap_or(info.tex_coord()) as usize,
-            wrap_s: sampler.wrap_s().into(),
-            wrap_t: sampler.wrap_t().into(),
-            transform: transform.map_or(UvTransform::IDENTITY, |t| {
-                UvTransform::new(t.offset(), t.rotation(), t.scale())
-            }),
-        }
+    let metallic_roughness_texture = pbr.metallic_roughness_texture().map(|info| {
+        let index = data_texture(info.texture().source().index());
+        texture_ref(
+            info.texture(),
+            info.tex_coord(),
+            info.texture_transform(),
+            index,
+        )
+    });
+    let normal_texture = m.normal_texture().map(|n| NormalMap {
+        // the gltf crate exposes no texture transform on normal textures
+        texture: texture_ref(
+            n.texture(),
+            n.tex_coord(),
+            None,
+            data_texture(n.texture().source().index()),
+        ),
+        scale: n.scale(),
     });
     Material {
         name: m.name().map(str::to_owned),
         base_color_factor: Vec4::from(pbr.base_color_factor()),
-        base_color_texture,
+        base_color_texture: pbr.base_color_texture().map(color_texture),
+        metallic_factor: pbr.metallic_factor(),
+        roughness_factor: pbr.roughness_factor(),
+        metallic_roughness_texture,
+        normal_texture,
+        emissive_factor: Vec3::from(m.emissive_factor()) * m.emissive_strength().unwrap_or(1.0),
+        emissive_texture: m.emissive_texture().map(color_texture),
     }
 }
 

@@ -1,6 +1,8 @@
-//! Materials: glTF base colour factor and texture, with KHR_texture_transform.
+//! Materials: glTF metallic-roughness (base colour, metalness and roughness, each a factor times
+//! an optional texture), normal maps, emission (with KHR_materials_emissive_strength), and
+//! KHR_texture_transform on every texture.
 
-use glam::{Mat3, Vec2, Vec4};
+use glam::{Mat3, Vec2, Vec3, Vec4};
 
 use crate::{Texture, WrapMode};
 
@@ -46,24 +48,59 @@ pub struct TextureRef {
     pub transform: UvTransform,
 }
 
-/// The part of a glTF material the renderer uses: base colour.
+impl TextureRef {
+    /// The texel at a surface point with texture coordinate sets `uv`.
+    pub fn sample(&self, uv: [Vec2; 2], textures: &[Texture]) -> Vec4 {
+        let coordinate = self.transform.apply(uv[self.tex_coord.min(1)]);
+        textures[self.texture].sample(coordinate, self.wrap_s, self.wrap_t)
+    }
+}
+
+/// A tangent-space normal map (glTF `normalTexture`, linear data).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NormalMap {
+    /// The texture (R, G, B = tangent, bitangent, normal, each `2 v - 1`).
+    pub texture: TextureRef,
+    /// Scales the map's tangent and bitangent components.
+    pub scale: f32,
+}
+
+/// The part of a glTF material the renderer uses.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Material {
     /// Name from the file, if any.
     pub name: Option<String>,
     /// Linear RGBA base colour factor.
     pub base_color_factor: Vec4,
-    /// Base colour texture, if any.
+    /// Base colour texture (sRGB), if any.
     pub base_color_texture: Option<TextureRef>,
+    /// Metalness factor in [0, 1] (glTF default 1).
+    pub metallic_factor: f32,
+    /// Perceptual roughness factor in [0, 1] (glTF default 1).
+    pub roughness_factor: f32,
+    /// Metalness in B, roughness in G (linear data), multiplying the factors.
+    pub metallic_roughness_texture: Option<TextureRef>,
+    /// Tangent-space normal map, if any.
+    pub normal_texture: Option<NormalMap>,
+    /// Linear emitted radiance factor, times KHR_materials_emissive_strength.
+    pub emissive_factor: Vec3,
+    /// Emissive texture (sRGB), multiplying the factor.
+    pub emissive_texture: Option<TextureRef>,
 }
 
 impl Default for Material {
-    /// glTF's default material: white, untextured.
+    /// glTF's default material: white, untextured, metallic 1, roughness 1, no emission.
     fn default() -> Self {
         Self {
             name: None,
             base_color_factor: Vec4::ONE,
             base_color_texture: None,
+            metallic_factor: 1.0,
+            roughness_factor: 1.0,
+            metallic_roughness_texture: None,
+            normal_texture: None,
+            emissive_factor: Vec3::ZERO,
+            emissive_texture: None,
         }
     }
 }
@@ -71,11 +108,32 @@ impl Default for Material {
 impl Material {
     /// Linear base colour at a surface point: factor x texture(uv) x vertex colour.
     pub fn base_color(&self, uv: [Vec2; 2], vertex_color: Vec4, textures: &[Texture]) -> Vec4 {
-        let texel = self.base_color_texture.map_or(Vec4::ONE, |t| {
-            let coordinate = t.transform.apply(uv[t.tex_coord.min(1)]);
-            textures[t.texture].sample(coordinate, t.wrap_s, t.wrap_t)
-        });
+        let texel = self
+            .base_color_texture
+            .map_or(Vec4::ONE, |t| t.sample(uv, textures));
         self.base_color_factor * texel * vertex_color
+    }
+
+    /// `(metalness, perceptual roughness)` at a surface point, each in [0, 1].
+    pub fn metallic_roughness(&self, uv: [Vec2; 2], textures: &[Texture]) -> (f32, f32) {
+        let texel = self
+            .metallic_roughness_texture
+            .map_or(Vec4::ONE, |t| t.sample(uv, textures));
+        (
+            (self.metallic_factor * texel.z).clamp(0.0, 1.0),
+            (self.roughness_factor * texel.y).clamp(0.0, 1.0),
+        )
+    }
+
+    /// Linear emitted radiance at a surface point.
+    pub fn emission(&self, uv: [Vec2; 2], textures: &[Texture]) -> Vec3 {
+        if self.emissive_factor == Vec3::ZERO {
+            return Vec3::ZERO;
+        }
+        let texel = self
+            .emissive_texture
+            .map_or(Vec4::ONE, |t| t.sample(uv, textures));
+        self.emissive_factor * texel.truncate()
     }
 }
 

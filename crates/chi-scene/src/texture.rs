@@ -44,7 +44,8 @@ impl WrapMode {
     }
 }
 
-/// A texture decoded to linear RGBA floats (colour channels sRGB-decoded).
+/// A texture decoded to linear RGBA floats (colour channels sRGB-decoded for colour textures,
+/// read as they are for data textures: normal and metallic-roughness maps).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Texture {
     /// Width in texels.
@@ -65,9 +66,10 @@ pub fn srgb_to_linear(c: f32) -> f32 {
 }
 
 impl Texture {
-    /// Decodes glTF image data; 8- and 16-bit colour channels are treated as sRGB (base colour
-    /// textures are sRGB by the glTF spec), alpha and float data as linear.
-    pub fn from_gltf(image: &gltf::image::Data) -> Self {
+    /// Decodes glTF image data; with `srgb` 8- and 16-bit colour channels are treated as sRGB
+    /// (base colour and emissive textures are sRGB by the glTF spec), alpha, float data and
+    /// data textures (`srgb = false`) as linear.
+    pub fn from_gltf(image: &gltf::image::Data, srgb: bool) -> Self {
         use gltf::image::Format;
         let (channels, bytes_per_channel) = match image.format {
             Format::R8 => (1, 1),
@@ -88,7 +90,7 @@ impl Texture {
                 _ => f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]),
             }
         };
-        let encoded = bytes_per_channel < 4;
+        let encoded = srgb && bytes_per_channel < 4;
         let texels = image
             .pixels
             .chunks_exact(channels * bytes_per_channel)

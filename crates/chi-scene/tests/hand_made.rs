@@ -384,3 +384,52 @@ fn an_accessor_with_no_elements_or_a_short_stride_is_an_error_not_a_panic() {
         );
     }
 }
+
+#[test]
+fn metallic_roughness_normal_and_emissive_slots_load_with_data_textures_kept_linear() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
+    // one 1x1 image (128, 64, 255) used as colour (sRGB) and as data (linear)
+    image::RgbImage::from_pixel(1, 1, image::Rgb([128, 64, 255]))
+        .save(dir.path().join("texel.png"))
+        .unwrap();
+    edit_json(&path, |doc| {
+        doc["images"] = json!([{"uri": "texel.png"}]);
+        doc["textures"] = json!([{"source": 0}]);
+        doc["extensionsUsed"] = json!(["KHR_materials_emissive_strength"]);
+        doc["materials"] = json!([{
+            "pbrMetallicRoughness": {
+                "baseColorTexture": {"index": 0},
+                "metallicRoughnessTexture": {"index": 0},
+                "metallicFactor": 0.5,
+                "roughnessFactor": 0.8
+            },
+            "normalTexture": {"index": 0, "scale": 0.5},
+            "emissiveFactor": [1.0, 0.5, 0.25],
+            "extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": 4.0}}
+        }]);
+        doc["meshes"][0]["primitives"][0]["material"] = json!(0);
+    });
+    let scene = load(&path).unwrap();
+    // the sRGB-decoded copy first, then the linear one
+    assert_eq!(scene.textures.len(), 2);
+    let m = &scene.materials[0];
+    let uv = [glam::Vec2::ZERO; 2];
+    let base = m.base_color(uv, glam::Vec4::ONE, &scene.textures);
+    let srgb = |c: f32| ((c + 0.055) / 1.055).powf(2.4);
+    assert!((base.x - srgb(128.0 / 255.0)).abs() < 1e-6, "{base}");
+    // metalness in blue (255 / 255 x 0.5), roughness in green (64 / 255 x 0.8), not decoded
+    let (metallic, roughness) = m.metallic_roughness(uv, &scene.textures);
+    assert!((metallic - 0.5).abs() < 1e-6, "{metallic}");
+    assert!((roughness - 0.8 * 64.0 / 255.0).abs() < 1e-6, "{roughness}");
+    let normal = m.normal_texture.unwrap();
+    assert_eq!(normal.scale, 0.5);
+    let texel = normal.texture.sample(uv, &scene.textures);
+    assert!((texel.x - 128.0 / 255.0).abs() < 1e-6, "{texel}");
+    // emissive factor times its strength
+    assert_eq!(m.emission(uv, &scene.textures), Vec3::new(4.0, 2.0, 1.0));
+    // glTF's default material: metallic 1, roughness 1, no emission
+    let default = scene.materials.last().unwrap();
+    assert_eq!(default.metallic_roughness(uv, &scene.textures), (1.0, 1.0));
+    assert_eq!(default.emission(uv, &scene.textures), Vec3::ZERO);
+}

@@ -19,11 +19,7 @@ pub fn render_frame(
     flow: bool,
 ) -> Vec<(View, ViewData)> {
     let tracer = Tracer::new(scene);
-    let shader = Shader {
-        scene,
-        tracer: &tracer,
-        lighting: Lighting::default(),
-    };
+    let shader = Shader::new(scene, &tracer, Lighting::default());
     let mut views = chi_render::job::render_frame(&shader, rig, poses[index], sampling, index);
     if flow {
         chi_render::job::add_flow(&mut views, &tracer, rig, poses, index);
@@ -209,6 +205,7 @@ impl Builder {
                 wrap_t: WrapMode::Repeat,
                 transform: UvTransform::new([0.0, 0.0], 0.0, [0.5, 0.5]),
             }),
+            ..Material::default()
         };
         Scene::from_mesh(
             "analytic-textured",

@@ -55,6 +55,7 @@ fn render_rig(name: &str, scene_seed: u64, rig: StereoRig, frames: usize) -> Ren
         frames,
         sampling: Sampling { spp: 2, seed: 5 },
         lighting: Lighting::default(),
+        sensor: Default::default(),
         poses: PoseSource::Random {
             clearance: 0.4,
             max_pitch_deg: 10.0,
