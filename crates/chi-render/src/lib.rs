@@ -5,6 +5,7 @@
 //! parallel (rayon); [`poses`] makes rig trajectories; [`view_flow`] moves a view's points to the next frame;
 //! [`job`] renders a whole dataset folder.
 
+mod alpha_mask;
 pub mod brdf;
 mod environment;
 mod flow;

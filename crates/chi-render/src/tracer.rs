@@ -20,6 +20,8 @@ use std::time::{Duration, Instant};
 use chi_scene::Scene;
 use glam::{DVec3, Vec3A, Vec4};
 use obvhs::bvh2::{builder::build_bvh2_from_tris, Bvh2};
+
+use crate::alpha_mask::AlphaMasks;
 use obvhs::ray::Ray;
 use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
@@ -83,6 +85,8 @@ pub struct Tracer {
     scene_index: Vec<u32>,
     /// Scene triangle vertex positions in f64, in BVH primitive order.
     exact: Vec<[DVec3; 3]>,
+    /// The alpha-tested triangles, when the scene has alpha-mask materials.
+    masks: Option<AlphaMasks>,
     build_time: Duration,
 }
 
@@ -109,12 +113,14 @@ impl Tracer {
             .iter()
             .map(|&i| scene.triangle_positions(i as usize).map(|p| p.as_dvec3()))
             .collect();
+        let masks = AlphaMasks::new(scene, &scene_index);
         Self {
             nodes,
             stack_size: 3 * depth + 1,
             packets,
             scene_index,
             exact,
+            masks,
             build_time: start.elapsed(),
         }
     }
@@ -248,11 +254,15 @@ impl Tracer {
                     // triangle at a time would.
                     for (lane, &t) in t.iter().enumerate() {
                         if t < ray.tmax {
+                            let prim = packet.prims[lane] as usize;
+                            if self.cut_out(prim, &ray) {
+                                continue;
+                            }
                             if ANY_HIT {
-                                return Some((packet.prims[lane] as usize, t));
+                                return Some((prim, t));
                             }
                             ray.tmax = t;
-                            hit = Some(packet.prims[lane] as usize);
+                            hit = Some(prim);
                         }
                     }
                 }
@@ -271,6 +281,22 @@ impl Tracer {
                 }
             }
         }
+    }
+}
+
+impl Tracer {
+    /// Whether the ray passes through primitive `prim` where it meets it: an alpha-mask
+    /// material's cut-out part (barycentrics from the f64 intersection of the f32 ray).
+    #[inline(always)]
+    fn cut_out(&self, prim: usize, ray: &Ray) -> bool {
+        let Some(masks) = &self.masks else {
+            return false;
+        };
+        if !masks.is_masked(prim) {
+            return false;
+        }
+        let (o, d) = (ray.origin.as_dvec3(), ray.direction.as_dvec3());
+        intersect_f64(&self.exact[prim], o, d).is_some_and(|(_, uv)| !masks.solid(prim, uv))
     }
 }
 
@@ -594,6 +620,7 @@ mod tests {
             packets: Vec::new(),
             scene_index: Vec::new(),
             exact: Vec::new(),
+            masks: None,
             build_time: Duration::ZERO,
         };
         assert!(tracer

@@ -409,3 +409,96 @@ fn the_default_lighting_serialises_as_it_always_has() {
         ]
     );
 }
+
+#[test]
+fn rays_pass_through_the_cut_out_half_of_an_alpha_masked_quad() {
+    // a 2 m quad at z = -2 facing the camera, alpha 0 on its left texel and 1 on its right
+    // (bilinear, clamped): alpha = clamp(2 (u - 0.25), 0, 1) >= 0.5 where u >= 0.5, x >= 0;
+    // a wall at z = -5 behind it
+    let mut b = common::Builder::default();
+    b.quad(
+        Vec3::new(-1.0, -1.0, -2.0),
+        Vec3::new(2.0, 0.0, 0.0),
+        Vec3::new(0.0, 2.0, 0.0),
+    );
+    b.quad(
+        Vec3::new(-20.0, -20.0, -5.0),
+        Vec3::new(40.0, 0.0, 0.0),
+        Vec3::new(0.0, 40.0, 0.0),
+    );
+    let plain = b.plain();
+    let mut triangles = plain.triangles;
+    for t in &mut triangles[2..] {
+        t.material = 1;
+    }
+    let mask = Texture {
+        width: 2,
+        height: 1,
+        texels: vec![Vec4::new(1.0, 1.0, 1.0, 0.0), Vec4::ONE],
+    };
+    let masked = Material {
+        base_color_texture: Some(TextureRef {
+            texture: 0,
+            tex_coord: 0,
+            wrap_s: WrapMode::ClampToEdge,
+            wrap_t: WrapMode::ClampToEdge,
+            // the builder's UVs are metres: 2 m of quad is one texture width
+            transform: UvTransform::new([0.0, 0.0], 0.0, [0.5, 0.5]),
+        }),
+        alpha_cutoff: Some(0.5),
+        ..Material::default()
+    };
+    let scene = Scene::from_mesh(
+        "masked",
+        plain.vertices,
+        triangles,
+        vec![masked, Material::default()],
+        vec![mask],
+    );
+    let tracer = Tracer::new(&scene);
+    let cam = chi_geometry::Camera::pinhole_hfov(64, 64, 90.0).unwrap();
+    let pose = chi_geometry::look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
+    let shader = Shader::new(&scene, &tracer, Lighting::default());
+    let img = chi_render::render_view(
+        &shader,
+        &tracer,
+        &cam,
+        pose,
+        chi_render::Sampling { spp: 1, seed: 0 },
+        0,
+    );
+    let (mut through, mut solid) = (0, 0);
+    for j in 0..64 {
+        for i in 0..64 {
+            // where the pixel's ray crosses the quad's plane, by hand
+            let d = pose
+                .transform_vector3(cam.unproject(glam::DVec2::new(i as f64, j as f64)).unwrap());
+            let at = d * (2.0 / -d.z);
+            let on_quad = at.x.abs() < 1.0 && at.y.abs() < 1.0;
+            if on_quad && at.x.abs() < 1e-3 {
+                continue;
+            }
+            let expected = if on_quad && at.x >= 0.0 { 2.0 } else { 5.0 };
+            let z = img.z_depth[j * 64 + i] as f64;
+            assert!(
+                (z - expected).abs() < 1e-4,
+                "pixel ({i}, {j}): z {z}, expected {expected}"
+            );
+            if on_quad {
+                if expected == 2.0 {
+                    solid += 1
+                } else {
+                    through += 1
+                }
+            }
+        }
+    }
+    assert!(
+        through > 300 && solid > 300,
+        "{through} through, {solid} solid"
+    );
+    // shadow rays pass the hole too: from the wall through the cut-out half, not the solid one
+    let towards = |x: f64| (DVec3::new(x, 0.0, -2.0) - DVec3::new(x, 0.0, -5.0)).normalize();
+    assert!(!tracer.occluded(DVec3::new(-0.5, 0.0, -4.99), towards(-0.5), 0.0, 10.0));
+    assert!(tracer.occluded(DVec3::new(0.5, 0.0, -4.99), towards(0.5), 0.0, 10.0));
+}

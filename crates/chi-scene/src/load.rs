@@ -318,6 +318,8 @@ fn material(m: &gltf::Material, data_texture: &dyn Fn(usize) -> usize) -> Materi
         normal_texture,
         emissive_factor: Vec3::from(m.emissive_factor()) * m.emissive_strength().unwrap_or(1.0),
         emissive_texture: m.emissive_texture().map(color_texture),
+        alpha_cutoff: (m.alpha_mode() == gltf::material::AlphaMode::Mask)
+            .then(|| m.alpha_cutoff().unwrap_or(0.5)),
     }
 }
 

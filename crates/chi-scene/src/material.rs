@@ -86,6 +86,9 @@ pub struct Material {
     pub emissive_factor: Vec3,
     /// Emissive texture (sRGB), multiplying the factor.
     pub emissive_texture: Option<TextureRef>,
+    /// With glTF `alphaMode: MASK`, the cutoff: the surface exists only where the base
+    /// colour's alpha is at least this (`None`: opaque; `BLEND` is read as opaque).
+    pub alpha_cutoff: Option<f32>,
 }
 
 impl Default for Material {
@@ -101,6 +104,7 @@ impl Default for Material {
             normal_texture: None,
             emissive_factor: Vec3::ZERO,
             emissive_texture: None,
+            alpha_cutoff: None,
         }
     }
 }

@@ -433,3 +433,21 @@ fn metallic_roughness_normal_and_emissive_slots_load_with_data_textures_kept_lin
     assert_eq!(default.metallic_roughness(uv, &scene.textures), (1.0, 1.0));
     assert_eq!(default.emission(uv, &scene.textures), Vec3::ZERO);
 }
+
+#[test]
+fn alpha_mask_materials_keep_their_cutoff_and_blend_reads_as_opaque() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
+    edit_json(&path, |doc| {
+        doc["materials"] = json!([
+            {"alphaMode": "MASK", "alphaCutoff": 0.3},
+            {"alphaMode": "MASK"},
+            {"alphaMode": "BLEND"},
+            {}
+        ]);
+    });
+    let scene = load(&path).unwrap();
+    let cutoffs: Vec<Option<f32>> = scene.materials.iter().map(|m| m.alpha_cutoff).collect();
+    // the four of the file, then the default material
+    assert_eq!(cutoffs, [Some(0.3), Some(0.5), None, None, None]);
+}
