@@ -62,6 +62,9 @@ pub enum PoseKind {
     LookAt,
     /// A smooth path through --waypoints, frames at equal spacing along it, looking ahead.
     Path,
+    /// A straight drive along the scene's free space (a generated street's road), looking
+    /// ahead, at its middle height.
+    Drive,
 }
 
 /// The points of `--waypoints` (a wrapper, so that clap takes one value, not many).
@@ -512,6 +515,7 @@ impl RenderArgs {
                     .context("--pose path needs --waypoints x,y,z;x,y,z;...")?
                     .0,
             },
+            PoseKind::Drive => PoseSource::Drive,
         };
         let mut lighting = Lighting::default();
         if let Some(d) = self.sun_direction {

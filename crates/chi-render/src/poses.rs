@@ -32,6 +32,11 @@ pub enum PoseSource {
         /// At least two points; consecutive ones distinct.
         waypoints: Vec<[f64; 3]>,
     },
+    /// A straight drive through the scene's free space (`extras.chi.free_space`: the road of a
+    /// `chi scene gen` street, the air of a room): along its longest horizontal axis, through
+    /// its centre at its middle height, from one end to the other at constant speed, looking
+    /// ahead (the path of [`PoseSource::Path`] through the two ends).
+    Drive,
     /// Independent seeded random poses inside the free space, at least `clearance` metres from
     /// any geometry, random heading, pitch within +-`max_pitch_deg`, roll within +-`max_roll_deg`.
     Random {
@@ -76,6 +81,9 @@ pub enum PoseError {
     /// The scene has no geometry to place cameras in.
     #[error("the scene is empty: no triangles to place cameras around")]
     EmptyScene,
+    /// A drive needs the scene's free space.
+    #[error("--pose drive follows the scene's free space (extras.chi.free_space, written by chi scene gen), and this scene has none; give --pose path --waypoints x,y,z;x,y,z instead")]
+    NoFreeSpace,
     /// A path that cannot be followed.
     #[error("--waypoints: {problem}")]
     BadPath {
@@ -121,6 +129,7 @@ pub fn make_poses(
                 .collect()
         }
         PoseSource::Path { waypoints } => path_poses(waypoints, frames),
+        PoseSource::Drive => path_poses(&drive_waypoints(scene)?, frames),
         PoseSource::Random {
             clearance,
             max_pitch_deg,
@@ -246,6 +255,26 @@ const OPEN_HEIGHT_M: f32 = 2.0;
 
 /// The region where cameras may go: the generator's free space, else the scene bounds shrunk by
 /// 10 % on every side, reaching at least [`OPEN_HEIGHT_M`] above the lowest geometry.
+/// The two ends of [`PoseSource::Drive`]: the free space's centre line along its longer
+/// horizontal axis (x or z), at its middle height.
+pub fn drive_waypoints(scene: &Scene) -> Result<Vec<[f64; 3]>, PoseError> {
+    let fs = scene.free_space.ok_or(PoseError::NoFreeSpace)?;
+    let (min, max) = (fs.min.as_dvec3(), fs.max.as_dvec3());
+    let centre = (min + max) * 0.5;
+    let (a, b) = if max.x - min.x >= max.z - min.z {
+        (
+            DVec3::new(min.x, centre.y, centre.z),
+            DVec3::new(max.x, centre.y, centre.z),
+        )
+    } else {
+        (
+            DVec3::new(centre.x, centre.y, min.z),
+            DVec3::new(centre.x, centre.y, max.z),
+        )
+    };
+    Ok(vec![a.to_array(), b.to_array()])
+}
+
 fn free_region(scene: &Scene) -> Result<Bounds, PoseError> {
     if let Some(fs) = scene.free_space {
         return Ok(fs);

@@ -237,3 +237,43 @@ fn a_path_is_followed_at_constant_speed_through_its_waypoints_looking_ahead() {
         assert!(err.to_string().contains(says), "{err}");
     }
 }
+
+#[test]
+fn a_drive_follows_a_generated_streets_road_from_end_to_end_clear_of_everything() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("street.glb");
+    chi_scenegen::write_glb(
+        &chi_scenegen::SceneParams::new(chi_scenegen::SceneKind::Street, 4),
+        &path,
+    )
+    .unwrap();
+    let scene = chi_scene::load(&path).unwrap();
+    let fs = scene.free_space.unwrap();
+    let (min, max) = (fs.min.as_dvec3(), fs.max.as_dvec3());
+    let frames = 9;
+    let poses = make_poses(&PoseSource::Drive, &scene, frames, 0).unwrap();
+    let eyes: Vec<DVec3> = poses
+        .iter()
+        .map(|p| p.transform_point3(DVec3::ZERO))
+        .collect();
+    // the street runs along x: from one end of the free space to the other on its centre line
+    let (cy, cz) = ((min.y + max.y) / 2.0, (min.z + max.z) / 2.0);
+    assert!(
+        (eyes[0] - DVec3::new(min.x, cy, cz)).length() < 1e-6,
+        "{}",
+        eyes[0]
+    );
+    assert!((eyes[frames - 1] - DVec3::new(max.x, cy, cz)).length() < 1e-6);
+    let step = (max.x - min.x) / (frames - 1) as f64;
+    for (k, (p, e)) in poses.iter().zip(&eyes).enumerate() {
+        assert!((e.x - (min.x + k as f64 * step)).abs() < 1e-3, "{k}: {e}");
+        assert!((p.transform_vector3(DVec3::Z) - DVec3::X).length() < 1e-6);
+        assert!((p.transform_vector3(DVec3::Y) - DVec3::NEG_Y).length() < 1e-6);
+        // the road is clear: no geometry within half a metre of the eye (parked cars, poles)
+        assert!(distance_to_mesh(&scene, *e) > 0.5, "{k}: {e}");
+    }
+    // a scene without a free space has nothing to drive along
+    let err = make_poses(&PoseSource::Drive, &room(), 3, 0).unwrap_err();
+    assert_eq!(err, PoseError::NoFreeSpace);
+    assert!(err.to_string().contains("--waypoints"));
+}
