@@ -37,13 +37,23 @@ fn warp_pe(dir: &std::path::Path, scale: f64) -> f32 {
     sum / n
 }
 
+/// The first frame of the pinhole fixture as a batch, and its rig's reprojector.
+fn first_pinhole_batch() -> (chi_train::data::Batch, Reprojector) {
+    let data = StereoData::open(&[data_support::pinhole().dir.clone()]).unwrap();
+    let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
+    let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+    (batch, rep)
+}
+
+/// The one frame of a `(1, 1, H, W)` map as rows.
+fn rows(t: &Tensor) -> Vec<Vec<f32>> {
+    t.squeeze(0).unwrap().squeeze(0).unwrap().to_vec2().unwrap()
+}
+
 #[test]
 fn the_stereo_photometric_term_is_lowest_at_the_true_depth() {
     // loss.stereo_photometric scores the blend's stereo-only depth with `master_photometric`
-    let data = data_support::pinhole();
-    let data = StereoData::open(&[data.dir.clone()]).unwrap();
-    let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
-    let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+    let (batch, rep) = first_pinhole_batch();
     let cfg = LossConfig::default();
     let at = |scale: f64| -> f32 {
         // sky (no ground truth) at 1 km: no parallax, as the truth has there
@@ -68,10 +78,7 @@ fn the_stereo_photometric_term_is_lowest_at_the_true_depth() {
 fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step() {
     // loss.sweep_photometric scores the correlation's step distribution against every step's
     // warp: one-hot on the true step of each cell must beat one-hot on any constant step
-    let data = data_support::pinhole();
-    let data = StereoData::open(&[data.dir.clone()]).unwrap();
-    let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
-    let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+    let (batch, rep) = first_pinhole_batch();
     let cfg = LossConfig::default();
     let (levels, step) = (24, 1);
     let errors = sweep_errors(&batch, &rep, levels, step, &cfg).unwrap();
@@ -79,22 +86,8 @@ fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step(
     assert_eq!(errors.dims(), [1, levels, h, w]);
     // the true step of each cell: f B / depth at its centre pixel (4i, 4j), in steps
     let fb = batch.rig.focal_baseline();
-    let gt: Vec<Vec<f32>> = batch
-        .gt_depth
-        .squeeze(0)
-        .unwrap()
-        .squeeze(0)
-        .unwrap()
-        .to_vec2()
-        .unwrap();
-    let valid: Vec<Vec<f32>> = batch
-        .gt_valid
-        .squeeze(0)
-        .unwrap()
-        .squeeze(0)
-        .unwrap()
-        .to_vec2()
-        .unwrap();
+    let gt = rows(&batch.gt_depth);
+    let valid = rows(&batch.gt_valid);
     let e: Vec<Vec<Vec<f32>>> = errors.squeeze(0).unwrap().to_vec3().unwrap();
     let mut truth = vec![None; h * w];
     for i in 0..h {
@@ -163,14 +156,7 @@ fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step(
         .unwrap()
         .affine((h * w) as f64, 0.0)
         .unwrap();
-    let diff: f32 = (g - &errors)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar()
-        .unwrap();
+    let diff = chi_nn::testing::max_diff(&g, &errors);
     assert!(
         diff < 1e-5,
         "gradient differs from the per-step errors by {diff}"
