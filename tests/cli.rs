@@ -573,10 +573,23 @@ fn the_look_flags_change_the_colour_images_only_and_are_recorded() {
         64
     );
     assert_eq!(manifest["render"]["sensor"]["vignetting"], 1.0);
-    // the same look again resumes (nothing to render); the same bytes from a fresh folder
+    // the same look gives the same bytes in a fresh folder, and resumes the finished one
     let again = dir.path().join("again");
     run_render(&scene, &again, &look);
     assert_same_tree(&looked, &again);
+    run_render(&scene, &looked, &look);
+    assert_same_tree(&looked, &again);
+    // --environment-strength scales a map: without one it is refused
+    let args = render(
+        &scene,
+        &dir.path().join("strength"),
+        &["--environment-strength", "2"],
+    );
+    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(
+        err.contains("--environment-strength needs --environment"),
+        "{err}"
+    );
     // a changed environment file is a different dataset: resume refuses, naming the field
     let mut brighter = sky.clone();
     brighter[0] = 9.0;

@@ -343,9 +343,10 @@ pub struct LookArgs {
     /// metallic-roughness with the glTF BRDF, normal maps and emission).
     #[arg(long, value_enum, default_value = "base-color")]
     pub materials: MaterialsArg,
-    /// Equirectangular HDR environment map (float EXR, R G B, width = 2 x height, +y up, centre
-    /// column along -z): rays that miss see it, and it lights the scene in place of the ambient
-    /// term (occluded; one direction a colour sample).
+    /// Equirectangular HDR environment map (float EXR, R G B, width = 2 x height; +y up, the
+    /// centre column along +x, as Blender and three.js lay maps out): rays that miss see it, and
+    /// it lights the scene in place of the ambient term (occluded; one direction a colour
+    /// sample).
     #[arg(long)]
     pub environment: Option<PathBuf>,
     /// Multiplies the environment map's radiance.
@@ -386,6 +387,9 @@ impl LookArgs {
     fn apply(&self, lighting: Lighting) -> anyhow::Result<(Lighting, Sensor)> {
         if !(0.0..=30.0).contains(&self.sun_angle) {
             bail!("--sun-angle {} must lie in [0, 30] degrees", self.sun_angle);
+        }
+        if self.environment.is_none() && self.environment_strength != 1.0 {
+            bail!("--environment-strength needs --environment FILE.exr (the map it scales)");
         }
         if !(self.environment_strength >= 0.0 && self.environment_strength.is_finite()) {
             bail!(

@@ -57,11 +57,24 @@ impl AlphaMasks {
                 (triangles.len() - 1) as u32
             })
             .collect();
+        // keep only what the masks read: the masked materials and their base colour textures
+        let mut materials = scene.materials.clone();
+        let mut textures = Vec::new();
+        for m in &mut materials {
+            match (m.alpha_cutoff, m.base_color_texture.as_mut()) {
+                (Some(_), Some(t)) => {
+                    textures.push(scene.textures[t.texture].clone());
+                    t.texture = textures.len() - 1;
+                }
+                (Some(_), None) => {}
+                (None, _) => *m = Material::default(),
+            }
+        }
         Some(Self {
             per_prim,
             triangles,
-            materials: scene.materials.clone(),
-            textures: scene.textures.clone(),
+            materials,
+            textures,
         })
     }
 

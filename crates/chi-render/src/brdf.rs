@@ -1,6 +1,6 @@
 //! The glTF 2.0 metallic-roughness BRDF (the specification's Appendix B): a Lambertian diffuse
 //! lobe of `c_diff = base (1 - metallic)` and a GGX / Trowbridge-Reitz specular lobe with the
-//! height-correlated Smith visibility and Schlick's Fresnel of `f0 = mix(0.04, base, metallic)`,
+//! separable Smith visibility and Schlick's Fresnel of `f0 = mix(0.04, base, metallic)`,
 //! `alpha = roughness^2`, mixed by the Fresnel term. Values are `pi x BRDF`, the renderer's
 //! convention in which a white Lambertian surface returns the irradiance.
 
@@ -68,14 +68,15 @@ pub fn ggx(alpha: f32, cos: f32) -> f32 {
     a2 / (PI * d * d)
 }
 
-/// Height-correlated Smith visibility `V = G / (4 (n . l)(n . v))` (glTF's `V_GGX`).
+/// Separable Smith visibility `V = G / (4 (n . l)(n . v))` with the GGX masking term, as the
+/// glTF specification writes `V_GGX`:
+/// `1 / ((n.l + sqrt(a^2 + (1 - a^2)(n.l)^2)) (n.v + sqrt(a^2 + (1 - a^2)(n.v)^2)))`.
 pub fn visibility(alpha: f32, nl: f32, nv: f32) -> f32 {
     let a2 = alpha * alpha;
-    let gl = nv * (nl * nl * (1.0 - a2) + a2).sqrt();
-    let gv = nl * (nv * nv * (1.0 - a2) + a2).sqrt();
-    let sum = gl + gv;
-    if sum > 0.0 {
-        0.5 / sum
+    let side = |c: f32| c + (a2 + (1.0 - a2) * c * c).sqrt();
+    let d = side(nl) * side(nv);
+    if d > 0.0 {
+        1.0 / d
     } else {
         0.0
     }
@@ -126,6 +127,25 @@ mod tests {
         let l = Vec3::new(70f32.to_radians().sin(), 0.0, 70f32.to_radians().cos());
         let off = s.reflect(Vec3::Z, Vec3::Z, l);
         assert!((off.x - 0.27006).abs() < 1e-4, "{off} vs {peak}");
+    }
+
+    #[test]
+    fn the_visibility_is_the_specifications_separable_smith_term() {
+        // n.l = n.v = 0.5, alpha = 0.5: 1 / (0.5 + sqrt(0.25 + 0.75 x 0.25))^2 = 0.74132
+        // (the height-correlated form would give 0.5 / (2 x 0.5 x 0.66144) = 0.75595)
+        assert!((visibility(0.5, 0.5, 0.5) - 0.74132).abs() < 1e-5);
+        // and the whole lobe off the normal: n = z, v and l 60 degrees off it on either side
+        // (h = n): F(v . h = 0.5) = 0.04 + 0.96 / 32 = 0.07, D = 1 / (pi alpha^2) = 4 / pi, so
+        // (1 - F) + pi F D V = 0.93 + 0.07 x 4 x 0.74132 = 1.13757
+        let s = Surface {
+            base: Vec3::ONE,
+            metallic: 0.0,
+            roughness: 0.5f32.sqrt(),
+        };
+        let (sn, cs) = (60f32.to_radians().sin(), 0.5);
+        let r = s.reflect(Vec3::Z, Vec3::new(sn, 0.0, cs), Vec3::new(-sn, 0.0, cs));
+        let expected = 0.93 + 0.07 * 4.0 * 0.74132;
+        assert!((r.x - expected).abs() < 1e-4, "{r} vs {expected}");
     }
 
     #[test]

@@ -1,10 +1,11 @@
 //! Image-based lighting: an equirectangular (latitude-longitude) HDR environment map read from
 //! a float EXR, seen by rays that miss the scene and lighting surfaces from every direction.
 //!
-//! Directions are in glTF world coordinates (+y up). Column `u` of the map is the azimuth
-//! `atan2(x, -z)`: the centre column looks along -z (glTF's forward), `u = 0.75` along +x;
-//! row `v` is the polar angle from +y (top row up, bottom row down), as Blender, three.js and
-//! the Poly Haven maps lay them out.
+//! Directions are in glTF world coordinates (+y up). Column `u = 0.5 + atan2(z, x) / 2 pi`:
+//! the centre column looks along +x, `u = 0.75` along +z and `u = 0.25` along -z; row `v` is
+//! the polar angle from +y (top row up, bottom row down). This is Blender's (Cycles'
+//! `direction_to_equirectangular` in Blender's z-up axes, whose -y is glTF's +z) and three.js's
+//! `equirectUv` layout, the one Poly Haven maps are made for.
 
 use std::f64::consts::PI;
 use std::path::Path;
@@ -38,6 +39,16 @@ pub enum EnvironmentError {
         index: usize,
         /// Its value.
         value: f32,
+    },
+    /// The file changed since the dataset recorded it.
+    #[error("environment map {path}: its content changed (SHA-256 {found}, the dataset recorded {recorded}); restore the file or render into a new folder")]
+    Changed {
+        /// The file.
+        path: String,
+        /// The recorded hash.
+        recorded: String,
+        /// The file's hash now.
+        found: String,
     },
     /// The map is not twice as wide as it is high.
     #[error(
@@ -97,7 +108,7 @@ impl Environment {
     /// Map coordinates `(u, v)` in [0, 1) x [0, 1] of a world direction (need not be unit).
     pub fn coordinates(dir: DVec3) -> (f64, f64) {
         let d = dir.normalize();
-        let u = (0.5 + d.x.atan2(-d.z) / (2.0 * PI)).rem_euclid(1.0);
+        let u = (0.5 + d.z.atan2(d.x) / (2.0 * PI)).rem_euclid(1.0);
         let v = d.y.clamp(-1.0, 1.0).acos() / PI;
         (u, v)
     }
@@ -128,13 +139,18 @@ mod tests {
     fn directions_map_to_the_documented_columns_and_rows() {
         let close =
             |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs() < 1e-12 && (a.1 - b.1).abs() < 1e-12;
-        assert!(close(Environment::coordinates(DVec3::NEG_Z), (0.5, 0.5)));
-        assert!(close(Environment::coordinates(DVec3::X), (0.75, 0.5)));
-        assert!(close(Environment::coordinates(DVec3::NEG_X), (0.25, 0.5)));
+        assert!(close(Environment::coordinates(DVec3::X), (0.5, 0.5)));
+        assert!(close(Environment::coordinates(DVec3::Z), (0.75, 0.5)));
+        assert!(close(Environment::coordinates(DVec3::NEG_Z), (0.25, 0.5)));
         assert!(close(
-            Environment::coordinates(DVec3::new(0.0, 1.0, -1.0)),
+            Environment::coordinates(DVec3::new(1.0, 1.0, 0.0)),
             (0.5, 0.25)
         ));
+        // Blender's (Cycles) formula in its z-up axes, u = 0.5 - atan2(y_b, x_b) / 2 pi with
+        // x_b = x, y_b = -z, z_b = y, at an arbitrary direction
+        let d = DVec3::new(0.3, -0.4, 0.8);
+        let blender = 0.5 - (-d.z).atan2(d.x) / (2.0 * PI);
+        assert!((Environment::coordinates(d).0 - blender).abs() < 1e-12);
         assert_eq!(Environment::coordinates(DVec3::Y).1, 0.0);
         assert_eq!(Environment::coordinates(DVec3::NEG_Y).1, 1.0);
     }
@@ -149,14 +165,14 @@ mod tests {
         // the centre of texel (1, 6): u = 6.5 / 8, v = 1.5 / 4
         let (azimuth, polar) = ((6.5 / 8.0 - 0.5) * 2.0 * PI, 1.5 / 4.0 * PI);
         let dir = DVec3::new(
-            polar.sin() * azimuth.sin(),
+            polar.sin() * azimuth.cos(),
             polar.cos(),
-            -polar.sin() * azimuth.cos(),
+            polar.sin() * azimuth.sin(),
         );
         let l = env.radiance(dir);
         assert!((l - Vec3::new(12.0, 2.0, 2.0)).length() < 1e-4, "{l}");
-        // halfway between columns 7 and 0 (the seam) blends them
-        let dir = DVec3::new(-polar.sin() * 0.0, polar.cos(), polar.sin());
+        // halfway between columns 7 and 0 (the seam, along -x) blends them
+        let dir = DVec3::new(-polar.sin(), polar.cos(), 0.0);
         let l = env.radiance(dir);
         assert!((l.x - 7.0).abs() < 1e-4, "{l}");
     }

@@ -253,8 +253,6 @@ fn oriented(eye: DVec3, yaw: f64, pitch: f64, roll: f64) -> DMat4 {
 /// geometry (metres), so that a ground plane or a flat street has room above it.
 const OPEN_HEIGHT_M: f32 = 2.0;
 
-/// The region where cameras may go: the generator's free space, else the scene bounds shrunk by
-/// 10 % on every side, reaching at least [`OPEN_HEIGHT_M`] above the lowest geometry.
 /// The two ends of [`PoseSource::Drive`]: the free space's centre line along its longer
 /// horizontal axis (x or z), at its middle height.
 pub fn drive_waypoints(scene: &Scene) -> Result<Vec<[f64; 3]>, PoseError> {
@@ -275,6 +273,8 @@ pub fn drive_waypoints(scene: &Scene) -> Result<Vec<[f64; 3]>, PoseError> {
     Ok(vec![a.to_array(), b.to_array()])
 }
 
+/// The region where cameras may go: the generator's free space, else the scene bounds shrunk by
+/// 10 % on every side, reaching at least [`OPEN_HEIGHT_M`] above the lowest geometry.
 fn free_region(scene: &Scene) -> Result<Bounds, PoseError> {
     if let Some(fs) = scene.free_space {
         return Ok(fs);

@@ -51,30 +51,41 @@ pub struct EnvironmentSource {
 impl EnvironmentSource {
     /// Describes the map at `path` (hashing the file) and checks that it loads.
     pub fn new(path: &Path, strength: f64) -> Result<Self, EnvironmentError> {
-        use sha2::Digest;
-        let map = Self {
+        Environment::read(path, strength as f32)?;
+        Ok(Self {
             path: path.to_path_buf(),
             strength,
-            sha256: String::new(),
-        };
-        map.load()?;
-        let bytes = std::fs::read(path).map_err(|e| {
-            EnvironmentError::Read(chi_dataset::DatasetError::Io {
-                path: path.to_path_buf(),
-                source: e,
-            })
-        })?;
-        let sha256 = sha2::Sha256::digest(&bytes)
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
-        Ok(Self { sha256, ..map })
+            sha256: file_sha256(path)?,
+        })
     }
 
-    /// Reads the map.
+    /// Reads the map, refusing a file whose content is no longer the one described.
     pub fn load(&self) -> Result<Environment, EnvironmentError> {
+        let found = file_sha256(&self.path)?;
+        if found != self.sha256 {
+            return Err(EnvironmentError::Changed {
+                path: self.path.display().to_string(),
+                recorded: self.sha256.clone(),
+                found,
+            });
+        }
         Environment::read(&self.path, self.strength as f32)
     }
+}
+
+/// SHA-256 of a file's bytes, hex.
+fn file_sha256(path: &Path) -> Result<String, EnvironmentError> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).map_err(|e| {
+        EnvironmentError::Read(chi_dataset::DatasetError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })
+    })?;
+    Ok(sha2::Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
 }
 
 /// Light in the rendered images. Colours are linear RGB; the pixel value of a white Lambertian

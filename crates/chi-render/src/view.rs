@@ -131,7 +131,7 @@ pub fn render_view(
                     }
                 }
                 let key = mix(sampling.seed ^ mix(stream ^ mix((j * w + i) as u64)));
-                let mut sum = Vec3::ZERO;
+                let (mut sum, mut inside) = (Vec3::ZERO, false);
                 for k in 0..sampling.spp.max(1) {
                     let sample_key = mix(key ^ mix(k as u64));
                     let px = centre
@@ -142,6 +142,7 @@ pub fn render_view(
                         };
                     // Samples outside the lens's image circle stay black.
                     if let Some(d) = camera.unproject(px) {
+                        inside = true;
                         let dir = world_dir(d);
                         sum += shader.radiance(
                             origin,

@@ -390,6 +390,10 @@ fn environment_maps_that_cannot_light_a_scene_are_refused_naming_the_file() {
     let source = EnvironmentSource::new(&good, 2.0).unwrap();
     assert_eq!(source.sha256.len(), 64);
     assert_eq!(source.load().unwrap().radiance(DVec3::Y), Vec3::splat(1.0));
+    // a map changed after it was described is refused, not rendered with
+    chi_dataset::write_exr_vectors(&good, &[0.6; 24], &["R", "G", "B"], 4, 2).unwrap();
+    let err = source.load().unwrap_err().to_string();
+    assert!(err.contains("good.exr") && err.contains("changed"), "{err}");
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! Materials: glTF metallic-roughness (base colour, metalness and roughness, each a factor times
-//! an optional texture), normal maps, emission (with KHR_materials_emissive_strength), and
-//! KHR_texture_transform on every texture.
+//! an optional texture), normal maps, emission (with KHR_materials_emissive_strength), alpha
+//! masks, and KHR_texture_transform on every texture but normal maps (the gltf crate does not
+//! expose the extension there).
 
 use glam::{Mat3, Vec2, Vec3, Vec4};
 

@@ -389,8 +389,8 @@ fn an_accessor_with_no_elements_or_a_short_stride_is_an_error_not_a_panic() {
 fn metallic_roughness_normal_and_emissive_slots_load_with_data_textures_kept_linear() {
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), &TRIANGLE, None, json!([{"mesh": 0}]));
-    // one 1x1 image (128, 64, 255) used as colour (sRGB) and as data (linear)
-    image::RgbImage::from_pixel(1, 1, image::Rgb([128, 64, 255]))
+    // one 1x1 image (128, 64, 200) used as colour (sRGB) and as data (linear)
+    image::RgbImage::from_pixel(1, 1, image::Rgb([128, 64, 200]))
         .save(dir.path().join("texel.png"))
         .unwrap();
     edit_json(&path, |doc| {
@@ -418,9 +418,9 @@ fn metallic_roughness_normal_and_emissive_slots_load_with_data_textures_kept_lin
     let base = m.base_color(uv, glam::Vec4::ONE, &scene.textures);
     let srgb = |c: f32| ((c + 0.055) / 1.055).powf(2.4);
     assert!((base.x - srgb(128.0 / 255.0)).abs() < 1e-6, "{base}");
-    // metalness in blue (255 / 255 x 0.5), roughness in green (64 / 255 x 0.8), not decoded
+    // metalness in blue (200 / 255 x 0.5), roughness in green (64 / 255 x 0.8), not decoded
     let (metallic, roughness) = m.metallic_roughness(uv, &scene.textures);
-    assert!((metallic - 0.5).abs() < 1e-6, "{metallic}");
+    assert!((metallic - 0.5 * 200.0 / 255.0).abs() < 1e-6, "{metallic}");
     assert!((roughness - 0.8 * 64.0 / 255.0).abs() < 1e-6, "{roughness}");
     let normal = m.normal_texture.unwrap();
     assert_eq!(normal.scale, 0.5);

@@ -318,48 +318,68 @@ pub fn master_photometric(
     pe.mul(&valid)?.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)
 }
 
-/// The photometric error of every step of the correlation's sweep on the stride-4 cells,
-/// `(B, levels, H/4, W/4)`: the master against the reference warped with the constant depth
-/// of step `k` (inverse depth `k step / (f B)`, [`crate::sweep`]), averaged over the valid
-/// pixels of each cell's 4x4 block (pixels `4c - 2 ..= 4c + 1`, around the cell centre `4c`;
-/// 0 where none is valid). A function of the images alone (no gradient).
+/// The photometric error of every step of a correlation sweep on the stride-4 cells.
+pub struct SweepErrors {
+    /// `(B, levels, H/4, W/4)`: the master against the reference warped with the constant
+    /// depth of step `k` (inverse depth `k step / (f B)`, [`crate::sweep`]), averaged over the
+    /// valid pixels of each cell's 5x5 block (pixels `4c - 2 ..= 4c + 2` around the cell centre
+    /// `4c`); 0 where none is valid. A function of the images alone (no gradient).
+    pub errors: Tensor,
+    /// `(B, 1, H/4, W/4)`: 1 where a cell has a valid pixel at some step (inside a fisheye
+    /// circle), else 0.
+    pub covered: Tensor,
+}
+
+/// [`SweepErrors`] of a batch for `levels` steps of `step` px.
 pub fn sweep_errors(
     batch: &Batch,
     rep: &Reprojector,
     levels: usize,
     step: usize,
     cfg: &LossConfig,
-) -> Result<Tensor> {
+) -> Result<SweepErrors> {
     let (b, _, h, w) = batch.master.dims4()?;
     let s = chi_model::correlation::CORRELATION_STRIDE;
     let fb = rep.rig().focal_baseline();
+    let half = s / 2;
     let cells = |t: &Tensor| -> Result<Tensor> {
         let pooled = t
-            .pad_with_zeros(2, s / 2, 0)?
-            .pad_with_zeros(3, s / 2, 0)?
-            .avg_pool2d(s)?;
+            .pad_with_zeros(2, half, half)?
+            .pad_with_zeros(3, half, half)?
+            .avg_pool2d_with_stride((s + 1, s + 1), (s, s))?;
         pooled.narrow(2, 0, h / s)?.narrow(3, 0, w / s)
     };
-    let errors = (0..levels)
-        .map(|k| -> Result<Tensor> {
-            // step 0 is the point at infinity: no parallax left at a million times f B
-            let depth = match k * step {
-                0 => fb * 1e6,
-                d => fb / d as f64,
-            };
-            let depth = Tensor::full(depth as f32, (b, 1, h, w), batch.master.device())?;
-            let (warped, valid) = rep.warp(&batch.reference, &depth, View::Master)?;
-            let pe = photometric_error(&batch.master, &warped, cfg)?;
-            cells(&pe.mul(&valid)?)?.div(&(cells(&valid)? + 1e-6)?)
-        })
-        .collect::<Result<Vec<_>>>()?;
-    Ok(Tensor::cat(&errors, 1)?.detach())
+    let mut errors = Vec::with_capacity(levels);
+    let mut covered: Option<Tensor> = None;
+    for k in 0..levels {
+        // step 0 is the point at infinity: no parallax left at a million times f B
+        let depth = match k * step {
+            0 => fb * 1e6,
+            d => fb / d as f64,
+        };
+        let depth = Tensor::full(depth as f32, (b, 1, h, w), batch.master.device())?;
+        let (warped, valid) = rep.warp(&batch.reference, &depth, View::Master)?;
+        let pe = photometric_error(&batch.master, &warped, cfg)?;
+        let share = cells(&valid)?;
+        errors.push(cells(&pe.mul(&valid)?)?.div(&(&share + 1e-6)?)?);
+        let any = share.gt(0.0)?.to_dtype(candle_core::DType::F32)?;
+        covered = Some(match covered {
+            Some(c) => c.maximum(&any)?,
+            None => any,
+        });
+    }
+    Ok(SweepErrors {
+        errors: Tensor::cat(&errors, 1)?.detach(),
+        covered: covered
+            .ok_or_else(|| candle_core::Error::Msg("a sweep has at least one step".into()))?
+            .detach(),
+    })
 }
 
 /// Expected photometric error `sum_k p_k e_k` of the correlation's step distribution `p`
 /// (`(B, levels, H/4, W/4)`, [`ChiOutput::sweep_weights`]) under the per-step errors
-/// [`sweep_errors`], averaged over the cells: its gradient on `p_k` is `e_k`, so every step
-/// is scored and the distribution moves towards the step that reproduces the master best
+/// [`sweep_errors`], averaged over the covered cells: its gradient on `p_k` is `e_k`, so every
+/// step is scored and the distribution moves towards the step that reproduces the master best
 /// wherever it is now (the photometric error of one warped depth only sees its neighbourhood).
 pub fn sweep_photometric(
     batch: &Batch,
@@ -368,8 +388,9 @@ pub fn sweep_photometric(
     step: usize,
     cfg: &LossConfig,
 ) -> Result<Tensor> {
-    let errors = sweep_errors(batch, rep, weights.dim(1)?, step, cfg)?;
-    weights.mul(&errors)?.sum(1)?.mean_all()
+    let SweepErrors { errors, covered } = sweep_errors(batch, rep, weights.dim(1)?, step, cfg)?;
+    let expected = weights.mul(&errors)?.sum_keepdim(1)?.mul(&covered)?;
+    expected.sum_all()?.div(&(covered.sum_all()? + 1e-6)?)
 }
 
 /// Mean of `|ln depth - ln gt|` over valid ground truth (`valid` in `{0, 1}`).

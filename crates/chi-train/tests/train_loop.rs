@@ -81,7 +81,13 @@ fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step(
     let (batch, rep) = first_pinhole_batch();
     let cfg = LossConfig::default();
     let (levels, step) = (24, 1);
-    let errors = sweep_errors(&batch, &rep, levels, step, &cfg).unwrap();
+    let sweep = sweep_errors(&batch, &rep, levels, step, &cfg).unwrap();
+    let errors = sweep.errors;
+    // every cell of a pinhole view has valid pixels
+    assert_eq!(
+        chi_nn::testing::max_diff(&sweep.covered, &sweep.covered.ones_like().unwrap()),
+        0.0
+    );
     let (h, w) = (16, 32);
     assert_eq!(errors.dims(), [1, levels, h, w]);
     // the true step of each cell: f B / depth at its centre pixel (4i, 4j), in steps
@@ -136,8 +142,8 @@ fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step(
     let best_constant = (0..levels)
         .map(|k| one_hot(&|_| k))
         .fold(f32::INFINITY, f32::min);
-    // measured: winner-take-all within one step on 0.835 of the cells; one-hot on the truth
-    // 0.097, on the best constant step 0.164
+    // measured: winner-take-all within one step on 0.850 of the cells; one-hot on the truth
+    // 0.099, on the best constant step 0.166
     eprintln!("winner-take-all within one step on {share:.3}; truth {at_truth}, best constant {best_constant}");
     assert!(share > 0.6, "winner-take-all within one step on {share}");
     assert!(
