@@ -139,6 +139,9 @@ def check_flow(man, cal, root):
             else:
                 uv = cv2.projectPoints(q.reshape(-1, 1, 3), rvec, tvec, K, np.zeros(5))[0].reshape(-1, 2)
             err = np.linalg.norm(flow[ys, xs] - (uv - np.stack([xs, ys], 1)), axis=1)
+            # f32 flow: an absolute 1e-4 px, or a few ulps of a long flow (a drive passes
+            # points a few centimetres in front of the camera: flows of thousands of pixels)
+            err = err / np.maximum(1.0, np.linalg.norm(uv - np.stack([xs, ys], 1), axis=1) / 1000.0)
             worst, count = max(worst, float(err.max(initial=0))), count + len(err)
             inside = (uv[:, 0] > 0) & (uv[:, 1] > 0) & (uv[:, 0] < w - 1) & (uv[:, 1] < h - 1)
             seen = bilinear(rng1, uv[:, 0], uv[:, 1])
