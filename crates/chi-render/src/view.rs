@@ -153,12 +153,10 @@ pub fn render_view(
                     }
                 }
                 let mut c = sum / sampling.spp.max(1) as f32;
-                if !shader.sensor.is_ideal() {
-                    if let Some(d) = camera.unproject(centre) {
-                        c = shader
-                            .sensor
-                            .record(c, d.z / d.length(), mix(key ^ 0x5e75_0a11));
-                    }
+                // the sensor records every pixel that any sample reaches (black beyond the lens)
+                if inside && !shader.sensor.is_ideal() {
+                    let cos = camera.unproject(centre).map_or(0.0, |d| d.z / d.length());
+                    c = shader.sensor.record(c, cos, mix(key ^ 0x5e75_0a11));
                 }
                 rgb.extend([c.x, c.y, c.z].map(linear_to_srgb8));
             }
