@@ -506,3 +506,52 @@ fn rays_pass_through_the_cut_out_half_of_an_alpha_masked_quad() {
     assert!(!tracer.occluded(DVec3::new(-0.5, 0.0, -4.99), towards(-0.5), 0.0, 10.0));
     assert!(tracer.occluded(DVec3::new(0.5, 0.0, -4.99), towards(0.5), 0.0, 10.0));
 }
+
+#[test]
+fn exposure_reaches_every_pixel_a_sample_reaches_on_the_fisheye_circle() {
+    // an empty scene under a linear sky of 0.25: a pixel whose m of 4 samples fall inside the
+    // circle has the value 0.25 m / 4, and one stop of exposure doubles it, edge pixels too
+    let scene = Scene::from_mesh("empty", vec![], vec![], vec![Material::default()], vec![]);
+    let tracer = Tracer::new(&scene);
+    let lighting = Lighting {
+        sky_color: [0.25; 3],
+        ..Lighting::default()
+    };
+    let cam = chi_geometry::Camera::equidistant_fov(32, 32, 190.0).unwrap();
+    let pose = chi_geometry::look_at(DVec3::ZERO, DVec3::NEG_Z, DVec3::Y).unwrap();
+    let sampling = chi_render::Sampling { spp: 4, seed: 3 };
+    let render = |sensor: chi_render::Sensor| {
+        let shader = Shader {
+            sensor,
+            ..Shader::new(&scene, &tracer, lighting.clone())
+        };
+        chi_render::render_view(&shader, &tracer, &cam, pose, sampling, 0).rgb
+    };
+    let plain = render(chi_render::Sensor::default());
+    let exposed = render(chi_render::Sensor {
+        exposure_ev: 1.0,
+        ..Default::default()
+    });
+    let srgb = |c: f32| chi_render::linear_to_srgb8(c);
+    let mut edge = 0;
+    for (k, (&p, &e)) in plain.iter().zip(&exposed).enumerate() {
+        // the sample count m this pixel's value says
+        let m = (0..=4)
+            .find(|&m| srgb(0.25 * m as f32 / 4.0) == p)
+            .unwrap_or_else(|| panic!("value {p} at {k}"));
+        assert_eq!(
+            e,
+            srgb(0.5 * m as f32 / 4.0),
+            "channel {k}: {m} samples inside"
+        );
+        let (i, j) = ((k / 3) % 32, k / 96);
+        let centre = glam::DVec2::new(i as f64, j as f64);
+        if (1..4).contains(&m) && cam.unproject(centre).is_none() {
+            edge += 1;
+        }
+    }
+    assert!(
+        edge > 0,
+        "no pixel with its centre outside and a sample inside"
+    );
+}
