@@ -13,7 +13,8 @@ use std::path::Path;
 use chi_dataset::DatasetError;
 use glam::{DVec3, Vec3};
 
-/// A linear RGB equirectangular map.
+/// A linear RGB equirectangular map, with the tables that draw directions in proportion to
+/// its light.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Environment {
     width: usize,
@@ -22,6 +23,9 @@ pub struct Environment {
     texels: Vec<Vec3>,
     /// Multiplies every texel.
     strength: f32,
+    /// Cumulative texel weights (luminance x the row's solid angle), row-major, normalised to
+    /// end at 1; empty for a black map.
+    cdf: Vec<f64>,
 }
 
 /// Why an environment map cannot be used.
@@ -68,12 +72,78 @@ impl Environment {
     /// A map from texels (row-major, top row first) of a `width x height` image.
     pub fn new(width: usize, height: usize, texels: Vec<Vec3>, strength: f32) -> Self {
         assert_eq!(texels.len(), width * height, "environment texels");
+        // a texel's weight is the brightest luminance of its 3x3 neighbourhood (wrapping in
+        // azimuth): the bilinear radiance inside a texel mixes those texels, so the density stays
+        // in proportion to it and a bright texel's fringe is not a rare, heavy sample
+        let lum: Vec<f64> = texels.iter().map(|t| luminance(*t)).collect();
+        let mut cdf = Vec::with_capacity(texels.len());
+        let mut total = 0.0;
+        for r in 0..height {
+            let polar = (r as f64 + 0.5) / height as f64 * PI;
+            for c in 0..width {
+                let mut brightest = 0f64;
+                for dr in [-1i64, 0, 1] {
+                    let rr = (r as i64 + dr).clamp(0, height as i64 - 1) as usize;
+                    for dc in [-1i64, 0, 1] {
+                        let cc = (c as i64 + dc).rem_euclid(width as i64) as usize;
+                        brightest = brightest.max(lum[rr * width + cc]);
+                    }
+                }
+                total += brightest * polar.sin();
+                cdf.push(total);
+            }
+        }
+        if total > 0.0 {
+            cdf.iter_mut().for_each(|c| *c /= total);
+        } else {
+            cdf.clear();
+        }
         Self {
             width,
             height,
             texels,
             strength,
+            cdf,
         }
+    }
+
+    /// A direction drawn in proportion to the map's light (a texel by the brightest luminance
+    /// around it times its solid angle, uniform inside the texel) and its density per steradian, from two uniform numbers;
+    /// `None` for a black map.
+    pub fn sample(&self, (u1, u2): (f64, f64)) -> Option<(DVec3, f64)> {
+        let k = self
+            .cdf
+            .partition_point(|&c| c <= u1)
+            .min(self.cdf.len().checked_sub(1)?);
+        let (row, column) = (k / self.width, k % self.width);
+        let u = (column as f64 + u2) / self.width as f64;
+        // inside the texel's row: a second number from the remainder of the first
+        let below = if k == 0 { 0.0 } else { self.cdf[k - 1] };
+        let within = ((u1 - below) / (self.cdf[k] - below)).clamp(0.0, 1.0);
+        let v = (row as f64 + within) / self.height as f64;
+        let (azimuth, polar) = ((u - 0.5) * 2.0 * PI, v * PI);
+        let dir = DVec3::new(
+            polar.sin() * azimuth.cos(),
+            polar.cos(),
+            polar.sin() * azimuth.sin(),
+        );
+        Some((dir, self.pdf(dir)))
+    }
+
+    /// Density per steradian of [`Self::sample`] at a direction (0 for a black map).
+    pub fn pdf(&self, dir: DVec3) -> f64 {
+        if self.cdf.is_empty() {
+            return 0.0;
+        }
+        let (u, v) = Self::coordinates(dir);
+        let column = ((u * self.width as f64) as usize).min(self.width - 1);
+        let row = ((v * self.height as f64) as usize).min(self.height - 1);
+        let k = row * self.width + column;
+        let p = self.cdf[k] - if k == 0 { 0.0 } else { self.cdf[k - 1] };
+        // a texel spans (2 pi / width) x (pi / height) of (azimuth, polar): solid angle
+        // sin(polar) of that, at the direction's polar angle
+        let sin = (v * PI).sin().max(1e-12);
+        p * (self.width * self.height) as f64 / (2.0 * PI * PI * sin)
     }
 
     /// Reads an equirectangular float EXR (channels R, G, B) and scales it by `strength`.
@@ -131,9 +201,74 @@ impl Environment {
     }
 }
 
+/// Rec. 709 luminance of a linear RGB value.
+fn luminance(c: Vec3) -> f64 {
+    (0.2126 * c.x + 0.7152 * c.y + 0.0722 * c.z) as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_maps_sampling_density_integrates_to_one_and_matches_its_draws() {
+        // a dim sky with one bright texel
+        let (w, h) = (16, 8);
+        let mut texels = vec![Vec3::splat(0.2); w * h];
+        texels[2 * w + 11] = Vec3::splat(50.0);
+        let env = Environment::new(w, h, texels, 1.0);
+        // midpoint rule over the sphere
+        let (nu, nv) = (400, 200);
+        let mut total = 0.0;
+        for i in 0..nv {
+            let polar = (i as f64 + 0.5) / nv as f64 * PI;
+            for j in 0..nu {
+                let azimuth = ((j as f64 + 0.5) / nu as f64 - 0.5) * 2.0 * PI;
+                let d = DVec3::new(
+                    polar.sin() * azimuth.cos(),
+                    polar.cos(),
+                    polar.sin() * azimuth.sin(),
+                );
+                total += env.pdf(d) * polar.sin() * (PI / nv as f64) * (2.0 * PI / nu as f64);
+            }
+        }
+        assert!((total - 1.0).abs() < 1e-3, "{total}");
+        // the share of draws landing in the bright texel is its weight
+        let n = 64;
+        let mut hits = 0;
+        for a in 0..n {
+            for b in 0..n {
+                let (d, pdf) = env
+                    .sample(((a as f64 + 0.5) / n as f64, (b as f64 + 0.5) / n as f64))
+                    .unwrap();
+                assert!((pdf - env.pdf(d)).abs() < 1e-9 * pdf.max(1.0));
+                let (u, v) = Environment::coordinates(d);
+                if (u * w as f64) as usize == 11 && (v * h as f64) as usize == 2 {
+                    hits += 1;
+                }
+            }
+        }
+        // weights: 50 on the bright texel's 3x3 neighbourhood (rows 1-3, columns 10-12), 0.2
+        // elsewhere, times each row's sin(polar)
+        let weight = |r: usize, c: usize| {
+            let l = if r.abs_diff(2) <= 1 && c.abs_diff(11) <= 1 {
+                50.0
+            } else {
+                0.2
+            };
+            l * ((r as f64 + 0.5) / h as f64 * PI).sin()
+        };
+        let all: f64 = (0..h)
+            .flat_map(|r| (0..w).map(move |c| (r, c)))
+            .map(|(r, c)| weight(r, c))
+            .sum();
+        let expected = weight(2, 11) / all;
+        let share = hits as f64 / (n * n) as f64;
+        assert!((share - expected).abs() < 0.01, "{share} vs {expected}");
+        assert!(Environment::new(2, 1, vec![Vec3::ZERO; 2], 1.0)
+            .sample((0.5, 0.5))
+            .is_none());
+    }
 
     #[test]
     fn directions_map_to_the_documented_columns_and_rows() {

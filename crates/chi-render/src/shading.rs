@@ -378,8 +378,8 @@ impl<'a> Shader<'a> {
     }
 
     /// The ambient term or the environment's light: for a Lambertian surface (`None`) the
-    /// incoming radiance of one cosine-weighted direction (the caller multiplies by the base
-    /// colour); for a metallic-roughness surface the reflected light of that direction for the
+    /// cosine-weighted incoming radiance ([`Self::diffuse_environment`]; the caller multiplies
+    /// by the base colour); for a metallic-roughness surface the reflected light of that direction for the
     /// diffuse lobe, weighted by `1 - F(n . v)`, plus one GGX half vector for the specular lobe.
     /// Directions towards the environment are occluded by the scene; the plain ambient term is
     /// unshadowed, as it always was.
@@ -398,7 +398,10 @@ impl<'a> Shader<'a> {
                 None => Vec3::splat(self.lighting.ambient as f32),
             }
         };
-        let diffuse_in = incoming(cosine_weighted(n, pair(key, 2)));
+        let diffuse_in = match self.environment {
+            Some(env) => self.diffuse_environment(env, n, visible, key),
+            None => Vec3::splat(self.lighting.ambient as f32),
+        };
         let Some(s) = surface else {
             return diffuse_in;
         };
@@ -417,6 +420,41 @@ impl<'a> Shader<'a> {
         let weight = s.fresnel(vh)
             * (crate::brdf::visibility(s.alpha(), nl, nv) * 4.0 * nl * vh / nf.dot(h).max(1e-6));
         diffuse + weight * incoming(l.as_dvec3())
+    }
+
+    /// The environment's cosine-weighted irradiance over pi at a point with normal `n`,
+    /// estimated from two occluded directions combined by the balance heuristic (multiple
+    /// importance sampling): one drawn by the cosine, one from the map in proportion to its
+    /// light, so that small bright sources (a sun in the map) are found as well as broad sky.
+    fn diffuse_environment(
+        &self,
+        env: &Environment,
+        n: DVec3,
+        visible: &dyn Fn(DVec3, f64) -> bool,
+        key: u64,
+    ) -> Vec3 {
+        let pdf_cosine = |l: DVec3| n.dot(l).max(0.0) / std::f64::consts::PI;
+        let seen = |l: DVec3| {
+            if visible(l, f64::INFINITY) {
+                env.radiance(l)
+            } else {
+                Vec3::ZERO
+            }
+        };
+        let by_cosine = cosine_weighted(n, pair(key, 2));
+        let (pc, pe) = (pdf_cosine(by_cosine), env.pdf(by_cosine));
+        let mut sum = if pc > 0.0 {
+            seen(by_cosine) * (pc / (pc + pe)) as f32
+        } else {
+            Vec3::ZERO
+        };
+        if let Some((by_map, pe)) = env.sample(pair(key, 4)) {
+            let pc = pdf_cosine(by_map);
+            if pc > 0.0 && pe > 0.0 {
+                sum += seen(by_map) * (pc / (pc + pe)) as f32;
+            }
+        }
+        sum
     }
 }
 

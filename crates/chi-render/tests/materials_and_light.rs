@@ -188,7 +188,7 @@ fn a_normal_map_tilts_the_normal_towards_u_for_x_and_against_v_for_y() {
 
 #[test]
 fn a_white_lambertian_floor_in_a_constant_environment_returns_its_radiance() {
-    // the furnace test: cosine-weighted sampling of a constant, unoccluded sky is exact
+    // the furnace test: the estimate of a constant, unoccluded sky averages to the sky
     let scene = floor(dielectric(1.0, 1.0), vec![]);
     let tracer = Tracer::new(&scene);
     let env = constant_environment(0.7);
@@ -196,14 +196,86 @@ fn a_white_lambertian_floor_in_a_constant_environment_returns_its_radiance() {
         environment: Some(&env),
         ..Shader::new(&scene, &tracer, dark())
     };
-    for key in 0..50 {
-        let c = seen(&shader, &tracer, 0.2 * key as f64 - 5.0, 0.3, key);
-        assert!((c - Vec3::splat(0.7)).abs().max_element() < 1e-6, "{c}");
-    }
+    let n = 20_000;
+    let mean = (0..n)
+        .map(|key| seen(&shader, &tracer, 0.3, 0.3, key).x as f64)
+        .sum::<f64>()
+        / n as f64;
+    assert!((mean - 0.7).abs() < 0.005, "{mean}");
     // a ray that misses sees the map
     assert_eq!(
         shader.radiance(DVec3::ZERO, DVec3::Y, None, 0),
         Vec3::splat(0.7)
+    );
+}
+
+#[test]
+fn a_small_bright_source_in_the_map_is_found_by_the_maps_own_samples() {
+    // a dim sky with one bright texel above the floor: the irradiance it gives, by quadrature
+    // of the map's texels against the cosine, is what the estimate averages to, and drawing
+    // directions from the map keeps the spread low (cosine samples alone rarely hit it)
+    let (w, h) = (32, 16);
+    let mut texels = vec![Vec3::splat(0.1); w * h];
+    texels[3 * w + 20] = Vec3::splat(400.0);
+    let env = Environment::new(w, h, texels, 1.0);
+    let scene = floor(dielectric(1.0, 1.0), vec![]);
+    let tracer = Tracer::new(&scene);
+    let shader = Shader {
+        environment: Some(&env),
+        ..Shader::new(&scene, &tracer, dark())
+    };
+    // quadrature: (1 / pi) int L cos over the upper hemisphere
+    let (nu, nv) = (1024, 512);
+    let mut expected = 0.0;
+    for i in 0..nv / 2 {
+        let polar = (i as f64 + 0.5) / nv as f64 * std::f64::consts::PI;
+        for j in 0..nu {
+            let azimuth = ((j as f64 + 0.5) / nu as f64 - 0.5) * std::f64::consts::TAU;
+            let d = DVec3::new(
+                polar.sin() * azimuth.cos(),
+                polar.cos(),
+                polar.sin() * azimuth.sin(),
+            );
+            expected += env.radiance(d).x as f64 * polar.cos() * polar.sin();
+        }
+    }
+    expected *= (std::f64::consts::PI / nv as f64) * (std::f64::consts::TAU / nu as f64)
+        / std::f64::consts::PI;
+    let n = 20_000u64;
+    let values: Vec<f64> = (0..n)
+        .map(|k| seen(&shader, &tracer, 0.0, 0.0, k).x as f64)
+        .collect();
+    let mean = values.iter().sum::<f64>() / n as f64;
+    let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+    assert!(
+        (mean - expected).abs() < 0.02 * expected,
+        "mean {mean}, quadrature {expected}"
+    );
+    // cosine sampling alone (the estimator L(d) for d drawn by the cosine about +y, on a
+    // stratified grid) has a spread several times larger: the bright texel is rarely hit
+    let m = 200;
+    let cosine: Vec<f64> = (0..m * m)
+        .map(|k| {
+            let (u1, u2) = (
+                ((k / m) as f64 + 0.5) / m as f64,
+                ((k % m) as f64 + 0.5) / m as f64,
+            );
+            let (r, phi) = (u1.sqrt(), std::f64::consts::TAU * u2);
+            let d = DVec3::new(r * phi.cos(), (1.0 - u1).sqrt(), r * phi.sin());
+            env.radiance(d).x as f64
+        })
+        .collect();
+    let cmean = cosine.iter().sum::<f64>() / cosine.len() as f64;
+    let csd =
+        (cosine.iter().map(|v| (v - cmean).powi(2)).sum::<f64>() / cosine.len() as f64).sqrt();
+    assert!(
+        (cmean - expected).abs() < 0.05 * expected,
+        "cosine mean {cmean}"
+    );
+    // measured: sd 4.1 (mean 2.49); the cosine alone: about 30
+    assert!(
+        sd < 0.25 * csd,
+        "sd {sd} against the cosine's {csd}, mean {mean}"
     );
 }
 
