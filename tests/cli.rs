@@ -114,6 +114,12 @@ fn run_render(scene: &str, out: &Path, extra: &[&str]) -> String {
     ok(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
+/// A `chi render` that must fail (see [`fails`]): its stderr.
+fn render_fails(scene: &str, out: &Path, extra: &[&str]) -> String {
+    let args = render(scene, out, extra);
+    fails(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 #[test]
 fn every_command_has_help() {
     for cmd in [
@@ -256,8 +262,7 @@ fn same_seed_gives_the_same_bytes_and_a_rerun_resumes() {
     );
     assert_same_tree(&a, &b);
     // Other settings into the same folder are refused, naming the field.
-    let args = render(&scene, &a, &["--spp", "3"]);
-    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = render_fails(&scene, &a, &["--spp", "3"]);
     assert!(err.contains("render.spp"), "{err}");
     // A different seed gives different images.
     let c = dir.path().join("c");
@@ -501,8 +506,7 @@ fn fps_gives_every_frame_its_timestamp_and_must_be_positive() {
         .collect();
     assert_eq!(times, [0.0, 0.05, 0.1, 0.15]);
     for bad in ["0", "-5", "inf"] {
-        let args = render(&scene, &dir.path().join("bad"), &["--fps", bad]);
-        let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        let err = render_fails(&scene, &dir.path().join("bad"), &["--fps", bad]);
         assert!(
             err.contains("--fps") && err.contains("positive"),
             "{bad}: {err}"
@@ -580,12 +584,11 @@ fn the_look_flags_change_the_colour_images_only_and_are_recorded() {
     run_render(&scene, &looked, &look);
     assert_same_tree(&looked, &again);
     // --environment-strength scales a map: without one it is refused
-    let args = render(
+    let err = render_fails(
         &scene,
         &dir.path().join("strength"),
         &["--environment-strength", "2"],
     );
-    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(
         err.contains("--environment-strength needs --environment"),
         "{err}"
@@ -594,8 +597,7 @@ fn the_look_flags_change_the_colour_images_only_and_are_recorded() {
     let mut brighter = sky.clone();
     brighter[0] = 9.0;
     chi_dataset::write_exr_vectors(&env, &brighter, &["R", "G", "B"], w, h).unwrap();
-    let args = render(&scene, &looked, &look);
-    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = render_fails(&scene, &looked, &look);
     assert!(err.contains("lighting"), "{err}");
     // bad values and files are named
     for (flag, value, says) in [
@@ -604,8 +606,7 @@ fn the_look_flags_change_the_colour_images_only_and_are_recorded() {
         ("--read-noise", "-1", "--read-noise"),
         ("--environment", "/nonexistent/sky.exr", "sky.exr"),
     ] {
-        let args = render(&scene, &dir.path().join("bad"), &[flag, value]);
-        let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        let err = render_fails(&scene, &dir.path().join("bad"), &[flag, value]);
         assert!(err.contains(says), "{flag} {value}: {err}");
     }
 }

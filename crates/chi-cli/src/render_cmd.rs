@@ -333,7 +333,7 @@ pub struct RenderArgs {
 
 /// How the colour images look: materials, soft shadows, environment light and sensor
 /// effects (none of them changes the ground truth).
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct LookArgs {
     /// Angular diameter of the sun in degrees: 0 casts hard shadows, more casts soft shadows
     /// from a disc of that size (the real sun: 0.53).
@@ -561,4 +561,22 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         report.total
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        look: LookArgs,
+    }
+
+    #[test]
+    fn the_look_default_is_what_the_flags_default_to() {
+        // `chi demo` builds its render arguments from LookArgs::default()
+        assert_eq!(Flags::parse_from(["chi"]).look, LookArgs::default());
+    }
 }

@@ -108,8 +108,8 @@ impl Environment {
     }
 
     /// A direction drawn in proportion to the map's light (a texel by the brightest luminance
-    /// around it times its solid angle, uniform inside the texel) and its density per steradian, from two uniform numbers;
-    /// `None` for a black map.
+    /// around it times its solid angle, uniform inside the texel) and its density per
+    /// steradian, from two uniform numbers; `None` for a black map.
     pub fn sample(&self, (u1, u2): (f64, f64)) -> Option<(DVec3, f64)> {
         let k = self
             .cdf
@@ -121,12 +121,7 @@ impl Environment {
         let below = if k == 0 { 0.0 } else { self.cdf[k - 1] };
         let within = ((u1 - below) / (self.cdf[k] - below)).clamp(0.0, 1.0);
         let v = (row as f64 + within) / self.height as f64;
-        let (azimuth, polar) = ((u - 0.5) * 2.0 * PI, v * PI);
-        let dir = DVec3::new(
-            polar.sin() * azimuth.cos(),
-            polar.cos(),
-            polar.sin() * azimuth.sin(),
-        );
+        let dir = Self::direction(u, v);
         Some((dir, self.pdf(dir)))
     }
 
@@ -181,6 +176,16 @@ impl Environment {
         let u = (0.5 + d.z.atan2(d.x) / (2.0 * PI)).rem_euclid(1.0);
         let v = d.y.clamp(-1.0, 1.0).acos() / PI;
         (u, v)
+    }
+
+    /// The unit direction of map coordinates `(u, v)`: the inverse of [`Self::coordinates`].
+    pub fn direction(u: f64, v: f64) -> DVec3 {
+        let (azimuth, polar) = ((u - 0.5) * 2.0 * PI, v * PI);
+        DVec3::new(
+            polar.sin() * azimuth.cos(),
+            polar.cos(),
+            polar.sin() * azimuth.sin(),
+        )
     }
 
     /// Radiance arriving along `-dir`, i.e. seen looking along `dir`: the bilinear texel
@@ -286,6 +291,9 @@ mod tests {
         let d = DVec3::new(0.3, -0.4, 0.8);
         let blender = 0.5 - (-d.z).atan2(d.x) / (2.0 * PI);
         assert!((Environment::coordinates(d).0 - blender).abs() < 1e-12);
+        // and back
+        let (u, v) = Environment::coordinates(d);
+        assert!((Environment::direction(u, v) - d.normalize()).length() < 1e-12);
         assert_eq!(Environment::coordinates(DVec3::Y).1, 0.0);
         assert_eq!(Environment::coordinates(DVec3::NEG_Y).1, 1.0);
     }

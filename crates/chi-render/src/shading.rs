@@ -135,21 +135,23 @@ impl Default for Lighting {
     }
 }
 
-/// A direction drawn uniformly inside the cone of half-angle `half` (radians) about unit `axis`.
-fn in_cone(axis: DVec3, half: f64, (u1, u2): (f64, f64)) -> DVec3 {
-    let cos = 1.0 - u1 * (1.0 - half.cos());
-    let sin = (1.0 - cos * cos).max(0.0).sqrt();
-    let phi = std::f64::consts::TAU * u2;
+/// The unit direction whose angle from unit `axis` has cosine `cos` and sine `sin`, at
+/// azimuth `TAU * u` about it.
+fn around(axis: DVec3, (cos, sin): (f64, f64), u: f64) -> DVec3 {
+    let phi = std::f64::consts::TAU * u;
     let (t, b) = axis.any_orthonormal_pair();
     (t * (sin * phi.cos()) + b * (sin * phi.sin()) + axis * cos).normalize()
 }
 
+/// A direction drawn uniformly inside the cone of half-angle `half` (radians) about unit `axis`.
+fn in_cone(axis: DVec3, half: f64, (u1, u2): (f64, f64)) -> DVec3 {
+    let cos = 1.0 - u1 * (1.0 - half.cos());
+    around(axis, (cos, (1.0 - cos * cos).max(0.0).sqrt()), u2)
+}
+
 /// A cosine-weighted direction about unit `n` (density `cos / pi`).
 fn cosine_weighted(n: DVec3, (u1, u2): (f64, f64)) -> DVec3 {
-    let r = u1.sqrt();
-    let phi = std::f64::consts::TAU * u2;
-    let (t, b) = n.any_orthonormal_pair();
-    (t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u1).max(0.0).sqrt()).normalize()
+    around(n, ((1.0 - u1).max(0.0).sqrt(), u1.sqrt()), u2)
 }
 
 /// The shading normal `n` bent by a tangent-space normal map. The tangent frame is the
@@ -275,18 +277,19 @@ impl<'a> Shader<'a> {
         if n.dot(ng) < 0.0 {
             n = -n;
         }
-        let pbr = self.lighting.materials == MaterialModel::Pbr;
-        let surface = pbr.then(|| {
+        let surface = if self.lighting.materials == MaterialModel::Pbr {
             if let Some(map) = &material.normal_texture {
                 n = normal_mapped(map, v, uv, n, scene);
             }
             let (metallic, roughness) = material.metallic_roughness(uv, &scene.textures);
-            Surface {
+            Some(Surface {
                 base,
                 metallic,
                 roughness,
-            }
-        });
+            })
+        } else {
+            None
+        };
         // Shadow rays start just off the surface, on the side the camera sees.
         let lift = p + ng * (1e-5 * p.abs().max_element().max(1.0));
         let visible = |to: DVec3, distance: f64| !self.tracer.occluded(lift, to, 0.0, distance);
@@ -326,10 +329,9 @@ impl<'a> Shader<'a> {
             return base * light;
         };
         let (nf, vf) = (n.as_vec3(), (-dir).as_vec3());
-        // pi x BRDF x irradiance; cos_visible already holds the cosine, so divide it out
+        // pi x BRDF x irradiance (which holds the cosine; 0 below the horizon or in shadow)
         let reflected = |to_light: DVec3, irradiance: Vec3| -> Vec3 {
-            let cos = n.dot(to_light);
-            if cos <= 0.0 || irradiance == Vec3::ZERO {
+            if irradiance == Vec3::ZERO {
                 Vec3::ZERO
             } else {
                 s.reflect(nf, vf, to_light.as_vec3()) * irradiance
@@ -391,13 +393,6 @@ impl<'a> Shader<'a> {
         visible: &dyn Fn(DVec3, f64) -> bool,
         key: u64,
     ) -> Vec3 {
-        let incoming = |l: DVec3| -> Vec3 {
-            match self.environment {
-                Some(env) if visible(l, f64::INFINITY) => env.radiance(l),
-                Some(_) => Vec3::ZERO,
-                None => Vec3::splat(self.lighting.ambient as f32),
-            }
-        };
         let diffuse_in = match self.environment {
             Some(env) => self.diffuse_environment(env, n, visible, key),
             None => Vec3::splat(self.lighting.ambient as f32),
@@ -419,7 +414,17 @@ impl<'a> Shader<'a> {
         // F G (v . h) / ((n . h)(n . v)) with G = 4 (n . l)(n . v) V: the GGX-sampled estimator
         let weight = s.fresnel(vh)
             * (crate::brdf::visibility(s.alpha(), nl, nv) * 4.0 * nl * vh / nf.dot(h).max(1e-6));
-        diffuse + weight * incoming(l.as_dvec3())
+        diffuse + weight * self.sky_light(l.as_dvec3(), visible)
+    }
+
+    /// Radiance arriving from direction `l` at a shaded point: the environment where `visible`
+    /// says nothing is in the way (else 0), or the unshadowed ambient term without a map.
+    fn sky_light(&self, l: DVec3, visible: &dyn Fn(DVec3, f64) -> bool) -> Vec3 {
+        match self.environment {
+            Some(env) if visible(l, f64::INFINITY) => env.radiance(l),
+            Some(_) => Vec3::ZERO,
+            None => Vec3::splat(self.lighting.ambient as f32),
+        }
     }
 
     /// The environment's cosine-weighted irradiance over pi at a point with normal `n`,
@@ -434,13 +439,7 @@ impl<'a> Shader<'a> {
         key: u64,
     ) -> Vec3 {
         let pdf_cosine = |l: DVec3| n.dot(l).max(0.0) / std::f64::consts::PI;
-        let seen = |l: DVec3| {
-            if visible(l, f64::INFINITY) {
-                env.radiance(l)
-            } else {
-                Vec3::ZERO
-            }
-        };
+        let seen = |l: DVec3| self.sky_light(l, visible);
         let by_cosine = cosine_weighted(n, pair(key, 2));
         let (pc, pe) = (pdf_cosine(by_cosine), env.pdf(by_cosine));
         let mut sum = if pc > 0.0 {

@@ -20,11 +20,11 @@ use std::time::{Duration, Instant};
 use chi_scene::Scene;
 use glam::{DVec3, Vec3A, Vec4};
 use obvhs::bvh2::{builder::build_bvh2_from_tris, Bvh2};
-
-use crate::alpha_mask::AlphaMasks;
 use obvhs::ray::Ray;
 use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
+
+use crate::alpha_mask::AlphaMasks;
 
 /// A ray's closest intersection.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -282,9 +282,7 @@ impl Tracer {
             }
         }
     }
-}
 
-impl Tracer {
     /// Whether the ray passes through primitive `prim` where it meets it: an alpha-mask
     /// material's cut-out part (barycentrics from the f64 intersection of the f32 ray).
     #[inline(always)]

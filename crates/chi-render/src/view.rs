@@ -113,7 +113,8 @@ pub fn render_view(
             let (mut instance, mut class) = (vec![0u16; w], vec![0u16; w]);
             for i in 0..w {
                 let centre = DVec2::new(i as f64, j as f64);
-                if let Some(d) = camera.unproject(centre) {
+                let centre_ray = camera.unproject(centre);
+                if let Some(d) = centre_ray {
                     if let Some(hit) = tracer.closest_hit(origin, world_dir(d), 0.0, f64::INFINITY)
                     {
                         range[i] = hit.t as f32;
@@ -155,7 +156,7 @@ pub fn render_view(
                 let mut c = sum / sampling.spp.max(1) as f32;
                 // the sensor records every pixel that any sample reaches (black beyond the lens)
                 if inside && !shader.sensor.is_ideal() {
-                    let cos = camera.unproject(centre).map_or(0.0, |d| d.z / d.length());
+                    let cos = centre_ray.map_or(0.0, |d| d.z / d.length());
                     c = shader.sensor.record(c, cos, mix(key ^ 0x5e75_0a11));
                 }
                 rgb.extend([c.x, c.y, c.z].map(linear_to_srgb8));

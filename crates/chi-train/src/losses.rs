@@ -340,7 +340,6 @@ pub fn sweep_errors(
 ) -> Result<SweepErrors> {
     let (b, _, h, w) = batch.master.dims4()?;
     let s = chi_model::correlation::CORRELATION_STRIDE;
-    let fb = rep.rig().focal_baseline();
     let half = s / 2;
     let cells = |t: &Tensor| -> Result<Tensor> {
         let pooled = t
@@ -349,30 +348,26 @@ pub fn sweep_errors(
             .avg_pool2d_with_stride((s + 1, s + 1), (s, s))?;
         pooled.narrow(2, 0, h / s)?.narrow(3, 0, w / s)
     };
-    let mut errors = Vec::with_capacity(levels);
-    let mut covered: Option<Tensor> = None;
+    let (mut errors, mut shares) = (Vec::with_capacity(levels), Vec::with_capacity(levels));
     for k in 0..levels {
         // step 0 is the point at infinity: no parallax left at a million times f B
-        let depth = match k * step {
-            0 => fb * 1e6,
-            d => fb / d as f64,
+        let inverse = crate::sweep::step_inverse_depth(rep.rig(), step, k);
+        let depth = if inverse > 0.0 {
+            1.0 / inverse
+        } else {
+            rep.rig().focal_baseline() * 1e6
         };
         let depth = Tensor::full(depth as f32, (b, 1, h, w), batch.master.device())?;
         let (warped, valid) = rep.warp(&batch.reference, &depth, View::Master)?;
         let pe = photometric_error(&batch.master, &warped, cfg)?;
         let share = cells(&valid)?;
         errors.push(cells(&pe.mul(&valid)?)?.div(&(&share + 1e-6)?)?);
-        let any = share.gt(0.0)?.to_dtype(candle_core::DType::F32)?;
-        covered = Some(match covered {
-            Some(c) => c.maximum(&any)?,
-            None => any,
-        });
+        shares.push(share);
     }
+    let covered = Tensor::cat(&shares, 1)?.max_keepdim(1)?.gt(0.0)?;
     Ok(SweepErrors {
         errors: Tensor::cat(&errors, 1)?.detach(),
-        covered: covered
-            .ok_or_else(|| candle_core::Error::Msg("a sweep has at least one step".into()))?
-            .detach(),
+        covered: covered.to_dtype(candle_core::DType::F32)?.detach(),
     })
 }
 

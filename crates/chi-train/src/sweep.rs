@@ -26,7 +26,6 @@ pub fn sweep_grid(
         rig.camera.height as usize / s,
         rig.camera.width as usize / s,
     );
-    let step = corr.step as f64 / rig.focal_baseline();
     // the stride-4 stem cell c is centred on pixel 4c (two stride-2, pad-1 convolutions)
     let centre = |c: usize| (c * s) as f64;
     let mut positions = Vec::with_capacity(corr.levels * h * w);
@@ -34,11 +33,18 @@ pub fn sweep_grid(
         for i in 0..h {
             for j in 0..w {
                 let px = DVec2::new(centre(j), centre(i));
-                positions.push(rig.reference_pixel(px, k as f64 * step).map(|q| (q.x, q.y)));
+                let inverse_depth = step_inverse_depth(rig, corr.step, k);
+                positions.push(rig.reference_pixel(px, inverse_depth).map(|q| (q.x, q.y)));
             }
         }
     }
     SweepGrid::from_pixels(&positions, corr.levels, (h, w), batch, device).map(Some)
+}
+
+/// The inverse depth of sweep step `k` for steps of `step` px of disparity on `rig`:
+/// `k step / (f B)` (0: the point at infinity).
+pub fn step_inverse_depth(rig: &StereoRig, step: usize, k: usize) -> f64 {
+    k as f64 * (step as f64 / rig.focal_baseline())
 }
 
 #[cfg(test)]
