@@ -272,7 +272,8 @@ fn a_small_bright_source_in_the_map_is_found_by_the_maps_own_samples() {
         (cmean - expected).abs() < 0.05 * expected,
         "cosine mean {cmean}"
     );
-    // measured: sd 4.1 (mean 2.49); the cosine alone: about 30
+    // measured: mean 2.49, sd 4.11; the cosine alone: mean 2.47, sd 20.4
+    eprintln!("map + cosine: mean {mean}, sd {sd}; cosine alone: mean {cmean}, sd {csd}");
     assert!(
         sd < 0.25 * csd,
         "sd {sd} against the cosine's {csd}, mean {mean}"
