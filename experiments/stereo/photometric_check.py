@@ -11,7 +11,10 @@ match lies inside the right image (the loss's validity mask). Disparity maps com
   constant  each frame's median true disparity everywhere;
   DIR       depth EXRs written by `chi infer --data` (disparity = f B / depth), one per --pred.
 
-It also runs a winner-take-all search of the same error over integer disparities 0..MAX per
+For each --pred it also reports the gross outliers (pixels predicted more than 2x too far):
+their share of the pixels, the share of the AbsRel they carry, the share of them whose true
+match lies outside the right image (x < disparity: the left border strip), and the 99th
+percentile of the prediction. It also runs a winner-take-all search of the same error over integer disparities 0..MAX per
 pixel and reports how often its minimum lies within 1 px of the truth (how well the
 photometric error itself locates the match, before any network) and the share of pixels whose
 match leaves the image (which the loss does not see).
@@ -97,11 +100,19 @@ def main():
             for name, disparity in maps.items():
                 warped, valid = warp_right_into_left(right, disparity)
                 err = photometric_error(left, warped)
-                row = rows.setdefault(name, {"error": [], "valid": [], "abs_rel": []})
+                row = rows.setdefault(name, {"error": [], "valid": [], "abs_rel": [], "far": [],
+                                             "far_rel": [], "rel": [], "far_border": [], "pred": []})
                 row["error"].append(err[valid].mean())
                 row["valid"].append(valid.mean())
                 depth_rel = np.abs(fb / np.maximum(disparity, 1e-6) - fb / truth)[known] / (fb / truth[known])
                 row["abs_rel"].append(depth_rel.mean())
+                far = disparity[known] < 0.5 * truth[known]
+                border = (np.arange(truth.shape[1])[None, :] < truth)[known]
+                row["far"].append(far.sum())
+                row["far_rel"].append(depth_rel[far].sum())
+                row["rel"].append(depth_rel.sum())
+                row["far_border"].append((far & border).sum())
+                row["pred"].append(fb / np.maximum(disparity[known], 1e-6))
             volume = np.stack([photometric_error(left, warp_right_into_left(right, np.full_like(truth, d))[0])
                                for d in range(args.max_disparity + 1)])
             best = volume.argmin(axis=0)
@@ -113,6 +124,15 @@ def main():
     for name, row in rows.items():
         print(f"| {name} | {np.mean(row['error']):.4f} | {np.mean(row['valid']):.3f} | "
               f"{np.mean(row['abs_rel']):.3f} |")
+    print()
+    print("| disparity map | > 2x too far | their share of the AbsRel | of them, match outside the right image | prediction p99 (m) |")
+    print("|---|---:|---:|---:|---:|")
+    for name, row in rows.items():
+        if name in ("truth", "constant"):
+            continue
+        far, pixels = np.sum(row["far"]), sum(len(p) for p in row["pred"])
+        print(f"| {name} | {100 * far / pixels:.1f} % | {100 * np.sum(row['far_rel']) / np.sum(row['rel']):.0f} % | "
+              f"{100 * np.sum(row['far_border']) / max(far, 1):.0f} % | {np.percentile(np.concatenate(row['pred']), 99):.1f} |")
     print()
     print(f"winner-take-all over 0..{args.max_disparity} px: within 1 px of the truth on "
           f"{100 * np.mean(wta['within_1px']):.1f} % of the pixels whose match is inside the image; "
