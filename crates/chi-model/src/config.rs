@@ -348,6 +348,12 @@ pub struct CorrelationConfig {
     /// stride-4 cell, smaller steps sample between cells (a rig of small `f B`, e.g. fisheye).
     #[serde(default = "correlation_step_default")]
     pub step: usize,
+    /// Residual blocks of cost aggregation over the volume before the softmax (each `cost +
+    /// conv(relu(conv(cost)))`, 3x3 convolutions with the steps as channels, the second
+    /// starting at zero; as in DispNetC's or GC-Net's volume processing); 0, the default, reads
+    /// the raw cost.
+    #[serde(default)]
+    pub aggregate: usize,
 }
 
 fn correlation_step_default() -> usize {

@@ -11,7 +11,10 @@
 //! sqrt(channels)`, steps that leave the reference image are masked, a softmax over the steps
 //! gives each cell a distribution and its mean step is the cue's disparity (a soft argmin:
 //! sub-step precision, a gradient to the features from the first step); its peak is the
-//! largest step weight.
+//! largest step weight. With [`CorrelationConfig::aggregate`] residual 3x3 convolutions over
+//! the volume (steps as channels) smooth and reshape the cost before the softmax, so a cell of
+//! a texture-poor wall can take its neighbours' evidence (cost aggregation, as in classical
+//! and learned stereo).
 
 use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -85,12 +88,44 @@ impl SweepGrid {
             bias: Tensor::from_vec(bias, (1, levels, h, w), device)?.repeat((batch, 1, 1, 1))?,
         })
     }
+
+    /// 1 where a step lands inside the reference image, 0 where not, `(B, levels, h, w)`.
+    pub fn inside(&self) -> Result<Tensor> {
+        self.bias.ge(OUTSIDE as f64 / 2.0)?.to_dtype(DType::F32)
+    }
 }
 
-/// The correlation readout (parameters `correlation.proj.{weight,bias}`).
+/// One residual block of cost aggregation: `cost + b(relu(a(cost)))`, 3x3 convolutions over
+/// the cell grid with the sweep steps as channels (`b` starts at zero, so a fresh block passes
+/// the raw cost through).
+#[derive(Debug, Clone)]
+struct AggregationBlock {
+    a: Conv,
+    b: Conv,
+}
+
+impl AggregationBlock {
+    fn new(levels: usize, vb: VarBuilder) -> Result<Self> {
+        let zero = candle_nn::Init::Const(0.0);
+        Ok(Self {
+            a: Conv::new(levels, levels, 3, 1, true, vb.pp("a"))?,
+            b: Conv::with_inits(levels, levels, 3, 1, zero, Some(zero), vb.pp("b"))?,
+        })
+    }
+}
+
+impl Module for AggregationBlock {
+    fn forward(&self, cost: &Tensor) -> Result<Tensor> {
+        cost + self.b.forward(&self.a.forward(cost)?.relu()?)?
+    }
+}
+
+/// The correlation readout (parameters `correlation.proj.{weight,bias}`, and
+/// `correlation.aggregate.{i}.{a,b}.{weight,bias}` with [`CorrelationConfig::aggregate`]).
 #[derive(Debug, Clone)]
 pub struct Correlation {
     proj: Conv,
+    aggregate: Vec<AggregationBlock>,
     levels: usize,
     channels: usize,
     step: usize,
@@ -103,6 +138,9 @@ impl Correlation {
         let c_in = cfg.embed.tap_channels()[0];
         Ok(Self {
             proj: Conv::new(c_in, corr.channels, 3, 1, true, vb.pp("proj"))?,
+            aggregate: (0..corr.aggregate)
+                .map(|i| AggregationBlock::new(corr.levels, vb.pp("aggregate").pp(i)))
+                .collect::<Result<_>>()?,
             levels: corr.levels,
             channels: corr.channels,
             step: corr.step,
@@ -126,10 +164,18 @@ impl Correlation {
         }
         let (sampled, _) = chi_nn::grid_sample::bilinear(&fr, &sweep.x, &sweep.y)?;
         let sampled = sampled.reshape((b, k, self.levels, h, w))?;
-        let cost = sampled
+        let mut cost = sampled
             .broadcast_mul(&fm.unsqueeze(2)?)?
             .sum(1)?
             .affine(1.0 / (self.channels as f64).sqrt(), 0.0)?;
+        if !self.aggregate.is_empty() {
+            // steps outside the reference image sampled no features: they enter the
+            // aggregation as zero cost, not as the clamped border's
+            cost = (cost * sweep.inside()?)?;
+            for block in &self.aggregate {
+                cost = block.forward(&cost)?;
+            }
+        }
         candle_nn::ops::softmax(&(cost + &sweep.bias)?, 1)
     }
 
@@ -150,11 +196,7 @@ impl Correlation {
             .affine(0.5, 0.0)?;
         // a cell none of whose steps lands in the reference image (a turned rig's border
         // columns) has no stereo: its cue is absent there
-        let present = sweep
-            .bias
-            .max_keepdim(1)?
-            .ge(OUTSIDE as f64 / 2.0)?
-            .to_dtype(DType::F32)?;
+        let present = sweep.inside()?.max_keepdim(1)?;
         Ok(StereoCue {
             log_disparity,
             peak: p.max_keepdim(1)?,
@@ -169,14 +211,20 @@ mod tests {
     use candle_core::Device;
     use candle_nn::VarMap;
 
-    /// A correlation on a micro config whose projection is the identity (centre tap 1).
-    fn identity_correlation(levels: usize, step: usize) -> (Correlation, usize) {
+    /// A correlation on a micro config whose projection is the identity (centre tap 1), with
+    /// `aggregate` fresh aggregation blocks, and its variables.
+    fn identity_correlation(
+        levels: usize,
+        step: usize,
+        aggregate: usize,
+    ) -> (Correlation, usize, VarMap) {
         let cfg = crate::presets::micro();
         let c = cfg.embed.tap_channels()[0];
         let corr = CorrelationConfig {
             levels,
             channels: c,
             step,
+            aggregate,
         };
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
@@ -194,7 +242,8 @@ mod tests {
             .zeros_like()
             .unwrap();
         data["correlation.proj.bias"].set(&bias).unwrap();
-        (model, c)
+        drop(data);
+        (model, c, varmap)
     }
 
     /// Stacked taps `(2, c, h, w)` of sharp pseudo-random master features (a fixed LCG: a
@@ -241,7 +290,7 @@ mod tests {
 
     #[test]
     fn a_reference_shifted_by_two_steps_reads_as_eight_pixels_and_cannot_look_outside_it() {
-        let (corr, c) = identity_correlation(6, 4);
+        let (corr, c, _) = identity_correlation(6, 4, 0);
         let (h, w) = (3, 16);
         let taps = two_cells_apart(c, (h, w));
         // a rectified rig's sweep: step k of cell j is cell j - k (pixel 4 (j - k))
@@ -283,7 +332,7 @@ mod tests {
     #[test]
     fn half_cell_steps_read_the_same_eight_pixels_at_twice_the_step_count() {
         // 2 px steps: the 8 px match is step 4 (odd steps sample between cells)
-        let (corr, c) = identity_correlation(8, 2);
+        let (corr, c, _) = identity_correlation(8, 2, 0);
         let (h, w) = (3, 16);
         let sweep = row_sweep(8, 2.0, (h, w));
         let p = corr.weights(&two_cells_apart(c, (h, w)), &sweep).unwrap();
@@ -299,5 +348,96 @@ mod tests {
                 assert!(peak[x] > 0.99, "x {x}: peak {}", peak[x]);
             }
         }
+    }
+
+    #[test]
+    fn aggregation_starts_as_the_raw_cost_and_filters_the_masked_volume_by_step() {
+        let (h, w) = (3, 10);
+        let levels = 4;
+        // soft features, so that the softmax is not one-hot and the filter shows
+        let (raw, c, _) = identity_correlation(levels, 4, 0);
+        let taps = two_cells_apart(c, (h, w)).affine(1.0 / 40.0, 0.0).unwrap();
+        let sweep = row_sweep(levels, 4.0, (h, w));
+        let p_raw = raw.weights(&taps, &sweep).unwrap();
+        let (aggregated, _, varmap) = identity_correlation(levels, 4, 1);
+        let fresh = aggregated.weights(&taps, &sweep).unwrap();
+        let gap = (&fresh - &p_raw).unwrap().abs().unwrap().max_all().unwrap();
+        assert!(
+            gap.to_scalar::<f32>().unwrap() < 1e-6,
+            "a fresh block changed the weights"
+        );
+
+        // a: a 3x3 mean of each step's own plane; b: the identity. The block's cost is
+        // c + relu(mean3x3(c)), c zero where a step leaves the image.
+        let kernel = |tap: &dyn Fn(usize, usize) -> f32| {
+            let mut k = vec![0f32; levels * levels * 9];
+            for l in 0..levels {
+                for t in 0..9 {
+                    k[(l * levels + l) * 9 + t] = tap(l, t);
+                }
+            }
+            Tensor::from_vec(k, (levels, levels, 3, 3), &Device::Cpu).unwrap()
+        };
+        {
+            let data = varmap.data().lock().unwrap();
+            let set = |name: &str, t: Tensor| data[name].set(&t).unwrap();
+            set(
+                "correlation.aggregate.0.a.weight",
+                kernel(&|_, _| 1.0 / 9.0),
+            );
+            set(
+                "correlation.aggregate.0.b.weight",
+                kernel(&|_, t| f32::from(t == 4)),
+            );
+            let zero = Tensor::zeros(levels, DType::F32, &Device::Cpu).unwrap();
+            set("correlation.aggregate.0.a.bias", zero);
+        }
+        let p = aggregated.weights(&taps, &sweep).unwrap();
+        let p: Vec<Vec<Vec<f32>>> = p.squeeze(0).unwrap().to_vec3().unwrap();
+
+        // the same by hand: the cost of step k at cell (i, j) is master (i, j) against
+        // reference (i, j - k), a dot product over sqrt(c)
+        let t: Vec<Vec<Vec<Vec<f32>>>> = (0..2)
+            .map(|v| taps.get(v).unwrap().to_vec3().unwrap())
+            .collect();
+        let cost = |k: usize, i: isize, j: isize| -> f32 {
+            if i < 0 || j < 0 || i >= h as isize || j >= w as isize || (j as usize) < k {
+                return 0.0;
+            }
+            let (i, j) = (i as usize, j as usize);
+            (0..c)
+                .map(|ch| t[0][ch][i][j] * t[1][ch][i][j - k])
+                .sum::<f32>()
+                / (c as f32).sqrt()
+        };
+        for i in 0..h {
+            for j in 0..w {
+                let logits: Vec<f32> = (0..levels)
+                    .map(|k| {
+                        let (ii, jj) = (i as isize, j as isize);
+                        let mean: f32 = (-1..=1)
+                            .flat_map(|di| (-1..=1).map(move |dj| (di, dj)))
+                            .map(|(di, dj)| cost(k, ii + di, jj + dj))
+                            .sum::<f32>()
+                            / 9.0;
+                        let masked = if j < k { OUTSIDE } else { 0.0 };
+                        cost(k, ii, jj) + mean.max(0.0) + masked
+                    })
+                    .collect();
+                let top = logits.iter().cloned().fold(f32::MIN, f32::max);
+                let z: f32 = logits.iter().map(|l| (l - top).exp()).sum();
+                for k in 0..levels {
+                    let want = (logits[k] - top).exp() / z;
+                    assert!(
+                        (p[k][i][j] - want).abs() < 1e-5,
+                        "step {k} cell ({i}, {j}): {} against {want}",
+                        p[k][i][j]
+                    );
+                }
+            }
+        }
+        let moved =
+            (p_raw.squeeze(0).unwrap().to_vec3::<f32>().unwrap()[0][1][5] - p[0][1][5]).abs();
+        assert!(moved > 1e-3, "the filter changed nothing: {moved}");
     }
 }

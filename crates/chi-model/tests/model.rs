@@ -205,6 +205,7 @@ fn gradient_variants() -> Vec<ChiConfig> {
         levels: 5,
         channels: 6,
         step: 4,
+        aggregate: 1,
     });
     vec![micro, resnet, rect, rectilinear, correlated]
 }
@@ -602,6 +603,7 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
         levels: 8,
         channels: 8,
         step: 4,
+        aggregate: 0,
     });
     let message = bad.validate().unwrap_err().to_string();
     assert!(

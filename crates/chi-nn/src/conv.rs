@@ -532,7 +532,21 @@ impl Conv {
         bias: Option<Init>,
         vb: VarBuilder,
     ) -> Result<Self> {
-        let weight = vb.get_with_hints((c_out, c_in, k, k), "weight", fan_in_uniform(c_in, k))?;
+        Self::with_inits(c_in, c_out, k, stride, fan_in_uniform(c_in, k), bias, vb)
+    }
+
+    /// Like [`Conv::with_bias_init`], with the kernel initialised by `weight` (e.g.
+    /// `Init::Const(0.0)` for a residual branch that starts as the identity).
+    pub fn with_inits(
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        weight: Init,
+        bias: Option<Init>,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let weight = vb.get_with_hints((c_out, c_in, k, k), "weight", weight)?;
         let bias = bias
             .map(|init| vb.get_with_hints(c_out, "bias", init))
             .transpose()?;

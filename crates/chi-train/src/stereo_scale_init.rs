@@ -83,6 +83,7 @@ mod tests {
             levels: 4,
             channels: 4,
             step: 4,
+            aggregate: 0,
         });
         let (_, with_sweep) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
         apply_stereo_scale(&cfg, &with_sweep, &turned).unwrap();

@@ -60,6 +60,7 @@ mod tests {
             levels,
             channels: 4,
             step,
+            aggregate: 0,
         });
         ChiTransformer::fresh(&cfg, &Device::Cpu).unwrap().0
     }
