@@ -72,7 +72,7 @@ pub(crate) fn layout(rng: &mut impl Rng, target_triangles: Option<u64>) -> Scene
         let placed = (0..ATTEMPTS)
             .map(|_| scatter(rng, material))
             .find(|p| !p.bounds().overlaps(&keep_out));
-        draft.shapes.extend(placed);
+        draft.add_object(placed);
     }
     draft
 }

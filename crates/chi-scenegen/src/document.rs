@@ -1,10 +1,12 @@
 //! The glTF 2.0 JSON document and its binary buffer, built from a tessellated scene.
 
+use std::collections::BTreeMap;
+
 use glam::{Mat3, Quat, Vec3};
 use serde::Serialize;
 
 use crate::draft::{SceneDraft, Viewpoint};
-use crate::mesh::TriangleMesh;
+use crate::mesh::{Tessellation, TriangleMesh};
 use crate::shapes::Aabb;
 
 const ARRAY_BUFFER: u32 = 34962;
@@ -332,11 +334,58 @@ fn camera_rotation(view: &Viewpoint) -> Quat {
     Quat::from_mat3(&Mat3::from_cols(right, up, -forward)).normalize()
 }
 
-/// The glTF JSON text and binary chunk of `draft`, whose material `i` has
-/// tessellated geometry `meshes[i]` and PNG texture `pngs[i]`.
+/// The triangles of one glTF mesh node: one layout material's (named after it), or one
+/// object's, a primitive per material (named after its class: "car-3").
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct NodeMesh {
+    /// The node's and the mesh's name.
+    pub name: String,
+    /// (material index, its triangles), at least one, none empty.
+    pub primitives: Vec<(usize, TriangleMesh)>,
+}
+
+/// The mesh nodes of `draft` tessellated at `tess`: the layout's materials first (in material
+/// order, empty ones left out), then every object in the order it was added.
+pub(crate) fn node_meshes(draft: &SceneDraft, tess: Tessellation) -> Vec<NodeMesh> {
+    let mut layout = vec![TriangleMesh::default(); draft.materials.len()];
+    let mut objects: Vec<BTreeMap<usize, TriangleMesh>> = vec![BTreeMap::new(); draft.objects];
+    for placed in &draft.shapes {
+        let mesh = match placed.object {
+            None => &mut layout[placed.material],
+            Some(o) => objects[o].entry(placed.material).or_default(),
+        };
+        mesh.append(placed, tess);
+    }
+    let layout = layout.into_iter().enumerate().map(|(m, mesh)| NodeMesh {
+        name: draft.materials[m].name.clone(),
+        primitives: vec![(m, mesh)],
+    });
+    let objects = objects.into_iter().enumerate().map(|(o, parts)| {
+        let primitives: Vec<_> = parts.into_iter().collect();
+        let class = primitives
+            .first()
+            .map_or("object", |&(m, _)| draft.materials[m].class);
+        NodeMesh {
+            name: format!("{class}-{o}"),
+            primitives,
+        }
+    });
+    layout
+        .chain(objects)
+        .map(|mut node| {
+            node.primitives.retain(|(_, mesh)| !mesh.indices.is_empty());
+            node
+        })
+        .filter(|node| !node.primitives.is_empty())
+        .collect()
+}
+
+/// The glTF JSON text and binary chunk of `draft` with the mesh nodes `meshes`
+/// ([`node_meshes`]) and PNG texture `pngs[i]` of material `i`. A node's class and foreground
+/// flag are those of its first primitive's material (an object's materials share its class).
 pub(crate) fn build(
     draft: &SceneDraft,
-    meshes: &[TriangleMesh],
+    meshes: &[NodeMesh],
     pngs: &[Vec<u8>],
     info: ChiInfo,
 ) -> Result<(Vec<u8>, Vec<u8>), serde_json::Error> {
@@ -344,62 +393,63 @@ pub(crate) fn build(
     let mut accessors = Vec::new();
     let mut gltf_meshes = Vec::new();
     let mut nodes = Vec::new();
-    for (material, mesh) in meshes.iter().enumerate() {
-        if mesh.indices.is_empty() {
-            continue;
-        }
-        let mut accessor =
-            |view, component_type, count, kind, bounds: Option<([f32; 3], [f32; 3])>| {
-                accessors.push(Accessor {
-                    buffer_view: view,
-                    component_type,
-                    count,
-                    kind,
-                    min: bounds.map(|b| b.0),
-                    max: bounds.map(|b| b.1),
-                });
-                accessors.len() - 1
-            };
-        let n = mesh.positions.len();
-        let view = bin.view(&float_bytes(&mesh.positions), Some(ARRAY_BUFFER));
-        let position = accessor(
-            view,
-            FLOAT,
-            n,
-            "VEC3",
-            Some(position_bounds(&mesh.positions)),
-        );
-        let view = bin.view(&float_bytes(&mesh.normals), Some(ARRAY_BUFFER));
-        let normal = accessor(view, FLOAT, n, "VEC3", None);
-        let view = bin.view(&float_bytes(&mesh.uvs), Some(ARRAY_BUFFER));
-        let texcoord = accessor(view, FLOAT, n, "VEC2", None);
-        let (bytes, component_type) = index_bytes(&mesh.indices, n);
-        let view = bin.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
-        let indices = accessor(view, component_type, mesh.indices.len(), "SCALAR", None);
-        let name = draft.materials[material].name.clone();
-        nodes.push(Node {
-            name: name.clone(),
-            mesh: Some(gltf_meshes.len()),
-            extras: Some(NodeExtras {
-                chi: NodeLabels {
-                    class: draft.materials[material].class,
-                    foreground: draft.materials[material].foreground,
-                },
-            }),
-            ..Node::default()
-        });
-        gltf_meshes.push(Mesh {
-            name,
-            primitives: vec![Primitive {
+    for node in meshes {
+        let mut primitives = Vec::with_capacity(node.primitives.len());
+        for (material, mesh) in &node.primitives {
+            let mut accessor =
+                |view, component_type, count, kind, bounds: Option<([f32; 3], [f32; 3])>| {
+                    accessors.push(Accessor {
+                        buffer_view: view,
+                        component_type,
+                        count,
+                        kind,
+                        min: bounds.map(|b| b.0),
+                        max: bounds.map(|b| b.1),
+                    });
+                    accessors.len() - 1
+                };
+            let n = mesh.positions.len();
+            let view = bin.view(&float_bytes(&mesh.positions), Some(ARRAY_BUFFER));
+            let position = accessor(
+                view,
+                FLOAT,
+                n,
+                "VEC3",
+                Some(position_bounds(&mesh.positions)),
+            );
+            let view = bin.view(&float_bytes(&mesh.normals), Some(ARRAY_BUFFER));
+            let normal = accessor(view, FLOAT, n, "VEC3", None);
+            let view = bin.view(&float_bytes(&mesh.uvs), Some(ARRAY_BUFFER));
+            let texcoord = accessor(view, FLOAT, n, "VEC2", None);
+            let (bytes, component_type) = index_bytes(&mesh.indices, n);
+            let view = bin.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
+            let indices = accessor(view, component_type, mesh.indices.len(), "SCALAR", None);
+            primitives.push(Primitive {
                 attributes: Attributes {
                     position,
                     normal,
                     texcoord,
                 },
                 indices,
-                material,
+                material: *material,
                 mode: TRIANGLES,
-            }],
+            });
+        }
+        let first = &draft.materials[node.primitives[0].0];
+        nodes.push(Node {
+            name: node.name.clone(),
+            mesh: Some(gltf_meshes.len()),
+            extras: Some(NodeExtras {
+                chi: NodeLabels {
+                    class: first.class,
+                    foreground: first.foreground,
+                },
+            }),
+            ..Node::default()
+        });
+        gltf_meshes.push(Mesh {
+            name: node.name.clone(),
+            primitives,
         });
     }
     let images = pngs

@@ -46,6 +46,8 @@ pub(crate) struct SceneDraft {
     pub materials: Vec<Material>,
     /// All primitives.
     pub shapes: Vec<Placed>,
+    /// Objects added with [`Self::add_object`] (their ids are `0..objects`).
+    pub objects: usize,
     /// Where the scene's glTF camera node is placed.
     pub camera: Viewpoint,
     /// An optional point light.
@@ -60,6 +62,7 @@ impl SceneDraft {
         Self {
             materials: Vec::new(),
             shapes: Vec::new(),
+            objects: 0,
             camera,
             light: None,
             free_space,
@@ -110,8 +113,22 @@ impl SceneDraft {
         self.materials.len() - 1
     }
 
-    /// Adds a primitive.
+    /// Adds a primitive of the layout (walls, ground, facades: grouped by material).
     pub fn add(&mut self, placed: Placed) {
         self.shapes.push(placed);
+    }
+
+    /// Adds the primitives of one object (a car, a table, a lamp): its own glTF node, so its own
+    /// instance id when rendered. Nothing is added for no primitives.
+    pub fn add_object(&mut self, parts: impl IntoIterator<Item = Placed>) {
+        let object = self.objects;
+        let before = self.shapes.len();
+        self.shapes.extend(parts.into_iter().map(|p| Placed {
+            object: Some(object),
+            ..p
+        }));
+        if self.shapes.len() > before {
+            self.objects += 1;
+        }
     }
 }

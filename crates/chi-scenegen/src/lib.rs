@@ -3,7 +3,9 @@
 //! Three kinds of scene ([`SceneKind`]): an indoor room with furniture, a street canyon with
 //! facades and a cluttered field of primitives at 0.5-50 m. Every surface carries a seeded,
 //! tileable PNG texture (noise, bricks, checker or planks) embedded in the .glb. The same
-//! [`SceneParams`] always give the same bytes. The scene's `extras.chi` object records the kind,
+//! [`SceneParams`] always give the same bytes. Every object (a car with its cabin and wheels, a
+//! piece of furniture, a lamp, a clutter primitive) is its own glTF node, so a renderer's
+//! per-node instance ids separate objects; the layout is one node per material. The scene's `extras.chi` object records the kind,
 //! the seed, the triangle count and a `free_space` box of air where cameras may be placed.
 
 #![warn(missing_docs)]
@@ -30,7 +32,7 @@ use rand_chacha::ChaCha8Rng;
 pub use error::SceneGenError;
 
 use document::ChiInfo;
-use mesh::{Tessellation, TriangleMesh};
+use mesh::Tessellation;
 
 /// Smallest triangle target [`Detail::Triangles`] accepts.
 pub const MIN_TRIANGLE_TARGET: u64 = 1_000;
@@ -139,10 +141,7 @@ pub fn generate(params: &SceneParams) -> Result<Vec<u8>, SceneGenError> {
     let tess = target.map_or(Tessellation::STANDARD, |t| {
         detail::tessellation_for(&draft.shapes, t)
     });
-    let mut meshes = vec![TriangleMesh::default(); draft.materials.len()];
-    for placed in &draft.shapes {
-        meshes[placed.material].append(placed, tess);
-    }
+    let meshes = document::node_meshes(&draft, tess);
     let pngs = draft
         .materials
         .iter()
@@ -156,7 +155,11 @@ pub fn generate(params: &SceneParams) -> Result<Vec<u8>, SceneGenError> {
     let info = ChiInfo {
         kind: params.kind.name().to_string(),
         seed: params.seed,
-        triangles: meshes.iter().map(|m| m.triangle_count() as u64).sum(),
+        triangles: meshes
+            .iter()
+            .flat_map(|node| &node.primitives)
+            .map(|(_, mesh)| mesh.triangle_count() as u64)
+            .sum(),
         free_space: draft.free_space.into(),
     };
     let (json, bin) = document::build(&draft, &meshes, &pngs, info)?;

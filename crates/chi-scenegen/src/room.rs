@@ -83,7 +83,7 @@ pub(crate) fn layout(rng: &mut impl Rng) -> SceneDraft {
         };
         if let Some(parts) = place(rng, &parts, &interior, &free_space, &occupied) {
             occupied.extend(group_bounds(&parts));
-            parts.into_iter().for_each(|p| draft.add(p));
+            draft.add_object(parts);
         }
     }
     draft

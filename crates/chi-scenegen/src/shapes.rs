@@ -79,6 +79,9 @@ pub(crate) struct Placed {
     pub material: usize,
     /// Metres of surface covered by one texture repeat.
     pub metres_per_repeat: f32,
+    /// The object it is part of ([`crate::draft::SceneDraft::add_object`]: one glTF node and
+    /// one instance each); `None` for the layout, whose primitives are grouped by material.
+    pub object: Option<usize>,
 }
 
 impl Placed {
@@ -90,6 +93,7 @@ impl Placed {
             translation,
             material,
             metres_per_repeat,
+            object: None,
         }
     }
 

@@ -240,19 +240,21 @@ fn add_lamps(
     while x < street.length * 0.5 - 2.0 {
         let (radius, height) = (rng.gen_range(0.06..0.1), rng.gen_range(4.0..6.0));
         let pole = Shape::Cylinder { radius, height };
-        draft.add(Placed::at(
-            pole,
-            Vec3::new(x, KERB + height * 0.5, z),
-            material,
-            SMALL_REPEAT,
-        ));
         let lamp = Shape::Sphere { radius: 0.2 };
-        draft.add(Placed::at(
-            lamp,
-            Vec3::new(x, KERB + height + 0.15, z),
-            material,
-            SMALL_REPEAT,
-        ));
+        draft.add_object([
+            Placed::at(
+                pole,
+                Vec3::new(x, KERB + height * 0.5, z),
+                material,
+                SMALL_REPEAT,
+            ),
+            Placed::at(
+                lamp,
+                Vec3::new(x, KERB + height + 0.15, z),
+                material,
+                SMALL_REPEAT,
+            ),
+        ]);
         x += rng.gen_range(8.0..15.0);
     }
 }
@@ -271,7 +273,7 @@ fn add_cars(
         let length = rng.gen_range(3.8..4.8);
         if rng.gen_bool(0.6) {
             let car = car(length, palette);
-            draft.shapes.extend(transform_group(
+            draft.add_object(transform_group(
                 &car,
                 Quat::IDENTITY,
                 Vec3::new(x + length * 0.5, 0.0, z),

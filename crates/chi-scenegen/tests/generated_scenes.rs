@@ -315,3 +315,69 @@ fn objects_are_marked_foreground_and_every_node_has_its_class() {
         assert!(scene.classes.contains(&"wall".to_string()) || kind != SceneKind::Room);
     }
 }
+
+/// World boxes (min, max) of the object instances of class `class` of a generated scene (nodes
+/// named "<class>-<k>"; layout nodes carry their material's name), from the triangles
+/// `chi_scene` loads (each triangle carries its node's instance id).
+fn instance_boxes(kind: SceneKind, seed: u64, class: &str) -> Vec<(Vec3, Vec3)> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.glb");
+    write_glb(&SceneParams::new(kind, seed), &path).unwrap();
+    let scene = chi_scene::load(&path).unwrap();
+    let class_id = 1 + scene.classes.iter().position(|c| c == class).unwrap() as u16;
+    let mut boxes = std::collections::BTreeMap::new();
+    for t in &scene.triangles {
+        let instance = &scene.instances[t.instance as usize - 1];
+        if instance.class != class_id || !instance.name.starts_with(&format!("{class}-")) {
+            continue;
+        }
+        let b = boxes
+            .entry(t.instance)
+            .or_insert((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)));
+        for &i in &t.indices {
+            let p = scene.vertices[i as usize].position;
+            *b = (b.0.min(p), b.1.max(p));
+        }
+    }
+    boxes.into_values().collect()
+}
+
+#[test]
+fn every_object_is_its_own_instance() {
+    let overlap = |a: &(Vec3, Vec3), b: &(Vec3, Vec3)| (a.0.cmplt(b.1) & b.0.cmplt(a.1)).all();
+    for seed in [3, 8] {
+        // cars: body, cabin and wheels in one instance each, 3.8-4.8 m long, 1.55 m high,
+        // parked apart (the street generator leaves 0.8-4 m between them)
+        let cars = instance_boxes(SceneKind::Street, seed, "car");
+        assert!(cars.len() >= 2, "seed {seed}: {} cars", cars.len());
+        for (i, car) in cars.iter().enumerate() {
+            let size = car.1 - car.0;
+            assert!((3.8..4.8).contains(&size.x), "seed {seed} car {i}: {size}");
+            assert!(
+                (car.0.y - 0.0).abs() < 1e-4 && (car.1.y - 1.55).abs() < 1e-4,
+                "{car:?}"
+            );
+            for other in &cars[i + 1..] {
+                assert!(!overlap(car, other), "seed {seed}: two cars share a box");
+            }
+        }
+        // lamps: pole (4-6 m, at most 0.2 m wide) and its 0.4 m sphere in one instance each
+        let lamps = instance_boxes(SceneKind::Street, seed, "pole");
+        assert!(lamps.len() >= 2);
+        for (min, max) in &lamps {
+            let size = *max - *min;
+            assert!((0.39..0.41).contains(&size.x) && size.y > 4.0, "{size}");
+        }
+        // furniture: 6-11 pieces placed without overlap (the generator's tries may drop some)
+        let furniture = instance_boxes(SceneKind::Room, seed, "furniture");
+        assert!((1..12).contains(&furniture.len()), "{}", furniture.len());
+        for (i, a) in furniture.iter().enumerate() {
+            assert!(
+                furniture[i + 1..].iter().all(|b| !overlap(a, b)),
+                "seed {seed}"
+            );
+        }
+        // clutter: every scattered primitive its own instance, not one per material (8)
+        assert!(instance_boxes(SceneKind::Clutter, seed, "object").len() > 80);
+    }
+}
