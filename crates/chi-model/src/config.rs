@@ -155,8 +155,21 @@ pub enum GpcaInit {
     /// (`chi_geometry::curve_fit`); set by training from the dataset's calibration, the
     /// model itself starts rectilinear.
     Calibrated,
+    /// One-sided calibrated curves: each query's analytic epipolar segment, from the near
+    /// limit to infinity, inside a thin ellipse (`chi_geometry::curve_fit::fit_segment`;
+    /// conic: the ellipse's inside, quadratic: a bowl along it), so the positional attention
+    /// keeps off the curve's continuation beyond the point at infinity (not in the paper).
+    CalibratedSegment,
     /// No positional preference, `v = (1, 0, 0, 0, 0, 0)` (uniform positional attention).
     Zero,
+}
+
+impl GpcaInit {
+    /// Whether training sets the curves from the dataset's rig (`calibrated`,
+    /// `calibrated_segment`).
+    pub fn is_calibrated(self) -> bool {
+        matches!(self, Self::Calibrated | Self::CalibratedSegment)
+    }
 }
 
 fn trainable_default() -> bool {
@@ -448,10 +461,11 @@ impl ChiConfig {
                 "gpca.init and gpca.trainable apply to mode = \"learned\" only",
             ));
         }
-        if g.init == GpcaInit::Calibrated && g.score == ScoreForm::Conic && !g.learn_constant {
+        if g.init.is_calibrated() && g.score == ScoreForm::Conic && !g.learn_constant {
             return Err(bad(
-                "gpca.init = \"calibrated\" with score = \"conic\" needs learn_constant = true \
-                 (the calibrated curve passes through the query's own position, where q = 0)",
+                "gpca.init = \"calibrated\" or \"calibrated_segment\" with score = \"conic\" needs \
+                 learn_constant = true (the calibrated curves set the constant: q = 0 at the \
+                 query's own position on the curve, q < 0 there inside a segment's ellipse)",
             ));
         }
         if self.l_dcr == 0 {

@@ -78,7 +78,9 @@ impl Gpca {
             coeffs,
             base: match cfg.init {
                 GpcaInit::Zero => ZERO_BASE,
-                GpcaInit::Rectilinear | GpcaInit::Calibrated => LEARNED_BASE,
+                GpcaInit::Rectilinear | GpcaInit::Calibrated | GpcaInit::CalibratedSegment => {
+                    LEARNED_BASE
+                }
             },
             trainable: cfg.trainable,
             coeffs_name: vb.pp("coeffs").prefix(),

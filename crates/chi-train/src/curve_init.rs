@@ -1,6 +1,7 @@
 //! `gpca.init = "calibrated"`: the learned GPCA curves start at the training rig's analytic
 //! epipolar curves, fitted per query of the training grid by `chi_geometry::curve_fit` in the
-//! model's score form.
+//! model's score form; `"calibrated_segment"`: at the one-sided ellipses around their segments
+//! (`curve_fit::fit_segment`).
 
 use candle_nn::VarMap;
 use chi_geometry::curve_fit::{fit_query_curves, CurveForm};
@@ -31,7 +32,15 @@ pub fn calibrated_curves(
         ScoreForm::Conic => CurveForm::Conic,
         ScoreForm::Quadratic => CurveForm::Quadratic,
     };
-    let fits = fit_query_curves(rig, cfg.patch_size(), cfg.train_grid(), NEAR_M, form);
+    let segment = cfg.gpca.init == GpcaInit::CalibratedSegment;
+    let fits = fit_query_curves(
+        rig,
+        cfg.patch_size(),
+        cfg.train_grid(),
+        NEAR_M,
+        form,
+        segment,
+    );
     Ok(fits
         .into_iter()
         .map(|f| f.map(|f| f.coefficients))
@@ -39,7 +48,7 @@ pub fn calibrated_curves(
 }
 
 /// Sets every DCR block's learned curves to [`calibrated_curves`] when the config asks for
-/// `gpca.init = "calibrated"`; does nothing otherwise.
+/// `gpca.init = "calibrated"` or `"calibrated_segment"`; does nothing otherwise.
 pub fn apply_calibrated(
     model: &ChiTransformer,
     varmap: &VarMap,
@@ -47,7 +56,7 @@ pub fn apply_calibrated(
     device: &candle_core::Device,
 ) -> Result<(), TrainError> {
     let cfg = model.config();
-    if cfg.gpca.init != GpcaInit::Calibrated {
+    if !cfg.gpca.init.is_calibrated() {
         return Ok(());
     }
     let curves = calibrated_curves(cfg, rig)?;

@@ -1,6 +1,7 @@
 //! Curve metrics of untrained models on a 190-degree fisheye dataset: calibrated curves sit on
 //! the analytic ones (curve error near the fit residual), the rectilinear prior does not, and
-//! the positional attention's mass on the curve is several times uniform attention's.
+//! the positional attention's mass on the curve is several times uniform attention's, and most
+//! of it with the one-sided segments.
 
 mod data_support;
 
@@ -56,4 +57,13 @@ fn calibrated_curves_follow_the_fisheye_epipolar_curves_and_the_row_prior_does_n
     );
     // the analytic curves keep the ground-truth matches
     assert!(calibrated.matches_on_curve.unwrap() > 0.9, "{calibrated:?}");
+    // the one-sided segments keep the positional mass off the curves' continuation beyond
+    // the point at infinity, where the zero sets of `calibrated` spread about half of it
+    let segment = measure(GpcaInit::CalibratedSegment);
+    eprintln!("calibrated_segment {segment:?}");
+    let ps = segment.positional_recall.unwrap();
+    assert!(
+        ps > 0.8 && ps > pc + 0.2,
+        "positional recall: segment {ps}, calibrated {pc}"
+    );
 }
