@@ -19,11 +19,12 @@
 //!
 //! Both hold the whole curve, which a quadratic form continues beyond the point at infinity
 //! (the positional attention spreads as much mass there as on the side where matches are).
-//! [`fit_segment`] is one-sided: the samples' segment, from the near limit to infinity, inside
-//! a thin ellipse along their principal axis, `q = (u / a)^2 + (w / b)^2 - 1` (conic: the ring
-//! is the zero set and the inside scores `q^2 <= 1`) or the bowl `q + 2` (quadratic), centred on
-//! the samples' extent along and across the axis, with `a` and `b` its half-lengths plus
-//! [`SEGMENT_MARGIN`].
+//! [`fit_segment`] is one-sided: the bowl `q = (u / a)^2 + (w / b)^2` over the samples' segment,
+//! from the near limit to infinity, in coordinates along and across their principal axis,
+//! centred on the samples' extent, with `a` and `b` its half-lengths plus [`SEGMENT_MARGIN`]: `q
+//! <= 1` on a thin ellipse around the segment, so the conic score `-|tau| q^2` is nearly flat
+//! over the segment and falls off as the fourth power outside it (the quadratic score `-|tau|
+//! q` as a Gaussian). Its zero set is the ellipse's centre, not the curve.
 
 use glam::DVec2;
 use nalgebra::{Matrix2, Matrix6, Vector6};
@@ -37,6 +38,8 @@ pub enum CurveForm {
     Conic,
     /// Valley of `q` (score `-|tau| q`).
     Quadratic,
+    /// A bowl over the curve's segment ([`fit_segment`]; either score).
+    Segment,
 }
 
 /// The fitted coefficients of one query.
@@ -161,11 +164,11 @@ pub fn fit_valley(points: &[DVec2]) -> Option<CurveFit> {
 /// a patch of the samples fall inside the ellipse.
 pub const SEGMENT_MARGIN: f64 = 0.5;
 
-/// The one-sided fit of the segment `points` (see the module doc) in score form `form`; its
-/// residual is the RMS distance of the samples from the ellipse's major axis (how far the curve
-/// bends away from a line inside it). `None` without points.
-pub fn fit_segment(points: &[DVec2], form: CurveForm) -> Option<CurveFit> {
-    if points.is_empty() {
+/// The one-sided bowl over the segment `points` (see the module doc), for either score form;
+/// its residual is the RMS distance of the samples from the ellipse's major axis (how far the
+/// curve bends away from a line inside it). `None` with fewer than 2 points.
+pub fn fit_segment(points: &[DVec2]) -> Option<CurveFit> {
+    if points.len() < 2 {
         return None;
     }
     let centroid = points.iter().copied().sum::<DVec2>() / points.len() as f64;
@@ -191,18 +194,15 @@ pub fn fit_segment(points: &[DVec2], form: CurveForm) -> Option<CurveFit> {
         (0.5 * (lo + hi), 0.5 * (hi - lo) + SEGMENT_MARGIN)
     };
     // ((axis . d - mid) / half)^2 for both axes, expanded into the six monomials
-    let mut v = [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-    for (axis, (mid, half)) in [(along, extent(along)), (across, extent(across))] {
+    let mut v = [0.0; 6];
+    let (across_mid, across_half) = extent(across);
+    for (axis, (mid, half)) in [(along, extent(along)), (across, (across_mid, across_half))] {
         let k = 1.0 / (half * half);
         let (x, y, c) = (axis.x, axis.y, -mid);
         let terms = [c * c, 2.0 * x * c, 2.0 * y * c, 2.0 * x * y, x * x, y * y];
         v.iter_mut().zip(terms).for_each(|(v, t)| *v += k * t);
     }
-    if form == CurveForm::Quadratic {
-        v[0] += 2.0;
-    }
-    let (mid, _) = extent(across);
-    let residual = rms(points.iter().map(|p| across.dot(*p) - mid));
+    let residual = rms(points.iter().map(|p| across.dot(*p) - across_mid));
     Some(CurveFit {
         coefficients: v,
         residual,
@@ -247,24 +247,22 @@ pub fn query_curves(
         .collect()
 }
 
-/// [`fit_conic`] or [`fit_valley`] (by `form`), or with `segment` [`fit_segment`], of every
-/// query token of the `(rows, cols)` grid (row-major): `None` for a query whose curve has fewer
-/// than 2 samples in the image (its patch centre outside a fisheye's image circle, say).
+/// [`fit_conic`], [`fit_valley`] or [`fit_segment`] (by `form`) of every query token of the
+/// `(rows, cols)` grid (row-major): `None` for a query whose curve has fewer than 2 samples in
+/// the image (its patch centre outside a fisheye's image circle, say).
 pub fn fit_query_curves(
     rig: &StereoRig,
     patch: usize,
     grid: (usize, usize),
     near: f64,
     form: CurveForm,
-    segment: bool,
 ) -> Vec<Option<CurveFit>> {
     query_curves(rig, patch, grid, near)
         .iter()
-        .map(|curve| match (form, segment) {
-            _ if curve.len() < 2 => None,
-            (_, true) => fit_segment(curve, form),
-            (CurveForm::Conic, false) => fit_conic(curve),
-            (CurveForm::Quadratic, false) => fit_valley(curve),
+        .map(|curve| match form {
+            CurveForm::Conic => fit_conic(curve),
+            CurveForm::Quadratic => fit_valley(curve),
+            CurveForm::Segment => fit_segment(curve),
         })
         .collect()
 }
@@ -299,14 +297,13 @@ mod tests {
     #[test]
     fn a_rectified_pinhole_rig_fits_the_row() {
         let rig = StereoRig::new(Camera::pinhole_hfov(192, 64, 90.0).unwrap(), 0.4);
-        for form in [CurveForm::Quadratic, CurveForm::Conic] {
-            let fits = fit_query_curves(&rig, 8, (8, 24), 0.5, form, false);
+        for (form, expect) in [
+            (CurveForm::Quadratic, [1.0, 0.0, 0.0, 0.0, 0.0, 1.0]),
+            (CurveForm::Conic, [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]),
+        ] {
+            let fits = fit_query_curves(&rig, 8, (8, 24), 0.5, form);
             for (k, fit) in fits.iter().enumerate() {
                 let fit = fit.unwrap_or_else(|| panic!("query {k} has a curve"));
-                let expect = match form {
-                    CurveForm::Quadratic => [1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-                    CurveForm::Conic => [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
-                };
                 assert!(
                     close(&fit.coefficients, &expect, 1e-6),
                     "{form:?} query {k}: {:?}",
@@ -320,7 +317,7 @@ mod tests {
     #[test]
     fn a_190_degree_fisheye_rig_is_fitted_within_a_third_of_a_patch() {
         let rig = StereoRig::new(Camera::equidistant_fov(128, 128, 190.0).unwrap(), 0.12);
-        let fits = fit_query_curves(&rig, 8, (16, 16), 0.3, CurveForm::Conic, false);
+        let fits = fit_query_curves(&rig, 8, (16, 16), 0.3, CurveForm::Conic);
         let residuals: Vec<f64> = fits.iter().flatten().map(|f| f.residual).collect();
         assert!(
             residuals.len() > 150,
@@ -334,7 +331,7 @@ mod tests {
             "mean {mean}, worst {worst} patches"
         );
         // the valley, a straight line, is worse on the curved lines near the rim
-        let valley = fit_query_curves(&rig, 8, (16, 16), 0.3, CurveForm::Quadratic, false);
+        let valley = fit_query_curves(&rig, 8, (16, 16), 0.3, CurveForm::Quadratic);
         let worst_valley = valley
             .iter()
             .flatten()
@@ -347,35 +344,32 @@ mod tests {
     }
 
     #[test]
-    fn a_segment_fit_is_the_ellipse_around_the_samples_and_only_them() {
-        // samples along a tilted line from (0, 0) to (-4, -1): the ellipse's centre (-2, -0.5),
-        // half-length 0.5 sqrt(17) + 0.5 along it, half-width 0.5 across
+    fn a_segment_fit_is_a_bowl_over_the_samples_and_only_them() {
+        // samples along a tilted line from (0, 0) (the point at infinity) to (-4, -1): the
+        // bowl's centre (-2, -0.5), half-length 0.5 sqrt(17) + 0.5 along it, 0.5 across
         let points: Vec<DVec2> = (0..=16)
             .map(|i| DVec2::new(-0.25 * i as f64, -0.0625 * i as f64))
             .collect();
-        let fit = fit_segment(&points, CurveForm::Conic).unwrap();
-        let v = fit.coefficients;
-        let q = |d: DVec2| value_and_gradient(&v, d).0;
+        let fit = fit_segment(&points).unwrap();
+        let q = |d: DVec2| value_and_gradient(&fit.coefficients, d).0;
         let along = DVec2::new(-4.0, -1.0).normalize();
         let (centre, a, b) = (DVec2::new(-2.0, -0.5), 0.5 * 17f64.sqrt() + 0.5, 0.5);
-        assert!((q(centre) + 1.0).abs() < 1e-9, "{}", q(centre));
         for (d, want) in [
-            (centre + along * a, 0.0),
-            (centre - along * a, 0.0),
-            (centre + along.perp() * b, 0.0),
-            (centre + along * (a * 0.5), -0.75),
-            (centre + along.perp() * (2.0 * b), 3.0),
+            (centre, 0.0),
+            (centre + along * a, 1.0),
+            (centre - along * a, 1.0),
+            (centre + along.perp() * b, 1.0),
+            (centre + along * (a * 0.5), 0.25),
+            (centre + along.perp() * (2.0 * b), 4.0),
         ] {
             assert!((q(d) - want).abs() < 1e-9, "q({d}) = {} for {want}", q(d));
         }
-        // every sample inside, the continuation beyond the point at infinity outside
-        assert!(points.iter().all(|&p| q(p) < 0.0));
-        assert!(q(DVec2::new(1.5, 0.375)) > 0.5);
+        // the conic score -q^2: every sample within e^-0.65 of the centre's weight, one patch
+        // beyond the point at infinity (the wrong side) below e^-2
+        assert!(points.iter().all(|&p| q(p).powi(2) < 0.65), "{fit:?}");
+        let beyond = DVec2::new(4.0, 1.0).normalize();
+        assert!(q(beyond).powi(2) > 2.0, "{}", q(beyond));
         assert!(fit.residual < 1e-9, "a straight segment: {}", fit.residual);
-        // the quadratic form is the same bowl shifted by 2 (the constant does not change it)
-        let bowl = fit_segment(&points, CurveForm::Quadratic)
-            .unwrap()
-            .coefficients;
-        assert!((bowl[0] - v[0] - 2.0).abs() < 1e-12 && bowl[1..] == v[1..]);
+        assert!(fit_segment(&points[..1]).is_none());
     }
 }

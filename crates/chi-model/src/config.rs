@@ -155,10 +155,10 @@ pub enum GpcaInit {
     /// (`chi_geometry::curve_fit`); set by training from the dataset's calibration, the
     /// model itself starts rectilinear.
     Calibrated,
-    /// One-sided calibrated curves: each query's analytic epipolar segment, from the near
-    /// limit to infinity, inside a thin ellipse (`chi_geometry::curve_fit::fit_segment`;
-    /// conic: the ellipse's inside, quadratic: a bowl along it), so the positional attention
-    /// keeps off the curve's continuation beyond the point at infinity (not in the paper).
+    /// One-sided calibrated curves: a bowl over each query's analytic epipolar segment, from
+    /// the near limit to infinity, `q <= 1` on a thin ellipse around it
+    /// (`chi_geometry::curve_fit::fit_segment`), so the positional attention stays on the
+    /// segment and off the curve's continuation beyond the point at infinity (not in the paper).
     CalibratedSegment,
     /// No positional preference, `v = (1, 0, 0, 0, 0, 0)` (uniform positional attention).
     Zero,
@@ -465,7 +465,7 @@ impl ChiConfig {
             return Err(bad(
                 "gpca.init = \"calibrated\" or \"calibrated_segment\" with score = \"conic\" needs \
                  learn_constant = true (the calibrated curves set the constant: q = 0 at the \
-                 query's own position on the curve, q < 0 there inside a segment's ellipse)",
+                 query's own position on the curve, q > 0 there under a segment's bowl)",
             ));
         }
         if self.l_dcr == 0 {

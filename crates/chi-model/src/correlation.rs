@@ -169,8 +169,9 @@ impl Correlation {
             .sum(1)?
             .affine(1.0 / (self.channels as f64).sqrt(), 0.0)?;
         if !self.aggregate.is_empty() {
-            // steps outside the reference image sampled no features: they enter the
-            // aggregation as zero cost, not as the clamped border's
+            // steps outside the reference image sampled no features: they enter the first
+            // block as zero cost, not as the clamped border's; later blocks read what the block
+            // before wrote there (the softmax ignores those steps either way)
             cost = (cost * sweep.inside()?)?;
             for block in &self.aggregate {
                 cost = block.forward(&cost)?;

@@ -228,6 +228,14 @@ fn rows_sweep(levels: usize, (h, w): (usize, usize), batch: usize) -> SweepGrid 
 fn one_backward_pass_reaches_every_variable() {
     for (i, cfg) in gradient_variants().into_iter().enumerate() {
         let (model, varmap) = build(&cfg);
+        // a fresh aggregation block's second convolution is zero, which stops the gradient to
+        // its first: give it weights, as training does after one step
+        for (name, var) in varmap.data().lock().unwrap().iter() {
+            if name.starts_with("correlation.aggregate.") && name.ends_with(".b.weight") {
+                var.set(&Tensor::randn(0f32, 0.1, var.shape(), &DEV).unwrap())
+                    .unwrap();
+            }
+        }
         let [h, w] = cfg.image_size;
         let (a, b) = images(2, h, w);
         let sweep = cfg

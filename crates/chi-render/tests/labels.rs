@@ -179,7 +179,8 @@ fn brute_force_hit(scene: &Scene, origin: DVec3, dir: DVec3) -> Option<(usize, b
 #[test]
 fn instance_and_class_ids_are_those_of_the_nearest_triangle_found_by_brute_force() {
     let scene = repo_scene("room-1.glb");
-    // the committed room predates class labels: label it here as chi scene gen now does
+    // one class for the furniture, none for the layout (the committed room's own labels name
+    // wall, floor and furniture classes; this test sets its own)
     let scene = Scene {
         classes: vec!["object".into()],
         instances: scene

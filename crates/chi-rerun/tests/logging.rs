@@ -208,8 +208,8 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
         let bytes: &[u8] = &buffer.0;
         assert_eq!(bytes, data.foreground.as_deref().expect("foreground.png"));
         // Labels: the instance image is instance.png (16-bit, little-endian) with its legend,
-        // one box per visible instance, and the normals as a colour image; the committed room
-        // predates class labels, so it has no class image.
+        // one box per visible instance, the class image class.png, and the normals as a colour
+        // image.
         let labels = ds
             .read_labels(&ds.manifest.frames[0], v)
             .unwrap()
@@ -239,7 +239,18 @@ fn fisheye_dataset_logs_images_depth_points_lens_and_scene() {
         assert!(logged
             .archetypes(&format!("{cam}/image/normal"))
             .contains("Image"));
-        assert!(!logged.paths().contains(&format!("{cam}/image/class")));
+        let class = format!("{cam}/image/class");
+        let buffer = &logged
+            .batches::<ImageBuffer>(&class, rerun::SegmentationImage::descriptor_buffer())[0][0];
+        let ids: Vec<u8> = labels
+            .class
+            .as_ref()
+            .expect("the room labels its classes")
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let bytes: &[u8] = &buffer.0;
+        assert_eq!(bytes, ids.as_slice());
         // flow.exr as the colour-wheel picture, black where flow_valid.png is 0
         let flow = labels.flow.as_ref().expect("rendered with flow");
         let picture = &logged.batches::<ImageBuffer>(

@@ -1,6 +1,6 @@
 //! `gpca.init = "calibrated"`: the learned GPCA curves start at the training rig's analytic
 //! epipolar curves, fitted per query of the training grid by `chi_geometry::curve_fit` in the
-//! model's score form; `"calibrated_segment"`: at the one-sided ellipses around their segments
+//! model's score form; `"calibrated_segment"`: at one-sided bowls over their segments
 //! (`curve_fit::fit_segment`).
 
 use candle_nn::VarMap;
@@ -28,19 +28,12 @@ pub fn calibrated_curves(
             rig.camera.width, rig.camera.height
         )));
     }
-    let form = match cfg.gpca.score {
-        ScoreForm::Conic => CurveForm::Conic,
-        ScoreForm::Quadratic => CurveForm::Quadratic,
+    let form = match (cfg.gpca.init, cfg.gpca.score) {
+        (GpcaInit::CalibratedSegment, _) => CurveForm::Segment,
+        (_, ScoreForm::Conic) => CurveForm::Conic,
+        (_, ScoreForm::Quadratic) => CurveForm::Quadratic,
     };
-    let segment = cfg.gpca.init == GpcaInit::CalibratedSegment;
-    let fits = fit_query_curves(
-        rig,
-        cfg.patch_size(),
-        cfg.train_grid(),
-        NEAR_M,
-        form,
-        segment,
-    );
+    let fits = fit_query_curves(rig, cfg.patch_size(), cfg.train_grid(), NEAR_M, form);
     Ok(fits
         .into_iter()
         .map(|f| f.map(|f| f.coefficients))
