@@ -334,8 +334,9 @@ fn camera_rotation(view: &Viewpoint) -> Quat {
     Quat::from_mat3(&Mat3::from_cols(right, up, -forward)).normalize()
 }
 
-/// The triangles of one glTF mesh node: one layout material's (named after it), or one
-/// object's, a primitive per material (named after its class: "car-3").
+/// The triangles of one glTF mesh node: one layout material's (named after it, "facade-4"), or
+/// one object's, a primitive per material (named after its class and its index among all the
+/// scene's objects, "car#3").
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct NodeMesh {
     /// The node's and the mesh's name.
@@ -366,7 +367,7 @@ pub(crate) fn node_meshes(draft: &SceneDraft, tess: Tessellation) -> Vec<NodeMes
             .first()
             .map_or("object", |&(m, _)| draft.materials[m].class);
         NodeMesh {
-            name: format!("{class}-{o}"),
+            name: format!("{class}#{o}"),
             primitives,
         }
     });

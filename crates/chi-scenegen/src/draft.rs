@@ -119,7 +119,8 @@ impl SceneDraft {
     }
 
     /// Adds the primitives of one object (a car, a table, a lamp): its own glTF node, so its own
-    /// instance id when rendered. Nothing is added for no primitives.
+    /// instance id when rendered; its materials share one class and foreground flag (the
+    /// node's). Nothing is added for no primitives.
     pub fn add_object(&mut self, parts: impl IntoIterator<Item = Placed>) {
         let object = self.objects;
         let before = self.shapes.len();
@@ -127,6 +128,16 @@ impl SceneDraft {
             object: Some(object),
             ..p
         }));
+        let label = |p: &Placed| {
+            let m = &self.materials[p.material];
+            (m.class, m.foreground)
+        };
+        debug_assert!(
+            self.shapes[before..]
+                .windows(2)
+                .all(|w| label(&w[0]) == label(&w[1])),
+            "an object's materials disagree on its class"
+        );
         if self.shapes.len() > before {
             self.objects += 1;
         }

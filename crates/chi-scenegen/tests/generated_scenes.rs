@@ -263,14 +263,14 @@ fn kind_names_round_trip() {
 
 #[test]
 fn objects_are_marked_foreground_and_every_node_has_its_class() {
-    let objects = ["furniture", "object", "car", "car-window", "wheel"];
+    // objects are named after their class, the layout after its material
+    let objects = ["furniture", "object", "car"];
     fn class_of(base: &str) -> &str {
         match base {
             "asphalt" | "marking" => "road",
             "paving" => "sidewalk",
             "facade" | "window" => "building",
             "metal" => "pole",
-            "car" | "car-window" | "wheel" => "car",
             other => other,
         }
     }
@@ -280,8 +280,8 @@ fn objects_are_marked_foreground_and_every_node_has_its_class() {
         let (mut fg, mut bg) = (0, 0);
         for node in doc.nodes().filter(|n| n.mesh().is_some()) {
             let name = node.name().unwrap();
-            // Material names are "<kind>-<index>".
-            let base = name.rsplit_once('-').map_or(name, |(b, _)| b);
+            // "<material>-<index>" (layout) or "<class>#<object>"
+            let base = name.rsplit_once(['-', '#']).map_or(name, |(b, _)| b);
             let chi: serde_json::Value = node
                 .extras()
                 .as_ref()
@@ -317,7 +317,7 @@ fn objects_are_marked_foreground_and_every_node_has_its_class() {
 }
 
 /// World boxes (min, max) of the object instances of class `class` of a generated scene (nodes
-/// named "<class>-<k>"; layout nodes carry their material's name), from the triangles
+/// named "<class>#<k>"; layout nodes carry their material's name), from the triangles
 /// `chi_scene` loads (each triangle carries its node's instance id).
 fn instance_boxes(kind: SceneKind, seed: u64, class: &str) -> Vec<(Vec3, Vec3)> {
     let dir = tempfile::tempdir().unwrap();
@@ -328,7 +328,7 @@ fn instance_boxes(kind: SceneKind, seed: u64, class: &str) -> Vec<(Vec3, Vec3)> 
     let mut boxes = std::collections::BTreeMap::new();
     for t in &scene.triangles {
         let instance = &scene.instances[t.instance as usize - 1];
-        if instance.class != class_id || !instance.name.starts_with(&format!("{class}-")) {
+        if instance.class != class_id || !instance.name.starts_with(&format!("{class}#")) {
             continue;
         }
         let b = boxes
@@ -368,10 +368,15 @@ fn every_object_is_its_own_instance() {
             let size = *max - *min;
             assert!((0.39..0.41).contains(&size.x) && size.y > 4.0, "{size}");
         }
-        // furniture: 6-11 pieces placed without overlap (the generator's tries may drop some)
+        // furniture: 6-11 pieces placed without overlap (the generator's tries may drop some),
+        // each standing on the floor (a table top with its legs, an ornament with its cabinet)
         let furniture = instance_boxes(SceneKind::Room, seed, "furniture");
         assert!((1..12).contains(&furniture.len()), "{}", furniture.len());
         for (i, a) in furniture.iter().enumerate() {
+            assert!(
+                a.0.y.abs() < 1e-4,
+                "seed {seed}: a piece off the floor: {a:?}"
+            );
             assert!(
                 furniture[i + 1..].iter().all(|b| !overlap(a, b)),
                 "seed {seed}"

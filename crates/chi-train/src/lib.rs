@@ -11,7 +11,8 @@
 //! - [`train`]: the resumable training loop, its batches read ahead by [`prefetch`]; [`eval`] and [`metrics`]: depth metrics; [`infer`].
 //! - [`inspect`]: one frame through a model with the attention traces of chosen queries.
 //! - [`curve_metrics`]: epipolar recall and curve error against the analytic curves.
-//! - [`curve_init`]: `gpca.init = "calibrated"`, the learned curves fitted to the rig.
+//! - [`curve_init`]: `gpca.init = "calibrated"` / `"calibrated_segment"`, the learned curves
+//!   fitted to the rig.
 //! - [`focus`]: attention entropy against texture (focused vs dispersed attention).
 //! - [`random_dot`]: random-dot stereo pairs, where depth comes from the second view alone.
 

@@ -108,8 +108,8 @@ pub enum TrainError {
         /// The last checkpoint written completely ("none yet" before the first).
         kept: String,
     },
-    /// `gpca.init = "calibrated"` cannot be applied to this data.
-    #[error("gpca.init = \"calibrated\": {0}")]
+    /// `gpca.init = "calibrated"` or `"calibrated_segment"` cannot be applied to this data.
+    #[error("gpca.init = \"calibrated\" / \"calibrated_segment\": {0}")]
     Calibration(String),
     /// A file of the run folder could not be read or written.
     #[error("{path}: {problem}")]
