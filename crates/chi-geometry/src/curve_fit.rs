@@ -120,11 +120,9 @@ pub fn fit_conic(points: &[DVec2]) -> Option<CurveFit> {
     })
 }
 
-/// The straight valley along `points` (see the module doc); `None` with fewer than 2 points.
-pub fn fit_valley(points: &[DVec2]) -> Option<CurveFit> {
-    if points.len() < 2 {
-        return None;
-    }
+/// The centroid of `points` and the unit direction of their largest spread (the total
+/// least-squares line's direction; on a tie the second eigenvector).
+fn principal_axis(points: &[DVec2]) -> (DVec2, DVec2) {
     let centroid = points.iter().copied().sum::<DVec2>() / points.len() as f64;
     let mut cov = Matrix2::<f64>::zeros();
     for p in points {
@@ -132,16 +130,21 @@ pub fn fit_valley(points: &[DVec2]) -> Option<CurveFit> {
         cov += Matrix2::new(d.x * d.x, d.x * d.y, d.x * d.y, d.y * d.y);
     }
     let eigen = cov.symmetric_eigen();
-    let minor = if eigen.eigenvalues[0] <= eigen.eigenvalues[1] {
-        0
-    } else {
-        1
-    };
-    let n = DVec2::new(
-        eigen.eigenvectors[(0, minor)],
-        eigen.eigenvectors[(1, minor)],
-    )
-    .normalize();
+    let major = usize::from(eigen.eigenvalues[0] <= eigen.eigenvalues[1]);
+    let along = DVec2::new(
+        eigen.eigenvectors[(0, major)],
+        eigen.eigenvectors[(1, major)],
+    );
+    (centroid, along.normalize())
+}
+
+/// The straight valley along `points` (see the module doc); `None` with fewer than 2 points.
+pub fn fit_valley(points: &[DVec2]) -> Option<CurveFit> {
+    if points.len() < 2 {
+        return None;
+    }
+    let (centroid, along) = principal_axis(points);
+    let n = along.perp();
     let c = -n.dot(centroid);
     let (a, b) = (n.x, n.y);
     let coefficients = [
@@ -171,19 +174,7 @@ pub fn fit_segment(points: &[DVec2]) -> Option<CurveFit> {
     if points.len() < 2 {
         return None;
     }
-    let centroid = points.iter().copied().sum::<DVec2>() / points.len() as f64;
-    let mut cov = Matrix2::<f64>::zeros();
-    for p in points {
-        let d = *p - centroid;
-        cov += Matrix2::new(d.x * d.x, d.x * d.y, d.x * d.y, d.y * d.y);
-    }
-    let eigen = cov.symmetric_eigen();
-    let major = usize::from(eigen.eigenvalues[1] > eigen.eigenvalues[0]);
-    let along = DVec2::new(
-        eigen.eigenvectors[(0, major)],
-        eigen.eigenvectors[(1, major)],
-    )
-    .normalize();
+    let (_, along) = principal_axis(points);
     let across = along.perp();
     // the samples' extent along each axis: its middle and half-length plus the margin
     let extent = |axis: DVec2| {
