@@ -4,7 +4,9 @@
 //! (loss terms per logged step), and the checkpoints `last/` and `best/` (lowest validation
 //! AbsRel; `last` when there is no validation split), each with `config.json` and
 //! `model.safetensors` (loadable by `chi_model::checkpoint::load`), `optimizer.safetensors` and
-//! `state.json`. A checkpoint is written to a temporary folder and renamed into place.
+//! `state.json` (steps done, best validation AbsRel, and every validation with its curve
+//! metrics, [`TrainState`]). A checkpoint is written to a temporary folder and renamed into
+//! place.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -144,6 +146,22 @@ pub struct TrainState {
     pub step: usize,
     /// Best validation AbsRel so far.
     pub best_abs_rel: Option<f64>,
+    /// Every validation so far, in step order (absent in older checkpoints: none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub validations: Vec<Validation>,
+}
+
+/// One validation pass: the AbsRel on the validation frames and, for stereo models, the curve
+/// metrics of every DCR block (so a run without Rerun keeps how its curves moved).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Validation {
+    /// Steps completed when it ran.
+    pub step: usize,
+    /// Validation AbsRel.
+    pub abs_rel: f64,
+    /// Curve metrics per DCR block (empty for a monocular model).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub curves: Vec<crate::curve_metrics::BlockCurves>,
 }
 
 /// One line of `log.jsonl`.
@@ -464,6 +482,7 @@ pub fn train(
     let mut state = TrainState {
         step: 0,
         best_abs_rel: None,
+        validations: Vec::new(),
     };
     let last = run.join("last");
     if let (false, Some(dir)) = (resume, &cfg.model.init_from) {
@@ -525,7 +544,7 @@ pub fn train(
                 state.step,
             )?;
             observer.on_validation(state.step, abs_rel);
-            if model.config().stereo {
+            let curves = if model.config().stereo {
                 let curves = crate::curve_metrics::curve_metrics(
                     &model,
                     val_data.as_ref().expect("checked"),
@@ -534,7 +553,15 @@ pub fn train(
                     &ProgressBar::hidden(),
                 )?;
                 observer.on_curves(state.step, &curves);
-            }
+                curves
+            } else {
+                Vec::new()
+            };
+            state.validations.push(Validation {
+                step: state.step,
+                abs_rel,
+                curves,
+            });
             val_abs_rel = Some(abs_rel);
         }
         if last_step || state.step.is_multiple_of(cfg.run.checkpoint_every.max(1)) {

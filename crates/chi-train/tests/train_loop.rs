@@ -647,3 +647,45 @@ fn calibrated_curves_start_at_the_rig_and_stay_bit_exact_when_frozen() {
         );
     }
 }
+
+#[test]
+fn every_validation_and_its_curve_metrics_are_kept_in_the_checkpoint_state() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let config = |steps: usize| {
+        let mut cfg = micro_config(runs.path(), "validated", steps);
+        cfg.data.val = vec![data_support::pinhole_other_scene().dir.clone()];
+        cfg.run.val_every = 5;
+        cfg.run.val_frames = 2;
+        cfg
+    };
+    train(&config(10), false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+    let state = |run: &str| -> chi_train::train::TrainState {
+        let path = runs.path().join(format!("validated/{run}/state.json"));
+        serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+    };
+    let after_ten = state("last");
+    let steps: Vec<usize> = after_ten.validations.iter().map(|v| v.step).collect();
+    assert_eq!(steps, [5, 10]);
+    let blocks = chi_model::presets::micro().l_dcr;
+    for v in &after_ten.validations {
+        assert_eq!(
+            v.curves.len(),
+            blocks,
+            "one entry per DCR block at step {}",
+            v.step
+        );
+        assert!(v.abs_rel.is_finite() && v.abs_rel > 0.0);
+    }
+    let best = after_ten
+        .validations
+        .iter()
+        .map(|v| v.abs_rel)
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(after_ten.best_abs_rel, Some(best));
+    // a resumed run keeps the history and adds to it
+    train(&config(15), true, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+    let after_fifteen = state("last");
+    assert_eq!(after_fifteen.validations[..2], after_ten.validations[..]);
+    assert_eq!(after_fifteen.validations.len(), 3);
+}
