@@ -146,9 +146,22 @@ pub struct TrainState {
     pub step: usize,
     /// Best validation AbsRel so far.
     pub best_abs_rel: Option<f64>,
-    /// Every validation so far, in step order (absent in older checkpoints: none).
+    /// Every validation so far, in step order (since the first checkpoint written with this
+    /// field: absent in older checkpoints, which resume with an empty history).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub validations: Vec<Validation>,
+}
+
+/// `blocks` with non-finite optional metrics (a curve error of a quadratic without a valley is
+/// infinite) left out: JSON has no infinity, and `null` reads back as absent anyway.
+fn finite_curves(blocks: &crate::curve_metrics::BlockCurves) -> crate::curve_metrics::BlockCurves {
+    let finite = |v: Option<f64>| v.filter(|v| v.is_finite());
+    crate::curve_metrics::BlockCurves {
+        positional_recall: finite(blocks.positional_recall),
+        curve_error: finite(blocks.curve_error),
+        matches_on_curve: finite(blocks.matches_on_curve),
+        ..blocks.clone()
+    }
 }
 
 /// One validation pass: the AbsRel on the validation frames and, for stereo models, the curve
@@ -560,7 +573,7 @@ pub fn train(
             state.validations.push(Validation {
                 step: state.step,
                 abs_rel,
-                curves,
+                curves: curves.iter().map(finite_curves).collect(),
             });
             val_abs_rel = Some(abs_rel);
         }
