@@ -186,14 +186,14 @@ pub fn fit_segment(points: &[DVec2]) -> Option<CurveFit> {
     };
     // ((axis . d - mid) / half)^2 for both axes, expanded into the six monomials
     let mut v = [0.0; 6];
-    let (across_mid, across_half) = extent(across);
-    for (axis, (mid, half)) in [(along, extent(along)), (across, (across_mid, across_half))] {
+    let across_extent = extent(across);
+    for (axis, (mid, half)) in [(along, extent(along)), (across, across_extent)] {
         let k = 1.0 / (half * half);
         let (x, y, c) = (axis.x, axis.y, -mid);
         let terms = [c * c, 2.0 * x * c, 2.0 * y * c, 2.0 * x * y, x * x, y * y];
         v.iter_mut().zip(terms).for_each(|(v, t)| *v += k * t);
     }
-    let residual = rms(points.iter().map(|p| across.dot(*p) - across_mid));
+    let residual = rms(points.iter().map(|p| across.dot(*p) - across_extent.0));
     Some(CurveFit {
         coefficients: v,
         residual,

@@ -226,14 +226,10 @@ mod tests {
         let (nu, nv) = (400, 200);
         let mut total = 0.0;
         for i in 0..nv {
-            let polar = (i as f64 + 0.5) / nv as f64 * PI;
+            let v = (i as f64 + 0.5) / nv as f64;
+            let polar = v * PI;
             for j in 0..nu {
-                let azimuth = ((j as f64 + 0.5) / nu as f64 - 0.5) * 2.0 * PI;
-                let d = DVec3::new(
-                    polar.sin() * azimuth.cos(),
-                    polar.cos(),
-                    polar.sin() * azimuth.sin(),
-                );
+                let d = Environment::direction((j as f64 + 0.5) / nu as f64, v);
                 total += env.pdf(d) * polar.sin() * (PI / nv as f64) * (2.0 * PI / nu as f64);
             }
         }

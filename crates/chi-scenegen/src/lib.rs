@@ -5,8 +5,9 @@
 //! tileable PNG texture (noise, bricks, checker or planks) embedded in the .glb. The same
 //! [`SceneParams`] always give the same bytes. Every object (a car with its cabin and wheels,
 //! a piece of furniture, a lamp, a clutter primitive) is its own glTF node, "<class>#<k>", so
-//! a renderer's per-node instance ids separate objects; the layout is one node per material. The scene's `extras.chi` object records the kind,
-//! the seed, the triangle count and a `free_space` box of air where cameras may be placed.
+//! a renderer's per-node instance ids separate objects; the layout is one node per material.
+//! The scene's `extras.chi` object records the kind, the seed, the triangle count and a
+//! `free_space` box of air where cameras may be placed.
 
 #![warn(missing_docs)]
 

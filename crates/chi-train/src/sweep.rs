@@ -30,10 +30,10 @@ pub fn sweep_grid(
     let centre = |c: usize| (c * s) as f64;
     let mut positions = Vec::with_capacity(corr.levels * h * w);
     for k in 0..corr.levels {
+        let inverse_depth = step_inverse_depth(rig, corr.step, k);
         for i in 0..h {
             for j in 0..w {
                 let px = DVec2::new(centre(j), centre(i));
-                let inverse_depth = step_inverse_depth(rig, corr.step, k);
                 positions.push(rig.reference_pixel(px, inverse_depth).map(|q| (q.x, q.y)));
             }
         }
