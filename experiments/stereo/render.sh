@@ -11,7 +11,9 @@
 # rolled by 6 degrees: tilted epipolar lines, issue 14) into data/stereo-rotated.
 # Usage: experiments/stereo/render.sh ["CHI"]   (CHI: the chi command, default `chi`, e.g.
 #        "target/release/chi --threads 2")
-# Environment: CAMERA (empty, fisheye or rotated), DATA (default data/stereo or data/stereo-fisheye), TRAIN_FRAMES (300), TEST_FRAMES (100); CI renders
+# Environment: CAMERA (empty, fisheye or rotated), DATA (default data/stereo or data/stereo-fisheye), TRAIN_FRAMES (300), TEST_FRAMES (100),
+# TRAIN_SEEDS (the training scenes' seeds of each kind, default "11 12 13 14"; the many-scene
+# rows add "41 42 ... 56" at TRAIN_FRAMES=150: `experiments/README.md`, "Many scenes"); CI renders
 # one frame of each into a temporary folder to check that the recipe runs.
 set -euo pipefail
 chi=${1:-chi}
@@ -20,6 +22,7 @@ suffix=${CAMERA:+-$CAMERA}
 data=${DATA:-data/stereo$suffix}
 train_frames=${TRAIN_FRAMES:-300}
 test_frames=${TEST_FRAMES:-100}
+train_seeds=${TRAIN_SEEDS:-11 12 13 14}
 render() { # kind seed frames
   local scene=$data/scenes/$1-$2.glb out=$data/$1-$2
   [ -f "$scene" ] || $chi scene gen --kind "$1" --seed "$2" --out "$scene"
@@ -28,7 +31,7 @@ render() { # kind seed frames
     --frames "$3" --seed "$2" --out "$out"
 }
 for kind in room clutter street; do
-  for seed in 11 12 13 14; do render $kind $seed "$train_frames"; done
+  for seed in $train_seeds; do render $kind "$seed" "$train_frames"; done
   render $kind 21 "$test_frames"
   for seed in 31 32; do render $kind $seed "$test_frames"; done
 done

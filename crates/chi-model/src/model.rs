@@ -421,6 +421,7 @@ impl ChiTransformer {
                     Ok(StereoReadout {
                         depth: r.depth.narrow(0, 0, b)?,
                         confidence: r.confidence.narrow(0, 0, b)?,
+                        mono: r.mono.narrow(0, 0, b)?,
                     })
                 })
                 .transpose()?;

@@ -184,7 +184,11 @@ impl TrainConfig {
                           (disparity_to_head = true, disparity_head = \"blend\")";
         let sweeps = self.model_config().is_ok_and(|m| m.sweeps_correlation());
         let sweep_weight = |x: f64| non_negative(x) && (x == 0.0 || sweeps);
-        let checks: [(&'static str, f64, bool, &'static str); 14] = [
+        let hint_weight = |x: f64| non_negative(x) && (x == 0.0 || (sweeps && blends));
+        let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
+                         volume and blends the disparity (model.correlation, disparity_to_head = \
+                         true, disparity_head = \"blend\")";
+        let checks: [(&'static str, f64, bool, &'static str); 16] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -215,6 +219,8 @@ impl TrainConfig {
                 "must be finite and >= 0, and 0 unless the model sweeps a correlation volume \
                  (model.correlation with disparity_to_head = true)",
             ),
+            ("loss.mono_hints", l.mono_hints, hint_weight(l.mono_hints), hint_only),
+            ("loss.hint_confidence", l.hint_confidence, hint_weight(l.hint_confidence), hint_only),
         ];
         match checks.into_iter().find(|c| !c.2) {
             Some((field, value, _, problem)) => Err(ConfigError::Invalid {

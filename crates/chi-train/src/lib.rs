@@ -4,7 +4,8 @@
 //! - [`reprojection`]: depth -> 3D -> other view -> sampled image, for every camera model.
 //! - [`losses`]: the paper's photometric (SSIM + L1), smoothness and regularisation terms
 //!   (the bilinear sampler and SSIM kernels are chi-nn's `grid_sample` and `ssim`);
-//!   [`correspondence`]: the optional loss on the cross-attention at the renderer's matches.
+//!   [`correspondence`]: the optional loss on the cross-attention at the renderer's matches;
+//!   [`stereo_hints`]: left-right-checked proxy depths from the plane sweep (no ground truth).
 //! - [`data`]: dataset splits by scene, crops, jitter, stereo flips, batches.
 //! - [`optim`]: Adam with two parameter groups and step decay, with saveable state.
 //! - [`key_mask`]: the fisheye attention key mask (tokens inside the image circle).
@@ -35,6 +36,7 @@ pub mod prefetch;
 pub mod random_dot;
 pub mod reprojection;
 pub mod rig_inputs;
+pub mod stereo_hints;
 pub mod stereo_scale_init;
 pub mod sweep;
 pub mod train;

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::correspondence::{correspondence_loss, match_targets, MatchTargets};
 use crate::data::Batch;
 use crate::reprojection::Reprojector;
+use crate::stereo_hints::{stereo_hints, StereoHints};
 use chi_model::dcr_block::CaTrace;
 use chi_model::decoder::head::StereoReadout;
 use chi_nn::ssim::ssim;
@@ -88,6 +89,17 @@ pub struct LossConfig {
     /// the gradient reaches every inverse depth of the sweep, not only the pixels next to the
     /// current estimate (0: off; not in the paper).
     pub sweep_photometric: f64,
+    /// Weight of `|ln mono - ln hint|` on the blend's monocular depth
+    /// ([`StereoReadout::mono`]) at the left-right-checked proxy depths of
+    /// [`crate::stereo_hints`] (a model with `correlation` and `disparity_head = "blend"`): the
+    /// monocular branch learns depth from what a classical matcher finds in the pair, no ground
+    /// truth (0: off; not in the paper).
+    pub mono_hints: f64,
+    /// Weight of a binary cross-entropy that teaches the blend's confidence from the proxy
+    /// depths: its target is 1 where a pixel has a hint and the stereo-only depth is within a
+    /// factor [`CONFIDENT_RATIO`] of it, 0 elsewhere inside the view, so pixels no matcher can
+    /// confirm (unmatched borders, occlusions) go to the monocular branch (0: off).
+    pub hint_confidence: f64,
 }
 
 impl Default for LossConfig {
@@ -111,6 +123,8 @@ impl Default for LossConfig {
             stereo_supervised: 0.0,
             stereo_photometric: 0.0,
             sweep_photometric: 0.0,
+            mono_hints: 0.0,
+            hint_confidence: 0.0,
         }
     }
 }
@@ -143,6 +157,12 @@ pub struct LossTerms {
     /// Expected photometric error of the correlation's step distribution (unweighted; 0 when
     /// off).
     pub sweep_photometric: Tensor,
+    /// Log-depth error of the blend's monocular depth at the proxy depths (unweighted; 0 when
+    /// off).
+    pub mono_hints: Tensor,
+    /// Cross-entropy of the blend's confidence against where its stereo depth agrees with the
+    /// proxy depths (unweighted; 0 when off).
+    pub hint_confidence: Tensor,
 }
 
 impl LossTerms {
@@ -160,6 +180,8 @@ impl LossTerms {
             ("stereo_supervised", &self.stereo_supervised),
             ("stereo_photometric", &self.stereo_photometric),
             ("sweep_photometric", &self.sweep_photometric),
+            ("mono_hints", &self.mono_hints),
+            ("hint_confidence", &self.hint_confidence),
         ];
         named
             .into_iter()
@@ -290,6 +312,22 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + sweep_photometric.affine(cfg.sweep_photometric, 0.0)?)?;
+    let hints = match (&out.master_readout, model.config().correlation) {
+        (Some(readout), Some(corr)) if cfg.mono_hints > 0.0 || cfg.hint_confidence > 0.0 => Some((
+            readout,
+            stereo_hints(batch, rep, corr.levels, corr.step, cfg)?,
+        )),
+        _ => None,
+    };
+    let (mono_hints, hint_confidence) = match &hints {
+        Some((readout, hints)) => (
+            log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
+            hint_confidence_loss(readout, hints, rep.target_valid())?,
+        ),
+        None => (zero()?, zero()?),
+    };
+    let total = (total + mono_hints.affine(cfg.mono_hints, 0.0)?)?;
+    let total = (total + hint_confidence.affine(cfg.hint_confidence, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -302,6 +340,8 @@ pub fn compute(
         stereo_supervised,
         stereo_photometric,
         sweep_photometric,
+        mono_hints,
+        hint_confidence,
     })
 }
 
@@ -320,17 +360,20 @@ pub fn master_photometric(
 
 /// The photometric error of every step of a correlation sweep on the stride-4 cells.
 pub struct SweepErrors {
-    /// `(B, levels, H/4, W/4)`: the master against the reference warped with the constant
+    /// `(B, levels, H/4, W/4)`: the view against the other warped into it with the constant
     /// depth of step `k` (inverse depth `k step / (f B)`, [`crate::sweep`]), averaged over the
     /// valid pixels of each cell's 5x5 block (pixels `4c - 2 ..= 4c + 2` around the cell centre
     /// `4c`); 0 where none is valid. A function of the images alone (no gradient).
     pub errors: Tensor,
+    /// `(B, levels, H/4, W/4)`: the share of each cell's 5x5 block (zero outside the image)
+    /// whose warp at step `k` is valid.
+    pub shares: Tensor,
     /// `(B, 1, H/4, W/4)`: 1 where a cell has a valid pixel at some step (inside a fisheye
     /// circle), else 0.
     pub covered: Tensor,
 }
 
-/// [`SweepErrors`] of a batch for `levels` steps of `step` px.
+/// [`SweepErrors`] of a batch's master view for `levels` steps of `step` px.
 pub fn sweep_errors(
     batch: &Batch,
     rep: &Reprojector,
@@ -338,7 +381,24 @@ pub fn sweep_errors(
     step: usize,
     cfg: &LossConfig,
 ) -> Result<SweepErrors> {
-    let (b, _, h, w) = batch.master.dims4()?;
+    view_sweep_errors(batch, rep, View::Master, levels, step, cfg)
+}
+
+/// [`SweepErrors`] of either view of a batch: the reference view sweeps its own cells against
+/// the master (the same inverse depths, measured from the reference camera).
+pub fn view_sweep_errors(
+    batch: &Batch,
+    rep: &Reprojector,
+    view: View,
+    levels: usize,
+    step: usize,
+    cfg: &LossConfig,
+) -> Result<SweepErrors> {
+    let (target, source) = match view {
+        View::Master => (&batch.master, &batch.reference),
+        View::Reference => (&batch.reference, &batch.master),
+    };
+    let (b, _, h, w) = target.dims4()?;
     let s = chi_model::correlation::CORRELATION_STRIDE;
     let half = s / 2;
     let cells = |t: &Tensor| -> Result<Tensor> {
@@ -357,16 +417,18 @@ pub fn sweep_errors(
         } else {
             rep.rig().focal_baseline() * 1e6
         };
-        let depth = Tensor::full(depth as f32, (b, 1, h, w), batch.master.device())?;
-        let (warped, valid) = rep.warp(&batch.reference, &depth, View::Master)?;
-        let pe = photometric_error(&batch.master, &warped, cfg)?;
+        let depth = Tensor::full(depth as f32, (b, 1, h, w), target.device())?;
+        let (warped, valid) = rep.warp(source, &depth, view)?;
+        let pe = photometric_error(target, &warped, cfg)?;
         let share = cells(&valid)?;
         errors.push(cells(&pe.mul(&valid)?)?.div(&(&share + 1e-6)?)?);
         shares.push(share);
     }
-    let covered = Tensor::cat(&shares, 1)?.max_keepdim(1)?.gt(0.0)?;
+    let shares = Tensor::cat(&shares, 1)?;
+    let covered = shares.max_keepdim(1)?.gt(0.0)?;
     Ok(SweepErrors {
         errors: Tensor::cat(&errors, 1)?.detach(),
+        shares: shares.detach(),
         covered: covered.to_dtype(candle_core::DType::F32)?.detach(),
     })
 }
@@ -383,7 +445,9 @@ pub fn sweep_photometric(
     step: usize,
     cfg: &LossConfig,
 ) -> Result<Tensor> {
-    let SweepErrors { errors, covered } = sweep_errors(batch, rep, weights.dim(1)?, step, cfg)?;
+    let SweepErrors {
+        errors, covered, ..
+    } = sweep_errors(batch, rep, weights.dim(1)?, step, cfg)?;
     let expected = weights.mul(&errors)?.sum_keepdim(1)?.mul(&covered)?;
     expected.sum_all()?.div(&(covered.sum_all()? + 1e-6)?)
 }
@@ -403,13 +467,40 @@ pub const CONFIDENT_RATIO: f64 = 1.25;
 /// confidence and `t` = 1 where its stereo depth is within [`CONFIDENT_RATIO`] of `gt` (no
 /// gradient through `t`).
 pub fn confidence_loss(readout: &StereoReadout, gt: &Tensor, valid: &Tensor) -> Result<Tensor> {
-    let gt = gt.clamp(1e-3, f64::INFINITY)?;
-    let log_ratio = (readout.depth.detach().log()? - gt.log()?)?.abs()?;
-    let right = log_ratio.lt(CONFIDENT_RATIO.ln())?.to_dtype(gt.dtype())?;
-    let c = readout.confidence.clamp(1e-6, 1.0 - 1e-6)?;
-    let wrong = right.affine(-1.0, 1.0)?;
-    let bce = (right.mul(&c.log()?)? + wrong.mul(&c.affine(-1.0, 1.0)?.log()?)?)?.neg()?;
-    bce.mul(valid)?.sum_all()?.div(&(valid.sum_all()? + 1e-6)?)
+    let right = within_ratio(&readout.depth, gt)?;
+    binary_cross_entropy(&readout.confidence, &right, valid)
+}
+
+/// [`LossConfig::hint_confidence`]: the cross-entropy of the readout's confidence against
+/// `t` = 1 where a pixel has a hint and its stereo depth is within [`CONFIDENT_RATIO`] of it,
+/// else 0, over the pixels of the view (`view_valid`, its lens circle).
+pub fn hint_confidence_loss(
+    readout: &StereoReadout,
+    hints: &StereoHints,
+    view_valid: &Tensor,
+) -> Result<Tensor> {
+    let right = within_ratio(&readout.depth, &hints.depth)?.mul(&hints.valid)?;
+    let weight = view_valid.broadcast_as(right.shape())?.contiguous()?;
+    binary_cross_entropy(&readout.confidence, &right, &weight)
+}
+
+/// 1 where `depth` (detached) is within [`CONFIDENT_RATIO`] of `reference`, else 0.
+fn within_ratio(depth: &Tensor, reference: &Tensor) -> Result<Tensor> {
+    let reference = reference.clamp(1e-3, f64::INFINITY)?;
+    let log_ratio = (depth.detach().log()? - reference.log()?)?.abs()?;
+    log_ratio
+        .lt(CONFIDENT_RATIO.ln())?
+        .to_dtype(reference.dtype())
+}
+
+/// Mean over `weight` (`{0, 1}`) of `-(t ln c + (1 - t) ln(1 - c))`.
+fn binary_cross_entropy(c: &Tensor, t: &Tensor, weight: &Tensor) -> Result<Tensor> {
+    let c = c.clamp(1e-6, 1.0 - 1e-6)?;
+    let not_t = t.affine(-1.0, 1.0)?;
+    let bce = (t.mul(&c.log()?)? + not_t.mul(&c.affine(-1.0, 1.0)?.log()?)?)?.neg()?;
+    bce.mul(weight)?
+        .sum_all()?
+        .div(&(weight.sum_all()? + 1e-6)?)
 }
 
 #[cfg(test)]
@@ -425,12 +516,35 @@ mod tests {
         let readout = StereoReadout {
             depth: t(&[1.0, 2.0, 5.0]),
             confidence: t(&[0.8, 0.3, 0.01]),
+            mono: t(&[1.0, 1.0, 1.0]),
         };
         let loss = confidence_loss(&readout, &t(&[1.1, 1.0, 0.0]), &t(&[1.0, 1.0, 0.0]))
             .unwrap()
             .to_scalar::<f32>()
             .unwrap();
         let expected = -(0.8f32.ln() + 0.7f32.ln()) / 2.0;
+        assert!((loss - expected).abs() < 1e-5, "{loss} vs {expected}");
+    }
+
+    #[test]
+    fn the_hint_confidence_targets_one_where_the_stereo_depth_agrees_with_a_hint_else_zero() {
+        let t = |v: &[f32]| Tensor::from_slice(v, (1, 1, 1, v.len()), &Device::Cpu).unwrap();
+        // hint 1.1 m and stereo 1.0 m: agree (target 1); hint 1.0 m and stereo 2.0 m: disagree
+        // (0); no hint: 0; outside the lens circle: not counted
+        let readout = StereoReadout {
+            depth: t(&[1.0, 2.0, 3.0, 4.0]),
+            confidence: t(&[0.8, 0.3, 0.4, 0.9]),
+            mono: t(&[1.0, 1.0, 1.0, 1.0]),
+        };
+        let hints = StereoHints {
+            depth: t(&[1.1, 1.0, 1.0, 1.0]),
+            valid: t(&[1.0, 1.0, 0.0, 0.0]),
+        };
+        let loss = hint_confidence_loss(&readout, &hints, &t(&[1.0, 1.0, 1.0, 0.0]))
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let expected = -(0.8f32.ln() + 0.7f32.ln() + 0.6f32.ln()) / 3.0;
         assert!((loss - expected).abs() < 1e-5, "{loss} vs {expected}");
     }
 

@@ -11,6 +11,7 @@ use chi_train::losses::{
     master_photometric, photometric_error, sweep_errors, sweep_photometric, LossConfig,
 };
 use chi_train::reprojection::Reprojector;
+use chi_train::stereo_hints::stereo_hints;
 use chi_train::train::{train, train_step, NoObserver, TrainError};
 
 /// Mean photometric error of the master against the reference warped with `scale` x gt depth,
@@ -167,6 +168,63 @@ fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step(
         diff < 1e-5,
         "gradient differs from the per-step errors by {diff}"
     );
+}
+
+#[test]
+fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_check() {
+    // the proxy depths of loss.mono_hints / loss.hint_confidence come from the images alone;
+    // the renderer's depth is the independent truth they are checked against
+    let (batch, rep) = first_pinhole_batch();
+    let (levels, step) = (24, 1);
+    let hints = stereo_hints(&batch, &rep, levels, step, &LossConfig::default()).unwrap();
+    let fb = batch.rig.focal_baseline();
+    let (gt, gt_valid) = (rows(&batch.gt_depth), rows(&batch.gt_valid));
+    let (depth, valid) = (rows(&hints.depth), rows(&hints.valid));
+    let (mut matchable, mut matchable_hinted, mut unmatched, mut unmatched_hinted) = (0, 0, 0, 0);
+    let (mut hinted, mut right) = (0, 0);
+    for (i, row) in gt.iter().enumerate() {
+        for (j, &z) in row.iter().enumerate() {
+            if gt_valid[i][j] < 0.5 {
+                continue;
+            }
+            let has_hint = valid[i][j] > 0.5;
+            let disparity = fb / z as f64;
+            // the match lies outside the reference image: no matcher can find it
+            if (j as f64) < disparity - 2.0 {
+                unmatched += 1;
+                unmatched_hinted += has_hint as usize;
+            } else if (j as f64) > disparity + 2.0 && disparity < (levels - 2) as f64 {
+                matchable += 1;
+                matchable_hinted += has_hint as usize;
+            }
+            if has_hint {
+                hinted += 1;
+                right += ((depth[i][j] / z).ln().abs() < 1.25f32.ln()) as usize;
+            }
+        }
+    }
+    let share = |a: usize, b: usize| a as f64 / b.max(1) as f64;
+    let (coverage, accuracy) = (share(matchable_hinted, matchable), share(right, hinted));
+    let leak = share(unmatched_hinted, unmatched);
+    eprintln!(
+        "hints on {coverage:.3} of {matchable} matchable pixels, within 1.25 of the truth on \
+         {accuracy:.3}; on {leak:.3} of {unmatched} pixels whose match is outside the image"
+    );
+    // measured: coverage 0.962, accuracy 0.992, leak 0.000; without the left-right check
+    // (any tolerance) 0.987, 0.968 and 0.094
+    assert!(
+        unmatched > 100 && matchable > 1000,
+        "{unmatched} / {matchable} pixels"
+    );
+    assert!(
+        coverage > 0.6,
+        "hints on {coverage} of the matchable pixels"
+    );
+    assert!(
+        accuracy > 0.98,
+        "hints within 1.25 of the truth on {accuracy}"
+    );
+    assert!(leak < 0.03, "hints on {leak} of the unmatched pixels");
 }
 
 #[test]
@@ -443,6 +501,8 @@ fn unusable_values_are_refused_naming_the_field() {
         ("loss", "stereo_photometric", "1.0"),
         // nor sweep a correlation volume
         ("loss", "sweep_photometric", "1.0"),
+        ("loss", "mono_hints", "1.0"),
+        ("loss", "hint_confidence", "0.5"),
     ] {
         let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
         assert!(
@@ -472,10 +532,28 @@ fn unusable_values_are_refused_naming_the_field() {
     );
     assert!(
         write(&format!(
-            "{with_correlation}[loss]\nsweep_photometric = 1.0\n"
+            "{with_correlation}[loss]\nsweep_photometric = 1.0\nmono_hints = 1.0\nhint_confidence = 0.5\n"
         ))
         .is_ok(),
         "{with_correlation}"
+    );
+    // hints need the blend too: a correlation without it is refused
+    let correlation_only = base.replacen(
+        "preset = \"micro\"\n",
+        "preset = \"micro\"\n[model.overrides]\ndisparity_to_head = true\ncorrelation = { levels = 4, channels = 4 }\n",
+        1,
+    );
+    assert!(write(&correlation_only).is_ok(), "{correlation_only}");
+    let err = write(&format!("{correlation_only}[loss]\nmono_hints = 1.0\n")).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ConfigError::Invalid {
+                field: "loss.mono_hints",
+                ..
+            }
+        ),
+        "{err}"
     );
     // a supervised-only loss is a valid config
     assert!(write(&format!(

@@ -45,6 +45,8 @@ pub struct StereoReadout {
     pub depth: Tensor,
     /// The blend's confidence in `(0, 1)` (0 where the cue is absent).
     pub confidence: Tensor,
+    /// Depth from the monocular branch alone (metres), what the blend falls back to.
+    pub mono: Tensor,
 }
 
 /// The learned parameters through which the head reads the [`StereoCue`].
@@ -158,6 +160,7 @@ impl DepthHead {
         Ok(StereoReadout {
             depth: self.upsample_depth(&readout.depth)?,
             confidence: upsample2x(&readout.confidence, self.align_corners)?,
+            mono: self.upsample_depth(&readout.mono)?,
         })
     }
 
@@ -243,6 +246,7 @@ impl DepthHead {
                 let readout = StereoReadout {
                     depth: to_depth(&stereo)?,
                     confidence: c,
+                    mono: to_depth(&mono)?,
                 };
                 Ok((to_depth(&log_inverse)?, Some(readout)))
             }
@@ -328,6 +332,10 @@ mod tests {
             .all(|&c| (c - 1.0).abs() < 1e-6));
         for (z, s) in values(&stereo).iter().zip(values(&readout.depth)) {
             assert!((z - 2.4).abs() < 1e-4 && (s - 2.4).abs() < 1e-4, "{z} {s}");
+        }
+        // the monocular branch is still read out where the blend ignores it
+        for (r, m) in values(&readout.mono).iter().zip(&mono) {
+            assert!((r - m).abs() < 1e-5 * m, "{r} {m}");
         }
         set(
             "confidence.bias",
