@@ -7,7 +7,7 @@
 
 use candle_core::Device;
 use chi_train::data::StereoData;
-use chi_train::losses::LossConfig;
+use chi_train::losses::{sweep_errors, LossConfig};
 use chi_train::reprojection::Reprojector;
 use chi_train::stereo_hints::stereo_hints;
 
@@ -18,15 +18,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let (levels, step, every): (usize, usize, usize) =
         (args[0].parse()?, args[1].parse()?, args[2].parse()?);
-    println!("| dataset | frames | pixels with a hint | within 1.25 of the truth | mean abs log error |");
+    println!(
+        "| dataset | frames | pixels with a hint | within 1.25 of the truth | mean abs log error |"
+    );
     println!("|---|---|---|---|---|");
     for dir in &args[3..] {
         let data = StereoData::open(&[dir.into()])?;
-        let (mut truth, mut hinted, mut right, mut log_error, mut frames) = (0f64, 0f64, 0f64, 0f64, 0);
+        let (mut truth, mut hinted, mut right, mut log_error, mut frames) =
+            (0f64, 0f64, 0f64, 0f64, 0);
         for k in (0..data.len()).step_by(every.max(1)) {
             let batch = data.eval_batch(k, 1, &Device::Cpu)?;
             let rep = Reprojector::new(&batch.rig, &Device::Cpu)?;
-            let hints = stereo_hints(&batch, &rep, levels, step, &LossConfig::default())?;
+            let cfg = LossConfig::default();
+            let master = sweep_errors(&batch, &rep, levels, step, &cfg)?;
+            let hints = stereo_hints(&batch, &rep, &master, step, &cfg)?;
             let values = |t: &candle_core::Tensor| -> candle_core::Result<Vec<f32>> {
                 t.flatten_all()?.to_vec1()
             };

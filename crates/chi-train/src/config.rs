@@ -184,10 +184,15 @@ impl TrainConfig {
                           (disparity_to_head = true, disparity_head = \"blend\")";
         let sweeps = self.model_config().is_ok_and(|m| m.sweeps_correlation());
         let sweep_weight = |x: f64| non_negative(x) && (x == 0.0 || sweeps);
-        let hint_weight = |x: f64| non_negative(x) && (x == 0.0 || (sweeps && blends));
+        let hint_sweep = self.model_config().is_ok_and(|m| {
+            m.blends_disparity()
+                && m.sweeps_correlation()
+                && m.correlation.is_some_and(|c| c.levels >= 3)
+        });
+        let hint_weight = |x: f64| non_negative(x) && (x == 0.0 || hint_sweep);
         let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
-                         volume and blends the disparity (model.correlation, disparity_to_head = \
-                         true, disparity_head = \"blend\")";
+                         volume of at least 3 levels and blends the disparity (model.correlation, \
+                         disparity_to_head = true, disparity_head = \"blend\")";
         let checks: [(&'static str, f64, bool, &'static str); 16] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),

@@ -305,26 +305,31 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + stereo_photometric.affine(cfg.stereo_photometric, 0.0)?)?;
-    let sweep_photometric = match (&out.sweep_weights, model.config().correlation) {
-        (Some(weights), Some(corr)) if cfg.sweep_photometric > 0.0 => {
-            sweep_photometric(batch, rep, weights, corr.step, cfg)?
+    let hinted = cfg.mono_hints > 0.0 || cfg.hint_confidence > 0.0;
+    let sweep = match (&out.sweep_weights, model.config().correlation) {
+        (Some(weights), Some(corr)) if cfg.sweep_photometric > 0.0 || hinted => Some((
+            weights,
+            corr.step,
+            sweep_errors(batch, rep, weights.dim(1)?, corr.step, cfg)?,
+        )),
+        _ => None,
+    };
+    let sweep_photometric = match &sweep {
+        Some((weights, _, errors)) if cfg.sweep_photometric > 0.0 => {
+            expected_sweep_error(weights, errors)?
         }
         _ => zero()?,
     };
     let total = (total + sweep_photometric.affine(cfg.sweep_photometric, 0.0)?)?;
-    let hints = match (&out.master_readout, model.config().correlation) {
-        (Some(readout), Some(corr)) if cfg.mono_hints > 0.0 || cfg.hint_confidence > 0.0 => Some((
-            readout,
-            stereo_hints(batch, rep, corr.levels, corr.step, cfg)?,
-        )),
-        _ => None,
-    };
-    let (mono_hints, hint_confidence) = match &hints {
-        Some((readout, hints)) => (
-            log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
-            hint_confidence_loss(readout, hints, rep.target_valid())?,
-        ),
-        None => (zero()?, zero()?),
+    let (mono_hints, hint_confidence) = match (&out.master_readout, &sweep) {
+        (Some(readout), Some((_, step, errors))) if hinted => {
+            let hints = stereo_hints(batch, rep, errors, *step, cfg)?;
+            (
+                log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
+                hint_confidence_loss(readout, &hints, rep.target_valid())?,
+            )
+        }
+        _ => (zero()?, zero()?),
     };
     let total = (total + mono_hints.affine(cfg.mono_hints, 0.0)?)?;
     let total = (total + hint_confidence.affine(cfg.hint_confidence, 0.0)?)?;
@@ -445,11 +450,19 @@ pub fn sweep_photometric(
     step: usize,
     cfg: &LossConfig,
 ) -> Result<Tensor> {
-    let SweepErrors {
-        errors, covered, ..
-    } = sweep_errors(batch, rep, weights.dim(1)?, step, cfg)?;
-    let expected = weights.mul(&errors)?.sum_keepdim(1)?.mul(&covered)?;
-    expected.sum_all()?.div(&(covered.sum_all()? + 1e-6)?)
+    expected_sweep_error(
+        weights,
+        &sweep_errors(batch, rep, weights.dim(1)?, step, cfg)?,
+    )
+}
+
+/// [`sweep_photometric`] of step weights under errors already computed.
+fn expected_sweep_error(weights: &Tensor, sweep: &SweepErrors) -> Result<Tensor> {
+    let expected = weights
+        .mul(&sweep.errors)?
+        .sum_keepdim(1)?
+        .mul(&sweep.covered)?;
+    expected.sum_all()?.div(&(sweep.covered.sum_all()? + 1e-6)?)
 }
 
 /// Mean of `|ln depth - ln gt|` over valid ground truth (`valid` in `{0, 1}`).

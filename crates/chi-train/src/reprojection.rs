@@ -3,7 +3,7 @@
 //! Depth is the quantity the model predicts: z-depth for pinhole rigs, range for fisheye rigs.
 
 use candle_core::{Device, Result, Tensor};
-use chi_geometry::{Projection, StereoRig, View};
+use chi_geometry::{DepthKind, Projection, StereoRig, View};
 
 use crate::camera_tensor::{pixel_rays, project};
 use chi_nn::grid_sample::bilinear;
@@ -72,20 +72,36 @@ impl Reprojector {
     /// `(B, 1, H, W)`: inside the target's lens circle, and projecting inside the source image
     /// (and its lens circle).
     pub fn warp(&self, source: &Tensor, depth: &Tensor, target: View) -> Result<(Tensor, Tensor)> {
-        let (r, t) = &self.to_source[match target {
-            View::Master => 0,
-            View::Reference => 1,
-        }];
         let (b, _, h, w) = depth.dims4()?;
-        let moved = r
-            .broadcast_matmul(&self.points(depth)?.reshape((b, 3, h * w))?)?
-            .broadcast_add(t)?
-            .reshape((b, 3, h, w))?;
+        let moved = self.in_source(depth, target)?;
         let (x, y, in_source) = project(&self.rig.camera, &moved)?;
         let (warped, inside) = bilinear(source, &x, &y)?;
         let valid = in_source.mul(&inside)?.broadcast_mul(&self.target_valid)?;
         debug_assert_eq!(valid.dims(), &[b, 1, h, w]);
         Ok((warped, valid))
+    }
+
+    /// The depth `(B, 1, H, W)` that the other view's camera measures for the `target` view's
+    /// points at `depth` (the same kind: z-depth for pinhole rigs, range otherwise). On a
+    /// rectified pinhole rig it is `depth` itself.
+    pub fn depth_in_source(&self, depth: &Tensor, target: View) -> Result<Tensor> {
+        let moved = self.in_source(depth, target)?;
+        match self.rig.camera.projection.depth_kind() {
+            DepthKind::ZDepth => moved.narrow(1, 2, 1),
+            DepthKind::Range => moved.sqr()?.sum_keepdim(1)?.sqrt(),
+        }
+    }
+
+    /// The `target` view's points at `depth` in the other view's camera frame, `(B, 3, H, W)`.
+    fn in_source(&self, depth: &Tensor, target: View) -> Result<Tensor> {
+        let (r, t) = &self.to_source[match target {
+            View::Master => 0,
+            View::Reference => 1,
+        }];
+        let (b, _, h, w) = depth.dims4()?;
+        r.broadcast_matmul(&self.points(depth)?.reshape((b, 3, h * w))?)?
+            .broadcast_add(t)?
+            .reshape((b, 3, h, w))
     }
 
     /// The target view's own validity (its lens circle), `(1, 1, H, W)`.
@@ -96,5 +112,60 @@ impl Reprojector {
     /// The rig it warps between.
     pub fn rig(&self) -> &StereoRig {
         &self.rig
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chi_geometry::Camera;
+    use glam::DVec2;
+
+    /// The largest difference between `depth_in_source` of a master depth of 2 m and the depth
+    /// of the same points computed in f64 from chi-geometry's rays and the rig's extrinsics, over
+    /// the pixels inside the image (circle); and the largest change from 2 m.
+    fn depth_in_reference_error(camera: Camera) -> (f64, f64) {
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let rig = StereoRig::new(camera, 0.5);
+        let rep = Reprojector::new(&rig, &Device::Cpu).unwrap();
+        let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
+        let seen: Vec<Vec<f32>> = rep
+            .depth_in_source(&depth, View::Master)
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        let (r, t) = rig.master_to_reference();
+        let kind = camera.projection.depth_kind();
+        let (mut error, mut change) = (0f64, 0f64);
+        for (i, row) in seen.iter().enumerate() {
+            for (j, &d) in row.iter().enumerate() {
+                let Some(ray) = camera.unproject(DVec2::new(j as f64, i as f64)) else {
+                    continue;
+                };
+                let point = r * kind.point_on_ray(ray.normalize(), 2.0) + t;
+                let expected = match kind {
+                    DepthKind::ZDepth => point.z,
+                    DepthKind::Range => point.length(),
+                };
+                error = error.max((d as f64 - expected).abs());
+                change = change.max((d as f64 - 2.0).abs());
+            }
+        }
+        (error, change)
+    }
+
+    #[test]
+    fn the_reference_camera_measures_its_own_depth_of_the_masters_points() {
+        // z-depth is the same in both cameras of a rectified pinhole rig; a range is not
+        let (error, change) = depth_in_reference_error(Camera::pinhole_hfov(64, 48, 90.0).unwrap());
+        assert!(error < 1e-5 && change < 1e-6, "pinhole: {error}, {change}");
+        let (error, change) =
+            depth_in_reference_error(Camera::equidistant_fov(64, 64, 190.0).unwrap());
+        // a point 2 m away seen from 0.5 m to the side: up to sqrt(2^2 + 0.5^2) - 2 and more
+        assert!(error < 1e-5 && change > 0.05, "fisheye: {error}, {change}");
     }
 }

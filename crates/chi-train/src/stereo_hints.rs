@@ -34,24 +34,34 @@ pub struct StereoHints {
     pub valid: Tensor,
 }
 
-/// [`StereoHints`] of a batch for a sweep of `levels` steps of `step` px (the model's
-/// correlation; `cfg` gives the photometric error).
+/// [`StereoHints`] of a batch from its master view's sweep `master` ([`view_sweep_errors`],
+/// at least 3 steps of `step` px; the reference view is swept here the same way); `cfg` gives
+/// the photometric error.
 pub fn stereo_hints(
     batch: &Batch,
     rep: &Reprojector,
-    levels: usize,
+    master: &SweepErrors,
     step: usize,
     cfg: &LossConfig,
 ) -> Result<StereoHints> {
+    let levels = master.errors.dim(1)?;
+    if levels < 3 {
+        candle_core::bail!(
+            "stereo hints: a sweep of {levels} steps has no interior step; use at least 3 levels"
+        );
+    }
     let (_, _, h, w) = batch.master.dims4()?;
-    let sweep = |view| view_sweep_errors(batch, rep, view, levels, step, cfg);
-    let (master, master_ok) = best_steps(&sweep(View::Master)?)?;
-    let (reference, reference_ok) = best_steps(&sweep(View::Reference)?)?;
+    let reference = view_sweep_errors(batch, rep, View::Reference, levels, step, cfg)?;
+    let (master, master_ok) = best_steps(master)?;
+    let (reference, reference_ok) = best_steps(&reference)?;
     let master = cells_to_pixels(&master, h, w)?;
     let master_ok = cells_to_pixels(&master_ok, h, w)?;
     // inverse depth k step / (f B) of the refined step (> 0 where it is a real minimum)
-    let inverse = master.affine(step as f64 / rep.rig().focal_baseline(), 0.0)?;
-    let depth = inverse.clamp(1e-6, f64::INFINITY)?.recip()?;
+    let per_step = step as f64 / rep.rig().focal_baseline();
+    let depth = master
+        .affine(per_step, 0.0)?
+        .clamp(1e-6, f64::INFINITY)?
+        .recip()?;
     // the reference's best step and its validity where each master pixel's match lands
     let both = Tensor::cat(
         &[
@@ -61,7 +71,14 @@ pub fn stereo_hints(
         1,
     )?;
     let (at_match, inside) = rep.warp(&both, &depth, View::Master)?;
-    let agree = (&master - at_match.narrow(1, 0, 1)?)?
+    // the step the reference camera should find there: the same point's depth as it measures
+    // it (equal to the master's on a rectified pinhole rig, not on a fisheye or turned one)
+    let expected = rep
+        .depth_in_source(&depth, View::Master)?
+        .clamp(1e-6, f64::INFINITY)?
+        .recip()?
+        .affine(1.0 / per_step, 0.0)?;
+    let agree = (expected - at_match.narrow(1, 0, 1)?)?
         .abs()?
         .le(LEFT_RIGHT_TOLERANCE)?
         .to_dtype(DType::F32)?;

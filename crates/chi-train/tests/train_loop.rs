@@ -170,15 +170,27 @@ fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step(
     );
 }
 
-#[test]
-fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_check() {
-    // the proxy depths of loss.mono_hints / loss.hint_confidence come from the images alone;
-    // the renderer's depth is the independent truth they are checked against
-    let (batch, rep) = first_pinhole_batch();
-    let (levels, step) = (24, 1);
-    let hints = stereo_hints(&batch, &rep, levels, step, &LossConfig::default()).unwrap();
+/// Hint statistics of a fixture's first frame against the rendered depth: (share of the
+/// matchable pixels with a hint, share of the hints within 1.25 of the truth, share of the
+/// pixels whose match lies clearly outside the reference image that still got a hint, and the
+/// counts of the matchable and of the unmatched pixels).
+fn hint_quality(data: &data_support::Rendered, levels: usize, step: usize) -> [f64; 5] {
+    let data = StereoData::open(&[data.dir.clone()]).unwrap();
+    let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
+    let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+    let cfg = LossConfig::default();
+    let master = sweep_errors(&batch, &rep, levels, step, &cfg).unwrap();
+    let hints = stereo_hints(&batch, &rep, &master, step, &cfg).unwrap();
+    // the truth's own match: inside the reference image (and its circle), or outside even at
+    // 1.25 times the true depth (clearly unmatched; the pixels between are neither)
+    let gt = (batch.gt_depth.clone() + batch.gt_valid.affine(-1.0, 1.0).unwrap()).unwrap();
+    let reach = |scale: f64| {
+        let depth = gt.affine(scale, 0.0).unwrap();
+        rows(&rep.warp(&batch.reference, &depth, View::Master).unwrap().1)
+    };
+    let (reachable, farther) = (reach(1.0), reach(1.25));
     let fb = batch.rig.focal_baseline();
-    let (gt, gt_valid) = (rows(&batch.gt_depth), rows(&batch.gt_valid));
+    let (gt, gt_valid) = (rows(&gt), rows(&batch.gt_valid));
     let (depth, valid) = (rows(&hints.depth), rows(&hints.valid));
     let (mut matchable, mut matchable_hinted, mut unmatched, mut unmatched_hinted) = (0, 0, 0, 0);
     let (mut hinted, mut right) = (0, 0);
@@ -188,12 +200,10 @@ fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_chec
                 continue;
             }
             let has_hint = valid[i][j] > 0.5;
-            let disparity = fb / z as f64;
-            // the match lies outside the reference image: no matcher can find it
-            if (j as f64) < disparity - 2.0 {
+            if reachable[i][j] < 0.5 && farther[i][j] < 0.5 {
                 unmatched += 1;
                 unmatched_hinted += has_hint as usize;
-            } else if (j as f64) > disparity + 2.0 && disparity < (levels - 2) as f64 {
+            } else if reachable[i][j] > 0.5 && fb / z as f64 / (step as f64) < (levels - 2) as f64 {
                 matchable += 1;
                 matchable_hinted += has_hint as usize;
             }
@@ -204,27 +214,48 @@ fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_chec
         }
     }
     let share = |a: usize, b: usize| a as f64 / b.max(1) as f64;
-    let (coverage, accuracy) = (share(matchable_hinted, matchable), share(right, hinted));
-    let leak = share(unmatched_hinted, unmatched);
-    eprintln!(
-        "hints on {coverage:.3} of {matchable} matchable pixels, within 1.25 of the truth on \
-         {accuracy:.3}; on {leak:.3} of {unmatched} pixels whose match is outside the image"
-    );
-    // measured: coverage 0.962, accuracy 0.992, leak 0.000; without the left-right check
-    // (any tolerance) 0.987, 0.968 and 0.094
-    assert!(
-        unmatched > 100 && matchable > 1000,
-        "{unmatched} / {matchable} pixels"
-    );
-    assert!(
-        coverage > 0.6,
-        "hints on {coverage} of the matchable pixels"
-    );
-    assert!(
-        accuracy > 0.98,
-        "hints within 1.25 of the truth on {accuracy}"
-    );
-    assert!(leak < 0.03, "hints on {leak} of the unmatched pixels");
+    [
+        share(matchable_hinted, matchable),
+        share(right, hinted),
+        share(unmatched_hinted, unmatched),
+        matchable as f64,
+        unmatched as f64,
+    ]
+}
+
+#[test]
+fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_check() {
+    // the proxy depths of loss.mono_hints / loss.hint_confidence come from the images alone;
+    // the renderer's depth is the independent truth they are checked against, on a rectified
+    // pinhole rig and on a fisheye rig (range: the two cameras measure different depths)
+    // measured: pinhole coverage 0.958, accuracy 0.992, leak 0.007 of 297 (without the
+    // left-right check, any tolerance: 0.988, 0.968, 0.118); fisheye 0.842, 0.780, 0.000 of 34
+    for (name, data, [min_coverage, min_accuracy, max_leak, min_unmatched]) in [
+        ("pinhole", data_support::pinhole(), [0.6, 0.98, 0.03, 100.0]),
+        ("fisheye", data_support::fisheye(), [0.6, 0.7, 0.1, 20.0]),
+    ] {
+        let [coverage, accuracy, leak, matchable, unmatched] = hint_quality(data, 24, 1);
+        eprintln!(
+            "{name}: hints on {coverage:.3} of {matchable} matchable pixels, within 1.25 of the \
+             truth on {accuracy:.3}; on {leak:.3} of {unmatched} pixels whose match is outside"
+        );
+        assert!(
+            unmatched > min_unmatched && matchable > 1000.0,
+            "{name}: {unmatched} / {matchable}"
+        );
+        assert!(
+            coverage > min_coverage,
+            "{name}: hints on {coverage} of the matchable pixels"
+        );
+        assert!(
+            accuracy > min_accuracy,
+            "{name}: hints within 1.25 of the truth on {accuracy}"
+        );
+        assert!(
+            leak < max_leak,
+            "{name}: hints on {leak} of the unmatched pixels"
+        );
+    }
 }
 
 #[test]
