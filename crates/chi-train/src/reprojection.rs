@@ -129,15 +129,8 @@ mod tests {
         let rig = StereoRig::new(camera, 0.5);
         let rep = Reprojector::new(&rig, &Device::Cpu).unwrap();
         let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
-        let seen: Vec<Vec<f32>> = rep
-            .depth_in_source(&depth, View::Master)
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .to_vec2()
-            .unwrap();
+        let seen = rep.depth_in_source(&depth, View::Master).unwrap();
+        let seen: Vec<Vec<f32>> = seen.reshape((h, w)).unwrap().to_vec2().unwrap();
         let (r, t) = rig.master_to_reference();
         let kind = camera.projection.depth_kind();
         let (mut error, mut change) = (0f64, 0f64);
