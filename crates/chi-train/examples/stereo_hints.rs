@@ -22,16 +22,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "| dataset | frames | pixels with a hint | within 1.25 of the truth | mean abs log error |"
     );
     println!("|---|---|---|---|---|");
+    let cfg = LossConfig::default();
     for dir in &args[3..] {
         let data = StereoData::open(&[dir.into()])?;
+        let rep = Reprojector::new(data.rig(), &Device::Cpu)?;
         let (mut truth, mut hinted, mut right, mut log_error, mut frames) =
             (0f64, 0f64, 0f64, 0f64, 0);
         for k in (0..data.len()).step_by(every.max(1)) {
             let batch = data.eval_batch(k, 1, &Device::Cpu)?;
-            let rep = Reprojector::new(&batch.rig, &Device::Cpu)?;
-            let cfg = LossConfig::default();
             let master = sweep_errors(&batch, &rep, levels, step, &cfg)?;
-            let hints = stereo_hints(&batch, &rep, &master, step, &cfg)?;
+            let hints = stereo_hints(&batch, &rep, &master, &cfg)?;
             let values = |t: &candle_core::Tensor| -> candle_core::Result<Vec<f32>> {
                 t.flatten_all()?.to_vec1()
             };

@@ -184,11 +184,11 @@ impl TrainConfig {
                           (disparity_to_head = true, disparity_head = \"blend\")";
         let sweeps = self.model_config().is_ok_and(|m| m.sweeps_correlation());
         let sweep_weight = |x: f64| non_negative(x) && (x == 0.0 || sweeps);
-        let hint_sweep = self.model_config().is_ok_and(|m| {
-            m.blends_disparity()
-                && m.sweeps_correlation()
-                && m.correlation.is_some_and(|c| c.levels >= 3)
-        });
+        let hint_sweep = blends
+            && sweeps
+            && self
+                .model_config()
+                .is_ok_and(|m| m.correlation.is_some_and(|c| c.levels >= 3));
         let hint_weight = |x: f64| non_negative(x) && (x == 0.0 || hint_sweep);
         let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
                          volume of at least 3 levels and blends the disparity (model.correlation, \

@@ -309,21 +309,20 @@ pub fn compute(
     let sweep = match (&out.sweep_weights, model.config().correlation) {
         (Some(weights), Some(corr)) if cfg.sweep_photometric > 0.0 || hinted => Some((
             weights,
-            corr.step,
             sweep_errors(batch, rep, weights.dim(1)?, corr.step, cfg)?,
         )),
         _ => None,
     };
     let sweep_photometric = match &sweep {
-        Some((weights, _, errors)) if cfg.sweep_photometric > 0.0 => {
+        Some((weights, errors)) if cfg.sweep_photometric > 0.0 => {
             expected_sweep_error(weights, errors)?
         }
         _ => zero()?,
     };
     let total = (total + sweep_photometric.affine(cfg.sweep_photometric, 0.0)?)?;
     let (mono_hints, hint_confidence) = match (&out.master_readout, &sweep) {
-        (Some(readout), Some((_, step, errors))) if hinted => {
-            let hints = stereo_hints(batch, rep, errors, *step, cfg)?;
+        (Some(readout), Some((_, errors))) if hinted => {
+            let hints = stereo_hints(batch, rep, errors, cfg)?;
             (
                 log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
                 hint_confidence_loss(readout, &hints, rep.target_valid())?,
@@ -376,6 +375,8 @@ pub struct SweepErrors {
     /// `(B, 1, H/4, W/4)`: 1 where a cell has a valid pixel at some step (inside a fisheye
     /// circle), else 0.
     pub covered: Tensor,
+    /// Pixels of disparity between steps (`step` of [`crate::sweep::step_inverse_depth`]).
+    pub step: usize,
 }
 
 /// [`SweepErrors`] of a batch's master view for `levels` steps of `step` px.
@@ -435,6 +436,7 @@ pub fn view_sweep_errors(
         errors: Tensor::cat(&errors, 1)?.detach(),
         shares: shares.detach(),
         covered: covered.to_dtype(candle_core::DType::F32)?.detach(),
+        step,
     })
 }
 

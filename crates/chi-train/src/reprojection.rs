@@ -131,7 +131,6 @@ mod tests {
         let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
         let seen = rep.depth_in_source(&depth, View::Master).unwrap();
         let seen: Vec<Vec<f32>> = seen.reshape((h, w)).unwrap().to_vec2().unwrap();
-        let (r, t) = rig.master_to_reference();
         let kind = camera.projection.depth_kind();
         let (mut error, mut change) = (0f64, 0f64);
         for (i, row) in seen.iter().enumerate() {
@@ -139,7 +138,7 @@ mod tests {
                 let Some(ray) = camera.unproject(DVec2::new(j as f64, i as f64)) else {
                     continue;
                 };
-                let point = r * kind.point_on_ray(ray.normalize(), 2.0) + t;
+                let point = rig.to_reference(kind.point_on_ray(ray.normalize(), 2.0));
                 let expected = match kind {
                     DepthKind::ZDepth => point.z,
                     DepthKind::Range => point.length(),

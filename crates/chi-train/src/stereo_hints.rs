@@ -35,16 +35,15 @@ pub struct StereoHints {
 }
 
 /// [`StereoHints`] of a batch from its master view's sweep `master` ([`view_sweep_errors`],
-/// at least 3 steps of `step` px; the reference view is swept here the same way); `cfg` gives
-/// the photometric error.
+/// at least 3 steps; the reference view is swept here the same way); `cfg` gives the
+/// photometric error.
 pub fn stereo_hints(
     batch: &Batch,
     rep: &Reprojector,
     master: &SweepErrors,
-    step: usize,
     cfg: &LossConfig,
 ) -> Result<StereoHints> {
-    let levels = master.errors.dim(1)?;
+    let (levels, step) = (master.errors.dim(1)?, master.step);
     if levels < 3 {
         candle_core::bail!(
             "stereo hints: a sweep of {levels} steps has no interior step; use at least 3 levels"
@@ -178,6 +177,7 @@ mod tests {
             shares: errors.ones_like().unwrap(),
             covered: Tensor::ones((1, 1, 1, 3), DType::F32, &Device::Cpu).unwrap(),
             errors,
+            step: 1,
         };
         let (steps, ok) = best_steps(&sweep).unwrap();
         let steps: Vec<f32> = steps.flatten_all().unwrap().to_vec1().unwrap();
@@ -197,6 +197,7 @@ mod tests {
             errors: t(&e),
             shares: t(&share),
             covered: Tensor::ones((1, 1, 1, 1), DType::F32, &Device::Cpu).unwrap(),
+            step: 1,
         };
         let (steps, ok) = best_steps(&sweep).unwrap();
         let step: f32 = steps.flatten_all().unwrap().to_vec1::<f32>().unwrap()[0];

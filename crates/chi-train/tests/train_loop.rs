@@ -175,12 +175,12 @@ fn the_sweep_photometric_term_is_lowest_on_the_true_steps_and_scores_every_step(
 /// pixels whose match lies clearly outside the reference image that still got a hint, and the
 /// counts of the matchable and of the unmatched pixels).
 fn hint_quality(data: &data_support::Rendered, levels: usize, step: usize) -> [f64; 5] {
-    let data = StereoData::open(&[data.dir.clone()]).unwrap();
+    let data = StereoData::open(std::slice::from_ref(&data.dir)).unwrap();
     let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
     let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
     let cfg = LossConfig::default();
     let master = sweep_errors(&batch, &rep, levels, step, &cfg).unwrap();
-    let hints = stereo_hints(&batch, &rep, &master, step, &cfg).unwrap();
+    let hints = stereo_hints(&batch, &rep, &master, &cfg).unwrap();
     // the truth's own match: inside the reference image (and its circle), or outside even at
     // 1.25 times the true depth (clearly unmatched; the pixels between are neither)
     let gt = (batch.gt_depth.clone() + batch.gt_valid.affine(-1.0, 1.0).unwrap()).unwrap();
