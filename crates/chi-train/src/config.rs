@@ -176,7 +176,7 @@ impl TrainConfig {
         let (o, l) = (&self.optim, &self.loss);
         let learns = l.photometric_weight >= 0.0
             && l.photometric_weight.is_finite()
-            && (l.photometric_weight > 0.0 || l.supervised > 0.0);
+            && (l.photometric_weight > 0.0 || l.supervised > 0.0 || l.depth_hints > 0.0);
         let non_negative = |x: f64| x >= 0.0 && x.is_finite();
         let blends = self.model_config().is_ok_and(|m| m.blends_disparity());
         let blend_weight = |x: f64| non_negative(x) && (x == 0.0 || blends);
@@ -193,7 +193,7 @@ impl TrainConfig {
         let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
                          volume of at least 3 levels and blends the disparity (model.correlation, \
                          disparity_to_head = true, disparity_head = \"blend\")";
-        let checks: [(&'static str, f64, bool, &'static str); 16] = [
+        let checks: [(&'static str, f64, bool, &'static str); 18] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -205,7 +205,8 @@ impl TrainConfig {
                 "loss.photometric_weight",
                 l.photometric_weight,
                 learns,
-                "must be finite and >= 0, and not 0 unless loss.supervised > 0 (nothing would be learnt)",
+                "must be finite and >= 0, and not 0 unless loss.supervised or loss.depth_hints is > 0 \
+                 (nothing would be learnt)",
             ),
             ("loss.supervised", l.supervised, non_negative(l.supervised), "must be finite and >= 0"),
             (
@@ -226,6 +227,13 @@ impl TrainConfig {
             ),
             ("loss.mono_hints", l.mono_hints, hint_weight(l.mono_hints), hint_only),
             ("loss.hint_confidence", l.hint_confidence, hint_weight(l.hint_confidence), hint_only),
+            ("loss.depth_hints", l.depth_hints, hint_weight(l.depth_hints), hint_only),
+            (
+                "loss.stereo_depth_hints",
+                l.stereo_depth_hints,
+                hint_weight(l.stereo_depth_hints),
+                hint_only,
+            ),
         ];
         match checks.into_iter().find(|c| !c.2) {
             Some((field, value, _, problem)) => Err(ConfigError::Invalid {

@@ -100,6 +100,13 @@ pub struct LossConfig {
     /// factor [`CONFIDENT_RATIO`] of it, 0 elsewhere inside the view, so pixels no matcher can
     /// confirm (unmatched borders, occlusions) go to the monocular branch (0: off).
     pub hint_confidence: f64,
+    /// Weight of `|ln depth - ln hint|` on the model's depth (the blend's output) at the
+    /// proxy depths of [`crate::stereo_hints`]: the hints take the place of the renderer's depth
+    /// in `supervised` (0: off; not in the paper).
+    pub depth_hints: f64,
+    /// Weight of the same on the blend's stereo-only depth ([`StereoReadout::depth`]): the hints
+    /// in the place of the renderer's depth in `stereo_supervised` (0: off).
+    pub stereo_depth_hints: f64,
 }
 
 impl Default for LossConfig {
@@ -125,6 +132,8 @@ impl Default for LossConfig {
             sweep_photometric: 0.0,
             mono_hints: 0.0,
             hint_confidence: 0.0,
+            depth_hints: 0.0,
+            stereo_depth_hints: 0.0,
         }
     }
 }
@@ -163,6 +172,11 @@ pub struct LossTerms {
     /// Cross-entropy of the blend's confidence against where its stereo depth agrees with the
     /// proxy depths (unweighted; 0 when off).
     pub hint_confidence: Tensor,
+    /// Log-depth error of the model's depth at the proxy depths (unweighted; 0 when off).
+    pub depth_hints: Tensor,
+    /// Log-depth error of the blend's stereo-only depth at the proxy depths (unweighted; 0
+    /// when off).
+    pub stereo_depth_hints: Tensor,
 }
 
 impl LossTerms {
@@ -182,6 +196,8 @@ impl LossTerms {
             ("sweep_photometric", &self.sweep_photometric),
             ("mono_hints", &self.mono_hints),
             ("hint_confidence", &self.hint_confidence),
+            ("depth_hints", &self.depth_hints),
+            ("stereo_depth_hints", &self.stereo_depth_hints),
         ];
         named
             .into_iter()
@@ -305,7 +321,14 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + stereo_photometric.affine(cfg.stereo_photometric, 0.0)?)?;
-    let hinted = cfg.mono_hints > 0.0 || cfg.hint_confidence > 0.0;
+    let hinted = [
+        cfg.mono_hints,
+        cfg.hint_confidence,
+        cfg.depth_hints,
+        cfg.stereo_depth_hints,
+    ]
+    .iter()
+    .any(|&w| w > 0.0);
     let sweep = match (&out.sweep_weights, model.config().correlation) {
         (Some(weights), Some(corr)) if cfg.sweep_photometric > 0.0 || hinted => Some((
             weights,
@@ -320,18 +343,23 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + sweep_photometric.affine(cfg.sweep_photometric, 0.0)?)?;
-    let (mono_hints, hint_confidence) = match (&out.master_readout, &sweep) {
-        (Some(readout), Some((_, errors))) if hinted => {
-            let hints = stereo_hints(batch, rep, errors, cfg)?;
-            (
-                log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
-                hint_confidence_loss(readout, &hints, rep.target_valid())?,
-            )
-        }
-        _ => (zero()?, zero()?),
-    };
+    let [mono_hints, hint_confidence, depth_hints, stereo_depth_hints] =
+        match (&out.master_readout, &sweep) {
+            (Some(readout), Some((_, errors))) if hinted => {
+                let hints = stereo_hints(batch, rep, errors, cfg)?;
+                [
+                    log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
+                    hint_confidence_loss(readout, &hints, rep.target_valid())?,
+                    log_depth_error(master_depth, &hints.depth, &hints.valid)?,
+                    log_depth_error(&readout.depth, &hints.depth, &hints.valid)?,
+                ]
+            }
+            _ => [zero()?, zero()?, zero()?, zero()?],
+        };
     let total = (total + mono_hints.affine(cfg.mono_hints, 0.0)?)?;
     let total = (total + hint_confidence.affine(cfg.hint_confidence, 0.0)?)?;
+    let total = (total + depth_hints.affine(cfg.depth_hints, 0.0)?)?;
+    let total = (total + stereo_depth_hints.affine(cfg.stereo_depth_hints, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -346,6 +374,8 @@ pub fn compute(
         sweep_photometric,
         mono_hints,
         hint_confidence,
+        depth_hints,
+        stereo_depth_hints,
     })
 }
 

@@ -258,6 +258,63 @@ fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_chec
     }
 }
 
+/// Mean of `|ln a - ln b|` where `valid`, element by element on the host.
+fn host_log_error(a: &Tensor, b: &Tensor, valid: &Tensor) -> f64 {
+    let v = |t: &Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
+    let (a, b, valid) = (v(a), v(b), v(valid));
+    let (sum, n) = a
+        .iter()
+        .zip(&b)
+        .zip(&valid)
+        .filter(|(_, &m)| m > 0.5)
+        .fold((0.0, 0.0), |(s, n), ((x, y), _)| {
+            (s + (x.ln() as f64 - y.ln() as f64).abs(), n + 1.0)
+        });
+    assert!(n > 100.0, "{n} hinted pixels");
+    sum / n
+}
+
+#[test]
+fn the_depth_hint_terms_score_the_blend_and_its_stereo_depth_at_the_proxy_depths() {
+    // loss.depth_hints and loss.stereo_depth_hints put the hints where rung (c) puts the
+    // renderer's depth: on the model's (blended) depth and on the stereo-only depth; each term
+    // is checked against the host's log error at hints computed on their own, and the total
+    // changes by exactly the two terms
+    let runs = tempfile::tempdir().unwrap();
+    let overrides = "disparity_to_head = true\ndisparity_head = \"blend\"\n\
+                     correlation = { levels = 24, channels = 4, step = 1 }";
+    let mut cfg = micro_config_on(runs.path(), "hints", 1, data_support::pinhole(), overrides);
+    cfg.loss.supervised = 0.0;
+    cfg.loss.sweep_photometric = 1.0;
+    let (model, _) =
+        chi_model::init::seeded_model(&cfg.model_config().unwrap(), 9, &Device::Cpu).unwrap();
+    let (batch, rep) = first_pinhole_batch();
+    let (out, without) = chi_train::train::step_loss(&model, &batch, &cfg).unwrap();
+    cfg.loss.photometric_weight = 0.0;
+    cfg.loss.depth_hints = 1.0;
+    cfg.loss.stereo_depth_hints = 0.5;
+    cfg.validate().unwrap();
+    let (_, with) = chi_train::train::step_loss(&model, &batch, &cfg).unwrap();
+    let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap() as f64;
+    let sweep = sweep_errors(&batch, &rep, 24, 1, &cfg.loss).unwrap();
+    let hints = stereo_hints(&batch, &rep, &sweep, &cfg.loss).unwrap();
+    let readout = out.master_readout.as_ref().unwrap();
+    let blend = host_log_error(&out.master_depth, &hints.depth, &hints.valid);
+    let stereo = host_log_error(&readout.depth, &hints.depth, &hints.valid);
+    assert!((scalar(&with.depth_hints) - blend).abs() < 1e-4 * blend.max(1.0));
+    assert!((scalar(&with.stereo_depth_hints) - stereo).abs() < 1e-4 * stereo.max(1.0));
+    // the fresh blend is not its stereo-only depth, so the two terms are not one number twice
+    assert!((blend - stereo).abs() > 1e-3, "{blend} vs {stereo}");
+    assert_eq!(scalar(&without.depth_hints), 0.0);
+    let photometric = scalar(&without.photometric);
+    let expected = scalar(&without.total) - photometric + blend + 0.5 * stereo;
+    assert!(
+        (scalar(&with.total) - expected).abs() < 1e-4 * expected,
+        "total {} vs {expected}",
+        scalar(&with.total)
+    );
+}
+
 #[test]
 fn ground_truth_reprojection_reproduces_the_master_for_both_models_and_a_rotated_rig() {
     for data in [
@@ -534,6 +591,8 @@ fn unusable_values_are_refused_naming_the_field() {
         ("loss", "sweep_photometric", "1.0"),
         ("loss", "mono_hints", "1.0"),
         ("loss", "hint_confidence", "0.5"),
+        ("loss", "depth_hints", "1.0"),
+        ("loss", "stereo_depth_hints", "1.0"),
     ] {
         let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
         assert!(
@@ -563,7 +622,8 @@ fn unusable_values_are_refused_naming_the_field() {
     );
     assert!(
         write(&format!(
-            "{with_correlation}[loss]\nsweep_photometric = 1.0\nmono_hints = 1.0\nhint_confidence = 0.5\n"
+            "{with_correlation}[loss]\nsweep_photometric = 1.0\nmono_hints = 1.0\nhint_confidence = 0.5\n\
+             depth_hints = 1.0\nstereo_depth_hints = 1.0\nphotometric_weight = 0.0\n"
         ))
         .is_ok(),
         "{with_correlation}"
