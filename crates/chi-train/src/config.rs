@@ -193,7 +193,7 @@ impl TrainConfig {
         let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
                          volume of at least 3 levels and blends the disparity (model.correlation, \
                          disparity_to_head = true, disparity_head = \"blend\")";
-        let checks: [(&'static str, f64, bool, &'static str); 18] = [
+        let checks: [(&'static str, f64, bool, &'static str); 19] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -232,6 +232,12 @@ impl TrainConfig {
                 "loss.stereo_depth_hints",
                 l.stereo_depth_hints,
                 hint_weight(l.stereo_depth_hints),
+                hint_only,
+            ),
+            (
+                "loss.reference_depth_hints",
+                l.reference_depth_hints,
+                hint_weight(l.reference_depth_hints),
                 hint_only,
             ),
         ];

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::correspondence::{correspondence_loss, match_targets, MatchTargets};
 use crate::data::Batch;
 use crate::reprojection::Reprojector;
-use crate::stereo_hints::{stereo_hints, StereoHints};
+use crate::stereo_hints::{both_view_hints, stereo_hints, StereoHints};
 use chi_model::dcr_block::CaTrace;
 use chi_model::decoder::head::StereoReadout;
 use chi_nn::ssim::ssim;
@@ -107,6 +107,11 @@ pub struct LossConfig {
     /// Weight of the same on the blend's stereo-only depth ([`StereoReadout::depth`]): the hints
     /// in the place of the renderer's depth in `stereo_supervised` (0: off).
     pub stereo_depth_hints: f64,
+    /// Weight of `|ln depth - ln hint|` on the reference view's depth at the reference view's
+    /// own proxy depths ([`crate::stereo_hints::both_view_hints`]): its unmatched strip is on
+    /// the right, so the decoder sees targets in the left columns, where the master's unmatched
+    /// strip has none (0: off).
+    pub reference_depth_hints: f64,
 }
 
 impl Default for LossConfig {
@@ -134,6 +139,7 @@ impl Default for LossConfig {
             hint_confidence: 0.0,
             depth_hints: 0.0,
             stereo_depth_hints: 0.0,
+            reference_depth_hints: 0.0,
         }
     }
 }
@@ -177,6 +183,9 @@ pub struct LossTerms {
     /// Log-depth error of the blend's stereo-only depth at the proxy depths (unweighted; 0
     /// when off).
     pub stereo_depth_hints: Tensor,
+    /// Log-depth error of the reference view's depth at its own proxy depths (unweighted; 0
+    /// when off).
+    pub reference_depth_hints: Tensor,
 }
 
 impl LossTerms {
@@ -198,6 +207,7 @@ impl LossTerms {
             ("hint_confidence", &self.hint_confidence),
             ("depth_hints", &self.depth_hints),
             ("stereo_depth_hints", &self.stereo_depth_hints),
+            ("reference_depth_hints", &self.reference_depth_hints),
         ];
         named
             .into_iter()
@@ -326,6 +336,7 @@ pub fn compute(
         cfg.hint_confidence,
         cfg.depth_hints,
         cfg.stereo_depth_hints,
+        cfg.reference_depth_hints,
     ]
     .iter()
     .any(|&w| w > 0.0);
@@ -343,23 +354,33 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + sweep_photometric.affine(cfg.sweep_photometric, 0.0)?)?;
-    let [mono_hints, hint_confidence, depth_hints, stereo_depth_hints] =
+    let [mono_hints, hint_confidence, depth_hints, stereo_depth_hints, reference_depth_hints] =
         match (&out.master_readout, &sweep) {
             (Some(readout), Some((_, errors))) if hinted => {
-                let hints = stereo_hints(batch, rep, errors, cfg)?;
+                let (hints, reference_hints) =
+                    match (&out.reference_depth, cfg.reference_depth_hints > 0.0) {
+                        (Some(depth), true) => {
+                            let [hints, reference] = both_view_hints(batch, rep, errors, cfg)?;
+                            let error = log_depth_error(depth, &reference.depth, &reference.valid)?;
+                            (hints, error)
+                        }
+                        _ => (stereo_hints(batch, rep, errors, cfg)?, zero()?),
+                    };
                 [
                     log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
                     hint_confidence_loss(readout, &hints, rep.target_valid())?,
                     log_depth_error(master_depth, &hints.depth, &hints.valid)?,
                     log_depth_error(&readout.depth, &hints.depth, &hints.valid)?,
+                    reference_hints,
                 ]
             }
-            _ => [zero()?, zero()?, zero()?, zero()?],
+            _ => [zero()?, zero()?, zero()?, zero()?, zero()?],
         };
     let total = (total + mono_hints.affine(cfg.mono_hints, 0.0)?)?;
     let total = (total + hint_confidence.affine(cfg.hint_confidence, 0.0)?)?;
     let total = (total + depth_hints.affine(cfg.depth_hints, 0.0)?)?;
     let total = (total + stereo_depth_hints.affine(cfg.stereo_depth_hints, 0.0)?)?;
+    let total = (total + reference_depth_hints.affine(cfg.reference_depth_hints, 0.0)?)?;
     Ok(LossTerms {
         total,
         photometric,
@@ -376,6 +397,7 @@ pub fn compute(
         hint_confidence,
         depth_hints,
         stereo_depth_hints,
+        reference_depth_hints,
     })
 }
 

@@ -43,37 +43,76 @@ pub fn stereo_hints(
     master: &SweepErrors,
     cfg: &LossConfig,
 ) -> Result<StereoHints> {
-    let (levels, step) = (master.errors.dim(1)?, master.step);
+    let reference = reference_sweep(batch, rep, master, cfg)?;
+    view_hints(batch, rep, View::Master, master, &reference)
+}
+
+/// [`StereoHints`] of both views, master then reference: the reference view's proxy depths
+/// from its own sweep, left-right checked against the master's (its unmatched strip is on the
+/// right, so it has hints where the master's unmatched left strip has none).
+pub fn both_view_hints(
+    batch: &Batch,
+    rep: &Reprojector,
+    master: &SweepErrors,
+    cfg: &LossConfig,
+) -> Result<[StereoHints; 2]> {
+    let reference = reference_sweep(batch, rep, master, cfg)?;
+    Ok([
+        view_hints(batch, rep, View::Master, master, &reference)?,
+        view_hints(batch, rep, View::Reference, &reference, master)?,
+    ])
+}
+
+/// The reference view's sweep over the same steps as the master's `master`.
+fn reference_sweep(
+    batch: &Batch,
+    rep: &Reprojector,
+    master: &SweepErrors,
+    cfg: &LossConfig,
+) -> Result<SweepErrors> {
+    let levels = master.errors.dim(1)?;
     if levels < 3 {
         candle_core::bail!(
             "stereo hints: a sweep of {levels} steps has no interior step; use at least 3 levels"
         );
     }
+    view_sweep_errors(batch, rep, View::Reference, levels, master.step, cfg)
+}
+
+/// The proxy depths of `view` from its own sweep `own`, left-right checked against the other
+/// view's sweep `other` (same steps).
+fn view_hints(
+    batch: &Batch,
+    rep: &Reprojector,
+    view: View,
+    own: &SweepErrors,
+    other: &SweepErrors,
+) -> Result<StereoHints> {
+    let step = own.step;
     let (_, _, h, w) = batch.master.dims4()?;
-    let reference = view_sweep_errors(batch, rep, View::Reference, levels, step, cfg)?;
-    let (master, master_ok) = best_steps(master)?;
-    let (reference, reference_ok) = best_steps(&reference)?;
-    let master = cells_to_pixels(&master, h, w)?;
-    let master_ok = cells_to_pixels(&master_ok, h, w)?;
+    let (own, own_ok) = best_steps(own)?;
+    let (other, other_ok) = best_steps(other)?;
+    let own = cells_to_pixels(&own, h, w)?;
+    let own_ok = cells_to_pixels(&own_ok, h, w)?;
     // inverse depth k step / (f B) of the refined step (> 0 where it is a real minimum)
     let per_step = step as f64 / rep.rig().focal_baseline();
-    let depth = master
+    let depth = own
         .affine(per_step, 0.0)?
         .clamp(1e-6, f64::INFINITY)?
         .recip()?;
-    // the reference's best step and its validity where each master pixel's match lands
+    // the other view's best step and its validity where each pixel's match lands
     let both = Tensor::cat(
         &[
-            cells_to_pixels(&reference, h, w)?,
-            cells_to_pixels(&reference_ok, h, w)?,
+            cells_to_pixels(&other, h, w)?,
+            cells_to_pixels(&other_ok, h, w)?,
         ],
         1,
     )?;
-    let (at_match, inside) = rep.warp(&both, &depth, View::Master)?;
-    // the step the reference camera should find there: the same point's depth as it measures
-    // it (equal to the master's on a rectified pinhole rig, not on a fisheye or turned one)
+    let (at_match, inside) = rep.warp(&both, &depth, view)?;
+    // the step the other camera should find there: the same point's depth as it measures it
+    // (equal to this view's on a rectified pinhole rig, not on a fisheye or turned one)
     let expected = rep
-        .depth_in_source(&depth, View::Master)?
+        .depth_in_source(&depth, view)?
         .clamp(1e-6, f64::INFINITY)?
         .recip()?
         .affine(1.0 / per_step, 0.0)?;
@@ -81,9 +120,10 @@ pub fn stereo_hints(
         .abs()?
         .le(LEFT_RIGHT_TOLERANCE)?
         .to_dtype(DType::F32)?;
-    // bilinear sampling: every reference pixel around the match must have had a valid step
-    let reference_ok = at_match.narrow(1, 1, 1)?.ge(0.999)?.to_dtype(DType::F32)?;
-    let valid = master_ok.mul(&agree)?.mul(&inside)?.mul(&reference_ok)?;
+    // bilinear sampling: every pixel of the other view around the match must have had a valid
+    // step
+    let other_ok = at_match.narrow(1, 1, 1)?.ge(0.999)?.to_dtype(DType::F32)?;
+    let valid = own_ok.mul(&agree)?.mul(&inside)?.mul(&other_ok)?;
     let depth = (depth.mul(&valid)? + valid.affine(-1.0, 1.0)?)?;
     Ok(StereoHints {
         depth: depth.detach(),

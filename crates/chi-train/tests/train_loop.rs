@@ -258,6 +258,66 @@ fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_chec
     }
 }
 
+#[test]
+fn the_reference_views_hints_match_its_rendered_depth_and_cover_the_masters_unmatched_side() {
+    // loss.reference_depth_hints: the reference view's own proxy depths, checked against the
+    // renderer's depth of the right camera (right/depth.exr, read by chi-dataset); its
+    // unmatched strip is on the right, so the left columns, where the master's unmatched strip
+    // has few hints, get them
+    let (batch, rep) = first_pinhole_batch();
+    let cfg = LossConfig::default();
+    let master = sweep_errors(&batch, &rep, 24, 1, &cfg).unwrap();
+    let [master_hints, reference_hints] =
+        chi_train::stereo_hints::both_view_hints(&batch, &rep, &master, &cfg).unwrap();
+    let alone = stereo_hints(&batch, &rep, &master, &cfg).unwrap();
+    assert_eq!(rows(&master_hints.valid), rows(&alone.valid));
+    assert_eq!(rows(&master_hints.depth), rows(&alone.depth));
+    let (dir, name) = &batch.frames[0];
+    let dataset = chi_dataset::Dataset::open(dir).unwrap();
+    let frame = dataset
+        .manifest
+        .frames
+        .iter()
+        .find(|f| &f.id == name)
+        .unwrap();
+    let truth = dataset.read_view(frame, View::Reference).unwrap();
+    let (w, z) = (truth.width as usize, truth.depth.unwrap());
+    let (depth, valid) = (rows(&reference_hints.depth), rows(&reference_hints.valid));
+    let master_valid = rows(&master_hints.valid);
+    let (mut hinted, mut right, mut left_columns, mut left_hinted, mut master_left) =
+        (0, 0, 0, 0, 0);
+    for (i, row) in valid.iter().enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            let t = z[i * w + j];
+            if t <= 0.0 {
+                continue;
+            }
+            if j < 8 {
+                left_columns += 1;
+                left_hinted += (v > 0.5) as usize;
+                master_left += (master_valid[i][j] > 0.5) as usize;
+            }
+            if v > 0.5 {
+                hinted += 1;
+                right += ((depth[i][j] / t).ln().abs() < 1.25f32.ln()) as usize;
+            }
+        }
+    }
+    let share = |a: usize, b: usize| a as f64 / b.max(1) as f64;
+    eprintln!(
+        "reference hints: {hinted}, within 1.25 of the truth {:.3}; the 8 left columns: \
+         reference {:.3}, master {:.3} of {left_columns}",
+        share(right, hinted),
+        share(left_hinted, left_columns),
+        share(master_left, left_columns)
+    );
+    assert!(hinted > 2000, "{hinted} reference hints");
+    assert!(share(right, hinted) > 0.95, "{right} of {hinted} right");
+    // measured: 0.791 against the master's 0.221 (its far points there are matchable)
+    assert!(share(left_hinted, left_columns) > 0.5);
+    assert!(share(left_hinted, left_columns) > share(master_left, left_columns) + 0.3);
+}
+
 /// Mean of `|ln a - ln b|` where `valid`, element by element on the host.
 fn host_log_error(a: &Tensor, b: &Tensor, valid: &Tensor) -> f64 {
     let v = |t: &Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
@@ -277,9 +337,10 @@ fn host_log_error(a: &Tensor, b: &Tensor, valid: &Tensor) -> f64 {
 #[test]
 fn the_depth_hint_terms_score_the_blend_and_its_stereo_depth_at_the_proxy_depths() {
     // loss.depth_hints and loss.stereo_depth_hints put the hints where rung (c) puts the
-    // renderer's depth: on the model's (blended) depth and on the stereo-only depth; each term
+    // renderer's depth: on the model's (blended) depth and on the stereo-only depth;
+    // loss.reference_depth_hints puts the reference view's own hints on its depth. Each term
     // is checked against the host's log error at hints computed on their own, and the total
-    // changes by exactly the two terms
+    // changes by exactly the three terms
     let runs = tempfile::tempdir().unwrap();
     let overrides = "disparity_to_head = true\ndisparity_head = \"blend\"\n\
                      correlation = { levels = 24, channels = 4, step = 1 }";
@@ -293,21 +354,29 @@ fn the_depth_hint_terms_score_the_blend_and_its_stereo_depth_at_the_proxy_depths
     cfg.loss.photometric_weight = 0.0;
     cfg.loss.depth_hints = 1.0;
     cfg.loss.stereo_depth_hints = 0.5;
+    cfg.loss.reference_depth_hints = 0.25;
     cfg.validate().unwrap();
     let (_, with) = chi_train::train::step_loss(&model, &batch, &cfg).unwrap();
     let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap() as f64;
     let sweep = sweep_errors(&batch, &rep, 24, 1, &cfg.loss).unwrap();
-    let hints = stereo_hints(&batch, &rep, &sweep, &cfg.loss).unwrap();
+    let [hints, reference_hints] =
+        chi_train::stereo_hints::both_view_hints(&batch, &rep, &sweep, &cfg.loss).unwrap();
     let readout = out.master_readout.as_ref().unwrap();
     let blend = host_log_error(&out.master_depth, &hints.depth, &hints.valid);
     let stereo = host_log_error(&readout.depth, &hints.depth, &hints.valid);
+    let reference = host_log_error(
+        out.reference_depth.as_ref().unwrap(),
+        &reference_hints.depth,
+        &reference_hints.valid,
+    );
+    assert!((scalar(&with.reference_depth_hints) - reference).abs() < 1e-4 * reference.max(1.0));
     assert!((scalar(&with.depth_hints) - blend).abs() < 1e-4 * blend.max(1.0));
     assert!((scalar(&with.stereo_depth_hints) - stereo).abs() < 1e-4 * stereo.max(1.0));
     // the fresh blend is not its stereo-only depth, so the two terms are not one number twice
     assert!((blend - stereo).abs() > 1e-3, "{blend} vs {stereo}");
     assert_eq!(scalar(&without.depth_hints), 0.0);
     let photometric = scalar(&without.photometric);
-    let expected = scalar(&without.total) - photometric + blend + 0.5 * stereo;
+    let expected = scalar(&without.total) - photometric + blend + 0.5 * stereo + 0.25 * reference;
     assert!(
         (scalar(&with.total) - expected).abs() < 1e-4 * expected,
         "total {} vs {expected}",
@@ -593,6 +662,7 @@ fn unusable_values_are_refused_naming_the_field() {
         ("loss", "hint_confidence", "0.5"),
         ("loss", "depth_hints", "1.0"),
         ("loss", "stereo_depth_hints", "1.0"),
+        ("loss", "reference_depth_hints", "1.0"),
     ] {
         let err = write(&format!("{base}[{section}]\n{field} = {value}\n")).unwrap_err();
         assert!(
@@ -623,7 +693,8 @@ fn unusable_values_are_refused_naming_the_field() {
     assert!(
         write(&format!(
             "{with_correlation}[loss]\nsweep_photometric = 1.0\nmono_hints = 1.0\nhint_confidence = 0.5\n\
-             depth_hints = 1.0\nstereo_depth_hints = 1.0\nphotometric_weight = 0.0\n"
+             depth_hints = 1.0\nstereo_depth_hints = 1.0\nreference_depth_hints = 1.0\n\
+             photometric_weight = 0.0\n"
         ))
         .is_ok(),
         "{with_correlation}"
