@@ -206,7 +206,7 @@ impl TrainConfig {
                 l.photometric_weight,
                 learns,
                 "must be finite and >= 0, and not 0 unless loss.supervised or loss.depth_hints is > 0 \
-                 (nothing would be learnt)",
+                 (the model's depth would have no target)",
             ),
             ("loss.supervised", l.supervised, non_negative(l.supervised), "must be finite and >= 0"),
             (

@@ -107,10 +107,12 @@ pub struct LossConfig {
     /// Weight of the same on the blend's stereo-only depth ([`StereoReadout::depth`]): the hints
     /// in the place of the renderer's depth in `stereo_supervised` (0: off).
     pub stereo_depth_hints: f64,
-    /// Weight of `|ln depth - ln hint|` on the reference view's depth at the reference view's
-    /// own proxy depths ([`crate::stereo_hints::both_view_hints`]): its unmatched strip is on
-    /// the right, so the decoder sees targets in the left columns, where the master's unmatched
-    /// strip has none (0: off).
+    /// Weight of `|ln depth - ln hint|` on the reference view's depth (the shared decoder
+    /// without a stereo cue: the monocular estimate of the reference image) at the reference
+    /// view's own proxy depths ([`crate::stereo_hints::both_view_hints`]): its unmatched strip
+    /// is on the right, so the decoder sees targets in the left columns, where the master's
+    /// unmatched strip has none (0: off; needs the reference view's depth, which training
+    /// always predicts).
     pub reference_depth_hints: f64,
 }
 
@@ -357,21 +359,35 @@ pub fn compute(
     let [mono_hints, hint_confidence, depth_hints, stereo_depth_hints, reference_depth_hints] =
         match (&out.master_readout, &sweep) {
             (Some(readout), Some((_, errors))) if hinted => {
-                let (hints, reference_hints) =
-                    match (&out.reference_depth, cfg.reference_depth_hints > 0.0) {
-                        (Some(depth), true) => {
-                            let [hints, reference] = both_view_hints(batch, rep, errors, cfg)?;
-                            let error = log_depth_error(depth, &reference.depth, &reference.valid)?;
-                            (hints, error)
-                        }
-                        _ => (stereo_hints(batch, rep, errors, cfg)?, zero()?),
+                let (hints, reference) = if cfg.reference_depth_hints > 0.0 {
+                    let Some(depth) = &out.reference_depth else {
+                        candle_core::bail!(
+                            "loss.reference_depth_hints needs the reference view's depth: \
+                             run the forward with both views"
+                        )
                     };
+                    let [hints, reference] = both_view_hints(batch, rep, errors, cfg)?;
+                    let error = log_depth_error(depth, &reference.depth, &reference.valid)?;
+                    (hints, error)
+                } else {
+                    (stereo_hints(batch, rep, errors, cfg)?, zero()?)
+                };
+                let on = |weight: f64, term: &dyn Fn() -> Result<Tensor>| {
+                    if weight > 0.0 {
+                        term()
+                    } else {
+                        zero()
+                    }
+                };
+                let at_hints = |depth: &Tensor| log_depth_error(depth, &hints.depth, &hints.valid);
                 [
-                    log_depth_error(&readout.mono, &hints.depth, &hints.valid)?,
-                    hint_confidence_loss(readout, &hints, rep.target_valid())?,
-                    log_depth_error(master_depth, &hints.depth, &hints.valid)?,
-                    log_depth_error(&readout.depth, &hints.depth, &hints.valid)?,
-                    reference_hints,
+                    on(cfg.mono_hints, &|| at_hints(&readout.mono))?,
+                    on(cfg.hint_confidence, &|| {
+                        hint_confidence_loss(readout, &hints, rep.target_valid())
+                    })?,
+                    on(cfg.depth_hints, &|| at_hints(master_depth))?,
+                    on(cfg.stereo_depth_hints, &|| at_hints(&readout.depth))?,
+                    reference,
                 ]
             }
             _ => [zero()?, zero()?, zero()?, zero()?, zero()?],

@@ -1,11 +1,11 @@
 //! Proxy depths for self-supervised stereo, from the images and the rig alone (no ground truth):
 //! a classical matcher inside the loss. Both views are swept over the correlation's inverse
 //! depths ([`view_sweep_errors`]), each cell takes its winner-take-all step refined by a
-//! parabola through its neighbours, and a master pixel keeps its proxy only where the reference
-//! view's best step at its match agrees (the left-right check of classical stereo). This is the
-//! role SGM's output plays in Depth Hints (Watson et al., ICCV 2019) and monoResMatch (Tosi et
-//! al., CVPR 2019); here it trains the blend's monocular branch and its confidence where a
-//! photometric loss through one warp cannot reach ([`crate::losses::LossConfig::mono_hints`]).
+//! parabola through its neighbours, and a pixel keeps its proxy only where the other view's best
+//! step at its match agrees (the left-right check of classical stereo). This is the role SGM's
+//! output plays in Depth Hints (Watson et al., ICCV 2019) and monoResMatch (Tosi et al., CVPR
+//! 2019); here the hints train the blend's depths and its confidence where a photometric loss
+//! through one warp cannot reach (the `*hints` weights of [`crate::losses::LossConfig`]).
 
 use candle_core::{DType, Result, Tensor};
 use chi_geometry::View;
@@ -24,7 +24,7 @@ const USABLE_SHARE: f64 = 0.5;
 /// The error given to unusable steps, above any photometric error (those lie in `[0, 1]`).
 const UNUSABLE: f64 = 1e3;
 
-/// The master view's proxy depths of a batch.
+/// One view's proxy depths of a batch.
 #[derive(Debug, Clone)]
 pub struct StereoHints {
     /// `(B, 1, H, W)`: the proxy depth (metres) where `valid`, 1 elsewhere.
@@ -89,6 +89,7 @@ fn view_hints(
     other: &SweepErrors,
 ) -> Result<StereoHints> {
     let step = own.step;
+    debug_assert_eq!((step, own.errors.dims()), (other.step, other.errors.dims()));
     let (_, _, h, w) = batch.master.dims4()?;
     let (own, own_ok) = best_steps(own)?;
     let (other, other_ok) = best_steps(other)?;

@@ -261,61 +261,75 @@ fn the_stereo_hints_match_the_rendered_depth_where_they_pass_the_left_right_chec
 #[test]
 fn the_reference_views_hints_match_its_rendered_depth_and_cover_the_masters_unmatched_side() {
     // loss.reference_depth_hints: the reference view's own proxy depths, checked against the
-    // renderer's depth of the right camera (right/depth.exr, read by chi-dataset); its
-    // unmatched strip is on the right, so the left columns, where the master's unmatched strip
-    // has few hints, get them
-    let (batch, rep) = first_pinhole_batch();
-    let cfg = LossConfig::default();
-    let master = sweep_errors(&batch, &rep, 24, 1, &cfg).unwrap();
-    let [master_hints, reference_hints] =
-        chi_train::stereo_hints::both_view_hints(&batch, &rep, &master, &cfg).unwrap();
-    let alone = stereo_hints(&batch, &rep, &master, &cfg).unwrap();
-    assert_eq!(rows(&master_hints.valid), rows(&alone.valid));
-    assert_eq!(rows(&master_hints.depth), rows(&alone.depth));
-    let (dir, name) = &batch.frames[0];
-    let dataset = chi_dataset::Dataset::open(dir).unwrap();
-    let frame = dataset
-        .manifest
-        .frames
-        .iter()
-        .find(|f| &f.id == name)
-        .unwrap();
-    let truth = dataset.read_view(frame, View::Reference).unwrap();
-    let (w, z) = (truth.width as usize, truth.depth.unwrap());
-    let (depth, valid) = (rows(&reference_hints.depth), rows(&reference_hints.valid));
-    let master_valid = rows(&master_hints.valid);
-    let (mut hinted, mut right, mut left_columns, mut left_hinted, mut master_left) =
-        (0, 0, 0, 0, 0);
-    for (i, row) in valid.iter().enumerate() {
-        for (j, &v) in row.iter().enumerate() {
-            let t = z[i * w + j];
-            if t <= 0.0 {
-                continue;
-            }
-            if j < 8 {
-                left_columns += 1;
-                left_hinted += (v > 0.5) as usize;
-                master_left += (master_valid[i][j] > 0.5) as usize;
-            }
-            if v > 0.5 {
-                hinted += 1;
-                right += ((depth[i][j] / t).ln().abs() < 1.25f32.ln()) as usize;
+    // renderer's depth of the right camera (right/depth.exr, or range.exr on the fisheye rig,
+    // read by chi-dataset); on the rectified pinhole rig its unmatched strip is on the right,
+    // so the left columns, where the master's unmatched strip has few hints, get them
+    // measured: pinhole 7325 hints, 0.989 within 1.25, left columns 0.791 against the master's
+    // 0.221 (its far points there are matchable); fisheye 2691 hints, 0.840 within 1.25
+    for (name, data, min_hints, min_accuracy) in [
+        ("pinhole", data_support::pinhole(), 2000, 0.95),
+        ("fisheye", data_support::fisheye(), 200, 0.7),
+    ] {
+        let data = StereoData::open(std::slice::from_ref(&data.dir)).unwrap();
+        let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
+        let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+        let cfg = LossConfig::default();
+        let master = sweep_errors(&batch, &rep, 24, 1, &cfg).unwrap();
+        let [master_hints, reference_hints] =
+            chi_train::stereo_hints::both_view_hints(&batch, &rep, &master, &cfg).unwrap();
+        let alone = stereo_hints(&batch, &rep, &master, &cfg).unwrap();
+        assert_eq!(rows(&master_hints.valid), rows(&alone.valid));
+        assert_eq!(rows(&master_hints.depth), rows(&alone.depth));
+        let (dir, id) = &batch.frames[0];
+        let dataset = chi_dataset::Dataset::open(dir).unwrap();
+        let frame = dataset
+            .manifest
+            .frames
+            .iter()
+            .find(|f| &f.id == id)
+            .unwrap();
+        let truth = dataset.read_view(frame, View::Reference).unwrap();
+        let w = truth.width as usize;
+        let z = truth.depth.unwrap_or(truth.range);
+        let (depth, valid) = (rows(&reference_hints.depth), rows(&reference_hints.valid));
+        let master_valid = rows(&master_hints.valid);
+        let (mut hinted, mut right) = (0, 0);
+        let (mut left_columns, mut left_hinted, mut master_left) = (0, 0, 0);
+        for (i, row) in valid.iter().enumerate() {
+            for (j, &v) in row.iter().enumerate() {
+                let t = z[i * w + j];
+                if t <= 0.0 {
+                    continue;
+                }
+                if j < 8 {
+                    left_columns += 1;
+                    left_hinted += (v > 0.5) as usize;
+                    master_left += (master_valid[i][j] > 0.5) as usize;
+                }
+                if v > 0.5 {
+                    hinted += 1;
+                    right += ((depth[i][j] / t).ln().abs() < 1.25f32.ln()) as usize;
+                }
             }
         }
+        let share = |a: usize, b: usize| a as f64 / b.max(1) as f64;
+        eprintln!(
+            "{name}: reference hints {hinted}, within 1.25 of the truth {:.3}; the 8 left \
+             columns: reference {:.3}, master {:.3} of {left_columns}",
+            share(right, hinted),
+            share(left_hinted, left_columns),
+            share(master_left, left_columns)
+        );
+        assert!(hinted > min_hints, "{name}: {hinted} reference hints");
+        assert!(
+            share(right, hinted) > min_accuracy,
+            "{name}: {right} of {hinted} right"
+        );
+        if name == "pinhole" {
+            assert!(share(left_hinted, left_columns) > 0.5);
+            assert!(share(left_hinted, left_columns) > share(master_left, left_columns) + 0.3);
+        }
     }
-    let share = |a: usize, b: usize| a as f64 / b.max(1) as f64;
-    eprintln!(
-        "reference hints: {hinted}, within 1.25 of the truth {:.3}; the 8 left columns: \
-         reference {:.3}, master {:.3} of {left_columns}",
-        share(right, hinted),
-        share(left_hinted, left_columns),
-        share(master_left, left_columns)
-    );
-    assert!(hinted > 2000, "{hinted} reference hints");
-    assert!(share(right, hinted) > 0.95, "{right} of {hinted} right");
-    // measured: 0.791 against the master's 0.221 (its far points there are matchable)
-    assert!(share(left_hinted, left_columns) > 0.5);
-    assert!(share(left_hinted, left_columns) > share(master_left, left_columns) + 0.3);
 }
 
 /// Mean of `|ln a - ln b|` where `valid`, element by element on the host.
@@ -335,7 +349,7 @@ fn host_log_error(a: &Tensor, b: &Tensor, valid: &Tensor) -> f64 {
 }
 
 #[test]
-fn the_depth_hint_terms_score_the_blend_and_its_stereo_depth_at_the_proxy_depths() {
+fn the_depth_hint_terms_score_the_blend_its_stereo_depth_and_the_reference_view_at_their_hints() {
     // loss.depth_hints and loss.stereo_depth_hints put the hints where rung (c) puts the
     // renderer's depth: on the model's (blended) depth and on the stereo-only depth;
     // loss.reference_depth_hints puts the reference view's own hints on its depth. Each term
@@ -382,6 +396,11 @@ fn the_depth_hint_terms_score_the_blend_and_its_stereo_depth_at_the_proxy_depths
         "total {} vs {expected}",
         scalar(&with.total)
     );
+    // without the reference term the master's terms stay and the reference's is 0
+    cfg.loss.reference_depth_hints = 0.0;
+    let (_, master_only) = chi_train::train::step_loss(&model, &batch, &cfg).unwrap();
+    assert_eq!(scalar(&master_only.reference_depth_hints), 0.0);
+    assert_eq!(scalar(&master_only.depth_hints), scalar(&with.depth_hints));
 }
 
 #[test]
@@ -698,6 +717,21 @@ fn unusable_values_are_refused_naming_the_field() {
         ))
         .is_ok(),
         "{with_correlation}"
+    );
+    // hints on the stereo-only or mono depth alone leave the model's depth without a target
+    let err = write(&format!(
+        "{with_correlation}[loss]\nphotometric_weight = 0.0\nstereo_depth_hints = 1.0\nmono_hints = 1.0\n"
+    ))
+    .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ConfigError::Invalid {
+                field: "loss.photometric_weight",
+                ..
+            }
+        ),
+        "{err}"
     );
     // hints need the blend too: a correlation without it is refused
     let correlation_only = base.replacen(
