@@ -178,17 +178,18 @@ impl TrainConfig {
             && l.photometric_weight.is_finite()
             && (l.photometric_weight > 0.0 || l.supervised > 0.0 || l.depth_hints > 0.0);
         let non_negative = |x: f64| x >= 0.0 && x.is_finite();
-        let blends = self.model_config().is_ok_and(|m| m.blends_disparity());
+        let model = self.model_config().ok();
+        let blends = model.as_ref().is_some_and(|m| m.blends_disparity());
         let blend_weight = |x: f64| non_negative(x) && (x == 0.0 || blends);
         let blend_only = "must be finite and >= 0, and 0 unless the model blends the disparity \
                           (disparity_to_head = true, disparity_head = \"blend\")";
-        let sweeps = self.model_config().is_ok_and(|m| m.sweeps_correlation());
+        let sweeps = model.as_ref().is_some_and(|m| m.sweeps_correlation());
         let sweep_weight = |x: f64| non_negative(x) && (x == 0.0 || sweeps);
         let hint_sweep = blends
             && sweeps
-            && self
-                .model_config()
-                .is_ok_and(|m| m.correlation.is_some_and(|c| c.levels >= 3));
+            && model
+                .as_ref()
+                .is_some_and(|m| m.correlation.is_some_and(|c| c.levels >= 3));
         let hint_weight = |x: f64| non_negative(x) && (x == 0.0 || hint_sweep);
         let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
                          volume of at least 3 levels and blends the disparity (model.correlation, \

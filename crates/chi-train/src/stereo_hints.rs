@@ -43,8 +43,14 @@ pub fn stereo_hints(
     master: &SweepErrors,
     cfg: &LossConfig,
 ) -> Result<StereoHints> {
-    let reference = reference_sweep(batch, rep, master, cfg)?;
-    view_hints(batch, rep, View::Master, master, &reference)
+    let [master_steps, reference_steps] = both_pixel_steps(batch, rep, master, cfg)?;
+    view_hints(
+        rep,
+        View::Master,
+        master.step,
+        &master_steps,
+        &reference_steps,
+    )
 }
 
 /// [`StereoHints`] of both views, master then reference: the reference view's proxy depths
@@ -56,59 +62,76 @@ pub fn both_view_hints(
     master: &SweepErrors,
     cfg: &LossConfig,
 ) -> Result<[StereoHints; 2]> {
-    let reference = reference_sweep(batch, rep, master, cfg)?;
+    let [master_steps, reference_steps] = both_pixel_steps(batch, rep, master, cfg)?;
     Ok([
-        view_hints(batch, rep, View::Master, master, &reference)?,
-        view_hints(batch, rep, View::Reference, &reference, master)?,
+        view_hints(
+            rep,
+            View::Master,
+            master.step,
+            &master_steps,
+            &reference_steps,
+        )?,
+        view_hints(
+            rep,
+            View::Reference,
+            master.step,
+            &reference_steps,
+            &master_steps,
+        )?,
     ])
 }
 
-/// The reference view's sweep over the same steps as the master's `master`.
-fn reference_sweep(
+/// Each pixel's refined best step of a view's sweep and 1 where it is a real minimum
+/// ([`best_steps`] of the nearest cell), both `(B, 1, H, W)`.
+struct PixelSteps {
+    step: Tensor,
+    ok: Tensor,
+}
+
+/// [`PixelSteps`] of the master's sweep `master` and of the reference view's sweep over the
+/// same steps.
+fn both_pixel_steps(
     batch: &Batch,
     rep: &Reprojector,
     master: &SweepErrors,
     cfg: &LossConfig,
-) -> Result<SweepErrors> {
+) -> Result<[PixelSteps; 2]> {
     let levels = master.errors.dim(1)?;
     if levels < 3 {
         candle_core::bail!(
             "stereo hints: a sweep of {levels} steps has no interior step; use at least 3 levels"
         );
     }
-    view_sweep_errors(batch, rep, View::Reference, levels, master.step, cfg)
+    let reference = view_sweep_errors(batch, rep, View::Reference, levels, master.step, cfg)?;
+    let (_, _, h, w) = batch.master.dims4()?;
+    let at_pixels = |sweep: &SweepErrors| -> Result<PixelSteps> {
+        let (step, ok) = best_steps(sweep)?;
+        Ok(PixelSteps {
+            step: cells_to_pixels(&step, h, w)?,
+            ok: cells_to_pixels(&ok, h, w)?,
+        })
+    };
+    Ok([at_pixels(master)?, at_pixels(&reference)?])
 }
 
-/// The proxy depths of `view` from its own sweep `own`, left-right checked against the other
-/// view's sweep `other` (same steps).
+/// The proxy depths of `view` from its own best steps `own` (sweep steps of `step` px),
+/// left-right checked against the other view's best steps `other`.
 fn view_hints(
-    batch: &Batch,
     rep: &Reprojector,
     view: View,
-    own: &SweepErrors,
-    other: &SweepErrors,
+    step: usize,
+    own: &PixelSteps,
+    other: &PixelSteps,
 ) -> Result<StereoHints> {
-    let step = own.step;
-    debug_assert_eq!((step, own.errors.dims()), (other.step, other.errors.dims()));
-    let (_, _, h, w) = batch.master.dims4()?;
-    let (own, own_ok) = best_steps(own)?;
-    let (other, other_ok) = best_steps(other)?;
-    let own = cells_to_pixels(&own, h, w)?;
-    let own_ok = cells_to_pixels(&own_ok, h, w)?;
     // inverse depth k step / (f B) of the refined step (> 0 where it is a real minimum)
     let per_step = step as f64 / rep.rig().focal_baseline();
     let depth = own
+        .step
         .affine(per_step, 0.0)?
         .clamp(1e-6, f64::INFINITY)?
         .recip()?;
     // the other view's best step and its validity where each pixel's match lands
-    let both = Tensor::cat(
-        &[
-            cells_to_pixels(&other, h, w)?,
-            cells_to_pixels(&other_ok, h, w)?,
-        ],
-        1,
-    )?;
+    let both = Tensor::cat(&[&other.step, &other.ok], 1)?;
     let (at_match, inside) = rep.warp(&both, &depth, view)?;
     // the step the other camera should find there: the same point's depth as it measures it
     // (equal to this view's on a rectified pinhole rig, not on a fisheye or turned one)
@@ -124,7 +147,7 @@ fn view_hints(
     // bilinear sampling: every pixel of the other view around the match must have had a valid
     // step
     let other_ok = at_match.narrow(1, 1, 1)?.ge(0.999)?.to_dtype(DType::F32)?;
-    let valid = own_ok.mul(&agree)?.mul(&inside)?.mul(&other_ok)?;
+    let valid = own.ok.mul(&agree)?.mul(&inside)?.mul(&other_ok)?;
     let depth = (depth.mul(&valid)? + valid.affine(-1.0, 1.0)?)?;
     Ok(StereoHints {
         depth: depth.detach(),
