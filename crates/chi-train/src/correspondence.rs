@@ -168,6 +168,7 @@ mod tests {
             gt_foreground: None,
             rig,
             frames: vec![],
+            context: None,
         }
     }
 

@@ -80,6 +80,12 @@ pub struct DataConfig {
     pub color_jitter: f32,
     /// Stereo pairs per training batch.
     pub batch_size: usize,
+    /// With `crop`: each training batch also carries its whole frames ([`Batch::context`]), on
+    /// which the stereo hints are found, so that a crop's border pixels whose match leaves the
+    /// crop but not the frame get hints (the master's unmatched left strip then has targets in
+    /// training). Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub full_frames: bool,
 }
 
 /// Why a split could not be opened or a batch not be made.
@@ -166,6 +172,31 @@ pub struct Batch {
     pub rig: StereoRig,
     /// (dataset folder, frame id) of each pair.
     pub frames: Vec<(PathBuf, String)>,
+    /// The whole frames a cropped training batch was cut from, with
+    /// [`DataConfig::full_frames`]; `None` otherwise.
+    pub context: Option<Box<FrameContext>>,
+}
+
+/// The whole frames of a cropped batch ([`DataConfig::full_frames`]): where the batch's border
+/// pixels, whose matches may leave the crop, still find them (the stereo hints,
+/// [`crate::stereo_hints`]).
+#[derive(Debug, Clone)]
+pub struct FrameContext {
+    /// The same pairs uncropped, mirrored and swapped like the batch, with their rig and ground
+    /// truth (its own `context` is `None`), jittered with the batch's factors (the contrast
+    /// about the whole frame's mean grey, so its pixels may differ slightly from the crop's).
+    pub full: Batch,
+    /// Column of the batch's first pixel in `full`.
+    pub x0: usize,
+    /// Row of the batch's first pixel in `full`.
+    pub y0: usize,
+}
+
+impl FrameContext {
+    /// The batch's window `(B, C, h, w)` of a map `(B, C, H, W)` over the whole frames.
+    pub fn crop(&self, map: &Tensor, h: usize, w: usize) -> candle_core::Result<Tensor> {
+        map.narrow(2, self.y0, h)?.narrow(3, self.x0, w)
+    }
 }
 
 /// The flags of a `{0, 1}` mask tensor ([`Batch::gt_valid`], [`Batch::gt_foreground`]), flattened.
@@ -281,6 +312,17 @@ impl Window {
             }
         }
         out
+    }
+
+    /// Column and row of this window's first pixel in `full`, the whole frame mirrored like it
+    /// (a mirrored window's first column is its crop's last).
+    fn origin_in(&self, full: &Window) -> (usize, usize) {
+        let x0 = if self.flip {
+            full.width - self.x0 - self.width
+        } else {
+            self.x0
+        };
+        (x0, self.y0)
     }
 
     /// The rig seen through the window: principal point shifted by the crop, then mirrored.
@@ -488,6 +530,14 @@ impl StereoData {
                 ),
             ));
         }
+        if cfg.full_frames && cfg.crop.is_none() {
+            return Err(bad(
+                "full_frames",
+                "needs a crop: without one the batch already holds the whole frames; set \
+                 data.crop or leave full_frames out"
+                    .into(),
+            ));
+        }
         let mut rng = stream(seed, AUGMENT, step as u64);
         let x0 = rng.gen_range(0..=full.width - width);
         let y0 = rng.gen_range(0..=full.height - height);
@@ -518,6 +568,7 @@ impl StereoData {
                 flip,
             },
             &jitter,
+            cfg.full_frames,
             device,
         )
     }
@@ -541,6 +592,7 @@ impl StereoData {
             &picks,
             Window::full(&self.rig.camera),
             &vec![None; count],
+            false,
             device,
         )
     }
@@ -560,19 +612,33 @@ impl StereoData {
     fn sample(
         &self,
         k: usize,
-        window: &Window,
+        windows: &[Window],
         jitter: Option<Jitter>,
-    ) -> Result<Sample, DataError> {
+    ) -> Result<Vec<Sample>, DataError> {
         let (d, f) = self.frames[k];
         let (data, frame) = (&self.datasets[d], &self.datasets[d].manifest.frames[f]);
         let (left, right) = (
             data.read_view(frame, View::Master)?,
             data.read_view(frame, View::Reference)?,
         );
+        windows
+            .iter()
+            .map(|window| Ok(self.cut(&left, &right, window, jitter)))
+            .collect()
+    }
+
+    /// The window of one frame's views (swapped when flipped), jittered.
+    fn cut(
+        &self,
+        left: &ViewData,
+        right: &ViewData,
+        window: &Window,
+        jitter: Option<Jitter>,
+    ) -> Sample {
         let (master, reference) = if window.flip {
-            (&right, &left)
+            (right, left)
         } else {
-            (&left, &right)
+            (left, right)
         };
         let full_width = self.rig.camera.width as usize;
         let depth = target_depth(master, &self.rig);
@@ -603,21 +669,57 @@ impl StereoData {
         if let Some(j) = jitter {
             j.apply([&mut sample.master, &mut sample.reference]);
         }
-        Ok(sample)
+        sample
     }
 
+    /// The batch of frames `picks` through `window`; with `full_frames`, its
+    /// [`Batch::context`]: the same frames whole, mirrored like the window.
     fn batch(
         &self,
         picks: &[usize],
         window: Window,
         jitter: &[Option<Jitter>],
+        full_frames: bool,
         device: &Device,
     ) -> Result<Batch, DataError> {
-        let samples = picks
+        let full = Window {
+            flip: window.flip,
+            ..Window::full(&self.rig.camera)
+        };
+        let windows: &[Window] = if full_frames {
+            &[window, full]
+        } else {
+            &[window]
+        };
+        let mut samples = picks
             .par_iter()
             .zip(jitter)
-            .map(|(&k, &j)| self.sample(k, &window, j))
+            .map(|(&k, &j)| self.sample(k, windows, j))
             .collect::<Result<Vec<_>, _>>()?;
+        let context = if full_frames {
+            let whole: Vec<Sample> = samples.iter_mut().map(|s| s.remove(1)).collect();
+            let (x0, y0) = window.origin_in(&full);
+            Some(Box::new(FrameContext {
+                full: self.assemble(picks, &whole, &full, None, device)?,
+                x0,
+                y0,
+            }))
+        } else {
+            None
+        };
+        let cut: Vec<Sample> = samples.into_iter().map(|mut s| s.remove(0)).collect();
+        self.assemble(picks, &cut, &window, context, device)
+    }
+
+    /// Stacks the samples of frames `picks`, cut through `window`, into a batch.
+    fn assemble(
+        &self,
+        picks: &[usize],
+        samples: &[Sample],
+        window: &Window,
+        context: Option<Box<FrameContext>>,
+        device: &Device,
+    ) -> Result<Batch, DataError> {
         let (b, h, w) = (picks.len(), window.height, window.width);
         let stack = |part: fn(&Sample) -> &Vec<f32>, channels: usize| {
             Tensor::from_vec(
@@ -651,6 +753,7 @@ impl StereoData {
             },
             rig: window.rig(&self.rig),
             frames,
+            context,
         })
     }
 }

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::correspondence::{correspondence_loss, match_targets, MatchTargets};
 use crate::data::Batch;
 use crate::reprojection::Reprojector;
-use crate::stereo_hints::{both_view_hints, stereo_hints, StereoHints};
+use crate::stereo_hints::{batch_hints, StereoHints};
 use chi_model::dcr_block::CaTrace;
 use chi_model::decoder::head::StereoReadout;
 use chi_nn::ssim::ssim;
@@ -359,18 +359,20 @@ pub fn compute(
     let [mono_hints, hint_confidence, depth_hints, stereo_depth_hints, reference_depth_hints] =
         match (&out.master_readout, &sweep) {
             (Some(readout), Some((_, errors))) if hinted => {
-                let (hints, reference) = if cfg.reference_depth_hints > 0.0 {
-                    let Some(depth) = &out.reference_depth else {
-                        candle_core::bail!(
-                            "loss.reference_depth_hints needs the reference view's depth: \
-                             run the forward with both views"
-                        )
-                    };
-                    let [hints, reference] = both_view_hints(batch, rep, errors, cfg)?;
-                    let error = log_depth_error(depth, &reference.depth, &reference.valid)?;
-                    (hints, error)
-                } else {
-                    (stereo_hints(batch, rep, errors, cfg)?, zero()?)
+                let both = cfg.reference_depth_hints > 0.0;
+                let mut views = batch_hints(batch, rep, errors, cfg, both)?.into_iter();
+                let hints = views.next().expect("the master's hints come first");
+                let reference = match views.next() {
+                    Some(reference) => {
+                        let Some(depth) = &out.reference_depth else {
+                            candle_core::bail!(
+                                "loss.reference_depth_hints needs the reference view's depth: \
+                                 run the forward with both views"
+                            )
+                        };
+                        log_depth_error(depth, &reference.depth, &reference.valid)?
+                    }
+                    None => zero()?,
                 };
                 let on = |weight: f64, term: &dyn Fn() -> Result<Tensor>| {
                     if weight > 0.0 {

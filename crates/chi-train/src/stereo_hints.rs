@@ -81,6 +81,47 @@ pub fn both_view_hints(
     ])
 }
 
+/// Both views' [`StereoHints`] of a batch (master, reference; see [`both_view_hints`]), or the
+/// master's alone without `both` (see [`stereo_hints`]). A batch with its whole frames
+/// ([`Batch::context`], `data.full_frames`) gets them found on those, each view sweeping
+/// against the whole other view, and cut to its window: a crop's border pixels whose match
+/// leaves the crop but not the frame keep their hints. Otherwise they come from the batch's own
+/// master sweep `master`.
+pub fn batch_hints(
+    batch: &Batch,
+    rep: &Reprojector,
+    master: &SweepErrors,
+    cfg: &LossConfig,
+    both: bool,
+) -> Result<Vec<StereoHints>> {
+    let Some(context) = &batch.context else {
+        return Ok(if both {
+            both_view_hints(batch, rep, master, cfg)?.into()
+        } else {
+            vec![stereo_hints(batch, rep, master, cfg)?]
+        });
+    };
+    let full = &context.full;
+    let full_rep = Reprojector::new(&full.rig, full.master.device())?;
+    let levels = master.errors.dim(1)?;
+    let full_sweep = view_sweep_errors(full, &full_rep, View::Master, levels, master.step, cfg)?;
+    let hints: Vec<StereoHints> = if both {
+        both_view_hints(full, &full_rep, &full_sweep, cfg)?.into()
+    } else {
+        vec![stereo_hints(full, &full_rep, &full_sweep, cfg)?]
+    };
+    let (_, _, h, w) = batch.master.dims4()?;
+    hints
+        .into_iter()
+        .map(|hint| {
+            Ok(StereoHints {
+                depth: context.crop(&hint.depth, h, w)?,
+                valid: context.crop(&hint.valid, h, w)?,
+            })
+        })
+        .collect()
+}
+
 /// Each pixel's refined best step of a view's sweep and 1 where it is a real minimum
 /// ([`best_steps`] of the nearest cell), both `(B, 1, H, W)`.
 struct PixelSteps {

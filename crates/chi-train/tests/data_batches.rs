@@ -29,6 +29,7 @@ fn config(
         flip,
         color_jitter,
         batch_size,
+        full_frames: false,
     }
 }
 
@@ -510,4 +511,70 @@ fn bad_configs_name_the_field() {
     assert!(err.contains("`color_jitter`"), "{err}");
     let toml_err = toml::from_str::<DataConfig>("train = []\nval = []\ntest = []\nflip = true\ncolor_jitter = 0.0\nbatch_size = 2\ncrops = [1, 2]\n").unwrap_err().to_string();
     assert!(toml_err.contains("crops"), "{toml_err}");
+}
+
+#[test]
+fn full_frame_context_is_the_whole_frame_the_crop_was_cut_from() {
+    // data.full_frames: the batch carries its frames whole, mirrored like the batch, and
+    // FrameContext::crop cuts the batch's window back out of them, flipped or not
+    let r = pinhole();
+    let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+    let cfg = DataConfig {
+        full_frames: true,
+        ..config(Some([32, 80]), true, 0.0, 2)
+    };
+    let (mut flips, mut offsets) = (Vec::new(), Vec::new());
+    for step in 0..8 {
+        let batch = data.train_batch(&cfg, 5, step, &Device::Cpu).unwrap();
+        let context = batch.context.as_ref().expect("full_frames gives a context");
+        assert!(context.full.context.is_none());
+        assert_eq!(context.full.master.dims(), &[2, 3, 64, 128]);
+        assert_eq!(context.full.frames, batch.frames);
+        let cut = |t: &Tensor| values(&context.crop(t, 32, 80).unwrap());
+        assert_eq!(
+            cut(&context.full.master),
+            values(&batch.master),
+            "step {step}"
+        );
+        assert_eq!(cut(&context.full.reference), values(&batch.reference));
+        assert_eq!(cut(&context.full.gt_depth), values(&batch.gt_depth));
+        // the rigs: the whole frame's principal point is the window's, shifted back
+        let (k, kf) = (
+            batch.rig.camera.intrinsics,
+            context.full.rig.camera.intrinsics,
+        );
+        assert_eq!(k.cx + context.x0 as f64, kf.cx);
+        assert_eq!(k.cy + context.y0 as f64, kf.cy);
+        assert_eq!(context.full.rig.camera.width, 128);
+        // flipped: the whole master is not the dataset's left view of the first pair
+        let frame: usize = batch.frames[0].1.parse().unwrap();
+        let plain = data.eval_batch(frame, 1, &Device::Cpu).unwrap();
+        let first = context.full.master.narrow(0, 0, 1).unwrap();
+        flips.push(values(&first) != values(&plain.master));
+        offsets.push(context.x0);
+    }
+    assert!(
+        flips.iter().any(|&f| f) && flips.iter().any(|&f| !f),
+        "{flips:?}"
+    );
+    offsets.sort();
+    offsets.dedup();
+    assert!(offsets.len() > 3, "offsets {offsets:?}");
+    // without a crop the whole frames are the batch: refused, naming the field
+    let err = data
+        .train_batch(
+            &DataConfig {
+                full_frames: true,
+                ..config(None, false, 0.0, 1)
+            },
+            0,
+            0,
+            &Device::Cpu,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("`full_frames`") && err.contains("crop"),
+        "{err}"
+    );
 }

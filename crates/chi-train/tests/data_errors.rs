@@ -18,6 +18,7 @@ fn split(
         flip: false,
         color_jitter: 0.0,
         batch_size: 1,
+        full_frames: false,
     }
 }
 

@@ -72,6 +72,7 @@ fn check(rendered: &Rendered) {
         flip: false,
         color_jitter: 0.0,
         batch_size: 1,
+        full_frames: false,
     };
     let full = data.train_batch(&cfg(None), 3, 0, &dev).unwrap();
     let train = flags(key_mask(&model, &full.rig, 1, &dev).unwrap());

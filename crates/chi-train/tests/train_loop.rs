@@ -6,12 +6,12 @@ mod data_support;
 use candle_core::{Device, Tensor};
 use chi_geometry::View;
 use chi_train::config::{ConfigError, TrainConfig};
-use chi_train::data::StereoData;
+use chi_train::data::{DataConfig, StereoData};
 use chi_train::losses::{
     master_photometric, photometric_error, sweep_errors, sweep_photometric, LossConfig,
 };
 use chi_train::reprojection::Reprojector;
-use chi_train::stereo_hints::stereo_hints;
+use chi_train::stereo_hints::{batch_hints, stereo_hints};
 use chi_train::train::{train, train_step, NoObserver, TrainError};
 
 /// Mean photometric error of the master against the reference warped with `scale` x gt depth,
@@ -756,6 +756,30 @@ fn unusable_values_are_refused_naming_the_field() {
         "{base}[loss]\nphotometric_weight = 0.0\nsupervised = 1.0\n"
     ))
     .is_ok());
+    // data.full_frames serves only the hints, and only a crop has frames beyond the batch
+    let full_frames = |data: &str, loss: &str| {
+        let base =
+            with_correlation.replacen("batch_size = 1\n", &format!("batch_size = 1\n{data}"), 1);
+        write(&format!("{base}[loss]\n{loss}"))
+    };
+    let crop = "crop = [32, 64]\nfull_frames = true\n";
+    assert!(full_frames(crop, "depth_hints = 1.0\n").is_ok());
+    for (data, loss) in [
+        ("full_frames = true\n", "depth_hints = 1.0\n"),
+        (crop, "photometric_weight = 1.0\n"),
+    ] {
+        let err = full_frames(data, loss).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ConfigError::Invalid {
+                    field: "data.full_frames",
+                    ..
+                }
+            ),
+            "{data}{loss}: {err}"
+        );
+    }
 }
 
 #[test]
@@ -962,4 +986,129 @@ fn every_validation_and_its_curve_metrics_are_kept_in_the_checkpoint_state() {
     let after_fifteen = state("last");
     assert_eq!(after_fifteen.validations[..2], after_ten.validations[..]);
     assert_eq!(after_fifteen.validations.len(), 3);
+}
+
+#[test]
+fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
+    // data.full_frames: a crop's left-border pixels whose match leaves the cropped reference
+    // but not the whole one get hints, within 1.25 of the renderer's depth; the crop's own
+    // sweep gives them none. Checked against the truth's match in both rigs.
+    let data = StereoData::open(&[data_support::pinhole().dir.clone()]).unwrap();
+    let cfg = DataConfig {
+        train: vec![],
+        val: vec![],
+        test: vec![],
+        crop: Some([64, 96]),
+        flip: true,
+        color_jitter: 0.0,
+        batch_size: 2,
+        full_frames: true,
+    };
+    let loss = LossConfig::default();
+    let (mut strip, mut strip_whole, mut strip_own, mut strip_right) = (0, 0, 0, 0);
+    let mut interior_agree = (0, 0);
+    let mut steps_used = 0;
+    for step in 0..12 {
+        let batch = data.train_batch(&cfg, 2, step, &Device::Cpu).unwrap();
+        let context = batch.context.as_ref().unwrap();
+        if context.x0 < 16 {
+            continue;
+        }
+        steps_used += 1;
+        let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+        let sweep = sweep_errors(&batch, &rep, 24, 1, &loss).unwrap();
+        let whole = batch_hints(&batch, &rep, &sweep, &loss, false).unwrap();
+        assert_eq!(whole.len(), 1);
+        let own_batch = chi_train::data::Batch {
+            context: None,
+            ..batch.clone()
+        };
+        let own = batch_hints(&own_batch, &rep, &sweep, &loss, false).unwrap();
+        assert_eq!(
+            rows(&own[0].valid.narrow(0, 0, 1).unwrap()),
+            rows(
+                &stereo_hints(&own_batch, &rep, &sweep, &loss)
+                    .unwrap()
+                    .valid
+                    .narrow(0, 0, 1)
+                    .unwrap()
+            ),
+            "without a context the hints are the batch's own"
+        );
+        let both = batch_hints(&batch, &rep, &sweep, &loss, true).unwrap();
+        assert_eq!(both.len(), 2);
+        assert_eq!(
+            both[1].depth.dims(),
+            batch
+                .master
+                .dims4()
+                .map(|(b, _, h, w)| [b, 1, h, w])
+                .unwrap()
+                .as_slice()
+        );
+        // the truth's match: inside the crop's reference, and inside the whole reference
+        let gt = (batch.gt_depth.clone() + batch.gt_valid.affine(-1.0, 1.0).unwrap()).unwrap();
+        let (_, in_crop) = rep.warp(&batch.reference, &gt, View::Master).unwrap();
+        let full = &context.full;
+        let full_rep = Reprojector::new(&full.rig, &Device::Cpu).unwrap();
+        let full_gt = (full.gt_depth.clone() + full.gt_valid.affine(-1.0, 1.0).unwrap()).unwrap();
+        let (_, in_full) = full_rep
+            .warp(&full.reference, &full_gt, View::Master)
+            .unwrap();
+        let in_full = context.crop(&in_full, 64, 96).unwrap();
+        for b in 0..2 {
+            let pick = |t: &Tensor| rows(&t.narrow(0, b, 1).unwrap());
+            let (gt, valid) = (pick(&batch.gt_depth), pick(&batch.gt_valid));
+            let (in_crop, in_full) = (pick(&in_crop), pick(&in_full));
+            let (w_valid, w_depth) = (pick(&whole[0].valid), pick(&whole[0].depth));
+            let o_valid = pick(&own[0].valid);
+            for i in 0..64 {
+                for j in 0..96 {
+                    if valid[i][j] < 0.5 {
+                        continue;
+                    }
+                    if in_crop[i][j] < 0.5 && in_full[i][j] > 0.5 {
+                        strip += 1;
+                        strip_own += (o_valid[i][j] > 0.5) as usize;
+                        if w_valid[i][j] > 0.5 {
+                            strip_whole += 1;
+                            strip_right +=
+                                ((w_depth[i][j] / gt[i][j]).ln().abs() < 1.25f32.ln()) as usize;
+                        }
+                    } else if in_crop[i][j] > 0.5 && o_valid[i][j] > 0.5 {
+                        interior_agree.1 += 1;
+                        interior_agree.0 += (w_valid[i][j] > 0.5) as usize;
+                    }
+                }
+            }
+        }
+    }
+    let share = |a: usize, b: usize| a as f64 / b.max(1) as f64;
+    let (covered, own, right, interior) = (
+        share(strip_whole, strip),
+        share(strip_own, strip),
+        share(strip_right, strip_whole),
+        share(interior_agree.0, interior_agree.1),
+    );
+    eprintln!(
+        "{steps_used} batches: {strip} strip pixels, hinted {covered:.3} from the whole frames \
+         ({right:.3} within 1.25), {own:.3} from the crop; interior hints kept {interior:.3}"
+    );
+    assert!(
+        steps_used >= 3 && strip > 300,
+        "{steps_used} batches, {strip} strip pixels"
+    );
+    assert!(
+        covered > 0.6,
+        "strip hinted from the whole frames: {covered}"
+    );
+    assert!(own < 0.05, "strip hinted from the crop itself: {own}");
+    assert!(
+        right > 0.95,
+        "strip hints within 1.25 of the truth: {right}"
+    );
+    assert!(
+        interior > 0.8,
+        "interior hints the whole frames keep: {interior}"
+    );
 }
