@@ -194,17 +194,7 @@ impl TrainConfig {
         let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
                          volume of at least 3 levels and blends the disparity (model.correlation, \
                          disparity_to_head = true, disparity_head = \"blend\")";
-        let hinted = [
-            l.mono_hints,
-            l.hint_confidence,
-            l.depth_hints,
-            l.stereo_depth_hints,
-            l.reference_depth_hints,
-        ]
-        .iter()
-        .any(|&x| x > 0.0);
-        let full_frames = self.data.full_frames;
-        let checks: [(&'static str, f64, bool, &'static str); 20] = [
+        let checks: [(&'static str, f64, bool, &'static str); 19] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -251,23 +241,24 @@ impl TrainConfig {
                 hint_weight(l.reference_depth_hints),
                 hint_only,
             ),
-            (
-                "data.full_frames",
-                full_frames as u8 as f64,
-                !full_frames || (self.data.crop.is_some() && hinted),
-                "must be false unless data.crop is set and a stereo-hint weight is > 0 \
-                 (loss.mono_hints, hint_confidence, depth_hints, stereo_depth_hints, \
-                 reference_depth_hints): the whole frames serve only the hints",
-            ),
         ];
-        match checks.into_iter().find(|c| !c.2) {
-            Some((field, value, _, problem)) => Err(ConfigError::Invalid {
+        if let Some((field, value, _, problem)) = checks.into_iter().find(|c| !c.2) {
+            return Err(ConfigError::Invalid {
                 field,
                 value: value.to_string(),
                 problem,
-            }),
-            None => Ok(()),
+            });
         }
+        if self.data.full_frames && (self.data.crop.is_none() || !l.uses_hints()) {
+            return Err(ConfigError::Invalid {
+                field: "data.full_frames",
+                value: "true".into(),
+                problem: "must be false unless data.crop is set and a stereo-hint weight is > 0 \
+                          (loss.mono_hints, hint_confidence, depth_hints, stereo_depth_hints, \
+                          reference_depth_hints): the whole frames serve only the hints",
+            });
+        }
+        Ok(())
     }
 
     /// The model's config: the preset with the overrides applied, validated.

@@ -83,7 +83,8 @@ pub struct DataConfig {
     /// With `crop`: each training batch also carries its whole frames ([`Batch::context`]), on
     /// which the stereo hints are found, so that a crop's border pixels whose match leaves the
     /// crop but not the frame get hints (the master's unmatched left strip then has targets in
-    /// training). Default false.
+    /// training). The hints then cost a sweep of both whole views per step, about
+    /// `H W / (h w)` times the crop's. Default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub full_frames: bool,
 }
@@ -183,19 +184,24 @@ pub struct Batch {
 #[derive(Debug, Clone)]
 pub struct FrameContext {
     /// The same pairs uncropped, mirrored and swapped like the batch, with their rig and ground
-    /// truth (its own `context` is `None`), jittered with the batch's factors (the contrast
-    /// about the whole frame's mean grey, so its pixels may differ slightly from the crop's).
+    /// truth (its own `context` is `None`; training reads only its images and rig), jittered as
+    /// the batch is, so that its window is the batch.
     pub full: Batch,
     /// Column of the batch's first pixel in `full`.
     pub x0: usize,
     /// Row of the batch's first pixel in `full`.
     pub y0: usize,
+    /// The batch's height, pixels.
+    pub height: usize,
+    /// The batch's width, pixels.
+    pub width: usize,
 }
 
 impl FrameContext {
-    /// The batch's window `(B, C, h, w)` of a map `(B, C, H, W)` over the whole frames.
-    pub fn crop(&self, map: &Tensor, h: usize, w: usize) -> candle_core::Result<Tensor> {
-        map.narrow(2, self.y0, h)?.narrow(3, self.x0, w)
+    /// The batch's window `(B, C, height, width)` of a map `(B, C, H, W)` over the whole frames.
+    pub fn crop(&self, map: &Tensor) -> candle_core::Result<Tensor> {
+        map.narrow(2, self.y0, self.height)?
+            .narrow(3, self.x0, self.width)
     }
 }
 
@@ -375,18 +381,35 @@ impl Jitter {
         })
     }
 
-    /// Applies the same brightness, contrast and saturation change to both planar images.
-    fn apply(&self, mut views: [&mut Vec<f32>; 2]) {
+    /// Applies the same brightness, contrast and saturation change to both planar images, the
+    /// contrast about the brightened pair's mean grey; returns that mean.
+    fn apply(&self, mut views: [&mut Vec<f32>; 2]) -> f32 {
+        self.brighten(&mut views);
         let n = views[0].len() / 3;
-        for img in views.iter_mut() {
-            img.iter_mut().for_each(|v| *v *= self.brightness);
-        }
         let mean = views
             .iter()
             .map(|img| (0..n).map(|p| grey(img, n, p) as f64).sum::<f64>())
             .sum::<f64>()
             / (2 * n).max(1) as f64;
         let mean = mean as f32;
+        self.contrast_and_saturation(views, mean);
+        mean
+    }
+
+    /// [`Self::apply`] with the contrast about a given mean grey (another cut of the same pair's).
+    fn apply_about(&self, mut views: [&mut Vec<f32>; 2], mean: f32) {
+        self.brighten(&mut views);
+        self.contrast_and_saturation(views, mean);
+    }
+
+    fn brighten(&self, views: &mut [&mut Vec<f32>; 2]) {
+        for img in views.iter_mut() {
+            img.iter_mut().for_each(|v| *v *= self.brightness);
+        }
+    }
+
+    fn contrast_and_saturation(&self, views: [&mut Vec<f32>; 2], mean: f32) {
+        let n = views[0].len() / 3;
         for img in views {
             img.iter_mut()
                 .for_each(|v| *v = (*v - mean) * self.contrast + mean);
@@ -608,68 +631,70 @@ impl StereoData {
         }
     }
 
-    /// Reads frame `k` and cuts the window out of it (swapping views when flipped).
+    /// Reads frame `k` and cuts `window` out of it (swapping views when flipped), and with
+    /// `whole` the whole frame mirrored like it, jittered alike: the same factors, the contrast
+    /// about the window's mean grey, so the whole frame's window is the window's sample exactly.
     fn sample(
         &self,
         k: usize,
-        windows: &[Window],
+        window: &Window,
+        whole: Option<&Window>,
         jitter: Option<Jitter>,
-    ) -> Result<Vec<Sample>, DataError> {
+    ) -> Result<(Sample, Option<Sample>), DataError> {
         let (d, f) = self.frames[k];
         let (data, frame) = (&self.datasets[d], &self.datasets[d].manifest.frames[f]);
         let (left, right) = (
             data.read_view(frame, View::Master)?,
             data.read_view(frame, View::Reference)?,
         );
-        windows
-            .iter()
-            .map(|window| Ok(self.cut(&left, &right, window, jitter)))
-            .collect()
-    }
-
-    /// The window of one frame's views (swapped when flipped), jittered.
-    fn cut(
-        &self,
-        left: &ViewData,
-        right: &ViewData,
-        window: &Window,
-        jitter: Option<Jitter>,
-    ) -> Sample {
         let (master, reference) = if window.flip {
-            (right, left)
+            (&right, &left)
         } else {
-            (left, right)
+            (&left, &right)
         };
-        let full_width = self.rig.camera.width as usize;
         let depth = target_depth(master, &self.rig);
         let ok: Vec<bool> = depth
             .iter()
             .zip(&master.mask)
             .map(|(&z, &m)| m > 0 && z > 0.0 && z.is_finite())
             .collect();
-        let mut sample = Sample {
+        let depth: Vec<f32> = depth
+            .iter()
+            .zip(&ok)
+            .map(|(&z, &ok)| if ok { z } else { 0.0 })
+            .collect();
+        let cut = |w: &Window| self.cut(master, reference, &depth, &ok, w);
+        let (mut sample, mut whole) = (cut(window), whole.map(cut));
+        if let Some(j) = jitter {
+            let mean = j.apply([&mut sample.master, &mut sample.reference]);
+            if let Some(w) = &mut whole {
+                j.apply_about([&mut w.master, &mut w.reference], mean);
+            }
+        }
+        Ok((sample, whole))
+    }
+
+    /// The window of one frame's views and of the master's target depth `depth` (0 where
+    /// `ok` is false).
+    fn cut(
+        &self,
+        master: &ViewData,
+        reference: &ViewData,
+        depth: &[f32],
+        ok: &[bool],
+        window: &Window,
+    ) -> Sample {
+        let full_width = self.rig.camera.width as usize;
+        Sample {
             master: window.extract(&master.rgb, 3, full_width, |v| v as f32 / 255.0),
             reference: window.extract(&reference.rgb, 3, full_width, |v| v as f32 / 255.0),
-            gt: window.extract(
-                &depth
-                    .iter()
-                    .zip(&ok)
-                    .map(|(&z, &ok)| if ok { z } else { 0.0 })
-                    .collect::<Vec<_>>(),
-                1,
-                full_width,
-                |z| z,
-            ),
-            valid: window.extract(&ok, 1, full_width, |ok| if ok { 1.0 } else { 0.0 }),
+            gt: window.extract(depth, 1, full_width, |z| z),
+            valid: window.extract(ok, 1, full_width, |ok| if ok { 1.0 } else { 0.0 }),
             foreground: master
                 .foreground
                 .as_ref()
                 .map(|fg| window.extract(fg, 1, full_width, |v| if v > 127 { 1.0 } else { 0.0 })),
-        };
-        if let Some(j) = jitter {
-            j.apply([&mut sample.master, &mut sample.reference]);
         }
-        sample
     }
 
     /// The batch of frames `picks` through `window`; with `full_frames`, its
@@ -686,29 +711,28 @@ impl StereoData {
             flip: window.flip,
             ..Window::full(&self.rig.camera)
         };
-        let windows: &[Window] = if full_frames {
-            &[window, full]
-        } else {
-            &[window]
-        };
-        let mut samples = picks
+        let whole = full_frames.then_some(&full);
+        let (samples, wholes): (Vec<Sample>, Vec<Option<Sample>>) = picks
             .par_iter()
             .zip(jitter)
-            .map(|(&k, &j)| self.sample(k, windows, j))
-            .collect::<Result<Vec<_>, _>>()?;
-        let context = if full_frames {
-            let whole: Vec<Sample> = samples.iter_mut().map(|s| s.remove(1)).collect();
-            let (x0, y0) = window.origin_in(&full);
-            Some(Box::new(FrameContext {
-                full: self.assemble(picks, &whole, &full, None, device)?,
-                x0,
-                y0,
-            }))
-        } else {
-            None
+            .map(|(&k, &j)| self.sample(k, &window, whole, j))
+            .collect::<Result<Vec<_>, _>>()?
+            .into_iter()
+            .unzip();
+        let context = match wholes.into_iter().collect::<Option<Vec<Sample>>>() {
+            Some(wholes) if full_frames => {
+                let (x0, y0) = window.origin_in(&full);
+                Some(Box::new(FrameContext {
+                    full: self.assemble(picks, &wholes, &full, None, device)?,
+                    x0,
+                    y0,
+                    height: window.height,
+                    width: window.width,
+                }))
+            }
+            _ => None,
         };
-        let cut: Vec<Sample> = samples.into_iter().map(|mut s| s.remove(0)).collect();
-        self.assemble(picks, &cut, &window, context, device)
+        self.assemble(picks, &samples, &window, context, device)
     }
 
     /// Stacks the samples of frames `picks`, cut through `window`, into a batch.

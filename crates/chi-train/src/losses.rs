@@ -116,6 +116,21 @@ pub struct LossConfig {
     pub reference_depth_hints: f64,
 }
 
+impl LossConfig {
+    /// Whether a term on the stereo hints is on ([`crate::stereo_hints`]).
+    pub fn uses_hints(&self) -> bool {
+        [
+            self.mono_hints,
+            self.hint_confidence,
+            self.depth_hints,
+            self.stereo_depth_hints,
+            self.reference_depth_hints,
+        ]
+        .iter()
+        .any(|&w| w > 0.0)
+    }
+}
+
 impl Default for LossConfig {
     /// The paper's values: omega 0.6, kappa 0.85, mu_s 1e-4, mu_o 1e-7, mu_lambda 1e-3.
     fn default() -> Self {
@@ -333,15 +348,7 @@ pub fn compute(
         _ => zero()?,
     };
     let total = (total + stereo_photometric.affine(cfg.stereo_photometric, 0.0)?)?;
-    let hinted = [
-        cfg.mono_hints,
-        cfg.hint_confidence,
-        cfg.depth_hints,
-        cfg.stereo_depth_hints,
-        cfg.reference_depth_hints,
-    ]
-    .iter()
-    .any(|&w| w > 0.0);
+    let hinted = cfg.uses_hints();
     let sweep = match (&out.sweep_weights, model.config().correlation) {
         (Some(weights), Some(corr)) if cfg.sweep_photometric > 0.0 || hinted => Some((
             weights,

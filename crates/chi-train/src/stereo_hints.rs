@@ -85,8 +85,9 @@ pub fn both_view_hints(
 /// master's alone without `both` (see [`stereo_hints`]). A batch with its whole frames
 /// ([`Batch::context`], `data.full_frames`) gets them found on those, each view sweeping
 /// against the whole other view, and cut to its window: a crop's border pixels whose match
-/// leaves the crop but not the frame keep their hints. Otherwise they come from the batch's own
-/// master sweep `master`.
+/// leaves the crop but not the frame keep their hints (the whole frame's stride-4 cells need
+/// not line up with the crop's: the hints are per pixel either way). Otherwise they come from
+/// the batch's own master sweep `master`.
 pub fn batch_hints(
     batch: &Batch,
     rep: &Reprojector,
@@ -110,13 +111,12 @@ pub fn batch_hints(
     } else {
         vec![stereo_hints(full, &full_rep, &full_sweep, cfg)?]
     };
-    let (_, _, h, w) = batch.master.dims4()?;
     hints
         .into_iter()
         .map(|hint| {
             Ok(StereoHints {
-                depth: context.crop(&hint.depth, h, w)?,
-                valid: context.crop(&hint.valid, h, w)?,
+                depth: context.crop(&hint.depth)?,
+                valid: context.crop(&hint.valid)?,
             })
         })
         .collect()

@@ -519,9 +519,10 @@ fn full_frame_context_is_the_whole_frame_the_crop_was_cut_from() {
     // FrameContext::crop cuts the batch's window back out of them, flipped or not
     let r = pinhole();
     let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+    // with colour jitter: the whole frames get the batch's factors and its mean grey
     let cfg = DataConfig {
         full_frames: true,
-        ..config(Some([32, 80]), true, 0.0, 2)
+        ..config(Some([32, 80]), true, 0.2, 2)
     };
     let (mut flips, mut offsets) = (Vec::new(), Vec::new());
     for step in 0..8 {
@@ -530,7 +531,7 @@ fn full_frame_context_is_the_whole_frame_the_crop_was_cut_from() {
         assert!(context.full.context.is_none());
         assert_eq!(context.full.master.dims(), &[2, 3, 64, 128]);
         assert_eq!(context.full.frames, batch.frames);
-        let cut = |t: &Tensor| values(&context.crop(t, 32, 80).unwrap());
+        let cut = |t: &Tensor| values(&context.crop(t).unwrap());
         assert_eq!(
             cut(&context.full.master),
             values(&batch.master),
@@ -546,11 +547,12 @@ fn full_frame_context_is_the_whole_frame_the_crop_was_cut_from() {
         assert_eq!(k.cx + context.x0 as f64, kf.cx);
         assert_eq!(k.cy + context.y0 as f64, kf.cy);
         assert_eq!(context.full.rig.camera.width, 128);
-        // flipped: the whole master is not the dataset's left view of the first pair
+        // flipped: the whole master's depth is not the dataset's left view's (the images are
+        // jittered, the depth is not)
         let frame: usize = batch.frames[0].1.parse().unwrap();
         let plain = data.eval_batch(frame, 1, &Device::Cpu).unwrap();
-        let first = context.full.master.narrow(0, 0, 1).unwrap();
-        flips.push(values(&first) != values(&plain.master));
+        let first = context.full.gt_depth.narrow(0, 0, 1).unwrap();
+        flips.push(values(&first) != values(&plain.gt_depth));
         offsets.push(context.x0);
     }
     assert!(

@@ -1008,13 +1008,33 @@ fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
     let (mut strip, mut strip_whole, mut strip_own, mut strip_right) = (0, 0, 0, 0);
     let mut interior_agree = (0, 0);
     let mut steps_used = 0;
-    for step in 0..12 {
+    let mut flips = Vec::new();
+    // the loss reads the same hints: a micro model with the correlation, at the crop's size
+    let runs = tempfile::tempdir().unwrap();
+    let overrides = "disparity_to_head = true\ndisparity_head = \"blend\"\n\
+                     correlation = { levels = 24, channels = 4, step = 1 }";
+    let mut train_cfg =
+        micro_config_on(runs.path(), "whole", 1, data_support::pinhole(), overrides);
+    train_cfg.data = cfg.clone();
+    train_cfg.loss.supervised = 0.0;
+    train_cfg.loss.photometric_weight = 0.0;
+    train_cfg.loss.depth_hints = 1.0;
+    train_cfg.loss.reference_depth_hints = 0.5;
+    train_cfg.validate().unwrap();
+    let (model, _) =
+        chi_model::init::seeded_model(&train_cfg.model_config().unwrap(), 9, &Device::Cpu).unwrap();
+    for step in 0..16 {
         let batch = data.train_batch(&cfg, 2, step, &Device::Cpu).unwrap();
         let context = batch.context.as_ref().unwrap();
         if context.x0 < 16 {
             continue;
         }
         steps_used += 1;
+        let frame: usize = batch.frames[0].1.parse().unwrap();
+        let plain = data.eval_batch(frame, 1, &Device::Cpu).unwrap();
+        let first = context.full.master.narrow(0, 0, 1).unwrap();
+        let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        flips.push(flat(&first) != flat(&plain.master));
         let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
         let sweep = sweep_errors(&batch, &rep, 24, 1, &loss).unwrap();
         let whole = batch_hints(&batch, &rep, &sweep, &loss, false).unwrap();
@@ -1024,27 +1044,19 @@ fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
             ..batch.clone()
         };
         let own = batch_hints(&own_batch, &rep, &sweep, &loss, false).unwrap();
-        assert_eq!(
-            rows(&own[0].valid.narrow(0, 0, 1).unwrap()),
-            rows(
-                &stereo_hints(&own_batch, &rep, &sweep, &loss)
-                    .unwrap()
-                    .valid
-                    .narrow(0, 0, 1)
-                    .unwrap()
-            ),
-            "without a context the hints are the batch's own"
-        );
         let both = batch_hints(&batch, &rep, &sweep, &loss, true).unwrap();
         assert_eq!(both.len(), 2);
-        assert_eq!(
-            both[1].depth.dims(),
-            batch
-                .master
-                .dims4()
-                .map(|(b, _, h, w)| [b, 1, h, w])
-                .unwrap()
-                .as_slice()
+        let (out, terms) = chi_train::train::step_loss(&model, &batch, &train_cfg).unwrap();
+        let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap() as f64;
+        let blend = host_log_error(&out.master_depth, &whole[0].depth, &whole[0].valid);
+        let reference = host_log_error(
+            out.reference_depth.as_ref().unwrap(),
+            &both[1].depth,
+            &both[1].valid,
+        );
+        assert!((scalar(&terms.depth_hints) - blend).abs() < 1e-4 * blend.max(1.0));
+        assert!(
+            (scalar(&terms.reference_depth_hints) - reference).abs() < 1e-4 * reference.max(1.0)
         );
         // the truth's match: inside the crop's reference, and inside the whole reference
         let gt = (batch.gt_depth.clone() + batch.gt_valid.affine(-1.0, 1.0).unwrap()).unwrap();
@@ -1055,7 +1067,7 @@ fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
         let (_, in_full) = full_rep
             .warp(&full.reference, &full_gt, View::Master)
             .unwrap();
-        let in_full = context.crop(&in_full, 64, 96).unwrap();
+        let in_full = context.crop(&in_full).unwrap();
         for b in 0..2 {
             let pick = |t: &Tensor| rows(&t.narrow(0, b, 1).unwrap());
             let (gt, valid) = (pick(&batch.gt_depth), pick(&batch.gt_valid));
@@ -1097,6 +1109,10 @@ fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
     assert!(
         steps_used >= 3 && strip > 300,
         "{steps_used} batches, {strip} strip pixels"
+    );
+    assert!(
+        flips.iter().any(|&f| f) && flips.iter().any(|&f| !f),
+        "flips {flips:?}"
     );
     assert!(
         covered > 0.6,
