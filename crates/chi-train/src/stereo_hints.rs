@@ -95,23 +95,22 @@ pub fn batch_hints(
     cfg: &LossConfig,
     both: bool,
 ) -> Result<Vec<StereoHints>> {
+    let find =
+        |batch: &Batch, rep: &Reprojector, sweep: &SweepErrors| -> Result<Vec<StereoHints>> {
+            Ok(if both {
+                both_view_hints(batch, rep, sweep, cfg)?.into()
+            } else {
+                vec![stereo_hints(batch, rep, sweep, cfg)?]
+            })
+        };
     let Some(context) = &batch.context else {
-        return Ok(if both {
-            both_view_hints(batch, rep, master, cfg)?.into()
-        } else {
-            vec![stereo_hints(batch, rep, master, cfg)?]
-        });
+        return find(batch, rep, master);
     };
     let full = &context.full;
     let full_rep = Reprojector::new(&full.rig, full.master.device())?;
     let levels = master.errors.dim(1)?;
     let full_sweep = view_sweep_errors(full, &full_rep, View::Master, levels, master.step, cfg)?;
-    let hints: Vec<StereoHints> = if both {
-        both_view_hints(full, &full_rep, &full_sweep, cfg)?.into()
-    } else {
-        vec![stereo_hints(full, &full_rep, &full_sweep, cfg)?]
-    };
-    hints
+    find(full, &full_rep, &full_sweep)?
         .into_iter()
         .map(|hint| {
             Ok(StereoHints {
