@@ -263,6 +263,7 @@ impl RigArgs {
         }
         let rotation = RigRotation {
             toe_in_deg: self.toe_in,
+            pitch_deg: 0.0,
             roll_deg: self.roll,
         };
         Ok(StereoRig::new(camera, self.baseline).with_rotation(rotation))

@@ -1,7 +1,7 @@
 //! Epipolar curves: where the points along a master pixel's ray appear in the reference view.
 //! For a rectified pinhole rig this is the pixel's row; for fisheye models it is a curve.
 
-use glam::{DVec2, DVec3};
+use glam::DVec2;
 
 use crate::StereoRig;
 
@@ -33,7 +33,7 @@ pub fn inverse_depth_samples(near: f64, far: f64, count: usize) -> Vec<f64> {
 /// The epipole: the reference camera's optical centre projected into the master view, or `None`
 /// when the master camera cannot see it (always for pinhole; visible for FOV > 180 degrees).
 pub fn epipole_in_master(rig: &StereoRig) -> Option<DVec2> {
-    rig.camera.project(DVec3::new(rig.baseline, 0.0, 0.0))
+    rig.camera.project(rig.reference_centre())
 }
 
 #[cfg(test)]

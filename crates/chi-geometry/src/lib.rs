@@ -1,4 +1,4 @@
-//! Camera models (pinhole, equidistant fisheye, Kannala-Brandt), the stereo rig and epipolar
+//! Camera models (pinhole and the fisheye lenses), multi-camera rigs, the stereo pair and epipolar
 //! curves: the one truth for geometry in chi.
 //!
 //! Conventions (see `docs/conventions.md`):
@@ -8,12 +8,16 @@
 //! - glTF cameras look down -z with +y up; [`frames::GLTF_TO_OPENCV`] converts.
 
 pub mod camera;
+pub mod camera_rig;
 pub mod curve_fit;
 pub mod epipolar;
 pub mod frames;
 pub mod rig;
 
 pub use camera::{Camera, CameraError, DepthKind, ImageCircle, Intrinsics, Projection};
+pub use camera_rig::{
+    CameraSpec, Orientation, Rig, RigCamera, RigCameraSpec, RigError, RigPair, RigSpec,
+};
 pub use epipolar::{epipolar_curve, epipole_in_master, inverse_depth_samples};
 pub use frames::{look_at, GLTF_TO_OPENCV};
 pub use rig::{RigRotation, StereoRig, View};

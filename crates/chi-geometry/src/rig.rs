@@ -1,11 +1,12 @@
-//! The stereo rig: two identical cameras `baseline` metres apart along the rig's x axis, with
-//! parallel optical axes unless the reference camera is turned by a [`RigRotation`] (toe-in,
-//! roll). The left camera is the master view and defines the rig frame.
+//! The stereo pair: two identical cameras `baseline` metres apart (along the master's x axis
+//! unless a `direction` says otherwise), with parallel optical axes unless the reference camera
+//! is turned by a [`RigRotation`] (toe-in, pitch, roll). The master view defines the pair's
+//! frame. A pair of an N-camera [`crate::Rig`] is one of these ([`crate::Rig::stereo_pair`]).
 
 use glam::{DMat3, DMat4, DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::Camera;
+use crate::{Camera, Orientation};
 
 /// One of the two views of the rig.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -31,30 +32,56 @@ impl View {
 }
 
 /// How the reference camera is turned about its optical centre relative to the master (zero
-/// for a rectified rig): first rolled about its optical axis, then toed in about the rig's y
-/// axis. Either one makes even pinhole epipolar lines leave the rows.
+/// for a rectified rig): first rolled about its optical axis, then pitched about the master's x
+/// axis, then toed in about its y axis. Any one makes even pinhole epipolar lines leave the rows.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct RigRotation {
     /// Toe-in, degrees: positive turns the reference's optical axis towards the master's (the
-    /// axes cross in front of the rig).
+    /// axes cross in front of the rig); minus the reference's [`Orientation::yaw_deg`].
     pub toe_in_deg: f64,
+    /// Pitch, degrees: positive turns the reference's optical axis up (towards the master's
+    /// -y). Absent in a file (written before pitch existed): 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub pitch_deg: f64,
     /// Roll about the reference's optical axis, degrees (positive turns the camera's x axis
     /// towards its y axis, clockwise as seen from behind it; the scene then appears turned
     /// counter-clockwise in its image).
     pub roll_deg: f64,
 }
 
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
 impl RigRotation {
     /// No rotation: a rectified rig.
     pub const NONE: Self = Self {
         toe_in_deg: 0.0,
+        pitch_deg: 0.0,
         roll_deg: 0.0,
     };
 
+    /// The same turn as an orientation of the reference in the master's frame.
+    pub fn orientation(&self) -> Orientation {
+        Orientation {
+            yaw_deg: -self.toe_in_deg,
+            pitch_deg: self.pitch_deg,
+            roll_deg: self.roll_deg,
+        }
+    }
+
+    /// The turn of a reference camera oriented as `o` in the master's frame.
+    pub fn from_orientation(o: Orientation) -> Self {
+        Self {
+            toe_in_deg: -o.yaw_deg,
+            pitch_deg: o.pitch_deg,
+            roll_deg: o.roll_deg,
+        }
+    }
+
     /// Orientation of the reference camera in the rig frame (its axes as columns).
     pub fn matrix(&self) -> DMat3 {
-        DMat3::from_rotation_y(-self.toe_in_deg.to_radians())
-            * DMat3::from_rotation_z(self.roll_deg.to_radians())
+        self.orientation().matrix()
     }
 
     /// Whether this is no rotation at all.
@@ -63,8 +90,8 @@ impl RigRotation {
     }
 }
 
-/// Two identical cameras separated by `baseline` along the rig's x axis; optical axes parallel
-/// unless `rotation` turns the reference camera.
+/// Two identical cameras separated by `baseline` along `direction` (the master's x axis unless
+/// given); optical axes parallel unless `rotation` turns the reference camera.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StereoRig {
     /// The camera model shared by both views.
@@ -74,6 +101,18 @@ pub struct StereoRig {
     /// The reference camera's rotation relative to the master (absent in a file: none).
     #[serde(default, skip_serializing_if = "RigRotation::is_none")]
     pub rotation: RigRotation,
+    /// Unit direction from the master's optical centre to the reference's, master camera
+    /// frame (absent in a file: +x, a horizontal pair with the reference on the right).
+    #[serde(default = "x_axis", skip_serializing_if = "is_x_axis")]
+    pub direction: DVec3,
+}
+
+fn x_axis() -> DVec3 {
+    DVec3::X
+}
+
+fn is_x_axis(d: &DVec3) -> bool {
+    *d == DVec3::X
 }
 
 impl StereoRig {
@@ -83,6 +122,7 @@ impl StereoRig {
             camera,
             baseline,
             rotation: RigRotation::NONE,
+            direction: DVec3::X,
         }
     }
 
@@ -91,10 +131,24 @@ impl StereoRig {
         Self { rotation, ..self }
     }
 
-    /// Whether the optical axes are parallel and the image rows aligned (no rotation): then a
-    /// pinhole rig's epipolar lines are rows and its disparity is `f B / z`.
+    /// This rig with the reference's centre along `direction` (normalised) from the master's.
+    pub fn with_direction(self, direction: DVec3) -> Self {
+        Self {
+            direction: direction.normalize(),
+            ..self
+        }
+    }
+
+    /// The reference's optical centre in the master's camera frame, metres.
+    pub fn reference_centre(&self) -> DVec3 {
+        self.direction * self.baseline
+    }
+
+    /// Whether the optical axes are parallel, the image rows aligned and the reference on the
+    /// master's +x axis: then a pinhole rig's epipolar lines are rows and its disparity is
+    /// `f B / z`.
     pub fn is_rectified(&self) -> bool {
-        self.rotation.is_none()
+        self.rotation.is_none() && self.direction == DVec3::X
     }
 
     /// Whether the pair has a disparity map: a rectified ([`Self::is_rectified`]) pinhole rig,
@@ -107,10 +161,9 @@ impl StereoRig {
     pub fn view_to_rig(&self, view: View) -> DMat4 {
         match view {
             View::Master => DMat4::IDENTITY,
-            View::Reference => DMat4::from_mat3_translation(
-                self.rotation.matrix(),
-                DVec3::new(self.baseline, 0.0, 0.0),
-            ),
+            View::Reference => {
+                DMat4::from_mat3_translation(self.rotation.matrix(), self.reference_centre())
+            }
         }
     }
 
@@ -121,10 +174,10 @@ impl StereoRig {
 
     /// OpenCV `stereoCalibrate` extrinsics (R, T) mapping master camera coordinates to reference
     /// camera coordinates: X_ref = R X_master + T. For a rectified rig R = I and T =
-    /// (-baseline, 0, 0); with a rotation Q of the reference, R = Q^T and T = -Q^T (baseline, 0, 0).
+    /// (-baseline, 0, 0); with a rotation Q of the reference centred at c, R = Q^T and T = -Q^T c.
     pub fn master_to_reference(&self) -> (DMat3, DVec3) {
         let r = self.rotation.matrix().transpose();
-        (r, -(r * DVec3::new(self.baseline, 0.0, 0.0)))
+        (r, -(r * self.reference_centre()))
     }
 
     /// `f B` in pixel-metres: a rectified pinhole rig ([`Self::is_rectified`]) sees a point at depth `z` with a
@@ -190,6 +243,7 @@ mod tests {
     fn a_turned_reference_agrees_between_its_pose_and_its_extrinsics_and_leaves_the_rows() {
         let rotation = RigRotation {
             toe_in_deg: 4.0,
+            pitch_deg: 0.0,
             roll_deg: 3.0,
         };
         let rig = StereoRig::new(Camera::pinhole_hfov(160, 96, 80.0).unwrap(), 0.3)
@@ -248,6 +302,7 @@ mod tests {
         let fisheye = StereoRig::new(Camera::equidistant_fov(112, 112, 190.0).unwrap(), 0.4);
         let turned = pinhole.with_rotation(RigRotation {
             toe_in_deg: 4.0,
+            pitch_deg: 0.0,
             roll_deg: 6.0,
         });
         for (rig, range) in [(fisheye, true), (turned, false)] {

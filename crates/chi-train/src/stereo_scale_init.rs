@@ -71,6 +71,7 @@ mod tests {
         // a turned right camera has no f B / disparity
         let turned = rig.with_rotation(chi_geometry::RigRotation {
             toe_in_deg: 2.0,
+            pitch_deg: 0.0,
             roll_deg: 0.0,
         });
         let err = apply_stereo_scale(&cfg, &varmap, &turned)

@@ -76,6 +76,7 @@ pub fn rotated() -> &'static Rendered {
     R.get_or_init(|| {
         let rotation = RigRotation {
             toe_in_deg: 4.0,
+            pitch_deg: 0.0,
             roll_deg: 3.0,
         };
         let camera = Camera::pinhole_hfov(128, 64, 90.0).unwrap();
