@@ -68,6 +68,7 @@ fn render(
             toe_in: 0.0,
             roll: 0.0,
         },
+        rig_file: None,
         frames,
         spp: defaults::SPP,
         seed,

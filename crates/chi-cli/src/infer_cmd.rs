@@ -68,7 +68,7 @@ pub fn run(args: InferArgs) -> anyhow::Result<()> {
                 .rig
                 .map(|dir| {
                     chi_dataset::Dataset::open(&dir)
-                        .map(|d| d.manifest.rig)
+                        .map(|d| d.rig)
                         .with_context(|| format!("reading the rig of --rig {}", dir.display()))
                 })
                 .transpose()?;

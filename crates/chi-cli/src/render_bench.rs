@@ -28,7 +28,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use chi_geometry::{Camera, CameraError, StereoRig};
+use chi_geometry::{Camera, CameraError, Rig, StereoRig};
 use chi_scene::{Scene, SceneError};
 use chi_scenegen::{Detail, SceneGenError, SceneKind, SceneParams};
 use glam::{DMat4, DVec2, DVec3};
@@ -580,7 +580,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let one = pool(1)?;
     let all = pool(config.threads)?;
     let fisheye = Camera::equidistant_fov(config.render_size, config.render_size, RENDER_FOV_DEG)?;
-    let rig = StereoRig::new(fisheye, RENDER_BASELINE);
+    let rig = Rig::from_stereo(&StereoRig::new(fisheye, RENDER_BASELINE));
     let sampling = Sampling {
         spp: config.render_spp,
         seed: 0,

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use chi_geometry::{Camera, Intrinsics, Projection, RigRotation, StereoRig};
+use chi_geometry::{CameraSpec, Projection, Rig, RigRotation, RigSpec, StereoRig};
 use chi_render::job::{self, RenderJob, Shard};
 use chi_render::poses::PoseSource;
 use chi_render::{EnvironmentSource, Lighting, MaterialModel, Sampling, Sensor};
@@ -237,15 +237,18 @@ impl RigArgs {
     /// Builds the rig, checking that the flags fit the model.
     pub fn rig(&self) -> anyhow::Result<StereoRig> {
         let Size(w, h) = self.size;
-        let intrinsics = self
-            .intrinsics
-            .map(|[fx, fy, cx, cy]| Intrinsics { fx, fy, cx, cy });
-        let camera = match (self.projection()?, intrinsics) {
-            (Projection::Pinhole, Some(k)) => Camera::pinhole(w, h, k)?,
-            (Projection::Pinhole, None) => Camera::pinhole_hfov(w, h, self.hfov)?,
-            (projection, Some(k)) => Camera::fisheye(w, h, k, projection, self.fov)?,
-            (projection, None) => Camera::fisheye_fov(w, h, projection, self.fov)?,
-        };
+        let lens = self.projection()?;
+        let camera = CameraSpec {
+            lens,
+            size: [w, h],
+            fov_deg: Some(if lens == Projection::Pinhole {
+                self.hfov
+            } else {
+                self.fov
+            }),
+            intrinsics: self.intrinsics,
+        }
+        .camera()?;
         if !(self.baseline.is_finite() && self.baseline > 0.0) {
             bail!(
                 "--baseline must be a positive number of metres, got {}",
@@ -278,6 +281,14 @@ pub struct RenderArgs {
     pub scene: PathBuf,
     #[command(flatten)]
     pub rig: RigArgs,
+    /// Rig file (TOML or JSON, e.g. scenes/rigs/surround-view.toml): N cameras, each with its
+    /// own lens, size and pose on the rig, and the stereo pairs; instead of the camera and
+    /// baseline flags above. See docs/dataset-format.md.
+    #[arg(long = "rig", value_name = "FILE", conflicts_with_all = [
+        "camera", "size", "fov", "hfov", "intrinsics", "distortion", "xi", "alpha", "beta",
+        "baseline", "toe_in", "roll",
+    ])]
+    pub rig_file: Option<PathBuf>,
     /// Number of frames.
     #[arg(long, default_value_t = 1)]
     pub frames: usize,
@@ -452,16 +463,23 @@ impl RenderArgs {
         if self.spp == 0 {
             bail!("--spp must be at least 1");
         }
-        let Size(w, h) = self.rig.size;
-        let pixels = w as u64 * h as u64;
-        if pixels > defaults::MAX_PIXELS {
-            bail!(
-                "--size {w}x{h} is {:.0} megapixels per view; chi renders at most {:.0} (e.g. 8192x8192), \
-                 since a frame's buffers take about {} bytes per pixel in memory",
-                pixels as f64 / 1e6,
-                defaults::MAX_PIXELS as f64 / 1e6,
-                defaults::BYTES_PER_PIXEL
-            );
+        let rig = match &self.rig_file {
+            Some(path) => load_rig_file(path)?,
+            None => Rig::from_stereo(&self.rig.rig()?),
+        };
+        for c in &rig.cameras {
+            let (w, h) = (c.camera.width, c.camera.height);
+            let pixels = w as u64 * h as u64;
+            if pixels > defaults::MAX_PIXELS {
+                bail!(
+                    "camera {}: {w}x{h} is {:.0} megapixels per view; chi renders at most {:.0} (e.g. 8192x8192), \
+                     since a frame's buffers take about {} bytes per pixel in memory",
+                    c.name,
+                    pixels as f64 / 1e6,
+                    defaults::MAX_PIXELS as f64 / 1e6,
+                    defaults::BYTES_PER_PIXEL
+                );
+            }
         }
         if !(self.clearance >= 0.0 && self.clearance.is_finite()) {
             bail!(
@@ -529,7 +547,7 @@ impl RenderArgs {
         let (lighting, sensor) = self.look.apply(lighting)?;
         Ok(RenderJob {
             scene: self.scene.clone(),
-            rig: self.rig.rig()?,
+            rig,
             frames: self.frames,
             sampling: Sampling {
                 spp: self.spp,
@@ -544,6 +562,28 @@ impl RenderArgs {
             fps: self.fps,
         })
     }
+}
+
+/// Reads a rig file: TOML (`.toml`) or JSON (`.json`) holding a [`RigSpec`].
+pub fn load_rig_file(path: &std::path::Path) -> anyhow::Result<Rig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the rig file {}", path.display()))?;
+    let spec: RigSpec = match path.extension().and_then(|e| e.to_str()) {
+        Some("toml") => toml::from_str(&text).map_err(anyhow::Error::from),
+        Some("json") => serde_json::from_str(&text).map_err(anyhow::Error::from),
+        _ => bail!(
+            "rig file {}: name it .toml or .json (the format it is written in)",
+            path.display()
+        ),
+    }
+    .with_context(|| {
+        format!(
+            "rig file {} is not a rig (see docs/dataset-format.md)",
+            path.display()
+        )
+    })?;
+    spec.build()
+        .with_context(|| format!("rig file {}", path.display()))
 }
 
 /// Runs `chi render`, printing a summary line.

@@ -4,10 +4,12 @@
 
 use std::collections::BTreeMap;
 
-use chi_geometry::{Camera, Projection, StereoRig};
+use chi_geometry::{Camera, Projection, Rig, RigCamera};
 use serde::{Deserialize, Serialize};
 
-/// OpenCV stereo calibration of the rig: camera 1 = left (master), camera 2 = right.
+/// OpenCV calibration of the rig: at the top, the stereo calibration of its default pair
+/// (camera 1 = master, camera 2 = reference, as `cv2.stereoCalibrate` returns it); then every
+/// camera and every pair.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
@@ -44,6 +46,59 @@ pub struct Calibration {
     /// The lens as Kalibr's camchain writes it, for the models Kalibr has.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kalibr: Option<KalibrCamera>,
+    /// Every camera of the rig (absent in files of version-1 datasets: the two above).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<CameraCalibration>,
+    /// Every pair of the rig, the default first (absent in version-1 files).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pairs: Vec<PairCalibration>,
+}
+
+/// One camera in OpenCV's and the calibration tools' terms, and its pose on the rig.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraCalibration {
+    /// The camera's name (its views' folder).
+    pub name: String,
+    /// "fisheye", "omnidir", "pinhole" or "none", as [`Calibration::opencv_model`].
+    pub opencv_model: String,
+    /// (width, height) in pixels.
+    pub image_size: [u32; 2],
+    /// Camera matrix K, rows.
+    pub k: [[f64; 3]; 3],
+    /// Distortion, as [`Calibration::d1`].
+    pub d: Vec<f64>,
+    /// `cv2.omnidir`'s xi (the unified model only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xi: Option<f64>,
+    /// Largest ray angle from the optical axis the lens sees, degrees.
+    pub max_theta_deg: f64,
+    /// The lens as chi describes it.
+    pub lens: Projection,
+    /// The lens as Basalt writes it, where Basalt has the model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub basalt: Option<BasaltCamera>,
+    /// The lens as Kalibr writes it, where Kalibr has the model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kalibr: Option<KalibrCamera>,
+    /// Camera-to-rig 4x4 matrix, rows (OpenCV camera frame to rig frame, metres).
+    pub camera_to_rig: [[f64; 4]; 4],
+}
+
+/// One stereo pair as `cv2.stereoCalibrate` returns it: X_reference = R X_master + T.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PairCalibration {
+    /// The master camera's name.
+    pub master: String,
+    /// The reference camera's name.
+    pub reference: String,
+    /// Rotation from master to reference camera coordinates, rows.
+    pub r: [[f64; 3]; 3],
+    /// Translation from master to reference camera coordinates, metres.
+    pub t: [f64; 3],
+    /// Distance between the optical centres, metres.
+    pub baseline: f64,
 }
 
 /// One camera of Basalt's `calibration.json` (`value0.intrinsics[i]`).
@@ -137,32 +192,84 @@ fn kalibr(camera: &Camera) -> Option<KalibrCamera> {
     })
 }
 
+/// OpenCV's name, distortion vector and xi of a lens.
+fn opencv(camera: &Camera) -> (&'static str, Vec<f64>, Option<f64>) {
+    match camera.projection {
+        Projection::Pinhole => ("pinhole", vec![0.0; 5], None),
+        Projection::Equidistant => ("fisheye", vec![0.0; 4], None),
+        Projection::KannalaBrandt { k } => ("fisheye", k.to_vec(), None),
+        Projection::Unified { xi, k, p } => ("omnidir", vec![k[0], k[1], p[0], p[1]], Some(xi)),
+        _ => ("none", vec![], None),
+    }
+}
+
+impl CameraCalibration {
+    /// The calibration of one camera of a rig.
+    pub fn of(rig_camera: &RigCamera) -> Self {
+        let camera = &rig_camera.camera;
+        let (opencv_model, d, xi) = opencv(camera);
+        Self {
+            name: rig_camera.name.clone(),
+            opencv_model: opencv_model.into(),
+            image_size: [camera.width, camera.height],
+            k: camera.intrinsics.k_matrix(),
+            d,
+            xi,
+            max_theta_deg: camera.max_theta.to_degrees(),
+            lens: camera.projection,
+            basalt: basalt(camera),
+            kalibr: kalibr(camera),
+            camera_to_rig: rig_camera.camera_to_rig().transpose().to_cols_array_2d(),
+        }
+    }
+}
+
 impl Calibration {
     /// The calibration of a rig.
-    pub fn of(rig: &StereoRig) -> Self {
-        let (opencv_model, d, xi) = match rig.camera.projection {
-            Projection::Pinhole => ("pinhole", vec![0.0; 5], None),
-            Projection::Equidistant => ("fisheye", vec![0.0; 4], None),
-            Projection::KannalaBrandt { k } => ("fisheye", k.to_vec(), None),
-            Projection::Unified { xi, k, p } => ("omnidir", vec![k[0], k[1], p[0], p[1]], Some(xi)),
-            _ => ("none", vec![], None),
+    pub fn of(rig: &Rig) -> Self {
+        let pairs: Vec<PairCalibration> = rig
+            .pairs
+            .iter()
+            .map(|p| {
+                let stereo = rig
+                    .stereo_pair(&p.master, &p.reference)
+                    .expect("a rig's listed pairs are valid");
+                let (r, t) = stereo.master_to_reference();
+                PairCalibration {
+                    master: p.master.clone(),
+                    reference: p.reference.clone(),
+                    r: r.transpose().to_cols_array_2d(),
+                    t: t.to_array(),
+                    baseline: stereo.baseline,
+                }
+            })
+            .collect();
+        let cameras: Vec<CameraCalibration> =
+            rig.cameras.iter().map(CameraCalibration::of).collect();
+        let first = &pairs[0];
+        let find = |name: &str| {
+            cameras
+                .iter()
+                .find(|c| c.name == name)
+                .expect("a pair's cameras are the rig's")
         };
-        let (r, t) = rig.master_to_reference();
-        let k = rig.camera.intrinsics.k_matrix();
+        let (master, reference) = (find(&first.master).clone(), find(&first.reference));
         Self {
-            opencv_model: opencv_model.into(),
-            image_size: [rig.camera.width, rig.camera.height],
-            k1: k,
-            d1: d.clone(),
-            k2: k,
-            d2: d,
-            r: r.transpose().to_cols_array_2d(),
-            t: t.to_array(),
-            max_theta_deg: rig.camera.max_theta.to_degrees(),
-            xi,
-            lens: Some(rig.camera.projection),
-            basalt: basalt(&rig.camera),
-            kalibr: kalibr(&rig.camera),
+            opencv_model: master.opencv_model,
+            image_size: master.image_size,
+            k1: master.k,
+            d1: master.d,
+            k2: reference.k,
+            d2: reference.d.clone(),
+            r: first.r,
+            t: first.t,
+            max_theta_deg: master.max_theta_deg,
+            xi: master.xi,
+            lens: Some(master.lens),
+            basalt: master.basalt,
+            kalibr: master.kalibr,
+            cameras: cameras.clone(),
+            pairs,
         }
     }
 }
@@ -170,12 +277,12 @@ impl Calibration {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use chi_geometry::Camera;
+    use chi_geometry::{Camera, StereoRig};
 
     #[test]
     fn fisheye_rig_has_zero_distortion_and_negative_baseline_translation() {
         let rig = StereoRig::new(Camera::equidistant_fov(320, 320, 190.0).unwrap(), 0.12);
-        let c = Calibration::of(&rig);
+        let c = Calibration::of(&Rig::from_stereo(&rig));
         assert_eq!(c.opencv_model, "fisheye");
         assert_eq!(c.d1, vec![0.0; 4]);
         assert_eq!(c.t, [-0.12, 0.0, 0.0]);
@@ -196,10 +303,10 @@ mod tests {
             cy: 63.5,
         };
         let cal = |projection| {
-            Calibration::of(&StereoRig::new(
+            Calibration::of(&Rig::from_stereo(&StereoRig::new(
                 Camera::fisheye(128, 128, k, projection, 190.0).unwrap(),
                 0.1,
-            ))
+            )))
         };
         let ds = cal(Projection::DoubleSphere {
             xi: -0.2,

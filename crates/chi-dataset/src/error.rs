@@ -31,7 +31,7 @@ pub enum DatasetError {
     },
     /// The manifest is of another format or version.
     #[error(
-        "{path}: format {found:?} version {version} is not {expected:?} version {expected_version}"
+        "{path}: format {found:?} version {version} is not {expected:?} version 1 to {expected_version}"
     )]
     Format {
         /// The manifest.
@@ -44,6 +44,14 @@ pub enum DatasetError {
         expected: &'static str,
         /// Version expected.
         expected_version: u32,
+    },
+    /// The manifest's rig, or the pair asked of it, is unusable.
+    #[error("{path}: {source}")]
+    Rig {
+        /// The manifest.
+        path: PathBuf,
+        /// Why.
+        source: chi_geometry::RigError,
     },
     /// A folder already holds a dataset made with other settings.
     #[error("{path}: holds a dataset with different settings ({field}: existing {existing}, requested {requested}); use another --out or delete it")]

@@ -17,7 +17,7 @@ mod reader;
 mod writer;
 
 pub use atomic::{write_atomic, write_atomic_io};
-pub use calibration::Calibration;
+pub use calibration::{Calibration, CameraCalibration, PairCalibration};
 pub use colormap::turbo;
 pub use error::DatasetError;
 pub use images::{
@@ -26,11 +26,11 @@ pub use images::{
 };
 pub use lock::{WriterLock, LOCK_FILE};
 pub use manifest::{
-    FrameInfo, InstanceInfo, Manifest, RenderInfo, SceneInfo, ToolInfo, ViewPose, FORMAT_NAME,
-    FORMAT_VERSION,
+    from_rows, to_rows, FrameInfo, InstanceInfo, Manifest, RenderInfo, SceneInfo, ToolInfo,
+    ViewPose, FORMAT_NAME, FORMAT_VERSION,
 };
 pub use merge::{merge, MergeReport};
-pub use reader::Dataset;
+pub use reader::{migrate_v1, Dataset};
 pub use writer::DatasetWriter;
 
 /// The images of one view of one frame, row-major, top row first.

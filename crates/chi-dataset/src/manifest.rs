@@ -2,14 +2,15 @@
 
 use std::collections::BTreeMap;
 
-use chi_geometry::{StereoRig, View};
+use chi_geometry::{DepthKind, Rig};
 use glam::DMat4;
 use serde::{Deserialize, Serialize};
 
 /// Value of the manifest's `format` field.
 pub const FORMAT_NAME: &str = "chi-stereo-dataset";
-/// Version of the format described in `docs/dataset-format.md`.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the format described in `docs/dataset-format.md` (version 2: N-camera rigs;
+/// version-1 manifests, one stereo pair, still read: [`crate::Dataset::open`] migrates them).
+pub const FORMAT_VERSION: u32 = 2;
 
 /// The program that wrote the dataset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -97,7 +98,7 @@ pub struct ViewPose {
     pub camera_to_world: [[f64; 4]; 4],
 }
 
-/// One frame: the rig pose and both views' poses.
+/// One frame: the rig pose and every camera's pose.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FrameInfo {
@@ -105,13 +106,15 @@ pub struct FrameInfo {
     pub index: usize,
     /// Folder name under `frames/` (six digits).
     pub id: String,
-    /// Rig-to-world (= master camera-to-world), rows.
+    /// Rig-to-world, rows (the rig frame is where `rig.cameras[].position` and `orientation`
+    /// place the cameras; for a two-camera rig made by `chi render`'s flags, the left camera's).
     pub rig_to_world: [[f64; 4]; 4],
     /// Timestamp, seconds from frame 0 (`index / render.fps`); only for sequences rendered
     /// with `--fps`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub time: Option<f64>,
-    /// Per-view poses, keyed "left" (master) and "right" (reference).
+    /// Per-view poses, keyed by camera name (`rig.cameras[].name`; "left" and "right" for a
+    /// stereo pair made by `chi render`'s flags).
     pub views: BTreeMap<String, ViewPose>,
 }
 
@@ -127,10 +130,8 @@ pub struct Manifest {
     pub tool: ToolInfo,
     /// Source scene.
     pub scene: SceneInfo,
-    /// Camera model, intrinsics, image size, FOV, baseline and the right camera's rotation.
-    pub rig: StereoRig,
-    /// Full field of view, degrees (horizontal for pinhole, the image circle for fisheye).
-    pub fov_deg: f64,
+    /// The cameras (lens, intrinsics, size, pose in the rig frame) and the stereo pairs.
+    pub rig: Rig,
     /// Render settings.
     pub render: RenderInfo,
     /// Files written per view, e.g. "rgb.png".
@@ -156,16 +157,16 @@ pub fn frame_id(index: usize) -> String {
     format!("{index:06}")
 }
 
-fn conventions() -> BTreeMap<String, String> {
+pub(crate) fn conventions() -> BTreeMap<String, String> {
     [
         ("camera_frame", "OpenCV: x right, y down, z forward along the optical axis"),
         ("world_frame", "the glTF scene's world: y up, metres"),
         ("matrices", "4x4 row-major; camera_to_world maps camera coordinates to world coordinates"),
         ("pixel_coordinates", "the centre of pixel (column i, row j) is at (i, j); the principal point uses the same convention (OpenCV)"),
-        ("views", "left = master (the rig origin), right = reference, baseline metres along the master's +x; the right camera turned about its centre by rig.rotation where present (roll about its optical axis, then toe-in about the rig's y axis, degrees; calibration.json's R, T hold the result)"),
+        ("views", "one folder per camera of rig.cameras, named by it; a camera's camera_to_rig is its orientation (Ry(yaw) Rx(pitch) Rz(roll), degrees; yaw turns the optical axis towards +x, pitch towards -y, roll turns x towards y) and its position (metres, rig frame, OpenCV axes); frames[].views[name].camera_to_world = rig_to_world * camera_to_rig; rig.pairs lists the stereo pairs (master, reference), the first being the default; calibration.json gives every camera and pair in OpenCV form"),
         ("range", "range.exr: Euclidean distance from the optical centre to the surface along the pixel-centre ray, metres, float32"),
-        ("depth", "depth.exr (pinhole only): z-depth, the distance along the optical axis, metres, float32"),
-        ("disparity", "disparity.exr (rectified pinhole rigs only, no rig.rotation): fx * baseline / z, pixels; the match of left pixel x is right pixel x - disparity on the same row"),
+        ("depth", "depth.exr (pinhole cameras only): z-depth, the distance along the optical axis, metres, float32"),
+        ("disparity", "disparity.exr (two-camera rigs whose pair is a rectified pinhole pair only: like cameras, the reference on the master's +x axis, neither turned): fx * baseline / z, pixels; the match of master pixel x is reference pixel x - disparity on the same row"),
         ("mask", "mask.png: 255 where the pixel-centre ray is inside the field of view and hit geometry, else 0"),
         ("invalid", "pixels outside the mask hold 0 in every depth file"),
         ("rgb", "rgb.png: 8-bit sRGB, mean of spp stratified samples per pixel; samples outside the fisheye circle are black"),
@@ -185,9 +186,13 @@ fn conventions() -> BTreeMap<String, String> {
 
 impl Manifest {
     /// Builds a manifest for `poses` (rig-to-world per frame) of the rig.
-    pub fn new(scene: SceneInfo, rig: StereoRig, render: RenderInfo, poses: &[DMat4]) -> Self {
+    pub fn new(scene: SceneInfo, rig: Rig, render: RenderInfo, poses: &[DMat4]) -> Self {
         let mut view_files = vec!["rgb.png", "range.exr", "mask.png"];
-        if rig.camera.projection.depth_kind() == chi_geometry::DepthKind::ZDepth {
+        if rig
+            .cameras
+            .iter()
+            .any(|c| c.camera.projection.depth_kind() == DepthKind::ZDepth)
+        {
             view_files.push("depth.exr");
         }
         if rig.has_disparity() {
@@ -214,15 +219,12 @@ impl Manifest {
                 id: frame_id(index),
                 rig_to_world: to_rows(pose),
                 time: render.fps.map(|fps| index as f64 / fps),
-                views: View::BOTH
+                views: rig
+                    .cameras
                     .iter()
-                    .map(|&v| {
-                        (
-                            v.name().to_string(),
-                            ViewPose {
-                                camera_to_world: to_rows(rig.view_to_world(pose, v)),
-                            },
-                        )
+                    .map(|c| {
+                        let camera_to_world = to_rows(pose * c.camera_to_rig());
+                        (c.name.clone(), ViewPose { camera_to_world })
                     })
                     .collect(),
             })
@@ -235,7 +237,6 @@ impl Manifest {
                 version: env!("CARGO_PKG_VERSION").into(),
             },
             scene,
-            fov_deg: rig.camera.fov_deg(),
             rig,
             render,
             view_files: view_files.into_iter().map(String::from).collect(),
@@ -244,8 +245,22 @@ impl Manifest {
         }
     }
 
-    /// Camera-to-world of a view of a frame.
-    pub fn view_to_world(&self, frame: &FrameInfo, view: View) -> DMat4 {
-        from_rows(&frame.views[view.name()].camera_to_world)
+    /// Camera-to-world of camera `camera`'s view of a frame.
+    pub fn view_to_world(&self, frame: &FrameInfo, camera: &str) -> DMat4 {
+        from_rows(&frame.views[camera].camera_to_world)
+    }
+
+    /// The files of `view_files` that camera `camera`'s views hold: `depth.exr` only for
+    /// pinhole (z-depth) cameras.
+    pub fn camera_files(&self, camera: &str) -> Vec<&str> {
+        let z_depth = self
+            .rig
+            .camera(camera)
+            .is_ok_and(|c| c.camera.projection.depth_kind() == DepthKind::ZDepth);
+        self.view_files
+            .iter()
+            .map(String::as_str)
+            .filter(|f| z_depth || *f != "depth.exr")
+            .collect()
     }
 }

@@ -2,8 +2,6 @@
 
 use std::path::{Path, PathBuf};
 
-use chi_geometry::View;
-
 use crate::{
     images, write_atomic, Calibration, DatasetError, FrameInfo, Manifest, ViewData, WriterLock,
 };
@@ -125,7 +123,7 @@ impl DatasetWriter {
     }
 
     /// Whether a frame's folder is already complete: every view's folder holds every file of
-    /// the manifest's `view_files`. A frame folder that lacks one (written by a chi without
+    /// the manifest's `view_files` that its camera has ([`Manifest::camera_files`]). A frame folder that lacks one (written by a chi without
     /// the writer lock, or damaged since) is removed, so the frame is written again.
     pub fn is_done(&self, frame: &FrameInfo) -> Result<bool, DatasetError> {
         let dir = self.dir.join("frames").join(&frame.id);
@@ -134,7 +132,7 @@ impl DatasetWriter {
         }
         let complete = frame.views.keys().all(|view| {
             self.manifest
-                .view_files
+                .camera_files(view)
                 .iter()
                 .all(|file| dir.join(view).join(file).is_file())
         });
@@ -144,11 +142,12 @@ impl DatasetWriter {
         Ok(complete)
     }
 
-    /// Writes every file of a frame (both views), then publishes the frame folder with one rename.
+    /// Writes every file of a frame (each view under its camera's name), then publishes the
+    /// frame folder with one rename.
     pub fn write_frame(
         &self,
         frame: &FrameInfo,
-        views: &[(View, ViewData)],
+        views: &[(String, ViewData)],
     ) -> Result<(), DatasetError> {
         let partial = self
             .dir
@@ -158,7 +157,7 @@ impl DatasetWriter {
             std::fs::remove_dir_all(&partial).map_err(DatasetError::io(&partial))?;
         }
         for (view, data) in views {
-            let dir = partial.join(view.name());
+            let dir = partial.join(view);
             std::fs::create_dir_all(&dir).map_err(DatasetError::io(&dir))?;
             write_view(&dir, data)?;
         }

@@ -261,6 +261,16 @@ impl Rig {
             })
     }
 
+    /// Whether the rig is one rectified pinhole pair ([`StereoRig::has_disparity`]): two
+    /// cameras, so that each view's disparity map means one thing.
+    pub fn has_disparity(&self) -> bool {
+        let pair = self.default_pair();
+        self.cameras.len() == 2
+            && self
+                .stereo_pair(&pair.master, &pair.reference)
+                .is_ok_and(|p| p.has_disparity())
+    }
+
     /// The default pair (the first listed).
     pub fn default_pair(&self) -> &RigPair {
         &self.pairs[0]

@@ -7,7 +7,7 @@ use chi_dataset::{
     Box2d, DatasetError, DatasetWriter, InstanceInfo, Manifest, RenderInfo, SceneInfo, ViewData,
     ViewLabels,
 };
-use chi_geometry::{DepthKind, StereoRig, View};
+use chi_geometry::{Camera, DepthKind, Rig};
 use chi_scene::{Scene, SceneError};
 use glam::DMat4;
 use indicatif::ProgressBar;
@@ -79,8 +79,8 @@ pub enum RenderError {
 pub struct RenderJob {
     /// glTF / GLB scene file.
     pub scene: PathBuf,
-    /// Camera model and baseline.
-    pub rig: StereoRig,
+    /// The cameras and their pairs (a stereo pair: [`Rig::from_stereo`]).
+    pub rig: Rig,
     /// Number of frames.
     pub frames: usize,
     /// Colour samples and seed.
@@ -112,17 +112,32 @@ pub struct JobReport {
     pub total: usize,
 }
 
-/// Converts a rendered view of `scene` into dataset files: pinhole views get z-depth and
-/// disparity; the view keeps its foreground mask where the scene marks foreground, its instance
-/// image and boxes where the scene has instances, its class image where it labels classes.
-pub fn view_data(image: ViewImage, rig: &StereoRig, scene: &Scene) -> ViewData {
+/// The `f B` of the rig's disparity maps: `Some` for a rectified pinhole pair
+/// ([`Rig::has_disparity`]).
+pub fn disparity_focal_baseline(rig: &Rig) -> Option<f64> {
+    let pair = rig.default_pair();
+    rig.has_disparity().then(|| {
+        rig.stereo_pair(&pair.master, &pair.reference)
+            .expect("a rig's listed pairs are valid")
+            .focal_baseline()
+    })
+}
+
+/// Converts a view of `scene` rendered by `camera` into dataset files: pinhole views get
+/// z-depth, and disparity `f B / z` with `focal_baseline`; the view keeps its foreground mask
+/// where the scene marks foreground, its instance image and boxes where the scene has
+/// instances, its class image where it labels classes.
+pub fn view_data(
+    image: ViewImage,
+    camera: &Camera,
+    focal_baseline: Option<f64>,
+    scene: &Scene,
+) -> ViewData {
     let foreground = scene.has_foreground();
-    // disparity needs a rectified pinhole pair (no toe-in or roll); depth.exr holds z-depth
-    // where that is the model's depth kind
-    let has_disparity = rig.has_disparity();
-    let z_depth = rig.camera.projection.depth_kind() == DepthKind::ZDepth;
-    let fb = rig.focal_baseline() as f32;
-    let disparity = has_disparity.then(|| {
+    // depth.exr holds z-depth where that is the model's depth kind
+    let z_depth = camera.projection.depth_kind() == DepthKind::ZDepth;
+    let disparity = focal_baseline.map(|fb| {
+        let fb = fb as f32;
         image
             .z_depth
             .iter()
@@ -154,50 +169,50 @@ pub fn view_data(image: ViewImage, rig: &StereoRig, scene: &Scene) -> ViewData {
     }
 }
 
-/// Renders both views of the rig at `rig_to_world`; frame `index` seeds the jitter.
+/// Renders every camera's view of the rig at `rig_to_world`, named by its camera; frame
+/// `index` seeds the jitter (camera k of N: seed N index + k).
 pub fn render_frame(
     shader: &Shader,
-    rig: &StereoRig,
+    rig: &Rig,
     rig_to_world: DMat4,
     sampling: Sampling,
     index: usize,
-) -> Vec<(View, ViewData)> {
-    View::BOTH
+) -> Vec<(String, ViewData)> {
+    let focal_baseline = disparity_focal_baseline(rig);
+    let n = rig.cameras.len();
+    rig.cameras
         .iter()
         .enumerate()
-        .map(|(k, &view)| {
+        .map(|(k, c)| {
             let image = render_view(
                 shader,
                 shader.tracer,
-                &rig.camera,
-                rig.view_to_world(rig_to_world, view),
+                &c.camera,
+                rig_to_world * c.camera_to_rig(),
                 sampling,
-                (2 * index + k) as u64,
+                (n * index + k) as u64,
             );
-            (view, view_data(image, rig, shader.scene))
+            let data = view_data(image, &c.camera, focal_baseline, shader.scene);
+            (c.name.clone(), data)
         })
         .collect()
 }
 
 /// Adds each view's forward flow from frame `index` to the next to its labels.
 pub fn add_flow(
-    views: &mut [(View, ViewData)],
+    views: &mut [(String, ViewData)],
     tracer: &Tracer,
-    rig: &StereoRig,
+    rig: &Rig,
     poses: &[DMat4],
     index: usize,
 ) {
     for (view, data) in views.iter_mut() {
-        let at = |i: usize| rig.view_to_world(poses[i], *view);
+        let c = rig
+            .camera(view)
+            .expect("views are named by the rig's cameras");
+        let at = |i: usize| poses[i] * c.camera_to_rig();
         let next = (index + 1 < poses.len()).then(|| at(index + 1));
-        let flow = crate::view_flow(
-            tracer,
-            &rig.camera,
-            at(index),
-            next,
-            &data.range,
-            &data.mask,
-        );
+        let flow = crate::view_flow(tracer, &c.camera, at(index), next, &data.range, &data.mask);
         if let Some(labels) = data.labels.as_mut() {
             labels.flow = Some(flow);
         }
@@ -259,7 +274,7 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
         sensor: (!job.sensor.is_ideal())
             .then(|| serde_json::to_value(job.sensor).expect("sensor serialises")),
     };
-    let manifest = Manifest::new(scene_info(job, &scene)?, job.rig, render, &poses);
+    let manifest = Manifest::new(scene_info(job, &scene)?, job.rig.clone(), render, &poses);
     let writer = DatasetWriter::create_or_resume(&job.out, manifest)?;
     let environment = job
         .lighting

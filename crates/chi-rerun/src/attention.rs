@@ -6,7 +6,7 @@
 use std::str::FromStr;
 
 use candle_core::{DType, Tensor};
-use chi_geometry::{epipolar_curve, inverse_depth_samples, StereoRig, View};
+use chi_geometry::{epipolar_curve, inverse_depth_samples, Rig, RigPair, StereoRig};
 use chi_model::{ChiConfig, DcrIntrospection, Introspection};
 use glam::DVec2;
 use rerun::blueprint::{Blueprint, ContainerLike, Spatial2DView};
@@ -66,20 +66,21 @@ impl FromStr for QueryToken {
     }
 }
 
-/// Entity of a query's attention overlays for DCR block `block` (on the reference image).
-pub fn attention_entity(query: QueryToken, block: usize) -> String {
+/// Entity of a query's attention overlays for DCR block `block` (on the image of the pair's
+/// reference camera).
+pub fn attention_entity(pair: &RigPair, query: QueryToken, block: usize) -> String {
     format!(
         "{}/attention/{}/dcr{block}",
-        image_entity(View::Reference),
+        image_entity(&pair.reference),
         query.name()
     )
 }
 
-/// Entity of a query's epipolar curves (on the reference image).
-pub fn epipolar_entity(query: QueryToken) -> String {
+/// Entity of a query's epipolar curves (on the image of the pair's reference camera).
+pub fn epipolar_entity(pair: &RigPair, query: QueryToken) -> String {
     format!(
         "{}/epipolar/{}",
-        image_entity(View::Reference),
+        image_entity(&pair.reference),
         query.name()
     )
 }
@@ -101,12 +102,13 @@ fn queries_of(intro: &Introspection) -> Vec<QueryToken> {
 /// Logs, at the current time, the attention of every query of `intro` (batch element 0): the
 /// queries on the master image, per DCR block `content/mode{m}`, `positional` and
 /// `combined/mode{m}` overlays, `learned/dcr{j}` curves and the `analytic` curve. `rig` is the
-/// rig at the model's input resolution (its images are `grid * patch` pixels).
+/// stereo pair `pair` at the model's input resolution (its images are `grid * patch` pixels).
 pub fn log_attention(
     rec: &RecordingStream,
     intro: &Introspection,
     cfg: &ChiConfig,
     rig: &StereoRig,
+    pair: &RigPair,
 ) -> Result<(), RerunError> {
     let patch = cfg.patch_size();
     let (rows, cols) = intro.grid;
@@ -132,12 +134,13 @@ pub fn log_attention(
         .with_radii([rerun::Radius::new_ui_points(5.0)]);
     log(
         rec,
-        &format!("{}/queries", image_entity(View::Master)),
+        &format!("{}/queries", image_entity(&pair.master)),
         &marks,
     )?;
     for (qi, &query) in queries.iter().enumerate() {
         for (j, block) in intro.blocks.iter().enumerate() {
-            log_block_maps(rec, block, qi, query, j, intro.grid, (w, h))?;
+            let base = attention_entity(pair, query, j);
+            log_block_maps(rec, block, qi, &base, intro.grid, (w, h))?;
             if let Some(coeffs) = &block.coefficients {
                 let v = coeffs
                     .to_dtype(DType::F64)?
@@ -157,7 +160,7 @@ pub fn log_attention(
                     .with_radii([rerun::Radius::new_ui_points(1.0)]);
                 log(
                     rec,
-                    &format!("{}/learned/dcr{j}", epipolar_entity(query)),
+                    &format!("{}/learned/dcr{j}", epipolar_entity(pair, query)),
                     &curve,
                 )?;
             }
@@ -167,7 +170,7 @@ pub fn log_attention(
             .with_radii([rerun::Radius::new_ui_points(1.0)]);
         log(
             rec,
-            &format!("{}/analytic", epipolar_entity(query)),
+            &format!("{}/analytic", epipolar_entity(pair, query)),
             &analytic,
         )?;
     }
@@ -196,17 +199,16 @@ fn analytic_curve(rig: &StereoRig, query: QueryToken, patch: usize) -> Vec<Vec<[
     runs
 }
 
-/// The content, positional and combined overlays of query `qi` of one block.
+/// The content, positional and combined overlays of query `qi` of one block under `base`
+/// ([`attention_entity`]).
 fn log_block_maps(
     rec: &RecordingStream,
     block: &DcrIntrospection,
     qi: usize,
-    query: QueryToken,
-    j: usize,
+    base: &str,
     grid: (usize, usize),
     size: (usize, usize),
 ) -> Result<(), RerunError> {
-    let base = attention_entity(query, j);
     let per_mode = |t: &Tensor, name: &str| -> Result<(), RerunError> {
         let t = t.get(0)?;
         for m in 0..t.dim(0)? {
@@ -256,19 +258,19 @@ fn overlay(
 
 /// The dataset layout plus, per query, a view of the reference image with the last block's
 /// combined attention (mode 0) and both curves, and a view of the master image with the queries.
-pub fn attention_blueprint(rig: &StereoRig, intro: &Introspection) -> Blueprint {
+pub fn attention_blueprint(rig: &Rig, pair: &RigPair, intro: &Introspection) -> Blueprint {
     let last = intro.blocks.len().saturating_sub(1);
     let mut extra: Vec<ContainerLike> = vec![Spatial2DView::new("queries")
-        .with_origin(format!("/{}", image_entity(View::Master)))
+        .with_origin(format!("/{}", image_entity(&pair.master)))
         .with_contents(["+ $origin/rgb", "+ $origin/queries"])
         .into()];
     extra.extend(queries_of(intro).into_iter().map(|q| -> ContainerLike {
         Spatial2DView::new(format!("({},{}) attention, curves", q.row, q.col))
-            .with_origin(format!("/{}", image_entity(View::Reference)))
+            .with_origin(format!("/{}", image_entity(&pair.reference)))
             .with_contents([
                 "+ $origin/rgb".to_string(),
-                format!("+ /{}/combined/mode0", attention_entity(q, last)),
-                format!("+ /{}/**", epipolar_entity(q)),
+                format!("+ /{}/combined/mode0", attention_entity(pair, q, last)),
+                format!("+ /{}/**", epipolar_entity(pair, q)),
             ])
             .into()
     }));

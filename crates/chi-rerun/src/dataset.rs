@@ -1,19 +1,21 @@
-//! Datasets: per frame both views' colour, ground-truth depth and mask; the rig in 3D (pinhole
-//! cameras as `Pinhole`, fisheye cameras as back-projected points and a lens outline); the
-//! scene mesh; a blueprint.
+//! Datasets: per frame every camera's colour, ground-truth depth and mask; the whole rig in 3D
+//! (pinhole cameras as `Pinhole`, fisheye cameras as back-projected points and a lens outline,
+//! each camera labelled at its centre, the rig frame's axes and a line along each stereo
+//! pair); the scene mesh; a blueprint.
 
 use std::path::PathBuf;
 
 use chi_dataset::{Dataset, FrameInfo, Manifest, ViewData, ViewLabels};
-use chi_geometry::{Camera, Projection, StereoRig, View};
+use chi_geometry::{Camera, Projection, Rig};
 use glam::{DMat4, DVec2, DVec3};
 use rerun::blueprint::{
     Blueprint, BlueprintActivation, ContainerLike, Grid, Horizontal, Spatial2DView, Spatial3DView,
 };
 use rerun::components::Colormap;
 use rerun::{
-    AnnotationContext, Boxes2D, ChannelDatatype, DepthImage, Image, ImageFormat, LineStrips3D,
-    Mesh3D, Pinhole, Points3D, RecordingStream, SegmentationImage, Transform3D, ViewCoordinates,
+    AnnotationContext, Arrows3D, Boxes2D, ChannelDatatype, DepthImage, Image, ImageFormat,
+    LineStrips3D, Mesh3D, Pinhole, Points3D, RecordingStream, SegmentationImage, Transform3D,
+    ViewCoordinates,
 };
 
 use crate::{log, log_static, RerunError};
@@ -51,15 +53,22 @@ impl Default for DatasetLogOptions {
     }
 }
 
-/// Entity of a view's camera (its `Transform3D` is camera-to-world).
-pub(crate) fn view_entity(view: View) -> String {
-    format!("world/{}", view.name())
+/// Entity of a camera (its `Transform3D` is camera-to-world).
+pub(crate) fn view_entity(camera: &str) -> String {
+    format!("world/{camera}")
 }
 
-/// Entity of a view's 2D image space (a `Pinhole` for pinhole rigs).
-pub(crate) fn image_entity(view: View) -> String {
-    format!("world/{}/image", view.name())
+/// Entity of a camera's 2D image space (a `Pinhole` for pinhole cameras).
+pub(crate) fn image_entity(camera: &str) -> String {
+    format!("world/{camera}/image")
 }
+
+/// Entity of the rig frame (its `Transform3D` is rig-to-world): axes and pair lines.
+const RIG_ENTITY: &str = "world/rig";
+/// Length of the drawn rig axes, metres.
+const RIG_AXES_M: f32 = 0.3;
+/// Colour of the lines joining the cameras of a stereo pair.
+const PAIR_COLOR: [u8; 3] = [0, 200, 255];
 
 /// Logs the dataset: rig and (optionally) scene once, then every chosen frame on the `frame`
 /// timeline. Returns the number of frames logged.
@@ -116,13 +125,14 @@ pub fn send_blueprint(rec: &RecordingStream, blueprint: Blueprint) -> Result<(),
         })
 }
 
-/// The dataset layout: a 2 x 7 grid of 2D views (colour, depth, mask, normals, instances with
-/// their boxes, classes, flow of left and right) beside the 3D view, plus `extra` views (e.g.
-/// attention) in the grid. Datasets without labels or flow leave those views empty.
-pub fn dataset_blueprint(rig: &StereoRig, extra: Vec<ContainerLike>) -> Blueprint {
-    let view2d = |view: View, what: &str| -> ContainerLike {
-        Spatial2DView::new(format!("{} {what}", view.name()))
-            .with_origin(format!("/{}", image_entity(view)))
+/// The dataset layout: a grid of 2D views, one column per camera (colour, depth, mask,
+/// normals, instances with their boxes, classes, flow) beside the 3D view of the whole rig,
+/// plus `extra` views (e.g. attention) in the grid. Datasets without labels or flow leave those
+/// views empty.
+pub fn dataset_blueprint(rig: &Rig, extra: Vec<ContainerLike>) -> Blueprint {
+    let view2d = |camera: &str, what: &str| -> ContainerLike {
+        Spatial2DView::new(format!("{camera} {what}"))
+            .with_origin(format!("/{}", image_entity(camera)))
             .with_contents([format!("+ $origin/{what}/**")])
             .into()
     };
@@ -130,29 +140,65 @@ pub fn dataset_blueprint(rig: &StereoRig, extra: Vec<ContainerLike>) -> Blueprin
         "rgb", "depth", "mask", "normal", "instance", "class", "flow",
     ]
     .iter()
-    .flat_map(|what| View::BOTH.map(|v| view2d(v, what)))
+    .flat_map(|what| rig.cameras.iter().map(|c| view2d(&c.name, what)))
     .collect();
     grid.extend(extra);
     let mut contents = vec!["+ /world/**".to_string()];
-    if rig.camera.projection != Projection::Pinhole {
-        // Without a pinhole the 3D view cannot place 2D images; the points stand in for them.
-        contents.extend(View::BOTH.map(|v| format!("- /{}/**", image_entity(v))));
-    }
+    // Without a pinhole the 3D view cannot place 2D images; the points stand in for them.
+    contents.extend(
+        rig.cameras
+            .iter()
+            .filter(|c| c.camera.projection != Projection::Pinhole)
+            .map(|c| format!("- /{}/**", image_entity(&c.name))),
+    );
     let view3d = Spatial3DView::new("3D")
         .with_origin("/world")
         .with_contents(contents);
     Blueprint::new(Horizontal::new([
-        Grid::new(grid).with_grid_columns(2).into(),
+        Grid::new(grid)
+            .with_grid_columns(rig.cameras.len() as u32)
+            .into(),
         view3d.into(),
     ]))
 }
 
-/// Logs the static parts: world axes (y up), and per view a `Pinhole` (OpenCV RDF camera axes)
-/// for pinhole rigs or a lens outline for fisheye rigs.
-pub fn log_rig(rec: &RecordingStream, rig: &StereoRig) -> Result<(), RerunError> {
+/// Logs the static parts: world axes (y up); per camera a `Pinhole` (OpenCV RDF camera axes)
+/// for a pinhole camera or a lens outline for a fisheye, and its name at its centre; in the rig
+/// frame ([`log_frame`] places it) its x, y, z axes and a line between the cameras of each
+/// stereo pair.
+pub fn log_rig(rec: &RecordingStream, rig: &Rig) -> Result<(), RerunError> {
     log_static(rec, "world", &ViewCoordinates::RIGHT_HAND_Y_UP())?;
-    let cam = &rig.camera;
-    for view in View::BOTH {
+    let axes = Arrows3D::from_vectors([
+        [RIG_AXES_M, 0.0, 0.0],
+        [0.0, RIG_AXES_M, 0.0],
+        [0.0, 0.0, RIG_AXES_M],
+    ])
+    .with_colors([[255, 0, 0], [0, 255, 0], [0, 0, 255]])
+    .with_labels(["rig x", "rig y", "rig z"]);
+    log_static(rec, &format!("{RIG_ENTITY}/axes"), &axes)?;
+    let centre = |name: &str| {
+        rig.camera(name)
+            .map(|c| c.position.as_vec3().to_array())
+            .expect("a rig's pairs name its cameras")
+    };
+    let pairs = LineStrips3D::new(
+        rig.pairs
+            .iter()
+            .map(|p| vec![centre(&p.master), centre(&p.reference)]),
+    )
+    .with_labels(
+        rig.pairs
+            .iter()
+            .map(|p| format!("{}/{}", p.master, p.reference)),
+    )
+    .with_colors([PAIR_COLOR]);
+    log_static(rec, &format!("{RIG_ENTITY}/pairs"), &pairs)?;
+    for c in &rig.cameras {
+        let (cam, name) = (&c.camera, c.name.as_str());
+        let label = Points3D::new([[0.0f32; 3]])
+            .with_labels([name])
+            .with_radii([rerun::Radius::new_ui_points(4.0)]);
+        log_static(rec, &format!("{}/centre", view_entity(name)), &label)?;
         if cam.projection == Projection::Pinhole {
             let k = cam.intrinsics;
             let pinhole = Pinhole::from_focal_length_and_resolution(
@@ -162,11 +208,11 @@ pub fn log_rig(rec: &RecordingStream, rig: &StereoRig) -> Result<(), RerunError>
             .with_principal_point(crate::to_rerun_px(k.cx, k.cy))
             .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
             .with_image_plane_distance(LENS_OUTLINE_M as f32);
-            log_static(rec, &image_entity(view), &pinhole)?;
+            log_static(rec, &image_entity(name), &pinhole)?;
         } else {
             let outline =
                 LineStrips3D::new(lens_outline(cam, LENS_OUTLINE_M)).with_colors([LENS_COLOR]);
-            log_static(rec, &format!("{}/lens", view_entity(view)), &outline)?;
+            log_static(rec, &format!("{}/lens", view_entity(name)), &outline)?;
         }
     }
     Ok(())
@@ -202,29 +248,32 @@ fn lens_outline(cam: &Camera, length: f64) -> Vec<Vec<[f32; 3]>> {
     strips
 }
 
-/// Logs one frame at the current time: per view the camera pose, colour, depth (z-depth for
-/// pinhole, range for fisheye, metres), mask, and for fisheye the back-projected points.
+/// Logs one frame at the current time: the rig pose, and per camera its pose, colour, depth
+/// (z-depth for pinhole, range for fisheye, metres), mask, and for fisheye the back-projected
+/// points.
 pub fn log_frame(
     rec: &RecordingStream,
     dataset: &Dataset,
     frame: &FrameInfo,
     point_stride: u32,
 ) -> Result<(), RerunError> {
-    let rig = &dataset.manifest.rig;
-    for view in View::BOTH {
-        let data = dataset.read_view(frame, view)?;
+    let rig_to_world = chi_dataset::from_rows(&frame.rig_to_world);
+    log(rec, RIG_ENTITY, &camera_transform(rig_to_world))?;
+    for c in &dataset.manifest.rig.cameras {
+        let name = c.name.as_str();
+        let data = dataset.read_camera_view(frame, name)?;
         log(
             rec,
-            &view_entity(view),
-            &camera_transform(dataset.manifest.view_to_world(frame, view)),
+            &view_entity(name),
+            &camera_transform(dataset.manifest.view_to_world(frame, name)),
         )?;
-        log_view_images(rec, view, &data)?;
-        if let Some(labels) = dataset.read_labels(frame, view)? {
-            log_view_labels(rec, view, &labels, [data.width, data.height])?;
+        log_view_images(rec, name, &data)?;
+        if let Some(labels) = dataset.read_camera_labels(frame, name)? {
+            log_view_labels(rec, name, &labels, [data.width, data.height])?;
         }
-        if rig.camera.projection != Projection::Pinhole && point_stride > 0 {
-            let points = back_project(&rig.camera, &data, point_stride);
-            log(rec, &format!("{}/points", view_entity(view)), &points)?;
+        if c.camera.projection != Projection::Pinhole && point_stride > 0 {
+            let points = back_project(&c.camera, &data, point_stride);
+            log(rec, &format!("{}/points", view_entity(name)), &points)?;
         }
     }
     Ok(())
@@ -245,8 +294,8 @@ fn log_label_legends(rec: &RecordingStream, manifest: &Manifest) -> Result<(), R
             .iter()
             .map(|i| (i.id, i.name.as_str())),
     );
-    for view in View::BOTH {
-        let base = image_entity(view);
+    for c in &manifest.rig.cameras {
+        let base = image_entity(&c.name);
         log_static(rec, &format!("{base}/class"), &classes)?;
         log_static(rec, &format!("{base}/instance"), &instances)?;
     }
@@ -257,7 +306,7 @@ fn log_label_legends(rec: &RecordingStream, manifest: &Manifest) -> Result<(), R
 /// boxes of one view under its image entity.
 fn log_view_labels(
     rec: &RecordingStream,
-    view: View,
+    view: &str,
     labels: &ViewLabels,
     size: [u32; 2],
 ) -> Result<(), RerunError> {
@@ -349,7 +398,7 @@ fn camera_transform(camera_to_world: DMat4) -> Transform3D {
 /// image entity.
 pub(crate) fn log_view_images(
     rec: &RecordingStream,
-    view: View,
+    view: &str,
     data: &ViewData,
 ) -> Result<(), RerunError> {
     let base = image_entity(view);

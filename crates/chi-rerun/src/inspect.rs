@@ -18,9 +18,9 @@ pub fn log_inspection(
     frame: &FrameInfo,
     intro: &Introspection,
 ) -> Result<(), RerunError> {
-    let rig = dataset.manifest.rig;
-    send_blueprint(rec, attention_blueprint(&rig, intro))?;
-    log_rig(rec, &rig)?;
+    let pair = &dataset.pair;
+    send_blueprint(rec, attention_blueprint(&dataset.manifest.rig, pair, intro))?;
+    log_rig(rec, &dataset.manifest.rig)?;
     rec.set_time_sequence(FRAME_TIMELINE, frame.index as i64);
     log_frame(
         rec,
@@ -28,5 +28,5 @@ pub fn log_inspection(
         frame,
         DatasetLogOptions::default().point_stride,
     )?;
-    log_attention(rec, intro, cfg, &rig)
+    log_attention(rec, intro, cfg, &dataset.rig, pair)
 }

@@ -28,7 +28,7 @@ fn scene() -> PathBuf {
 fn render(dir: &Path, camera: Camera) -> Dataset {
     let job = RenderJob {
         scene: scene(),
-        rig: StereoRig::new(camera, 0.12),
+        rig: chi_geometry::Rig::from_stereo(&StereoRig::new(camera, 0.12)),
         frames: 2,
         sampling: Sampling { spp: 1, seed: 3 },
         lighting: Lighting::default(),
@@ -312,7 +312,7 @@ fn pinhole_dataset_logs_a_pinhole_with_opencv_axes_and_z_depth() {
             2
         )
     });
-    let k = ds.manifest.rig.camera.intrinsics;
+    let k = ds.rig.camera.intrinsics;
     for view in ["left", "right"] {
         let image = format!("world/{view}/image");
         assert_eq!(

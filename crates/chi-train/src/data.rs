@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use chi_dataset::{Dataset, DatasetError, ViewData};
-use chi_geometry::{Camera, DepthKind, Intrinsics, StereoRig, View};
+use chi_geometry::{Camera, DepthKind, Intrinsics, RigPair, StereoRig, View};
 use glam::{DVec2, DVec3};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -87,6 +87,11 @@ pub struct DataConfig {
     /// `H W / (h w)` times the crop's. Default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub full_frames: bool,
+    /// The cameras of the datasets' rig used as master and reference (any two like cameras,
+    /// by name, e.g. `pair = { master = "front", reference = "front_right" }`); absent: the
+    /// rig's first pair (left/right for a stereo dataset).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pair: Option<RigPair>,
 }
 
 /// Why a split could not be opened or a batch not be made.
@@ -225,7 +230,7 @@ pub struct StereoData {
 }
 
 /// Manifest fields that must agree between the datasets of a split, with their values.
-fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 9] {
+fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 10] {
     let c = &rig.camera;
     let k = &c.intrinsics;
     [
@@ -238,6 +243,7 @@ fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 9] {
         ("rig.camera.max_theta", c.max_theta.to_string()),
         ("rig.baseline", rig.baseline.to_string()),
         ("rig.rotation", format!("{:?}", rig.rotation)),
+        ("rig.direction", format!("{:?}", rig.direction)),
     ]
 }
 
@@ -249,8 +255,8 @@ fn check_files(data: &Dataset) -> Result<(), DatasetError> {
             let dir = data.view_dir(frame, view);
             if let Some(name) = data
                 .manifest
-                .view_files
-                .iter()
+                .camera_files(data.camera_of(view))
+                .into_iter()
                 .find(|f| !dir.join(f).is_file())
             {
                 return Err(DatasetError::MissingFrame {
@@ -446,20 +452,33 @@ pub(crate) fn rgb_planes(rgb: &[u8], width: usize, height: usize) -> Vec<f32> {
 }
 
 impl StereoData {
-    /// Opens the dataset folders of a split. Fails naming the file when a frame listed in a
-    /// manifest misses a file, and naming both folders and the field when two datasets have
-    /// different rigs.
+    /// Opens the dataset folders of a split with their rigs' default pair
+    /// ([`Self::open_pair`]).
     pub fn open(dirs: &[PathBuf]) -> Result<Self, DataError> {
+        Self::open_pair(dirs, None)
+    }
+
+    /// Opens the dataset folders of a split, `pair` (or each rig's first pair) as master and
+    /// reference. Fails naming the camera when a rig lacks it or the two differ, naming the
+    /// file when a frame listed in a manifest misses a file, and naming both folders and the
+    /// field when two datasets have different pairs.
+    pub fn open_pair(dirs: &[PathBuf], pair: Option<&RigPair>) -> Result<Self, DataError> {
         let datasets = dirs
             .iter()
-            .map(Dataset::open)
+            .map(|dir| {
+                let data = Dataset::open(dir)?;
+                match pair {
+                    Some(p) => data.with_pair(&p.master, &p.reference),
+                    None => Ok(data),
+                }
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let first = datasets.first().ok_or(DataError::NoDatasets)?;
-        let first_fields = rig_fields(&first.manifest.rig);
+        let first_fields = rig_fields(&first.rig);
         for other in &datasets[1..] {
             let differing = first_fields
                 .iter()
-                .zip(rig_fields(&other.manifest.rig))
+                .zip(rig_fields(&other.rig))
                 .find(|(a, b)| a.1 != b.1);
             if let Some(((field, first_value), (_, other_value))) = differing {
                 return Err(DataError::RigMismatch {
@@ -479,7 +498,7 @@ impl StereoData {
             .enumerate()
             .flat_map(|(d, data)| (0..data.manifest.frames.len()).map(move |f| (d, f)))
             .collect();
-        let rig = first.manifest.rig;
+        let rig = first.rig;
         Ok(Self {
             datasets,
             frames,

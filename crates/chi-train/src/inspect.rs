@@ -65,7 +65,7 @@ pub struct FrameInspection {
     pub intro: Introspection,
 }
 
-/// Runs `model` on frame `frame_index` of `dataset` (master = left, reference = right;
+/// Runs `model` on frame `frame_index` of `dataset` (master and reference: its selected pair;
 /// fisheye keys outside the image circle masked, [`crate::key_mask`]) and returns the
 /// attention traces of the `queries` (token-grid `(row, column)`). The images must be a
 /// multiple of the model's input size multiple.
@@ -76,7 +76,7 @@ pub fn inspect_frame(
     queries: &[(usize, usize)],
 ) -> Result<FrameInspection, InspectError> {
     let cfg = model.config();
-    let rig = dataset.manifest.rig;
+    let rig = dataset.rig;
     let cam = rig.camera;
     let (w, h) = (cam.width as usize, cam.height as usize);
     check_size(&dataset.dir, w, h, cfg.input_multiple())?;

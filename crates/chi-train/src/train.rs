@@ -456,11 +456,14 @@ pub fn train(
         }
     }
     crate::data::check_split(&cfg.data)?;
-    let train_data = StereoData::open(&cfg.data.train)?;
+    let train_data = StereoData::open_pair(&cfg.data.train, cfg.data.pair.as_ref())?;
     let val_data = if cfg.data.val.is_empty() {
         None
     } else {
-        Some(StereoData::open(&cfg.data.val)?)
+        Some(StereoData::open_pair(
+            &cfg.data.val,
+            cfg.data.pair.as_ref(),
+        )?)
     };
     let config_copy = run.join("config.toml");
     let text = toml::to_string_pretty(cfg).map_err(|e| run_err(&config_copy, e))?;

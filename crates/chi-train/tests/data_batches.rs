@@ -30,6 +30,7 @@ fn config(
         color_jitter,
         batch_size,
         full_frames: false,
+        pair: None,
     }
 }
 
@@ -249,7 +250,7 @@ fn eval_batches_are_the_dataset_files_in_order() {
 fn fisheye_target_is_range_and_pinhole_target_is_z_depth() {
     for r in [pinhole(), fisheye()] {
         let ds = Dataset::open(&r.dir).unwrap();
-        let rig = ds.manifest.rig;
+        let rig = ds.rig;
         let view = ds.read_view(&ds.manifest.frames[0], View::Master).unwrap();
         let target = target_depth(&view, &rig);
         let w = view.width as usize;
@@ -381,11 +382,11 @@ fn cropped_and_flipped_cameras_match_the_scene() {
             offsets.push((x0, y0, flipped));
             let pose = ds.manifest.view_to_world(
                 frame,
-                if flipped {
+                ds.camera_of(if flipped {
                     View::Reference
                 } else {
                     View::Master
-                },
+                }),
             );
             let agree = traced_agreement(&tracer, &batch.rig, &gt, pose, flipped);
             assert!(

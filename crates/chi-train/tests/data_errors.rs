@@ -19,6 +19,7 @@ fn split(
         color_jitter: 0.0,
         batch_size: 1,
         full_frames: false,
+        pair: None,
     }
 }
 

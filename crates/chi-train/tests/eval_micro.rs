@@ -148,7 +148,7 @@ fn fisheye_eval_uses_range_inside_the_circle() {
         ("equidistant", "range", None)
     );
     let ds = Dataset::open(&r.dir).unwrap();
-    let cam = ds.manifest.rig.camera;
+    let cam = ds.rig.camera;
     let mut valid = 0;
     for f in &ds.manifest.frames {
         let v = ds.read_view(f, View::Master).unwrap();
@@ -201,7 +201,7 @@ fn prediction_files_are_evaluated_like_a_model() {
     let r = pinhole();
     let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
     let ds = Dataset::open(&r.dir).unwrap();
-    let (w, h) = (ds.manifest.rig.camera.width, ds.manifest.rig.camera.height);
+    let (w, h) = (ds.rig.camera.width, ds.rig.camera.height);
     let dir = tempfile::tempdir().unwrap();
     // twice the ground truth everywhere: AbsRel exactly 1, no pixel within 1.25, median
     // scaling recovers the truth
@@ -312,7 +312,7 @@ fn a_dataset_without_a_valid_pixel_is_an_error_not_a_perfect_score() {
     let copy = tempfile::tempdir().unwrap();
     data_support::copy_dir(&r.dir, copy.path());
     let ds = Dataset::open(copy.path()).unwrap();
-    let (w, h) = (ds.manifest.rig.camera.width, ds.manifest.rig.camera.height);
+    let (w, h) = (ds.rig.camera.width, ds.rig.camera.height);
     for f in &ds.manifest.frames {
         let mask = ds.view_dir(f, View::Master).join("mask.png");
         chi_dataset::write_png_gray(&mask, &vec![0u8; (w * h) as usize], w, h).unwrap();
@@ -331,7 +331,7 @@ fn the_constant_median_row_is_the_median_ground_truth_written_everywhere() {
     for r in [pinhole(), fisheye()] {
         let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
         let ds = Dataset::open(&r.dir).unwrap();
-        let pinhole_rig = ds.manifest.rig.camera.projection == chi_geometry::Projection::Pinhole;
+        let pinhole_rig = ds.rig.camera.projection == chi_geometry::Projection::Pinhole;
         // the median of the files, read without chi-train: z-depth for pinhole, range for
         // fisheye, where mask.png is 255 and the depth positive
         let mut values = Vec::new();
@@ -354,7 +354,7 @@ fn the_constant_median_row_is_the_median_ground_truth_written_everywhere() {
         let median = median_depth(&data, &Device::Cpu).unwrap();
         assert_eq!(median, values[values.len() / 2]);
         // the same as the constant written as prediction files
-        let (w, h) = (ds.manifest.rig.camera.width, ds.manifest.rig.camera.height);
+        let (w, h) = (ds.rig.camera.width, ds.rig.camera.height);
         let dir = tempfile::tempdir().unwrap();
         for f in &ds.manifest.frames {
             let constant = vec![median; (w * h) as usize];

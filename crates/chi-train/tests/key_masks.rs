@@ -73,11 +73,12 @@ fn check(rendered: &Rendered) {
         color_jitter: 0.0,
         batch_size: 1,
         full_frames: false,
+        pair: None,
     };
     let full = data.train_batch(&cfg(None), 3, 0, &dev).unwrap();
     let train = flags(key_mask(&model, &full.rig, 1, &dev).unwrap());
     let eval = flags(key_mask(&model, data.rig(), 1, &dev).unwrap());
-    let inspect = flags(key_mask(&model, &dataset.manifest.rig, 1, &dev).unwrap());
+    let inspect = flags(key_mask(&model, &dataset.rig, 1, &dev).unwrap());
     assert_eq!(train, eval, "training and evaluation masks differ");
     assert_eq!(train, inspect, "training and inspection masks differ");
     let frame = dataset

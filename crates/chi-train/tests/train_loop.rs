@@ -1003,6 +1003,7 @@ fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
         color_jitter: 0.0,
         batch_size: 2,
         full_frames: true,
+        pair: None,
     };
     let loss = LossConfig::default();
     let (mut strip, mut strip_whole, mut strip_own, mut strip_right) = (0, 0, 0, 0);

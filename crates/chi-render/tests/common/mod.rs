@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use chi_dataset::ViewData;
-use chi_geometry::{StereoRig, View};
+use chi_geometry::{Rig, StereoRig, View};
 use chi_render::{Lighting, Sampling, Shader, Tracer};
 use chi_scene::{Material, Scene, Texture, TextureRef, Triangle, UvTransform, Vertex, WrapMode};
 use glam::{DMat4, Vec2, Vec3, Vec4};
@@ -18,6 +18,25 @@ pub fn render_frame(
     sampling: Sampling,
     flow: bool,
 ) -> Vec<(View, ViewData)> {
+    render_rig_frame(scene, &Rig::from_stereo(rig), poses, index, sampling, flow)
+        .into_iter()
+        .map(|(name, data)| {
+            let view = View::BOTH.into_iter().find(|v| v.name() == name).unwrap();
+            (view, data)
+        })
+        .collect()
+}
+
+/// Every camera's view of frame `index` of `scene` through an N-camera `rig`, named by its
+/// camera, as [`render_frame`].
+pub fn render_rig_frame(
+    scene: &Scene,
+    rig: &Rig,
+    poses: &[DMat4],
+    index: usize,
+    sampling: Sampling,
+    flow: bool,
+) -> Vec<(String, ViewData)> {
     let tracer = Tracer::new(scene);
     let shader = Shader::new(scene, &tracer, Lighting::default());
     let mut views = chi_render::job::render_frame(&shader, rig, poses[index], sampling, index);

@@ -51,7 +51,7 @@ fn render_rig(name: &str, scene_seed: u64, rig: StereoRig, frames: usize) -> Ren
     let dir = root.join(name);
     let job = RenderJob {
         scene: scene.clone(),
-        rig,
+        rig: chi_geometry::Rig::from_stereo(&rig),
         frames,
         sampling: Sampling { spp: 2, seed: 5 },
         lighting: Lighting::default(),
