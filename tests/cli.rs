@@ -610,3 +610,195 @@ fn the_look_flags_change_the_colour_images_only_and_are_recorded() {
         assert!(err.contains(says), "{flag} {value}: {err}");
     }
 }
+
+/// The repository's root (the bundled scenes and rig files are relative to it).
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+#[test]
+fn a_rig_file_renders_every_camera_with_its_calibration_checks_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    for (rig, cameras, pairs) in [
+        ("trinocular.toml", vec!["left", "middle", "right"], 3),
+        (
+            "surround-view.toml",
+            vec!["front", "right", "rear", "left"],
+            4,
+        ),
+    ] {
+        let out = dir.path().join(rig);
+        let file = repo().join("scenes/rigs").join(rig);
+        let args = [
+            "render",
+            "--scene",
+            &scene,
+            "--rig",
+            file.to_str().unwrap(),
+            "--frames",
+            "2",
+            "--spp",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        ok(&args);
+        let ds = chi_dataset::Dataset::open(&out).unwrap();
+        assert_eq!(ds.manifest.format_version, 2);
+        for frame in &ds.manifest.frames {
+            let mut views: Vec<_> = frame.views.keys().cloned().collect();
+            let mut want: Vec<_> = cameras.iter().map(|c| c.to_string()).collect();
+            views.sort();
+            want.sort();
+            assert_eq!(views, want, "{rig}");
+            for c in &cameras {
+                let data = ds.read_camera_view(frame, c).unwrap();
+                assert!(
+                    data.mask.iter().any(|&m| m > 0),
+                    "{rig} {c}: nothing visible"
+                );
+            }
+        }
+        let cal: chi_dataset::Calibration =
+            serde_json::from_slice(&std::fs::read(out.join("calibration.json")).unwrap()).unwrap();
+        assert_eq!((cal.cameras.len(), cal.pairs.len()), (cameras.len(), pairs));
+        // a listed pair's R, T are its cameras' relative pose (camera_to_rig of each)
+        for p in &cal.pairs {
+            let pose = |name: &str| {
+                let c = cal.cameras.iter().find(|c| c.name == name).unwrap();
+                chi_dataset::from_rows(&c.camera_to_rig)
+            };
+            let rel = pose(&p.reference).inverse() * pose(&p.master);
+            for k in 0..3 {
+                for j in 0..3 {
+                    assert!((rel.col(j)[k] - p.r[k][j]).abs() < 1e-9, "{rig} {p:?}");
+                }
+                assert!((rel.w_axis[k] - p.t[k]).abs() < 1e-9, "{rig} {p:?}");
+            }
+        }
+        ok(&["dataset", "check", out.to_str().unwrap()]);
+        let again = ok(&args);
+        assert!(
+            again.contains("rendered 0 frames") && again.contains("2 already done"),
+            "{again}"
+        );
+    }
+}
+
+#[test]
+fn bad_rig_files_are_refused_naming_the_file_and_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o");
+    let o = out.to_str().unwrap();
+    let cam = r#"camera = { lens = { model = "pinhole" }, size = [64, 48], fov_deg = 90 }"#;
+    for (name, text, says) in [
+        ("typo.toml", format!("[[cameras]]\nname = \"a\"\n{cam}\npositon = [0, 0, 0]\n"), "positon"),
+        (
+            "unknown-pair.toml",
+            format!(
+                "[[cameras]]\nname = \"a\"\n{cam}\n[[cameras]]\nname = \"b\"\n{cam}\nposition = [0.1, 0, 0]\n\
+                 [[pairs]]\nmaster = \"a\"\nreference = \"c\"\n"
+            ),
+            "\"c\"",
+        ),
+        (
+            "no-pairs.toml",
+            format!("[[cameras]]\nname = \"a\"\n{cam}\n[[cameras]]\nname = \"b\"\n{cam}\nposition = [0.1, 0, 0]\n"),
+            "no pairs",
+        ),
+        (
+            "no-fov.json",
+            r#"{"cameras": [{"name": "a", "camera": {"lens": {"model": "equidistant"}, "size": [64, 64]}}]}"#
+                .to_string(),
+            "fov_deg",
+        ),
+        ("rig.yaml", "cameras: []".to_string(), ".toml or .json"),
+    ] {
+        let path = dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        let p = path.to_str().unwrap();
+        let err = fails(&["render", "--scene", "x.glb", "--rig", p, "--out", o]);
+        assert!(err.contains(name) && err.contains(says), "{name}: {err}");
+    }
+    let missing = dir.path().join("missing.toml");
+    let err = fails(&[
+        "render",
+        "--scene",
+        "x.glb",
+        "--rig",
+        missing.to_str().unwrap(),
+        "--out",
+        o,
+    ]);
+    assert!(err.contains("missing.toml"), "{err}");
+    let file = repo().join("scenes/rigs/vertical.toml");
+    let err = fails(&[
+        "render",
+        "--scene",
+        "x.glb",
+        "--rig",
+        file.to_str().unwrap(),
+        "--baseline",
+        "0.3",
+        "--out",
+        o,
+    ]);
+    assert!(err.contains("--rig") && err.contains("--baseline"), "{err}");
+}
+
+#[test]
+fn a_version_1_dataset_still_checks_and_its_render_command_resumes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let copy = dir.path().join("v1");
+    std::fs::create_dir_all(copy.join("frames")).unwrap();
+    let fixture = repo().join("tests/fixtures/v1-rotated-pinhole");
+    for (path, bytes) in tree(&fixture) {
+        let to = copy.join(path);
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::write(to, bytes).unwrap();
+    }
+    ok(&["dataset", "check", copy.to_str().unwrap()]);
+    // the command that wrote it (run from the repository root, as the manifest's scene path
+    // says) finds every frame done and leaves the files as they were
+    let out = Command::new(env!("CARGO_BIN_EXE_chi"))
+        .current_dir(repo())
+        .args([
+            "render",
+            "--scene",
+            "scenes/room-1.glb",
+            "--camera",
+            "pinhole",
+            "--hfov",
+            "80",
+            "--size",
+            "40x24",
+            "--toe-in",
+            "3",
+            "--roll",
+            "-2",
+            "--baseline",
+            "0.2",
+            "--frames",
+            "2",
+            "--spp",
+            "1",
+            "--seed",
+            "4",
+            "--out",
+            copy.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("rendered 0 frames") && stdout.contains("2 already done"),
+        "{stdout}"
+    );
+    assert_same_tree(&fixture, &copy);
+}

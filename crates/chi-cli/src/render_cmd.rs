@@ -471,10 +471,13 @@ impl RenderArgs {
             let (w, h) = (c.camera.width, c.camera.height);
             let pixels = w as u64 * h as u64;
             if pixels > defaults::MAX_PIXELS {
+                let what = match self.rig_file {
+                    Some(_) => format!("camera {}: size", c.name),
+                    None => "--size".into(),
+                };
                 bail!(
-                    "camera {}: {w}x{h} is {:.0} megapixels per view; chi renders at most {:.0} (e.g. 8192x8192), \
+                    "{what} {w}x{h} is {:.0} megapixels per view; chi renders at most {:.0} (e.g. 8192x8192), \
                      since a frame's buffers take about {} bytes per pixel in memory",
-                    c.name,
                     pixels as f64 / 1e6,
                     defaults::MAX_PIXELS as f64 / 1e6,
                     defaults::BYTES_PER_PIXEL

@@ -8,7 +8,7 @@ use chi_dataset::{Dataset, ViewData};
 use chi_geometry::{Projection, StereoRig, View};
 use chi_render::Tracer;
 use chi_train::data::{target_depth, Batch, DataConfig, StereoData};
-use data_support::{fisheye, pinhole, Rendered};
+use data_support::{fisheye, pinhole, trinocular_and_fisheye, Rendered};
 use glam::{DMat4, DVec2, DVec3};
 
 fn values(t: &Tensor) -> Vec<f32> {
@@ -580,4 +580,72 @@ fn full_frame_context_is_the_whole_frame_the_crop_was_cut_from() {
         err.contains("`full_frames`") && err.contains("crop"),
         "{err}"
     );
+}
+
+#[test]
+fn any_two_like_cameras_of_a_rig_are_a_pair_with_their_own_geometry() {
+    let r = trinocular_and_fisheye();
+    let names = |m: &str, r: &str| chi_geometry::RigPair {
+        master: m.into(),
+        reference: r.into(),
+    };
+    // the default pair is the rig's first, left/right: 0.3 m, rectified
+    let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+    assert!((data.rig().baseline - 0.3).abs() < 1e-12 && data.rig().is_rectified());
+    // middle/left: 0.15 m with the reference on the master's left (not rectified)
+    let data = StereoData::open_pair(std::slice::from_ref(&r.dir), Some(&names("middle", "left")))
+        .unwrap();
+    let rig = *data.rig();
+    assert!((rig.baseline - 0.15).abs() < 1e-12, "{rig:?}");
+    assert_eq!(rig.direction, DVec3::NEG_X);
+    assert!(!rig.is_rectified());
+    // its batches are the middle and left cameras' files
+    let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
+    let ds = Dataset::open(&r.dir).unwrap();
+    let frame = &ds.manifest.frames[0];
+    let (middle, left) = (
+        ds.read_camera_view(frame, "middle").unwrap(),
+        ds.read_camera_view(frame, "left").unwrap(),
+    );
+    assert_ne!(middle.rgb, left.rgb);
+    let (m, rf, gt) = pair(&batch, 0);
+    let n = 128 * 64;
+    for k in (0..n).step_by(29) {
+        assert_eq!(m[k], middle.rgb[3 * k] as f32 / 255.0);
+        assert_eq!(rf[k], left.rgb[3 * k] as f32 / 255.0);
+        if middle.mask[k] > 0 {
+            assert_eq!(gt[k], middle.depth.as_ref().unwrap()[k]);
+        }
+    }
+    // the fisheye has range only; pairing it with a pinhole is refused, naming both
+    assert!(!ds.manifest.camera_files("fisheye").contains(&"depth.exr"));
+    assert!(ds
+        .read_camera_view(frame, "fisheye")
+        .unwrap()
+        .depth
+        .is_none());
+    assert!(!ds
+        .manifest
+        .view_files
+        .contains(&"disparity.exr".to_string()));
+    let err = |p| {
+        StereoData::open_pair(std::slice::from_ref(&r.dir), Some(&p))
+            .err()
+            .expect("refused")
+            .to_string()
+    };
+    let e = err(names("middle", "fisheye"));
+    assert!(e.contains("middle/fisheye") && e.contains("differ"), "{e}");
+    let e = err(names("middle", "top"));
+    assert!(
+        e.contains("\"top\"") && e.contains("left, middle, right, fisheye"),
+        "{e}"
+    );
+    // the config names the pair as a person writes it
+    let cfg: DataConfig = toml::from_str(
+        "train = []\nval = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 1\n\
+         pair = { master = \"middle\", reference = \"left\" }",
+    )
+    .unwrap();
+    assert_eq!(cfg.pair, Some(names("middle", "left")));
 }

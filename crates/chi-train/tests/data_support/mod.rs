@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
-use chi_geometry::{Camera, RigRotation, StereoRig};
+use chi_geometry::{Camera, Orientation, Rig, RigCamera, RigPair, RigRotation, StereoRig};
 use chi_render::job::{RenderJob, Shard};
 use chi_render::poses::PoseSource;
 use chi_render::{Lighting, Sampling};
@@ -33,10 +33,15 @@ fn root() -> PathBuf {
 }
 
 fn render(name: &str, scene_seed: u64, camera: Camera, frames: usize) -> Rendered {
-    render_rig(name, scene_seed, StereoRig::new(camera, 0.3), frames)
+    render_rig(
+        name,
+        scene_seed,
+        Rig::from_stereo(&StereoRig::new(camera, 0.3)),
+        frames,
+    )
 }
 
-fn render_rig(name: &str, scene_seed: u64, rig: StereoRig, frames: usize) -> Rendered {
+fn render_rig(name: &str, scene_seed: u64, rig: Rig, frames: usize) -> Rendered {
     let root = root();
     let scene = root.join(format!("room-{scene_seed}.glb"));
     {
@@ -51,7 +56,7 @@ fn render_rig(name: &str, scene_seed: u64, rig: StereoRig, frames: usize) -> Ren
     let dir = root.join(name);
     let job = RenderJob {
         scene: scene.clone(),
-        rig: chi_geometry::Rig::from_stereo(&rig),
+        rig,
         frames,
         sampling: Sampling { spp: 2, seed: 5 },
         lighting: Lighting::default(),
@@ -83,9 +88,44 @@ pub fn rotated() -> &'static Rendered {
         render_rig(
             "rotated",
             1,
-            StereoRig::new(camera, 0.3).with_rotation(rotation),
+            Rig::from_stereo(&StereoRig::new(camera, 0.3).with_rotation(rotation)),
             2,
         )
+    })
+}
+
+/// A four-camera rig, 2 frames of room seed 1: pinhole cameras "left", "middle" and "right"
+/// (128x64, 90 deg) 0.15 m apart along x, and a 190-degree fisheye "fisheye" (64x64) above the
+/// middle one; one pair listed, left/right.
+pub fn trinocular_and_fisheye() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| {
+        let pinhole = Camera::pinhole_hfov(128, 64, 90.0).unwrap();
+        let camera = |name: &str, camera, x, y| RigCamera {
+            name: name.into(),
+            camera,
+            position: glam::DVec3::new(x, y, 0.0),
+            orientation: Orientation::default(),
+        };
+        let rig = Rig::new(
+            vec![
+                camera("left", pinhole, 0.0, 0.0),
+                camera("middle", pinhole, 0.15, 0.0),
+                camera("right", pinhole, 0.3, 0.0),
+                camera(
+                    "fisheye",
+                    Camera::equidistant_fov(64, 64, 190.0).unwrap(),
+                    0.15,
+                    -0.1,
+                ),
+            ],
+            vec![RigPair {
+                master: "left".into(),
+                reference: "right".into(),
+            }],
+        )
+        .unwrap();
+        render_rig("trinocular-and-fisheye", 1, rig, 2)
     })
 }
 
