@@ -6,8 +6,9 @@ orthographic, double-sphere (Usenko et al. 2018) and extended-unified (Khomutenk
 models in numpy. For the unified model the numpy unprojection is first checked against
 cv2.omnidir.projectPoints (rays -> pixels -> rays).
 
-For every valid left pixel: unproject, scale by the stored range, move into the right camera
-with calibration.json's R, T, project, and compare the right view's stored range there
+For every valid master pixel of the default pair (calibration.json's first "pairs" entry; left and
+right in a version-1 dataset): unproject, scale by the stored range, move into the reference
+camera with calibration.json's R, T, project, and compare the reference view's stored range there
 (bilinear, where it has no depth edge) with the point's distance: the median relative error
 must be below 3e-4 (about twice what a right lens gives; render with a wide baseline, e.g.
 0.8 m, so that a wrong lens shows: at 0.8 m a double-sphere alpha off by 0.01 gives 4e-4).
@@ -155,12 +156,14 @@ def check(root):
     max_theta = np.radians(cal["max_theta_deg"])
     opencv_err = check_against_opencv(lens, K, D, cal.get("xi"), max_theta)
     check_tool_parameters(cal, lens, K)
+    master, reference = ((cal["pairs"][0]["master"], cal["pairs"][0]["reference"]) if "pairs" in cal
+                         else ("left", "right"))
     worst_agree, checked = [], 0
     for frame in man["frames"]:
         d = os.path.join(root, "frames", frame["id"])
-        rng_l = read_exr(os.path.join(d, "left", "range.exr"))
-        rng_r = read_exr(os.path.join(d, "right", "range.exr"))
-        mask = cv2.imread(os.path.join(d, "left", "mask.png"), cv2.IMREAD_UNCHANGED)
+        rng_l = read_exr(os.path.join(d, master, "range.exr"))
+        rng_r = read_exr(os.path.join(d, reference, "range.exr"))
+        mask = cv2.imread(os.path.join(d, master, "mask.png"), cv2.IMREAD_UNCHANGED)
         ys, xs = np.nonzero(mask)
         px = np.stack([xs, ys], 1).astype(np.float64)
         rays, theta = unproject(lens, K, px, max_theta)
@@ -185,7 +188,7 @@ def check(root):
         worst_agree.append(np.median(rel))
         checked += len(rel)
     against = "OpenCV" if opencv_err is not None else "the papers' formulas"
-    print(f"{root}: {lens['model']}, {checked} points, median relative error of the right view's "
+    print(f"{root}: {lens['model']}, pair {master}/{reference}, {checked} points, median relative error of the {reference} view's "
           f"range: worst frame {max(worst_agree):.2e} (lens checked against {against})")
     assert max(worst_agree) < 3e-4, f"{root}: geometry disagrees"
 

@@ -5,7 +5,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use chi_dataset::Dataset;
-use chi_geometry::{Camera, StereoRig};
+use chi_geometry::{Camera, Orientation, Rig, RigCamera, RigPair, StereoRig};
 use chi_render::job::{RenderJob, Shard};
 use chi_render::poses::PoseSource;
 use chi_render::{Lighting, Sampling};
@@ -24,11 +24,16 @@ fn scene() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/room-1.glb")
 }
 
-/// Renders a 2-frame dataset of the shipped room scene.
+/// Renders a 2-frame stereo dataset of the shipped room scene.
 fn render(dir: &Path, camera: Camera) -> Dataset {
+    render_rig(dir, Rig::from_stereo(&StereoRig::new(camera, 0.12)))
+}
+
+/// Renders a 2-frame dataset of the shipped room scene through `rig`.
+fn render_rig(dir: &Path, rig: Rig) -> Dataset {
     let job = RenderJob {
         scene: scene(),
-        rig: chi_geometry::Rig::from_stereo(&StereoRig::new(camera, 0.12)),
+        rig,
         frames: 2,
         sampling: Sampling { spp: 1, seed: 3 },
         lighting: Lighting::default(),
@@ -525,4 +530,84 @@ fn save_writes_the_rrd_under_a_temporary_name_then_renames_it() {
     log_dataset(&off.stream, &ds, &DatasetLogOptions::default()).unwrap();
     assert_eq!(off.finish().unwrap(), None);
     assert!(!tmp.path().join("off.rrd").exists());
+}
+
+#[test]
+fn a_rig_of_many_cameras_logs_each_camera_and_the_rig_frame_with_its_pairs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pinhole = Camera::pinhole_hfov(32, 24, 80.0).unwrap();
+    let fisheye = Camera::equidistant_fov(32, 32, 190.0).unwrap();
+    let camera = |name: &str, camera, x: f64, yaw_deg: f64| RigCamera {
+        name: name.into(),
+        camera,
+        position: glam::DVec3::new(x, 0.0, 0.1),
+        orientation: Orientation {
+            yaw_deg,
+            ..Default::default()
+        },
+    };
+    let pair = |m: &str, r: &str| RigPair {
+        master: m.into(),
+        reference: r.into(),
+    };
+    let rig = Rig::new(
+        vec![
+            camera("a", pinhole, -0.2, 0.0),
+            camera("b", pinhole, 0.2, 0.0),
+            camera("side", fisheye, 0.3, 90.0),
+        ],
+        vec![pair("a", "b")],
+    )
+    .unwrap();
+    let ds = render_rig(&tmp.path().join("rig"), rig.clone());
+    let logged = record(|rec| {
+        assert_eq!(
+            log_dataset(rec, &ds, &DatasetLogOptions::default()).unwrap(),
+            2
+        )
+    });
+    // the rig frame follows the manifest's rig pose; its pairs join the cameras' centres
+    let translations =
+        logged.batches::<Translation3D>("world/rig", rerun::Transform3D::descriptor_translation());
+    assert_eq!(translations.len(), 2);
+    for (frame, t) in ds.manifest.frames.iter().zip(&translations) {
+        let m = frame.rig_to_world;
+        let want = [m[0][3], m[1][3], m[2][3]];
+        for k in 0..3 {
+            assert!((t[0].0[k] as f64 - want[k]).abs() < 1e-5);
+        }
+    }
+    let strips =
+        logged.batches::<LineStrip3D>("world/rig/pairs", rerun::LineStrips3D::descriptor_strips());
+    assert_eq!(logged.timed("world/rig/pairs"), (true, false));
+    let ends: Vec<[f32; 3]> = strips[0][0].0.iter().map(|p| p.0).collect();
+    assert_eq!(ends, vec![[-0.2, 0.0, 0.1], [0.2, 0.0, 0.1]]);
+    assert!(logged.archetypes("world/rig/axes").contains("Arrows3D"));
+    // every camera: its pose each frame, its name at its centre, a pinhole or a lens outline
+    for c in &rig.cameras {
+        let cam = format!("world/{}", c.name);
+        let translations =
+            logged.batches::<Translation3D>(&cam, rerun::Transform3D::descriptor_translation());
+        assert_eq!(translations.len(), 2, "{cam}");
+        for (frame, t) in ds.manifest.frames.iter().zip(&translations) {
+            let m = frame.views[&c.name].camera_to_world;
+            for k in 0..3 {
+                assert!((t[0].0[k] as f64 - m[k][3]).abs() < 1e-5, "{cam}");
+            }
+        }
+        assert!(logged
+            .archetypes(&format!("{cam}/centre"))
+            .contains("Points3D"));
+        assert!(logged
+            .archetypes(&format!("{cam}/image/rgb"))
+            .contains("Image"));
+        let pinhole = logged
+            .archetypes(&format!("{cam}/image"))
+            .contains("Pinhole");
+        let lens = logged
+            .archetypes(&format!("{cam}/lens"))
+            .contains("LineStrips3D");
+        let is_pinhole = c.camera.projection == chi_geometry::Projection::Pinhole;
+        assert_eq!((pinhole, lens), (is_pinhole, !is_pinhole), "{cam}");
+    }
 }
