@@ -802,3 +802,107 @@ fn a_version_1_dataset_still_checks_and_its_render_command_resumes_it() {
     );
     assert_same_tree(&fixture, &copy);
 }
+
+#[test]
+fn eval_and_inspect_take_any_pair_of_a_rig_by_camera_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let data = dir.path().join("trinocular");
+    let d = data.to_str().unwrap();
+    let rig = repo().join("scenes/rigs/trinocular.toml");
+    ok(&[
+        "render",
+        "--scene",
+        &scene,
+        "--rig",
+        rig.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--spp",
+        "1",
+        "--out",
+        d,
+    ]);
+    // the middle camera's own depth as predictions: exact for the pair middle/right, not for
+    // the default pair left/right (whose master is the left camera)
+    let predictions = dir.path().join("middle-depth");
+    std::fs::create_dir_all(&predictions).unwrap();
+    for id in ["000000", "000001"] {
+        let depth = data.join("frames").join(id).join("middle/depth.exr");
+        std::fs::copy(depth, predictions.join(format!("{id}.exr"))).unwrap();
+    }
+    let p = predictions.to_str().unwrap();
+    let abs_rel = |out: &str, pair: &[&str]| {
+        let out = dir.path().join(out);
+        let mut args = vec![
+            "eval",
+            "--data",
+            d,
+            "--predictions",
+            p,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(pair);
+        let md = ok(&args);
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("eval.json")).unwrap()).unwrap();
+        (
+            report["raw"]["abs_rel"].as_f64().unwrap(),
+            report["pair"].clone(),
+            md,
+        )
+    };
+    let (exact, pair, md) = abs_rel("e1", &["--master", "middle", "--reference", "right"]);
+    assert_eq!(exact, 0.0);
+    assert_eq!(
+        pair,
+        serde_json::json!({"master": "middle", "reference": "right"})
+    );
+    assert!(md.contains("pair middle/right"), "{md}");
+    let (default, pair, _) = abs_rel("e2", &[]);
+    assert!(default > 0.005, "{default}");
+    assert_eq!(pair["master"], "left");
+    // a camera the rig lacks, and a half-given pair, are refused
+    let err = fails(&[
+        "eval",
+        "--data",
+        d,
+        "--predictions",
+        p,
+        "--master",
+        "middle",
+        "--reference",
+        "top",
+    ]);
+    assert!(
+        err.contains("\"top\"") && err.contains("left, middle, right"),
+        "{err}"
+    );
+    let err = fails(&[
+        "eval",
+        "--data",
+        d,
+        "--predictions",
+        p,
+        "--master",
+        "middle",
+    ]);
+    assert!(err.contains("--reference"), "{err}");
+    let out = ok(&[
+        "inspect",
+        "--preset",
+        "micro",
+        "--data",
+        d,
+        "--master",
+        "middle",
+        "--reference",
+        "left",
+        "--queries",
+        "2,3",
+        "--rerun",
+        "off",
+    ]);
+    assert!(out.contains("1 queries"), "{out}");
+}

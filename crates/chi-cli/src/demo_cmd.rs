@@ -303,6 +303,7 @@ fn inspect(checkpoint: &Path, data: &Path) -> anyhow::Result<PathBuf> {
         checkpoint: Some(checkpoint.to_path_buf()),
         preset: None,
         data: data.to_path_buf(),
+        pair: Default::default(),
         frame: 0,
         queries: [1, 2, 3]
             .map(|i| QueryToken {

@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use chi_train::data::StereoData;
 use chi_train::eval::{evaluate, evaluate_predictions, EvalConfig};
 use clap::Args;
 
 use crate::device_args::DeviceArgs;
+use crate::pair_args::PairArgs;
 
 /// Arguments of `chi eval`.
 #[derive(Args)]
@@ -46,6 +46,8 @@ pub struct EvalArgs {
     #[arg(long, value_name = "SEED", requires = "checkpoint")]
     pub untrained: Option<u64>,
     #[command(flatten)]
+    pub pair: PairArgs,
+    #[command(flatten)]
     pub device: DeviceArgs,
 }
 
@@ -58,7 +60,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         correspondence_frames: args.correspondence_frames,
         ..EvalConfig::default()
     };
-    let data = StereoData::open(std::slice::from_ref(&args.data))?;
+    let data = args.pair.open_split(std::slice::from_ref(&args.data))?;
     let source = match (&args.checkpoint, &args.predictions) {
         (Some(dir), _) | (None, Some(dir)) => dir.clone(),
         (None, None) => anyhow::bail!("pass --checkpoint DIR or --predictions DIR"),

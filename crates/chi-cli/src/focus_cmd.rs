@@ -5,11 +5,11 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use chi_train::data::StereoData;
 use chi_train::focus::{attention_focus, to_markdown, BlockFocus};
 use clap::Args;
 
 use crate::device_args::DeviceArgs;
+use crate::pair_args::PairArgs;
 
 /// Arguments of `chi focus`.
 #[derive(Args)]
@@ -31,6 +31,8 @@ pub struct FocusArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     #[command(flatten)]
+    pub pair: PairArgs,
+    #[command(flatten)]
     pub device: DeviceArgs,
 }
 
@@ -41,7 +43,7 @@ pub fn run(args: FocusArgs) -> anyhow::Result<()> {
     // a missing checkpoint is named before the data (which the untrained row needs first)
     chi_model::checkpoint::load_config(&args.checkpoint)
         .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
-    let data = StereoData::open(std::slice::from_ref(&args.data))?;
+    let data = args.pair.open_split(std::slice::from_ref(&args.data))?;
     let model =
         crate::load_model::load_model(&args.checkpoint, args.untrained, data.rig(), &device)?;
     let bar = crate::progress::bar("focus");

@@ -3,11 +3,11 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use chi_train::data::StereoData;
 use chi_train::infer::{infer_dataset, infer_pair, ColorRange};
 use clap::Args;
 
 use crate::device_args::DeviceArgs;
+use crate::pair_args::PairArgs;
 
 /// Arguments of `chi infer`.
 #[derive(Args)]
@@ -40,6 +40,8 @@ pub struct InferArgs {
     #[arg(long, default_value_t = 80.0)]
     far: f32,
     #[command(flatten)]
+    pair: PairArgs,
+    #[command(flatten)]
     device: DeviceArgs,
 }
 
@@ -54,7 +56,7 @@ pub fn run(args: InferArgs) -> anyhow::Result<()> {
     };
     match (args.left, args.right, args.data) {
         (_, _, Some(data)) => {
-            let data = StereoData::open(&[data])?;
+            let data = args.pair.open_split(&[data])?;
             let bar = crate::progress::bar("infer");
             let frames = infer_dataset(&model, &data, &args.out, range, &device, &bar)?;
             bar.finish_and_clear();
@@ -67,7 +69,8 @@ pub fn run(args: InferArgs) -> anyhow::Result<()> {
             let rig = args
                 .rig
                 .map(|dir| {
-                    chi_dataset::Dataset::open(&dir)
+                    args.pair
+                        .open_dataset(&dir)
                         .map(|d| d.rig)
                         .with_context(|| format!("reading the rig of --rig {}", dir.display()))
                 })

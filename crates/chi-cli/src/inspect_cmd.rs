@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use chi_dataset::Dataset;
+use crate::pair_args::PairArgs;
 use chi_rerun::{log_inspection, QueryToken, RerunTarget};
 use chi_train::inspect::{inspect_frame, load_model, ModelSource};
 use clap::Args;
@@ -31,6 +31,8 @@ pub struct InspectArgs {
     /// connect[=URL] or spawn.
     #[arg(long, default_value = "save")]
     pub(crate) rerun: RerunTarget,
+    #[command(flatten)]
+    pub(crate) pair: PairArgs,
 }
 
 /// Runs `chi inspect`.
@@ -46,7 +48,7 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
         (None, None) => anyhow::bail!("pass --checkpoint DIR or --preset NAME"),
     };
     let (cfg, model) = load_model(&source)?;
-    let dataset = Dataset::open(&args.data)?;
+    let dataset = args.pair.open_dataset(&args.data)?;
     let queries: Vec<(usize, usize)> = args.queries.iter().map(|q| (q.row, q.col)).collect();
     let inspection = inspect_frame(&model, &dataset, args.frame, &queries)?;
     let recording = args.rerun.open(

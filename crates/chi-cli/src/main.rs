@@ -12,6 +12,7 @@ mod infer_cmd;
 mod inspect_cmd;
 mod load_model;
 mod model_cmd;
+mod pair_args;
 mod progress;
 mod recording;
 mod render_bench;

@@ -526,6 +526,11 @@ impl StereoData {
         &self.rig
     }
 
+    /// The cameras of the datasets' rig that are master and reference.
+    pub fn pair(&self) -> &RigPair {
+        &self.datasets[0].pair
+    }
+
     /// Training batch `step` of a run seeded with `seed`: frame order is a seeded permutation
     /// per epoch (sample `g = step * batch + b` is position `g % len` of epoch `g / len`), the
     /// crop offset (one per batch), the flip (one per batch) and the jitter (one per pair) are
@@ -555,9 +560,10 @@ impl StereoData {
             return Err(bad(
                 "flip",
                 format!(
-                    "the rig's right camera is turned ({:?}), and the mirrored, swapped pair \
-                     is another rig than the dataset's; set flip = false",
-                    self.rig.rotation
+                    "the pair is not rectified (reference turned by {:?}, centre along {:?} \
+                     of the master), and the mirrored, swapped pair is another rig than the \
+                     dataset's; set flip = false",
+                    self.rig.rotation, self.rig.direction
                 ),
             ));
         }

@@ -134,6 +134,9 @@ pub struct EvalReport {
     pub datasets: Vec<PathBuf>,
     /// Camera model of the rig (`pinhole`, `equidistant`, `kannala_brandt`).
     pub camera: String,
+    /// The rig cameras evaluated as master and reference (absent in older reports).
+    #[serde(default)]
+    pub pair: Option<chi_geometry::RigPair>,
     /// The depth quantity evaluated: `z-depth` (pinhole) or `range` (fisheye).
     pub depth: String,
     /// Depth cap, metres.
@@ -234,10 +237,11 @@ impl EvalReport {
             );
         }
         md += &format!(
-            "\n{} frames of {} ({} camera), {} capped at {} m; per-image means over frames (KITTI practice), {} valid pixels.\n",
+            "\n{} frames of {} ({} camera{}), {} capped at {} m; per-image means over frames (KITTI practice), {} valid pixels.\n",
             self.frames,
             self.datasets.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
             self.camera,
+            self.pair.as_ref().map_or(String::new(), |p| format!(", pair {}/{}", p.master, p.reference)),
             self.depth,
             self.cap,
             self.raw.pixels
@@ -526,6 +530,7 @@ fn evaluate_with(
     Ok(EvalReport {
         datasets: data.dirs().into_iter().map(Path::to_path_buf).collect(),
         camera: rig.camera.projection.name().into(),
+        pair: Some(data.pair().clone()),
         depth: rig.camera.projection.depth_kind().name().into(),
         cap: cfg.cap,
         frames: per_frame.len(),

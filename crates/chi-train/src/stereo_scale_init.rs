@@ -30,10 +30,11 @@ pub fn apply_stereo_scale(
     // attention's offset is a disparity only on a rectified rig
     if !rig.is_rectified() && cfg.correlation.is_none() {
         return Err(TrainError::Calibration(format!(
-            "disparity_head = \"blend\" reads depth as f B / disparity, which a rig whose right \
-             camera is turned ({:?}) does not have (a point at infinity has a non-zero offset); \
-             use disparity_head = \"add\", the correlation readout or a rectified rig",
-            rig.rotation
+            "disparity_head = \"blend\" reads depth as f B / disparity along the rows, which a \
+             pair that is not rectified (reference turned by {:?}, centre along {:?} of the \
+             master) does not have; use disparity_head = \"add\", the correlation readout or a \
+             rectified pair",
+            rig.rotation, rig.direction
         )));
     }
     let name = format!("decoder.head.{}", DepthHead::stereo_scale_name());

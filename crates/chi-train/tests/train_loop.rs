@@ -1129,3 +1129,56 @@ fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
         "interior hints the whole frames keep: {interior}"
     );
 }
+
+#[test]
+fn a_run_on_another_pair_of_a_rig_starts_its_curves_at_that_pairs_geometry() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let data = data_support::trinocular_and_fisheye();
+    let overrides = "image_size = [64, 128]\ngpca = { mode = \"learned\", score = \"conic\", \
+                     learn_constant = true, init = \"calibrated\", trainable = false }";
+    let mut cfg = micro_config_on(runs.path(), "middle-left", 2, data, overrides);
+    let pair = chi_geometry::RigPair {
+        master: "middle".into(),
+        reference: "left".into(),
+    };
+    cfg.data.pair = Some(pair.clone());
+    let model_cfg = cfg.model_config().unwrap();
+    let curves_of = |p: Option<&chi_geometry::RigPair>| {
+        let rig = StereoData::open_pair(&cfg.data.train, p)
+            .unwrap()
+            .rig()
+            .clone();
+        chi_train::curve_init::calibrated_curves(&model_cfg, &rig).unwrap()
+    };
+    let (ours, default) = (curves_of(Some(&pair)), curves_of(None));
+    let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+    let weights: std::collections::HashMap<String, Tensor> =
+        candle_core::safetensors::load(report.run_dir.join("last/model.safetensors"), &Device::Cpu)
+            .unwrap();
+    let stored: Vec<Vec<f32>> = weights["dcr.0.ca.gpca.coeffs"].to_vec2().unwrap();
+    let base = chi_model::gpca::LEARNED_BASE;
+    let as_stored = |curves: &[Option<[f64; 6]>]| -> Vec<Vec<f32>> {
+        curves
+            .iter()
+            .map(|c| {
+                (0..6)
+                    .map(|k| c.map_or(0.0, |v| v[k] as f32 - base[k]))
+                    .collect()
+            })
+            .collect()
+    };
+    assert_eq!(
+        stored,
+        as_stored(&ours),
+        "the curves of the pair middle/left"
+    );
+    assert_ne!(
+        stored,
+        as_stored(&default),
+        "not those of the default pair left/right"
+    );
+    // the run's config keeps the pair
+    let kept = std::fs::read_to_string(report.run_dir.join("config.toml")).unwrap();
+    assert!(kept.contains("master = \"middle\""), "{kept}");
+}
