@@ -128,6 +128,7 @@ fn every_command_has_help() {
         &["scene", "gen", "--help"],
         &["dataset", "merge", "--help"],
         &["dataset", "check", "--help"],
+        &["dataset", "upgrade", "--help"],
         &["demo", "--help"],
         &["view", "--help"],
         &["inspect", "--help"],
@@ -801,6 +802,28 @@ fn a_version_1_dataset_still_checks_and_its_render_command_resumes_it() {
         "{stdout}"
     );
     assert_same_tree(&fixture, &copy);
+    // `chi dataset upgrade` rewrites the manifest and calibration as version 2, keeping the
+    // old files; the dataset reads as before, and a second upgrade changes nothing
+    let before = chi_dataset::Dataset::open(&copy).unwrap();
+    let c = copy.to_str().unwrap();
+    assert!(ok(&["dataset", "upgrade", c]).contains("version 2 now"));
+    for name in ["dataset", "calibration"] {
+        assert_eq!(
+            std::fs::read(copy.join(format!("{name}.v1.json"))).unwrap(),
+            std::fs::read(fixture.join(format!("{name}.json"))).unwrap()
+        );
+    }
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(copy.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(manifest["format_version"], 2);
+    let after = chi_dataset::Dataset::open(&copy).unwrap();
+    assert_eq!(after.manifest, before.manifest);
+    assert_eq!(after.rig, before.rig);
+    let cal: chi_dataset::Calibration =
+        serde_json::from_slice(&std::fs::read(copy.join("calibration.json")).unwrap()).unwrap();
+    assert_eq!(cal.cameras.len(), 2);
+    ok(&["dataset", "check", c]);
+    assert!(ok(&["dataset", "upgrade", c]).contains("already version 2"));
 }
 
 #[test]

@@ -1,4 +1,4 @@
-//! `chi dataset check|merge`.
+//! `chi dataset check|merge|upgrade`.
 
 use std::path::PathBuf;
 
@@ -14,6 +14,11 @@ pub enum DatasetCommand {
     Check(CheckArgs),
     /// Merge shard folders rendered with `--shard i/n` into one dataset.
     Merge(MergeArgs),
+    /// Rewrite a version-1 dataset's dataset.json and calibration.json as version 2 (the
+    /// N-camera format; docs/dataset-format.md, "Migration"), keeping the old files as
+    /// dataset.v1.json and calibration.v1.json. chi reads version 1 as it is: this is for
+    /// other tools that read version 2.
+    Upgrade(CheckArgs),
 }
 
 /// Arguments of `chi dataset check`.
@@ -41,9 +46,9 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
             let data = Dataset::open(&args.dir)?;
             data.check_complete()?;
             for frame in &data.manifest.frames {
-                for view in chi_geometry::View::BOTH {
-                    data.read_view(frame, view)?;
-                    data.read_labels(frame, view)?;
+                for camera in &data.manifest.rig.cameras {
+                    data.read_camera_view(frame, &camera.name)?;
+                    data.read_camera_labels(frame, &camera.name)?;
                 }
             }
             println!(
@@ -51,6 +56,17 @@ pub fn run(cmd: DatasetCommand) -> anyhow::Result<()> {
                 args.dir.display(),
                 data.manifest.frames.len()
             );
+            Ok(())
+        }
+        DatasetCommand::Upgrade(args) => {
+            if chi_dataset::upgrade(&args.dir)? {
+                println!(
+                    "{}: dataset.json and calibration.json are version 2 now (the old ones: dataset.v1.json, calibration.v1.json)",
+                    args.dir.display()
+                );
+            } else {
+                println!("{}: already version 2, nothing changed", args.dir.display());
+            }
             Ok(())
         }
         DatasetCommand::Merge(args) => {

@@ -14,6 +14,7 @@ mod lock;
 mod manifest;
 mod merge;
 mod reader;
+mod upgrade;
 mod writer;
 
 pub use atomic::{write_atomic, write_atomic_io};
@@ -31,6 +32,7 @@ pub use manifest::{
 };
 pub use merge::{merge, MergeReport};
 pub use reader::{migrate_v1, Dataset};
+pub use upgrade::upgrade;
 pub use writer::DatasetWriter;
 
 /// The images of one view of one frame, row-major, top row first.

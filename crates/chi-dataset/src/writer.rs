@@ -15,7 +15,7 @@ pub struct DatasetWriter {
     _lock: WriterLock,
 }
 
-fn to_json<T: serde::Serialize>(value: &T) -> Vec<u8> {
+pub(crate) fn to_json<T: serde::Serialize>(value: &T) -> Vec<u8> {
     let mut bytes = serde_json::to_vec_pretty(value).expect("manifest types always serialise");
     bytes.push(b'\n');
     bytes
