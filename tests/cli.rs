@@ -685,6 +685,30 @@ fn a_rig_file_renders_every_camera_with_its_calibration_checks_and_resumes() {
             "{again}"
         );
     }
+    // a file lost from a camera other than the default pair's is found and rendered again
+    let out = dir.path().join("trinocular.toml");
+    let lost = out.join("frames/000001/middle/rgb.png");
+    std::fs::remove_file(&lost).unwrap();
+    let err = fails(&["dataset", "check", out.to_str().unwrap()]);
+    assert!(err.contains("000001") && err.contains("middle"), "{err}");
+    let file = repo().join("scenes/rigs/trinocular.toml");
+    let again = ok(&[
+        "render",
+        "--scene",
+        &scene,
+        "--rig",
+        file.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--spp",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        again.contains("rendered 1 frames") && lost.is_file(),
+        "{again}"
+    );
 }
 
 #[test]
