@@ -953,3 +953,42 @@ fn eval_and_inspect_take_any_pair_of_a_rig_by_camera_name() {
     ]);
     assert!(out.contains("1 queries"), "{out}");
 }
+
+#[test]
+fn a_rig_render_is_deterministic_and_its_shards_merge_into_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let rig = repo().join("scenes/rigs/dual-fisheye.toml");
+    let render = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "render",
+            "--scene",
+            &scene,
+            "--rig",
+            rig.to_str().unwrap(),
+            "--frames",
+            "3",
+            "--spp",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        ok(&args);
+    };
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    render(&a, &[]);
+    render(&b, &[]);
+    assert_same_tree(&a, &b);
+    let (s0, s1, merged) = (
+        dir.path().join("s0"),
+        dir.path().join("s1"),
+        dir.path().join("merged"),
+    );
+    render(&s0, &["--shard", "0/2"]);
+    render(&s1, &["--shard", "1/2"]);
+    let m = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&["dataset", "merge", &m(&s0), &m(&s1), "--out", &m(&merged)]);
+    assert_same_tree(&a, &merged);
+    ok(&["dataset", "check", &m(&merged)]);
+}
