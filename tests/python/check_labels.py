@@ -102,8 +102,19 @@ def bilinear(img, x, y):
             + (1 - fx) * fy * img[y0 + 1, x0] + fx * fy * img[y0 + 1, x0 + 1])
 
 
-def check_flow(man, cal, root):
-    """Returns (pixels checked, worst flow error px, visible range agreement, occluded share nearer)."""
+def views_of(cal):
+    """Every camera's name and its calibration in the top-level fields' names (k1, d1,
+    opencv_model, image_size): calibration.json's "cameras", or a version-1 file's left and
+    right."""
+    if "cameras" not in cal:
+        return {"left": cal, "right": cal}
+    return {c["name"]: {"k1": c["k"], "d1": c["d"], "opencv_model": c["opencv_model"],
+                        "image_size": c["image_size"]} for c in cal["cameras"]}
+
+
+def check_flow(man, cal, root, view):
+    """Returns (pixels checked, worst flow error px, visible range agreement, occluded share
+    nearer) of one camera's views."""
     K, D = np.array(cal["k1"]), np.array(cal["d1"], dtype=np.float64)
     fisheye = cal["opencv_model"] == "fisheye"
     w, h = cal["image_size"]
@@ -111,45 +122,44 @@ def check_flow(man, cal, root):
     worst, count, vis_err, occ_nearer = 0.0, 0, [], []
     frames = man["frames"]
     for a, b in zip(frames, frames[1:]):
-        for view in ("left", "right"):
-            d0 = os.path.join(root, "frames", a["id"], view)
-            d1 = os.path.join(root, "frames", b["id"], view)
-            rng = OpenEXR.File(os.path.join(d0, "range.exr")).parts[0].channels["Y"].pixels
-            rng1 = OpenEXR.File(os.path.join(d1, "range.exr")).parts[0].channels["Y"].pixels
-            mask = cv2.imread(os.path.join(d0, "mask.png"), cv2.IMREAD_UNCHANGED) == 255
-            flow = exr_vectors(os.path.join(d0, "flow.exr"), "RG")
-            sflow = exr_vectors(os.path.join(d0, "scene_flow.exr"), "RGB")
-            vis = cv2.imread(os.path.join(d0, "flow_valid.png"), cv2.IMREAD_UNCHANGED) == 255
-            T0 = np.array(a["views"][view]["camera_to_world"])
-            T1 = np.array(b["views"][view]["camera_to_world"])
-            M = np.linalg.inv(T1) @ T0
-            ok = mask & np.isfinite(rays).all(-1)
-            ys, xs = np.nonzero(ok)
-            p = rays[ys, xs] * rng[ys, xs][:, None]
-            q = p @ M[:3, :3].T + M[:3, 3]
-            assert np.abs(sflow[ys, xs] - (q - p)).max() < 1e-5, (d0, np.abs(sflow[ys, xs] - (q - p)).max())
-            # cv2 projects only points in front (pinhole) or below 85 deg here (fisheye)
-            front = q[:, 2] > 0.05
-            if fisheye:
-                front &= np.arccos(np.clip(q[:, 2] / np.linalg.norm(q, axis=1), -1, 1)) < np.radians(85)
-            q, xs, ys = q[front], xs[front], ys[front]
-            rvec, tvec = np.zeros(3), np.zeros(3)
-            if fisheye:
-                uv = cv2.fisheye.projectPoints(q.reshape(-1, 1, 3), rvec, tvec, K, D)[0].reshape(-1, 2)
-            else:
-                uv = cv2.projectPoints(q.reshape(-1, 1, 3), rvec, tvec, K, np.zeros(5))[0].reshape(-1, 2)
-            err = np.linalg.norm(flow[ys, xs] - (uv - np.stack([xs, ys], 1)), axis=1)
-            # f32 flow: an absolute 1e-4 px, or a few ulps of a long flow (a drive passes
-            # points a few centimetres in front of the camera: flows of thousands of pixels)
-            err = err / np.maximum(1.0, np.linalg.norm(uv - np.stack([xs, ys], 1), axis=1) / 1000.0)
-            worst, count = max(worst, float(err.max(initial=0))), count + len(err)
-            inside = (uv[:, 0] > 0) & (uv[:, 1] > 0) & (uv[:, 0] < w - 1) & (uv[:, 1] < h - 1)
-            seen = bilinear(rng1, uv[:, 0], uv[:, 1])
-            dist = np.linalg.norm(q, axis=1)
-            v = vis[ys, xs] & inside
-            vis_err.extend(np.abs(seen[v] - dist[v]) / dist[v])
-            o = ~vis[ys, xs] & inside
-            occ_nearer.extend(seen[o] < 0.99 * dist[o])
+        d0 = os.path.join(root, "frames", a["id"], view)
+        d1 = os.path.join(root, "frames", b["id"], view)
+        rng = OpenEXR.File(os.path.join(d0, "range.exr")).parts[0].channels["Y"].pixels
+        rng1 = OpenEXR.File(os.path.join(d1, "range.exr")).parts[0].channels["Y"].pixels
+        mask = cv2.imread(os.path.join(d0, "mask.png"), cv2.IMREAD_UNCHANGED) == 255
+        flow = exr_vectors(os.path.join(d0, "flow.exr"), "RG")
+        sflow = exr_vectors(os.path.join(d0, "scene_flow.exr"), "RGB")
+        vis = cv2.imread(os.path.join(d0, "flow_valid.png"), cv2.IMREAD_UNCHANGED) == 255
+        T0 = np.array(a["views"][view]["camera_to_world"])
+        T1 = np.array(b["views"][view]["camera_to_world"])
+        M = np.linalg.inv(T1) @ T0
+        ok = mask & np.isfinite(rays).all(-1)
+        ys, xs = np.nonzero(ok)
+        p = rays[ys, xs] * rng[ys, xs][:, None]
+        q = p @ M[:3, :3].T + M[:3, 3]
+        assert np.abs(sflow[ys, xs] - (q - p)).max() < 1e-5, (d0, np.abs(sflow[ys, xs] - (q - p)).max())
+        # cv2 projects only points in front (pinhole) or below 85 deg here (fisheye)
+        front = q[:, 2] > 0.05
+        if fisheye:
+            front &= np.arccos(np.clip(q[:, 2] / np.linalg.norm(q, axis=1), -1, 1)) < np.radians(85)
+        q, xs, ys = q[front], xs[front], ys[front]
+        rvec, tvec = np.zeros(3), np.zeros(3)
+        if fisheye:
+            uv = cv2.fisheye.projectPoints(q.reshape(-1, 1, 3), rvec, tvec, K, D)[0].reshape(-1, 2)
+        else:
+            uv = cv2.projectPoints(q.reshape(-1, 1, 3), rvec, tvec, K, np.zeros(5))[0].reshape(-1, 2)
+        err = np.linalg.norm(flow[ys, xs] - (uv - np.stack([xs, ys], 1)), axis=1)
+        # f32 flow: an absolute 1e-4 px, or a few ulps of a long flow (a drive passes
+        # points a few centimetres in front of the camera: flows of thousands of pixels)
+        err = err / np.maximum(1.0, np.linalg.norm(uv - np.stack([xs, ys], 1), axis=1) / 1000.0)
+        worst, count = max(worst, float(err.max(initial=0))), count + len(err)
+        inside = (uv[:, 0] > 0) & (uv[:, 1] > 0) & (uv[:, 0] < w - 1) & (uv[:, 1] < h - 1)
+        seen = bilinear(rng1, uv[:, 0], uv[:, 1])
+        dist = np.linalg.norm(q, axis=1)
+        v = vis[ys, xs] & inside
+        vis_err.extend(np.abs(seen[v] - dist[v]) / dist[v])
+        o = ~vis[ys, xs] & inside
+        occ_nearer.extend(seen[o] < 0.99 * dist[o])
     assert worst < 1e-4, (root, worst)
     # bilinear range between pixel centres: exact only on planes seen head-on
     assert np.median(vis_err) < 1e-2, (root, np.median(vis_err))
@@ -161,16 +171,18 @@ for root in sys.argv[1:]:
     man = json.load(open(os.path.join(root, "dataset.json")))
     cal = json.load(open(os.path.join(root, "calibration.json")))
     worst, pixels, valid, boxes = 0.0, 0, 0, 0
+    views = views_of(cal)
     for frame in man["frames"]:
-        for view in ("left", "right"):
-            k, m, e, b = check_view(man, cal, os.path.join(root, "frames", frame["id"], view))
+        for view, view_cal in views.items():
+            k, m, e, b = check_view(man, view_cal, os.path.join(root, "frames", frame["id"], view))
             worst, pixels, valid, boxes = max(worst, e), pixels + k, valid + m, boxes + b
     # curved or finely tessellated surfaces leave few planar 3x3 neighbourhoods, but never none
     assert pixels >= 0.02 * valid, f"{root}: only {pixels} of {valid} pixels could be checked"
     print(f"{root}: labels agree: {pixels} pixels' normals within {worst:.1e} of finite "
           f"differences, {boxes} boxes, ids inside the manifest's tables")
     if "flow.exr" in man["view_files"]:
-        n, e, v, o = check_flow(man, cal, root)
-        print(f"{root}: flow of {n} pixels within {e:.1e} px of OpenCV's projection; next range at the "
-              f"target agrees to {v:.1e} (median) where visible; occluded points see nearer surface: "
-              f"{'-' if o is None else f'{100 * o:.0f} %'}")
+        for view, view_cal in views.items():
+            n, e, v, o = check_flow(man, view_cal, root, view)
+            print(f"{root} {view}: flow of {n} pixels within {e:.1e} px of OpenCV's projection; next range "
+                  f"at the target agrees to {v:.1e} (median) where visible; occluded points see nearer "
+                  f"surface: {'-' if o is None else f'{100 * o:.0f} %'}")
