@@ -12,7 +12,7 @@ import sys
 import cv2
 import numpy as np
 
-from sgbm import read_exr, write_exr
+from sgbm import default_pair, read_exr, write_exr
 
 
 def target(view_dir, model):
@@ -29,13 +29,14 @@ if not train:
 values = []
 for d in train:
     man = json.load(open(os.path.join(d, "dataset.json")))
-    model = json.load(open(os.path.join(d, "calibration.json")))["opencv_model"]
+    cal = json.load(open(os.path.join(d, "calibration.json")))
     for f in man["frames"]:
-        values.append(target(os.path.join(d, "frames", f["id"], "left"), model))
+        values.append(target(os.path.join(d, "frames", f["id"], default_pair(cal)[0]), cal["opencv_model"]))
 constant = float(np.median(np.concatenate(values)))
 man = json.load(open(os.path.join(data, "dataset.json")))
+master = default_pair(json.load(open(os.path.join(data, "calibration.json"))))[0]
 os.makedirs(out, exist_ok=True)
 for f in man["frames"]:
-    h, w = cv2.imread(os.path.join(data, "frames", f["id"], "left", "mask.png"), cv2.IMREAD_UNCHANGED).shape
+    h, w = cv2.imread(os.path.join(data, "frames", f["id"], master, "mask.png"), cv2.IMREAD_UNCHANGED).shape
     write_exr(os.path.join(out, f"{f['id']}.exr"), np.full((h, w), constant, np.float32))
 print(f"constant {constant:.4f} m (median over {len(train)} training datasets) -> {out}")

@@ -39,6 +39,14 @@ import OpenEXR
 MIN_DEPTH = 1e-3
 
 
+def default_pair(cal):
+    """The camera names (view folders) of a dataset's default pair: calibration.json's first
+    pair, left/right in a version-1 dataset. Its calibration is the file's top-level fields."""
+    if "pairs" in cal:
+        return cal["pairs"][0]["master"], cal["pairs"][0]["reference"]
+    return "left", "right"
+
+
 def read_exr(path):
     return np.asarray(OpenEXR.File(path).parts[0].channels["Y"].pixels, dtype=np.float32)
 
@@ -195,6 +203,10 @@ def main():
         raise SystemExit(f"{args.data}: a {cal['opencv_model']} dataset; this script runs on pinhole (rectified) pairs")
     K = np.array(cal["k1"])
     R, T = np.array(cal["r"]), np.array(cal["t"], dtype=np.float64)
+    if not (T[0] < 0 and abs(T[0]) >= abs(T[1])):
+        raise SystemExit(f"{args.data}: the default pair's reference is not to the master's right "
+                         f"(T = {T.tolist()}); this script matches along rows, left to right")
+    master, reference = default_pair(cal)
     rectify = None if np.allclose(R, np.eye(3), atol=1e-12) else Rectification(K, R, T, man)
     fx, baseline = K[0, 0], float(np.linalg.norm(cal["t"]))
     os.makedirs(args.out, exist_ok=True)
@@ -204,8 +216,8 @@ def main():
     frames, raw_v, med_v, raw_f, med_f, d1_v, d1_f, density = [], [], [], [], [], [], [], []
     for frame in man["frames"]:
         d = os.path.join(args.data, "frames", frame["id"])
-        left = cv2.imread(os.path.join(d, "left", "rgb.png"))
-        right = cv2.imread(os.path.join(d, "right", "rgb.png"))
+        left = cv2.imread(os.path.join(d, master, "rgb.png"))
+        right = cv2.imread(os.path.join(d, reference, "rgb.png"))
         h, w = left.shape[:2]
         nd = max(16, min(num_disp, 16 * ((w - 16) // 16)))
         if rectify is not None:
@@ -214,9 +226,9 @@ def main():
             disp = sgbm_disparity(left, right, nd)
             ok = disp > 0
             filled = fill_background(disp, ok)
-        gt = read_exr(os.path.join(d, "left", "depth.exr"))
-        mask = cv2.imread(os.path.join(d, "left", "mask.png"), cv2.IMREAD_UNCHANGED) == 255
-        fg_path = os.path.join(d, "left", "foreground.png")
+        gt = read_exr(os.path.join(d, master, "depth.exr"))
+        mask = cv2.imread(os.path.join(d, master, "mask.png"), cv2.IMREAD_UNCHANGED) == 255
+        fg_path = os.path.join(d, master, "foreground.png")
         fg = cv2.imread(fg_path, cv2.IMREAD_UNCHANGED) == 255 if os.path.exists(fg_path) else None
         valid = mask & (gt > 0)
         with np.errstate(divide="ignore"):

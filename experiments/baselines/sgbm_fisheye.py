@@ -27,7 +27,8 @@ import os
 import cv2
 import numpy as np
 
-from sgbm import BLOCK, depth_metrics, fill_background, mean, read_exr, sgbm_disparity, write_exr
+from sgbm import (BLOCK, default_pair, depth_metrics, fill_background, mean, read_exr, sgbm_disparity,
+                  write_exr)
 
 
 def rectification(cal, fov_deg, scale):
@@ -75,6 +76,11 @@ def main():
         raise SystemExit(f"{args.data}: a {cal['opencv_model']} dataset; use sgbm.py for pinhole pairs")
     if not np.allclose(np.array(cal["r"]), np.eye(3)):
         raise SystemExit(f"{args.data}: the views are rotated; this script expects parallel axes")
+    t = np.array(cal["t"])
+    if not (t[0] < 0 and np.allclose(t[1:], 0)):
+        raise SystemExit(f"{args.data}: the default pair's reference is not to the master's right "
+                         f"(T = {t.tolist()}); this script matches along rows, left to right")
+    master, reference = default_pair(cal)
     baseline = float(np.linalg.norm(cal["t"]))
     K, D, P, size, (mx, my) = rectification(cal, args.fov, args.scale)
     w, h = cal["image_size"]
@@ -86,8 +92,8 @@ def main():
     raw_v, med_v, raw_f, med_f, density, coverage = [], [], [], [], [], []
     for frame in man["frames"]:
         d = os.path.join(args.data, "frames", frame["id"])
-        left = cv2.remap(cv2.imread(os.path.join(d, "left", "rgb.png")), mx, my, cv2.INTER_LINEAR)
-        right = cv2.remap(cv2.imread(os.path.join(d, "right", "rgb.png")), mx, my, cv2.INTER_LINEAR)
+        left = cv2.remap(cv2.imread(os.path.join(d, master, "rgb.png")), mx, my, cv2.INTER_LINEAR)
+        right = cv2.remap(cv2.imread(os.path.join(d, reference, "rgb.png")), mx, my, cv2.INTER_LINEAR)
         disp = sgbm_disparity(left, right, num_disp)
         ok = disp > 0
         filled = fill_background(disp, ok)
@@ -96,8 +102,8 @@ def main():
         with np.errstate(divide="ignore"):
             range_v = np.where(ok_m, f * baseline / np.maximum(disp_m, 1e-6) * stretch, 0.0).astype(np.float32)
             range_f = np.where(field, f * baseline / np.maximum(filled_m, 1e-6) * stretch, 0.0).astype(np.float32)
-        gt = read_exr(os.path.join(d, "left", "range.exr"))
-        mask = cv2.imread(os.path.join(d, "left", "mask.png"), cv2.IMREAD_UNCHANGED) == 255
+        gt = read_exr(os.path.join(d, master, "range.exr"))
+        mask = cv2.imread(os.path.join(d, master, "mask.png"), cv2.IMREAD_UNCHANGED) == 255
         valid = mask & (gt > 0)
         write_exr(os.path.join(args.out, f"{frame['id']}.exr"), range_f)
         raw_v.append(depth_metrics(range_v, gt, valid & ok_m, args.cap, False))
