@@ -571,10 +571,8 @@ fn a_rig_of_many_cameras_logs_each_camera_and_the_rig_frame_with_its_pairs() {
         logged.batches::<Translation3D>("world/rig", rerun::Transform3D::descriptor_translation());
     assert_eq!(translations.len(), 2);
     for (frame, t) in ds.manifest.frames.iter().zip(&translations) {
-        let m = frame.rig_to_world;
-        let want = [m[0][3], m[1][3], m[2][3]];
-        for k in 0..3 {
-            assert!((t[0].0[k] as f64 - want[k]).abs() < 1e-5);
+        for (k, row) in frame.rig_to_world.iter().take(3).enumerate() {
+            assert!((t[0].0[k] as f64 - row[3]).abs() < 1e-5);
         }
     }
     let strips =
@@ -590,9 +588,9 @@ fn a_rig_of_many_cameras_logs_each_camera_and_the_rig_frame_with_its_pairs() {
             logged.batches::<Translation3D>(&cam, rerun::Transform3D::descriptor_translation());
         assert_eq!(translations.len(), 2, "{cam}");
         for (frame, t) in ds.manifest.frames.iter().zip(&translations) {
-            let m = frame.views[&c.name].camera_to_world;
-            for k in 0..3 {
-                assert!((t[0].0[k] as f64 - m[k][3]).abs() < 1e-5, "{cam}");
+            let rows = frame.views[&c.name].camera_to_world;
+            for (k, row) in rows.iter().take(3).enumerate() {
+                assert!((t[0].0[k] as f64 - row[3]).abs() < 1e-5, "{cam}");
             }
         }
         assert!(logged

@@ -628,11 +628,9 @@ fn any_two_like_cameras_of_a_rig_are_a_pair_with_their_own_geometry() {
         .manifest
         .view_files
         .contains(&"disparity.exr".to_string()));
-    let err = |p| {
-        StereoData::open_pair(std::slice::from_ref(&r.dir), Some(&p))
-            .err()
-            .expect("refused")
-            .to_string()
+    let err = |p| match StereoData::open_pair(std::slice::from_ref(&r.dir), Some(&p)) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("pair {p:?} must be refused"),
     };
     let e = err(names("middle", "fisheye"));
     assert!(e.contains("middle/fisheye") && e.contains("differ"), "{e}");

@@ -1145,10 +1145,7 @@ fn a_run_on_another_pair_of_a_rig_starts_its_curves_at_that_pairs_geometry() {
     cfg.data.pair = Some(pair.clone());
     let model_cfg = cfg.model_config().unwrap();
     let curves_of = |p: Option<&chi_geometry::RigPair>| {
-        let rig = StereoData::open_pair(&cfg.data.train, p)
-            .unwrap()
-            .rig()
-            .clone();
+        let rig = *StereoData::open_pair(&cfg.data.train, p).unwrap().rig();
         chi_train::curve_init::calibrated_curves(&model_cfg, &rig).unwrap()
     };
     let (ours, default) = (curves_of(Some(&pair)), curves_of(None));
