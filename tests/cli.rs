@@ -84,7 +84,8 @@ fn scene(dir: &Path) -> String {
     path.to_str().unwrap().to_string()
 }
 
-/// `chi render` arguments: small fisheye defaults, each overridden by a flag in `extra`.
+/// `chi render` arguments: small fisheye defaults, each overridden by a flag in `extra` (the
+/// camera's by `--rig`).
 fn render(scene: &str, out: &Path, extra: &[&str]) -> Vec<String> {
     let defaults = [
         ("--camera", "fisheye"),
@@ -100,8 +101,10 @@ fn render(scene: &str, out: &Path, extra: &[&str]) -> Vec<String> {
         "--out".into(),
         out.to_str().unwrap().into(),
     ];
+    // a rig file gives the cameras
+    let rig = extra.contains(&"--rig");
     for (flag, value) in defaults {
-        if !extra.contains(&flag) {
+        if !extra.contains(&flag) && !(rig && ["--camera", "--size"].contains(&flag)) {
             args.extend([flag.to_string(), value.to_string()]);
         }
     }
@@ -617,6 +620,15 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// `chi render` of `scene` through the bundled rig file `rig` (`scenes/rigs/`), with
+/// [`render`]'s defaults but the camera's; its stdout.
+fn render_rig(scene: &str, rig: &str, out: &Path, extra: &[&str]) -> String {
+    let file = repo().join("scenes/rigs").join(rig);
+    let mut args = vec!["--rig", file.to_str().unwrap()];
+    args.extend(extra);
+    run_render(scene, out, &args)
+}
+
 #[test]
 fn a_rig_file_renders_every_camera_with_its_calibration_checks_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
@@ -630,21 +642,7 @@ fn a_rig_file_renders_every_camera_with_its_calibration_checks_and_resumes() {
         ),
     ] {
         let out = dir.path().join(rig);
-        let file = repo().join("scenes/rigs").join(rig);
-        let args = [
-            "render",
-            "--scene",
-            &scene,
-            "--rig",
-            file.to_str().unwrap(),
-            "--frames",
-            "2",
-            "--spp",
-            "1",
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        ok(&args);
+        render_rig(&scene, rig, &out, &[]);
         let ds = chi_dataset::Dataset::open(&out).unwrap();
         assert_eq!(ds.manifest.format_version, 2);
         for frame in &ds.manifest.frames {
@@ -679,9 +677,9 @@ fn a_rig_file_renders_every_camera_with_its_calibration_checks_and_resumes() {
             }
         }
         ok(&["dataset", "check", out.to_str().unwrap()]);
-        let again = ok(&args);
+        let again = render_rig(&scene, rig, &out, &[]);
         assert!(
-            again.contains("rendered 0 frames") && again.contains("2 already done"),
+            again.contains("rendered 0 frames") && again.contains("4 already done"),
             "{again}"
         );
     }
@@ -691,20 +689,7 @@ fn a_rig_file_renders_every_camera_with_its_calibration_checks_and_resumes() {
     std::fs::remove_file(&lost).unwrap();
     let err = fails(&["dataset", "check", out.to_str().unwrap()]);
     assert!(err.contains("000001") && err.contains("middle"), "{err}");
-    let file = repo().join("scenes/rigs/trinocular.toml");
-    let again = ok(&[
-        "render",
-        "--scene",
-        &scene,
-        "--rig",
-        file.to_str().unwrap(),
-        "--frames",
-        "2",
-        "--spp",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let again = render_rig(&scene, "trinocular.toml", &out, &[]);
     assert!(
         again.contains("rendered 1 frames") && lost.is_file(),
         "{again}"
@@ -856,25 +841,12 @@ fn eval_and_inspect_take_any_pair_of_a_rig_by_camera_name() {
     let scene = scene(dir.path());
     let data = dir.path().join("trinocular");
     let d = data.to_str().unwrap();
-    let rig = repo().join("scenes/rigs/trinocular.toml");
-    ok(&[
-        "render",
-        "--scene",
-        &scene,
-        "--rig",
-        rig.to_str().unwrap(),
-        "--frames",
-        "2",
-        "--spp",
-        "1",
-        "--out",
-        d,
-    ]);
+    render_rig(&scene, "trinocular.toml", &data, &[]);
     // the middle camera's own depth as predictions: exact for the pair middle/right, not for
     // the default pair left/right (whose master is the left camera)
     let predictions = dir.path().join("middle-depth");
     std::fs::create_dir_all(&predictions).unwrap();
-    for id in ["000000", "000001"] {
+    for id in ["000000", "000001", "000002", "000003"] {
         let depth = data.join("frames").join(id).join("middle/depth.exr");
         std::fs::copy(depth, predictions.join(format!("{id}.exr"))).unwrap();
     }
@@ -958,23 +930,10 @@ fn eval_and_inspect_take_any_pair_of_a_rig_by_camera_name() {
 fn a_rig_render_is_deterministic_and_its_shards_merge_into_it() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scene(dir.path());
-    let rig = repo().join("scenes/rigs/dual-fisheye.toml");
     let render = |out: &Path, extra: &[&str]| {
-        let mut args = vec![
-            "render",
-            "--scene",
-            &scene,
-            "--rig",
-            rig.to_str().unwrap(),
-            "--frames",
-            "3",
-            "--spp",
-            "2",
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let mut args = vec!["--frames", "3"];
         args.extend(extra);
-        ok(&args);
+        render_rig(&scene, "dual-fisheye.toml", out, &args);
     };
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     render(&a, &[]);

@@ -893,22 +893,34 @@ fn a_checkpoint_that_cannot_be_written_names_the_step_the_file_and_the_checkpoin
     );
 }
 
+/// `[model.overrides]` of a model of `image_size` whose conic curves start at the rig's
+/// calibrated curves and stay frozen.
+fn frozen_conic(image_size: &str) -> String {
+    format!(
+        "image_size = {image_size}\ngpca = {{ mode = \"learned\", score = \"conic\", \
+         learn_constant = true, init = \"calibrated\", trainable = false }}"
+    )
+}
+
+/// The first DCR block's learned curve coefficients in a run's last checkpoint.
+fn stored_curves(report: &chi_train::train::TrainReport) -> Vec<Vec<f32>> {
+    let weights: std::collections::HashMap<String, Tensor> =
+        candle_core::safetensors::load(report.run_dir.join("last/model.safetensors"), &Device::Cpu)
+            .unwrap();
+    weights["dcr.0.ca.gpca.coeffs"].to_vec2().unwrap()
+}
+
 #[test]
 fn calibrated_curves_start_at_the_rig_and_stay_bit_exact_when_frozen() {
     let runs = tempfile::tempdir().unwrap();
     let bar = indicatif::ProgressBar::hidden();
     let data = data_support::fisheye();
-    let overrides = "image_size = [64, 64]\ngpca = { mode = \"learned\", score = \"conic\", \
-                     learn_constant = true, init = \"calibrated\", trainable = false }";
-    let cfg = micro_config_on(runs.path(), "frozen", 4, data, overrides);
+    let cfg = micro_config_on(runs.path(), "frozen", 4, data, &frozen_conic("[64, 64]"));
     let model_cfg = cfg.model_config().unwrap();
     let rig = StereoData::open(&cfg.data.train).unwrap().rig().clone();
     let curves = chi_train::curve_init::calibrated_curves(&model_cfg, &rig).unwrap();
     let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
-    let weights: std::collections::HashMap<String, Tensor> =
-        candle_core::safetensors::load(report.run_dir.join("last/model.safetensors"), &Device::Cpu)
-            .unwrap();
-    let stored: Vec<Vec<f32>> = weights["dcr.0.ca.gpca.coeffs"].to_vec2().unwrap();
+    let stored = stored_curves(&report);
     let base = chi_model::gpca::LEARNED_BASE;
     let mut bent = 0;
     for (row, curve) in stored.iter().zip(&curves) {
@@ -1135,9 +1147,8 @@ fn a_run_on_another_pair_of_a_rig_starts_its_curves_at_that_pairs_geometry() {
     let runs = tempfile::tempdir().unwrap();
     let bar = indicatif::ProgressBar::hidden();
     let data = data_support::trinocular_and_fisheye();
-    let overrides = "image_size = [64, 128]\ngpca = { mode = \"learned\", score = \"conic\", \
-                     learn_constant = true, init = \"calibrated\", trainable = false }";
-    let mut cfg = micro_config_on(runs.path(), "middle-left", 2, data, overrides);
+    let overrides = frozen_conic("[64, 128]");
+    let mut cfg = micro_config_on(runs.path(), "middle-left", 2, data, &overrides);
     let pair = chi_geometry::RigPair {
         master: "middle".into(),
         reference: "left".into(),
@@ -1150,10 +1161,7 @@ fn a_run_on_another_pair_of_a_rig_starts_its_curves_at_that_pairs_geometry() {
     };
     let (ours, default) = (curves_of(Some(&pair)), curves_of(None));
     let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
-    let weights: std::collections::HashMap<String, Tensor> =
-        candle_core::safetensors::load(report.run_dir.join("last/model.safetensors"), &Device::Cpu)
-            .unwrap();
-    let stored: Vec<Vec<f32>> = weights["dcr.0.ca.gpca.coeffs"].to_vec2().unwrap();
+    let stored = stored_curves(&report);
     let base = chi_model::gpca::LEARNED_BASE;
     let as_stored = |curves: &[Option<[f64; 6]>]| -> Vec<Vec<f32>> {
         curves
