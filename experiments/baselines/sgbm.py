@@ -156,8 +156,8 @@ class Rectification:
     shrunk to hold them); one that still falls outside has no SGBM disparity (filled: the
     frame's smallest valid disparity)."""
 
-    def __init__(self, K, R, T, man):
-        w, h = man["rig"]["camera"]["width"], man["rig"]["camera"]["height"]
+    def __init__(self, K, R, T, size):
+        w, h = size
         D = np.zeros(5)
         R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
             K, D, K, D, (w, h), R, T.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=1)
@@ -207,7 +207,7 @@ def main():
         raise SystemExit(f"{args.data}: the default pair's reference is not to the master's right "
                          f"(T = {T.tolist()}); this script matches along rows, left to right")
     master, reference = default_pair(cal)
-    rectify = None if np.allclose(R, np.eye(3), atol=1e-12) else Rectification(K, R, T, man)
+    rectify = None if np.allclose(R, np.eye(3), atol=1e-12) else Rectification(K, R, T, cal["image_size"])
     fx, baseline = K[0, 0], float(np.linalg.norm(cal["t"]))
     os.makedirs(args.out, exist_ok=True)
     # the search range covers --near in the image SGBM sees (the rectified one for a turned rig)

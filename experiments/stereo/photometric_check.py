@@ -82,8 +82,9 @@ def main():
     rows = {}
     wta = {"within_1px": [], "out_of_image": []}
     for data in args.datasets:
-        rig = json.loads((data / "dataset.json").read_text())["rig"]
-        fb = rig["camera"]["intrinsics"]["fx"] * rig["baseline"]
+        # the default pair's f B (calibration.json reads the same in format versions 1 and 2)
+        cal = json.loads((data / "calibration.json").read_text())
+        fb = cal["k1"][0][0] * float(np.linalg.norm(cal["t"]))
         frames = sorted((data / "frames").iterdir())
         if args.frames:
             frames = frames[: args.frames]

@@ -35,7 +35,7 @@ use glam::{DMat4, DVec2, DVec3};
 use rayon::prelude::*;
 use rayon::ThreadPool;
 
-use chi_render::job::render_frame;
+use chi_render::job::{add_flow, render_frame};
 use chi_render::poses::{make_poses, PoseError, PoseSource};
 use chi_render::{Lighting, Sampling, Shader, Tracer};
 
@@ -253,8 +253,11 @@ pub struct BenchReport {
     pub embree: Option<EmbreeFigures>,
     /// Rendered view size (square) and spp.
     pub render: (u32, u32),
-    /// Wall time of one stereo pair with depth on all threads, seconds.
+    /// Wall time of one stereo pair with depth and labels on all threads, seconds.
     pub render_s: Spread,
+    /// Wall time of the pair's forward flow to the next frame (`chi render --flow`), on all
+    /// threads, seconds: the extra cost of the flow outputs.
+    pub flow_s: Spread,
     /// Peak memory on the large scene, when measured.
     pub memory: Option<MemoryFigures>,
 }
@@ -350,6 +353,18 @@ impl fmt::Display for BenchReport {
             self.render_s,
             "s",
             3,
+        )?;
+        row(
+            f,
+            "  + its flow to the next frame (--flow)",
+            self.flow_s,
+            "s",
+            3,
+        )?;
+        writeln!(
+            f,
+            "render with flow / without (ratio of medians): {:.2}",
+            (self.render_s.median + self.flow_s.median) / self.render_s.median
         )?;
         if let (Some((r1, rn)), Some(e)) = (self.embree_ratio(), &self.embree) {
             writeln!(f, "chi / Embree throughput (ratio of medians): {r1:.2} on 1 thread, {rn:.2} on {} threads", self.threads)?;
@@ -680,7 +695,13 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     }
     let shader = Shader::new(&scene, &tracer, Lighting::default());
     let mut build = Vec::new();
-    let (mut chi_1, mut chi_all, mut render) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut chi_1, mut chi_all, mut render, mut flow) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    // the next frame of a sequence: 10 cm further along the optical axis
+    let flow_poses = [
+        pose,
+        pose * DMat4::from_translation(glam::DVec3::new(0.0, 0.0, 0.1)),
+    ];
     let (mut em_build, mut em_1, mut em_all, mut agreement, mut version) =
         (Vec::new(), Vec::new(), Vec::new(), 1.0f64, String::new());
     let mrays = |seconds: f64| rays.len() as f64 / seconds / 1e6;
@@ -701,8 +722,12 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
             }
         }
         let start = Instant::now();
-        std::hint::black_box(all.install(|| render_frame(&shader, &rig, pose, sampling, 0)));
+        let mut views = all.install(|| render_frame(&shader, &rig, pose, sampling, 0));
         render.push(start.elapsed().as_secs_f64());
+        let start = Instant::now();
+        all.install(|| add_flow(&mut views, &tracer, &rig, &flow_poses, 0));
+        flow.push(start.elapsed().as_secs_f64());
+        std::hint::black_box(views);
     }
     let embree = config.embree.as_ref().map(|_| EmbreeFigures {
         version,
@@ -724,6 +749,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
         embree,
         render: (config.render_size, config.render_spp),
         render_s: Spread::of(&render),
+        flow_s: Spread::of(&flow),
         memory,
     })
 }
@@ -795,7 +821,12 @@ mod tests {
             "a closed room is hit everywhere: {}",
             report.hit_fraction
         );
-        assert!(report.render_s.median > 0.0 && report.embree.is_none() && report.memory.is_none());
+        assert!(
+            report.render_s.median > 0.0
+                && report.flow_s.median > 0.0
+                && report.embree.is_none()
+                && report.memory.is_none()
+        );
         let text = report.to_string();
         assert!(
             text.contains("192 primary rays") && text.contains("closest hit, 2 threads"),

@@ -128,7 +128,8 @@ pub mod defaults {
     pub const MAX_PITCH_DEG: f64 = 15.0;
     /// Largest random roll, degrees.
     pub const MAX_ROLL_DEG: f64 = 5.0;
-    /// Largest image (pixels per view): 8192 x 8192, about 2.9 GB of frame buffers.
+    /// Largest image (pixels per view of a pair; a rig's views together hold at most twice
+    /// this): 8192 x 8192, about 2.9 GB of frame buffers.
     pub const MAX_PIXELS: u64 = 8192 * 8192;
     /// Peak memory per pixel of a frame (both views), bytes: the peak RSS of one pinhole
     /// frame at 2048x2048 minus that at 512x512 (`/usr/bin/time -f %M chi --threads 1
@@ -467,22 +468,35 @@ impl RenderArgs {
             Some(path) => load_rig_file(path)?,
             None => Rig::from_stereo(&self.rig.rig()?),
         };
-        for c in &rig.cameras {
-            let (w, h) = (c.camera.width, c.camera.height);
-            let pixels = w as u64 * h as u64;
-            if pixels > defaults::MAX_PIXELS {
-                let what = match self.rig_file {
-                    Some(_) => format!("camera {}: size", c.name),
-                    None => "--size".into(),
-                };
-                bail!(
-                    "{what} {w}x{h} is {:.0} megapixels per view; chi renders at most {:.0} (e.g. 8192x8192), \
-                     since a frame's buffers take about {} bytes per pixel in memory",
-                    pixels as f64 / 1e6,
-                    defaults::MAX_PIXELS as f64 / 1e6,
-                    defaults::BYTES_PER_PIXEL
-                );
-            }
+        // a frame's buffers hold every view: at most two views' worth of MAX_PIXELS
+        let pixels: u64 = rig
+            .cameras
+            .iter()
+            .map(|c| c.camera.width as u64 * c.camera.height as u64)
+            .sum();
+        if pixels > 2 * defaults::MAX_PIXELS {
+            let what = match &self.rig_file {
+                Some(path) => format!(
+                    "rig file {}: its {} views are {:.0} megapixels per frame",
+                    path.display(),
+                    rig.cameras.len(),
+                    pixels as f64 / 1e6
+                ),
+                None => {
+                    let Size(w, h) = self.rig.size;
+                    format!(
+                        "--size {w}x{h} is {:.0} megapixels per view",
+                        pixels as f64 / 2e6
+                    )
+                }
+            };
+            bail!(
+                "{what}; chi renders at most {:.0} per view of a pair (e.g. 8192x8192; {:.0} per \
+                 frame), since a frame's buffers take about {} bytes per pixel in memory",
+                defaults::MAX_PIXELS as f64 / 1e6,
+                2.0 * defaults::MAX_PIXELS as f64 / 1e6,
+                defaults::BYTES_PER_PIXEL
+            );
         }
         if !(self.clearance >= 0.0 && self.clearance.is_finite()) {
             bail!(

@@ -18,18 +18,18 @@ pub struct Calibration {
     pub opencv_model: String,
     /// (width, height) in pixels.
     pub image_size: [u32; 2],
-    /// Left camera matrix K, rows.
+    /// The default pair's master camera matrix K, rows.
     pub k1: [[f64; 3]; 3],
-    /// Left distortion: k1..k4 for fisheye, k1 k2 p1 p2 for omnidir, (k1, k2, p1, p2, k3) = 0
+    /// The master's distortion: k1..k4 for fisheye, k1 k2 p1 p2 for omnidir, (k1, k2, p1, p2, k3) = 0
     /// for pinhole, empty for "none".
     pub d1: Vec<f64>,
-    /// Right camera matrix (equal to K1).
+    /// The reference's camera matrix (equal to K1: a pair's cameras are alike).
     pub k2: [[f64; 3]; 3],
-    /// Right distortion (equal to D1).
+    /// The reference's distortion (equal to D1).
     pub d2: Vec<f64>,
-    /// Rotation from left to right camera coordinates (X2 = R X1 + T), rows.
+    /// Rotation from master to reference camera coordinates (X2 = R X1 + T), rows.
     pub r: [[f64; 3]; 3],
-    /// Translation from left to right camera coordinates, metres.
+    /// Translation from master to reference camera coordinates, metres.
     pub t: [f64; 3],
     /// Largest ray angle from the optical axis the lens sees, degrees (the fisheye circle).
     pub max_theta_deg: f64,

@@ -53,6 +53,14 @@ pub enum DatasetError {
         /// Why.
         source: chi_geometry::RigError,
     },
+    /// The manifest contradicts itself.
+    #[error("{path}: {problem}")]
+    Manifest {
+        /// The manifest.
+        path: PathBuf,
+        /// What disagrees.
+        problem: String,
+    },
     /// A folder already holds a dataset made with other settings.
     #[error("{path}: holds a dataset with different settings ({field}: existing {existing}, requested {requested}); use another --out or delete it")]
     Mismatch {

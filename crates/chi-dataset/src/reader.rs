@@ -48,6 +48,29 @@ pub(crate) fn read_manifest(path: &Path) -> Result<Manifest, DatasetError> {
             path: path.into(),
             source,
         })?;
+    let cameras: std::collections::BTreeSet<&str> = manifest
+        .rig
+        .cameras
+        .iter()
+        .map(|c| c.name.as_str())
+        .collect();
+    if let Some(frame) = manifest.frames.iter().find(|f| {
+        f.views
+            .keys()
+            .map(String::as_str)
+            .ne(cameras.iter().copied())
+    }) {
+        return Err(DatasetError::Manifest {
+            path: path.into(),
+            problem: format!(
+                "frame {} has views {:?}, but rig.cameras are {:?}; the file is damaged or \
+                 edited: render the dataset again",
+                frame.id,
+                frame.views.keys().collect::<Vec<_>>(),
+                cameras
+            ),
+        });
+    }
     Ok(manifest)
 }
 

@@ -7,8 +7,9 @@ use crate::{write_atomic, Calibration, DatasetError, WriterLock, FORMAT_VERSION}
 
 /// Rewrites `dir/dataset.json` and `dir/calibration.json` of a version-1 dataset as version 2
 /// ([`crate::migrate_v1`]; frames untouched), keeping the old files as `dataset.v1.json` and
-/// `calibration.v1.json`. Holds the folder's writer lock meanwhile. Returns false, changing
-/// nothing, for a dataset that already is version 2.
+/// `calibration.v1.json` (never overwritten: a run that stopped half-way is finished by the
+/// next without losing them). Holds the folder's writer lock meanwhile. Returns false,
+/// changing nothing, for a dataset that already is version 2.
 pub fn upgrade(dir: &Path) -> Result<bool, DatasetError> {
     let _lock = WriterLock::acquire(dir)?;
     let manifest_path = dir.join("dataset.json");
@@ -22,12 +23,19 @@ pub fn upgrade(dir: &Path) -> Result<bool, DatasetError> {
     if version["format_version"] == FORMAT_VERSION {
         return Ok(false);
     }
-    write_atomic(&dir.join("dataset.v1.json"), &old)?;
+    let backup = |name: &str, bytes: &[u8]| -> Result<(), DatasetError> {
+        let path = dir.join(name);
+        if path.exists() {
+            return Ok(());
+        }
+        write_atomic(&path, bytes)
+    };
+    backup("dataset.v1.json", &old)?;
     let calibration_path = dir.join("calibration.json");
     if calibration_path.exists() {
         let bytes =
             std::fs::read(&calibration_path).map_err(DatasetError::io(&calibration_path))?;
-        write_atomic(&dir.join("calibration.v1.json"), &bytes)?;
+        backup("calibration.v1.json", &bytes)?;
     }
     write_atomic(&calibration_path, &to_json(&Calibration::of(&manifest.rig)))?;
     write_atomic(&manifest_path, &to_json(&manifest))?;

@@ -112,3 +112,55 @@ fn a_manifest_of_an_unknown_version_or_a_broken_rig_is_refused_naming_it() {
     let e = ds.with_pair("left", "top").unwrap_err().to_string();
     assert!(e.contains("\"top\"") && e.contains("left, right"), "{e}");
 }
+
+/// Copies the fixture into a fresh folder.
+fn fixture_copy() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let mut stack = vec![fixture()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            let to = dir.path().join(p.strip_prefix(fixture()).unwrap());
+            if p.is_dir() {
+                std::fs::create_dir_all(&to).unwrap();
+                stack.push(p);
+            } else {
+                std::fs::copy(&p, &to).unwrap();
+            }
+        }
+    }
+    dir
+}
+
+#[test]
+fn an_upgrade_stopped_half_way_is_finished_without_losing_the_old_files() {
+    let dir = fixture_copy();
+    let path = |name: &str| dir.path().join(name);
+    assert!(chi_dataset::upgrade(dir.path()).unwrap());
+    let original = |name: &str| std::fs::read(fixture().join(name)).unwrap();
+    // as if the run had stopped after writing calibration.json: dataset.json is version 1 again
+    std::fs::copy(path("dataset.v1.json"), path("dataset.json")).unwrap();
+    assert!(chi_dataset::upgrade(dir.path()).unwrap());
+    assert_eq!(
+        std::fs::read(path("calibration.v1.json")).unwrap(),
+        original("calibration.json")
+    );
+    assert_eq!(
+        std::fs::read(path("dataset.v1.json")).unwrap(),
+        original("dataset.json")
+    );
+    assert!(
+        !chi_dataset::upgrade(dir.path()).unwrap(),
+        "already version 2"
+    );
+    // a frame whose views are not the rig's cameras is refused, naming the frame
+    let mut manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(path("dataset.json")).unwrap()).unwrap();
+    manifest["frames"][1]["views"]
+        .as_object_mut()
+        .unwrap()
+        .remove("right");
+    std::fs::write(path("dataset.json"), manifest.to_string()).unwrap();
+    let e = Dataset::open(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("frame 000001") && e.contains("\"right\""), "{e}");
+}

@@ -294,7 +294,9 @@ impl Rig {
             ));
         }
         let to_master = m.orientation.matrix().transpose();
-        let t = to_master * (r.position - m.position);
+        // rounding of a turned master's axes (cos 90 deg is 6e-17) must not make a rectified
+        // pair look unrectified: components and angles within 1e-12 of 0 are 0
+        let t = snap(to_master * (r.position - m.position));
         // exact for a pair along x (every two-camera rig of chi's flags): |t| = |t.x|
         let baseline = if t.y == 0.0 && t.z == 0.0 {
             t.x.abs()
@@ -309,9 +311,14 @@ impl Rig {
         let rotation = if m.orientation.is_zero() {
             RigRotation::from_orientation(r.orientation)
         } else {
-            RigRotation::from_orientation(Orientation::from_matrix(
-                to_master * r.orientation.matrix(),
-            ))
+            let o = Orientation::from_matrix(to_master * r.orientation.matrix());
+            let [yaw_deg, pitch_deg, roll_deg] =
+                snap(DVec3::new(o.yaw_deg, o.pitch_deg, o.roll_deg)).to_array();
+            RigRotation::from_orientation(Orientation {
+                yaw_deg,
+                pitch_deg,
+                roll_deg,
+            })
         };
         Ok(StereoRig {
             camera: m.camera,
@@ -320,6 +327,11 @@ impl Rig {
             direction: t / baseline,
         })
     }
+}
+
+/// `v` with the components within 1e-12 of 0 set to 0.
+fn snap(v: DVec3) -> DVec3 {
+    DVec3::from_array(v.to_array().map(|c| if c.abs() < 1e-12 { 0.0 } else { c }))
 }
 
 /// One camera of a rig file.
@@ -493,6 +505,26 @@ mod tests {
         }
         assert!((stereo.baseline - (b.position - a.position).length()).abs() < 1e-12);
         assert!(!stereo.is_rectified());
+    }
+
+    #[test]
+    fn a_rectified_pair_on_a_turned_rig_stays_rectified_despite_rounding() {
+        // both cameras look along the rig's +x; the second sits on their common x axis (rig -z)
+        let side = Orientation {
+            yaw_deg: 90.0,
+            ..Default::default()
+        };
+        let rig = Rig::new(
+            vec![
+                camera("a", DVec3::new(0.5, 0.0, 0.3), side),
+                camera("b", DVec3::new(0.5, 0.0, 0.18), side),
+            ],
+            vec![pair("a", "b")],
+        )
+        .unwrap();
+        let stereo = rig.stereo_pair("a", "b").unwrap();
+        assert!(stereo.is_rectified() && rig.has_disparity(), "{stereo:?}");
+        assert!((stereo.baseline - 0.12).abs() < 1e-12);
     }
 
     #[test]

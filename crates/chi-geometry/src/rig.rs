@@ -8,13 +8,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Camera, Orientation};
 
-/// One of the two views of the rig.
+/// One of the two views of a stereo pair.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum View {
-    /// The left camera, at the rig origin (the view whose depth the network predicts).
+    /// The view whose depth the network predicts (its camera defines the pair's frame).
     Master,
-    /// The right camera, `baseline` metres along +x of the master.
+    /// The second view, `baseline` metres along the pair's `direction` from the master.
     Reference,
 }
 
@@ -22,7 +22,9 @@ impl View {
     /// Both views, master first.
     pub const BOTH: [View; 2] = [View::Master, View::Reference];
 
-    /// Folder / file-name stem of the view ("left" / "right").
+    /// The camera name of the view in the two-camera rig of a [`StereoRig`]
+    /// ([`crate::Rig::from_stereo`]: "left" / "right"). A dataset's folders are named by its
+    /// rig's cameras, which need not be these: `chi_dataset::Dataset::camera_of` names them.
     pub fn name(self) -> &'static str {
         match self {
             View::Master => "left",

@@ -72,6 +72,9 @@ pub enum RenderError {
     /// The environment map could not be used.
     #[error(transparent)]
     Environment(#[from] EnvironmentError),
+    /// The rig is unusable.
+    #[error("rig: {0}")]
+    Rig(#[from] chi_geometry::RigError),
 }
 
 /// Everything that defines a rendered dataset.
@@ -255,6 +258,7 @@ fn scene_info(job: &RenderJob, scene: &Scene) -> Result<SceneInfo, RenderError> 
 /// Runs the job: loads the scene, builds the BVH, writes (or resumes) the dataset folder and
 /// renders this shard's missing frames, advancing `progress` once per frame.
 pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderError> {
+    job.rig.validate()?;
     let scene = chi_scene::load(&job.scene)?;
     let tracer = Tracer::new(&scene);
     let poses =

@@ -167,6 +167,17 @@ pub fn dataset_blueprint(rig: &Rig, extra: Vec<ContainerLike>) -> Blueprint {
 /// frame ([`log_frame`] places it) its x, y, z axes and a line between the cameras of each
 /// stereo pair.
 pub fn log_rig(rec: &RecordingStream, rig: &Rig) -> Result<(), RerunError> {
+    if let Some(c) = rig
+        .cameras
+        .iter()
+        .find(|c| view_entity(&c.name) == RIG_ENTITY)
+    {
+        return Err(RerunError::Input(format!(
+            "camera {:?}: its entity {RIG_ENTITY} is the rig frame's in the recording; give the \
+             camera another name in the rig file",
+            c.name
+        )));
+    }
     log_static(rec, "world", &ViewCoordinates::RIGHT_HAND_Y_UP())?;
     let axes = Arrows3D::from_vectors([
         [RIG_AXES_M, 0.0, 0.0],

@@ -609,3 +609,25 @@ fn a_rig_of_many_cameras_logs_each_camera_and_the_rig_frame_with_its_pairs() {
         assert_eq!((pinhole, lens), (is_pinhole, !is_pinhole), "{cam}");
     }
 }
+
+#[test]
+fn a_camera_named_like_the_rig_frame_is_refused_naming_it() {
+    let pinhole = Camera::pinhole_hfov(32, 24, 80.0).unwrap();
+    let camera = |name: &str, x: f64| RigCamera {
+        name: name.into(),
+        camera: pinhole,
+        position: glam::DVec3::new(x, 0.0, 0.0),
+        orientation: Orientation::default(),
+    };
+    let rig = Rig::new(
+        vec![camera("rig", 0.0), camera("b", 0.1)],
+        vec![RigPair {
+            master: "rig".into(),
+            reference: "b".into(),
+        }],
+    )
+    .unwrap();
+    let (rec, _storage) = RecordingStreamBuilder::new("chi-test").memory().unwrap();
+    let e = chi_rerun::log_rig(&rec, &rig).unwrap_err().to_string();
+    assert!(e.contains("\"rig\"") && e.contains("rig frame"), "{e}");
+}

@@ -104,7 +104,7 @@ pub enum DataError {
     #[error("no dataset folders given")]
     NoDatasets,
     /// Two datasets of one split have different rigs.
-    #[error("{other}: rig differs from {first} in {field} ({other_value} vs {first_value}); every dataset of a split must have the same camera model, intrinsics, size, baseline and rotation")]
+    #[error("{other}: rig differs from {first} in {field} ({other_value} vs {first_value}); every dataset of a split must have the same camera model, intrinsics, size, baseline, rotation and direction of the pair")]
     RigMismatch {
         /// The first dataset folder of the split.
         first: PathBuf,
