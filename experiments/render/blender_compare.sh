@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# chi against Blender Cycles on the same fisheye stereo pair (docs/performance.md, "chi
+# against Blender Cycles"): scenes/room-1.glb, 320x320 equidistant fisheye 190 deg, 4 spp,
+# in alternating rounds: `chi render` of one frame (colour, range, mask, normals, ids, boxes,
+# written to disk; scene load and BVH build included) against Blender rendering both views
+# with Cycles on the CPU (colour, depth and normal passes; the poses chi wrote), whole
+# process and render alone.
+# Usage: experiments/render/blender_compare.sh CHI [THREADS] [BOUNCES] (run from the
+# repository root; needs `blender` 3.x on the PATH; writes under ${WORK:-/tmp/chi-blender})
+set -e
+chi=$1
+threads=${2:-1}
+bounces=${3:-0}
+work=${WORK:-/tmp/chi-blender}
+mkdir -p "$work"
+now() { date +%s.%N; }
+echo "round tool wall_s cycles_render_s"
+for round in 1 2 3; do
+  rm -rf "$work/chi"
+  s=$(now)
+  $chi --threads "$threads" render --scene scenes/room-1.glb --camera fisheye --fov 190 --size 320x320 \
+    --spp 4 --frames 1 --seed 1 --out "$work/chi" > /dev/null
+  e=$(now)
+  echo "$round chi $(echo "$e - $s" | bc) -"
+  rm -rf "$work/blender"
+  s=$(now)
+  cycles=$(blender -b --factory-startup -P experiments/render/blender_pair.py -- scenes/room-1.glb \
+    "$work/chi" "$work/blender" "$threads" "$bounces" 2>&1 | awk '/^cycles_render_s/ {print $2}')
+  e=$(now)
+  [ -n "$cycles" ] || { echo "blender failed (run blender_pair.py by hand to see why)" >&2; exit 1; }
+  echo "$round blender $(echo "$e - $s" | bc) $cycles"
+done
