@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # chi against Blender Cycles on the same fisheye stereo pair (docs/performance.md, "chi
-# against Blender Cycles"): scenes/room-1.glb, 320x320 equidistant fisheye 190 deg, 4 spp,
+# against Blender Cycles"): scenes/street-1.glb (open sky, so the sun and sky light reach it), 320x320 equidistant fisheye 190 deg, 4 spp,
 # in alternating rounds: `chi render` of one frame (colour, range, mask, normals, ids, boxes,
 # written to disk; scene load and BVH build included) against Blender rendering both views
 # with Cycles on the CPU (colour, depth and normal passes; the poses chi wrote), whole
@@ -18,13 +18,13 @@ echo "round tool wall_s cycles_render_s"
 for round in 1 2 3; do
   rm -rf "$work/chi"
   s=$(now)
-  $chi --threads "$threads" render --scene scenes/room-1.glb --camera fisheye --fov 190 --size 320x320 \
+  $chi --threads "$threads" render --scene scenes/street-1.glb --camera fisheye --fov 190 --size 320x320 \
     --spp 4 --frames 1 --seed 1 --out "$work/chi" > /dev/null
   e=$(now)
   echo "$round chi $(echo "$e - $s" | bc) -"
   rm -rf "$work/blender"
   s=$(now)
-  cycles=$(blender -b --factory-startup -P experiments/render/blender_pair.py -- scenes/room-1.glb \
+  cycles=$(blender -b --factory-startup -P experiments/render/blender_pair.py -- scenes/street-1.glb \
     "$work/chi" "$work/blender" "$threads" "$bounces" 2>&1 | awk '/^cycles_render_s/ {print $2}')
   e=$(now)
   [ -n "$cycles" ] || { echo "blender failed (run blender_pair.py by hand to see why)" >&2; exit 1; }
