@@ -5,26 +5,28 @@
 # written to disk; scene load and BVH build included) against Blender rendering both views
 # with Cycles on the CPU (colour, depth and normal passes; the poses chi wrote), whole
 # process and render alone.
-# Usage: experiments/render/blender_compare.sh CHI [THREADS] [BOUNCES] (run from the
-# repository root; needs `blender` 3.x on the PATH; writes under ${WORK:-/tmp/chi-blender})
+# Usage: [SCENE=file.glb] experiments/render/blender_compare.sh CHI [THREADS] [BOUNCES] (run
+# from the repository root; needs `blender` 3.x on the PATH; writes under
+# ${WORK:-/tmp/chi-blender}; SCENE defaults to scenes/street-1.glb)
 set -e
 chi=$1
 threads=${2:-1}
 bounces=${3:-0}
 work=${WORK:-/tmp/chi-blender}
+scene=${SCENE:-scenes/street-1.glb}
 mkdir -p "$work"
 now() { date +%s.%N; }
 echo "round tool wall_s cycles_render_s"
 for round in 1 2 3; do
   rm -rf "$work/chi"
   s=$(now)
-  $chi --threads "$threads" render --scene scenes/street-1.glb --camera fisheye --fov 190 --size 320x320 \
+  $chi --threads "$threads" render --scene "$scene" --camera fisheye --fov 190 --size 320x320 \
     --spp 4 --frames 1 --seed 1 --out "$work/chi" > /dev/null
   e=$(now)
   echo "$round chi $(echo "$e - $s" | bc) -"
   rm -rf "$work/blender"
   s=$(now)
-  cycles=$(blender -b --factory-startup -P experiments/render/blender_pair.py -- scenes/street-1.glb \
+  cycles=$(blender -b --factory-startup -P experiments/render/blender_pair.py -- "$scene" \
     "$work/chi" "$work/blender" "$threads" "$bounces" 2>&1 | awk '/^cycles_render_s/ {print $2}')
   e=$(now)
   [ -n "$cycles" ] || { echo "blender failed (run blender_pair.py by hand to see why)" >&2; exit 1; }
