@@ -724,6 +724,19 @@ fn bad_rig_files_are_refused_naming_the_file_and_the_problem() {
             "fov_deg",
         ),
         ("rig.yaml", "cameras: []".to_string(), ".toml or .json"),
+        (
+            "huge.toml",
+            (0..3)
+                .map(|k| {
+                    format!(
+                        "[[cameras]]\nname = \"c{k}\"\ncamera = {{ lens = {{ model = \"pinhole\" }}, \
+                         size = [8192, 8192], fov_deg = 90 }}\nposition = [{k}, 0, 0]\n"
+                    )
+                })
+                .chain(["[[pairs]]\nmaster = \"c0\"\nreference = \"c1\"\n".to_string()])
+                .collect(),
+            "3 views are 201 megapixels per frame",
+        ),
     ] {
         let path = dir.path().join(name);
         std::fs::write(&path, text).unwrap();
