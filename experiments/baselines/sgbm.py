@@ -207,7 +207,8 @@ def main():
         raise SystemExit(f"{args.data}: the default pair's reference is not to the master's right "
                          f"(T = {T.tolist()}); this script matches along rows, left to right")
     master, reference = default_pair(cal)
-    rectify = None if np.allclose(R, np.eye(3), atol=1e-12) else Rectification(K, R, T, cal["image_size"])
+    aligned = np.allclose(R, np.eye(3), atol=1e-12) and np.allclose(T[1:], 0, atol=1e-12)
+    rectify = None if aligned else Rectification(K, R, T, cal["image_size"])
     fx, baseline = K[0, 0], float(np.linalg.norm(cal["t"]))
     os.makedirs(args.out, exist_ok=True)
     # the search range covers --near in the image SGBM sees (the rectified one for a turned rig)

@@ -43,6 +43,8 @@ scene.cycles.samples = man["render"]["spp"]
 scene.cycles.use_adaptive_sampling = False
 scene.cycles.use_denoising = False
 scene.cycles.max_bounces = bounces
+# keep the synced scene and its BVH between the two views, as chi builds its BVH once
+scene.render.use_persistent_data = True
 scene.render.threads_mode = "FIXED"
 scene.render.threads = threads
 w, h = cal["image_size"]

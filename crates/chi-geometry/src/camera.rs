@@ -108,7 +108,7 @@ impl Intrinsics {
 
 /// The projection function of a camera model (see the module doc for each formula).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "model", rename_all = "snake_case")]
+#[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Projection {
     /// Rectilinear: r = tan(theta).
     Pinhole,

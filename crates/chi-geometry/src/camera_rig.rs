@@ -581,5 +581,11 @@ mod tests {
         };
         let e = spec.build().unwrap_err().to_string();
         assert!(e.contains("front") && e.contains("fov_deg"), "{e}");
+        // a parameter the lens model does not have is an error, not ignored
+        let stray: Result<CameraSpec, _> = serde_json::from_str(
+            r#"{"lens": {"model": "double_sphere", "xi": -0.2, "alpha": 0.6, "beta": 1.0},
+                "size": [64, 64], "fov_deg": 180}"#,
+        );
+        assert!(stray.unwrap_err().to_string().contains("beta"));
     }
 }

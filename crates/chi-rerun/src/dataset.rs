@@ -65,6 +65,8 @@ pub(crate) fn image_entity(camera: &str) -> String {
 
 /// Entity of the rig frame (its `Transform3D` is rig-to-world): axes and pair lines.
 const RIG_ENTITY: &str = "world/rig";
+/// Entity of the scene mesh.
+const SCENE_ENTITY: &str = "world/scene";
 /// Length of the drawn rig axes, metres.
 const RIG_AXES_M: f32 = 0.3;
 /// Colour of the lines joining the cameras of a stereo pair.
@@ -167,15 +169,17 @@ pub fn dataset_blueprint(rig: &Rig, extra: Vec<ContainerLike>) -> Blueprint {
 /// frame ([`log_frame`] places it) its x, y, z axes and a line between the cameras of each
 /// stereo pair.
 pub fn log_rig(rec: &RecordingStream, rig: &Rig) -> Result<(), RerunError> {
+    let taken = [RIG_ENTITY, SCENE_ENTITY];
     if let Some(c) = rig
         .cameras
         .iter()
-        .find(|c| view_entity(&c.name) == RIG_ENTITY)
+        .find(|c| taken.contains(&view_entity(&c.name).as_str()))
     {
         return Err(RerunError::Input(format!(
-            "camera {:?}: its entity {RIG_ENTITY} is the rig frame's in the recording; give the \
-             camera another name in the rig file",
-            c.name
+            "camera {:?}: its entity {} is the rig frame's or the scene mesh's in the \
+             recording; give the camera another name in the rig file",
+            c.name,
+            view_entity(&c.name)
         )));
     }
     log_static(rec, "world", &ViewCoordinates::RIGHT_HAND_Y_UP())?;
@@ -481,5 +485,5 @@ pub fn log_scene(rec: &RecordingStream, path: &std::path::Path) -> Result<(), Re
         .with_vertex_normals(scene.vertices.iter().map(|v| v.normal.to_array()))
         .with_vertex_colors(colors)
         .with_triangle_indices(scene.triangles.iter().map(|t| t.indices));
-    log_static(rec, "world/scene", &mesh)
+    log_static(rec, SCENE_ENTITY, &mesh)
 }
