@@ -5,7 +5,8 @@
 # written to disk; scene load and BVH build included) against Blender rendering both views
 # with Cycles on the CPU (colour, depth and normal passes; the poses chi wrote), whole
 # process and render alone.
-# Usage: [SCENE=file.glb] experiments/render/blender_compare.sh CHI [THREADS] [BOUNCES] (run
+# Usage: [SCENE=file.glb] [CHI_FLAGS="--materials pbr"] experiments/render/blender_compare.sh
+# CHI [THREADS] [BOUNCES] (run
 # from the repository root; needs `blender` 3.x on the PATH; writes under
 # ${WORK:-/tmp/chi-blender}; SCENE defaults to scenes/street-1.glb)
 set -e
@@ -21,7 +22,7 @@ for round in 1 2 3; do
   rm -rf "$work/chi"
   s=$(now)
   $chi --threads "$threads" render --scene "$scene" --camera fisheye --fov 190 --size 320x320 \
-    --spp 4 --frames 1 --seed 1 --out "$work/chi" > /dev/null
+    --spp 4 --frames 1 --seed 1 --out "$work/chi" ${CHI_FLAGS:-} > /dev/null
   e=$(now)
   echo "$round chi $(echo "$e - $s" | bc) -"
   rm -rf "$work/blender"
