@@ -219,7 +219,7 @@ impl CameraCalibration {
             lens: camera.projection,
             basalt: basalt(camera),
             kalibr: kalibr(camera),
-            camera_to_rig: rig_camera.camera_to_rig().transpose().to_cols_array_2d(),
+            camera_to_rig: crate::to_rows(rig_camera.camera_to_rig()),
         }
     }
 }

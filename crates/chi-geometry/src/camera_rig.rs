@@ -261,14 +261,18 @@ impl Rig {
             })
     }
 
-    /// Whether the rig is one rectified pinhole pair ([`StereoRig::has_disparity`]): two
-    /// cameras, so that each view's disparity map means one thing.
-    pub fn has_disparity(&self) -> bool {
+    /// The pair whose `f B / z` the views' disparity maps hold: `Some` when the rig is one
+    /// rectified pinhole pair ([`StereoRig::has_disparity`]), two cameras, so that each view's
+    /// disparity map means one thing.
+    pub fn disparity_pair(&self) -> Option<StereoRig> {
         let pair = self.default_pair();
-        self.cameras.len() == 2
-            && self
-                .stereo_pair(&pair.master, &pair.reference)
-                .is_ok_and(|p| p.has_disparity())
+        let stereo = self.stereo_pair(&pair.master, &pair.reference).ok()?;
+        (self.cameras.len() == 2 && stereo.has_disparity()).then_some(stereo)
+    }
+
+    /// Whether the views get disparity maps ([`Self::disparity_pair`]).
+    pub fn has_disparity(&self) -> bool {
+        self.disparity_pair().is_some()
     }
 
     /// The default pair (the first listed).

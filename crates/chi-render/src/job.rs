@@ -115,17 +115,6 @@ pub struct JobReport {
     pub total: usize,
 }
 
-/// The `f B` of the rig's disparity maps: `Some` for a rectified pinhole pair
-/// ([`Rig::has_disparity`]).
-pub fn disparity_focal_baseline(rig: &Rig) -> Option<f64> {
-    let pair = rig.default_pair();
-    rig.has_disparity().then(|| {
-        rig.stereo_pair(&pair.master, &pair.reference)
-            .expect("a rig's listed pairs are valid")
-            .focal_baseline()
-    })
-}
-
 /// Converts a view of `scene` rendered by `camera` into dataset files: pinhole views get
 /// z-depth, and disparity `f B / z` with `focal_baseline`; the view keeps its foreground mask
 /// where the scene marks foreground, its instance image and boxes where the scene has
@@ -181,7 +170,7 @@ pub fn render_frame(
     sampling: Sampling,
     index: usize,
 ) -> Vec<(String, ViewData)> {
-    let focal_baseline = disparity_focal_baseline(rig);
+    let focal_baseline = rig.disparity_pair().map(|p| p.focal_baseline());
     let n = rig.cameras.len();
     rig.cameras
         .iter()

@@ -619,25 +619,17 @@ fn a_camera_named_like_the_rig_frame_is_refused_naming_it() {
         position: glam::DVec3::new(x, 0.0, 0.0),
         orientation: Orientation::default(),
     };
-    let rig = Rig::new(
-        vec![camera("rig", 0.0), camera("b", 0.1)],
-        vec![RigPair {
-            master: "rig".into(),
-            reference: "b".into(),
-        }],
-    )
-    .unwrap();
     let (rec, _storage) = RecordingStreamBuilder::new("chi-test").memory().unwrap();
-    let e = chi_rerun::log_rig(&rec, &rig).unwrap_err().to_string();
-    assert!(e.contains("\"rig\"") && e.contains("rig frame"), "{e}");
-    let rig = Rig::new(
-        vec![camera("scene", 0.0), camera("b", 0.1)],
-        vec![RigPair {
-            master: "scene".into(),
-            reference: "b".into(),
-        }],
-    )
-    .unwrap();
-    let e = chi_rerun::log_rig(&rec, &rig).unwrap_err().to_string();
-    assert!(e.contains("\"scene\"") && e.contains("scene mesh"), "{e}");
+    for (name, says) in [("rig", "rig frame"), ("scene", "scene mesh")] {
+        let rig = Rig::new(
+            vec![camera(name, 0.0), camera("b", 0.1)],
+            vec![RigPair {
+                master: name.into(),
+                reference: "b".into(),
+            }],
+        )
+        .unwrap();
+        let e = chi_rerun::log_rig(&rec, &rig).unwrap_err().to_string();
+        assert!(e.contains(&format!("{name:?}")) && e.contains(says), "{e}");
+    }
 }
