@@ -7,7 +7,8 @@
 //! Training batches ([`StereoData::train_batch`]) are a pure function of (seed, step):
 //! - frame order: sample `g = step * batch_size + b` of the run is position `g % len` of a
 //!   seeded permutation of all frames for epoch `g / len`;
-//! - one random crop offset and one flip decision per batch (the batch shares one camera);
+//! - one crop offset (random, or the frame's centre: [`CropPlacement`]) and one flip decision
+//!   per batch (the batch shares one camera);
 //! - colour jitter per pair (brightness, then contrast about the pair's mean grey, then
 //!   saturation about each pixel's grey, Rec. 601 weights, clamped to [0, 1]) with the same
 //!   factors for both views, so corresponding pixels stay photometrically consistent.
@@ -72,8 +73,12 @@ pub struct DataConfig {
     pub val: Vec<PathBuf>,
     /// Test dataset folders.
     pub test: Vec<PathBuf>,
-    /// `[H, W]` random crop for training (`None`: full frames).
+    /// `[H, W]` crop for training (`None`: full frames), placed as `crop_placement` says.
     pub crop: Option<[usize; 2]>,
+    /// Where the training crop is cut: anywhere, drawn per batch (default), or always at the
+    /// frame's centre.
+    #[serde(default, skip_serializing_if = "CropPlacement::is_random")]
+    pub crop_placement: CropPlacement,
     /// Random horizontal stereo flip (mirror both views and swap them), probability 1/2.
     pub flip: bool,
     /// Largest relative brightness / contrast / saturation change, in [0, 1]; 0 = off.
@@ -92,6 +97,27 @@ pub struct DataConfig {
     /// rig's first pair (left/right for a stereo dataset).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pair: Option<RigPair>,
+}
+
+/// Where a training crop ([`DataConfig::crop`]) is cut from the frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CropPlacement {
+    /// Anywhere in the frame, one offset drawn per batch.
+    #[default]
+    Random,
+    /// Always the frame's centre (offsets `(W - w) / 2`, `(H - h) / 2`, rounded down): with
+    /// frames rendered wider than the test camera at its focal length, the crop is the test
+    /// camera's view exactly (and with [`DataConfig::full_frames`] only the hints see beyond it).
+    #[serde(alias = "center")]
+    Centre,
+}
+
+impl CropPlacement {
+    /// Whether this is the default, [`CropPlacement::Random`].
+    pub fn is_random(&self) -> bool {
+        *self == Self::Random
+    }
 }
 
 /// Why a split could not be opened or a batch not be made.
@@ -586,9 +612,22 @@ impl StereoData {
                     .into(),
             ));
         }
+        if cfg.crop_placement == CropPlacement::Centre && cfg.crop.is_none() {
+            return Err(bad(
+                "crop_placement",
+                "\"centre\" needs a crop; set data.crop or leave crop_placement out".into(),
+            ));
+        }
         let mut rng = stream(seed, AUGMENT, step as u64);
-        let x0 = rng.gen_range(0..=full.width - width);
-        let y0 = rng.gen_range(0..=full.height - height);
+        // drawn in both placements, so the flips, jitter and order of a run are the same
+        let (x0, y0) = (
+            rng.gen_range(0..=full.width - width),
+            rng.gen_range(0..=full.height - height),
+        );
+        let (x0, y0) = match cfg.crop_placement {
+            CropPlacement::Random => (x0, y0),
+            CropPlacement::Centre => ((full.width - width) / 2, (full.height - height) / 2),
+        };
         let flip = cfg.flip && rng.gen_bool(0.5);
         let jitter: Vec<Option<Jitter>> = (0..cfg.batch_size)
             .map(|_| Jitter::draw(&mut rng, cfg.color_jitter))

@@ -7,7 +7,7 @@ use candle_core::{Device, Tensor};
 use chi_dataset::{Dataset, ViewData};
 use chi_geometry::{Projection, StereoRig, View};
 use chi_render::Tracer;
-use chi_train::data::{target_depth, Batch, DataConfig, StereoData};
+use chi_train::data::{target_depth, Batch, CropPlacement, DataConfig, StereoData};
 use data_support::{fisheye, pinhole, trinocular_and_fisheye, Rendered};
 use glam::{DMat4, DVec2, DVec3};
 
@@ -29,6 +29,7 @@ fn config(
         flip,
         color_jitter,
         batch_size,
+        crop_placement: Default::default(),
         full_frames: false,
         pair: None,
     }
@@ -578,6 +579,70 @@ fn full_frame_context_is_the_whole_frame_the_crop_was_cut_from() {
         .to_string();
     assert!(
         err.contains("`full_frames`") && err.contains("crop"),
+        "{err}"
+    );
+}
+
+#[test]
+fn centre_crops_are_the_frames_middle_with_the_random_crops_order_and_flips() {
+    // data.crop_placement = "centre": every batch is the middle window of its whole frames,
+    // and only the offset differs from the random placement of the same seed (frames, flips)
+    let r = pinhole();
+    let data = StereoData::open(std::slice::from_ref(&r.dir)).unwrap();
+    let random = DataConfig {
+        full_frames: true,
+        ..config(Some([32, 80]), true, 0.0, 2)
+    };
+    let centre = DataConfig {
+        crop_placement: CropPlacement::Centre,
+        ..random.clone()
+    };
+    let mut offsets = Vec::new();
+    for step in 0..8 {
+        let batch = |cfg| data.train_batch(cfg, 5, step, &Device::Cpu).unwrap();
+        let (a, b) = (batch(&random), batch(&centre));
+        assert_eq!(a.frames, b.frames, "step {step}");
+        let (whole_a, whole_b) = (a.context.unwrap(), b.context.unwrap());
+        // 128x64 frames, an 80x32 crop: columns 24..104, rows 16..48
+        assert_eq!((whole_b.x0, whole_b.y0), (24, 16), "step {step}");
+        offsets.push(whole_a.x0);
+        // the same flip: the whole frames, mirrored or not, are the same
+        assert_eq!(values(&whole_a.full.master), values(&whole_b.full.master));
+        let middle = |t: &Tensor| values(&t.narrow(2, 16, 32).unwrap().narrow(3, 24, 80).unwrap());
+        assert_eq!(values(&b.master), middle(&whole_b.full.master));
+        assert_eq!(values(&b.reference), middle(&whole_b.full.reference));
+        assert_eq!(values(&b.gt_depth), middle(&whole_b.full.gt_depth));
+        // the principal point moves by the offset
+        let (k, kf) = (b.rig.camera.intrinsics, whole_b.full.rig.camera.intrinsics);
+        assert_eq!((k.cx + 24.0, k.cy + 16.0), (kf.cx, kf.cy));
+    }
+    assert!(
+        offsets.iter().any(|&x| x != 24),
+        "random offsets {offsets:?}"
+    );
+    // the config spellings, and a centre placement without a crop is refused, naming the field
+    for spelling in ["centre", "center"] {
+        let text = format!(
+            "train = []\nval = []\ntest = []\nflip = true\ncolor_jitter = 0.0\nbatch_size = 2\n\
+             crop = [32, 80]\ncrop_placement = \"{spelling}\"\n"
+        );
+        let cfg: DataConfig = toml::from_str(&text).unwrap();
+        assert_eq!(cfg.crop_placement, CropPlacement::Centre);
+    }
+    let err = data
+        .train_batch(
+            &DataConfig {
+                crop_placement: CropPlacement::Centre,
+                ..config(None, false, 0.0, 1)
+            },
+            0,
+            0,
+            &Device::Cpu,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("`crop_placement`") && err.contains("data.crop"),
         "{err}"
     );
 }

@@ -18,6 +18,7 @@ fn split(
         flip: false,
         color_jitter: 0.0,
         batch_size: 1,
+        crop_placement: Default::default(),
         full_frames: false,
         pair: None,
     }

@@ -72,6 +72,7 @@ fn check(rendered: &Rendered) {
         flip: false,
         color_jitter: 0.0,
         batch_size: 1,
+        crop_placement: Default::default(),
         full_frames: false,
         pair: None,
     };

@@ -1014,6 +1014,7 @@ fn hints_found_on_the_whole_frames_cover_the_crops_unmatched_strip() {
         flip: true,
         color_jitter: 0.0,
         batch_size: 2,
+        crop_placement: Default::default(),
         full_frames: true,
         pair: None,
     };
