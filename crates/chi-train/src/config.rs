@@ -194,7 +194,7 @@ impl TrainConfig {
         let hint_only = "must be finite and >= 0, and 0 unless the model sweeps a correlation \
                          volume of at least 3 levels and blends the disparity (model.correlation, \
                          disparity_to_head = true, disparity_head = \"blend\")";
-        let checks: [(&'static str, f64, bool, &'static str); 19] = [
+        let checks: [(&'static str, f64, bool, &'static str); 20] = [
             ("run.steps", self.run.steps as f64, self.run.steps >= 1, "must be at least 1"),
             ("optim.lr_embed", o.lr_embed, is_positive(o.lr_embed), positive),
             ("optim.lr_rest", o.lr_rest, is_positive(o.lr_rest), positive),
@@ -202,6 +202,7 @@ impl TrainConfig {
             ("optim.eps", o.eps, is_positive(o.eps), positive),
             ("optim.beta1", o.beta1, (0.0..1.0).contains(&o.beta1), "must lie in [0, 1)"),
             ("optim.beta2", o.beta2, (0.0..1.0).contains(&o.beta2), "must lie in [0, 1)"),
+            ("optim.ema", o.ema, (0.0..1.0).contains(&o.ema), "must lie in [0, 1) (0 = off)"),
             (
                 "loss.photometric_weight",
                 l.photometric_weight,

@@ -1,5 +1,7 @@
 //! Adam with two parameter groups (patch embedding and the rest) and step decay, as the paper
-//! trains; its moments are saved with every checkpoint so that a resumed run continues exactly.
+//! trains, and an optional exponential moving average of the weights (`optim.ema`, not in the
+//! paper), which validation and checkpoints then use; the moments (and with the average the
+//! training weights) are saved with every checkpoint so that a resumed run continues exactly.
 //! (candle's `AdamW` does not expose its state, hence this small implementation.)
 
 use std::collections::HashMap;
@@ -27,6 +29,18 @@ pub struct OptimConfig {
     pub beta2: f64,
     /// Adam epsilon.
     pub eps: f64,
+    /// Decay `d` of an exponential moving average of the weights, in `[0, 1)` (0 = off):
+    /// after step `t`, `avg = d_t avg + (1 - d_t) w` with `d_t = min(d, (1 + t) / (10 + t))`
+    /// (the warm-up of TensorFlow's `ExponentialMovingAverage`), starting from the weights
+    /// before the first step. With it, validation, `best/` and `last/` use the average (the
+    /// training weights go to `optimizer.safetensors` for resuming). Averaging steadies a run
+    /// whose validation jumps between checkpoints (Polyak and Juditsky 1992).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub ema: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for OptimConfig {
@@ -40,9 +54,14 @@ impl Default for OptimConfig {
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-8,
+            ema: 0.0,
         }
     }
 }
+
+/// Prefix of the training weights in `optimizer.safetensors` when the model file holds the
+/// moving average.
+const TRAINING_WEIGHTS: &str = "train.";
 
 /// One trainable variable with its Adam moments.
 struct Slot {
@@ -51,6 +70,9 @@ struct Slot {
     embed: bool,
     m: Tensor,
     v: Tensor,
+    /// The moving average of the weights (`optim.ema`), from the first step with a gradient;
+    /// while [`Adam::swap_average`] has swapped it in, the training weights.
+    ema: Option<Tensor>,
 }
 
 /// Adam over all variables of a `VarMap`, grouped by the `embed.` name prefix.
@@ -59,6 +81,8 @@ pub struct Adam {
     slots: Vec<Slot>,
     /// Steps taken (for bias correction and decay).
     pub step: usize,
+    /// Whether the variables hold the averages ([`Adam::swap_average`]).
+    swapped: bool,
 }
 
 impl Adam {
@@ -78,6 +102,7 @@ impl Adam {
                     m: zeros.clone(),
                     v: zeros,
                     var,
+                    ema: None,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -85,7 +110,23 @@ impl Adam {
             cfg,
             slots,
             step: 0,
+            swapped: false,
         })
+    }
+
+    /// Exchanges every variable with its moving average (`optim.ema`; nothing without it or
+    /// before the first step): the first call puts the averages into the model, the second
+    /// the training weights back, bit for bit.
+    pub fn swap_average(&mut self) -> Result<()> {
+        for s in &mut self.slots {
+            if let Some(avg) = &mut s.ema {
+                let weights = s.var.as_tensor().copy()?;
+                s.var.set(avg)?;
+                *avg = weights;
+            }
+        }
+        self.swapped = !self.swapped;
+        Ok(())
     }
 
     /// Learning rates (embedding, rest) at the current step.
@@ -123,8 +164,13 @@ impl Adam {
         Ok(bad)
     }
 
-    /// One Adam step with bias correction.
+    /// One Adam step with bias correction, then the moving average's update (`optim.ema`).
     pub fn apply(&mut self, grads: &GradStore) -> Result<()> {
+        if self.swapped {
+            candle_core::bail!(
+                "Adam::apply: the variables hold the averages; swap them back first"
+            );
+        }
         let (lr_embed, lr_rest) = self.learning_rates();
         self.step += 1;
         let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
@@ -145,17 +191,34 @@ impl Adam {
             let update =
                 s.m.affine(1.0 / c1, 0.0)?
                     .div(&(s.v.affine(1.0 / c2, 0.0)?.sqrt()? + self.cfg.eps)?)?;
-            s.var.set(&(s.var.as_tensor() - update.affine(lr, 0.0)?)?)?;
+            let before = s.var.as_tensor().copy()?;
+            s.var.set(&(&before - update.affine(lr, 0.0)?)?)?;
+            if self.cfg.ema > 0.0 {
+                let t = self.step as f64;
+                let d = self.cfg.ema.min((1.0 + t) / (10.0 + t));
+                let avg = s.ema.take().unwrap_or(before);
+                s.ema = Some((avg.affine(d, 0.0)? + s.var.as_tensor().affine(1.0 - d, 0.0)?)?);
+            }
         }
         Ok(())
     }
 
-    /// Saves the moments as safetensors (`m.<var>` and `v.<var>`) and the step.
+    /// Saves the moments as safetensors (`m.<var>` and `v.<var>`), the step and, with the
+    /// moving average, the training weights (`train.<var>`; the model file then holds the
+    /// averages: save it while they are swapped in).
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut map: HashMap<String, Tensor> = HashMap::new();
         for s in &self.slots {
             map.insert(format!("m.{}", s.name), s.m.clone());
             map.insert(format!("v.{}", s.name), s.v.clone());
+            if let Some(other) = &s.ema {
+                let training = if self.swapped {
+                    other.clone()
+                } else {
+                    s.var.as_tensor().clone()
+                };
+                map.insert(format!("{TRAINING_WEIGHTS}{}", s.name), training);
+            }
         }
         map.insert(
             "step".into(),
@@ -164,8 +227,13 @@ impl Adam {
         candle_core::safetensors::save(&map, path)
     }
 
-    /// Loads moments and step saved by [`Adam::save`]; fails naming a missing or mis-shaped tensor.
+    /// Loads moments and step saved by [`Adam::save`]; fails naming a missing or mis-shaped
+    /// tensor. Where the file holds training weights, the variables (loaded from the model
+    /// file beside it) are taken as their averages and the training weights set.
     pub fn load(&mut self, path: &Path, device: &Device) -> Result<()> {
+        if self.swapped {
+            candle_core::bail!("Adam::load: the variables hold the averages; swap them back first");
+        }
         let map = candle_core::safetensors::load(path, device)?;
         let get = |key: &str, like: &Tensor| -> Result<Tensor> {
             let t = map.get(key).ok_or_else(|| {
@@ -184,6 +252,15 @@ impl Adam {
         for s in &mut self.slots {
             s.m = get(&format!("m.{}", s.name), s.var.as_tensor())?;
             s.v = get(&format!("v.{}", s.name), s.var.as_tensor())?;
+            let key = format!("{TRAINING_WEIGHTS}{}", s.name);
+            s.ema = if map.contains_key(&key) {
+                let training = get(&key, s.var.as_tensor())?;
+                let avg = s.var.as_tensor().copy()?;
+                s.var.set(&training)?;
+                Some(avg)
+            } else {
+                None
+            };
         }
         let step = map
             .get("step")

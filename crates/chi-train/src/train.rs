@@ -549,57 +549,69 @@ pub fn train(
         let validate_now = val_data.is_some()
             && (last_step
                 || (cfg.run.val_every > 0 && state.step.is_multiple_of(cfg.run.val_every)));
-        if validate_now {
-            let abs_rel = validate(
-                &model,
-                val_data.as_ref().expect("checked"),
-                &device,
-                cfg.run.val_frames,
-                80.0,
-                observer,
-                state.step,
-            )?;
-            observer.on_validation(state.step, abs_rel);
-            let curves = if model.config().stereo {
-                let curves = crate::curve_metrics::curve_metrics(
+        let checkpoint_now =
+            last_step || state.step.is_multiple_of(cfg.run.checkpoint_every.max(1));
+        if !(validate_now || checkpoint_now) {
+            return Ok(());
+        }
+        // validation and checkpoints see the moving average of the weights (optim.ema)
+        opt.swap_average()?;
+        let outcome = (|| -> Result<(), TrainError> {
+            if validate_now {
+                let abs_rel = validate(
                     &model,
                     val_data.as_ref().expect("checked"),
-                    CURVE_FRAMES.min(cfg.run.val_frames.max(1)),
                     &device,
-                    &ProgressBar::hidden(),
+                    cfg.run.val_frames,
+                    80.0,
+                    observer,
+                    state.step,
                 )?;
-                observer.on_curves(state.step, &curves);
-                curves
-            } else {
-                Vec::new()
-            };
-            state.validations.push(Validation {
-                step: state.step,
-                abs_rel,
-                curves: curves.iter().map(finite_curves).collect(),
-            });
-            val_abs_rel = Some(abs_rel);
-        }
-        if last_step || state.step.is_multiple_of(cfg.run.checkpoint_every.max(1)) {
-            let improved = val_abs_rel.is_some_and(|v| state.best_abs_rel.is_none_or(|b| v < b));
-            if improved {
-                state.best_abs_rel = val_abs_rel;
+                observer.on_validation(state.step, abs_rel);
+                let curves = if model.config().stereo {
+                    let curves = crate::curve_metrics::curve_metrics(
+                        &model,
+                        val_data.as_ref().expect("checked"),
+                        CURVE_FRAMES.min(cfg.run.val_frames.max(1)),
+                        &device,
+                        &ProgressBar::hidden(),
+                    )?;
+                    observer.on_curves(state.step, &curves);
+                    curves
+                } else {
+                    Vec::new()
+                };
+                state.validations.push(Validation {
+                    step: state.step,
+                    abs_rel,
+                    curves: curves.iter().map(finite_curves).collect(),
+                });
+                val_abs_rel = Some(abs_rel);
             }
-            let saved = (|| {
-                write_log(&log_path, &log)?;
-                let last = publish(&run, "last", cfg, &varmap, &opt, &state)?;
-                if improved || (val_data.is_none() && last_step) {
-                    publish(&run, "best", cfg, &varmap, &opt, &state)?;
+            if checkpoint_now {
+                let improved =
+                    val_abs_rel.is_some_and(|v| state.best_abs_rel.is_none_or(|b| v < b));
+                if improved {
+                    state.best_abs_rel = val_abs_rel;
                 }
-                Ok::<_, TrainError>(last.display().to_string())
-            })();
-            checkpoint = saved.map_err(|e| TrainError::Checkpoint {
-                step: state.step,
-                problem: e.to_string(),
-                kept: checkpoint.clone(),
-            })?;
-        }
-        Ok(())
+                let saved = (|| {
+                    write_log(&log_path, &log)?;
+                    let last = publish(&run, "last", cfg, &varmap, &opt, &state)?;
+                    if improved || (val_data.is_none() && last_step) {
+                        publish(&run, "best", cfg, &varmap, &opt, &state)?;
+                    }
+                    Ok::<_, TrainError>(last.display().to_string())
+                })();
+                checkpoint = saved.map_err(|e| TrainError::Checkpoint {
+                    step: state.step,
+                    problem: e.to_string(),
+                    kept: checkpoint.clone(),
+                })?;
+            }
+            Ok(())
+        })();
+        opt.swap_average()?;
+        outcome
     })?;
     let pairs_per_second = ((state.step - start_step) * cfg.data.batch_size) as f64
         / start.elapsed().as_secs_f64().max(1e-9);

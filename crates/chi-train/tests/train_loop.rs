@@ -543,6 +543,88 @@ fn micro_training_lowers_the_loss_and_resume_continues_exactly() {
     );
 }
 
+/// The f32 tensors of a safetensors file, flattened to f64, by name.
+fn tensors(path: &std::path::Path) -> std::collections::BTreeMap<String, Vec<f64>> {
+    candle_core::safetensors::load(path, &Device::Cpu)
+        .unwrap()
+        .into_iter()
+        .filter(|(_, t)| t.dtype() == candle_core::DType::F32)
+        .map(|(name, t)| {
+            let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            (name, v.into_iter().map(f64::from).collect())
+        })
+        .collect()
+}
+
+#[test]
+fn checkpoints_hold_the_moving_average_of_the_weights_and_resume_continues_exactly() {
+    // optim.ema: the average does not feed back into training (the losses are those of the
+    // run without it), the model file holds avg_t = d_t avg + (1 - d_t) w_t over the training
+    // weights w_t of each step (recomputed here in f64 from runs of 0..n steps without it),
+    // the optimizer file holds w_n, and a resumed run continues bit for bit.
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let run = |cfg: &TrainConfig, resume| {
+        train(cfg, resume, &Device::Cpu, &bar, &mut NoObserver).unwrap()
+    };
+    let averaged_config = |name: &str, steps| {
+        let mut cfg = micro_config(runs.path(), name, steps);
+        cfg.optim.ema = 0.3;
+        cfg
+    };
+    let n = 6;
+    let averaged = run(&averaged_config("averaged", n), false);
+    let plain = micro_config(runs.path(), "plain", 1);
+    let rig = *StereoData::open(&plain.data.train).unwrap().rig();
+    let (_, varmap) = chi_train::train::initial_model(
+        &plain.model_config().unwrap(),
+        plain.seed,
+        &rig,
+        &Device::Cpu,
+    )
+    .unwrap();
+    let initial = runs.path().join("initial.safetensors");
+    varmap.save(&initial).unwrap();
+    let mut expected = tensors(&initial);
+    let mut weights = expected.clone();
+    for t in 1..=n {
+        let plain = run(&micro_config(runs.path(), &format!("plain-{t}"), t), false);
+        assert_eq!(totals(&plain), totals(&averaged)[..t].to_vec(), "step {t}");
+        weights = tensors(&plain.run_dir.join("last/model.safetensors"));
+        let d = 0.3f64.min((1.0 + t as f64) / (10.0 + t as f64));
+        for (name, avg) in expected.iter_mut() {
+            for (a, w) in avg.iter_mut().zip(&weights[name]) {
+                *a = d * *a + (1.0 - d) * w;
+            }
+        }
+    }
+    let model = tensors(&averaged.run_dir.join("last/model.safetensors"));
+    let optimizer = tensors(&averaged.run_dir.join("last/optimizer.safetensors"));
+    let mut moved = 0;
+    for (name, avg) in &expected {
+        for ((got, want), w) in model[name].iter().zip(avg).zip(&weights[name]) {
+            assert!(
+                (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                "{name}: {got} vs {want}"
+            );
+            moved += usize::from((got - w).abs() > 1e-4);
+        }
+        assert_eq!(optimizer[&format!("train.{name}")], weights[name], "{name}");
+    }
+    assert!(
+        moved > 100,
+        "the average should differ from the last weights ({moved} values do)"
+    );
+    // interrupted after 3 steps and resumed: the same losses and the same average
+    run(&averaged_config("part", 3), false);
+    let resumed = run(&averaged_config("part", n), true);
+    assert_eq!(totals(&resumed), totals(&averaged)[3..].to_vec());
+    assert_eq!(
+        tensors(&resumed.run_dir.join("last/model.safetensors")),
+        model
+    );
+}
+
 #[test]
 fn monocular_pretraining_initialises_the_stereo_model() {
     let runs = tempfile::tempdir().unwrap();
@@ -670,6 +752,8 @@ fn unusable_values_are_refused_naming_the_field() {
         ("optim", "lr_embed", "nan"),
         ("optim", "lr_rest", "inf"),
         ("optim", "beta2", "1.0"),
+        ("optim", "ema", "1.0"),
+        ("optim", "ema", "-0.5"),
         ("loss", "photometric_weight", "0.0"),
         // the micro preset does not blend the disparity into its head
         ("loss", "confidence", "0.5"),
