@@ -5,7 +5,8 @@
 # depth on the same frames, each through `chi eval --predictions`.
 # Usage: experiments/stereo/evaluate.sh "CHI" PYTHON CHECKPOINT...   (e.g. "target/release/chi --threads 1")
 # With CAMERA=fisheye: the fisheye family (data/stereo-fisheye, SGBM through cv2.fisheye
-# rectification of the central field, experiments/baselines/sgbm_fisheye.py); with
+# rectification of the central field, experiments/baselines/sgbm_fisheye.py; CAMERA=fisheye220
+# the same for data/stereo-fisheye220); with
 # CAMERA=rotated: data/stereo-rotated (SGBM after cv2.stereoRectify, experiments/baselines/sgbm.py).
 set -euo pipefail
 chi=$1 python=$2
@@ -14,7 +15,7 @@ cd "$(dirname "$0")/../.."
 suffix=${CAMERA:+-$CAMERA}
 data=data/stereo$suffix ref=runs/stereo-reference$suffix
 case ${CAMERA:-} in
-  fisheye) sgbm=experiments/baselines/sgbm_fisheye.py ;;
+  fisheye*) sgbm=experiments/baselines/sgbm_fisheye.py ;;
   *) sgbm=experiments/baselines/sgbm.py ;;
 esac
 train=$(ls -d $data/{room,clutter,street}-1[1-4])

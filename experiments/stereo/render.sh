@@ -11,10 +11,11 @@
 # rolled by 6 degrees: tilted epipolar lines, issue 14) into data/stereo-rotated, and with
 # CAMERA=wide through experiments/stereo/render-args-wide (the pinhole rig 64 px wider, 256x64 at
 # the same focal length: frames to crop 192x64 windows from, `data.full_frames`) into
-# data/stereo-wide.
+# data/stereo-wide, and with CAMERA=fisheye220 through experiments/stereo/render-args-fisheye220
+# (the fisheye rig at 220 deg, issue 14) into data/stereo-fisheye220.
 # Usage: experiments/stereo/render.sh ["CHI"]   (CHI: the chi command, default `chi`, e.g.
 #        "target/release/chi --threads 2")
-# Environment: CAMERA (empty, fisheye, rotated or wide), DATA (default data/stereo or data/stereo-fisheye), TRAIN_FRAMES (300), TEST_FRAMES (100),
+# Environment: CAMERA (empty, fisheye, rotated, wide or fisheye220), DATA (default data/stereo or data/stereo-fisheye), TRAIN_FRAMES (300), TEST_FRAMES (100),
 # TRAIN_SEEDS (the training scenes' seeds of each kind, default "11 12 13 14"; the many-scene
 # rows add "41 42 ... 56" at TRAIN_FRAMES=150: `experiments/README.md`, "Many scenes"); CI renders
 # one frame of each into a temporary folder to check that the recipe runs.
