@@ -56,7 +56,7 @@ pub fn run(args: InspectArgs) -> anyhow::Result<()> {
         &args.data.join(format!("inspect-{}.rrd", args.frame)),
     )?;
     let intro = &inspection.intro;
-    log_inspection(&recording.stream, &cfg, &dataset, &inspection.frame, intro)?;
+    log_inspection(&recording.stream, &cfg, &dataset, &inspection)?;
     let saved = recording.finish()?;
     println!(
         "logged {} queries x {} DCR blocks on a {}x{} token grid",

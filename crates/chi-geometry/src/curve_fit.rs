@@ -238,9 +238,30 @@ pub fn query_curves(
         .collect()
 }
 
-/// [`fit_conic`], [`fit_valley`] or [`fit_segment`] (by `form`) of every query token of the
-/// `(rows, cols)` grid (row-major): `None` for a query whose curve has fewer than 2 samples in
-/// the image (its patch centre outside a fisheye's image circle, say).
+/// [`fit_conic`], [`fit_valley`] or [`fit_segment`] (by `form`) of a query's curve.
+pub fn fit_curve(curve: &[DVec2], form: CurveForm) -> Option<CurveFit> {
+    match form {
+        CurveForm::Conic => fit_conic(curve),
+        CurveForm::Quadratic => fit_valley(curve),
+        CurveForm::Segment => fit_segment(curve),
+    }
+}
+
+/// [`fit_curve`] of the [`query_curve`] of query token `(row, col)`: `None` for a query whose
+/// curve has fewer than 2 samples in the image (its patch centre outside a fisheye's image
+/// circle, say).
+pub fn fit_query_curve(
+    rig: &StereoRig,
+    patch: usize,
+    query: (usize, usize),
+    near: f64,
+    form: CurveForm,
+) -> Option<CurveFit> {
+    fit_curve(&query_curve(rig, patch, query, near), form)
+}
+
+/// [`fit_curve`] of every query token of the `(rows, cols)` grid (row-major), as
+/// [`fit_query_curve`].
 pub fn fit_query_curves(
     rig: &StereoRig,
     patch: usize,
@@ -250,11 +271,7 @@ pub fn fit_query_curves(
 ) -> Vec<Option<CurveFit>> {
     query_curves(rig, patch, grid, near)
         .iter()
-        .map(|curve| match form {
-            CurveForm::Conic => fit_conic(curve),
-            CurveForm::Quadratic => fit_valley(curve),
-            CurveForm::Segment => fit_segment(curve),
-        })
+        .map(|curve| fit_curve(curve, form))
         .collect()
 }
 

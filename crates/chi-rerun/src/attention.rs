@@ -1,12 +1,14 @@
 //! Attention maps and epipolar curves of chosen query tokens, from
 //! [`chi_model::Introspection`]: per DCR layer the content, positional and combined attention
 //! upsampled and overlaid on the reference image, the query marked on the master image, the
-//! learned curve (valley of the positional score) and the analytic epipolar curve.
+//! learned curve (valley of the positional score), the calibrated curve (the fit of the
+//! analytic curve that `gpca.init = "calibrated"` starts from) and the analytic epipolar curve.
 
 use std::str::FromStr;
 
 use candle_core::{DType, Tensor};
 use chi_geometry::{epipolar_curve, inverse_depth_samples, Rig, RigPair, StereoRig};
+use chi_model::config::GpcaInit;
 use chi_model::{ChiConfig, DcrIntrospection, Introspection};
 use glam::DVec2;
 use rerun::blueprint::{Blueprint, ContainerLike, Spatial2DView};
@@ -20,6 +22,8 @@ use crate::{log, turbo, RerunError};
 const LEARNED_COLOR: [u8; 3] = [255, 0, 255];
 /// Colour of the analytic epipolar curves.
 const ANALYTIC_COLOR: [u8; 3] = [0, 255, 64];
+/// Colour of the calibrated curves.
+const CALIBRATED_COLOR: [u8; 3] = [255, 160, 0];
 /// Overlays draw above the image (images draw at -10 by default) and below lines and points.
 const OVERLAY_DRAW_ORDER: f32 = 0.0;
 /// Ranges (metres) sampled along a query's ray for the analytic curve.
@@ -101,14 +105,17 @@ fn queries_of(intro: &Introspection) -> Vec<QueryToken> {
 
 /// Logs, at the current time, the attention of every query of `intro` (batch element 0): the
 /// queries on the master image, per DCR block `content/mode{m}`, `positional` and
-/// `combined/mode{m}` overlays, `learned/dcr{j}` curves and the `analytic` curve. `rig` is the
-/// stereo pair `pair` at the model's input resolution (its images are `grid * patch` pixels).
+/// `combined/mode{m}` overlays, `learned/dcr{j}` curves, the `calibrated` curve (`calibrated`:
+/// the coefficients per query, in `intro`'s order; none logged for a `None`) and the `analytic`
+/// curve. `rig` is the stereo pair `pair` at the model's input resolution (its images are
+/// `grid * patch` pixels).
 pub fn log_attention(
     rec: &RecordingStream,
     intro: &Introspection,
     cfg: &ChiConfig,
     rig: &StereoRig,
     pair: &RigPair,
+    calibrated: &[Option<[f64; 6]>],
 ) -> Result<(), RerunError> {
     let patch = cfg.patch_size();
     let (rows, cols) = intro.grid;
@@ -150,20 +157,19 @@ pub fn log_attention(
                 let v: [f64; 6] = v.try_into().map_err(|_| {
                     RerunError::Input("curve coefficients are not 6 numbers".into())
                 })?;
-                let strips: Vec<Vec<[f32; 2]>> =
-                    learned_curve_segments(v, cfg.gpca.score, (query.row, query.col), intro.grid)
-                        .into_iter()
-                        .map(|s| s.iter().map(|&p| token_to_rerun_px(p, patch)).collect())
-                        .collect();
-                let curve = LineStrips2D::new(strips)
-                    .with_colors([LEARNED_COLOR])
-                    .with_radii([rerun::Radius::new_ui_points(1.0)]);
                 log(
                     rec,
                     &format!("{}/learned/dcr{j}", epipolar_entity(pair, query)),
-                    &curve,
+                    &curve_strips(v, cfg, query, intro.grid, LEARNED_COLOR),
                 )?;
             }
+        }
+        if let Some(v) = calibrated.get(qi).copied().flatten() {
+            log(
+                rec,
+                &format!("{}/calibrated", epipolar_entity(pair, query)),
+                &curve_strips(v, cfg, query, intro.grid, CALIBRATED_COLOR),
+            )?;
         }
         let analytic = LineStrips2D::new(analytic_curve(rig, query, patch))
             .with_colors([ANALYTIC_COLOR])
@@ -175,6 +181,31 @@ pub fn log_attention(
         )?;
     }
     Ok(())
+}
+
+/// The curve of coefficients `v` of `query` in `cfg`'s score form, in Rerun pixels: its
+/// valley or zero set ([`learned_curve_segments`]), and for a model whose curves start as
+/// one-sided bowls (`gpca.init = "calibrated_segment"`, which have no zero set but a centre)
+/// the rim `q = 1` of the band they hold the attention in.
+fn curve_strips(
+    mut v: [f64; 6],
+    cfg: &ChiConfig,
+    query: QueryToken,
+    grid: (usize, usize),
+    color: [u8; 3],
+) -> LineStrips2D {
+    if cfg.gpca.init == GpcaInit::CalibratedSegment {
+        v[0] -= 1.0;
+    }
+    let patch = cfg.patch_size();
+    let strips: Vec<Vec<[f32; 2]>> =
+        learned_curve_segments(v, cfg.gpca.score, (query.row, query.col), grid)
+            .into_iter()
+            .map(|s| s.iter().map(|&p| token_to_rerun_px(p, patch)).collect())
+            .collect();
+    LineStrips2D::new(strips)
+        .with_colors([color])
+        .with_radii([rerun::Radius::new_ui_points(1.0)])
 }
 
 /// The analytic epipolar curve of the query's patch centre (`chi_geometry::epipolar_curve`),

@@ -1,8 +1,9 @@
 //! `chi inspect`'s logging: one dataset frame, the attention of the inspected queries and
 //! their curves, with the attention blueprint (the model run is `chi_train::inspect`).
 
-use chi_dataset::{Dataset, FrameInfo};
-use chi_model::{ChiConfig, Introspection};
+use chi_dataset::Dataset;
+use chi_model::ChiConfig;
+use chi_train::inspect::FrameInspection;
 
 use crate::attention::{attention_blueprint, log_attention};
 use crate::dataset::{log_frame, log_rig, send_blueprint, DatasetLogOptions, FRAME_TIMELINE};
@@ -15,9 +16,9 @@ pub fn log_inspection(
     rec: &rerun::RecordingStream,
     cfg: &ChiConfig,
     dataset: &Dataset,
-    frame: &FrameInfo,
-    intro: &Introspection,
+    inspection: &FrameInspection,
 ) -> Result<(), RerunError> {
+    let (frame, intro) = (&inspection.frame, &inspection.intro);
     let pair = &dataset.pair;
     send_blueprint(rec, attention_blueprint(&dataset.manifest.rig, pair, intro))?;
     log_rig(rec, &dataset.manifest.rig)?;
@@ -28,5 +29,5 @@ pub fn log_inspection(
         frame,
         DatasetLogOptions::default().point_stride,
     )?;
-    log_attention(rec, intro, cfg, &dataset.rig, pair)
+    log_attention(rec, intro, cfg, &dataset.rig, pair, &inspection.calibrated)
 }

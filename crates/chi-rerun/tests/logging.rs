@@ -398,7 +398,7 @@ fn attention_maps_queries_and_curves_are_logged_on_the_right_images() {
     let logged = record(|rec| {
         let inspection = inspect_frame(&model, &ds, 1, &tokens).unwrap();
         assert_eq!(inspection.intro.grid, (4, 4));
-        log_inspection(rec, &cfg, &ds, &inspection.frame, &inspection.intro).unwrap();
+        log_inspection(rec, &cfg, &ds, &inspection).unwrap();
     });
     assert!(logged.blueprint);
     let marks = logged.batches::<Position2D>(
@@ -473,6 +473,79 @@ fn attention_maps_queries_and_curves_are_logged_on_the_right_images() {
             !analytic[0].is_empty() && analytic[0].iter().all(|s| s.0.len() > 1 && in_image(s))
         );
     }
+    // the calibrated curves: on a vertical pair (reference below the master) the analytic
+    // curves are columns, and the valley the calibrated coefficients draw is the query's column
+    // (the learned ones, fresh, are still the row)
+    let vertical = render_rig(
+        &tmp.path().join("vertical"),
+        Rig::from_stereo(&StereoRig {
+            direction: glam::DVec3::Y,
+            ..StereoRig::new(Camera::pinhole_hfov(32, 32, 90.0).unwrap(), 0.12)
+        }),
+    );
+    let logged = record(|rec| {
+        let inspection = inspect_frame(&model, &vertical, 0, &tokens).unwrap();
+        assert!(inspection.calibrated.iter().all(Option::is_some));
+        log_inspection(rec, &cfg, &vertical, &inspection).unwrap();
+    });
+    for (q, column_x) in [("q1_2", 20.0), ("q2_1", 12.0)] {
+        let calibrated = logged.batches::<LineStrip2D>(
+            &format!("world/right/image/epipolar/{q}/calibrated"),
+            rerun::LineStrips2D::descriptor_strips(),
+        );
+        let points: Vec<[f32; 2]> = calibrated[0]
+            .iter()
+            .flat_map(|s| s.0.iter().map(|p| p.0))
+            .collect();
+        assert!(points.len() > 4, "{q}: {calibrated:?}");
+        assert!(
+            points.iter().all(|p| (p[0] - column_x).abs() < 1e-3),
+            "{q}: the calibrated valley is the column x = {column_x}: {points:?}"
+        );
+        // and it spans the image's rows
+        let (lo, hi) = points.iter().fold((f32::MAX, f32::MIN), |(lo, hi), p| {
+            (lo.min(p[1]), hi.max(p[1]))
+        });
+        assert!(lo < 5.0 && hi > 27.0, "{q}: rows {lo}..{hi}");
+    }
+    // a model whose curves start as one-sided bowls (calibrated_segment): its calibrated curve
+    // is drawn as the bowl's rim q = 1, a thin band around the query's analytic segment (on a
+    // rectified pair: the row, from the query leftwards to the near limit)
+    let mut bowls = cfg.clone();
+    bowls.gpca.score = chi_model::config::ScoreForm::Conic;
+    bowls.gpca.init = chi_model::config::GpcaInit::CalibratedSegment;
+    bowls.gpca.learn_constant = true;
+    let (bowl_model, _) =
+        chi_model::ChiTransformer::fresh(&bowls, &candle_core::Device::Cpu).unwrap();
+    let rectified = render(
+        &tmp.path().join("rectified"),
+        Camera::pinhole_hfov(32, 32, 90.0).unwrap(),
+    );
+    let logged = record(|rec| {
+        let inspection = inspect_frame(&bowl_model, &rectified, 0, &[(1, 2)]).unwrap();
+        log_inspection(rec, &bowls, &rectified, &inspection).unwrap();
+    });
+    let rim = logged.batches::<LineStrip2D>(
+        "world/right/image/epipolar/q1_2/calibrated",
+        rerun::LineStrips2D::descriptor_strips(),
+    );
+    let points: Vec<[f32; 2]> = rim[0]
+        .iter()
+        .flat_map(|s| s.0.iter().map(|p| p.0))
+        .collect();
+    assert!(points.len() > 4, "{rim:?}");
+    // query (1, 2): pixel (20, 12); the rim stays within a patch (8 px) of the row and does not
+    // reach more than a patch right of the query (the side beyond the point at infinity)
+    assert!(
+        points
+            .iter()
+            .all(|p| (p[1] - 12.0).abs() < 8.0 && p[0] < 28.0),
+        "{points:?}"
+    );
+    assert!(
+        points.iter().any(|p| p[0] < 12.0),
+        "the rim reaches along the segment: {points:?}"
+    );
     let e = record(|_rec| {
         let e = inspect_frame(&model, &ds, 0, &[(4, 0)])
             .unwrap_err()

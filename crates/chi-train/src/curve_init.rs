@@ -14,6 +14,16 @@ use crate::train::TrainError;
 /// Nearest depth of the fitted curve samples, metres (each curve runs from here to 1e4 m).
 pub const NEAR_M: f64 = 0.5;
 
+/// The form `cfg`'s calibrated curves are fitted in: one-sided bowls for
+/// `calibrated_segment`, else the model's score form.
+pub fn curve_form(cfg: &ChiConfig) -> CurveForm {
+    match (cfg.gpca.init, cfg.gpca.score) {
+        (GpcaInit::CalibratedSegment, _) => CurveForm::Segment,
+        (_, ScoreForm::Conic) => CurveForm::Conic,
+        (_, ScoreForm::Quadratic) => CurveForm::Quadratic,
+    }
+}
+
 /// The fitted curves `v_i` of every query of `cfg`'s training grid (row-major; `None` where a
 /// query's curve leaves the image at once, e.g. outside a fisheye's circle).
 pub fn calibrated_curves(
@@ -28,12 +38,13 @@ pub fn calibrated_curves(
             rig.camera.width, rig.camera.height
         )));
     }
-    let form = match (cfg.gpca.init, cfg.gpca.score) {
-        (GpcaInit::CalibratedSegment, _) => CurveForm::Segment,
-        (_, ScoreForm::Conic) => CurveForm::Conic,
-        (_, ScoreForm::Quadratic) => CurveForm::Quadratic,
-    };
-    let fits = fit_query_curves(rig, cfg.patch_size(), cfg.train_grid(), NEAR_M, form);
+    let fits = fit_query_curves(
+        rig,
+        cfg.patch_size(),
+        cfg.train_grid(),
+        NEAR_M,
+        curve_form(cfg),
+    );
     Ok(fits
         .into_iter()
         .map(|f| f.map(|f| f.coefficients))

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
 use chi_dataset::{Dataset, DatasetError, FrameInfo};
+use chi_geometry::curve_fit::fit_query_curve;
 use chi_geometry::View;
 use chi_model::{ChiConfig, ChiTransformer, Introspection, ModelError, Queries};
 
@@ -63,6 +64,11 @@ pub struct FrameInspection {
     pub frame: FrameInfo,
     /// The traces of the inspected queries.
     pub intro: Introspection,
+    /// Per query, its calibrated curve: the coefficients `v` its analytic epipolar curve fits
+    /// in the model's form ([`crate::curve_init::curve_form`]; what `gpca.init = "calibrated"`
+    /// or `"calibrated_segment"` starts from), `None` outside the image (and for every query
+    /// of a monocular model).
+    pub calibrated: Vec<Option<[f64; 6]>>,
 }
 
 /// Runs `model` on frame `frame_index` of `dataset` (master and reference: its selected pair;
@@ -107,8 +113,19 @@ pub fn inspect_frame(
     let opts = inputs.options(false);
     let tokens = Queries::Tokens(queries.iter().map(|q| q.0 * grid.1 + q.1).collect());
     let (_, intro) = model.introspect(&master, &reference, &opts, &tokens)?;
+    let form = crate::curve_init::curve_form(cfg);
+    let calibrated = queries
+        .iter()
+        .map(|&q| {
+            cfg.stereo
+                .then(|| fit_query_curve(&rig, patch, q, crate::curve_init::NEAR_M, form))
+                .flatten()
+                .map(|fit| fit.coefficients)
+        })
+        .collect();
     Ok(FrameInspection {
         frame: frame.clone(),
         intro,
+        calibrated,
     })
 }
