@@ -8,7 +8,7 @@ use std::str::FromStr;
 
 use candle_core::{DType, Tensor};
 use chi_geometry::{epipolar_curve, inverse_depth_samples, Rig, RigPair, StereoRig};
-use chi_model::config::GpcaInit;
+use chi_model::config::{GpcaInit, ScoreForm};
 use chi_model::{ChiConfig, DcrIntrospection, Introspection};
 use glam::DVec2;
 use rerun::blueprint::{Blueprint, ContainerLike, Spatial2DView};
@@ -186,7 +186,7 @@ pub fn log_attention(
 /// The curve of coefficients `v` of `query` in `cfg`'s score form, in Rerun pixels: its
 /// valley or zero set ([`learned_curve_segments`]), and for a model whose curves start as
 /// one-sided bowls (`gpca.init = "calibrated_segment"`, which have no zero set but a centre)
-/// the rim `q = 1` of the band they hold the attention in.
+/// the rim `q = 1` of the band they hold the attention in, in either score form.
 fn curve_strips(
     mut v: [f64; 6],
     cfg: &ChiConfig,
@@ -194,15 +194,17 @@ fn curve_strips(
     grid: (usize, usize),
     color: [u8; 3],
 ) -> LineStrips2D {
-    if cfg.gpca.init == GpcaInit::CalibratedSegment {
+    let form = if cfg.gpca.init == GpcaInit::CalibratedSegment {
         v[0] -= 1.0;
-    }
+        ScoreForm::Conic
+    } else {
+        cfg.gpca.score
+    };
     let patch = cfg.patch_size();
-    let strips: Vec<Vec<[f32; 2]>> =
-        learned_curve_segments(v, cfg.gpca.score, (query.row, query.col), grid)
-            .into_iter()
-            .map(|s| s.iter().map(|&p| token_to_rerun_px(p, patch)).collect())
-            .collect();
+    let strips: Vec<Vec<[f32; 2]>> = learned_curve_segments(v, form, (query.row, query.col), grid)
+        .into_iter()
+        .map(|s| s.iter().map(|&p| token_to_rerun_px(p, patch)).collect())
+        .collect();
     LineStrips2D::new(strips)
         .with_colors([color])
         .with_radii([rerun::Radius::new_ui_points(1.0)])

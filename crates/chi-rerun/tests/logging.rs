@@ -511,41 +511,46 @@ fn attention_maps_queries_and_curves_are_logged_on_the_right_images() {
     // a model whose curves start as one-sided bowls (calibrated_segment): its calibrated curve
     // is drawn as the bowl's rim q = 1, a thin band around the query's analytic segment (on a
     // rectified pair: the row, from the query leftwards to the near limit)
-    let mut bowls = cfg.clone();
-    bowls.gpca.score = chi_model::config::ScoreForm::Conic;
-    bowls.gpca.init = chi_model::config::GpcaInit::CalibratedSegment;
-    bowls.gpca.learn_constant = true;
-    let (bowl_model, _) =
-        chi_model::ChiTransformer::fresh(&bowls, &candle_core::Device::Cpu).unwrap();
     let rectified = render(
         &tmp.path().join("rectified"),
         Camera::pinhole_hfov(32, 32, 90.0).unwrap(),
     );
-    let logged = record(|rec| {
-        let inspection = inspect_frame(&bowl_model, &rectified, 0, &[(1, 2)]).unwrap();
-        log_inspection(rec, &bowls, &rectified, &inspection).unwrap();
-    });
-    let rim = logged.batches::<LineStrip2D>(
-        "world/right/image/epipolar/q1_2/calibrated",
-        rerun::LineStrips2D::descriptor_strips(),
-    );
-    let points: Vec<[f32; 2]> = rim[0]
-        .iter()
-        .flat_map(|s| s.0.iter().map(|p| p.0))
-        .collect();
-    assert!(points.len() > 4, "{rim:?}");
-    // query (1, 2): pixel (20, 12); the rim stays within a patch (8 px) of the row and does not
-    // reach more than a patch right of the query (the side beyond the point at infinity)
-    assert!(
-        points
+    for score in [
+        chi_model::config::ScoreForm::Conic,
+        chi_model::config::ScoreForm::Quadratic,
+    ] {
+        let mut bowls = cfg.clone();
+        bowls.gpca.score = score;
+        bowls.gpca.init = chi_model::config::GpcaInit::CalibratedSegment;
+        bowls.gpca.learn_constant = true;
+        let (bowl_model, _) =
+            chi_model::ChiTransformer::fresh(&bowls, &candle_core::Device::Cpu).unwrap();
+        let logged = record(|rec| {
+            let inspection = inspect_frame(&bowl_model, &rectified, 0, &[(1, 2)]).unwrap();
+            log_inspection(rec, &bowls, &rectified, &inspection).unwrap();
+        });
+        let rim = logged.batches::<LineStrip2D>(
+            "world/right/image/epipolar/q1_2/calibrated",
+            rerun::LineStrips2D::descriptor_strips(),
+        );
+        let points: Vec<[f32; 2]> = rim[0]
             .iter()
-            .all(|p| (p[1] - 12.0).abs() < 8.0 && p[0] < 28.0),
-        "{points:?}"
-    );
-    assert!(
-        points.iter().any(|p| p[0] < 12.0),
-        "the rim reaches along the segment: {points:?}"
-    );
+            .flat_map(|s| s.0.iter().map(|p| p.0))
+            .collect();
+        assert!(points.len() > 4, "{score:?}: {rim:?}");
+        // query (1, 2): pixel (20, 12); the rim stays within a patch (8 px) of the row and does
+        // not reach more than a patch right of the query (beyond the point at infinity)
+        assert!(
+            points
+                .iter()
+                .all(|p| (p[1] - 12.0).abs() < 8.0 && p[0] < 28.0),
+            "{score:?}: {points:?}"
+        );
+        assert!(
+            points.iter().any(|p| p[0] < 12.0),
+            "{score:?}: the rim reaches along the segment: {points:?}"
+        );
+    }
     let e = record(|_rec| {
         let e = inspect_frame(&model, &ds, 0, &[(4, 0)])
             .unwrap_err()

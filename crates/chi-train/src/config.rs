@@ -250,6 +250,16 @@ impl TrainConfig {
                 problem,
             });
         }
+        if self.data.crop_placement == crate::data::CropPlacement::Centre
+            && self.data.crop.is_none()
+        {
+            return Err(ConfigError::Invalid {
+                field: "data.crop_placement",
+                value: "\"centre\"".into(),
+                problem:
+                    "needs data.crop (the window to place); set it or leave crop_placement out",
+            });
+        }
         if self.data.full_frames && (self.data.crop.is_none() || !l.uses_hints()) {
             return Err(ConfigError::Invalid {
                 field: "data.full_frames",

@@ -107,8 +107,9 @@ pub enum CropPlacement {
     #[default]
     Random,
     /// Always the frame's centre (offsets `(W - w) / 2`, `(H - h) / 2`, rounded down): with
-    /// frames rendered wider than the test camera at its focal length, the crop is the test
-    /// camera's view exactly (and with [`DataConfig::full_frames`] only the hints see beyond it).
+    /// frames rendered wider than the test camera at its focal length (by an even number of
+    /// pixels each way), the crop is the test camera's view exactly (and with
+    /// [`DataConfig::full_frames`] only the hints see beyond it).
     #[serde(alias = "center")]
     Centre,
 }

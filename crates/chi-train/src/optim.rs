@@ -31,10 +31,13 @@ pub struct OptimConfig {
     pub eps: f64,
     /// Decay `d` of an exponential moving average of the weights, in `[0, 1)` (0 = off):
     /// after step `t`, `avg = d_t avg + (1 - d_t) w` with `d_t = min(d, (1 + t) / (10 + t))`
-    /// (the warm-up of TensorFlow's `ExponentialMovingAverage`), starting from the weights
-    /// before the first step. With it, validation, `best/` and `last/` use the average (the
-    /// training weights go to `optimizer.safetensors` for resuming). Averaging steadies a run
-    /// whose validation jumps between checkpoints (Polyak and Juditsky 1992).
+    /// (the warm-up of TensorFlow's `ExponentialMovingAverage`, which decides `d_t` up to step
+    /// `(10 d - 1) / (1 - d)`: 1,791 for 0.995, 4,490 for 0.998), starting from a variable's
+    /// weights before its first step with a gradient; a variable without a gradient in a step
+    /// (a frozen one: every step) keeps its average. With it, validation, `best/` and `last/`
+    /// use the average (the training weights go to `optimizer.safetensors` for resuming).
+    /// Averaging steadies a run whose validation jumps between checkpoints (Polyak and
+    /// Juditsky 1992).
     #[serde(skip_serializing_if = "is_zero")]
     pub ema: f64,
 }
@@ -71,7 +74,7 @@ struct Slot {
     m: Tensor,
     v: Tensor,
     /// The moving average of the weights (`optim.ema`), from the first step with a gradient;
-    /// while [`Adam::swap_average`] has swapped it in, the training weights.
+    /// while [`Adam::swap_average`] has swapped it in, the training weights. Never tracked.
     ema: Option<Tensor>,
 }
 
@@ -120,7 +123,7 @@ impl Adam {
     pub fn swap_average(&mut self) -> Result<()> {
         for s in &mut self.slots {
             if let Some(avg) = &mut s.ema {
-                let weights = s.var.as_tensor().copy()?;
+                let weights = s.var.as_tensor().detach().copy()?;
                 s.var.set(avg)?;
                 *avg = weights;
             }
@@ -191,13 +194,17 @@ impl Adam {
             let update =
                 s.m.affine(1.0 / c1, 0.0)?
                     .div(&(s.v.affine(1.0 / c2, 0.0)?.sqrt()? + self.cfg.eps)?)?;
-            let before = s.var.as_tensor().copy()?;
-            s.var.set(&(&before - update.affine(lr, 0.0)?)?)?;
-            if self.cfg.ema > 0.0 {
+            // The average is built from detached weights: ops on the variable itself would be
+            // recorded and chain every step's average to the one before (the moments' leak).
+            if self.cfg.ema > 0.0 && s.ema.is_none() {
+                s.ema = Some(s.var.as_tensor().detach().copy()?);
+            }
+            s.var.set(&(s.var.as_tensor() - update.affine(lr, 0.0)?)?)?;
+            if let Some(avg) = s.ema.take() {
                 let t = self.step as f64;
                 let d = self.cfg.ema.min((1.0 + t) / (10.0 + t));
-                let avg = s.ema.take().unwrap_or(before);
-                s.ema = Some((avg.affine(d, 0.0)? + s.var.as_tensor().affine(1.0 - d, 0.0)?)?);
+                let weights = s.var.as_tensor().detach();
+                s.ema = Some((avg.affine(d, 0.0)? + weights.affine(1.0 - d, 0.0)?)?);
             }
         }
         Ok(())
@@ -255,7 +262,7 @@ impl Adam {
             let key = format!("{TRAINING_WEIGHTS}{}", s.name);
             s.ema = if map.contains_key(&key) {
                 let training = get(&key, s.var.as_tensor())?;
-                let avg = s.var.as_tensor().copy()?;
+                let avg = s.var.as_tensor().detach().copy()?;
                 s.var.set(&training)?;
                 Some(avg)
             } else {
@@ -333,6 +340,38 @@ mod tests {
                     s.name
                 );
             }
+        }
+    }
+
+    #[test]
+    fn the_moving_average_does_not_keep_the_variables_graph() {
+        // an average built from the variable itself would record the op and chain every
+        // step's average to the one before
+        let varmap = VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let w = vb
+            .get_with_hints(3, "w", candle_nn::Init::Const(0.5))
+            .unwrap();
+        let mut opt = Adam::new(
+            &varmap,
+            OptimConfig {
+                ema: 0.9,
+                ..OptimConfig::default()
+            },
+        )
+        .unwrap();
+        for _ in 0..3 {
+            let loss = w.sqr().unwrap().sum_all().unwrap();
+            opt.apply(&loss.backward().unwrap()).unwrap();
+        }
+        for s in &opt.slots {
+            let avg = s.ema.as_ref().expect("an average after the first step");
+            let back = avg.sum_all().unwrap().backward().unwrap();
+            assert!(
+                back.get(s.var.as_tensor()).is_none(),
+                "{}: the average reaches the variable",
+                s.name
+            );
         }
     }
 

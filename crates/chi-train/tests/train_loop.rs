@@ -864,6 +864,23 @@ fn unusable_values_are_refused_naming_the_field() {
             "{data}{loss}: {err}"
         );
     }
+    // a centre crop needs a crop
+    let err = full_frames("crop_placement = \"centre\"\n", "depth_hints = 1.0\n").unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ConfigError::Invalid {
+                field: "data.crop_placement",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(full_frames(
+        "crop = [32, 64]\ncrop_placement = \"centre\"\n",
+        "depth_hints = 1.0\n"
+    )
+    .is_ok());
 }
 
 #[test]
@@ -999,22 +1016,31 @@ fn calibrated_curves_start_at_the_rig_and_stay_bit_exact_when_frozen() {
     let runs = tempfile::tempdir().unwrap();
     let bar = indicatif::ProgressBar::hidden();
     let data = data_support::fisheye();
-    let cfg = micro_config_on(runs.path(), "frozen", 4, data, &frozen_conic("[64, 64]"));
-    let model_cfg = cfg.model_config().unwrap();
-    let rig = StereoData::open(&cfg.data.train).unwrap().rig().clone();
-    let curves = chi_train::curve_init::calibrated_curves(&model_cfg, &rig).unwrap();
-    let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
-    let stored = stored_curves(&report);
     let base = chi_model::gpca::LEARNED_BASE;
-    let mut bent = 0;
-    for (row, curve) in stored.iter().zip(&curves) {
-        let want: Vec<f32> = (0..6)
-            .map(|k| curve.map_or(0.0, |v| v[k] as f32 - base[k]))
-            .collect();
-        assert_eq!(row, &want, "frozen calibrated curves must not move");
-        bent += usize::from(row[3..].iter().any(|c| c.abs() > 0.01));
+    // with and without the moving average of the weights (a frozen variable has no gradient,
+    // so no average either)
+    for ema in [0.0, 0.5] {
+        let name = format!("frozen-{ema}");
+        let mut cfg = micro_config_on(runs.path(), &name, 4, data, &frozen_conic("[64, 64]"));
+        cfg.optim.ema = ema;
+        let model_cfg = cfg.model_config().unwrap();
+        let rig = StereoData::open(&cfg.data.train).unwrap().rig().clone();
+        let curves = chi_train::curve_init::calibrated_curves(&model_cfg, &rig).unwrap();
+        let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+        let stored = stored_curves(&report);
+        let mut bent = 0;
+        for (row, curve) in stored.iter().zip(&curves) {
+            let want: Vec<f32> = (0..6)
+                .map(|k| curve.map_or(0.0, |v| v[k] as f32 - base[k]))
+                .collect();
+            assert_eq!(
+                row, &want,
+                "ema {ema}: frozen calibrated curves must not move"
+            );
+            bent += usize::from(row[3..].iter().any(|c| c.abs() > 0.01));
+        }
+        assert!(bent > 0, "a 190-degree fisheye's curves are not all rows");
     }
-    assert!(bent > 0, "a 190-degree fisheye's curves are not all rows");
     // A rectified pinhole rig's calibrated quadratic curves are the rectilinear prior.
     let pinhole = micro_config_on(
         runs.path(),
