@@ -8,7 +8,8 @@ and for blending checkpoints the raw AbsRel and δ<1.25 of the stereo-only depth
 confidence (`stereo_readout` of eval.json; "-" for other rows).
 
 usage: python3 experiments/stereo/results_table.py CHECKPOINT...
-       (CAMERA=fisheye or CAMERA=rotated in the environment: that family's reference rows)
+       (CAMERA=fisheye, fisheye220 or rotated in the environment: that family's reference rows;
+       for fisheye the filled SGBM row is sgbm_fisheye.py's own, over its rectified field)
 """
 import json
 import os
@@ -65,6 +66,14 @@ if all(sgbm):
     valid = [dict(s["valid"]) for s in sgbm]
     density = sum(s["density"] for s in sgbm) / len(sgbm)
     print(row("OpenCV SGBM, its valid pixels", valid, density))
-print(row("OpenCV SGBM, background-filled", [load(f"{REF}/sgbm-{t}/eval/eval.json") for t in TESTS]))
+if os.environ.get("CAMERA", "").startswith("fisheye"):
+    # sgbm_fisheye.py predicts only the rectified central field, and `chi eval` scores the rest
+    # of the circle as its minimum depth: the filled row is its own, over the rectified field
+    if all(sgbm):
+        filled = [dict(s["filled"]) for s in sgbm]
+        coverage = sum(s["coverage"] for s in sgbm) / len(sgbm)
+        print(row("OpenCV SGBM, background-filled, over the rectified field", filled, coverage))
+else:
+    print(row("OpenCV SGBM, background-filled", [load(f"{REF}/sgbm-{t}/eval/eval.json") for t in TESTS]))
 for ckpt in sys.argv[1:]:
     print(row(ckpt, [load(f"{ckpt}/eval-{t}/eval.json") for t in TESTS]))
