@@ -20,7 +20,8 @@ from sgbm import default_pair, read_exr  # noqa: E402
 
 chi, checkpoint, frame = sys.argv[1], sys.argv[2], sys.argv[3]
 shifts = [int(s) for s in sys.argv[4:]] or [0, 4, 8, 16]
-# the default pair's cameras, whose geometry `chi infer --rig` reads
+# the dataset of the frame (FRAME_DIR is <dataset>/frames/<id>) and its default pair's
+# cameras, whose geometry `chi infer --rig` reads
 dataset = os.path.dirname(os.path.dirname(os.path.abspath(frame)))
 master, reference = default_pair(json.load(open(os.path.join(dataset, "calibration.json"))))
 right = cv2.imread(os.path.join(frame, reference, "rgb.png"))
@@ -33,8 +34,7 @@ for s in shifts:
     subprocess.run(chi.split() + ["infer", "--checkpoint", checkpoint,
                                   "--left", os.path.join(frame, master, "rgb.png"),
                                   "--right", os.path.join(out, f"right-{s}.png"),
-                                  # the dataset of the frame (FRAME_DIR is <dataset>/frames/<id>)
-                                  "--rig", os.path.dirname(os.path.dirname(os.path.abspath(frame))),
+                                  "--rig", dataset,
                                   "--out", depth],
                    check=True, capture_output=True)
     medians[s] = float(np.median(read_exr(depth)))
