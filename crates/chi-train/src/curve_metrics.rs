@@ -3,17 +3,16 @@
 //! the query's analytic curve (1 for attention on the curve, the on-curve share of the keys
 //! for uniform attention); the curve error, the mean distance in patches from the analytic
 //! curve's samples to the learned curve (its valley in the quadratic form, its zero set in the
-//! conic form); and the share of ground-truth matches the analytic curve keeps.
+//! conic form, its spine for the one-sided bowls of `gpca.init = "calibrated_segment"`); and the share of ground-truth matches the analytic curve keeps.
 
 use candle_core::Device;
-use chi_geometry::curve_fit::query_curves;
-use chi_model::config::ScoreForm;
+use chi_geometry::curve_fit::{query_curves, CurveForm};
 use chi_model::{ChiTransformer, Queries};
 use glam::DVec2;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use crate::curve_init::NEAR_M;
+use crate::curve_init::{curve_form, NEAR_M};
 use crate::data::{mask_flags, StereoData};
 use crate::focus::{match_tokens, FocusError};
 use crate::rig_inputs::RigInputs;
@@ -79,43 +78,53 @@ pub fn on_curve_keys(samples: &[DVec2], query: (usize, usize), grid: (usize, usi
 }
 
 /// Distance (patches) from offset `d` to the curve of `v` (`q = v . (1, dx, dy, dx dy, dx^2,
-/// dy^2)`): first-order distance to the zero set `|q| / |grad q|` (conic), or to the valley
-/// along the Hessian's steepest direction `|grad q . e| / lambda_max` (quadratic; exact for
-/// `q = 1 + (n . d + c)^2`).
-pub fn curve_distance(v: &[f64; 6], form: ScoreForm, d: DVec2) -> f64 {
+/// dy^2)`) in the form its coefficients were made for ([`curve_form`]):
+/// - [`CurveForm::Conic`]: first-order distance to the zero set, `|q| / |grad q|`;
+/// - [`CurveForm::Quadratic`]: distance to the valley, the line through the stationary point
+///   along the Hessian's smaller eigenvector (exact for `q = 1 + (n . d + c)^2`);
+/// - [`CurveForm::Segment`]: distance to a bowl's spine, that line clipped to the rim `q = 1`
+///   (the band the one-sided bowls hold the attention in, as `chi inspect` draws it); its zero
+///   set is the centre point, so this is the distance comparable with a valley's. A bowl whose
+///   rim is empty (`q > 1` everywhere) has its centre as the spine; a Hessian that is no
+///   longer positive definite, the unclipped line.
+pub fn curve_distance(v: &[f64; 6], form: CurveForm, d: DVec2) -> f64 {
     let grad = DVec2::new(
         v[1] + v[3] * d.y + 2.0 * v[4] * d.x,
         v[2] + v[3] * d.x + 2.0 * v[5] * d.y,
     );
-    match form {
-        ScoreForm::Conic => {
-            let q = v[0]
-                + v[1] * d.x
-                + v[2] * d.y
-                + v[3] * d.x * d.y
-                + v[4] * d.x * d.x
-                + v[5] * d.y * d.y;
-            q.abs() / grad.length().max(1e-12)
-        }
-        ScoreForm::Quadratic => {
-            // Hessian [[2 v4, v3], [v3, 2 v5]]: its largest eigenvalue and eigenvector
-            let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
-            let mean = 0.5 * (a + c);
-            let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
-            let lambda = mean + radius;
-            if lambda <= 1e-12 {
-                return f64::INFINITY;
-            }
-            let e = if b.abs() > 1e-12 {
-                DVec2::new(lambda - c, b).normalize()
-            } else if a >= c {
-                DVec2::X
-            } else {
-                DVec2::Y
-            };
-            grad.dot(e).abs() / lambda
-        }
+    let q = |d: DVec2| {
+        v[0] + v[1] * d.x + v[2] * d.y + v[3] * d.x * d.y + v[4] * d.x * d.x + v[5] * d.y * d.y
+    };
+    if form == CurveForm::Conic {
+        return q(d).abs() / grad.length().max(1e-12);
     }
+    // Hessian [[2 v4, v3], [v3, 2 v5]]: its eigenvalues and the larger's eigenvector
+    let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
+    let mean = 0.5 * (a + c);
+    let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+    let (lambda, lambda_small) = (mean + radius, mean - radius);
+    if lambda <= 1e-12 {
+        return f64::INFINITY;
+    }
+    let e = if b.abs() > 1e-12 {
+        DVec2::new(lambda - c, b).normalize()
+    } else if a >= c {
+        DVec2::X
+    } else {
+        DVec2::Y
+    };
+    // grad q(d) = H (d - centre), so this is (d - centre) . e: the signed distance across
+    let across = grad.dot(e) / lambda;
+    if form == CurveForm::Quadratic || lambda_small <= 1e-12 {
+        return across.abs();
+    }
+    // a bowl: its centre, its minimum there and the half-length of the spine inside q <= 1
+    let g = DVec2::new(v[1], v[2]);
+    let det = a * c - b * b;
+    let centre = -DVec2::new(c * g.x - b * g.y, a * g.y - b * g.x) / det;
+    let half = (2.0 * (1.0 - q(centre)) / lambda_small).max(0.0).sqrt();
+    let along = (d - centre).dot(e.perp()).abs();
+    across.hypot((along - half).max(0.0))
 }
 
 /// Attention mass of `row` on the keys of `on_curve`.
@@ -174,6 +183,7 @@ pub fn curve_metrics(
         .sum::<f64>()
         / measured.max(1) as f64;
     let opts = inputs.options(false);
+    let form = curve_form(cfg);
     // The curve error depends on the coefficients alone: once per block, before the frames.
     let blocks = model
         .dcr_blocks()
@@ -191,7 +201,7 @@ pub fn curve_metrics(
                         }
                         let vq: [f64; 6] = std::array::from_fn(|k| v[q * 6 + k] as f64);
                         for &d in samples {
-                            total += curve_distance(&vq, cfg.gpca.score, d);
+                            total += curve_distance(&vq, form, d);
                             count += 1;
                         }
                     }
@@ -278,7 +288,7 @@ pub fn to_markdown(blocks: &[BlockCurves]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use chi_geometry::curve_fit::{fit_conic, fit_valley};
+    use chi_geometry::curve_fit::{fit_conic, fit_segment, fit_valley};
 
     #[test]
     fn recall_is_one_on_the_curve_and_the_on_curve_share_for_uniform_attention() {
@@ -319,7 +329,7 @@ mod tests {
                 / samples.len() as f64
         };
         // zero up to the fit residual (the mean distance is at most the RMS one)
-        let fitted = error(&conic, ScoreForm::Conic);
+        let fitted = error(&conic, CurveForm::Conic);
         assert!(
             fitted <= fit.residual + 1e-12 && fit.residual < 1e-3,
             "{fitted} {}",
@@ -327,12 +337,59 @@ mod tests {
         );
         let mut bent = conic;
         bent[2] += 0.2;
-        assert!(error(&bent, ScoreForm::Conic) > 0.05);
+        assert!(error(&bent, CurveForm::Conic) > 0.05);
         // a straight row and its valley: exact distances
         let row: Vec<DVec2> = (0..8).map(|k| DVec2::new(-(k as f64), 0.0)).collect();
         let valley = fit_valley(&row).unwrap().coefficients;
-        assert!(curve_distance(&valley, ScoreForm::Quadratic, DVec2::new(-3.0, 0.0)) < 1e-9);
-        let d = curve_distance(&valley, ScoreForm::Quadratic, DVec2::new(-3.0, 1.5));
+        assert!(curve_distance(&valley, CurveForm::Quadratic, DVec2::new(-3.0, 0.0)) < 1e-9);
+        let d = curve_distance(&valley, CurveForm::Quadratic, DVec2::new(-3.0, 1.5));
         assert!((d - 1.5).abs() < 1e-9, "{d}");
+    }
+
+    #[test]
+    fn a_bowls_curve_error_is_the_distance_to_its_spine_inside_the_rim() {
+        // the row from column 0 to -7: the bowl's centre (-3.5, 0), half-lengths 4 and 0.5, so
+        // the spine inside q = 1 runs from x = -7.5 to 0.5
+        let row: Vec<DVec2> = (0..8).map(|k| DVec2::new(-(k as f64), 0.0)).collect();
+        let bowl = fit_segment(&row).unwrap().coefficients;
+        let at = |v: &[f64; 6], x, y| curve_distance(v, CurveForm::Segment, DVec2::new(x, y));
+        assert!(row.iter().all(|p| at(&bowl, p.x, p.y) < 1e-9));
+        assert!((at(&bowl, -3.0, 0.3) - 0.3).abs() < 1e-9);
+        assert!((at(&bowl, -7.5, -0.4) - 0.4).abs() < 1e-9);
+        // two patches past the spine's end and one across
+        assert!((at(&bowl, 2.5, 1.0) - 5f64.sqrt()).abs() < 1e-9);
+        // the zero set is only the centre: the conic distance does not measure a bowl
+        assert!(curve_distance(&bowl, CurveForm::Conic, DVec2::ZERO) > 1.0);
+        // raised by 0.75 the rim shrinks to half the length: x from -5.5 to -1.5
+        let mut raised = bowl;
+        raised[0] += 0.75;
+        assert!((at(&raised, 0.0, 0.0) - 1.5).abs() < 1e-9);
+        // raised above 1 everywhere: the spine is the centre
+        raised[0] += 1.0;
+        assert!((at(&raised, 0.5, 0.0) - 4.0).abs() < 1e-9);
+        // a bent curve: within its fit residual (the RMS distance from the major axis), and
+        // worse when the bowl shrinks away from its ends
+        let bent: Vec<DVec2> = (0..12)
+            .map(|k| {
+                let x = -(k as f64) * 0.5;
+                DVec2::new(x, 0.1 * x * x)
+            })
+            .collect();
+        let fit = fit_segment(&bent).unwrap();
+        let error = |v: &[f64; 6]| {
+            bent.iter()
+                .map(|&d| curve_distance(v, CurveForm::Segment, d))
+                .sum::<f64>()
+                / bent.len() as f64
+        };
+        let fitted = error(&fit.coefficients);
+        assert!(
+            fitted > 0.1 && fitted <= fit.residual + 1e-12,
+            "{fitted} {}",
+            fit.residual
+        );
+        let mut shrunk = fit.coefficients;
+        shrunk[0] += 0.9;
+        assert!(error(&shrunk) > fitted + 0.3, "{} {fitted}", error(&shrunk));
     }
 }
