@@ -367,6 +367,12 @@ pub struct CorrelationConfig {
     /// the raw cost.
     #[serde(default)]
     pub aggregate: usize,
+    /// The blend's confidence also reads each cell's in-image share, the fraction of its steps
+    /// that land inside the reference image (`decoder.head.in_image_share`, a weight starting
+    /// at 0): near the border a match leaves the reference for most depths, where the mono
+    /// branch should decide. Needs `disparity_head = "blend"`; off by default (not in the paper).
+    #[serde(default)]
+    pub in_image_share: bool,
 }
 
 fn correlation_step_default() -> usize {
@@ -493,6 +499,12 @@ impl ChiConfig {
                 return Err(bad(
                     "correlation: levels >= 2, channels >= 1 and step >= 1, on an embedding \
                      with a stride-4 tap",
+                ));
+            }
+            if c.in_image_share && self.disparity_head != DisparityHead::Blend {
+                return Err(bad(
+                    "correlation.in_image_share feeds the blend's confidence: set \
+                     disparity_head = \"blend\" or leave in_image_share off",
                 ));
             }
         }

@@ -197,11 +197,12 @@ impl Correlation {
             .affine(0.5, 0.0)?;
         // a cell none of whose steps lands in the reference image (a turned rig's border
         // columns) has no stereo: its cue is absent there
-        let present = sweep.inside()?.max_keepdim(1)?;
+        let inside = sweep.inside()?;
         Ok(StereoCue {
             log_disparity,
             peak: p.max_keepdim(1)?,
-            present,
+            present: inside.max_keepdim(1)?,
+            in_image: Some(inside.mean_keepdim(1)?),
         })
     }
 }
@@ -226,6 +227,7 @@ mod tests {
             channels: c,
             step,
             aggregate,
+            in_image_share: false,
         };
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
@@ -328,6 +330,13 @@ mod tests {
         // every cell has a step inside the image (step 0), so the cue is present everywhere
         let present: Vec<f32> = cue.present.flatten_all().unwrap().to_vec1().unwrap();
         assert!(present.iter().all(|&v| v == 1.0));
+        // the in-image share: cell x keeps steps 0..=x of the 6 (all from x = 5 on)
+        for row in &rows(cue.in_image.as_ref().unwrap()) {
+            for (x, &v) in row.iter().enumerate() {
+                let expected = (x + 1).min(6) as f32 / 6.0;
+                assert!((v - expected).abs() < 1e-6, "x {x}: {v} {expected}");
+            }
+        }
     }
 
     #[test]

@@ -192,6 +192,7 @@ pub fn stereo_cue(
         log_disparity: log_disparity(combined, grid, window)?,
         peak: peak_mass(combined, grid)?,
         present: Tensor::ones((b, 1, 1, 1), combined.dtype(), combined.device())?,
+        in_image: None,
     })
 }
 

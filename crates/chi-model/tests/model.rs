@@ -198,7 +198,8 @@ fn gradient_variants() -> Vec<ChiConfig> {
     rectilinear.decoder.taps.pop();
     rectilinear.disparity_to_head = true;
     rectilinear.disparity_head = DisparityHead::Blend;
-    // the blend reading a stride-4 correlation of the stem instead of the attention
+    // the blend reading a stride-4 correlation of the stem instead of the attention, its
+    // confidence also reading the in-image share
     let mut correlated = rectilinear.clone();
     correlated.gpca.mode = GpcaMode::Learned;
     correlated.correlation = Some(CorrelationConfig {
@@ -206,6 +207,7 @@ fn gradient_variants() -> Vec<ChiConfig> {
         channels: 6,
         step: 4,
         aggregate: 1,
+        in_image_share: true,
     });
     vec![micro, resnet, rect, rectilinear, correlated]
 }
@@ -612,6 +614,7 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
         channels: 8,
         step: 4,
         aggregate: 0,
+        in_image_share: false,
     });
     let message = bad.validate().unwrap_err().to_string();
     assert!(
@@ -623,10 +626,22 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
     let mut zero_step = bad.clone();
     zero_step.correlation = Some(CorrelationConfig {
         step: 0,
-        ..bad.correlation.unwrap()
+        ..bad.correlation.clone().unwrap()
     });
     let message = zero_step.validate().unwrap_err().to_string();
     assert!(message.contains("step >= 1"), "{message}");
+    // the in-image share feeds the blend's confidence: refused for the additive head
+    let mut share = bad.clone();
+    share.disparity_head = chi_model::config::DisparityHead::Add;
+    share.correlation = Some(CorrelationConfig {
+        in_image_share: true,
+        ..bad.correlation.clone().unwrap()
+    });
+    let message = share.validate().unwrap_err().to_string();
+    assert!(
+        message.contains("in_image_share") && message.contains("blend"),
+        "{message}"
+    );
     // a config written before `step` existed reads with the one-cell step
     let old: CorrelationConfig = serde_json::from_str(r#"{"levels": 8, "channels": 8}"#).unwrap();
     assert_eq!(old.step, 4);

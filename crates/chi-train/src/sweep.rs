@@ -61,6 +61,7 @@ mod tests {
             channels: 4,
             step,
             aggregate: 0,
+            in_image_share: false,
         });
         ChiTransformer::fresh(&cfg, &Device::Cpu).unwrap().0
     }

@@ -22,6 +22,9 @@ pub struct StereoCue {
     pub peak: Tensor,
     /// 1 where the cue is real, 0 where it is a placeholder.
     pub present: Tensor,
+    /// The correlation's in-image share per cell `(B, 1, rows, cols)`, the fraction of its
+    /// steps inside the reference image (`None` for the attention's cue).
+    pub in_image: Option<Tensor>,
 }
 
 impl StereoCue {
@@ -32,6 +35,7 @@ impl StereoCue {
             log_disparity: twice(&self.log_disparity)?,
             peak: twice(&self.peak)?,
             present: twice(&self.present)?,
+            in_image: self.in_image.as_ref().map(twice).transpose()?,
         })
     }
 }
@@ -56,12 +60,15 @@ enum DisparityUse {
     Add { weights: Tensor },
     /// [`crate::config::DisparityHead::Blend`]: `decoder.head.disparity` (mode logits of a
     /// softmax; absent for a one-mode cue), `decoder.head.stereo_scale` (`ln(patch / (f B))`), `decoder.head.peak` (one
-    /// weight per mode on the peak mass) and `decoder.head.confidence` (conv1x1).
+    /// weight per mode on the peak mass), `decoder.head.confidence` (conv1x1) and, with
+    /// `correlation.in_image_share`, `decoder.head.in_image_share` (a weight on the cue's
+    /// in-image share).
     Blend {
         modes: Option<Tensor>,
         scale: Tensor,
         peak: Tensor,
         confidence: Conv,
+        in_image_share: Option<Tensor>,
     },
 }
 
@@ -101,12 +108,14 @@ impl DepthHead {
     /// Builds the head for the decoder settings and the depth range; `disparity` = `Some((how,
     /// modes))` adds the parameters that read a [`StereoCue`] of `modes` modes (`add`: weights
     /// starting at `1 / modes` each; `blend`: equal mode weights, scale 0 until
-    /// [`Self::stereo_scale_name`] is set from a rig, confidence 1/2).
+    /// [`Self::stereo_scale_name`] is set from a rig, confidence 1/2; with `in_image_share` a
+    /// blend's confidence also reads the cue's in-image share, through a weight starting at 0).
     pub fn new(
         cfg: &DecoderConfig,
         min_depth: f64,
         max_depth: f64,
         disparity: Option<(DisparityHead, usize)>,
+        in_image_share: bool,
         vb: VarBuilder,
     ) -> Result<Self> {
         let half = (cfg.features / 2).max(1);
@@ -129,6 +138,9 @@ impl DepthHead {
                     Some(Init::Const(0.0)),
                     vb.pp("confidence"),
                 )?,
+                in_image_share: in_image_share
+                    .then(|| vb.get_with_hints(1, "in_image_share", Init::Const(0.0)))
+                    .transpose()?,
             }),
         };
         Ok(Self {
@@ -221,6 +233,7 @@ impl DepthHead {
                     scale,
                     peak,
                     confidence,
+                    in_image_share,
                 }),
                 Some(cue),
             ) => {
@@ -234,7 +247,13 @@ impl DepthHead {
                     None => log_disparity,
                 };
                 let stereo = log_disparity.broadcast_add(&scale.reshape((1, 1, 1, 1))?)?;
-                let c = (confidence.forward(&h)? + per_mode(&on_logit(&cue.peak)?, peak)?)?;
+                let mut c = (confidence.forward(&h)? + per_mode(&on_logit(&cue.peak)?, peak)?)?;
+                if let Some(w) = in_image_share {
+                    let Some(share) = &cue.in_image else {
+                        candle_core::bail!("depth head: the stereo cue has no in-image share");
+                    };
+                    c = (c + per_mode(&on_logit(share)?, w)?)?;
+                }
                 let c = candle_nn::ops::sigmoid(&c)?.broadcast_mul(&present(cue)?)?;
                 let log_inverse = (&mono + c.mul(&(&stereo - &mono)?)?)?;
                 let to_depth = |log_inverse: &Tensor| {
@@ -290,6 +309,7 @@ mod tests {
             log_disparity: full(log_disparity, (1, 2, 2, 3)),
             peak: full(peak, (1, 2, 2, 3)),
             present: full(present, (1, 1, 1, 1)),
+            in_image: None,
         }
     }
 
@@ -303,7 +323,8 @@ mod tests {
         let cfg = crate::presets::micro().decoder;
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let head = DepthHead::new(&cfg, 0.1, 100.0, Some((DisparityHead::Blend, 2)), vb).unwrap();
+        let head =
+            DepthHead::new(&cfg, 0.1, 100.0, Some((DisparityHead::Blend, 2)), false, vb).unwrap();
         // 8-pixel patches on a rig with f B = 38.4 px m: scale = ln(8 / 38.4)
         let set = |name: &str, t: Tensor| varmap.data().lock().unwrap()[name].set(&t).unwrap();
         set(
@@ -358,11 +379,74 @@ mod tests {
     }
 
     #[test]
+    fn the_in_image_share_moves_the_blends_confidence_logit_by_its_weight() {
+        let cfg = crate::presets::micro().decoder;
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let head =
+            DepthHead::new(&cfg, 0.1, 100.0, Some((DisparityHead::Blend, 1)), true, vb).unwrap();
+        let set = |name: &str, t: Tensor| varmap.data().lock().unwrap()[name].set(&t).unwrap();
+        let weight = varmap.data().lock().unwrap()["confidence.weight"]
+            .as_tensor()
+            .zeros_like()
+            .unwrap();
+        set("confidence.weight", weight);
+        let x = Tensor::rand(-1f32, 1.0, (1, cfg.features, 4, 6), &Device::Cpu).unwrap();
+        // one mode; the share 1/4 in the left column of the 2x3 cue grid, 1 elsewhere
+        let full = |v: f32| Tensor::full(v, (1, 1, 2, 3), &Device::Cpu).unwrap();
+        let share =
+            Tensor::new(&[[[[0.25f32, 1.0, 1.0], [0.25, 1.0, 1.0]]]], &Device::Cpu).unwrap();
+        let cue = StereoCue {
+            log_disparity: full(0.0),
+            peak: full(0.0),
+            present: Tensor::ones((1, 1, 1, 1), DType::F32, &Device::Cpu).unwrap(),
+            in_image: Some(share),
+        };
+        let confidence = |head: &DepthHead, cue: &StereoCue| {
+            values(
+                &head
+                    .forward_with_readout(&x, Some(cue))
+                    .unwrap()
+                    .1
+                    .unwrap()
+                    .confidence,
+            )
+        };
+        // the weight starts at 0: the confidence is the untrained 1/2 everywhere
+        assert!(confidence(&head, &cue)
+            .iter()
+            .all(|&c| (c - 0.5).abs() < 1e-6));
+        // weight 4: logits 4 where the share is 1 (the right columns of the 8x12 output, far
+        // from the resized grid's border), 1 at the left edge
+        set(
+            "in_image_share",
+            Tensor::new(&[4f32], &Device::Cpu).unwrap(),
+        );
+        let c = confidence(&head, &cue);
+        let sigmoid = |l: f32| 1.0 / (1.0 + (-l).exp());
+        for row in c.chunks(12) {
+            assert!((row[11] - sigmoid(4.0)).abs() < 1e-5, "{row:?}");
+            assert!(
+                row[0] < sigmoid(1.5) && row[0] >= sigmoid(1.0) - 1e-5,
+                "{row:?}"
+            );
+        }
+        // a cue without the share is refused by a head that reads it
+        let without = StereoCue {
+            in_image: None,
+            ..cue
+        };
+        let err = head.forward(&x, Some(&without)).unwrap_err().to_string();
+        assert!(err.contains("in-image share"), "{err}");
+    }
+
+    #[test]
     fn the_log_disparity_moves_the_logit_by_the_weight_sum_times_its_change() {
         let cfg = crate::presets::micro().decoder;
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let head = DepthHead::new(&cfg, 0.1, 100.0, Some((DisparityHead::Add, 2)), vb).unwrap();
+        let head =
+            DepthHead::new(&cfg, 0.1, 100.0, Some((DisparityHead::Add, 2)), false, vb).unwrap();
         let x = Tensor::rand(-1f32, 1.0, (1, cfg.features, 4, 6), &Device::Cpu).unwrap();
         let ld = |v: f32| cue(v, 0.0, 1.0);
         // the weights start at 1/2 each: a log disparity raised by ln 2 in both modes doubles

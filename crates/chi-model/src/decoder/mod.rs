@@ -58,6 +58,7 @@ impl Decoder {
                 cfg.max_depth,
                 cfg.disparity_to_head
                     .then_some((cfg.disparity_head, cfg.stereo_cue_modes())),
+                cfg.correlation.as_ref().is_some_and(|c| c.in_image_share),
                 vb.pp("head"),
             )?,
         })
