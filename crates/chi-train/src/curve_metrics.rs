@@ -3,7 +3,8 @@
 //! the query's analytic curve (1 for attention on the curve, the on-curve share of the keys
 //! for uniform attention); the curve error, the mean distance in patches from the analytic
 //! curve's samples to the learned curve (its valley in the quadratic form, its zero set in the
-//! conic form, its spine for the one-sided bowls of `gpca.init = "calibrated_segment"`); and the share of ground-truth matches the analytic curve keeps.
+//! conic form, its spine for the one-sided bowls of `gpca.init = "calibrated_segment"`); and
+//! the share of ground-truth matches the analytic curve keeps.
 
 use candle_core::Device;
 use chi_geometry::curve_fit::{query_curves, CurveForm};
@@ -86,7 +87,9 @@ pub fn on_curve_keys(samples: &[DVec2], query: (usize, usize), grid: (usize, usi
 ///   (the band the one-sided bowls hold the attention in, as `chi inspect` draws it); its zero
 ///   set is the centre point, so this is the distance comparable with a valley's. A bowl whose
 ///   rim is empty (`q > 1` everywhere) has its centre as the spine; a Hessian that is no
-///   longer positive definite, the unclipped line.
+///   longer positive definite, the unclipped line. (Under the conic score a trained bowl whose
+///   floor sinks below 0 holds its peak on the small ring `q = 0` inside the rim, which the
+///   spine crosses.)
 pub fn curve_distance(v: &[f64; 6], form: CurveForm, d: DVec2) -> f64 {
     let grad = DVec2::new(
         v[1] + v[3] * d.y + 2.0 * v[4] * d.x,
