@@ -150,6 +150,10 @@ impl TrainObserver for RerunTrainLog {
             if let Some(v) = b.curve_error {
                 self.scalar(&format!("val/curves/dcr{j}/curve_error"), v);
             }
+            self.scalar(
+                &format!("val/curves/dcr{j}/queries_without_curve"),
+                b.queries_without_curve as f64,
+            );
         }
     }
 
@@ -213,6 +217,7 @@ mod tests {
                 combined_recall: 0.4,
                 uniform_recall: 0.1,
                 curve_error: Some(0.2),
+                queries_without_curve: 1,
                 matches_on_curve: Some(1.0),
             }],
         );
@@ -243,6 +248,7 @@ mod tests {
                 "/val/curves/dcr0/combined_recall",
                 "/val/curves/dcr0/positional_recall",
                 "/val/curves/dcr0/curve_error",
+                "/val/curves/dcr0/queries_without_curve",
             ]
             .map(String::from),
         );

@@ -34,9 +34,15 @@ pub struct BlockCurves {
     pub combined_recall: f64,
     /// The on-curve share of the valid keys: the recall of uniform attention.
     pub uniform_recall: f64,
-    /// Mean distance (patches) from the analytic samples to the block's curves (`None`
-    /// without curve coefficients).
+    /// Mean distance (patches) from the analytic samples to the block's curves, over the
+    /// queries that have a learned curve (`None` without curve coefficients, or when no query
+    /// has one).
     pub curve_error: Option<f64>,
+    /// Measured queries whose coefficients form no curve to measure against (a quadratic
+    /// without positive curvature has no valley, e.g. the constant of `gpca.init = "zero"`
+    /// at step 0); [`curve_error`](Self::curve_error) leaves them out.
+    #[serde(default)]
+    pub queries_without_curve: usize,
     /// Share of the queries' ground-truth match tokens that lie on the analytic curve.
     pub matches_on_curve: Option<f64>,
 }
@@ -80,7 +86,9 @@ pub fn on_curve_keys(samples: &[DVec2], query: (usize, usize), grid: (usize, usi
 
 /// Distance (patches) from offset `d` to the curve of `v` (`q = v . (1, dx, dy, dx dy, dx^2,
 /// dy^2)`) in the form its coefficients were made for ([`curve_form`]):
-/// - [`CurveForm::Conic`]: first-order distance to the zero set, `|q| / |grad q|`;
+/// - [`CurveForm::Conic`]: first-order distance to the zero set, `|q| / |grad q|`; a conic
+///   with no zero set, a bowl of `q` or `-q` with its floor above 0, holds the attention around
+///   its floor as the one-sided bowls do and is measured as they are (its spine, below);
 /// - [`CurveForm::Quadratic`]: distance to the valley, the line through the stationary point
 ///   along the Hessian's smaller eigenvector (exact for `q = 1 + (n . d + c)^2`);
 /// - [`CurveForm::Segment`]: distance to a bowl's spine, that line clipped to the rim `q = 1`
@@ -90,25 +98,49 @@ pub fn on_curve_keys(samples: &[DVec2], query: (usize, usize), grid: (usize, usi
 ///   longer positive definite, the unclipped line. (Under the conic score a trained bowl whose
 ///   floor sinks below 0 holds its peak on the small ring `q = 0` inside the rim, which the
 ///   spine crosses.)
+///
+/// Infinite where there is no curve to measure against: in the quadratic and segment forms
+/// when the Hessian has no positive curvature (no valley), in the conic form where `q` is
+/// flat and not 0 (e.g. the constant `v = (1, 0, ..., 0)` of `gpca.init = "zero"`);
+/// [`curve_error`] counts such queries apart.
 pub fn curve_distance(v: &[f64; 6], form: CurveForm, d: DVec2) -> f64 {
-    let grad = DVec2::new(
+    match form {
+        CurveForm::Quadratic => valley_distance(v, d, false),
+        CurveForm::Segment => valley_distance(v, d, true),
+        CurveForm::Conic => match zero_free_bowl(v) {
+            Some(bowl) => valley_distance(&bowl, d, true),
+            None => {
+                let (value, slope) = (q_at(v, d).abs(), grad_at(v, d).length());
+                match (slope > 1e-12, value > 1e-12) {
+                    (true, _) => value / slope,
+                    (false, false) => 0.0,
+                    (false, true) => f64::INFINITY,
+                }
+            }
+        },
+    }
+}
+
+/// `q = v . (1, dx, dy, dx dy, dx^2, dy^2)` at offset `d`.
+fn q_at(v: &[f64; 6], d: DVec2) -> f64 {
+    v[0] + v[1] * d.x + v[2] * d.y + v[3] * d.x * d.y + v[4] * d.x * d.x + v[5] * d.y * d.y
+}
+
+/// The gradient of `q` at `d`.
+fn grad_at(v: &[f64; 6], d: DVec2) -> DVec2 {
+    DVec2::new(
         v[1] + v[3] * d.y + 2.0 * v[4] * d.x,
         v[2] + v[3] * d.x + 2.0 * v[5] * d.y,
-    );
-    let q = |d: DVec2| {
-        v[0] + v[1] * d.x + v[2] * d.y + v[3] * d.x * d.y + v[4] * d.x * d.x + v[5] * d.y * d.y
-    };
-    if form == CurveForm::Conic {
-        return q(d).abs() / grad.length().max(1e-12);
-    }
-    // Hessian [[2 v4, v3], [v3, 2 v5]]: its eigenvalues and the larger's eigenvector
+    )
+}
+
+/// The Hessian `[[2 v4, v3], [v3, 2 v5]]` of `q`: its eigenvalues (larger first) and the
+/// larger's unit eigenvector (across the valley).
+fn curvature(v: &[f64; 6]) -> (f64, f64, DVec2) {
     let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
     let mean = 0.5 * (a + c);
     let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
-    let (lambda, lambda_small) = (mean + radius, mean - radius);
-    if lambda <= 1e-12 {
-        return f64::INFINITY;
-    }
+    let lambda = mean + radius;
     let e = if b.abs() > 1e-12 {
         DVec2::new(lambda - c, b).normalize()
     } else if a >= c {
@@ -116,18 +148,79 @@ pub fn curve_distance(v: &[f64; 6], form: CurveForm, d: DVec2) -> f64 {
     } else {
         DVec2::Y
     };
-    // grad q(d) = H (d - centre), so this is (d - centre) . e: the signed distance across
-    let across = grad.dot(e) / lambda;
-    if form == CurveForm::Quadratic || lambda_small <= 1e-12 {
-        return across.abs();
-    }
-    // a bowl: its centre, its minimum there and the half-length of the spine inside q <= 1
-    let g = DVec2::new(v[1], v[2]);
+    (lambda, mean - radius, e)
+}
+
+/// The stationary point of `q` (`None` where the Hessian is singular).
+fn stationary_point(v: &[f64; 6]) -> Option<DVec2> {
+    let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
     let det = a * c - b * b;
-    let centre = -DVec2::new(c * g.x - b * g.y, a * g.y - b * g.x) / det;
-    let half = (2.0 * (1.0 - q(centre)) / lambda_small).max(0.0).sqrt();
-    let along = (d - centre).dot(e.perp()).abs();
-    across.hypot((along - half).max(0.0))
+    (det.abs() > 1e-12).then(|| -DVec2::new(c * v[1] - b * v[2], a * v[2] - b * v[1]) / det)
+}
+
+/// `v` or `-v`, whichever is a bowl (positive definite Hessian) with its floor above 0, when
+/// one is: a conic with no zero set. The conic score `-|tau| q^2` reads both signs alike and
+/// holds the attention around the floor, as the one-sided bowls do.
+fn zero_free_bowl(v: &[f64; 6]) -> Option<[f64; 6]> {
+    [*v, v.map(|c| -c)]
+        .into_iter()
+        .find(|w| curvature(w).1 > 1e-12 && stationary_point(w).is_some_and(|c| q_at(w, c) > 0.0))
+}
+
+/// Distance from `d` to the valley of `v`, the line through its stationary point along the
+/// Hessian's softer eigenvector (exact for `q = 1 + (n . d + c)^2`); with `clip` and a positive
+/// definite Hessian, to the spine, that line inside the rim `q = 1` (its centre when the rim
+/// is empty). Infinite without positive curvature.
+fn valley_distance(v: &[f64; 6], d: DVec2, clip: bool) -> f64 {
+    let (lambda, lambda_small, e) = curvature(v);
+    if lambda <= 1e-12 {
+        return f64::INFINITY;
+    }
+    // grad q(d) = H (d - centre), so this is (d - centre) . e: the signed distance across
+    let across = grad_at(v, d).dot(e) / lambda;
+    match stationary_point(v) {
+        Some(centre) if clip && lambda_small > 1e-12 => {
+            let half = (2.0 * (1.0 - q_at(v, centre)) / lambda_small)
+                .max(0.0)
+                .sqrt();
+            let along = (d - centre).dot(e.perp()).abs();
+            across.hypot((along - half).max(0.0))
+        }
+        _ => across.abs(),
+    }
+}
+
+/// A block's curve error: the mean distance over the queries that have a curve, and how many
+/// have none.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CurveError {
+    /// Mean distance (patches) over every sample of the queries with a curve.
+    pub mean: Option<f64>,
+    /// Queries with a non-finite distance (no curve to measure against).
+    pub without_curve: usize,
+}
+
+/// The curve error of queries given as their samples' distances to the learned curve: a
+/// query with any non-finite distance has no curve and is counted apart.
+pub fn curve_error<Q, D>(queries: Q) -> CurveError
+where
+    Q: IntoIterator<Item = D>,
+    D: IntoIterator<Item = f64>,
+{
+    let (mut total, mut count, mut without_curve) = (0.0, 0usize, 0usize);
+    for distances in queries {
+        let d: Vec<f64> = distances.into_iter().collect();
+        if d.iter().all(|v| v.is_finite()) {
+            total += d.iter().sum::<f64>();
+            count += d.len();
+        } else {
+            without_curve += 1;
+        }
+    }
+    CurveError {
+        mean: (count > 0).then(|| total / count as f64),
+        without_curve,
+    }
 }
 
 /// Attention mass of `row` on the keys of `on_curve`.
@@ -193,24 +286,20 @@ pub fn curve_metrics(
         .iter()
         .enumerate()
         .filter_map(|(j, b)| b.ca.as_ref().map(|ca| (j, ca)))
-        .map(|(j, ca)| -> Result<(usize, Option<f64>), FocusError> {
+        .map(|(j, ca)| -> Result<(usize, CurveError), FocusError> {
             let error = match ca.gpca().coefficients(grid, device)? {
                 Some(c) => {
                     let v: Vec<f32> = c.flatten_all()?.to_vec1()?;
-                    let (mut total, mut count) = (0.0, 0usize);
-                    for (q, samples) in curves.iter().enumerate() {
-                        if on_curve[q].is_none() {
-                            continue;
-                        }
+                    let measured = curves
+                        .iter()
+                        .enumerate()
+                        .filter(|(q, _)| on_curve[*q].is_some());
+                    curve_error(measured.map(|(q, samples)| {
                         let vq: [f64; 6] = std::array::from_fn(|k| v[q * 6 + k] as f64);
-                        for &d in samples {
-                            total += curve_distance(&vq, form, d);
-                            count += 1;
-                        }
-                    }
-                    Some(total / count.max(1) as f64)
+                        samples.iter().map(move |&d| curve_distance(&vq, form, d))
+                    }))
                 }
-                None => None,
+                None => CurveError::default(),
             };
             Ok((j, error))
         })
@@ -254,34 +343,34 @@ pub fn curve_metrics(
     Ok(blocks
         .into_iter()
         .zip(sums)
-        .map(
-            |((block, curve_error), (positional, combined))| BlockCurves {
-                block,
-                queries: measured,
-                positional_recall: (cfg.gpca.mode != chi_model::config::GpcaMode::None)
-                    .then_some(positional / per),
-                combined_recall: combined / per,
-                uniform_recall: uniform,
-                curve_error,
-                matches_on_curve: (matched > 0).then(|| matched_on as f64 / matched as f64),
-            },
-        )
+        .map(|((block, error), (positional, combined))| BlockCurves {
+            block,
+            queries: measured,
+            positional_recall: (cfg.gpca.mode != chi_model::config::GpcaMode::None)
+                .then_some(positional / per),
+            combined_recall: combined / per,
+            uniform_recall: uniform,
+            curve_error: error.mean,
+            queries_without_curve: error.without_curve,
+            matches_on_curve: (matched > 0).then(|| matched_on as f64 / matched as f64),
+        })
         .collect())
 }
 
 /// The markdown table of [`curve_metrics`].
 pub fn to_markdown(blocks: &[BlockCurves]) -> String {
     let opt = |v: Option<f64>, digits: usize| v.map_or("-".into(), |v| format!("{v:.digits$}"));
-    let mut s = String::from("| DCR block | queries | epipolar recall, positional | epipolar recall, combined | uniform attention | curve error (patches) | GT matches on the curve |\n|---|---|---|---|---|---|---|\n");
+    let mut s = String::from("| DCR block | queries | epipolar recall, positional | epipolar recall, combined | uniform attention | curve error (patches) | queries without a learned curve | GT matches on the curve |\n|---|---|---|---|---|---|---|---|\n");
     for b in blocks {
         s += &format!(
-            "| {} | {} | {} | {:.3} | {:.3} | {} | {} |\n",
+            "| {} | {} | {} | {:.3} | {:.3} | {} | {} | {} |\n",
             b.block,
             b.queries,
             opt(b.positional_recall, 3),
             b.combined_recall,
             b.uniform_recall,
             opt(b.curve_error, 3),
+            b.queries_without_curve,
             opt(b.matches_on_curve, 3)
         );
     }
@@ -347,6 +436,56 @@ mod tests {
         assert!(curve_distance(&valley, CurveForm::Quadratic, DVec2::new(-3.0, 0.0)) < 1e-9);
         let d = curve_distance(&valley, CurveForm::Quadratic, DVec2::new(-3.0, 1.5));
         assert!((d - 1.5).abs() < 1e-9, "{d}");
+    }
+
+    #[test]
+    fn queries_without_a_curve_are_counted_apart_from_the_mean() {
+        // a constant has no valley: every distance is infinite
+        let constant = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let d = curve_distance(&constant, CurveForm::Quadratic, DVec2::new(-2.0, 0.5));
+        assert!(d.is_infinite());
+        for form in [CurveForm::Conic, CurveForm::Segment] {
+            assert!(curve_distance(&constant, form, DVec2::new(-2.0, 0.5)).is_infinite());
+        }
+        let e = curve_error([vec![1.0, 2.0], vec![d, 1.0], vec![3.0]]);
+        assert_eq!(e.mean, Some(2.0));
+        assert_eq!(e.without_curve, 1);
+        let none = curve_error([vec![d], vec![f64::INFINITY, 0.0]]);
+        assert_eq!(
+            none,
+            CurveError {
+                mean: None,
+                without_curve: 2
+            }
+        );
+        // the row valley q = 1 + dy^2 has one: 0.5 patches from (-2, 0.5)
+        let row = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let d = curve_distance(&row, CurveForm::Quadratic, DVec2::new(-2.0, 0.5));
+        assert!((d - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_conic_without_a_zero_set_is_measured_as_a_bowl() {
+        // q = floor + ((dx + 2) / 2)^2 + (2 dy)^2: centre (-2, 0), spine along the row
+        let bowl = |floor: f64| [floor + 1.0, 1.0, 0.0, 0.0, 0.25, 4.0];
+        let d = DVec2::new(1.0, 0.5);
+        // floor 0.5: no zero set; the rim q = 1 holds |dx + 2| <= sqrt(2) on the row, so the
+        // spine ends at dx = -2 + sqrt(2): 0.5 across, 3 - sqrt(2) beyond its end
+        let spine = 0.5f64.hypot(3.0 - 2f64.sqrt());
+        for v in [bowl(0.5), bowl(0.5).map(|c| -c)] {
+            assert!((curve_distance(&v, CurveForm::Conic, d) - spine).abs() < 1e-12);
+        }
+        assert_eq!(
+            curve_distance(&bowl(0.5), CurveForm::Conic, d),
+            curve_distance(&bowl(0.5), CurveForm::Segment, d)
+        );
+        // floor -0.5: an ellipse q = 0 exists; first-order distance to it, q = 2.75, grad (1.5, 4)
+        let ring = curve_distance(&bowl(-0.5), CurveForm::Conic, d);
+        assert!((ring - 2.75 / 1.5f64.hypot(4.0)).abs() < 1e-12);
+        // a saddle always has a zero set: first order, q = 1 + dx^2 - dy^2 at (1, 0): 2 / 2
+        let saddle = [1.0, 0.0, 0.0, 0.0, 1.0, -1.0];
+        let at = DVec2::new(1.0, 0.0);
+        assert!((curve_distance(&saddle, CurveForm::Conic, at) - 2.0 / 2.0).abs() < 1e-12);
     }
 
     #[test]

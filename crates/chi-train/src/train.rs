@@ -152,8 +152,8 @@ pub struct TrainState {
     pub validations: Vec<Validation>,
 }
 
-/// `blocks` with non-finite optional metrics (a curve error of a quadratic without a valley is
-/// infinite) left out: JSON has no infinity, and `null` reads back as absent anyway.
+/// `blocks` with non-finite optional metrics (e.g. NaN from a diverged model) left out: JSON
+/// has no infinity or NaN, and `null` reads back as absent anyway.
 fn finite_curves(blocks: &crate::curve_metrics::BlockCurves) -> crate::curve_metrics::BlockCurves {
     let finite = |v: Option<f64>| v.filter(|v| v.is_finite());
     crate::curve_metrics::BlockCurves {
