@@ -6,7 +6,9 @@ bowl_spines.py reads it (offsets from the mode's base). Counts, over every query
 (inside and outside a fisheye's circle):
 - zero-free bowls: the Hessian of q or -q is positive definite and its floor is above 0, so
   q = 0 has no solution; the conic score -|tau| q^2 then holds the attention around the floor
-  (chi eval measures their curve error by the spine, as for the one-sided bowls);
+  (chi eval measures their curve error by the spine, as for the one-sided bowls); under the
+  quadratic score -|tau| q a bowl of q is a blob around its floor, elongated along its valley
+  (chi eval measures the distance to that whole line);
 - bowls with a ring: definite, with the floor below 0, so q = 0 is a small ellipse;
 - others: saddles (q = 0 is a hyperbola) and degenerate (semi-definite) Hessians.
 
