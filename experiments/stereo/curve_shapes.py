@@ -55,5 +55,6 @@ def main():
     print("|---|---|---|---|---|---|")
     print("\n".join(rows))
 
+
 if __name__ == "__main__":
     main()

@@ -109,14 +109,15 @@ pub fn curve_distance(v: &[f64; 6], form: CurveForm, d: DVec2) -> f64 {
         CurveForm::Segment => valley_distance(v, d, true),
         CurveForm::Conic => match zero_free_bowl(v) {
             Some(bowl) => valley_distance(&bowl, d, true),
-            None => {
-                let (value, slope) = (q_at(v, d).abs(), grad_at(v, d).length());
-                match (slope > 1e-12, value > 1e-12) {
-                    (true, _) => value / slope,
-                    (false, false) => 0.0,
-                    (false, true) => f64::INFINITY,
+            // a flat q: no zero set unless q is 0 everywhere
+            None if v[1..].iter().all(|c| c.abs() <= 1e-12) => {
+                if v[0].abs() > 1e-12 {
+                    f64::INFINITY
+                } else {
+                    0.0
                 }
             }
+            None => q_at(v, d).abs() / grad_at(v, d).length().max(1e-12),
         },
     }
 }
@@ -155,7 +156,7 @@ fn curvature(v: &[f64; 6]) -> (f64, f64, DVec2) {
 fn stationary_point(v: &[f64; 6]) -> Option<DVec2> {
     let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
     let det = a * c - b * b;
-    (det.abs() > 1e-12).then(|| -DVec2::new(c * v[1] - b * v[2], a * v[2] - b * v[1]) / det)
+    (det != 0.0).then(|| -DVec2::new(c * v[1] - b * v[2], a * v[2] - b * v[1]) / det)
 }
 
 /// `v` or `-v`, whichever is a bowl (positive definite Hessian) with its floor above 0, when
@@ -196,12 +197,13 @@ fn valley_distance(v: &[f64; 6], d: DVec2, clip: bool) -> f64 {
 pub struct CurveError {
     /// Mean distance (patches) over every sample of the queries with a curve.
     pub mean: Option<f64>,
-    /// Queries with a non-finite distance (no curve to measure against).
+    /// Queries with an infinite distance (no curve to measure against).
     pub without_curve: usize,
 }
 
 /// The curve error of queries given as their samples' distances to the learned curve: a
-/// query with any non-finite distance has no curve and is counted apart.
+/// query with any infinite distance has no curve and is counted apart (NaN, from a diverged
+/// model, stays in the mean).
 pub fn curve_error<Q, D>(queries: Q) -> CurveError
 where
     Q: IntoIterator<Item = D>,
@@ -210,7 +212,7 @@ where
     let (mut total, mut count, mut without_curve) = (0.0, 0usize, 0usize);
     for distances in queries {
         let d: Vec<f64> = distances.into_iter().collect();
-        if d.iter().all(|v| v.is_finite()) {
+        if !d.iter().any(|v| v.is_infinite()) {
             total += d.iter().sum::<f64>();
             count += d.len();
         } else {
@@ -458,6 +460,9 @@ mod tests {
                 without_curve: 2
             }
         );
+        // NaN (a diverged model) is not "no curve": it reaches the mean
+        let nan = curve_error([vec![f64::NAN], vec![1.0]]);
+        assert!(nan.mean.unwrap().is_nan() && nan.without_curve == 0);
         // the row valley q = 1 + dy^2 has one: 0.5 patches from (-2, 0.5)
         let row = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
         let d = curve_distance(&row, CurveForm::Quadratic, DVec2::new(-2.0, 0.5));
@@ -486,6 +491,8 @@ mod tests {
         let saddle = [1.0, 0.0, 0.0, 0.0, 1.0, -1.0];
         let at = DVec2::new(1.0, 0.0);
         assert!((curve_distance(&saddle, CurveForm::Conic, at) - 2.0 / 2.0).abs() < 1e-12);
+        // ... and a sample at its centre, where grad q = 0, is far from it, not curveless
+        assert!(curve_distance(&saddle, CurveForm::Conic, DVec2::ZERO).is_finite());
     }
 
     #[test]
