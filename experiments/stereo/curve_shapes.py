@@ -12,45 +12,35 @@ bowl_spines.py reads it (offsets from the mode's base). Counts, over every query
 - bowls with a ring: definite, with the floor below 0, so q = 0 is a small ellipse;
 - others: saddles (q = 0 is a hyperbola) and degenerate (semi-definite) Hessians.
 
-Usage: curve_shapes.py CHECKPOINT...   (folders with config.json and model.safetensors)
+Usage: curve_shapes.py [--blocks N] CHECKPOINT...   (folders with config.json and
+       model.safetensors)
 """
 import argparse
 
-import numpy as np
-
-from bowl_spines import curves
+from bowl_spines import curves, spine
 
 
 def shape(v):
-    """'zero-free bowl', 'bowl with a ring' or 'other' for one curve v (6,)."""
-    hessian = np.array([[2 * v[4], v[3]], [v[3], 2 * v[5]]])
-    low, high = np.linalg.eigvalsh(hessian)
-    if low <= 1e-12 and high >= -1e-12:
-        return "other"
-    centre = -np.linalg.solve(hessian, v[1:3])
-    x, y = centre
-    floor = v[0] + v[1] * x + v[2] * y + v[3] * x * y + v[4] * x * x + v[5] * y * y
-    return "zero-free bowl" if np.sign(low) * floor > 0 else "bowl with a ring"
+    """'zero-free bowl', 'bowl with a ring' or 'other' for one curve v (6,): a bowl is v or -v
+    with a positive definite Hessian (bowl_spines.spine), its floor the q at the centre."""
+    for w in (v, -v):
+        bowl = spine(w)
+        if bowl is not None:
+            return "zero-free bowl" if bowl[2] > 0 else "bowl with a ring"
+    return "other"
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoints", nargs="+")
+    parser.add_argument("--blocks", type=int, default=2, help="DCR blocks (default 2)")
     args = parser.parse_args()
     rows = []
     for checkpoint in args.checkpoints:
-        block = 0
-        while True:
-            try:
-                v = curves(checkpoint, block)
-            except SystemExit:  # no such block (or, for block 0, no learned curves: re-raised)
-                if block == 0:
-                    raise
-                break
-            kinds = [shape(w) for w in v]
+        for block in range(args.blocks):
+            kinds = [shape(w) for w in curves(checkpoint, block)]
             counts = [kinds.count(k) for k in ("zero-free bowl", "bowl with a ring", "other")]
-            rows.append(f"| {checkpoint} | {block} | {len(v)} | " + " | ".join(map(str, counts)) + " |")
-            block += 1
+            rows.append(f"| {checkpoint} | {block} | {len(kinds)} | " + " | ".join(map(str, counts)) + " |")
     print("| checkpoint | DCR block | queries | zero-free bowls | bowls with a ring | others |")
     print("|---|---|---|---|---|---|")
     print("\n".join(rows))

@@ -135,10 +135,15 @@ fn grad_at(v: &[f64; 6], d: DVec2) -> DVec2 {
     )
 }
 
-/// The Hessian `[[2 v4, v3], [v3, 2 v5]]` of `q`: its eigenvalues (larger first) and the
-/// larger's unit eigenvector (across the valley).
+/// The Hessian `[[a, b], [b, c]] = [[2 v4, v3], [v3, 2 v5]]` of `q`, as `(a, b, c)`.
+fn hessian(v: &[f64; 6]) -> (f64, f64, f64) {
+    (2.0 * v[4], v[3], 2.0 * v[5])
+}
+
+/// The Hessian's eigenvalues (larger first) and the larger's unit eigenvector (across the
+/// valley).
 fn curvature(v: &[f64; 6]) -> (f64, f64, DVec2) {
-    let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
+    let (a, b, c) = hessian(v);
     let mean = 0.5 * (a + c);
     let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
     let lambda = mean + radius;
@@ -154,7 +159,7 @@ fn curvature(v: &[f64; 6]) -> (f64, f64, DVec2) {
 
 /// The stationary point of `q` (`None` where the Hessian is singular).
 fn stationary_point(v: &[f64; 6]) -> Option<DVec2> {
-    let (a, b, c) = (2.0 * v[4], v[3], 2.0 * v[5]);
+    let (a, b, c) = hessian(v);
     let det = a * c - b * b;
     (det != 0.0).then(|| -DVec2::new(c * v[1] - b * v[2], a * v[2] - b * v[1]) / det)
 }
