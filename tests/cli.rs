@@ -148,6 +148,16 @@ fn every_command_has_help() {
 }
 
 #[test]
+fn model_info_lists_every_preset_for_an_unknown_one() {
+    let err = fails(&["model", "info", "--preset", "small9"]);
+    for name in chi_model::presets::PRESET_NAMES {
+        assert!(err.contains(name), "{name} missing from: {err}");
+    }
+    let out = ok(&["model", "info", "--preset", "small8"]);
+    assert!(out.contains("preset small8"), "{out}");
+}
+
+#[test]
 fn focus_names_a_missing_checkpoint_and_a_zero_frame_count() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("no-such-run");

@@ -14,8 +14,8 @@ pub enum ModelCommand {
 /// Arguments of `chi model info`.
 #[derive(Args)]
 pub struct InfoArgs {
-    /// Preset: chit8, chit12, small or micro.
-    #[arg(long)]
+    /// Preset (one of `chi_model::presets::PRESET_NAMES`).
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(chi_model::presets::PRESET_NAMES))]
     preset: String,
     /// Input size WIDTHxHEIGHT for the FLOPs estimate (default: the preset's training size).
     #[arg(long)]

@@ -13,7 +13,7 @@ use crate::optim::OptimConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
-    /// chit8, chit12, small or micro.
+    /// A preset's name (`chi_model::presets::PRESET_NAMES`).
     pub preset: String,
     /// Fields of the preset's `ChiConfig` to replace, as nested tables (e.g. `gpca.mode = "linear"`).
     #[serde(default)]
