@@ -22,7 +22,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub resume: Option<PathBuf>,
     /// Train with this seed instead of the config's (initial weights, data order,
-    /// augmentation); the run is named `<name>-seed<N>` so that seeds never share a folder.
+    /// augmentation); the run is named `<name>-seed<N>` so that seeds never share a folder
+    /// (the config's own seed keeps `<name>`: it is the config's run).
     #[arg(long)]
     pub seed: Option<u64>,
     /// Where the recording goes: off, save[=PATH] (default RUN/recording.rrd), connect[=URL] or spawn.
