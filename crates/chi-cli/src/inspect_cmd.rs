@@ -14,9 +14,10 @@ pub struct InspectArgs {
     /// Checkpoint folder (config.json and model.safetensors).
     #[arg(long, required_unless_present = "preset", conflicts_with = "preset")]
     pub(crate) checkpoint: Option<PathBuf>,
-    /// Use a randomly initialised model of this preset instead: for testing the plumbing
-    /// only, its attention is meaningless.
-    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(chi_model::presets::PRESET_NAMES))]
+    /// Use a randomly initialised model of this preset instead (one of
+    /// `chi_model::presets::PRESET_NAMES`): for testing the plumbing only, its attention is
+    /// meaningless.
+    #[arg(long)]
     pub(crate) preset: Option<String>,
     /// Dataset folder; its size must be a multiple of the model's input multiple.
     #[arg(long)]

@@ -14,8 +14,9 @@ pub enum ModelCommand {
 /// Arguments of `chi model info`.
 #[derive(Args)]
 pub struct InfoArgs {
-    /// Preset (one of `chi_model::presets::PRESET_NAMES`).
-    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(chi_model::presets::PRESET_NAMES))]
+    /// Preset (one of `chi_model::presets::PRESET_NAMES`; an unknown name is refused with
+    /// the list).
+    #[arg(long)]
     preset: String,
     /// Input size WIDTHxHEIGHT for the FLOPs estimate (default: the preset's training size).
     #[arg(long)]
