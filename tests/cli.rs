@@ -950,6 +950,90 @@ fn eval_and_inspect_take_any_pair_of_a_rig_by_camera_name() {
 }
 
 #[test]
+fn a_pair_of_unlike_cameras_evaluates_and_one_of_two_sizes_is_refused_naming_both() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let rig = dir.path().join("unlike.toml");
+    std::fs::write(
+        &rig,
+        r#"
+[[cameras]]
+name = "left"
+camera = { lens = { model = "pinhole" }, size = [64, 48], fov_deg = 90 }
+position = [0.0, 0.0, 0.0]
+
+[[cameras]]
+name = "fisheye"
+camera = { lens = { model = "equidistant" }, size = [64, 48], fov_deg = 190 }
+position = [0.2, 0.0, 0.0]
+
+[[cameras]]
+name = "small"
+camera = { lens = { model = "pinhole" }, size = [32, 24], fov_deg = 90 }
+position = [0.0, -0.2, 0.0]
+
+[[pairs]]
+master = "left"
+reference = "fisheye"
+"#,
+    )
+    .unwrap();
+    let data = dir.path().join("unlike");
+    let d = data.to_str().unwrap();
+    render_rig(&scene, rig.to_str().unwrap(), &data, &["--frames", "2"]);
+    // the master's own depth as predictions: exact on the unlike pair
+    let predictions = dir.path().join("left-depth");
+    std::fs::create_dir_all(&predictions).unwrap();
+    for id in ["000000", "000001"] {
+        let depth = data.join("frames").join(id).join("left/depth.exr");
+        std::fs::copy(depth, predictions.join(format!("{id}.exr"))).unwrap();
+    }
+    let out = dir.path().join("eval");
+    ok(&[
+        "eval",
+        "--data",
+        d,
+        "--predictions",
+        predictions.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(report["raw"]["abs_rel"].as_f64().unwrap(), 0.0);
+    assert_eq!(report["pair"]["reference"], "fisheye");
+    let inspect = |reference: &str| {
+        vec![
+            "inspect",
+            "--preset",
+            "micro",
+            "--data",
+            d,
+            "--master",
+            "left",
+            "--reference",
+            reference,
+            "--queries",
+            "1,2",
+            "--rerun",
+            "off",
+        ]
+        .into_iter()
+        .map(String::from)
+        .collect::<Vec<_>>()
+    };
+    let args = inspect("fisheye");
+    let out = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(out.contains("1 queries"), "{out}");
+    let args = inspect("small");
+    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(
+        err.contains("left/small") && err.contains("64x48") && err.contains("32x24"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_rig_render_is_deterministic_and_its_shards_merge_into_it() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scene(dir.path());

@@ -23,9 +23,10 @@ pub struct Calibration {
     /// The master's distortion: k1..k4 for fisheye, k1 k2 p1 p2 for omnidir, (k1, k2, p1, p2, k3) = 0
     /// for pinhole, empty for "none".
     pub d1: Vec<f64>,
-    /// The reference's camera matrix (equal to K1: a pair's cameras are alike).
+    /// The reference's camera matrix (equal to K1 for a pair of like cameras).
     pub k2: [[f64; 3]; 3],
-    /// The reference's distortion (equal to D1).
+    /// The reference's distortion (equal to D1 for a pair of like cameras; of the reference's
+    /// own model, `cameras[]`, when the two lenses differ).
     pub d2: Vec<f64>,
     /// Rotation from master to reference camera coordinates (X2 = R X1 + T), rows.
     pub r: [[f64; 3]; 3],

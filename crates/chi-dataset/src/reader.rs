@@ -133,8 +133,8 @@ impl Dataset {
         })
     }
 
-    /// This dataset with cameras `master` and `reference` as its pair (any two like cameras
-    /// of the rig), or the error naming the camera or the problem.
+    /// This dataset with cameras `master` and `reference` as its pair (any two cameras of the
+    /// rig), or the error naming the camera or the problem.
     pub fn with_pair(self, master: &str, reference: &str) -> Result<Self, DatasetError> {
         let rig = self
             .manifest

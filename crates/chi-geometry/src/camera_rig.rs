@@ -10,7 +10,7 @@
 use glam::{DMat3, DMat4, DQuat, DVec3, EulerRot};
 use serde::{Deserialize, Serialize};
 
-use crate::{Camera, CameraError, Intrinsics, Projection, RigRotation, StereoRig};
+use crate::{Camera, CameraError, Intrinsics, Projection, RigRotation, StereoRig, View};
 
 /// How a camera is turned in the rig frame: rolled about its optical axis, then pitched about
 /// the rig's x axis, then yawed about its y axis (angles in degrees, all 0: looking along +z).
@@ -155,7 +155,7 @@ pub enum RigError {
         /// The rig's cameras, comma-separated.
         known: String,
     },
-    /// A pair of one camera, of coinciding centres or of unlike cameras.
+    /// A pair of one camera or of coinciding centres.
     #[error("pair {master}/{reference}: {problem}")]
     Pair {
         /// Master camera.
@@ -191,17 +191,17 @@ impl Rig {
     /// The two-camera rig of a stereo pair: "left" (the master) at the rig origin and "right"
     /// (the reference) where the pair puts it, one pair left/right.
     pub fn from_stereo(stereo: &StereoRig) -> Self {
-        let camera = |name: &str, position, orientation| RigCamera {
-            name: name.into(),
-            camera: stereo.camera,
+        let camera = |view: View, position, orientation| RigCamera {
+            name: view.name().into(),
+            camera: *stereo.camera_of(view),
             position,
             orientation,
         };
         Self {
             cameras: vec![
-                camera("left", DVec3::ZERO, Orientation::default()),
+                camera(View::Master, DVec3::ZERO, Orientation::default()),
                 camera(
-                    "right",
+                    View::Reference,
                     stereo.reference_centre(),
                     stereo.rotation.orientation(),
                 ),
@@ -214,7 +214,7 @@ impl Rig {
     }
 
     /// Fails naming the first problem: fewer than two cameras, no pair, a bad or repeated
-    /// name, a non-finite pose, a pair that is not two like cameras at distinct centres.
+    /// name, a non-finite pose, a pair that is not two cameras at distinct centres.
     pub fn validate(&self) -> Result<(), RigError> {
         if self.cameras.len() < 2 {
             return Err(RigError::TooFewCameras(self.cameras.len()));
@@ -280,7 +280,7 @@ impl Rig {
         &self.pairs[0]
     }
 
-    /// The stereo pair of cameras `master` and `reference` (any two like cameras of the rig,
+    /// The stereo pair of cameras `master` and `reference` (any two cameras of the rig,
     /// listed as a pair or not): the reference's centre and turn in the master's frame.
     pub fn stereo_pair(&self, master: &str, reference: &str) -> Result<StereoRig, RigError> {
         let (m, r) = (self.camera(master)?, self.camera(reference)?);
@@ -291,11 +291,6 @@ impl Rig {
         };
         if m.name == r.name {
             return Err(fail("a pair needs two different cameras"));
-        }
-        if m.camera != r.camera {
-            return Err(fail(
-                "the two cameras differ (lens, intrinsics or image size); chi's stereo pairs share one camera model, so pair two like cameras",
-            ));
         }
         let to_master = m.orientation.matrix().transpose();
         // rounding of a turned master's axes (cos 90 deg is 6e-17) must not make a rectified
@@ -329,7 +324,9 @@ impl Rig {
             baseline,
             rotation,
             direction: t / baseline,
-        })
+            reference_camera: None,
+        }
+        .with_reference_camera(r.camera))
     }
 }
 
@@ -390,7 +387,6 @@ impl RigSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::View;
     use glam::DVec2;
 
     fn pinhole() -> Camera {
@@ -511,6 +507,51 @@ mod tests {
         assert!(!stereo.is_rectified());
     }
 
+    /// A pair of unlike cameras (a pinhole master, a fisheye reference of another size)
+    /// projects through each camera's own model: a master pixel's point at a known depth lands
+    /// where the reference camera projects the point's reference-frame coordinates, and the
+    /// two-camera rig of the pair gives the pair back.
+    #[test]
+    fn a_pair_of_unlike_cameras_projects_through_each_cameras_own_model() {
+        let master = camera("a", DVec3::ZERO, Orientation::default());
+        let mut reference = camera("b", DVec3::new(0.2, 0.0, 0.0), Orientation::default());
+        reference.camera = Camera::equidistant_fov(80, 60, 190.0).unwrap();
+        let rig = Rig::new(
+            vec![master.clone(), reference.clone()],
+            vec![pair("a", "b")],
+        )
+        .unwrap();
+        let stereo = rig.stereo_pair("a", "b").unwrap();
+        assert_eq!(*stereo.camera_of(View::Master), master.camera);
+        assert_eq!(*stereo.camera_of(View::Reference), reference.camera);
+        assert!(!stereo.has_like_cameras());
+        // rectified poses, yet no disparity map: the two images do not share a pixel grid
+        assert!(stereo.is_rectified() && !stereo.has_disparity() && !rig.has_disparity());
+        let px = DVec2::new(30.0, 20.0);
+        let ray = master.camera.unproject(px).unwrap();
+        let z = 2.5;
+        let point = ray / ray.z * z; // pinhole depth is z
+        let expected = reference
+            .camera
+            .project(point - DVec3::new(0.2, 0.0, 0.0))
+            .unwrap();
+        let q = stereo.reference_pixel(px, 1.0 / z).unwrap();
+        assert!((q - expected).length() < 1e-9, "{q} against {expected}");
+        // the reference camera's own model, not the master's, placed it
+        let as_master = master.camera.project(point - DVec3::new(0.2, 0.0, 0.0));
+        assert!(as_master.is_none_or(|m| (m - q).length() > 1.0));
+        assert_eq!(
+            Rig::from_stereo(&stereo)
+                .stereo_pair("left", "right")
+                .unwrap(),
+            stereo
+        );
+        // like cameras name no reference camera of their own
+        assert!(StereoRig::new(master.camera, 0.2)
+            .with_reference_camera(master.camera)
+            .has_like_cameras());
+    }
+
     #[test]
     fn a_rectified_pair_on_a_turned_rig_stays_rectified_despite_rounding() {
         // both cameras look along the rig's +x; the second sits on their common x axis (rig -z)
@@ -565,10 +606,6 @@ mod tests {
         let e = err(vec![c("a", 0.0), c("b", 1.0)], vec![pair("a", "c")]);
         assert!(e.contains("\"c\"") && e.contains("a, b"), "{e}");
         assert!(err(vec![c("a", 0.0), c("b", 0.0)], vec![pair("a", "b")]).contains("coincide"));
-        let mut fisheye = c("b", 1.0);
-        fisheye.camera = Camera::equidistant_fov(64, 48, 180.0).unwrap();
-        let e = err(vec![c("a", 0.0), fisheye], vec![pair("a", "b")]);
-        assert!(e.contains("a/b") && e.contains("differ"), "{e}");
         let spec = RigSpec {
             cameras: vec![RigCameraSpec {
                 name: "front".into(),

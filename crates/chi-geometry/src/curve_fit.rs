@@ -12,7 +12,7 @@
 //!   is the signed distance in patches; the sign makes the largest coefficient positive.
 //! - [`CurveForm::Quadratic`] (score `-|tau| q`): the best straight valley, `q = 1 + (n . d +
 //!   c)^2` with the total-least-squares line `n . d + c = 0` of the samples (unit normal
-//!   `n`). A rectified pinhole rig gives `q = 1 + dy^2`, the rectilinear prior.
+//!   `n`). A rectified pinhole rig of like cameras gives `q = 1 + dy^2`, the rectilinear prior.
 //!
 //! The residual of a fit is the RMS distance of the samples to the fitted curve, in patches
 //! (Sampson's first-order distance `|q| / |grad q|` for the conic).
@@ -29,7 +29,7 @@
 use glam::DVec2;
 use nalgebra::{Matrix2, Matrix6, Vector6};
 
-use crate::{epipolar_curve, inverse_depth_samples, StereoRig};
+use crate::{epipolar_curve, inverse_depth_samples, StereoRig, View};
 
 /// Which GPCA score form the coefficients are for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -221,7 +221,7 @@ pub fn query_curve(
     let query = to_token(centre);
     epipolar_curve(rig, centre, &inverse_depth_samples(near, 1e4, 64))
         .into_iter()
-        .filter(|&px| rig.camera.in_image(px))
+        .filter(|&px| rig.camera_of(View::Reference).in_image(px))
         .map(|px| to_token(px) - query)
         .collect()
 }

@@ -1,9 +1,10 @@
 //! Epipolar curves: where the points along a master pixel's ray appear in the reference view.
-//! For a rectified pinhole rig this is the pixel's row; for fisheye models it is a curve.
+//! For a rectified pinhole rig of like cameras this is the pixel's row; for fisheye models it is
+//! a curve.
 
 use glam::DVec2;
 
-use crate::StereoRig;
+use crate::{StereoRig, View};
 
 /// Reference-view pixel positions of the points at the given ranges (metres, along the unit ray)
 /// of master pixel `px`. Points the reference camera cannot see are left out, so the result
@@ -12,9 +13,10 @@ pub fn epipolar_curve(rig: &StereoRig, px: DVec2, ranges: &[f64]) -> Vec<DVec2> 
     let Some(dir) = rig.camera.unproject(px) else {
         return Vec::new();
     };
+    let reference = rig.camera_of(View::Reference);
     ranges
         .iter()
-        .filter_map(|&s| rig.camera.project(rig.to_reference(dir * s)))
+        .filter_map(|&s| reference.project(rig.to_reference(dir * s)))
         .collect()
 }
 

@@ -1,6 +1,7 @@
-//! The stereo pair: two identical cameras `baseline` metres apart (along the master's x axis
-//! unless a `direction` says otherwise), with parallel optical axes unless the reference camera
-//! is turned by a [`RigRotation`] (toe-in, pitch, roll). The master view defines the pair's
+//! The stereo pair: two cameras `baseline` metres apart (along the master's x axis unless a
+//! `direction` says otherwise), with parallel optical axes unless the reference camera is turned
+//! by a [`RigRotation`] (toe-in, pitch, roll). The two are one camera model unless the pair
+//! names a `reference_camera` of its own (another lens, other intrinsics or another size). The master view defines the pair's
 //! frame. A pair of an N-camera [`crate::Rig`] is one of these ([`crate::Rig::stereo_pair`]).
 
 use glam::{DMat3, DMat4, DVec2, DVec3};
@@ -21,6 +22,14 @@ pub enum View {
 impl View {
     /// Both views, master first.
     pub const BOTH: [View; 2] = [View::Master, View::Reference];
+
+    /// The other view of the pair.
+    pub fn other(self) -> View {
+        match self {
+            View::Master => View::Reference,
+            View::Reference => View::Master,
+        }
+    }
 
     /// The camera name of the view in the two-camera rig of a [`StereoRig`]
     /// ([`crate::Rig::from_stereo`]: "left" / "right"). A dataset's folders are named by its
@@ -92,11 +101,12 @@ impl RigRotation {
     }
 }
 
-/// Two identical cameras separated by `baseline` along `direction` (the master's x axis unless
-/// given); optical axes parallel unless `rotation` turns the reference camera.
+/// Two cameras separated by `baseline` along `direction` (the master's x axis unless given);
+/// optical axes parallel unless `rotation` turns the reference camera. [`Self::camera_of`]
+/// gives each view's camera.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StereoRig {
-    /// The camera model shared by both views.
+    /// The master camera, and the reference's too unless `reference_camera` is given.
     pub camera: Camera,
     /// Distance between the optical centres, metres.
     pub baseline: f64,
@@ -107,6 +117,9 @@ pub struct StereoRig {
     /// frame (absent in a file: +x, a horizontal pair with the reference on the right).
     #[serde(default = "x_axis", skip_serializing_if = "is_x_axis")]
     pub direction: DVec3,
+    /// The reference camera where it differs from the master's (absent in a file: the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_camera: Option<Camera>,
 }
 
 fn x_axis() -> DVec3 {
@@ -125,7 +138,29 @@ impl StereoRig {
             baseline,
             rotation: RigRotation::NONE,
             direction: DVec3::X,
+            reference_camera: None,
         }
+    }
+
+    /// This rig with `camera` as the reference camera (none of its own when it is the master's).
+    pub fn with_reference_camera(self, camera: Camera) -> Self {
+        Self {
+            reference_camera: (camera != self.camera).then_some(camera),
+            ..self
+        }
+    }
+
+    /// The camera of `view`.
+    pub fn camera_of(&self, view: View) -> &Camera {
+        match (view, &self.reference_camera) {
+            (View::Reference, Some(reference)) => reference,
+            _ => &self.camera,
+        }
+    }
+
+    /// Whether both views are one camera model (lens, intrinsics and image size).
+    pub fn has_like_cameras(&self) -> bool {
+        self.reference_camera.is_none_or(|c| c == self.camera)
     }
 
     /// This rig with the reference camera turned by `rotation`.
@@ -147,16 +182,19 @@ impl StereoRig {
     }
 
     /// Whether the optical axes are parallel, the image rows aligned and the reference on the
-    /// master's +x axis: then a pinhole rig's epipolar lines are rows and its disparity is
-    /// `f B / z`.
+    /// master's +x axis: then a pinhole rig of like cameras has epipolar lines along the rows and
+    /// a disparity of `f B / z` ([`Self::has_disparity`]).
     pub fn is_rectified(&self) -> bool {
         self.rotation.is_none() && self.direction == DVec3::X
     }
 
-    /// Whether the pair has a disparity map: a rectified ([`Self::is_rectified`]) pinhole rig,
-    /// whose match of master pixel x is reference pixel `x - f B / z` on the same row.
+    /// Whether the pair has a disparity map: a rectified ([`Self::is_rectified`]) pinhole rig of
+    /// like cameras, whose match of master pixel x is reference pixel `x - f B / z` on the same
+    /// row.
     pub fn has_disparity(&self) -> bool {
-        self.camera.projection == crate::Projection::Pinhole && self.is_rectified()
+        self.camera.projection == crate::Projection::Pinhole
+            && self.is_rectified()
+            && self.has_like_cameras()
     }
 
     /// Pose of a view's camera in the rig frame (the master's OpenCV camera frame).
@@ -182,8 +220,9 @@ impl StereoRig {
         (r, -(r * self.reference_centre()))
     }
 
-    /// `f B` in pixel-metres: a rectified pinhole rig ([`Self::is_rectified`]) sees a point at depth `z` with a
-    /// disparity of `f B / z` pixels (for a fisheye, the same near its optical axis).
+    /// `f B` in pixel-metres (the master's `fx`): a rectified pinhole rig of like cameras
+    /// ([`Self::has_disparity`]) sees a point at depth `z` with a disparity of `f B / z` pixels
+    /// (for a fisheye, the same near its optical axis). The sweeps' inverse-depth unit.
     pub fn focal_baseline(&self) -> f64 {
         self.camera.intrinsics.fx * self.baseline
     }
@@ -192,8 +231,8 @@ impl StereoRig {
     /// inverse depth `inverse_depth` along its ray in the reference image: the depth is the
     /// camera's [`crate::DepthKind`] (z-depth for pinhole, range for fisheye), 0 is the point at
     /// infinity. `None` where the master pixel has no ray or the point leaves the reference
-    /// lens. A rectified pinhole rig gives `px - (f B inverse_depth, 0)`: the plane sweep of a
-    /// cost volume along any rig's epipolar curves.
+    /// lens. A rectified pinhole rig of like cameras gives `px - (f B inverse_depth, 0)`: the
+    /// plane sweep of a cost volume along any rig's epipolar curves.
     pub fn reference_pixel(&self, px: DVec2, inverse_depth: f64) -> Option<DVec2> {
         let ray = self.camera.unproject(px)?;
         let ray = match self.camera.projection.depth_kind() {
@@ -202,7 +241,8 @@ impl StereoRig {
         };
         // the point ray / inverse_depth, scaled by inverse_depth > 0 (projection ignores scale)
         let (r, t) = self.master_to_reference();
-        self.camera.project(r * ray + t * inverse_depth)
+        self.camera_of(View::Reference)
+            .project(r * ray + t * inverse_depth)
     }
 
     /// Maps a point in master camera coordinates into reference camera coordinates.

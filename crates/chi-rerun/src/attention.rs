@@ -7,7 +7,7 @@
 use std::str::FromStr;
 
 use candle_core::{DType, Tensor};
-use chi_geometry::{epipolar_curve, inverse_depth_samples, Rig, RigPair, StereoRig};
+use chi_geometry::{epipolar_curve, inverse_depth_samples, Rig, RigPair, StereoRig, View};
 use chi_model::config::{GpcaInit, ScoreForm};
 use chi_model::{ChiConfig, DcrIntrospection, Introspection};
 use glam::DVec2;
@@ -219,9 +219,10 @@ fn analytic_curve(rig: &StereoRig, query: QueryToken, patch: usize) -> Vec<Vec<[
         (query.row as f64 + 0.5) * p - 0.5,
     );
     let ranges = inverse_depth_samples(CURVE_NEAR_M, CURVE_FAR_M, CURVE_SAMPLES);
+    let reference = rig.camera_of(View::Reference);
     let (mut runs, mut run) = (Vec::new(), Vec::new());
     for q in epipolar_curve(rig, px, &ranges) {
-        if rig.camera.in_image(q) {
+        if reference.in_image(q) {
             run.push(crate::to_rerun_px(q.x, q.y));
         } else if !run.is_empty() {
             runs.push(std::mem::take(&mut run));

@@ -8,6 +8,7 @@
 
 use candle_core::Device;
 use chi_geometry::curve_fit::{query_curves, CurveForm};
+use chi_geometry::View;
 use chi_model::{ChiTransformer, Queries};
 use glam::DVec2;
 use indicatif::ProgressBar;
@@ -266,12 +267,14 @@ pub fn curve_metrics(
             .collect(),
         None => vec![true; n],
     };
+    // the master's tokens with a ray are the queries; `valid` flags the reference's keys
+    let queries = crate::key_mask::view_tokens(patch, &rig, View::Master);
     let curves = query_curves(&rig, patch, grid, NEAR_M);
     let on_curve: Vec<Option<Vec<bool>>> = curves
         .iter()
         .enumerate()
         .map(|(q, s)| {
-            (valid[q] && !s.is_empty()).then(|| {
+            (queries[q] && !s.is_empty()).then(|| {
                 let keys = on_curve_keys(s, (q / grid.1, q % grid.1), grid);
                 keys.iter().zip(&valid).map(|(&a, &b)| a && b).collect()
             })

@@ -92,8 +92,8 @@ pub struct DataConfig {
     /// `H W / (h w)` times the crop's. Default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub full_frames: bool,
-    /// The cameras of the datasets' rig used as master and reference (any two like cameras,
-    /// by name, e.g. `pair = { master = "front", reference = "front_right" }`); absent: the
+    /// The cameras of the datasets' rig used as master and reference (any two cameras of one
+    /// image size, by name, e.g. `pair = { master = "front", reference = "front_right" }`); absent: the
     /// rig's first pair (left/right for a stereo dataset).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pair: Option<RigPair>,
@@ -131,7 +131,7 @@ pub enum DataError {
     #[error("no dataset folders given")]
     NoDatasets,
     /// Two datasets of one split have different rigs.
-    #[error("{other}: rig differs from {first} in {field} ({other_value} vs {first_value}); every dataset of a split must have the same camera model, intrinsics, size, baseline, rotation and direction of the pair")]
+    #[error("{other}: rig differs from {first} in {field} ({other_value} vs {first_value}); every dataset of a split must have the same camera models, intrinsics, sizes, baseline, rotation and direction of the pair")]
     RigMismatch {
         /// The first dataset folder of the split.
         first: PathBuf,
@@ -182,6 +182,9 @@ pub enum DataError {
         /// Frames in the split.
         len: usize,
     },
+    /// The pair's two cameras take images of different sizes.
+    #[error(transparent)]
+    PairSize(#[from] crate::input_size::PairSizeError),
     /// Building a tensor failed.
     #[error("batch tensor: {0}")]
     Tensor(#[from] candle_core::Error),
@@ -257,7 +260,7 @@ pub struct StereoData {
 }
 
 /// Manifest fields that must agree between the datasets of a split, with their values.
-fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 10] {
+fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 11] {
     let c = &rig.camera;
     let k = &c.intrinsics;
     [
@@ -271,6 +274,10 @@ fn rig_fields(rig: &StereoRig) -> [(&'static str, String); 10] {
         ("rig.baseline", rig.baseline.to_string()),
         ("rig.rotation", format!("{:?}", rig.rotation)),
         ("rig.direction", format!("{:?}", rig.direction)),
+        (
+            "rig.reference_camera",
+            format!("{:?}", rig.camera_of(View::Reference)),
+        ),
     ]
 }
 
@@ -364,27 +371,34 @@ impl Window {
         (x0, self.y0)
     }
 
-    /// The rig seen through the window: principal point shifted by the crop, then mirrored.
+    /// The rig seen through the window: each camera's principal point shifted by the crop, then
+    /// mirrored.
     fn rig(&self, rig: &StereoRig) -> StereoRig {
-        let k = rig.camera.intrinsics;
-        let cx = k.cx - self.x0 as f64;
-        let cx = if self.flip {
-            self.width as f64 - 1.0 - cx
-        } else {
-            cx
+        let through = |camera: &Camera| {
+            let k = camera.intrinsics;
+            let cx = k.cx - self.x0 as f64;
+            let cx = if self.flip {
+                self.width as f64 - 1.0 - cx
+            } else {
+                cx
+            };
+            let intrinsics = Intrinsics {
+                cx,
+                cy: k.cy - self.y0 as f64,
+                ..k
+            };
+            Camera {
+                intrinsics,
+                width: self.width as u32,
+                height: self.height as u32,
+                ..*camera
+            }
         };
-        let intrinsics = Intrinsics {
-            cx,
-            cy: k.cy - self.y0 as f64,
-            ..k
-        };
-        let camera = Camera {
-            intrinsics,
-            width: self.width as u32,
-            height: self.height as u32,
-            ..rig.camera
-        };
-        StereoRig { camera, ..*rig }
+        StereoRig {
+            camera: through(&rig.camera),
+            reference_camera: rig.reference_camera.as_ref().map(through),
+            ..*rig
+        }
     }
 }
 
@@ -486,9 +500,10 @@ impl StereoData {
     }
 
     /// Opens the dataset folders of a split, `pair` (or each rig's first pair) as master and
-    /// reference. Fails naming the camera when a rig lacks it or the two differ, naming the
-    /// file when a frame listed in a manifest misses a file, and naming both folders and the
-    /// field when two datasets have different pairs.
+    /// reference. Fails naming the camera when a rig lacks it, naming both cameras when their
+    /// image sizes differ (their lenses and intrinsics may), naming the file when a frame listed
+    /// in a manifest misses a file, and naming both folders and the field when two datasets
+    /// have different pairs.
     pub fn open_pair(dirs: &[PathBuf], pair: Option<&RigPair>) -> Result<Self, DataError> {
         let datasets = dirs
             .iter()
@@ -518,6 +533,7 @@ impl StereoData {
             }
         }
         for data in &datasets {
+            crate::input_size::check_pair_size(&data.dir, &data.pair, &data.rig)?;
             check_files(data)?;
         }
         let frames = datasets
@@ -592,6 +608,14 @@ impl StereoData {
                      dataset's; set flip = false",
                     self.rig.rotation, self.rig.direction
                 ),
+            ));
+        }
+        if cfg.flip && !self.rig.has_like_cameras() {
+            return Err(bad(
+                "flip",
+                "the pair's two cameras differ (lens or intrinsics), and the mirrored, swapped \
+                 pair would predict the reference camera's depth; set flip = false"
+                    .into(),
             ));
         }
         let full = Window::full(&self.rig.camera);

@@ -15,7 +15,7 @@
 //! and of uniform attention, and how often the match gets more than the own position.
 
 use candle_core::Device;
-use chi_geometry::StereoRig;
+use chi_geometry::{StereoRig, View};
 use chi_model::{ChiTransformer, Queries};
 use glam::DVec2;
 use indicatif::ProgressBar;
@@ -349,8 +349,8 @@ pub fn match_positions(
     depth: &[f32],
     valid: &[bool],
 ) -> Vec<Option<DVec2>> {
-    let cam = &rig.camera;
-    let (h, w) = (cam.height as usize, cam.width as usize);
+    let reference = rig.camera_of(View::Reference);
+    let (h, w) = (rig.camera.height as usize, rig.camera.width as usize);
     let (rows, cols) = (h / patch, w / patch);
     let mut out = Vec::with_capacity(rows * cols);
     for r in 0..rows {
@@ -360,8 +360,8 @@ pub fn match_positions(
             let matched = valid[k]
                 .then(|| target_point(rig, DVec2::new(x as f64, y as f64), depth[k] as f64))
                 .flatten()
-                .and_then(|p| cam.project(rig.to_reference(p)))
-                .filter(|q| cam.in_image(*q))
+                .and_then(|p| reference.project(rig.to_reference(p)))
+                .filter(|q| reference.in_image(*q))
                 .and_then(|q| {
                     // Pixel centres are integers, so token k covers [k P - 0.5, (k + 1) P - 0.5).
                     let m = (q + 0.5) / patch as f64;
@@ -447,6 +447,8 @@ pub fn attention_focus(
         .map_or(((h / patch) * (w / patch)) as f32, |v| v.iter().sum());
     let norm = keys.max(2.0).ln();
     let grid = (h / patch, w / patch);
+    // the master's tokens with a ray are the queries; the reference's are the keys
+    let queries = crate::key_mask::view_tokens(patch, &rig, View::Master);
     let mut tokens: Vec<Vec<TokenFocus>> = Vec::new();
     let mut profiles: Vec<ProfileSum> = Vec::new();
     let opts = inputs.options(false);
@@ -464,6 +466,7 @@ pub fn attention_focus(
             .map(|p| p.map(|p| token_of(p, grid.1)))
             .collect();
         let is_key = |k: usize| valid.as_ref().is_none_or(|v| v[k] > 0.5);
+        let is_query = |k: usize| queries[k];
         tokens.resize(intro.blocks.len(), Vec::new());
         profiles.resize(intro.blocks.len(), ProfileSum::new(PROFILE_RADIUS));
         for ((block, out), profile) in intro.blocks.iter().zip(&mut tokens).zip(&mut profiles) {
@@ -472,7 +475,7 @@ pub fn attention_focus(
             let attention: Vec<f32> = block.combined.mean(1)?.flatten_all()?.to_vec1()?;
             let n = texture.len();
             for (q, (&e, &t)) in entropy.iter().zip(&texture).enumerate() {
-                if is_key(q) {
+                if is_query(q) {
                     let row = &attention[q * n..(q + 1) * n];
                     let shifted = matches[q].filter(|&m| m != q && is_key(m));
                     if let Some(m) = shifted {

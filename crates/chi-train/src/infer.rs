@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 pub use chi_dataset::turbo;
 use chi_dataset::DatasetError;
-use chi_geometry::StereoRig;
+use chi_geometry::{StereoRig, View};
 use chi_model::{ChiOutput, ChiTransformer, ForwardOptions, ModelError};
 use indicatif::ProgressBar;
 
@@ -41,11 +41,11 @@ pub enum InferError {
         /// Its (width, height).
         right_size: (u32, u32),
     },
-    /// The pair is not the size of the rig given for it.
-    #[error("{left}: size {size:?} is not the rig's {rig:?}; give the dataset whose camera took the pair")]
+    /// An image of the pair is not the size of its camera in the rig given for it.
+    #[error("{image}: size {size:?} is not its rig camera's {rig:?}; give the dataset whose cameras took the pair")]
     RigSize {
-        /// Left image.
-        left: PathBuf,
+        /// The left or right image.
+        image: PathBuf,
         /// Its (width, height).
         size: (u32, u32),
         /// The rig camera's (width, height).
@@ -220,13 +220,16 @@ pub fn infer_pair(
         });
     }
     if let Some(rig) = rig {
-        let size = (rig.camera.width, rig.camera.height);
-        if size != (w, h) {
-            return Err(InferError::RigSize {
-                left: left.into(),
-                size: (w, h),
-                rig: size,
-            });
+        for (view, image) in [(View::Master, left), (View::Reference, right)] {
+            let camera = rig.camera_of(view);
+            let size = (camera.width, camera.height);
+            if size != (w, h) {
+                return Err(InferError::RigSize {
+                    image: image.into(),
+                    size: (w, h),
+                    rig: size,
+                });
+            }
         }
     }
     let depth: Vec<f32> = predict_depth(model, &master, &reference, rig)?

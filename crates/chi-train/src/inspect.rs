@@ -27,6 +27,9 @@ pub enum InspectError {
     /// The dataset's images do not fit the model.
     #[error(transparent)]
     Size(#[from] InputSizeError),
+    /// The pair's two cameras take images of different sizes.
+    #[error(transparent)]
+    PairSize(#[from] crate::input_size::PairSizeError),
     /// Inconsistent inputs (a frame the dataset lacks, a query outside the token grid).
     #[error("{0}")]
     Input(String),
@@ -86,6 +89,7 @@ pub fn inspect_frame(
     let cam = rig.camera;
     let (w, h) = (cam.width as usize, cam.height as usize);
     check_size(&dataset.dir, w, h, cfg.input_multiple())?;
+    crate::input_size::check_pair_size(&dataset.dir, &dataset.pair, &rig)?;
     let frame = dataset.frame(frame_index).ok_or_else(|| {
         InspectError::Input(format!(
             "{}: the dataset has no frame {frame_index}",

@@ -392,7 +392,7 @@ pub fn compute(
                 [
                     on(cfg.mono_hints, &|| at_hints(&readout.mono))?,
                     on(cfg.hint_confidence, &|| {
-                        hint_confidence_loss(readout, &hints, rep.target_valid())
+                        hint_confidence_loss(readout, &hints, rep.own_valid(View::Master))
                     })?,
                     on(cfg.depth_hints, &|| at_hints(master_depth))?,
                     on(cfg.stereo_depth_hints, &|| at_hints(&readout.depth))?,

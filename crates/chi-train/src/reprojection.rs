@@ -8,17 +8,26 @@ use chi_geometry::{DepthKind, Projection, StereoRig, View};
 use crate::camera_tensor::{pixel_rays, project};
 use chi_nn::grid_sample::bilinear;
 
-/// Warps images between the views of one rig at one image size.
+/// Warps images between the views of one rig at one image size (each view through its own
+/// camera model, [`StereoRig::camera_of`]).
 pub struct Reprojector {
     rig: StereoRig,
-    /// Per-pixel factors turning depth into a 3D point: ray / ray.z for pinhole, the unit ray
-    /// otherwise; `(1, 3, H, W)`.
-    point_per_depth: Tensor,
-    /// 1 inside the target view's own image circle.
-    target_valid: Tensor,
+    /// Per view (master, reference): the per-pixel factors turning the view's depth into a 3D
+    /// point, ray / ray.z for a pinhole camera, the unit ray otherwise; `(1, 3, H, W)`.
+    point_per_depth: [Tensor; 2],
+    /// Per view: 1 inside the view's own image circle, `(1, 1, H, W)`.
+    own_valid: [Tensor; 2],
     /// The rigid motion `(R (3, 3), T (1, 3, 1))` from the target view's camera frame into the
     /// source view's, for target = master and target = reference.
     to_source: [(Tensor, Tensor); 2],
+}
+
+/// The index of a view in the per-view arrays of a [`Reprojector`].
+fn slot(view: View) -> usize {
+    match view {
+        View::Master => 0,
+        View::Reference => 1,
+    }
 }
 
 /// `(R, T)` of `X_source = R X_target + T` as tensors: the calibration's extrinsics for the
@@ -44,17 +53,22 @@ fn motion_to_source(rig: &StereoRig, target: View, device: &Device) -> Result<(T
 }
 
 impl Reprojector {
-    /// Precomputes the pixel rays of the rig's camera.
+    /// Precomputes the pixel rays of the rig's cameras.
     pub fn new(rig: &StereoRig, device: &Device) -> Result<Self> {
-        let (rays, valid) = pixel_rays(&rig.camera, device)?;
-        let point_per_depth = match rig.camera.projection {
-            Projection::Pinhole => rays.broadcast_div(&rays.narrow(1, 2, 1)?)?,
-            _ => rays,
+        let per_view = |view: View| -> Result<(Tensor, Tensor)> {
+            let camera = rig.camera_of(view);
+            let (rays, valid) = pixel_rays(camera, device)?;
+            let point_per_depth = match camera.projection {
+                Projection::Pinhole => rays.broadcast_div(&rays.narrow(1, 2, 1)?)?,
+                _ => rays,
+            };
+            Ok((point_per_depth, valid))
         };
+        let (master, reference) = (per_view(View::Master)?, per_view(View::Reference)?);
         Ok(Self {
             rig: *rig,
-            point_per_depth,
-            target_valid: valid,
+            point_per_depth: [master.0, reference.0],
+            own_valid: [master.1, reference.1],
             to_source: [
                 motion_to_source(rig, View::Master, device)?,
                 motion_to_source(rig, View::Reference, device)?,
@@ -62,9 +76,9 @@ impl Reprojector {
         })
     }
 
-    /// 3D points `(B, 3, H, W)` in the camera frame of a view from its depth `(B, 1, H, W)`.
-    pub fn points(&self, depth: &Tensor) -> Result<Tensor> {
-        self.point_per_depth.broadcast_mul(depth)
+    /// 3D points `(B, 3, H, W)` in the camera frame of `view` from its depth `(B, 1, H, W)`.
+    pub fn points(&self, depth: &Tensor, view: View) -> Result<Tensor> {
+        self.point_per_depth[slot(view)].broadcast_mul(depth)
     }
 
     /// Reconstructs the `target` view from the other view's image `source` `(B, 3, H, W)` using
@@ -74,19 +88,21 @@ impl Reprojector {
     pub fn warp(&self, source: &Tensor, depth: &Tensor, target: View) -> Result<(Tensor, Tensor)> {
         let (b, _, h, w) = depth.dims4()?;
         let moved = self.in_source(depth, target)?;
-        let (x, y, in_source) = project(&self.rig.camera, &moved)?;
+        let (x, y, in_source) = project(self.rig.camera_of(target.other()), &moved)?;
         let (warped, inside) = bilinear(source, &x, &y)?;
-        let valid = in_source.mul(&inside)?.broadcast_mul(&self.target_valid)?;
+        let valid = in_source
+            .mul(&inside)?
+            .broadcast_mul(&self.own_valid[slot(target)])?;
         debug_assert_eq!(valid.dims(), &[b, 1, h, w]);
         Ok((warped, valid))
     }
 
     /// The depth `(B, 1, H, W)` that the other view's camera measures for the `target` view's
-    /// points at `depth` (the same kind: z-depth for pinhole rigs, range otherwise). On a
+    /// points at `depth` (its own kind: z-depth for a pinhole camera, range otherwise). On a
     /// rectified pinhole rig it is `depth` itself.
     pub fn depth_in_source(&self, depth: &Tensor, target: View) -> Result<Tensor> {
         let moved = self.in_source(depth, target)?;
-        match self.rig.camera.projection.depth_kind() {
+        match self.rig.camera_of(target.other()).projection.depth_kind() {
             DepthKind::ZDepth => moved.narrow(1, 2, 1),
             DepthKind::Range => moved.sqr()?.sum_keepdim(1)?.sqrt(),
         }
@@ -94,19 +110,16 @@ impl Reprojector {
 
     /// The `target` view's points at `depth` in the other view's camera frame, `(B, 3, H, W)`.
     fn in_source(&self, depth: &Tensor, target: View) -> Result<Tensor> {
-        let (r, t) = &self.to_source[match target {
-            View::Master => 0,
-            View::Reference => 1,
-        }];
+        let (r, t) = &self.to_source[slot(target)];
         let (b, _, h, w) = depth.dims4()?;
-        r.broadcast_matmul(&self.points(depth)?.reshape((b, 3, h * w))?)?
+        r.broadcast_matmul(&self.points(depth, target)?.reshape((b, 3, h * w))?)?
             .broadcast_add(t)?
             .reshape((b, 3, h, w))
     }
 
-    /// The target view's own validity (its lens circle), `(1, 1, H, W)`.
-    pub fn target_valid(&self) -> &Tensor {
-        &self.target_valid
+    /// A view's own validity (its lens circle), `(1, 1, H, W)`.
+    pub fn own_valid(&self, view: View) -> &Tensor {
+        &self.own_valid[slot(view)]
     }
 
     /// The rig it warps between.
@@ -159,5 +172,64 @@ mod tests {
             depth_in_reference_error(Camera::equidistant_fov(64, 64, 190.0).unwrap());
         // a point 2 m away seen from 0.5 m to the side: up to sqrt(2^2 + 0.5^2) - 2 and more
         assert!(error < 1e-5 && change > 0.05, "fisheye: {error}, {change}");
+    }
+
+    /// A pair of unlike cameras (a pinhole master, an equidistant fisheye reference of the same
+    /// size): the master's points at 2 m land where chi-geometry's f64 `reference_pixel` puts
+    /// them (a ramp image in the reference gives back the pixel coordinates), and the reference
+    /// measures them as ranges, its own depth kind.
+    #[test]
+    fn each_view_goes_through_its_own_camera_in_an_unlike_pair() {
+        let (w, h) = (64usize, 48usize);
+        let master = Camera::pinhole_hfov(w as u32, h as u32, 90.0).unwrap();
+        let fisheye = Camera::equidistant_fov(w as u32, h as u32, 190.0).unwrap();
+        let rig = StereoRig::new(master, 0.5).with_reference_camera(fisheye);
+        let rep = Reprojector::new(&rig, &Device::Cpu).unwrap();
+        let ramp: Vec<f32> = (0..3 * h * w)
+            .map(|k| match k / (h * w) {
+                0 => (k % w) as f32,
+                1 => ((k / w) % h) as f32,
+                _ => 0.0,
+            })
+            .collect();
+        let source = Tensor::from_vec(ramp, (1, 3, h, w), &Device::Cpu).unwrap();
+        let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
+        let (warped, valid) = rep.warp(&source, &depth, View::Master).unwrap();
+        let warped: Vec<Vec<Vec<f32>>> = warped.squeeze(0).unwrap().to_vec3().unwrap();
+        let valid: Vec<Vec<f32>> = valid.reshape((h, w)).unwrap().to_vec2().unwrap();
+        let seen = rep.depth_in_source(&depth, View::Master).unwrap();
+        let seen: Vec<Vec<f32>> = seen.reshape((h, w)).unwrap().to_vec2().unwrap();
+        let (mut checked, mut error, mut depth_error) = (0, 0f64, 0f64);
+        for i in 0..h {
+            for j in 0..w {
+                let px = DVec2::new(j as f64, i as f64);
+                let q = rig.reference_pixel(px, 0.5).unwrap();
+                let inner = q.x > 1.0 && q.y > 1.0 && q.x < w as f64 - 2.0 && q.y < h as f64 - 2.0;
+                if valid[i][j] < 0.5 || !inner {
+                    continue;
+                }
+                checked += 1;
+                let got = DVec2::new(warped[0][i][j] as f64, warped[1][i][j] as f64);
+                error = error.max((got - q).length());
+                let ray = master.unproject(px).unwrap();
+                let range = rig.to_reference(ray / ray.z * 2.0).length();
+                depth_error = depth_error.max((seen[i][j] as f64 - range).abs());
+            }
+        }
+        assert!(checked > h * w / 4, "only {checked} pixels land inside");
+        assert!(error < 1e-3, "warped coordinates off by {error} px");
+        assert!(depth_error < 1e-5, "reference range off by {depth_error} m");
+        // the same rig with a pinhole reference would put them elsewhere
+        let like = StereoRig::new(master, 0.5);
+        let far = (0..h * w)
+            .filter_map(|k| {
+                let px = DVec2::new((k % w) as f64, (k / w) as f64);
+                Some((like.reference_pixel(px, 0.5)? - rig.reference_pixel(px, 0.5)?).length())
+            })
+            .fold(0f64, f64::max);
+        assert!(
+            far > 5.0,
+            "the two reference models differ by only {far} px"
+        );
     }
 }

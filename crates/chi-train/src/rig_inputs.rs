@@ -13,7 +13,7 @@ use crate::sweep::sweep_grid;
 
 /// The rig-derived inputs of `batch` pairs (each `None` where the model or rig needs none).
 pub struct RigInputs {
-    /// Key validity `(batch, N)`; `None` for a pinhole rig.
+    /// Key validity `(batch, N)`; `None` for a pinhole reference camera.
     pub key_valid: Option<Tensor>,
     /// The sweep grid; `None` for a model without the correlation readout.
     pub sweep: Option<SweepGrid>,

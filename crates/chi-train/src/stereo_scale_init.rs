@@ -27,8 +27,8 @@ pub fn apply_stereo_scale(
         return Ok(());
     }
     // the correlation's sweep follows any rig's epipolar curves in inverse depth; the
-    // attention's offset is a disparity only on a rectified rig
-    if !rig.is_rectified() && cfg.correlation.is_none() {
+    // attention's offset is a disparity only on a rectified rig of like cameras
+    if cfg.correlation.is_none() && !rig.is_rectified() {
         return Err(TrainError::Calibration(format!(
             "disparity_head = \"blend\" reads depth as f B / disparity along the rows, which a \
              pair that is not rectified (reference turned by {:?}, centre along {:?} of the \
@@ -36,6 +36,14 @@ pub fn apply_stereo_scale(
              rectified pair",
             rig.rotation, rig.direction
         )));
+    }
+    if cfg.correlation.is_none() && !rig.has_like_cameras() {
+        return Err(TrainError::Calibration(
+            "disparity_head = \"blend\" reads depth as f B / disparity along the rows, which a \
+             pair of two different cameras (lens or intrinsics) does not have; use \
+             disparity_head = \"add\", the correlation readout or a pair of like cameras"
+                .into(),
+        ));
     }
     let name = format!("decoder.head.{}", DepthHead::stereo_scale_name());
     let data = varmap.data().lock().unwrap_or_else(|e| e.into_inner());
@@ -79,6 +87,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("disparity_head = \"add\""), "{err}");
+        // nor has a rectified pair of two different cameras (another focal length)
+        let unlike = rig.with_reference_camera(Camera::pinhole_hfov(64, 32, 70.0).unwrap());
+        let err = apply_stereo_scale(&cfg, &varmap, &unlike)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("two different cameras"), "{err}");
         // the correlation readout sweeps inverse depth along the turned rig's curves
         cfg.disparity_head = DisparityHead::Blend;
         cfg.correlation = Some(chi_model::config::CorrelationConfig {
@@ -90,6 +104,7 @@ mod tests {
         });
         let (_, with_sweep) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
         apply_stereo_scale(&cfg, &with_sweep, &turned).unwrap();
+        apply_stereo_scale(&cfg, &with_sweep, &unlike).unwrap();
         cfg.correlation = None;
         cfg.disparity_head = DisparityHead::Add;
         let (_, varmap) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();

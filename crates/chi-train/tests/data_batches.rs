@@ -648,6 +648,35 @@ fn centre_crops_are_the_frames_middle_with_the_random_crops_order_and_flips() {
 }
 
 #[test]
+fn an_unlike_pair_of_one_size_opens_with_both_cameras_and_refuses_the_flip() {
+    let data = StereoData::open(&[data_support::unlike_pinholes().dir.clone()]).unwrap();
+    let rig = *data.rig();
+    assert!((rig.camera.intrinsics.fx - 64.0).abs() < 1e-9);
+    assert_eq!(rig.camera_of(View::Reference).intrinsics.fx, 52.0);
+    // a crop moves both principal points
+    let cfg = DataConfig {
+        crop: Some([32, 96]),
+        ..config(None, false, 0.0, 1)
+    };
+    let batch = data.train_batch(&cfg, 3, 0, &Device::Cpu).unwrap();
+    let (x0, y0) = (
+        rig.camera.intrinsics.cx - batch.rig.camera.intrinsics.cx,
+        rig.camera.intrinsics.cy - batch.rig.camera.intrinsics.cy,
+    );
+    let reference = batch.rig.camera_of(View::Reference);
+    assert_eq!((reference.width, reference.height), (96, 32));
+    assert_eq!(reference.intrinsics.cx, 61.0 - x0);
+    assert_eq!(reference.intrinsics.cy, 33.5 - y0);
+    assert_eq!(reference.intrinsics.fx, 52.0);
+    // mirroring would swap the two cameras: refused, naming the field
+    let err = data
+        .train_batch(&config(None, true, 0.0, 1), 0, 0, &Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("`flip`") && err.contains("differ"), "{err}");
+}
+
+#[test]
 fn any_two_like_cameras_of_a_rig_are_a_pair_with_their_own_geometry() {
     let r = trinocular_and_fisheye();
     let names = |m: &str, r: &str| chi_geometry::RigPair {
@@ -682,7 +711,8 @@ fn any_two_like_cameras_of_a_rig_are_a_pair_with_their_own_geometry() {
             assert_eq!(gt[k], middle.depth.as_ref().unwrap()[k]);
         }
     }
-    // the fisheye has range only; pairing it with a pinhole is refused, naming both
+    // the fisheye has range only; pairing it with a pinhole of another image size is refused,
+    // naming both and their sizes
     assert!(!ds.manifest.camera_files("fisheye").contains(&"depth.exr"));
     assert!(ds
         .read_camera_view(frame, "fisheye")
@@ -698,7 +728,10 @@ fn any_two_like_cameras_of_a_rig_are_a_pair_with_their_own_geometry() {
         Ok(_) => panic!("pair {p:?} must be refused"),
     };
     let e = err(names("middle", "fisheye"));
-    assert!(e.contains("middle/fisheye") && e.contains("differ"), "{e}");
+    assert!(
+        e.contains("middle/fisheye") && e.contains("128x64") && e.contains("64x64"),
+        "{e}"
+    );
     let e = err(names("middle", "top"));
     assert!(
         e.contains("\"top\"") && e.contains("left, middle, right, fisheye"),

@@ -4,7 +4,7 @@
 mod data_support;
 
 use candle_core::{Device, Tensor};
-use chi_geometry::View;
+use chi_geometry::{StereoRig, View};
 use chi_train::config::{ConfigError, TrainConfig};
 use chi_train::data::{DataConfig, StereoData};
 use chi_train::losses::{
@@ -17,9 +17,14 @@ use chi_train::train::{train, train_step, NoObserver, TrainError};
 /// Mean photometric error of the master against the reference warped with `scale` x gt depth,
 /// over pixels with ground truth whose warp is valid.
 fn warp_pe(dir: &std::path::Path, scale: f64) -> f32 {
+    warp_pe_on(dir, scale, |rig| rig)
+}
+
+/// [`warp_pe`] through the rig `rig_of` makes of the dataset's.
+fn warp_pe_on(dir: &std::path::Path, scale: f64, rig_of: impl Fn(StereoRig) -> StereoRig) -> f32 {
     let data = StereoData::open(&[dir.to_path_buf()]).unwrap();
     let batch = data.eval_batch(0, 1, &Device::Cpu).unwrap();
-    let rep = Reprojector::new(&batch.rig, &Device::Cpu).unwrap();
+    let rep = Reprojector::new(&rig_of(batch.rig), &Device::Cpu).unwrap();
     let depth = (batch.gt_depth.affine(scale, 0.0).unwrap()
         + batch.gt_valid.affine(-1.0, 1.0).unwrap())
     .unwrap();
@@ -436,6 +441,25 @@ fn ground_truth_reprojection_reproduces_the_master_for_both_models_and_a_rotated
             data.dir.display()
         );
     }
+}
+
+#[test]
+fn ground_truth_reprojection_of_an_unlike_pair_goes_through_each_cameras_own_model() {
+    let data = data_support::unlike_pinholes();
+    let good = warp_pe(&data.dir, 1.0);
+    let wrong = warp_pe(&data.dir, 0.6);
+    // the reference's images taken for the master camera's (f 64 instead of 52)
+    let as_like = warp_pe_on(&data.dir, 1.0, |rig| StereoRig {
+        reference_camera: None,
+        ..rig
+    });
+    eprintln!("unlike pair: ground truth {good}, 0.6x depth {wrong}, one camera model {as_like}");
+    assert!(good < 0.15, "photometric error with ground truth {good}");
+    assert!(wrong > 1.5 * good, "a wrong depth: {wrong} vs {good}");
+    assert!(
+        as_like > 1.5 * good,
+        "the master's model for the reference must reproject worse: {as_like} vs {good}"
+    );
 }
 
 fn micro_config(runs: &std::path::Path, name: &str, steps: usize) -> TrainConfig {
@@ -1297,4 +1321,39 @@ fn a_run_on_another_pair_of_a_rig_starts_its_curves_at_that_pairs_geometry() {
     // the run's config keeps the pair
     let kept = std::fs::read_to_string(report.run_dir.join("config.toml")).unwrap();
     assert!(kept.contains("master = \"middle\""), "{kept}");
+}
+
+#[test]
+fn a_run_on_an_unlike_pair_starts_its_curves_at_both_cameras_geometry() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let data = data_support::unlike_pinholes();
+    let overrides = frozen_conic("[64, 128]");
+    let cfg = micro_config_on(runs.path(), "unlike", 2, data, &overrides);
+    let model_cfg = cfg.model_config().unwrap();
+    let rig = *StereoData::open(&cfg.data.train).unwrap().rig();
+    assert!(!rig.has_like_cameras() && rig.is_rectified() && !rig.has_disparity());
+    let curves_of = |rig: &StereoRig| {
+        chi_train::curve_init::calibrated_curves(&model_cfg, rig)
+            .unwrap()
+            .iter()
+            .map(|c| {
+                (0..6)
+                    .map(|k| c.map_or(0.0, |v| v[k] as f32 - chi_model::gpca::LEARNED_BASE[k]))
+                    .collect::<Vec<f32>>()
+            })
+            .collect::<Vec<_>>()
+    };
+    let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+    let stored = stored_curves(&report);
+    assert_eq!(stored, curves_of(&rig), "the curves of the unlike pair");
+    let one_model = StereoRig {
+        reference_camera: None,
+        ..rig
+    };
+    assert_ne!(
+        stored,
+        curves_of(&one_model),
+        "not those of the master's camera twice"
+    );
 }
