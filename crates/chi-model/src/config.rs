@@ -373,6 +373,14 @@ pub struct CorrelationConfig {
     /// branch should decide. Needs `disparity_head = "blend"`; off by default (not in the paper).
     #[serde(default)]
     pub in_image_share: bool,
+    /// Cosine cost: both views' projected features are scaled to unit length over the
+    /// channels and the cost is their dot product times a learned scale
+    /// (`correlation.scale`, starting at [`crate::correlation::COSINE_SCALE_INIT`]), so its
+    /// sharpness no longer shrinks with the projection's weights (the raw cost is bilinear in
+    /// them: weights shrinking towards 0 flatten the volume, a stationary point). Off by
+    /// default (the raw `<f_m, f_r> / sqrt(channels)`; not in the paper).
+    #[serde(default)]
+    pub cosine: bool,
 }
 
 fn correlation_step_default() -> usize {

@@ -14,7 +14,8 @@
 //! largest step weight. With [`CorrelationConfig::aggregate`] residual 3x3 convolutions over
 //! the volume (steps as channels) smooth and reshape the cost before the softmax, so a cell of
 //! a texture-poor wall can take its neighbours' evidence (cost aggregation, as in classical
-//! and learned stereo).
+//! and learned stereo). With [`CorrelationConfig::cosine`] the cost is the cosine of the two
+//! projected features times a learned scale instead of their dot product.
 
 use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -26,6 +27,13 @@ use chi_nn::conv::Conv;
 
 /// Stride of the stem features the correlation compares (the stem's first tap).
 pub const CORRELATION_STRIDE: usize = 4;
+
+/// The cosine cost's starting scale (`correlation.scale`): a temperature of 0.1, as in
+/// contrastive feature matching, so cosines of -1 to 1 span logits of -10 to 10.
+pub const COSINE_SCALE_INIT: f64 = 10.0;
+
+/// Added to a feature's squared length before its unit scaling (a zero feature stays zero).
+const COSINE_EPS: f64 = 1e-6;
 
 /// The bias of a step that leaves the reference image (a softmax weight of ~0).
 const OUTSIDE: f32 = -1e4;
@@ -120,11 +128,14 @@ impl Module for AggregationBlock {
     }
 }
 
-/// The correlation readout (parameters `correlation.proj.{weight,bias}`, and
-/// `correlation.aggregate.{i}.{a,b}.{weight,bias}` with [`CorrelationConfig::aggregate`]).
+/// The correlation readout (parameters `correlation.proj.{weight,bias}`,
+/// `correlation.aggregate.{i}.{a,b}.{weight,bias}` with [`CorrelationConfig::aggregate`], and
+/// `correlation.scale` with [`CorrelationConfig::cosine`]).
 #[derive(Debug, Clone)]
 pub struct Correlation {
     proj: Conv,
+    /// The cosine cost's learned scale, `(1,)`; absent: the raw cost over `sqrt(channels)`.
+    cosine_scale: Option<Tensor>,
     aggregate: Vec<AggregationBlock>,
     levels: usize,
     channels: usize,
@@ -138,6 +149,10 @@ impl Correlation {
         let c_in = cfg.embed.tap_channels()[0];
         Ok(Self {
             proj: Conv::new(c_in, corr.channels, 3, 1, true, vb.pp("proj"))?,
+            cosine_scale: corr
+                .cosine
+                .then(|| vb.get_with_hints(1, "scale", candle_nn::Init::Const(COSINE_SCALE_INIT)))
+                .transpose()?,
             aggregate: (0..corr.aggregate)
                 .map(|i| AggregationBlock::new(corr.levels, vb.pp("aggregate").pp(i)))
                 .collect::<Result<_>>()?,
@@ -151,7 +166,15 @@ impl Correlation {
     /// The step weights `(B, levels, h, w)` of master cells against the reference, from the
     /// stride-4 taps of both views stacked `(2B, C, h, w)` (masters first) and the rig's sweep.
     pub fn weights(&self, taps: &Tensor, sweep: &SweepGrid) -> Result<Tensor> {
-        let feats = self.proj.forward(taps)?;
+        let mut feats = self.proj.forward(taps)?;
+        if self.cosine_scale.is_some() {
+            let length = feats
+                .sqr()?
+                .sum_keepdim(1)?
+                .affine(1.0, COSINE_EPS)?
+                .sqrt()?;
+            feats = feats.broadcast_div(&length)?;
+        }
         let (b2, k, h, w) = feats.dims4()?;
         let b = b2 / 2;
         let (fm, fr) = (feats.narrow(0, 0, b)?, feats.narrow(0, b, b)?);
@@ -164,10 +187,11 @@ impl Correlation {
         }
         let (sampled, _) = chi_nn::grid_sample::bilinear(&fr, &sweep.x, &sweep.y)?;
         let sampled = sampled.reshape((b, k, self.levels, h, w))?;
-        let mut cost = sampled
-            .broadcast_mul(&fm.unsqueeze(2)?)?
-            .sum(1)?
-            .affine(1.0 / (self.channels as f64).sqrt(), 0.0)?;
+        let dot = sampled.broadcast_mul(&fm.unsqueeze(2)?)?.sum(1)?;
+        let mut cost = match &self.cosine_scale {
+            Some(scale) => dot.broadcast_mul(scale)?,
+            None => dot.affine(1.0 / (self.channels as f64).sqrt(), 0.0)?,
+        };
         if !self.aggregate.is_empty() {
             // steps outside the reference image sampled no features: they enter the first
             // block as zero cost, not as the clamped border's; later blocks read what the block
@@ -214,11 +238,12 @@ mod tests {
     use candle_nn::VarMap;
 
     /// A correlation on a micro config whose projection is the identity (centre tap 1), with
-    /// `aggregate` fresh aggregation blocks, and its variables.
+    /// `aggregate` fresh aggregation blocks and the raw or the cosine cost, and its variables.
     fn identity_correlation(
         levels: usize,
         step: usize,
         aggregate: usize,
+        cosine: bool,
     ) -> (Correlation, usize, VarMap) {
         let cfg = crate::presets::micro();
         let c = cfg.embed.tap_channels()[0];
@@ -228,6 +253,7 @@ mod tests {
             step,
             aggregate,
             in_image_share: false,
+            cosine,
         };
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
@@ -293,7 +319,7 @@ mod tests {
 
     #[test]
     fn a_reference_shifted_by_two_steps_reads_as_eight_pixels_and_cannot_look_outside_it() {
-        let (corr, c, _) = identity_correlation(6, 4, 0);
+        let (corr, c, _) = identity_correlation(6, 4, 0, false);
         let (h, w) = (3, 16);
         let taps = two_cells_apart(c, (h, w));
         // a rectified rig's sweep: step k of cell j is cell j - k (pixel 4 (j - k))
@@ -342,7 +368,7 @@ mod tests {
     #[test]
     fn half_cell_steps_read_the_same_eight_pixels_at_twice_the_step_count() {
         // 2 px steps: the 8 px match is step 4 (odd steps sample between cells)
-        let (corr, c, _) = identity_correlation(8, 2, 0);
+        let (corr, c, _) = identity_correlation(8, 2, 0, false);
         let (h, w) = (3, 16);
         let sweep = row_sweep(8, 2.0, (h, w));
         let p = corr.weights(&two_cells_apart(c, (h, w)), &sweep).unwrap();
@@ -365,11 +391,11 @@ mod tests {
         let (h, w) = (3, 10);
         let levels = 4;
         // soft features, so that the softmax is not one-hot and the filter shows
-        let (raw, c, _) = identity_correlation(levels, 4, 0);
+        let (raw, c, _) = identity_correlation(levels, 4, 0, false);
         let taps = two_cells_apart(c, (h, w)).affine(1.0 / 40.0, 0.0).unwrap();
         let sweep = row_sweep(levels, 4.0, (h, w));
         let p_raw = raw.weights(&taps, &sweep).unwrap();
-        let (aggregated, _, varmap) = identity_correlation(levels, 4, 1);
+        let (aggregated, _, varmap) = identity_correlation(levels, 4, 1, false);
         let fresh = aggregated.weights(&taps, &sweep).unwrap();
         let gap = (&fresh - &p_raw).unwrap().abs().unwrap().max_all().unwrap();
         assert!(
@@ -449,5 +475,61 @@ mod tests {
         let moved =
             (p_raw.squeeze(0).unwrap().to_vec3::<f32>().unwrap()[0][1][5] - p[0][1][5]).abs();
         assert!(moved > 1e-3, "the filter changed nothing: {moved}");
+    }
+
+    #[test]
+    fn the_cosine_cost_is_the_scaled_cosine_and_stays_sharp_when_the_projection_shrinks() {
+        let (h, w, levels) = (3, 16, 6);
+        let sweep = row_sweep(levels, 4.0, (h, w));
+        let weights_at = |cosine: bool, shrink: f64| {
+            let (corr, c, varmap) = identity_correlation(levels, 4, 0, cosine);
+            let data = varmap.data().lock().unwrap();
+            let proj = &data["correlation.proj.weight"];
+            proj.set(&(proj.as_tensor() * shrink).unwrap()).unwrap();
+            drop(data);
+            let taps = two_cells_apart(c, (h, w));
+            (corr.weights(&taps, &sweep).unwrap(), taps, c)
+        };
+        let mean_peak = |p: &Tensor| {
+            let peak = p.max(1).unwrap().mean_all().unwrap();
+            peak.to_scalar::<f32>().unwrap()
+        };
+        // the raw cost is bilinear in the projection: shrunk 100x, its volume is flat
+        let (raw, _, _) = weights_at(false, 1.0);
+        let (raw_shrunk, _, _) = weights_at(false, 0.01);
+        assert!(mean_peak(&raw) > 0.9, "{}", mean_peak(&raw));
+        assert!(mean_peak(&raw_shrunk) < 0.5, "{}", mean_peak(&raw_shrunk));
+        // the cosine cost does not see the projection's scale
+        let (cosine, taps, c) = weights_at(true, 1.0);
+        let (cosine_shrunk, _, _) = weights_at(true, 0.01);
+        let gap = (&cosine - &cosine_shrunk).unwrap().abs().unwrap();
+        let gap = gap.max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(gap < 1e-5, "{gap}");
+        // and is the softmax of 10 x cos(master cell, reference cell j - k), by hand at (1, 8)
+        let t: Vec<Vec<Vec<Vec<f32>>>> = (0..2)
+            .map(|view| taps.get(view).unwrap().to_vec3().unwrap())
+            .collect();
+        let (y, x) = (1, 8);
+        let feature = |view: usize, col: usize| -> Vec<f64> {
+            (0..c).map(|ch| t[view][ch][y][col] as f64).collect()
+        };
+        let norm = |v: Vec<f64>| v.iter().map(|a| a * a).sum::<f64>().sqrt();
+        let logits: Vec<f64> = (0..levels)
+            .map(|k| {
+                let (m, r) = (feature(0, x), feature(1, x - k));
+                let dot: f64 = m.iter().zip(&r).map(|(a, b)| a * b).sum();
+                COSINE_SCALE_INIT * dot / (norm(m) * norm(r))
+            })
+            .collect();
+        let total: f64 = logits.iter().map(|l| l.exp()).sum();
+        let p3: Vec<Vec<Vec<f32>>> = cosine.squeeze(0).unwrap().to_vec3().unwrap();
+        for (k, l) in logits.iter().enumerate() {
+            let expected = l.exp() / total;
+            assert!(
+                (p3[k][y][x] as f64 - expected).abs() < 1e-5,
+                "step {k}: {} against {expected}",
+                p3[k][y][x]
+            );
+        }
     }
 }

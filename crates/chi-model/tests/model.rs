@@ -208,6 +208,7 @@ fn gradient_variants() -> Vec<ChiConfig> {
         step: 4,
         aggregate: 1,
         in_image_share: true,
+        cosine: false,
     });
     vec![micro, resnet, rect, rectilinear, correlated]
 }
@@ -615,6 +616,7 @@ fn bad_inputs_and_configs_are_errors_not_panics() {
         step: 4,
         aggregate: 0,
         in_image_share: false,
+        cosine: false,
     });
     let message = bad.validate().unwrap_err().to_string();
     assert!(

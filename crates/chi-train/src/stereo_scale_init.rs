@@ -101,6 +101,7 @@ mod tests {
             step: 4,
             aggregate: 0,
             in_image_share: false,
+            cosine: false,
         });
         let (_, with_sweep) = chi_model::init::seeded_model(&cfg, 1, &Device::Cpu).unwrap();
         apply_stereo_scale(&cfg, &with_sweep, &turned).unwrap();

@@ -62,6 +62,7 @@ mod tests {
             step,
             aggregate: 0,
             in_image_share: false,
+            cosine: false,
         });
         ChiTransformer::fresh(&cfg, &Device::Cpu).unwrap().0
     }

@@ -387,6 +387,7 @@ fn a_blending_model_reports_its_stereo_only_depth_which_is_its_depth_at_full_con
         step: 4,
         aggregate: 0,
         in_image_share: false,
+        cosine: false,
     });
     let (model, varmap) = ChiTransformer::fresh(&config, &Device::Cpu).unwrap();
     let set_bias = |value: f32| {
