@@ -29,5 +29,5 @@ fn every_experiment_config_loads() {
     let cpu = load_all(&dir.join("cpu"), "cpu-");
     assert!(cpu >= 7, "{cpu} CPU-scale configs");
     assert_eq!(load_all(&dir.join("wide"), "wide-"), 4);
-    assert_eq!(load_all(&dir.join("stereo"), "stereo-"), 81);
+    assert_eq!(load_all(&dir.join("stereo"), "stereo-"), 83);
 }
