@@ -41,6 +41,14 @@ pub struct RunConfig {
     pub val_frames: usize,
     /// Folder that holds run folders.
     pub runs_dir: PathBuf,
+    /// Split every training batch into this many slices (as equal as possible, in order), each
+    /// trained forward and backward on its own thread, with one Adam update on their gradients
+    /// weighted by the slices' pair counts (1 = off, the whole batch on one thread). Use with
+    /// `chi --threads 1`: candle's kernels then stay serial inside each slice, the level at
+    /// which a second core pays (docs/performance.md, "Why the second thread does not pay").
+    /// Masked means are taken per slice, so a split step is close to, not equal to, the whole
+    /// batch's.
+    pub data_parallel: usize,
 }
 
 impl Default for RunConfig {
@@ -52,6 +60,7 @@ impl Default for RunConfig {
             val_every: 0,
             val_frames: 8,
             runs_dir: PathBuf::from("runs"),
+            data_parallel: 1,
         }
     }
 }
@@ -248,6 +257,14 @@ impl TrainConfig {
                 field,
                 value: value.to_string(),
                 problem,
+            });
+        }
+        if self.run.data_parallel == 0 || self.run.data_parallel > self.data.batch_size.max(1) {
+            return Err(ConfigError::Invalid {
+                field: "run.data_parallel",
+                value: self.run.data_parallel.to_string(),
+                problem: "must be at least 1 and at most data.batch_size (each slice of the \
+                          batch needs a pair)",
             });
         }
         if self.data.crop_placement == crate::data::CropPlacement::Centre

@@ -232,6 +232,45 @@ pub struct FrameContext {
     pub width: usize,
 }
 
+impl Batch {
+    /// Pairs `start..start + len` of the batch (its rig shared), with their whole frames.
+    pub fn slice(&self, start: usize, len: usize) -> candle_core::Result<Batch> {
+        let rows = |t: &Tensor| t.narrow(0, start, len);
+        Ok(Batch {
+            master: rows(&self.master)?,
+            reference: rows(&self.reference)?,
+            gt_depth: rows(&self.gt_depth)?,
+            gt_valid: rows(&self.gt_valid)?,
+            gt_foreground: self.gt_foreground.as_ref().map(rows).transpose()?,
+            rig: self.rig.clone(),
+            frames: self.frames[start..start + len].to_vec(),
+            context: match &self.context {
+                Some(c) => Some(Box::new(FrameContext {
+                    full: c.full.slice(start, len)?,
+                    ..**c
+                })),
+                None => None,
+            },
+        })
+    }
+
+    /// The batch cut into `parts` consecutive slices as equal as possible (the first ones a
+    /// pair longer), `parts` clamped to `1..=` the batch size.
+    pub fn split(&self, parts: usize) -> candle_core::Result<Vec<Batch>> {
+        let n = self.master.dim(0)?;
+        let parts = parts.clamp(1, n.max(1));
+        let mut start = 0;
+        (0..parts)
+            .map(|i| {
+                let len = n / parts + usize::from(i < n % parts);
+                let slice = self.slice(start, len);
+                start += len;
+                slice
+            })
+            .collect()
+    }
+}
+
 impl FrameContext {
     /// The batch's window `(B, C, height, width)` of a map `(B, C, H, W)` over the whole frames.
     pub fn crop(&self, map: &Tensor) -> candle_core::Result<Tensor> {

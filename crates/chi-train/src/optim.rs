@@ -154,6 +154,34 @@ impl Adam {
         Ok(sum.sqrt())
     }
 
+    /// The gradients `sum_i w_i g_i` of every variable over weighted gradient stores (the
+    /// slices of a data-parallel step), in the order given; a variable without a gradient in
+    /// any store keeps none. The first store carries the result.
+    pub fn weighted_gradients(&self, parts: Vec<(f64, GradStore)>) -> Result<GradStore> {
+        let mut parts = parts.into_iter();
+        let Some((w0, mut merged)) = parts.next() else {
+            candle_core::bail!("Adam::weighted_gradients: no gradient stores");
+        };
+        let rest: Vec<(f64, GradStore)> = parts.collect();
+        for s in &self.slots {
+            let var = s.var.as_tensor();
+            let mut sum = merged.remove(var).map(|g| g.affine(w0, 0.0)).transpose()?;
+            for (w, grads) in &rest {
+                if let Some(g) = grads.get(var) {
+                    let g = g.affine(*w, 0.0)?;
+                    sum = Some(match sum {
+                        Some(acc) => (acc + g)?,
+                        None => g,
+                    });
+                }
+            }
+            if let Some(g) = sum {
+                merged.insert(var, g);
+            }
+        }
+        Ok(merged)
+    }
+
     /// Names of variables whose gradient is missing or not finite.
     pub fn bad_gradients(&self, grads: &GradStore) -> Result<Vec<String>> {
         let mut bad = Vec::new();

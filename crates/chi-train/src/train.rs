@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use candle_core::backprop::GradStore;
 use candle_core::Device;
 use candle_nn::VarMap;
 use chi_model::dcr_block::CaTrace;
@@ -275,8 +276,7 @@ pub fn train_step(
     step: usize,
     checkpoint: &str,
 ) -> Result<LogLine, TrainError> {
-    let (_, terms) = step_loss(model, batch, cfg)?;
-    let values = terms.values()?;
+    let (values, grads) = batch_gradients(model, opt, batch, cfg)?;
     let non_finite = |term: String, value: f32| TrainError::NonFinite {
         step,
         term,
@@ -286,7 +286,6 @@ pub fn train_step(
     if let Some((name, v)) = values.iter().find(|(_, v)| !v.is_finite()) {
         return Err(non_finite(format!("loss term {name}"), *v));
     }
-    let grads = terms.total.backward()?;
     if let Some(name) = opt.bad_gradients(&grads)?.first() {
         return Err(non_finite(format!("gradient of {name}"), f32::NAN));
     }
@@ -298,6 +297,47 @@ pub fn train_step(
     };
     opt.apply(&grads)?;
     Ok(line)
+}
+
+/// Loss terms and gradients of one batch: on this thread, or with `run.data_parallel` > 1 over
+/// that many slices of it on as many threads, the terms and gradients weighted by the slices'
+/// pair counts (summed in slice order, so the step does not depend on thread timing).
+fn batch_gradients(
+    model: &ChiTransformer,
+    opt: &Adam,
+    batch: &Batch,
+    cfg: &TrainConfig,
+) -> Result<(Vec<(&'static str, f32)>, GradStore), TrainError> {
+    let one = |slice: &Batch| -> Result<_, TrainError> {
+        let (_, terms) = step_loss(model, slice, cfg)?;
+        Ok((terms.values()?, terms.total.backward()?))
+    };
+    if cfg.run.data_parallel <= 1 {
+        return one(batch);
+    }
+    let slices = batch.split(cfg.run.data_parallel)?;
+    let results: Vec<Result<_, TrainError>> = std::thread::scope(|s| {
+        let handles: Vec<_> = slices.iter().map(|b| s.spawn(|| one(b))).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+            .collect()
+    });
+    let pairs = batch.master.dim(0)? as f64;
+    let mut values: Vec<(&'static str, f32)> = Vec::new();
+    let mut parts = Vec::with_capacity(slices.len());
+    for (slice, result) in slices.iter().zip(results) {
+        let (slice_values, grads) = result?;
+        let weight = slice.master.dim(0)? as f64 / pairs;
+        if values.is_empty() {
+            values = slice_values.iter().map(|&(n, _)| (n, 0.0)).collect();
+        }
+        for ((_, sum), (_, v)) in values.iter_mut().zip(&slice_values) {
+            *sum += (weight * *v as f64) as f32;
+        }
+        parts.push((weight, grads));
+    }
+    Ok((values, opt.weighted_gradients(parts)?))
 }
 
 /// Writes the checkpoint into `<run>/<name>` via a temporary folder.

@@ -723,6 +723,83 @@ fn a_nan_in_the_input_stops_training_naming_the_step_and_term() {
     assert!(msg.contains("runs/nan/last"), "{msg}");
 }
 
+/// `batch` with each tensor's first pair repeated twice.
+fn twice_the_first_pair(batch: &chi_train::data::Batch) -> chi_train::data::Batch {
+    let first = batch.slice(0, 1).unwrap();
+    let two = |t: &Tensor| Tensor::cat(&[t, t], 0).unwrap();
+    chi_train::data::Batch {
+        master: two(&first.master),
+        reference: two(&first.reference),
+        gt_depth: two(&first.gt_depth),
+        gt_valid: two(&first.gt_valid),
+        gt_foreground: first.gt_foreground.as_ref().map(two),
+        frames: [first.frames.clone(), first.frames.clone()].concat(),
+        ..first
+    }
+}
+
+#[test]
+fn a_data_parallel_step_weights_its_slices_to_the_whole_batchs_loss_and_gradient() {
+    let runs = tempfile::tempdir().unwrap();
+    let whole = micro_config(runs.path(), "whole", 1);
+    let mut split = whole.clone();
+    split.run.data_parallel = 2;
+    split.validate().unwrap();
+    let data = StereoData::open(&whole.data.train).unwrap();
+    let batch = data
+        .train_batch(&whole.data, whole.seed, 0, &Device::Cpu)
+        .unwrap();
+    let sizes = |parts: usize| -> Vec<usize> {
+        let slices = batch.split(parts).unwrap();
+        slices.iter().map(|b| b.master.dim(0).unwrap()).collect()
+    };
+    assert_eq!(sizes(2), [1, 1]);
+    assert_eq!(sizes(7), [1, 1], "clamped to the batch size");
+    let second = batch.slice(1, 1).unwrap();
+    assert_eq!(second.frames, batch.frames[1..]);
+    let diff: f32 = (second.master - batch.master.narrow(0, 1, 1).unwrap())
+        .unwrap()
+        .abs()
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .to_scalar()
+        .unwrap();
+    assert_eq!(diff, 0.0);
+    // Two equal pairs: each slice's masked means are the whole batch's, so the weighted step
+    // must equal the whole one; a slice weight of 1, or the parameter-only regularisers
+    // counted per slice, would double the gradient's norm.
+    let same = twice_the_first_pair(&batch);
+    let step = |cfg: &TrainConfig| {
+        let (model, varmap) =
+            chi_model::init::seeded_model(&cfg.model_config().unwrap(), 0, &Device::Cpu).unwrap();
+        let mut opt = chi_train::optim::Adam::new(&varmap, cfg.optim.clone()).unwrap();
+        train_step(&model, &mut opt, &same, cfg, 0, "none").unwrap()
+    };
+    let (a, b) = (step(&whole), step(&split));
+    let close = |x: f32, y: f32| (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1e-3);
+    assert!(close(a.grad_norm, b.grad_norm), "{} vs {}", a.grad_norm, b.grad_norm);
+    assert!(a.grad_norm > 0.0);
+    for ((name, x), (_, y)) in a.terms.iter().zip(&b.terms) {
+        assert!(close(*x, *y), "{name}: {x} vs {y}");
+    }
+    // Different pairs: the step's terms are the mean of its slices' own.
+    let (model, varmap) =
+        chi_model::init::seeded_model(&split.model_config().unwrap(), 0, &Device::Cpu).unwrap();
+    let mut opt = chi_train::optim::Adam::new(&varmap, split.optim.clone()).unwrap();
+    let own: Vec<f32> = batch
+        .split(2)
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let (_, t) = chi_train::train::step_loss(&model, s, &split).unwrap();
+            t.values().unwrap()[0].1
+        })
+        .collect();
+    let line = train_step(&model, &mut opt, &batch, &split, 0, "none").unwrap();
+    assert!(close(line.terms[0].1, 0.5 * (own[0] + own[1])), "{:?} vs {own:?}", line.terms[0]);
+}
+
 /// A config with every required key: the micro preset and empty splits.
 const MINIMAL_CONFIG: &str = "name = \"x\"\n[model]\npreset = \"micro\"\n[data]\ntrain = []\nval = []\ntest = []\nflip = false\ncolor_jitter = 0.0\nbatch_size = 1\n";
 
@@ -772,6 +849,9 @@ fn unusable_values_are_refused_naming_the_field() {
     assert!(write(base).is_ok());
     for (section, field, value) in [
         ("run", "steps", "0"),
+        ("run", "data_parallel", "0"),
+        // MINIMAL_CONFIG's batch has one pair
+        ("run", "data_parallel", "2"),
         ("optim", "lr_rest", "-1e-4"),
         ("optim", "lr_embed", "nan"),
         ("optim", "lr_rest", "inf"),
