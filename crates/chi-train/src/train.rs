@@ -320,7 +320,10 @@ fn batch_gradients(
         let handles: Vec<_> = slices.iter().map(|b| s.spawn(|| one(b))).collect();
         handles
             .into_iter()
-            .map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            })
             .collect()
     });
     let pairs = batch.master.dim(0)? as f64;

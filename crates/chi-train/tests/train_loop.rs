@@ -778,7 +778,12 @@ fn a_data_parallel_step_weights_its_slices_to_the_whole_batchs_loss_and_gradient
     };
     let (a, b) = (step(&whole), step(&split));
     let close = |x: f32, y: f32| (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1e-3);
-    assert!(close(a.grad_norm, b.grad_norm), "{} vs {}", a.grad_norm, b.grad_norm);
+    assert!(
+        close(a.grad_norm, b.grad_norm),
+        "{} vs {}",
+        a.grad_norm,
+        b.grad_norm
+    );
     assert!(a.grad_norm > 0.0);
     for ((name, x), (_, y)) in a.terms.iter().zip(&b.terms) {
         assert!(close(*x, *y), "{name}: {x} vs {y}");
@@ -797,7 +802,11 @@ fn a_data_parallel_step_weights_its_slices_to_the_whole_batchs_loss_and_gradient
         })
         .collect();
     let line = train_step(&model, &mut opt, &batch, &split, 0, "none").unwrap();
-    assert!(close(line.terms[0].1, 0.5 * (own[0] + own[1])), "{:?} vs {own:?}", line.terms[0]);
+    assert!(
+        close(line.terms[0].1, 0.5 * (own[0] + own[1])),
+        "{:?} vs {own:?}",
+        line.terms[0]
+    );
 }
 
 /// A config with every required key: the micro preset and empty splits.
