@@ -158,15 +158,11 @@ impl Adam {
     /// slices of a data-parallel step), in the order given; a variable without a gradient in
     /// any store keeps none. The first store carries the result.
     pub fn weighted_gradients(&self, parts: Vec<(f64, GradStore)>) -> Result<GradStore> {
-        let mut parts = parts.into_iter();
-        let Some((w0, mut merged)) = parts.next() else {
-            candle_core::bail!("Adam::weighted_gradients: no gradient stores");
-        };
-        let rest: Vec<(f64, GradStore)> = parts.collect();
+        let mut sums = Vec::with_capacity(self.slots.len());
         for s in &self.slots {
             let var = s.var.as_tensor();
-            let mut sum = merged.remove(var).map(|g| g.affine(w0, 0.0)).transpose()?;
-            for (w, grads) in &rest {
+            let mut sum: Option<Tensor> = None;
+            for (w, grads) in &parts {
                 if let Some(g) = grads.get(var) {
                     let g = g.affine(*w, 0.0)?;
                     sum = Some(match sum {
@@ -175,9 +171,13 @@ impl Adam {
                     });
                 }
             }
-            if let Some(g) = sum {
-                merged.insert(var, g);
-            }
+            sums.extend(sum.map(|g| (var, g)));
+        }
+        let Some((_, mut merged)) = parts.into_iter().next() else {
+            candle_core::bail!("Adam::weighted_gradients: no gradient stores");
+        };
+        for (var, g) in sums {
+            merged.insert(var, g);
         }
         Ok(merged)
     }
