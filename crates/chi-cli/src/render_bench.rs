@@ -1,5 +1,6 @@
 //! The renderer benchmark behind `chi bench render`: BVH build time, primary-ray closest-hit
-//! throughput (1 thread and all threads), the wall time of one fisheye stereo pair with depth,
+//! throughput (1 thread and all threads; one ray at a time and in packets of
+//! [`chi_render::PACKET`]), the wall time of one fisheye stereo pair with depth,
 //! and peak memory on a large generated scene; optionally Embree 3 on the same triangles and rays.
 //!
 //! Every figure is measured [`BenchConfig::repetitions`] times, interleaved (build, chi 1 thread,
@@ -17,6 +18,9 @@
 //! | u64         | ray count R                                                        |
 //! | T x 9 f32   | vertices v0.xyz v1.xyz v2.xyz of each triangle, world metres       |
 //! | R x 8 f32   | origin.xyz, unit direction.xyz, t_min (0), t_max (+inf)            |
+//!
+//! (The rays are the pixels of 4x4 tiles, tile after tile in row-major order, each tile's pixels
+//! row-major: the order a renderer traces them in, and chi's packets.)
 //! | R x f32     | chi's closest-hit distance (+inf for a miss)                       |
 //!
 //! The f32 values are exactly those chi's f32 BVH traversal starts from.
@@ -41,8 +45,11 @@ use chi_render::{Lighting, Sampling, Shader, Tracer};
 
 use crate::render_cmd::defaults;
 
-/// Rays per rayon work item in the throughput measurement (the Embree program uses the same).
+/// Rays per rayon work item in the throughput measurement (the Embree program uses the same; a
+/// multiple of [`chi_render::PACKET`]).
 const CHUNK: usize = 1024;
+/// Side of the pixel tiles the throughput rays are ordered in (one tile is one packet).
+const TILE: u32 = 4;
 /// Horizontal field of view of the throughput camera, degrees.
 const RAY_CAMERA_HFOV_DEG: f64 = defaults::HFOV_DEG;
 /// Full field of view of the rendered equidistant fisheye pair, degrees.
@@ -249,6 +256,13 @@ pub struct BenchReport {
     pub mrays_1: Spread,
     /// Closest-hit throughput on all threads, Mrays/s.
     pub mrays_all: Spread,
+    /// Closest-hit throughput in packets ([`Tracer::closest_hits`]) on 1 thread, Mrays/s.
+    pub packet_mrays_1: Spread,
+    /// Closest-hit throughput in packets on all threads, Mrays/s.
+    pub packet_mrays_all: Spread,
+    /// Fraction of the rays whose packet hit equals the single-ray hit (triangle, distance and
+    /// barycentrics, bit for bit).
+    pub packet_agreement: f64,
     /// Embree on the same triangles and rays, when configured.
     pub embree: Option<EmbreeFigures>,
     /// Rendered view size (square) and spp.
@@ -263,12 +277,19 @@ pub struct BenchReport {
 }
 
 impl BenchReport {
-    /// Median chi / median Embree throughput on (1 thread, all threads), when Embree ran.
-    pub fn embree_ratio(&self) -> Option<(f64, f64)> {
+    /// Median chi / median Embree throughput on (1 thread, all threads), one ray at a time and
+    /// in packets, when Embree ran: ((single 1, single all), (packets 1, packets all)).
+    pub fn embree_ratio(&self) -> Option<((f64, f64), (f64, f64))> {
         self.embree.as_ref().map(|e| {
             (
-                self.mrays_1.median / e.mrays_1.median,
-                self.mrays_all.median / e.mrays_all.median,
+                (
+                    self.mrays_1.median / e.mrays_1.median,
+                    self.mrays_all.median / e.mrays_all.median,
+                ),
+                (
+                    self.packet_mrays_1.median / e.mrays_1.median,
+                    self.packet_mrays_all.median / e.mrays_all.median,
+                ),
             )
         })
     }
@@ -329,6 +350,21 @@ impl fmt::Display for BenchReport {
             "Mrays/s",
             2,
         )?;
+        let packets = format!("closest hit, {}-ray packets", chi_render::PACKET);
+        row(
+            f,
+            &format!("{packets}, 1 thread"),
+            self.packet_mrays_1,
+            "Mrays/s",
+            2,
+        )?;
+        row(
+            f,
+            &format!("{packets}, {} threads", self.threads),
+            self.packet_mrays_all,
+            "Mrays/s",
+            2,
+        )?;
         if let Some(e) = &self.embree {
             row(
                 f,
@@ -366,8 +402,14 @@ impl fmt::Display for BenchReport {
             "render with flow / without (ratio of medians): {:.2}",
             (self.render_s.median + self.flow_s.median) / self.render_s.median
         )?;
-        if let (Some((r1, rn)), Some(e)) = (self.embree_ratio(), &self.embree) {
+        writeln!(
+            f,
+            "packet hits identical to single-ray hits: {:.4}%",
+            100.0 * self.packet_agreement
+        )?;
+        if let (Some(((r1, rn), (p1, pn))), Some(e)) = (self.embree_ratio(), &self.embree) {
             writeln!(f, "chi / Embree throughput (ratio of medians): {r1:.2} on 1 thread, {rn:.2} on {} threads", self.threads)?;
+            writeln!(f, "chi packets / Embree rtcIntersect1 (ratio of medians): {p1:.2} on 1 thread, {pn:.2} on {} threads", self.threads)?;
             writeln!(
                 f,
                 "rays agreeing with Embree (same hit/miss, |dt| <= 1e-4 max(1, t)): {:.4}%",
@@ -461,10 +503,18 @@ fn pool(threads: usize) -> Result<ThreadPool, BenchError> {
 /// One primary ray: f64 origin and unit direction, as `Tracer::closest_hit` takes them.
 type PrimaryRay = (DVec3, DVec3);
 
+/// The pixel-centre rays of `camera`, in [`TILE`] x [`TILE`] tiles (see the module docs).
 fn pixel_rays(camera: &Camera, camera_to_world: DMat4) -> Vec<PrimaryRay> {
     let origin = camera_to_world.transform_point3(DVec3::ZERO);
-    (0..camera.height)
-        .flat_map(|j| (0..camera.width).map(move |i| DVec2::new(i as f64, j as f64)))
+    let (w, h) = (camera.width, camera.height);
+    let tile = |(tx, ty): (u32, u32)| {
+        (ty..(ty + TILE).min(h)).flat_map(move |j| (tx..(tx + TILE).min(w)).map(move |i| (i, j)))
+    };
+    (0..h)
+        .step_by(TILE as usize)
+        .flat_map(|ty| (0..w).step_by(TILE as usize).map(move |tx| (tx, ty)))
+        .flat_map(tile)
+        .map(|(i, j)| DVec2::new(i as f64, j as f64))
         .filter_map(|px| camera.unproject(px))
         .map(|d| (origin, camera_to_world.transform_vector3(d).normalize()))
         .collect()
@@ -482,10 +532,27 @@ fn trace_all(tracer: &Tracer, rays: &[PrimaryRay]) -> usize {
         .sum()
 }
 
-/// Seconds for one pass of `trace_all` on `pool`.
-fn time_trace(pool: &ThreadPool, tracer: &Tracer, rays: &[PrimaryRay]) -> f64 {
+/// [`trace_all`] in packets ([`Tracer::closest_hits`]).
+fn trace_all_packets(tracer: &Tracer, rays: &[PrimaryRay]) -> usize {
+    rays.par_chunks(CHUNK)
+        .map(|chunk| {
+            let mut hits = [None; CHUNK];
+            let hits = &mut hits[..chunk.len()];
+            tracer.closest_hits(chunk, 0.0, f64::INFINITY, hits);
+            hits.iter().filter(|h| h.is_some()).count()
+        })
+        .sum()
+}
+
+/// Seconds for one pass of `trace` on `pool`.
+fn time_trace(
+    pool: &ThreadPool,
+    trace: fn(&Tracer, &[PrimaryRay]) -> usize,
+    tracer: &Tracer,
+    rays: &[PrimaryRay],
+) -> f64 {
     let start = Instant::now();
-    std::hint::black_box(pool.install(|| trace_all(tracer, rays)));
+    std::hint::black_box(pool.install(|| trace(tracer, rays)));
     start.elapsed().as_secs_f64()
 }
 
@@ -656,16 +723,24 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let pose = pose_of(&scene)?;
     let (w, h) = config.ray_camera;
     let rays = pixel_rays(&Camera::pinhole_hfov(w, h, RAY_CAMERA_HFOV_DEG)?, pose);
-    // Untimed warm-up pass, which also records chi's hits for the dump.
-    let hit_t: Vec<f32> = all.install(|| {
+    // Untimed warm-up passes, which also record chi's hits for the dump and compare the packets'.
+    let single: Vec<_> = all.install(|| {
         rays.par_iter()
-            .map(|(o, d)| {
-                tracer
-                    .closest_hit(*o, *d, 0.0, f64::INFINITY)
-                    .map_or(f32::INFINITY, |h| h.t as f32)
-            })
+            .map(|(o, d)| tracer.closest_hit(*o, *d, 0.0, f64::INFINITY))
             .collect()
     });
+    let mut packed = vec![None; rays.len()];
+    all.install(|| {
+        rays.par_chunks(CHUNK)
+            .zip(packed.par_chunks_mut(CHUNK))
+            .for_each(|(rays, hits)| tracer.closest_hits(rays, 0.0, f64::INFINITY, hits))
+    });
+    let packet_agreement = single.iter().zip(&packed).filter(|(a, b)| a == b).count() as f64
+        / rays.len().max(1) as f64;
+    let hit_t: Vec<f32> = single
+        .iter()
+        .map(|h| h.map_or(f32::INFINITY, |h| h.t as f32))
+        .collect();
     let hit_fraction =
         hit_t.iter().filter(|t| t.is_finite()).count() as f64 / rays.len().max(1) as f64;
     let temp_dump;
@@ -697,6 +772,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let mut build = Vec::new();
     let (mut chi_1, mut chi_all, mut render, mut flow) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut packets_1, mut packets_all) = (Vec::new(), Vec::new());
     // the next frame of a sequence: 10 cm further along the optical axis
     let flow_poses = [
         pose,
@@ -708,11 +784,18 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     for rep in 1..=config.repetitions {
         progress(&format!("repetition {rep} of {}", config.repetitions));
         build.push(Tracer::new(&scene).build_time().as_secs_f64());
-        for (threads, pool, chi, em) in [
-            (1, &one, &mut chi_1, &mut em_1),
-            (config.threads, &all, &mut chi_all, &mut em_all),
+        for (threads, pool, chi, packets, em) in [
+            (1, &one, &mut chi_1, &mut packets_1, &mut em_1),
+            (
+                config.threads,
+                &all,
+                &mut chi_all,
+                &mut packets_all,
+                &mut em_all,
+            ),
         ] {
-            chi.push(mrays(time_trace(pool, &tracer, &rays)));
+            chi.push(mrays(time_trace(pool, trace_all, &tracer, &rays)));
+            packets.push(mrays(time_trace(pool, trace_all_packets, &tracer, &rays)));
             if let (Some(program), Some(path)) = (&config.embree, &dump) {
                 let (v, build_s, agree, trace_s) = run_embree(program, path, threads)?;
                 em.push(mrays(trace_s));
@@ -746,6 +829,9 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
         hit_fraction,
         mrays_1: Spread::of(&chi_1),
         mrays_all: Spread::of(&chi_all),
+        packet_mrays_1: Spread::of(&packets_1),
+        packet_mrays_all: Spread::of(&packets_all),
+        packet_agreement,
         embree,
         render: (config.render_size, config.render_spp),
         render_s: Spread::of(&render),
@@ -816,6 +902,8 @@ mod tests {
         assert!(
             report.triangles > 0 && report.mrays_1.median > 0.0 && report.mrays_all.median > 0.0
         );
+        assert!(report.packet_mrays_1.median > 0.0 && report.packet_mrays_all.median > 0.0);
+        assert_eq!(report.packet_agreement, 1.0);
         assert!(
             report.hit_fraction > 0.9,
             "a closed room is hit everywhere: {}",

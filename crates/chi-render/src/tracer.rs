@@ -25,6 +25,10 @@ use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 
 use crate::alpha_mask::AlphaMasks;
+use packet::Packet;
+pub use packet::PACKET;
+
+mod packet;
 
 /// A ray's closest intersection.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,6 +52,15 @@ const MAX_LEAF_PRIMS: u32 = 1 << LEAF_COUNT_BITS;
 /// Factor on the far slab distance (1 + 2 gamma(3), rounded up; Ize, "Robust BVH Ray
 /// Traversal", 2013) that makes the f32 box test conservative.
 const ROBUST_FAR: f32 = 1.0 + 4.0 * f32::EPSILON;
+/// How far along a ray a box can hold a hit at most `t_max` away: `t_max` widened like the far
+/// slab (the entry distance of a box is rounded too, so a hit on the box's face at exactly the
+/// closest distance so far could otherwise be culled, and which of two hits at equal distances
+/// wins would depend on the order of the visits).
+#[inline(always)]
+fn reach(t_max: f32) -> f32 {
+    t_max * ROBUST_FAR
+}
+
 /// Traversal stack entries kept on the call stack; deeper trees use a heap stack.
 const INLINE_STACK: usize = 192;
 
@@ -132,30 +145,58 @@ impl Tracer {
 
     /// Closest hit of the ray `origin + t dir` with `t` in (`t_min`, `t_max`); `dir` must be unit.
     pub fn closest_hit(&self, origin: DVec3, dir: DVec3, t_min: f64, t_max: f64) -> Option<Hit> {
-        let ray = Ray::new(
-            origin.as_vec3a(),
-            dir.as_vec3a(),
-            t_min as f32,
-            t_max as f32,
-        );
+        let ray = f32_ray(origin, dir, t_min, t_max);
         let (id, t32) = self.traverse::<false>(ray)?;
+        Some(self.refine(id, t32, origin, dir))
+    }
+
+    /// [`Self::closest_hit`] of every ray (origin, unit direction) into `hits`, traced in
+    /// packets of [`PACKET`] consecutive rays: the same hits bit for bit, faster when
+    /// consecutive rays are coherent (the rays of a pixel tile). A packet whose directions
+    /// differ in sign along an axis is traced one ray at a time. Lengths must match.
+    pub fn closest_hits(
+        &self,
+        rays: &[(DVec3, DVec3)],
+        t_min: f64,
+        t_max: f64,
+        hits: &mut [Option<Hit>],
+    ) {
+        assert_eq!(rays.len(), hits.len(), "one hit per ray");
+        for (rays, hits) in rays.chunks(PACKET).zip(hits.chunks_mut(PACKET)) {
+            let mut f32_rays = [f32_ray(DVec3::ZERO, DVec3::Z, 0.0, 0.0); PACKET];
+            for (to, &(origin, dir)) in f32_rays.iter_mut().zip(rays) {
+                *to = f32_ray(origin, dir, t_min, t_max);
+            }
+            let Some(mut packet) = Packet::new(&f32_rays[..rays.len()]) else {
+                for (hit, &(origin, dir)) in hits.iter_mut().zip(rays) {
+                    *hit = self.closest_hit(origin, dir, t_min, t_max);
+                }
+                continue;
+            };
+            self.trace_packet(&mut packet, false);
+            for (lane, (hit, &(origin, dir))) in hits.iter_mut().zip(rays).enumerate() {
+                *hit = packet
+                    .hit(lane)
+                    .map(|(id, t32)| self.refine(id, t32, origin, dir));
+            }
+        }
+    }
+
+    /// The hit of f32 traversal result (`id`, `t32`) with its distance and barycentrics
+    /// recomputed in f64 from the exact triangle.
+    fn refine(&self, id: usize, t32: f32, origin: DVec3, dir: DVec3) -> Hit {
         let (t, uv) =
             intersect_f64(&self.exact[id], origin, dir).unwrap_or((t32 as f64, (0.0, 0.0)));
-        Some(Hit {
+        Hit {
             triangle: self.scene_index[id],
             t,
             uv,
-        })
+        }
     }
 
     /// Whether anything blocks the segment from `origin` along unit `dir` up to `t_max`.
     pub fn occluded(&self, origin: DVec3, dir: DVec3, t_min: f64, t_max: f64) -> bool {
-        let ray = Ray::new(
-            origin.as_vec3a(),
-            dir.as_vec3a(),
-            t_min as f32,
-            t_max as f32,
-        );
+        let ray = f32_ray(origin, dir, t_min, t_max);
         self.traverse::<true>(ray).is_some()
     }
 
@@ -201,7 +242,7 @@ impl Tracer {
                     .min((b[fy] - oy) * ry)
                     .min((b[fz] - oz) * rz)
                     * ROBUST_FAR)
-                    .min(Vec4::splat(ray.tmax));
+                    .min(Vec4::splat(reach(ray.tmax)));
                 let mut mask = tnear.cmple(tfar).bitmask();
                 if mask != 0 {
                     let t = tnear.to_array();
@@ -250,11 +291,11 @@ impl Tracer {
                 let (first, count) = leaf_parts(cur);
                 for packet in &self.packets[first..first + count.div_ceil(4)] {
                     let t = packet.intersect(&ray).to_array();
-                    // Lanes in order with `<`: the first of equal distances wins, as one
-                    // triangle at a time would.
                     for (lane, &t) in t.iter().enumerate() {
-                        if t < ray.tmax {
-                            let prim = packet.prims[lane] as usize;
+                        let prim = packet.prims[lane] as usize;
+                        // Of equal distances the lowest primitive wins, whatever the order of
+                        // the visits (so the packet traversal finds the same hit).
+                        if t < ray.tmax || (t == ray.tmax && hit.is_some_and(|h| prim < h)) {
                             if self.cut_out(prim, &ray) {
                                 continue;
                             }
@@ -275,7 +316,7 @@ impl Tracer {
                 len -= 1;
                 // SAFETY: entries below `len` were all written by the pushes above.
                 let (child, t) = unsafe { stack[len].assume_init() };
-                if t <= ray.tmax {
+                if t <= reach(ray.tmax) {
                     cur = child;
                     break;
                 }
@@ -296,6 +337,16 @@ impl Tracer {
         let (o, d) = (ray.origin.as_dvec3(), ray.direction.as_dvec3());
         intersect_f64(&self.exact[prim], o, d).is_some_and(|(_, uv)| !masks.solid(prim, uv))
     }
+}
+
+/// The f32 ray obvhs traverses for an f64 ray.
+fn f32_ray(origin: DVec3, dir: DVec3, t_min: f64, t_max: f64) -> Ray {
+    Ray::new(
+        origin.as_vec3a(),
+        dir.as_vec3a(),
+        t_min as f32,
+        t_max as f32,
+    )
 }
 
 /// Four triangles prepared for obvhs's Möller-Trumbore test ([`Triangle::intersect`]) in
@@ -607,6 +658,92 @@ mod tests {
                 hits += brute.is_finite() as usize;
             }
             assert!(hits > 500, "{kind}: only {hits} of 3000 rays hit");
+        }
+    }
+
+    /// Packets give [`Tracer::closest_hit`]'s hit bit for bit, and of equal f32 distances both
+    /// take the lowest BVH primitive (brute force over every triangle): coherent and random
+    /// rays, rays at mesh vertices (where triangles tie), partial and mixed-octant packets, and
+    /// finite ranges.
+    #[test]
+    fn packet_traversal_matches_single_rays_and_breaks_ties_by_primitive() {
+        for kind in [
+            chi_scenegen::SceneKind::Street,
+            chi_scenegen::SceneKind::Clutter,
+        ] {
+            let scene = generated(kind);
+            let tracer = Tracer::new(&scene);
+            let mut bvh_prim = vec![0u32; scene.triangles.len()];
+            for (prim, &i) in tracer.scene_index.iter().enumerate() {
+                bvh_prim[i as usize] = prim as u32;
+            }
+            let (lo, hi) = (0..scene.triangles.len())
+                .flat_map(|i| scene.triangle_positions(i))
+                .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| {
+                    (lo.min(p.as_dvec3()), hi.max(p.as_dvec3()))
+                });
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            let (mut ties, mut hits) = (0, 0);
+            for round in 0..300 {
+                let f = DVec3::new(rng.gen(), rng.gen(), rng.gen());
+                let origin = lo + f * (hi - lo);
+                let axis = DVec3::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                )
+                .normalize();
+                // 1 to 37 rays: a coherent cone, random directions, or towards mesh vertices.
+                let n = rng.gen_range(1..38);
+                let mut rays: Vec<(DVec3, DVec3)> = (0..n)
+                    .map(|_| {
+                        let dir = match round % 3 {
+                            0 => axis + 0.05 * DVec3::new(rng.gen(), rng.gen(), rng.gen()),
+                            1 => DVec3::new(
+                                rng.gen_range(-1.0..1.0),
+                                rng.gen_range(-1.0..1.0),
+                                rng.gen_range(-1.0..1.0),
+                            ),
+                            _ => {
+                                let t = rng.gen_range(0..scene.triangles.len());
+                                scene.triangle_positions(t)[rng.gen_range(0..3)].as_dvec3() - origin
+                            }
+                        };
+                        (origin, dir.normalize())
+                    })
+                    .collect();
+                // Grouped by octant, so that most packets hold rays of one octant (the others
+                // are traced one by one).
+                rays.sort_by_key(|(_, d)| [d.x, d.y, d.z].map(|c| c < 0.0));
+                let t_max = if round % 2 == 0 { f64::INFINITY } else { 2.0 };
+                let mut packed = vec![None; rays.len()];
+                tracer.closest_hits(&rays, 0.0, t_max, &mut packed);
+                for (&(o, d), packed) in rays.iter().zip(&packed) {
+                    let single = tracer.closest_hit(o, d, 0.0, t_max);
+                    let ray = f32_ray(o, d, 0.0, t_max);
+                    assert_eq!(*packed, single, "{kind} round {round}: {o} {d}");
+                    let candidates: Vec<(f32, u32)> = (0..scene.triangles.len())
+                        .filter_map(|i| {
+                            let [v0, v1, v2] = scene.triangle_positions(i).map(Vec3A::from);
+                            let t = Triangle { v0, v1, v2 }.intersect(&ray);
+                            (t < ray.tmax).then_some((t, bvh_prim[i]))
+                        })
+                        .collect();
+                    let best = candidates
+                        .iter()
+                        .copied()
+                        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                    if let Some((t, prim)) = best {
+                        ties += (candidates.iter().filter(|c| c.0 == t).count() > 1) as usize;
+                        hits += 1;
+                        let found = single.expect("a hit the brute force finds");
+                        assert_eq!(tracer.scene_index[prim as usize], found.triangle);
+                    } else {
+                        assert!(single.is_none());
+                    }
+                }
+            }
+            assert!(hits > 1000 && ties > 20, "{kind}: {hits} hits, {ties} ties");
         }
     }
 

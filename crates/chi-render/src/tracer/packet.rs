@@ -1,0 +1,316 @@
+//! Packet traversal of the 4-wide BVH: up to [`PACKET`] rays go through the tree together.
+//!
+//! Coherent rays (the primary rays of a pixel tile, shadow rays of nearby points towards one
+//! light) visit nearly the same nodes, so the packet tests each node's four child boxes and
+//! each leaf triangle against all its rays at once, with the rays in the SIMD lanes
+//! (structure-of-arrays `[f32; PACKET]` lanes, vectorised by the compiler). The kernels are
+//! compiled for AVX-512, AVX2 and SSE4.1 and the widest one the CPU has is picked at run time
+//! ([`multiversion`]); elsewhere the portable build runs. No fused multiply-add is used: every
+//! lane computes the box slabs and obvhs's Möller-Trumbore test with the same operations in the
+//! same order as the single-ray traversal, so the two agree bit for bit on every CPU.
+//!
+//! A packet visits a node when any of its rays can still find a closer hit there; each ray keeps
+//! its own closest distance. Of equal distances, the lowest BVH primitive wins, in both
+//! traversals, so the hit does not depend on the order in which nodes are visited.
+
+use std::mem::MaybeUninit;
+
+use multiversion::multiversion;
+use obvhs::ray::Ray;
+
+use super::{leaf_parts, reach, Tracer, INLINE_STACK, LEAF, ROBUST_FAR};
+
+/// Rays traced together: 16 f32 lanes, one AVX-512 register (two AVX2, four SSE registers).
+pub const PACKET: usize = 16;
+
+/// One f32 per ray of a packet.
+type Lanes = [f32; PACKET];
+
+/// No primitive hit yet.
+const NONE: u32 = u32::MAX;
+
+/// Up to [`PACKET`] rays in structure-of-arrays layout whose directions have the same signs,
+/// and each ray's closest hit so far. Unused lanes repeat the first ray with `tmin = +inf` and
+/// `t = -inf`, so that no box or triangle test passes there.
+pub(super) struct Packet {
+    origin: [Lanes; 3],
+    direction: [Lanes; 3],
+    inv_direction: [Lanes; 3],
+    tmin: Lanes,
+    /// Per axis, whether the rays' directions are non-negative along it (obvhs's inverse
+    /// direction is never zero).
+    positive: [bool; 3],
+    /// The closest hit's distance so far, `tmax` before any hit.
+    pub(super) t: Lanes,
+    /// BVH primitive of the closest hit so far, [`NONE`] before any hit.
+    pub(super) prim: [u32; PACKET],
+}
+
+impl Packet {
+    /// The packet of `rays` (1 to [`PACKET`]), lane `k` holding ray `k`, or `None` when their
+    /// directions differ in sign along some axis (such rays are traced one at a time).
+    pub(super) fn new(rays: &[Ray]) -> Option<Self> {
+        assert!(
+            (1..=PACKET).contains(&rays.len()),
+            "{} rays in one packet",
+            rays.len()
+        );
+        let positive = [0, 1, 2].map(|axis| rays[0].inv_direction[axis] >= 0.0);
+        let same =
+            |ray: &Ray| (0..3).all(|axis| (ray.inv_direction[axis] >= 0.0) == positive[axis]);
+        if !rays.iter().all(same) {
+            return None;
+        }
+        let mut p = Self {
+            origin: [[0.0; PACKET]; 3],
+            direction: [[0.0; PACKET]; 3],
+            inv_direction: [[0.0; PACKET]; 3],
+            tmin: [f32::INFINITY; PACKET],
+            positive,
+            t: [f32::NEG_INFINITY; PACKET],
+            prim: [NONE; PACKET],
+        };
+        for lane in 0..PACKET {
+            let ray = rays.get(lane).unwrap_or(&rays[0]);
+            for axis in 0..3 {
+                p.origin[axis][lane] = ray.origin[axis];
+                p.direction[axis][lane] = ray.direction[axis];
+                p.inv_direction[axis][lane] = ray.inv_direction[axis];
+            }
+            if lane < rays.len() {
+                p.tmin[lane] = ray.tmin;
+                p.t[lane] = ray.tmax;
+            }
+        }
+        Some(p)
+    }
+
+    /// The BVH primitive and f32 distance of lane `lane`'s closest hit.
+    pub(super) fn hit(&self, lane: usize) -> Option<(usize, f32)> {
+        (self.prim[lane] != NONE).then(|| (self.prim[lane] as usize, self.t[lane]))
+    }
+
+    /// Lane `lane` as a single ray, with its closest distance so far as `tmax`.
+    fn ray(&self, lane: usize) -> Ray {
+        let v = |a: &[Lanes; 3]| glam::Vec3A::new(a[0][lane], a[1][lane], a[2][lane]);
+        Ray {
+            origin: v(&self.origin),
+            direction: v(&self.direction),
+            inv_direction: v(&self.inv_direction),
+            tmin: self.tmin[lane],
+            tmax: self.t[lane],
+        }
+    }
+}
+
+/// `a.max(b)` as SSE's `maxps` (and glam's `Vec4::max`) computes it; operands are never NaN.
+#[inline(always)]
+fn max(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `a.min(b)` as SSE's `minps` computes it; operands are never NaN.
+#[inline(always)]
+fn min(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Whether any lane of `tnear` is within [`reach`] of the packet's closest distance there.
+#[inline(always)]
+fn any_live(tnear: &Lanes, t: &Lanes) -> bool {
+    let mut live = 0u32;
+    for l in 0..PACKET {
+        live |= (tnear[l] <= reach(t[l])) as u32;
+    }
+    live != 0
+}
+
+/// Finds every lane's closest hit (or, with `any_hit`, whether anything lies in its range,
+/// marked by a primitive in `prim`), using `stack` of at least the tracer's stack size.
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+    "x86_64+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+    "x86_64+sse4.1+ssse3+sse3"
+))]
+fn traverse(
+    tracer: &Tracer,
+    p: &mut Packet,
+    any_hit: bool,
+    stack: &mut [MaybeUninit<(u32, Lanes)>],
+) {
+    let mut len = 0usize;
+    let mut cur = 0u32;
+    // Per lane, the entry distance of the current node's box (+inf for rays that miss it).
+    let mut cur_near = p.tmin;
+    loop {
+        if cur & LEAF == 0 {
+            let node = &tracer.nodes[cur as usize];
+            let b = node.bounds.map(|row| row.to_array());
+            // The rows of the near and far slab of each axis (the same for every ray).
+            let near_row = p.positive.map(|positive| if positive { 0 } else { 3 });
+            let mut near = [[f32::INFINITY; PACKET]; 4];
+            let mut packet_near = [u32::MAX; 4];
+            for c in 0..4 {
+                if b[0][c] > b[3][c] {
+                    continue; // an unused child's empty box
+                }
+                let plane =
+                    |axis: usize, far: bool| b[(near_row[axis] + 3 * far as usize) % 6 + axis][c];
+                let (nx, ny, nz) = (plane(0, false), plane(1, false), plane(2, false));
+                let (fx, fy, fz) = (plane(0, true), plane(1, true), plane(2, true));
+                let (o, r) = (&p.origin, &p.inv_direction);
+                // Non-negative distances (or +inf) order as their bits do.
+                let mut closest = u32::MAX;
+                for l in 0..PACKET {
+                    let tnear = max(
+                        max((nx - o[0][l]) * r[0][l], (ny - o[1][l]) * r[1][l]),
+                        max((nz - o[2][l]) * r[2][l], p.tmin[l]),
+                    );
+                    let reach = reach(p.t[l]);
+                    let tfar = min(
+                        min(
+                            min((fx - o[0][l]) * r[0][l], (fy - o[1][l]) * r[1][l]),
+                            (fz - o[2][l]) * r[2][l],
+                        ) * ROBUST_FAR,
+                        reach,
+                    );
+                    let enters = tnear <= tfar && cur_near[l] <= reach;
+                    let t = if enters { tnear } else { f32::INFINITY };
+                    near[c][l] = t;
+                    closest = closest.min(t.to_bits());
+                }
+                packet_near[c] = closest;
+            }
+            let hit = packet_near.map(|t| t < f32::INFINITY.to_bits());
+            // Visit the children the packet enters nearest first (by their nearest ray).
+            let mut order = [0usize; 4];
+            let mut n = 0;
+            for c in 0..4 {
+                if hit[c] {
+                    order[n] = c;
+                    n += 1;
+                }
+            }
+            if n > 0 {
+                for i in 1..n {
+                    let mut j = i;
+                    while j > 0 && packet_near[order[j - 1]] < packet_near[order[j]] {
+                        order.swap(j - 1, j);
+                        j -= 1;
+                    }
+                }
+                for &c in &order[..n - 1] {
+                    stack[len] = MaybeUninit::new((node.children[c], near[c]));
+                    len += 1;
+                }
+                cur = node.children[order[n - 1]];
+                cur_near = near[order[n - 1]];
+                continue;
+            }
+        } else {
+            let (first, count) = leaf_parts(cur);
+            for packet in &tracer.packets[first..first + count.div_ceil(4)] {
+                for k in 0..4 {
+                    if packet.lanes & (1 << k) == 0 {
+                        continue;
+                    }
+                    let at = |v: &[glam::Vec4; 3]| {
+                        [v[0].to_array()[k], v[1].to_array()[k], v[2].to_array()[k]]
+                    };
+                    let (v0, e1, e2, nrm) = (
+                        at(&packet.v0),
+                        at(&packet.e1),
+                        at(&packet.e2),
+                        at(&packet.n),
+                    );
+                    let prim = packet.prims[k];
+                    let mut accepted = [0u32; PACKET];
+                    let mut distance = [0f32; PACKET];
+                    for l in 0..PACKET {
+                        // obvhs's Möller-Trumbore in Tri4::intersect's operation order.
+                        let d = [p.direction[0][l], p.direction[1][l], p.direction[2][l]];
+                        let c = [
+                            v0[0] - p.origin[0][l],
+                            v0[1] - p.origin[1][l],
+                            v0[2] - p.origin[2][l],
+                        ];
+                        let r = [
+                            d[1] * c[2] - c[1] * d[2],
+                            d[2] * c[0] - c[2] * d[0],
+                            d[0] * c[1] - c[0] * d[1],
+                        ];
+                        let inv_det = 1.0 / (nrm[0] * d[0] + nrm[1] * d[1] + nrm[2] * d[2]);
+                        let u = (r[0] * e2[0] + r[1] * e2[1] + r[2] * e2[2]) * inv_det;
+                        let v = (r[0] * e1[0] + r[1] * e1[1] + r[2] * e1[2]) * inv_det;
+                        let w = 1.0 - u - v;
+                        let t = (nrm[0] * c[0] + nrm[1] * c[1] + nrm[2] * c[2]) * inv_det;
+                        // Sign bits clear (as obvhs, -0.0 counts as outside).
+                        let inside = (u.to_bits() | v.to_bits() | w.to_bits()) >> 31 == 0;
+                        let closer =
+                            t < p.t[l] || (t == p.t[l] && p.prim[l] != NONE && prim < p.prim[l]);
+                        let hit =
+                            inside && inv_det != 0.0 && t >= p.tmin[l] && t <= p.t[l] && closer;
+                        accepted[l] = hit as u32;
+                        distance[l] = t;
+                    }
+                    let mut accepted = (0..PACKET).fold(0u32, |m, l| m | accepted[l] << l);
+                    while accepted != 0 {
+                        let l = accepted.trailing_zeros() as usize;
+                        accepted &= accepted - 1;
+                        if tracer.cut_out(prim as usize, &p.ray(l)) {
+                            continue;
+                        }
+                        p.prim[l] = prim;
+                        // With `any_hit` the ray is done: no box or triangle test passes again.
+                        p.t[l] = if any_hit {
+                            f32::NEG_INFINITY
+                        } else {
+                            distance[l]
+                        };
+                    }
+                }
+            }
+        }
+        // Next stacked child that some ray can still find a closer hit in.
+        loop {
+            if len == 0 {
+                return;
+            }
+            len -= 1;
+            // SAFETY: entries below `len` were all written by the pushes above.
+            let (child, near) = unsafe { stack[len].assume_init() };
+            if any_live(&near, &p.t) {
+                cur = child;
+                cur_near = near;
+                break;
+            }
+        }
+    }
+}
+
+impl Tracer {
+    /// Traces the packet: its closest hits, or with `any_hit` whether each ray is blocked.
+    pub(super) fn trace_packet(&self, p: &mut Packet, any_hit: bool) {
+        if self.nodes.is_empty() {
+            return;
+        }
+        if self.stack_size <= INLINE_STACK {
+            traverse(self, p, any_hit, &mut [MaybeUninit::uninit(); INLINE_STACK]);
+        } else {
+            traverse(
+                self,
+                p,
+                any_hit,
+                &mut vec![MaybeUninit::uninit(); self.stack_size],
+            );
+        }
+    }
+}
