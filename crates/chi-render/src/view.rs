@@ -5,7 +5,7 @@ use glam::{DMat3, DMat4, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 
 use crate::random::{mix, unit};
-use crate::{Shader, Tracer};
+use crate::{Hit, Shader, Tracer};
 
 /// Colour samples per pixel and the seed of their jitter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,8 +87,39 @@ fn stratified_offset(k: u32, spp: u32, key: u64) -> DVec2 {
     )
 }
 
+/// Side of the pixel tiles whose rays are traced together (one tile is one [`crate::PACKET`]).
+const TILE: usize = 4;
+
+/// One band of [`TILE`] rows (fewer at the bottom) of a view, row-major.
+struct Band {
+    rgb: Vec<u8>,
+    range: Vec<f32>,
+    z: Vec<f32>,
+    mask: Vec<u8>,
+    foreground: Vec<u8>,
+    normal: Vec<f32>,
+    instance: Vec<u16>,
+    class: Vec<u16>,
+}
+
+impl Band {
+    fn new(pixels: usize) -> Self {
+        Self {
+            rgb: vec![0; 3 * pixels],
+            range: vec![0.0; pixels],
+            z: vec![0.0; pixels],
+            mask: vec![0; pixels],
+            foreground: vec![0; pixels],
+            normal: vec![0.0; 3 * pixels],
+            instance: vec![0; pixels],
+            class: vec![0; pixels],
+        }
+    }
+}
+
 /// Renders a view of the shader's scene from a camera with OpenCV-convention `camera_to_world`.
-/// `stream` separates the jitter of different frames and views under one seed.
+/// `stream` separates the jitter of different frames and views under one seed. Rays are traced
+/// in packets, tile by tile; every pixel is a pure function of its own rays.
 pub fn render_view(
     shader: &Shader,
     tracer: &Tracer,
@@ -103,88 +134,122 @@ pub fn render_view(
     // the pose is rigid: the inverse rotation is the transpose
     let world_to_camera = DMat3::from_mat4(camera_to_world).transpose();
     let scene = shader.scene;
-    let rows: Vec<_> = (0..h)
+    let spp = sampling.spp.max(1);
+    let bands: Vec<Band> = (0..h.div_ceil(TILE))
         .into_par_iter()
-        .map(|j| {
-            let mut rgb = Vec::with_capacity(3 * w);
-            let (mut range, mut z) = (vec![0f32; w], vec![0f32; w]);
-            let (mut mask, mut foreground) = (vec![0u8; w], vec![0u8; w]);
-            let mut normal = vec![0f32; 3 * w];
-            let (mut instance, mut class) = (vec![0u16; w], vec![0u16; w]);
-            for i in 0..w {
-                let centre = DVec2::new(i as f64, j as f64);
-                let centre_ray = camera.unproject(centre);
-                if let Some(d) = centre_ray {
-                    if let Some(hit) = tracer.closest_hit(origin, world_dir(d), 0.0, f64::INFINITY)
-                    {
-                        range[i] = hit.t as f32;
-                        z[i] = (hit.t * d.z) as f32;
-                        mask[i] = 255;
-                        let t = hit.triangle as usize;
-                        if scene.triangles[t].foreground {
-                            foreground[i] = 255;
-                        }
-                        let n = camera_normal(scene, t, &world_to_camera, d);
-                        normal[3 * i..3 * i + 3]
-                            .copy_from_slice(&[n.x as f32, n.y as f32, n.z as f32]);
-                        instance[i] = scene.triangles[t].instance as u16;
-                        class[i] = scene.instance_of(t).map_or(0, |inst| inst.class);
+        .map(|band| {
+            let rows = band * TILE..((band + 1) * TILE).min(h);
+            let mut out = Band::new(rows.len() * w);
+            // per tile: (pixel index in the band, (i, j)), the rays and their hits
+            let mut pixels = Vec::with_capacity(TILE * TILE);
+            let (mut rays, mut hits, mut slots) = (Vec::new(), Vec::new(), Vec::new());
+            let trace = |rays: &Vec<(DVec3, DVec3)>, hits: &mut Vec<Option<Hit>>| {
+                hits.clear();
+                hits.resize(rays.len(), None);
+                tracer.closest_hits(rays, 0.0, f64::INFINITY, hits);
+            };
+            for tx in (0..w).step_by(TILE) {
+                pixels.clear();
+                for j in rows.clone() {
+                    for i in tx..(tx + TILE).min(w) {
+                        pixels.push(((j - rows.start) * w + i, (i, j)));
                     }
                 }
-                let key = mix(sampling.seed ^ mix(stream ^ mix((j * w + i) as u64)));
-                let (mut sum, mut inside) = (Vec3::ZERO, false);
-                for k in 0..sampling.spp.max(1) {
-                    let sample_key = mix(key ^ mix(k as u64));
-                    let px = centre
-                        + if sampling.spp > 1 {
-                            stratified_offset(k, sampling.spp, key)
+                // Ground truth from the pixel-centre rays.
+                let centre = |&(i, j): &(usize, usize)| DVec2::new(i as f64, j as f64);
+                let centre_rays: Vec<Option<DVec3>> = pixels
+                    .iter()
+                    .map(|(_, px)| camera.unproject(centre(px)))
+                    .collect();
+                (rays.clear(), slots.clear());
+                for (slot, d) in centre_rays.iter().enumerate() {
+                    if let Some(d) = d {
+                        rays.push((origin, world_dir(*d)));
+                        slots.push(slot);
+                    }
+                }
+                trace(&rays, &mut hits);
+                for (&slot, hit) in slots.iter().zip(&hits) {
+                    let (Some(hit), Some(d)) = (hit, centre_rays[slot]) else {
+                        continue;
+                    };
+                    let p = pixels[slot].0;
+                    out.range[p] = hit.t as f32;
+                    out.z[p] = (hit.t * d.z) as f32;
+                    out.mask[p] = 255;
+                    let t = hit.triangle as usize;
+                    if scene.triangles[t].foreground {
+                        out.foreground[p] = 255;
+                    }
+                    let n = camera_normal(scene, t, &world_to_camera, d);
+                    out.normal[3 * p..3 * p + 3]
+                        .copy_from_slice(&[n.x as f32, n.y as f32, n.z as f32]);
+                    out.instance[p] = scene.triangles[t].instance as u16;
+                    out.class[p] = scene.instance_of(t).map_or(0, |inst| inst.class);
+                }
+                // Colour: sample k of every pixel of the tile together.
+                let keys: Vec<u64> = pixels
+                    .iter()
+                    .map(|&(_, (i, j))| mix(sampling.seed ^ mix(stream ^ mix((j * w + i) as u64))))
+                    .collect();
+                let mut sum = vec![Vec3::ZERO; pixels.len()];
+                let mut inside = vec![false; pixels.len()];
+                for k in 0..spp {
+                    (rays.clear(), slots.clear());
+                    for (slot, (_, px)) in pixels.iter().enumerate() {
+                        let offset = if sampling.spp > 1 {
+                            stratified_offset(k, sampling.spp, keys[slot])
                         } else {
                             DVec2::ZERO
                         };
-                    // Samples outside the lens's image circle stay black.
-                    if let Some(d) = camera.unproject(px) {
-                        inside = true;
-                        let dir = world_dir(d);
-                        sum += shader.radiance(
-                            origin,
-                            dir,
-                            tracer.closest_hit(origin, dir, 0.0, f64::INFINITY),
-                            sample_key,
-                        );
+                        // Samples outside the lens's image circle stay black.
+                        if let Some(d) = camera.unproject(centre(px) + offset) {
+                            rays.push((origin, world_dir(d)));
+                            slots.push(slot);
+                        }
+                    }
+                    trace(&rays, &mut hits);
+                    for ((&slot, &(o, dir)), &hit) in slots.iter().zip(&rays).zip(&hits) {
+                        inside[slot] = true;
+                        let sample_key = mix(keys[slot] ^ mix(k as u64));
+                        sum[slot] += shader.radiance(o, dir, hit, sample_key);
                     }
                 }
-                let mut c = sum / sampling.spp.max(1) as f32;
-                // the sensor records every pixel that any sample reaches (black beyond the lens)
-                if inside && !shader.sensor.is_ideal() {
-                    let cos = centre_ray.map_or(0.0, |d| d.z / d.length());
-                    c = shader.sensor.record(c, cos, mix(key ^ 0x5e75_0a11));
+                for (slot, &(p, _)) in pixels.iter().enumerate() {
+                    let mut c = sum[slot] / spp as f32;
+                    // the sensor records every pixel that any sample reaches (black beyond the lens)
+                    if inside[slot] && !shader.sensor.is_ideal() {
+                        let cos = centre_rays[slot].map_or(0.0, |d| d.z / d.length());
+                        c = shader.sensor.record(c, cos, mix(keys[slot] ^ 0x5e75_0a11));
+                    }
+                    out.rgb[3 * p..3 * p + 3]
+                        .copy_from_slice(&[c.x, c.y, c.z].map(linear_to_srgb8));
                 }
-                rgb.extend([c.x, c.y, c.z].map(linear_to_srgb8));
             }
-            (rgb, range, z, mask, foreground, normal, instance, class)
+            out
         })
         .collect();
     let mut image = ViewImage {
         width: camera.width,
         height: camera.height,
-        rgb: Vec::new(),
-        range: Vec::new(),
-        z_depth: Vec::new(),
-        mask: Vec::new(),
-        foreground: Vec::new(),
-        normal: Vec::new(),
-        instance: Vec::new(),
-        class: Vec::new(),
+        rgb: Vec::with_capacity(3 * w * h),
+        range: Vec::with_capacity(w * h),
+        z_depth: Vec::with_capacity(w * h),
+        mask: Vec::with_capacity(w * h),
+        foreground: Vec::with_capacity(w * h),
+        normal: Vec::with_capacity(3 * w * h),
+        instance: Vec::with_capacity(w * h),
+        class: Vec::with_capacity(w * h),
     };
-    for (rgb, range, z, mask, foreground, normal, instance, class) in rows {
-        image.rgb.extend(rgb);
-        image.range.extend(range);
-        image.z_depth.extend(z);
-        image.mask.extend(mask);
-        image.foreground.extend(foreground);
-        image.normal.extend(normal);
-        image.instance.extend(instance);
-        image.class.extend(class);
+    for band in bands {
+        image.rgb.extend(band.rgb);
+        image.range.extend(band.range);
+        image.z_depth.extend(band.z);
+        image.mask.extend(band.mask);
+        image.foreground.extend(band.foreground);
+        image.normal.extend(band.normal);
+        image.instance.extend(band.instance);
+        image.class.extend(band.class);
     }
     image
 }
