@@ -20,6 +20,6 @@ mod view;
 pub use environment::{Environment, EnvironmentError};
 pub use flow::view_flow;
 pub use sensor::Sensor;
-pub use shading::{EnvironmentSource, Lighting, MaterialModel, Shader};
+pub use shading::{EnvironmentSource, KnownVisibility, Lighting, MaterialModel, Shader};
 pub use tracer::{Hit, Tracer, PACKET};
 pub use view::{linear_to_srgb8, render_view, Sampling, ViewImage};

@@ -18,6 +18,20 @@ use crate::random::pair;
 use crate::sensor::Sensor;
 use crate::{Hit, Tracer};
 
+/// The answer to a shadow ray traced ahead: whether nothing blocks the segment from `origin`
+/// along unit `dir` up to `distance`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KnownVisibility {
+    /// Start of the shadow ray.
+    pub origin: DVec3,
+    /// Its unit direction.
+    pub dir: DVec3,
+    /// Its length (+inf towards the sun).
+    pub distance: f64,
+    /// Whether nothing blocks it.
+    pub visible: bool,
+}
+
 /// How surface materials are read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -249,9 +263,63 @@ impl<'a> Shader<'a> {
         }
     }
 
+    /// The sun's shadow ray (start, unit direction towards the sun; it is unbounded) that
+    /// [`Self::radiance`] of the same arguments traces, when the sun lights the hit triangle's
+    /// side the ray sees, so that a renderer can trace the rays of many samples together (in
+    /// packets) and hand each answer to `radiance` as [`KnownVisibility`].
+    pub fn sun_shadow_ray(
+        &self,
+        origin: DVec3,
+        dir: DVec3,
+        hit: &Hit,
+        key: u64,
+    ) -> Option<(DVec3, DVec3)> {
+        let sun_dir = self.sun_direction(key);
+        if self.lighting.sun <= 0.0 || sun_dir == DVec3::ZERO {
+            return None;
+        }
+        let (lift, ng) = self.shadow_origin(origin, dir, hit);
+        (ng.dot(sun_dir) > 0.0).then_some((lift, sun_dir))
+    }
+
+    /// Where shadow rays from `hit` of the ray (`origin`, `dir`) start: just off the surface, on
+    /// the side the camera sees; and the geometric normal of that side.
+    fn shadow_origin(&self, origin: DVec3, dir: DVec3, hit: &Hit) -> (DVec3, DVec3) {
+        let p = origin + dir * hit.t;
+        let [a, b, c] = self
+            .scene
+            .triangle_positions(hit.triangle as usize)
+            .map(|x| x.as_dvec3());
+        let mut ng = (b - a).cross(c - a).normalize_or_zero();
+        if ng.dot(dir) > 0.0 {
+            ng = -ng;
+        }
+        (p + ng * (1e-5 * p.abs().max_element().max(1.0)), ng)
+    }
+
+    /// The unit direction towards the sun (a point of its disc for sample `key` when it has an
+    /// angular size), or zero without a sun direction.
+    fn sun_direction(&self, key: u64) -> DVec3 {
+        let sun_dir = DVec3::from(self.lighting.sun_direction).normalize_or_zero();
+        if self.lighting.sun_angle_deg > 0.0 && sun_dir != DVec3::ZERO {
+            let half = 0.5 * self.lighting.sun_angle_deg.to_radians();
+            return in_cone(sun_dir, half, pair(key, 1));
+        }
+        sun_dir
+    }
+
     /// Linear RGB seen along a unit ray `dir` from `origin` that hit `hit` (or the sky if
     /// `None`); `key` is the colour sample's hash (sun-disc and environment directions).
-    pub fn radiance(&self, origin: DVec3, dir: DVec3, hit: Option<Hit>, key: u64) -> Vec3 {
+    /// `known` answers one of its shadow rays traced ahead (see [`Self::sun_shadow_ray`]); the
+    /// others it traces itself.
+    pub fn radiance(
+        &self,
+        origin: DVec3,
+        dir: DVec3,
+        hit: Option<Hit>,
+        key: u64,
+        known: Option<KnownVisibility>,
+    ) -> Vec3 {
         let Some(hit) = hit else {
             return self.sky(dir);
         };
@@ -266,11 +334,7 @@ impl<'a> Shader<'a> {
         let base = material.base_color(uv, color, &scene.textures).truncate();
 
         let p = origin + dir * hit.t;
-        let [a, b, c] = v.map(|x| x.position.as_dvec3());
-        let mut ng = (b - a).cross(c - a).normalize_or_zero();
-        if ng.dot(dir) > 0.0 {
-            ng = -ng;
-        }
+        let (lift, ng) = self.shadow_origin(origin, dir, &hit);
         let mut n = (v[0].normal * w[0] + v[1].normal * w[1] + v[2].normal * w[2])
             .as_dvec3()
             .normalize_or_zero();
@@ -290,9 +354,10 @@ impl<'a> Shader<'a> {
         } else {
             None
         };
-        // Shadow rays start just off the surface, on the side the camera sees.
-        let lift = p + ng * (1e-5 * p.abs().max_element().max(1.0));
-        let visible = |to: DVec3, distance: f64| !self.tracer.occluded(lift, to, 0.0, distance);
+        let visible = |to: DVec3, distance: f64| match known {
+            Some(k) if (k.origin, k.dir, k.distance) == (lift, to, distance) => k.visible,
+            _ => !self.tracer.occluded(lift, to, 0.0, distance),
+        };
         // cos of the light's direction where it is visible, else 0
         let cos_visible = |to_light: DVec3, distance: f64| -> f64 {
             let cos = n.dot(to_light);
@@ -302,11 +367,7 @@ impl<'a> Shader<'a> {
                 cos
             }
         };
-        let mut sun_dir = DVec3::from(self.lighting.sun_direction).normalize_or_zero();
-        if self.lighting.sun_angle_deg > 0.0 && sun_dir != DVec3::ZERO {
-            let half = 0.5 * self.lighting.sun_angle_deg.to_radians();
-            sun_dir = in_cone(sun_dir, half, pair(key, 1));
-        }
+        let sun_dir = self.sun_direction(key);
         let sun = self.lighting.sun * cos_visible(sun_dir, f64::INFINITY);
         // each punctual light: its direction and its irradiance at normal incidence (colour)
         let punctual = scene.lights.iter().map(|l| {

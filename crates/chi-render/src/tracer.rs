@@ -182,6 +182,36 @@ impl Tracer {
         }
     }
 
+    /// [`Self::occluded`] of every ray (origin, unit direction) from `t_min` to `t_max` into
+    /// `blocked`, traced in packets of [`PACKET`] consecutive rays (one at a time where a
+    /// packet's directions differ in sign along an axis): the same answers, faster when
+    /// consecutive rays are coherent (shadow rays of nearby points towards one light).
+    pub fn occluded_all(
+        &self,
+        rays: &[(DVec3, DVec3)],
+        t_min: f64,
+        t_max: f64,
+        blocked: &mut [bool],
+    ) {
+        assert_eq!(rays.len(), blocked.len(), "one answer per ray");
+        for (rays, blocked) in rays.chunks(PACKET).zip(blocked.chunks_mut(PACKET)) {
+            let mut f32_rays = [f32_ray(DVec3::ZERO, DVec3::Z, 0.0, 0.0); PACKET];
+            for (to, &(origin, dir)) in f32_rays.iter_mut().zip(rays) {
+                *to = f32_ray(origin, dir, t_min, t_max);
+            }
+            let Some(mut packet) = Packet::new(&f32_rays[..rays.len()]) else {
+                for (b, &(origin, dir)) in blocked.iter_mut().zip(rays) {
+                    *b = self.occluded(origin, dir, t_min, t_max);
+                }
+                continue;
+            };
+            self.trace_packet(&mut packet, true);
+            for (lane, b) in blocked.iter_mut().enumerate() {
+                *b = packet.hit(lane).is_some();
+            }
+        }
+    }
+
     /// The hit of f32 traversal result (`id`, `t32`) with its distance and barycentrics
     /// recomputed in f64 from the exact triangle.
     fn refine(&self, id: usize, t32: f32, origin: DVec3, dir: DVec3) -> Hit {
@@ -661,7 +691,8 @@ mod tests {
         }
     }
 
-    /// Packets give [`Tracer::closest_hit`]'s hit bit for bit, and of equal f32 distances both
+    /// Packets give [`Tracer::closest_hit`]'s hit bit for bit (and [`Tracer::occluded`]'s
+    /// answer), and of equal f32 distances both
     /// take the lowest BVH primitive (brute force over every triangle): coherent and random
     /// rays, rays at mesh vertices (where triangles tie), partial and mixed-octant packets, and
     /// finite ranges.
@@ -718,6 +749,11 @@ mod tests {
                 let t_max = if round % 2 == 0 { f64::INFINITY } else { 2.0 };
                 let mut packed = vec![None; rays.len()];
                 tracer.closest_hits(&rays, 0.0, t_max, &mut packed);
+                let mut blocked = vec![false; rays.len()];
+                tracer.occluded_all(&rays, 0.0, t_max, &mut blocked);
+                for (&(o, d), &blocked) in rays.iter().zip(&blocked) {
+                    assert_eq!(blocked, tracer.occluded(o, d, 0.0, t_max), "{kind} {o} {d}");
+                }
                 for (&(o, d), packed) in rays.iter().zip(&packed) {
                     let single = tracer.closest_hit(o, d, 0.0, t_max);
                     let ray = f32_ray(o, d, 0.0, t_max);

@@ -5,7 +5,7 @@ use glam::{DMat3, DMat4, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 
 use crate::random::{mix, unit};
-use crate::{Hit, Shader, Tracer};
+use crate::{Hit, KnownVisibility, Shader, Tracer};
 
 /// Colour samples per pixel and the seed of their jitter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -143,6 +143,8 @@ pub fn render_view(
             // per tile: (pixel index in the band, (i, j)), the rays and their hits
             let mut pixels = Vec::with_capacity(TILE * TILE);
             let (mut rays, mut hits, mut slots) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut shadow_rays, mut shadow_of, mut blocked, mut known) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
             let trace = |rays: &Vec<(DVec3, DVec3)>, hits: &mut Vec<Option<Hit>>| {
                 hits.clear();
                 hits.resize(rays.len(), None);
@@ -209,10 +211,39 @@ pub fn render_view(
                         }
                     }
                     trace(&rays, &mut hits);
-                    for ((&slot, &(o, dir)), &hit) in slots.iter().zip(&rays).zip(&hits) {
+                    let sample_keys: Vec<u64> = slots
+                        .iter()
+                        .map(|&slot| mix(keys[slot] ^ mix(k as u64)))
+                        .collect();
+                    // The sun's shadow rays of the samples' hits, traced together.
+                    (shadow_rays.clear(), shadow_of.clear());
+                    for (n, ((&(o, dir), hit), &key)) in
+                        rays.iter().zip(&hits).zip(&sample_keys).enumerate()
+                    {
+                        if let Some(ray) = hit.and_then(|h| shader.sun_shadow_ray(o, dir, &h, key))
+                        {
+                            shadow_rays.push(ray);
+                            shadow_of.push(n);
+                        }
+                    }
+                    blocked.clear();
+                    blocked.resize(shadow_rays.len(), false);
+                    tracer.occluded_all(&shadow_rays, 0.0, f64::INFINITY, &mut blocked);
+                    known.clear();
+                    known.resize(rays.len(), None);
+                    for ((&n, &(origin, dir)), &blocked) in
+                        shadow_of.iter().zip(&shadow_rays).zip(&blocked)
+                    {
+                        known[n] = Some(KnownVisibility {
+                            origin,
+                            dir,
+                            distance: f64::INFINITY,
+                            visible: !blocked,
+                        });
+                    }
+                    for (n, (&slot, &(o, dir))) in slots.iter().zip(&rays).enumerate() {
                         inside[slot] = true;
-                        let sample_key = mix(keys[slot] ^ mix(k as u64));
-                        sum[slot] += shader.radiance(o, dir, hit, sample_key);
+                        sum[slot] += shader.radiance(o, dir, hits[n], sample_keys[n], known[n]);
                     }
                 }
                 for (slot, &(p, _)) in pixels.iter().enumerate() {

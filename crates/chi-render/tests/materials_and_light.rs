@@ -45,6 +45,7 @@ fn seen(shader: &Shader, tracer: &Tracer, x: f64, z: f64, key: u64) -> Vec3 {
         dir,
         tracer.closest_hit(origin, dir, 0.0, f64::INFINITY),
         key,
+        None,
     )
 }
 
@@ -204,7 +205,7 @@ fn a_white_lambertian_floor_in_a_constant_environment_returns_its_radiance() {
     assert!((mean - 0.7).abs() < 0.005, "{mean}");
     // a ray that misses sees the map
     assert_eq!(
-        shader.radiance(DVec3::ZERO, DVec3::Y, None, 0),
+        shader.radiance(DVec3::ZERO, DVec3::Y, None, 0, None),
         Vec3::splat(0.7)
     );
 }
@@ -295,7 +296,10 @@ fn the_environment_is_occluded_inside_a_closed_box() {
         let dir = DVec3::new(0.3, -1.0, 0.2).normalize();
         let hit = tracer.closest_hit(DVec3::ZERO, dir, 0.0, f64::INFINITY);
         assert!(hit.is_some());
-        assert_eq!(shader.radiance(DVec3::ZERO, dir, hit, key), Vec3::ZERO);
+        assert_eq!(
+            shader.radiance(DVec3::ZERO, dir, hit, key, None),
+            Vec3::ZERO
+        );
     }
 }
 
@@ -351,7 +355,7 @@ fn importance_sampled_environment_light_matches_quadrature_of_the_brdf() {
         let hit = tracer.closest_hit(origin, view, 0.0, f64::INFINITY);
         let n = 40_000;
         let mean = (0..n)
-            .map(|k| shader.radiance(origin, view, hit, k).x as f64)
+            .map(|k| shader.radiance(origin, view, hit, k, None).x as f64)
             .sum::<f64>()
             / n as f64;
         let s = Surface {
@@ -404,7 +408,7 @@ fn a_sun_disc_half_hidden_by_an_edge_gives_the_penumbra_of_its_covered_area() {
         let hit = tracer.closest_hit(origin, DVec3::NEG_Y, 0.0, f64::INFINITY);
         let n = 4000;
         (0..n)
-            .map(|k| shader.radiance(origin, DVec3::NEG_Y, hit, k).x as f64)
+            .map(|k| shader.radiance(origin, DVec3::NEG_Y, hit, k, None).x as f64)
             .sum::<f64>()
             / n as f64
     };
@@ -430,7 +434,7 @@ fn a_sun_disc_half_hidden_by_an_edge_gives_the_penumbra_of_its_covered_area() {
     );
     let origin = DVec3::new(0.03, 0.5, 0.0);
     let hit = tracer.closest_hit(origin, DVec3::NEG_Y, 0.0, f64::INFINITY);
-    assert_eq!(hard.radiance(origin, DVec3::NEG_Y, hit, 0), Vec3::ONE);
+    assert_eq!(hard.radiance(origin, DVec3::NEG_Y, hit, 0, None), Vec3::ONE);
 }
 
 #[test]
