@@ -22,10 +22,12 @@ pub struct RenderBenchArgs {
     /// Skip the peak-memory measurement on the generated million-triangle scene.
     #[arg(long)]
     no_memory: bool,
-    /// Write the throughput scene's triangles and rays to this file (for external tracers).
+    /// Write the throughput scene's triangles and pinhole camera rays to this file (for external
+    /// tracers).
     #[arg(long)]
     dump_rays: Option<PathBuf>,
-    /// The compiled `crates/chi-render/benches/embree_rays.cpp`; Embree then traces the same rays.
+    /// The compiled `crates/chi-render/benches/embree_rays.cpp`; Embree then traces the same rays
+    /// (pinhole and fisheye camera rays, shadow rays).
     #[arg(long)]
     embree: Option<PathBuf>,
 }

@@ -9,11 +9,12 @@
 //!
 //! # Ray dump format
 //!
-//! [`BenchConfig::dump_rays`] writes the throughput scene's triangles and rays, little-endian:
+//! [`BenchConfig::dump_rays`] writes the throughput scene's triangles and its pinhole camera rays
+//! (the Embree runs get each ray set in a temporary file of the same format), little-endian:
 //!
 //! | bytes       | content                                                            |
 //! |-------------|--------------------------------------------------------------------|
-//! | 8           | magic `CHIRAYS1`                                                   |
+//! | 8           | magic `CHIRAYS1` (closest hit), `CHIOCCL1` (occlusion)             |
 //! | u64         | triangle count T                                                   |
 //! | u64         | ray count R                                                        |
 //! | T x 9 f32   | vertices v0.xyz v1.xyz v2.xyz of each triangle, world metres       |
@@ -21,7 +22,7 @@
 //!
 //! (The rays are the pixels of 4x4 tiles, tile after tile in row-major order, each tile's pixels
 //! row-major: the order a renderer traces them in, and chi's packets.)
-//! | R x f32     | chi's closest-hit distance (+inf for a miss)                       |
+//! | R x f32     | chi's closest-hit distance (+inf for a miss; occlusion: 0 blocked)  |
 //!
 //! The f32 values are exactly those chi's f32 BVH traversal starts from.
 //! `crates/chi-render/benches/embree_rays.cpp` reads it and traces with `rtcIntersect1`.
@@ -59,8 +60,10 @@ const RENDER_FOV_DEG: f64 = defaults::FOV_DEG;
 const RENDER_BASELINE: f64 = 0.1;
 /// Seed of the generated memory scene.
 const MEMORY_SCENE_SEED: u64 = 1;
-/// Magic number opening a ray dump.
+/// Magic number opening a ray dump of closest-hit rays.
 const DUMP_MAGIC: &[u8; 8] = b"CHIRAYS1";
+/// Magic number opening a ray dump of occlusion (shadow) rays.
+const DUMP_MAGIC_OCCLUDED: &[u8; 8] = b"CHIOCCL1";
 
 /// What to measure and how often.
 #[derive(Debug, Clone, PartialEq)]
@@ -81,7 +84,8 @@ pub struct BenchConfig {
     /// Triangle target of the generated clutter scene for the peak-memory measurement; `None`
     /// skips it.
     pub memory_triangles: Option<u64>,
-    /// Where to write the throughput scene's triangles and rays (format in the module docs).
+    /// Where to write the throughput scene's triangles and pinhole camera rays (format in the
+    /// module docs).
     pub dump_rays: Option<PathBuf>,
     /// The built `benches/embree_rays.cpp` program; when set, Embree traces the same rays,
     /// interleaved with chi's throughput measurements.
@@ -250,21 +254,8 @@ pub struct BenchReport {
     pub build_s: Spread,
     /// Throughput camera size (width, height); rays = width x height.
     pub ray_camera: (u32, u32),
-    /// Fraction of the throughput rays that hit geometry.
-    pub hit_fraction: f64,
-    /// Closest-hit throughput on 1 thread, Mrays/s.
-    pub mrays_1: Spread,
-    /// Closest-hit throughput on all threads, Mrays/s.
-    pub mrays_all: Spread,
-    /// Closest-hit throughput in packets ([`Tracer::closest_hits`]) on 1 thread, Mrays/s.
-    pub packet_mrays_1: Spread,
-    /// Closest-hit throughput in packets on all threads, Mrays/s.
-    pub packet_mrays_all: Spread,
-    /// Fraction of the rays whose packet hit equals the single-ray hit (triangle, distance and
-    /// barycentrics, bit for bit).
-    pub packet_agreement: f64,
-    /// Embree on the same triangles and rays, when configured.
-    pub embree: Option<EmbreeFigures>,
+    /// Throughput on each ray set: pinhole and fisheye camera rays, shadow rays.
+    pub ray_sets: Vec<RaySetFigures>,
     /// Rendered view size (square) and spp.
     pub render: (u32, u32),
     /// Wall time of one stereo pair with depth and labels on all threads, seconds.
@@ -276,22 +267,104 @@ pub struct BenchReport {
     pub memory: Option<MemoryFigures>,
 }
 
-impl BenchReport {
-    /// Median chi / median Embree throughput on (1 thread, all threads), one ray at a time and
-    /// in packets, when Embree ran: ((single 1, single all), (packets 1, packets all)).
-    pub fn embree_ratio(&self) -> Option<((f64, f64), (f64, f64))> {
+/// Which query a ray set asks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Query {
+    /// The closest hit (`Tracer::closest_hit`, Embree `rtcIntersect1`).
+    ClosestHit,
+    /// Whether anything blocks the ray (`Tracer::occluded`, Embree `rtcOccluded1`).
+    Occluded,
+}
+
+/// Throughput figures on one set of rays.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RaySetFigures {
+    /// What the rays are, e.g. "pinhole camera rays (1024x768, 90 deg)".
+    pub name: String,
+    /// The query traced.
+    pub query: Query,
+    /// Ray count.
+    pub rays: usize,
+    /// Fraction of the rays that hit (or are blocked).
+    pub hit_fraction: f64,
+    /// One ray at a time, 1 thread, Mrays/s.
+    pub single_1: Spread,
+    /// One ray at a time, all threads, Mrays/s.
+    pub single_all: Spread,
+    /// In packets (`Tracer::closest_hits` / `occluded_all`), 1 thread, Mrays/s.
+    pub packets_1: Spread,
+    /// In packets, all threads, Mrays/s.
+    pub packets_all: Spread,
+    /// Fraction of the rays whose packet answer equals the single-ray answer (for closest hits:
+    /// triangle, distance and barycentrics, bit for bit).
+    pub packet_agreement: f64,
+    /// Embree on the same triangles and rays, when configured.
+    pub embree: Option<EmbreeFigures>,
+}
+
+impl RaySetFigures {
+    /// Median chi packets / median Embree throughput on (1 thread, all threads), when Embree ran.
+    pub fn embree_ratio(&self) -> Option<(f64, f64)> {
         self.embree.as_ref().map(|e| {
             (
-                (
-                    self.mrays_1.median / e.mrays_1.median,
-                    self.mrays_all.median / e.mrays_all.median,
-                ),
-                (
-                    self.packet_mrays_1.median / e.mrays_1.median,
-                    self.packet_mrays_all.median / e.mrays_all.median,
-                ),
+                self.packets_1.median / e.mrays_1.median,
+                self.packets_all.median / e.mrays_all.median,
             )
         })
+    }
+
+    fn write(&self, f: &mut fmt::Formatter<'_>, threads: usize) -> fmt::Result {
+        let (verb, embree_call) = match self.query {
+            Query::ClosestHit => ("hit", "rtcIntersect1"),
+            Query::Occluded => ("blocked", "rtcOccluded1"),
+        };
+        writeln!(
+            f,
+            "{}: {} rays, {:.1}% {verb}",
+            self.name,
+            self.rays,
+            100.0 * self.hit_fraction
+        )?;
+        let all = format!("{threads} threads");
+        let packets = format!("{}-ray packets", chi_render::PACKET);
+        for (what, spread) in [
+            ("chi one ray at a time, 1 thread".to_string(), self.single_1),
+            (format!("chi one ray at a time, {all}"), self.single_all),
+            (format!("chi {packets}, 1 thread"), self.packets_1),
+            (format!("chi {packets}, {all}"), self.packets_all),
+        ] {
+            row(f, &what, spread, "Mrays/s", 2)?;
+        }
+        if let Some(e) = &self.embree {
+            row(
+                f,
+                &format!("Embree {embree_call}, 1 thread"),
+                e.mrays_1,
+                "Mrays/s",
+                2,
+            )?;
+            row(
+                f,
+                &format!("Embree {embree_call}, {all}"),
+                e.mrays_all,
+                "Mrays/s",
+                2,
+            )?;
+        }
+        writeln!(
+            f,
+            "  packet answers identical to single-ray answers: {:.4}%",
+            100.0 * self.packet_agreement
+        )?;
+        if let (Some((r1, rn)), Some(e)) = (self.embree_ratio(), &self.embree) {
+            writeln!(f, "  chi packets / Embree {embree_call} (ratio of medians): {r1:.2} on 1 thread, {rn:.2} on {all}")?;
+            writeln!(
+                f,
+                "  rays agreeing with Embree (same hit/miss, |dt| <= 1e-4 max(1, t)): {:.4}%",
+                100.0 * e.agreement
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -313,7 +386,6 @@ fn row(
 
 impl fmt::Display for BenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let (w, h) = self.ray_camera;
         writeln!(
             f,
             "chi renderer benchmark: generated {}, {} triangles",
@@ -323,12 +395,6 @@ impl fmt::Display for BenchReport {
             f,
             "median and min .. max of {} repetitions; \"all threads\" = {} threads",
             self.repetitions, self.threads
-        )?;
-        writeln!(
-            f,
-            "closest hit: {} primary rays of a {w}x{h} pinhole ({RAY_CAMERA_HFOV_DEG:.0} deg) at the scene camera, {:.1}% hit",
-            w as u64 * h as u64,
-            100.0 * self.hit_fraction
         )?;
         writeln!(
             f,
@@ -342,44 +408,13 @@ impl fmt::Display for BenchReport {
             "ms",
             1,
         )?;
-        row(f, "closest hit, 1 thread", self.mrays_1, "Mrays/s", 2)?;
-        row(
-            f,
-            &format!("closest hit, {} threads", self.threads),
-            self.mrays_all,
-            "Mrays/s",
-            2,
-        )?;
-        let packets = format!("closest hit, {}-ray packets", chi_render::PACKET);
-        row(
-            f,
-            &format!("{packets}, 1 thread"),
-            self.packet_mrays_1,
-            "Mrays/s",
-            2,
-        )?;
-        row(
-            f,
-            &format!("{packets}, {} threads", self.threads),
-            self.packet_mrays_all,
-            "Mrays/s",
-            2,
-        )?;
-        if let Some(e) = &self.embree {
+        if let Some(e) = self.ray_sets.iter().find_map(|r| r.embree.as_ref()) {
             row(
                 f,
                 &format!("Embree {} BVH build (rtcCommitScene)", e.version),
                 e.build_s.scaled(1e3),
                 "ms",
                 1,
-            )?;
-            row(f, "Embree rtcIntersect1, 1 thread", e.mrays_1, "Mrays/s", 2)?;
-            row(
-                f,
-                &format!("Embree rtcIntersect1, {} threads", self.threads),
-                e.mrays_all,
-                "Mrays/s",
-                2,
             )?;
         }
         let (size, spp) = self.render;
@@ -402,19 +437,8 @@ impl fmt::Display for BenchReport {
             "render with flow / without (ratio of medians): {:.2}",
             (self.render_s.median + self.flow_s.median) / self.render_s.median
         )?;
-        writeln!(
-            f,
-            "packet hits identical to single-ray hits: {:.4}%",
-            100.0 * self.packet_agreement
-        )?;
-        if let (Some(((r1, rn), (p1, pn))), Some(e)) = (self.embree_ratio(), &self.embree) {
-            writeln!(f, "chi / Embree throughput (ratio of medians): {r1:.2} on 1 thread, {rn:.2} on {} threads", self.threads)?;
-            writeln!(f, "chi packets / Embree rtcIntersect1 (ratio of medians): {p1:.2} on 1 thread, {pn:.2} on {} threads", self.threads)?;
-            writeln!(
-                f,
-                "rays agreeing with Embree (same hit/miss, |dt| <= 1e-4 max(1, t)): {:.4}%",
-                100.0 * e.agreement
-            )?;
+        for set in &self.ray_sets {
+            set.write(f, self.threads)?;
         }
         if let Some(m) = &self.memory {
             writeln!(
@@ -520,40 +544,98 @@ fn pixel_rays(camera: &Camera, camera_to_world: DMat4) -> Vec<PrimaryRay> {
         .collect()
 }
 
-/// Traces every ray in chunks on the current rayon pool; returns the number of hits.
-fn trace_all(tracer: &Tracer, rays: &[PrimaryRay]) -> usize {
+/// Traces every ray in chunks on the current rayon pool, one at a time or in packets; returns
+/// the number of hits (or blocked rays).
+fn trace_all(tracer: &Tracer, query: Query, packets: bool, rays: &[PrimaryRay]) -> usize {
     rays.par_chunks(CHUNK)
         .map(|chunk| {
-            chunk
-                .iter()
-                .filter(|(o, d)| tracer.closest_hit(*o, *d, 0.0, f64::INFINITY).is_some())
-                .count()
+            let inf = f64::INFINITY;
+            match (query, packets) {
+                (Query::ClosestHit, false) => chunk
+                    .iter()
+                    .filter(|(o, d)| tracer.closest_hit(*o, *d, 0.0, inf).is_some())
+                    .count(),
+                (Query::Occluded, false) => chunk
+                    .iter()
+                    .filter(|(o, d)| tracer.occluded(*o, *d, 0.0, inf))
+                    .count(),
+                (Query::ClosestHit, true) => {
+                    let mut hits = [None; CHUNK];
+                    let hits = &mut hits[..chunk.len()];
+                    tracer.closest_hits(chunk, 0.0, inf, hits);
+                    hits.iter().filter(|h| h.is_some()).count()
+                }
+                (Query::Occluded, true) => {
+                    let mut blocked = [false; CHUNK];
+                    let blocked = &mut blocked[..chunk.len()];
+                    tracer.occluded_all(chunk, 0.0, inf, blocked);
+                    blocked.iter().filter(|b| **b).count()
+                }
+            }
         })
         .sum()
 }
 
-/// [`trace_all`] in packets ([`Tracer::closest_hits`]).
-fn trace_all_packets(tracer: &Tracer, rays: &[PrimaryRay]) -> usize {
-    rays.par_chunks(CHUNK)
-        .map(|chunk| {
-            let mut hits = [None; CHUNK];
-            let hits = &mut hits[..chunk.len()];
-            tracer.closest_hits(chunk, 0.0, f64::INFINITY, hits);
-            hits.iter().filter(|h| h.is_some()).count()
-        })
-        .sum()
-}
-
-/// Seconds for one pass of `trace` on `pool`.
+/// Seconds for one pass of [`trace_all`] on `pool`.
 fn time_trace(
     pool: &ThreadPool,
-    trace: fn(&Tracer, &[PrimaryRay]) -> usize,
     tracer: &Tracer,
+    query: Query,
+    packets: bool,
     rays: &[PrimaryRay],
 ) -> f64 {
     let start = Instant::now();
-    std::hint::black_box(pool.install(|| trace(tracer, rays)));
+    std::hint::black_box(pool.install(|| trace_all(tracer, query, packets, rays)));
     start.elapsed().as_secs_f64()
+}
+
+/// Per ray, the single-ray answer as the dump stores it (closest-hit distance, or 0 for a
+/// blocked ray; +inf for a miss), and the fraction of rays whose packet answer is identical.
+fn answers(tracer: &Tracer, query: Query, rays: &[PrimaryRay]) -> (Vec<f32>, f64) {
+    let inf = f64::INFINITY;
+    let (answer, same): (Vec<f32>, Vec<bool>) = rays
+        .par_chunks(CHUNK)
+        .flat_map_iter(|chunk| {
+            let mut out = Vec::with_capacity(chunk.len());
+            match query {
+                Query::ClosestHit => {
+                    let mut hits = vec![None; chunk.len()];
+                    tracer.closest_hits(chunk, 0.0, inf, &mut hits);
+                    for (&(o, d), packed) in chunk.iter().zip(hits) {
+                        let single = tracer.closest_hit(o, d, 0.0, inf);
+                        out.push((
+                            single.map_or(f32::INFINITY, |h| h.t as f32),
+                            single == packed,
+                        ));
+                    }
+                }
+                Query::Occluded => {
+                    let mut blocked = vec![false; chunk.len()];
+                    tracer.occluded_all(chunk, 0.0, inf, &mut blocked);
+                    for (&(o, d), packed) in chunk.iter().zip(blocked) {
+                        let single = tracer.occluded(o, d, 0.0, inf);
+                        out.push((if single { 0.0 } else { f32::INFINITY }, single == packed));
+                    }
+                }
+            }
+            out
+        })
+        .unzip();
+    let agreement = same.iter().filter(|s| **s).count() as f64 / rays.len().max(1) as f64;
+    (answer, agreement)
+}
+
+/// The sun's shadow rays (default lighting) of the hits of `rays`, from just off each hit
+/// surface, in the order of their camera rays.
+fn shadow_rays(scene: &Scene, tracer: &Tracer, rays: &[PrimaryRay]) -> Vec<PrimaryRay> {
+    let shader = Shader::new(scene, tracer, Lighting::default());
+    rays.par_iter()
+        .filter_map(|&(o, d)| {
+            let hit = tracer.closest_hit(o, d, 0.0, f64::INFINITY)?;
+            // the renderer's own shadow ray, where the sun lights the side the camera sees
+            shader.sun_shadow_ray(o, d, &hit, 0)
+        })
+        .collect()
 }
 
 fn put(out: &mut impl Write, values: &[f32]) -> std::io::Result<()> {
@@ -565,12 +647,16 @@ fn put(out: &mut impl Write, values: &[f32]) -> std::io::Result<()> {
 fn write_dump(
     path: &Path,
     scene: &Scene,
+    query: Query,
     rays: &[PrimaryRay],
     hit_t: &[f32],
 ) -> Result<(), BenchError> {
     let write = || -> std::io::Result<()> {
         let mut out = BufWriter::new(std::fs::File::create(path)?);
-        out.write_all(DUMP_MAGIC)?;
+        out.write_all(match query {
+            Query::ClosestHit => DUMP_MAGIC,
+            Query::Occluded => DUMP_MAGIC_OCCLUDED,
+        })?;
         out.write_all(&(scene.triangles.len() as u64).to_le_bytes())?;
         out.write_all(&(rays.len() as u64).to_le_bytes())?;
         for i in 0..scene.triangles.len() {
@@ -722,86 +808,93 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
     let tracer = Tracer::new(&scene);
     let pose = pose_of(&scene)?;
     let (w, h) = config.ray_camera;
-    let rays = pixel_rays(&Camera::pinhole_hfov(w, h, RAY_CAMERA_HFOV_DEG)?, pose);
-    // Untimed warm-up passes, which also record chi's hits for the dump and compare the packets'.
-    let single: Vec<_> = all.install(|| {
-        rays.par_iter()
-            .map(|(o, d)| tracer.closest_hit(*o, *d, 0.0, f64::INFINITY))
-            .collect()
-    });
-    let mut packed = vec![None; rays.len()];
-    all.install(|| {
-        rays.par_chunks(CHUNK)
-            .zip(packed.par_chunks_mut(CHUNK))
-            .for_each(|(rays, hits)| tracer.closest_hits(rays, 0.0, f64::INFINITY, hits))
-    });
-    let packet_agreement = single.iter().zip(&packed).filter(|(a, b)| a == b).count() as f64
-        / rays.len().max(1) as f64;
-    let hit_t: Vec<f32> = single
-        .iter()
-        .map(|h| h.map_or(f32::INFINITY, |h| h.t as f32))
-        .collect();
-    let hit_fraction =
-        hit_t.iter().filter(|t| t.is_finite()).count() as f64 / rays.len().max(1) as f64;
-    let temp_dump;
-    let dump = match (&config.dump_rays, &config.embree) {
-        (Some(path), _) => Some(path.clone()),
-        (None, Some(_)) => {
-            temp_dump = tempfile::Builder::new()
-                .prefix("chi-rays-")
-                .suffix(".bin")
-                .tempfile()
-                .map_err(|source| BenchError::Io {
-                    path: std::env::temp_dir(),
-                    source,
-                })?;
-            Some(temp_dump.path().to_path_buf())
+    let pinhole = pixel_rays(&Camera::pinhole_hfov(w, h, RAY_CAMERA_HFOV_DEG)?, pose);
+    let fisheye_size = w.max(h);
+    let fisheye = pixel_rays(
+        &Camera::equidistant_fov(fisheye_size, fisheye_size, RENDER_FOV_DEG)?,
+        pose,
+    );
+    let shadow = all.install(|| shadow_rays(&scene, &tracer, &pinhole));
+    let sets = [
+        (
+            format!("pinhole camera rays ({w}x{h}, {RAY_CAMERA_HFOV_DEG:.0} deg, at the scene camera)"),
+            Query::ClosestHit,
+            pinhole,
+        ),
+        (
+            format!("fisheye camera rays ({fisheye_size}x{fisheye_size} equidistant, {RENDER_FOV_DEG:.0} deg, same pose)"),
+            Query::ClosestHit,
+            fisheye,
+        ),
+        (
+            "shadow rays (the pinhole hits towards the sun)".to_string(),
+            Query::Occluded,
+            shadow,
+        ),
+    ];
+    // Untimed warm-up passes, which also record chi's answers for the dumps and compare the
+    // packets' with them.
+    let mut dumps = Vec::new();
+    let mut checked = Vec::new();
+    for (k, (name, query, rays)) in sets.iter().enumerate() {
+        let (answer, agreement) = all.install(|| answers(&tracer, *query, rays));
+        let hit_fraction =
+            answer.iter().filter(|t| t.is_finite()).count() as f64 / rays.len().max(1) as f64;
+        checked.push((hit_fraction, agreement));
+        let path = match (&config.dump_rays, &config.embree) {
+            (Some(path), _) if k == 0 => Some((path.clone(), None)),
+            (_, Some(_)) => {
+                let file = tempfile::Builder::new()
+                    .prefix("chi-rays-")
+                    .suffix(".bin")
+                    .tempfile()
+                    .map_err(|source| BenchError::Io {
+                        path: std::env::temp_dir(),
+                        source,
+                    })?;
+                Some((file.path().to_path_buf(), Some(file)))
+            }
+            _ => None,
+        };
+        if let Some((path, _)) = &path {
+            progress(&format!(
+                "writing {} triangles and {} {name} to {}",
+                scene.triangles.len(),
+                rays.len(),
+                path.display()
+            ));
+            write_dump(path, &scene, *query, rays, &answer)?;
         }
-        (None, None) => None,
-    };
-    if let Some(path) = &dump {
-        progress(&format!(
-            "writing {} triangles and {} rays to {}",
-            scene.triangles.len(),
-            rays.len(),
-            path.display()
-        ));
-        write_dump(path, &scene, &rays, &hit_t)?;
+        dumps.push(path);
     }
     let shader = Shader::new(&scene, &tracer, Lighting::default());
     let mut build = Vec::new();
-    let (mut chi_1, mut chi_all, mut render, mut flow) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut packets_1, mut packets_all) = (Vec::new(), Vec::new());
+    let (mut render, mut flow) = (Vec::new(), Vec::new());
+    // per ray set: chi single and packets, Embree (1 thread, all threads), Embree build times
+    let mut times = vec![[(); 6].map(|_| Vec::new()); sets.len()];
+    let mut em_build = Vec::new();
+    let (mut em_agreement, mut version) = (vec![1.0f64; sets.len()], String::new());
     // the next frame of a sequence: 10 cm further along the optical axis
     let flow_poses = [
         pose,
         pose * DMat4::from_translation(glam::DVec3::new(0.0, 0.0, 0.1)),
     ];
-    let (mut em_build, mut em_1, mut em_all, mut agreement, mut version) =
-        (Vec::new(), Vec::new(), Vec::new(), 1.0f64, String::new());
-    let mrays = |seconds: f64| rays.len() as f64 / seconds / 1e6;
     for rep in 1..=config.repetitions {
         progress(&format!("repetition {rep} of {}", config.repetitions));
         build.push(Tracer::new(&scene).build_time().as_secs_f64());
-        for (threads, pool, chi, packets, em) in [
-            (1, &one, &mut chi_1, &mut packets_1, &mut em_1),
-            (
-                config.threads,
-                &all,
-                &mut chi_all,
-                &mut packets_all,
-                &mut em_all,
-            ),
-        ] {
-            chi.push(mrays(time_trace(pool, trace_all, &tracer, &rays)));
-            packets.push(mrays(time_trace(pool, trace_all_packets, &tracer, &rays)));
-            if let (Some(program), Some(path)) = (&config.embree, &dump) {
-                let (v, build_s, agree, trace_s) = run_embree(program, path, threads)?;
-                em.push(mrays(trace_s));
-                em_build.push(build_s);
-                agreement = agreement.min(agree);
-                version = v;
+        for (k, (_, query, rays)) in sets.iter().enumerate() {
+            let mrays = |seconds: f64| rays.len() as f64 / seconds / 1e6;
+            for (t, (threads, pool)) in [(1, &one), (config.threads, &all)].into_iter().enumerate()
+            {
+                times[k][t].push(mrays(time_trace(pool, &tracer, *query, false, rays)));
+                times[k][2 + t].push(mrays(time_trace(pool, &tracer, *query, true, rays)));
+                if let (Some(program), Some((path, _))) = (&config.embree, &dumps[k]) {
+                    let (v, build_s, agree, trace_s) = run_embree(program, path, threads)?;
+                    times[k][4 + t].push(mrays(trace_s));
+                    em_build.push(build_s);
+                    em_agreement[k] = em_agreement[k].min(agree);
+                    version = v;
+                }
             }
         }
         let start = Instant::now();
@@ -812,13 +905,28 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
         flow.push(start.elapsed().as_secs_f64());
         std::hint::black_box(views);
     }
-    let embree = config.embree.as_ref().map(|_| EmbreeFigures {
-        version,
-        build_s: Spread::of(&em_build),
-        mrays_1: Spread::of(&em_1),
-        mrays_all: Spread::of(&em_all),
-        agreement,
-    });
+    let ray_sets = sets
+        .iter()
+        .enumerate()
+        .map(|(k, (name, query, rays))| RaySetFigures {
+            name: name.clone(),
+            query: *query,
+            rays: rays.len(),
+            hit_fraction: checked[k].0,
+            single_1: Spread::of(&times[k][0]),
+            single_all: Spread::of(&times[k][1]),
+            packets_1: Spread::of(&times[k][2]),
+            packets_all: Spread::of(&times[k][3]),
+            packet_agreement: checked[k].1,
+            embree: config.embree.as_ref().map(|_| EmbreeFigures {
+                version: version.clone(),
+                build_s: Spread::of(&em_build),
+                mrays_1: Spread::of(&times[k][4]),
+                mrays_all: Spread::of(&times[k][5]),
+                agreement: em_agreement[k],
+            }),
+        })
+        .collect();
     Ok(BenchReport {
         scene: describe(&config.scene),
         triangles: scene.triangles.len(),
@@ -826,13 +934,7 @@ pub fn run(config: &BenchConfig, progress: impl Fn(&str)) -> Result<BenchReport,
         repetitions: config.repetitions,
         build_s: Spread::of(&build),
         ray_camera: config.ray_camera,
-        hit_fraction,
-        mrays_1: Spread::of(&chi_1),
-        mrays_all: Spread::of(&chi_all),
-        packet_mrays_1: Spread::of(&packets_1),
-        packet_mrays_all: Spread::of(&packets_all),
-        packet_agreement,
-        embree,
+        ray_sets,
         render: (config.render_size, config.render_spp),
         render_s: Spread::of(&render),
         flow_s: Spread::of(&flow),
@@ -899,25 +1001,37 @@ mod tests {
             embree: None,
         };
         let report = run(&config, |_| {}).unwrap();
-        assert!(
-            report.triangles > 0 && report.mrays_1.median > 0.0 && report.mrays_all.median > 0.0
+        assert!(report.triangles > 0);
+        let queries: Vec<Query> = report.ray_sets.iter().map(|r| r.query).collect();
+        assert_eq!(
+            queries,
+            [Query::ClosestHit, Query::ClosestHit, Query::Occluded]
         );
-        assert!(report.packet_mrays_1.median > 0.0 && report.packet_mrays_all.median > 0.0);
-        assert_eq!(report.packet_agreement, 1.0);
+        for set in &report.ray_sets {
+            for spread in [set.single_1, set.single_all, set.packets_1, set.packets_all] {
+                assert!(spread.median > 0.0, "{}", set.name);
+            }
+            assert_eq!(set.packet_agreement, 1.0, "{}", set.name);
+            assert!(set.embree.is_none());
+        }
+        let (pinhole, fisheye) = (&report.ray_sets[0], &report.ray_sets[1]);
         assert!(
-            report.hit_fraction > 0.9,
+            pinhole.hit_fraction > 0.9,
             "a closed room is hit everywhere: {}",
-            report.hit_fraction
+            pinhole.hit_fraction
         );
+        // A 190-degree image circle inscribed in the 16x16 fisheye image.
+        assert!(fisheye.rays > 150 && fisheye.rays < 256, "{}", fisheye.rays);
+        // Shadow rays start at the pinhole hits the sun lights.
+        assert!(report.ray_sets[2].rays > 0 && report.ray_sets[2].rays <= pinhole.rays);
         assert!(
-            report.render_s.median > 0.0
-                && report.flow_s.median > 0.0
-                && report.embree.is_none()
-                && report.memory.is_none()
+            report.render_s.median > 0.0 && report.flow_s.median > 0.0 && report.memory.is_none()
         );
         let text = report.to_string();
         assert!(
-            text.contains("192 primary rays") && text.contains("closest hit, 2 threads"),
+            text.contains("pinhole camera rays (16x12")
+                && text.contains("192 rays")
+                && text.contains("chi 16-ray packets, 2 threads"),
             "{text}"
         );
         let bytes = std::fs::read(&dump).unwrap();

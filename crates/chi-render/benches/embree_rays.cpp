@@ -1,6 +1,7 @@
 // Embree 3 reference for chi's renderer benchmark: traces the rays that `chi_render::bench`
-// dumped (`BenchConfig::dump_rays`) against the same triangles with single-ray rtcIntersect1 and
-// prints the throughput, so chi's closest-hit throughput can be compared on identical work.
+// dumped (`BenchConfig::dump_rays`) against the same triangles with single-ray rtcIntersect1
+// (closest hit) or rtcOccluded1 (shadow rays) and prints the throughput, so chi's throughput can
+// be compared on identical work.
 //
 // Build (Debian bookworm: `apt-get install -y libembree-dev g++`):
 //   g++ -O3 -march=native -std=c++17 -pthread -o embree_rays crates/chi-render/benches/embree_rays.cpp -lembree3
@@ -13,12 +14,13 @@
 // "max_isa=sse2" to restrict Embree to the SSE2 code chi's default build uses, or "verbose=1").
 //
 // Input (little-endian), as written by chi_render::bench:
-//   8 bytes   magic "CHIRAYS1"
+//   8 bytes   magic "CHIRAYS1" (closest-hit rays) or "CHIOCCL1" (occlusion rays)
 //   u64       triangle count T
 //   u64       ray count R
 //   T x 9 f32 triangle vertices v0.xyz v1.xyz v2.xyz (world, metres)
 //   R x 8 f32 rays: origin.xyz, unit direction.xyz, t_min, t_max
-//   R x f32   chi's closest-hit distance along the ray (+inf for a miss)
+//   R x f32   chi's closest-hit distance along the ray (+inf for a miss); for occlusion rays
+//             0 where chi found the ray blocked, +inf where it is free
 //
 // Output, one line each:
 //   embree VERSION
@@ -57,8 +59,10 @@ void read_exact(std::ifstream& in, T* data, size_t count) {
 }
 
 // Traces rays [0, n) in chunks claimed from a shared counter; returns the hit count and, when
-// `t_hit` is non-null, stores each ray's hit distance (+inf for a miss).
-size_t trace(RTCScene scene, const std::vector<float>& rays, size_t n, unsigned threads, float* t_hit) {
+// `t_hit` is non-null, stores each ray's hit distance (+inf for a miss). With `occluded`, asks
+// rtcOccluded1 instead and stores 0 for a blocked ray.
+size_t trace(RTCScene scene, const std::vector<float>& rays, size_t n, unsigned threads, bool occluded,
+             float* t_hit) {
   std::atomic<size_t> next{0};
   std::atomic<size_t> hits{0};
   auto work = [&]() {
@@ -84,8 +88,15 @@ size_t trace(RTCScene scene, const std::vector<float>& rays, size_t n, unsigned 
         rh.ray.flags = 0;
         rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
         rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-        rtcIntersect1(scene, &context, &rh);
-        bool hit = rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+        bool hit;
+        if (occluded) {
+          rtcOccluded1(scene, &context, &rh.ray);
+          hit = rh.ray.tfar == -std::numeric_limits<float>::infinity();
+          if (hit) rh.ray.tfar = 0.0f;
+        } else {
+          rtcIntersect1(scene, &context, &rh);
+          hit = rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+        }
         local_hits += hit;
         if (t_hit) t_hit[i] = hit ? rh.ray.tfar : std::numeric_limits<float>::infinity();
       }
@@ -111,7 +122,8 @@ int main(int argc, char** argv) {
   if (!in) fail("cannot open the input file");
   char magic[8];
   read_exact(in, magic, 8);
-  if (std::memcmp(magic, "CHIRAYS1", 8) != 0) fail("not a chi ray dump (bad magic)");
+  const bool occluded = std::memcmp(magic, "CHIOCCL1", 8) == 0;
+  if (!occluded && std::memcmp(magic, "CHIRAYS1", 8) != 0) fail("not a chi ray dump (bad magic)");
   uint64_t tris = 0, n = 0;
   read_exact(in, &tris, 1);
   read_exact(in, &n, 1);
@@ -148,7 +160,7 @@ int main(int argc, char** argv) {
 
   // Warm-up pass on all requested threads, also checked against chi's hits.
   std::vector<float> t_hit(n);
-  trace(scene, rays, n, static_cast<unsigned>(threads), t_hit.data());
+  trace(scene, rays, n, static_cast<unsigned>(threads), occluded, t_hit.data());
   size_t agree = 0;
   for (size_t i = 0; i < n; ++i) {
     bool eh = std::isfinite(t_hit[i]), ch = std::isfinite(chi_t[i]);
@@ -160,7 +172,7 @@ int main(int argc, char** argv) {
 
   for (long k = 0; k < reps; ++k) {
     auto start = std::chrono::steady_clock::now();
-    size_t hits = trace(scene, rays, n, static_cast<unsigned>(threads), nullptr);
+    size_t hits = trace(scene, rays, n, static_cast<unsigned>(threads), occluded, nullptr);
     std::chrono::duration<double> s = std::chrono::steady_clock::now() - start;
     std::printf("trace threads=%ld seconds=%.6f rays=%llu hits=%zu\n", threads, s.count(),
                 static_cast<unsigned long long>(n), hits);

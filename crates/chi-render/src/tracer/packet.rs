@@ -157,7 +157,7 @@ fn traverse(
             // The rows of the near and far slab of each axis (the same for every ray).
             let near_row = p.positive.map(|positive| if positive { 0 } else { 3 });
             let mut near = [[f32::INFINITY; PACKET]; 4];
-            let mut packet_near = [u32::MAX; 4];
+            let mut hit = [false; 4];
             for c in 0..4 {
                 if b[0][c] > b[3][c] {
                     continue; // an unused child's empty box
@@ -167,8 +167,7 @@ fn traverse(
                 let (nx, ny, nz) = (plane(0, false), plane(1, false), plane(2, false));
                 let (fx, fy, fz) = (plane(0, true), plane(1, true), plane(2, true));
                 let (o, r) = (&p.origin, &p.inv_direction);
-                // Non-negative distances (or +inf) order as their bits do.
-                let mut closest = u32::MAX;
+                let mut enters_any = false;
                 for l in 0..PACKET {
                     let tnear = max(
                         max((nx - o[0][l]) * r[0][l], (ny - o[1][l]) * r[1][l]),
@@ -183,14 +182,13 @@ fn traverse(
                         reach,
                     );
                     let enters = tnear <= tfar && cur_near[l] <= reach;
-                    let t = if enters { tnear } else { f32::INFINITY };
-                    near[c][l] = t;
-                    closest = closest.min(t.to_bits());
+                    near[c][l] = if enters { tnear } else { f32::INFINITY };
+                    enters_any |= enters;
                 }
-                packet_near[c] = closest;
+                hit[c] = enters_any;
             }
-            let hit = packet_near.map(|t| t < f32::INFINITY.to_bits());
-            // Visit the children the packet enters nearest first (by their nearest ray).
+            // Visit the children the packet enters nearest first, by the entry distance of the
+            // packet's first ray (cheaper than the nearest ray's; +inf where it misses).
             let mut order = [0usize; 4];
             let mut n = 0;
             for c in 0..4 {
@@ -202,7 +200,7 @@ fn traverse(
             if n > 0 {
                 for i in 1..n {
                     let mut j = i;
-                    while j > 0 && packet_near[order[j - 1]] < packet_near[order[j]] {
+                    while j > 0 && near[order[j - 1]][0] < near[order[j]][0] {
                         order.swap(j - 1, j);
                         j -= 1;
                     }
