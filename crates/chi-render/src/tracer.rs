@@ -152,8 +152,7 @@ impl Tracer {
 
     /// [`Self::closest_hit`] of every ray (origin, unit direction) into `hits`, traced in
     /// packets of [`PACKET`] consecutive rays: the same hits bit for bit, faster when
-    /// consecutive rays are coherent (the rays of a pixel tile). A packet whose directions
-    /// differ in sign along an axis is traced one ray at a time. Lengths must match.
+    /// consecutive rays are coherent (the rays of a pixel tile). Lengths must match.
     pub fn closest_hits(
         &self,
         rays: &[(DVec3, DVec3)],
@@ -163,28 +162,29 @@ impl Tracer {
     ) {
         assert_eq!(rays.len(), hits.len(), "one hit per ray");
         for (rays, hits) in rays.chunks(PACKET).zip(hits.chunks_mut(PACKET)) {
-            let mut f32_rays = [f32_ray(DVec3::ZERO, DVec3::Z, 0.0, 0.0); PACKET];
-            for (to, &(origin, dir)) in f32_rays.iter_mut().zip(rays) {
-                *to = f32_ray(origin, dir, t_min, t_max);
-            }
-            let Some(mut packet) = Packet::new(&f32_rays[..rays.len()]) else {
-                for (hit, &(origin, dir)) in hits.iter_mut().zip(rays) {
-                    *hit = self.closest_hit(origin, dir, t_min, t_max);
-                }
-                continue;
-            };
+            let mut packet = Packet::new(rays, t_min, t_max);
             self.trace_packet(&mut packet, false);
-            for (lane, (hit, &(origin, dir))) in hits.iter_mut().zip(rays).enumerate() {
-                *hit = packet
-                    .hit(lane)
-                    .map(|(id, t32)| self.refine(id, t32, origin, dir));
+            // The f64 re-intersection of every lane's hit triangle at once.
+            let found: [Option<(usize, f32)>; PACKET] = std::array::from_fn(|l| packet.hit(l));
+            let tris = found
+                .map(|h| h.map_or([DVec3::ZERO, DVec3::X, DVec3::Y], |(id, _)| self.exact[id]));
+            let lane_rays = std::array::from_fn(|l| rays.get(l).copied().unwrap_or(rays[0]));
+            let exact = packet::intersect_f64_lanes(&tris, &lane_rays);
+            for (lane, hit) in hits.iter_mut().enumerate() {
+                *hit = found[lane].map(|(id, t32)| {
+                    let (t, uv) = exact[lane].unwrap_or((t32 as f64, (0.0, 0.0)));
+                    Hit {
+                        triangle: self.scene_index[id],
+                        t,
+                        uv,
+                    }
+                });
             }
         }
     }
 
     /// [`Self::occluded`] of every ray (origin, unit direction) from `t_min` to `t_max` into
-    /// `blocked`, traced in packets of [`PACKET`] consecutive rays (one at a time where a
-    /// packet's directions differ in sign along an axis): the same answers, faster when
+    /// `blocked`, traced in packets of [`PACKET`] consecutive rays: the same answers, faster when
     /// consecutive rays are coherent (shadow rays of nearby points towards one light).
     pub fn occluded_all(
         &self,
@@ -195,16 +195,7 @@ impl Tracer {
     ) {
         assert_eq!(rays.len(), blocked.len(), "one answer per ray");
         for (rays, blocked) in rays.chunks(PACKET).zip(blocked.chunks_mut(PACKET)) {
-            let mut f32_rays = [f32_ray(DVec3::ZERO, DVec3::Z, 0.0, 0.0); PACKET];
-            for (to, &(origin, dir)) in f32_rays.iter_mut().zip(rays) {
-                *to = f32_ray(origin, dir, t_min, t_max);
-            }
-            let Some(mut packet) = Packet::new(&f32_rays[..rays.len()]) else {
-                for (b, &(origin, dir)) in blocked.iter_mut().zip(rays) {
-                    *b = self.occluded(origin, dir, t_min, t_max);
-                }
-                continue;
-            };
+            let mut packet = Packet::new(rays, t_min, t_max);
             self.trace_packet(&mut packet, true);
             for (lane, b) in blocked.iter_mut().enumerate() {
                 *b = packet.hit(lane).is_some();
@@ -743,9 +734,11 @@ mod tests {
                         (origin, dir.normalize())
                     })
                     .collect();
-                // Grouped by octant, so that most packets hold rays of one octant (the others
-                // are traced one by one).
-                rays.sort_by_key(|(_, d)| [d.x, d.y, d.z].map(|c| c < 0.0));
+                // Grouped by octant in every other round, so that packets of one octant (one
+                // slab choice for all lanes) and of several are both traced.
+                if round % 6 < 3 {
+                    rays.sort_by_key(|(_, d)| [d.x, d.y, d.z].map(|c| c < 0.0));
+                }
                 let t_max = if round % 2 == 0 { f64::INFINITY } else { 2.0 };
                 let mut packed = vec![None; rays.len()];
                 tracer.closest_hits(&rays, 0.0, t_max, &mut packed);

@@ -15,8 +15,9 @@
 
 use std::mem::MaybeUninit;
 
+use glam::DVec3;
 use multiversion::multiversion;
-use obvhs::ray::Ray;
+use obvhs::ray::{safe_inverse, Ray};
 
 use super::{leaf_parts, reach, Tracer, INLINE_STACK, LEAF, ROBUST_FAR};
 
@@ -29,17 +30,20 @@ type Lanes = [f32; PACKET];
 /// No primitive hit yet.
 const NONE: u32 = u32::MAX;
 
-/// Up to [`PACKET`] rays in structure-of-arrays layout whose directions have the same signs,
-/// and each ray's closest hit so far. Unused lanes repeat the first ray with `tmin = +inf` and
-/// `t = -inf`, so that no box or triangle test passes there.
+/// Up to [`PACKET`] rays in structure-of-arrays layout and each ray's closest hit so far.
+/// Unused lanes repeat the first ray with `tmin = +inf` and `t = -inf`, so that no box or
+/// triangle test passes there.
 pub(super) struct Packet {
     origin: [Lanes; 3],
     direction: [Lanes; 3],
     inv_direction: [Lanes; 3],
     tmin: Lanes,
-    /// Per axis, whether the rays' directions are non-negative along it (obvhs's inverse
-    /// direction is never zero).
+    /// Per axis, whether the directions are non-negative along it (obvhs's inverse direction is
+    /// never zero): for every ray when `uniform`, else for the first.
     positive: [bool; 3],
+    /// Whether all directions have the same signs, so that every ray enters a box through the
+    /// same three slabs.
+    uniform: bool,
     /// The closest hit's distance so far, `tmax` before any hit.
     pub(super) t: Lanes,
     /// BVH primitive of the closest hit so far, [`NONE`] before any hit.
@@ -47,42 +51,41 @@ pub(super) struct Packet {
 }
 
 impl Packet {
-    /// The packet of `rays` (1 to [`PACKET`]), lane `k` holding ray `k`, or `None` when their
-    /// directions differ in sign along some axis (such rays are traced one at a time).
-    pub(super) fn new(rays: &[Ray]) -> Option<Self> {
+    /// The packet of `rays` (origin, unit direction; 1 to [`PACKET`]) from `t_min` to `t_max`,
+    /// lane `k` holding ray `k` as the f32 ray obvhs would make of it ([`super::f32_ray`]).
+    pub(super) fn new(rays: &[(DVec3, DVec3)], t_min: f64, t_max: f64) -> Self {
         assert!(
             (1..=PACKET).contains(&rays.len()),
             "{} rays in one packet",
             rays.len()
         );
-        let positive = [0, 1, 2].map(|axis| rays[0].inv_direction[axis] >= 0.0);
-        let same =
-            |ray: &Ray| (0..3).all(|axis| (ray.inv_direction[axis] >= 0.0) == positive[axis]);
-        if !rays.iter().all(same) {
-            return None;
-        }
         let mut p = Self {
             origin: [[0.0; PACKET]; 3],
             direction: [[0.0; PACKET]; 3],
             inv_direction: [[0.0; PACKET]; 3],
             tmin: [f32::INFINITY; PACKET],
-            positive,
+            positive: [false; 3],
+            uniform: true,
             t: [f32::NEG_INFINITY; PACKET],
             prim: [NONE; PACKET],
         };
         for lane in 0..PACKET {
-            let ray = rays.get(lane).unwrap_or(&rays[0]);
+            let (o, d) = rays.get(lane).unwrap_or(&rays[0]);
             for axis in 0..3 {
-                p.origin[axis][lane] = ray.origin[axis];
-                p.direction[axis][lane] = ray.direction[axis];
-                p.inv_direction[axis][lane] = ray.inv_direction[axis];
-            }
-            if lane < rays.len() {
-                p.tmin[lane] = ray.tmin;
-                p.t[lane] = ray.tmax;
+                p.origin[axis][lane] = o[axis] as f32;
+                p.direction[axis][lane] = d[axis] as f32;
+                p.inv_direction[axis][lane] = safe_inverse(d[axis] as f32);
             }
         }
-        Some(p)
+        p.tmin[..rays.len()].fill(t_min as f32);
+        p.t[..rays.len()].fill(t_max as f32);
+        p.positive = p.inv_direction.map(|r| r[0] >= 0.0);
+        p.uniform = (0..3).all(|axis| {
+            p.inv_direction[axis]
+                .iter()
+                .all(|&r| (r >= 0.0) == p.positive[axis])
+        });
+        p
     }
 
     /// The BVH primitive and f32 distance of lane `lane`'s closest hit.
@@ -134,13 +137,15 @@ fn any_live(tnear: &Lanes, t: &Lanes) -> bool {
 }
 
 /// Finds every lane's closest hit (or, with `any_hit`, whether anything lies in its range,
-/// marked by a primitive in `prim`), using `stack` of at least the tracer's stack size.
+/// marked by a primitive in `prim`), using `stack` of at least the tracer's stack size. With
+/// `UNIFORM` (all directions of one sign per axis) every ray's near and far slabs are the same
+/// rows of a node; otherwise each lane picks its own.
 #[multiversion(targets(
     "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
     "x86_64+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
     "x86_64+sse4.1+ssse3+sse3"
 ))]
-fn traverse(
+fn traverse<const UNIFORM: bool>(
     tracer: &Tracer,
     p: &mut Packet,
     any_hit: bool,
@@ -154,7 +159,7 @@ fn traverse(
         if cur & LEAF == 0 {
             let node = &tracer.nodes[cur as usize];
             let b = node.bounds.map(|row| row.to_array());
-            // The rows of the near and far slab of each axis (the same for every ray).
+            // The rows of the near slab of each axis (for every ray when `UNIFORM`).
             let near_row = p.positive.map(|positive| if positive { 0 } else { 3 });
             let mut near = [[f32::INFINITY; PACKET]; 4];
             let mut hit = [false; 4];
@@ -162,13 +167,21 @@ fn traverse(
                 if b[0][c] > b[3][c] {
                     continue; // an unused child's empty box
                 }
-                let plane =
-                    |axis: usize, far: bool| b[(near_row[axis] + 3 * far as usize) % 6 + axis][c];
-                let (nx, ny, nz) = (plane(0, false), plane(1, false), plane(2, false));
-                let (fx, fy, fz) = (plane(0, true), plane(1, true), plane(2, true));
                 let (o, r) = (&p.origin, &p.inv_direction);
                 let mut enters_any = false;
                 for l in 0..PACKET {
+                    let plane = |axis: usize, far: bool| {
+                        let near = if UNIFORM {
+                            near_row[axis]
+                        } else if r[axis][l] >= 0.0 {
+                            0
+                        } else {
+                            3
+                        };
+                        b[(near + 3 * far as usize) % 6 + axis][c]
+                    };
+                    let (nx, ny, nz) = (plane(0, false), plane(1, false), plane(2, false));
+                    let (fx, fy, fz) = (plane(0, true), plane(1, true), plane(2, true));
                     let tnear = max(
                         max((nx - o[0][l]) * r[0][l], (ny - o[1][l]) * r[1][l]),
                         max((nz - o[2][l]) * r[2][l], p.tmin[l]),
@@ -294,21 +307,76 @@ fn traverse(
     }
 }
 
+/// Per lane, [`super::intersect_f64`] of its ray (origin, unit direction) with triangle `tri`:
+/// (t, u, v), or `None` where the ray is parallel to the triangle's plane. The same operations
+/// in the same order, lane-wise, so the results are those of `intersect_f64` bit for bit.
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+    "x86_64+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+    "x86_64+sse4.1+ssse3+sse3"
+))]
+pub(super) fn intersect_f64_lanes(
+    tri: &[[DVec3; 3]; PACKET],
+    rays: &[(DVec3, DVec3); PACKET],
+) -> [Option<(f64, (f64, f64))>; PACKET] {
+    let (mut p, mut o, mut d) = (
+        [[[0.0; PACKET]; 3]; 3],
+        [[0.0; PACKET]; 3],
+        [[0.0; PACKET]; 3],
+    );
+    for l in 0..PACKET {
+        for a in 0..3 {
+            for k in 0..3 {
+                p[k][a][l] = tri[l][k][a];
+            }
+            o[a][l] = rays[l].0[a];
+            d[a][l] = rays[l].1[a];
+        }
+    }
+    let (mut t, mut u, mut v, mut det) =
+        ([0.0; PACKET], [0.0; PACKET], [0.0; PACKET], [0.0; PACKET]);
+    for l in 0..PACKET {
+        let e1 = [0, 1, 2].map(|a| p[1][a][l] - p[0][a][l]);
+        let e2 = [0, 1, 2].map(|a| p[2][a][l] - p[0][a][l]);
+        let dl = [d[0][l], d[1][l], d[2][l]];
+        // glam's DVec3 cross and dot, component by component
+        let cross = |a: [f64; 3], b: [f64; 3]| {
+            [
+                a[1] * b[2] - b[1] * a[2],
+                a[2] * b[0] - b[2] * a[0],
+                a[0] * b[1] - b[0] * a[1],
+            ]
+        };
+        let dot = |a: [f64; 3], b: [f64; 3]| (a[0] * b[0]) + (a[1] * b[1]) + (a[2] * b[2]);
+        let pvec = cross(dl, e2);
+        det[l] = dot(e1, pvec);
+        let inv = 1.0 / det[l];
+        let sv = [0, 1, 2].map(|a| o[a][l] - p[0][a][l]);
+        u[l] = dot(sv, pvec) * inv;
+        let q = cross(sv, e1);
+        v[l] = dot(dl, q) * inv;
+        t[l] = dot(e2, q) * inv;
+    }
+    std::array::from_fn(|l| (det[l] != 0.0).then_some((t[l], (u[l], v[l]))))
+}
+
 impl Tracer {
     /// Traces the packet: its closest hits, or with `any_hit` whether each ray is blocked.
     pub(super) fn trace_packet(&self, p: &mut Packet, any_hit: bool) {
         if self.nodes.is_empty() {
             return;
         }
+        let mut run = |stack: &mut [MaybeUninit<(u32, Lanes)>]| {
+            if p.uniform {
+                traverse::<true>(self, p, any_hit, stack)
+            } else {
+                traverse::<false>(self, p, any_hit, stack)
+            }
+        };
         if self.stack_size <= INLINE_STACK {
-            traverse(self, p, any_hit, &mut [MaybeUninit::uninit(); INLINE_STACK]);
+            run(&mut [MaybeUninit::uninit(); INLINE_STACK]);
         } else {
-            traverse(
-                self,
-                p,
-                any_hit,
-                &mut vec![MaybeUninit::uninit(); self.stack_size],
-            );
+            run(&mut vec![MaybeUninit::uninit(); self.stack_size]);
         }
     }
 }
