@@ -27,6 +27,9 @@ pub const PACKET: usize = 16;
 /// One f32 per ray of a packet.
 type Lanes = [f32; PACKET];
 
+/// The lane whose entry distances order a node's children (the second ray of a tile's second row).
+const KEY_LANE: usize = 5;
+
 /// No primitive hit yet.
 const NONE: u32 = u32::MAX;
 
@@ -153,8 +156,6 @@ fn traverse<const UNIFORM: bool>(
 ) {
     let mut len = 0usize;
     let mut cur = 0u32;
-    // Per lane, the entry distance of the current node's box (+inf for rays that miss it).
-    let mut cur_near = p.tmin;
     loop {
         if cur & LEAF == 0 {
             let node = &tracer.nodes[cur as usize];
@@ -194,7 +195,7 @@ fn traverse<const UNIFORM: bool>(
                         ) * ROBUST_FAR,
                         reach,
                     );
-                    let enters = tnear <= tfar && cur_near[l] <= reach;
+                    let enters = tnear <= tfar;
                     near[c][l] = if enters { tnear } else { f32::INFINITY };
                     enters_any |= enters;
                 }
@@ -213,7 +214,7 @@ fn traverse<const UNIFORM: bool>(
             if n > 0 {
                 for i in 1..n {
                     let mut j = i;
-                    while j > 0 && near[order[j - 1]][0] < near[order[j]][0] {
+                    while j > 0 && near[order[j - 1]][KEY_LANE] < near[order[j]][KEY_LANE] {
                         order.swap(j - 1, j);
                         j -= 1;
                     }
@@ -223,7 +224,6 @@ fn traverse<const UNIFORM: bool>(
                     len += 1;
                 }
                 cur = node.children[order[n - 1]];
-                cur_near = near[order[n - 1]];
                 continue;
             }
         } else {
@@ -300,7 +300,6 @@ fn traverse<const UNIFORM: bool>(
             let (child, near) = unsafe { stack[len].assume_init() };
             if any_live(&near, &p.t) {
                 cur = child;
-                cur_near = near;
                 break;
             }
         }
