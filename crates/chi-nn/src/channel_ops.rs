@@ -338,6 +338,7 @@ impl CustomOp2 for LinearBwdParams {
 
 /// Mean and `1 / sqrt(var + eps)` (biased variance) of one group's elements.
 /// Accumulates in f64: a group holds up to `C / groups * H * W` elements.
+#[inline(always)]
 fn group_moments<T: WithDType>(x: &[T], eps: f64) -> (T, T) {
     let n = x.len() as f64;
     let mean = x.iter().map(|v| v.to_f64()).sum::<f64>() / n;
@@ -370,7 +371,14 @@ impl Groups {
     }
 }
 
-fn group_norm_elems<T: WithDType>(x: &[T], w: &[T], b: &[T], g: Groups, eps: f64) -> Vec<T> {
+crate::simd_kernel! {
+    /// Group norm of `x` with per-channel weight and bias.
+    fn group_norm_elems<T: WithDType>(x: &[T], w: &[T], b: &[T], g: Groups, eps: f64) -> Vec<T> =
+        group_norm_body;
+}
+
+#[inline(always)]
+fn group_norm_body<T: WithDType>(x: &[T], w: &[T], b: &[T], g: Groups, eps: f64) -> Vec<T> {
     let mut out = Vec::with_capacity(x.len());
     let c = w.len();
     for (k, group) in x.chunks_exact(g.group_len()).enumerate() {
@@ -384,10 +392,17 @@ fn group_norm_elems<T: WithDType>(x: &[T], w: &[T], b: &[T], g: Groups, eps: f64
     out
 }
 
-/// Input, weight and bias gradients in one buffer: `dx` (the input's shape) then `dw`, `db`
-/// (`C` each). Per group `dx = rstd (gw - mean(gw) - xhat mean(gw xhat))` with `gw = g w[c]`;
-/// `dw[c] = sum g xhat`, `db[c] = sum g` over the batch and the channel's elements.
-fn group_norm_bwd<T: WithDType>(x: &[T], w: &[T], gr: &[T], g: Groups, eps: f64) -> Vec<T> {
+crate::simd_kernel! {
+    /// Input, weight and bias gradients in one buffer: `dx` (the input's shape) then `dw`,
+    /// `db` (`C` each). Per group `dx = rstd (gw - mean(gw) - xhat mean(gw xhat))` with
+    /// `gw = g w[c]`; `dw[c] = sum g xhat`, `db[c] = sum g` over the batch and the channel's
+    /// elements.
+    fn group_norm_bwd<T: WithDType>(x: &[T], w: &[T], gr: &[T], g: Groups, eps: f64) -> Vec<T> =
+        group_norm_bwd_body;
+}
+
+#[inline(always)]
+fn group_norm_bwd_body<T: WithDType>(x: &[T], w: &[T], gr: &[T], g: Groups, eps: f64) -> Vec<T> {
     let (c, len) = (w.len(), g.group_len());
     let mut out = vec![T::zero(); x.len() + 2 * c];
     let (dx, params) = out.split_at_mut(x.len());
@@ -560,5 +575,28 @@ impl Module for GroupNorm {
             &self.bias.contiguous()?,
             GroupNormOp { groups, eps },
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dispatch::{bits, test_values};
+
+    /// The group norm kernels the CPU's widest SIMD runs give the portable build's bits.
+    #[test]
+    fn dispatched_group_norm_matches_the_portable_build_bit_for_bit() {
+        // batch 2, 6 channels in 3 groups, 5x7 elements
+        let g = Groups::of(&[2, 6, 5, 7], 3, "test").unwrap();
+        let (x, gr) = (test_values(2 * 6 * 35, 7), test_values(2 * 6 * 35, 8));
+        let (w, b) = (test_values(6, 9), test_values(6, 10));
+        assert_eq!(
+            bits(&group_norm_elems(&x, &w, &b, g, 1e-5)),
+            bits(&group_norm_body(&x, &w, &b, g, 1e-5))
+        );
+        assert_eq!(
+            bits(&group_norm_bwd(&x, &w, &gr, g, 1e-5)),
+            bits(&group_norm_bwd_body(&x, &w, &gr, g, 1e-5))
+        );
     }
 }

@@ -81,6 +81,28 @@ pub(crate) fn row_len(layout: &Layout, op: &str) -> Result<usize> {
     }
 }
 
+/// Defines a kernel entry point `$name` that runs `$body` (an `#[inline(always)]` function
+/// of the same signature) compiled for AVX-512, for AVX2 with FMA and for SSE4.1 besides the
+/// portable x86-64 (SSE2) build, the widest the CPU has chosen at run time by
+/// [`multiversion`](https://docs.rs/multiversion) (elsewhere the portable build runs). The
+/// kernels' loops are written to vectorise, so this widens them from SSE2's 4 f32 lanes to 8
+/// or 16. Rust never fuses a multiply and an add by itself and the reductions keep their order,
+/// so every target computes the same bits.
+#[macro_export]
+macro_rules! simd_kernel {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident<$t:ident: $bound:path>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:path;) => {
+        $(#[$doc])*
+        #[multiversion::multiversion(targets(
+            "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+            "x86_64+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+            "x86_64+sse4.1+ssse3+sse3"
+        ))]
+        $vis fn $name<$t: $bound>($($arg: $ty),*) $(-> $ret)? {
+            $body($($arg),*)
+        }
+    };
+}
+
 /// Applies a kernel to one f32 or f64 storage: `$body` (a `Vec` of the input's float type,
 /// written once for both types) becomes the output storage. Shared by chi's custom ops.
 #[macro_export]
@@ -192,4 +214,24 @@ pub fn unpack_gradients(packed: &Tensor, like: &[&Tensor]) -> Result<Vec<Tensor>
             Ok(g)
         })
         .collect()
+}
+
+/// Deterministic values in [-4, 4) (a 64-bit LCG) for the kernels' tests.
+#[cfg(test)]
+pub(crate) fn test_values(n: usize, seed: u64) -> Vec<f32> {
+    let mut state = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+    (0..n)
+        .map(|_| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 40) as f32 / (1u64 << 24) as f32) * 8.0 - 4.0
+        })
+        .collect()
+}
+
+/// The bits of a kernel's f32 results, for comparing the dispatched and the portable build.
+#[cfg(test)]
+pub(crate) fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
 }

@@ -8,7 +8,13 @@ use crate::dispatch::{binary, check_same_shape, unary, Real};
 
 const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
-fn gelu_elems<T: Real>(x: &[T]) -> Vec<T> {
+crate::simd_kernel! {
+    /// GELU of every element.
+    fn gelu_elems<T: Real>(x: &[T]) -> Vec<T> = gelu_body;
+}
+
+#[inline(always)]
+fn gelu_body<T: Real>(x: &[T]) -> Vec<T> {
     let (half, r2) = (
         T::from_f64(0.5),
         T::from_f64(std::f64::consts::FRAC_1_SQRT_2),
@@ -18,8 +24,13 @@ fn gelu_elems<T: Real>(x: &[T]) -> Vec<T> {
         .collect()
 }
 
-/// `g * (Phi(x) + x phi(x))`.
-fn gelu_bwd_elems<T: Real>(x: &[T], g: &[T]) -> Vec<T> {
+crate::simd_kernel! {
+    /// `g * (Phi(x) + x phi(x))`.
+    fn gelu_bwd_elems<T: Real>(x: &[T], g: &[T]) -> Vec<T> = gelu_bwd_body;
+}
+
+#[inline(always)]
+fn gelu_bwd_body<T: Real>(x: &[T], g: &[T]) -> Vec<T> {
     let (half, r2) = (
         T::from_f64(0.5),
         T::from_f64(std::f64::consts::FRAC_1_SQRT_2),
@@ -81,4 +92,18 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
 /// Exact (erf) GELU.
 pub fn gelu_composed(x: &Tensor) -> Result<Tensor> {
     x.gelu_erf()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dispatch::{bits, test_values};
+
+    /// The kernels the CPU's widest SIMD runs give the portable build's bits.
+    #[test]
+    fn dispatched_kernels_match_the_portable_build_bit_for_bit() {
+        let (x, g) = (test_values(1001, 5), test_values(1001, 6));
+        assert_eq!(bits(&gelu_elems(&x)), bits(&gelu_body(&x)));
+        assert_eq!(bits(&gelu_bwd_elems(&x, &g)), bits(&gelu_bwd_body(&x, &g)));
+    }
 }

@@ -9,6 +9,7 @@ use candle_nn::{Init, VarBuilder};
 use crate::dispatch::{binary, check_same_shape, check_vector, row_len, ternary, Real};
 
 /// Mean and `1 / sqrt(var + eps)` of one row.
+#[inline(always)]
 fn moments<T: Real>(row: &[T], eps: f64) -> (T, T) {
     let n = T::from_f64(row.len() as f64);
     let mut sum = T::ZERO;
@@ -20,7 +21,13 @@ fn moments<T: Real>(row: &[T], eps: f64) -> (T, T) {
     (mean, rstd)
 }
 
-fn layer_norm_rows<T: Real>(x: &[T], w: &[T], b: &[T], eps: f64) -> Vec<T> {
+crate::simd_kernel! {
+    /// Layer norm of every row of `x` (rows of `w.len()`).
+    fn layer_norm_rows<T: Real>(x: &[T], w: &[T], b: &[T], eps: f64) -> Vec<T> = layer_norm_body;
+}
+
+#[inline(always)]
+fn layer_norm_body<T: Real>(x: &[T], w: &[T], b: &[T], eps: f64) -> Vec<T> {
     let d = w.len();
     let mut out = Vec::with_capacity(x.len());
     for row in x.chunks_exact(d) {
@@ -34,8 +41,13 @@ fn layer_norm_rows<T: Real>(x: &[T], w: &[T], b: &[T], eps: f64) -> Vec<T> {
     out
 }
 
-/// `dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat))` with `gw = g * w`.
-fn layer_norm_bwd_x<T: Real>(x: &[T], w: &[T], g: &[T], eps: f64) -> Vec<T> {
+crate::simd_kernel! {
+    /// `dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat))` with `gw = g * w`.
+    fn layer_norm_bwd_x<T: Real>(x: &[T], w: &[T], g: &[T], eps: f64) -> Vec<T> = bwd_x_body;
+}
+
+#[inline(always)]
+fn bwd_x_body<T: Real>(x: &[T], w: &[T], g: &[T], eps: f64) -> Vec<T> {
     let d = w.len();
     let n = T::from_f64(d as f64);
     let mut out = Vec::with_capacity(x.len());
@@ -53,8 +65,14 @@ fn layer_norm_bwd_x<T: Real>(x: &[T], w: &[T], g: &[T], eps: f64) -> Vec<T> {
     out
 }
 
-/// `[dw; db]` `(2, D)`: `dw = sum_rows g * xhat`, `db = sum_rows g`.
-fn layer_norm_bwd_params<T: Real>(x: &[T], g: &[T], d: usize, eps: f64) -> Vec<T> {
+crate::simd_kernel! {
+    /// `[dw; db]` `(2, D)`: `dw = sum_rows g * xhat`, `db = sum_rows g`.
+    fn layer_norm_bwd_params<T: Real>(x: &[T], g: &[T], d: usize, eps: f64) -> Vec<T> =
+        bwd_params_body;
+}
+
+#[inline(always)]
+fn bwd_params_body<T: Real>(x: &[T], g: &[T], d: usize, eps: f64) -> Vec<T> {
     let mut out = vec![T::ZERO; 2 * d];
     let (dw, db) = out.split_at_mut(d);
     for (row, gr) in x.chunks_exact(d).zip(g.chunks_exact(d)) {
@@ -207,5 +225,32 @@ impl LayerNorm {
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         layer_norm(x, &self.weight, &self.bias, self.eps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dispatch::{bits, test_values};
+
+    /// The kernels the CPU's widest SIMD runs give the portable build's bits.
+    #[test]
+    fn dispatched_kernels_match_the_portable_build_bit_for_bit() {
+        for d in [3, 64, 197] {
+            let (x, g) = (test_values(5 * d, 1), test_values(5 * d, 2));
+            let (w, b) = (test_values(d, 3), test_values(d, 4));
+            assert_eq!(
+                bits(&layer_norm_rows(&x, &w, &b, 1e-5)),
+                bits(&layer_norm_body(&x, &w, &b, 1e-5))
+            );
+            assert_eq!(
+                bits(&layer_norm_bwd_x(&x, &w, &g, 1e-5)),
+                bits(&bwd_x_body(&x, &w, &g, 1e-5))
+            );
+            assert_eq!(
+                bits(&layer_norm_bwd_params(&x, &g, d, 1e-5)),
+                bits(&bwd_params_body(&x, &g, d, 1e-5))
+            );
+        }
     }
 }

@@ -9,6 +9,7 @@ use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tenso
 use crate::dispatch::{binary, check_same_shape, row_len, unary, Real};
 
 /// Sum of a row in 8 independent lanes (so the loop vectorises), then across the lanes.
+#[inline(always)]
 fn row_sum<T: Real>(row: &[T]) -> T {
     let mut lanes = [T::ZERO; 8];
     let chunks = row.chunks_exact(8);
@@ -22,6 +23,7 @@ fn row_sum<T: Real>(row: &[T]) -> T {
 }
 
 /// Maximum of a non-empty row, in 8 lanes like [`row_sum`].
+#[inline(always)]
 fn row_max<T: Real>(row: &[T]) -> T {
     let pick = |m: T, v: T| if v > m { v } else { m };
     let mut lanes = [row[0]; 8];
@@ -33,16 +35,26 @@ fn row_max<T: Real>(row: &[T]) -> T {
     lanes.iter().chain(rest).fold(row[0], |m, &v| pick(m, v))
 }
 
-/// Softmax of one row, in place.
-pub(crate) fn softmax_in_place<T: Real>(row: &mut [T]) {
+crate::simd_kernel! {
+    /// Softmax of one row, in place.
+    pub(crate) fn softmax_in_place<T: Real>(row: &mut [T]) = softmax_row;
+}
+
+#[inline(always)]
+fn softmax_row<T: Real>(row: &mut [T]) {
     let max = row_max(row);
     row.iter_mut().for_each(|v| *v = (*v - max).exp());
     let inv = T::from_f64(1.0) / row_sum(row);
     row.iter_mut().for_each(|e| *e = *e * inv);
 }
 
-/// The gradient of a softmax row's input, `y (g - y . g)`, written over `g`.
-pub(crate) fn softmax_bwd_in_place<T: Real>(y: &[T], g: &mut [T]) {
+crate::simd_kernel! {
+    /// The gradient of a softmax row's input, `y (g - y . g)`, written over `g`.
+    pub(crate) fn softmax_bwd_in_place<T: Real>(y: &[T], g: &mut [T]) = softmax_bwd_row;
+}
+
+#[inline(always)]
+fn softmax_bwd_row<T: Real>(y: &[T], g: &mut [T]) {
     let mut dot = T::ZERO;
     for (&a, &b) in y.iter().zip(g.iter()) {
         dot += a * b;
@@ -126,4 +138,34 @@ pub const MASK_BIAS: f64 = -1e4;
 /// Converts a `{0, 1}` validity tensor into an additive softmax bias (`0` or [`MASK_BIAS`]).
 pub fn mask_to_bias(valid: &Tensor) -> Result<Tensor> {
     (valid.to_dtype(candle_core::DType::F32)? - 1.0)? * -MASK_BIAS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dispatch::{bits, test_values};
+
+    /// The kernel the CPU's widest SIMD runs gives the portable build's bits (odd row lengths
+    /// exercise the lane remainders).
+    #[test]
+    fn dispatched_rows_match_the_portable_build_bit_for_bit() {
+        for d in [1, 7, 64, 197] {
+            let x = test_values(3 * d, d as u64);
+            let (mut fast, mut portable) = (x.clone(), x.clone());
+            fast.chunks_exact_mut(d).for_each(softmax_in_place);
+            portable.chunks_exact_mut(d).for_each(softmax_row);
+            assert_eq!(bits(&fast), bits(&portable), "forward, d = {d}");
+            let g = test_values(3 * d, 99);
+            let (mut gf, mut gp) = (g.clone(), g);
+            for ((y, a), b) in fast
+                .chunks_exact(d)
+                .zip(gf.chunks_exact_mut(d))
+                .zip(gp.chunks_exact_mut(d))
+            {
+                softmax_bwd_in_place(y, a);
+                softmax_bwd_row(y, b);
+            }
+            assert_eq!(bits(&gf), bits(&gp), "backward, d = {d}");
+        }
+    }
 }
