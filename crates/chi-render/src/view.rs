@@ -163,7 +163,8 @@ pub fn render_view(
                     .iter()
                     .map(|(_, px)| camera.unproject(centre(px)))
                     .collect();
-                (rays.clear(), slots.clear());
+                rays.clear();
+                slots.clear();
                 for (slot, d) in centre_rays.iter().enumerate() {
                     if let Some(d) = d {
                         rays.push((origin, world_dir(*d)));
@@ -197,7 +198,8 @@ pub fn render_view(
                 let mut sum = vec![Vec3::ZERO; pixels.len()];
                 let mut inside = vec![false; pixels.len()];
                 for k in 0..spp {
-                    (rays.clear(), slots.clear());
+                    rays.clear();
+                    slots.clear();
                     for (slot, (_, px)) in pixels.iter().enumerate() {
                         let offset = if sampling.spp > 1 {
                             stratified_offset(k, sampling.spp, keys[slot])
@@ -216,7 +218,8 @@ pub fn render_view(
                         .map(|&slot| mix(keys[slot] ^ mix(k as u64)))
                         .collect();
                     // The sun's shadow rays of the samples' hits, traced together.
-                    (shadow_rays.clear(), shadow_of.clear());
+                    shadow_rays.clear();
+                    shadow_of.clear();
                     for (n, ((&(o, dir), hit), &key)) in
                         rays.iter().zip(&hits).zip(&sample_keys).enumerate()
                     {

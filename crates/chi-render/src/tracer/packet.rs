@@ -202,14 +202,12 @@ fn traverse<const UNIFORM: bool>(
                 hit[c] = enters_any;
             }
             // Visit the children the packet enters nearest first, by the entry distance of the
-            // packet's first ray (cheaper than the nearest ray's; +inf where it misses).
+            // packet's [`KEY_LANE`] ray (cheaper than the nearest ray's; +inf where it misses).
             let mut order = [0usize; 4];
             let mut n = 0;
-            for c in 0..4 {
-                if hit[c] {
-                    order[n] = c;
-                    n += 1;
-                }
+            for (c, _) in hit.iter().enumerate().filter(|(_, h)| **h) {
+                order[n] = c;
+                n += 1;
             }
             if n > 0 {
                 for i in 1..n {
