@@ -1,8 +1,8 @@
 //! BVH ray tracer that renders stereo pairs with exact ground-truth depth.
 //!
 //! [`Tracer`] traverses a 4-wide BVH (collapsed from obvhs's binary PLOC build) over all scene
-//! triangles; [`render_view`] traces one view in
-//! parallel (rayon); [`poses`] makes rig trajectories; [`view_flow`] moves a view's points to the next frame;
+//! triangles, one ray at a time or in packets of [`PACKET`] coherent rays; [`render_view`]
+//! traces one view in parallel (rayon), 4x4 pixel tiles as packets; [`poses`] makes rig trajectories; [`view_flow`] moves a view's points to the next frame;
 //! [`job`] renders a whole dataset folder.
 
 mod alpha_mask;

@@ -9,10 +9,16 @@
 //! Leaves hold their triangles in packets of four ([`Tri4`], also SoA), so a ray tests four
 //! triangles with one 4-wide Möller-Trumbore, again as Embree does.
 //!
+//! Coherent rays (a pixel tile's, shadow rays towards one light) go through the tree in packets
+//! of [`PACKET`] ([`Tracer::closest_hits`], [`Tracer::occluded_all`]; the `packet` module), with
+//! the same answers bit for bit.
+//!
 //! The BVH is traversed in f32, with box slabs widened by a few ulps so that rounding cannot cull
 //! a box a ray touches; the hit triangle is then re-intersected in f64 so that ground-truth range
 //! is exact to double precision for the given triangles. Everything is deterministic: the same
-//! scene gives the same BVH and the same hits on every run and thread count.
+//! scene gives the same BVH and the same hits on every run, thread count and CPU; of equal f32
+//! distances the lowest BVH primitive wins, so the hit does not depend on the order of the
+//! visits either.
 
 use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
