@@ -101,6 +101,17 @@ macro_rules! simd_kernel {
             $body($($arg),*)
         }
     };
+    ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:path;) => {
+        $(#[$doc])*
+        #[multiversion::multiversion(targets(
+            "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+            "x86_64+avx2+avx+fma+bmi1+bmi2+lzcnt+popcnt+sse4.2+sse4.1+ssse3+sse3",
+            "x86_64+sse4.1+ssse3+sse3"
+        ))]
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            $body($($arg),*)
+        }
+    };
 }
 
 /// Applies a kernel to one f32 or f64 storage: `$body` (a `Vec` of the input's float type,

@@ -46,6 +46,7 @@ pub fn ssim_composed(x: &Tensor, y: &Tensor) -> Result<Tensor> {
 /// 3-tap sums of a line, edges replicated: `out[k] = v[k-1] + v[k] + v[k+1]` with clamped
 /// indices. As a matrix this is symmetric (the edge rows are `[2, 1, 0, ...]`), so it is its
 /// own adjoint.
+#[inline(always)]
 fn sum3(v: &[f64], out: &mut [f64]) {
     let n = v.len();
     if n == 1 {
@@ -61,6 +62,7 @@ fn sum3(v: &[f64], out: &mut [f64]) {
 
 /// 3x3 window sums (replicate padding) of an `h x w` plane, separably: rows, then whole rows
 /// added. Symmetric like [`sum3`], so the same map is its own adjoint (the backward pass).
+#[inline(always)]
 fn box3_sums(v: &[f64], h: usize, w: usize) -> Vec<f64> {
     let mut rows = vec![0.0; h * w];
     for (src, dst) in v.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
@@ -82,6 +84,7 @@ fn box3_sums(v: &[f64], h: usize, w: usize) -> Vec<f64> {
 }
 
 /// Window means of x, y, x^2, y^2 and xy of one plane.
+#[inline(always)]
 fn window_means(x: &[f64], y: &[f64], h: usize, w: usize) -> [Vec<f64>; 5] {
     let products = [
         x.to_vec(),
@@ -99,6 +102,7 @@ fn window_means(x: &[f64], y: &[f64], h: usize, w: usize) -> [Vec<f64>; 5] {
 
 /// SSIM of one pixel from its window means `[mx, my, mxx, myy, mxy]`, and its partial
 /// derivatives by each of them.
+#[inline(always)]
 fn ssim_and_partials(m: [f64; 5]) -> (f64, [f64; 5]) {
     let [a, b, cxx, cyy, cxy] = m;
     let n1 = 2.0 * a * b + C1;
@@ -120,16 +124,33 @@ fn ssim_and_partials(m: [f64; 5]) -> (f64, [f64; 5]) {
     )
 }
 
-/// The map of one plane.
-fn ssim_plane(x: &[f64], y: &[f64], h: usize, w: usize) -> Vec<f64> {
+crate::simd_kernel! {
+    /// The map of one plane.
+    fn ssim_plane(x: &[f64], y: &[f64], h: usize, w: usize) -> Vec<f64> = ssim_plane_body;
+}
+
+#[inline(always)]
+fn ssim_plane_body(x: &[f64], y: &[f64], h: usize, w: usize) -> Vec<f64> {
     let m = window_means(x, y, h, w);
     (0..h * w)
         .map(|k| ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]).0)
         .collect()
 }
 
-/// Gradients of `sum(g * ssim)` by x and by y of one plane.
-fn ssim_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize) -> (Vec<f64>, Vec<f64>) {
+crate::simd_kernel! {
+    /// Gradients of `sum(g * ssim)` by x and by y of one plane.
+    fn ssim_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize) -> (Vec<f64>, Vec<f64>) =
+        ssim_plane_bwd_body;
+}
+
+#[inline(always)]
+fn ssim_plane_bwd_body(
+    x: &[f64],
+    y: &[f64],
+    g: &[f64],
+    h: usize,
+    w: usize,
+) -> (Vec<f64>, Vec<f64>) {
     let m = window_means(x, y, h, w);
     // Gradients by the five window means, then back through the (linear) window mean.
     let mut gm: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; h * w]);
@@ -260,8 +281,31 @@ impl CustomOp2 for FusedSsim {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dispatch::test_values;
     use crate::testing::{check_finite_differences, check_same};
     use candle_core::{DType, Device};
+
+    /// The SSIM kernels the CPU's widest SIMD runs give the portable build's bits.
+    #[test]
+    fn dispatched_planes_match_the_portable_build_bit_for_bit() {
+        let (h, w) = (9, 13);
+        let f64s =
+            |seed| -> Vec<f64> { test_values(h * w, seed).iter().map(|&v| v as f64).collect() };
+        let (x, y, g) = (f64s(11), f64s(12), f64s(13));
+        let bits = |v: &[f64]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&ssim_plane(&x, &y, h, w)),
+            bits(&ssim_plane_body(&x, &y, h, w))
+        );
+        let (fast, portable) = (
+            ssim_plane_bwd(&x, &y, &g, h, w),
+            ssim_plane_bwd_body(&x, &y, &g, h, w),
+        );
+        assert_eq!(
+            (bits(&fast.0), bits(&fast.1)),
+            (bits(&portable.0), bits(&portable.1))
+        );
+    }
 
     #[test]
     fn ssim_of_an_image_with_itself_is_one_and_lower_otherwise() {
