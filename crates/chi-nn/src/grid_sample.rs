@@ -118,30 +118,37 @@ impl Dims {
 type Tap = (Option<usize>, f64, f64, f64);
 
 /// The four taps of the point `(x, y)` in an `h x w` image; `None` for a non-finite point.
+#[inline(always)]
 fn taps(x: f64, y: f64, h: usize, w: usize) -> Option<[Tap; 4]> {
     if !(x.is_finite() && y.is_finite()) {
         return None;
     }
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
-    Some(
-        [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)].map(|(dx, dy)| {
-            let (xi, yi) = (x0 + dx, y0 + dy);
-            let inside = xi >= 0.0 && xi <= (w - 1) as f64 && yi >= 0.0 && yi <= (h - 1) as f64;
-            let (wx, dwx) = if dx == 0.0 {
-                (1.0 - fx, -1.0)
-            } else {
-                (fx, 1.0)
-            };
-            let (wy, dwy) = if dy == 0.0 {
-                (1.0 - fy, -1.0)
-            } else {
-                (fy, 1.0)
-            };
-            let index = inside.then(|| yi as usize * w + xi as usize);
-            (index, wx * wy, dwx * wy, wx * dwy)
-        }),
-    )
+    // The corner in integers (clamped a pixel beyond the image, where every tap is outside
+    // anyway, so that the conversion cannot saturate), and which of its columns and rows exist.
+    let corner = |v: f64, n: usize| v.clamp(-2.0, n as f64 + 1.0) as i64;
+    let (xi, yi) = (corner(x0, w), corner(y0, h));
+    let column = |k: i64| {
+        (0..w as i64)
+            .contains(&(xi + k))
+            .then_some((xi + k) as usize)
+    };
+    let row = |k: i64| {
+        (0..h as i64)
+            .contains(&(yi + k))
+            .then_some((yi + k) as usize)
+    };
+    let (cols, rows) = ([column(0), column(1)], [row(0), row(1)]);
+    let (wx, wy) = ([(1.0 - fx, -1.0), (fx, 1.0)], [(1.0 - fy, -1.0), (fy, 1.0)]);
+    Some([(0, 0), (1, 0), (0, 1), (1, 1)].map(|(dx, dy)| {
+        let ((wxv, dwx), (wyv, dwy)) = (wx[dx], wy[dy]);
+        let index = match (cols[dx], rows[dy]) {
+            (Some(c), Some(r)) => Some(r * w + c),
+            _ => None,
+        };
+        (index, wxv * wyv, dwx * wyv, wxv * dwy)
+    }))
 }
 
 /// Forward: `(B, C, Ho*Wo)` samples.
@@ -316,6 +323,50 @@ mod tests {
         // Pixel centres exactly; half-integers average their 2 or 4 neighbours.
         assert_eq!(v, vec![0.0, 23.0, 11.0, 6.5, 17.5, 20.5]);
         assert_eq!(inside, vec![1.0; 6]);
+    }
+
+    /// The taps from integer corners equal those of the float formulation (each tap's
+    /// coordinates tested against the image bounds as floats), at edges, beyond them and far
+    /// away.
+    #[test]
+    fn taps_match_the_float_formulation() {
+        let reference = |x: f64, y: f64, h: usize, w: usize| -> [Tap; 4] {
+            let (x0, y0) = (x.floor(), y.floor());
+            let (fx, fy) = (x - x0, y - y0);
+            [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)].map(|(dx, dy)| {
+                let (xi, yi) = (x0 + dx, y0 + dy);
+                let inside = xi >= 0.0 && xi <= (w - 1) as f64 && yi >= 0.0 && yi <= (h - 1) as f64;
+                let (wx, dwx) = if dx == 0.0 {
+                    (1.0 - fx, -1.0)
+                } else {
+                    (fx, 1.0)
+                };
+                let (wy, dwy) = if dy == 0.0 {
+                    (1.0 - fy, -1.0)
+                } else {
+                    (fy, 1.0)
+                };
+                let index = inside.then(|| yi as usize * w + xi as usize);
+                (index, wx * wy, dwx * wy, wx * dwy)
+            })
+        };
+        let (h, w) = (5, 7);
+        let coords = [
+            -1e30, -3.0, -1.5, -1.0, -0.999, -0.5, 0.0, 0.25, 1.0, 3.5, 5.999, 6.0, 6.5, 7.0, 8.5,
+            1e30,
+        ];
+        for &x in &coords {
+            for &y in &coords {
+                let bits =
+                    |t: [Tap; 4]| t.map(|(i, a, b, c)| (i, a.to_bits(), b.to_bits(), c.to_bits()));
+                assert_eq!(
+                    bits(taps(x, y, h, w).unwrap()),
+                    bits(reference(x, y, h, w)),
+                    "({x}, {y})"
+                );
+            }
+        }
+        assert!(taps(f64::NAN, 1.0, h, w).is_none() && taps(1.0, f64::INFINITY, h, w).is_none());
     }
 
     #[test]
