@@ -10,6 +10,9 @@ use rayon::prelude::*;
 
 use crate::Tracer;
 
+/// Side of the pixel tiles whose visibility rays are traced together (one packet).
+const TILE: usize = 4;
+
 /// Relative slack of the visibility test: the point counts as visible when nothing is hit
 /// nearer than this fraction short of it (the range is stored in f32).
 const VISIBLE_SLACK: f64 = 1e-4;
@@ -28,45 +31,67 @@ pub fn view_flow(
     let (w, h) = (camera.width as usize, camera.height as usize);
     // per pose pair, not per pixel: this camera's frame into the next one's, and its eye
     let next = next.map(|next| (next.inverse() * now, next.transform_point3(DVec3::ZERO)));
-    let pixels: Vec<([f32; 2], [f32; 3], u8)> = (0..w * h)
+    let none = ([0.0; 2], [0.0; 3], 0u8);
+    // Bands of TILE rows, tiles of TILE x TILE pixels whose visibility rays go in one packet.
+    let bands: Vec<Vec<([f32; 2], [f32; 3], u8)>> = (0..h.div_ceil(TILE))
         .into_par_iter()
-        .map(|k| {
-            let none = ([0.0; 2], [0.0; 3], 0);
+        .map(|band| {
+            let rows = band * TILE..((band + 1) * TILE).min(h);
+            let mut out = vec![none; rows.len() * w];
             let Some((to_next, eye)) = next else {
-                return none;
+                return out;
             };
-            if mask[k] == 0 {
-                return none;
+            let (mut rays, mut slots, mut dists) = (Vec::new(), Vec::new(), Vec::new());
+            let mut hits = Vec::new();
+            for tx in (0..w).step_by(TILE) {
+                rays.clear();
+                slots.clear();
+                dists.clear();
+                for j in rows.clone() {
+                    for i in tx..(tx + TILE).min(w) {
+                        let (k, slot) = (j * w + i, (j - rows.start) * w + i);
+                        if mask[k] == 0 {
+                            continue;
+                        }
+                        let px = DVec2::new(i as f64, j as f64);
+                        let Some(ray) = camera.unproject(px) else {
+                            continue;
+                        };
+                        let here = ray * range[k] as f64;
+                        let there = to_next.transform_point3(here);
+                        let motion = there - here;
+                        let scene_flow = [motion.x as f32, motion.y as f32, motion.z as f32];
+                        let Some(q) = camera.project(there) else {
+                            out[slot] = ([0.0; 2], scene_flow, 0);
+                            continue;
+                        };
+                        let flow = q - px;
+                        out[slot] = ([flow.x as f32, flow.y as f32], scene_flow, 0);
+                        let inside = q.x >= -0.5
+                            && q.y >= -0.5
+                            && q.x <= camera.width as f64 - 0.5
+                            && q.y <= camera.height as f64 - 0.5;
+                        if inside {
+                            let to = now.transform_point3(here) - eye;
+                            let dist = to.length();
+                            rays.push((eye, to / dist));
+                            slots.push(slot);
+                            dists.push(dist);
+                        }
+                    }
+                }
+                hits.clear();
+                hits.resize(rays.len(), None);
+                tracer.closest_hits(&rays, 0.0, f64::INFINITY, &mut hits);
+                for ((&slot, &dist), hit) in slots.iter().zip(&dists).zip(&hits) {
+                    let visible = hit.is_none_or(|hit| hit.t >= dist * (1.0 - VISIBLE_SLACK));
+                    out[slot].2 = if visible { 255 } else { 0 };
+                }
             }
-            let px = DVec2::new((k % w) as f64, (k / w) as f64);
-            let Some(ray) = camera.unproject(px) else {
-                return none;
-            };
-            let here = ray * range[k] as f64;
-            let there = to_next.transform_point3(here);
-            let motion = there - here;
-            let scene_flow = [motion.x as f32, motion.y as f32, motion.z as f32];
-            let Some(q) = camera.project(there) else {
-                return ([0.0; 2], scene_flow, 0);
-            };
-            let flow = q - px;
-            let inside = q.x >= -0.5
-                && q.y >= -0.5
-                && q.x <= camera.width as f64 - 0.5
-                && q.y <= camera.height as f64 - 0.5;
-            let to = now.transform_point3(here) - eye;
-            let dist = to.length();
-            let visible = inside
-                && tracer
-                    .closest_hit(eye, to / dist, 0.0, f64::INFINITY)
-                    .is_none_or(|hit| hit.t >= dist * (1.0 - VISIBLE_SLACK));
-            (
-                [flow.x as f32, flow.y as f32],
-                scene_flow,
-                if visible { 255 } else { 0 },
-            )
+            out
         })
         .collect();
+    let pixels: Vec<_> = bands.into_iter().flatten().collect();
     ViewFlow {
         flow: pixels.iter().flat_map(|p| p.0).collect(),
         scene_flow: pixels.iter().flat_map(|p| p.1).collect(),
