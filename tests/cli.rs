@@ -950,7 +950,7 @@ fn eval_and_inspect_take_any_pair_of_a_rig_by_camera_name() {
 }
 
 #[test]
-fn a_pair_of_unlike_cameras_evaluates_and_one_of_two_sizes_is_refused_naming_both() {
+fn a_pair_of_unlike_cameras_evaluates_and_a_pair_of_two_sizes_is_inspected_on_the_masters_grid() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scene(dir.path());
     let rig = dir.path().join("unlike.toml");
@@ -1025,12 +1025,10 @@ reference = "fisheye"
     let args = inspect("fisheye");
     let out = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(out.contains("1 queries"), "{out}");
+    // a 32x24 reference of a 64x48 master: resampled onto the master's grid
     let args = inspect("small");
-    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    assert!(
-        err.contains("left/small") && err.contains("64x48") && err.contains("32x24"),
-        "{err}"
-    );
+    let out = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(out.contains("1 queries"), "{out}");
 }
 
 #[test]

@@ -11,9 +11,9 @@ use clap::Args;
 /// The stereo pair of the dataset's rig.
 #[derive(Args, Clone, Debug, Default)]
 pub struct PairArgs {
-    /// The rig camera whose depth is predicted, with --reference (any two cameras of the rig
-    /// with one image size; lenses and intrinsics may differ; default: the rig's first pair,
-    /// left/right for a stereo dataset).
+    /// The rig camera whose depth is predicted, with --reference (any two cameras of the rig;
+    /// lenses, intrinsics and sizes may differ, a reference of another size is read on the
+    /// master's pixel grid; default: the rig's first pair, left/right for a stereo dataset).
     #[arg(long, value_name = "CAMERA", requires = "reference")]
     pub master: Option<String>,
     /// The rig camera of the second view, with --master.

@@ -671,16 +671,30 @@ impl Camera {
     /// The same camera for an image scaled by `factor` (e.g. 0.5 for half resolution), keeping
     /// the pixel-centre convention exact: c' = (c + 0.5) * factor - 0.5.
     pub fn scaled(&self, factor: f64) -> Self {
+        let size = |n: u32| (n as f64 * factor).round() as u32;
+        self.with_scale(factor, factor, size(self.width), size(self.height))
+    }
+
+    /// The same camera for its image resampled to `width x height`, each axis by its own factor
+    /// (`width / self.width`, `height / self.height`), keeping the pixel-centre convention
+    /// exact: a pixel centre `u` becomes `(u + 0.5) * s - 0.5`. The lens and its field of view
+    /// are unchanged, so a point projects to the resampled position of its old pixel.
+    pub fn resampled(&self, width: u32, height: u32) -> Self {
+        let s = |to: u32, from: u32| to as f64 / from as f64;
+        self.with_scale(s(width, self.width), s(height, self.height), width, height)
+    }
+
+    fn with_scale(&self, sx: f64, sy: f64, width: u32, height: u32) -> Self {
         let k = &self.intrinsics;
         Self {
             intrinsics: Intrinsics {
-                fx: k.fx * factor,
-                fy: k.fy * factor,
-                cx: (k.cx + 0.5) * factor - 0.5,
-                cy: (k.cy + 0.5) * factor - 0.5,
+                fx: k.fx * sx,
+                fy: k.fy * sy,
+                cx: (k.cx + 0.5) * sx - 0.5,
+                cy: (k.cy + 0.5) * sy - 0.5,
             },
-            width: (self.width as f64 * factor).round() as u32,
-            height: (self.height as f64 * factor).round() as u32,
+            width,
+            height,
             ..*self
         }
     }
@@ -910,6 +924,25 @@ mod tests {
             Camera::kannala_brandt(100, 100, intr, [-0.5, 0.0, 0.0, 0.0], 200.0),
             Err(CameraError::NotMonotonic { .. })
         ));
+    }
+
+    /// A point projects through the resampled camera to its old pixel's resampled position
+    /// (each axis on its own), for a pinhole and a fisheye.
+    #[test]
+    fn resampling_moves_projections_to_the_resampled_pixel() {
+        for cam in [
+            Camera::pinhole_hfov(128, 64, 90.0).unwrap(),
+            Camera::equidistant_fov(96, 80, 190.0).unwrap(),
+        ] {
+            let small = cam.resampled(64, 48);
+            assert_eq!((small.width, small.height), (64, 48));
+            let (sx, sy) = (64.0 / cam.width as f64, 48.0 / cam.height as f64);
+            for p in [DVec3::new(0.3, -0.2, 1.0), DVec3::new(-1.0, 0.5, 0.4)] {
+                let (a, b) = (cam.project(p).unwrap(), small.project(p).unwrap());
+                let expected = DVec2::new((a.x + 0.5) * sx - 0.5, (a.y + 0.5) * sy - 0.5);
+                assert!((b - expected).length() < 1e-9, "{b} vs {expected}");
+            }
+        }
     }
 
     #[test]

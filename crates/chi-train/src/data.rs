@@ -182,9 +182,6 @@ pub enum DataError {
         /// Frames in the split.
         len: usize,
     },
-    /// The pair's two cameras take images of different sizes.
-    #[error(transparent)]
-    PairSize(#[from] crate::input_size::PairSizeError),
     /// Building a tensor failed.
     #[error("batch tensor: {0}")]
     Tensor(#[from] candle_core::Error),
@@ -539,19 +536,21 @@ impl StereoData {
     }
 
     /// Opens the dataset folders of a split, `pair` (or each rig's first pair) as master and
-    /// reference. Fails naming the camera when a rig lacks it, naming both cameras when their
-    /// image sizes differ (their lenses and intrinsics may), naming the file when a frame listed
-    /// in a manifest misses a file, and naming both folders and the field when two datasets
-    /// have different pairs.
+    /// reference, a reference of another image size on the master's grid
+    /// ([`crate::pair_grid`]). Fails naming the camera when a rig lacks it, naming the file
+    /// when a frame listed in a manifest misses a file, and naming both folders and the field
+    /// when two datasets have different pairs.
     pub fn open_pair(dirs: &[PathBuf], pair: Option<&RigPair>) -> Result<Self, DataError> {
         let datasets = dirs
             .iter()
             .map(|dir| {
                 let data = Dataset::open(dir)?;
-                match pair {
-                    Some(p) => data.with_pair(&p.master, &p.reference),
-                    None => Ok(data),
-                }
+                let mut data = match pair {
+                    Some(p) => data.with_pair(&p.master, &p.reference)?,
+                    None => data,
+                };
+                data.rig = crate::pair_grid::on_master_grid(&data.rig);
+                Ok::<_, DataError>(data)
             })
             .collect::<Result<Vec<_>, _>>()?;
         let first = datasets.first().ok_or(DataError::NoDatasets)?;
@@ -572,7 +571,6 @@ impl StereoData {
             }
         }
         for data in &datasets {
-            crate::input_size::check_pair_size(&data.dir, &data.pair, &data.rig)?;
             check_files(data)?;
         }
         let frames = datasets
@@ -773,7 +771,11 @@ impl StereoData {
         let (data, frame) = (&self.datasets[d], &self.datasets[d].manifest.frames[f]);
         let (left, right) = (
             data.read_view(frame, View::Master)?,
-            data.read_view(frame, View::Reference)?,
+            crate::pair_grid::resample_view(
+                data.read_view(frame, View::Reference)?,
+                self.rig.camera.width,
+                self.rig.camera.height,
+            ),
         );
         let (master, reference) = if window.flip {
             (&right, &left)

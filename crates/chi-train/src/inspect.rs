@@ -27,9 +27,6 @@ pub enum InspectError {
     /// The dataset's images do not fit the model.
     #[error(transparent)]
     Size(#[from] InputSizeError),
-    /// The pair's two cameras take images of different sizes.
-    #[error(transparent)]
-    PairSize(#[from] crate::input_size::PairSizeError),
     /// Inconsistent inputs (a frame the dataset lacks, a query outside the token grid).
     #[error("{0}")]
     Input(String),
@@ -85,11 +82,10 @@ pub fn inspect_frame(
     queries: &[(usize, usize)],
 ) -> Result<FrameInspection, InspectError> {
     let cfg = model.config();
-    let rig = dataset.rig;
+    let rig = crate::pair_grid::on_master_grid(&dataset.rig);
     let cam = rig.camera;
     let (w, h) = (cam.width as usize, cam.height as usize);
     check_size(&dataset.dir, w, h, cfg.input_multiple())?;
-    crate::input_size::check_pair_size(&dataset.dir, &dataset.pair, &rig)?;
     let frame = dataset.frame(frame_index).ok_or_else(|| {
         InspectError::Input(format!(
             "{}: the dataset has no frame {frame_index}",
@@ -105,7 +101,8 @@ pub fn inspect_frame(
         )));
     }
     let image = |view: View| -> Result<Tensor, InspectError> {
-        let data = dataset.read_view(frame, view)?;
+        let data =
+            crate::pair_grid::resample_view(dataset.read_view(frame, view)?, cam.width, cam.height);
         let rgb: Vec<f32> = data.rgb.iter().map(|&v| v as f32 / 255.0).collect();
         Ok(Tensor::from_vec(rgb, (h, w, 3), &Device::Cpu)?
             .permute((2, 0, 1))?

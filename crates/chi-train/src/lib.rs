@@ -32,6 +32,7 @@ pub mod key_mask;
 pub mod losses;
 pub mod metrics;
 pub mod optim;
+pub mod pair_grid;
 pub mod prefetch;
 pub mod random_dot;
 pub mod reprojection;

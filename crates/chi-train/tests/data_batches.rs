@@ -711,8 +711,8 @@ fn any_two_like_cameras_of_a_rig_are_a_pair_with_their_own_geometry() {
             assert_eq!(gt[k], middle.depth.as_ref().unwrap()[k]);
         }
     }
-    // the fisheye has range only; pairing it with a pinhole of another image size is refused,
-    // naming both and their sizes
+    // the fisheye has range only; paired with a pinhole of another image size, it is read on
+    // the pinhole's grid (its camera and images resampled to 128x64)
     assert!(!ds.manifest.camera_files("fisheye").contains(&"depth.exr"));
     assert!(ds
         .read_camera_view(frame, "fisheye")
@@ -727,11 +727,15 @@ fn any_two_like_cameras_of_a_rig_are_a_pair_with_their_own_geometry() {
         Err(e) => e.to_string(),
         Ok(_) => panic!("pair {p:?} must be refused"),
     };
-    let e = err(names("middle", "fisheye"));
-    assert!(
-        e.contains("middle/fisheye") && e.contains("128x64") && e.contains("64x64"),
-        "{e}"
-    );
+    let unlike = StereoData::open_pair(
+        std::slice::from_ref(&r.dir),
+        Some(&names("middle", "fisheye")),
+    )
+    .unwrap();
+    let fisheye = unlike.rig().camera_of(View::Reference);
+    assert_eq!((fisheye.width, fisheye.height), (128, 64));
+    let batch = unlike.eval_batch(0, 1, &Device::Cpu).unwrap();
+    assert_eq!(batch.reference.dims(), batch.master.dims());
     let e = err(names("middle", "top"));
     assert!(
         e.contains("\"top\"") && e.contains("left, middle, right, fisheye"),

@@ -462,6 +462,25 @@ fn ground_truth_reprojection_of_an_unlike_pair_goes_through_each_cameras_own_mod
     );
 }
 
+/// A reference of another size is read on the master's grid: its camera resampled (the
+/// geometry exact), its images resampled, so the ground truth reprojects about as well as on
+/// a pair of one size and a wrong depth worse.
+#[test]
+fn a_pair_of_two_sizes_reprojects_on_the_masters_grid() {
+    let data = data_support::unlike_sizes();
+    let opened = StereoData::open(&[data.dir.clone()]).unwrap();
+    let batch = opened.eval_batch(0, 1, &Device::Cpu).unwrap();
+    assert_eq!(batch.reference.dims(), batch.master.dims());
+    let reference = batch.rig.camera_of(View::Reference);
+    assert_eq!((reference.width, reference.height), (128, 64));
+    let (good, wrong) = (warp_pe(&data.dir, 1.0), warp_pe(&data.dir, 0.6));
+    // the one-size pinhole fixture of the same scene, for scale
+    let like = warp_pe(&data_support::pinhole().dir, 1.0);
+    eprintln!("pair of two sizes: ground truth {good}, 0.6x depth {wrong}; one size {like}");
+    assert!(good < 0.15, "photometric error with ground truth {good}");
+    assert!(wrong > 1.5 * good, "a wrong depth: {wrong} vs {good}");
+}
+
 fn micro_config(runs: &std::path::Path, name: &str, steps: usize) -> TrainConfig {
     micro_config_on(runs, name, steps, data_support::pinhole(), "")
 }

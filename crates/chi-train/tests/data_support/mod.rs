@@ -162,6 +162,32 @@ pub fn unlike_pinholes() -> &'static Rendered {
     })
 }
 
+/// A pair of two image sizes: a 128x64 pinhole (90 deg) master and a 192x96 pinhole (also 90
+/// deg) reference 0.3 m to its right, 2 frames of room seed 1.
+pub fn unlike_sizes() -> &'static Rendered {
+    static R: OnceLock<Rendered> = OnceLock::new();
+    R.get_or_init(|| {
+        let camera = |name: &str, camera, x| RigCamera {
+            name: name.into(),
+            camera,
+            position: glam::DVec3::new(x, 0.0, 0.0),
+            orientation: Orientation::default(),
+        };
+        let rig = Rig::new(
+            vec![
+                camera("left", Camera::pinhole_hfov(128, 64, 90.0).unwrap(), 0.0),
+                camera("right", Camera::pinhole_hfov(192, 96, 90.0).unwrap(), 0.3),
+            ],
+            vec![RigPair {
+                master: "left".into(),
+                reference: "right".into(),
+            }],
+        )
+        .unwrap();
+        render_rig("unlike-sizes", 1, rig, 2)
+    })
+}
+
 /// 128x64 pinhole (90 deg), 4 frames of room seed 1.
 pub fn pinhole() -> &'static Rendered {
     static R: OnceLock<Rendered> = OnceLock::new();
