@@ -481,6 +481,36 @@ fn a_pair_of_two_sizes_reprojects_on_the_masters_grid() {
     assert!(wrong > 1.5 * good, "a wrong depth: {wrong} vs {good}");
 }
 
+/// A run on a pair of two sizes trains on the master's grid and starts its curves at the
+/// resampled pair's geometry.
+#[test]
+fn a_run_on_a_pair_of_two_sizes_trains_on_the_masters_grid() {
+    let runs = tempfile::tempdir().unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let overrides = frozen_conic("[64, 128]");
+    let cfg = micro_config_on(
+        runs.path(),
+        "sizes",
+        2,
+        data_support::unlike_sizes(),
+        &overrides,
+    );
+    let model_cfg = cfg.model_config().unwrap();
+    let rig = *StereoData::open(&cfg.data.train).unwrap().rig();
+    let report = train(&cfg, false, &Device::Cpu, &bar, &mut NoObserver).unwrap();
+    assert_eq!(report.steps, 2);
+    let expected: Vec<Vec<f32>> = chi_train::curve_init::calibrated_curves(&model_cfg, &rig)
+        .unwrap()
+        .iter()
+        .map(|c| {
+            (0..6)
+                .map(|k| c.map_or(0.0, |v| v[k] as f32 - chi_model::gpca::LEARNED_BASE[k]))
+                .collect()
+        })
+        .collect();
+    assert_eq!(stored_curves(&report), expected);
+}
+
 fn micro_config(runs: &std::path::Path, name: &str, steps: usize) -> TrainConfig {
     micro_config_on(runs, name, steps, data_support::pinhole(), "")
 }
