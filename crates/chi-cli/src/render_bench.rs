@@ -49,8 +49,6 @@ use crate::render_cmd::defaults;
 /// Rays per rayon work item in the throughput measurement (the Embree program uses the same; a
 /// multiple of [`chi_render::PACKET`]).
 const CHUNK: usize = 1024;
-/// Side of the pixel tiles the throughput rays are ordered in (one tile is one packet).
-const TILE: u32 = 4;
 /// Horizontal field of view of the throughput camera, degrees.
 const RAY_CAMERA_HFOV_DEG: f64 = defaults::HFOV_DEG;
 /// Full field of view of the rendered equidistant fisheye pair, degrees.
@@ -527,17 +525,11 @@ fn pool(threads: usize) -> Result<ThreadPool, BenchError> {
 /// One primary ray: f64 origin and unit direction, as `Tracer::closest_hit` takes them.
 type PrimaryRay = (DVec3, DVec3);
 
-/// The pixel-centre rays of `camera`, in [`TILE`] x [`TILE`] tiles (see the module docs).
+/// The pixel-centre rays of `camera`, in the renderer's tile order ([`chi_render::tile_order`];
+/// see the module docs).
 fn pixel_rays(camera: &Camera, camera_to_world: DMat4) -> Vec<PrimaryRay> {
     let origin = camera_to_world.transform_point3(DVec3::ZERO);
-    let (w, h) = (camera.width, camera.height);
-    let tile = |(tx, ty): (u32, u32)| {
-        (ty..(ty + TILE).min(h)).flat_map(move |j| (tx..(tx + TILE).min(w)).map(move |i| (i, j)))
-    };
-    (0..h)
-        .step_by(TILE as usize)
-        .flat_map(|ty| (0..w).step_by(TILE as usize).map(move |tx| (tx, ty)))
-        .flat_map(tile)
+    chi_render::tile_order(camera.width as usize, camera.height as usize)
         .map(|(i, j)| DVec2::new(i as f64, j as f64))
         .filter_map(|px| camera.unproject(px))
         .map(|d| (origin, camera_to_world.transform_vector3(d).normalize()))

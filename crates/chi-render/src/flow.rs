@@ -8,10 +8,10 @@ use chi_geometry::Camera;
 use glam::{DMat4, DVec2, DVec3};
 use rayon::prelude::*;
 
-use crate::Tracer;
+use crate::{tiles, Tracer};
 
-/// Side of the pixel tiles whose visibility rays are traced together (one packet).
-const TILE: usize = 4;
+/// One pixel's optical flow, scene flow and visibility (255 where visible at the next frame).
+type PixelFlow = ([f32; 2], [f32; 3], u8);
 
 /// Relative slack of the visibility test: the point counts as visible when nothing is hit
 /// nearer than this fraction short of it (the range is stored in f32).
@@ -31,53 +31,51 @@ pub fn view_flow(
     let (w, h) = (camera.width as usize, camera.height as usize);
     // per pose pair, not per pixel: this camera's frame into the next one's, and its eye
     let next = next.map(|next| (next.inverse() * now, next.transform_point3(DVec3::ZERO)));
-    let none = ([0.0; 2], [0.0; 3], 0u8);
-    // Bands of TILE rows, tiles of TILE x TILE pixels whose visibility rays go in one packet.
-    let bands: Vec<Vec<([f32; 2], [f32; 3], u8)>> = (0..h.div_ceil(TILE))
+    let none: PixelFlow = ([0.0; 2], [0.0; 3], 0);
+    // Bands of rows, and tiles whose visibility rays go in one packet ([`crate::tiles`]).
+    let bands: Vec<Vec<PixelFlow>> = (0..tiles::bands(h))
         .into_par_iter()
         .map(|band| {
-            let rows = band * TILE..((band + 1) * TILE).min(h);
+            let rows = tiles::band_rows(band, h);
             let mut out = vec![none; rows.len() * w];
             let Some((to_next, eye)) = next else {
                 return out;
             };
             let (mut rays, mut slots, mut dists) = (Vec::new(), Vec::new(), Vec::new());
             let mut hits = Vec::new();
-            for tx in (0..w).step_by(TILE) {
+            for tile in tiles::band_tiles(rows.clone(), w) {
                 rays.clear();
                 slots.clear();
                 dists.clear();
-                for j in rows.clone() {
-                    for i in tx..(tx + TILE).min(w) {
-                        let (k, slot) = (j * w + i, (j - rows.start) * w + i);
-                        if mask[k] == 0 {
-                            continue;
-                        }
-                        let px = DVec2::new(i as f64, j as f64);
-                        let Some(ray) = camera.unproject(px) else {
-                            continue;
-                        };
-                        let here = ray * range[k] as f64;
-                        let there = to_next.transform_point3(here);
-                        let motion = there - here;
-                        let scene_flow = [motion.x as f32, motion.y as f32, motion.z as f32];
-                        let Some(q) = camera.project(there) else {
-                            out[slot] = ([0.0; 2], scene_flow, 0);
-                            continue;
-                        };
-                        let flow = q - px;
-                        out[slot] = ([flow.x as f32, flow.y as f32], scene_flow, 0);
-                        let inside = q.x >= -0.5
-                            && q.y >= -0.5
-                            && q.x <= camera.width as f64 - 0.5
-                            && q.y <= camera.height as f64 - 0.5;
-                        if inside {
-                            let to = now.transform_point3(here) - eye;
-                            let dist = to.length();
-                            rays.push((eye, to / dist));
-                            slots.push(slot);
-                            dists.push(dist);
-                        }
+                for (i, j) in tile {
+                    let (k, slot) = (j * w + i, (j - rows.start) * w + i);
+                    if mask[k] == 0 {
+                        continue;
+                    }
+                    let px = DVec2::new(i as f64, j as f64);
+                    let Some(ray) = camera.unproject(px) else {
+                        continue;
+                    };
+                    let here = ray * range[k] as f64;
+                    let there = to_next.transform_point3(here);
+                    let motion = there - here;
+                    let scene_flow = [motion.x as f32, motion.y as f32, motion.z as f32];
+                    let Some(q) = camera.project(there) else {
+                        out[slot] = ([0.0; 2], scene_flow, 0);
+                        continue;
+                    };
+                    let flow = q - px;
+                    out[slot] = ([flow.x as f32, flow.y as f32], scene_flow, 0);
+                    let inside = q.x >= -0.5
+                        && q.y >= -0.5
+                        && q.x <= camera.width as f64 - 0.5
+                        && q.y <= camera.height as f64 - 0.5;
+                    if inside {
+                        let to = now.transform_point3(here) - eye;
+                        let dist = to.length();
+                        rays.push((eye, to / dist));
+                        slots.push(slot);
+                        dists.push(dist);
                     }
                 }
                 hits.clear();

@@ -14,6 +14,7 @@ pub mod poses;
 mod random;
 mod sensor;
 mod shading;
+mod tiles;
 mod tracer;
 mod view;
 
@@ -21,5 +22,6 @@ pub use environment::{Environment, EnvironmentError};
 pub use flow::view_flow;
 pub use sensor::Sensor;
 pub use shading::{EnvironmentSource, KnownVisibility, Lighting, MaterialModel, Shader};
+pub use tiles::{tile_order, TILE};
 pub use tracer::{Hit, Tracer, PACKET};
 pub use view::{linear_to_srgb8, render_view, Sampling, ViewImage};

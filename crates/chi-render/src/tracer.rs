@@ -177,14 +177,7 @@ impl Tracer {
             let lane_rays = std::array::from_fn(|l| rays.get(l).copied().unwrap_or(rays[0]));
             let exact = packet::intersect_f64_lanes(&tris, &lane_rays);
             for (lane, hit) in hits.iter_mut().enumerate() {
-                *hit = found[lane].map(|(id, t32)| {
-                    let (t, uv) = exact[lane].unwrap_or((t32 as f64, (0.0, 0.0)));
-                    Hit {
-                        triangle: self.scene_index[id],
-                        t,
-                        uv,
-                    }
-                });
+                *hit = found[lane].map(|(id, t32)| self.hit_of(id, t32, exact[lane]));
             }
         }
     }
@@ -212,8 +205,13 @@ impl Tracer {
     /// The hit of f32 traversal result (`id`, `t32`) with its distance and barycentrics
     /// recomputed in f64 from the exact triangle.
     fn refine(&self, id: usize, t32: f32, origin: DVec3, dir: DVec3) -> Hit {
-        let (t, uv) =
-            intersect_f64(&self.exact[id], origin, dir).unwrap_or((t32 as f64, (0.0, 0.0)));
+        self.hit_of(id, t32, intersect_f64(&self.exact[id], origin, dir))
+    }
+
+    /// The hit of BVH primitive `id` from its f64 re-intersection `exact` (`None` for a ray
+    /// parallel to the triangle's plane: the f32 distance `t32` then).
+    fn hit_of(&self, id: usize, t32: f32, exact: Option<(f64, (f64, f64))>) -> Hit {
+        let (t, uv) = exact.unwrap_or((t32 as f64, (0.0, 0.0)));
         Hit {
             triangle: self.scene_index[id],
             t,

@@ -5,7 +5,7 @@ use glam::{DMat3, DMat4, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 
 use crate::random::{mix, unit};
-use crate::{Hit, KnownVisibility, Shader, Tracer};
+use crate::{tiles, Hit, KnownVisibility, Shader, Tracer};
 
 /// Colour samples per pixel and the seed of their jitter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,10 +87,7 @@ fn stratified_offset(k: u32, spp: u32, key: u64) -> DVec2 {
     )
 }
 
-/// Side of the pixel tiles whose rays are traced together (one tile is one [`crate::PACKET`]).
-const TILE: usize = 4;
-
-/// One band of [`TILE`] rows (fewer at the bottom) of a view, row-major.
+/// One band of [`crate::TILE`] rows (fewer at the bottom) of a view, row-major.
 struct Band {
     rgb: Vec<u8>,
     range: Vec<f32>,
@@ -135,28 +132,25 @@ pub fn render_view(
     let world_to_camera = DMat3::from_mat4(camera_to_world).transpose();
     let scene = shader.scene;
     let spp = sampling.spp.max(1);
-    let bands: Vec<Band> = (0..h.div_ceil(TILE))
+    let bands: Vec<Band> = (0..tiles::bands(h))
         .into_par_iter()
         .map(|band| {
-            let rows = band * TILE..((band + 1) * TILE).min(h);
+            let rows = tiles::band_rows(band, h);
             let mut out = Band::new(rows.len() * w);
             // per tile: (pixel index in the band, (i, j)), the rays and their hits
-            let mut pixels = Vec::with_capacity(TILE * TILE);
+            let mut pixels = Vec::with_capacity(crate::PACKET);
             let (mut rays, mut hits, mut slots) = (Vec::new(), Vec::new(), Vec::new());
             let (mut shadow_rays, mut shadow_of, mut blocked, mut known) =
                 (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            let mut sample_keys = Vec::new();
             let trace = |rays: &Vec<(DVec3, DVec3)>, hits: &mut Vec<Option<Hit>>| {
                 hits.clear();
                 hits.resize(rays.len(), None);
                 tracer.closest_hits(rays, 0.0, f64::INFINITY, hits);
             };
-            for tx in (0..w).step_by(TILE) {
+            for tile in tiles::band_tiles(rows.clone(), w) {
                 pixels.clear();
-                for j in rows.clone() {
-                    for i in tx..(tx + TILE).min(w) {
-                        pixels.push(((j - rows.start) * w + i, (i, j)));
-                    }
-                }
+                pixels.extend(tile.map(|(i, j)| ((j - rows.start) * w + i, (i, j))));
                 // Ground truth from the pixel-centre rays.
                 let centre = |&(i, j): &(usize, usize)| DVec2::new(i as f64, j as f64);
                 let centre_rays: Vec<Option<DVec3>> = pixels
@@ -213,10 +207,8 @@ pub fn render_view(
                         }
                     }
                     trace(&rays, &mut hits);
-                    let sample_keys: Vec<u64> = slots
-                        .iter()
-                        .map(|&slot| mix(keys[slot] ^ mix(k as u64)))
-                        .collect();
+                    sample_keys.clear();
+                    sample_keys.extend(slots.iter().map(|&slot| mix(keys[slot] ^ mix(k as u64))));
                     // The sun's shadow rays of the samples' hits, traced together.
                     shadow_rays.clear();
                     shadow_of.clear();

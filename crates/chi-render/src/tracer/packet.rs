@@ -17,7 +17,7 @@ use std::mem::MaybeUninit;
 
 use glam::DVec3;
 use multiversion::multiversion;
-use obvhs::ray::{safe_inverse, Ray};
+use obvhs::ray::Ray;
 
 use super::{leaf_parts, reach, Tracer, INLINE_STACK, LEAF, ROBUST_FAR};
 
@@ -73,15 +73,18 @@ impl Packet {
             prim: [NONE; PACKET],
         };
         for lane in 0..PACKET {
-            let (o, d) = rays.get(lane).unwrap_or(&rays[0]);
+            let &(o, d) = rays.get(lane).unwrap_or(&rays[0]);
+            let ray = super::f32_ray(o, d, t_min, t_max);
             for axis in 0..3 {
-                p.origin[axis][lane] = o[axis] as f32;
-                p.direction[axis][lane] = d[axis] as f32;
-                p.inv_direction[axis][lane] = safe_inverse(d[axis] as f32);
+                p.origin[axis][lane] = ray.origin[axis];
+                p.direction[axis][lane] = ray.direction[axis];
+                p.inv_direction[axis][lane] = ray.inv_direction[axis];
+            }
+            if lane < rays.len() {
+                p.tmin[lane] = ray.tmin;
+                p.t[lane] = ray.tmax;
             }
         }
-        p.tmin[..rays.len()].fill(t_min as f32);
-        p.t[..rays.len()].fill(t_max as f32);
         p.positive = p.inv_direction.map(|r| r[0] >= 0.0);
         p.uniform = (0..3).all(|axis| {
             p.inv_direction[axis]
