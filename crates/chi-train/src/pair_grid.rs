@@ -31,18 +31,14 @@ pub fn resample_view(view: ViewData, width: u32, height: u32) -> ViewData {
     let nearest =
         |u: usize, s: f64, n: usize| ((u as f64 + 0.5) / s).floor().min(n as f64 - 1.0) as usize;
     let pixels = (0..height as usize).flat_map(|j| (0..width as usize).map(move |i| (i, j)));
-    let nearest_of = |values: &[f32]| -> Vec<f32> {
-        pixels
-            .clone()
-            .map(|(i, j)| values[nearest(j, sy, sh) * sw + nearest(i, sx, sw)])
-            .collect()
-    };
-    let nearest_u8 = |values: &[u8]| -> Vec<u8> {
-        pixels
-            .clone()
-            .map(|(i, j)| values[nearest(j, sy, sh) * sw + nearest(i, sx, sw)])
-            .collect()
-    };
+    // the nearest source pixel of each target pixel, for the maps that keep written values
+    let from: Vec<usize> = pixels
+        .clone()
+        .map(|(i, j)| nearest(j, sy, sh) * sw + nearest(i, sx, sw))
+        .collect();
+    fn pick<T: Copy>(values: &[T], from: &[usize]) -> Vec<T> {
+        from.iter().map(|&k| values[k]).collect()
+    }
     let rgb = pixels
         .clone()
         .flat_map(|(i, j)| {
@@ -65,14 +61,14 @@ pub fn resample_view(view: ViewData, width: u32, height: u32) -> ViewData {
         width,
         height,
         rgb,
-        range: nearest_of(&view.range),
-        depth: view.depth.as_deref().map(nearest_of),
+        range: pick(&view.range, &from),
+        depth: view.depth.as_deref().map(|d| pick(d, &from)),
         disparity: view
             .disparity
             .as_deref()
-            .map(|d| nearest_of(d).into_iter().map(|v| v * sx as f32).collect()),
-        mask: nearest_u8(&view.mask),
-        foreground: view.foreground.as_deref().map(nearest_u8),
+            .map(|d| from.iter().map(|&k| d[k] * sx as f32).collect()),
+        mask: pick(&view.mask, &from),
+        foreground: view.foreground.as_deref().map(|f| pick(f, &from)),
         labels: None,
     }
 }

@@ -129,36 +129,43 @@ pub fn trinocular_and_fisheye() -> &'static Rendered {
     })
 }
 
+/// A rig of a "left" camera at the origin and a "right" one 0.3 m to its right (the pair
+/// left/right), 2 frames of room seed 1 rendered into the fixture `name`.
+fn left_right(name: &str, left: Camera, right: Camera) -> Rendered {
+    let camera = |name: &str, camera, x| RigCamera {
+        name: name.into(),
+        camera,
+        position: glam::DVec3::new(x, 0.0, 0.0),
+        orientation: Orientation::default(),
+    };
+    let rig = Rig::new(
+        vec![camera("left", left, 0.0), camera("right", right, 0.3)],
+        vec![RigPair {
+            master: "left".into(),
+            reference: "right".into(),
+        }],
+    )
+    .unwrap();
+    render_rig(name, 1, rig, 2)
+}
+
 /// Two unlike pinhole cameras of one size, 2 frames of room seed 1, pair left/right 0.3 m
 /// apart: "left" 128x64 at 90 deg (f = 64, centred), "right" 128x64 with its own intrinsics (f =
 /// 52, principal point (61, 33.5)), as two calibrated cameras of a real rig differ.
 pub fn unlike_pinholes() -> &'static Rendered {
     static R: OnceLock<Rendered> = OnceLock::new();
     R.get_or_init(|| {
-        let camera = |name: &str, camera, x| RigCamera {
-            name: name.into(),
-            camera,
-            position: glam::DVec3::new(x, 0.0, 0.0),
-            orientation: Orientation::default(),
-        };
         let right = chi_geometry::Intrinsics {
             fx: 52.0,
             fy: 52.0,
             cx: 61.0,
             cy: 33.5,
         };
-        let rig = Rig::new(
-            vec![
-                camera("left", Camera::pinhole_hfov(128, 64, 90.0).unwrap(), 0.0),
-                camera("right", Camera::pinhole(128, 64, right).unwrap(), 0.3),
-            ],
-            vec![RigPair {
-                master: "left".into(),
-                reference: "right".into(),
-            }],
+        left_right(
+            "unlike-pinholes",
+            Camera::pinhole_hfov(128, 64, 90.0).unwrap(),
+            Camera::pinhole(128, 64, right).unwrap(),
         )
-        .unwrap();
-        render_rig("unlike-pinholes", 1, rig, 2)
     })
 }
 
@@ -167,24 +174,11 @@ pub fn unlike_pinholes() -> &'static Rendered {
 pub fn unlike_sizes() -> &'static Rendered {
     static R: OnceLock<Rendered> = OnceLock::new();
     R.get_or_init(|| {
-        let camera = |name: &str, camera, x| RigCamera {
-            name: name.into(),
-            camera,
-            position: glam::DVec3::new(x, 0.0, 0.0),
-            orientation: Orientation::default(),
-        };
-        let rig = Rig::new(
-            vec![
-                camera("left", Camera::pinhole_hfov(128, 64, 90.0).unwrap(), 0.0),
-                camera("right", Camera::pinhole_hfov(192, 96, 90.0).unwrap(), 0.3),
-            ],
-            vec![RigPair {
-                master: "left".into(),
-                reference: "right".into(),
-            }],
+        left_right(
+            "unlike-sizes",
+            Camera::pinhole_hfov(128, 64, 90.0).unwrap(),
+            Camera::pinhole_hfov(192, 96, 90.0).unwrap(),
         )
-        .unwrap();
-        render_rig("unlike-sizes", 1, rig, 2)
     })
 }
 
