@@ -8,6 +8,8 @@ Prints one line: "cycles_render_s <seconds for both views, import excluded>".
 
 usage: blender -b --factory-startup -P experiments/render/blender_pair.py -- \
          SCENE.glb DATASET_DIR OUT_DIR THREADS [BOUNCES]
+   or, with Blender as a Python module (`pip install bpy==5.0.1`, Python 3.11):
+       python experiments/render/blender_pair.py -- SCENE.glb DATASET_DIR OUT_DIR THREADS [BOUNCES]
 DATASET_DIR: a chi dataset of that scene (its first frame's view poses, calibration and
 render settings are used). BOUNCES: Cycles' max bounces (default 0: direct light only, the
 light transport closest to chi's; Blender's default is 12).
@@ -50,6 +52,8 @@ scene.render.threads = threads
 w, h = cal["image_size"]
 scene.render.resolution_x, scene.render.resolution_y = w, h
 scene.render.resolution_percentage = 100
+if hasattr(scene.render.image_settings, "media_type"):  # Blender 5: multilayer is a media type
+    scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
 scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
 scene.render.image_settings.color_depth = "32"
 layer = scene.view_layers[0]
@@ -72,8 +76,10 @@ sun.rotation_euler = Vector(towards).to_track_quat("Z", "Y").to_euler()
 
 cam_data = bpy.data.cameras.new("fisheye")
 cam_data.type = "PANO"
-cam_data.cycles.panorama_type = "FISHEYE_EQUIDISTANT"
-cam_data.cycles.fisheye_fov = math.radians(2 * cal["max_theta_deg"])
+# Blender 3.x keeps the panorama settings in the Cycles namespace, 4.0 and later on the camera
+lens = cam_data if hasattr(cam_data, "panorama_type") else cam_data.cycles
+lens.panorama_type = "FISHEYE_EQUIDISTANT"
+lens.fisheye_fov = math.radians(2 * cal["max_theta_deg"])
 camera = bpy.data.objects.new("camera", cam_data)
 scene.collection.objects.link(camera)
 scene.camera = camera

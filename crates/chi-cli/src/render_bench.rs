@@ -625,7 +625,9 @@ fn shadow_rays(scene: &Scene, tracer: &Tracer, rays: &[PrimaryRay]) -> Vec<Prima
         .filter_map(|&(o, d)| {
             let hit = tracer.closest_hit(o, d, 0.0, f64::INFINITY)?;
             // the renderer's own shadow ray, where the sun lights the side the camera sees
-            shader.sun_shadow_ray(o, d, &hit, 0)
+            shader
+                .sun_shadow_ray(o, d, &hit, 0)
+                .map(|ray| (ray.origin, ray.dir))
         })
         .collect()
 }

@@ -2,6 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
+
 use crate::{
     images, write_atomic, Calibration, DatasetError, FrameInfo, Manifest, ViewData, WriterLock,
 };
@@ -156,52 +158,74 @@ impl DatasetWriter {
         if partial.exists() {
             std::fs::remove_dir_all(&partial).map_err(DatasetError::io(&partial))?;
         }
-        for (view, data) in views {
+        // the views' files are encoded and written in parallel
+        views.par_iter().try_for_each(|(view, data)| {
             let dir = partial.join(view);
             std::fs::create_dir_all(&dir).map_err(DatasetError::io(&dir))?;
-            write_view(&dir, data)?;
-        }
+            write_view(&dir, data)
+        })?;
         let done = self.dir.join("frames").join(&frame.id);
         std::fs::rename(&partial, &done).map_err(DatasetError::io(&done))
     }
 }
 
+/// One file of a view to encode and write.
+type FileJob<'a> = Box<dyn Fn() -> Result<(), DatasetError> + Send + Sync + 'a>;
+
+/// Writes every file of one view, encoding them in parallel.
 fn write_view(dir: &Path, v: &ViewData) -> Result<(), DatasetError> {
     let (w, h) = (v.width, v.height);
-    images::write_png_rgb(&dir.join("rgb.png"), &v.rgb, w, h)?;
-    images::write_exr(&dir.join("range.exr"), &v.range, w, h)?;
-    images::write_png_gray(&dir.join("mask.png"), &v.mask, w, h)?;
+    let at = |name: &str| dir.join(name);
+    let mut files: Vec<FileJob> = vec![
+        Box::new(move || images::write_png_rgb(&at("rgb.png"), &v.rgb, w, h)),
+        Box::new(move || images::write_exr(&at("range.exr"), &v.range, w, h)),
+        Box::new(move || images::write_png_gray(&at("mask.png"), &v.mask, w, h)),
+    ];
     if let Some(depth) = &v.depth {
-        images::write_exr(&dir.join("depth.exr"), depth, w, h)?;
+        files.push(Box::new(move || {
+            images::write_exr(&at("depth.exr"), depth, w, h)
+        }));
     }
     if let Some(foreground) = &v.foreground {
-        images::write_png_gray(&dir.join("foreground.png"), foreground, w, h)?;
+        files.push(Box::new(move || {
+            images::write_png_gray(&at("foreground.png"), foreground, w, h)
+        }));
     }
     if let Some(disparity) = &v.disparity {
-        images::write_exr(&dir.join("disparity.exr"), disparity, w, h)?;
+        files.push(Box::new(move || {
+            images::write_exr(&at("disparity.exr"), disparity, w, h)
+        }));
     }
     if let Some(labels) = &v.labels {
-        images::write_exr_vectors(
-            &dir.join("normal.exr"),
-            &labels.normal,
-            &["R", "G", "B"],
-            w,
-            h,
-        )?;
+        files.push(Box::new(move || {
+            images::write_exr_vectors(&at("normal.exr"), &labels.normal, &["R", "G", "B"], w, h)
+        }));
         if let Some(instance) = &labels.instance {
-            images::write_png_gray16(&dir.join("instance.png"), instance, w, h)?;
-            let boxes = serde_json::json!({ "boxes": labels.boxes });
-            crate::write_atomic(&dir.join("boxes.json"), &to_json(&boxes))?;
+            files.push(Box::new(move || {
+                images::write_png_gray16(&at("instance.png"), instance, w, h)
+            }));
+            files.push(Box::new(move || {
+                let boxes = serde_json::json!({ "boxes": labels.boxes });
+                crate::write_atomic(&at("boxes.json"), &to_json(&boxes))
+            }));
         }
         if let Some(class) = &labels.class {
-            images::write_png_gray16(&dir.join("class.png"), class, w, h)?;
+            files.push(Box::new(move || {
+                images::write_png_gray16(&at("class.png"), class, w, h)
+            }));
         }
         if let Some(flow) = &labels.flow {
-            images::write_exr_vectors(&dir.join("flow.exr"), &flow.flow, &["R", "G"], w, h)?;
-            let scene_flow = dir.join("scene_flow.exr");
-            images::write_exr_vectors(&scene_flow, &flow.scene_flow, &["R", "G", "B"], w, h)?;
-            images::write_png_gray(&dir.join("flow_valid.png"), &flow.visible, w, h)?;
+            files.push(Box::new(move || {
+                images::write_exr_vectors(&at("flow.exr"), &flow.flow, &["R", "G"], w, h)
+            }));
+            files.push(Box::new(move || {
+                let scene_flow = at("scene_flow.exr");
+                images::write_exr_vectors(&scene_flow, &flow.scene_flow, &["R", "G", "B"], w, h)
+            }));
+            files.push(Box::new(move || {
+                images::write_png_gray(&at("flow_valid.png"), &flow.visible, w, h)
+            }));
         }
     }
-    Ok(())
+    files.par_iter().try_for_each(|write| write())
 }

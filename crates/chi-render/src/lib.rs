@@ -21,7 +21,9 @@ mod view;
 pub use environment::{Environment, EnvironmentError};
 pub use flow::view_flow;
 pub use sensor::Sensor;
-pub use shading::{EnvironmentSource, KnownVisibility, Lighting, MaterialModel, Shader};
+pub use shading::{
+    EnvironmentSource, KnownVisibility, Lighting, MaterialModel, Shader, SunShadowRay,
+};
 pub use tiles::{tile_order, TILE};
 pub use tracer::{Hit, Tracer, PACKET};
 pub use view::{linear_to_srgb8, render_view, Sampling, ViewImage};

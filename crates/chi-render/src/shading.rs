@@ -18,16 +18,30 @@ use crate::random::pair;
 use crate::sensor::Sensor;
 use crate::{Hit, Tracer};
 
-/// The answer to a shadow ray traced ahead: whether nothing blocks the segment from `origin`
-/// along unit `dir` up to `distance`.
+/// A sample's shadow ray towards the sun, made by [`Shader::sun_shadow_ray`] so that a renderer
+/// can trace those of many samples together and answer them with [`Self::answered`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SunShadowRay {
+    /// Start of the shadow ray: just off the hit surface, on the side the camera ray sees.
+    pub origin: DVec3,
+    /// Its unit direction, towards the sun (the ray is unbounded).
+    pub dir: DVec3,
+    /// The hit triangle's unit geometric normal on that side.
+    pub normal: DVec3,
+}
+
+impl SunShadowRay {
+    /// This ray with its answer: whether nothing blocks it.
+    pub fn answered(self, visible: bool) -> KnownVisibility {
+        KnownVisibility { ray: self, visible }
+    }
+}
+
+/// The answer to a sample's sun shadow ray traced ahead.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KnownVisibility {
-    /// Start of the shadow ray.
-    pub origin: DVec3,
-    /// Its unit direction.
-    pub dir: DVec3,
-    /// Its length (+inf towards the sun).
-    pub distance: f64,
+    /// The ray, as [`Shader::sun_shadow_ray`] made it for the sample.
+    pub ray: SunShadowRay,
     /// Whether nothing blocks it.
     pub visible: bool,
 }
@@ -273,13 +287,17 @@ impl<'a> Shader<'a> {
         dir: DVec3,
         hit: &Hit,
         key: u64,
-    ) -> Option<(DVec3, DVec3)> {
+    ) -> Option<SunShadowRay> {
         let sun_dir = self.sun_direction(key);
         if self.lighting.sun <= 0.0 || sun_dir == DVec3::ZERO {
             return None;
         }
         let (lift, ng) = self.shadow_origin(origin, dir, hit);
-        (ng.dot(sun_dir) > 0.0).then_some((lift, sun_dir))
+        (ng.dot(sun_dir) > 0.0).then_some(SunShadowRay {
+            origin: lift,
+            dir: sun_dir,
+            normal: ng,
+        })
     }
 
     /// Where shadow rays from `hit` of the ray (`origin`, `dir`) start: just off the surface, on
@@ -310,8 +328,8 @@ impl<'a> Shader<'a> {
 
     /// Linear RGB seen along a unit ray `dir` from `origin` that hit `hit` (or the sky if
     /// `None`); `key` is the colour sample's hash (sun-disc and environment directions).
-    /// `known` answers one of its shadow rays traced ahead (see [`Self::sun_shadow_ray`]); the
-    /// others it traces itself.
+    /// `known` answers its sun shadow ray traced ahead (made by [`Self::sun_shadow_ray`] of the
+    /// same arguments, whose start and normal it reuses); the other shadow rays it traces itself.
     pub fn radiance(
         &self,
         origin: DVec3,
@@ -334,7 +352,10 @@ impl<'a> Shader<'a> {
         let base = material.base_color(uv, color, &scene.textures).truncate();
 
         let p = origin + dir * hit.t;
-        let (lift, ng) = self.shadow_origin(origin, dir, &hit);
+        let (lift, ng) = match known {
+            Some(k) => (k.ray.origin, k.ray.normal),
+            None => self.shadow_origin(origin, dir, &hit),
+        };
         let mut n = (v[0].normal * w[0] + v[1].normal * w[1] + v[2].normal * w[2])
             .as_dvec3()
             .normalize_or_zero();
@@ -355,7 +376,7 @@ impl<'a> Shader<'a> {
             None
         };
         let visible = |to: DVec3, distance: f64| match known {
-            Some(k) if (k.origin, k.dir, k.distance) == (lift, to, distance) => k.visible,
+            Some(k) if (k.ray.dir, distance) == (to, f64::INFINITY) => k.visible,
             _ => !self.tracer.occluded(lift, to, 0.0, distance),
         };
         // cos of the light's direction where it is visible, else 0
@@ -367,7 +388,7 @@ impl<'a> Shader<'a> {
                 cos
             }
         };
-        let sun_dir = self.sun_direction(key);
+        let sun_dir = known.map_or_else(|| self.sun_direction(key), |k| k.ray.dir);
         let sun = self.lighting.sun * cos_visible(sun_dir, f64::INFINITY);
         // each punctual light: its direction and its irradiance at normal incidence (colour)
         let punctual = scene.lights.iter().map(|l| {

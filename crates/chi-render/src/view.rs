@@ -5,7 +5,7 @@ use glam::{DMat3, DMat4, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 
 use crate::random::{mix, unit};
-use crate::{tiles, Hit, KnownVisibility, Shader, Tracer};
+use crate::{tiles, Hit, Shader, Tracer};
 
 /// Colour samples per pixel and the seed of their jitter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,8 +140,8 @@ pub fn render_view(
             // per tile: (pixel index in the band, (i, j)), the rays and their hits
             let mut pixels = Vec::with_capacity(crate::PACKET);
             let (mut rays, mut hits, mut slots) = (Vec::new(), Vec::new(), Vec::new());
-            let (mut shadow_rays, mut shadow_of, mut blocked, mut known) =
-                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            let (mut sun_rays, mut shadow_rays, mut shadow_of, mut blocked, mut known) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
             let mut sample_keys = Vec::new();
             let trace = |rays: &Vec<(DVec3, DVec3)>, hits: &mut Vec<Option<Hit>>| {
                 hits.clear();
@@ -210,31 +210,26 @@ pub fn render_view(
                     sample_keys.clear();
                     sample_keys.extend(slots.iter().map(|&slot| mix(keys[slot] ^ mix(k as u64))));
                     // The sun's shadow rays of the samples' hits, traced together.
-                    shadow_rays.clear();
+                    sun_rays.clear();
                     shadow_of.clear();
                     for (n, ((&(o, dir), hit), &key)) in
                         rays.iter().zip(&hits).zip(&sample_keys).enumerate()
                     {
                         if let Some(ray) = hit.and_then(|h| shader.sun_shadow_ray(o, dir, &h, key))
                         {
-                            shadow_rays.push(ray);
+                            sun_rays.push(ray);
                             shadow_of.push(n);
                         }
                     }
+                    shadow_rays.clear();
+                    shadow_rays.extend(sun_rays.iter().map(|r| (r.origin, r.dir)));
                     blocked.clear();
                     blocked.resize(shadow_rays.len(), false);
                     tracer.occluded_all(&shadow_rays, 0.0, f64::INFINITY, &mut blocked);
                     known.clear();
                     known.resize(rays.len(), None);
-                    for ((&n, &(origin, dir)), &blocked) in
-                        shadow_of.iter().zip(&shadow_rays).zip(&blocked)
-                    {
-                        known[n] = Some(KnownVisibility {
-                            origin,
-                            dir,
-                            distance: f64::INFINITY,
-                            visible: !blocked,
-                        });
+                    for ((&n, &ray), &blocked) in shadow_of.iter().zip(&sun_rays).zip(&blocked) {
+                        known[n] = Some(ray.answered(!blocked));
                     }
                     for (n, (&slot, &(o, dir))) in slots.iter().zip(&rays).enumerate() {
                         inside[slot] = true;

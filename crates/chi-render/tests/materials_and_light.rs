@@ -113,11 +113,7 @@ fn emission_adds_its_radiance_in_the_pbr_model_only() {
 /// A 2x2 normal map whose every texel encodes the tangent-space normal `t`.
 fn constant_normal_map(t: Vec3) -> Texture {
     let texel = ((t.normalize() + Vec3::ONE) * 0.5).extend(1.0);
-    Texture {
-        width: 2,
-        height: 2,
-        texels: vec![texel; 4],
-    }
+    Texture::new(2, 2, vec![texel; 4])
 }
 
 #[test]
@@ -512,11 +508,7 @@ fn rays_pass_through_the_cut_out_half_of_an_alpha_masked_quad() {
     for t in &mut triangles[2..] {
         t.material = 1;
     }
-    let mask = Texture {
-        width: 2,
-        height: 1,
-        texels: vec![Vec4::new(1.0, 1.0, 1.0, 0.0), Vec4::ONE],
-    };
+    let mask = Texture::new(2, 1, vec![Vec4::new(1.0, 1.0, 1.0, 0.0), Vec4::ONE]);
     let masked = Material {
         base_color_texture: Some(TextureRef {
             texture: 0,

@@ -28,6 +28,10 @@ impl WrapMode {
     /// Maps an integer texel index into [0, size).
     fn texel(self, i: i64, size: u32) -> usize {
         let n = size as i64;
+        if (0..n).contains(&i) {
+            // every mode leaves an index inside the texture as it is (and skips the division)
+            return i as usize;
+        }
         let wrapped = match self {
             WrapMode::Repeat => i.rem_euclid(n),
             WrapMode::ClampToEdge => i.clamp(0, n - 1),
@@ -44,7 +48,7 @@ impl WrapMode {
     }
 }
 
-/// A texture decoded to linear RGBA floats (colour channels sRGB-decoded for colour textures,
+/// A texture read as linear RGBA floats (colour channels sRGB-decoded for colour textures,
 /// read as they are for data textures: normal and metallic-roughness maps).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Texture {
@@ -52,8 +56,43 @@ pub struct Texture {
     pub width: u32,
     /// Height in texels.
     pub height: u32,
-    /// Row-major texels, top row first.
-    pub texels: Vec<Vec4>,
+    texels: Texels,
+}
+
+/// Row-major texels, top row first.
+#[derive(Debug, Clone, PartialEq)]
+enum Texels {
+    /// 8-bit images keep their bytes (a quarter of the floats' memory, so more of a texture
+    /// stays in cache) and read them through one table per kind of channel: `colour[v]` and
+    /// `alpha[v]` are the linear values of byte `v`, the floats a decoded copy would hold.
+    Bytes {
+        rgba: Vec<[u8; 4]>,
+        colour: Box<[f32; 256]>,
+        alpha: Box<[f32; 256]>,
+    },
+    /// 16-bit and float images, decoded.
+    Floats(Vec<Vec4>),
+}
+
+impl Texels {
+    fn at(&self, i: usize) -> Vec4 {
+        match self {
+            Texels::Bytes {
+                rgba,
+                colour,
+                alpha,
+            } => {
+                let [r, g, b, a] = rgba[i];
+                Vec4::new(
+                    colour[r as usize],
+                    colour[g as usize],
+                    colour[b as usize],
+                    alpha[a as usize],
+                )
+            }
+            Texels::Floats(t) => t[i],
+        }
+    }
 }
 
 /// sRGB electro-optical transfer function: encoded value in [0, 1] to linear.
@@ -65,7 +104,33 @@ pub fn srgb_to_linear(c: f32) -> f32 {
     }
 }
 
+/// RGBA of one pixel's `channels` (1 to 4): grey images repeat their one channel; alpha is
+/// the second of two, the fourth of four, else `opaque`.
+fn rgba<T: Copy>(c: &[T], opaque: T) -> [T; 4] {
+    match *c {
+        [v] => [v, v, v, opaque],
+        [v, a] => [v, v, v, a],
+        [r, g, b] => [r, g, b, opaque],
+        [r, g, b, a, ..] => [r, g, b, a],
+        [] => [opaque; 4],
+    }
+}
+
 impl Texture {
+    /// A texture of `width x height` linear RGBA texels, row-major, top row first.
+    pub fn new(width: u32, height: u32, texels: Vec<Vec4>) -> Self {
+        assert_eq!(
+            texels.len(),
+            width as usize * height as usize,
+            "texture texels"
+        );
+        Self {
+            width,
+            height,
+            texels: Texels::Floats(texels),
+        }
+    }
+
     /// Decodes glTF image data; with `srgb` 8- and 16-bit colour channels are treated as sRGB
     /// (base colour and emissive textures are sRGB by the glTF spec), alpha, float data and
     /// data textures (`srgb = false`) as linear.
@@ -91,24 +156,29 @@ impl Texture {
             }
         };
         let encoded = srgb && bytes_per_channel < 4;
-        let texels = image
-            .pixels
-            .chunks_exact(channels * bytes_per_channel)
-            .map(|px| {
-                let c: Vec<f32> = px.chunks_exact(bytes_per_channel).map(read).collect();
-                let decode = |v: f32| if encoded { srgb_to_linear(v) } else { v };
-                let (r, g, b) = match channels {
-                    1 | 2 => (c[0], c[0], c[0]),
-                    _ => (c[0], c[1], c[2]),
-                };
-                let a = match channels {
-                    2 => c[1],
-                    4 => c[3],
-                    _ => 1.0,
-                };
-                Vec4::new(decode(r), decode(g), decode(b), a)
-            })
-            .collect();
+        let decode = |v: f32| if encoded { srgb_to_linear(v) } else { v };
+        let pixels = image.pixels.chunks_exact(channels * bytes_per_channel);
+        let texels = if bytes_per_channel == 1 {
+            let byte = |v: usize| read(&[v as u8]);
+            Texels::Bytes {
+                rgba: pixels.map(|px| rgba(px, 255)).collect(),
+                colour: Box::new(std::array::from_fn(|v| decode(byte(v)))),
+                alpha: Box::new(std::array::from_fn(byte)),
+            }
+        } else {
+            Texels::Floats(
+                pixels
+                    .map(|px| {
+                        let mut c = [0.0; 4];
+                        for (c, bytes) in c.iter_mut().zip(px.chunks_exact(bytes_per_channel)) {
+                            *c = read(bytes);
+                        }
+                        let [r, g, b, a] = rgba(&c[..channels], 1.0);
+                        Vec4::new(decode(r), decode(g), decode(b), a)
+                    })
+                    .collect(),
+            )
+        };
         Self {
             width: image.width,
             height: image.height,
@@ -121,18 +191,18 @@ impl Texture {
     pub fn sample(&self, uv: Vec2, wrap_s: WrapMode, wrap_t: WrapMode) -> Vec4 {
         let x = uv.x * self.width as f32 - 0.5;
         let y = uv.y * self.height as f32 - 0.5;
+        let t = &self.texels;
         if !(x.is_finite() && y.is_finite()) {
-            return self.texels[0];
+            return t.at(0);
         }
         let (x0, y0) = (x.floor(), y.floor());
         let (fx, fy) = (x - x0, y - y0);
         let (x0, y0) = (x0 as i64, y0 as i64);
-        let at = |i: i64, j: i64| {
-            self.texels
-                [wrap_t.texel(j, self.height) * self.width as usize + wrap_s.texel(i, self.width)]
-        };
-        let top = at(x0, y0).lerp(at(x0 + 1, y0), fx);
-        let bottom = at(x0, y0 + 1).lerp(at(x0 + 1, y0 + 1), fx);
+        // each axis's two wrapped indices, once
+        let [i0, i1] = [x0, x0 + 1].map(|i| wrap_s.texel(i, self.width));
+        let [r0, r1] = [y0, y0 + 1].map(|j| wrap_t.texel(j, self.height) * self.width as usize);
+        let top = t.at(r0 + i0).lerp(t.at(r0 + i1), fx);
+        let bottom = t.at(r1 + i0).lerp(t.at(r1 + i1), fx);
         top.lerp(bottom, fy)
     }
 }
@@ -143,11 +213,11 @@ mod tests {
 
     fn ramp() -> Texture {
         // 4x1 texture with values 0, 1, 2, 3 in red.
-        Texture {
-            width: 4,
-            height: 1,
-            texels: (0..4).map(|i| Vec4::new(i as f32, 0.0, 0.0, 1.0)).collect(),
-        }
+        Texture::new(
+            4,
+            1,
+            (0..4).map(|i| Vec4::new(i as f32, 0.0, 0.0, 1.0)).collect(),
+        )
     }
 
     #[test]
@@ -181,6 +251,55 @@ mod tests {
             t.sample(u, WrapMode::MirroredRepeat, WrapMode::Repeat).x,
             0.0
         );
+    }
+
+    #[test]
+    fn eight_bit_images_sample_as_their_decoded_floats() {
+        use gltf::image::{Data, Format};
+        // bytes of a 3x2 image: every value 0..=255 is met across the formats below
+        let bytes: Vec<u8> = (0..24u32).map(|k| ((k * 97 + 13) % 256) as u8).collect();
+        let wrap = WrapMode::Repeat;
+        for (format, channels) in [
+            (Format::R8, 1),
+            (Format::R8G8, 2),
+            (Format::R8G8B8, 3),
+            (Format::R8G8B8A8, 4),
+        ] {
+            for srgb in [false, true] {
+                let pixels = bytes[..6 * channels].to_vec();
+                // the reference: each texel decoded to floats by hand
+                let decoded = pixels
+                    .chunks_exact(channels)
+                    .map(|px| {
+                        let f = |v: u8| v as f32 / 255.0;
+                        let c = |v: u8| if srgb { srgb_to_linear(f(v)) } else { f(v) };
+                        match *px {
+                            [v] => Vec4::new(c(v), c(v), c(v), 1.0),
+                            [v, a] => Vec4::new(c(v), c(v), c(v), f(a)),
+                            [r, g, b] => Vec4::new(c(r), c(g), c(b), 1.0),
+                            [r, g, b, a] => Vec4::new(c(r), c(g), c(b), f(a)),
+                            _ => unreachable!(),
+                        }
+                    })
+                    .collect();
+                let reference = Texture::new(3, 2, decoded);
+                let data = Data {
+                    pixels,
+                    format,
+                    width: 3,
+                    height: 2,
+                };
+                let texture = Texture::from_gltf(&data, srgb);
+                for uv in [(0.1, 0.2), (0.5, 0.75), (0.93, 0.4), (-0.3, 1.6)] {
+                    let uv = Vec2::new(uv.0, uv.1);
+                    assert_eq!(
+                        texture.sample(uv, wrap, wrap),
+                        reference.sample(uv, wrap, wrap),
+                        "{format:?} srgb {srgb} at {uv}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -209,11 +209,7 @@ impl Builder {
                 )
             })
             .collect();
-        let texture = Texture {
-            width: size as u32,
-            height: size as u32,
-            texels,
-        };
+        let texture = Texture::new(size as u32, size as u32, texels);
         let material = Material {
             name: None,
             base_color_factor: Vec4::ONE,
