@@ -5,10 +5,11 @@
 # written to disk; scene load and BVH build included) against Blender rendering both views
 # with Cycles on the CPU (colour, depth and normal passes; the poses chi wrote), whole
 # process and render alone.
-# Usage: [SCENE=file.glb] [CHI_FLAGS="--materials pbr"] experiments/render/blender_compare.sh
-# CHI [THREADS] [BOUNCES] (run
-# from the repository root; needs `blender` 3.x on the PATH; writes under
-# ${WORK:-/tmp/chi-blender}; SCENE defaults to scenes/street-1.glb)
+# Usage: [SCENE=file.glb] [CHI_FLAGS="--materials pbr"] [BPY_PYTHON=python]
+# experiments/render/blender_compare.sh CHI [THREADS] [BOUNCES] (run from the repository root;
+# needs `blender` 3.x or later on the PATH, or BPY_PYTHON: a Python with Blender as a module,
+# e.g. `python3.11 -m venv v && v/bin/pip install bpy==5.0.1 numpy`, BPY_PYTHON=v/bin/python;
+# writes under ${WORK:-/tmp/chi-blender}; SCENE defaults to scenes/street-1.glb)
 set -e
 chi=$1
 threads=${2:-1}
@@ -16,6 +17,7 @@ bounces=${3:-0}
 work=${WORK:-/tmp/chi-blender}
 scene=${SCENE:-scenes/street-1.glb}
 mkdir -p "$work"
+if [ -n "${BPY_PYTHON:-}" ]; then blender=$BPY_PYTHON; else blender="blender -b --factory-startup -P"; fi
 now() { date +%s.%N; }
 echo "round tool wall_s cycles_render_s"
 for round in 1 2 3; do
@@ -27,7 +29,7 @@ for round in 1 2 3; do
   echo "$round chi $(echo "$e - $s" | bc) -"
   rm -rf "$work/blender"
   s=$(now)
-  cycles=$(blender -b --factory-startup -P experiments/render/blender_pair.py -- "$scene" \
+  cycles=$($blender experiments/render/blender_pair.py -- "$scene" \
     "$work/chi" "$work/blender" "$threads" "$bounces" 2>&1 | awk '/^cycles_render_s/ {print $2}')
   e=$(now)
   [ -n "$cycles" ] || { echo "blender failed (run blender_pair.py by hand to see why)" >&2; exit 1; }
