@@ -24,9 +24,9 @@ pub(crate) trait BiasedLayer: Send + Sync + 'static {
         b: Option<&[T]>,
     ) -> Result<Vec<T>>;
 
-    /// The input gradient, and `(O, K + 1)`: the weight gradient (`W` as `(O, K)`) with the
-    /// bias gradient as its last column.
-    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)>;
+    /// The input gradient (`None` where `x` tracks none: an input image), and `(O, K + 1)`:
+    /// the weight gradient (`W` as `(O, K)`) with the bias gradient as its last column.
+    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Tensor)>;
 }
 
 /// `layer` on `x` with weight `w` and optional bias `b`, as a candle op with a backward.
@@ -104,7 +104,7 @@ impl<L: BiasedLayer> CustomOp2 for Unbiased<L> {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (dx, params) = self.0.gradients(x, w, grad)?;
-        Ok((Some(dx), Some(split_params(w, &params)?.0)))
+        Ok((dx, Some(split_params(w, &params)?.0)))
     }
 }
 
@@ -133,6 +133,6 @@ impl<L: BiasedLayer> CustomOp3 for Biased<L> {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (dx, params) = self.0.gradients(x, w, grad)?;
         let (dw, db) = split_params(w, &params)?;
-        Ok((Some(dx), Some(dw), Some(db)))
+        Ok((dx, Some(dw), Some(db)))
     }
 }

@@ -17,7 +17,7 @@ use candle_core::{
 use candle_nn::VarBuilder;
 
 use crate::biased_layer::{self, BiasedLayer};
-use crate::dispatch::{binary, check_vector, ternary, unary};
+use crate::dispatch::{binary, check_vector, if_tracked, ternary, unary};
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// `dims` split at `axis` into (outer, channels, inner) element counts.
@@ -240,9 +240,9 @@ impl BiasedLayer for LinearOp {
         linear_forward(x, w, b, linear_dims(xl, wl)?)
     }
 
-    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
+    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Tensor)> {
         let grad = grad.contiguous()?;
-        let dx = w.apply_op2_no_bwd(&grad, &LinearBwdInput)?;
+        let dx = if_tracked(x, || w.apply_op2_no_bwd(&grad, &LinearBwdInput))?;
         Ok((dx, x.apply_op2_no_bwd(&grad, &LinearBwdParams)?))
     }
 }

@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp2, Layout, Module, Result, Shape, Tensor, 
 use candle_nn::{Init, VarBuilder};
 
 use crate::biased_layer::{self, BiasedLayer};
-use crate::dispatch::binary;
+use crate::dispatch::{binary, if_tracked};
 use crate::gemm_into::{matmul_into, matmul_into_view, MatMut, MatRef};
 
 /// Elements of one block of unfolded columns (256 KiB of f32): the unfold and the GEMM work
@@ -351,7 +351,7 @@ impl BiasedLayer for ConvOp {
         self.convolve(self.dims(xl, wl)?, x, w, b)
     }
 
-    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor)> {
+    fn gradients(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Tensor)> {
         let (xd, wd) = (x.dims4()?, w.dims4()?);
         let (ho, wo) = self.unfold.out_size(xd.2, xd.3);
         let dims = ConvDims {
@@ -365,7 +365,9 @@ impl BiasedLayer for ConvOp {
         };
         let grad = grad.contiguous()?;
         let unfold = self.unfold;
-        let dx = w.apply_op2_no_bwd(&grad, &ConvBwdInput { dims, unfold })?;
+        let dx = if_tracked(x, || {
+            w.apply_op2_no_bwd(&grad, &ConvBwdInput { dims, unfold })
+        })?;
         Ok((
             dx,
             x.apply_op2_no_bwd(&grad, &ConvBwdParams { dims, unfold })?,

@@ -203,17 +203,27 @@ pub(crate) fn check_same_shape(op: &str, a: &Layout, b: &Layout) -> Result<()> {
 }
 
 /// Splits the output of a backward op that packs the gradients of several inputs one after
-/// another (a flat vector) into one gradient per input, shaped like it.
-pub fn unpack_gradients(packed: &Tensor, like: &[&Tensor]) -> Result<Vec<Tensor>> {
+/// another (a flat vector) into one gradient per input, shaped like it; `None` for an input
+/// that tracks no gradient (data, a detached tensor), which candle would otherwise store as a
+/// zero tensor plus this one.
+pub fn unpack_gradients(packed: &Tensor, like: &[&Tensor]) -> Result<Vec<Option<Tensor>>> {
     let mut start = 0;
     like.iter()
         .map(|t| {
             let n = t.elem_count();
-            let g = packed.narrow(0, start, n)?.reshape(t.dims())?;
+            let g = t
+                .track_op()
+                .then(|| packed.narrow(0, start, n)?.reshape(t.dims()))
+                .transpose()?;
             start += n;
             Ok(g)
         })
         .collect()
+}
+
+/// `grad` where `input` tracks a gradient, else `None` (see [`unpack_gradients`]).
+pub fn if_tracked(input: &Tensor, grad: impl FnOnce() -> Result<Tensor>) -> Result<Option<Tensor>> {
+    input.track_op().then(grad).transpose()
 }
 
 /// Deterministic values in [-4, 4) (a 64-bit LCG) for the kernels' tests.

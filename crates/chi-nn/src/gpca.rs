@@ -305,9 +305,7 @@ impl CustomOp3 for GatedMix {
             content
                 .contiguous()?
                 .apply_op3_no_bwd(&pos.contiguous()?, &grad.contiguous()?, &op)?;
-        let mut grads = unpack_gradients(&packed, &[content, pos, gate])?
-            .into_iter()
-            .map(Some);
+        let mut grads = unpack_gradients(&packed, &[content, pos, gate])?.into_iter();
         Ok((
             grads.next().flatten(),
             grads.next().flatten(),

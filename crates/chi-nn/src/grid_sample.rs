@@ -174,15 +174,17 @@ fn sample<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims) -> Vec<T> {
     out
 }
 
-/// Backward: the image gradient `(B, C, H, W)` and the coordinate gradients `(B, Ho*Wo)` each.
+/// Backward: the image gradient `(B, C, H, W)` (empty unless `image`) and the coordinate
+/// gradients `(B, Ho*Wo)` each.
 fn sample_bwd<T: WithDType>(
     img: &[T],
     xs: &[T],
     ys: &[T],
     grad: &[T],
     d: Dims,
+    image: bool,
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
-    let mut g_img = vec![0f64; img.len()];
+    let mut g_img = vec![0f64; if image { img.len() } else { 0 }];
     let (mut g_x, mut g_y) = (vec![0f64; d.b * d.n], vec![0f64; d.b * d.n]);
     for b in 0..d.b {
         for p in 0..d.n {
@@ -198,7 +200,9 @@ fn sample_bwd<T: WithDType>(
                 for &(i, wt, dwx, dwy) in &taps {
                     if let Some(i) = i {
                         let v = img[base + i].to_f64();
-                        g_img[base + i] += g * wt;
+                        if image {
+                            g_img[base + i] += g * wt;
+                        }
                         g_x[k] += g * v * dwx;
                         g_y[k] += g * v * dwy;
                     }
@@ -213,9 +217,12 @@ fn sample_bwd<T: WithDType>(
 /// The fused bilinear sampler: `(image, x, y)` to the samples.
 struct FusedBilinear;
 
-/// The gradients of [`FusedBilinear`] by image, x and y, packed one after another, from
-/// `(image, [x; y] stacked along a new first axis, output gradient)`.
-struct FusedBilinearBwd;
+/// The gradients of [`FusedBilinear`] by image (where `image`: the image tracks a gradient),
+/// x and y, packed one after another, from `(image, [x; y] stacked along a new first axis,
+/// output gradient)`.
+struct FusedBilinearBwd {
+    image: bool,
+}
 
 impl CustomOp3 for FusedBilinearBwd {
     fn name(&self) -> &'static str {
@@ -235,12 +242,17 @@ impl CustomOp3 for FusedBilinearBwd {
         let d = Dims::of(l1.dims(), coords, coords)?;
         let half = d.b * d.n;
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |img, xy, g| {
-            let (mut packed, gx, gy) = sample_bwd(img, &xy[..half], &xy[half..], g, d);
+            let (mut packed, gx, gy) = sample_bwd(img, &xy[..half], &xy[half..], g, d, self.image);
             packed.extend(gx);
             packed.extend(gy);
             packed
         });
-        Ok((out, Shape::from(l1.shape().elem_count() + 2 * half)))
+        let image = if self.image {
+            l1.shape().elem_count()
+        } else {
+            0
+        };
+        Ok((out, Shape::from(image + 2 * half)))
     }
 }
 
@@ -276,18 +288,21 @@ impl CustomOp3 for FusedBilinear {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let xy = Tensor::stack(&[x, y], 0)?;
-        let packed =
-            image
-                .contiguous()?
-                .apply_op3_no_bwd(&xy, &grad.contiguous()?, &FusedBilinearBwd)?;
-        let mut grads = unpack_gradients(&packed, &[image, x, y])?
-            .into_iter()
-            .map(Some);
-        Ok((
-            grads.next().flatten(),
-            grads.next().flatten(),
-            grads.next().flatten(),
-        ))
+        // the warp's image is data: then the scatter into its gradient is skipped
+        let op = FusedBilinearBwd {
+            image: image.track_op(),
+        };
+        let packed = image
+            .contiguous()?
+            .apply_op3_no_bwd(&xy, &grad.contiguous()?, &op)?;
+        let like: &[&Tensor] = if op.image { &[image, x, y] } else { &[x, y] };
+        let mut grads = unpack_gradients(&packed, like)?.into_iter();
+        let image = if op.image {
+            grads.next().flatten()
+        } else {
+            None
+        };
+        Ok((image, grads.next().flatten(), grads.next().flatten()))
     }
 }
 

@@ -14,7 +14,7 @@
 //! - Attention: [`attention`] (multi-head self-attention from the packed `qkv`, and the
 //!   composed attention core), [`gpca`] (GPCA curve scores and gate).
 //! - Losses: [`grid_sample`] (differentiable bilinear sampling, PyTorch's `grid_sample`),
-//!   [`ssim`] (3x3 SSIM).
+//!   [`ssim`] (3x3 SSIM), [`photometric`] (the SSIM + L1 photometric error map).
 //! - Plumbing: [`dispatch`] (the f32/f64 dispatch macros `unary!`, `binary!`, `ternary!` and
 //!   the storage helpers, for writing further custom ops), [`gemm_into`] (GEMM into a
 //!   kernel's own buffer), [`fast_math`] (vectorisable f32 `exp`, `erf`), [`runtime`]
@@ -33,6 +33,7 @@ pub mod gemm_into;
 pub mod gpca;
 pub mod grid_sample;
 pub mod layer_norm;
+pub mod photometric;
 pub mod reduce;
 pub mod resize;
 pub mod runtime;

@@ -85,7 +85,7 @@ fn box3_sums(v: &[f64], h: usize, w: usize) -> Vec<f64> {
 
 /// Window means of x, y, x^2, y^2 and xy of one plane.
 #[inline(always)]
-fn window_means(x: &[f64], y: &[f64], h: usize, w: usize) -> [Vec<f64>; 5] {
+pub(crate) fn window_means(x: &[f64], y: &[f64], h: usize, w: usize) -> [Vec<f64>; 5] {
     let products = [
         x.to_vec(),
         y.to_vec(),
@@ -103,7 +103,7 @@ fn window_means(x: &[f64], y: &[f64], h: usize, w: usize) -> [Vec<f64>; 5] {
 /// SSIM of one pixel from its window means `[mx, my, mxx, myy, mxy]`, and its partial
 /// derivatives by each of them.
 #[inline(always)]
-fn ssim_and_partials(m: [f64; 5]) -> (f64, [f64; 5]) {
+pub(crate) fn ssim_and_partials(m: [f64; 5]) -> (f64, [f64; 5]) {
     let [a, b, cxx, cyy, cxy] = m;
     let n1 = 2.0 * a * b + C1;
     let n2 = 2.0 * (cxy - a * b) + C2;
@@ -151,13 +151,27 @@ fn ssim_plane_bwd_body(
     h: usize,
     w: usize,
 ) -> (Vec<f64>, Vec<f64>) {
+    ssim_backward(x, y, h, w, |k, _| g[k])
+}
+
+/// Gradients of `sum(f(k, ssim_k))` by x and by y of one plane, where `grad(k, s)` is the
+/// derivative of `f` by the SSIM `s` of pixel `k`.
+#[inline(always)]
+pub(crate) fn ssim_backward(
+    x: &[f64],
+    y: &[f64],
+    h: usize,
+    w: usize,
+    grad: impl Fn(usize, f64) -> f64,
+) -> (Vec<f64>, Vec<f64>) {
     let m = window_means(x, y, h, w);
     // Gradients by the five window means, then back through the (linear) window mean.
     let mut gm: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; h * w]);
     for k in 0..h * w {
-        let (_, p) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
+        let (s, p) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
+        let g = grad(k, s);
         for (gm, p) in gm.iter_mut().zip(p) {
-            gm[k] = g[k] * p / 9.0;
+            gm[k] = g * p / 9.0;
         }
     }
     let back = gm.map(|g| box3_sums(&g, h, w));
@@ -171,15 +185,15 @@ fn ssim_plane_bwd_body(
 }
 
 /// Plane size `(h, w)` of a `(B, C, H, W)` layout pair of equal shapes.
-fn plane_size(l1: &[usize], l2: &[usize]) -> Result<(usize, usize)> {
+pub(crate) fn plane_size(l1: &[usize], l2: &[usize]) -> Result<(usize, usize)> {
     match l1 {
         &[_, _, h, w] if l1 == l2 && h > 0 && w > 0 => Ok((h, w)),
         _ => candle_core::bail!("fused-ssim: images {l1:?} and {l2:?} need one (B, C, H, W) shape"),
     }
 }
 
-/// `f` on every plane of two images (in parallel), the results concatenated.
-fn per_plane<T: WithDType, R: Send>(
+/// `f` on every plane of two images (in parallel), in plane order.
+pub(crate) fn per_plane<T: WithDType, R: Send>(
     x: &[T],
     y: &[T],
     h: usize,
@@ -273,7 +287,7 @@ impl CustomOp2 for FusedSsim {
             &grad.contiguous()?,
             &FusedSsimBwd,
         )?;
-        let mut grads = unpack_gradients(&packed, &[x, y])?.into_iter().map(Some);
+        let mut grads = unpack_gradients(&packed, &[x, y])?.into_iter();
         Ok((grads.next().flatten(), grads.next().flatten()))
     }
 }

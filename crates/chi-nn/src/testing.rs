@@ -1,7 +1,8 @@
 //! Test support for custom ops, used by the tests of every chi crate: gradients of
 //! `sum(w * f(inputs))` from candle's backward pass, checked against central finite
 //! differences ([`check_finite_differences`], [`check_grad`]) or compared between a fused op
-//! and its composed reference ([`check_same`], [`max_differences`]). The checks panic with a
+//! and its composed reference ([`check_same`], [`max_differences`]), or with one input held
+//! constant ([`check_constant_input`]). The checks panic with a
 //! message naming the input and element that disagree.
 
 use candle_core::{DType, Device, Result, Tensor, Var};
@@ -78,6 +79,49 @@ pub fn check_same(a: Function, b: Function, inputs: &[Tensor], w: &Tensor, tol: 
             .fold(0.0, f64::max);
         assert!(diff < tol, "gradient of input {which} differs by {diff}");
         assert!(y.iter().any(|&g| g != 0.0), "input {which} gets a gradient");
+    }
+}
+
+/// Asserts that input `constant`, passed as a plain tensor (data, which tracks no gradient),
+/// gets no gradient from the backward pass, and that every other input gets the same
+/// gradient, bit for bit, as when all inputs are variables.
+pub fn check_constant_input(f: Function, inputs: &[Tensor], w: &Tensor, constant: usize) {
+    let (_, all) = value_and_grads(f, inputs, w);
+    let vars: Vec<Option<Var>> = (0..inputs.len())
+        .map(|k| (k != constant).then(|| Var::from_tensor(&inputs[k]).unwrap()))
+        .collect();
+    let args: Vec<Tensor> = vars
+        .iter()
+        .zip(inputs)
+        .map(|(v, t)| {
+            v.as_ref()
+                .map_or_else(|| t.clone(), |v| v.as_tensor().clone())
+        })
+        .collect();
+    let grads = (f(&args).unwrap() * w)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    assert!(
+        grads.get(&args[constant]).is_none(),
+        "the constant input {constant} got a gradient"
+    );
+    for (k, t) in args.iter().enumerate().filter(|&(k, _)| k != constant) {
+        let g: Vec<f64> = grads
+            .get(t)
+            .expect("the other inputs get gradients")
+            .to_dtype(DType::F64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(
+            g, all[k],
+            "gradient of input {k} with input {constant} constant"
+        );
     }
 }
 

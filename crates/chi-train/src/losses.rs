@@ -15,7 +15,7 @@ use crate::reprojection::Reprojector;
 use crate::stereo_hints::{batch_hints, StereoHints};
 use chi_model::dcr_block::CaTrace;
 use chi_model::decoder::head::StereoReadout;
-use chi_nn::ssim::ssim;
+use chi_nn::photometric;
 
 /// Which photometric error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -246,23 +246,18 @@ fn gradients(x: &Tensor) -> Result<(Tensor, Tensor)> {
     Ok((dx, dy))
 }
 
-/// Photometric error map `(B, 1, H, W)` between an image and its reconstruction.
+/// Photometric error map `(B, 1, H, W)` between an image and its reconstruction (each
+/// SSIM + L1 pair one fused op, [`chi_nn::photometric`]).
 pub fn photometric_error(x: &Tensor, y: &Tensor, cfg: &LossConfig) -> Result<Tensor> {
-    let dssim = |a: &Tensor, b: &Tensor| -> Result<Tensor> {
-        channel_mean(&ssim(a, b)?.affine(-0.5, 0.5)?.clamp(0.0, 1.0)?)
-    };
-    let l1 = channel_mean(&(x - y)?.abs()?)?;
     match cfg.photometric {
-        PhotometricForm::Paper => {
-            dssim(x, y)?.affine(cfg.kappa, 0.0)? + l1.affine(1.0 - cfg.kappa, 0.0)?
-        }
+        PhotometricForm::Paper => photometric::photometric_error(x, y, cfg.kappa, 1.0 - cfg.kappa),
         PhotometricForm::Official => {
             let magnitude = |t: &Tensor| -> Result<Tensor> {
                 let (gx, gy) = gradients(t)?;
                 (gx.sqr()? + gy.sqr()?)?.affine(1.0, 1e-12)?.sqrt()
             };
-            let grad = dssim(&magnitude(x)?, &magnitude(y)?)?;
-            (dssim(x, y)?.affine(0.4, 0.0)? + grad.affine(0.5, 0.0)?)? + l1.affine(0.1, 0.0)?
+            let grad = photometric::photometric_error(&magnitude(x)?, &magnitude(y)?, 0.5, 0.0)?;
+            photometric::photometric_error(x, y, 0.4, 0.1)? + grad
         }
     }
 }
