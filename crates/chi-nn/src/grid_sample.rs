@@ -174,24 +174,28 @@ fn sample<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims) -> Vec<T> {
     out
 }
 
-/// Backward: the image gradient `(B, C, H, W)` (empty unless `image`) and the coordinate
-/// gradients `(B, Ho*Wo)` each.
+/// Backward: the image gradient `(B, C, H, W)` (empty unless `wanted.image`) and the
+/// coordinate gradients `(B, Ho*Wo)` each (empty unless `wanted.coords`).
 fn sample_bwd<T: WithDType>(
     img: &[T],
     xs: &[T],
     ys: &[T],
     grad: &[T],
     d: Dims,
-    image: bool,
+    wanted: Wanted,
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
-    let mut g_img = vec![0f64; if image { img.len() } else { 0 }];
-    let (mut g_x, mut g_y) = (vec![0f64; d.b * d.n], vec![0f64; d.b * d.n]);
+    let size = |wanted: bool, n: usize| if wanted { n } else { 0 };
+    let mut g_img = vec![0f64; size(wanted.image, img.len())];
+    let n = size(wanted.coords, d.b * d.n);
+    let (mut g_x, mut g_y) = (vec![0f64; n], vec![0f64; n]);
     for b in 0..d.b {
         for p in 0..d.n {
             let k = b * d.n + p;
             let Some(taps) = taps(xs[k].to_f64(), ys[k].to_f64(), d.h, d.w) else {
-                g_x[k] = f64::NAN;
-                g_y[k] = f64::NAN;
+                if wanted.coords {
+                    g_x[k] = f64::NAN;
+                    g_y[k] = f64::NAN;
+                }
                 continue;
             };
             for c in 0..d.c {
@@ -199,12 +203,14 @@ fn sample_bwd<T: WithDType>(
                 let g = grad[(b * d.c + c) * d.n + p].to_f64();
                 for &(i, wt, dwx, dwy) in &taps {
                     if let Some(i) = i {
-                        let v = img[base + i].to_f64();
-                        if image {
+                        if wanted.image {
                             g_img[base + i] += g * wt;
                         }
-                        g_x[k] += g * v * dwx;
-                        g_y[k] += g * v * dwy;
+                        if wanted.coords {
+                            let v = img[base + i].to_f64();
+                            g_x[k] += g * v * dwx;
+                            g_y[k] += g * v * dwy;
+                        }
                     }
                 }
             }
@@ -214,15 +220,21 @@ fn sample_bwd<T: WithDType>(
     (cast(g_img), cast(g_x), cast(g_y))
 }
 
+/// Which gradients a backward computes: those of the inputs that track one. The warp's
+/// image and the correlation sweep's coordinates are data, and skipping the image's scatter
+/// or the coordinates' sums saves most of the work.
+#[derive(Debug, Clone, Copy)]
+struct Wanted {
+    image: bool,
+    coords: bool,
+}
+
 /// The fused bilinear sampler: `(image, x, y)` to the samples.
 struct FusedBilinear;
 
-/// The gradients of [`FusedBilinear`] by image (where `image`: the image tracks a gradient),
-/// x and y, packed one after another, from `(image, [x; y] stacked along a new first axis,
-/// output gradient)`.
-struct FusedBilinearBwd {
-    image: bool,
-}
+/// The wanted gradients of [`FusedBilinear`] by image and by x and y, packed one after
+/// another, from `(image, [x; y] stacked along a new first axis, output gradient)`.
+struct FusedBilinearBwd(Wanted);
 
 impl CustomOp3 for FusedBilinearBwd {
     fn name(&self) -> &'static str {
@@ -242,17 +254,18 @@ impl CustomOp3 for FusedBilinearBwd {
         let d = Dims::of(l1.dims(), coords, coords)?;
         let half = d.b * d.n;
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |img, xy, g| {
-            let (mut packed, gx, gy) = sample_bwd(img, &xy[..half], &xy[half..], g, d, self.image);
+            let (mut packed, gx, gy) = sample_bwd(img, &xy[..half], &xy[half..], g, d, self.0);
             packed.extend(gx);
             packed.extend(gy);
             packed
         });
-        let image = if self.image {
+        let image = if self.0.image {
             l1.shape().elem_count()
         } else {
             0
         };
-        Ok((out, Shape::from(image + 2 * half)))
+        let coords = if self.0.coords { 2 * half } else { 0 };
+        Ok((out, Shape::from(image + coords)))
     }
 }
 
@@ -288,21 +301,26 @@ impl CustomOp3 for FusedBilinear {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let xy = Tensor::stack(&[x, y], 0)?;
-        // the warp's image is data: then the scatter into its gradient is skipped
-        let op = FusedBilinearBwd {
+        let wanted = Wanted {
             image: image.track_op(),
+            coords: x.track_op() || y.track_op(),
         };
-        let packed = image
-            .contiguous()?
-            .apply_op3_no_bwd(&xy, &grad.contiguous()?, &op)?;
-        let like: &[&Tensor] = if op.image { &[image, x, y] } else { &[x, y] };
-        let mut grads = unpack_gradients(&packed, like)?.into_iter();
-        let image = if op.image {
-            grads.next().flatten()
-        } else {
-            None
-        };
-        Ok((image, grads.next().flatten(), grads.next().flatten()))
+        let packed = image.contiguous()?.apply_op3_no_bwd(
+            &xy,
+            &grad.contiguous()?,
+            &FusedBilinearBwd(wanted),
+        )?;
+        let mut like = Vec::new();
+        if wanted.image {
+            like.push(image);
+        }
+        if wanted.coords {
+            like.extend([x, y]);
+        }
+        let mut grads = unpack_gradients(&packed, &like)?.into_iter();
+        let mut next = |wanted: bool| if wanted { grads.next().flatten() } else { None };
+        let image = next(wanted.image);
+        Ok((image, next(wanted.coords), next(wanted.coords)))
     }
 }
 

@@ -2,7 +2,7 @@
 //! `sum(w * f(inputs))` from candle's backward pass, checked against central finite
 //! differences ([`check_finite_differences`], [`check_grad`]) or compared between a fused op
 //! and its composed reference ([`check_same`], [`max_differences`]), or with one input held
-//! constant ([`check_constant_input`]). The checks panic with a
+//! constant ([`check_constant_inputs`]). The checks panic with a
 //! message naming the input and element that disagree.
 
 use candle_core::{DType, Device, Result, Tensor, Var};
@@ -82,20 +82,17 @@ pub fn check_same(a: Function, b: Function, inputs: &[Tensor], w: &Tensor, tol: 
     }
 }
 
-/// Asserts that input `constant`, passed as a plain tensor (data, which tracks no gradient),
-/// gets no gradient from the backward pass, and that every other input gets the same
-/// gradient, bit for bit, as when all inputs are variables.
-pub fn check_constant_input(f: Function, inputs: &[Tensor], w: &Tensor, constant: usize) {
+/// Asserts that the inputs `constant`, passed as plain tensors (data, which tracks no
+/// gradient), get no gradient from the backward pass, and that every other input gets the
+/// same gradient, bit for bit, as when all inputs are variables.
+pub fn check_constant_inputs(f: Function, inputs: &[Tensor], w: &Tensor, constant: &[usize]) {
     let (_, all) = value_and_grads(f, inputs, w);
-    let vars: Vec<Option<Var>> = (0..inputs.len())
-        .map(|k| (k != constant).then(|| Var::from_tensor(&inputs[k]).unwrap()))
-        .collect();
-    let args: Vec<Tensor> = vars
+    let args: Vec<Tensor> = inputs
         .iter()
-        .zip(inputs)
-        .map(|(v, t)| {
-            v.as_ref()
-                .map_or_else(|| t.clone(), |v| v.as_tensor().clone())
+        .enumerate()
+        .map(|(k, t)| match constant.contains(&k) {
+            true => t.clone(),
+            false => Var::from_tensor(t).unwrap().as_tensor().clone(),
         })
         .collect();
     let grads = (f(&args).unwrap() * w)
@@ -104,13 +101,13 @@ pub fn check_constant_input(f: Function, inputs: &[Tensor], w: &Tensor, constant
         .unwrap()
         .backward()
         .unwrap();
-    assert!(
-        grads.get(&args[constant]).is_none(),
-        "the constant input {constant} got a gradient"
-    );
-    for (k, t) in args.iter().enumerate().filter(|&(k, _)| k != constant) {
-        let g: Vec<f64> = grads
-            .get(t)
+    for (k, t) in args.iter().enumerate() {
+        let grad = grads.get(t);
+        if constant.contains(&k) {
+            assert!(grad.is_none(), "the constant input {k} got a gradient");
+            continue;
+        }
+        let g: Vec<f64> = grad
             .expect("the other inputs get gradients")
             .to_dtype(DType::F64)
             .unwrap()
@@ -120,7 +117,7 @@ pub fn check_constant_input(f: Function, inputs: &[Tensor], w: &Tensor, constant
             .unwrap();
         assert_eq!(
             g, all[k],
-            "gradient of input {k} with input {constant} constant"
+            "gradient of input {k} with inputs {constant:?} constant"
         );
     }
 }

@@ -3,14 +3,14 @@
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{Module, VarBuilder};
-use chi_nn::testing::check_constant_input;
+use chi_nn::testing::check_constant_inputs;
 
 fn rand(shape: &[usize], lo: f64, hi: f64) -> Tensor {
     Tensor::rand(lo, hi, shape, &Device::Cpu).unwrap()
 }
 
 #[test]
-fn the_sampled_image_of_a_warp_gets_no_gradient() {
+fn the_sampled_image_of_a_warp_and_fixed_coordinates_get_no_gradient() {
     let image = rand(&[2, 3, 5, 6], 0.0, 1.0);
     // coordinates inside and beyond the image
     let (x, y) = (
@@ -19,7 +19,9 @@ fn the_sampled_image_of_a_warp_gets_no_gradient() {
     );
     let w = Tensor::randn(0f64, 1.0, (2, 3, 4, 5), &Device::Cpu).unwrap();
     let f = |t: &[Tensor]| Ok(chi_nn::grid_sample::bilinear(&t[0], &t[1], &t[2])?.0);
-    check_constant_input(&f, &[image, x, y], &w, 0);
+    check_constant_inputs(&f, &[image.clone(), x.clone(), y.clone()], &w, &[0]);
+    // the correlation sweep's case: sampled features, fixed coordinates
+    check_constant_inputs(&f, &[image, x, y], &w, &[1, 2]);
 }
 
 #[test]
@@ -29,7 +31,7 @@ fn a_convolutions_input_image_gets_no_gradient() {
     let b = rand(&[4], -1.0, 1.0);
     let w = Tensor::randn(0f64, 1.0, (2, 4, 4, 4), &Device::Cpu).unwrap();
     let f = |t: &[Tensor]| chi_nn::conv::conv2d(&t[0], &t[1], Some(&t[2]), 2, 1);
-    check_constant_input(&f, &[x, k, b], &w, 0);
+    check_constant_inputs(&f, &[x, k, b], &w, &[0]);
 }
 
 #[test]
@@ -46,7 +48,7 @@ fn a_linear_layers_input_gets_no_gradient() {
         );
         chi_nn::channel_ops::linear(5, 3, vb)?.forward(&t[0])
     };
-    check_constant_input(&f, &[x, weight, bias], &w, 0);
+    check_constant_inputs(&f, &[x, weight, bias], &w, &[0]);
 }
 
 #[test]
@@ -54,8 +56,8 @@ fn the_target_image_of_the_photometric_error_and_ssim_gets_no_gradient() {
     let (x, y) = (rand(&[2, 3, 5, 6], 0.0, 1.0), rand(&[2, 3, 5, 6], 0.0, 1.0));
     let w = Tensor::randn(0f64, 1.0, (2, 1, 5, 6), &Device::Cpu).unwrap();
     let f = |t: &[Tensor]| chi_nn::photometric::photometric_error(&t[0], &t[1], 0.85, 0.15);
-    check_constant_input(&f, &[x.clone(), y.clone()], &w, 0);
+    check_constant_inputs(&f, &[x.clone(), y.clone()], &w, &[0]);
     let w = Tensor::randn(0f64, 1.0, (2, 3, 5, 6), &Device::Cpu).unwrap();
     let f = |t: &[Tensor]| chi_nn::ssim::ssim(&t[0], &t[1]);
-    check_constant_input(&f, &[x, y], &w, 0);
+    check_constant_inputs(&f, &[x, y], &w, &[0]);
 }
