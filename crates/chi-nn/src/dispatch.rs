@@ -221,6 +221,21 @@ pub fn unpack_gradients(packed: &Tensor, like: &[&Tensor]) -> Result<Vec<Option<
         .collect()
 }
 
+/// The gradients of a two-input op from its backward op `bwd`, which maps `(x, y, output
+/// gradient)` to both inputs' gradients packed one after another ([`unpack_gradients`]).
+pub fn packed_backward2(
+    x: &Tensor,
+    y: &Tensor,
+    grad: &Tensor,
+    bwd: &impl candle_core::CustomOp3,
+) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    let packed = x
+        .contiguous()?
+        .apply_op3_no_bwd(&y.contiguous()?, &grad.contiguous()?, bwd)?;
+    let mut grads = unpack_gradients(&packed, &[x, y])?.into_iter();
+    Ok((grads.next().flatten(), grads.next().flatten()))
+}
+
 /// `grad` where `input` tracks a gradient, else `None` (see [`unpack_gradients`]).
 pub fn if_tracked(input: &Tensor, grad: impl FnOnce() -> Result<Tensor>) -> Result<Option<Tensor>> {
     input.track_op().then(grad).transpose()

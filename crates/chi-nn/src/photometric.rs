@@ -9,8 +9,11 @@
 //! ops; elsewhere it is [`photometric_error_composed`], the same from candle's ops, which the
 //! tests compare it against.
 
-use crate::dispatch::{binary, ternary, unpack_gradients};
-use crate::ssim::{per_plane, plane_size, ssim, ssim_and_partials, ssim_backward, window_means};
+use crate::dispatch::{binary, packed_backward2, ternary};
+use crate::ssim::{
+    packed_plane_gradients, per_plane, plane_size, ssim, ssim_and_partials, ssim_backward,
+    window_means,
+};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 
 /// The photometric error map `(B, 1, H, W)` of two `(B, C, H, W)` images in [0, 1].
@@ -155,13 +158,7 @@ impl CustomOp2 for FusedPhotometric {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let packed = x.contiguous()?.apply_op3_no_bwd(
-            &y.contiguous()?,
-            &grad.contiguous()?,
-            &FusedPhotometricBwd(*self),
-        )?;
-        let mut grads = unpack_gradients(&packed, &[x, y])?.into_iter();
-        Ok((grads.next().flatten(), grads.next().flatten()))
+        packed_backward2(x, y, grad, &FusedPhotometricBwd(*self))
     }
 }
 
@@ -169,7 +166,7 @@ impl FusedPhotometric {
     /// The error map of `(B, C, h, w)` images, channel shares summed in channel order.
     fn map<T: WithDType>(&self, x: &[T], y: &[T], h: usize, w: usize, c: usize) -> Vec<T> {
         let (a, b) = (self.dssim_weight / c as f64, self.l1_weight / c as f64);
-        let planes = per_plane(x, y, h, w, |xp, yp, _| error_plane(xp, yp, h, w, a, b));
+        let planes = per_plane(x, y, h * w, |xp, yp, _| error_plane(xp, yp, h, w, a, b));
         planes
             .chunks(c)
             .flat_map(|image| {
@@ -208,31 +205,11 @@ impl CustomOp3 for FusedPhotometricBwd {
             l1_weight,
         } = self.0;
         let (a, b) = (dssim_weight / c as f64, l1_weight / c as f64);
-        fn run<T: WithDType>(
-            x: &[T],
-            y: &[T],
-            g: &[T],
-            (h, w, c): (usize, usize, usize),
-            (a, b): (f64, f64),
-        ) -> Vec<T> {
-            let g: Vec<f64> = g.iter().map(|v| v.to_f64()).collect();
-            let planes = per_plane(x, y, h, w, |xp, yp, plane| {
-                error_plane_bwd(xp, yp, &g[(plane / c) * h * w..][..h * w], h, w, a, b)
-            });
-            let (gx, gy): (Vec<_>, Vec<_>) = planes.into_iter().unzip();
-            gx.concat()
-                .into_iter()
-                .chain(gy.concat())
-                .map(T::from_f64)
-                .collect()
-        }
-        let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| run(
-            x,
-            y,
-            g,
-            (h, w, c),
-            (a, b)
-        ));
+        let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| {
+            packed_plane_gradients(x, y, g, h * w, |xp, yp, gp| {
+                error_plane_bwd(xp, yp, gp, h, w, a, b)
+            })
+        });
         Ok((out, Shape::from(2 * l1.shape().elem_count())))
     }
 }
@@ -240,29 +217,23 @@ impl CustomOp3 for FusedPhotometricBwd {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dispatch::test_values;
+    use crate::ssim::tests::assert_same_plane_bits;
     use crate::testing::{check_finite_differences, check_same};
     use candle_core::{DType, Device};
 
     /// The kernels the CPU's widest SIMD runs give the portable build's bits.
     #[test]
     fn dispatched_planes_match_the_portable_build_bit_for_bit() {
-        let (h, w) = (7, 11);
-        let f64s =
-            |seed| -> Vec<f64> { test_values(h * w, seed).iter().map(|&v| v as f64).collect() };
-        let (x, y, g) = (f64s(21), f64s(22), f64s(23));
-        let bits = |v: &[f64]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
-        assert_eq!(
-            bits(&error_plane(&x, &y, h, w, 0.85, 0.15)),
-            bits(&error_plane_body(&x, &y, h, w, 0.85, 0.15))
-        );
-        let (fast, portable) = (
-            error_plane_bwd(&x, &y, &g, h, w, 0.85, 0.15),
-            error_plane_bwd_body(&x, &y, &g, h, w, 0.85, 0.15),
-        );
-        assert_eq!(
-            (bits(&fast.0), bits(&fast.1)),
-            (bits(&portable.0), bits(&portable.1))
+        let (h, w, a, b) = (7, 11, 0.85, 0.15);
+        assert_same_plane_bits(
+            h,
+            w,
+            (&|x, y| error_plane(x, y, h, w, a, b), &|x, y, g| {
+                error_plane_bwd(x, y, g, h, w, a, b)
+            }),
+            (&|x, y| error_plane_body(x, y, h, w, a, b), &|x, y, g| {
+                error_plane_bwd_body(x, y, g, h, w, a, b)
+            }),
         );
     }
 

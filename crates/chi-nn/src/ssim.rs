@@ -6,7 +6,7 @@
 //! [`ssim_composed`], the same from candle's basic ops (five box filters and about twenty
 //! elementwise ops), which the tests compare it against.
 
-use crate::dispatch::{binary, check_same_shape, ternary, unpack_gradients};
+use crate::dispatch::{binary, check_same_shape, packed_backward2, ternary};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
@@ -192,19 +192,41 @@ pub(crate) fn plane_size(l1: &[usize], l2: &[usize]) -> Result<(usize, usize)> {
     }
 }
 
-/// `f` on every plane of two images (in parallel), in plane order.
+/// `f` on every plane (of `size` elements) of two images, in parallel, in plane order.
 pub(crate) fn per_plane<T: WithDType, R: Send>(
     x: &[T],
     y: &[T],
-    h: usize,
-    w: usize,
+    size: usize,
     f: impl Fn(&[f64], &[f64], usize) -> R + Sync,
 ) -> Vec<R> {
     let to_f64 = |v: &[T]| v.iter().map(|v| v.to_f64()).collect::<Vec<_>>();
-    x.par_chunks(h * w)
-        .zip(y.par_chunks(h * w))
+    x.par_chunks(size)
+        .zip(y.par_chunks(size))
         .enumerate()
         .map(|(plane, (xp, yp))| f(&to_f64(xp), &to_f64(yp), plane))
+        .collect()
+}
+
+/// The gradients by x and by y of two images' planes, packed one after another: `f` gives
+/// them for one plane of `size` elements from its x, y and output-gradient plane `g` (the
+/// output gradient has one plane per image plane, or one per image, shared by its channels).
+pub(crate) fn packed_plane_gradients<T: WithDType>(
+    x: &[T],
+    y: &[T],
+    g: &[T],
+    size: usize,
+    f: impl Fn(&[f64], &[f64], &[f64]) -> (Vec<f64>, Vec<f64>) + Sync,
+) -> Vec<T> {
+    let g: Vec<f64> = g.iter().map(|v| v.to_f64()).collect();
+    let planes_per_gradient = x.len() / g.len();
+    let planes = per_plane(x, y, size, |xp, yp, plane| {
+        f(xp, yp, &g[(plane / planes_per_gradient) * size..][..size])
+    });
+    let (gx, gy): (Vec<_>, Vec<_>) = planes.into_iter().unzip();
+    gx.concat()
+        .into_iter()
+        .chain(gy.concat())
+        .map(T::from_f64)
         .collect()
 }
 
@@ -231,21 +253,11 @@ impl CustomOp3 for FusedSsimBwd {
     ) -> Result<(CpuStorage, Shape)> {
         let (h, w) = plane_size(l1.dims(), l2.dims())?;
         check_same_shape(self.name(), l1, l3)?;
-        fn run<T: WithDType>(x: &[T], y: &[T], g: &[T], h: usize, w: usize) -> Vec<T> {
-            let g: Vec<f64> = g.iter().map(|v| v.to_f64()).collect();
-            let planes = per_plane(x, y, h, w, |xp, yp, plane| {
-                ssim_plane_bwd(xp, yp, &g[plane * h * w..][..h * w], h, w)
-            });
-            let (gx, gy): (Vec<_>, Vec<_>) = planes.into_iter().unzip();
-            gx.concat()
-                .into_iter()
-                .chain(gy.concat())
-                .map(T::from_f64)
-                .collect()
-        }
-        let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| run(
-            x, y, g, h, w
-        ));
+        let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| {
+            packed_plane_gradients(x, y, g, h * w, |xp, yp, gp| {
+                ssim_plane_bwd(xp, yp, gp, h, w)
+            })
+        });
         Ok((out, Shape::from(2 * l1.shape().elem_count())))
     }
 }
@@ -264,7 +276,7 @@ impl CustomOp2 for FusedSsim {
     ) -> Result<(CpuStorage, Shape)> {
         let (h, w) = plane_size(l1.dims(), l2.dims())?;
         fn run<T: WithDType>(x: &[T], y: &[T], h: usize, w: usize) -> Vec<T> {
-            per_plane(x, y, h, w, |xp, yp, _| ssim_plane(xp, yp, h, w))
+            per_plane(x, y, h * w, |xp, yp, _| ssim_plane(xp, yp, h, w))
                 .concat()
                 .into_iter()
                 .map(T::from_f64)
@@ -282,42 +294,52 @@ impl CustomOp2 for FusedSsim {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let packed = x.contiguous()?.apply_op3_no_bwd(
-            &y.contiguous()?,
-            &grad.contiguous()?,
-            &FusedSsimBwd,
-        )?;
-        let mut grads = unpack_gradients(&packed, &[x, y])?.into_iter();
-        Ok((grads.next().flatten(), grads.next().flatten()))
+        packed_backward2(x, y, grad, &FusedSsimBwd)
     }
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::dispatch::test_values;
     use crate::testing::{check_finite_differences, check_same};
     use candle_core::{DType, Device};
 
-    /// The SSIM kernels the CPU's widest SIMD runs give the portable build's bits.
-    #[test]
-    fn dispatched_planes_match_the_portable_build_bit_for_bit() {
-        let (h, w) = (9, 13);
+    /// A map plane kernel and a gradient plane kernel, as the CPU's widest SIMD runs them.
+    pub(crate) type PlaneKernels<'a> = (
+        &'a dyn Fn(&[f64], &[f64]) -> Vec<f64>,
+        &'a dyn Fn(&[f64], &[f64], &[f64]) -> (Vec<f64>, Vec<f64>),
+    );
+
+    /// Asserts that `fast` and `portable` give the same bits on `h x w` test planes.
+    pub(crate) fn assert_same_plane_bits(
+        h: usize,
+        w: usize,
+        fast: PlaneKernels,
+        portable: PlaneKernels,
+    ) {
         let f64s =
             |seed| -> Vec<f64> { test_values(h * w, seed).iter().map(|&v| v as f64).collect() };
         let (x, y, g) = (f64s(11), f64s(12), f64s(13));
         let bits = |v: &[f64]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
-        assert_eq!(
-            bits(&ssim_plane(&x, &y, h, w)),
-            bits(&ssim_plane_body(&x, &y, h, w))
-        );
-        let (fast, portable) = (
-            ssim_plane_bwd(&x, &y, &g, h, w),
-            ssim_plane_bwd_body(&x, &y, &g, h, w),
-        );
-        assert_eq!(
-            (bits(&fast.0), bits(&fast.1)),
-            (bits(&portable.0), bits(&portable.1))
+        assert_eq!(bits(&fast.0(&x, &y)), bits(&portable.0(&x, &y)));
+        let (a, b) = (fast.1(&x, &y, &g), portable.1(&x, &y, &g));
+        assert_eq!((bits(&a.0), bits(&a.1)), (bits(&b.0), bits(&b.1)));
+    }
+
+    /// The SSIM kernels the CPU's widest SIMD runs give the portable build's bits.
+    #[test]
+    fn dispatched_planes_match_the_portable_build_bit_for_bit() {
+        let (h, w) = (9, 13);
+        assert_same_plane_bits(
+            h,
+            w,
+            (&|x, y| ssim_plane(x, y, h, w), &|x, y, g| {
+                ssim_plane_bwd(x, y, g, h, w)
+            }),
+            (&|x, y| ssim_plane_body(x, y, h, w), &|x, y, g| {
+                ssim_plane_bwd_body(x, y, g, h, w)
+            }),
         );
     }
 
