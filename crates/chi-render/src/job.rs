@@ -4,13 +4,14 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 use chi_dataset::{
-    Box2d, DatasetError, DatasetWriter, InstanceInfo, Manifest, RenderInfo, SceneInfo, ViewData,
-    ViewLabels,
+    Box2d, DatasetError, DatasetWriter, FrameInfo, InstanceInfo, Manifest, RenderInfo, SceneInfo,
+    ViewData, ViewLabels,
 };
 use chi_geometry::{Camera, DepthKind, Rig};
 use chi_scene::{Scene, SceneError};
 use glam::DMat4;
 use indicatif::ProgressBar;
+use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 
 use crate::poses::{make_poses, PoseError, PoseSource};
@@ -161,8 +162,8 @@ pub fn view_data(
     }
 }
 
-/// Renders every camera's view of the rig at `rig_to_world`, named by its camera; frame
-/// `index` seeds the jitter (camera k of N: seed N index + k).
+/// Renders every camera's view of the rig at `rig_to_world` (the views in parallel), named by
+/// its camera; frame `index` seeds the jitter (camera k of N: seed N index + k).
 pub fn render_frame(
     shader: &Shader,
     rig: &Rig,
@@ -173,7 +174,7 @@ pub fn render_frame(
     let focal_baseline = rig.disparity_pair().map(|p| p.focal_baseline());
     let n = rig.cameras.len();
     rig.cameras
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(k, c)| {
             let image = render_view(
@@ -293,19 +294,34 @@ pub fn run(job: &RenderJob, progress: &ProgressBar) -> Result<JobReport, RenderE
         }
     }
     progress.set_length(todo.len() as u64);
-    for frame in &todo {
-        let mut views = render_frame(
-            &shader,
-            &job.rig,
-            poses[frame.index],
-            job.sampling,
-            frame.index,
+    let write = |frame: &FrameInfo, views: &[(String, ViewData)]| {
+        writer.write_frame(frame, views).map(|()| progress.inc(1))
+    };
+    // each frame's files are written while the next frame renders
+    let mut rendered: Option<(&FrameInfo, Vec<(String, ViewData)>)> = None;
+    for &frame in &todo {
+        let previous = rendered.take();
+        let (written, views) = rayon::join(
+            || previous.map_or(Ok(()), |(f, views)| write(f, &views)),
+            || {
+                let mut views = render_frame(
+                    &shader,
+                    &job.rig,
+                    poses[frame.index],
+                    job.sampling,
+                    frame.index,
+                );
+                if job.flow {
+                    add_flow(&mut views, &tracer, &job.rig, &poses, frame.index);
+                }
+                views
+            },
         );
-        if job.flow {
-            add_flow(&mut views, &tracer, &job.rig, &poses, frame.index);
-        }
-        writer.write_frame(frame, &views)?;
-        progress.inc(1);
+        written?;
+        rendered = Some((frame, views));
+    }
+    if let Some((frame, views)) = rendered {
+        write(frame, &views)?;
     }
     Ok(JobReport {
         rendered: todo.len(),
