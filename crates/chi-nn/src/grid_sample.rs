@@ -14,6 +14,7 @@
 
 use crate::dispatch::{ternary, unpack_gradients};
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, D};
+use rayon::prelude::*;
 
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
 /// Returns the sampled `(B, C, Ho, Wo)` and the inside-the-image mask `(B, 1, Ho, Wo)` in {0, 1}.
@@ -151,31 +152,45 @@ fn taps(x: f64, y: f64, h: usize, w: usize) -> Option<[Tap; 4]> {
     }))
 }
 
-/// Forward: `(B, C, Ho*Wo)` samples.
+/// The taps of batch `b`'s sample points.
+fn batch_taps<T: WithDType>(xs: &[T], ys: &[T], b: usize, d: Dims) -> Vec<Option<[Tap; 4]>> {
+    let (xs, ys) = (&xs[b * d.n..][..d.n], &ys[b * d.n..][..d.n]);
+    xs.iter()
+        .zip(ys)
+        .map(|(x, y)| taps(x.to_f64(), y.to_f64(), d.h, d.w))
+        .collect()
+}
+
+/// Forward: `(B, C, Ho*Wo)` samples; the batch's images in parallel, plane by plane.
 fn sample<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims) -> Vec<T> {
     let mut out = vec![T::zero(); d.b * d.c * d.n];
-    for b in 0..d.b {
-        for p in 0..d.n {
-            let (x, y) = (xs[b * d.n + p].to_f64(), ys[b * d.n + p].to_f64());
-            let taps = taps(x, y, d.h, d.w);
-            for c in 0..d.c {
-                let plane = &img[(b * d.c + c) * d.h * d.w..][..d.h * d.w];
-                let v = match &taps {
-                    Some(taps) => taps
-                        .iter()
-                        .filter_map(|&(i, wt, _, _)| i.map(|i| plane[i].to_f64() * wt))
-                        .sum(),
-                    None => f64::NAN,
-                };
-                out[(b * d.c + c) * d.n + p] = T::from_f64(v);
-            }
-        }
+    if out.is_empty() {
+        return out;
     }
+    out.par_chunks_mut(d.c * d.n)
+        .enumerate()
+        .for_each(|(b, out)| {
+            let taps = batch_taps(xs, ys, b, d);
+            for (c, out) in out.chunks_exact_mut(d.n).enumerate() {
+                let plane = &img[(b * d.c + c) * d.h * d.w..][..d.h * d.w];
+                for (out, taps) in out.iter_mut().zip(&taps) {
+                    let v = match taps {
+                        Some(taps) => taps
+                            .iter()
+                            .filter_map(|&(i, wt, _, _)| i.map(|i| plane[i].to_f64() * wt))
+                            .sum(),
+                        None => f64::NAN,
+                    };
+                    *out = T::from_f64(v);
+                }
+            }
+        });
     out
 }
 
 /// Backward: the image gradient `(B, C, H, W)` (empty unless `wanted.image`) and the
-/// coordinate gradients `(B, Ho*Wo)` each (empty unless `wanted.coords`).
+/// coordinate gradients `(B, Ho*Wo)` each (empty unless `wanted.coords`); the batch's images
+/// in parallel, plane by plane (each sum in the order of a point-by-point pass).
 fn sample_bwd<T: WithDType>(
     img: &[T],
     xs: &[T],
@@ -185,39 +200,51 @@ fn sample_bwd<T: WithDType>(
     wanted: Wanted,
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let size = |wanted: bool, n: usize| if wanted { n } else { 0 };
-    let mut g_img = vec![0f64; size(wanted.image, img.len())];
-    let n = size(wanted.coords, d.b * d.n);
-    let (mut g_x, mut g_y) = (vec![0f64; n], vec![0f64; n]);
-    for b in 0..d.b {
-        for p in 0..d.n {
-            let k = b * d.n + p;
-            let Some(taps) = taps(xs[k].to_f64(), ys[k].to_f64(), d.h, d.w) else {
-                if wanted.coords {
-                    g_x[k] = f64::NAN;
-                    g_y[k] = f64::NAN;
-                }
-                continue;
-            };
+    let batches: Vec<_> = (0..d.b)
+        .into_par_iter()
+        .map(|b| {
+            let taps = batch_taps(xs, ys, b, d);
+            let mut g_img = vec![0f64; size(wanted.image, d.c * d.h * d.w)];
+            let n = size(wanted.coords, d.n);
+            let (mut g_x, mut g_y) = (vec![0f64; n], vec![0f64; n]);
             for c in 0..d.c {
-                let base = (b * d.c + c) * d.h * d.w;
-                let g = grad[(b * d.c + c) * d.n + p].to_f64();
-                for &(i, wt, dwx, dwy) in &taps {
-                    if let Some(i) = i {
-                        if wanted.image {
-                            g_img[base + i] += g * wt;
-                        }
-                        if wanted.coords {
-                            let v = img[base + i].to_f64();
-                            g_x[k] += g * v * dwx;
-                            g_y[k] += g * v * dwy;
+                let plane = (b * d.c + c) * d.h * d.w;
+                let grad = &grad[(b * d.c + c) * d.n..][..d.n];
+                for (p, (taps, &g)) in taps.iter().zip(grad).enumerate() {
+                    let Some(taps) = taps else { continue };
+                    let g = g.to_f64();
+                    for &(i, wt, dwx, dwy) in taps {
+                        if let Some(i) = i {
+                            if wanted.image {
+                                g_img[c * d.h * d.w + i] += g * wt;
+                            }
+                            if wanted.coords {
+                                let v = img[plane + i].to_f64();
+                                g_x[p] += g * v * dwx;
+                                g_y[p] += g * v * dwy;
+                            }
                         }
                     }
                 }
             }
-        }
+            if wanted.coords {
+                for (p, taps) in taps.iter().enumerate() {
+                    if taps.is_none() {
+                        (g_x[p], g_y[p]) = (f64::NAN, f64::NAN);
+                    }
+                }
+            }
+            (g_img, g_x, g_y)
+        })
+        .collect();
+    let cast = |v: Vec<f64>| v.into_iter().map(T::from_f64);
+    let (mut g_img, mut g_x, mut g_y) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, x, y) in batches {
+        g_img.extend(cast(i));
+        g_x.extend(cast(x));
+        g_y.extend(cast(y));
     }
-    let cast = |v: Vec<f64>| v.into_iter().map(T::from_f64).collect();
-    (cast(g_img), cast(g_x), cast(g_y))
+    (g_img, g_x, g_y)
 }
 
 /// Which gradients a backward computes: those of the inputs that track one. The warp's
