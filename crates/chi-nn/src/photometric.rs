@@ -80,7 +80,8 @@ fn dssim(s: f64) -> (f64, f64) {
 }
 
 crate::simd_kernel! {
-    /// One plane's share of the error map: `dssim_weight * dssim + l1_weight * |x - y|`.
+    /// One plane's share of the error map: `dssim_weight * dssim + l1_weight * |x - y|`, the
+    /// weights already divided by the channel count ([`FusedPhotometric::per_channel`]).
     fn error_plane(x: &[f64], y: &[f64], h: usize, w: usize, dssim_weight: f64, l1_weight: f64)
         -> Vec<f64> = error_plane_body;
 }
@@ -104,8 +105,8 @@ fn error_plane_body(
 }
 
 crate::simd_kernel! {
-    /// Gradients by x and by y of one plane's share, `g` being the map's gradient already
-    /// divided by the channel count.
+    /// Gradients by x and by y of one plane's share ([`error_plane`]'s, with the same
+    /// weights), `g` being the map's gradient.
     fn error_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize, dssim_weight: f64,
         l1_weight: f64) -> (Vec<f64>, Vec<f64>) = error_plane_bwd_body;
 }
@@ -143,7 +144,7 @@ impl CustomOp2 for FusedPhotometric {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (h, w) = plane_size(l1.dims(), l2.dims())?;
+        let (h, w) = plane_size(self.name(), l1.dims(), l2.dims())?;
         let c = channels(l1);
         let out = binary!(self.name(), (s1, l1), (s2, l2), |x, y| self
             .map(x, y, h, w, c));
@@ -163,9 +164,14 @@ impl CustomOp2 for FusedPhotometric {
 }
 
 impl FusedPhotometric {
+    /// The weights of one channel's share of `c`: `(dssim_weight, l1_weight) / c`.
+    fn per_channel(&self, c: usize) -> (f64, f64) {
+        (self.dssim_weight / c as f64, self.l1_weight / c as f64)
+    }
+
     /// The error map of `(B, C, h, w)` images, channel shares summed in channel order.
     fn map<T: WithDType>(&self, x: &[T], y: &[T], h: usize, w: usize, c: usize) -> Vec<T> {
-        let (a, b) = (self.dssim_weight / c as f64, self.l1_weight / c as f64);
+        let (a, b) = self.per_channel(c);
         let planes = per_plane(x, y, h * w, |xp, yp, _| error_plane(xp, yp, h, w, a, b));
         planes
             .chunks(c)
@@ -190,7 +196,7 @@ impl CustomOp3 for FusedPhotometricBwd {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (h, w) = plane_size(l1.dims(), l2.dims())?;
+        let (h, w) = plane_size(self.name(), l1.dims(), l2.dims())?;
         let c = channels(l1);
         if l3.dims() != [l1.dims()[0], 1, h, w] {
             candle_core::bail!(
@@ -200,11 +206,7 @@ impl CustomOp3 for FusedPhotometricBwd {
                 l1.dims()
             );
         }
-        let FusedPhotometric {
-            dssim_weight,
-            l1_weight,
-        } = self.0;
-        let (a, b) = (dssim_weight / c as f64, l1_weight / c as f64);
+        let (a, b) = self.0.per_channel(c);
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| {
             packed_plane_gradients(x, y, g, h * w, |xp, yp, gp| {
                 error_plane_bwd(xp, yp, gp, h, w, a, b)

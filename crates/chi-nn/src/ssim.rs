@@ -184,11 +184,12 @@ pub(crate) fn ssim_backward(
     (gx, gy)
 }
 
-/// Plane size `(h, w)` of a `(B, C, H, W)` layout pair of equal shapes.
-pub(crate) fn plane_size(l1: &[usize], l2: &[usize]) -> Result<(usize, usize)> {
+/// Plane size `(h, w)` of a `(B, C, H, W)` layout pair of equal shapes, or an error naming
+/// the op.
+pub(crate) fn plane_size(op: &str, l1: &[usize], l2: &[usize]) -> Result<(usize, usize)> {
     match l1 {
         &[_, _, h, w] if l1 == l2 && h > 0 && w > 0 => Ok((h, w)),
-        _ => candle_core::bail!("fused-ssim: images {l1:?} and {l2:?} need one (B, C, H, W) shape"),
+        _ => candle_core::bail!("{op}: images {l1:?} and {l2:?} need one (B, C, H, W) shape"),
     }
 }
 
@@ -251,7 +252,7 @@ impl CustomOp3 for FusedSsimBwd {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (h, w) = plane_size(l1.dims(), l2.dims())?;
+        let (h, w) = plane_size(self.name(), l1.dims(), l2.dims())?;
         check_same_shape(self.name(), l1, l3)?;
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| {
             packed_plane_gradients(x, y, g, h * w, |xp, yp, gp| {
@@ -274,7 +275,7 @@ impl CustomOp2 for FusedSsim {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (h, w) = plane_size(l1.dims(), l2.dims())?;
+        let (h, w) = plane_size(self.name(), l1.dims(), l2.dims())?;
         fn run<T: WithDType>(x: &[T], y: &[T], h: usize, w: usize) -> Vec<T> {
             per_plane(x, y, h * w, |xp, yp, _| ssim_plane(xp, yp, h, w))
                 .concat()
@@ -305,7 +306,7 @@ pub(crate) mod tests {
     use crate::testing::{check_finite_differences, check_same};
     use candle_core::{DType, Device};
 
-    /// A map plane kernel and a gradient plane kernel, as the CPU's widest SIMD runs them.
+    /// One build (dispatched or portable) of a plane's map kernel and of its gradient kernel.
     pub(crate) type PlaneKernels<'a> = (
         &'a dyn Fn(&[f64], &[f64]) -> Vec<f64>,
         &'a dyn Fn(&[f64], &[f64], &[f64]) -> (Vec<f64>, Vec<f64>),

@@ -1,7 +1,7 @@
 //! Test support for custom ops, used by the tests of every chi crate: gradients of
 //! `sum(w * f(inputs))` from candle's backward pass, checked against central finite
 //! differences ([`check_finite_differences`], [`check_grad`]) or compared between a fused op
-//! and its composed reference ([`check_same`], [`max_differences`]), or with one input held
+//! and its composed reference ([`check_same`], [`max_differences`]), or with some inputs held
 //! constant ([`check_constant_inputs`]). The checks panic with a
 //! message naming the input and element that disagree.
 
@@ -12,21 +12,43 @@ pub type Function<'a> = &'a dyn Fn(&[Tensor]) -> Result<Tensor>;
 
 /// `sum(w * f(inputs))` and its gradient by every input (as f64 vectors).
 pub fn value_and_grads(f: Function, inputs: &[Tensor], w: &Tensor) -> (f64, Vec<Vec<f64>>) {
-    let vars: Vec<Var> = inputs
-        .iter()
-        .map(|t| Var::from_tensor(t).unwrap())
+    let (value, grads) = value_and_grads_with_constants(f, inputs, w, &[]);
+    let grads = grads
+        .into_iter()
+        .map(|g| g.expect("every input gets a gradient"))
         .collect();
-    let args: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    (value, grads)
+}
+
+/// `sum(w * f(inputs))` and its gradient by every input (as f64 vectors; `None` where the
+/// backward pass gives none), the inputs `constant` passed as plain tensors, the others as
+/// variables.
+fn value_and_grads_with_constants(
+    f: Function,
+    inputs: &[Tensor],
+    w: &Tensor,
+    constant: &[usize],
+) -> (f64, Vec<Option<Vec<f64>>>) {
+    let args: Vec<Tensor> = inputs
+        .iter()
+        .enumerate()
+        .map(|(k, t)| match constant.contains(&k) {
+            true => t.clone(),
+            false => Var::from_tensor(t).unwrap().as_tensor().clone(),
+        })
+        .collect();
     let loss = (f(&args).unwrap() * w).unwrap().sum_all().unwrap();
     let grads = loss.backward().unwrap();
-    let flat = |t: &Tensor| -> Vec<f64> {
-        let g = grads.get(t).expect("every input gets a gradient");
-        g.to_dtype(DType::F64)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
+    let flat = |t: &Tensor| -> Option<Vec<f64>> {
+        let g = grads.get(t)?;
+        Some(
+            g.to_dtype(DType::F64)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap(),
+        )
     };
     let value = loss.to_dtype(DType::F64).unwrap().to_scalar().unwrap();
     (value, args.iter().map(flat).collect())
@@ -87,36 +109,15 @@ pub fn check_same(a: Function, b: Function, inputs: &[Tensor], w: &Tensor, tol: 
 /// same gradient, bit for bit, as when all inputs are variables.
 pub fn check_constant_inputs(f: Function, inputs: &[Tensor], w: &Tensor, constant: &[usize]) {
     let (_, all) = value_and_grads(f, inputs, w);
-    let args: Vec<Tensor> = inputs
-        .iter()
-        .enumerate()
-        .map(|(k, t)| match constant.contains(&k) {
-            true => t.clone(),
-            false => Var::from_tensor(t).unwrap().as_tensor().clone(),
-        })
-        .collect();
-    let grads = (f(&args).unwrap() * w)
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    for (k, t) in args.iter().enumerate() {
-        let grad = grads.get(t);
+    let (_, grads) = value_and_grads_with_constants(f, inputs, w, constant);
+    for (k, (grad, all)) in grads.into_iter().zip(all).enumerate() {
         if constant.contains(&k) {
             assert!(grad.is_none(), "the constant input {k} got a gradient");
             continue;
         }
-        let g: Vec<f64> = grad
-            .expect("the other inputs get gradients")
-            .to_dtype(DType::F64)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let grad = grad.expect("the other inputs get gradients");
         assert_eq!(
-            g, all[k],
+            grad, all,
             "gradient of input {k} with inputs {constant:?} constant"
         );
     }

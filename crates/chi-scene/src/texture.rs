@@ -63,31 +63,38 @@ pub struct Texture {
 #[derive(Debug, Clone, PartialEq)]
 enum Texels {
     /// 8-bit images keep their bytes (a quarter of the floats' memory, so more of a texture
-    /// stays in cache) and read them through one table per kind of channel: `colour[v]` and
-    /// `alpha[v]` are the linear values of byte `v`, the floats a decoded copy would hold.
+    /// stays in cache) and read them through a table: `colour[v]` is the linear value of
+    /// colour byte `v` (sRGB-decoded or not), the float a decoded copy would hold; alpha bytes
+    /// read through [`UNORM8`].
     Bytes {
         rgba: Vec<[u8; 4]>,
         colour: Box<[f32; 256]>,
-        alpha: Box<[f32; 256]>,
     },
     /// 16-bit and float images, decoded.
     Floats(Vec<Vec4>),
 }
 
+/// `v / 255` of every byte `v`: 8-bit values read as they are.
+static UNORM8: [f32; 256] = {
+    let mut table = [0.0; 256];
+    let mut v = 0;
+    while v < 256 {
+        table[v] = v as f32 / 255.0;
+        v += 1;
+    }
+    table
+};
+
 impl Texels {
     fn at(&self, i: usize) -> Vec4 {
         match self {
-            Texels::Bytes {
-                rgba,
-                colour,
-                alpha,
-            } => {
+            Texels::Bytes { rgba, colour } => {
                 let [r, g, b, a] = rgba[i];
                 Vec4::new(
                     colour[r as usize],
                     colour[g as usize],
                     colour[b as usize],
-                    alpha[a as usize],
+                    UNORM8[a as usize],
                 )
             }
             Texels::Floats(t) => t[i],
@@ -148,9 +155,9 @@ impl Texture {
             Format::R32G32B32FLOAT => (3, 4),
             Format::R32G32B32A32FLOAT => (4, 4),
         };
+        // a 16-bit or float channel (8-bit images keep their bytes)
         let read = |bytes: &[u8]| -> f32 {
             match bytes_per_channel {
-                1 => bytes[0] as f32 / 255.0,
                 2 => u16::from_le_bytes([bytes[0], bytes[1]]) as f32 / 65535.0,
                 _ => f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]),
             }
@@ -159,11 +166,9 @@ impl Texture {
         let decode = |v: f32| if encoded { srgb_to_linear(v) } else { v };
         let pixels = image.pixels.chunks_exact(channels * bytes_per_channel);
         let texels = if bytes_per_channel == 1 {
-            let byte = |v: usize| read(&[v as u8]);
             Texels::Bytes {
                 rgba: pixels.map(|px| rgba(px, 255)).collect(),
-                colour: Box::new(std::array::from_fn(|v| decode(byte(v)))),
-                alpha: Box::new(std::array::from_fn(byte)),
+                colour: Box::new(UNORM8.map(decode)),
             }
         } else {
             Texels::Floats(
