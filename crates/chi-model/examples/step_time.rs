@@ -1,7 +1,9 @@
 //! Times training steps (forward of both views + backward, no optimiser update unless
 //! `--adam`) or, with `--inference`, master-only forwards, and prints the model summary:
 //! `cargo run --example step_time -- <preset> <batch> <H> <W> [steps] [--inference]
-//! [--adam] [--dump DIR] [--default-malloc]`. The loss is
+//! [--adam] [--dump DIR] [--default-malloc]`. `<preset>` may also be a checkpoint folder
+//! (its `config.json`, e.g. a `chi train` run's `last`), to time the model a run trains. The
+//! loss is
 //! `mean(master depth) + mean(reference depth) + L_o + L_Lambda` (paper regularisers).
 //!
 //! - `--default-malloc`: skip [`chi_nn::runtime::tune_allocator`] (called otherwise).
@@ -147,7 +149,11 @@ fn main() -> Result<(), Error> {
         println!("allocator tuned: {}", chi_nn::runtime::tune_allocator());
     }
     let preset = args.get(0, "small");
-    let cfg = presets::preset(&preset)?;
+    let cfg = if Path::new(&preset).is_dir() {
+        chi_model::checkpoint::load_config(Path::new(&preset))?
+    } else {
+        presets::preset(&preset)?
+    };
     let batch: usize = args.get(1, "4").parse()?;
     let h: usize = args.get(2, "256").parse()?;
     let w: usize = args.get(3, "256").parse()?;

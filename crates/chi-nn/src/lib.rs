@@ -14,7 +14,8 @@
 //! - Attention: [`attention`] (multi-head self-attention from the packed `qkv`, and the
 //!   composed attention core), [`gpca`] (GPCA curve scores and gate).
 //! - Losses: [`grid_sample`] (differentiable bilinear sampling, PyTorch's `grid_sample`),
-//!   [`ssim`] (3x3 SSIM), [`photometric`] (the SSIM + L1 photometric error map).
+//!   [`ssim`] (3x3 SSIM), [`photometric`] (the SSIM + L1 photometric error map),
+//!   [`smoothness`] (edge-aware smoothness of a depth map).
 //! - Plumbing: [`dispatch`] (the f32/f64 dispatch macros `unary!`, `binary!`, `ternary!` and
 //!   the storage helpers, for writing further custom ops), [`gemm_into`] (GEMM into a
 //!   kernel's own buffer), [`fast_math`] (vectorisable f32 `exp`, `erf`), [`runtime`]
@@ -37,6 +38,7 @@ pub mod photometric;
 pub mod reduce;
 pub mod resize;
 pub mod runtime;
+pub mod smoothness;
 pub mod softmax;
 pub mod ssim;
 pub mod testing;

@@ -4,7 +4,7 @@
 //! and the U / Lambda regularisers; plus the official code's variants and an optional
 //! supervised term on ground truth.
 
-use candle_core::{Result, Tensor, D};
+use candle_core::{Result, Tensor};
 use chi_geometry::View;
 use chi_model::{regularization, ChiOutput, ChiTransformer, RegularizerForm};
 use serde::{Deserialize, Serialize};
@@ -16,6 +16,7 @@ use crate::stereo_hints::{batch_hints, StereoHints};
 use chi_model::dcr_block::CaTrace;
 use chi_model::decoder::head::StereoReadout;
 use chi_nn::photometric;
+use chi_nn::smoothness::{edge_aware_smoothness, forward_differences};
 
 /// Which photometric error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -233,19 +234,6 @@ impl LossTerms {
     }
 }
 
-/// Per-pixel mean over channels, `(B, 1, H, W)`.
-fn channel_mean(x: &Tensor) -> Result<Tensor> {
-    x.mean_keepdim(1)
-}
-
-/// Forward differences along x and y, zero-padded at the far edge to keep the size.
-fn gradients(x: &Tensor) -> Result<(Tensor, Tensor)> {
-    let (_, _, h, w) = x.dims4()?;
-    let dx = (x.narrow(3, 1, w - 1)? - x.narrow(3, 0, w - 1)?)?.pad_with_zeros(3, 0, 1)?;
-    let dy = (x.narrow(2, 1, h - 1)? - x.narrow(2, 0, h - 1)?)?.pad_with_zeros(2, 0, 1)?;
-    Ok((dx, dy))
-}
-
 /// Photometric error map `(B, 1, H, W)` between an image and its reconstruction (each
 /// SSIM + L1 pair one fused op, [`chi_nn::photometric`]).
 pub fn photometric_error(x: &Tensor, y: &Tensor, cfg: &LossConfig) -> Result<Tensor> {
@@ -253,7 +241,7 @@ pub fn photometric_error(x: &Tensor, y: &Tensor, cfg: &LossConfig) -> Result<Ten
         PhotometricForm::Paper => photometric::photometric_error(x, y, cfg.kappa, 1.0 - cfg.kappa),
         PhotometricForm::Official => {
             let magnitude = |t: &Tensor| -> Result<Tensor> {
-                let (gx, gy) = gradients(t)?;
+                let (gx, gy) = forward_differences(t)?;
                 (gx.sqr()? + gy.sqr()?)?.affine(1.0, 1e-12)?.sqrt()
             };
             let grad = photometric::photometric_error(&magnitude(x)?, &magnitude(y)?, 0.5, 0.0)?;
@@ -262,19 +250,10 @@ pub fn photometric_error(x: &Tensor, y: &Tensor, cfg: &LossConfig) -> Result<Ten
     }
 }
 
-/// Edge-aware smoothness of one view's depth `(B, 1, H, W)` given its image.
+/// Edge-aware smoothness of one view's depth `(B, 1, H, W)` given its image (one fused op,
+/// [`chi_nn::smoothness`]).
 pub fn smoothness(depth: &Tensor, image: &Tensor, on: SmoothnessOn) -> Result<Tensor> {
-    let d = match on {
-        SmoothnessOn::InverseDepth => depth.recip()?,
-        SmoothnessOn::Depth => depth.clone(),
-    };
-    let mean = d.mean_keepdim(D::Minus1)?.mean_keepdim(D::Minus2)?;
-    let normalised = d.broadcast_div(&mean)?;
-    let (ddx, ddy) = gradients(&normalised)?;
-    let (idx, idy) = gradients(image)?;
-    let wx = channel_mean(&idx.abs()?)?.neg()?.exp()?;
-    let wy = channel_mean(&idy.abs()?)?.neg()?.exp()?;
-    ddx.abs()?.mul(&wx)?.mean_all()? + ddy.abs()?.mul(&wy)?.mean_all()?
+    edge_aware_smoothness(depth, image, on == SmoothnessOn::InverseDepth)
 }
 
 /// Computes every term for one batch, its forward output and the cross-attention traces.

@@ -1,0 +1,412 @@
+//! Edge-aware smoothness of a depth map (Monodepth2; the paper's smoothness term): with `d`
+//! the depth or its inverse normalised by its mean over each image, and `I` the image,
+//! `mean(|dx d| exp(-mean_c |dx I|)) + mean(|dy d| exp(-mean_c |dy I|))`, the forward
+//! differences zero at the far edge and the means over every pixel of the batch. A scalar.
+//!
+//! On the CPU [`edge_aware_smoothness`] is one fused op (a candle `CustomOp2`, each image of
+//! the batch in parallel, sums in f64, and one more pass for the gradients) instead of some
+//! twenty full-size tensors and their backward ops; elsewhere it is
+//! [`edge_aware_smoothness_composed`], the same from candle's ops, which the tests compare
+//! it against.
+
+use crate::dispatch::{binary, ternary};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
+use rayon::prelude::*;
+
+/// The smoothness of `depth` `(B, 1, H, W)` along the edges of `image` `(B, C, H, W)`: of the
+/// inverse depth normalised by its mean (the paper) when `inverse`, else of the normalised
+/// depth (the official code).
+pub fn edge_aware_smoothness(depth: &Tensor, image: &Tensor, inverse: bool) -> Result<Tensor> {
+    if !depth.device().is_cpu() {
+        return edge_aware_smoothness_composed(depth, image, inverse);
+    }
+    let op = FusedSmoothness { inverse };
+    depth.contiguous()?.apply_op2(&image.contiguous()?, op)
+}
+
+/// [`edge_aware_smoothness`] from candle's ops (any device).
+pub fn edge_aware_smoothness_composed(
+    depth: &Tensor,
+    image: &Tensor,
+    inverse: bool,
+) -> Result<Tensor> {
+    let d = if inverse {
+        depth.recip()?
+    } else {
+        depth.clone()
+    };
+    let mean = d.mean_keepdim(3)?.mean_keepdim(2)?;
+    let (ddx, ddy) = forward_differences(&d.broadcast_div(&mean)?)?;
+    let (idx, idy) = forward_differences(image)?;
+    let wx = idx.abs()?.mean_keepdim(1)?.neg()?.exp()?;
+    let wy = idy.abs()?.mean_keepdim(1)?.neg()?.exp()?;
+    ddx.abs()?.mul(&wx)?.mean_all()? + ddy.abs()?.mul(&wy)?.mean_all()?
+}
+
+/// Forward differences of `(B, C, H, W)` along x and along y, zero at the far edge so that
+/// they keep the size.
+pub fn forward_differences(x: &Tensor) -> Result<(Tensor, Tensor)> {
+    let (_, _, h, w) = x.dims4()?;
+    let dx = (x.narrow(3, 1, w - 1)? - x.narrow(3, 0, w - 1)?)?.pad_with_zeros(3, 0, 1)?;
+    let dy = (x.narrow(2, 1, h - 1)? - x.narrow(2, 0, h - 1)?)?.pad_with_zeros(2, 0, 1)?;
+    Ok((dx, dy))
+}
+
+/// The smoothness of a depth map and its image.
+#[derive(Clone, Copy)]
+struct FusedSmoothness {
+    inverse: bool,
+}
+
+/// The gradients of [`FusedSmoothness`] from `(depth, image, output gradient)`: the depth's,
+/// then the image's where `image` is set, packed one after another.
+struct FusedSmoothnessBwd {
+    op: FusedSmoothness,
+    image: bool,
+}
+
+/// `(B, C, H, W)` of a depth map and an image that fit each other, or an error naming `op`.
+fn sizes(op: &str, depth: &[usize], image: &[usize]) -> Result<[usize; 4]> {
+    match (depth, image) {
+        (&[b, 1, h, w], &[bi, c, hi, wi])
+            if (b, h, w) == (bi, hi, wi) && b * c * h * w > 0 && h > 1 && w > 1 =>
+        {
+            Ok([b, c, h, w])
+        }
+        _ => candle_core::bail!(
+            "{op}: depth {depth:?} must be (B, 1, H, W) and image {image:?} (B, C, H, W) of the \
+             same B, H, W (H, W at least 2)"
+        ),
+    }
+}
+
+/// One image's planes in f64: the smoothed quantity `d` (H, W) and the image (C, H, W).
+struct Planes {
+    d: Vec<f64>,
+    /// Mean of `d`.
+    mean: f64,
+    /// Edge weights `exp(-mean_c |dx I|)` and `exp(-mean_c |dy I|)` (zero-padded ends: 1).
+    wx: Vec<f64>,
+    wy: Vec<f64>,
+}
+
+/// `+1` for `v >= 0`, else `-1`: the derivative of `|v|` that candle's backward uses.
+#[inline(always)]
+fn sign(v: f64) -> f64 {
+    if v >= 0.0 {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
+impl FusedSmoothness {
+    fn planes<T: WithDType>(
+        &self,
+        depth: &[T],
+        image: &[T],
+        c: usize,
+        h: usize,
+        w: usize,
+    ) -> Planes {
+        let d: Vec<f64> = depth
+            .iter()
+            .map(|&v| {
+                if self.inverse {
+                    1.0 / v.to_f64()
+                } else {
+                    v.to_f64()
+                }
+            })
+            .collect();
+        let mean = d.iter().sum::<f64>() / (h * w) as f64;
+        let (mut sx, mut sy) = (vec![0.0; h * w], vec![0.0; h * w]);
+        for plane in image.chunks(h * w) {
+            for k in 0..h * w {
+                let (i, j) = (k % w, k / w);
+                let v = plane[k].to_f64();
+                if i + 1 < w {
+                    sx[k] += (plane[k + 1].to_f64() - v).abs();
+                }
+                if j + 1 < h {
+                    sy[k] += (plane[k + w].to_f64() - v).abs();
+                }
+            }
+        }
+        let weight = |s: Vec<f64>| s.into_iter().map(|s| (-s / c as f64).exp()).collect();
+        Planes {
+            d,
+            mean,
+            wx: weight(sx),
+            wy: weight(sy),
+        }
+    }
+
+    /// One image's sum of `|dx n| wx + |dy n| wy` (not yet divided by the pixel count).
+    fn image_sum<T: WithDType>(
+        &self,
+        depth: &[T],
+        image: &[T],
+        c: usize,
+        h: usize,
+        w: usize,
+    ) -> f64 {
+        let p = self.planes(depth, image, c, h, w);
+        let mut sum = 0.0;
+        for k in 0..h * w {
+            let (i, j) = (k % w, k / w);
+            if i + 1 < w {
+                sum += ((p.d[k + 1] - p.d[k]) / p.mean).abs() * p.wx[k];
+            }
+            if j + 1 < h {
+                sum += ((p.d[k + w] - p.d[k]) / p.mean).abs() * p.wy[k];
+            }
+        }
+        sum
+    }
+
+    /// One image's gradients by its depth and (when `want_image`) by its image, of the image's
+    /// share of the output scaled by `g` (the output gradient over the batch's pixel count).
+    fn image_gradients<T: WithDType>(
+        &self,
+        depth: &[T],
+        image: &[T],
+        (c, h, w): (usize, usize, usize),
+        g: f64,
+        want_image: bool,
+    ) -> (Vec<T>, Vec<T>) {
+        let p = self.planes(depth, image, c, h, w);
+        // by n = d / mean
+        let mut gn = vec![0.0; h * w];
+        // by the edge weights
+        let (mut gwx, mut gwy) = (vec![0.0; h * w], vec![0.0; h * w]);
+        for k in 0..h * w {
+            let (i, j) = (k % w, k / w);
+            if i + 1 < w {
+                let dn = (p.d[k + 1] - p.d[k]) / p.mean;
+                let s = g * sign(dn) * p.wx[k];
+                gn[k + 1] += s;
+                gn[k] -= s;
+                gwx[k] = g * dn.abs();
+            }
+            if j + 1 < h {
+                let dn = (p.d[k + w] - p.d[k]) / p.mean;
+                let s = g * sign(dn) * p.wy[k];
+                gn[k + w] += s;
+                gn[k] -= s;
+                gwy[k] = g * dn.abs();
+            }
+        }
+        // n_k = d_k / m, m = mean(d): dL/dd_r = gn_r / m - sum_k gn_k d_k / (m^2 H W)
+        let through_mean = gn.iter().zip(&p.d).map(|(g, d)| g * d).sum::<f64>()
+            / (p.mean * p.mean * (h * w) as f64);
+        let gd = gn.iter().zip(&p.d).map(|(&gn, &d)| {
+            let gd = gn / p.mean - through_mean;
+            // d = 1 / depth: d(d)/d(depth) = -d^2
+            T::from_f64(if self.inverse { -gd * d * d } else { gd })
+        });
+        let gd: Vec<T> = gd.collect();
+        if !want_image {
+            return (gd, Vec::new());
+        }
+        // w = exp(-s / C), s = sum_c |I_c[next] - I_c[k]|: dw/dI_c[next] = -w sign / C
+        let mut gi = vec![0.0; c * h * w];
+        for (plane, out) in image.chunks(h * w).zip(gi.chunks_mut(h * w)) {
+            for k in 0..h * w {
+                let (i, j) = (k % w, k / w);
+                let v = plane[k].to_f64();
+                if i + 1 < w {
+                    let s = gwx[k] * p.wx[k] * sign(plane[k + 1].to_f64() - v) / c as f64;
+                    out[k + 1] -= s;
+                    out[k] += s;
+                }
+                if j + 1 < h {
+                    let s = gwy[k] * p.wy[k] * sign(plane[k + w].to_f64() - v) / c as f64;
+                    out[k + w] -= s;
+                    out[k] += s;
+                }
+            }
+        }
+        (gd, gi.into_iter().map(T::from_f64).collect())
+    }
+}
+
+impl CustomOp2 for FusedSmoothness {
+    fn name(&self) -> &'static str {
+        "fused-smoothness"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let [b, c, h, w] = sizes(self.name(), l1.dims(), l2.dims())?;
+        let out = binary!(self.name(), (s1, l1), (s2, l2), |depth, image| {
+            let sums: Vec<f64> = depth
+                .par_chunks(h * w)
+                .zip(image.par_chunks(c * h * w))
+                .map(|(d, i)| self.image_sum(d, i, c, h, w))
+                .collect();
+            // summed in image order, whatever the threads
+            vec![WithDType::from_f64(
+                sums.iter().sum::<f64>() / (b * h * w) as f64,
+            )]
+        });
+        Ok((out, Shape::from(())))
+    }
+
+    fn bwd(
+        &self,
+        depth: &Tensor,
+        image: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let want_image = image.track_op();
+        let bwd = FusedSmoothnessBwd {
+            op: *self,
+            image: want_image,
+        };
+        let packed = depth.contiguous()?.apply_op3_no_bwd(
+            &image.contiguous()?,
+            &grad.contiguous()?,
+            &bwd,
+        )?;
+        let n = depth.elem_count();
+        let gd = packed.narrow(0, 0, n)?.reshape(depth.dims())?;
+        let gi = want_image
+            .then(|| {
+                packed
+                    .narrow(0, n, image.elem_count())?
+                    .reshape(image.dims())
+            })
+            .transpose()?;
+        Ok((Some(gd), gi))
+    }
+}
+
+impl CustomOp3 for FusedSmoothnessBwd {
+    fn name(&self) -> &'static str {
+        "fused-smoothness-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let [b, c, h, w] = sizes(self.name(), l1.dims(), l2.dims())?;
+        if l3.shape().elem_count() != 1 {
+            candle_core::bail!("{}: gradient {:?} must be a scalar", self.name(), l3.dims());
+        }
+        let out = ternary!(
+            self.name(),
+            (s1, l1),
+            (s2, l2),
+            (s3, l3),
+            |depth, image, g| {
+                let g = g[0].to_f64() / (b * h * w) as f64;
+                let images: Vec<_> = depth
+                    .par_chunks(h * w)
+                    .zip(image.par_chunks(c * h * w))
+                    .map(|(d, i)| self.op.image_gradients(d, i, (c, h, w), g, self.image))
+                    .collect();
+                let (gd, gi): (Vec<_>, Vec<_>) = images.into_iter().unzip();
+                let mut out = gd.concat();
+                out.extend(gi.concat());
+                out
+            }
+        );
+        let n = b * h * w + if self.image { b * c * h * w } else { 0 };
+        Ok((out, Shape::from(n)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{check_constant_inputs, check_finite_differences, check_same};
+    use candle_core::{DType, Device};
+
+    /// A positive depth map and an image, `(2, 1, 5, 6)` and `(2, C, 5, 6)`, and the scalar
+    /// weight of the tests' sums.
+    fn inputs(dtype: DType, channels: usize) -> (Vec<Tensor>, Tensor) {
+        let dev = Device::Cpu;
+        let depth = Tensor::rand(0.5f64, 4.0, (2, 1, 5, 6), &dev).unwrap();
+        let image = Tensor::rand(0f64, 1.0, (2, channels, 5, 6), &dev).unwrap();
+        let cast = |t: Tensor| t.to_dtype(dtype).unwrap();
+        let w = Tensor::new(1.7f64, &dev).unwrap();
+        (vec![cast(depth), cast(image)], cast(w))
+    }
+
+    #[test]
+    fn fused_gradients_match_finite_differences_in_f64() {
+        for (channels, inverse) in [(1, true), (3, true), (3, false)] {
+            let (inputs, w) = inputs(DType::F64, channels);
+            let f = |t: &[Tensor]| edge_aware_smoothness(&t[0], &t[1], inverse);
+            check_finite_differences(&f, &inputs, &w, 1e-5);
+        }
+    }
+
+    #[test]
+    fn fused_matches_the_composed_ops_in_value_and_gradient() {
+        for (channels, inverse) in [(3, true), (3, false), (1, true)] {
+            let (inputs, w) = inputs(DType::F32, channels);
+            check_same(
+                &|t| edge_aware_smoothness(&t[0], &t[1], inverse),
+                &|t| edge_aware_smoothness_composed(&t[0], &t[1], inverse),
+                &inputs,
+                &w,
+                1e-4,
+            );
+        }
+    }
+
+    #[test]
+    fn a_data_image_gets_no_gradient_and_the_depth_the_same() {
+        let (inputs, w) = inputs(DType::F64, 3);
+        check_constant_inputs(
+            &|t| edge_aware_smoothness(&t[0], &t[1], true),
+            &inputs,
+            &w,
+            &[1],
+        );
+    }
+
+    #[test]
+    fn a_ramp_on_a_flat_image_has_its_hand_computed_smoothness() {
+        // depth d = 1 + i along x on an image without edges (weights 1): the normalised depth
+        // n = d / mean(d) steps by 1 / mean(d) along x and not along y, so the term is
+        // (w - 1) h / mean(d) / (h w)
+        let dev = Device::Cpu;
+        let (h, w) = (3usize, 4usize);
+        let ramp: Vec<f64> = (0..h * w).map(|k| 1.0 + (k % w) as f64).collect();
+        let depth = Tensor::from_vec(ramp, (1, 1, h, w), &dev).unwrap();
+        let image = Tensor::full(0.3f64, (1, 3, h, w), &dev).unwrap();
+        let mean = 2.5;
+        let expected = (w - 1) as f64 * h as f64 / mean / (h * w) as f64;
+        let got: f64 = edge_aware_smoothness(&depth, &image, false)
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert!((got - expected).abs() < 1e-12, "{got} vs {expected}");
+    }
+
+    #[test]
+    fn mismatched_inputs_are_refused_with_the_ops_name() {
+        let dev = Device::Cpu;
+        let depth = Tensor::ones((2, 1, 5, 6), DType::F32, &dev).unwrap();
+        let image = Tensor::ones((2, 3, 5, 7), DType::F32, &dev).unwrap();
+        let err = edge_aware_smoothness(&depth, &image, true)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("fused-smoothness"), "{err}");
+    }
+}
