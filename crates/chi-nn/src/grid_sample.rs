@@ -114,51 +114,93 @@ impl Dims {
     }
 }
 
-/// One tap of a sample point: flat pixel index (`None` outside the image), its weight and
-/// the weight's derivatives by x and y.
-type Tap = (Option<usize>, f64, f64, f64);
+/// A sample point's four taps, in the order (x0, y0), (x0 + 1, y0), (x0, y0 + 1),
+/// (x0 + 1, y0 + 1): their flat pixel indices, which of them lie inside the image (bit k for
+/// tap k; no bit for a non-finite point) and the point's fractional offsets from (x0, y0).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Taps {
+    index: [u32; 4],
+    inside: u8,
+    finite: bool,
+    fx: f64,
+    fy: f64,
+}
 
-/// The four taps of the point `(x, y)` in an `h x w` image; `None` for a non-finite point.
-#[inline(always)]
-fn taps(x: f64, y: f64, h: usize, w: usize) -> Option<[Tap; 4]> {
-    if !(x.is_finite() && y.is_finite()) {
-        return None;
-    }
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
-    // The corner in integers (clamped a pixel beyond the image, where every tap is outside
-    // anyway, so that the conversion cannot saturate), and which of its columns and rows exist.
-    let corner = |v: f64, n: usize| v.clamp(-2.0, n as f64 + 1.0) as i64;
-    let (xi, yi) = (corner(x0, w), corner(y0, h));
-    let column = |k: i64| {
-        (0..w as i64)
-            .contains(&(xi + k))
-            .then_some((xi + k) as usize)
-    };
-    let row = |k: i64| {
-        (0..h as i64)
-            .contains(&(yi + k))
-            .then_some((yi + k) as usize)
-    };
-    let (cols, rows) = ([column(0), column(1)], [row(0), row(1)]);
-    let (wx, wy) = ([(1.0 - fx, -1.0), (fx, 1.0)], [(1.0 - fy, -1.0), (fy, 1.0)]);
-    Some([(0, 0), (1, 0), (0, 1), (1, 1)].map(|(dx, dy)| {
-        let ((wxv, dwx), (wyv, dwy)) = (wx[dx], wy[dy]);
-        let index = match (cols[dx], rows[dy]) {
-            (Some(c), Some(r)) => Some(r * w + c),
-            _ => None,
+impl Taps {
+    /// The taps of the point `(x, y)` in an `h x w` image.
+    #[inline(always)]
+    fn of(x: f64, y: f64, h: usize, w: usize) -> Self {
+        if !(x.is_finite() && y.is_finite()) {
+            return Self::default();
+        }
+        // The corner in integers: the floor of the point clamped a pixel beyond the image
+        // (where every tap is outside anyway, so that the conversion cannot saturate), and the
+        // point's offsets from it (used only where a tap is inside, so within the clamp).
+        let floor = |v: f64, n: usize| {
+            let v = v.clamp(-2.0, n as f64 + 1.0);
+            let t = v as i64; // towards zero
+            t - ((t as f64) > v) as i64
         };
-        (index, wxv * wyv, dwx * wyv, wxv * dwy)
-    }))
+        let (xi, yi) = (floor(x, w), floor(y, h));
+        let (x0, y0) = (xi as f64, yi as f64);
+        let (mut index, mut inside) = ([0u32; 4], 0u8);
+        let (cols, rows) = (w as i64, h as i64);
+        for k in 0..4 {
+            let (c, r) = (xi + (k & 1) as i64, yi + (k >> 1) as i64);
+            if c >= 0 && c < cols && r >= 0 && r < rows {
+                index[k] = (r * cols + c) as u32;
+                inside |= 1 << k;
+            }
+        }
+        Self {
+            index,
+            inside,
+            finite: true,
+            fx: x - x0,
+            fy: y - y0,
+        }
+    }
+
+    /// Whether tap `k` lies inside the image.
+    #[inline(always)]
+    fn has(&self, k: usize) -> bool {
+        self.inside & (1 << k) != 0
+    }
+
+    /// The taps' weights.
+    #[inline(always)]
+    fn weights(&self) -> [f64; 4] {
+        let (ax, bx, ay, by) = (1.0 - self.fx, self.fx, 1.0 - self.fy, self.fy);
+        [ax * ay, bx * ay, ax * by, bx * by]
+    }
+
+    /// The derivatives of the taps' weights by x and by y (the weights' factors with the
+    /// sign of the tap's side).
+    #[inline(always)]
+    fn weight_slopes(&self) -> ([f64; 4], [f64; 4]) {
+        let (ax, bx, ay, by) = (1.0 - self.fx, self.fx, 1.0 - self.fy, self.fy);
+        ([-ay, ay, -by, by], [-ax, -bx, ax, bx])
+    }
+}
+
+crate::simd_kernel! {
+    /// The taps of every sample point `(xs[p], ys[p])` in an `h x w` image (compiled for
+    /// the CPU's widest SIMD so that `floor` is one instruction).
+    fn point_taps<T: WithDType>(xs: &[T], ys: &[T], h: usize, w: usize) -> Vec<Taps> =
+        point_taps_body;
+}
+
+#[inline(always)]
+fn point_taps_body<T: WithDType>(xs: &[T], ys: &[T], h: usize, w: usize) -> Vec<Taps> {
+    xs.iter()
+        .zip(ys)
+        .map(|(x, y)| Taps::of(x.to_f64(), y.to_f64(), h, w))
+        .collect()
 }
 
 /// The taps of batch `b`'s sample points.
-fn batch_taps<T: WithDType>(xs: &[T], ys: &[T], b: usize, d: Dims) -> Vec<Option<[Tap; 4]>> {
-    let (xs, ys) = (&xs[b * d.n..][..d.n], &ys[b * d.n..][..d.n]);
-    xs.iter()
-        .zip(ys)
-        .map(|(x, y)| taps(x.to_f64(), y.to_f64(), d.h, d.w))
-        .collect()
+fn batch_taps<T: WithDType>(xs: &[T], ys: &[T], b: usize, d: Dims) -> Vec<Taps> {
+    point_taps(&xs[b * d.n..][..d.n], &ys[b * d.n..][..d.n], d.h, d.w)
 }
 
 /// Forward: `(B, C, Ho*Wo)` samples; the batch's images in parallel, plane by plane.
@@ -174,12 +216,18 @@ fn sample<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims) -> Vec<T> {
             for (c, out) in out.chunks_exact_mut(d.n).enumerate() {
                 let plane = &img[(b * d.c + c) * d.h * d.w..][..d.h * d.w];
                 for (out, taps) in out.iter_mut().zip(&taps) {
-                    let v = match taps {
-                        Some(taps) => taps
-                            .iter()
-                            .filter_map(|&(i, wt, _, _)| i.map(|i| plane[i].to_f64() * wt))
-                            .sum(),
-                        None => f64::NAN,
+                    let v = if taps.finite {
+                        // the taps inside the image, in order (a sum's start is -0)
+                        let mut v = -0.0;
+                        let weights = taps.weights();
+                        for k in 0..4 {
+                            if taps.has(k) {
+                                v += plane[taps.index[k] as usize].to_f64() * weights[k];
+                            }
+                        }
+                        v
+                    } else {
+                        f64::NAN
                     };
                     *out = T::from_f64(v);
                 }
@@ -208,28 +256,40 @@ fn sample_bwd<T: WithDType>(
             let n = size(wanted.coords, d.n);
             let (mut g_x, mut g_y) = (vec![0f64; n], vec![0f64; n]);
             for c in 0..d.c {
-                let plane = (b * d.c + c) * d.h * d.w;
+                let plane = &img[(b * d.c + c) * d.h * d.w..][..d.h * d.w];
+                let g_plane = &mut g_img[size(wanted.image, c * d.h * d.w)..];
                 let grad = &grad[(b * d.c + c) * d.n..][..d.n];
                 for (p, (taps, &g)) in taps.iter().zip(grad).enumerate() {
-                    let Some(taps) = taps else { continue };
                     let g = g.to_f64();
-                    for &(i, wt, dwx, dwy) in taps {
-                        if let Some(i) = i {
-                            if wanted.image {
-                                g_img[c * d.h * d.w + i] += g * wt;
-                            }
-                            if wanted.coords {
-                                let v = img[plane + i].to_f64();
-                                g_x[p] += g * v * dwx;
-                                g_y[p] += g * v * dwy;
-                            }
+                    let (mut sx, mut sy) = if wanted.coords {
+                        (g_x[p], g_y[p])
+                    } else {
+                        (0.0, 0.0)
+                    };
+                    let weights = taps.weights();
+                    let (dwx, dwy) = taps.weight_slopes();
+                    for k in 0..4 {
+                        if !taps.has(k) {
+                            continue;
                         }
+                        let i = taps.index[k] as usize;
+                        if wanted.image {
+                            g_plane[i] += g * weights[k];
+                        }
+                        if wanted.coords {
+                            let v = plane[i].to_f64();
+                            sx += g * v * dwx[k];
+                            sy += g * v * dwy[k];
+                        }
+                    }
+                    if wanted.coords {
+                        (g_x[p], g_y[p]) = (sx, sy);
                     }
                 }
             }
             if wanted.coords {
                 for (p, taps) in taps.iter().enumerate() {
-                    if taps.is_none() {
+                    if !taps.finite {
                         (g_x[p], g_y[p]) = (f64::NAN, f64::NAN);
                     }
                 }
@@ -387,9 +447,11 @@ mod tests {
 
     /// The taps from integer corners equal those of the float formulation (each tap's
     /// coordinates tested against the image bounds as floats), at edges, beyond them and far
-    /// away.
+    /// away; a non-finite point has none.
     #[test]
     fn taps_match_the_float_formulation() {
+        // per tap: the flat index if inside, the weight and its derivatives by x and y
+        type Tap = (Option<usize>, f64, f64, f64);
         let reference = |x: f64, y: f64, h: usize, w: usize| -> [Tap; 4] {
             let (x0, y0) = (x.floor(), y.floor());
             let (fx, fy) = (x - x0, y - y0);
@@ -410,23 +472,42 @@ mod tests {
                 (index, wx * wy, dwx * wy, wx * dwy)
             })
         };
+        let fused = |t: Taps| -> [Tap; 4] {
+            let (weights, (dwx, dwy)) = (t.weights(), t.weight_slopes());
+            std::array::from_fn(|k| {
+                let index = t.has(k).then_some(t.index[k] as usize);
+                (index, weights[k], dwx[k], dwy[k])
+            })
+        };
         let (h, w) = (5, 7);
         let coords = [
             -1e30, -3.0, -1.5, -1.0, -0.999, -0.5, 0.0, 0.25, 1.0, 3.5, 5.999, 6.0, 6.5, 7.0, 8.5,
             1e30,
         ];
+        // the weights of the taps inside the image (the others are never read)
+        let bits = |t: [Tap; 4]| {
+            t.map(|(i, a, b, c)| i.map(|i| (i, a.to_bits(), b.to_bits(), c.to_bits())))
+        };
         for &x in &coords {
             for &y in &coords {
-                let bits =
-                    |t: [Tap; 4]| t.map(|(i, a, b, c)| (i, a.to_bits(), b.to_bits(), c.to_bits()));
+                let t = Taps::of(x, y, h, w);
+                assert!(t.finite, "({x}, {y})");
+                assert_eq!(bits(fused(t)), bits(reference(x, y, h, w)), "({x}, {y})");
                 assert_eq!(
-                    bits(taps(x, y, h, w).unwrap()),
-                    bits(reference(x, y, h, w)),
-                    "({x}, {y})"
+                    point_taps(&[x], &[y], h, w),
+                    vec![t],
+                    "dispatched ({x}, {y})"
                 );
             }
         }
-        assert!(taps(f64::NAN, 1.0, h, w).is_none() && taps(1.0, f64::INFINITY, h, w).is_none());
+        for (x, y) in [
+            (f64::NAN, 1.0),
+            (1.0, f64::INFINITY),
+            (f64::NEG_INFINITY, 0.0),
+        ] {
+            let t = Taps::of(x, y, h, w);
+            assert!(!t.finite && t.inside == 0, "({x}, {y})");
+        }
     }
 
     #[test]
