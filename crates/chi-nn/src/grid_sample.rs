@@ -145,10 +145,10 @@ impl Taps {
         let (x0, y0) = (xi as f64, yi as f64);
         let (mut index, mut inside) = ([0u32; 4], 0u8);
         let (cols, rows) = (w as i64, h as i64);
-        for k in 0..4 {
+        for (k, index) in index.iter_mut().enumerate() {
             let (c, r) = (xi + (k & 1) as i64, yi + (k >> 1) as i64);
             if c >= 0 && c < cols && r >= 0 && r < rows {
-                index[k] = (r * cols + c) as u32;
+                *index = (r * cols + c) as u32;
                 inside |= 1 << k;
             }
         }
