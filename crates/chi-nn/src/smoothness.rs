@@ -4,12 +4,13 @@
 //! differences zero at the far edge and the means over every pixel of the batch. A scalar.
 //!
 //! On the CPU [`edge_aware_smoothness`] is one fused op (a candle `CustomOp2`, each image of
-//! the batch in parallel, sums in f64, and one more pass for the gradients) instead of some
+//! the batch in parallel, sums in f64, the edge weights' `exp` in the input's precision, and
+//! one more pass for the gradients) instead of some
 //! twenty full-size tensors and their backward ops; elsewhere it is
 //! [`edge_aware_smoothness_composed`], the same from candle's ops, which the tests compare
 //! it against.
 
-use crate::dispatch::{binary, ternary};
+use crate::dispatch::{binary, ternary, Real};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
@@ -100,8 +101,27 @@ fn sign(v: f64) -> f64 {
     }
 }
 
+/// The forward differences `v[k + step] - v[k]` of an `h x w` plane that stay inside it, as
+/// `(k, difference)`: along x (`step` 1) or along y (`step` w).
+#[inline(always)]
+fn differences<'a, T: WithDType>(
+    v: &'a [T],
+    h: usize,
+    w: usize,
+    along_y: bool,
+) -> impl Iterator<Item = (usize, f64)> + 'a {
+    let (rows, cols, step) = if along_y {
+        (h - 1, w, w)
+    } else {
+        (h, w - 1, 1)
+    };
+    (0..rows).flat_map(move |j| {
+        (j * w..j * w + cols).map(move |k| (k, v[k + step].to_f64() - v[k].to_f64()))
+    })
+}
+
 impl FusedSmoothness {
-    fn planes<T: WithDType>(
+    fn planes<T: WithDType + Real>(
         &self,
         depth: &[T],
         image: &[T],
@@ -120,30 +140,28 @@ impl FusedSmoothness {
             })
             .collect();
         let mean = d.iter().sum::<f64>() / (h * w) as f64;
-        let (mut sx, mut sy) = (vec![0.0; h * w], vec![0.0; h * w]);
-        for plane in image.chunks(h * w) {
-            for k in 0..h * w {
-                let (i, j) = (k % w, k / w);
-                let v = plane[k].to_f64();
-                if i + 1 < w {
-                    sx[k] += (plane[k + 1].to_f64() - v).abs();
-                }
-                if j + 1 < h {
-                    sy[k] += (plane[k + w].to_f64() - v).abs();
+        // exp(-mean_c |difference|) in the input's precision (the f32 one vectorises)
+        let weight = |along_y: bool| -> Vec<f64> {
+            let mut s = vec![0.0; h * w];
+            for plane in image.chunks(h * w) {
+                for (k, dv) in differences(plane, h, w, along_y) {
+                    s[k] += dv.abs();
                 }
             }
-        }
-        let weight = |s: Vec<f64>| s.into_iter().map(|s| (-s / c as f64).exp()).collect();
+            s.into_iter()
+                .map(|s| Real::exp(<T as Real>::from_f64(-s / c as f64)).to_f64())
+                .collect()
+        };
         Planes {
             d,
             mean,
-            wx: weight(sx),
-            wy: weight(sy),
+            wx: weight(false),
+            wy: weight(true),
         }
     }
 
     /// One image's sum of `|dx n| wx + |dy n| wy` (not yet divided by the pixel count).
-    fn image_sum<T: WithDType>(
+    fn image_sum<T: WithDType + Real>(
         &self,
         depth: &[T],
         image: &[T],
@@ -152,22 +170,19 @@ impl FusedSmoothness {
         w: usize,
     ) -> f64 {
         let p = self.planes(depth, image, c, h, w);
-        let mut sum = 0.0;
-        for k in 0..h * w {
-            let (i, j) = (k % w, k / w);
-            if i + 1 < w {
-                sum += ((p.d[k + 1] - p.d[k]) / p.mean).abs() * p.wx[k];
-            }
-            if j + 1 < h {
-                sum += ((p.d[k + w] - p.d[k]) / p.mean).abs() * p.wy[k];
-            }
+        let (mut sx, mut sy) = (0.0, 0.0);
+        for (k, dd) in differences(&p.d, h, w, false) {
+            sx += (dd / p.mean).abs() * p.wx[k];
         }
-        sum
+        for (k, dd) in differences(&p.d, h, w, true) {
+            sy += (dd / p.mean).abs() * p.wy[k];
+        }
+        sx + sy
     }
 
     /// One image's gradients by its depth and (when `want_image`) by its image, of the image's
     /// share of the output scaled by `g` (the output gradient over the batch's pixel count).
-    fn image_gradients<T: WithDType>(
+    fn image_gradients<T: WithDType + Real>(
         &self,
         depth: &[T],
         image: &[T],
@@ -176,25 +191,20 @@ impl FusedSmoothness {
         want_image: bool,
     ) -> (Vec<T>, Vec<T>) {
         let p = self.planes(depth, image, c, h, w);
-        // by n = d / mean
+        // by n = d / mean, and by the edge weights
         let mut gn = vec![0.0; h * w];
-        // by the edge weights
-        let (mut gwx, mut gwy) = (vec![0.0; h * w], vec![0.0; h * w]);
-        for k in 0..h * w {
-            let (i, j) = (k % w, k / w);
-            if i + 1 < w {
-                let dn = (p.d[k + 1] - p.d[k]) / p.mean;
-                let s = g * sign(dn) * p.wx[k];
-                gn[k + 1] += s;
+        let mut by_weight = [vec![0.0; h * w], vec![0.0; h * w]];
+        for ((along_y, weights), by_weight) in [(false, &p.wx), (true, &p.wy)]
+            .into_iter()
+            .zip(by_weight.iter_mut())
+        {
+            let step = if along_y { w } else { 1 };
+            for (k, dd) in differences(&p.d, h, w, along_y) {
+                let dn = dd / p.mean;
+                let s = g * sign(dn) * weights[k];
+                gn[k + step] += s;
                 gn[k] -= s;
-                gwx[k] = g * dn.abs();
-            }
-            if j + 1 < h {
-                let dn = (p.d[k + w] - p.d[k]) / p.mean;
-                let s = g * sign(dn) * p.wy[k];
-                gn[k + w] += s;
-                gn[k] -= s;
-                gwy[k] = g * dn.abs();
+                by_weight[k] = g * dn.abs();
             }
         }
         // n_k = d_k / m, m = mean(d): dL/dd_r = gn_r / m - sum_k gn_k d_k / (m^2 H W)
@@ -203,7 +213,7 @@ impl FusedSmoothness {
         let gd = gn.iter().zip(&p.d).map(|(&gn, &d)| {
             let gd = gn / p.mean - through_mean;
             // d = 1 / depth: d(d)/d(depth) = -d^2
-            T::from_f64(if self.inverse { -gd * d * d } else { gd })
+            <T as Real>::from_f64(if self.inverse { -gd * d * d } else { gd })
         });
         let gd: Vec<T> = gd.collect();
         if !want_image {
@@ -212,22 +222,18 @@ impl FusedSmoothness {
         // w = exp(-s / C), s = sum_c |I_c[next] - I_c[k]|: dw/dI_c[next] = -w sign / C
         let mut gi = vec![0.0; c * h * w];
         for (plane, out) in image.chunks(h * w).zip(gi.chunks_mut(h * w)) {
-            for k in 0..h * w {
-                let (i, j) = (k % w, k / w);
-                let v = plane[k].to_f64();
-                if i + 1 < w {
-                    let s = gwx[k] * p.wx[k] * sign(plane[k + 1].to_f64() - v) / c as f64;
-                    out[k + 1] -= s;
-                    out[k] += s;
-                }
-                if j + 1 < h {
-                    let s = gwy[k] * p.wy[k] * sign(plane[k + w].to_f64() - v) / c as f64;
-                    out[k + w] -= s;
+            for ((along_y, weights), by_weight) in
+                [(false, &p.wx), (true, &p.wy)].into_iter().zip(&by_weight)
+            {
+                let step = if along_y { w } else { 1 };
+                for (k, dv) in differences(plane, h, w, along_y) {
+                    let s = by_weight[k] * weights[k] * sign(dv) / c as f64;
+                    out[k + step] -= s;
                     out[k] += s;
                 }
             }
         }
-        (gd, gi.into_iter().map(T::from_f64).collect())
+        (gd, gi.into_iter().map(<T as Real>::from_f64).collect())
     }
 }
 
