@@ -89,6 +89,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         report.run_dir.display(),
         report.run_dir.display()
     );
+    if report.steps_this_run > 0 {
+        println!(
+            "median step {:.3} s: {}",
+            report.step_times.total(),
+            report.step_times
+        );
+    }
     if let Some(v) = report.val_abs_rel {
         println!("validation AbsRel {v:.4}");
     }

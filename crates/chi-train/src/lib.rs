@@ -37,6 +37,7 @@ pub mod prefetch;
 pub mod random_dot;
 pub mod reprojection;
 pub mod rig_inputs;
+pub mod step_times;
 pub mod stereo_hints;
 pub mod stereo_scale_init;
 pub mod sweep;

@@ -25,6 +25,7 @@ use crate::losses::{compute, LossTerms};
 use crate::optim::Adam;
 use crate::reprojection::Reprojector;
 use crate::rig_inputs::RigInputs;
+use crate::step_times::{lap, StepTimes};
 
 /// Loads the variables of checkpoint folder `dir` that `varmap` shares by name and shape
 /// ([`chi_model::checkpoint::load_matching`]); fails naming the folder when none match.
@@ -225,6 +226,8 @@ pub struct TrainReport {
     pub losses: Vec<LogLine>,
     /// Training throughput of this call, pairs per second.
     pub pairs_per_second: f64,
+    /// The median time of each phase of this call's steps.
+    pub step_times: StepTimes,
     /// Last validation AbsRel, if there is a validation split.
     pub val_abs_rel: Option<f64>,
 }
@@ -267,7 +270,8 @@ pub fn step_loss(
 }
 
 /// One optimiser step on `batch`: loss, finiteness checks of every term and gradient, Adam.
-/// `checkpoint` names the last good checkpoint for the error message.
+/// `checkpoint` names the last good checkpoint for the error message. Returns the step's log
+/// line and the time of its phases (no data wait: the caller's).
 pub fn train_step(
     model: &ChiTransformer,
     opt: &mut Adam,
@@ -275,8 +279,9 @@ pub fn train_step(
     cfg: &TrainConfig,
     step: usize,
     checkpoint: &str,
-) -> Result<LogLine, TrainError> {
-    let (values, grads) = batch_gradients(model, opt, batch, cfg)?;
+) -> Result<(LogLine, StepTimes), TrainError> {
+    let (values, grads, mut times) = batch_gradients(model, opt, batch, cfg)?;
+    let mut clock = Instant::now();
     let non_finite = |term: String, value: f32| TrainError::NonFinite {
         step,
         term,
@@ -296,21 +301,36 @@ pub fn train_step(
         grad_norm: opt.grad_norm(&grads)?,
     };
     opt.apply(&grads)?;
-    Ok(line)
+    times.update = lap(&mut clock);
+    Ok((line, times))
 }
 
-/// Loss terms and gradients of one batch: on this thread, or with `run.data_parallel` > 1 over
-/// that many slices of it on as many threads, the terms and gradients weighted by the slices'
-/// pair counts (summed in slice order, so the step does not depend on thread timing).
+/// Loss terms, gradients and the phase times (forward, loss, backward) of one batch: on this
+/// thread, or with `run.data_parallel` > 1 over that many slices of it on as many threads,
+/// the terms and gradients weighted by the slices' pair counts (summed in slice order, so the
+/// step does not depend on thread timing) and the times those of the slowest slice.
 fn batch_gradients(
     model: &ChiTransformer,
     opt: &Adam,
     batch: &Batch,
     cfg: &TrainConfig,
-) -> Result<(Vec<(&'static str, f32)>, GradStore), TrainError> {
+) -> Result<(Vec<(&'static str, f32)>, GradStore, StepTimes), TrainError> {
     let one = |slice: &Batch| -> Result<_, TrainError> {
-        let (_, terms) = step_loss(model, slice, cfg)?;
-        Ok((terms.values()?, terms.total.backward()?))
+        let mut clock = Instant::now();
+        let (out, traces) = forward_traced(model, slice, true)?;
+        let forward = lap(&mut clock);
+        let rep = Reprojector::new(&slice.rig, slice.master.device())?;
+        let terms = compute(&out, &traces, slice, &rep, model, &cfg.loss)?;
+        let values = terms.values()?;
+        let loss = lap(&mut clock);
+        let grads = terms.total.backward()?;
+        let times = StepTimes {
+            forward,
+            loss,
+            backward: lap(&mut clock),
+            ..StepTimes::default()
+        };
+        Ok((values, grads, times))
     };
     if cfg.run.data_parallel <= 1 {
         return one(batch);
@@ -329,8 +349,9 @@ fn batch_gradients(
     let pairs = batch.master.dim(0)? as f64;
     let mut values: Vec<(&'static str, f32)> = Vec::new();
     let mut parts = Vec::with_capacity(slices.len());
+    let mut times = StepTimes::default();
     for (slice, result) in slices.iter().zip(results) {
-        let (slice_values, grads) = result?;
+        let (slice_values, grads, slice_times) = result?;
         let weight = slice.master.dim(0)? as f64 / pairs;
         if values.is_empty() {
             values = slice_values.iter().map(|&(n, _)| (n, 0.0)).collect();
@@ -339,8 +360,9 @@ fn batch_gradients(
             *sum += (weight * *v as f64) as f32;
         }
         parts.push((weight, grads));
+        times = times.max(slice_times);
     }
-    Ok((values, opt.weighted_gradients(parts)?))
+    Ok((values, opt.weighted_gradients(parts)?, times))
 }
 
 /// Writes the checkpoint into `<run>/<name>` via a temporary folder.
@@ -578,8 +600,13 @@ pub fn train(
     let produce = |step| -> Result<Batch, TrainError> {
         Ok(train_data.train_batch(&cfg.data, cfg.seed, step, &device)?)
     };
+    let mut step_times = Vec::with_capacity(steps.len());
+    // since the end of the previous step's training work: the wait for this step's batch
+    let mut since_last = Instant::now();
     crate::prefetch::pipelined(steps, PREFETCH_DEPTH, produce, |step, batch| {
-        let line = train_step(&model, &mut opt, &batch, cfg, step, &checkpoint)?;
+        let data_wait = lap(&mut since_last);
+        let (line, times) = train_step(&model, &mut opt, &batch, cfg, step, &checkpoint)?;
+        step_times.push(StepTimes { data_wait, ..times });
         state.step = step + 1;
         observer.on_step(&line);
         observer.on_model(step, &model);
@@ -595,6 +622,7 @@ pub fn train(
         let checkpoint_now =
             last_step || state.step.is_multiple_of(cfg.run.checkpoint_every.max(1));
         if !(validate_now || checkpoint_now) {
+            since_last = Instant::now();
             return Ok(());
         }
         // validation and checkpoints see the moving average of the weights (optim.ema)
@@ -654,6 +682,7 @@ pub fn train(
             Ok(())
         })();
         opt.swap_average()?;
+        since_last = Instant::now();
         outcome
     })?;
     let pairs_per_second = ((state.step - start_step) * cfg.data.batch_size) as f64
@@ -664,6 +693,7 @@ pub fn train(
         steps_this_run: state.step - start_step,
         losses: log[first_new..].to_vec(),
         pairs_per_second,
+        step_times: StepTimes::median(&step_times),
         val_abs_rel,
     })
 }

@@ -823,7 +823,9 @@ fn a_data_parallel_step_weights_its_slices_to_the_whole_batchs_loss_and_gradient
         let (model, varmap) =
             chi_model::init::seeded_model(&cfg.model_config().unwrap(), 0, &Device::Cpu).unwrap();
         let mut opt = chi_train::optim::Adam::new(&varmap, cfg.optim.clone()).unwrap();
-        train_step(&model, &mut opt, &same, cfg, 0, "none").unwrap()
+        train_step(&model, &mut opt, &same, cfg, 0, "none")
+            .unwrap()
+            .0
     };
     let (a, b) = (step(&whole), step(&split));
     let close = |x: f32, y: f32| (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1e-3);
@@ -850,7 +852,7 @@ fn a_data_parallel_step_weights_its_slices_to_the_whole_batchs_loss_and_gradient
             t.values().unwrap()[0].1
         })
         .collect();
-    let line = train_step(&model, &mut opt, &batch, &split, 0, "none").unwrap();
+    let (line, _) = train_step(&model, &mut opt, &batch, &split, 0, "none").unwrap();
     assert!(
         close(line.terms[0].1, 0.5 * (own[0] + own[1])),
         "{:?} vs {own:?}",
