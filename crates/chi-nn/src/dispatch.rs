@@ -221,19 +221,34 @@ pub fn unpack_gradients(packed: &Tensor, like: &[&Tensor]) -> Result<Vec<Option<
         .collect()
 }
 
-/// The gradients of a two-input op from its backward op `bwd`, which maps `(x, y, output
-/// gradient)` to both inputs' gradients packed one after another ([`unpack_gradients`]).
-pub fn packed_backward2(
+/// The gradients of a two-input op from its backward op, which `bwd` makes for the inputs
+/// that track a gradient (`[x wanted, y wanted]`) and which maps `(x, y, output gradient)` to
+/// the wanted inputs' gradients packed one after another; `None` for the others (data, a
+/// detached tensor), which then cost nothing.
+pub fn packed_backward2<B: candle_core::CustomOp3>(
     x: &Tensor,
     y: &Tensor,
     grad: &Tensor,
-    bwd: &impl candle_core::CustomOp3,
+    bwd: impl FnOnce([bool; 2]) -> B,
 ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-    let packed = x
-        .contiguous()?
-        .apply_op3_no_bwd(&y.contiguous()?, &grad.contiguous()?, bwd)?;
-    let mut grads = unpack_gradients(&packed, &[x, y])?.into_iter();
-    Ok((grads.next().flatten(), grads.next().flatten()))
+    let wanted = [x.track_op(), y.track_op()];
+    if wanted == [false, false] {
+        return Ok((None, None));
+    }
+    let packed =
+        x.contiguous()?
+            .apply_op3_no_bwd(&y.contiguous()?, &grad.contiguous()?, &bwd(wanted))?;
+    let mut start = 0;
+    let mut take = |t: &Tensor, wanted: bool| -> Result<Option<Tensor>> {
+        if !wanted {
+            return Ok(None);
+        }
+        let n = t.elem_count();
+        let g = packed.narrow(0, start, n)?.reshape(t.dims())?;
+        start += n;
+        Ok(Some(g))
+    };
+    Ok((take(x, wanted[0])?, take(y, wanted[1])?))
 }
 
 /// `grad` where `input` tracks a gradient, else `None` (see [`unpack_gradients`]).

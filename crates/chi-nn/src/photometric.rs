@@ -55,9 +55,9 @@ struct FusedPhotometric {
     l1_weight: f64,
 }
 
-/// The gradients of [`FusedPhotometric`] by both images, packed one after another, from
-/// `(x, y, output gradient)`.
-struct FusedPhotometricBwd(FusedPhotometric);
+/// The wanted gradients of [`FusedPhotometric`] by the two images (`[x, y]`), packed one
+/// after another, from `(x, y, output gradient)`.
+struct FusedPhotometricBwd(FusedPhotometric, [bool; 2]);
 
 /// Channels of a `(B, C, H, W)` layout.
 fn channels(l: &Layout) -> usize {
@@ -106,9 +106,9 @@ fn error_plane_body(
 
 crate::simd_kernel! {
     /// Gradients by x and by y of one plane's share ([`error_plane`]'s, with the same
-    /// weights), `g` being the map's gradient.
+    /// weights), `g` being the map's gradient; each only if `wanted`, else empty.
     fn error_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize, dssim_weight: f64,
-        l1_weight: f64) -> (Vec<f64>, Vec<f64>) = error_plane_bwd_body;
+        l1_weight: f64, wanted: [bool; 2]) -> (Vec<f64>, Vec<f64>) = error_plane_bwd_body;
 }
 
 #[inline(always)]
@@ -120,14 +120,20 @@ fn error_plane_bwd_body(
     w: usize,
     dssim_weight: f64,
     l1_weight: f64,
+    wanted: [bool; 2],
 ) -> (Vec<f64>, Vec<f64>) {
-    let (mut gx, mut gy) = ssim_backward(x, y, h, w, |k, s| g[k] * dssim_weight * dssim(s).1);
+    let (mut gx, mut gy) =
+        ssim_backward(x, y, h, w, wanted, |k, s| g[k] * dssim_weight * dssim(s).1);
     for k in 0..h * w {
         // candle's |v| passes +1 at v = 0
         let sign = if x[k] - y[k] >= 0.0 { 1.0 } else { -1.0 };
         let l1 = g[k] * l1_weight * sign;
-        gx[k] += l1;
-        gy[k] -= l1;
+        if let Some(gx) = gx.get_mut(k) {
+            *gx += l1;
+        }
+        if let Some(gy) = gy.get_mut(k) {
+            *gy -= l1;
+        }
     }
     (gx, gy)
 }
@@ -159,7 +165,7 @@ impl CustomOp2 for FusedPhotometric {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        packed_backward2(x, y, grad, &FusedPhotometricBwd(*self))
+        packed_backward2(x, y, grad, |wanted| FusedPhotometricBwd(*self, wanted))
     }
 }
 
@@ -209,10 +215,11 @@ impl CustomOp3 for FusedPhotometricBwd {
         let (a, b) = self.0.per_channel(c);
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| {
             packed_plane_gradients(x, y, g, h * w, |xp, yp, gp| {
-                error_plane_bwd(xp, yp, gp, h, w, a, b)
+                error_plane_bwd(xp, yp, gp, h, w, a, b, self.1)
             })
         });
-        Ok((out, Shape::from(2 * l1.shape().elem_count())))
+        let wanted = self.1.iter().filter(|&&w| w).count();
+        Ok((out, Shape::from(wanted * l1.shape().elem_count())))
     }
 }
 
@@ -231,10 +238,10 @@ mod tests {
             h,
             w,
             (&|x, y| error_plane(x, y, h, w, a, b), &|x, y, g| {
-                error_plane_bwd(x, y, g, h, w, a, b)
+                error_plane_bwd(x, y, g, h, w, a, b, [true, true])
             }),
             (&|x, y| error_plane_body(x, y, h, w, a, b), &|x, y, g| {
-                error_plane_bwd_body(x, y, g, h, w, a, b)
+                error_plane_bwd_body(x, y, g, h, w, a, b, [true, true])
             }),
         );
     }

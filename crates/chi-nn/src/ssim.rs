@@ -138,9 +138,10 @@ fn ssim_plane_body(x: &[f64], y: &[f64], h: usize, w: usize) -> Vec<f64> {
 }
 
 crate::simd_kernel! {
-    /// Gradients of `sum(g * ssim)` by x and by y of one plane.
-    fn ssim_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize) -> (Vec<f64>, Vec<f64>) =
-        ssim_plane_bwd_body;
+    /// Gradients of `sum(g * ssim)` by x and by y of one plane (each only if `wanted`, else
+    /// empty).
+    fn ssim_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize, wanted: [bool; 2])
+        -> (Vec<f64>, Vec<f64>) = ssim_plane_bwd_body;
 }
 
 #[inline(always)]
@@ -150,38 +151,56 @@ fn ssim_plane_bwd_body(
     g: &[f64],
     h: usize,
     w: usize,
+    wanted: [bool; 2],
 ) -> (Vec<f64>, Vec<f64>) {
-    ssim_backward(x, y, h, w, |k, _| g[k])
+    ssim_backward(x, y, h, w, wanted, |k, _| g[k])
 }
 
 /// Gradients of `sum(f(k, ssim_k))` by x and by y of one plane, where `grad(k, s)` is the
-/// derivative of `f` by the SSIM `s` of pixel `k`.
+/// derivative of `f` by the SSIM `s` of pixel `k`; each only if `wanted` (else empty, and the
+/// window means only the other one needs are not propagated).
 #[inline(always)]
 pub(crate) fn ssim_backward(
     x: &[f64],
     y: &[f64],
     h: usize,
     w: usize,
+    wanted: [bool; 2],
     grad: impl Fn(usize, f64) -> f64,
 ) -> (Vec<f64>, Vec<f64>) {
     let m = window_means(x, y, h, w);
-    // Gradients by the five window means, then back through the (linear) window mean.
-    let mut gm: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; h * w]);
+    // The window means [mx, my, mxx, myy, mxy] each gradient goes back through.
+    let needed = [wanted[0], wanted[1], wanted[0], wanted[1], true];
+    // Gradients by the window means, then back through the (linear) window mean.
+    let mut gm: [Vec<f64>; 5] = std::array::from_fn(|i| {
+        if needed[i] {
+            vec![0.0; h * w]
+        } else {
+            Vec::new()
+        }
+    });
     for k in 0..h * w {
         let (s, p) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
         let g = grad(k, s);
         for (gm, p) in gm.iter_mut().zip(p) {
-            gm[k] = g * p / 9.0;
+            if let Some(gm) = gm.get_mut(k) {
+                *gm = g * p / 9.0;
+            }
         }
     }
-    let back = gm.map(|g| box3_sums(&g, h, w));
-    let gx = (0..h * w)
-        .map(|k| back[0][k] + 2.0 * x[k] * back[2][k] + y[k] * back[4][k])
-        .collect();
-    let gy = (0..h * w)
-        .map(|k| back[1][k] + 2.0 * y[k] * back[3][k] + x[k] * back[4][k])
-        .collect();
-    (gx, gy)
+    let back = gm.map(|g| if g.is_empty() { g } else { box3_sums(&g, h, w) });
+    let gradient = |want: bool, own: &[f64], other: &[f64], [a, b, c]: [usize; 3]| {
+        if !want {
+            return Vec::new();
+        }
+        (0..h * w)
+            .map(|k| back[a][k] + 2.0 * own[k] * back[b][k] + other[k] * back[c][k])
+            .collect()
+    };
+    (
+        gradient(wanted[0], x, y, [0, 2, 4]),
+        gradient(wanted[1], y, x, [1, 3, 4]),
+    )
 }
 
 /// Plane size `(h, w)` of a `(B, C, H, W)` layout pair of equal shapes, or an error naming
@@ -210,7 +229,8 @@ pub(crate) fn per_plane<T: WithDType, R: Send>(
 
 /// The gradients by x and by y of two images' planes, packed one after another: `f` gives
 /// them for one plane of `size` elements from its x, y and output-gradient plane `g` (the
-/// output gradient has one plane per image plane, or one per image, shared by its channels).
+/// output gradient has one plane per image plane, or one per image, shared by its channels);
+/// a gradient `f` leaves empty (not wanted) takes no room.
 pub(crate) fn packed_plane_gradients<T: WithDType>(
     x: &[T],
     y: &[T],
@@ -234,9 +254,9 @@ pub(crate) fn packed_plane_gradients<T: WithDType>(
 /// The fused SSIM map of two images.
 struct FusedSsim;
 
-/// The gradients of [`FusedSsim`] by both images, packed one after another, from
-/// `(x, y, output gradient)`.
-struct FusedSsimBwd;
+/// The wanted gradients of [`FusedSsim`] by the two images (`[x, y]`), packed one after
+/// another, from `(x, y, output gradient)`.
+struct FusedSsimBwd([bool; 2]);
 
 impl CustomOp3 for FusedSsimBwd {
     fn name(&self) -> &'static str {
@@ -256,10 +276,11 @@ impl CustomOp3 for FusedSsimBwd {
         check_same_shape(self.name(), l1, l3)?;
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| {
             packed_plane_gradients(x, y, g, h * w, |xp, yp, gp| {
-                ssim_plane_bwd(xp, yp, gp, h, w)
+                ssim_plane_bwd(xp, yp, gp, h, w, self.0)
             })
         });
-        Ok((out, Shape::from(2 * l1.shape().elem_count())))
+        let wanted = self.0.iter().filter(|&&w| w).count();
+        Ok((out, Shape::from(wanted * l1.shape().elem_count())))
     }
 }
 
@@ -295,7 +316,7 @@ impl CustomOp2 for FusedSsim {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        packed_backward2(x, y, grad, &FusedSsimBwd)
+        packed_backward2(x, y, grad, FusedSsimBwd)
     }
 }
 
@@ -336,10 +357,10 @@ pub(crate) mod tests {
             h,
             w,
             (&|x, y| ssim_plane(x, y, h, w), &|x, y, g| {
-                ssim_plane_bwd(x, y, g, h, w)
+                ssim_plane_bwd(x, y, g, h, w, [true, true])
             }),
             (&|x, y| ssim_plane_body(x, y, h, w), &|x, y, g| {
-                ssim_plane_bwd_body(x, y, g, h, w)
+                ssim_plane_bwd_body(x, y, g, h, w, [true, true])
             }),
         );
     }

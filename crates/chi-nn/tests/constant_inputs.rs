@@ -52,12 +52,15 @@ fn a_linear_layers_input_gets_no_gradient() {
 }
 
 #[test]
-fn the_target_image_of_the_photometric_error_and_ssim_gets_no_gradient() {
+fn an_image_of_the_photometric_error_and_ssim_that_is_data_gets_no_gradient() {
+    // the target image (the loss's case), the other image, and both
     let (x, y) = (rand(&[2, 3, 5, 6], 0.0, 1.0), rand(&[2, 3, 5, 6], 0.0, 1.0));
-    let w = Tensor::randn(0f64, 1.0, (2, 1, 5, 6), &Device::Cpu).unwrap();
-    let f = |t: &[Tensor]| chi_nn::photometric::photometric_error(&t[0], &t[1], 0.85, 0.15);
-    check_constant_inputs(&f, &[x.clone(), y.clone()], &w, &[0]);
-    let w = Tensor::randn(0f64, 1.0, (2, 3, 5, 6), &Device::Cpu).unwrap();
-    let f = |t: &[Tensor]| chi_nn::ssim::ssim(&t[0], &t[1]);
-    check_constant_inputs(&f, &[x, y], &w, &[0]);
+    for constant in [&[0][..], &[1], &[0, 1]] {
+        let w = Tensor::randn(0f64, 1.0, (2, 1, 5, 6), &Device::Cpu).unwrap();
+        let f = |t: &[Tensor]| chi_nn::photometric::photometric_error(&t[0], &t[1], 0.85, 0.15);
+        check_constant_inputs(&f, &[x.clone(), y.clone()], &w, constant);
+        let w = Tensor::randn(0f64, 1.0, (2, 3, 5, 6), &Device::Cpu).unwrap();
+        let f = |t: &[Tensor]| chi_nn::ssim::ssim(&t[0], &t[1]);
+        check_constant_inputs(&f, &[x.clone(), y.clone()], &w, constant);
+    }
 }
