@@ -7,7 +7,7 @@
 //! # Modules
 //!
 //! - Elementwise and rows: [`softmax`] (and the attention key mask bias), [`layer_norm`]
-//!   (and the `LayerNorm` layer), [`gelu`].
+//!   (and the `LayerNorm` layer), [`gelu`], [`atan2`].
 //! - Layers: [`channel_ops`] (bias add along an axis, `Linear`, `GroupNorm`), [`conv`]
 //!   (im2col + GEMM convolution, weight standardisation), [`resize`] (bilinear resizing, x2
 //!   upsampling), [`reduce`] (3x3/stride-2 max pooling, argmin one-hot).
@@ -23,6 +23,7 @@
 
 #![warn(missing_docs)]
 
+pub mod atan2;
 pub mod attention;
 mod biased_layer;
 pub mod channel_ops;

@@ -4,6 +4,7 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 use chi_geometry::{Camera, Projection};
+use chi_nn::atan2::atan2;
 use glam::DVec2;
 
 /// Unit rays `(1, 3, H, W)` of every pixel centre (camera frame, OpenCV axes) and the validity
@@ -27,29 +28,6 @@ pub fn pixel_rays(camera: &Camera, device: &Device) -> Result<(Tensor, Tensor)> 
         Tensor::from_vec(rays, (1, 3, h, w), device)?,
         Tensor::from_vec(valid, (1, 1, h, w), device)?,
     ))
-}
-
-/// atan(u) for |u| <= 0.61 by its Taylor series u * sum_k (-1)^k u^(2k) / (2k + 1), 15 terms
-/// (error below 1e-8 there), from differentiable ops only.
-fn atan_small(u: &Tensor) -> Result<Tensor> {
-    const TERMS: usize = 15;
-    let coefficient =
-        |k: usize| (if k.is_multiple_of(2) { 1.0 } else { -1.0 }) / (2 * k + 1) as f64;
-    let s = u.sqr()?;
-    let mut acc = Tensor::ones_like(u)?.affine(coefficient(TERMS - 1), 0.0)?;
-    for k in (0..TERMS - 1).rev() {
-        acc = (acc.mul(&s)? + coefficient(k))?;
-    }
-    acc.mul(u)
-}
-
-/// Angle from the optical axis of points `(x, y, z)`: 4 atan(tan(theta / 4)), with tan(theta / 4)
-/// from two half-angle steps so that the series argument stays below 0.6 up to 125 degrees.
-fn theta(rho: &Tensor, z: &Tensor) -> Result<Tensor> {
-    let norm = (rho.sqr()? + z.sqr()?)?.sqrt()?;
-    let half = rho.div(&(norm + z)?.clamp(1e-9, f64::INFINITY)?)?; // tan(theta / 2)
-    let quarter = half.div(&(half.sqr()? + 1.0)?.sqrt()?.affine(1.0, 1.0)?)?; // tan(theta / 4)
-    atan_small(&quarter)?.affine(4.0, 0.0)
 }
 
 /// Normalised radius r(theta) of the model, on tensors.
@@ -122,7 +100,8 @@ pub fn project(camera: &Camera, points: &Tensor) -> Result<(Tensor, Tensor, Tens
         }
         ref model => {
             let rho = (px.sqr()? + py.sqr()?)?.affine(1.0, 1e-18)?.sqrt()?;
-            let th = theta(&rho, &pz)?;
+            // the angle from the optical axis
+            let th = atan2(&rho, &pz)?;
             let scale = radius(model, &th)?.div(&rho)?;
             let (mx, my) = distort(model, px.mul(&scale)?, py.mul(&scale)?)?;
             (mx, my, th.le(camera.max_theta)?)
@@ -254,20 +233,6 @@ mod tests {
                     None => assert_eq!(v[k], 0.0),
                 }
             }
-        }
-    }
-
-    #[test]
-    fn series_atan_is_accurate() {
-        let u: Vec<f32> = (0..61).map(|i| i as f32 * 0.01).collect();
-        let t = Tensor::new(u.as_slice(), &Device::Cpu).unwrap();
-        let a: Vec<f32> = atan_small(&t).unwrap().to_vec1().unwrap();
-        for (x, y) in u.iter().zip(&a) {
-            assert!(
-                (x.atan() - y).abs() < 1e-6,
-                "atan({x}) = {} vs {y}",
-                x.atan()
-            );
         }
     }
 }
