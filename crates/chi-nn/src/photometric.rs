@@ -107,8 +107,8 @@ fn error_plane_body(
 crate::simd_kernel! {
     /// Gradients by x and by y of one plane's share ([`error_plane`]'s, with the same
     /// weights), `g` being the map's gradient; each only if `wanted`, else empty.
-    fn error_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize, dssim_weight: f64,
-        l1_weight: f64, wanted: [bool; 2]) -> (Vec<f64>, Vec<f64>) = error_plane_bwd_body;
+    fn error_plane_bwd(x: &[f64], y: &[f64], g: &[f64], h: usize, w: usize,
+        weights: (f64, f64), wanted: [bool; 2]) -> (Vec<f64>, Vec<f64>) = error_plane_bwd_body;
 }
 
 #[inline(always)]
@@ -118,8 +118,7 @@ fn error_plane_bwd_body(
     g: &[f64],
     h: usize,
     w: usize,
-    dssim_weight: f64,
-    l1_weight: f64,
+    (dssim_weight, l1_weight): (f64, f64),
     wanted: [bool; 2],
 ) -> (Vec<f64>, Vec<f64>) {
     let (mut gx, mut gy) =
@@ -215,7 +214,7 @@ impl CustomOp3 for FusedPhotometricBwd {
         let (a, b) = self.0.per_channel(c);
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, y, g| {
             packed_plane_gradients(x, y, g, h * w, |xp, yp, gp| {
-                error_plane_bwd(xp, yp, gp, h, w, a, b, self.1)
+                error_plane_bwd(xp, yp, gp, h, w, (a, b), self.1)
             })
         });
         let wanted = self.1.iter().filter(|&&w| w).count();
@@ -238,10 +237,10 @@ mod tests {
             h,
             w,
             (&|x, y| error_plane(x, y, h, w, a, b), &|x, y, g| {
-                error_plane_bwd(x, y, g, h, w, a, b, [true, true])
+                error_plane_bwd(x, y, g, h, w, (a, b), [true, true])
             }),
             (&|x, y| error_plane_body(x, y, h, w, a, b), &|x, y, g| {
-                error_plane_bwd_body(x, y, g, h, w, a, b, [true, true])
+                error_plane_bwd_body(x, y, g, h, w, (a, b), [true, true])
             }),
         );
     }

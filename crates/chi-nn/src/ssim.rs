@@ -179,6 +179,8 @@ pub(crate) fn ssim_backward(
             Vec::new()
         }
     });
+    // one index into five mean planes and up to five gradient planes
+    #[allow(clippy::needless_range_loop)]
     for k in 0..h * w {
         let (s, p) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
         let g = grad(k, s);
