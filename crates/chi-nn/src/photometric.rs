@@ -123,16 +123,17 @@ fn error_plane_bwd_body(
 ) -> (Vec<f64>, Vec<f64>) {
     let (mut gx, mut gy) =
         ssim_backward(x, y, h, w, wanted, |k, s| g[k] * dssim_weight * dssim(s).1);
-    for k in 0..h * w {
+    let l1 = |k: usize| {
         // candle's |v| passes +1 at v = 0
         let sign = if x[k] - y[k] >= 0.0 { 1.0 } else { -1.0 };
-        let l1 = g[k] * l1_weight * sign;
-        if let Some(gx) = gx.get_mut(k) {
-            *gx += l1;
-        }
-        if let Some(gy) = gy.get_mut(k) {
-            *gy -= l1;
-        }
+        g[k] * l1_weight * sign
+    };
+    // each an empty vector where not wanted
+    for (k, gx) in gx.iter_mut().enumerate() {
+        *gx += l1(k);
+    }
+    for (k, gy) in gy.iter_mut().enumerate() {
+        *gy -= l1(k);
     }
     (gx, gy)
 }

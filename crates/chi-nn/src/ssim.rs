@@ -169,40 +169,39 @@ pub(crate) fn ssim_backward(
     grad: impl Fn(usize, f64) -> f64,
 ) -> (Vec<f64>, Vec<f64>) {
     let m = window_means(x, y, h, w);
-    // The window means [mx, my, mxx, myy, mxy] each gradient goes back through.
-    let needed = [wanted[0], wanted[1], wanted[0], wanted[1], true];
-    // Gradients by the window means, then back through the (linear) window mean.
-    let mut gm: [Vec<f64>; 5] = std::array::from_fn(|i| {
-        if needed[i] {
-            vec![0.0; h * w]
-        } else {
-            Vec::new()
-        }
-    });
-    // one index into five mean planes and up to five gradient planes
-    #[allow(clippy::needless_range_loop)]
+    // Gradients by the five window means (all of them: this loop vectorises), then back
+    // through the (linear) window mean those of the wanted images need: [mx, mxx, mxy] for x,
+    // [my, myy, mxy] for y.
+    let mut gm: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; h * w]);
     for k in 0..h * w {
         let (s, p) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
         let g = grad(k, s);
         for (gm, p) in gm.iter_mut().zip(p) {
-            if let Some(gm) = gm.get_mut(k) {
-                *gm = g * p / 9.0;
-            }
+            gm[k] = g * p / 9.0;
         }
     }
-    let back = gm.map(|g| if g.is_empty() { g } else { box3_sums(&g, h, w) });
-    let gradient = |want: bool, own: &[f64], other: &[f64], [a, b, c]: [usize; 3]| {
-        if !want {
-            return Vec::new();
+    let needed = [wanted[0], wanted[1], wanted[0], wanted[1], true];
+    let mut back: [Vec<f64>; 5] = Default::default();
+    for (i, g) in gm.iter().enumerate() {
+        if needed[i] {
+            back[i] = box3_sums(g, h, w);
         }
+    }
+    let gx = if wanted[0] {
         (0..h * w)
-            .map(|k| back[a][k] + 2.0 * own[k] * back[b][k] + other[k] * back[c][k])
+            .map(|k| back[0][k] + 2.0 * x[k] * back[2][k] + y[k] * back[4][k])
             .collect()
+    } else {
+        Vec::new()
     };
-    (
-        gradient(wanted[0], x, y, [0, 2, 4]),
-        gradient(wanted[1], y, x, [1, 3, 4]),
-    )
+    let gy = if wanted[1] {
+        (0..h * w)
+            .map(|k| back[1][k] + 2.0 * y[k] * back[3][k] + x[k] * back[4][k])
+            .collect()
+    } else {
+        Vec::new()
+    };
+    (gx, gy)
 }
 
 /// Plane size `(h, w)` of a `(B, C, H, W)` layout pair of equal shapes, or an error naming
