@@ -8,7 +8,7 @@
 //! about 1e-8 for angles up to 125 degrees in the upper half-plane (`y >= 0`), which the
 //! tests compare it against.
 
-use crate::dispatch::{binary, check_same_shape, packed_backward2, ternary};
+use crate::dispatch::{binary, check_same_shape, packed_backward2, packed_shape, ternary};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 
 /// `atan2(y, x)` elementwise, in radians in `(-pi, pi]`.
@@ -74,14 +74,24 @@ fn forward<T: Atan2Real>(y: &[T], x: &[T]) -> Vec<T> {
 /// The wanted gradients of `sum(g * atan2(y, x))`, in f64: `g x / r^2` by y, `-g y / r^2` by
 /// x (NaN at the origin, where atan2 has no derivative).
 fn backward<T: WithDType>(y: &[T], x: &[T], g: &[T], wanted: [bool; 2]) -> Vec<T> {
-    let slope = |k: usize| {
-        let (y, x, g) = (y[k].to_f64(), x[k].to_f64(), g[k].to_f64());
-        let r2 = x * x + y * y;
-        (g * x / r2, -g * y / r2)
-    };
-    let by_y = (0..y.len()).filter(|_| wanted[0]).map(|k| slope(k).0);
-    let by_x = (0..y.len()).filter(|_| wanted[1]).map(|k| slope(k).1);
-    by_y.chain(by_x).map(T::from_f64).collect()
+    let slopes: Vec<(f64, f64)> = y
+        .iter()
+        .zip(x)
+        .zip(g)
+        .map(|((y, x), g)| {
+            let (y, x, g) = (y.to_f64(), x.to_f64(), g.to_f64());
+            let r2 = x * x + y * y;
+            (g * x / r2, -g * y / r2)
+        })
+        .collect();
+    let mut out = Vec::new();
+    if wanted[0] {
+        out.extend(slopes.iter().map(|s| T::from_f64(s.0)));
+    }
+    if wanted[1] {
+        out.extend(slopes.iter().map(|s| T::from_f64(s.1)));
+    }
+    out
 }
 
 impl CustomOp2 for Atan2 {
@@ -131,8 +141,8 @@ impl CustomOp3 for Atan2Bwd {
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |y, x, g| {
             backward(y, x, g, self.0)
         });
-        let wanted = self.0.iter().filter(|&&w| w).count();
-        Ok((out, Shape::from(wanted * l1.shape().elem_count())))
+        let n = l1.shape().elem_count();
+        Ok((out, packed_shape(&[(self.0[0], n), (self.0[1], n)])))
     }
 }
 

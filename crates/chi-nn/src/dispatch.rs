@@ -6,7 +6,7 @@
 
 use std::ops::{Add, AddAssign, Div, Mul, Sub};
 
-use candle_core::{Layout, Result, Tensor};
+use candle_core::{Layout, Result, Shape, Tensor};
 
 /// Element types the kernels run on (f32 and f64).
 pub trait Real:
@@ -221,6 +221,37 @@ pub fn unpack_gradients(packed: &Tensor, like: &[&Tensor]) -> Result<Vec<Option<
         .collect()
 }
 
+/// [`unpack_gradients`] for a backward op that packs the gradients of the `wanted` inputs only:
+/// one gradient per input of `inputs`, `None` for those not wanted.
+pub fn unpack_wanted(
+    packed: &Tensor,
+    inputs: &[&Tensor],
+    wanted: &[bool],
+) -> Result<Vec<Option<Tensor>>> {
+    let like: Vec<&Tensor> = inputs
+        .iter()
+        .zip(wanted)
+        .filter_map(|(t, &w)| w.then_some(*t))
+        .collect();
+    let mut grads = unpack_gradients(packed, &like)?.into_iter();
+    Ok(wanted
+        .iter()
+        .map(|&w| if w { grads.next().flatten() } else { None })
+        .collect())
+}
+
+/// The shape of a packed backward output: the element counts of the wanted gradients of
+/// `parts` (`(wanted, elements)`), one after another.
+pub fn packed_shape(parts: &[(bool, usize)]) -> Shape {
+    Shape::from(
+        parts
+            .iter()
+            .filter(|(w, _)| *w)
+            .map(|(_, n)| n)
+            .sum::<usize>(),
+    )
+}
+
 /// The gradients of a two-input op from its backward op, which `bwd` makes for the inputs
 /// that track a gradient (`[x wanted, y wanted]`) and which maps `(x, y, output gradient)` to
 /// the wanted inputs' gradients packed one after another; `None` for the others (data, a
@@ -238,17 +269,8 @@ pub fn packed_backward2<B: candle_core::CustomOp3>(
     let packed =
         x.contiguous()?
             .apply_op3_no_bwd(&y.contiguous()?, &grad.contiguous()?, &bwd(wanted))?;
-    let mut start = 0;
-    let mut take = |t: &Tensor, wanted: bool| -> Result<Option<Tensor>> {
-        if !wanted {
-            return Ok(None);
-        }
-        let n = t.elem_count();
-        let g = packed.narrow(0, start, n)?.reshape(t.dims())?;
-        start += n;
-        Ok(Some(g))
-    };
-    Ok((take(x, wanted[0])?, take(y, wanted[1])?))
+    let mut grads = unpack_wanted(&packed, &[x, y], &wanted)?.into_iter();
+    Ok((grads.next().flatten(), grads.next().flatten()))
 }
 
 /// `grad` where `input` tracks a gradient, else `None` (see [`unpack_gradients`]).

@@ -12,7 +12,7 @@
 //! ops and their gradients), which the tests compare it against. A non-finite coordinate gives
 //! NaN in both, so a diverging depth is caught by the training loop's NaN check.
 
-use crate::dispatch::{ternary, unpack_gradients};
+use crate::dispatch::{packed_shape, ternary, unpack_wanted};
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, D};
 use rayon::prelude::*;
 
@@ -346,13 +346,13 @@ impl CustomOp3 for FusedBilinearBwd {
             packed.extend(gy);
             packed
         });
-        let image = if self.0.image {
-            l1.shape().elem_count()
-        } else {
-            0
-        };
-        let coords = if self.0.coords { 2 * half } else { 0 };
-        Ok((out, Shape::from(image + coords)))
+        let (image, coords) = (self.0.image, self.0.coords);
+        let parts = [
+            (image, l1.shape().elem_count()),
+            (coords, half),
+            (coords, half),
+        ];
+        Ok((out, packed_shape(&parts)))
     }
 }
 
@@ -397,17 +397,13 @@ impl CustomOp3 for FusedBilinear {
             &grad.contiguous()?,
             &FusedBilinearBwd(wanted),
         )?;
-        let mut like = Vec::new();
-        if wanted.image {
-            like.push(image);
-        }
-        if wanted.coords {
-            like.extend([x, y]);
-        }
-        let mut grads = unpack_gradients(&packed, &like)?.into_iter();
-        let mut next = |wanted: bool| if wanted { grads.next().flatten() } else { None };
-        let image = next(wanted.image);
-        Ok((image, next(wanted.coords), next(wanted.coords)))
+        let which = [wanted.image, wanted.coords, wanted.coords];
+        let mut grads = unpack_wanted(&packed, &[image, x, y], &which)?.into_iter();
+        Ok((
+            grads.next().flatten(),
+            grads.next().flatten(),
+            grads.next().flatten(),
+        ))
     }
 }
 

@@ -9,7 +9,7 @@
 //! ops; elsewhere it is [`photometric_error_composed`], the same from candle's ops, which the
 //! tests compare it against.
 
-use crate::dispatch::{binary, packed_backward2, ternary};
+use crate::dispatch::{binary, packed_backward2, packed_shape, ternary};
 use crate::ssim::{
     packed_plane_gradients, per_plane, plane_size, ssim, ssim_and_partials, ssim_backward,
     window_means,
@@ -218,8 +218,8 @@ impl CustomOp3 for FusedPhotometricBwd {
                 error_plane_bwd(xp, yp, gp, h, w, (a, b), self.1)
             })
         });
-        let wanted = self.1.iter().filter(|&&w| w).count();
-        Ok((out, Shape::from(wanted * l1.shape().elem_count())))
+        let n = l1.shape().elem_count();
+        Ok((out, packed_shape(&[(self.1[0], n), (self.1[1], n)])))
     }
 }
 

@@ -10,7 +10,7 @@
 //! [`edge_aware_smoothness_composed`], the same from candle's ops, which the tests compare
 //! it against.
 
-use crate::dispatch::{binary, ternary, Real};
+use crate::dispatch::{binary, packed_backward2, packed_shape, ternary, Real};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
@@ -59,11 +59,11 @@ struct FusedSmoothness {
     inverse: bool,
 }
 
-/// The gradients of [`FusedSmoothness`] from `(depth, image, output gradient)`: the depth's,
-/// then the image's where `image` is set, packed one after another.
+/// The wanted gradients of [`FusedSmoothness`] (`[depth, image]`), packed one after another,
+/// from `(depth, image, output gradient)`.
 struct FusedSmoothnessBwd {
     op: FusedSmoothness,
-    image: bool,
+    wanted: [bool; 2],
 }
 
 /// `(B, C, H, W)` of a depth map and an image that fit each other, or an error naming `op`.
@@ -271,26 +271,10 @@ impl CustomOp2 for FusedSmoothness {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let want_image = image.track_op();
-        let bwd = FusedSmoothnessBwd {
+        packed_backward2(depth, image, grad, |wanted| FusedSmoothnessBwd {
             op: *self,
-            image: want_image,
-        };
-        let packed = depth.contiguous()?.apply_op3_no_bwd(
-            &image.contiguous()?,
-            &grad.contiguous()?,
-            &bwd,
-        )?;
-        let n = depth.elem_count();
-        let gd = packed.narrow(0, 0, n)?.reshape(depth.dims())?;
-        let gi = want_image
-            .then(|| {
-                packed
-                    .narrow(0, n, image.elem_count())?
-                    .reshape(image.dims())
-            })
-            .transpose()?;
-        Ok((Some(gd), gi))
+            wanted,
+        })
     }
 }
 
@@ -322,16 +306,20 @@ impl CustomOp3 for FusedSmoothnessBwd {
                 let images: Vec<_> = depth
                     .par_chunks(h * w)
                     .zip(image.par_chunks(c * h * w))
-                    .map(|(d, i)| self.op.image_gradients(d, i, (c, h, w), g, self.image))
+                    .map(|(d, i)| self.op.image_gradients(d, i, (c, h, w), g, self.wanted[1]))
                     .collect();
                 let (gd, gi): (Vec<_>, Vec<_>) = images.into_iter().unzip();
-                let mut out = gd.concat();
+                let mut out = if self.wanted[0] {
+                    gd.concat()
+                } else {
+                    Vec::new()
+                };
                 out.extend(gi.concat());
                 out
             }
         );
-        let n = b * h * w + if self.image { b * c * h * w } else { 0 };
-        Ok((out, Shape::from(n)))
+        let parts = [(self.wanted[0], b * h * w), (self.wanted[1], b * c * h * w)];
+        Ok((out, packed_shape(&parts)))
     }
 }
 

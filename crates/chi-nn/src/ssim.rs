@@ -6,7 +6,7 @@
 //! [`ssim_composed`], the same from candle's basic ops (five box filters and about twenty
 //! elementwise ops), which the tests compare it against.
 
-use crate::dispatch::{binary, check_same_shape, packed_backward2, ternary};
+use crate::dispatch::{binary, check_same_shape, packed_backward2, packed_shape, ternary};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
@@ -280,8 +280,8 @@ impl CustomOp3 for FusedSsimBwd {
                 ssim_plane_bwd(xp, yp, gp, h, w, self.0)
             })
         });
-        let wanted = self.0.iter().filter(|&&w| w).count();
-        Ok((out, Shape::from(wanted * l1.shape().elem_count())))
+        let n = l1.shape().elem_count();
+        Ok((out, packed_shape(&[(self.0[0], n), (self.0[1], n)])))
     }
 }
 

@@ -264,9 +264,20 @@ pub fn step_loss(
     cfg: &TrainConfig,
 ) -> Result<(chi_model::ChiOutput, LossTerms), TrainError> {
     let (out, traces) = forward_traced(model, batch, true)?;
-    let rep = Reprojector::new(&batch.rig, batch.master.device())?;
-    let terms = compute(&out, &traces, batch, &rep, model, &cfg.loss)?;
+    let terms = loss_terms(model, batch, cfg, &out, &traces)?;
     Ok((out, terms))
+}
+
+/// The loss terms of a batch from the model's forward output and traces.
+fn loss_terms(
+    model: &ChiTransformer,
+    batch: &Batch,
+    cfg: &TrainConfig,
+    out: &chi_model::ChiOutput,
+    traces: &[CaTrace],
+) -> Result<LossTerms, TrainError> {
+    let rep = Reprojector::new(&batch.rig, batch.master.device())?;
+    Ok(compute(out, traces, batch, &rep, model, &cfg.loss)?)
 }
 
 /// One optimiser step on `batch`: loss, finiteness checks of every term and gradient, Adam.
@@ -319,8 +330,7 @@ fn batch_gradients(
         let mut clock = Instant::now();
         let (out, traces) = forward_traced(model, slice, true)?;
         let forward = lap(&mut clock);
-        let rep = Reprojector::new(&slice.rig, slice.master.device())?;
-        let terms = compute(&out, &traces, slice, &rep, model, &cfg.loss)?;
+        let terms = loss_terms(model, slice, cfg, &out, &traces)?;
         let values = terms.values()?;
         let loss = lap(&mut clock);
         let grads = terms.total.backward()?;
