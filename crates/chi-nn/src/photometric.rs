@@ -11,8 +11,8 @@
 
 use crate::dispatch::{binary, packed_backward2, packed_shape, ternary};
 use crate::ssim::{
-    packed_plane_gradients, per_plane, plane_size, ssim, ssim_and_partials, ssim_backward,
-    window_means,
+    for_each_window, packed_plane_gradients, per_plane, plane_size, ssim, ssim_and_partials,
+    ssim_backward,
 };
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 
@@ -95,13 +95,12 @@ fn error_plane_body(
     dssim_weight: f64,
     l1_weight: f64,
 ) -> Vec<f64> {
-    let m = window_means(x, y, h, w);
-    (0..h * w)
-        .map(|k| {
-            let (s, _) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
-            dssim_weight * dssim(s).0 + l1_weight * (x[k] - y[k]).abs()
-        })
-        .collect()
+    let mut out = vec![0.0; h * w];
+    for_each_window(x, y, h, w, |k, m| {
+        let (s, _) = ssim_and_partials(m);
+        out[k] = dssim_weight * dssim(s).0 + l1_weight * (x[k] - y[k]).abs();
+    });
+    out
 }
 
 crate::simd_kernel! {
@@ -122,7 +121,7 @@ fn error_plane_bwd_body(
     wanted: [bool; 2],
 ) -> (Vec<f64>, Vec<f64>) {
     let (mut gx, mut gy) =
-        ssim_backward(x, y, h, w, wanted, |k, s| g[k] * dssim_weight * dssim(s).1);
+        ssim_backward(x, y, g, h, w, wanted, |g, s| g * dssim_weight * dssim(s).1);
     let l1 = |k: usize| {
         // candle's |v| passes +1 at v = 0
         let sign = if x[k] - y[k] >= 0.0 { 1.0 } else { -1.0 };

@@ -60,44 +60,106 @@ fn sum3(v: &[f64], out: &mut [f64]) {
     }
 }
 
-/// 3x3 window sums (replicate padding) of an `h x w` plane, separably: rows, then whole rows
-/// added. Symmetric like [`sum3`], so the same map is its own adjoint (the backward pass).
+/// `out[k] = a[k] + b[k] + c[k]` (separate slices, so the loop vectorises).
 #[inline(always)]
-fn box3_sums(v: &[f64], h: usize, w: usize) -> Vec<f64> {
-    let mut rows = vec![0.0; h * w];
-    for (src, dst) in v.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
-        sum3(src, dst);
+fn add3(a: &[f64], b: &[f64], c: &[f64], out: &mut [f64]) {
+    let n = out.len();
+    let (a, b, c) = (&a[..n], &b[..n], &c[..n]);
+    for (k, o) in out.iter_mut().enumerate() {
+        *o = a[k] + b[k] + c[k];
     }
-    let mut out = vec![0.0; h * w];
-    for (i, dst) in out.chunks_exact_mut(w).enumerate() {
-        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(h - 1));
-        let (a, b, c) = (
-            &rows[lo * w..][..w],
-            &rows[i * w..][..w],
-            &rows[hi * w..][..w],
-        );
-        for (k, d) in dst.iter_mut().enumerate() {
-            *d = a[k] + b[k] + c[k];
-        }
-    }
-    out
 }
 
-/// Window means of x, y, x^2, y^2 and xy of one plane.
+/// The 3x3 window means (replicate padding) of the five products `[x, y, x^2, y^2, xy]` of
+/// one `h x w` plane, streamed row by row so that only three rows of sums are alive (they
+/// stay in cache; whole-plane buffers did not). Separable: 3-tap row sums ([`sum3`]), then
+/// the sums of the row above, the row and the row below, over 9.
+pub(crate) struct WindowMeans<'a> {
+    x: &'a [f64],
+    y: &'a [f64],
+    h: usize,
+    w: usize,
+    /// The row sums of the five products of rows `r` at slot `r % 3`.
+    sums: [[Vec<f64>; 5]; 3],
+    /// One product row, before its row sums.
+    product: Vec<f64>,
+    /// The next row whose sums are not computed yet.
+    next: usize,
+    /// The means of the last row asked for.
+    means: [Vec<f64>; 5],
+}
+
+impl<'a> WindowMeans<'a> {
+    #[inline(always)]
+    pub(crate) fn new(x: &'a [f64], y: &'a [f64], h: usize, w: usize) -> Self {
+        let rows = || std::array::from_fn(|_| vec![0.0; w]);
+        Self {
+            x,
+            y,
+            h,
+            w,
+            sums: std::array::from_fn(|_| rows()),
+            product: vec![0.0; w],
+            next: 0,
+            means: rows(),
+        }
+    }
+
+    /// The five window means of row `i`; rows must be asked for in order, each once.
+    #[inline(always)]
+    pub(crate) fn row(&mut self, i: usize) -> [&[f64]; 5] {
+        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(self.h - 1));
+        while self.next <= hi {
+            let r = self.next;
+            let (x, y) = (
+                &self.x[r * self.w..][..self.w],
+                &self.y[r * self.w..][..self.w],
+            );
+            let [sx, sy, sxx, syy, sxy] = &mut self.sums[r % 3];
+            sum3(x, sx);
+            sum3(y, sy);
+            let product = &mut self.product;
+            for (p, a) in product.iter_mut().zip(x) {
+                *p = a * a;
+            }
+            sum3(product, sxx);
+            for (p, b) in product.iter_mut().zip(y) {
+                *p = b * b;
+            }
+            sum3(product, syy);
+            for (p, (a, b)) in product.iter_mut().zip(x.iter().zip(y)) {
+                *p = a * b;
+            }
+            sum3(product, sxy);
+            self.next += 1;
+        }
+        let [above, row, below] = [lo, i, hi].map(|r| &self.sums[r % 3]);
+        for (j, means) in self.means.iter_mut().enumerate() {
+            add3(&above[j], &row[j], &below[j], means);
+            means.iter_mut().for_each(|m| *m /= 9.0);
+        }
+        let [a, b, c, d, e] = &self.means;
+        [a, b, c, d, e]
+    }
+}
+
+/// `f(k, means)` for every pixel `k` of a plane, in order, with its five window means
+/// `[mx, my, mxx, myy, mxy]`.
 #[inline(always)]
-pub(crate) fn window_means(x: &[f64], y: &[f64], h: usize, w: usize) -> [Vec<f64>; 5] {
-    let products = [
-        x.to_vec(),
-        y.to_vec(),
-        x.iter().map(|a| a * a).collect(),
-        y.iter().map(|b| b * b).collect(),
-        x.iter().zip(y).map(|(a, b)| a * b).collect(),
-    ];
-    products.map(|p| {
-        let mut m = box3_sums(&p, h, w);
-        m.iter_mut().for_each(|v| *v /= 9.0);
-        m
-    })
+pub(crate) fn for_each_window(
+    x: &[f64],
+    y: &[f64],
+    h: usize,
+    w: usize,
+    mut f: impl FnMut(usize, [f64; 5]),
+) {
+    let mut means = WindowMeans::new(x, y, h, w);
+    for i in 0..h {
+        let m = means.row(i);
+        for k in 0..w {
+            f(i * w + k, [m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
+        }
+    }
 }
 
 /// SSIM of one pixel from its window means `[mx, my, mxx, myy, mxy]`, and its partial
@@ -131,10 +193,9 @@ crate::simd_kernel! {
 
 #[inline(always)]
 fn ssim_plane_body(x: &[f64], y: &[f64], h: usize, w: usize) -> Vec<f64> {
-    let m = window_means(x, y, h, w);
-    (0..h * w)
-        .map(|k| ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]).0)
-        .collect()
+    let mut out = vec![0.0; h * w];
+    for_each_window(x, y, h, w, |k, m| out[k] = ssim_and_partials(m).0);
+    out
 }
 
 crate::simd_kernel! {
@@ -153,55 +214,121 @@ fn ssim_plane_bwd_body(
     w: usize,
     wanted: [bool; 2],
 ) -> (Vec<f64>, Vec<f64>) {
-    ssim_backward(x, y, h, w, wanted, |k, _| g[k])
+    ssim_backward(x, y, g, h, w, wanted, |g, _| g)
 }
 
-/// Gradients of `sum(f(k, ssim_k))` by x and by y of one plane, where `grad(k, s)` is the
-/// derivative of `f` by the SSIM `s` of pixel `k`; each only if `wanted` (else empty, and the
-/// window means only the other one needs are not propagated).
+/// Gradients of `sum(f(g_k, ssim_k))` by x and by y of one plane, where `grad(g_k, s)` is the
+/// derivative of `f` by the SSIM `s` of pixel `k` whose output gradient is `g_k` (`g[k]`); each
+/// only if `wanted` (else empty, and the window means only the other one needs are not
+/// propagated).
 #[inline(always)]
 pub(crate) fn ssim_backward(
     x: &[f64],
     y: &[f64],
+    g: &[f64],
     h: usize,
     w: usize,
     wanted: [bool; 2],
-    grad: impl Fn(usize, f64) -> f64,
+    grad: impl Fn(f64, f64) -> f64,
 ) -> (Vec<f64>, Vec<f64>) {
-    let m = window_means(x, y, h, w);
     // Gradients by the five window means (all of them: this loop vectorises), then back
     // through the (linear) window mean those of the wanted images need: [mx, mxx, mxy] for x,
-    // [my, myy, mxy] for y.
-    let mut gm: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; h * w]);
-    for k in 0..h * w {
-        let (s, p) = ssim_and_partials([m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
-        let g = grad(k, s);
-        for (gm, p) in gm.iter_mut().zip(p) {
-            gm[k] = g * p / 9.0;
-        }
-    }
+    // [my, myy, mxy] for y. Streamed with the window means: the mean gradients of row r are
+    // summed along the row; row r - 1's gradients by the images need rows r - 2 to r of them.
     let needed = [wanted[0], wanted[1], wanted[0], wanted[1], true];
-    let mut back: [Vec<f64>; 5] = Default::default();
-    for (i, g) in gm.iter().enumerate() {
-        if needed[i] {
-            back[i] = box3_sums(g, h, w);
+    let rows = || -> [Vec<f64>; 5] { std::array::from_fn(|_| vec![0.0; w]) };
+    let (mut gm, mut sums) = (rows(), [rows(), rows(), rows()]);
+    let mut gx = if wanted[0] {
+        vec![0.0; h * w]
+    } else {
+        Vec::new()
+    };
+    let mut gy = if wanted[1] {
+        vec![0.0; h * w]
+    } else {
+        Vec::new()
+    };
+    let mut back = rows();
+    let mut emit = |i: usize, sums: &[[Vec<f64>; 5]; 3]| {
+        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(h - 1));
+        let (above, row, below) = (&sums[lo % 3], &sums[i % 3], &sums[hi % 3]);
+        for (j, back) in back.iter_mut().enumerate() {
+            if needed[j] {
+                add3(&above[j], &row[j], &below[j], back);
+            }
+        }
+        let (xr, yr) = (&x[i * w..][..w], &y[i * w..][..w]);
+        let [b0, b1, b2, b3, b4] = &back;
+        if wanted[0] {
+            let (b0, b2, b4) = (&b0[..w], &b2[..w], &b4[..w]);
+            for (k, g) in gx[i * w..][..w].iter_mut().enumerate() {
+                *g = b0[k] + 2.0 * xr[k] * b2[k] + yr[k] * b4[k];
+            }
+        }
+        if wanted[1] {
+            let (b1, b3, b4) = (&b1[..w], &b3[..w], &b4[..w]);
+            for (k, g) in gy[i * w..][..w].iter_mut().enumerate() {
+                *g = b1[k] + 2.0 * yr[k] * b3[k] + xr[k] * b4[k];
+            }
+        }
+    };
+    let mut means = WindowMeans::new(x, y, h, w);
+    for r in 0..h {
+        let m = means.row(r);
+        let [g0, g1, g2, g3, g4] = &mut gm;
+        mean_gradients(m, &g[r * w..][..w], &grad, [g0, g1, g2, g3, g4]);
+        for (j, sum) in sums[r % 3].iter_mut().enumerate() {
+            if needed[j] {
+                sum3(&gm[j], sum);
+            }
+        }
+        if r >= 1 {
+            emit(r - 1, &sums);
         }
     }
-    let gx = if wanted[0] {
-        (0..h * w)
-            .map(|k| back[0][k] + 2.0 * x[k] * back[2][k] + y[k] * back[4][k])
-            .collect()
-    } else {
-        Vec::new()
-    };
-    let gy = if wanted[1] {
-        (0..h * w)
-            .map(|k| back[1][k] + 2.0 * y[k] * back[3][k] + x[k] * back[4][k])
-            .collect()
-    } else {
-        Vec::new()
-    };
+    emit(h - 1, &sums);
     (gx, gy)
+}
+
+/// One row's gradients by its five window means, `out[j][k] = grad(g[k], s_k) * ds_k/dm_j / 9`
+/// (the 9 of the mean). The outputs come as separate slices so that the compiler knows they
+/// do not overlap and vectorises the loop.
+#[inline(always)]
+fn mean_gradients(
+    m: [&[f64]; 5],
+    g: &[f64],
+    grad: &impl Fn(f64, f64) -> f64,
+    [o0, o1, o2, o3, o4]: [&mut [f64]; 5],
+) {
+    mean_gradients_into(m, g, grad, o0, o1, o2, o3, o4);
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn mean_gradients_into(
+    [m0, m1, m2, m3, m4]: [&[f64]; 5],
+    g: &[f64],
+    grad: &impl Fn(f64, f64) -> f64,
+    o0: &mut [f64],
+    o1: &mut [f64],
+    o2: &mut [f64],
+    o3: &mut [f64],
+    o4: &mut [f64],
+) {
+    let w = g.len();
+    let (m0, m1, m2, m3, m4) = (&m0[..w], &m1[..w], &m2[..w], &m3[..w], &m4[..w]);
+    let (o0, o1, o2, o3, o4) = (
+        &mut o0[..w],
+        &mut o1[..w],
+        &mut o2[..w],
+        &mut o3[..w],
+        &mut o4[..w],
+    );
+    for k in 0..w {
+        let (s, p) = ssim_and_partials([m0[k], m1[k], m2[k], m3[k], m4[k]]);
+        let g = grad(g[k], s);
+        [o0[k], o1[k], o2[k], o3[k], o4[k]] = p.map(|p| g * p / 9.0);
+    }
 }
 
 /// Plane size `(h, w)` of a `(B, C, H, W)` layout pair of equal shapes, or an error naming
