@@ -184,61 +184,137 @@ impl Taps {
 }
 
 crate::simd_kernel! {
-    /// The taps of every sample point `(xs[p], ys[p])` in an `h x w` image (compiled for
-    /// the CPU's widest SIMD so that `floor` is one instruction).
-    fn point_taps<T: WithDType>(xs: &[T], ys: &[T], h: usize, w: usize) -> Vec<Taps> =
-        point_taps_body;
+    /// One batch item's samples `out` `(C, n)` of its image `img` `(C, H, W)` at its points
+    /// `(xs[p], ys[p])`: point by point, the point's taps found once for all channels.
+    fn sample_item<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims, out: &mut [T]) =
+        sample_item_body;
+}
+
+/// An image `(C, H, W)` with its channels interleaved, `(H, W, C)`: a pixel's channels share
+/// a cache line, so the taps of a point cost two lines instead of two per channel.
+#[inline(always)]
+fn interleaved<T: Copy>(img: &[T], channels: usize) -> Vec<T> {
+    let size = img.len() / channels;
+    let mut out = img.to_vec();
+    for (c, plane) in img.chunks_exact(size).enumerate() {
+        for (k, &v) in plane.iter().enumerate() {
+            out[k * channels + c] = v;
+        }
+    }
+    out
 }
 
 #[inline(always)]
-fn point_taps_body<T: WithDType>(xs: &[T], ys: &[T], h: usize, w: usize) -> Vec<Taps> {
-    xs.iter()
-        .zip(ys)
-        .map(|(x, y)| Taps::of(x.to_f64(), y.to_f64(), h, w))
-        .collect()
+fn sample_item_body<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims, out: &mut [T]) {
+    let pixels = interleaved(img, d.c);
+    for (p, (x, y)) in xs.iter().zip(ys).enumerate() {
+        let taps = Taps::of(x.to_f64(), y.to_f64(), d.h, d.w);
+        let weights = taps.weights();
+        for c in 0..d.c {
+            let v = if taps.finite {
+                // the taps inside the image, in order (a sum's start is -0)
+                let mut v = -0.0;
+                for k in 0..4 {
+                    if taps.has(k) {
+                        v += pixels[taps.index[k] as usize * d.c + c].to_f64() * weights[k];
+                    }
+                }
+                v
+            } else {
+                f64::NAN
+            };
+            out[c * d.n + p] = T::from_f64(v);
+        }
+    }
 }
 
-/// The taps of batch `b`'s sample points.
-fn batch_taps<T: WithDType>(xs: &[T], ys: &[T], b: usize, d: Dims) -> Vec<Taps> {
-    point_taps(&xs[b * d.n..][..d.n], &ys[b * d.n..][..d.n], d.h, d.w)
-}
-
-/// Forward: `(B, C, Ho*Wo)` samples; the batch's images in parallel, plane by plane.
+/// Forward: `(B, C, Ho*Wo)` samples; the batch's images in parallel.
 fn sample<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims) -> Vec<T> {
     let mut out = vec![T::zero(); d.b * d.c * d.n];
     if out.is_empty() {
         return out;
     }
+    let size = d.c * d.h * d.w;
     out.par_chunks_mut(d.c * d.n)
         .enumerate()
         .for_each(|(b, out)| {
-            let taps = batch_taps(xs, ys, b, d);
-            for (c, out) in out.chunks_exact_mut(d.n).enumerate() {
-                let plane = &img[(b * d.c + c) * d.h * d.w..][..d.h * d.w];
-                for (out, taps) in out.iter_mut().zip(&taps) {
-                    let v = if taps.finite {
-                        // the taps inside the image, in order (a sum's start is -0)
-                        let mut v = -0.0;
-                        let weights = taps.weights();
-                        for k in 0..4 {
-                            if taps.has(k) {
-                                v += plane[taps.index[k] as usize].to_f64() * weights[k];
-                            }
-                        }
-                        v
-                    } else {
-                        f64::NAN
-                    };
-                    *out = T::from_f64(v);
-                }
-            }
+            let points = b * d.n..(b + 1) * d.n;
+            let (xs, ys) = (&xs[points.clone()], &ys[points]);
+            sample_item(&img[b * size..][..size], xs, ys, d, out);
         });
     out
 }
 
+/// One batch item's share of the backward: its image, points and output gradient, and the
+/// gradients it adds to (`g_img` `(C, H, W)` when wanted, else empty; `g_xy` the points'
+/// `x` and `y` gradients when wanted, else empty).
+struct ItemBwd<'a, T> {
+    img: &'a [T],
+    xs: &'a [T],
+    ys: &'a [T],
+    grad: &'a [T],
+    g_img: &'a mut [f64],
+    g_xy: [&'a mut [f64]; 2],
+}
+
+crate::simd_kernel! {
+    /// One batch item's gradients, point by point (the point's taps found once for all
+    /// channels; each sum in the order of a plane-by-plane pass).
+    fn sample_bwd_item<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted) =
+        sample_bwd_item_body;
+}
+
+#[inline(always)]
+fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted) {
+    let ItemBwd {
+        img,
+        xs,
+        ys,
+        grad,
+        g_img,
+        g_xy: [g_x, g_y],
+    } = item;
+    let size = d.h * d.w;
+    let pixels = if wanted.coords {
+        interleaved(img, d.c)
+    } else {
+        Vec::new()
+    };
+    for (p, (x, y)) in xs.iter().zip(ys).enumerate() {
+        let taps = Taps::of(x.to_f64(), y.to_f64(), d.h, d.w);
+        let weights = taps.weights();
+        let (dwx, dwy) = taps.weight_slopes();
+        let (mut sx, mut sy) = (0.0, 0.0);
+        for c in 0..d.c {
+            let g = grad[c * d.n + p].to_f64();
+            for k in 0..4 {
+                if !taps.has(k) {
+                    continue;
+                }
+                let i = taps.index[k] as usize;
+                if wanted.image {
+                    g_img[c * size + i] += g * weights[k];
+                }
+                if wanted.coords {
+                    let v = pixels[i * d.c + c].to_f64();
+                    sx += g * v * dwx[k];
+                    sy += g * v * dwy[k];
+                }
+            }
+        }
+        if wanted.coords {
+            (g_x[p], g_y[p]) = if taps.finite {
+                (sx, sy)
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+        }
+    }
+}
+
 /// Backward: the image gradient `(B, C, H, W)` (empty unless `wanted.image`) and the
 /// coordinate gradients `(B, Ho*Wo)` each (empty unless `wanted.coords`); the batch's images
-/// in parallel, plane by plane (each sum in the order of a point-by-point pass).
+/// in parallel.
 fn sample_bwd<T: WithDType>(
     img: &[T],
     xs: &[T],
@@ -248,52 +324,23 @@ fn sample_bwd<T: WithDType>(
     wanted: Wanted,
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let size = |wanted: bool, n: usize| if wanted { n } else { 0 };
+    let image = d.c * d.h * d.w;
     let batches: Vec<_> = (0..d.b)
         .into_par_iter()
         .map(|b| {
-            let taps = batch_taps(xs, ys, b, d);
-            let mut g_img = vec![0f64; size(wanted.image, d.c * d.h * d.w)];
+            let mut g_img = vec![0f64; size(wanted.image, image)];
             let n = size(wanted.coords, d.n);
             let (mut g_x, mut g_y) = (vec![0f64; n], vec![0f64; n]);
-            for c in 0..d.c {
-                let plane = &img[(b * d.c + c) * d.h * d.w..][..d.h * d.w];
-                let g_plane = &mut g_img[size(wanted.image, c * d.h * d.w)..];
-                let grad = &grad[(b * d.c + c) * d.n..][..d.n];
-                for (p, (taps, &g)) in taps.iter().zip(grad).enumerate() {
-                    let g = g.to_f64();
-                    let (mut sx, mut sy) = if wanted.coords {
-                        (g_x[p], g_y[p])
-                    } else {
-                        (0.0, 0.0)
-                    };
-                    let weights = taps.weights();
-                    let (dwx, dwy) = taps.weight_slopes();
-                    for k in 0..4 {
-                        if !taps.has(k) {
-                            continue;
-                        }
-                        let i = taps.index[k] as usize;
-                        if wanted.image {
-                            g_plane[i] += g * weights[k];
-                        }
-                        if wanted.coords {
-                            let v = plane[i].to_f64();
-                            sx += g * v * dwx[k];
-                            sy += g * v * dwy[k];
-                        }
-                    }
-                    if wanted.coords {
-                        (g_x[p], g_y[p]) = (sx, sy);
-                    }
-                }
-            }
-            if wanted.coords {
-                for (p, taps) in taps.iter().enumerate() {
-                    if !taps.finite {
-                        (g_x[p], g_y[p]) = (f64::NAN, f64::NAN);
-                    }
-                }
-            }
+            let points = b * d.n..(b + 1) * d.n;
+            let item = ItemBwd {
+                img: &img[b * image..][..image],
+                xs: &xs[points.clone()],
+                ys: &ys[points],
+                grad: &grad[b * d.c * d.n..][..d.c * d.n],
+                g_img: &mut g_img,
+                g_xy: [&mut g_x, &mut g_y],
+            };
+            sample_bwd_item(item, d, wanted);
             (g_img, g_x, g_y)
         })
         .collect();
@@ -489,11 +536,7 @@ mod tests {
                 let t = Taps::of(x, y, h, w);
                 assert!(t.finite, "({x}, {y})");
                 assert_eq!(bits(fused(t)), bits(reference(x, y, h, w)), "({x}, {y})");
-                assert_eq!(
-                    point_taps(&[x], &[y], h, w),
-                    vec![t],
-                    "dispatched ({x}, {y})"
-                );
+                assert_dispatched_kernels_match_the_portable_build(x, y, h, w);
             }
         }
         for (x, y) in [
@@ -504,6 +547,46 @@ mod tests {
             let t = Taps::of(x, y, h, w);
             assert!(!t.finite && t.inside == 0, "({x}, {y})");
         }
+    }
+
+    /// The kernels the CPU's widest SIMD runs give the portable build's bits at one point
+    /// of an `h x w` two-channel image: samples, and the gradients by image and point.
+    fn assert_dispatched_kernels_match_the_portable_build(x: f64, y: f64, h: usize, w: usize) {
+        let d = Dims {
+            b: 1,
+            c: 2,
+            h,
+            w,
+            n: 1,
+        };
+        let img: Vec<f64> = (0..2 * h * w).map(|k| (k as f64 * 0.37).sin()).collect();
+        let (mut fast, mut portable) = (vec![0.0; 2], vec![0.0; 2]);
+        sample_item(&img, &[x], &[y], d, &mut fast);
+        sample_item_body(&img, &[x], &[y], d, &mut portable);
+        let bits = |v: &[f64]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fast), bits(&portable), "samples at ({x}, {y})");
+        let wanted = Wanted {
+            image: true,
+            coords: true,
+        };
+        let gradients = |dispatched: bool| {
+            let (mut g_img, mut g_x, mut g_y) = (vec![0.0; 2 * h * w], vec![0.0], vec![0.0]);
+            let item = ItemBwd {
+                img: &img,
+                xs: &[x],
+                ys: &[y],
+                grad: &[0.75, -1.25],
+                g_img: &mut g_img,
+                g_xy: [&mut g_x, &mut g_y],
+            };
+            if dispatched {
+                sample_bwd_item(item, d, wanted);
+            } else {
+                sample_bwd_item_body(item, d, wanted);
+            }
+            [bits(&g_img), bits(&g_x), bits(&g_y)]
+        };
+        assert_eq!(gradients(true), gradients(false), "gradients at ({x}, {y})");
     }
 
     #[test]
