@@ -120,55 +120,80 @@ fn differences<'a, T: WithDType>(
     })
 }
 
-impl FusedSmoothness {
-    fn planes<T: WithDType + Real>(
-        &self,
-        depth: &[T],
-        image: &[T],
-        c: usize,
-        h: usize,
-        w: usize,
-    ) -> Planes {
-        let d: Vec<f64> = depth
-            .iter()
-            .map(|&v| {
-                if self.inverse {
-                    1.0 / v.to_f64()
-                } else {
-                    v.to_f64()
-                }
-            })
-            .collect();
-        let mean = d.iter().sum::<f64>() / (h * w) as f64;
-        // exp(-mean_c |difference|) in the input's precision (the f32 one vectorises)
-        let weight = |along_y: bool| -> Vec<f64> {
-            let mut s = vec![0.0; h * w];
-            for plane in image.chunks(h * w) {
-                for (k, dv) in differences(plane, h, w, along_y) {
-                    s[k] += dv.abs();
-                }
+/// The element types of the kernels: candle's float types.
+trait Float: WithDType + Real {}
+
+impl<T: WithDType + Real> Float for T {}
+
+crate::simd_kernel! {
+    /// One image's planes: its depth `(H, W)` (inverted when `inverse`) and the edge weights
+    /// of its image `(C, H, W)`.
+    fn planes<T: Float>(depth: &[T], image: &[T], c: usize, h: usize, w: usize, inverse: bool)
+        -> Planes = planes_body;
+}
+
+#[inline(always)]
+fn planes_body<T: Float>(
+    depth: &[T],
+    image: &[T],
+    c: usize,
+    h: usize,
+    w: usize,
+    inverse: bool,
+) -> Planes {
+    let d: Vec<f64> = depth
+        .iter()
+        .map(|&v| {
+            if inverse {
+                1.0 / v.to_f64()
+            } else {
+                v.to_f64()
             }
-            s.into_iter()
-                .map(|s| Real::exp(<T as Real>::from_f64(-s / c as f64)).to_f64())
-                .collect()
-        };
-        Planes {
-            d,
-            mean,
-            wx: weight(false),
-            wy: weight(true),
+        })
+        .collect();
+    let mean = d.iter().sum::<f64>() / (h * w) as f64;
+    Planes {
+        d,
+        mean,
+        wx: edge_weights(image, c, h, w, false),
+        wy: edge_weights(image, c, h, w, true),
+    }
+}
+
+/// `exp(-mean_c |difference|)` of an image `(C, H, W)` along x or y (1 where the difference
+/// leaves the plane), the channel sums in f64 in channel order and the `exp` in the input's
+/// precision (the f32 one vectorises). Row by row, so that the loops vectorise.
+#[inline(always)]
+fn edge_weights<T: Float>(image: &[T], c: usize, h: usize, w: usize, along_y: bool) -> Vec<f64> {
+    let mut s = vec![0.0; h * w];
+    let (rows, cols, step) = if along_y {
+        (h - 1, w, w)
+    } else {
+        (h, w - 1, 1)
+    };
+    for plane in image.chunks_exact(h * w) {
+        for j in 0..rows {
+            let start = j * w;
+            let (here, next) = (&plane[start..][..cols], &plane[start + step..][..cols]);
+            for ((s, a), b) in s[start..][..cols].iter_mut().zip(here).zip(next) {
+                *s += (b.to_f64() - a.to_f64()).abs();
+            }
         }
+    }
+    let scale = c as f64;
+    for s in s.iter_mut() {
+        *s = Real::exp(<T as Real>::from_f64(-*s / scale)).to_f64();
+    }
+    s
+}
+
+impl FusedSmoothness {
+    fn planes<T: Float>(&self, depth: &[T], image: &[T], c: usize, h: usize, w: usize) -> Planes {
+        planes(depth, image, c, h, w, self.inverse)
     }
 
     /// One image's sum of `|dx n| wx + |dy n| wy` (not yet divided by the pixel count).
-    fn image_sum<T: WithDType + Real>(
-        &self,
-        depth: &[T],
-        image: &[T],
-        c: usize,
-        h: usize,
-        w: usize,
-    ) -> f64 {
+    fn image_sum<T: Float>(&self, depth: &[T], image: &[T], c: usize, h: usize, w: usize) -> f64 {
         let p = self.planes(depth, image, c, h, w);
         let (mut sx, mut sy) = (0.0, 0.0);
         for (k, dd) in differences(&p.d, h, w, false) {
@@ -182,7 +207,7 @@ impl FusedSmoothness {
 
     /// One image's gradients by its depth and (when `want_image`) by its image, of the image's
     /// share of the output scaled by `g` (the output gradient over the batch's pixel count).
-    fn image_gradients<T: WithDType + Real>(
+    fn image_gradients<T: Float>(
         &self,
         depth: &[T],
         image: &[T],
@@ -338,6 +363,36 @@ mod tests {
         let cast = |t: Tensor| t.to_dtype(dtype).unwrap();
         let w = Tensor::new(1.7f64, &dev).unwrap();
         (vec![cast(depth), cast(image)], cast(w))
+    }
+
+    /// The planes the CPU's widest SIMD computes are the portable build's bits, in f32 (whose
+    /// `exp` is the vectorised one) and f64.
+    #[test]
+    fn dispatched_planes_match_the_portable_build_bit_for_bit() {
+        let (c, h, w) = (3, 7, 11);
+        let bits = |p: Planes| {
+            let all = [p.d, p.wx, p.wy, vec![p.mean]].concat();
+            all.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        let depth: Vec<f32> = crate::dispatch::test_values(h * w, 3)
+            .iter()
+            .map(|v| v.abs() + 0.5)
+            .collect();
+        let image = crate::dispatch::test_values(c * h * w, 4);
+        for inverse in [true, false] {
+            assert_eq!(
+                bits(planes(&depth, &image, c, h, w, inverse)),
+                bits(planes_body(&depth, &image, c, h, w, inverse))
+            );
+            let (depth, image): (Vec<f64>, Vec<f64>) = (
+                depth.iter().map(|&v| v as f64).collect(),
+                image.iter().map(|&v| v as f64).collect(),
+            );
+            assert_eq!(
+                bits(planes(&depth, &image, c, h, w, inverse)),
+                bits(planes_body(&depth, &image, c, h, w, inverse))
+            );
+        }
     }
 
     #[test]
