@@ -43,7 +43,13 @@ fn main() -> Result<(), Error> {
     };
     let (master_depth, reference_depth) = (depth()?, depth()?);
     let cfg = LossConfig::default();
-    let names = ["reprojector", "warp", "photometric", "smoothness", "backward"];
+    let names = [
+        "reprojector",
+        "warp",
+        "photometric",
+        "smoothness",
+        "backward",
+    ];
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
     for step in 0..steps {
         let mut lap = Vec::new();
@@ -52,7 +58,8 @@ fn main() -> Result<(), Error> {
         lap.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
         let (warped_m, valid_m) = rep.warp(&reference, master_depth.as_tensor(), View::Master)?;
-        let (warped_r, valid_r) = rep.warp(&master, reference_depth.as_tensor(), View::Reference)?;
+        let (warped_r, valid_r) =
+            rep.warp(&master, reference_depth.as_tensor(), View::Reference)?;
         lap.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
         let pe_m = photometric_error(&master, &warped_m, &cfg)?;
@@ -63,14 +70,22 @@ fn main() -> Result<(), Error> {
         let photometric = weighted.sum_all()?.div(&(weight.sum_all()? + 1e-6)?)?;
         lap.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
-        let smooth = ((smoothness(master_depth.as_tensor(), &master, SmoothnessOn::InverseDepth)?
-            + smoothness(reference_depth.as_tensor(), &reference, SmoothnessOn::InverseDepth)?)?
-            * 0.5)?;
+        let smooth = ((smoothness(
+            master_depth.as_tensor(),
+            &master,
+            SmoothnessOn::InverseDepth,
+        )? + smoothness(
+            reference_depth.as_tensor(),
+            &reference,
+            SmoothnessOn::InverseDepth,
+        )?)? * 0.5)?;
         lap.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
         let total = (photometric + smooth.affine(cfg.smoothness, 0.0)?)?;
         let grads = total.backward()?;
-        let g = grads.get(master_depth.as_tensor()).ok_or("no depth gradient")?;
+        let g = grads
+            .get(master_depth.as_tensor())
+            .ok_or("no depth gradient")?;
         assert_eq!(g.dtype(), DType::F32);
         lap.push(t.elapsed().as_secs_f64());
         if step > 0 {

@@ -15,11 +15,14 @@ pub struct Reprojector {
     /// Per view (master, reference): the per-pixel factors turning the view's depth into a 3D
     /// point, ray / ray.z for a pinhole camera, the unit ray otherwise; `(1, 3, H, W)`.
     point_per_depth: [Tensor; 2],
+    /// The same factors turned into the other view's camera frame (the `R` of
+    /// [`motion_to_source`] applied), so that the point there is `depth * factor + T`.
+    source_point_per_depth: [Tensor; 2],
     /// Per view: 1 inside the view's own image circle, `(1, 1, H, W)`.
     own_valid: [Tensor; 2],
-    /// The rigid motion `(R (3, 3), T (1, 3, 1))` from the target view's camera frame into the
-    /// source view's, for target = master and target = reference.
-    to_source: [(Tensor, Tensor); 2],
+    /// The translation `T` `(1, 3, 1, 1)` of the rigid motion from the target view's camera
+    /// frame into the source view's, for target = master and target = reference.
+    translation_to_source: [Tensor; 2],
 }
 
 /// The index of a view in the per-view arrays of a [`Reprojector`].
@@ -30,9 +33,9 @@ fn slot(view: View) -> usize {
     }
 }
 
-/// `(R, T)` of `X_source = R X_target + T` as tensors: the calibration's extrinsics for the
-/// master as target, their inverse `R^T (X - T)` for the reference. For a rectified rig R = I
-/// and T = (-B, 0, 0).
+/// `(R (3, 3), T (1, 3, 1, 1))` of `X_source = R X_target + T` as tensors: the calibration's
+/// extrinsics for the master as target, their inverse `R^T (X - T)` for the reference. For a
+/// rectified rig R = I and T = (-B, 0, 0).
 fn motion_to_source(rig: &StereoRig, target: View, device: &Device) -> Result<(Tensor, Tensor)> {
     let (r, t) = rig.master_to_reference();
     let (r, t) = match target {
@@ -48,7 +51,7 @@ fn motion_to_source(rig: &StereoRig, target: View, device: &Device) -> Result<(T
     let t: Vec<f32> = t.to_array().iter().map(|&v| v as f32).collect();
     Ok((
         Tensor::from_vec(rows, (3, 3), device)?,
-        Tensor::from_vec(t, (1, 3, 1), device)?,
+        Tensor::from_vec(t, (1, 3, 1, 1), device)?,
     ))
 }
 
@@ -65,14 +68,19 @@ impl Reprojector {
             Ok((point_per_depth, valid))
         };
         let (master, reference) = (per_view(View::Master)?, per_view(View::Reference)?);
+        let (r_m, t_m) = motion_to_source(rig, View::Master, device)?;
+        let (r_r, t_r) = motion_to_source(rig, View::Reference, device)?;
+        let turned = |factors: &Tensor, r: &Tensor| -> Result<Tensor> {
+            let (_, _, h, w) = factors.dims4()?;
+            r.matmul(&factors.reshape((3, h * w))?)?
+                .reshape((1, 3, h, w))
+        };
         Ok(Self {
             rig: *rig,
+            source_point_per_depth: [turned(&master.0, &r_m)?, turned(&reference.0, &r_r)?],
             point_per_depth: [master.0, reference.0],
             own_valid: [master.1, reference.1],
-            to_source: [
-                motion_to_source(rig, View::Master, device)?,
-                motion_to_source(rig, View::Reference, device)?,
-            ],
+            translation_to_source: [t_m, t_r],
         })
     }
 
@@ -108,13 +116,13 @@ impl Reprojector {
         }
     }
 
-    /// The `target` view's points at `depth` in the other view's camera frame, `(B, 3, H, W)`.
+    /// The `target` view's points at `depth` in the other view's camera frame, `(B, 3, H, W)`:
+    /// `depth * (R factor) + T` (for a rectified rig, R = I, the same bits as `R (depth
+    /// factor) + T`).
     fn in_source(&self, depth: &Tensor, target: View) -> Result<Tensor> {
-        let (r, t) = &self.to_source[slot(target)];
-        let (b, _, h, w) = depth.dims4()?;
-        r.broadcast_matmul(&self.points(depth, target)?.reshape((b, 3, h * w))?)?
-            .broadcast_add(t)?
-            .reshape((b, 3, h, w))
+        self.source_point_per_depth[slot(target)]
+            .broadcast_mul(depth)?
+            .broadcast_add(&self.translation_to_source[slot(target)])
     }
 
     /// A view's own validity (its lens circle), `(1, 1, H, W)`.
