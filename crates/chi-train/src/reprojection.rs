@@ -182,6 +182,79 @@ mod tests {
         assert!(error < 1e-5 && change > 0.05, "fisheye: {error}, {change}");
     }
 
+    /// A turned rig (toe-in, pitch and roll): the master's points at 2 m land where
+    /// chi-geometry's f64 `reference_pixel` puts them, the reference measures the depth of
+    /// chi-geometry's `to_reference` point, and the reference's points at its own depth come
+    /// back to the master pixel they were seen at (the inverse motion).
+    #[test]
+    fn a_turned_rig_warps_where_the_geometry_says_in_both_directions() {
+        let (w, h) = (64usize, 48usize);
+        let camera = Camera::pinhole_hfov(w as u32, h as u32, 90.0).unwrap();
+        let rig = StereoRig::new(camera, 0.5).with_rotation(chi_geometry::RigRotation {
+            toe_in_deg: 4.0,
+            pitch_deg: -2.0,
+            roll_deg: 3.0,
+        });
+        let rep = Reprojector::new(&rig, &Device::Cpu).unwrap();
+        let ramp: Vec<f32> = (0..3 * h * w)
+            .map(|k| match k / (h * w) {
+                0 => (k % w) as f32,
+                1 => ((k / w) % h) as f32,
+                _ => 0.0,
+            })
+            .collect();
+        let ramp = Tensor::from_vec(ramp, (1, 3, h, w), &Device::Cpu).unwrap();
+        let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
+        let (warped, valid) = rep.warp(&ramp, &depth, View::Master).unwrap();
+        let warped: Vec<Vec<Vec<f32>>> = warped.squeeze(0).unwrap().to_vec3().unwrap();
+        let valid: Vec<Vec<f32>> = valid.reshape((h, w)).unwrap().to_vec2().unwrap();
+        let seen = rep.depth_in_source(&depth, View::Master).unwrap();
+        let seen: Vec<Vec<f32>> = seen.reshape((h, w)).unwrap().to_vec2().unwrap();
+        let (mut checked, mut error, mut depth_error) = (0, 0f64, 0f64);
+        for i in 0..h {
+            for j in 0..w {
+                let px = DVec2::new(j as f64, i as f64);
+                let q = rig.reference_pixel(px, 0.5).unwrap();
+                let inner = q.x > 1.0 && q.y > 1.0 && q.x < w as f64 - 2.0 && q.y < h as f64 - 2.0;
+                if valid[i][j] < 0.5 || !inner {
+                    continue;
+                }
+                checked += 1;
+                let got = DVec2::new(warped[0][i][j] as f64, warped[1][i][j] as f64);
+                error = error.max((got - q).length());
+                let ray = camera.unproject(px).unwrap();
+                let z = rig.to_reference(ray / ray.z * 2.0).z;
+                depth_error = depth_error.max((seen[i][j] as f64 - z).abs());
+            }
+        }
+        assert!(checked > h * w / 4, "only {checked} pixels land inside");
+        assert!(error < 1e-3, "warped coordinates off by {error} px");
+        assert!(depth_error < 1e-5, "reference depth off by {depth_error} m");
+        // the reference's points at the depth it measures go back to the master's pixels
+        let back_depth = rep.depth_in_source(&depth, View::Reference).unwrap();
+        let (back, valid) = rep.warp(&ramp, &depth, View::Reference).unwrap();
+        let back: Vec<Vec<Vec<f32>>> = back.squeeze(0).unwrap().to_vec3().unwrap();
+        let valid: Vec<Vec<f32>> = valid.reshape((h, w)).unwrap().to_vec2().unwrap();
+        let back_depth: Vec<Vec<f32>> = back_depth.reshape((h, w)).unwrap().to_vec2().unwrap();
+        let (mut checked, mut error) = (0, 0f64);
+        for i in 2..h - 2 {
+            for j in 2..w - 2 {
+                if valid[i][j] < 0.5 {
+                    continue;
+                }
+                // the master pixel of the reference pixel (j, i) at 2 m, and back
+                let q = DVec2::new(back[0][i][j] as f64, back[1][i][j] as f64);
+                let d = back_depth[i][j] as f64;
+                if let Some(p) = rig.reference_pixel(q, 1.0 / d) {
+                    checked += 1;
+                    error = error.max((p - DVec2::new(j as f64, i as f64)).length());
+                }
+            }
+        }
+        assert!(checked > h * w / 4, "only {checked} pixels come back");
+        assert!(error < 1e-2, "round trip off by {error} px");
+    }
+
     /// A pair of unlike cameras (a pinhole master, an equidistant fisheye reference of the same
     /// size): the master's points at 2 m land where chi-geometry's f64 `reference_pixel` puts
     /// them (a ramp image in the reference gives back the pixel coordinates), and the reference
