@@ -2,7 +2,9 @@
 //! 3D points -> the rig transform -> projection into the source view -> sampled source image.
 //! Depth is the quantity the model predicts: z-depth for pinhole rigs, range for fisheye rigs.
 
-use candle_core::{Device, Result, Tensor};
+use std::sync::{Arc, Mutex};
+
+use candle_core::{Device, DeviceLocation, Result, Tensor};
 use chi_geometry::{DepthKind, Projection, StereoRig, View};
 
 use crate::camera_tensor::{pixel_rays, project};
@@ -24,6 +26,52 @@ pub struct Reprojector {
     /// frame into the source view's, for target = master and target = reference.
     translation_to_source: [Tensor; 2],
 }
+
+/// The reprojectors of the most recently warped rigs (at most `capacity`, the newest first).
+struct RecentRigs {
+    entries: Mutex<Vec<(StereoRig, DeviceLocation, Arc<Reprojector>)>>,
+    capacity: usize,
+}
+
+impl RecentRigs {
+    const fn new(capacity: usize) -> Self {
+        Self {
+            entries: Mutex::new(Vec::new()),
+            capacity,
+        }
+    }
+
+    /// The kept reprojector of `rig` on `device`, or a new one, kept.
+    fn get(&self, rig: &StereoRig, device: &Device) -> Result<Arc<Reprojector>> {
+        let location = device.location();
+        type Entries = [(StereoRig, DeviceLocation, Arc<Reprojector>)];
+        let found = |entries: &Entries| {
+            entries
+                .iter()
+                .find(|(r, l, _)| r == rig && *l == location)
+                .map(|(_, _, rep)| rep.clone())
+        };
+        // a panic elsewhere while the lock was held leaves a usable list
+        let lock = || {
+            self.entries
+                .lock()
+                .unwrap_or_else(|poisoned| poisoned.into_inner())
+        };
+        if let Some(rep) = found(&lock()) {
+            return Ok(rep);
+        }
+        let rep = Arc::new(Reprojector::new(rig, device)?);
+        let mut entries = lock();
+        if found(&entries).is_none() {
+            entries.insert(0, (*rig, location, rep.clone()));
+            entries.truncate(self.capacity);
+        }
+        Ok(rep)
+    }
+}
+
+/// The process's reprojectors of [`Reprojector::shared`].
+static SHARED: RecentRigs = RecentRigs::new(4);
 
 /// The index of a view in the per-view arrays of a [`Reprojector`].
 fn slot(view: View) -> usize {
@@ -82,6 +130,14 @@ impl Reprojector {
             own_valid: [master.1, reference.1],
             translation_to_source: [t_m, t_r],
         })
+    }
+
+    /// The reprojector of `rig` on `device`, built once and reused while the rig is among the
+    /// last few asked for: a training run's batches share their rig from step to step (unless
+    /// random crops move its principal points), and building one unprojects every pixel of
+    /// both views in f64.
+    pub fn shared(rig: &StereoRig, device: &Device) -> Result<Arc<Self>> {
+        SHARED.get(rig, device)
     }
 
     /// 3D points `(B, 3, H, W)` in the camera frame of `view` from its depth `(B, 1, H, W)`.
@@ -180,6 +236,28 @@ mod tests {
             depth_in_reference_error(Camera::equidistant_fov(64, 64, 190.0).unwrap());
         // a point 2 m away seen from 0.5 m to the side: up to sqrt(2^2 + 0.5^2) - 2 and more
         assert!(error < 1e-5 && change > 0.05, "fisheye: {error}, {change}");
+    }
+
+    #[test]
+    fn a_kept_reprojector_is_reused_for_the_same_rig_and_rebuilt_for_another() {
+        let camera = Camera::pinhole_hfov(16, 12, 90.0).unwrap();
+        let (a, b) = (StereoRig::new(camera, 0.5), StereoRig::new(camera, 0.25));
+        let recent = RecentRigs::new(3);
+        let first = recent.get(&a, &Device::Cpu).unwrap();
+        assert!(Arc::ptr_eq(&first, &recent.get(&a, &Device::Cpu).unwrap()));
+        let other = recent.get(&b, &Device::Cpu).unwrap();
+        assert!(!Arc::ptr_eq(&first, &other));
+        assert_eq!(*other.rig(), b);
+        assert!(Arc::ptr_eq(&first, &recent.get(&a, &Device::Cpu).unwrap()));
+        // pushed out by newer rigs, it is built again, for the same rig
+        for k in 0..3 {
+            let rig = StereoRig::new(camera, 1.0 + k as f64);
+            recent.get(&rig, &Device::Cpu).unwrap();
+        }
+        let again = recent.get(&a, &Device::Cpu).unwrap();
+        assert!(!Arc::ptr_eq(&first, &again));
+        assert_eq!(*again.rig(), a);
+        assert_eq!(*Reprojector::shared(&a, &Device::Cpu).unwrap().rig(), a);
     }
 
     /// A turned rig (toe-in, pitch and roll): the master's points at 2 m land where

@@ -276,7 +276,7 @@ fn loss_terms(
     out: &chi_model::ChiOutput,
     traces: &[CaTrace],
 ) -> Result<LossTerms, TrainError> {
-    let rep = Reprojector::new(&batch.rig, batch.master.device())?;
+    let rep = Reprojector::shared(&batch.rig, batch.master.device())?;
     Ok(compute(out, traces, batch, &rep, model, &cfg.loss)?)
 }
 
