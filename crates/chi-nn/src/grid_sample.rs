@@ -161,6 +161,17 @@ impl Taps {
         }
     }
 
+    /// When all four taps lie inside the image: the interleaved pixels `(H, W, C)` from the
+    /// first tap's on, through the last tap's channels (a tap's channels at `d.c` apart along
+    /// a row and `d.w * d.c` apart down a column).
+    #[inline(always)]
+    fn all_inside<'a, T>(&self, pixels: &'a [T], d: Dims) -> Option<&'a [T]> {
+        (self.inside == 0b1111).then(|| {
+            let start = self.index[0] as usize * d.c;
+            &pixels[start..start + (d.w + 2) * d.c]
+        })
+    }
+
     /// Whether tap `k` lies inside the image.
     #[inline(always)]
     fn has(&self, k: usize) -> bool {
@@ -285,6 +296,20 @@ fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted)
         let weights = taps.weights();
         let (dwx, dwy) = taps.weight_slopes();
         let (mut sx, mut sy) = (0.0, 0.0);
+        if let Some(px) = taps.all_inside(&pixels, d).filter(|_| !wanted.image) {
+            // the usual case, without a test per tap: the same sums
+            let row = d.w * d.c;
+            for c in 0..d.c {
+                let g = grad[c * d.n + p].to_f64();
+                for (k, offset) in [0, d.c, row, row + d.c].into_iter().enumerate() {
+                    let v = px[offset + c].to_f64();
+                    sx += g * v * dwx[k];
+                    sy += g * v * dwy[k];
+                }
+            }
+            (g_x[p], g_y[p]) = (sx, sy);
+            continue;
+        }
         for c in 0..d.c {
             let g = grad[c * d.n + p].to_f64();
             for k in 0..4 {
