@@ -179,6 +179,43 @@ impl Projection {
         }
     }
 
+    /// The derivative of [`Projection::radius`] by theta. Not finite where the radius is not.
+    pub fn radius_slope(&self, theta: f64) -> f64 {
+        let (s, c) = theta.sin_cos();
+        // d/dtheta of s / den, den' the denominator's derivative
+        let ratio_slope = |den: f64, den_slope: f64| {
+            if den > 0.0 {
+                (c * den - s * den_slope) / (den * den)
+            } else {
+                f64::NAN
+            }
+        };
+        match *self {
+            Projection::Pinhole => 1.0 / (c * c),
+            Projection::Equidistant => 1.0,
+            Projection::KannalaBrandt { k } => Self::kannala_brandt_derivative(&k, theta),
+            Projection::Equisolid => (0.5 * theta).cos(),
+            Projection::Stereographic => 1.0 / (0.5 * theta).cos().powi(2),
+            Projection::Orthographic => c,
+            Projection::DoubleSphere { xi, alpha } => {
+                let lifted = xi + c;
+                let d2 = s.hypot(lifted);
+                ratio_slope(
+                    alpha * d2 + (1.0 - alpha) * lifted,
+                    -alpha * s * xi / d2 - (1.0 - alpha) * s,
+                )
+            }
+            Projection::Unified { xi, .. } => ratio_slope(xi + c, -s),
+            Projection::ExtendedUnified { alpha, beta } => {
+                let d = (beta * s * s + c * c).sqrt();
+                ratio_slope(
+                    alpha * d + (1.0 - alpha) * c,
+                    alpha * s * c * (beta - 1.0) / d - (1.0 - alpha) * s,
+                )
+            }
+        }
+    }
+
     /// Derivative of the Kannala-Brandt radius with respect to theta.
     fn kannala_brandt_derivative(k: &[f64; 4], theta: f64) -> f64 {
         let t2 = theta * theta;
@@ -259,23 +296,33 @@ impl Projection {
         }
     }
 
+    /// The Jacobian `[[dx/dmx, dx/dmy], [dy/dmx, dy/dmy]]` of [`Projection::distort`] at `m`
+    /// (the identity for every model but the unified one).
+    pub fn distort_jacobian(&self, m: DVec2) -> [[f64; 2]; 2] {
+        let Projection::Unified { k, p, .. } = *self else {
+            return [[1.0, 0.0], [0.0, 1.0]];
+        };
+        let (x, y) = (m.x, m.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k[0] + r2 * k[1]);
+        // d radial / dx = (2 k1 + 4 k2 r^2) x
+        let dr = 2.0 * k[0] + 4.0 * k[1] * r2;
+        let jxx = radial + x * dr * x + 2.0 * p[0] * y + 6.0 * p[1] * x;
+        let jxy = x * dr * y + 2.0 * p[0] * x + 2.0 * p[1] * y;
+        let jyx = y * dr * x + 2.0 * p[0] * x + 2.0 * p[1] * y;
+        let jyy = radial + y * dr * y + 6.0 * p[0] * y + 2.0 * p[1] * x;
+        [[jxx, jxy], [jyx, jyy]]
+    }
+
     /// Inverse of [`Projection::distort`] by Newton's method on the 2x2 Jacobian (to 1e-14),
     /// `None` when it does not converge.
     pub fn undistort(&self, md: DVec2) -> Option<DVec2> {
-        let Projection::Unified { k, p, .. } = *self else {
+        if !matches!(self, Projection::Unified { .. }) {
             return Some(md);
-        };
+        }
         let mut m = md;
         for _ in 0..100 {
-            let (x, y) = (m.x, m.y);
-            let r2 = x * x + y * y;
-            let radial = 1.0 + r2 * (k[0] + r2 * k[1]);
-            // d radial / dx = (2 k1 + 4 k2 r^2) x
-            let dr = 2.0 * k[0] + 4.0 * k[1] * r2;
-            let jxx = radial + x * dr * x + 2.0 * p[0] * y + 6.0 * p[1] * x;
-            let jxy = x * dr * y + 2.0 * p[0] * x + 2.0 * p[1] * y;
-            let jyx = y * dr * x + 2.0 * p[0] * x + 2.0 * p[1] * y;
-            let jyy = radial + y * dr * y + 6.0 * p[0] * y + 2.0 * p[1] * x;
+            let [[jxx, jxy], [jyx, jyy]] = self.distort_jacobian(m);
             let e = self.distort(m) - md;
             let det = jxx * jyy - jxy * jyx;
             if !(det.abs() > 1e-300) {
@@ -577,6 +624,52 @@ impl Camera {
         };
         let k = &self.intrinsics;
         Some(DVec2::new(k.fx * mx + k.cx, k.fy * my + k.cy))
+    }
+
+    /// [`Camera::project`] of `p` and the derivative of the pixel along `v`, `d/dt
+    /// project(p + t v)` at `t = 0` (the chain rule through the model's radius, distortion and
+    /// intrinsics); `None` where `project` gives none. On the optical axis of a fisheye the
+    /// derivative is the limit from beside it.
+    pub fn project_along(&self, p: DVec3, v: DVec3) -> Option<(DVec2, DVec2)> {
+        let rho = p.x.hypot(p.y);
+        let theta = rho.atan2(p.z);
+        if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
+            return None;
+        }
+        let (m, dm) = match self.projection {
+            Projection::Pinhole => {
+                if p.z <= 0.0 {
+                    return None;
+                }
+                let m = DVec2::new(p.x / p.z, p.y / p.z);
+                let dm = DVec2::new(v.x - m.x * v.z, v.y - m.y * v.z) / p.z;
+                (m, dm)
+            }
+            // r(theta) ~ r'(0) theta and theta ~ rho / z beside the axis: m = r'(0) (x, y) / z
+            _ if rho == 0.0 => (
+                DVec2::ZERO,
+                self.projection.radius_slope(0.0) * DVec2::new(v.x, v.y) / p.z,
+            ),
+            _ => {
+                let (r, slope) = (
+                    self.projection.radius(theta),
+                    self.projection.radius_slope(theta),
+                );
+                let d_rho = (p.x * v.x + p.y * v.y) / rho;
+                let d_theta = (p.z * d_rho - rho * v.z) / (rho * rho + p.z * p.z);
+                let scale = r / rho;
+                let d_scale = (slope * d_theta * rho - r * d_rho) / (rho * rho);
+                // as `project` rounds it
+                let u = DVec2::new(r * p.x / rho, r * p.y / rho);
+                let du = DVec2::new(d_scale * p.x + scale * v.x, d_scale * p.y + scale * v.y);
+                let [[jxx, jxy], [jyx, jyy]] = self.projection.distort_jacobian(u);
+                let dm = DVec2::new(jxx * du.x + jxy * du.y, jyx * du.x + jyy * du.y);
+                (self.projection.distort(u), dm)
+            }
+        };
+        let k = &self.intrinsics;
+        let pixel = DVec2::new(k.fx * m.x + k.cx, k.fy * m.y + k.cy);
+        Some((pixel, DVec2::new(k.fx * dm.x, k.fy * dm.y)))
     }
 
     /// Unit ray direction in the camera frame for continuous pixel coordinates, or `None` when the
@@ -1097,6 +1190,73 @@ mod tests {
             fy: 38.5,
             cx: 79.5,
             cy: 60.2,
+        }
+    }
+
+    /// `project_along` gives `project`'s pixel and, along several directions at points all over
+    /// every model's field of view (the optical axis too), central finite differences of
+    /// `project`; `radius_slope` those of `radius`.
+    #[test]
+    fn project_along_is_project_and_its_derivative_for_every_model() {
+        let mut cameras = every_fisheye();
+        cameras.push(Camera::pinhole_hfov(160, 120, 100.0).unwrap());
+        let directions = [
+            DVec3::new(1.0, 0.0, 0.0),
+            DVec3::new(0.0, -1.0, 0.0),
+            DVec3::new(0.3, 0.2, 1.0),
+            DVec3::new(-0.5, 0.7, -0.4),
+        ];
+        for cam in &cameras {
+            let mut checked = 0;
+            for px in all_pixels(cam, 7).chain([DVec2::new(cam.intrinsics.cx, cam.intrinsics.cy)]) {
+                let Some(ray) = cam.unproject(px) else {
+                    continue;
+                };
+                let theta = ray.z.acos();
+                // stay clear of the edge of the field of view, where a step leaves it
+                if theta > cam.max_theta - 0.02 {
+                    continue;
+                }
+                let p = ray * 2.5;
+                for v in directions {
+                    let (pixel, slope) = cam.project_along(p, v).unwrap();
+                    assert_eq!(
+                        pixel,
+                        cam.project(p).unwrap(),
+                        "{:?} at {p}",
+                        cam.projection
+                    );
+                    let h = 1e-6;
+                    let numeric = (cam.project(p + h * v).unwrap()
+                        - cam.project(p - h * v).unwrap())
+                        / (2.0 * h);
+                    let error = (slope - numeric).length();
+                    assert!(
+                        error < 1e-4 * (1.0 + numeric.length()),
+                        "{:?} at {p} along {v}: {slope} vs {numeric}",
+                        cam.projection
+                    );
+                    checked += 1;
+                }
+                if cam.projection != Projection::Pinhole {
+                    let (a, b) = (
+                        cam.projection.radius(theta + 1e-6),
+                        cam.projection.radius(theta - 1e-6),
+                    );
+                    let numeric = (a - b) / 2e-6;
+                    let slope = cam.projection.radius_slope(theta);
+                    assert!(
+                        (slope - numeric).abs() < 1e-6 * (1.0 + numeric.abs()),
+                        "{:?}",
+                        cam.projection
+                    );
+                }
+            }
+            assert!(checked > 200, "{:?}: only {checked}", cam.projection);
+            // nothing behind a pinhole or beyond a fisheye's field of view
+            assert!(cam
+                .project_along(DVec3::new(0.0, 0.0, -1.0), DVec3::X)
+                .is_none());
         }
     }
 
