@@ -156,7 +156,8 @@ impl Projection {
     /// Normalised image radius for a ray at `theta` radians from the optical axis (for the
     /// unified model, before its distortion). Not finite where the model cannot project.
     pub fn radius(&self, theta: f64) -> f64 {
-        let (s, c) = theta.sin_cos();
+        // only the models that need them take the sine and cosine (a libm call)
+        let sin_cos = || theta.sin_cos();
         match *self {
             Projection::Pinhole => theta.tan(),
             Projection::Equidistant => theta,
@@ -166,13 +167,18 @@ impl Projection {
             }
             Projection::Equisolid => 2.0 * (0.5 * theta).sin(),
             Projection::Stereographic => 2.0 * (0.5 * theta).tan(),
-            Projection::Orthographic => s,
+            Projection::Orthographic => sin_cos().0,
             Projection::DoubleSphere { xi, alpha } => {
+                let (s, c) = sin_cos();
                 let lifted = xi + c;
                 positive_ratio(s, alpha * s.hypot(lifted) + (1.0 - alpha) * lifted)
             }
-            Projection::Unified { xi, .. } => positive_ratio(s, xi + c),
+            Projection::Unified { xi, .. } => {
+                let (s, c) = sin_cos();
+                positive_ratio(s, xi + c)
+            }
             Projection::ExtendedUnified { alpha, beta } => {
+                let (s, c) = sin_cos();
                 let d = (beta * s * s + c * c).sqrt();
                 positive_ratio(s, alpha * d + (1.0 - alpha) * c)
             }
@@ -181,7 +187,14 @@ impl Projection {
 
     /// The derivative of [`Projection::radius`] by theta. Not finite where the radius is not.
     pub fn radius_slope(&self, theta: f64) -> f64 {
-        let (s, c) = theta.sin_cos();
+        let (s, c) = match self {
+            // these need neither (a libm call)
+            Projection::Equidistant
+            | Projection::KannalaBrandt { .. }
+            | Projection::Equisolid
+            | Projection::Stereographic => (f64::NAN, f64::NAN),
+            _ => theta.sin_cos(),
+        };
         // d/dtheta of s / den, den' the denominator's derivative
         let ratio_slope = |den: f64, den_slope: f64| {
             if den > 0.0 {
@@ -631,40 +644,45 @@ impl Camera {
     /// intrinsics); `None` where `project` gives none. On the optical axis of a fisheye the
     /// derivative is the limit from beside it.
     pub fn project_along(&self, p: DVec3, v: DVec3) -> Option<(DVec2, DVec2)> {
-        let rho = p.x.hypot(p.y);
-        let theta = rho.atan2(p.z);
-        if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
-            return None;
-        }
         let (m, dm) = match self.projection {
             Projection::Pinhole => {
-                if p.z <= 0.0 {
+                // in front is inside a pinhole's half-turn field of view: only a narrower one
+                // needs the angle (a libm call)
+                let narrow = self.max_theta < std::f64::consts::FRAC_PI_2;
+                if !(p.z > 0.0) || narrow && !(p.x.hypot(p.y).atan2(p.z) <= self.max_theta) {
                     return None;
                 }
                 let m = DVec2::new(p.x / p.z, p.y / p.z);
                 let dm = DVec2::new(v.x - m.x * v.z, v.y - m.y * v.z) / p.z;
                 (m, dm)
             }
-            // r(theta) ~ r'(0) theta and theta ~ rho / z beside the axis: m = r'(0) (x, y) / z
-            _ if rho == 0.0 => (
-                DVec2::ZERO,
-                self.projection.radius_slope(0.0) * DVec2::new(v.x, v.y) / p.z,
-            ),
             _ => {
-                let (r, slope) = (
-                    self.projection.radius(theta),
-                    self.projection.radius_slope(theta),
-                );
-                let d_rho = (p.x * v.x + p.y * v.y) / rho;
-                let d_theta = (p.z * d_rho - rho * v.z) / (rho * rho + p.z * p.z);
-                let scale = r / rho;
-                let d_scale = (slope * d_theta * rho - r * d_rho) / (rho * rho);
-                // as `project` rounds it
-                let u = DVec2::new(r * p.x / rho, r * p.y / rho);
-                let du = DVec2::new(d_scale * p.x + scale * v.x, d_scale * p.y + scale * v.y);
-                let [[jxx, jxy], [jyx, jyy]] = self.projection.distort_jacobian(u);
-                let dm = DVec2::new(jxx * du.x + jxy * du.y, jyx * du.x + jyy * du.y);
-                (self.projection.distort(u), dm)
+                let rho = p.x.hypot(p.y);
+                let theta = rho.atan2(p.z);
+                if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
+                    return None;
+                }
+                if rho == 0.0 {
+                    // r(theta) ~ r'(0) theta and theta ~ rho / z beside the axis:
+                    // m = r'(0) (x, y) / z
+                    let slope = self.projection.radius_slope(0.0);
+                    (DVec2::ZERO, slope * DVec2::new(v.x, v.y) / p.z)
+                } else {
+                    let (r, slope) = (
+                        self.projection.radius(theta),
+                        self.projection.radius_slope(theta),
+                    );
+                    let d_rho = (p.x * v.x + p.y * v.y) / rho;
+                    let d_theta = (p.z * d_rho - rho * v.z) / (rho * rho + p.z * p.z);
+                    let scale = r / rho;
+                    let d_scale = (slope * d_theta * rho - r * d_rho) / (rho * rho);
+                    // as `project` rounds it
+                    let u = DVec2::new(r * p.x / rho, r * p.y / rho);
+                    let du = DVec2::new(d_scale * p.x + scale * v.x, d_scale * p.y + scale * v.y);
+                    let [[jxx, jxy], [jyx, jyy]] = self.projection.distort_jacobian(u);
+                    let dm = DVec2::new(jxx * du.x + jxy * du.y, jyx * du.x + jyy * du.y);
+                    (self.projection.distort(u), dm)
+                }
             }
         };
         let k = &self.intrinsics;

@@ -1,11 +1,19 @@
 //! chi-geometry's camera models applied to tensors: the rays of every pixel, and a
 //! differentiable projection of 3D points, for every model of `chi_geometry::Projection`.
 //! Tests compare both against `chi_geometry::Camera` (the one truth for geometry).
+//!
+//! [`project_depth`] projects the points of a depth map: on the CPU one fused op (a candle
+//! `CustomOp1`: per point `Camera::project_along` in f64, which gives the pixel and its
+//! derivative by the depth at once, so the backward is one multiply-add); elsewhere
+//! [`project`] of the points, from candle's ops, which the tests compare it against.
 
-use candle_core::{DType, Device, Result, Tensor};
+use std::sync::Arc;
+
+use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, WithDType};
 use chi_geometry::{Camera, Projection};
 use chi_nn::atan2::atan2;
-use glam::DVec2;
+use glam::{DVec2, DVec3};
+use rayon::prelude::*;
 
 /// Unit rays `(1, 3, H, W)` of every pixel centre (camera frame, OpenCV axes) and the validity
 /// mask `(1, 1, H, W)` (1 inside the lens's image circle; rays outside are set to +z).
@@ -119,6 +127,152 @@ pub fn project(camera: &Camera, points: &Tensor) -> Result<(Tensor, Tensor, Tens
     Ok((x, y, valid))
 }
 
+/// The points of a depth map in a camera's frame, `depth * factor + translation` per pixel:
+/// the per-pixel factors (a view's rays, scaled to its depth kind and turned into the camera's
+/// frame) and the translation.
+#[derive(Clone)]
+pub struct DepthPoints {
+    /// `(1, 3, H, W)`.
+    pub factors: Tensor,
+    /// Per pixel, the same factors in f64 (for the fused op).
+    factors_f64: Arc<Vec<DVec3>>,
+    /// `(1, 3, 1, 1)`.
+    pub translation: Tensor,
+    translation_f64: DVec3,
+}
+
+impl DepthPoints {
+    /// The points `depth * factors + translation` (`factors` `(1, 3, H, W)`).
+    pub fn new(factors: Tensor, translation: DVec3) -> Result<Self> {
+        let (_, _, h, w) = factors.dims4()?;
+        let planes: Vec<f32> = factors.flatten_all()?.to_vec1()?;
+        let n = h * w;
+        let factors_f64 = (0..n)
+            .map(|k| {
+                DVec3::new(
+                    planes[k] as f64,
+                    planes[n + k] as f64,
+                    planes[2 * n + k] as f64,
+                )
+            })
+            .collect();
+        let t = [
+            translation.x as f32,
+            translation.y as f32,
+            translation.z as f32,
+        ];
+        Ok(Self {
+            translation: Tensor::from_vec(t.to_vec(), (1, 3, 1, 1), factors.device())?,
+            factors,
+            factors_f64: Arc::new(factors_f64),
+            translation_f64: translation,
+        })
+    }
+
+    /// The points of `depth` `(B, 1, H, W)`, `(B, 3, H, W)`.
+    pub fn of(&self, depth: &Tensor) -> Result<Tensor> {
+        self.factors
+            .broadcast_mul(depth)?
+            .broadcast_add(&self.translation)
+    }
+}
+
+/// Projects the points of `depth` `(B, 1, H, W)` in `camera`: [`project`] of `points.of(depth)`
+/// (`(x, y, valid)`, each `(B, 1, H, W)`), fused on the CPU. Where a point has no projection
+/// (behind a pinhole, beyond a fisheye's field of view) its pixel is (-2, -2), outside the
+/// image, and its derivative zero; a non-finite depth gives NaN coordinates, so that a
+/// diverging depth reaches the training loop's NaN check.
+pub fn project_depth(
+    camera: &Camera,
+    points: &DepthPoints,
+    depth: &Tensor,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    if !depth.device().is_cpu() {
+        return project(camera, &points.of(depth)?);
+    }
+    let op = DepthProjection {
+        camera: *camera,
+        points: points.clone(),
+    };
+    let out = depth.contiguous()?.apply_op1(op)?;
+    Ok((out.get(0)?, out.get(1)?, out.get(2)?.detach()))
+}
+
+/// The fused projection of a depth map's points: `(5, B, 1, H, W)` planes x, y, valid and the
+/// derivatives of x and y by the depth.
+struct DepthProjection {
+    camera: Camera,
+    points: DepthPoints,
+}
+
+impl DepthProjection {
+    /// x, y, valid, dx/dd, dy/dd of one pixel `k` at depth `d`.
+    #[inline]
+    fn pixel(&self, k: usize, d: f64) -> [f64; 5] {
+        if !d.is_finite() {
+            return [f64::NAN, f64::NAN, 0.0, f64::NAN, f64::NAN];
+        }
+        let factor = self.points.factors_f64[k];
+        let p = factor * d + self.points.translation_f64;
+        match self.camera.project_along(p, factor) {
+            Some((q, slope)) => {
+                let valid = self.camera.in_image(q) as u8 as f64;
+                [q.x, q.y, valid, slope.x, slope.y]
+            }
+            None => [-2.0, -2.0, 0.0, 0.0, 0.0],
+        }
+    }
+
+    fn planes<T: WithDType>(&self, depth: &[T], n: usize) -> Vec<T> {
+        let images: Vec<Vec<[f64; 5]>> = depth
+            .par_chunks(n)
+            .map(|image| {
+                let mut out = vec![[0.0; 5]; n];
+                for (k, (out, d)) in out.iter_mut().zip(image).enumerate() {
+                    *out = self.pixel(k, d.to_f64());
+                }
+                out
+            })
+            .collect();
+        let size = depth.len();
+        let mut out = vec![T::zero(); 5 * size];
+        for (b, image) in images.iter().enumerate() {
+            for (k, v) in image.iter().enumerate() {
+                for (plane, &v) in v.iter().enumerate() {
+                    out[plane * size + b * n + k] = T::from_f64(v);
+                }
+            }
+        }
+        out
+    }
+}
+
+impl CustomOp1 for DepthProjection {
+    fn name(&self) -> &'static str {
+        "depth-projection"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let n = self.points.factors_f64.len();
+        let dims = l.dims();
+        match dims {
+            &[b, 1, h, w] if h * w == n => {
+                let out = chi_nn::unary!(self.name(), s, l, |depth| self.planes(depth, n));
+                Ok((out, Shape::from((5, b, 1, h, w))))
+            }
+            _ => candle_core::bail!(
+                "{}: depth {dims:?} must be (B, 1, H, W) with H * W = {n}, the points' pixels",
+                self.name()
+            ),
+        }
+    }
+
+    fn bwd(&self, _depth: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let by_x = grad.get(0)?.mul(&res.get(3)?)?;
+        Ok(Some((by_x + grad.get(1)?.mul(&res.get(4)?)?)?))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,6 +365,121 @@ mod tests {
         ] {
             check(&Camera::fisheye(64, 64, small, projection, 195.0).unwrap());
         }
+    }
+
+    /// The fused projection of a depth map against candle's composed ops on its points, value
+    /// and gradient by the depth, for unlike cameras and a turned source frame; NaN for a
+    /// non-finite depth; nothing for a point it cannot project.
+    #[test]
+    fn fused_depth_projection_matches_the_composed_ops_in_value_and_gradient() {
+        let (w, h) = (40usize, 30usize);
+        let target = Camera::equidistant_fov(w as u32, h as u32, 200.0).unwrap();
+        let (rays, _) = pixel_rays(&target, &Device::Cpu).unwrap();
+        let turn = glam::DMat3::from_euler(glam::EulerRot::YXZ, 0.05, -0.03, 0.02);
+        let rows: Vec<f32> = turn
+            .transpose()
+            .to_cols_array()
+            .iter()
+            .map(|&v| v as f32)
+            .collect();
+        let factors = Tensor::from_vec(rows, (3, 3), &Device::Cpu)
+            .unwrap()
+            .matmul(&rays.reshape((3, h * w)).unwrap())
+            .unwrap()
+            .reshape((1, 3, h, w))
+            .unwrap();
+        let points = DepthPoints::new(factors, DVec3::new(-0.3, 0.02, 0.01)).unwrap();
+        let k = Intrinsics {
+            fx: 14.0,
+            fy: 14.5,
+            cx: 19.5,
+            cy: 14.2,
+        };
+        let cameras = [
+            Camera::pinhole_hfov(w as u32, h as u32, 100.0).unwrap(),
+            Camera::equidistant_fov(w as u32, h as u32, 190.0).unwrap(),
+            Camera::kannala_brandt(w as u32, h as u32, k, [0.05, -0.01, 0.002, 0.0], 200.0)
+                .unwrap(),
+            Camera::fisheye(
+                w as u32,
+                h as u32,
+                k,
+                Projection::Unified {
+                    xi: 1.3,
+                    k: [-0.12, 0.03],
+                    p: [2e-3, -1e-3],
+                },
+                190.0,
+            )
+            .unwrap(),
+        ];
+        let depth = Tensor::rand(0.5f32, 4.0, (2, 1, h, w), &Device::Cpu).unwrap();
+        let depth = candle_core::Var::from_tensor(&depth).unwrap();
+        let weights = Tensor::randn(0f32, 1.0, (2, 1, h, w), &Device::Cpu).unwrap();
+        for camera in &cameras {
+            let run = |fused: bool| {
+                let (x, y, valid) = if fused {
+                    project_depth(camera, &points, depth.as_tensor()).unwrap()
+                } else {
+                    project(camera, &points.of(depth.as_tensor()).unwrap()).unwrap()
+                };
+                let loss = ((&x + &y).unwrap() * &weights)
+                    .unwrap()
+                    .mul(&valid)
+                    .unwrap();
+                let grads = loss.sum_all().unwrap().backward().unwrap();
+                let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
+                let g = flat(grads.get(depth.as_tensor()).unwrap());
+                (flat(&x), flat(&y), flat(&valid), g)
+            };
+            let (fused, composed) = (run(true), run(false));
+            let (mut checked, mut differ) = (0, 0);
+            for k in 0..fused.0.len() {
+                if fused.2[k] != composed.2[k] {
+                    differ += 1;
+                    continue;
+                }
+                if fused.2[k] == 0.0 {
+                    continue;
+                }
+                checked += 1;
+                let name = camera.projection.name();
+                assert!(
+                    (fused.0[k] - composed.0[k]).abs() < 2e-3
+                        && (fused.1[k] - composed.1[k]).abs() < 2e-3,
+                    "{name} pixel {k}: ({}, {}) vs ({}, {})",
+                    fused.0[k],
+                    fused.1[k],
+                    composed.0[k],
+                    composed.1[k]
+                );
+                let scale = 1.0 + composed.3[k].abs();
+                assert!(
+                    (fused.3[k] - composed.3[k]).abs() < 2e-3 * scale,
+                    "{name} pixel {k}: gradient {} vs {}",
+                    fused.3[k],
+                    composed.3[k]
+                );
+            }
+            // validity may differ only where a projection rounds across an edge of the image
+            assert!(checked > fused.0.len() / 4, "{checked} checked");
+            assert!(differ * 100 < fused.0.len(), "{differ} validities differ");
+        }
+        // non-finite depths stay non-finite
+        let bad = Tensor::from_vec(vec![f32::NAN; h * w], (1, 1, h, w), &Device::Cpu).unwrap();
+        let (x, _, valid) = project_depth(&cameras[1], &points, &bad).unwrap();
+        let x: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+        assert!(x.iter().all(|v| v.is_nan()));
+        assert_eq!(valid.sum_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
+        // a point behind the pinhole has no pixel in the image
+        let behind = Tensor::full(-1f32, (1, 1, h, w), &Device::Cpu).unwrap();
+        let flat = |t: Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
+        let z = flat(points.of(&behind).unwrap().narrow(1, 2, 1).unwrap());
+        let (x, _, valid) = project_depth(&cameras[0], &points, &behind).unwrap();
+        let (x, valid) = (flat(x), flat(valid));
+        let behind: Vec<usize> = (0..h * w).filter(|&k| z[k] < 0.0).collect();
+        assert!(behind.len() > h * w / 2, "{} points behind", behind.len());
+        assert!(behind.iter().all(|&k| x[k] == -2.0 && valid[k] == 0.0));
     }
 
     #[test]

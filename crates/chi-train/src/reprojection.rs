@@ -6,8 +6,9 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{Device, DeviceLocation, Result, Tensor};
 use chi_geometry::{DepthKind, Projection, StereoRig, View};
+use glam::{DMat3, DVec3};
 
-use crate::camera_tensor::{pixel_rays, project};
+use crate::camera_tensor::{pixel_rays, project_depth, DepthPoints};
 use chi_nn::grid_sample::bilinear;
 
 /// Warps images between the views of one rig at one image size (each view through its own
@@ -17,14 +18,11 @@ pub struct Reprojector {
     /// Per view (master, reference): the per-pixel factors turning the view's depth into a 3D
     /// point, ray / ray.z for a pinhole camera, the unit ray otherwise; `(1, 3, H, W)`.
     point_per_depth: [Tensor; 2],
-    /// The same factors turned into the other view's camera frame (the `R` of
-    /// [`motion_to_source`] applied), so that the point there is `depth * factor + T`.
-    source_point_per_depth: [Tensor; 2],
+    /// Per target view: its points in the other (source) view's camera frame,
+    /// `depth * (R factor) + T` with the rigid motion of [`motion_to_source`].
+    in_source: [DepthPoints; 2],
     /// Per view: 1 inside the view's own image circle, `(1, 1, H, W)`.
     own_valid: [Tensor; 2],
-    /// The translation `T` `(1, 3, 1, 1)` of the rigid motion from the target view's camera
-    /// frame into the source view's, for target = master and target = reference.
-    translation_to_source: [Tensor; 2],
 }
 
 /// The reprojectors of the most recently warped rigs (at most `capacity`, the newest first).
@@ -81,26 +79,15 @@ fn slot(view: View) -> usize {
     }
 }
 
-/// `(R (3, 3), T (1, 3, 1, 1))` of `X_source = R X_target + T` as tensors: the calibration's
-/// extrinsics for the master as target, their inverse `R^T (X - T)` for the reference. For a
-/// rectified rig R = I and T = (-B, 0, 0).
-fn motion_to_source(rig: &StereoRig, target: View, device: &Device) -> Result<(Tensor, Tensor)> {
+/// `(R, T)` of `X_source = R X_target + T`: the calibration's extrinsics for the master as
+/// target, their inverse `R^T (X - T)` for the reference. For a rectified rig R = I and
+/// T = (-B, 0, 0).
+fn motion_to_source(rig: &StereoRig, target: View) -> (DMat3, DVec3) {
     let (r, t) = rig.master_to_reference();
-    let (r, t) = match target {
+    match target {
         View::Master => (r, t),
         View::Reference => (r.transpose(), -(r.transpose() * t)),
-    };
-    let rows: Vec<f32> = r
-        .transpose()
-        .to_cols_array()
-        .iter()
-        .map(|&v| v as f32)
-        .collect();
-    let t: Vec<f32> = t.to_array().iter().map(|&v| v as f32).collect();
-    Ok((
-        Tensor::from_vec(rows, (3, 3), device)?,
-        Tensor::from_vec(t, (1, 3, 1, 1), device)?,
-    ))
+    }
 }
 
 impl Reprojector {
@@ -116,19 +103,28 @@ impl Reprojector {
             Ok((point_per_depth, valid))
         };
         let (master, reference) = (per_view(View::Master)?, per_view(View::Reference)?);
-        let (r_m, t_m) = motion_to_source(rig, View::Master, device)?;
-        let (r_r, t_r) = motion_to_source(rig, View::Reference, device)?;
-        let turned = |factors: &Tensor, r: &Tensor| -> Result<Tensor> {
+        let in_source = |target: View, factors: &Tensor| -> Result<DepthPoints> {
+            let (r, t) = motion_to_source(rig, target);
+            let rows: Vec<f32> = r
+                .transpose()
+                .to_cols_array()
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
             let (_, _, h, w) = factors.dims4()?;
-            r.matmul(&factors.reshape((3, h * w))?)?
-                .reshape((1, 3, h, w))
+            let turned = Tensor::from_vec(rows, (3, 3), device)?
+                .matmul(&factors.reshape((3, h * w))?)?
+                .reshape((1, 3, h, w))?;
+            DepthPoints::new(turned, t)
         };
         Ok(Self {
             rig: *rig,
-            source_point_per_depth: [turned(&master.0, &r_m)?, turned(&reference.0, &r_r)?],
+            in_source: [
+                in_source(View::Master, &master.0)?,
+                in_source(View::Reference, &reference.0)?,
+            ],
             point_per_depth: [master.0, reference.0],
             own_valid: [master.1, reference.1],
-            translation_to_source: [t_m, t_r],
         })
     }
 
@@ -151,8 +147,8 @@ impl Reprojector {
     /// (and its lens circle).
     pub fn warp(&self, source: &Tensor, depth: &Tensor, target: View) -> Result<(Tensor, Tensor)> {
         let (b, _, h, w) = depth.dims4()?;
-        let moved = self.in_source(depth, target)?;
-        let (x, y, in_source) = project(self.rig.camera_of(target.other()), &moved)?;
+        let camera = self.rig.camera_of(target.other());
+        let (x, y, in_source) = project_depth(camera, &self.in_source[slot(target)], depth)?;
         let (warped, inside) = bilinear(source, &x, &y)?;
         let valid = in_source
             .mul(&inside)?
@@ -172,13 +168,9 @@ impl Reprojector {
         }
     }
 
-    /// The `target` view's points at `depth` in the other view's camera frame, `(B, 3, H, W)`:
-    /// `depth * (R factor) + T` (for a rectified rig, R = I, the same bits as `R (depth
-    /// factor) + T`).
+    /// The `target` view's points at `depth` in the other view's camera frame, `(B, 3, H, W)`.
     fn in_source(&self, depth: &Tensor, target: View) -> Result<Tensor> {
-        self.source_point_per_depth[slot(target)]
-            .broadcast_mul(depth)?
-            .broadcast_add(&self.translation_to_source[slot(target)])
+        self.in_source[slot(target)].of(depth)
     }
 
     /// A view's own validity (its lens circle), `(1, 1, H, W)`.
