@@ -185,7 +185,7 @@ impl Correlation {
                 self.levels
             );
         }
-        let (sampled, _) = chi_nn::grid_sample::bilinear(&fr, &sweep.x, &sweep.y)?;
+        let sampled = chi_nn::grid_sample::bilinear_samples(&fr, &sweep.x, &sweep.y)?;
         let sampled = sampled.reshape((b, k, self.levels, h, w))?;
         let dot = sampled.broadcast_mul(&fm.unsqueeze(2)?)?.sum(1)?;
         let mut cost = match &self.cosine_scale {

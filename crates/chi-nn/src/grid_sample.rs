@@ -19,14 +19,17 @@ use rayon::prelude::*;
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
 /// Returns the sampled `(B, C, Ho, Wo)` and the inside-the-image mask `(B, 1, Ho, Wo)` in {0, 1}.
 pub fn bilinear(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tensor, Tensor)> {
+    Ok((bilinear_samples(image, x, y)?, inside_mask(image, x, y)?))
+}
+
+/// The samples of [`bilinear`] without its mask (for callers that mask otherwise).
+pub fn bilinear_samples(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<Tensor> {
     if !image.device().is_cpu() {
-        return bilinear_composed(image, x, y);
+        return Ok(bilinear_composed(image, x, y)?.0);
     }
-    let sampled =
-        image
-            .contiguous()?
-            .apply_op3(&x.contiguous()?, &y.contiguous()?, FusedBilinear)?;
-    Ok((sampled, inside_mask(image, x, y)?))
+    image
+        .contiguous()?
+        .apply_op3(&x.contiguous()?, &y.contiguous()?, FusedBilinear)
 }
 
 /// Where `(x, y)` lies inside `[0, W-1] x [0, H-1]` of `image`, `(B, 1, Ho, Wo)` in {0, 1}.

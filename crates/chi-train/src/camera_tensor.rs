@@ -177,18 +177,27 @@ impl DepthPoints {
     }
 }
 
-/// Projects the points of `depth` `(B, 1, H, W)` in `camera`: [`project`] of `points.of(depth)`
-/// (`(x, y, valid)`, each `(B, 1, H, W)`), fused on the CPU. Where a point has no projection
-/// (behind a pinhole, beyond a fisheye's field of view) its pixel is (-2, -2), outside the
-/// image, and its derivative zero; a non-finite depth gives NaN coordinates, so that a
-/// diverging depth reaches the training loop's NaN check.
+/// Projects the points of `depth` `(B, 1, H, W)` in `camera` for bilinear sampling: [`project`]
+/// of `points.of(depth)` (`(x, y, valid)`, each `(B, 1, H, W)`), with `valid` also 0 where the
+/// pixel lies outside `[0, W - 1] x [0, H - 1]`, the sampler's inside; fused on the CPU. Where
+/// a point has no projection (behind a pinhole, beyond a fisheye's field of view) its pixel is
+/// (-2, -2), outside the image, and its derivative zero; a non-finite depth gives NaN
+/// coordinates, so that a diverging depth reaches the training loop's NaN check.
 pub fn project_depth(
     camera: &Camera,
     points: &DepthPoints,
     depth: &Tensor,
 ) -> Result<(Tensor, Tensor, Tensor)> {
     if !depth.device().is_cpu() {
-        return project(camera, &points.of(depth)?);
+        let (x, y, valid) = project(camera, &points.of(depth)?)?;
+        let (w, h) = (camera.width as f64 - 1.0, camera.height as f64 - 1.0);
+        let inside = x
+            .ge(0.0)?
+            .mul(&x.le(w)?)?
+            .mul(&y.ge(0.0)?)?
+            .mul(&y.le(h)?)?
+            .to_dtype(valid.dtype())?;
+        return Ok((x, y, valid.mul(&inside)?.detach()));
     }
     let op = DepthProjection {
         camera: *camera,
@@ -216,8 +225,12 @@ impl DepthProjection {
         let p = factor * d + self.points.translation_f64;
         match self.camera.project_along(p, factor) {
             Some((q, slope)) => {
-                let valid = self.camera.in_image(q) as u8 as f64;
-                [q.x, q.y, valid, slope.x, slope.y]
+                let (w, h) = (
+                    self.camera.width as f64 - 1.0,
+                    self.camera.height as f64 - 1.0,
+                );
+                let inside = q.x >= 0.0 && q.x <= w && q.y >= 0.0 && q.y <= h;
+                [q.x, q.y, inside as u8 as f64, slope.x, slope.y]
             }
             None => [-2.0, -2.0, 0.0, 0.0, 0.0],
         }
@@ -421,7 +434,15 @@ mod tests {
                 let (x, y, valid) = if fused {
                     project_depth(camera, &points, depth.as_tensor()).unwrap()
                 } else {
-                    project(camera, &points.of(depth.as_tensor()).unwrap()).unwrap()
+                    // the composed form, as other devices run it
+                    let (x, y, valid) =
+                        project(camera, &points.of(depth.as_tensor()).unwrap()).unwrap();
+                    let (w, h) = (camera.width as f64 - 1.0, camera.height as f64 - 1.0);
+                    let inside = x.ge(0.0).unwrap().mul(&x.le(w).unwrap()).unwrap();
+                    let inside = inside.mul(&y.ge(0.0).unwrap()).unwrap();
+                    let inside = inside.mul(&y.le(h).unwrap()).unwrap();
+                    let valid = valid.mul(&inside.to_dtype(DType::F32).unwrap()).unwrap();
+                    (x, y, valid)
                 };
                 let loss = ((&x + &y).unwrap() * &weights)
                     .unwrap()

@@ -9,7 +9,7 @@ use chi_geometry::{DepthKind, Projection, StereoRig, View};
 use glam::{DMat3, DVec3};
 
 use crate::camera_tensor::{pixel_rays, project_depth, DepthPoints};
-use chi_nn::grid_sample::bilinear;
+use chi_nn::grid_sample::bilinear_samples;
 
 /// Warps images between the views of one rig at one image size (each view through its own
 /// camera model, [`StereoRig::camera_of`]).
@@ -144,15 +144,23 @@ impl Reprojector {
     /// Reconstructs the `target` view from the other view's image `source` `(B, 3, H, W)` using
     /// the target's `depth` `(B, 1, H, W)`. Returns the warped image and the validity mask
     /// `(B, 1, H, W)`: inside the target's lens circle, and projecting inside the source image
-    /// (and its lens circle).
+    /// (`[0, W - 1] x [0, H - 1]`, where all four taps of the bilinear sample lie in it) and its
+    /// lens circle.
     pub fn warp(&self, source: &Tensor, depth: &Tensor, target: View) -> Result<(Tensor, Tensor)> {
         let (b, _, h, w) = depth.dims4()?;
         let camera = self.rig.camera_of(target.other());
+        let (_, _, sh, sw) = source.dims4()?;
+        if (sw, sh) != (camera.width as usize, camera.height as usize) {
+            candle_core::bail!(
+                "warp: source image {sw}x{sh} is not the {}x{} of its camera; warp images of the \
+                 rig's own size",
+                camera.width,
+                camera.height
+            );
+        }
         let (x, y, in_source) = project_depth(camera, &self.in_source[slot(target)], depth)?;
-        let (warped, inside) = bilinear(source, &x, &y)?;
-        let valid = in_source
-            .mul(&inside)?
-            .broadcast_mul(&self.own_valid[slot(target)])?;
+        let warped = bilinear_samples(source, &x, &y)?;
+        let valid = in_source.broadcast_mul(&self.own_valid[slot(target)])?;
         debug_assert_eq!(valid.dims(), &[b, 1, h, w]);
         Ok((warped, valid))
     }
