@@ -155,9 +155,9 @@ pub(crate) fn for_each_window(
 ) {
     let mut means = WindowMeans::new(x, y, h, w);
     for i in 0..h {
-        let m = means.row(i);
-        for k in 0..w {
-            f(i * w + k, [m[0][k], m[1][k], m[2][k], m[3][k], m[4][k]]);
+        let [m0, m1, m2, m3, m4] = means.row(i);
+        for (k, &mx) in m0.iter().enumerate() {
+            f(i * w + k, [mx, m1[k], m2[k], m3[k], m4[k]]);
         }
     }
 }

@@ -12,7 +12,7 @@ use std::sync::Arc;
 use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, WithDType};
 use chi_geometry::{Camera, Projection};
 use chi_nn::atan2::atan2;
-use glam::{DVec2, DVec3};
+use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 
 /// Unit rays `(1, 3, H, W)` of every pixel centre (camera frame, OpenCV axes) and the validity
@@ -142,9 +142,19 @@ pub struct DepthPoints {
 }
 
 impl DepthPoints {
-    /// The points `depth * factors + translation` (`factors` `(1, 3, H, W)`).
-    pub fn new(factors: Tensor, translation: DVec3) -> Result<Self> {
+    /// The points `depth * (rotation factor) + translation` of the per-pixel `factors`
+    /// `(1, 3, H, W)` (the rotation applied in f32, the same bits as turning every point).
+    pub fn new(factors: &Tensor, rotation: DMat3, translation: DVec3) -> Result<Self> {
         let (_, _, h, w) = factors.dims4()?;
+        let rows: Vec<f32> = rotation
+            .transpose()
+            .to_cols_array()
+            .iter()
+            .map(|&v| v as f32)
+            .collect();
+        let factors = Tensor::from_vec(rows, (3, 3), factors.device())?
+            .matmul(&factors.reshape((3, h * w))?)?
+            .reshape((1, 3, h, w))?;
         let planes: Vec<f32> = factors.flatten_all()?.to_vec1()?;
         let n = h * w;
         let factors_f64 = (0..n)
@@ -388,20 +398,8 @@ mod tests {
         let (w, h) = (40usize, 30usize);
         let target = Camera::equidistant_fov(w as u32, h as u32, 200.0).unwrap();
         let (rays, _) = pixel_rays(&target, &Device::Cpu).unwrap();
-        let turn = glam::DMat3::from_euler(glam::EulerRot::YXZ, 0.05, -0.03, 0.02);
-        let rows: Vec<f32> = turn
-            .transpose()
-            .to_cols_array()
-            .iter()
-            .map(|&v| v as f32)
-            .collect();
-        let factors = Tensor::from_vec(rows, (3, 3), &Device::Cpu)
-            .unwrap()
-            .matmul(&rays.reshape((3, h * w)).unwrap())
-            .unwrap()
-            .reshape((1, 3, h, w))
-            .unwrap();
-        let points = DepthPoints::new(factors, DVec3::new(-0.3, 0.02, 0.01)).unwrap();
+        let turn = DMat3::from_euler(glam::EulerRot::YXZ, 0.05, -0.03, 0.02);
+        let points = DepthPoints::new(&rays, turn, DVec3::new(-0.3, 0.02, 0.01)).unwrap();
         let k = Intrinsics {
             fx: 14.0,
             fy: 14.5,

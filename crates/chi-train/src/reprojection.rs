@@ -105,17 +105,7 @@ impl Reprojector {
         let (master, reference) = (per_view(View::Master)?, per_view(View::Reference)?);
         let in_source = |target: View, factors: &Tensor| -> Result<DepthPoints> {
             let (r, t) = motion_to_source(rig, target);
-            let rows: Vec<f32> = r
-                .transpose()
-                .to_cols_array()
-                .iter()
-                .map(|&v| v as f32)
-                .collect();
-            let (_, _, h, w) = factors.dims4()?;
-            let turned = Tensor::from_vec(rows, (3, 3), device)?
-                .matmul(&factors.reshape((3, h * w))?)?
-                .reshape((1, 3, h, w))?;
-            DepthPoints::new(turned, t)
+            DepthPoints::new(factors, r, t)
         };
         Ok(Self {
             rig: *rig,
@@ -260,20 +250,8 @@ mod tests {
         assert_eq!(*Reprojector::shared(&a, &Device::Cpu).unwrap().rig(), a);
     }
 
-    /// A turned rig (toe-in, pitch and roll): the master's points at 2 m land where
-    /// chi-geometry's f64 `reference_pixel` puts them, the reference measures the depth of
-    /// chi-geometry's `to_reference` point, and the reference's points at its own depth come
-    /// back to the master pixel they were seen at (the inverse motion).
-    #[test]
-    fn a_turned_rig_warps_where_the_geometry_says_in_both_directions() {
-        let (w, h) = (64usize, 48usize);
-        let camera = Camera::pinhole_hfov(w as u32, h as u32, 90.0).unwrap();
-        let rig = StereoRig::new(camera, 0.5).with_rotation(chi_geometry::RigRotation {
-            toe_in_deg: 4.0,
-            pitch_deg: -2.0,
-            roll_deg: 3.0,
-        });
-        let rep = Reprojector::new(&rig, &Device::Cpu).unwrap();
+    /// A ramp image `(1, 3, h, w)`: the pixel's column and row in the first two channels.
+    fn ramp(h: usize, w: usize) -> Tensor {
         let ramp: Vec<f32> = (0..3 * h * w)
             .map(|k| match k / (h * w) {
                 0 => (k % w) as f32,
@@ -281,9 +259,19 @@ mod tests {
                 _ => 0.0,
             })
             .collect();
-        let ramp = Tensor::from_vec(ramp, (1, 3, h, w), &Device::Cpu).unwrap();
+        Tensor::from_vec(ramp, (1, 3, h, w), &Device::Cpu).unwrap()
+    }
+
+    /// The master's points at 2 m warped from a ramp in the reference: over the pixels that
+    /// land inside the reference (a pixel clear of its edge), how many, the largest distance
+    /// of the warped coordinates from chi-geometry's f64 `reference_pixel`, and the largest
+    /// difference of `depth_in_source` from `expected` (of the master's ray at the pixel).
+    fn master_warp_errors(rig: &StereoRig, expected: impl Fn(DVec3) -> f64) -> (usize, f64, f64) {
+        let master = rig.camera_of(View::Master);
+        let (w, h) = (master.width as usize, master.height as usize);
+        let rep = Reprojector::new(rig, &Device::Cpu).unwrap();
         let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
-        let (warped, valid) = rep.warp(&ramp, &depth, View::Master).unwrap();
+        let (warped, valid) = rep.warp(&ramp(h, w), &depth, View::Master).unwrap();
         let warped: Vec<Vec<Vec<f32>>> = warped.squeeze(0).unwrap().to_vec3().unwrap();
         let valid: Vec<Vec<f32>> = valid.reshape((h, w)).unwrap().to_vec2().unwrap();
         let seen = rep.depth_in_source(&depth, View::Master).unwrap();
@@ -300,17 +288,36 @@ mod tests {
                 checked += 1;
                 let got = DVec2::new(warped[0][i][j] as f64, warped[1][i][j] as f64);
                 error = error.max((got - q).length());
-                let ray = camera.unproject(px).unwrap();
-                let z = rig.to_reference(ray / ray.z * 2.0).z;
-                depth_error = depth_error.max((seen[i][j] as f64 - z).abs());
+                let ray = master.unproject(px).unwrap();
+                depth_error = depth_error.max((seen[i][j] as f64 - expected(ray)).abs());
             }
         }
+        (checked, error, depth_error)
+    }
+
+    /// A turned rig (toe-in, pitch and roll): the master's points at 2 m land where
+    /// chi-geometry's f64 `reference_pixel` puts them, the reference measures the depth of
+    /// chi-geometry's `to_reference` point, and the reference's points at its own depth come
+    /// back to the master pixel they were seen at (the inverse motion).
+    #[test]
+    fn a_turned_rig_warps_where_the_geometry_says_in_both_directions() {
+        let (w, h) = (64usize, 48usize);
+        let camera = Camera::pinhole_hfov(w as u32, h as u32, 90.0).unwrap();
+        let rig = StereoRig::new(camera, 0.5).with_rotation(chi_geometry::RigRotation {
+            toe_in_deg: 4.0,
+            pitch_deg: -2.0,
+            roll_deg: 3.0,
+        });
+        let (checked, error, depth_error) =
+            master_warp_errors(&rig, |ray| rig.to_reference(ray / ray.z * 2.0).z);
         assert!(checked > h * w / 4, "only {checked} pixels land inside");
         assert!(error < 1e-3, "warped coordinates off by {error} px");
         assert!(depth_error < 1e-5, "reference depth off by {depth_error} m");
         // the reference's points at the depth it measures go back to the master's pixels
+        let rep = Reprojector::new(&rig, &Device::Cpu).unwrap();
+        let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
         let back_depth = rep.depth_in_source(&depth, View::Reference).unwrap();
-        let (back, valid) = rep.warp(&ramp, &depth, View::Reference).unwrap();
+        let (back, valid) = rep.warp(&ramp(h, w), &depth, View::Reference).unwrap();
         let back: Vec<Vec<Vec<f32>>> = back.squeeze(0).unwrap().to_vec3().unwrap();
         let valid: Vec<Vec<f32>> = valid.reshape((h, w)).unwrap().to_vec2().unwrap();
         let back_depth: Vec<Vec<f32>> = back_depth.reshape((h, w)).unwrap().to_vec2().unwrap();
@@ -343,38 +350,8 @@ mod tests {
         let master = Camera::pinhole_hfov(w as u32, h as u32, 90.0).unwrap();
         let fisheye = Camera::equidistant_fov(w as u32, h as u32, 190.0).unwrap();
         let rig = StereoRig::new(master, 0.5).with_reference_camera(fisheye);
-        let rep = Reprojector::new(&rig, &Device::Cpu).unwrap();
-        let ramp: Vec<f32> = (0..3 * h * w)
-            .map(|k| match k / (h * w) {
-                0 => (k % w) as f32,
-                1 => ((k / w) % h) as f32,
-                _ => 0.0,
-            })
-            .collect();
-        let source = Tensor::from_vec(ramp, (1, 3, h, w), &Device::Cpu).unwrap();
-        let depth = Tensor::full(2f32, (1, 1, h, w), &Device::Cpu).unwrap();
-        let (warped, valid) = rep.warp(&source, &depth, View::Master).unwrap();
-        let warped: Vec<Vec<Vec<f32>>> = warped.squeeze(0).unwrap().to_vec3().unwrap();
-        let valid: Vec<Vec<f32>> = valid.reshape((h, w)).unwrap().to_vec2().unwrap();
-        let seen = rep.depth_in_source(&depth, View::Master).unwrap();
-        let seen: Vec<Vec<f32>> = seen.reshape((h, w)).unwrap().to_vec2().unwrap();
-        let (mut checked, mut error, mut depth_error) = (0, 0f64, 0f64);
-        for i in 0..h {
-            for j in 0..w {
-                let px = DVec2::new(j as f64, i as f64);
-                let q = rig.reference_pixel(px, 0.5).unwrap();
-                let inner = q.x > 1.0 && q.y > 1.0 && q.x < w as f64 - 2.0 && q.y < h as f64 - 2.0;
-                if valid[i][j] < 0.5 || !inner {
-                    continue;
-                }
-                checked += 1;
-                let got = DVec2::new(warped[0][i][j] as f64, warped[1][i][j] as f64);
-                error = error.max((got - q).length());
-                let ray = master.unproject(px).unwrap();
-                let range = rig.to_reference(ray / ray.z * 2.0).length();
-                depth_error = depth_error.max((seen[i][j] as f64 - range).abs());
-            }
-        }
+        let (checked, error, depth_error) =
+            master_warp_errors(&rig, |ray| rig.to_reference(ray / ray.z * 2.0).length());
         assert!(checked > h * w / 4, "only {checked} pixels land inside");
         assert!(error < 1e-3, "warped coordinates off by {error} px");
         assert!(depth_error < 1e-5, "reference range off by {depth_error} m");
