@@ -299,7 +299,9 @@ fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted)
         let weights = taps.weights();
         let (dwx, dwy) = taps.weight_slopes();
         let (mut sx, mut sy) = (0.0, 0.0);
-        if let Some(px) = taps.all_inside(&pixels, d).filter(|_| !wanted.image) {
+        // only the coordinates' gradients wanted (the pixels are interleaved for them)
+        let fast = wanted.coords && !wanted.image;
+        if let Some(px) = fast.then(|| taps.all_inside(&pixels, d)).flatten() {
             // the usual case, without a test per tap: the same sums
             let row = d.w * d.c;
             for c in 0..d.c {
@@ -615,6 +617,51 @@ mod tests {
             [bits(&g_img), bits(&g_x), bits(&g_y)]
         };
         assert_eq!(gradients(true), gradients(false), "gradients at ({x}, {y})");
+    }
+
+    /// The gradient of the image alone and of the coordinates alone (the other input data),
+    /// at points inside and across the edge, equal those of both at once.
+    #[test]
+    fn either_gradient_alone_equals_its_share_of_both() {
+        let dev = Device::Cpu;
+        let img = Tensor::rand(0f32, 1.0, (2, 3, 6, 7), &dev).unwrap();
+        let x = Tensor::rand(-1.5f32, 7.5, (2, 1, 4, 5), &dev).unwrap();
+        let y = Tensor::rand(-1.5f32, 6.5, (2, 1, 4, 5), &dev).unwrap();
+        let g = Tensor::randn(0f32, 1.0, (2, 3, 4, 5), &dev).unwrap();
+        let grads = |track_image: bool, track_coords: bool| {
+            let var = |t: &Tensor, tracked: bool| -> (Option<Var>, Tensor) {
+                if tracked {
+                    let v = Var::from_tensor(t).unwrap();
+                    let t = v.as_tensor().clone();
+                    (Some(v), t)
+                } else {
+                    (None, t.clone())
+                }
+            };
+            let (vi, ti) = var(&img, track_image);
+            let (vx, tx) = var(&x, track_coords);
+            let (vy, ty) = var(&y, track_coords);
+            let loss = (bilinear_samples(&ti, &tx, &ty).unwrap() * &g).unwrap();
+            let store = loss.sum_all().unwrap().backward().unwrap();
+            let get = |v: &Option<Var>| -> Option<Vec<f32>> {
+                let v = v.as_ref()?;
+                Some(
+                    store
+                        .get(v.as_tensor())?
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1()
+                        .unwrap(),
+                )
+            };
+            (get(&vi), get(&vx), get(&vy))
+        };
+        let both = grads(true, true);
+        let (image, _, _) = grads(true, false);
+        let (_, gx, gy) = grads(false, true);
+        assert!(both.0.is_some() && both.1.is_some());
+        assert_eq!(image, both.0);
+        assert_eq!((gx, gy), (both.1, both.2));
     }
 
     #[test]
