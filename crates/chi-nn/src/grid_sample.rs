@@ -4,10 +4,12 @@
 //!
 //! Coordinates are in pixels with chi's convention: the centre of pixel (column i, row j) is at
 //! (i, j). Taps outside the image contribute zero; [`bilinear`] also returns where the sample
-//! point lies inside `[0, W-1] x [0, H-1]`, so losses can ignore the border.
+//! point lies inside `[0, W-1] x [0, H-1]`, so losses can ignore the border
+//! ([`bilinear_samples`] gives the samples alone).
 //!
-//! On the CPU [`bilinear`] is one fused kernel (a candle `CustomOp3`: one pass forward, one
-//! scatter pass for the image gradient and one for the coordinate gradients); elsewhere it is
+//! On the CPU [`bilinear`] is one fused kernel (a candle `CustomOp3`: one pass forward and one
+//! backward, point by point, each point's taps found once for all its channels, the
+//! coordinates' gradients read from the image with its channels interleaved); elsewhere it is
 //! [`bilinear_composed`], the same from candle's basic ops (gather, floor, masks: about forty
 //! ops and their gradients), which the tests compare it against. A non-finite coordinate gives
 //! NaN in both, so a diverging depth is caught by the training loop's NaN check.
