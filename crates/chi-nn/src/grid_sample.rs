@@ -138,24 +138,24 @@ impl Taps {
         if !(x.is_finite() && y.is_finite()) {
             return Self::default();
         }
-        // The corner in integers: the floor of the point clamped a pixel beyond the image
-        // (where every tap is outside anyway, so that the conversion cannot saturate), and the
-        // point's offsets from it (used only where a tap is inside, so within the clamp).
-        let floor = |v: f64, n: usize| {
-            let v = v.clamp(-2.0, n as f64 + 1.0);
-            let t = v as i64; // towards zero
-            t - ((t as f64) > v) as i64
-        };
-        let (xi, yi) = (floor(x, w), floor(y, h));
-        let (x0, y0) = (xi as f64, yi as f64);
+        // The corner: the floor of the point clamped a pixel beyond the image (where every tap
+        // is outside anyway, so that the conversion to integers is exact), and the point's
+        // offsets from it (used only where a tap is inside, so within the clamp). `floor` is
+        // one instruction in the dispatched builds (SSE4.1 and wider).
+        let floor = |v: f64, n: usize| v.clamp(-2.0, n as f64 + 1.0).floor();
+        let (x0, y0) = (floor(x, w), floor(y, h));
+        let (xi, yi) = (x0 as i64, y0 as i64);
         let (mut index, mut inside) = ([0u32; 4], 0u8);
         let (cols, rows) = (w as i64, h as i64);
+        // which of the two columns and two rows lie inside, tested once each, without branches
+        let col_in = [(0..cols).contains(&xi), (-1..cols - 1).contains(&xi)];
+        let row_in = [(0..rows).contains(&yi), (-1..rows - 1).contains(&yi)];
         for (k, index) in index.iter_mut().enumerate() {
-            let (c, r) = (xi + (k & 1) as i64, yi + (k >> 1) as i64);
-            if c >= 0 && c < cols && r >= 0 && r < rows {
-                *index = (r * cols + c) as u32;
-                inside |= 1 << k;
-            }
+            let (dc, dr) = (k & 1, k >> 1);
+            let is_in = col_in[dc] & row_in[dr];
+            let i = (yi + dr as i64) * cols + xi + dc as i64;
+            *index = if is_in { i as u32 } else { 0 };
+            inside |= (is_in as u8) << k;
         }
         Self {
             index,
