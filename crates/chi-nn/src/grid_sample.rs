@@ -270,7 +270,7 @@ struct ItemBwd<'a, T> {
     ys: &'a [T],
     grad: &'a [T],
     g_img: &'a mut [f64],
-    g_xy: [&'a mut [f64]; 2],
+    g_xy: [&'a mut [T]; 2],
 }
 
 crate::simd_kernel! {
@@ -314,7 +314,7 @@ fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted)
                     sy += g * v * dwy[k];
                 }
             }
-            (g_x[p], g_y[p]) = (sx, sy);
+            (g_x[p], g_y[p]) = (T::from_f64(sx), T::from_f64(sy));
             continue;
         }
         for c in 0..d.c {
@@ -335,11 +335,12 @@ fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted)
             }
         }
         if wanted.coords {
-            (g_x[p], g_y[p]) = if taps.finite {
+            let (sx, sy) = if taps.finite {
                 (sx, sy)
             } else {
                 (f64::NAN, f64::NAN)
             };
+            (g_x[p], g_y[p]) = (T::from_f64(sx), T::from_f64(sy));
         }
     }
 }
@@ -354,15 +355,24 @@ fn sample_bwd<T: WithDType>(
     grad: &[T],
     d: Dims,
     wanted: Wanted,
-) -> (Vec<T>, Vec<T>, Vec<T>) {
+) -> Vec<T> {
     let size = |wanted: bool, n: usize| if wanted { n } else { 0 };
     let image = d.c * d.h * d.w;
-    let batches: Vec<_> = (0..d.b)
+    // the packed output: the image's gradient, then x's and y's; the coordinates' written in
+    // place, the image's summed in f64 first
+    let (n_img, n) = (size(wanted.image, d.b * image), size(wanted.coords, d.n));
+    let mut out = vec![T::zero(); n_img + 2 * d.b * n];
+    let (img_part, coords) = out.split_at_mut(n_img);
+    let (gx, gy) = coords.split_at_mut(d.b * n);
+    let items: Vec<_> = item_chunks(gx, n, d.b)
+        .into_iter()
+        .zip(item_chunks(gy, n, d.b))
+        .collect();
+    let images: Vec<Vec<f64>> = items
         .into_par_iter()
-        .map(|b| {
+        .enumerate()
+        .map(|(b, (g_x, g_y))| {
             let mut g_img = vec![0f64; size(wanted.image, image)];
-            let n = size(wanted.coords, d.n);
-            let (mut g_x, mut g_y) = (vec![0f64; n], vec![0f64; n]);
             let points = b * d.n..(b + 1) * d.n;
             let item = ItemBwd {
                 img: &img[b * image..][..image],
@@ -370,20 +380,25 @@ fn sample_bwd<T: WithDType>(
                 ys: &ys[points],
                 grad: &grad[b * d.c * d.n..][..d.c * d.n],
                 g_img: &mut g_img,
-                g_xy: [&mut g_x, &mut g_y],
+                g_xy: [g_x, g_y],
             };
             sample_bwd_item(item, d, wanted);
-            (g_img, g_x, g_y)
+            g_img
         })
         .collect();
-    let cast = |v: Vec<f64>| v.into_iter().map(T::from_f64);
-    let (mut g_img, mut g_x, mut g_y) = (Vec::new(), Vec::new(), Vec::new());
-    for (i, x, y) in batches {
-        g_img.extend(cast(i));
-        g_x.extend(cast(x));
-        g_y.extend(cast(y));
+    for (dst, src) in img_part.iter_mut().zip(images.concat()) {
+        *dst = T::from_f64(src);
     }
-    (g_img, g_x, g_y)
+    out
+}
+
+/// `v` cut into `items` chunks of `len` (empty chunks when `len` is 0: a gradient not wanted).
+fn item_chunks<T>(v: &mut [T], len: usize, items: usize) -> Vec<&mut [T]> {
+    if len == 0 {
+        (0..items).map(|_| <&mut [T]>::default()).collect()
+    } else {
+        v.chunks_mut(len).collect()
+    }
 }
 
 /// Which gradients a backward computes: those of the inputs that track one. The warp's
@@ -420,10 +435,7 @@ impl CustomOp3 for FusedBilinearBwd {
         let d = Dims::of(l1.dims(), coords, coords)?;
         let half = d.b * d.n;
         let out = ternary!(self.name(), (s1, l1), (s2, l2), (s3, l3), |img, xy, g| {
-            let (mut packed, gx, gy) = sample_bwd(img, &xy[..half], &xy[half..], g, d, self.0);
-            packed.extend(gx);
-            packed.extend(gy);
-            packed
+            sample_bwd(img, &xy[..half], &xy[half..], g, d, self.0)
         });
         let (image, coords) = (self.0.image, self.0.coords);
         let parts = [

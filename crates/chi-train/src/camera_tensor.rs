@@ -246,26 +246,26 @@ impl DepthProjection {
         }
     }
 
+    /// The five planes `(5, B, 1, H, W)` of `depth` `(B, 1, H, W)` (`n` pixels an image),
+    /// written in place, the images in parallel.
     fn planes<T: WithDType>(&self, depth: &[T], n: usize) -> Vec<T> {
-        let images: Vec<Vec<[f64; 5]>> = depth
-            .par_chunks(n)
-            .map(|image| {
-                let mut out = vec![[0.0; 5]; n];
-                for (k, (out, d)) in out.iter_mut().zip(image).enumerate() {
-                    *out = self.pixel(k, d.to_f64());
-                }
-                out
-            })
-            .collect();
         let size = depth.len();
         let mut out = vec![T::zero(); 5 * size];
-        for (b, image) in images.iter().enumerate() {
-            for (k, v) in image.iter().enumerate() {
-                for (plane, &v) in v.iter().enumerate() {
-                    out[plane * size + b * n + k] = T::from_f64(v);
+        let (x, rest) = out.split_at_mut(size);
+        let (y, rest) = rest.split_at_mut(size);
+        let (valid, rest) = rest.split_at_mut(size);
+        let (dx, dy) = rest.split_at_mut(size);
+        x.par_chunks_mut(n)
+            .zip(y.par_chunks_mut(n))
+            .zip(valid.par_chunks_mut(n))
+            .zip(dx.par_chunks_mut(n).zip(dy.par_chunks_mut(n)))
+            .zip(depth.par_chunks(n))
+            .for_each(|((((x, y), valid), (dx, dy)), depth)| {
+                for (k, d) in depth.iter().enumerate() {
+                    let [a, b, c, e, f] = self.pixel(k, d.to_f64()).map(T::from_f64);
+                    (x[k], y[k], valid[k], dx[k], dy[k]) = (a, b, c, e, f);
                 }
-            }
-        }
+            });
         out
     }
 }
