@@ -96,6 +96,11 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// The pixel `(fx * m.x + cx, fy * m.y + cy)` of normalised (distorted) coordinates `m`.
+    pub fn pixel(&self, m: DVec2) -> DVec2 {
+        DVec2::new(self.fx * m.x + self.cx, self.fy * m.y + self.cy)
+    }
+
     /// The 3x3 matrix K, row-major.
     pub fn k_matrix(&self) -> [[f64; 3]; 3] {
         [
@@ -635,8 +640,7 @@ impl Camera {
                 (m.x, m.y)
             }
         };
-        let k = &self.intrinsics;
-        Some(DVec2::new(k.fx * mx + k.cx, k.fy * my + k.cy))
+        Some(self.intrinsics.pixel(DVec2::new(mx, my)))
     }
 
     /// [`Camera::project`] of `p` and the derivative of the pixel along `v`, `d/dt
@@ -686,8 +690,7 @@ impl Camera {
             }
         };
         let k = &self.intrinsics;
-        let pixel = DVec2::new(k.fx * m.x + k.cx, k.fy * m.y + k.cy);
-        Some((pixel, DVec2::new(k.fx * dm.x, k.fy * dm.y)))
+        Some((k.pixel(m), DVec2::new(k.fx * dm.x, k.fy * dm.y)))
     }
 
     /// Unit ray direction in the camera frame for continuous pixel coordinates, or `None` when the

@@ -21,7 +21,8 @@ use rayon::prelude::*;
 /// Samples `image` `(B, C, H, W)` at pixel coordinates `x`, `y` `(B, 1, Ho, Wo)`.
 /// Returns the sampled `(B, C, Ho, Wo)` and the inside-the-image mask `(B, 1, Ho, Wo)` in {0, 1}.
 pub fn bilinear(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tensor, Tensor)> {
-    Ok((bilinear_samples(image, x, y)?, inside_mask(image, x, y)?))
+    let (_, _, h, w) = image.dims4()?;
+    Ok((bilinear_samples(image, x, y)?, inside_mask(x, y, h, w)?))
 }
 
 /// The samples of [`bilinear`] without its mask (for callers that mask otherwise).
@@ -34,9 +35,9 @@ pub fn bilinear_samples(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<Tensor
         .apply_op3(&x.contiguous()?, &y.contiguous()?, FusedBilinear)
 }
 
-/// Where `(x, y)` lies inside `[0, W-1] x [0, H-1]` of `image`, `(B, 1, Ho, Wo)` in {0, 1}.
-fn inside_mask(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<Tensor> {
-    let (_, _, h, w) = image.dims4()?;
+/// Where `(x, y)` lies inside `[0, W-1] x [0, H-1]` of an `h x w` image (all four taps of its
+/// sample inside the image), in {0, 1} of `x`'s type and shape, detached.
+pub fn inside_mask(x: &Tensor, y: &Tensor, h: usize, w: usize) -> Result<Tensor> {
     let inside = x
         .ge(0.0)?
         .mul(&x.le((w - 1) as f64)?)?
@@ -83,7 +84,7 @@ pub fn bilinear_composed(image: &Tensor, x: &Tensor, y: &Tensor) -> Result<(Tens
             None => term,
         });
     }
-    Ok((out.expect("four taps"), inside_mask(image, x, y)?))
+    Ok((out.expect("four taps"), inside_mask(x, y, h, w)?))
 }
 
 /// Mean over the last three dimensions `(C, H, W)` of each batch item, as `(B,)`.
@@ -296,19 +297,20 @@ fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted)
     } else {
         Vec::new()
     };
+    // only the coordinates' gradients wanted (the pixels are interleaved for them): the fast
+    // path for points with all four taps inside, the taps' offsets in the interleaved pixels
+    let fast = wanted.coords && !wanted.image;
+    let offsets = [0, d.c, d.w * d.c, (d.w + 1) * d.c];
     for (p, (x, y)) in xs.iter().zip(ys).enumerate() {
         let taps = Taps::of(x.to_f64(), y.to_f64(), d.h, d.w);
         let weights = taps.weights();
         let (dwx, dwy) = taps.weight_slopes();
         let (mut sx, mut sy) = (0.0, 0.0);
-        // only the coordinates' gradients wanted (the pixels are interleaved for them)
-        let fast = wanted.coords && !wanted.image;
         if let Some(px) = fast.then(|| taps.all_inside(&pixels, d)).flatten() {
             // the usual case, without a test per tap: the same sums
-            let row = d.w * d.c;
             for c in 0..d.c {
                 let g = grad[c * d.n + p].to_f64();
-                for (k, offset) in [0, d.c, row, row + d.c].into_iter().enumerate() {
+                for (k, offset) in offsets.into_iter().enumerate() {
                     let v = px[offset + c].to_f64();
                     sx += g * v * dwx[k];
                     sy += g * v * dwy[k];
@@ -345,9 +347,9 @@ fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted)
     }
 }
 
-/// Backward: the image gradient `(B, C, H, W)` (empty unless `wanted.image`) and the
-/// coordinate gradients `(B, Ho*Wo)` each (empty unless `wanted.coords`); the batch's images
-/// in parallel.
+/// Backward: the image gradient `(B, C, H, W)` (when `wanted.image`), then the coordinates'
+/// gradients by x and by y, `(B, Ho*Wo)` each (when `wanted.coords`), packed one after another
+/// in one vector; the batch's images in parallel.
 fn sample_bwd<T: WithDType>(
     img: &[T],
     xs: &[T],

@@ -101,6 +101,17 @@ fn sign(v: f64) -> f64 {
     }
 }
 
+/// The rows and columns of an `h x w` plane whose forward difference along x or y stays
+/// inside it, and the step to the next element: `(rows, cols, step)`.
+#[inline(always)]
+fn difference_span(h: usize, w: usize, along_y: bool) -> (usize, usize, usize) {
+    if along_y {
+        (h - 1, w, w)
+    } else {
+        (h, w - 1, 1)
+    }
+}
+
 /// The forward differences `v[k + step] - v[k]` of an `h x w` plane that stay inside it, as
 /// `(k, difference)`: along x (`step` 1) or along y (`step` w).
 #[inline(always)]
@@ -110,11 +121,7 @@ fn differences<'a, T: WithDType>(
     w: usize,
     along_y: bool,
 ) -> impl Iterator<Item = (usize, f64)> + 'a {
-    let (rows, cols, step) = if along_y {
-        (h - 1, w, w)
-    } else {
-        (h, w - 1, 1)
-    };
+    let (rows, cols, step) = difference_span(h, w, along_y);
     (0..rows).flat_map(move |j| {
         (j * w..j * w + cols).map(move |k| (k, v[k + step].to_f64() - v[k].to_f64()))
     })
@@ -141,16 +148,16 @@ fn planes_body<T: Float>(
     w: usize,
     inverse: bool,
 ) -> Planes {
-    let d: Vec<f64> = depth
-        .iter()
-        .map(|&v| {
-            if inverse {
-                1.0 / v.to_f64()
-            } else {
-                v.to_f64()
-            }
-        })
-        .collect();
+    // loops into buffers, not `collect` (whose out-of-line code would not be compiled for
+    // the kernel's SIMD target)
+    let mut d = vec![0.0; depth.len()];
+    for (d, v) in d.iter_mut().zip(depth) {
+        *d = if inverse {
+            1.0 / v.to_f64()
+        } else {
+            v.to_f64()
+        };
+    }
     let mean = d.iter().sum::<f64>() / (h * w) as f64;
     Planes {
         d,
@@ -166,11 +173,7 @@ fn planes_body<T: Float>(
 #[inline(always)]
 fn edge_weights<T: Float>(image: &[T], c: usize, h: usize, w: usize, along_y: bool) -> Vec<f64> {
     let mut s = vec![0.0; h * w];
-    let (rows, cols, step) = if along_y {
-        (h - 1, w, w)
-    } else {
-        (h, w - 1, 1)
-    };
+    let (rows, cols, step) = difference_span(h, w, along_y);
     for plane in image.chunks_exact(h * w) {
         for j in 0..rows {
             let start = j * w;

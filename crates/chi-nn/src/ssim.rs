@@ -60,6 +60,13 @@ fn sum3(v: &[f64], out: &mut [f64]) {
     }
 }
 
+/// The rows of row `i`'s 3-row window in an `h`-row plane, edges replicated: `[above, i,
+/// below]`. Kept three at a time, row `r` at slot `r % 3`.
+#[inline(always)]
+fn window_rows(i: usize, h: usize) -> [usize; 3] {
+    [i.saturating_sub(1), i, (i + 1).min(h - 1)]
+}
+
 /// `out[k] = a[k] + b[k] + c[k]` (separate slices, so the loop vectorises).
 #[inline(always)]
 fn add3(a: &[f64], b: &[f64], c: &[f64], out: &mut [f64]) {
@@ -108,8 +115,8 @@ impl<'a> WindowMeans<'a> {
     /// The five window means of row `i`; rows must be asked for in order, each once.
     #[inline(always)]
     pub(crate) fn row(&mut self, i: usize) -> [&[f64]; 5] {
-        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(self.h - 1));
-        while self.next <= hi {
+        let rows = window_rows(i, self.h);
+        while self.next <= rows[2] {
             let r = self.next;
             let (x, y) = (
                 &self.x[r * self.w..][..self.w],
@@ -133,7 +140,7 @@ impl<'a> WindowMeans<'a> {
             sum3(product, sxy);
             self.next += 1;
         }
-        let [above, row, below] = [lo, i, hi].map(|r| &self.sums[r % 3]);
+        let [above, row, below] = rows.map(|r| &self.sums[r % 3]);
         for (j, means) in self.means.iter_mut().enumerate() {
             add3(&above[j], &row[j], &below[j], means);
             means.iter_mut().for_each(|m| *m /= 9.0);
@@ -250,8 +257,7 @@ pub(crate) fn ssim_backward(
     };
     let mut back = rows();
     let mut emit = |i: usize, sums: &[[Vec<f64>; 5]; 3]| {
-        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(h - 1));
-        let (above, row, below) = (&sums[lo % 3], &sums[i % 3], &sums[hi % 3]);
+        let [above, row, below] = window_rows(i, h).map(|r| &sums[r % 3]);
         for (j, back) in back.iter_mut().enumerate() {
             if needed[j] {
                 add3(&above[j], &row[j], &below[j], back);
@@ -276,7 +282,7 @@ pub(crate) fn ssim_backward(
     for r in 0..h {
         let m = means.row(r);
         let [g0, g1, g2, g3, g4] = &mut gm;
-        mean_gradients(m, &g[r * w..][..w], &grad, [g0, g1, g2, g3, g4]);
+        mean_gradients(m, &g[r * w..][..w], &grad, g0, g1, g2, g3, g4);
         for (j, sum) in sums[r % 3].iter_mut().enumerate() {
             if needed[j] {
                 sum3(&gm[j], sum);
@@ -290,22 +296,12 @@ pub(crate) fn ssim_backward(
     (gx, gy)
 }
 
-/// One row's gradients by its five window means, `out[j][k] = grad(g[k], s_k) * ds_k/dm_j / 9`
+/// One row's gradients by its five window means, `o_j[k] = grad(g[k], s_k) * ds_k/dm_j / 9`
 /// (the 9 of the mean). The outputs come as separate slices so that the compiler knows they
 /// do not overlap and vectorises the loop.
 #[inline(always)]
-fn mean_gradients(
-    m: [&[f64]; 5],
-    g: &[f64],
-    grad: &impl Fn(f64, f64) -> f64,
-    [o0, o1, o2, o3, o4]: [&mut [f64]; 5],
-) {
-    mean_gradients_into(m, g, grad, o0, o1, o2, o3, o4);
-}
-
-#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn mean_gradients_into(
+fn mean_gradients(
     [m0, m1, m2, m3, m4]: [&[f64]; 5],
     g: &[f64],
     grad: &impl Fn(f64, f64) -> f64,

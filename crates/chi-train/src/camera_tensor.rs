@@ -12,6 +12,7 @@ use std::sync::Arc;
 use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, WithDType};
 use chi_geometry::{Camera, Projection};
 use chi_nn::atan2::atan2;
+use chi_nn::grid_sample::inside_mask;
 use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 
@@ -200,14 +201,9 @@ pub fn project_depth(
 ) -> Result<(Tensor, Tensor, Tensor)> {
     if !depth.device().is_cpu() {
         let (x, y, valid) = project(camera, &points.of(depth)?)?;
-        let (w, h) = (camera.width as f64 - 1.0, camera.height as f64 - 1.0);
-        let inside = x
-            .ge(0.0)?
-            .mul(&x.le(w)?)?
-            .mul(&y.ge(0.0)?)?
-            .mul(&y.le(h)?)?
-            .to_dtype(valid.dtype())?;
-        return Ok((x, y, valid.mul(&inside)?.detach()));
+        let (h, w) = (camera.height as usize, camera.width as usize);
+        let inside = inside_mask(&x, &y, h, w)?;
+        return Ok((x, y, valid.mul(&inside)?));
     }
     let op = DepthProjection {
         camera: *camera,
@@ -435,11 +431,8 @@ mod tests {
                     // the composed form, as other devices run it
                     let (x, y, valid) =
                         project(camera, &points.of(depth.as_tensor()).unwrap()).unwrap();
-                    let (w, h) = (camera.width as f64 - 1.0, camera.height as f64 - 1.0);
-                    let inside = x.ge(0.0).unwrap().mul(&x.le(w).unwrap()).unwrap();
-                    let inside = inside.mul(&y.ge(0.0).unwrap()).unwrap();
-                    let inside = inside.mul(&y.le(h).unwrap()).unwrap();
-                    let valid = valid.mul(&inside.to_dtype(DType::F32).unwrap()).unwrap();
+                    let (h, w) = (camera.height as usize, camera.width as usize);
+                    let valid = valid.mul(&inside_mask(&x, &y, h, w).unwrap()).unwrap();
                     (x, y, valid)
                 };
                 let loss = ((&x + &y).unwrap() * &weights)

@@ -107,7 +107,7 @@ pub fn batch_hints(
         return find(batch, rep, master);
     };
     let full = &context.full;
-    let full_rep = Reprojector::new(&full.rig, full.master.device())?;
+    let full_rep = Reprojector::shared(&full.rig, full.master.device())?;
     let levels = master.errors.dim(1)?;
     let full_sweep = view_sweep_errors(full, &full_rep, View::Master, levels, master.step, cfg)?;
     find(full, &full_rep, &full_sweep)?
