@@ -8,8 +8,9 @@
 //! ([`bilinear_samples`] gives the samples alone).
 //!
 //! On the CPU [`bilinear`] is one fused kernel (a candle `CustomOp3`: one pass forward and one
-//! backward, point by point, each point's taps found once for all its channels, the
-//! coordinates' gradients read from the image with its channels interleaved); elsewhere it is
+//! backward, sixteen points at a time, their taps found once for all channels in SIMD lanes
+//! and their pixels read by gathers from the image with its channels interleaved; each sum in
+//! the order of a point-by-point pass); elsewhere it is
 //! [`bilinear_composed`], the same from candle's basic ops (gather, floor, masks: about forty
 //! ops and their gradients), which the tests compare it against. A non-finite coordinate gives
 //! NaN in both, so a diverging depth is caught by the training loop's NaN check.
@@ -106,6 +107,9 @@ impl Dims {
     /// Checks `image` `(B, C, H, W)` against `x`, `y` `(B, 1, Ho, Wo)`.
     fn of(image: &[usize], x: &[usize], y: &[usize]) -> Result<Self> {
         match (image, x) {
+            (&[_, _, h, w], _) if h.checked_mul(w).is_none_or(|n| n > i32::MAX as usize) => {
+                candle_core::bail!("fused-bilinear: image {image:?} has more than 2^31 - 1 pixels")
+            }
             (&[b, c, h, w], &[bx, 1, ho, wo]) if bx == b && x == y && h > 0 && w > 0 => Ok(Self {
                 b,
                 c,
@@ -120,89 +124,130 @@ impl Dims {
     }
 }
 
-/// A sample point's four taps, in the order (x0, y0), (x0 + 1, y0), (x0, y0 + 1),
-/// (x0 + 1, y0 + 1): their flat pixel indices, which of them lie inside the image (bit k for
-/// tap k; no bit for a non-finite point) and the point's fractional offsets from (x0, y0).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-struct Taps {
-    index: [u32; 4],
-    inside: u8,
-    finite: bool,
-    fx: f64,
-    fy: f64,
+/// Sample points per block of the kernels: a block's taps are found together, lane by lane,
+/// so that the compiler keeps the lanes in SIMD registers (two AVX-512 vectors of f64) and
+/// reads the taps' pixels with gathers.
+const BLOCK: usize = 16;
+
+/// The taps of a block of up to [`BLOCK`] sample points, lane by lane. A point's four taps
+/// are, in order, (x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1): their flat pixel
+/// indices (0 for a tap outside the image, so that every index can be read), which of them
+/// lie inside the image (none for a non-finite point or a lane past the block's points) and
+/// the points' fractional offsets from (x0, y0).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct TapBlock {
+    index: [[u32; BLOCK]; 4],
+    inside: [[bool; BLOCK]; 4],
+    finite: [bool; BLOCK],
+    fx: [f64; BLOCK],
+    fy: [f64; BLOCK],
 }
 
-impl Taps {
-    /// The taps of the point `(x, y)` in an `h x w` image.
+/// One value per lane of a [`TapBlock`], for each of its four taps.
+type PerTap = [[f64; BLOCK]; 4];
+
+impl TapBlock {
+    /// The taps of the points `(xs[l], ys[l])` (at most [`BLOCK`]) in an `h x w` image.
     #[inline(always)]
-    fn of(x: f64, y: f64, h: usize, w: usize) -> Self {
-        if !(x.is_finite() && y.is_finite()) {
-            return Self::default();
+    fn of<T: WithDType>(xs: &[T], ys: &[T], h: usize, w: usize) -> Self {
+        let (mut x, mut y) = ([f64::NAN; BLOCK], [f64::NAN; BLOCK]);
+        for (l, (xv, yv)) in xs.iter().zip(ys).enumerate().take(BLOCK) {
+            (x[l], y[l]) = (xv.to_f64(), yv.to_f64());
         }
+        let mut block = Self {
+            index: [[0; BLOCK]; 4],
+            inside: [[false; BLOCK]; 4],
+            finite: [false; BLOCK],
+            fx: [0.0; BLOCK],
+            fy: [0.0; BLOCK],
+        };
         // The corner: the floor of the point clamped a pixel beyond the image (where every tap
         // is outside anyway, so that the conversion to integers is exact), and the point's
         // offsets from it (used only where a tap is inside, so within the clamp). `floor` is
         // one instruction in the dispatched builds (SSE4.1 and wider).
         let floor = |v: f64, n: usize| v.clamp(-2.0, n as f64 + 1.0).floor();
-        let (x0, y0) = (floor(x, w), floor(y, h));
-        let (xi, yi) = (x0 as i64, y0 as i64);
-        let (mut index, mut inside) = ([0u32; 4], 0u8);
-        let (cols, rows) = (w as i64, h as i64);
-        // which of the two columns and two rows lie inside, tested once each, without branches
-        let col_in = [(0..cols).contains(&xi), (-1..cols - 1).contains(&xi)];
-        let row_in = [(0..rows).contains(&yi), (-1..rows - 1).contains(&yi)];
-        for (k, index) in index.iter_mut().enumerate() {
-            let (dc, dr) = (k & 1, k >> 1);
-            let is_in = col_in[dc] & row_in[dr];
-            let i = (yi + dr as i64) * cols + xi + dc as i64;
-            *index = if is_in { i as u32 } else { 0 };
-            inside |= (is_in as u8) << k;
+        let (cols, rows) = (w as i32, h as i32);
+        for l in 0..BLOCK {
+            let finite = x[l].is_finite() & y[l].is_finite();
+            let (x0, y0) = (floor(x[l], w), floor(y[l], h));
+            let (xi, yi) = (x0 as i32, y0 as i32);
+            // which of the two columns and two rows lie inside, tested once each, without
+            // branches
+            let col_in = [
+                finite & (0..cols).contains(&xi),
+                finite & (-1..cols - 1).contains(&xi),
+            ];
+            let row_in = [(0..rows).contains(&yi), (-1..rows - 1).contains(&yi)];
+            for k in 0..4 {
+                let (dc, dr) = (k & 1, k >> 1);
+                let is_in = col_in[dc] & row_in[dr];
+                // exact for a tap inside, whose index is below h * w (checked to fit an i32)
+                let i = (yi + dr as i32)
+                    .wrapping_mul(cols)
+                    .wrapping_add(xi + dc as i32);
+                block.index[k][l] = if is_in { i as u32 } else { 0 };
+                block.inside[k][l] = is_in;
+            }
+            block.finite[l] = finite;
+            (block.fx[l], block.fy[l]) = (x[l] - x0, y[l] - y0);
         }
-        Self {
-            index,
-            inside,
-            finite: true,
-            fx: x - x0,
-            fy: y - y0,
-        }
-    }
-
-    /// When all four taps lie inside the image: the interleaved pixels `(H, W, C)` from the
-    /// first tap's on, through the last tap's channels (a tap's channels at `d.c` apart along
-    /// a row and `d.w * d.c` apart down a column).
-    #[inline(always)]
-    fn all_inside<'a, T>(&self, pixels: &'a [T], d: Dims) -> Option<&'a [T]> {
-        (self.inside == 0b1111).then(|| {
-            let start = self.index[0] as usize * d.c;
-            &pixels[start..start + (d.w + 2) * d.c]
-        })
-    }
-
-    /// Whether tap `k` lies inside the image.
-    #[inline(always)]
-    fn has(&self, k: usize) -> bool {
-        self.inside & (1 << k) != 0
+        block
     }
 
     /// The taps' weights.
     #[inline(always)]
-    fn weights(&self) -> [f64; 4] {
-        let (ax, bx, ay, by) = (1.0 - self.fx, self.fx, 1.0 - self.fy, self.fy);
-        [ax * ay, bx * ay, ax * by, bx * by]
+    fn weights(&self) -> PerTap {
+        let mut weights = [[0.0; BLOCK]; 4];
+        for l in 0..BLOCK {
+            let (ax, bx, ay, by) = (1.0 - self.fx[l], self.fx[l], 1.0 - self.fy[l], self.fy[l]);
+            [ax * ay, bx * ay, ax * by, bx * by]
+                .into_iter()
+                .zip(&mut weights)
+                .for_each(|(v, w)| w[l] = v);
+        }
+        weights
     }
 
     /// The derivatives of the taps' weights by x and by y (the weights' factors with the
     /// sign of the tap's side).
     #[inline(always)]
-    fn weight_slopes(&self) -> ([f64; 4], [f64; 4]) {
-        let (ax, bx, ay, by) = (1.0 - self.fx, self.fx, 1.0 - self.fy, self.fy);
-        ([-ay, ay, -by, by], [-ax, -bx, ax, bx])
+    fn weight_slopes(&self) -> (PerTap, PerTap) {
+        let (mut by_x, mut by_y) = ([[0.0; BLOCK]; 4], [[0.0; BLOCK]; 4]);
+        for l in 0..BLOCK {
+            let (ax, bx, ay, by) = (1.0 - self.fx[l], self.fx[l], 1.0 - self.fy[l], self.fy[l]);
+            for (k, (sx, sy)) in [(-ay, -ax), (ay, -bx), (-by, ax), (by, bx)]
+                .into_iter()
+                .enumerate()
+            {
+                (by_x[k][l], by_y[k][l]) = (sx, sy);
+            }
+        }
+        (by_x, by_y)
+    }
+
+    /// Channel `c` of tap `k` of every lane, from the image's interleaved pixels `(H, W, C)`
+    /// (a tap outside reads pixel 0, and its value is never used).
+    #[inline(always)]
+    fn values<T: WithDType>(
+        &self,
+        pixels: &[T],
+        k: usize,
+        c: usize,
+        channels: usize,
+    ) -> [f64; BLOCK] {
+        // every index is in bounds; the clamp tells the compiler so, and the loop vectorises
+        let last = pixels.len() - 1;
+        let mut values = [0.0; BLOCK];
+        for (v, &i) in values.iter_mut().zip(&self.index[k]) {
+            *v = pixels[(i as usize * channels + c).min(last)].to_f64();
+        }
+        values
     }
 }
 
 crate::simd_kernel! {
     /// One batch item's samples `out` `(C, n)` of its image `img` `(C, H, W)` at its points
-    /// `(xs[p], ys[p])`: point by point, the point's taps found once for all channels.
+    /// `(xs[p], ys[p])`: a block of points at a time, their taps found once for all channels.
     fn sample_item<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims, out: &mut [T]) =
         sample_item_body;
 }
@@ -221,26 +266,35 @@ fn interleaved<T: Copy>(img: &[T], channels: usize) -> Vec<T> {
     out
 }
 
+/// The blocks of a batch item's points: each block's first point and its `x` and `y`.
+fn blocks<'a, T>(xs: &'a [T], ys: &'a [T]) -> impl Iterator<Item = (usize, &'a [T], &'a [T])> {
+    xs.chunks(BLOCK)
+        .zip(ys.chunks(BLOCK))
+        .enumerate()
+        .map(|(b, (xs, ys))| (b * BLOCK, xs, ys))
+}
+
 #[inline(always)]
 fn sample_item_body<T: WithDType>(img: &[T], xs: &[T], ys: &[T], d: Dims, out: &mut [T]) {
     let pixels = interleaved(img, d.c);
-    for (p, (x, y)) in xs.iter().zip(ys).enumerate() {
-        let taps = Taps::of(x.to_f64(), y.to_f64(), d.h, d.w);
+    for (start, xs, ys) in blocks(xs, ys) {
+        let taps = TapBlock::of(xs, ys, d.h, d.w);
         let weights = taps.weights();
         for c in 0..d.c {
-            let v = if taps.finite {
-                // the taps inside the image, in order (a sum's start is -0)
-                let mut v = -0.0;
-                for k in 0..4 {
-                    if taps.has(k) {
-                        v += pixels[taps.index[k] as usize * d.c + c].to_f64() * weights[k];
-                    }
+            // the taps inside the image, in order (a sum's start is -0, and adding -0 for a
+            // tap outside leaves it as it is)
+            let mut sums = [-0.0; BLOCK];
+            for (k, weights) in weights.iter().enumerate() {
+                let values = taps.values(&pixels, k, c, d.c);
+                for l in 0..BLOCK {
+                    let term = values[l] * weights[l];
+                    sums[l] += if taps.inside[k][l] { term } else { -0.0 };
                 }
-                v
-            } else {
-                f64::NAN
-            };
-            out[c * d.n + p] = T::from_f64(v);
+            }
+            let out = &mut out[c * d.n + start..][..xs.len()];
+            for (l, out) in out.iter_mut().enumerate() {
+                *out = T::from_f64(if taps.finite[l] { sums[l] } else { f64::NAN });
+            }
         }
     }
 }
@@ -275,8 +329,8 @@ struct ItemBwd<'a, T> {
 }
 
 crate::simd_kernel! {
-    /// One batch item's gradients, point by point (the point's taps found once for all
-    /// channels; each sum in the order of a plane-by-plane pass).
+    /// One batch item's gradients, a block of points at a time (the points' taps found once
+    /// for all channels; each sum in the order of a plane-by-plane pass).
     fn sample_bwd_item<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted) =
         sample_bwd_item_body;
 }
@@ -297,52 +351,49 @@ fn sample_bwd_item_body<T: WithDType>(item: ItemBwd<T>, d: Dims, wanted: Wanted)
     } else {
         Vec::new()
     };
-    // only the coordinates' gradients wanted (the pixels are interleaved for them): the fast
-    // path for points with all four taps inside, the taps' offsets in the interleaved pixels
-    let fast = wanted.coords && !wanted.image;
-    let offsets = [0, d.c, d.w * d.c, (d.w + 1) * d.c];
-    for (p, (x, y)) in xs.iter().zip(ys).enumerate() {
-        let taps = Taps::of(x.to_f64(), y.to_f64(), d.h, d.w);
-        let weights = taps.weights();
-        let (dwx, dwy) = taps.weight_slopes();
-        let (mut sx, mut sy) = (0.0, 0.0);
-        if let Some(px) = fast.then(|| taps.all_inside(&pixels, d)).flatten() {
-            // the usual case, without a test per tap: the same sums
-            for c in 0..d.c {
-                let g = grad[c * d.n + p].to_f64();
-                for (k, offset) in offsets.into_iter().enumerate() {
-                    let v = px[offset + c].to_f64();
-                    sx += g * v * dwx[k];
-                    sy += g * v * dwy[k];
-                }
-            }
-            (g_x[p], g_y[p]) = (T::from_f64(sx), T::from_f64(sy));
-            continue;
-        }
-        for c in 0..d.c {
-            let g = grad[c * d.n + p].to_f64();
-            for k in 0..4 {
-                if !taps.has(k) {
-                    continue;
-                }
-                let i = taps.index[k] as usize;
-                if wanted.image {
-                    g_img[c * size + i] += g * weights[k];
-                }
-                if wanted.coords {
-                    let v = pixels[i * d.c + c].to_f64();
-                    sx += g * v * dwx[k];
-                    sy += g * v * dwy[k];
+    for (start, xs, ys) in blocks(xs, ys) {
+        let taps = TapBlock::of(xs, ys, d.h, d.w);
+        if wanted.image {
+            // scattered point by point, each point's channels and taps in order
+            let weights = taps.weights();
+            for l in 0..xs.len() {
+                for c in 0..d.c {
+                    let g = grad[c * d.n + start + l].to_f64();
+                    for (k, weights) in weights.iter().enumerate() {
+                        if taps.inside[k][l] {
+                            g_img[c * size + taps.index[k][l] as usize] += g * weights[l];
+                        }
+                    }
                 }
             }
         }
         if wanted.coords {
-            let (sx, sy) = if taps.finite {
-                (sx, sy)
-            } else {
-                (f64::NAN, f64::NAN)
-            };
-            (g_x[p], g_y[p]) = (T::from_f64(sx), T::from_f64(sy));
+            // every lane's sums at once, the channels and taps in the same order (a tap
+            // outside adds -0, which leaves a sum as it is)
+            let (by_x, by_y) = taps.weight_slopes();
+            let (mut sx, mut sy) = ([0.0; BLOCK], [0.0; BLOCK]);
+            for c in 0..d.c {
+                let mut g = [0.0; BLOCK];
+                for (g, v) in g.iter_mut().zip(&grad[c * d.n + start..][..xs.len()]) {
+                    *g = v.to_f64();
+                }
+                for k in 0..4 {
+                    let values = taps.values(&pixels, k, c, d.c);
+                    for l in 0..BLOCK {
+                        let gv = g[l] * values[l];
+                        let (tx, ty) = (gv * by_x[k][l], gv * by_y[k][l]);
+                        sx[l] += if taps.inside[k][l] { tx } else { -0.0 };
+                        sy[l] += if taps.inside[k][l] { ty } else { -0.0 };
+                    }
+                }
+            }
+            let points = start..start + xs.len();
+            let outs = g_x[points.clone()].iter_mut().zip(&mut g_y[points]);
+            for (l, (gx, gy)) in outs.enumerate() {
+                let finite = taps.finite[l];
+                *gx = T::from_f64(if finite { sx[l] } else { f64::NAN });
+                *gy = T::from_f64(if finite { sy[l] } else { f64::NAN });
+            }
         }
     }
 }
@@ -561,67 +612,90 @@ mod tests {
                 (index, wx * wy, dwx * wy, wx * dwy)
             })
         };
-        let fused = |t: Taps| -> [Tap; 4] {
+        let fused = |t: &TapBlock, l: usize| -> [Tap; 4] {
             let (weights, (dwx, dwy)) = (t.weights(), t.weight_slopes());
             std::array::from_fn(|k| {
-                let index = t.has(k).then_some(t.index[k] as usize);
-                (index, weights[k], dwx[k], dwy[k])
+                let index = t.inside[k][l].then_some(t.index[k][l] as usize);
+                (index, weights[k][l], dwx[k][l], dwy[k][l])
             })
         };
         let (h, w) = (5, 7);
         let coords = [
             -1e30, -3.0, -1.5, -1.0, -0.999, -0.5, 0.0, 0.25, 1.0, 3.5, 5.999, 6.0, 6.5, 7.0, 8.5,
-            1e30,
+            1e30, 2.75,
         ];
         // the weights of the taps inside the image (the others are never read)
         let bits = |t: [Tap; 4]| {
             t.map(|(i, a, b, c)| i.map(|i| (i, a.to_bits(), b.to_bits(), c.to_bits())))
         };
+        let (mut all_x, mut all_y) = (Vec::new(), Vec::new());
         for &x in &coords {
-            for &y in &coords {
-                let t = Taps::of(x, y, h, w);
-                assert!(t.finite, "({x}, {y})");
-                assert_eq!(bits(fused(t)), bits(reference(x, y, h, w)), "({x}, {y})");
-                assert_dispatched_kernels_match_the_portable_build(x, y, h, w);
+            // a full block and a partial one, whose lanes past its points have no taps
+            for ys in coords.chunks(BLOCK) {
+                let t = TapBlock::of(&vec![x; ys.len()], ys, h, w);
+                for (l, &y) in ys.iter().enumerate() {
+                    assert!(t.finite[l], "({x}, {y})");
+                    assert_eq!(
+                        bits(fused(&t, l)),
+                        bits(reference(x, y, h, w)),
+                        "({x}, {y})"
+                    );
+                }
+                for l in ys.len()..BLOCK {
+                    assert!(!t.finite[l] && (0..4).all(|k| !t.inside[k][l]));
+                }
             }
+            all_x.extend(coords.map(|_| x));
+            all_y.extend(coords);
         }
-        for (x, y) in [
-            (f64::NAN, 1.0),
-            (1.0, f64::INFINITY),
-            (f64::NEG_INFINITY, 0.0),
-        ] {
-            let t = Taps::of(x, y, h, w);
-            assert!(!t.finite && t.inside == 0, "({x}, {y})");
+        let (xs, ys) = (
+            [f64::NAN, 1.0, f64::NEG_INFINITY],
+            [1.0, f64::INFINITY, 0.0],
+        );
+        let t = TapBlock::of(&xs, &ys, h, w);
+        for l in 0..BLOCK {
+            assert!(!t.finite[l] && (0..4).all(|k| !t.inside[k][l]), "lane {l}");
         }
+        all_x.extend(xs);
+        all_y.extend(ys);
+        assert_dispatched_kernels_match_the_portable_build(&all_x, &all_y, h, w);
     }
 
-    /// The kernels the CPU's widest SIMD runs give the portable build's bits at one point
-    /// of an `h x w` two-channel image: samples, and the gradients by image and point.
-    fn assert_dispatched_kernels_match_the_portable_build(x: f64, y: f64, h: usize, w: usize) {
+    /// The kernels the CPU's widest SIMD runs give the portable build's bits at the points
+    /// `(xs[p], ys[p])` of an `h x w` two-channel image: samples, and the gradients by image
+    /// and point.
+    fn assert_dispatched_kernels_match_the_portable_build(
+        xs: &[f64],
+        ys: &[f64],
+        h: usize,
+        w: usize,
+    ) {
+        let n = xs.len();
         let d = Dims {
             b: 1,
             c: 2,
             h,
             w,
-            n: 1,
+            n,
         };
         let img: Vec<f64> = (0..2 * h * w).map(|k| (k as f64 * 0.37).sin()).collect();
-        let (mut fast, mut portable) = (vec![0.0; 2], vec![0.0; 2]);
-        sample_item(&img, &[x], &[y], d, &mut fast);
-        sample_item_body(&img, &[x], &[y], d, &mut portable);
+        let (mut fast, mut portable) = (vec![0.0; 2 * n], vec![0.0; 2 * n]);
+        sample_item(&img, xs, ys, d, &mut fast);
+        sample_item_body(&img, xs, ys, d, &mut portable);
         let bits = |v: &[f64]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&fast), bits(&portable), "samples at ({x}, {y})");
+        assert_eq!(bits(&fast), bits(&portable), "samples");
         let wanted = Wanted {
             image: true,
             coords: true,
         };
+        let grad: Vec<f64> = (0..2 * n).map(|k| (k as f64 * 0.61).cos()).collect();
         let gradients = |dispatched: bool| {
-            let (mut g_img, mut g_x, mut g_y) = (vec![0.0; 2 * h * w], vec![0.0], vec![0.0]);
+            let (mut g_img, mut g_x, mut g_y) = (vec![0.0; 2 * h * w], vec![0.0; n], vec![0.0; n]);
             let item = ItemBwd {
                 img: &img,
-                xs: &[x],
-                ys: &[y],
-                grad: &[0.75, -1.25],
+                xs,
+                ys,
+                grad: &grad,
                 g_img: &mut g_img,
                 g_xy: [&mut g_x, &mut g_y],
             };
@@ -632,7 +706,7 @@ mod tests {
             }
             [bits(&g_img), bits(&g_x), bits(&g_y)]
         };
-        assert_eq!(gradients(true), gradients(false), "gradients at ({x}, {y})");
+        assert_eq!(gradients(true), gradients(false), "gradients");
     }
 
     /// The gradient of the image alone and of the coordinates alone (the other input data),
@@ -775,14 +849,15 @@ mod tests {
         move |t: &[Tensor]| Ok(f(&t[0], &t[1], &t[2])?.0)
     }
 
-    /// A `(2, 3, 5, 6)` image, 11 sample points per item (some outside the image, none on an
-    /// integer coordinate, where the gradient by x or y jumps) and output weights.
+    /// A `(2, 3, 5, 6)` image, 33 sample points per item (two blocks and a part; some outside
+    /// the image, none on an integer coordinate, where the gradient by x or y jumps) and
+    /// output weights.
     fn random_inputs(dtype: DType) -> (Vec<Tensor>, Tensor) {
         let dev = Device::Cpu;
         let image = Tensor::randn(0f64, 1.0, (2, 3, 5, 6), &dev).unwrap();
-        let x = Tensor::rand(-1.6f64, 6.6, (2, 1, 1, 11), &dev).unwrap();
-        let y = Tensor::rand(-1.6f64, 5.6, (2, 1, 1, 11), &dev).unwrap();
-        let w = Tensor::randn(0f64, 1.0, (2, 3, 1, 11), &dev).unwrap();
+        let x = Tensor::rand(-1.6f64, 6.6, (2, 1, 3, 11), &dev).unwrap();
+        let y = Tensor::rand(-1.6f64, 5.6, (2, 1, 3, 11), &dev).unwrap();
+        let w = Tensor::randn(0f64, 1.0, (2, 3, 3, 11), &dev).unwrap();
         let cast = |t: Tensor| t.to_dtype(dtype).unwrap();
         (vec![cast(image), cast(x), cast(y)], cast(w))
     }
