@@ -20,6 +20,7 @@
 //! unified one with tangential terms is radially symmetric, so its valid region (the rays up to
 //! `max_theta`) is an ellipse, [`ImageCircle`].
 
+use crate::axis_angle;
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
@@ -619,8 +620,8 @@ impl Camera {
     /// the centre of projection and for points beyond `max_theta` (behind a pinhole camera, or
     /// outside a fisheye's FOV). The result may lie outside the image; see [`Camera::in_image`].
     pub fn project(&self, p: DVec3) -> Option<DVec2> {
-        let rho = p.x.hypot(p.y);
-        let theta = rho.atan2(p.z);
+        let rho = axis_angle::off_axis(p.x, p.y);
+        let theta = axis_angle::from_axis(rho, p.z);
         if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
             return None;
         }
@@ -651,9 +652,10 @@ impl Camera {
         let (m, dm) = match self.projection {
             Projection::Pinhole => {
                 // in front is inside a pinhole's half-turn field of view: only a narrower one
-                // needs the angle (a libm call)
+                // needs the angle
                 let narrow = self.max_theta < std::f64::consts::FRAC_PI_2;
-                if !(p.z > 0.0) || narrow && !(p.x.hypot(p.y).atan2(p.z) <= self.max_theta) {
+                let theta = || axis_angle::from_axis(axis_angle::off_axis(p.x, p.y), p.z);
+                if !(p.z > 0.0) || narrow && !(theta() <= self.max_theta) {
                     return None;
                 }
                 let m = DVec2::new(p.x / p.z, p.y / p.z);
@@ -661,8 +663,8 @@ impl Camera {
                 (m, dm)
             }
             _ => {
-                let rho = p.x.hypot(p.y);
-                let theta = rho.atan2(p.z);
+                let rho = axis_angle::off_axis(p.x, p.y);
+                let theta = axis_angle::from_axis(rho, p.z);
                 if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
                     return None;
                 }

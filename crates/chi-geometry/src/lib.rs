@@ -7,6 +7,7 @@
 //!   OpenCV; the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5].
 //! - glTF cameras look down -z with +y up; [`frames::GLTF_TO_OPENCV`] converts.
 
+pub mod axis_angle;
 pub mod camera;
 pub mod camera_rig;
 pub mod curve_fit;
