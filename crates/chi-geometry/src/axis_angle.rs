@@ -142,7 +142,12 @@ mod tests {
         assert_eq!(from_axis(1.0, 0.0), FRAC_PI_2);
         assert_eq!(from_axis(0.0, 0.0), 0.0);
         assert_eq!(from_axis(1.0, f64::INFINITY), 0.0);
-        for (rho, z) in [(f64::NAN, 1.0), (1.0, f64::NAN), (f64::NAN, 0.0), (0.0, f64::NAN)] {
+        for (rho, z) in [
+            (f64::NAN, 1.0),
+            (1.0, f64::NAN),
+            (f64::NAN, 0.0),
+            (0.0, f64::NAN),
+        ] {
             assert!(from_axis(rho, z).is_nan(), "({rho}, {z})");
         }
         assert_eq!(off_axis(3.0, -4.0), 5.0);

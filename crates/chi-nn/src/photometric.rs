@@ -178,12 +178,18 @@ impl FusedPhotometric {
     fn map<T: WithDType>(&self, x: &[T], y: &[T], h: usize, w: usize, c: usize) -> Vec<T> {
         let (a, b) = self.per_channel(c);
         let planes = per_plane(x, y, h * w, |xp, yp, _| error_plane(xp, yp, h, w, a, b));
-        planes
-            .chunks(c)
-            .flat_map(|image| {
-                (0..h * w).map(|k| T::from_f64(image.iter().map(|p| p[k]).sum::<f64>()))
-            })
-            .collect()
+        let mut out = Vec::with_capacity(planes.len() / c * h * w);
+        for image in planes.chunks(c) {
+            // plane by plane, so that the loop vectorises (a sum's -0 start adds nothing)
+            let mut sum = image[0].clone();
+            for plane in &image[1..] {
+                for (s, v) in sum.iter_mut().zip(plane) {
+                    *s += v;
+                }
+            }
+            out.extend(sum.into_iter().map(T::from_f64));
+        }
+        out
     }
 }
 

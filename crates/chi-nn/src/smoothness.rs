@@ -190,6 +190,99 @@ fn edge_weights<T: Float>(image: &[T], c: usize, h: usize, w: usize, along_y: bo
     s
 }
 
+crate::simd_kernel! {
+    /// `sum_k |(d[k + step] - d[k]) / mean| weights[k]` over the forward differences of an
+    /// `h x w` plane along x or y that stay inside it, in row order: the terms a row at a time,
+    /// so that their loop vectorises, then summed in order.
+    fn weighted_sum(d: &[f64], weights: &[f64], mean: f64, h: usize, w: usize, along_y: bool)
+        -> f64 = weighted_sum_body;
+}
+
+#[inline(always)]
+fn weighted_sum_body(
+    d: &[f64],
+    weights: &[f64],
+    mean: f64,
+    h: usize,
+    w: usize,
+    along_y: bool,
+) -> f64 {
+    let (rows, cols, step) = difference_span(h, w, along_y);
+    let (mut terms, mut sum) = (vec![0.0; cols], 0.0);
+    for j in 0..rows {
+        let start = j * w;
+        let (here, next) = (&d[start..][..cols], &d[start + step..][..cols]);
+        let weights = &weights[start..][..cols];
+        for (t, ((a, b), wt)) in terms.iter_mut().zip(here.iter().zip(next).zip(weights)) {
+            *t = ((b - a) / mean).abs() * wt;
+        }
+        for t in &terms {
+            sum += t;
+        }
+    }
+    sum
+}
+
+crate::simd_kernel! {
+    /// The gradient of one image's share of the smoothness (scaled by `g`) by the normalised
+    /// plane `n = d / mean` of `p`, and by its two edge weights.
+    fn normalised_gradient(p: &Planes, g: f64, h: usize, w: usize) -> (Vec<f64>, [Vec<f64>; 2]) =
+        normalised_gradient_body;
+}
+
+/// [`normalised_gradient`]: per difference `s = g sign(dn) weight` (added to the difference's
+/// far end and taken from its near end) and `g |dn|` (by the weight). Each gradient element
+/// takes its terms in the order of a pass along x and then along y over the differences (the
+/// term of the difference ending at it, then of the one starting at it), written row by row
+/// so that the loops vectorise.
+#[inline(always)]
+fn normalised_gradient_body(p: &Planes, g: f64, h: usize, w: usize) -> (Vec<f64>, [Vec<f64>; 2]) {
+    let mut s = [vec![0.0; h * w], vec![0.0; h * w]];
+    let mut by_weight = [vec![0.0; h * w], vec![0.0; h * w]];
+    for (along_y, (s, by_weight)) in s.iter_mut().zip(by_weight.iter_mut()).enumerate() {
+        let along_y = along_y == 1;
+        let weights = if along_y { &p.wy } else { &p.wx };
+        let (rows, cols, step) = difference_span(h, w, along_y);
+        for j in 0..rows {
+            let start = j * w;
+            let (here, next) = (&p.d[start..][..cols], &p.d[start + step..][..cols]);
+            let (weights, s) = (&weights[start..][..cols], &mut s[start..][..cols]);
+            let by_weight = &mut by_weight[start..][..cols];
+            for k in 0..cols {
+                let dn = (next[k] - here[k]) / p.mean;
+                s[k] = g * sign(dn) * weights[k];
+                by_weight[k] = g * dn.abs();
+            }
+        }
+    }
+    let [sx, sy] = &s;
+    let mut gn = vec![0.0; h * w];
+    for j in 0..h {
+        let row = j * w;
+        let (gn, sx) = (&mut gn[row..][..w], &sx[row..][..w]);
+        // along x: + the difference ending here (from column 1), - the one starting here (up
+        // to column w - 2)
+        gn[0] = 0.0 - sx[0];
+        for i in 1..w - 1 {
+            gn[i] = (0.0 + sx[i - 1]) - sx[i];
+        }
+        gn[w - 1] = 0.0 + sx[w - 2];
+        // along y: + the difference ending here (from row 1), - the one starting here (up to
+        // row h - 2)
+        if j >= 1 {
+            for (gn, above) in gn.iter_mut().zip(&sy[row - w..][..w]) {
+                *gn += above;
+            }
+        }
+        if j + 1 < h {
+            for (gn, here) in gn.iter_mut().zip(&sy[row..][..w]) {
+                *gn -= here;
+            }
+        }
+    }
+    (gn, by_weight)
+}
+
 impl FusedSmoothness {
     fn planes<T: Float>(&self, depth: &[T], image: &[T], c: usize, h: usize, w: usize) -> Planes {
         planes(depth, image, c, h, w, self.inverse)
@@ -198,13 +291,8 @@ impl FusedSmoothness {
     /// One image's sum of `|dx n| wx + |dy n| wy` (not yet divided by the pixel count).
     fn image_sum<T: Float>(&self, depth: &[T], image: &[T], c: usize, h: usize, w: usize) -> f64 {
         let p = self.planes(depth, image, c, h, w);
-        let (mut sx, mut sy) = (0.0, 0.0);
-        for (k, dd) in differences(&p.d, h, w, false) {
-            sx += (dd / p.mean).abs() * p.wx[k];
-        }
-        for (k, dd) in differences(&p.d, h, w, true) {
-            sy += (dd / p.mean).abs() * p.wy[k];
-        }
+        let sx = weighted_sum(&p.d, &p.wx, p.mean, h, w, false);
+        let sy = weighted_sum(&p.d, &p.wy, p.mean, h, w, true);
         sx + sy
     }
 
@@ -220,21 +308,7 @@ impl FusedSmoothness {
     ) -> (Vec<T>, Vec<T>) {
         let p = self.planes(depth, image, c, h, w);
         // by n = d / mean, and by the edge weights
-        let mut gn = vec![0.0; h * w];
-        let mut by_weight = [vec![0.0; h * w], vec![0.0; h * w]];
-        for ((along_y, weights), by_weight) in [(false, &p.wx), (true, &p.wy)]
-            .into_iter()
-            .zip(by_weight.iter_mut())
-        {
-            let step = if along_y { w } else { 1 };
-            for (k, dd) in differences(&p.d, h, w, along_y) {
-                let dn = dd / p.mean;
-                let s = g * sign(dn) * weights[k];
-                gn[k + step] += s;
-                gn[k] -= s;
-                by_weight[k] = g * dn.abs();
-            }
-        }
+        let (gn, by_weight) = normalised_gradient(&p, g, h, w);
         // n_k = d_k / m, m = mean(d): dL/dd_r = gn_r / m - sum_k gn_k d_k / (m^2 H W)
         let through_mean = gn.iter().zip(&p.d).map(|(g, d)| g * d).sum::<f64>()
             / (p.mean * p.mean * (h * w) as f64);
@@ -395,6 +469,52 @@ mod tests {
                 bits(planes(&depth, &image, c, h, w, inverse)),
                 bits(planes_body(&depth, &image, c, h, w, inverse))
             );
+        }
+    }
+
+    /// The row kernels of the depth's sum and gradient give the bits of a pass over the
+    /// differences one at a time (the formulation they replaced), dispatched or portable.
+    #[test]
+    fn row_kernels_give_the_bits_of_a_pass_over_the_differences() {
+        let (c, h, w, g) = (3, 6, 9, 0.37);
+        let depth: Vec<f64> = crate::dispatch::test_values(h * w, 5)
+            .iter()
+            .map(|v| (v.abs() + 0.5) as f64)
+            .collect();
+        let image: Vec<f64> = crate::dispatch::test_values(c * h * w, 6)
+            .iter()
+            .map(|&v| v as f64)
+            .collect();
+        let p = planes_body(&depth, &image, c, h, w, true);
+        let bits = |v: &[f64]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let (mut sums, mut gn) = ([0.0; 2], vec![0.0; h * w]);
+        let mut by_weight = [vec![0.0; h * w], vec![0.0; h * w]];
+        for (along_y, weights) in [(false, &p.wx), (true, &p.wy)] {
+            let step = if along_y { w } else { 1 };
+            for (k, dd) in differences(&p.d, h, w, along_y) {
+                let dn = dd / p.mean;
+                sums[along_y as usize] += dn.abs() * weights[k];
+                let s = g * sign(dn) * weights[k];
+                gn[k + step] += s;
+                gn[k] -= s;
+                by_weight[along_y as usize][k] = g * dn.abs();
+            }
+        }
+        for (along_y, weights) in [(false, &p.wx), (true, &p.wy)] {
+            let want = sums[along_y as usize].to_bits();
+            let sum = weighted_sum(&p.d, weights, p.mean, h, w, along_y);
+            assert_eq!(sum.to_bits(), want);
+            let sum = weighted_sum_body(&p.d, weights, p.mean, h, w, along_y);
+            assert_eq!(sum.to_bits(), want);
+        }
+        for (gn_new, by_weight_new) in [
+            normalised_gradient(&p, g, h, w),
+            normalised_gradient_body(&p, g, h, w),
+        ] {
+            assert_eq!(bits(&gn_new), bits(&gn));
+            for (new, old) in by_weight_new.iter().zip(&by_weight) {
+                assert_eq!(bits(new), bits(old));
+            }
         }
     }
 

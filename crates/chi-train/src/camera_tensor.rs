@@ -4,7 +4,7 @@
 //!
 //! [`project_depth`] projects the points of a depth map: on the CPU one fused op (a candle
 //! `CustomOp1`: per point `Camera::project_along` in f64, which gives the pixel and its
-//! derivative by the depth at once, so the backward is one multiply-add); elsewhere
+//! derivative by the depth at once, so the backward is a multiply per coordinate); elsewhere
 //! [`project`] of the points, from candle's ops, which the tests compare it against.
 
 use std::sync::Arc;
@@ -209,8 +209,18 @@ pub fn project_depth(
         camera: *camera,
         points: points.clone(),
     };
-    let out = depth.contiguous()?.apply_op1(op)?;
-    Ok((out.get(0)?, out.get(1)?, out.get(2)?.detach()))
+    // the five planes without a gradient, then x and y each a differentiable op of the depth
+    // that passes its plane on (so that the backward does not scatter x's and y's gradients
+    // into five-plane buffers, as the planes' narrowing would)
+    let planes = depth.contiguous()?.apply_op1_no_bwd(&op)?;
+    let along = |k: usize| -> Result<Tensor> {
+        let plane = PlaneOfDepth {
+            value: planes.get(k)?,
+            slope: planes.get(k + 3)?,
+        };
+        depth.apply_op1(plane)
+    };
+    Ok((along(0)?, along(1)?, planes.get(2)?))
 }
 
 /// The fused projection of a depth map's points: `(5, B, 1, H, W)` planes x, y, valid and the
@@ -285,10 +295,39 @@ impl CustomOp1 for DepthProjection {
             ),
         }
     }
+}
 
-    fn bwd(&self, _depth: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let by_x = grad.get(0)?.mul(&res.get(3)?)?;
-        Ok(Some((by_x + grad.get(1)?.mul(&res.get(4)?)?)?))
+/// One plane of a function of the depth, computed beforehand with its derivative by the depth
+/// (pixel by pixel): the forward passes `value` on, the backward multiplies by `slope`.
+struct PlaneOfDepth {
+    value: Tensor,
+    slope: Tensor,
+}
+
+impl CustomOp1 for PlaneOfDepth {
+    fn name(&self) -> &'static str {
+        "plane-of-depth"
+    }
+
+    fn cpu_fwd(&self, _s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        if l.shape() != self.value.shape() {
+            candle_core::bail!(
+                "{}: depth {:?} and plane {:?} differ",
+                self.name(),
+                l.dims(),
+                self.value.dims()
+            );
+        }
+        let (storage, layout) = self.value.storage_and_layout();
+        let candle_core::Storage::Cpu(plane) = &*storage else {
+            candle_core::bail!("{}: the plane must be on the CPU", self.name())
+        };
+        let out = chi_nn::unary!(self.name(), plane, layout, |v| v.to_vec());
+        Ok((out, layout.shape().clone()))
+    }
+
+    fn bwd(&self, _depth: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad.mul(&self.slope)?))
     }
 }
 
