@@ -192,12 +192,14 @@ fn read_exr_channels(
     names: &[&str],
 ) -> Result<(Vec<Vec<f32>>, u32, u32), DatasetError> {
     use exr::prelude::*;
+    // one thread: a parallel read builds a thread pool for every file
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
         .all_channels()
         .first_valid_layer()
         .all_attributes()
+        .non_parallel()
         .from_file(path)
         .map_err(|e| image_error(path, e))?;
     let layer = image.layer_data;

@@ -7,6 +7,10 @@
 use std::ops::Range;
 use std::sync::mpsc::sync_channel;
 
+/// Threads of the producer's own pool: reading a batch takes a few percent of a training
+/// step, so one keeps ahead.
+const LOADER_THREADS: usize = 1;
+
 /// Runs `consume(step, produce(step))` for every step in order, with `produce` running up to
 /// `depth + 1` steps ahead on a second thread (`depth` queued, one in its hands). The first error, of either side, ends the loop and
 /// is returned (the producer stops at its next hand-over); no item is consumed out of order or
@@ -22,12 +26,25 @@ pub fn pipelined<T: Send, E: Send>(
         let ahead = steps.clone();
         let produce = &produce;
         scope.spawn(move || {
-            for step in ahead {
-                let item = produce(step);
-                let failed = item.is_err();
-                if sender.send(item).is_err() || failed {
-                    return;
+            let run = move || {
+                for step in ahead {
+                    let item = produce(step);
+                    let failed = item.is_err();
+                    if sender.send(item).is_err() || failed {
+                        return;
+                    }
                 }
+            };
+            // the producer's parallel iterators (a batch's frames read and cut in parallel)
+            // run in a pool of their own: in the global pool, whose threads run the training
+            // step's ops, they would queue behind those ops and hold them up in turn
+            match rayon::ThreadPoolBuilder::new()
+                .num_threads(LOADER_THREADS)
+                .thread_name(|_| "chi-loader".to_string())
+                .build()
+            {
+                Ok(pool) => pool.install(run),
+                Err(_) => run(),
             }
         });
         let run = || {
@@ -51,6 +68,53 @@ pub fn pipelined<T: Send, E: Send>(
 mod tests {
     use super::*;
     use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::time::Duration;
+
+    /// With every thread of the global pool busy until the producer's parallel work is done,
+    /// the pipeline still runs: the producer has a pool of its own.
+    #[test]
+    fn the_producer_does_not_wait_for_the_global_pool() {
+        use rayon::prelude::*;
+        use std::sync::{mpsc, Arc, Mutex};
+        let (release, released) = mpsc::channel::<()>();
+        let released = Arc::new(Mutex::new(released));
+        let (timed_out_tx, timed_out) = mpsc::channel::<bool>();
+        let workers = rayon::current_num_threads();
+        for _ in 0..workers {
+            let (released, timed_out_tx) = (released.clone(), timed_out_tx.clone());
+            rayon::spawn(move || {
+                // a safety net only: released by the producer when it does not need this pool
+                let wait = released
+                    .lock()
+                    .unwrap()
+                    .recv_timeout(Duration::from_secs(60));
+                timed_out_tx.send(wait.is_err()).unwrap();
+            });
+        }
+        let mut sums = Vec::new();
+        pipelined(
+            0..3,
+            1,
+            |step| {
+                let sum: usize = (0..64usize).into_par_iter().map(|k| k * step).sum();
+                Ok::<_, String>(sum)
+            },
+            |_, sum| {
+                sums.push(sum);
+                Ok(())
+            },
+        )
+        .unwrap();
+        for _ in 0..workers {
+            release.send(()).unwrap();
+        }
+        let timed_out: Vec<bool> = (0..workers).map(|_| timed_out.recv().unwrap()).collect();
+        assert_eq!(sums, vec![0, 2016, 4032]);
+        assert!(
+            !timed_out.contains(&true),
+            "the producer waited for the global pool"
+        );
+    }
 
     #[test]
     fn every_step_is_consumed_once_in_order_with_its_own_item() {
