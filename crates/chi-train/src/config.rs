@@ -42,10 +42,11 @@ pub struct RunConfig {
     /// Folder that holds run folders.
     pub runs_dir: PathBuf,
     /// Split every training batch into this many slices (as equal as possible, in order), each
-    /// trained forward and backward on its own thread, with one Adam update on their gradients
-    /// weighted by the slices' pair counts (1 = off, the whole batch on one thread). Use with
-    /// `chi --threads 1`: candle's kernels then stay serial inside each slice, the level at
-    /// which a second core pays (docs/performance.md, "Why the second thread does not pay").
+    /// trained forward and backward on its own thread (with a pool of its own, the `--threads`
+    /// shared out between the slices), with one Adam update on their gradients weighted by the
+    /// slices' pair counts (1 = off, the whole batch on one thread). Use with `chi --threads
+    /// 1`: candle's kernels then stay serial inside each slice, the level at which a second
+    /// core pays (docs/performance.md, "Why the second thread does not pay").
     /// Masked means are taken per slice, so a split step is close to, not equal to, the whole
     /// batch's.
     pub data_parallel: usize,
