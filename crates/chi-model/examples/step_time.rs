@@ -1,11 +1,15 @@
 //! Times training steps (forward of both views + backward, no optimiser update unless
 //! `--adam`) or, with `--inference`, master-only forwards, and prints the model summary:
 //! `cargo run --example step_time -- <preset> <batch> <H> <W> [steps] [--inference]
-//! [--adam] [--dump DIR] [--default-malloc]`. `<preset>` may also be a checkpoint folder
+//! [--adam] [--fisheye-keys FOV] [--dump DIR] [--default-malloc]`. `<preset>` may also be a checkpoint folder
 //! (its `config.json`, e.g. a `chi train` run's `last`), to time the model a run trains. The
 //! loss is
 //! `mean(master depth) + mean(reference depth) + L_o + L_Lambda` (paper regularisers).
 //!
+//! - `--fisheye-keys FOV`: the attention's keys masked to the image circle of an equidistant
+//!   fisheye of `FOV` degrees at the input size (`chi_geometry::Camera::patch_mask`, as `chi
+//!   train` masks a fisheye reference view's keys), so that the step is the one a fisheye run
+//!   trains.
 //! - `--default-malloc`: skip [`chi_nn::runtime::tune_allocator`] (called otherwise).
 //! - `--adam`: also an Adam update per step (two groups as in the paper: `embed.*` at lr
 //!   1e-5, the rest at 1e-4, no weight decay).
@@ -38,6 +42,7 @@ struct Args {
     inference: bool,
     adam: bool,
     default_malloc: bool,
+    fisheye_keys: Option<f64>,
     dump: Option<PathBuf>,
 }
 
@@ -48,6 +53,7 @@ impl Args {
             inference: false,
             adam: false,
             default_malloc: false,
+            fisheye_keys: None,
             dump: None,
         };
         let mut it = std::env::args().skip(1);
@@ -57,6 +63,12 @@ impl Args {
                 "--adam" => args.adam = true,
                 "--default-malloc" => args.default_malloc = true,
                 "--dump" => args.dump = Some(it.next().ok_or("--dump needs a directory")?.into()),
+                "--fisheye-keys" => {
+                    let fov = it
+                        .next()
+                        .ok_or("--fisheye-keys needs a field of view in degrees")?;
+                    args.fisheye_keys = Some(fov.parse()?);
+                }
                 s if s.starts_with("--") => return Err(format!("unknown option {s}").into()),
                 _ => args.positional.push(a),
             }
@@ -85,6 +97,24 @@ fn adam(varmap: &VarMap) -> Result<[AdamW; 2], Error> {
         AdamW::new(vars, params)
     };
     Ok([make(groups.embed, 1e-5)?, make(groups.rest, 1e-4)?])
+}
+
+/// The key validity `(batch, N)` of an equidistant fisheye of `fov` degrees at `size`: a key
+/// is valid where its patch centre sees a ray.
+fn fisheye_keys(
+    cfg: &chi_model::ChiConfig,
+    fov: f64,
+    batch: usize,
+    [h, w]: [usize; 2],
+    dev: &Device,
+) -> Result<Tensor, Error> {
+    let camera = chi_geometry::Camera::equidistant_fov(w as u32, h as u32, fov)?;
+    let patch = cfg.patch_size();
+    let valid = camera
+        .patch_mask((h / patch, w / patch), patch)
+        .ok_or("a fisheye camera has a patch mask")?;
+    let mask = chi_model::tokens::key_validity(&valid, dev)?;
+    Ok(mask.unsqueeze(0)?.repeat((batch, 1))?)
 }
 
 /// The training loss of the example: both depth means plus the regularisers.
@@ -173,6 +203,15 @@ fn main() -> Result<(), Error> {
     let mut opt = args.adam.then(|| adam(&varmap)).transpose()?;
     let a = Tensor::rand(0f32, 1.0, (batch, 3, h, w), &dev)?;
     let b = Tensor::rand(0f32, 1.0, (batch, 3, h, w), &dev)?;
+    let key_valid = args
+        .fisheye_keys
+        .map(|fov| fisheye_keys(&cfg, fov, batch, [h, w], &dev))
+        .transpose()?;
+    let opts = chi_model::ForwardOptions {
+        key_valid: key_valid.as_ref(),
+        both_views: true,
+        ..Default::default()
+    };
     // per step: forward, backward, Adam, total seconds (inference: forward = total)
     let mut times: Vec<[f64; 4]> = Vec::with_capacity(steps);
     for step in 0..steps {
@@ -185,7 +224,7 @@ fn main() -> Result<(), Error> {
             times.push([s, 0.0, 0.0, s]);
             continue;
         }
-        let out = model.forward(&a, &b)?;
+        let out = model.forward_with(&a, &b, &opts)?;
         let reg = regularization(&model, RegularizerForm::Paper)?;
         let loss = loss(&out, &reg)?;
         let t1 = Instant::now();
