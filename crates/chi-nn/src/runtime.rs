@@ -65,8 +65,31 @@ pub fn pin_threads(threads: Option<usize>) -> usize {
     n
 }
 
+/// Runs `f` in a rayon pool of its own of `threads` threads (at least one, named `name` in
+/// profiles and debuggers), so that the
+/// parallel loops inside it neither wait for nor hold up those of the global pool (a batch
+/// reader beside the training step, or one data-parallel slice beside another); on the
+/// calling thread, in the global pool, if no pool can be built.
+pub fn in_own_pool<R: Send>(threads: usize, name: &'static str, f: impl FnOnce() -> R + Send) -> R {
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .thread_name(move |_| name.to_string())
+        .build()
+    {
+        Ok(pool) => pool.install(f),
+        Err(_) => f(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn own_pool_has_its_threads() {
+        assert_eq!(super::in_own_pool(1, "test", rayon::current_num_threads), 1);
+        assert_eq!(super::in_own_pool(0, "test", rayon::current_num_threads), 1);
+        assert_eq!(super::in_own_pool(3, "test", rayon::current_num_threads), 3);
+    }
+
     #[test]
     fn allocator_settings_apply_on_glibc() {
         let glibc = cfg!(all(target_os = "linux", target_env = "gnu"));

@@ -38,14 +38,7 @@ pub fn pipelined<T: Send, E: Send>(
             // the producer's parallel iterators (a batch's frames read and cut in parallel)
             // run in a pool of their own: in the global pool, whose threads run the training
             // step's ops, they would queue behind those ops and hold them up in turn
-            match rayon::ThreadPoolBuilder::new()
-                .num_threads(LOADER_THREADS)
-                .thread_name(|_| "chi-loader".to_string())
-                .build()
-            {
-                Ok(pool) => pool.install(run),
-                Err(_) => run(),
-            }
+            chi_nn::runtime::in_own_pool(LOADER_THREADS, "chi-loader", run);
         });
         let run = || {
             for step in steps {

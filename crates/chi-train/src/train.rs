@@ -349,14 +349,12 @@ fn batch_gradients(
     // each slice's kernels in a pool of its own (the global pool's threads shared out), so
     // that their parallel loops run on the slice's thread instead of queueing for the global
     // pool's (with `chi --threads 1`, one for every slice)
-    let threads = (rayon::current_num_threads() / slices.len()).max(1);
-    let in_own_pool = |b: &Batch| match rayon::ThreadPoolBuilder::new().num_threads(threads).build()
-    {
-        Ok(pool) => pool.install(|| one(b)),
-        Err(_) => one(b),
-    };
+    let threads = rayon::current_num_threads() / slices.len();
     let results: Vec<Result<_, TrainError>> = std::thread::scope(|s| {
-        let handles: Vec<_> = slices.iter().map(|b| s.spawn(|| in_own_pool(b))).collect();
+        let handles: Vec<_> = slices
+            .iter()
+            .map(|b| s.spawn(|| chi_nn::runtime::in_own_pool(threads, "chi-slice", || one(b))))
+            .collect();
         handles
             .into_iter()
             .map(|h| {
