@@ -433,6 +433,13 @@ impl Projection {
     }
 }
 
+/// The undistorted normalised point of a radial model: `p`'s direction off the optical axis
+/// (at distance `rho > 0` from it) scaled to the model's radius `r` (the one rounding of
+/// [`Camera::project`] and [`Camera::project_along`]).
+fn radial_point(p: DVec3, rho: f64, r: f64) -> DVec2 {
+    DVec2::new(r * p.x / rho, r * p.y / rho)
+}
+
 /// `num / den` where the denominator is positive (the model projects the ray), `NaN` otherwise.
 fn positive_ratio(num: f64, den: f64) -> f64 {
     if den > 0.0 {
@@ -620,11 +627,7 @@ impl Camera {
     /// the centre of projection and for points beyond `max_theta` (behind a pinhole camera, or
     /// outside a fisheye's FOV). The result may lie outside the image; see [`Camera::in_image`].
     pub fn project(&self, p: DVec3) -> Option<DVec2> {
-        let rho = axis_angle::off_axis(p.x, p.y);
-        let theta = axis_angle::from_axis(rho, p.z);
-        if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
-            return None;
-        }
+        let (rho, theta) = self.polar_in_view(p)?;
         let (mx, my) = match self.projection {
             Projection::Pinhole => {
                 if p.z <= 0.0 {
@@ -635,13 +638,23 @@ impl Camera {
             _ if rho == 0.0 => (0.0, 0.0),
             _ => {
                 let r = self.projection.radius(theta);
-                let m = self
-                    .projection
-                    .distort(DVec2::new(r * p.x / rho, r * p.y / rho));
+                let m = self.projection.distort(radial_point(p, rho, r));
                 (m.x, m.y)
             }
         };
         Some(self.intrinsics.pixel(DVec2::new(mx, my)))
+    }
+
+    /// `p`'s distance from the optical axis and angle from it, `(rho, theta)`; `None` for the
+    /// centre of projection and beyond `max_theta` (what [`Camera::project`] rejects before
+    /// any model's own test).
+    fn polar_in_view(&self, p: DVec3) -> Option<(f64, f64)> {
+        let rho = axis_angle::off_axis(p.x, p.y);
+        let theta = axis_angle::from_axis(rho, p.z);
+        if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
+            return None;
+        }
+        Some((rho, theta))
     }
 
     /// [`Camera::project`] of `p` and the derivative of the pixel along `v`, `d/dt
@@ -654,8 +667,7 @@ impl Camera {
                 // in front is inside a pinhole's half-turn field of view: only a narrower one
                 // needs the angle
                 let narrow = self.max_theta < std::f64::consts::FRAC_PI_2;
-                let theta = || axis_angle::from_axis(axis_angle::off_axis(p.x, p.y), p.z);
-                if !(p.z > 0.0) || narrow && !(theta() <= self.max_theta) {
+                if !(p.z > 0.0) || narrow && self.polar_in_view(p).is_none() {
                     return None;
                 }
                 let m = DVec2::new(p.x / p.z, p.y / p.z);
@@ -663,11 +675,7 @@ impl Camera {
                 (m, dm)
             }
             _ => {
-                let rho = axis_angle::off_axis(p.x, p.y);
-                let theta = axis_angle::from_axis(rho, p.z);
-                if !(theta <= self.max_theta) || p.length_squared() == 0.0 {
-                    return None;
-                }
+                let (rho, theta) = self.polar_in_view(p)?;
                 if rho == 0.0 {
                     // r(theta) ~ r'(0) theta and theta ~ rho / z beside the axis:
                     // m = r'(0) (x, y) / z
@@ -682,8 +690,7 @@ impl Camera {
                     let d_theta = (p.z * d_rho - rho * v.z) / (rho * rho + p.z * p.z);
                     let scale = r / rho;
                     let d_scale = (slope * d_theta * rho - r * d_rho) / (rho * rho);
-                    // as `project` rounds it
-                    let u = DVec2::new(r * p.x / rho, r * p.y / rho);
+                    let u = radial_point(p, rho, r);
                     let du = DVec2::new(d_scale * p.x + scale * v.x, d_scale * p.y + scale * v.y);
                     let [[jxx, jxy], [jyx, jyy]] = self.projection.distort_jacobian(u);
                     let dm = DVec2::new(jxx * du.x + jxy * du.y, jyx * du.x + jyy * du.y);
